@@ -1,0 +1,289 @@
+"""The detection parameters: one validated model shared by the library, CLI and API.
+
+Constraints are declared once, on the pydantic fields (``ge``/``gt``/``le``/``lt``,
+``Literal`` choices); :func:`parse_params` turns any validation failure into one
+message template, in the spirit of scikit-learn's parameter validation::
+
+    The 'alpha' parameter must be in (0, 1). Got 7 instead.
+
+Lengths (``radius``, ``mu_p``) are multiples of the mean point spacing r̄ unless
+``length_unit="absolute"``; :meth:`DetectParams.resolve` turns them into lengths.
+
+Presets fill every parameter the caller did not give: ``default`` is featdet's
+tuned set, ``paper`` the values recommended in the paper (Section 4.1), run exactly
+as printed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import annotated_types as at
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .errors import ParameterError
+
+#: Values each preset gives to the parameters the caller leaves out.
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's recommended values (Section 4.1): r in [5, 10] r̄, mu_n in
+    # [0.07, 0.25], mu_p in [0.2, 0.8] r̄, gamma in [0.15, 0.25], eps_b in [0.3, 0.6].
+    "paper": {
+        "alpha": 0.08,
+        "gamma": 0.2,
+        "radius": 6.0,
+        "mu_n": 0.15,
+        "mu_p": 0.5,
+        "weight": "bilateral",
+        "boundary_threshold": 0.45,
+        "rounds": 3,
+    },
+}
+PRESETS["default"] = dict(PRESETS["paper"])
+
+
+class DetectParams(BaseModel):
+    """Parameters of :func:`featdet.detect`. Unknown keys are rejected."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    preset: Literal["default", "paper"] = Field(
+        "default",
+        description="Parameter set that fills every parameter not given: 'default' "
+        "(featdet's tuned values) or 'paper' (the paper's recommended values).",
+        examples=["default"],
+    )
+    alpha: float = Field(
+        PRESETS["default"]["alpha"],
+        gt=0,
+        lt=1,
+        description="Share of the points reported as features (Algorithm 1's alpha).",
+        examples=[0.08],
+    )
+    gamma: float = Field(
+        PRESETS["default"]["gamma"],
+        ge=0,
+        lt=1,
+        description="Share of the remaining candidates dropped as non-features each round.",
+        examples=[0.2],
+    )
+    radius: float = Field(
+        PRESETS["default"]["radius"],
+        gt=0,
+        description="Neighbourhood radius r, in multiples of the mean spacing "
+        "(or a length with length_unit='absolute').",
+        examples=[6.0],
+    )
+    mu_n: float = Field(
+        PRESETS["default"]["mu_n"],
+        gt=0,
+        le=10,
+        description="Scale of the normal-deviation weight exp(rho/mu_n), in radians.",
+        examples=[0.15],
+    )
+    mu_p: float = Field(
+        PRESETS["default"]["mu_p"],
+        gt=0,
+        description="Scale of the plane-distance weight exp(pi/mu_p), in multiples of "
+        "the mean spacing (or a length with length_unit='absolute').",
+        examples=[0.5],
+    )
+    weight: Literal["bilateral", "normal", "position", "none"] = Field(
+        PRESETS["default"]["weight"],
+        description="Saliency weight k: 'bilateral' (the paper's exp(rho/mu_n)*exp(pi/mu_p)), "
+        "only its 'normal' or 'position' factor, or 'none' (k = 1).",
+        examples=["bilateral"],
+    )
+    boundary_threshold: float = Field(
+        PRESETS["default"]["boundary_threshold"],
+        gt=0,
+        le=1,
+        description="Boundary score B above which a point is a boundary point "
+        "(B never reaches 1, so 1 turns boundary detection off).",
+        examples=[0.45],
+    )
+    rounds: int = Field(
+        PRESETS["default"]["rounds"],
+        ge=1,
+        le=10,
+        description="Maximum number of structure-to-detail rounds (the paper uses 3).",
+        examples=[3],
+    )
+    normals: Literal["estimate", "input"] = Field(
+        "estimate",
+        description="'estimate' normals by PCA with MST orientation, or use the "
+        "normals stored in the 'input' file.",
+        examples=["estimate"],
+    )
+    k_normals: int = Field(
+        16,
+        ge=3,
+        le=200,
+        description="Number of nearest neighbours for PCA normals and MST orientation.",
+        examples=[16],
+    )
+    length_unit: Literal["spacing", "absolute"] = Field(
+        "spacing",
+        description="Unit of radius and mu_p: multiples of the mean spacing, or absolute lengths.",
+        examples=["spacing"],
+    )
+    splitting: Literal["sweep", "naive"] = Field(
+        "sweep",
+        description="Neighbourhood-splitting kernel: the O(K log K) angular 'sweep' or the "
+        "O(K^2) 'naive' reference (same result, slower).",
+        examples=["sweep"],
+    )
+    seed: int = Field(
+        0,
+        ge=0,
+        le=2**32 - 1,
+        description="Seed for anything random (kept for reproducibility).",
+        examples=[0],
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_from_preset(cls, data: Any) -> Any:
+        # Parameters the caller leaves out come from the chosen preset.
+        if isinstance(data, dict):
+            preset = data.get("preset", "default")
+            if isinstance(preset, str) and preset in PRESETS:
+                data = {**PRESETS[preset], **data}
+        return data
+
+    @model_validator(mode="after")
+    def _check_lengths(self) -> "DetectParams":
+        if self.length_unit == "spacing":
+            # Past 50 spacings a neighbourhood holds ~8000 points: certainly a unit mistake.
+            for name in ("radius", "mu_p"):
+                value = getattr(self, name)
+                if value > 50:
+                    raise ValueError(
+                        f"The {name!r} parameter must be in (0, 50] with length_unit='spacing'. "
+                        f"Got {value!r} instead."
+                    )
+        return self
+
+    def resolve(self, spacing: float) -> "ResolvedParams":
+        """Turn relative lengths into absolute ones, given the mean spacing r̄."""
+        scale = spacing if self.length_unit == "spacing" else 1.0
+        return ResolvedParams(
+            **self.model_dump(),
+            spacing=float(spacing),
+            radius_abs=float(self.radius * scale),
+            mu_p_abs=float(self.mu_p * scale),
+        )
+
+
+@dataclass(frozen=True)
+class ResolvedParams:
+    """:class:`DetectParams` with lengths made absolute for one cloud."""
+
+    preset: str
+    alpha: float
+    gamma: float
+    radius: float
+    mu_n: float
+    mu_p: float
+    weight: str
+    boundary_threshold: float
+    rounds: int
+    normals: str
+    k_normals: int
+    length_unit: str
+    splitting: str
+    seed: int
+    spacing: float
+    radius_abs: float
+    mu_p_abs: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _describe_range(meta: list[Any]) -> str | None:
+    low = high = None
+    low_closed = high_closed = False
+    for m in meta:
+        if isinstance(m, at.Gt):
+            low, low_closed = m.gt, False
+        elif isinstance(m, at.Ge):
+            low, low_closed = m.ge, True
+        elif isinstance(m, at.Lt):
+            high, high_closed = m.lt, False
+        elif isinstance(m, at.Le):
+            high, high_closed = m.le, True
+    if low is None and high is None:
+        return None
+    left = ("[" if low_closed else "(") + (repr(low) if low is not None else "-inf")
+    right = (repr(high) if high is not None else "inf") + ("]" if high_closed else ")")
+    return f"{left}, {right}"
+
+
+def allowed_values(name: str) -> str:
+    """Human description of what parameter ``name`` accepts."""
+    field = DetectParams.model_fields[name]
+    ann = field.annotation
+    choices = getattr(ann, "__args__", None)
+    if choices and all(isinstance(c, str) for c in choices):
+        return "one of " + ", ".join(repr(c) for c in choices)
+    kind = "an integer" if ann is int else "a number"
+    rng = _describe_range(field.metadata)
+    return f"{kind} in {rng}" if rng else kind
+
+
+def _message(err: dict[str, Any]) -> tuple[str, str | None]:
+    loc = err.get("loc") or ()
+    name = str(loc[0]) if loc else None
+    got = err.get("input")
+    if err["type"] == "extra_forbidden":
+        allowed = ", ".join(DetectParams.model_fields)
+        return f"Unknown parameter {name!r}. Allowed parameters: {allowed}.", name
+    if name is None or name not in DetectParams.model_fields:
+        # Raised by a model-level validator; its text already follows the template.
+        msg = str(err.get("msg", "invalid parameters"))
+        msg = msg.removeprefix("Value error, ")
+        for field in DetectParams.model_fields:
+            if f"'{field}'" in msg:
+                return msg, field
+        return msg, None
+    if isinstance(got, float) and not math.isfinite(got):
+        got = str(got)
+    return f"The {name!r} parameter must be {allowed_values(name)}. Got {got!r} instead.", name
+
+
+def parse_params(data: dict[str, Any] | DetectParams | None = None, **overrides: Any) -> DetectParams:
+    """Validate user parameters, raising :class:`ParameterError` with one clear message.
+
+    Parameters
+    ----------
+    data : dict or DetectParams, optional
+        Parameters by name; missing ones come from the preset.
+    **overrides
+        Further parameters, taking precedence over ``data``.
+    """
+    if isinstance(data, DetectParams):
+        data = data.model_dump(exclude_unset=True)
+    if data is not None and not isinstance(data, dict):
+        raise ParameterError(
+            f"Parameters must be a JSON object of name: value. Got {type(data).__name__} instead."
+        )
+    merged = {**(data or {}), **overrides}
+    for key, value in merged.items():
+        if not isinstance(key, str):
+            raise ParameterError(f"Parameter names must be strings. Got {key!r} instead.")
+        # pydantic accepts nan/inf for floats and bools for numbers; we do not.
+        if isinstance(value, bool) and key in DetectParams.model_fields:
+            raise ParameterError(
+                f"The {key!r} parameter must be {allowed_values(key)}. Got {value!r} instead.", key
+            )
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ParameterError(
+                f"The {key!r} parameter must be a finite number. Got {value!r} instead.", key
+            )
+    try:
+        return DetectParams(**merged)
+    except ValidationError as exc:
+        message, name = _message(exc.errors()[0])
+        raise ParameterError(message, name) from None
