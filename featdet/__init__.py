@@ -1,0 +1,30 @@
+"""featdet: robust and accurate feature detection on point clouds.
+
+The method of "Robust and Accurate Feature Detection on Point Clouds" (CAD 2023),
+read as in docs/method.md. Public API::
+
+    from featdet import detect, read_cloud, parse_params
+    cloud = read_cloud("part.ply")
+    result = detect(cloud, {"radius": 6})
+    result.labels  # 0 non-feature, 1 feature, 2 boundary
+"""
+
+from .cloud import PointCloud
+from .detector import detect
+from .errors import CloudFormatError, CloudTooSmallError, FeatdetError, ParameterError
+from .metrics import score, truth_from_cloud
+from .params import DetectParams, parse_params
+from .result import BOUNDARY, FEATURE, NON_FEATURE, Detection
+
+try:  # io is optional at import time only while it is being written
+    from .io import read_cloud, write_result_ply
+except ImportError:  # pragma: no cover
+    pass
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BOUNDARY", "FEATURE", "NON_FEATURE", "CloudFormatError", "CloudTooSmallError",
+    "DetectParams", "Detection", "FeatdetError", "ParameterError", "PointCloud",
+    "detect", "parse_params", "read_cloud", "score", "truth_from_cloud", "write_result_ply",
+]

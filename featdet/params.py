@@ -38,9 +38,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         "weight": "bilateral",
         "boundary_threshold": 0.45,
         "rounds": 3,
+        "min_saliency": 0.0,
     },
 }
-PRESETS["default"] = dict(PRESETS["paper"])
+PRESETS["default"] = {
+    **PRESETS["paper"],
+    # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
+    # fixed alpha the paper still labels alpha*M such points on a plane; we do not.
+    "min_saliency": 0.01,
+}
 
 
 class DetectParams(BaseModel):
@@ -103,6 +109,13 @@ class DetectParams(BaseModel):
         "(B never reaches 1, so 1 turns boundary detection off).",
         examples=[0.45],
     )
+    min_saliency: float = Field(
+        PRESETS["default"]["min_saliency"],
+        ge=0,
+        description="Saliency delta at or below which a point is never a feature, in "
+        "multiples of the mean spacing (or a length with length_unit='absolute'); 0 = the paper.",
+        examples=[0.01],
+    )
     rounds: int = Field(
         PRESETS["default"]["rounds"],
         ge=1,
@@ -156,7 +169,7 @@ class DetectParams(BaseModel):
     def _check_lengths(self) -> "DetectParams":
         if self.length_unit == "spacing":
             # Past 50 spacings a neighbourhood holds ~8000 points: certainly a unit mistake.
-            for name in ("radius", "mu_p"):
+            for name in ("radius", "mu_p", "min_saliency"):
                 value = getattr(self, name)
                 if value > 50:
                     raise ValueError(
@@ -173,6 +186,7 @@ class DetectParams(BaseModel):
             spacing=float(spacing),
             radius_abs=float(self.radius * scale),
             mu_p_abs=float(self.mu_p * scale),
+            min_saliency_abs=float(self.min_saliency * scale),
         )
 
 
@@ -188,6 +202,7 @@ class ResolvedParams:
     mu_p: float
     weight: str
     boundary_threshold: float
+    min_saliency: float
     rounds: int
     normals: str
     k_normals: int
@@ -197,6 +212,7 @@ class ResolvedParams:
     spacing: float
     radius_abs: float
     mu_p_abs: float
+    min_saliency_abs: float
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -1,0 +1,194 @@
+"""The ``featdet`` command line: ``detect`` locally, ``serve`` and ``submit`` for the service.
+
+Every detection parameter of :class:`featdet.params.DetectParams` is a flag
+(``--mu-n`` for ``mu_n``), with its help generated from the model, so the CLI and
+the API cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from .errors import FeatdetError, ParameterError
+from .params import DetectParams, allowed_values, parse_params
+
+EXIT_OK, EXIT_INPUT, EXIT_USAGE = 0, 1, 2
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr, shown once a run takes more than a moment."""
+
+    def __init__(self, enabled: bool, delay: float = 0.5, stream=None):
+        self.enabled = enabled
+        self.delay = delay
+        self.stream = stream or sys.stderr
+        self.start = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if not self.enabled or time.perf_counter() - self.start < self.delay:
+            return
+        width = 30
+        filled = int(round(width * min(max(fraction, 0.0), 1.0)))
+        bar = "#" * filled + "-" * (width - filled)
+        self.stream.write(f"\r[{bar}] {100 * fraction:5.1f}% {stage:<12}")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def add_param_arguments(parser: argparse.ArgumentParser) -> None:
+    """One flag per detection parameter, typed and documented from the model."""
+    group = parser.add_argument_group("detection parameters (defaults from --preset)")
+    for name, field in DetectParams.model_fields.items():
+        ann = field.annotation
+        kind = int if ann is int else (float if ann is float else str)
+        default = field.default
+        group.add_argument(
+            _flag(name),
+            dest=f"param_{name}",
+            type=kind,
+            default=None,
+            metavar=name.upper() if kind is not str else None,
+            choices=getattr(ann, "__args__", None) if kind is str else None,
+            help=f"{field.description} Allowed: {allowed_values(name)}; default {default!r}.",
+        )
+
+
+def collect_params(args: argparse.Namespace) -> dict[str, Any]:
+    """Parameters the user gave on the command line, by name."""
+    out = {}
+    for name in DetectParams.model_fields:
+        value = getattr(args, f"param_{name}", None)
+        if value is not None:
+            out[name] = value
+    return out
+
+
+def _add_detect(sub) -> None:
+    p = sub.add_parser(
+        "detect",
+        help="detect feature and boundary points of a point cloud file",
+        description="Detect feature and boundary points; write a labelled binary PLY.",
+    )
+    p.add_argument("input", help="input cloud: .ply, .xyz, .txt, .csv, .npy or .npz")
+    p.add_argument("-o", "--output", help="output PLY with scalar_label, scalar_saliency, scalar_boundary")
+    p.add_argument(
+        "--truth",
+        metavar="FIELD|color",
+        help="ground truth for metrics: a vertex property (nonzero = feature) or 'color' "
+        "(PCEDNet colours, non-white = feature)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON document with counts, parameters, timings, metrics")
+    p.add_argument("--params", metavar="JSON", help="parameters as a JSON object (flags take precedence)")
+    p.add_argument("--no-progress", action="store_true", help="never show the progress bar on stderr")
+    add_param_arguments(p)
+    p.set_defaults(func=run_detect)
+
+
+def run_detect(args: argparse.Namespace) -> int:
+    from . import io, metrics
+    from .detector import detect
+
+    given: dict[str, Any] = {}
+    if args.params:
+        try:
+            given = json.loads(args.params)
+        except json.JSONDecodeError as exc:
+            raise ParameterError(f"--params is not valid JSON: {exc.msg} at position {exc.pos}") from None
+    params = parse_params(given, **collect_params(args))
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    cloud = io.read_cloud(args.input)
+    timings["read"] = time.perf_counter() - t0
+    truth = metrics.truth_from_cloud(cloud, args.truth) if args.truth else None
+
+    bar = ProgressBar(enabled=not args.no_progress and sys.stderr.isatty())
+    try:
+        result = detect(cloud, params, progress=bar)
+    finally:
+        bar.close()
+    timings.update(result.timings)
+
+    if args.output:
+        t0 = time.perf_counter()
+        io.write_result_ply(args.output, cloud, result)
+        timings["write"] = time.perf_counter() - t0
+    timings["total"] = sum(timings.values())
+
+    scores = metrics.score(result.labels != 0, truth) if truth is not None else None
+    report = {
+        "input": str(args.input),
+        "output": str(args.output) if args.output else None,
+        "counts": result.counts,
+        "parameters": result.params.as_dict(),
+        "timings": {k: round(v, 6) for k, v in timings.items()},
+        "metrics": scores,
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        c = result.counts
+        print(
+            f"{c['points']} points: {c['feature']} feature, {c['boundary']} boundary "
+            f"(radius {result.params.radius_abs:.6g}, spacing {result.params.spacing:.6g}) "
+            f"in {timings['total']:.2f} s"
+        )
+        if scores is not None:
+            print(
+                "Pre {precision:.4f}  Rec {recall:.4f}  IoU {iou:.4f}  F1 {f1:.4f}  MCC {mcc:.4f}".format(**scores)
+            )
+        if args.output:
+            print(f"wrote {args.output}")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="featdet",
+        description="Feature detection on point clouds (Robust and Accurate Feature Detection "
+        "on Point Clouds, CAD 2023): a CLI and a web service.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _add_detect(sub)
+    try:
+        from service.cli import add_service_subcommands
+    except ImportError:  # the service package is not installed
+        pass
+    else:
+        add_service_subcommands(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ParameterError as exc:
+        print(f"featdet: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (FeatdetError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"featdet: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("featdet: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

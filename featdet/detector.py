@@ -1,0 +1,228 @@
+"""The whole method: normals, saliency, structure-to-detail rounds, boundaries.
+
+Algorithm 1, as read in METHOD.md: the loop runs while |F| < α·M and z < rounds.
+Round z computes δ_i = k_i·D_i on Ωᶻ(p_i) for the candidates V, moves the top
+α·M/2 (first round) or α·M/4 (later rounds) into F and the bottom γ·|V| out of V,
+then splits the neighbourhoods of the points still in V. No split follows the last
+round.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from .boundary import detect_boundary
+from .cloud import PointCloud
+from .errors import CloudFormatError, CloudTooSmallError, ParameterError
+from .neighbors import build_tree, knn, mean_spacing, radius_neighbors
+from .normals import check_normals, covariance_normals, orient_mst
+from .params import DetectParams, ResolvedParams, parse_params
+from .result import Detection
+from .saliency import bilateral_weight, centroid_projection, weight_terms
+from .splitting import SPLITTERS
+
+Progress = Callable[[str, float], None]
+
+#: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
+MIN_POINTS = 10
+
+# Share of the run (for progress) at which each stage ends; measured on ~200K points.
+_STAGE_END = {
+    "spacing": 0.03,
+    "neighbours": 0.12,
+    "normals": 0.22,
+    "orientation": 0.32,
+    "weights": 0.45,
+    "rounds": 0.75,
+    "boundary": 1.0,
+}
+
+
+class _Stages:
+    """Times each stage and reports progress."""
+
+    def __init__(self, progress: Progress | None):
+        self.progress = progress
+        self.timings: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def done(self, stage: str, fraction: float | None = None) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self._t)
+        self._t = now
+        if self.progress is not None:
+            self.progress(stage, _STAGE_END.get(stage, 0.0) if fraction is None else fraction)
+
+
+def feature_schedule(n_points: int, alpha: float, rounds: int) -> list[int]:
+    """Cumulative |F| targets per round: α·M/2, then +α·M/4 per round, capped at α·M."""
+    target = int(round(alpha * n_points))
+    cumulative, share, step = [], 0.0, 0.5
+    for _ in range(rounds):
+        share = min(1.0, share + step)
+        step = 0.25
+        cumulative.append(int(round(share * target)))
+    return cumulative
+
+
+def structure_to_detail(points, normals, weight, indptr, indices, params: ResolvedParams, stages=None):
+    """Algorithm 1: the feature set F and the last saliency of each point.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+    weight : ndarray, shape (N,)
+        k_i, fixed for all rounds.
+    indptr, indices : CSR Ω⁰ neighbourhoods
+    params : ResolvedParams
+
+    Returns
+    -------
+    feature : ndarray of bool, shape (N,)
+    saliency : ndarray of float64, shape (N,)
+    """
+    n = points.shape[0]
+    split = SPLITTERS[params.splitting]
+    feature = np.zeros(n, dtype=bool)
+    saliency = np.zeros(n)
+    candidates = np.arange(n)
+    mask = np.ones(indices.size, dtype=bool)
+    targets = feature_schedule(n, params.alpha, params.rounds)
+    for z, target in enumerate(targets):
+        if feature.sum() >= targets[-1] or candidates.size == 0:
+            break
+        delta = weight * centroid_projection(points, normals, indptr, indices, mask)
+        saliency[candidates] = delta[candidates]
+        # Descending δ; ties by index so that results are reproducible.
+        order = candidates[np.lexsort((candidates, -delta[candidates]))]
+        take = min(max(0, target - int(feature.sum())), order.size)
+        drop = min(int(round(params.gamma * order.size)), order.size - take)
+        # Only points salient beyond the floor may become features (floor 0: the paper).
+        chosen = order[:take]
+        if params.min_saliency_abs > 0:
+            chosen = chosen[delta[chosen] > params.min_saliency_abs]
+        feature[chosen] = True
+        candidates = np.sort(order[take : order.size - drop])
+        if z + 1 < len(targets) and candidates.size:
+            mask = split(points, normals, indptr, indices, mask, candidates)
+        if stages is not None:
+            span = _STAGE_END["rounds"] - _STAGE_END["weights"]
+            stages.done(f"round_{z + 1}", _STAGE_END["weights"] + span * (z + 1) / len(targets))
+    return feature, saliency
+
+
+def _as_cloud(data, normals) -> PointCloud:
+    if isinstance(data, PointCloud):
+        return data
+    points = np.asarray(data, dtype=np.float64)
+    return PointCloud.from_arrays(points, normals)
+
+
+def _check_points(points: np.ndarray) -> None:
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise CloudFormatError(f"points must have shape (N, 3), got {points.shape}")
+    if points.shape[0] < MIN_POINTS:
+        raise CloudTooSmallError(
+            f"the cloud has {points.shape[0]} points; the method needs at least {MIN_POINTS}"
+        )
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        first = int(np.flatnonzero(~finite)[0])
+        raise CloudFormatError(f"coordinates contain NaN or infinite values (first at point {first})")
+
+
+def detect(
+    cloud: PointCloud | np.ndarray,
+    params: DetectParams | dict | None = None,
+    *,
+    normals: np.ndarray | None = None,
+    progress: Progress | None = None,
+) -> Detection:
+    """Detect feature and boundary points of a point cloud.
+
+    Parameters
+    ----------
+    cloud : PointCloud or ndarray, shape (N, 3)
+    params : DetectParams or dict, optional
+        Validated with :func:`featdet.params.parse_params`; defaults when omitted.
+    normals : ndarray, shape (N, 3), optional
+        Input normals for ``normals='input'`` (overrides ``cloud.normals``).
+    progress : callable(stage: str, fraction: float), optional
+        Called after each stage with the share of the run done.
+
+    Returns
+    -------
+    Detection
+
+    Raises
+    ------
+    ParameterError, CloudFormatError, CloudTooSmallError
+    """
+    params = params if isinstance(params, DetectParams) else parse_params(params)
+    cloud = _as_cloud(cloud, normals)
+    points = cloud.points
+    _check_points(points)
+    stages = _Stages(progress)
+
+    tree = build_tree(points)
+    spacing = mean_spacing(points, tree)
+    if not spacing > 0:
+        raise CloudFormatError("degenerate cloud: all points coincide with a neighbour (mean spacing is 0)")
+    extent = np.ptp(points, axis=0).max()
+    if extent <= 0:
+        raise CloudFormatError("degenerate cloud: all points are equal")
+    resolved = params.resolve(spacing)
+    stages.done("spacing")
+
+    knn_idx = knn(points, params.k_normals + 1, tree) if params.normals == "estimate" else None
+    indptr, indices = radius_neighbors(points, resolved.radius_abs, tree)
+    stages.done("neighbours")
+
+    if params.normals == "input":
+        given = normals if normals is not None else cloud.normals
+        if given is None:
+            raise ParameterError(
+                "The 'normals' parameter is 'input' but the cloud has no normals (nx, ny, nz). "
+                "Use normals='estimate'.",
+                "normals",
+            )
+        try:
+            used_normals = check_normals(given, points.shape[0])
+        except ValueError as exc:
+            raise CloudFormatError(str(exc)) from None
+        stages.done("normals")
+    else:
+        raw = covariance_normals(points, knn_idx)
+        stages.done("normals")
+        used_normals = orient_mst(points, raw, knn_idx)
+        stages.done("orientation")
+
+    rho, pi = weight_terms(points, used_normals, indptr, indices)
+    weight = bilateral_weight(rho, pi, resolved.mu_n, resolved.mu_p_abs, resolved.weight)
+    stages.done("weights")
+
+    feature, saliency = structure_to_detail(
+        points, used_normals, weight, indptr, indices, resolved, stages
+    )
+    del indptr, indices
+
+    if resolved.boundary_threshold < 1.0:
+        score, boundary = detect_boundary(points, 2.0 * resolved.radius_abs, resolved.boundary_threshold, tree)
+    else:
+        score = np.zeros(points.shape[0])
+        boundary = np.zeros(points.shape[0], dtype=bool)
+    stages.done("boundary")
+
+    return Detection(
+        feature=feature,
+        boundary=boundary,
+        saliency=saliency.astype(np.float32),
+        boundary_score=score.astype(np.float32),
+        normals=used_normals,
+        normals_estimated=params.normals == "estimate",
+        params=resolved,
+        timings=stages.timings,
+    )

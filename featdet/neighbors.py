@@ -1,0 +1,159 @@
+"""Neighbourhood queries: mean spacing, k nearest neighbours, radius balls as CSR.
+
+Radius neighbourhoods are returned in compressed sparse row form, ``(indptr,
+indices)``: the neighbours of point ``i`` are ``indices[indptr[i]:indptr[i+1]]``.
+This avoids SciPy's Python lists of lists (slow and memory hungry) and lets every
+per-neighbourhood kernel run as flat array operations with ``np.add.reduceat``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: Entries (query points x neighbours) materialised at once by the chunked queries.
+CHUNK_ENTRIES = 4_000_000
+
+
+def build_tree(points: np.ndarray) -> cKDTree:
+    """KD-tree over ``points`` (N, 3)."""
+    return cKDTree(points, leafsize=16, balanced_tree=False, compact_nodes=False)
+
+
+def mean_spacing(points: np.ndarray, tree: cKDTree | None = None) -> float:
+    """Mean distance r̄ from each point to its nearest other point.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    tree : cKDTree, optional
+        A tree over ``points``, reused when given.
+
+    Returns
+    -------
+    float
+        r̄ = (1/N) Σ_i min_{j≠i} ||p_i − p_j||. Duplicated points contribute 0.
+    """
+    if points.shape[0] < 2:
+        raise ValueError("mean spacing needs at least 2 points")
+    tree = tree if tree is not None else build_tree(points)
+    dist, _ = tree.query(points, k=2, workers=-1)
+    return float(dist[:, 1].mean())
+
+
+def knn(points: np.ndarray, k: int, tree: cKDTree | None = None) -> np.ndarray:
+    """Indices of the ``k`` nearest neighbours of each point, itself included.
+
+    Returns
+    -------
+    ndarray of int64, shape (N, min(k, N))
+        Row ``i`` is sorted by distance; its first entry is normally ``i``.
+    """
+    tree = tree if tree is not None else build_tree(points)
+    k = min(k, points.shape[0])
+    _, idx = tree.query(points, k=k, workers=-1)
+    return idx.reshape(points.shape[0], k).astype(np.int64, copy=False)
+
+
+def radius_neighbors(
+    points: np.ndarray,
+    radius: float,
+    tree: cKDTree | None = None,
+    queries: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Open radius balls ``{j : ||p_j − q|| < radius}`` as CSR arrays.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        The points searched.
+    radius : float
+        Ball radius (strict inequality, as the paper's Ω⁰).
+    tree : cKDTree, optional
+        A tree over ``points``.
+    queries : ndarray, shape (Q, 3), optional
+        Ball centres; ``points`` when omitted (so each ball holds its centre).
+
+    Returns
+    -------
+    indptr : ndarray of int64, shape (Q + 1,)
+    indices : ndarray of int32, shape (indptr[-1],)
+        Neighbours of query ``i`` are ``indices[indptr[i]:indptr[i+1]]``, sorted by
+        distance.
+    """
+    tree = tree if tree is not None else build_tree(points)
+    queries = points if queries is None else queries
+    nq = queries.shape[0]
+    # Closed-ball counts bound the open-ball sizes from above; they size each query.
+    bound = tree.query_ball_point(queries, radius, return_length=True, workers=-1)
+    bound = np.asarray(bound, dtype=np.int64)
+    # Query in groups of similar size so that padding stays small on uneven clouds.
+    order = np.argsort(bound, kind="stable")
+    counts = np.zeros(nq, dtype=np.int64)
+    rows_parts, cols_parts = [], []
+    start = 0
+    while start < nq:
+        kmax = max(int(bound[order[start]]), 1)
+        # Grow the group while the largest member still fits the entry budget.
+        stop = start + max(1, CHUNK_ENTRIES // kmax)
+        stop = min(stop, nq)
+        kmax = max(int(bound[order[stop - 1]]), 1)
+        while stop - start > 1 and (stop - start) * kmax > CHUNK_ENTRIES:
+            stop = start + max(1, (stop - start) // 2)
+            kmax = max(int(bound[order[stop - 1]]), 1)
+        rows = order[start:stop]
+        kmax = min(kmax, points.shape[0])
+        dist, idx = tree.query(queries[rows], k=kmax, distance_upper_bound=radius, workers=-1)
+        idx = idx.reshape(rows.size, kmax)
+        dist = dist.reshape(rows.size, kmax)
+        valid = dist < radius
+        counts[rows] = valid.sum(axis=1)
+        r, c = np.nonzero(valid)
+        rows_parts.append(rows[r])
+        cols_parts.append(idx[r, c].astype(np.int32))
+        start = stop
+    indptr = np.zeros(nq + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    row_of = np.concatenate(rows_parts) if rows_parts else np.zeros(0, np.int64)
+    cols = np.concatenate(cols_parts) if cols_parts else np.zeros(0, np.int32)
+    # Entries of one group are row-major and distance-sorted; a stable sort by row
+    # brings all groups into CSR order and keeps each row distance-sorted.
+    perm = np.argsort(row_of, kind="stable")
+    return indptr, cols[perm]
+
+
+def row_ids(indptr: np.ndarray) -> np.ndarray:
+    """Row index of every CSR entry, shape (indptr[-1],)."""
+    return np.repeat(np.arange(indptr.size - 1), np.diff(indptr))
+
+
+def size_chunks(sizes: np.ndarray, budget: int = CHUNK_ENTRIES // 4):
+    """Split items of the given ``sizes`` into consecutive ranges ``(start, stop)``
+    holding about ``budget`` entries each (at least one item per range).
+
+    Kernels process one range at a time so temporary per-entry arrays stay bounded.
+    """
+    n = int(sizes.size)
+    if n == 0:
+        return
+    ends = np.cumsum(sizes)
+    cuts = np.searchsorted(ends, np.arange(budget, int(ends[-1]), budget), side="left") + 1
+    start = 0
+    for stop in list(cuts) + [n]:
+        stop = int(min(max(stop, start + 1), n))
+        if stop > start:
+            yield start, stop
+            start = stop
+        if start >= n:
+            return
+
+
+def row_chunks(indptr: np.ndarray, budget: int = CHUNK_ENTRIES // 4):
+    """:func:`size_chunks` over the rows of a CSR structure."""
+    yield from size_chunks(np.diff(indptr), budget)
+
+
+def sub_csr(indptr: np.ndarray, start: int, stop: int) -> tuple[np.ndarray, slice]:
+    """Local indptr of rows ``start:stop`` and the slice of their entries."""
+    lo, hi = int(indptr[start]), int(indptr[stop])
+    return indptr[start : stop + 1] - lo, slice(lo, hi)

@@ -1,0 +1,133 @@
+"""The weighted centroid projection metric δ_i = k_i · D_i (Eq. 1–5).
+
+All kernels work on CSR neighbourhoods (see :mod:`featdet.neighbors`) with an
+optional boolean ``mask`` over the entries: the current neighbourhood Ωᶻ(p_i) is
+the masked part of Ω⁰(p_i), since every split keeps a subset. Rows are processed
+in chunks so that per-entry temporaries stay bounded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .neighbors import row_chunks, row_ids, sub_csr
+
+
+def segment_sum(values: np.ndarray, indptr: np.ndarray) -> np.ndarray:
+    """Sum of ``values`` (E, ...) over each CSR row; empty rows give 0."""
+    n = indptr.size - 1
+    out = np.zeros((n,) + values.shape[1:], dtype=np.float64)
+    nonempty = indptr[1:] > indptr[:-1]
+    if values.shape[0]:
+        out[nonempty] = np.add.reduceat(values, indptr[:-1][nonempty], axis=0)
+    return out
+
+
+def centroid_offsets(points, indptr, indices, mask=None):
+    """c_i − p_i for the (masked) neighbourhood of each row.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    indptr, indices : CSR neighbourhoods, one row per point
+    mask : ndarray of bool, shape (E,), optional
+        Entries of the current neighbourhood.
+
+    Returns
+    -------
+    offsets : ndarray, shape (N, 3)
+    counts : ndarray of int64, shape (N,)
+        |Ωᶻ(p_i)|.
+    """
+    n = indptr.size - 1
+    off = np.zeros((n, 3))
+    counts = np.zeros(n, dtype=np.int64)
+    for start, stop in row_chunks(indptr):
+        ip, sl = sub_csr(indptr, start, stop)
+        own = row_ids(ip) + start
+        d = points[indices[sl]] - points[own]
+        if mask is None:
+            cnt = np.diff(ip).astype(np.float64)
+        else:
+            m = mask[sl]
+            d = d * m[:, None]
+            cnt = segment_sum(m.astype(np.float64), ip)
+        sums = segment_sum(d, ip)
+        off[start:stop] = sums / np.maximum(cnt, 1.0)[:, None]
+        counts[start:stop] = cnt.astype(np.int64)
+    return off, counts
+
+
+def centroid_projection(points, normals, indptr, indices, mask=None):
+    """D_i = |(c_i − p_i)·n_i| over the current neighbourhood (Eq. 2), shape (N,)."""
+    off, _ = centroid_offsets(points, indptr, indices, mask)
+    return np.abs(np.einsum("ij,ij->i", off, normals))
+
+
+def weight_terms(points, normals, indptr, indices):
+    """ρ_i and π_i of Eq. 4–5 over Ω⁰.
+
+    ρ_i is the population standard deviation of θ_ij = arccos(n_i·n_j) (radians),
+    π_i that of d_ij, the unsigned distance of p_j to the least-squares plane of
+    Ω⁰(p_i) (through its centroid, normal = smallest-eigenvalue eigenvector).
+    Both include j = i.
+
+    Returns
+    -------
+    rho, pi : ndarray, shape (N,)
+    """
+    n = indptr.size - 1
+    rho = np.zeros(n)
+    pi = np.zeros(n)
+    for start, stop in row_chunks(indptr):
+        ip, sl = sub_csr(indptr, start, stop)
+        own_local = row_ids(ip)
+        own = own_local + start
+        nb = indices[sl]
+        cnt = np.diff(ip).astype(np.float64)
+
+        cos = np.clip(np.einsum("ij,ij->i", normals[nb], normals[own]), -1.0, 1.0)
+        rho[start:stop] = _segment_std(np.arccos(cos), ip, own_local, cnt)
+
+        d = points[nb] - points[own]  # relative coordinates: no cancellation far from 0
+        mean = segment_sum(d, ip) / cnt[:, None]
+        c = d - mean[own_local]
+        cov = segment_sum(np.einsum("ei,ej->eij", c, c), ip) / cnt[:, None, None]
+        _, vecs = np.linalg.eigh(cov)
+        plane_n = vecs[:, :, 0]
+        dist = np.abs(np.einsum("ij,ij->i", c, plane_n[own_local]))
+        pi[start:stop] = _segment_std(dist, ip, own_local, cnt)
+    return rho, pi
+
+
+def _segment_std(values, ip, own_local, cnt):
+    mean = segment_sum(values, ip) / cnt
+    var = segment_sum((values - mean[own_local]) ** 2, ip) / cnt
+    return np.sqrt(var)
+
+
+def bilateral_weight(rho, pi, mu_n, mu_p, mode="bilateral"):
+    """k_i = exp(ρ_i/μ_n)·exp(π_i/μ_p) (Eq. 3–5), or one factor, or 1.
+
+    Parameters
+    ----------
+    rho, pi : ndarray, shape (N,)
+    mu_n : float
+        Scale of the normal term, radians.
+    mu_p : float
+        Scale of the plane-distance term, a length.
+    mode : {'bilateral', 'normal', 'position', 'none'}
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    if mode not in ("bilateral", "normal", "position", "none"):
+        raise ValueError(f"unknown weight mode {mode!r}")
+    log_k = np.zeros_like(rho, dtype=np.float64)
+    if mode in ("bilateral", "normal"):
+        log_k += rho / mu_n
+    if mode in ("bilateral", "position"):
+        log_k += pi / mu_p
+    # exp overflows past ~709: such a point is maximally salient anyway.
+    return np.exp(np.minimum(log_k, 700.0))
