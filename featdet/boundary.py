@@ -6,7 +6,7 @@ For each p_i, over N(p_i) = {p_j : ||p_j − p_i|| < r_b} with r_b = 2r:
 
 p̄_i the plain mean of N(p_i). With eigenvalues t₁ ≥ t₂ ≥ t₃ ≥ 0,
 
-    B_i = (t₁ − t₂)/(t₁ + t₂ + t₃) · (t₂ − 2 t₃)/t₂        (B_i = 0 when t₂ = 0),
+    B_i = (t₁ − t₂)/(t₁ + t₂ + t₃) · (t₂ − 2 t₃)/t₂        (B_i = 0 when t₂ = 0, up to round-off),
 
 and p_i is a boundary point when B_i > ε_b. B_i < 1 always (it may be negative
 when t₃ > t₂/2, i.e. on a corner-like volume spread), so ε_b = 1 disables it.
@@ -72,7 +72,9 @@ def boundary_scores(tensors: np.ndarray) -> np.ndarray:
     total = t1 + t2 + t3
     with np.errstate(invalid="ignore", divide="ignore"):
         score = (t1 - t2) / total * (t2 - 2.0 * t3) / t2
-    return np.where((t2 > 0) & (total > 0), score, 0.0)
+    # t2 = 0 up to round-off (a linear neighbourhood): B is defined as 0.
+    defined = (t2 > 1e-12 * t1) & (total > 0)
+    return np.where(defined, score, 0.0)
 
 
 def detect_boundary(points, radius_b, threshold, tree=None):
