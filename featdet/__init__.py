@@ -16,15 +16,12 @@ from .metrics import score, truth_from_cloud
 from .params import DetectParams, parse_params
 from .result import BOUNDARY, FEATURE, NON_FEATURE, Detection
 
-try:  # io is optional at import time only while it is being written
-    from .io import read_cloud, write_result_ply
-except ImportError:  # pragma: no cover
-    pass
+from .io import read_cloud, write_cloud_ply, write_result_ply
 
 __version__ = "0.1.0"
 
 __all__ = [
     "BOUNDARY", "FEATURE", "NON_FEATURE", "CloudFormatError", "CloudTooSmallError",
     "DetectParams", "Detection", "FeatdetError", "ParameterError", "PointCloud",
-    "detect", "parse_params", "read_cloud", "score", "truth_from_cloud", "write_result_ply",
+    "detect", "parse_params", "read_cloud", "score", "truth_from_cloud", "write_cloud_ply", "write_result_ply",
 ]
