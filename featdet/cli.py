@@ -157,6 +157,77 @@ def run_detect(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_applications(sub) -> None:
+    seg = sub.add_parser(
+        "segment",
+        help="segment a cloud into regions separated by its detected features",
+        description="Detect features, then grow regions over the non-feature points (paper Section 5); "
+        "writes the result PLY plus a scalar_segment property.",
+    )
+    seg.add_argument("input", help="input cloud")
+    seg.add_argument("-o", "--output", required=True, help="output PLY")
+    seg.add_argument("--min-size", type=int, default=50, help="regions with fewer points are merged into neighbours")
+    seg.add_argument("--max-angle", type=float, default=10.0, help="do not grow across normals differing by more (degrees)")
+    add_param_arguments(seg)
+    seg.set_defaults(func=run_segment)
+
+    lines = sub.add_parser(
+        "lines",
+        help="extract feature lines (polylines) from a cloud's detected features",
+        description="Detect features, thin them to their ridges and connect them into polylines (paper Section 5); "
+        "writes an OBJ of 'l' elements.",
+    )
+    lines.add_argument("input", help="input cloud")
+    lines.add_argument("-o", "--output", required=True, help="output OBJ")
+    add_param_arguments(lines)
+    lines.set_defaults(func=run_lines)
+
+
+def _detect_file(args):
+    from . import io
+    from .detector import detect
+
+    cloud = io.read_cloud(args.input)
+    bar = ProgressBar(enabled=sys.stderr.isatty())
+    try:
+        return cloud, detect(cloud, parse_params(collect_params(args)), progress=bar)
+    finally:
+        bar.close()
+
+
+def run_segment(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import io
+    from .applications import segment
+
+    cloud, result = _detect_file(args)
+    regions = segment(
+        cloud.points, result.labels != 0, normals=result.normals, min_size=args.min_size, max_angle_deg=args.max_angle
+    )
+    io.write_cloud_ply(args.output, cloud, _result_properties(result) | {"scalar_segment": regions.astype(np.int32)})
+    print(f"{int(regions.max()) + 1} regions; wrote {args.output}")
+    return EXIT_OK
+
+
+def _result_properties(result) -> dict:
+    return {
+        "scalar_label": result.labels,
+        "scalar_saliency": result.saliency,
+        "scalar_boundary": result.boundary_score,
+    }
+
+
+def run_lines(args: argparse.Namespace) -> int:
+    from .applications import extract_feature_lines, write_polylines_obj
+
+    cloud, result = _detect_file(args)
+    lines = extract_feature_lines(cloud.points, result.labels != 0, result.params.spacing)
+    write_polylines_obj(args.output, lines)
+    print(f"{len(lines.polylines)} polylines, total length {lines.lengths().sum():.6g}; wrote {args.output}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="featdet",
@@ -165,6 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_detect(sub)
+    _add_applications(sub)
     try:
         from service.cli import add_service_subcommands
     except ImportError:  # the service package is not installed
