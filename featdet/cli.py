@@ -239,10 +239,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_applications(sub)
     try:
         from service.cli import add_service_subcommands
+        from service.openapi_export import add_openapi_subcommand
     except ImportError:  # the service package is not installed
         pass
     else:
         add_service_subcommands(sub)
+        add_openapi_subcommand(sub)
     return parser
 
 

@@ -1,0 +1,153 @@
+"""The FastAPI application: ``create_app(settings)``, and ``app`` for ``uvicorn service.app:app``.
+
+Building the app has no side effects; its lifespan opens the job store, starts the
+executor and recovers the jobs a previous run left behind.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from typing import Any
+
+import anyio
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+
+from . import __version__, recovery
+from .deps import ServiceState
+from .executor import Executor, LocalProcessExecutor
+from .metrics import ServiceMetrics
+from .problems import Problem, install_handlers
+from .routes import health, jobs, meta
+from .schemas import JobParameters
+from .settings import Settings
+from .store import JobStore, SQLiteJobStore
+from .worker import WorkerConfig
+
+log = logging.getLogger("featdet.service")
+
+#: Builds the executor from the settings, the store and the finished-job hook.
+ExecutorFactory = Callable[[Settings, JobStore, ServiceMetrics], Executor]
+
+DESCRIPTION = """\
+Feature detection on point clouds, after *Robust and Accurate Feature Detection on
+Point Clouds* (CAD 2023), as an asynchronous job API shaped after OGC API - Processes
+(Part 1: Core).
+
+1. `POST /jobs` a cloud (multipart field `file`) with optional `params` (JSON).
+2. Poll `GET /jobs/{jobID}` until `status` is `successful` (or `failed`).
+3. `GET /jobs/{jobID}/results` (JSON), `?format=ply` or `?format=npy`.
+
+Every error is an RFC 9457 `application/problem+json` document.
+"""
+
+TAGS = [
+    {"name": "jobs", "description": "Submit clouds, follow jobs, fetch results."},
+    {"name": "health", "description": "Liveness, readiness and metrics for operators."},
+    {"name": "meta", "description": "Landing page and the bundled sample cloud."},
+]
+
+
+def supported_extensions() -> tuple[str, ...]:
+    """Upload extensions the core can read (``featdet.io.SUPPORTED_FORMATS``)."""
+    from featdet.io import SUPPORTED_FORMATS
+
+    names = SUPPORTED_FORMATS.keys() if isinstance(SUPPORTED_FORMATS, dict) else SUPPORTED_FORMATS
+    return tuple(sorted({str(n).lower().lstrip(".") for n in names}))
+
+
+def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) -> Executor:
+    return LocalProcessExecutor(
+        store,
+        WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points),
+        settings.jobs_dir.resolve(),
+        workers=settings.workers,
+        max_queue=settings.max_queue,
+        job_timeout_s=settings.job_timeout_s,
+        on_finished=metrics.job_finished,
+    )
+
+
+def create_app(settings: Settings | None = None, executor_factory: ExecutorFactory = local_executor) -> FastAPI:
+    """The service, configured by ``settings`` (default: from ``FEATDET_*`` variables)."""
+    settings = settings if settings is not None else Settings.load()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.jobs_dir.mkdir(parents=True, exist_ok=True)
+        store = SQLiteJobStore(settings.db_path, settings.data_dir)
+        metrics = ServiceMetrics()
+        executor = executor_factory(settings, store, metrics)
+        executor.start()
+        recovery.recover(store, executor, settings.jobs_dir.resolve())
+        app.state.service = ServiceState(settings, store, executor, metrics, supported_extensions())
+        log.info("featdet service: data dir %s, %d workers", settings.data_dir.resolve(), settings.workers)
+        try:
+            yield
+        finally:
+            app.state.service = None
+            await anyio.to_thread.run_sync(executor.shutdown)
+            if isinstance(store, SQLiteJobStore):
+                store.close()
+
+    app = FastAPI(
+        title="featdet",
+        version=__version__,
+        summary="Feature detection on point clouds, as a job API.",
+        description=DESCRIPTION,
+        license_info={"name": "MIT", "identifier": "MIT"},
+        openapi_tags=TAGS,
+        lifespan=lifespan,
+    )
+    app.state.service = None
+    app.state.settings = settings
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=list(settings.cors_origins),
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["*"],
+            expose_headers=["Location", "Retry-After"],
+        )
+    install_handlers(app)
+    app.include_router(meta.router)
+    app.include_router(jobs.router)
+    app.include_router(health.router)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    return app
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """FastAPI's document, with problem+json for every error and the upload's schema."""
+    if app.openapi_schema is not None:
+        return app.openapi_schema
+    doc = get_openapi(
+        title=app.title, version=app.version, summary=app.summary, description=app.description,
+        routes=app.routes, tags=app.openapi_tags, license_info=app.license_info,
+    )
+    schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+    # FastAPI documents 422 with its own HTTPValidationError; ours is a Problem.
+    for name in ("HTTPValidationError", "ValidationError"):
+        schemas.pop(name, None)
+    schemas["Problem"] = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
+    for name, sub in schemas["Problem"].pop("$defs", {}).items():
+        schemas[name] = sub
+    params = JobParameters.model_json_schema(ref_template="#/components/schemas/{model}")
+    for name, sub in params.pop("$defs", {}).items():
+        schemas.setdefault(name, sub)
+    schemas["JobParameters"] = params
+    for path in doc["paths"].values():
+        for op in path.values():
+            for code, response in op.get("responses", {}).items():
+                if str(code)[0] in "45":
+                    response["content"] = {
+                        "application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}
+                    }
+    app.openapi_schema = doc
+    return doc
+
+
+app = create_app()

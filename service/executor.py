@@ -1,0 +1,393 @@
+"""Running jobs: the :class:`Executor` interface and its local process-pool implementation.
+
+The API talks to an ``Executor`` only through ``submit`` / ``cancel`` / ``stats`` /
+``start`` / ``shutdown``; a cluster executor (a later issue) implements the same
+five methods.  Workers report progress and final status to the job store, so the
+executor itself only decides *when* a job runs and *when it must be stopped*.
+
+:class:`LocalProcessExecutor` design
+-------------------------------------
+* ``workers`` slots, each a ``ProcessPoolExecutor(max_workers=1)`` with a warm,
+  long-lived worker process.  One pool per slot (rather than one pool of N) means a
+  worker that crashes, or that we kill, breaks only its own pool: the jobs in the
+  other slots are untouched, and the slot gets a fresh pool.
+* A bounded FIFO of job ids waits for free slots; ``submit`` refuses with
+  :class:`QueueFull` once ``workers + max_queue`` jobs are unfinished.
+* Cancelling a queued job drops it from the FIFO; cancelling a running job, or
+  hitting the time limit, kills that slot's worker process (SIGKILL): immediate, and
+  nothing the job might still write is kept (its files are removed).
+* One supervisor thread owns the slots and handles every event (submit, cancel,
+  job done, warm-up done, time-outs), so no state is shared between callbacks.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing
+import os
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from . import files
+from .store import Job, JobStatus, JobStore
+from .worker import WorkerConfig, run_job, warm_up
+
+log = logging.getLogger("featdet.service.executor")
+
+_KILL = getattr(signal, "SIGKILL", signal.SIGTERM)
+
+
+class QueueFull(Exception):
+    """The job queue is full; retry after ``retry_after`` seconds."""
+
+    def __init__(self, retry_after: int, limit: int):
+        super().__init__(f"queue full ({limit} jobs)")
+        self.retry_after = retry_after
+        self.limit = limit
+
+
+class ExecutorStopped(Exception):
+    """The executor is not running (starting up or shutting down)."""
+
+
+@dataclass(frozen=True)
+class ExecutorStats:
+    workers: int  # configured worker processes
+    live_workers: int  # warm and able to take a job
+    busy: int  # jobs handed to a worker
+    queued: int  # jobs waiting for a worker
+    accepting: bool  # started and not shutting down
+
+
+class Executor(Protocol):
+    """Runs jobs from the store.  Implementations must be thread-safe."""
+
+    def start(self) -> None: ...
+
+    def submit(self, job_id: str, *, recovered: bool = False) -> None:
+        """Queue an ``accepted`` job; raise :class:`QueueFull` (unless ``recovered``) or
+        :class:`ExecutorStopped`."""
+        ...
+
+    def cancel(self, job_id: str) -> None:
+        """Stop a job the caller has already marked ``dismissed`` in the store."""
+        ...
+
+    def stats(self) -> ExecutorStats: ...
+
+    def shutdown(self) -> None:
+        """Stop workers; running jobs are failed, queued ones stay ``accepted``."""
+        ...
+
+
+#: Called in the supervisor thread once a job reached a final status through the executor.
+FinishedHook = Callable[[Job], None]
+
+
+@dataclass
+class _Slot:
+    index: int
+    generation: int = 0
+    pool: ProcessPoolExecutor | None = None
+    pid: int | None = None  # the worker's pid once warm
+    warm_future: Future | None = None
+    job_id: str | None = None
+    future: Future | None = None
+    deadline: float = float("inf")
+    warm_failures: int = 0
+    retry_at: float = 0.0
+
+
+def default_mp_context() -> multiprocessing.context.BaseContext:
+    # forkserver: new workers fork from a clean server process that has already
+    # imported NumPy/SciPy/featdet, so replacing a killed worker is cheap; spawn
+    # where forkserver does not exist.  Never plain fork: the API process has threads.
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["service.worker", "featdet", "featdet.io", "featdet.metrics"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+class LocalProcessExecutor:
+    """:class:`Executor` over local worker processes (see the module docstring)."""
+
+    TICK_S = 0.25
+
+    def __init__(
+        self,
+        store: JobStore,
+        config: WorkerConfig,
+        jobs_dir: Path,
+        *,
+        workers: int,
+        max_queue: int,
+        job_timeout_s: float,
+        task: Callable[[WorkerConfig, str], str] = run_job,
+        warm: Callable[[], int] = warm_up,
+        mp_context: multiprocessing.context.BaseContext | None = None,
+        on_finished: FinishedHook | None = None,
+    ):
+        self.store = store
+        self.config = config
+        self.jobs_dir = jobs_dir
+        self.workers = workers
+        self.max_queue = max_queue
+        self.job_timeout_s = job_timeout_s
+        self._task = task
+        self._warm = warm
+        self._ctx = mp_context or default_mp_context()
+        self._on_finished = on_finished
+        self._events: queue.Queue[tuple] = queue.Queue()
+        self._lock = threading.Lock()  # guards _pending, _busy, _live, _accepting
+        self._pending: deque[str] = deque()
+        self._busy = 0
+        self._live = 0
+        self._accepting = False
+        self._slots = [_Slot(i) for i in range(workers)]
+        self._thread: threading.Thread | None = None
+        self._mean_s: float | None = None  # running mean job duration, for Retry-After
+
+    # -- Executor interface (any thread) ------------------------------------------
+    def start(self) -> None:
+        for slot in self._slots:
+            self._new_pool(slot)
+        with self._lock:
+            self._accepting = True
+        self._thread = threading.Thread(target=self._run, name="featdet-executor", daemon=True)
+        self._thread.start()
+
+    def submit(self, job_id: str, *, recovered: bool = False) -> None:
+        with self._lock:
+            if not self._accepting:
+                raise ExecutorStopped("the executor is not running")
+            limit = self.workers + self.max_queue
+            if not recovered and len(self._pending) + self._busy >= limit:
+                raise QueueFull(self._retry_after_locked(), limit)
+            self._pending.append(job_id)
+        self._events.put(("wake",))
+
+    def cancel(self, job_id: str) -> None:
+        self._events.put(("cancel", job_id))
+
+    def stats(self) -> ExecutorStats:
+        with self._lock:
+            return ExecutorStats(self.workers, self._live, self._busy, len(self._pending), self._accepting)
+
+    def shutdown(self) -> None:
+        with self._lock:
+            self._accepting = False
+        if self._thread is not None:
+            self._events.put(("stop",))
+            self._thread.join(timeout=30)
+            self._thread = None
+
+    # -- supervisor thread ---------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            try:
+                event = self._events.get(timeout=self.TICK_S)
+            except queue.Empty:
+                event = ("tick",)
+            try:
+                if event[0] == "stop":
+                    self._stop_all()
+                    return
+                self._handle(event)
+                self._check_slots()
+                self._dispatch()
+            except Exception:  # the supervisor must survive anything
+                log.exception("executor supervisor error on %r", event)
+
+    def _handle(self, event: tuple) -> None:
+        kind = event[0]
+        if kind == "done":
+            _, index, generation = event
+            slot = self._slots[index]
+            if generation == slot.generation:
+                self._job_done(slot)
+        elif kind == "warm":
+            _, index, generation = event
+            slot = self._slots[index]
+            if generation == slot.generation:
+                self._warm_done(slot)
+        elif kind == "cancel":
+            self._cancel(event[1])
+
+    def _new_pool(self, slot: _Slot) -> None:
+        if slot.pool is not None:
+            slot.pool.shutdown(wait=False, cancel_futures=True)
+        if slot.pid is not None:
+            with self._lock:
+                self._live -= 1
+        slot.generation += 1
+        slot.pid = None
+        slot.pool = ProcessPoolExecutor(max_workers=1, mp_context=self._ctx)
+        generation, index = slot.generation, slot.index
+        slot.warm_future = slot.pool.submit(self._warm)
+        slot.warm_future.add_done_callback(lambda _f: self._events.put(("warm", index, generation)))
+
+    def _warm_done(self, slot: _Slot) -> None:
+        assert slot.warm_future is not None
+        exc = slot.warm_future.exception()
+        if exc is None:
+            slot.pid = int(slot.warm_future.result())
+            slot.warm_failures = 0
+            with self._lock:
+                self._live += 1
+            return
+        # A worker that cannot even start (broken install, no memory): retry with
+        # back-off; /ready reports the pool unusable meanwhile.
+        slot.warm_failures += 1
+        delay = min(60.0, 2.0**slot.warm_failures)
+        log.error("worker %d failed to start (%s: %s); retrying in %.0f s",
+                  slot.index, type(exc).__name__, exc, delay)
+        if slot.pool is not None:
+            slot.pool.shutdown(wait=False, cancel_futures=True)
+        slot.pool, slot.retry_at = None, time.monotonic() + delay
+
+    def _check_slots(self) -> None:
+        now = time.monotonic()
+        for slot in self._slots:
+            if slot.job_id is not None and now > slot.deadline:
+                self.store.finish(
+                    slot.job_id,
+                    JobStatus.failed,
+                    f"The job ran longer than the time limit of {self.job_timeout_s:g} s "
+                    "(FEATDET_JOB_TIMEOUT) and was stopped.",
+                )
+                slot.deadline = float("inf")
+                self._kill(slot)
+            elif slot.pool is None and now >= slot.retry_at:
+                self._new_pool(slot)
+
+    def _dispatch(self) -> None:
+        for slot in self._slots:
+            if slot.pool is None or slot.pid is None or slot.job_id is not None:
+                continue
+            job_id = self._next_job()
+            if job_id is None:
+                return
+            try:
+                fut = slot.pool.submit(self._task, self.config, job_id)
+            except (BrokenProcessPool, RuntimeError):
+                # The idle worker died: put the job back first in line, renew the slot.
+                with self._lock:
+                    self._pending.appendleft(job_id)
+                self._new_pool(slot)
+                continue
+            generation, index = slot.generation, slot.index
+            slot.job_id, slot.future = job_id, fut
+            slot.deadline = time.monotonic() + self.job_timeout_s
+            with self._lock:
+                self._busy += 1
+            fut.add_done_callback(lambda _f: self._events.put(("done", index, generation)))
+
+    def _next_job(self) -> str | None:
+        while True:
+            with self._lock:
+                if not self._pending:
+                    return None
+                job_id = self._pending.popleft()
+            job = self.store.get(job_id)
+            if job is not None and job.status == JobStatus.accepted:
+                return job_id
+            if job is not None and job.status == JobStatus.dismissed:
+                files.remove_job_files(self.jobs_dir, job_id)
+
+    def _cancel(self, job_id: str) -> None:
+        with self._lock:
+            queued = job_id in self._pending
+            if queued:
+                self._pending.remove(job_id)
+        if queued:
+            files.remove_job_files(self.jobs_dir, job_id)
+            self._finished(job_id)
+            return
+        for slot in self._slots:
+            if slot.job_id == job_id:
+                self._kill(slot)  # its done event cleans up
+
+    def _kill(self, slot: _Slot) -> None:
+        if slot.pid is not None:
+            try:
+                os.kill(slot.pid, _KILL)
+            except ProcessLookupError:
+                pass
+
+    def _job_done(self, slot: _Slot) -> None:
+        job_id, fut = slot.job_id, slot.future
+        assert job_id is not None and fut is not None
+        slot.job_id, slot.future, slot.deadline = None, None, float("inf")
+        with self._lock:
+            self._busy -= 1
+        exc = fut.exception()
+        if exc is not None:
+            if isinstance(exc, BrokenProcessPool):
+                message = (
+                    "The worker process running this job exited unexpectedly "
+                    "(it may have run out of memory); the job was stopped."
+                )
+            else:
+                message = f"Internal error: the job could not be run ({type(exc).__name__}: {exc})."
+                log.error("job %s: %s", job_id, message)
+            self.store.finish(job_id, JobStatus.failed, message)
+        job = self.store.get(job_id)
+        if job is not None:
+            if job.status == JobStatus.dismissed:
+                files.remove_job_files(self.jobs_dir, job_id)
+            elif job.status == JobStatus.failed:
+                files.remove_results(job.result_dir)
+            if job.duration_s is not None and job.status == JobStatus.successful:
+                d = job.duration_s
+                self._mean_s = d if self._mean_s is None else 0.8 * self._mean_s + 0.2 * d
+        if isinstance(exc, BrokenProcessPool):
+            self._new_pool(slot)
+        self._finished(job_id)
+
+    def _finished(self, job_id: str) -> None:
+        if self._on_finished is None:
+            return
+        job = self.store.get(job_id)
+        if job is not None and job.status.finished:
+            try:
+                self._on_finished(job)
+            except Exception:
+                log.exception("on_finished hook failed for job %s", job_id)
+
+    def _stop_all(self) -> None:
+        for slot in self._slots:
+            if slot.job_id is not None:
+                self.store.finish(
+                    slot.job_id,
+                    JobStatus.failed,
+                    "The service stopped while this job was running; submit it again.",
+                    from_status=[JobStatus.running],
+                )
+                job = self.store.get(slot.job_id)
+                self._kill(slot)
+                if job is not None and job.status == JobStatus.failed:
+                    files.remove_results(job.result_dir)
+        for slot in self._slots:
+            if slot.pool is not None:
+                slot.pool.shutdown(wait=True, cancel_futures=True)
+                slot.pool = None
+        with self._lock:
+            self._live = 0
+            self._busy = 0
+
+    def _retry_after_locked(self) -> int:
+        # Seconds until a place is likely to free up: with every worker busy, one
+        # finishes about every mean/workers seconds (5 s until a job has been timed).
+        mean = self._mean_s if self._mean_s is not None else 5.0
+        return int(min(3600, max(1, math.ceil(mean / self.workers))))

@@ -1,0 +1,57 @@
+"""Where a job's files live under the data dir, and how they are removed.
+
+Layout: ``<data_dir>/jobs/<jobID>/input.<ext>`` (the upload; the client's file name
+never reaches the file system) and ``<data_dir>/jobs/<jobID>/results/``
+(``result.json``, ``result.ply``, ``labels.npy``, written atomically by the worker).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+RESULT_JSON = "result.json"
+RESULT_PLY = "result.ply"
+LABELS_NPY = "labels.npy"
+
+
+def job_dir(jobs_dir: Path, job_id: str) -> Path:
+    return jobs_dir / job_id
+
+
+def input_path(jobs_dir: Path, job_id: str, ext: str) -> Path:
+    return job_dir(jobs_dir, job_id) / f"input.{ext}"
+
+
+def result_dir(jobs_dir: Path, job_id: str) -> Path:
+    return job_dir(jobs_dir, job_id) / "results"
+
+
+def remove_job_files(jobs_dir: Path, job_id: str) -> None:
+    shutil.rmtree(job_dir(jobs_dir, job_id), ignore_errors=True)
+
+
+def remove_results(result_dir: Path) -> None:
+    shutil.rmtree(result_dir, ignore_errors=True)
+
+
+def remove_orphans(jobs_dir: Path, known_ids: set[str]) -> list[str]:
+    """Remove job directories without a store row (e.g. uploads cut off by a crash)."""
+    removed = []
+    if jobs_dir.is_dir():
+        for entry in jobs_dir.iterdir():
+            if entry.is_dir() and entry.name not in known_ids:
+                shutil.rmtree(entry, ignore_errors=True)
+                removed.append(entry.name)
+    return removed
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary sibling, then rename: readers see all or nothing."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)

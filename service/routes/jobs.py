@@ -1,0 +1,291 @@
+"""The jobs resource: submit, list, inspect, dismiss, and fetch results."""
+
+from __future__ import annotations
+
+import json
+import uuid
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Path as PathParam, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, JSONResponse
+
+from featdet.errors import ParameterError
+from featdet.params import parse_params
+
+from .. import files
+from ..deps import StateDep
+from ..executor import ExecutorStopped, QueueFull
+from ..problems import BASE, OGC, ProblemError, problem_responses
+from ..schemas import REL_RESULTS, JobList, Link, Results, StatusInfo
+from ..store import FINISHED, UNFINISHED, Job, JobStatus
+from ..uploads import receive_upload
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+JSON, PLY, NPY = "application/json", "application/x-ply", "application/x-npy"
+RESULT_FILES = {  # ?format= -> (file, media type, download name suffix)
+    "json": (files.RESULT_JSON, JSON, ".json"),
+    "ply": (files.RESULT_PLY, PLY, ".ply"),
+    "npy": (files.LABELS_NPY, NPY, "-labels.npy"),
+}
+
+JobID = Annotated[str, PathParam(description="The job's identifier, as returned by POST /jobs.",
+                                 examples=["0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"])]
+
+
+# -- helpers ------------------------------------------------------------------------
+def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
+                message: str | None = None) -> StatusInfo:
+    root = request.scope.get("root_path", "")
+    href = f"{root}/jobs/{job.job_id}"
+    return StatusInfo(
+        jobID=job.job_id,
+        status=status or job.status,
+        message=job.message if message is None else message,
+        progress=job.progress,
+        created=job.created,
+        started=job.started,
+        finished=job.finished,
+        updated=job.updated,
+        links=[
+            Link(href=href, rel="self", type=JSON, title="This job's status"),
+            Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON, title="Results (JSON)"),
+            Link(href=f"{href}/results?format=ply", rel=REL_RESULTS, type=PLY, title="Labelled cloud (PLY)"),
+            Link(href=f"{href}/results?format=npy", rel=REL_RESULTS, type=NPY, title="Labels (NumPy .npy)"),
+        ],
+    )
+
+
+def no_such_job(job_id: str) -> ProblemError:
+    return ProblemError(404, OGC + "no-such-job",
+                        f"There is no job {job_id!r} (it may have been removed with DELETE).")
+
+
+def parse_job_params(text: str | None) -> tuple[dict[str, Any], str | None]:
+    """The ``params`` form field -> (detection parameters, truth). Raises on any problem."""
+    if text is None or not text.strip():
+        return {}, None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ProblemError(422, BASE + "invalid-parameter",
+                           f"The 'params' field is not valid JSON: {exc.msg} at line {exc.lineno}, "
+                           f"column {exc.colno}.", field="params") from None
+    if not isinstance(data, dict):
+        raise ProblemError(422, BASE + "invalid-parameter",
+                           f"The 'params' field must be a JSON object of name: value. "
+                           f"Got a JSON {type(data).__name__} instead.", field="params")
+    truth = data.pop("truth", None)
+    if truth is not None and (not isinstance(truth, str) or not truth.strip()):
+        raise ProblemError(422, BASE + "invalid-parameter",
+                           "The 'truth' parameter must be the name of a vertex property or 'color'. "
+                           f"Got {truth!r} instead.", field="params.truth")
+    parse_params(data)  # ParameterError -> 422 invalid-parameter with the field (problems.py)
+    return data, truth
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, ProblemError):
+        return exc.type.rsplit("/", 1)[-1]
+    if isinstance(exc, ParameterError):
+        return "invalid-parameter"
+    return "error"
+
+
+# -- operations ---------------------------------------------------------------------
+SUBMIT_BODY = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": ["file"],
+                "properties": {
+                    "file": {
+                        "type": "string",
+                        "format": "binary",
+                        "description": "The point cloud, in any format the core reads, told by the "
+                        "file name's extension (.ply, .xyz, ...). Stored as input.<ext>; the "
+                        "name is not kept.",
+                    },
+                    "params": {
+                        "$ref": "#/components/schemas/JobParameters",
+                        "description": "Optional JSON object: detection parameters (see "
+                        "JobParameters) plus 'truth'. Unknown keys and invalid values are "
+                        "rejected with 422 before the job is queued.",
+                    },
+                },
+            },
+            "encoding": {"params": {"contentType": "application/json"}},
+            "example": {"file": "(binary PLY)", "params": {"alpha": 0.08, "truth": "label"}},
+        }
+    },
+}
+
+
+@router.post(
+    "",
+    summary="Submit a detection job",
+    status_code=201,
+    response_model=StatusInfo,
+    openapi_extra={"requestBody": SUBMIT_BODY},
+    responses={
+        201: {"description": "Job accepted; its status is at the Location header.",
+              "headers": {"Location": {"description": "URL of the new job.",
+                                       "schema": {"type": "string", "example": "/jobs/0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"}}}},
+        **problem_responses(400, 413, 415, 422, 429, 503),
+    },
+)
+async def submit_job(request: Request, state: StateDep) -> JSONResponse:
+    """Upload a cloud (multipart field `file`) with optional parameters (field `params`,
+    a JSON object). The upload streams to disk; the parameters are validated before the
+    job is queued. Poll the returned job until `status` is `successful`, then fetch
+    `/jobs/{jobID}/results`."""
+    settings = state.settings
+    if not state.executor.stats().accepting:
+        raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.")
+    job_id = str(uuid.uuid4())
+    dest = files.job_dir(settings.jobs_dir, job_id)
+    try:
+        upload = await receive_upload(request, dest, settings.max_upload_bytes, state.extensions)
+        params, truth = parse_job_params(upload.fields.get("params"))
+        job = Job(
+            job_id=job_id,
+            status=JobStatus.accepted,
+            input_path=upload.path,
+            result_dir=files.result_dir(settings.jobs_dir, job_id),
+            input_format=upload.ext,
+            input_bytes=upload.size,
+            params=params,
+            truth=truth,
+            message="Queued.",
+        )
+        await run_in_threadpool(state.store.create, job)
+        try:
+            state.executor.submit(job_id)
+        except QueueFull as exc:
+            await run_in_threadpool(state.store.delete, job_id)
+            raise ProblemError(
+                429, BASE + "queue-full",
+                f"The job queue is full ({exc.limit} unfinished jobs); retry in {exc.retry_after} s.",
+                headers={"Retry-After": str(exc.retry_after)},
+            ) from None
+        except ExecutorStopped:
+            await run_in_threadpool(state.store.delete, job_id)
+            raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.") from None
+    except BaseException as exc:
+        files.remove_job_files(settings.jobs_dir, job_id)
+        state.metrics.upload_rejected(_reason(exc))
+        raise
+    state.metrics.job_submitted()
+    info = status_info(request, job)
+    return JSONResponse(info.model_dump(mode="json"), status_code=201,
+                        headers={"Location": info.links[0].href})
+
+
+@router.get("", summary="List jobs", response_model=JobList, responses=problem_responses(422))
+def list_jobs(
+    request: Request,
+    state: StateDep,
+    status: Annotated[list[JobStatus], Query(
+        description="Only jobs with these statuses (repeat the parameter for several).",
+        examples=[["running"]])] = [],
+    limit: Annotated[int, Query(ge=1, le=1000, description="Jobs per page.", examples=[50])] = 50,
+    offset: Annotated[int, Query(ge=0, description="Jobs to skip (newest first).", examples=[0])] = 0,
+) -> JobList:
+    """Jobs newest first, one page at a time, optionally filtered by status."""
+    jobs, total = state.store.list(status, limit=limit, offset=offset)
+    root = request.scope.get("root_path", "")
+    filt = "".join(f"&status={s.value}" for s in status)
+
+    def page(rel: str, off: int, title: str) -> Link:
+        return Link(href=f"{root}/jobs?limit={limit}&offset={off}{filt}", rel=rel, type=JSON, title=title)
+
+    links = [page("self", offset, "This page")]
+    if offset + limit < total:
+        links.append(page("next", offset + limit, "Next page"))
+    if offset > 0:
+        links.append(page("prev", max(0, offset - limit), "Previous page"))
+    return JobList(jobs=[status_info(request, j) for j in jobs], numberMatched=total, links=links)
+
+
+@router.get("/{jobID}", summary="Get a job's status", response_model=StatusInfo,
+            responses=problem_responses(404))
+def get_job(request: Request, state: StateDep, jobID: JobID) -> StatusInfo:
+    """The job's status, progress (0-100), message and timestamps."""
+    job = state.store.get(jobID)
+    if job is None:
+        raise no_such_job(jobID)
+    return status_info(request, job)
+
+
+@router.delete("/{jobID}", summary="Dismiss or remove a job", response_model=StatusInfo,
+               responses=problem_responses(404))
+def dismiss_job(request: Request, state: StateDep, jobID: JobID) -> StatusInfo:
+    """A queued or running job is cancelled: it becomes `dismissed` (its worker is
+    stopped, its files removed; the job stays listed). A finished job is removed with
+    its files: afterwards GET answers 404. Either way the answer is the statusInfo
+    with status `dismissed`."""
+    store = state.store
+    job = store.get(jobID)
+    if job is None:
+        raise no_such_job(jobID)
+    if job.status in UNFINISHED and store.finish(jobID, JobStatus.dismissed,
+                                                 "Dismissed by the client.", from_status=UNFINISHED):
+        state.executor.cancel(jobID)
+        job = store.get(jobID) or job
+        return status_info(request, job)
+    # Finished (possibly just now): remove it and its files.
+    job = store.get(jobID) or job
+    store.delete(jobID)
+    files.remove_job_files(state.settings.jobs_dir, jobID)
+    return status_info(request, job, status=JobStatus.dismissed,
+                       message=f"The {job.status.value} job and its files were removed.")
+
+
+@router.get(
+    "/{jobID}/results",
+    summary="Get a job's results",
+    response_model=Results,
+    responses={
+        200: {"description": "The results: JSON (default), the labelled PLY, or the labels as .npy.",
+              "content": {
+                  PLY: {"schema": {"type": "string", "format": "binary",
+                                   "description": "The input cloud with the labels and scores added, "
+                                   "exactly as `featdet detect` writes it."}},
+                  NPY: {"schema": {"type": "string", "format": "binary",
+                                   "description": "The labels as a NumPy uint8 array of shape (N,)."}},
+              }},
+        **problem_responses(404, 422, 500),
+    },
+)
+def get_results(
+    state: StateDep,
+    jobID: JobID,
+    format: Annotated[Literal["json", "ply", "npy"], Query(
+        description="json: labels, counts, metrics, parameters, timings; ply: the labelled "
+        "cloud as the CLI writes it; npy: the labels as a NumPy array.",
+        examples=["json"])] = "json",
+) -> FileResponse:
+    """The results of a successful job. Until then: 404 with the OGC `result-not-ready`
+    type (queued or running), or `job-failed` / `job-dismissed`."""
+    job = state.store.get(jobID)
+    if job is None:
+        raise no_such_job(jobID)
+    if job.status in UNFINISHED:
+        raise ProblemError(404, OGC + "result-not-ready",
+                           f"Job {jobID} is {job.status.value} ({job.progress}%); poll /jobs/{jobID} "
+                           "until its status is 'successful'.")
+    if job.status == JobStatus.failed:
+        raise ProblemError(404, BASE + "job-failed", f"Job {jobID} failed, so it has no results: {job.message}")
+    if job.status == JobStatus.dismissed:
+        raise ProblemError(404, BASE + "job-dismissed", f"Job {jobID} was dismissed, so it has no results.")
+    assert job.status in FINISHED
+    name, media_type, suffix = RESULT_FILES[format]
+    path = job.result_dir / name
+    if not path.is_file():
+        raise ProblemError(500, BASE + "internal-error",
+                           f"The results of job {jobID} are missing from the data directory.")
+    return FileResponse(path, media_type=media_type, filename=f"featdet-{jobID}{suffix}",
+                        content_disposition_type="inline" if format == "json" else "attachment")

@@ -1,0 +1,210 @@
+"""Request and response models of the API (they are also its OpenAPI documentation).
+
+Shapes follow OGC API - Processes - Part 1: Core (statusInfo, jobList, links);
+every field carries a description and an example.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from featdet.params import DetectParams
+
+from .store import JobStatus
+
+PROCESS_ID = "featdet-detect"
+REL_RESULTS = "http://www.opengis.net/def/rel/ogc/1.0/results"
+EXAMPLE_ID = "0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"
+EXAMPLE_TIME = "2025-01-31T12:00:00.250000Z"
+
+TRUTH_DESCRIPTION = (
+    "Ground truth to score the result against: the name of a vertex property of the "
+    "upload (nonzero = feature), or 'color' for PCEDNet-style colours (non-white = "
+    "feature). Omit it for no metrics."
+)
+
+
+class Link(BaseModel):
+    """A link to a related resource."""
+
+    href: str = Field(description="Target URL (relative to the server root).", examples=[f"/jobs/{EXAMPLE_ID}"])
+    rel: str = Field(description="Relation of the target to this resource.", examples=["self"])
+    type: str = Field(description="Media type of the target.", examples=["application/json"])
+    title: str = Field(description="Human-readable label of the link.", examples=["This job's status"])
+
+
+class StatusInfo(BaseModel):
+    """The status of a job (OGC API - Processes statusInfo)."""
+
+    type: Literal["process"] = Field(
+        "process", description="Kind of job; always 'process'.", examples=["process"]
+    )
+    processID: str = Field(
+        PROCESS_ID, description="The process the job runs: feature detection.", examples=[PROCESS_ID]
+    )
+    jobID: str = Field(description="Unguessable job identifier.", examples=[EXAMPLE_ID])
+    status: JobStatus = Field(
+        description="accepted (queued), running, successful, failed or dismissed (cancelled "
+        "or removed by DELETE).",
+        examples=["running"],
+    )
+    message: str = Field(
+        description="What the job is doing, or why it failed.",
+        examples=["Detecting features (normals done)."],
+    )
+    progress: int = Field(
+        ge=0, le=100, description="Percent done, advancing through the stages.", examples=[42]
+    )
+    created: datetime = Field(description="When the job was accepted (RFC 3339, UTC).", examples=[EXAMPLE_TIME])
+    started: datetime | None = Field(
+        description="When a worker started it (RFC 3339, UTC); null while queued.", examples=[EXAMPLE_TIME]
+    )
+    finished: datetime | None = Field(
+        description="When it reached a final status (RFC 3339, UTC); null until then.",
+        examples=[EXAMPLE_TIME],
+    )
+    updated: datetime = Field(description="Last change of this status (RFC 3339, UTC).", examples=[EXAMPLE_TIME])
+    links: list[Link] = Field(
+        description="'self' (this status) and the results in JSON, PLY and NPY "
+        f"(rel {REL_RESULTS}; 404 result-not-ready until the job is successful).",
+        examples=[[{"href": f"/jobs/{EXAMPLE_ID}", "rel": "self", "type": "application/json",
+                    "title": "This job's status"}]],
+    )
+
+
+class JobList(BaseModel):
+    """One page of jobs, newest first."""
+
+    jobs: list[StatusInfo] = Field(description="The jobs on this page.", examples=[[]])
+    numberMatched: int = Field(description="Jobs matching the filter, on all pages.", examples=[1])
+    links: list[Link] = Field(
+        description="'self', and 'next' / 'prev' pages when there are any.",
+        examples=[[{"href": "/jobs?limit=50&offset=0", "rel": "self", "type": "application/json",
+                    "title": "This page"}]],
+    )
+
+
+class JobParameters(DetectParams):
+    """The ``params`` form field of POST /jobs: detection parameters plus ``truth``.
+
+    Every key is optional; unknown keys and out-of-range values are rejected (422)."""
+
+    model_config = ConfigDict(title="JobParameters")
+
+    truth: str | None = Field(None, description=TRUTH_DESCRIPTION, examples=["label"])
+
+
+# Fields the core adds when resolving parameters for a cloud; built from
+# featdet.params.ResolvedParams so the documented results follow the core.
+_RESOLVED_TEXT: dict[str, tuple[str, object]] = {
+    "spacing": ("Mean point spacing r̄ of the cloud.", 0.0455),
+    "radius_abs": ("Neighbourhood radius as a length.", 0.273),
+    "mu_p_abs": ("mu_p as a length.", 0.0227),
+    "min_saliency_abs": ("min_saliency as a length.", 0.000455),
+    "noise_abs": ("Estimated noise of the cloud, as a length.", 0.0),
+    "alpha_used": ("Share of feature points aimed at: alpha, or the one chosen with alpha_mode='auto'.", 0.08),
+    "saliency_threshold_abs": ("Saliency cut chosen with alpha_mode='auto' (a length), else null.", None),
+}
+
+
+def _resolved_model() -> type[BaseModel]:
+    import dataclasses
+    import typing
+
+    from featdet.params import ResolvedParams
+
+    hints = typing.get_type_hints(ResolvedParams)
+    extra: dict[str, typing.Any] = {}
+    for f in dataclasses.fields(ResolvedParams):
+        if f.name in DetectParams.model_fields:
+            continue
+        text, example = _RESOLVED_TEXT.get(f.name, (f"{f.name}, as resolved for this cloud.", None))
+        extra[f.name] = (hints[f.name], Field(description=text, examples=[example]))
+    extra["truth"] = (str | None, Field(None, description=TRUTH_DESCRIPTION, examples=["label"]))
+    return create_model(
+        "ResolvedParameters",
+        __base__=DetectParams,
+        __doc__="The parameters a job ran with: every detection parameter, lengths made absolute.",
+        **extra,
+    )
+
+
+ResolvedParameters = _resolved_model()
+
+
+class Counts(BaseModel):
+    """How many points got each label."""
+
+    points: int = Field(description="Points in the input.", examples=[2904])
+    feature: int = Field(description="Points labelled 1 (feature).", examples=[232])
+    boundary: int = Field(description="Points labelled 2 (boundary).", examples=[0])
+    non_feature: int = Field(description="Points labelled 0 (non-feature).", examples=[2672])
+    feature_or_boundary: int = Field(description="Points labelled 1 or 2.", examples=[232])
+
+
+class Metrics(BaseModel):
+    """Scores of the detected features (labels 1 and 2) against the ground truth."""
+
+    tp: int = Field(description="True positives.", examples=[220])
+    fp: int = Field(description="False positives.", examples=[12])
+    tn: int = Field(description="True negatives.", examples=[2400])
+    fn: int = Field(description="False negatives.", examples=[272])
+    precision: float = Field(description="Pre = tp / (tp + fp); 0 when undefined.", examples=[0.948])
+    recall: float = Field(description="Rec = tp / (tp + fn); 0 when undefined.", examples=[0.447])
+    iou: float = Field(description="IoU = tp / (tp + fp + fn); 0 when undefined.", examples=[0.436])
+    f1: float = Field(description="F1 score; 0 when undefined.", examples=[0.608])
+    mcc: float = Field(description="Matthews correlation coefficient; 0 when undefined.", examples=[0.62])
+
+
+class Results(BaseModel):
+    """The results of a successful job (GET /jobs/{jobID}/results, JSON)."""
+
+    jobID: str = Field(description="The job these are the results of.", examples=[EXAMPLE_ID])
+    labels: list[int] = Field(
+        description="One label per input point, in input order: 0 non-feature, 1 feature, 2 boundary.",
+        examples=[[0, 0, 1, 1, 0, 2]],
+    )
+    counts: Counts = Field(description="Number of points with each label.")
+    metrics: Metrics | None = Field(
+        description="Scores against the ground truth named by 'truth'; null without one."
+    )
+    parameters: ResolvedParameters = Field(  # type: ignore[valid-type]
+        description="The parameters as resolved for this cloud."
+    )
+    timings: dict[str, float] = Field(
+        description="Seconds spent per stage ('read', the detection stages, 'write', 'total').",
+        examples=[{"read": 0.004, "normals": 0.12, "total": 0.9}],
+    )
+
+
+class Health(BaseModel):
+    """Liveness: the HTTP server answers."""
+
+    status: Literal["ok"] = Field(description="Always 'ok' when the server answers.", examples=["ok"])
+
+
+class Readiness(BaseModel):
+    """Readiness: the job store and the worker pool can take jobs."""
+
+    status: Literal["ready"] = Field(description="'ready' (otherwise the answer is a 503 problem).", examples=["ready"])
+    workers: int = Field(description="Configured worker processes.", examples=[2])
+    live_workers: int = Field(description="Worker processes ready to take a job.", examples=[2])
+    running: int = Field(description="Jobs handed to a worker.", examples=[1])
+    queued: int = Field(description="Jobs waiting for a worker.", examples=[0])
+    max_queue: int = Field(description="Jobs that may wait before POST /jobs answers 429.", examples=[32])
+
+
+class Landing(BaseModel):
+    """The API's landing page."""
+
+    title: str = Field(description="Name of the service.", examples=["featdet"])
+    description: str = Field(description="What it does.", examples=["Feature detection on point clouds."])
+    version: str = Field(description="Version of featdet serving it.", examples=["0.1.0"])
+    links: list[Link] = Field(
+        description="The API description, the jobs, a sample cloud and the health checks.",
+        examples=[[{"href": "/openapi.json", "rel": "service-desc",
+                    "type": "application/vnd.oai.openapi+json;version=3.1", "title": "OpenAPI"}]],
+    )

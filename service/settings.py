@@ -1,0 +1,152 @@
+"""Service configuration: one frozen model, read from flags and ``FEATDET_*`` variables.
+
+Each field's ``env`` extra names its environment variable; README.md's
+configuration table lists the same names (a test keeps them in step).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+
+class SettingsError(ValueError):
+    """A configuration value (flag or environment variable) is invalid."""
+
+
+def _default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+class Settings(BaseModel):
+    """Everything the service can be configured with."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    data_dir: Path = Field(
+        Path("featdet-data"),
+        description="Directory holding the job store (SQLite) and every job's input and results.",
+        json_schema_extra={"env": "FEATDET_DATA_DIR", "flag": "--data-dir"},
+    )
+    host: str = Field(
+        "127.0.0.1",
+        description="Address `featdet serve` listens on (0.0.0.0 in the container).",
+        json_schema_extra={"env": "FEATDET_HOST", "flag": "--host"},
+    )
+    port: int = Field(
+        8000,
+        ge=0,
+        le=65535,
+        description="TCP port `featdet serve` listens on.",
+        json_schema_extra={"env": "FEATDET_PORT", "flag": "--port"},
+    )
+    workers: int = Field(
+        default_factory=_default_workers,
+        ge=1,
+        le=256,
+        description="Number of detection worker processes (default: the number of CPUs). "
+        "The HTTP server itself is one process.",
+        json_schema_extra={"env": "FEATDET_WORKERS", "flag": "--workers"},
+    )
+    max_upload_mb: float = Field(
+        200.0,
+        gt=0,
+        description="Largest accepted upload (the whole request body), in MB (10^6 bytes); "
+        "larger ones are answered 413 while streaming.",
+        json_schema_extra={"env": "FEATDET_MAX_UPLOAD_MB", "flag": "--max-upload-mb"},
+    )
+    max_queue: int = Field(
+        32,
+        ge=0,
+        description="Jobs that may wait for a free worker; past that POST /jobs answers 429.",
+        json_schema_extra={"env": "FEATDET_MAX_QUEUE", "flag": "--max-queue"},
+    )
+    job_timeout_s: float = Field(
+        3600.0,
+        gt=0,
+        description="Time limit of one running job, in seconds; a job past it is stopped and failed.",
+        json_schema_extra={"env": "FEATDET_JOB_TIMEOUT", "flag": "--job-timeout"},
+    )
+    max_points: int = Field(
+        20_000_000,
+        ge=1,
+        description="Largest accepted cloud, in points; larger inputs fail with a message.",
+        json_schema_extra={"env": "FEATDET_MAX_POINTS", "flag": "--max-points"},
+    )
+    cors_origins: tuple[str, ...] = Field(
+        (),
+        description="Origins allowed to call the API from a browser, comma-separated "
+        "(`*` for any); empty turns CORS off.",
+        json_schema_extra={"env": "FEATDET_CORS_ORIGINS", "flag": "--cors-origins"},
+    )
+    log_level: str = Field(
+        "info",
+        description="Log level of the server: critical, error, warning, info or debug.",
+        json_schema_extra={"env": "FEATDET_LOG_LEVEL", "flag": "--log-level"},
+    )
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            return tuple(o.strip() for o in value.split(",") if o.strip())
+        return value
+
+    @field_validator("log_level")
+    @classmethod
+    def _check_level(cls, value: str) -> str:
+        value = value.lower()
+        if value not in {"critical", "error", "warning", "info", "debug"}:
+            raise ValueError("must be one of critical, error, warning, info, debug")
+        return value
+
+    # Paths derived from data_dir, in one place so the store, the executor and the
+    # workers agree on the layout.
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "jobs.sqlite3"
+
+    @property
+    def jobs_dir(self) -> Path:
+        return self.data_dir / "jobs"
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 1_000_000)
+
+    @classmethod
+    def env_names(cls) -> dict[str, str]:
+        """Field name -> environment variable."""
+        return {
+            name: field.json_schema_extra["env"]  # type: ignore[index]
+            for name, field in cls.model_fields.items()
+        }
+
+    @classmethod
+    def load(cls, environ: Mapping[str, str] | None = None, **overrides: Any) -> "Settings":
+        """Settings from ``FEATDET_*`` variables, then ``overrides`` (flags; None = not given).
+
+        Raises :class:`SettingsError` naming the variable or flag at fault.
+        """
+        environ = os.environ if environ is None else environ
+        values: dict[str, Any] = {}
+        origin: dict[str, str] = {}
+        for name, env in cls.env_names().items():
+            if env in environ and environ[env] != "":
+                values[name] = environ[env]
+                origin[name] = env
+        for name, value in overrides.items():
+            if value is not None:
+                values[name] = value
+                origin[name] = cls.model_fields[name].json_schema_extra["flag"]  # type: ignore[index]
+        try:
+            return cls(**values)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            name = str(err["loc"][0]) if err["loc"] else ""
+            where = origin.get(name, name)
+            raise SettingsError(f"Invalid {where}: {err['msg']} (got {err.get('input')!r}).") from None

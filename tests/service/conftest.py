@@ -1,0 +1,25 @@
+"""Fixtures for the service tests: a real uvicorn server on a loopback port, real workers."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import httpx
+import pytest
+from svc_helpers import Server
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory) -> Iterator[Server]:
+    """The shared server: 2 workers, upload limit 1 MB (the sample is 38 kB)."""
+    srv = Server(tmp_path_factory.mktemp("srv") / "data", env={"FEATDET_MAX_UPLOAD_MB": "1"})
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def client(server: Server) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=server.url, timeout=30) as c:
+        yield c
+

@@ -1,0 +1,35 @@
+"""Stand-in worker tasks for the executor tests (imported by the worker processes).
+
+The job's ``params`` say what to do: ``{"fake": "ok"}`` succeeds at once,
+``{"fake": "sleep", "seconds": s}`` runs for ``s`` seconds, ``{"fake": "crash"}``
+kills its own process, as a segfault or the OOM killer would.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from service.store import JobStatus, SQLiteJobStore
+from service.worker import WorkerConfig
+
+
+def run(cfg: WorkerConfig, job_id: str) -> str:
+    store = SQLiteJobStore(Path(cfg.db_path), Path(cfg.data_dir))
+    if not store.mark_running(job_id, os.getpid()):
+        return "skipped"
+    job = store.get(job_id)
+    assert job is not None
+    kind = job.params.get("fake")
+    if kind == "crash":
+        os._exit(3)
+    if kind == "sleep":
+        end = time.monotonic() + float(job.params.get("seconds", 60))
+        while time.monotonic() < end:
+            store.set_progress(job_id, 50, "sleeping")
+            time.sleep(0.05)
+    job.result_dir.mkdir(parents=True, exist_ok=True)
+    (job.result_dir / "result.json").write_text("{}")
+    store.finish(job_id, JobStatus.successful, "done", from_status=[JobStatus.running])
+    return "successful"

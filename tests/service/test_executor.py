@@ -1,0 +1,153 @@
+"""LocalProcessExecutor with real worker processes and stand-in tasks (no detection)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+import svc_fake_tasks
+
+from service import files
+from service.executor import LocalProcessExecutor, QueueFull
+from service.store import Job, JobStatus, SQLiteJobStore
+from service.worker import WorkerConfig
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> SQLiteJobStore:
+    return SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path)
+
+
+def make_executor(store: SQLiteJobStore, tmp_path: Path, **kw) -> LocalProcessExecutor:
+    finished: list[Job] = []
+    ex = LocalProcessExecutor(
+        store, WorkerConfig(str(store.db_path), str(tmp_path)), tmp_path / "jobs",
+        workers=kw.pop("workers", 2), max_queue=kw.pop("max_queue", 4),
+        job_timeout_s=kw.pop("job_timeout_s", 60), task=svc_fake_tasks.run,
+        on_finished=finished.append, **kw,
+    )
+    ex.finished = finished  # type: ignore[attr-defined]
+    ex.start()
+    wait(lambda: ex.stats().live_workers == ex.workers, 30, "workers to start")
+    return ex
+
+
+def new_job(store: SQLiteJobStore, tmp_path: Path, **params) -> str:
+    import uuid
+
+    job_id = str(uuid.uuid4())
+    jobs = tmp_path / "jobs"
+    inp = files.input_path(jobs, job_id, "ply")
+    inp.parent.mkdir(parents=True)
+    inp.write_bytes(b"ply\n")
+    store.create(Job(job_id=job_id, status=JobStatus.accepted, input_path=inp,
+                     result_dir=files.result_dir(jobs, job_id), input_format="ply",
+                     input_bytes=4, params=params))
+    return job_id
+
+
+def wait(pred, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def status(store: SQLiteJobStore, job_id: str) -> JobStatus:
+    job = store.get(job_id)
+    assert job is not None
+    return job.status
+
+
+def test_crash_fails_only_that_job_and_the_slot_recovers(store, tmp_path):
+    ex = make_executor(store, tmp_path)
+    try:
+        slow = new_job(store, tmp_path, fake="sleep", seconds=1.5)
+        crash = new_job(store, tmp_path, fake="crash")
+        ex.submit(slow)
+        wait(lambda: status(store, slow) == JobStatus.running, 10, "slow job to run")
+        ex.submit(crash)
+        wait(lambda: status(store, crash) == JobStatus.failed, 10, "crash to be noticed")
+        assert "exited unexpectedly" in store.get(crash).message
+        wait(lambda: status(store, slow) == JobStatus.successful, 10, "the other job to finish")
+        after = new_job(store, tmp_path, fake="ok")
+        ex.submit(after)
+        wait(lambda: status(store, after) == JobStatus.successful, 20, "a job after the crash")
+        wait(lambda: ex.stats().live_workers == 2, 20, "the crashed slot to be renewed")
+    finally:
+        ex.shutdown()
+
+
+def test_cancel_running_kills_worker_and_removes_files(store, tmp_path):
+    ex = make_executor(store, tmp_path, workers=1)
+    try:
+        job = new_job(store, tmp_path, fake="sleep", seconds=60)
+        ex.submit(job)
+        wait(lambda: status(store, job) == JobStatus.running, 10, "job to run")
+        assert store.finish(job, JobStatus.dismissed, "Dismissed by the client.")
+        t0 = time.monotonic()
+        ex.cancel(job)
+        wait(lambda: ex.stats().busy == 0, 10, "the worker to be stopped")
+        assert time.monotonic() - t0 < 5
+        wait(lambda: not files.job_dir(tmp_path / "jobs", job).exists(), 5, "files to be removed")
+        assert status(store, job) == JobStatus.dismissed
+        nxt = new_job(store, tmp_path, fake="ok")
+        ex.submit(nxt)
+        wait(lambda: status(store, nxt) == JobStatus.successful, 20, "the next job")
+    finally:
+        ex.shutdown()
+
+
+def test_cancel_queued_job_never_runs(store, tmp_path):
+    ex = make_executor(store, tmp_path, workers=1)
+    try:
+        busy = new_job(store, tmp_path, fake="sleep", seconds=1)
+        queued = new_job(store, tmp_path, fake="ok")
+        ex.submit(busy)
+        ex.submit(queued)
+        assert store.finish(queued, JobStatus.dismissed, "Dismissed by the client.")
+        ex.cancel(queued)
+        wait(lambda: status(store, busy) == JobStatus.successful, 10, "the busy job")
+        time.sleep(0.3)
+        job = store.get(queued)
+        assert job.status == JobStatus.dismissed and job.started is None
+        assert not files.job_dir(tmp_path / "jobs", queued).exists()
+        assert {j.job_id for j in ex.finished} >= {busy, queued}
+    finally:
+        ex.shutdown()
+
+
+def test_time_limit_fails_and_stops_the_job(store, tmp_path):
+    ex = make_executor(store, tmp_path, workers=1, job_timeout_s=1.0)
+    try:
+        job = new_job(store, tmp_path, fake="sleep", seconds=60)
+        ex.submit(job)
+        wait(lambda: status(store, job) == JobStatus.failed, 10, "the time limit")
+        assert "time limit of 1 s" in store.get(job).message
+        wait(lambda: ex.stats().busy == 0, 10, "the worker to be stopped")
+    finally:
+        ex.shutdown()
+
+
+def test_queue_is_bounded(store, tmp_path):
+    ex = make_executor(store, tmp_path, workers=1, max_queue=1)
+    try:
+        a = new_job(store, tmp_path, fake="sleep", seconds=60)
+        b = new_job(store, tmp_path, fake="ok")
+        c = new_job(store, tmp_path, fake="ok")
+        ex.submit(a)
+        ex.submit(b)
+        wait(lambda: status(store, a) == JobStatus.running, 10, "the first job to run")
+        with pytest.raises(QueueFull) as info:
+            ex.submit(c)
+        assert info.value.retry_after >= 1 and info.value.limit == 2
+        ex.submit(c, recovered=True)  # jobs found at start-up are never refused
+        assert ex.stats().queued + ex.stats().busy == 3
+    finally:
+        ex.shutdown()
+    # Shutting down fails the running job and leaves the queued ones for the next start.
+    assert status(store, a) == JobStatus.failed
+    assert "service stopped" in store.get(a).message
+    assert status(store, b) == JobStatus.accepted and status(store, c) == JobStatus.accepted

@@ -1,0 +1,58 @@
+"""SQLiteJobStore: compare-and-set status changes, listing, round trips."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from service.store import Job, JobStatus, SQLiteJobStore
+
+
+def make(store: SQLiteJobStore, tmp_path: Path, job_id: str, **kw) -> Job:
+    job = Job(job_id=job_id, status=kw.pop("status", JobStatus.accepted),
+              input_path=tmp_path / "jobs" / job_id / "input.ply", result_dir=tmp_path / "jobs" / job_id / "results",
+              input_format="ply", input_bytes=10, params={"alpha": 0.1}, truth="label", **kw)
+    store.create(job)
+    return job
+
+
+def test_round_trip_and_relative_paths(tmp_path):
+    store = SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path)
+    job = make(store, tmp_path, "a")
+    got = store.get("a")
+    assert got == job
+    raw = store._conn().execute("SELECT input_path FROM jobs").fetchone()[0]
+    assert raw == "jobs/a/input.ply"  # relative: the data dir can move
+    assert store.get("nope") is None
+
+
+def test_status_changes_are_compare_and_set(tmp_path):
+    store = SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path)
+    make(store, tmp_path, "a")
+    assert not store.set_progress("a", 50, "x")  # not running yet
+    assert store.mark_running("a", 123)
+    assert not store.mark_running("a", 123)
+    assert store.set_progress("a", 40, "stage 1") and store.set_progress("a", 30, "stage 2")
+    assert store.get("a").progress == 40  # never goes back
+    assert store.finish("a", JobStatus.dismissed, "Dismissed by the client.")
+    # A worker finishing afterwards cannot overwrite the client's decision.
+    assert not store.finish("a", JobStatus.successful, "done", from_status=[JobStatus.running])
+    job = store.get("a")
+    assert job.status == JobStatus.dismissed and job.finished is not None and job.worker_pid == 123
+    with pytest.raises(ValueError):
+        store.finish("a", JobStatus.running, "no")
+
+
+def test_list_filter_count_and_delete(tmp_path):
+    store = SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path)
+    for i in range(5):
+        make(store, tmp_path, f"j{i}", status=JobStatus.successful if i % 2 else JobStatus.accepted)
+    jobs, total = store.list(limit=2)
+    assert total == 5 and [j.job_id for j in jobs] == ["j4", "j3"]
+    jobs, total = store.list([JobStatus.successful], limit=10)
+    assert total == 2 and {j.job_id for j in jobs} == {"j1", "j3"}
+    assert store.count_by_status()[JobStatus.accepted] == 3
+    assert store.ids_with_status(JobStatus.accepted) == ["j0", "j2", "j4"]
+    assert store.delete("j0") and not store.delete("j0")
+    store.ping()
