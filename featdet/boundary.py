@@ -13,15 +13,24 @@ when t₃ > t₂/2, i.e. on a corner-like volume spread), so ε_b = 1 disables i
 
 The neighbourhoods are queried and reduced chunk by chunk and never kept: the
 r_b ball is 4× the Ω⁰ ball in area, and storing it would dominate memory.
+
+With the Numba backend (:mod:`featdet._backend`) one compiled pass over a grid of
+cell r_b accumulates each tensor (relative to p_i, weighted sums in float64),
+takes its eigenvalues (3x3 Jacobi) and scores it: O(N) memory, no neighbour lists.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.spatial import cKDTree
+from typing import TYPE_CHECKING
 
+import numpy as np
+
+from . import _backend
 from .neighbors import CHUNK_ENTRIES, build_tree, radius_neighbors, row_ids
 from .saliency import segment_sum
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 
 def voting_tensors(points, radius_b, tree: cKDTree | None = None, chunk: int | None = None):
@@ -40,6 +49,8 @@ def voting_tensors(points, radius_b, tree: cKDTree | None = None, chunk: int | N
     -------
     ndarray, shape (N, 3, 3)
     """
+    if _backend.use_numba():
+        return _backend.kernels().boundary(points, radius_b, want_tensors=True)[1]
     tree = tree if tree is not None else build_tree(points)
     n = points.shape[0]
     if chunk is None:
@@ -66,6 +77,8 @@ def voting_tensors(points, radius_b, tree: cKDTree | None = None, chunk: int | N
 
 def boundary_scores(tensors: np.ndarray) -> np.ndarray:
     """B_i of Eq. 8 from tensors (N, 3, 3); shape (N,)."""
+    if _backend.use_numba():
+        return _backend.kernels().boundary_scores3(np.ascontiguousarray(tensors, dtype=np.float64))
     t = np.linalg.eigvalsh(tensors)[:, ::-1]  # descending
     t = np.maximum(t, 0.0)  # round-off can make a PSD eigenvalue slightly negative
     t1, t2, t3 = t[:, 0], t[:, 1], t[:, 2]
@@ -79,5 +92,8 @@ def boundary_scores(tensors: np.ndarray) -> np.ndarray:
 
 def detect_boundary(points, radius_b, threshold, tree=None):
     """Boundary scores B (N,) and the boundary mask B > threshold (N,) bool."""
+    if _backend.use_numba():
+        score = _backend.kernels().boundary(points, radius_b)[0]
+        return score, score > threshold
     score = boundary_scores(voting_tensors(points, radius_b, tree))
     return score, score > threshold

@@ -8,6 +8,7 @@ the API cannot drift apart.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import sys
 import time
@@ -251,6 +252,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    finally:
+        # The process ends next: move every object to the permanent generation so the
+        # interpreter's final collection does not walk the ~10^6 objects of Numba and
+        # LLVM (0.15-0.2 s per run, issue 5). Objects are still freed by refcounting.
+        gc.freeze()
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
     except ParameterError as exc:

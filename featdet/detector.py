@@ -5,24 +5,36 @@ Round z computes δ_i = k_i·D_i on Ωᶻ(p_i) for the candidates V, moves the t
 α·M/2 (first round) or α·M/4 (later rounds) into F and the bottom γ·|V| out of V,
 then splits the neighbourhoods of the points still in V. No split follows the last
 round.
+
+Issue 3 adds levers around it (docs/method.md, "Accuracy levers"): a noise estimate
+σ̂ and a noise-clipped projection of the points before everything else
+(:mod:`featdet.denoise`), a radius that may grow with σ̂, the weight's statistic
+(:mod:`featdet.weights`), and α chosen from the first-round saliency
+(:mod:`featdet.adaptive`). With the ``paper`` preset every lever is off and the
+pipeline is the paper's.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable
 
 import numpy as np
 
+from .adaptive import DENSITY_K, auto_alpha, completed_schedule, density_spacing, estimate_noise
+from . import _backend
 from .boundary import detect_boundary
+from .denoise import clipped_projection
 from .cloud import PointCloud
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
-from .neighbors import build_tree, knn, mean_spacing, radius_neighbors
+from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order
 from .normals import check_normals, covariance_normals, orient_mst
 from .params import DetectParams, ResolvedParams, parse_params
 from .result import Detection
 from .saliency import bilateral_weight, centroid_projection, weight_terms
 from .splitting import SPLITTERS
+from .weights import weight_statistics
 
 Progress = Callable[[str, float], None]
 
@@ -68,7 +80,8 @@ def feature_schedule(n_points: int, alpha: float, rounds: int) -> list[int]:
     return cumulative
 
 
-def structure_to_detail(points, normals, weight, indptr, indices, params: ResolvedParams, stages=None):
+def structure_to_detail(points, normals, weight, indptr, indices, params: ResolvedParams, stages=None,
+                        *, targets=None, delta0=None):
     """Algorithm 1: the feature set F and the last saliency of each point.
 
     Parameters
@@ -78,6 +91,11 @@ def structure_to_detail(points, normals, weight, indptr, indices, params: Resolv
         k_i, fixed for all rounds.
     indptr, indices : CSR Ω⁰ neighbourhoods
     params : ResolvedParams
+    targets : list of int, optional
+        Cumulative |F| per round; the paper's :func:`feature_schedule` for
+        ``params.alpha`` when omitted.
+    delta0 : ndarray, shape (N,), optional
+        δ on Ω⁰ if already computed (round 1 then reuses it).
 
     Returns
     -------
@@ -87,14 +105,18 @@ def structure_to_detail(points, normals, weight, indptr, indices, params: Resolv
     n = points.shape[0]
     split = SPLITTERS[params.splitting]
     feature = np.zeros(n, dtype=bool)
-    saliency = np.zeros(n)
+    saliency = np.zeros(n) if delta0 is None else np.asarray(delta0, dtype=np.float64).copy()
     candidates = np.arange(n)
     mask = np.ones(indices.size, dtype=bool)
-    targets = feature_schedule(n, params.alpha, params.rounds)
+    if targets is None:
+        targets = feature_schedule(n, params.alpha, params.rounds)
     for z, target in enumerate(targets):
         if feature.sum() >= targets[-1] or candidates.size == 0:
             break
-        delta = weight * centroid_projection(points, normals, indptr, indices, mask)
+        if z == 0 and delta0 is not None:
+            delta = saliency
+        else:
+            delta = weight * centroid_projection(points, normals, indptr, indices, mask)
         saliency[candidates] = delta[candidates]
         # Descending δ; ties by index so that results are reproducible.
         order = candidates[np.lexsort((candidates, -delta[candidates]))]
@@ -118,6 +140,7 @@ def _as_cloud(data, normals) -> PointCloud:
     if isinstance(data, PointCloud):
         return data
     points = np.asarray(data, dtype=np.float64)
+    _check_points(points)
     return PointCloud.from_arrays(points, normals)
 
 
@@ -167,18 +190,50 @@ def detect(
     _check_points(points)
     stages = _Stages(progress)
 
-    tree = build_tree(points)
+    # Speed (issue 5): work on the points in spatial order, so that neighbours are
+    # close in memory; _in_input_order puts every per-point result back at the end.
+    perm = spatial_order(points)
+    points = points[perm]
+    normals = cloud.normals if normals is None else normals
+    if normals is not None and np.shape(normals)[:1] == perm.shape:
+        normals = np.asarray(normals)[perm]
+
+    tree = None if _backend.use_numba() else build_tree(points)  # numba: grids, no tree
     spacing = mean_spacing(points, tree)
     if not spacing > 0:
         raise CloudFormatError("degenerate cloud: all points coincide with a neighbour (mean spacing is 0)")
     extent = np.ptp(points, axis=0).max()
     if extent <= 0:
         raise CloudFormatError("degenerate cloud: all points are equal")
+
+    # k nearest neighbours: for PCA normals, and for the density spacing, the noise
+    # estimate and the denoising (issue 3) whenever a lever needs them.
+    n_pts = points.shape[0]
+    needs_noise = params.denoise > 0 or params.radius_noise > 0
+    density = params.spacing_mode == "density"
+    knn_idx = None
+    if params.normals == "estimate" or needs_noise or density:
+        k_query = params.k_normals + 1
+        if density:
+            k_query = max(k_query, DENSITY_K + 1)
+        knn_all = knn(points, k_query, tree)
+        knn_idx = knn_all[:, : params.k_normals + 1]
+        if density:
+            spacing = density_spacing(points, knn_all)
+        del knn_all
     resolved = params.resolve(spacing)
     stages.done("spacing")
 
-    knn_idx = knn(points, params.k_normals + 1, tree) if params.normals == "estimate" else None
-    indptr, indices = radius_neighbors(points, resolved.radius_abs, tree)
+    noise = estimate_noise(points, knn_idx) if knn_idx is not None else 0.0
+    work, work_tree = points, tree
+    if params.denoise > 0 and noise > 0:
+        work = clipped_projection(points, knn_idx, params.denoise * noise)
+        work_tree = None if tree is None else build_tree(work)  # numba: no tree
+        if params.normals == "estimate":
+            knn_idx = knn(work, params.k_normals + 1, work_tree)
+    radius_abs = resolved.radius_abs + params.radius_noise * noise
+    resolved = dataclasses.replace(resolved, radius_abs=float(radius_abs), noise_abs=float(noise))
+    indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
     stages.done("neighbours")
 
     if params.normals == "input":
@@ -190,33 +245,47 @@ def detect(
                 "normals",
             )
         try:
-            used_normals = check_normals(given, points.shape[0])
+            used_normals = check_normals(given, n_pts)
         except ValueError as exc:
             raise CloudFormatError(str(exc)) from None
         stages.done("normals")
     else:
-        raw = covariance_normals(points, knn_idx)
+        raw = covariance_normals(work, knn_idx)
         stages.done("normals")
-        used_normals = orient_mst(points, raw, knn_idx)
+        used_normals = orient_mst(work, raw, knn_idx)
         stages.done("orientation")
 
-    rho, pi = weight_terms(points, used_normals, indptr, indices)
-    weight = bilateral_weight(rho, pi, resolved.mu_n, resolved.mu_p_abs, resolved.weight)
+    if resolved.weight == "none":
+        weight = np.ones(n_pts)  # k = 1: rho and pi are not needed
+    else:
+        rho, pi = weight_statistics(work, used_normals, indptr, indices, resolved.weight_statistic)
+        weight = bilateral_weight(rho, pi, resolved.mu_n, resolved.mu_p_abs, resolved.weight)
     stages.done("weights")
 
+    delta0 = weight * centroid_projection(work, used_normals, indptr, indices)
+    if resolved.alpha_mode == "auto":
+        alpha, threshold = auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs)
+        targets = completed_schedule(n_pts, alpha, resolved.rounds)
+        resolved = dataclasses.replace(resolved, alpha_used=alpha, saliency_threshold_abs=threshold)
+    else:
+        targets = feature_schedule(n_pts, resolved.alpha, resolved.rounds)
+        resolved = dataclasses.replace(resolved, alpha_used=resolved.alpha)
     feature, saliency = structure_to_detail(
-        points, used_normals, weight, indptr, indices, resolved, stages
+        work, used_normals, weight, indptr, indices, resolved, stages, targets=targets, delta0=delta0
     )
     del indptr, indices
 
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    rb = resolved.boundary_radius * unit if resolved.boundary_radius > 0 else 2.0 * resolved.radius_abs
+    resolved = dataclasses.replace(resolved, boundary_radius_abs=rb)
     if resolved.boundary_threshold < 1.0:
-        score, boundary = detect_boundary(points, 2.0 * resolved.radius_abs, resolved.boundary_threshold, tree)
+        score, boundary = detect_boundary(points, rb, resolved.boundary_threshold, tree)
     else:
-        score = np.zeros(points.shape[0])
-        boundary = np.zeros(points.shape[0], dtype=bool)
+        score = np.zeros(n_pts)
+        boundary = np.zeros(n_pts, dtype=bool)
     stages.done("boundary")
 
-    return Detection(
+    result = Detection(
         feature=feature,
         boundary=boundary,
         saliency=saliency.astype(np.float32),
@@ -226,3 +295,16 @@ def detect(
         params=resolved,
         timings=stages.timings,
     )
+    return _in_input_order(result, perm)
+
+
+def _in_input_order(result: Detection, perm: np.ndarray) -> Detection:
+    """``result`` computed on ``points[perm]``, with every per-point array in input order."""
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(perm.size)
+    per_point = {
+        f.name: getattr(result, f.name)[inverse]
+        for f in dataclasses.fields(result)
+        if isinstance(getattr(result, f.name), np.ndarray) and getattr(result, f.name).shape[:1] == perm.shape
+    }
+    return dataclasses.replace(result, **per_point)

@@ -65,6 +65,10 @@ SUPPORTED_FORMATS: tuple[str, ...] = (".ply", ".xyz", ".txt", ".csv", ".npy", ".
 #: RGB written by :func:`write_result_ply` for labels 0 (non-feature), 1 (feature), 2 (boundary).
 LABEL_COLORS = np.array([[200, 200, 200], [220, 30, 30], [30, 90, 230]], dtype=np.uint8)
 
+#: Largest coordinate (or normal component) magnitude accepted: squares and sums of
+#: squares of differences stay finite far beyond it.
+MAX_COORDINATE = 1e100
+
 #: The PLY header must end within this many bytes (real headers are < 1 KiB).
 PLY_HEADER_LIMIT = 64 * 1024
 
@@ -253,6 +257,17 @@ def _check_finite(values: np.ndarray, what: str, lines: np.ndarray | None) -> No
         first = int(np.argmax(bad))
         where = f"point {first}" + (f", line {int(lines[first])}" if lines is not None else "")
         raise CloudFormatError(f"{what} contain NaN or infinite values (first at {where})")
+    # Finite but so large that distances between points overflow to inf (a flipped
+    # exponent bit gives 9e307): neighbour searches would then return no neighbours.
+    bad = (np.abs(values) > MAX_COORDINATE).any(axis=1)
+    if bad.any():
+        first = int(np.argmax(bad))
+        where = f"point {first}" + (f", line {int(lines[first])}" if lines is not None else "")
+        value = float(values[first][np.argmax(np.abs(values[first]))])
+        raise CloudFormatError(
+            f"{what} contain values too large to compute with ({value:g} at {where}); "
+            f"at most {MAX_COORDINATE:g} in magnitude"
+        )
 
 
 # --------------------------------------------------------------------------- text

@@ -4,12 +4,23 @@ Radius neighbourhoods are returned in compressed sparse row form, ``(indptr,
 indices)``: the neighbours of point ``i`` are ``indices[indptr[i]:indptr[i+1]]``.
 This avoids SciPy's Python lists of lists (slow and memory hungry) and lets every
 per-neighbourhood kernel run as flat array operations with ``np.add.reduceat``.
+
+Two backends (:mod:`featdet._backend`): the NumPy/SciPy reference below (a
+``cKDTree``), or compiled grid searches (:mod:`featdet._kernels`), which ignore a
+``tree`` argument. Both return the same neighbours; only the order of neighbours at
+exactly equal distances may differ.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy.spatial import cKDTree
+
+from . import _backend
+
+if TYPE_CHECKING:  # SciPy is imported when a tree is first needed (start-up time)
+    from scipy.spatial import cKDTree
 
 #: Entries (query points x neighbours) materialised at once by the chunked queries.
 CHUNK_ENTRIES = 4_000_000
@@ -17,6 +28,8 @@ CHUNK_ENTRIES = 4_000_000
 
 def build_tree(points: np.ndarray) -> cKDTree:
     """KD-tree over ``points`` (N, 3)."""
+    from scipy.spatial import cKDTree
+
     return cKDTree(points, leafsize=16, balanced_tree=False, compact_nodes=False)
 
 
@@ -36,6 +49,8 @@ def mean_spacing(points: np.ndarray, tree: cKDTree | None = None) -> float:
     """
     if points.shape[0] < 2:
         raise ValueError("mean spacing needs at least 2 points")
+    if _backend.use_numba():
+        return _backend.kernels().mean_spacing(points)
     tree = tree if tree is not None else build_tree(points)
     dist, _ = tree.query(points, k=2, workers=-1)
     return float(dist[:, 1].mean())
@@ -49,6 +64,8 @@ def knn(points: np.ndarray, k: int, tree: cKDTree | None = None) -> np.ndarray:
     ndarray of int64, shape (N, min(k, N))
         Row ``i`` is sorted by distance; its first entry is normally ``i``.
     """
+    if _backend.use_numba():
+        return _backend.kernels().knn(points, k)
     tree = tree if tree is not None else build_tree(points)
     k = min(k, points.shape[0])
     _, idx = tree.query(points, k=k, workers=-1)
@@ -60,6 +77,7 @@ def radius_neighbors(
     radius: float,
     tree: cKDTree | None = None,
     queries: np.ndarray | None = None,
+    sort: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Open radius balls ``{j : ||p_j − q|| < radius}`` as CSR arrays.
 
@@ -73,14 +91,19 @@ def radius_neighbors(
         A tree over ``points``.
     queries : ndarray, shape (Q, 3), optional
         Ball centres; ``points`` when omitted (so each ball holds its centre).
+    sort : bool, default True
+        Sort each row by distance. ``False`` lets the Numba backend skip the sort
+        (rows then come in its grid order); the reference path always sorts.
 
     Returns
     -------
     indptr : ndarray of int64, shape (Q + 1,)
     indices : ndarray of int32, shape (indptr[-1],)
         Neighbours of query ``i`` are ``indices[indptr[i]:indptr[i+1]]``, sorted by
-        distance.
+        distance (when ``sort``).
     """
+    if _backend.use_numba():
+        return _backend.kernels().radius_csr(points, radius, queries, sort)
     tree = tree if tree is not None else build_tree(points)
     queries = points if queries is None else queries
     nq = queries.shape[0]
@@ -120,6 +143,31 @@ def radius_neighbors(
     # brings all groups into CSR order and keeps each row distance-sorted.
     perm = np.argsort(row_of, kind="stable")
     return indptr, cols[perm]
+
+
+def spatial_order(points: np.ndarray) -> np.ndarray:
+    """A permutation of ``points`` (N, 3) into spatial order, int64 (N,).
+
+    Neighbourhood kernels run faster on points in this order (neighbours are close
+    in memory); :func:`featdet.detect` works on the permuted cloud and returns its
+    results in the input order. The NumPy backend sorts by Z (Morton) order, the
+    Numba one by the cells of its kNN grid (what its grids traverse fastest).
+    """
+    if _backend.use_numba():
+        return _backend.kernels().spatial_order(points)
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = points.min(axis=0)
+    ext = float((points.max(axis=0) - lo).max())
+    q = np.zeros(points.shape, dtype=np.uint64)
+    if ext > 0:
+        q = np.clip((points - lo) * (((1 << 21) - 1) / ext), 0, (1 << 21) - 1).astype(np.uint64)
+    key = np.zeros(points.shape[0], dtype=np.uint64)
+    for bit in range(21):  # interleave the bits of x, y, z
+        for axis in range(3):
+            key |= ((q[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    return np.argsort(key, kind="stable")
 
 
 def row_ids(indptr: np.ndarray) -> np.ndarray:

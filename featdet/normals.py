@@ -8,14 +8,20 @@ the largest z, whose normal is made to point towards +z (Hoppe's rule).
 The propagation is vectorised: a child's sign is the parity of "flip" edges on its
 path to the root, which pointer jumping (``f ← f xor f[parent]``, ``parent ←
 parent[parent]``) computes for all points in O(N log depth) array operations.
+
+With the Numba backend (:mod:`featdet._backend`) the PCA runs per point with a 3x3
+Jacobi eigensolver, and the orientation builds the same minimum spanning tree by
+Borůvka's algorithm directly on the kNN rows (edges ordered by cost, then by their
+end points, so ties are broken deterministically) and propagates signs by BFS.
+The raw normals then differ from the reference ones at most by their (arbitrary)
+sign, the oriented ones not at all unless two edge costs tie exactly.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 
+from . import _backend
 from .neighbors import CHUNK_ENTRIES
 
 _EDGE_EPS = 1e-9  # csgraph treats 0-cost edges as absent; keep parallel normals connected
@@ -36,6 +42,8 @@ def covariance_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
         Eigenvector of the smallest eigenvalue of each neighbourhood covariance;
         the sign is arbitrary (see :func:`orient_mst`).
     """
+    if _backend.use_numba():
+        return _backend.kernels().pca_normals(points, neighbors)
     n, k = neighbors.shape
     out = np.empty((n, 3), dtype=np.float64)
     step = max(1, CHUNK_ENTRIES // max(k, 1))
@@ -65,6 +73,12 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -
         ``normals`` with signs flipped so that tree neighbours agree and each
         component's highest point has a normal with non-negative z.
     """
+    if _backend.use_numba():
+        sign = _backend.kernels().mst_orient_signs(points, normals, neighbors)
+        return normals * sign[:, None]
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+
     n, k = neighbors.shape
     rows = np.repeat(np.arange(n), k)
     cols = neighbors.ravel()
@@ -114,6 +128,9 @@ def orient_mst_reference(points: np.ndarray, normals: np.ndarray, neighbors: np.
 
     Same tree, seeds and rule as :func:`orient_mst`; for tests only.
     """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
     n, k = neighbors.shape
     rows = np.repeat(np.arange(n), k)
     cols = neighbors.ravel()

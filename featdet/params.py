@@ -28,7 +28,9 @@ from .errors import ParameterError
 #: Values each preset gives to the parameters the caller leaves out.
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's recommended values (Section 4.1): r in [5, 10] r̄, mu_n in
-    # [0.07, 0.25], mu_p in [0.2, 0.8] r̄, gamma in [0.15, 0.25], eps_b in [0.3, 0.6].
+    # [0.07, 0.25], mu_p in [0.2, 0.8] r̄, gamma in [0.15, 0.25], eps_b in [0.3, 0.6];
+    # and the paper's behaviour for every lever added by issue 3 (fixed alpha, no
+    # denoising, standard deviations in the weight, a radius that ignores noise).
     "paper": {
         "alpha": 0.08,
         "gamma": 0.2,
@@ -37,12 +39,41 @@ PRESETS: dict[str, dict[str, Any]] = {
         "mu_p": 0.5,
         "weight": "bilateral",
         "boundary_threshold": 0.45,
+        "boundary_radius": 0.0,
         "rounds": 3,
         "min_saliency": 0.0,
+        "alpha_mode": "fixed",
+        "auto_alpha_factor": 1.25,
+        "denoise": 0.0,
+        "weight_statistic": "std",
+        "radius_noise": 0.0,
+        "spacing_mode": "nearest",
     },
 }
+# featdet's defaults (issue 3): chosen on the tuning half of the labelled clouds and
+# checked on the other half; docs/method.md "Accuracy levers (issue 3)" gives the why
+# and docs/benchmarks.md the measured effect of each.
 PRESETS["default"] = {
     **PRESETS["paper"],
+    # Thin CAD edges: the labelled edge bands are ~3 spacings wide; a ball of 2
+    # spacings (~13 points) localises them, a 6 r̄ ball smears them over 12 spacings.
+    "radius": 2.0,
+    # Spacing = sqrt(area per point), not the nearest-neighbour distance (which halves
+    # on randomly sampled clouds and would leave ~4 points in the ball).
+    "spacing_mode": "density",
+    # Boundaries stay on, as in the paper: on the closed labelled clouds they cost
+    # < 0.01 mean F1 (SHREC; nothing on ABC), and open scans need them. The tensor
+    # needs a wider ball than the small default radius: 2r = 4 spacings finds 58 % of
+    # an open disk's rim, 6 spacings 80 %+.
+    "boundary_radius": 6.0,
+    # The bilateral weight's standard deviations peak beside a thin edge, not on it.
+    "weight": "none",
+    # Splitting rounds grow δ beside edges; one round = a threshold on δ⁰.
+    "rounds": 1,
+    # alpha from the saliency distribution (Otsu x 1.25) instead of a fixed 8 %.
+    "alpha_mode": "auto",
+    # Noise-clipped projection by at most 3 σ̂ before everything else.
+    "denoise": 3.0,
     # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
     # fixed alpha the paper still labels alpha*M such points on a plane; we do not.
     "min_saliency": 0.01,
@@ -116,6 +147,13 @@ class DetectParams(BaseModel):
         "multiples of the mean spacing (or a length with length_unit='absolute'); 0 = the paper.",
         examples=[0.01],
     )
+    boundary_radius: float = Field(
+        PRESETS["default"]["boundary_radius"],
+        ge=0,
+        description="Radius r_b of the boundary tensor, in multiples of the spacing (or a length "
+        "with length_unit='absolute'); 0 = 2 x radius, the paper's rule.",
+        examples=[6.0],
+    )
     rounds: int = Field(
         PRESETS["default"]["rounds"],
         ge=1,
@@ -147,6 +185,51 @@ class DetectParams(BaseModel):
         "O(K^2) 'naive' reference (same result, slower).",
         examples=["sweep"],
     )
+    alpha_mode: Literal["fixed", "auto"] = Field(
+        PRESETS["default"]["alpha_mode"],
+        description="How alpha is chosen: 'fixed' uses the alpha parameter (the paper); "
+        "'auto' reads it off the first-round saliency distribution: the share of points "
+        "with delta > auto_alpha_factor x Otsu's threshold (and > min_saliency).",
+        examples=["auto"],
+    )
+    auto_alpha_factor: float = Field(
+        PRESETS["default"]["auto_alpha_factor"],
+        gt=0,
+        le=10,
+        description="With alpha_mode='auto': the saliency cut as a multiple of Otsu's "
+        "threshold of delta (1 = Otsu; larger = fewer, surer features).",
+        examples=[1.25],
+    )
+    denoise: float = Field(
+        PRESETS["default"]["denoise"],
+        ge=0,
+        le=20,
+        description="Noise-clipped projection before detection: each point moves towards "
+        "its k_normals-NN plane by at most denoise x the estimated noise (median 8-NN "
+        "plane residual); 0 = off (the paper). Removes noise, keeps sharp edges.",
+        examples=[3.0],
+    )
+    weight_statistic: Literal["std", "mean"] = Field(
+        PRESETS["default"]["weight_statistic"],
+        description="Statistic of the normal angles and plane distances in the weight: "
+        "'std' (the paper's Eq. 4-5) or 'mean' (peaks on a thin edge, not beside it).",
+        examples=["std"],
+    )
+    spacing_mode: Literal["nearest", "density"] = Field(
+        PRESETS["default"]["spacing_mode"],
+        description="What the spacing unit of radius, mu_p and min_saliency is: 'nearest' = "
+        "the mean nearest-neighbour distance (the paper's r̄), 'density' = sqrt(area per "
+        "point) from 16-NN distances, the same for random and regular sampling.",
+        examples=["density"],
+    )
+    radius_noise: float = Field(
+        PRESETS["default"]["radius_noise"],
+        ge=0,
+        le=50,
+        description="Radius grown with the estimated noise: r = radius + radius_noise x "
+        "noise (noise in the unit of radius); 0 = the radius as given (the paper).",
+        examples=[0.0],
+    )
     seed: int = Field(
         0,
         ge=0,
@@ -169,7 +252,7 @@ class DetectParams(BaseModel):
     def _check_lengths(self) -> "DetectParams":
         if self.length_unit == "spacing":
             # Past 50 spacings a neighbourhood holds ~8000 points: certainly a unit mistake.
-            for name in ("radius", "mu_p", "min_saliency"):
+            for name in ("radius", "mu_p", "min_saliency", "boundary_radius"):
                 value = getattr(self, name)
                 if value > 50:
                     raise ValueError(
@@ -202,6 +285,7 @@ class ResolvedParams:
     mu_p: float
     weight: str
     boundary_threshold: float
+    boundary_radius: float
     min_saliency: float
     rounds: int
     normals: str
@@ -209,10 +293,25 @@ class ResolvedParams:
     length_unit: str
     splitting: str
     seed: int
+    alpha_mode: str
+    auto_alpha_factor: float
+    denoise: float
+    weight_statistic: str
+    radius_noise: float
+    spacing_mode: str
     spacing: float
     radius_abs: float
     mu_p_abs: float
     min_saliency_abs: float
+    #: r_b, the boundary tensor's radius (a length), set by :func:`featdet.detect`.
+    boundary_radius_abs: float = 0.0
+    #: Estimated noise σ̂ (a length), set by :func:`featdet.detect` (0 until then).
+    noise_abs: float = 0.0
+    #: The share of feature points actually aimed at: ``alpha``, or the one chosen
+    #: from the data with ``alpha_mode='auto'`` (set by :func:`featdet.detect`).
+    alpha_used: float | None = None
+    #: Saliency cut chosen with ``alpha_mode='auto'`` (a length), else None.
+    saliency_threshold_abs: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -4,12 +4,16 @@ All kernels work on CSR neighbourhoods (see :mod:`featdet.neighbors`) with an
 optional boolean ``mask`` over the entries: the current neighbourhood Ωᶻ(p_i) is
 the masked part of Ω⁰(p_i), since every split keeps a subset. Rows are processed
 in chunks so that per-entry temporaries stay bounded.
+
+With the Numba backend (:mod:`featdet._backend`) each row is reduced in a compiled
+loop (same formulas, 3x3 Jacobi for the plane normal); no per-entry arrays at all.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import _backend
 from .neighbors import row_chunks, row_ids, sub_csr
 
 
@@ -39,6 +43,12 @@ def centroid_offsets(points, indptr, indices, mask=None):
     counts : ndarray of int64, shape (N,)
         |Ωᶻ(p_i)|.
     """
+    if _backend.use_numba():
+        pts, ip, ind, m, use = _csr_args(points, indptr, indices, mask)
+        off = np.empty((ip.size - 1, 3))
+        counts = np.empty(ip.size - 1, dtype=np.int64)
+        _backend.kernels().centroid_offsets_csr(pts, ip, ind, m, use, off, counts)
+        return off, counts
     n = indptr.size - 1
     off = np.zeros((n, 3))
     counts = np.zeros(n, dtype=np.int64)
@@ -60,6 +70,12 @@ def centroid_offsets(points, indptr, indices, mask=None):
 
 def centroid_projection(points, normals, indptr, indices, mask=None):
     """D_i = |(c_i − p_i)·n_i| over the current neighbourhood (Eq. 2), shape (N,)."""
+    if _backend.use_numba():
+        pts, ip, ind, m, use = _csr_args(points, indptr, indices, mask)
+        out = np.empty(ip.size - 1)
+        nrm = np.ascontiguousarray(normals, dtype=np.float64)
+        _backend.kernels().centroid_projection_csr(pts, nrm, ip, ind, m, use, out)
+        return out
     off, _ = centroid_offsets(points, indptr, indices, mask)
     return np.abs(np.einsum("ij,ij->i", off, normals))
 
@@ -76,6 +92,14 @@ def weight_terms(points, normals, indptr, indices):
     -------
     rho, pi : ndarray, shape (N,)
     """
+    if _backend.use_numba():
+        pts, ip, ind, _, _ = _csr_args(points, indptr, indices, None)
+        nrm = np.ascontiguousarray(normals, dtype=np.float64)
+        n = ip.size - 1
+        rho, pi = np.empty(n), np.empty(n)
+        kmax = int(np.diff(ip).max()) if n else 0
+        _backend.kernels().weight_terms_csr(pts, nrm, ip, ind, kmax, rho, pi)
+        return rho, pi
     n = indptr.size - 1
     rho = np.zeros(n)
     pi = np.zeros(n)
@@ -98,6 +122,19 @@ def weight_terms(points, normals, indptr, indices):
         dist = np.abs(np.einsum("ij,ij->i", c, plane_n[own_local]))
         pi[start:stop] = _segment_std(dist, ip, own_local, cnt)
     return rho, pi
+
+
+_NO_MASK = np.ones(1, dtype=bool)
+
+
+def _csr_args(points, indptr, indices, mask):
+    """Arguments in the kernels' types (no copy when they already are)."""
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    ip = np.ascontiguousarray(indptr, dtype=np.int64)
+    ind = np.ascontiguousarray(indices, dtype=np.int32)
+    if mask is None:
+        return pts, ip, ind, _NO_MASK, False
+    return pts, ip, ind, np.ascontiguousarray(mask, dtype=bool), True
 
 
 def _segment_std(values, ip, own_local, cnt):

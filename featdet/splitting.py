@@ -20,12 +20,18 @@ Two implementations, equal up to ties (points within ~1e-12 rad of a plane):
 
 Both keep the mask of a row unchanged when no plane is defined (every neighbour
 on the axis).
+
+With the Numba backend (:mod:`featdet._backend`) :func:`split_sweep` runs the same
+sweep one row at a time in compiled code (same quantised azimuths, same windows,
+same first-maximum rule; prefix sums per row instead of per chunk, so halves of
+equal value up to round-off may be chosen differently).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import _backend
 from .neighbors import size_chunks
 
 _AXIS_TOL = 1e-9  # relative to the neighbourhood extent: "on the axis" / "c_i = p_i"
@@ -86,6 +92,20 @@ def split_sweep(points, normals, indptr, indices, mask, rows):
     rows = np.asarray(rows, dtype=np.int64)
     new_mask = mask.copy()
     if rows.size == 0:
+        return new_mask
+    if _backend.use_numba():
+        ip = np.ascontiguousarray(indptr, dtype=np.int64)
+        kmax = int((ip[rows + 1] - ip[rows]).max())
+        _backend.kernels().split_rows(
+            np.ascontiguousarray(points, dtype=np.float64),
+            np.ascontiguousarray(normals, dtype=np.float64),
+            ip,
+            np.ascontiguousarray(indices, dtype=np.int32),
+            np.ascontiguousarray(mask, dtype=bool),
+            np.ascontiguousarray(rows),
+            kmax,
+            new_mask,
+        )
         return new_mask
     sizes = indptr[rows + 1] - indptr[rows]
     for start, stop in size_chunks(sizes):

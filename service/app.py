@@ -7,6 +7,7 @@ executor and recovers the jobs a previous run left behind.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
@@ -16,10 +17,13 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 
-from . import __version__, recovery
-from .deps import ServiceState
+from . import __version__, logs, recovery
+from fastapi import Depends
+
+from .deps import ServiceState, reject_unknown_query
 from .executor import Executor, LocalProcessExecutor
 from .metrics import ServiceMetrics
+from .middleware import RequestContextMiddleware
 from .problems import Problem, install_handlers
 from .routes import health, jobs, meta
 from .schemas import JobParameters
@@ -62,12 +66,14 @@ def supported_extensions() -> tuple[str, ...]:
 def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) -> Executor:
     return LocalProcessExecutor(
         store,
-        WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points),
+        WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points,
+                     settings.max_job_memory_mb),
         settings.jobs_dir.resolve(),
         workers=settings.workers,
         max_queue=settings.max_queue,
         job_timeout_s=settings.job_timeout_s,
         on_finished=metrics.job_finished,
+        initargs=(settings.log_level, settings.log_format, os.getpid()),  # workers die with this process
     )
 
 
@@ -77,6 +83,8 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if not logs.has_handler():  # `uvicorn service.app:app`: featdet serve has done it
+            logs.configure_logging(settings.log_level, settings.log_format)
         settings.jobs_dir.mkdir(parents=True, exist_ok=True)
         store = SQLiteJobStore(settings.db_path, settings.data_dir)
         metrics = ServiceMetrics()
@@ -84,7 +92,8 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
         executor.start()
         recovery.recover(store, executor, settings.jobs_dir.resolve())
         app.state.service = ServiceState(settings, store, executor, metrics, supported_extensions())
-        log.info("featdet service: data dir %s, %d workers", settings.data_dir.resolve(), settings.workers)
+        log.info("featdet service: data dir %s, %d workers, API keys %s", settings.data_dir.resolve(),
+                 settings.workers, "on" if settings.api_keys else "off")
         try:
             yield
         finally:
@@ -101,6 +110,7 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
         license_info={"name": "MIT", "identifier": "MIT"},
         openapi_tags=TAGS,
         lifespan=lifespan,
+        dependencies=[Depends(reject_unknown_query)],
     )
     app.state.service = None
     app.state.settings = settings
@@ -112,6 +122,7 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
             allow_headers=["*"],
             expose_headers=["Location", "Retry-After"],
         )
+    app.add_middleware(RequestContextMiddleware)  # outermost: ids on CORS answers too
     install_handlers(app)
     app.include_router(meta.router)
     app.include_router(jobs.router)
@@ -141,6 +152,10 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
     schemas["JobParameters"] = params
     for path in doc["paths"].values():
         for op in path.values():
+            # Every operation refuses query parameters it does not take (deps.reject_unknown_query).
+            op.setdefault("responses", {}).setdefault("422", {
+                "description": "Invalid parameters, form fields or query parameters (an unknown "
+                "query parameter too)."})
             for code, response in op.get("responses", {}).items():
                 if str(code)[0] in "45":
                     response["content"] = {

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import sys
 import time
@@ -36,7 +35,10 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--job-timeout", type=float, metavar="S", help=help_of("job_timeout_s") + " (default 3600)")
     p.add_argument("--max-points", type=int, metavar="N", help=help_of("max_points") + " (default 20000000)")
     p.add_argument("--cors-origins", metavar="LIST", help=help_of("cors_origins"))
+    p.add_argument("--max-job-memory-mb", type=float, metavar="MB",
+                   help=help_of("max_job_memory_mb") + " (default 0)")
     p.add_argument("--log-level", help=help_of("log_level") + " (default info)")
+    p.add_argument("--log-format", choices=["json", "text"], help=help_of("log_format") + " (default json)")
 
 
 def run_serve(args: argparse.Namespace) -> int:
@@ -51,23 +53,23 @@ def run_serve(args: argparse.Namespace) -> int:
             max_upload_mb=args.max_upload_mb, max_queue=args.max_queue,
             job_timeout_s=args.job_timeout, max_points=args.max_points,
             cors_origins=args.cors_origins, log_level=args.log_level,
+            max_job_memory_mb=args.max_job_memory_mb, log_format=args.log_format,
         )
     except SettingsError as exc:
         print(f"featdet serve: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    handler = logging.StreamHandler()
-    handler.setFormatter(logging.Formatter("%(levelname)s:     %(name)s: %(message)s"))
-    logger = logging.getLogger("featdet")
-    logger.addHandler(handler)
-    logger.setLevel(settings.log_level.upper())
+    from .logs import configure_logging
+
+    configure_logging(settings.log_level, settings.log_format, uvicorn=True)
     print(
         f"featdet: serving on http://{settings.host}:{settings.port} "
         f"(data dir {settings.data_dir.resolve()}, {settings.workers} workers); "
         f"try: curl http://{settings.host}:{settings.port}/",
         file=sys.stderr, flush=True,
     )
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                log_level=settings.log_level, timeout_graceful_shutdown=10)
+    # log_config=None keeps the JSON handlers configured above; our access log replaces uvicorn's.
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None,
+                log_level=settings.log_level, access_log=False, timeout_graceful_shutdown=10)
     return EXIT_OK
 
 
@@ -144,8 +146,10 @@ def run_submit(args: argparse.Namespace) -> int:
             return fail(f"--params is not valid JSON: {exc}", EXIT_USAGE)
     wait = args.wait or args.output is not None
     base = args.server.rstrip("/")
+    key = os.environ.get("FEATDET_API_KEY", "").strip()
+    headers = {"Authorization": f"Bearer {key}"} if key else {}
     try:
-        with httpx.Client(base_url=base, timeout=httpx.Timeout(60.0, connect=10.0)) as client:
+        with httpx.Client(base_url=base, timeout=httpx.Timeout(60.0, connect=10.0), headers=headers) as client:
             with open(args.file, "rb") as fh:
                 data = {"params": args.params} if args.params is not None else None
                 r = client.post("/jobs", files={"file": (args.file.name, fh)}, data=data)
@@ -210,7 +214,8 @@ def _wait(client: Any, job_url: str, info: dict[str, Any], args: argparse.Namesp
 SERVE_HELP = "Run the detection web service."
 SUBMIT_HELP = "Submit a cloud to a featdet service (optionally wait and download the result)."
 SUBMIT_EPILOG = ("Exit status: 0 job accepted (or successful with --wait), 1 job failed or "
-                 "was refused (the problem is printed), 2 usage error, 130 interrupted.")
+                 "was refused (the problem is printed), 2 usage error, 130 interrupted. "
+                 "FEATDET_API_KEY, when set, is sent as 'Authorization: Bearer <key>'.")
 
 
 def add_service_subcommands(subparsers: Any) -> None:

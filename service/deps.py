@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 
@@ -23,6 +23,13 @@ class ServiceState:
     executor: Executor
     metrics: ServiceMetrics
     extensions: tuple[str, ...]  # upload extensions the core reads
+    keyring: Any = None  # service.auth.KeyRing (no keys: open service)
+
+    def __post_init__(self) -> None:
+        if self.keyring is None:
+            from .auth import KeyRing
+
+            self.keyring = KeyRing(self.settings.api_keys)
 
 
 def get_state(request: Request) -> ServiceState:
@@ -43,3 +50,24 @@ def get_executor(state: "StateDep") -> Executor:
 StateDep = Annotated[ServiceState, Depends(get_state)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 ExecutorDep = Annotated[Executor, Depends(get_executor)]
+
+
+def reject_unknown_query(request: Request) -> None:
+    """An app-wide dependency: a query parameter the operation does not take is a 422
+    (a typo such as ``?stauts=running`` must not be silently ignored)."""
+    route = request.scope.get("route")
+    dependant = getattr(route, "dependant", None)
+    if dependant is None or not request.query_params:
+        return
+    known: set[str] = set()
+    stack = [dependant]
+    while stack:  # the operation's query parameters, its dependencies' included
+        d = stack.pop()
+        known.update(getattr(p, "alias", None) or p.name for p in getattr(d, "query_params", ()))
+        stack.extend(getattr(d, "dependencies", ()))
+    for name in request.query_params:
+        if name not in known:
+            takes = ", ".join(sorted(known)) if known else "none"
+            raise ProblemError(422, BASE + "invalid-request",
+                               f"Unknown query parameter {name[:40]!r}; this operation takes: {takes}.",
+                               field=f"query.{name[:40]}")

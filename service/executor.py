@@ -40,7 +40,7 @@ from typing import Protocol
 
 from . import files
 from .store import Job, JobStatus, JobStore
-from .worker import WorkerConfig, run_job, warm_up
+from .worker import WorkerConfig, init_worker, run_job, warm_up
 
 log = logging.getLogger("featdet.service.executor")
 
@@ -137,6 +137,8 @@ class LocalProcessExecutor:
         warm: Callable[[], int] = warm_up,
         mp_context: multiprocessing.context.BaseContext | None = None,
         on_finished: FinishedHook | None = None,
+        initializer: Callable[..., None] | None = init_worker,
+        initargs: tuple = (),
     ):
         self.store = store
         self.config = config
@@ -148,6 +150,8 @@ class LocalProcessExecutor:
         self._warm = warm
         self._ctx = mp_context or default_mp_context()
         self._on_finished = on_finished
+        self._initializer = initializer
+        self._initargs = initargs
         self._events: queue.Queue[tuple] = queue.Queue()
         self._lock = threading.Lock()  # guards _pending, _busy, _live, _accepting
         self._pending: deque[str] = deque()
@@ -232,7 +236,8 @@ class LocalProcessExecutor:
                 self._live -= 1
         slot.generation += 1
         slot.pid = None
-        slot.pool = ProcessPoolExecutor(max_workers=1, mp_context=self._ctx)
+        slot.pool = ProcessPoolExecutor(max_workers=1, mp_context=self._ctx,
+                                        initializer=self._initializer, initargs=self._initargs)
         generation, index = slot.generation, slot.index
         slot.warm_future = slot.pool.submit(self._warm)
         slot.warm_future.add_done_callback(lambda _f: self._events.put(("warm", index, generation)))
@@ -332,12 +337,18 @@ class LocalProcessExecutor:
         with self._lock:
             self._busy -= 1
         exc = fut.exception()
+        try:
+            self._record_end(slot, job_id, exc)
+        finally:
+            if isinstance(exc, BrokenProcessPool):
+                self._new_pool(slot)
+        self._finished(job_id)
+
+    def _record_end(self, slot: _Slot, job_id: str, exc: BaseException | None) -> None:
         if exc is not None:
             if isinstance(exc, BrokenProcessPool):
-                message = (
-                    "The worker process running this job exited unexpectedly "
-                    "(it may have run out of memory); the job was stopped."
-                )
+                message = self._death_message(slot)
+                log.warning("job %s: %s", job_id, message)
             else:
                 message = f"Internal error: the job could not be run ({type(exc).__name__}: {exc})."
                 log.error("job %s: %s", job_id, message)
@@ -351,9 +362,32 @@ class LocalProcessExecutor:
             if job.duration_s is not None and job.status == JobStatus.successful:
                 d = job.duration_s
                 self._mean_s = d if self._mean_s is None else 0.8 * self._mean_s + 0.2 * d
-        if isinstance(exc, BrokenProcessPool):
-            self._new_pool(slot)
-        self._finished(job_id)
+
+    @staticmethod
+    def _death_message(slot: _Slot) -> str:
+        """Why the slot's worker died, as precisely as its exit status tells."""
+        code = None
+        try:  # the pool keeps its Process objects (a private attribute: best effort)
+            procs = getattr(slot.pool, "_processes", None) or {}
+            proc = procs.get(slot.pid) if slot.pid is not None else None
+            if proc is not None:
+                proc.join(timeout=1.0)
+                code = proc.exitcode
+        except Exception:
+            code = None
+        if code is not None and code < 0:
+            try:
+                name = signal.Signals(-code).name
+            except ValueError:
+                name = f"signal {-code}"
+            why = ("killed by SIGKILL: the out-of-memory killer or an operator"
+                   if -code == getattr(signal, "SIGKILL", 9) else f"killed by {name}")
+        elif code is not None:
+            why = f"exit status {code}"
+        else:
+            why = "it may have run out of memory"
+        return (f"The worker process running this job exited unexpectedly ({why}); the job was "
+                "stopped and a fresh worker took its place. Other jobs are not affected; submit it again.")
 
     def _finished(self, job_id: str) -> None:
         if self._on_finished is None:

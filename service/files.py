@@ -2,7 +2,10 @@
 
 Layout: ``<data_dir>/jobs/<jobID>/input.<ext>`` (the upload; the client's file name
 never reaches the file system) and ``<data_dir>/jobs/<jobID>/results/``
-(``result.json``, ``result.ply``, ``labels.npy``, written atomically by the worker).
+(``result.json``, ``result.ply``, ``labels.npy``).  The worker writes the results
+into ``.results-partial/`` beside it and renames that directory to ``results/``
+once every file is complete and synced (:func:`publish_results`): a ``results/``
+directory is always whole.
 """
 
 from __future__ import annotations
@@ -32,8 +35,35 @@ def remove_job_files(jobs_dir: Path, job_id: str) -> None:
     shutil.rmtree(job_dir(jobs_dir, job_id), ignore_errors=True)
 
 
+def partial_result_dir(result_dir: Path) -> Path:
+    """Where the worker writes the results before publishing them."""
+    return result_dir.with_name(".results-partial")
+
+
 def remove_results(result_dir: Path) -> None:
+    """Remove a job's results, published or partial."""
     shutil.rmtree(result_dir, ignore_errors=True)
+    shutil.rmtree(partial_result_dir(result_dir), ignore_errors=True)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def publish_results(partial: Path, result_dir: Path) -> None:
+    """Rename the complete ``partial`` directory to ``result_dir``, durably."""
+    _fsync_dir(partial)
+    os.rename(partial, result_dir)
+    _fsync_dir(result_dir.parent)
 
 
 def remove_orphans(jobs_dir: Path, known_ids: set[str]) -> list[str]:

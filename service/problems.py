@@ -7,7 +7,9 @@ first offending field) and ``errors`` (all of them).
 
 from __future__ import annotations
 
+import errno
 import logging
+import sqlite3
 from http import HTTPStatus
 from typing import Any
 
@@ -32,6 +34,9 @@ TYPES: dict[str, str] = {
     BASE + "invalid-upload": "Invalid upload",
     BASE + "unsupported-format": "Unsupported point-cloud format",
     BASE + "payload-too-large": "Upload too large",
+    BASE + "cloud-too-large": "Cloud too large",
+    BASE + "unauthorized": "Unauthorized",
+    BASE + "insufficient-storage": "Insufficient storage",
     BASE + "queue-full": "Job queue full",
     BASE + "invalid-cloud": "Invalid point cloud",
     BASE + "job-failed": "Job failed",
@@ -128,6 +133,10 @@ class ProblemError(Exception):
 
 
 def problem_response(request: Request | None, exc: ProblemError) -> JSONResponse:
+    headers = dict(exc.headers or {})
+    rid = getattr(request.state, "request_id", None) if request is not None else None
+    if rid:  # also on answers made outside the request middleware (500s)
+        headers["X-Request-ID"] = rid
     body: dict[str, Any] = {
         "type": exc.type,
         "title": TYPES[exc.type],
@@ -139,7 +148,7 @@ def problem_response(request: Request | None, exc: ProblemError) -> JSONResponse
         body["field"] = exc.field
     if exc.errors:
         body["errors"] = [e.model_dump() for e in exc.errors]
-    return JSONResponse(body, status_code=exc.status, headers=exc.headers, media_type=PROBLEM_JSON)
+    return JSONResponse(body, status_code=exc.status, headers=headers or None, media_type=PROBLEM_JSON)
 
 
 def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -156,13 +165,16 @@ def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
 
 _RESPONSE_TEXT = {
     400: "Malformed request (e.g. not a multipart body).",
+    401: "An API key is required (the server has FEATDET_API_KEYS) and was missing or invalid.",
     404: "Not found: no such job, or its results are not ready.",
-    413: "Upload larger than the limit (FEATDET_MAX_UPLOAD_MB).",
+    413: "Upload larger than the limit (FEATDET_MAX_UPLOAD_MB), or a cloud with more points or "
+         "needing more memory than the server allows.",
     415: "Unsupported media type or point-cloud format.",
     422: "Invalid parameters, form fields or query parameters.",
     429: "Job queue full; retry after the Retry-After seconds.",
     500: "Unexpected server error.",
     503: "Service not ready (worker pool or job store unusable).",
+    507: "The server's disk is full; retry later.",
 }
 
 _HTTP_TYPES = {
@@ -193,9 +205,14 @@ def install_handlers(app: FastAPI) -> None:
         detail = exc.detail if isinstance(exc.detail, str) else HTTPStatus(exc.status_code).phrase
         if exc.status_code == 404 and detail == "Not Found":
             detail = f"There is no resource at {request.url.path}; see /openapi.json for the API."
+        headers = dict(getattr(exc, "headers", None) or {})
         if exc.status_code == 405:
-            detail = f"{request.method} is not allowed on {request.url.path}."
-        return problem_response(request, ProblemError(exc.status_code, type_, detail, headers=getattr(exc, "headers", None)))
+            allowed = _allowed_methods(request)
+            detail = f"{request.method} is not allowed on {request.url.path}" + (
+                f"; allowed: {', '.join(allowed)}." if allowed else ".")
+            if allowed:  # every route of the path, not only the first one matched
+                headers["Allow"] = ", ".join(allowed)
+        return problem_response(request, ProblemError(exc.status_code, type_, detail, headers=headers or None))
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -223,14 +240,54 @@ def install_handlers(app: FastAPI) -> None:
     async def _featdet(request: Request, exc: FeatdetError) -> JSONResponse:
         return problem_response(request, ProblemError(422, BASE + "invalid-request", str(exc)))
 
+    @app.exception_handler(sqlite3.Error)
+    async def _store(request: Request, exc: sqlite3.Error) -> JSONResponse:
+        log.error("job store error on %s %s: %s", request.method, request.url.path, exc)
+        return problem_response(request, ProblemError(
+            503, BASE + "not-ready", f"The job store is not usable right now ({exc}); retry shortly.",
+            headers={"Retry-After": "5"}))
+
+    @app.exception_handler(OSError)
+    async def _os(request: Request, exc: OSError) -> JSONResponse:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            log.error("disk full on %s %s: %s", request.method, request.url.path, exc)
+            return problem_response(request, insufficient_storage())
+        return await _unexpected(request, exc)
+
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        log.exception("unhandled error on %s %s", request.method, request.url.path,
+                      extra={"request_id": getattr(request.state, "request_id", None)})
         return problem_response(
             request,
             ProblemError(500, BASE + "internal-error",
                          "An unexpected error occurred; it has been logged. Please report it."),
         )
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    """The documented methods of the request's path (from the app's OpenAPI document)."""
+    import re
+
+    app = request.app
+    table = getattr(app.state, "allowed_methods", None)
+    if table is None:
+        table = []
+        for template, item in app.openapi().get("paths", {}).items():
+            pattern = re.sub(r"\\\{[^/]+?\\\}", "[^/]+", re.escape(template))
+            table.append((re.compile(pattern + "$"), sorted(m.upper() for m in item)))
+        app.state.allowed_methods = table
+    methods: set[str] = set()
+    for pattern, names in table:
+        if pattern.match(request.url.path):
+            methods.update(names)
+    return sorted(methods)
+
+
+def insufficient_storage() -> ProblemError:
+    return ProblemError(507, BASE + "insufficient-storage",
+                        "The server's disk is full, so it cannot store this upload; retry later.",
+                        headers={"Retry-After": "60"})
 
 
 def _clean(err: dict[str, Any]) -> str:

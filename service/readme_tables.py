@@ -18,6 +18,8 @@ _SETTING_DEFAULTS = {
     "data_dir": "`./featdet-data`",
     "workers": "number of CPUs",
     "cors_origins": "empty (CORS off)",
+    "api_keys": "empty (no authentication)",
+    "max_job_memory_mb": "`0` (what is available)",
 }
 
 
@@ -45,7 +47,8 @@ def settings_table() -> str:
     for name, field in Settings.model_fields.items():
         extra = field.json_schema_extra or {}
         default = _SETTING_DEFAULTS.get(name, f"`{field.default}`")
-        rows.append(f"| `{extra['env']}` | `{extra['flag']}` | {default} | {_cell(field.description or '')} |")
+        flag = f"`{extra['flag']}`" if extra.get("flag") else "—"
+        rows.append(f"| `{extra['env']}` | {flag} | {default} | {_cell(field.description or '')} |")
     return "\n".join(rows)
 
 

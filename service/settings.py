@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -83,10 +83,34 @@ class Settings(BaseModel):
         "(`*` for any); empty turns CORS off.",
         json_schema_extra={"env": "FEATDET_CORS_ORIGINS", "flag": "--cors-origins"},
     )
+    max_job_memory_mb: float = Field(
+        0.0,
+        ge=0,
+        description="Most memory one job may use, in MB; 0 = as much as is available. Each job's "
+        "memory is estimated from its point count and radius before it runs, and a job that would "
+        "need more than this or than the machine has available (MemAvailable, or the container's "
+        "limit) is refused: at upload time (413) when the file's header declares its points, else "
+        "it fails before the detection allocates anything.",
+        json_schema_extra={"env": "FEATDET_MAX_JOB_MEMORY_MB", "flag": "--max-job-memory-mb"},
+    )
+    api_keys: tuple[str, ...] = Field(
+        (),
+        repr=False,
+        description="API keys, comma-separated (each at least 16 characters); when set, requests "
+        "to /jobs and /metrics need `Authorization: Bearer <key>` and each key sees only its own "
+        "jobs. Empty: no authentication. Environment only (a flag would show the keys to `ps`).",
+        json_schema_extra={"env": "FEATDET_API_KEYS", "flag": None},
+    )
     log_level: str = Field(
         "info",
         description="Log level of the server: critical, error, warning, info or debug.",
         json_schema_extra={"env": "FEATDET_LOG_LEVEL", "flag": "--log-level"},
+    )
+    log_format: Literal["json", "text"] = Field(
+        "json",
+        description="Log format: `json` (one JSON object per line: time, level, request_id, "
+        "method, path, status, duration_ms, job_id, ...) or `text`.",
+        json_schema_extra={"env": "FEATDET_LOG_FORMAT", "flag": "--log-format"},
     )
 
     @field_validator("cors_origins", mode="before")
@@ -94,6 +118,16 @@ class Settings(BaseModel):
     def _split_origins(cls, value: Any) -> Any:
         if isinstance(value, str):
             return tuple(o.strip() for o in value.split(",") if o.strip())
+        return value
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            value = tuple(k.strip() for k in value.split(",") if k.strip())
+        for key in value:
+            if len(key) < 16 or not key.isascii() or not key.isprintable() or any(c.isspace() for c in key):
+                raise ValueError("each API key must be at least 16 printable ASCII characters, without spaces")
         return value
 
     @field_validator("log_level")
@@ -142,11 +176,12 @@ class Settings(BaseModel):
         for name, value in overrides.items():
             if value is not None:
                 values[name] = value
-                origin[name] = cls.model_fields[name].json_schema_extra["flag"]  # type: ignore[index]
+                origin[name] = cls.model_fields[name].json_schema_extra["flag"] or name  # type: ignore[index]
         try:
             return cls(**values)
         except ValidationError as exc:
             err = exc.errors()[0]
             name = str(err["loc"][0]) if err["loc"] else ""
             where = origin.get(name, name)
-            raise SettingsError(f"Invalid {where}: {err['msg']} (got {err.get('input')!r}).") from None
+            got = "" if name == "api_keys" else f" (got {err.get('input')!r})"  # never echo keys
+            raise SettingsError(f"Invalid {where}: {err['msg']}{got}.") from None

@@ -74,6 +74,7 @@ class Job:
     finished: datetime | None = None
     updated: datetime = field(default_factory=utcnow)
     worker_pid: int | None = None
+    owner: str | None = None  # "sha256:<digest of the API key>"; None without keys
 
     @property
     def duration_s(self) -> float | None:
@@ -90,9 +91,11 @@ class JobStore(Protocol):
     def get(self, job_id: str) -> Job | None: ...
 
     def list(
-        self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0
+        self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0,
+        owner: str | None = None,
     ) -> tuple[list[Job], int]:
-        """Jobs newest first, and the number matching ``statuses`` (all when empty)."""
+        """Jobs newest first, and the number matching ``statuses`` (all when empty) and
+        ``owner`` (any when None)."""
         ...
 
     def count_by_status(self) -> dict[JobStatus, int]: ...
@@ -142,15 +145,16 @@ CREATE TABLE IF NOT EXISTS jobs (
     input_bytes  INTEGER NOT NULL,
     params       TEXT NOT NULL,
     truth        TEXT,
-    worker_pid   INTEGER
+    worker_pid   INTEGER,
+    owner        TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status_created ON jobs (status, created);
 CREATE INDEX IF NOT EXISTS jobs_created ON jobs (created);
 """
-_SCHEMA_VERSION = 1
+_SCHEMA_VERSION = 2  # 2: owner
 _COLUMNS = (
     "job_id status message progress created started finished updated input_path "
-    "result_dir input_format input_bytes params truth worker_pid"
+    "result_dir input_format input_bytes params truth worker_pid owner"
 ).split()
 
 
@@ -170,6 +174,14 @@ class SQLiteJobStore:
         self.db_path.parent.mkdir(parents=True, exist_ok=True)
         with self._conn() as conn:
             conn.executescript(_SCHEMA)
+            columns = {r[1] for r in conn.execute("PRAGMA table_info(jobs)")}
+            if "owner" not in columns:  # a version-1 store: jobs without an owner
+                try:
+                    conn.execute("ALTER TABLE jobs ADD COLUMN owner TEXT")
+                except sqlite3.OperationalError as exc:  # another process was first
+                    if "duplicate column" not in str(exc):
+                        raise
+            conn.execute("CREATE INDEX IF NOT EXISTS jobs_owner_created ON jobs (owner, created)")
             conn.execute(f"PRAGMA user_version = {_SCHEMA_VERSION}")
 
     # -- plumbing -------------------------------------------------------------
@@ -220,6 +232,7 @@ class SQLiteJobStore:
             params=json.loads(row["params"]),
             truth=row["truth"],
             worker_pid=row["worker_pid"],
+            owner=row["owner"],
         )
 
     # -- JobStore ---------------------------------------------------------------
@@ -240,6 +253,7 @@ class SQLiteJobStore:
             "params": json.dumps(job.params, sort_keys=True),
             "truth": job.truth,
             "worker_pid": job.worker_pid,
+            "owner": job.owner,
         }
         cols = ", ".join(_COLUMNS)
         marks = ", ".join(f":{c}" for c in _COLUMNS)
@@ -250,12 +264,17 @@ class SQLiteJobStore:
         return None if row is None else self._row_to_job(row)
 
     def list(
-        self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0
+        self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0,
+        owner: str | None = None,
     ) -> tuple[list[Job], int]:
-        where, args = "", []
+        clauses, args = [], []
         if statuses:
-            where = f"WHERE status IN ({', '.join('?' * len(statuses))})"
+            clauses.append(f"status IN ({', '.join('?' * len(statuses))})")
             args = [JobStatus(s).value for s in statuses]
+        if owner is not None:
+            clauses.append("owner = ?")
+            args.append(owner)
+        where = ("WHERE " + " AND ".join(clauses)) if clauses else ""
         conn = self._conn()
         total = conn.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0]
         rows = conn.execute(

@@ -9,6 +9,7 @@ limit.
 
 from __future__ import annotations
 
+import errno
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +19,7 @@ from python_multipart.exceptions import MultipartParseError
 from python_multipart.multipart import MultipartParser, MultipartState, parse_options_header
 from starlette.requests import ClientDisconnect, Request
 
-from .problems import BASE, ProblemError
+from .problems import BASE, ProblemError, insufficient_storage
 
 FILE_FIELD, PARAMS_FIELD = "file", "params"
 MAX_FIELD_BYTES = 64 * 1024
@@ -41,6 +42,12 @@ def _too_large(max_bytes: int) -> ProblemError:
         f"The upload is larger than the limit of {max_bytes / 1e6:g} MB "
         "(FEATDET_MAX_UPLOAD_MB).",
     )
+
+
+def _storage_problem(exc: OSError) -> ProblemError:
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return insufficient_storage()
+    raise exc  # anything else is a bug or a broken data dir: a logged 500
 
 
 def extension_of(filename: str) -> str:
@@ -79,12 +86,18 @@ class _Receiver:
     def fail(self, problem: ProblemError) -> None:
         if self.error is None:
             self.error = problem
-        self.close()
+        self.close_quietly()
 
     def close(self) -> None:
-        if self._out is not None:
-            self._out.close()
-            self._out = None
+        out, self._out = self._out, None
+        if out is not None:
+            out.close()
+
+    def close_quietly(self) -> None:
+        try:
+            self.close()
+        except OSError:
+            pass  # the upload is refused anyway
 
     def on_part_begin(self) -> None:
         self._disposition, self._part, self._name = b"", None, ""
@@ -116,8 +129,11 @@ class _Receiver:
                     f"Supported extensions: {', '.join('.' + e for e in self.extensions)}.",
                     field=FILE_FIELD))
             path = self.dest_dir / f"input.{ext}"
-            self.dest_dir.mkdir(parents=True, exist_ok=True)
-            self._out = open(path, "wb")
+            try:
+                self.dest_dir.mkdir(parents=True, exist_ok=True)
+                self._out = open(path, "wb")
+            except OSError as exc:
+                return self.fail(_storage_problem(exc))
             self.upload = Upload(path, ext, 0)
             self._part = "file"
         elif name == PARAMS_FIELD:
@@ -137,7 +153,10 @@ class _Receiver:
         if self._part == "file" and self._out is not None and self.upload is not None:
             # A plain write in the event loop: chunks are small sequential appends that
             # land in the page cache, cheaper than a thread hop per chunk.
-            self._out.write(data[start:end])
+            try:
+                self._out.write(data[start:end])
+            except OSError as exc:
+                return self.fail(_storage_problem(exc))
             self.upload.size += end - start
         elif self._part == "field":
             self._text += data[start:end]
@@ -150,7 +169,10 @@ class _Receiver:
         if self.error is not None:
             return
         if self._part == "file":
-            self.close()
+            try:
+                self.close()
+            except OSError as exc:  # the buffered tail did not fit
+                return self.fail(_storage_problem(exc))
         elif self._part == "field":
             try:
                 self.fields[self._name] = self._text.decode("utf-8")
@@ -201,7 +223,7 @@ async def receive_upload(
     except ClientDisconnect:
         receiver.fail(ProblemError(400, BASE + "invalid-upload", "The client closed the connection mid-upload."))
     finally:
-        receiver.close()
+        receiver.close_quietly()
     if receiver.error is not None:
         raise receiver.error
     if parser.state not in (MultipartState.END, MultipartState.END_BOUNDARY):

@@ -3,28 +3,42 @@
 Only the job id and a few paths cross the process boundary; the worker reads the
 input from disk, reports progress and its final status straight to the job store
 (its own SQLite connection), and writes its results to disk.
+
+Results are written into ``<job>/.results-partial/`` and that directory is renamed
+to ``<job>/results/`` once every file in it is complete and synced: a result
+directory is all there or absent, and a job becomes ``successful`` only after the
+rename.  A failure at any point (disk full, the process killed) leaves no result to
+serve.
 """
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import logging
 import os
+import sqlite3
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from . import files
+from . import files, memory
 from .store import JobStatus, SQLiteJobStore
 
 log = logging.getLogger("featdet.service.worker")
 
 # Progress (0-100) at which each stage starts; detection fills the DETECT range.
 READ, DETECT, DETECT_END, SCORE, WRITE = 2, 10, 90, 92, 95
+
+Report = Callable[[float, str], None]
+
+DISK_FULL = ("The server ran out of disk space while writing this job's results; the job "
+             "was stopped and no partial result was kept. Retry later.")
 
 
 @dataclass(frozen=True)
@@ -34,6 +48,7 @@ class WorkerConfig:
     db_path: str
     data_dir: str
     max_points: int | None = None
+    max_job_memory_mb: float = 0.0
 
 
 _stores: dict[str, SQLiteJobStore] = {}
@@ -46,69 +61,166 @@ def _store(cfg: WorkerConfig) -> SQLiteJobStore:
     return _stores[cfg.db_path]
 
 
+def init_worker(log_level: str = "warning", log_format: str = "json", server_pid: int | None = None) -> None:
+    """Pool initializer: log like the server, and die with it."""
+    from .logs import configure_logging
+
+    configure_logging(log_level, log_format, process="worker")
+    if server_pid is not None:
+        watch_server(server_pid)
+
+
+def watch_server(server_pid: int) -> None:
+    """End this worker as soon as the server process ``server_pid`` is gone.
+
+    A worker would outlive a SIGKILLed server and go on running a job nobody waits for
+    (the forkserver it was forked from stays up while its children live, so the
+    parent-death signal does not help).  A daemon thread waits on a pidfd of the
+    server (Linux >= 5.3; elsewhere it polls the pid once a second) and exits the
+    process at once.  Nothing is lost: the restarted server fails the job as
+    interrupted, and no result is ever published by a dying worker (publishing is one
+    rename after the job has finished).
+    """
+    import threading
+
+    def wait_pidfd(fd: int) -> None:
+        import select
+
+        select.select([fd], [], [])  # readable when the process has exited
+        os._exit(1)
+
+    def poll_pid() -> None:
+        while True:
+            time.sleep(1.0)
+            try:
+                os.kill(server_pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            except PermissionError:  # alive, another user's (pid reused): gone for us
+                os._exit(1)
+
+    try:
+        fd = os.pidfd_open(server_pid)  # type: ignore[attr-defined]
+    except ProcessLookupError:
+        os._exit(1)  # already gone
+    except (AttributeError, OSError):
+        target, args = poll_pid, ()
+    else:
+        target, args = wait_pidfd, (fd,)
+    threading.Thread(target=target, args=args, name="featdet-watch-server", daemon=True).start()
+
+
 def warm_up() -> int:
-    """Import the core (so the first job does not pay for it); return this process's id."""
+    """Import the core and load its compiled kernels (so the first job does not pay
+    for them); return this process's id."""
     import featdet  # noqa: F401
     import featdet.io  # noqa: F401
     import featdet.metrics  # noqa: F401
 
+    try:
+        from featdet import _backend
+
+        if _backend.use_numba():
+            from featdet import _kernels
+
+            _kernels.warm_up()
+    except (ImportError, AttributeError):
+        pass
     return os.getpid()
+
+
+def failure_message(exc: BaseException) -> str:
+    """The message a failed job shows for ``exc`` (logged when it is a bug)."""
+    from featdet.errors import FeatdetError
+
+    if isinstance(exc, FeatdetError):
+        return str(exc)
+    if isinstance(exc, memory.MemoryLimitError):
+        return str(exc)
+    if isinstance(exc, MemoryError):
+        return "The worker ran out of memory running this job; try a smaller cloud."
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        log.error("disk full while running a job: %s", exc)
+        return DISK_FULL
+    if isinstance(exc, OSError):
+        log.error("I/O error while running a job: %s", exc)
+        return f"The worker could not read or write this job's files ({exc.strerror or exc}); retry later."
+    log.exception("job failed with an internal error")
+    return f"Internal error while running the job ({type(exc).__name__}: {exc})."
 
 
 def run_job(cfg: WorkerConfig, job_id: str) -> str:
     """Run job ``job_id``; return its final status (the store has the details)."""
+    from .logs import job_context
+
     store = _store(cfg)
     if not store.mark_running(job_id, os.getpid()):
         return "skipped"  # dismissed (or taken) before it started
     job = store.get(job_id)
     assert job is not None
-    try:
-        summary = _detect(cfg, store, job_id, job.input_path, job.result_dir, job.params, job.truth)
-    except Exception as exc:  # every failure becomes the job's message
-        from featdet.errors import FeatdetError
+    with job_context(job_id):
+        last = {"p": -1, "stage": ""}
 
-        if isinstance(exc, FeatdetError):
-            message = str(exc)
-        elif isinstance(exc, MemoryError):
-            message = "The worker ran out of memory running this job; try a smaller cloud."
-        else:
-            log.exception("job %s failed", job_id)
-            message = f"Internal error while running the job ({type(exc).__name__}: {exc})."
-        files.remove_results(job.result_dir)
-        store.finish(job_id, JobStatus.failed, message, from_status=[JobStatus.running])
-        return JobStatus.failed.value
-    if not store.finish(job_id, JobStatus.successful, summary, from_status=[JobStatus.running]):
-        # Dismissed or timed out while finishing: its results must not be served.
-        files.remove_results(job.result_dir)
-        return "discarded"
-    return JobStatus.successful.value
+        def report(progress: float, message: str) -> None:
+            p = int(progress)
+            if p != last["p"] or message != last["stage"]:
+                last.update(p=p, stage=message)
+                store.set_progress(job_id, p, message)
+
+        try:
+            summary = run_pipeline(job.input_path, job.result_dir, job.params, job.truth, report,
+                                   job_id=job_id, input_format=job.input_format,
+                                   max_points=cfg.max_points, max_job_memory_mb=cfg.max_job_memory_mb)
+        except Exception as exc:  # every failure becomes the job's message
+            message = failure_message(exc)
+            files.remove_results(job.result_dir)
+            try:
+                store.finish(job_id, JobStatus.failed, message, from_status=[JobStatus.running])
+            except sqlite3.Error:
+                log.exception("cannot record the failure of job %s", job_id)
+                raise
+            return JobStatus.failed.value
+        if not store.finish(job_id, JobStatus.successful, summary, from_status=[JobStatus.running]):
+            # Dismissed or timed out while finishing: its results must not be served.
+            files.remove_results(job.result_dir)
+            return "discarded"
+        return JobStatus.successful.value
 
 
-def _detect(
-    cfg: WorkerConfig,
-    store: SQLiteJobStore,
-    job_id: str,
+def run_pipeline(
     input_path: Path,
     result_dir: Path,
     params: dict[str, Any],
     truth: str | None,
+    report: Report,
+    *,
+    job_id: str | None = None,
+    input_format: str | None = None,
+    max_points: int | None = None,
+    max_job_memory_mb: float = 0.0,
 ) -> str:
+    """Read, check the memory, detect, score, write the results; return the summary."""
     import featdet
     import featdet.io
     import featdet.metrics
     from featdet.params import parse_params
 
-    last = {"p": -1, "stage": ""}
-
-    def report(progress: float, message: str) -> None:
-        p = int(progress)
-        if p != last["p"] or message != last["stage"]:
-            last.update(p=p, stage=message)
-            store.set_progress(job_id, p, message)
+    from .inspect import declared_points
 
     t0 = time.perf_counter()
     report(READ, "Reading the input cloud.")
-    cloud = featdet.io.read_cloud(input_path, max_points=cfg.max_points)
+    fmt = (input_format or input_path.suffix).lower().lstrip(".")
+    parsed = parse_params(params)
+    declared = declared_points(input_path, fmt)
+    if declared is not None:  # known from the header: refuse before reading the body
+        memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes)
+    cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points)
+    n = len(cloud)
+    radius_spacings = None
+    if parsed.length_unit == "absolute":
+        radius_spacings = memory.sampled_radius_spacings(cloud.points, parsed.radius)
+    if declared is None or radius_spacings is not None:  # now the count (or K) is known
+        memory.check(n, params, max_job_memory_mb, radius_spacings=radius_spacings)
     t_read = time.perf_counter() - t0
 
     def on_progress(stage: str, fraction: float) -> None:
@@ -116,7 +228,7 @@ def _detect(
         report(DETECT + (DETECT_END - DETECT) * fraction, f"Detecting features ({stage} done).")
 
     report(DETECT, "Detecting features.")
-    detection = featdet.detect(cloud, parse_params(params), progress=on_progress)
+    detection = featdet.detect(cloud, parsed, progress=on_progress)
     labels = np.asarray(detection.labels)
 
     metrics = None
@@ -127,11 +239,13 @@ def _detect(
 
     report(WRITE, "Writing the results.")
     t1 = time.perf_counter()
-    result_dir.mkdir(parents=True, exist_ok=True)
-    featdet.io.write_result_ply(result_dir / files.RESULT_PLY, cloud, detection)
+    partial = files.partial_result_dir(result_dir)
+    files.remove_results(result_dir)  # leftovers of an earlier, interrupted run
+    partial.mkdir(parents=True)
+    featdet.io.write_result_ply(partial / files.RESULT_PLY, cloud, detection)
     buf = io.BytesIO()
     np.save(buf, labels, allow_pickle=False)
-    files.atomic_write_bytes(result_dir / files.LABELS_NPY, buf.getvalue())
+    files.atomic_write_bytes(partial / files.LABELS_NPY, buf.getvalue())
     timings = {k: round(float(v), 6) for k, v in detection.timings.items()}
     timings["read"] = round(t_read, 6)
     timings["write"] = round(time.perf_counter() - t1, 6)
@@ -145,10 +259,8 @@ def _detect(
         "parameters": {**_plain(detection.params.as_dict()), "truth": truth},
         "timings": timings,
     }
-    # result.json last: its presence means every result file is complete.
-    files.atomic_write_bytes(
-        result_dir / files.RESULT_JSON, json.dumps(document, separators=(",", ":")).encode()
-    )
+    files.atomic_write_bytes(partial / files.RESULT_JSON, json.dumps(document, separators=(",", ":")).encode())
+    files.publish_results(partial, result_dir)
     return (
         f"Detection finished: {counts.get('feature', 0)} feature and "
         f"{counts.get('boundary', 0)} boundary points out of {counts.get('points', labels.size)}."

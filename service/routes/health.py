@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import PlainTextResponse
 
+from ..auth import OwnerDep
 from ..deps import StateDep
 from ..problems import BASE, ProblemError, problem_responses
 from ..schemas import Health, Readiness
@@ -56,9 +57,11 @@ def ready(state: StateDep) -> Readiness:
     responses={200: {"description": "Metrics in the Prometheus text format.",
                      "content": {"text/plain": {"schema": {"type": "string", "description":
                                  "Prometheus text exposition format 0.0.4.",
-                                 "example": 'featdet_jobs{status="running"} 1\n'}}}}},
+                                 "example": 'featdet_jobs{status="running"} 1\n'}}}},
+               **problem_responses(401)},
 )
-def metrics(state: StateDep) -> PlainTextResponse:
-    """Jobs by status, queue depth, workers, and the run-time histogram of successful jobs."""
+def metrics(state: StateDep, _owner: OwnerDep) -> PlainTextResponse:
+    """Jobs by status, queue depth, workers, and the run-time histogram of successful jobs
+    (of all clients). With API keys, any valid key may read them."""
     text = state.metrics.render(state.store.count_by_status(), state.executor.stats())
     return PlainTextResponse(text, media_type="text/plain; version=0.0.4; charset=utf-8")

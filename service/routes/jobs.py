@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import json
+import os
 import uuid
+from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path as PathParam, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import JSONResponse, StreamingResponse
 
-from featdet.errors import ParameterError
+from featdet.errors import CloudFormatError, ParameterError
 from featdet.params import parse_params
 
-from .. import files
+from .. import files, memory
+from ..auth import OwnerDep
 from ..deps import StateDep
 from ..executor import ExecutorStopped, QueueFull
+from ..inspect import declared_points
+from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
 from ..schemas import REL_RESULTS, JobList, Link, Results, StatusInfo
 from ..store import FINISHED, UNFINISHED, Job, JobStatus
@@ -72,6 +77,14 @@ def parse_job_params(text: str | None) -> tuple[dict[str, Any], str | None]:
         raise ProblemError(422, BASE + "invalid-parameter",
                            f"The 'params' field is not valid JSON: {exc.msg} at line {exc.lineno}, "
                            f"column {exc.colno}.", field="params") from None
+    except RecursionError:
+        raise ProblemError(422, BASE + "invalid-parameter",
+                           "The 'params' field is nested too deeply; it must be a flat JSON object "
+                           "of name: value.", field="params") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ProblemError(422, BASE + "invalid-parameter",
+                           f"The 'params' field holds a value that cannot be read: {exc}.",
+                           field="params") from None
     if not isinstance(data, dict):
         raise ProblemError(422, BASE + "invalid-parameter",
                            f"The 'params' field must be a JSON object of name: value. "
@@ -90,7 +103,51 @@ def _reason(exc: BaseException) -> str:
         return exc.type.rsplit("/", 1)[-1]
     if isinstance(exc, ParameterError):
         return "invalid-parameter"
+    if isinstance(exc, CloudFormatError):
+        return "invalid-cloud"
     return "error"
+
+
+def _min_points() -> int:
+    try:
+        from featdet.detector import MIN_POINTS
+
+        return int(MIN_POINTS)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        return 1
+
+
+def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
+    """Refuse, before queueing, a cloud whose header alone shows it cannot run.
+
+    Invalid headers and counts the file cannot hold -> 422 ``invalid-cloud`` (the
+    reader's message); too few points -> 422; more than FEATDET_MAX_POINTS, or more
+    memory than the job may have -> 413 ``cloud-too-large``.  Text formats declare
+    nothing: their worker tells.
+    """
+    declared = declared_points(path, ext)
+    if declared is None:
+        return
+    n = declared.points
+    if n > settings.max_points:
+        raise ProblemError(413, BASE + "cloud-too-large",
+                           f"The cloud has {n:,} points, more than this server's limit of "
+                           f"{settings.max_points:,} (FEATDET_MAX_POINTS).", field="file")
+    least = _min_points()
+    if n < least:
+        raise ProblemError(422, BASE + "invalid-cloud",
+                           f"The cloud has {n} points; the method needs at least {least}.", field="file")
+    try:
+        memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes)
+    except memory.MemoryLimitError as exc:
+        raise ProblemError(413, BASE + "cloud-too-large", str(exc), field="file") from None
+
+
+def visible(job: Job | None, owner: str | None) -> Job | None:
+    """``job`` if the caller may see it (no keys: everyone; else its owner only)."""
+    if job is None or (owner is not None and job.owner != owner):
+        return None
+    return job
 
 
 # -- operations ---------------------------------------------------------------------
@@ -134,10 +191,10 @@ SUBMIT_BODY = {
         201: {"description": "Job accepted; its status is at the Location header.",
               "headers": {"Location": {"description": "URL of the new job.",
                                        "schema": {"type": "string", "example": "/jobs/0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"}}}},
-        **problem_responses(400, 413, 415, 422, 429, 503),
+        **problem_responses(400, 401, 413, 415, 422, 429, 503, 507),
     },
 )
-async def submit_job(request: Request, state: StateDep) -> JSONResponse:
+async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSONResponse:
     """Upload a cloud (multipart field `file`) with optional parameters (field `params`,
     a JSON object). The upload streams to disk; the parameters are validated before the
     job is queued. Poll the returned job until `status` is `successful`, then fetch
@@ -145,11 +202,13 @@ async def submit_job(request: Request, state: StateDep) -> JSONResponse:
     settings = state.settings
     if not state.executor.stats().accepting:
         raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.")
-    job_id = str(uuid.uuid4())
+    job_id = str(uuid.uuid4())  # 122 random bits from os.urandom: unguessable
+    job_id_var.set(job_id)  # for the log lines written while it is received
     dest = files.job_dir(settings.jobs_dir, job_id)
     try:
         upload = await receive_upload(request, dest, settings.max_upload_bytes, state.extensions)
         params, truth = parse_job_params(upload.fields.get("params"))
+        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings)
         job = Job(
             job_id=job_id,
             status=JobStatus.accepted,
@@ -160,6 +219,7 @@ async def submit_job(request: Request, state: StateDep) -> JSONResponse:
             params=params,
             truth=truth,
             message="Queued.",
+            owner=owner,
         )
         await run_in_threadpool(state.store.create, job)
         try:
@@ -179,23 +239,27 @@ async def submit_job(request: Request, state: StateDep) -> JSONResponse:
         state.metrics.upload_rejected(_reason(exc))
         raise
     state.metrics.job_submitted()
+    request.state.job_id = job_id  # the access-log line names the job it created
     info = status_info(request, job)
     return JSONResponse(info.model_dump(mode="json"), status_code=201,
                         headers={"Location": info.links[0].href})
 
 
-@router.get("", summary="List jobs", response_model=JobList, responses=problem_responses(422))
+@router.get("", summary="List jobs", response_model=JobList, responses=problem_responses(401, 422))
 def list_jobs(
     request: Request,
     state: StateDep,
+    owner: OwnerDep,
     status: Annotated[list[JobStatus], Query(
         description="Only jobs with these statuses (repeat the parameter for several).",
         examples=[["running"]])] = [],
     limit: Annotated[int, Query(ge=1, le=1000, description="Jobs per page.", examples=[50])] = 50,
-    offset: Annotated[int, Query(ge=0, description="Jobs to skip (newest first).", examples=[0])] = 0,
+    offset: Annotated[int, Query(ge=0, le=1_000_000_000, description="Jobs to skip (newest first).",
+                                 examples=[0])] = 0,
 ) -> JobList:
-    """Jobs newest first, one page at a time, optionally filtered by status."""
-    jobs, total = state.store.list(status, limit=limit, offset=offset)
+    """Jobs newest first, one page at a time, optionally filtered by status. With API
+    keys, only the caller's jobs."""
+    jobs, total = state.store.list(status, limit=limit, offset=offset, owner=owner)
     root = request.scope.get("root_path", "")
     filt = "".join(f"&status={s.value}" for s in status)
 
@@ -211,24 +275,24 @@ def list_jobs(
 
 
 @router.get("/{jobID}", summary="Get a job's status", response_model=StatusInfo,
-            responses=problem_responses(404))
-def get_job(request: Request, state: StateDep, jobID: JobID) -> StatusInfo:
+            responses=problem_responses(401, 404))
+def get_job(request: Request, state: StateDep, owner: OwnerDep, jobID: JobID) -> StatusInfo:
     """The job's status, progress (0-100), message and timestamps."""
-    job = state.store.get(jobID)
+    job = visible(state.store.get(jobID), owner)
     if job is None:
         raise no_such_job(jobID)
     return status_info(request, job)
 
 
 @router.delete("/{jobID}", summary="Dismiss or remove a job", response_model=StatusInfo,
-               responses=problem_responses(404))
-def dismiss_job(request: Request, state: StateDep, jobID: JobID) -> StatusInfo:
+               responses=problem_responses(401, 404))
+def dismiss_job(request: Request, state: StateDep, owner: OwnerDep, jobID: JobID) -> StatusInfo:
     """A queued or running job is cancelled: it becomes `dismissed` (its worker is
     stopped, its files removed; the job stays listed). A finished job is removed with
     its files: afterwards GET answers 404. Either way the answer is the statusInfo
     with status `dismissed`."""
     store = state.store
-    job = store.get(jobID)
+    job = visible(store.get(jobID), owner)
     if job is None:
         raise no_such_job(jobID)
     if job.status in UNFINISHED and store.finish(jobID, JobStatus.dismissed,
@@ -257,20 +321,21 @@ def dismiss_job(request: Request, state: StateDep, jobID: JobID) -> StatusInfo:
                   NPY: {"schema": {"type": "string", "format": "binary",
                                    "description": "The labels as a NumPy uint8 array of shape (N,)."}},
               }},
-        **problem_responses(404, 422, 500),
+        **problem_responses(401, 404, 422, 500),
     },
 )
 def get_results(
     state: StateDep,
+    owner: OwnerDep,
     jobID: JobID,
     format: Annotated[Literal["json", "ply", "npy"], Query(
         description="json: labels, counts, metrics, parameters, timings; ply: the labelled "
         "cloud as the CLI writes it; npy: the labels as a NumPy array.",
         examples=["json"])] = "json",
-) -> FileResponse:
+) -> StreamingResponse:
     """The results of a successful job. Until then: 404 with the OGC `result-not-ready`
     type (queued or running), or `job-failed` / `job-dismissed`."""
-    job = state.store.get(jobID)
+    job = visible(state.store.get(jobID), owner)
     if job is None:
         raise no_such_job(jobID)
     if job.status in UNFINISHED:
@@ -283,9 +348,24 @@ def get_results(
         raise ProblemError(404, BASE + "job-dismissed", f"Job {jobID} was dismissed, so it has no results.")
     assert job.status in FINISHED
     name, media_type, suffix = RESULT_FILES[format]
-    path = job.result_dir / name
-    if not path.is_file():
+    try:
+        # Opened here, not when the body is sent: a DELETE racing this request removes
+        # the name, not the data being served.
+        fh = open(job.result_dir / name, "rb")
+    except FileNotFoundError:
+        if visible(state.store.get(jobID), owner) is None:  # removed meanwhile
+            raise no_such_job(jobID) from None
         raise ProblemError(500, BASE + "internal-error",
-                           f"The results of job {jobID} are missing from the data directory.")
-    return FileResponse(path, media_type=media_type, filename=f"featdet-{jobID}{suffix}",
-                        content_disposition_type="inline" if format == "json" else "attachment")
+                           f"The results of job {jobID} are missing from the data directory.") from None
+    size = os.fstat(fh.fileno()).st_size
+
+    def chunks() -> Iterator[bytes]:
+        with fh:
+            while data := fh.read(1 << 20):
+                yield data
+
+    kind = "inline" if format == "json" else "attachment"
+    return StreamingResponse(chunks(), media_type=media_type, headers={
+        "Content-Length": str(size),
+        "Content-Disposition": f'{kind}; filename="featdet-{job.job_id}{suffix}"',
+    })

@@ -33,3 +33,36 @@ def run(cfg: WorkerConfig, job_id: str) -> str:
     (job.result_dir / "result.json").write_text("{}")
     store.finish(job_id, JobStatus.successful, "done", from_status=[JobStatus.running])
     return "successful"
+
+
+def run_real_with_enospc(cfg: WorkerConfig, job_id: str) -> str:
+    """The real ``run_job``, with the disk filling up at the N-th rename of a result file.
+
+    N is read from ``<job dir>/enospc_at`` (1: result.ply, 2: labels.npy, 3: result.json,
+    4: the results directory itself); the rename raises OSError(ENOSPC) as a full disk
+    would, after the data was written.  Test-only: this worker process is dedicated.
+    """
+    import errno
+
+    from service import worker
+
+    store = SQLiteJobStore(Path(cfg.db_path), Path(cfg.data_dir))
+    job = store.get(job_id)
+    assert job is not None
+    at = int((job.input_path.parent / "enospc_at").read_text())
+    calls = {"n": 0}
+    real_replace, real_rename = os.replace, os.rename
+
+    def failing(real):
+        def rename(src, dst, *a, **kw):
+            calls["n"] += 1
+            if calls["n"] == at:
+                raise OSError(errno.ENOSPC, "No space left on device", str(dst))
+            return real(src, dst, *a, **kw)
+        return rename
+
+    os.replace, os.rename = failing(real_replace), failing(real_rename)
+    try:
+        return worker.run_job(cfg, job_id)
+    finally:
+        os.replace, os.rename = real_replace, real_rename

@@ -21,6 +21,9 @@ import httpx
 REPO = Path(__file__).resolve().parents[2]
 SAMPLE = REPO / "featdet" / "data" / "sample.ply"
 SAMPLE_POINTS = 2904
+# Minutes of work on the sample (O(K^2) splitting of balls holding the whole cube, ten
+# rounds): always cancelled, killed or timed out long before it ends.
+SLOW = {"preset": "paper", "splitting": "naive", "radius": 50, "rounds": 10}
 
 
 def free_port() -> int:
@@ -42,8 +45,9 @@ class Server:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 60.0) -> "Server":
-        self.port = free_port()
+    def start(self, timeout: float = 180.0, *, same_port: bool = False) -> "Server":
+        if not (same_port and self.port):
+            self.port = free_port()
         env = {**os.environ, "PYTHONPATH": str(REPO), "FEATDET_DATA_DIR": str(self.data_dir),
                "FEATDET_WORKERS": "2", "FEATDET_LOG_LEVEL": "warning", **self.env}
         if self.use_uvicorn_cli:
@@ -79,6 +83,13 @@ class Server:
                 self.proc.kill()
                 self.proc.wait()
         self.proc = None
+
+    def kill(self) -> None:
+        """SIGKILL the server, as a crash or the OOM killer would: no shutdown code runs."""
+        if self.proc is not None:
+            self.proc.kill()
+            self.proc.wait()
+            self.proc = None
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path and self.log_path.exists() else ""

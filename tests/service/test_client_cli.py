@@ -42,9 +42,13 @@ def test_submit_reports_problems(server, tmp_path, capsys):
     assert "HTTP 422" in err and "params.alpha" in err and "Got 7 instead" in err
 
     bad = tmp_path / "bad.ply"
-    bad.write_bytes(b"not a cloud")
+    bad.write_bytes(b"not a cloud")  # refused at upload: the header is checked before queueing
     assert submit_main([str(bad), "--server", server.url, "--wait", "--quiet"]) == 1
-    assert "failed" in capsys.readouterr().err
+    assert "HTTP 422" in (err := capsys.readouterr().err) and "missing 'ply' magic" in err
+    bad = tmp_path / "bad.xyz"
+    bad.write_bytes(b"1 2 3\n" * 20 + b"4 5 nope\n")  # only the worker can tell
+    assert submit_main([str(bad), "--server", server.url, "--wait", "--quiet"]) == 1
+    assert "failed" in (err := capsys.readouterr().err) and "nope" in err
 
     assert submit_main([str(SAMPLE), "--server", server.url, "--params", "{oops"]) == 2
     assert "not valid JSON" in capsys.readouterr().err

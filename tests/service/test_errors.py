@@ -8,7 +8,7 @@ import uuid
 
 import httpx
 import pytest
-from svc_helpers import SAMPLE, Server, assert_problem, submit, wait_for
+from svc_helpers import SAMPLE, SLOW, Server, assert_problem, submit, wait_for
 
 from service import files
 from service.store import Job, JobStatus, SQLiteJobStore
@@ -82,17 +82,17 @@ def test_oversized_upload_is_refused_while_streaming(client, server):
     assert client.get("/health").status_code == 200
 
 
-def test_unreadable_cloud_becomes_a_failed_job(client):
-    r = submit(client, content=b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n", filename="bad.ply")
-    assert r.status_code == 201, r.text
-    info = wait_for(client, r.json()["jobID"])
-    assert info["status"] == "failed" and info["message"]
-    body = assert_problem(client.get(f"/jobs/{info['jobID']}/results"), 404, "job-failed")
-    assert info["message"] in body["detail"]
-
+def test_unreadable_cloud_is_refused_or_fails(client):
+    # What the header shows is refused before queueing, with the reader's message ...
+    body = assert_problem(submit(client, content=b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n",
+                                 filename="bad.ply"), 422, "invalid-cloud", "file")
+    assert "has no properties" in body["detail"]
+    # ... what only the body shows becomes a failed job whose message is the reader's.
     r = submit(client, content=b"1 2 3\n4 5 nope\n", filename="bad.xyz")
     info = wait_for(client, r.json()["jobID"])
     assert info["status"] == "failed" and "line 2" in info["message"] and "nope" in info["message"]
+    body = assert_problem(client.get(f"/jobs/{info['jobID']}/results"), 404, "job-failed")
+    assert info["message"] in body["detail"]
 
     r = submit(client, params={"truth": "no_such_property"})
     info = wait_for(client, r.json()["jobID"])
@@ -146,7 +146,7 @@ def tight_server(tmp_path_factory):
 
 def test_full_queue_answers_429_with_retry_after(tight_server):
     with httpx.Client(base_url=tight_server.url, timeout=30) as client:
-        slow = submit(client, params={"splitting": "naive", "radius": 20})
+        slow = submit(client, params=SLOW)
         assert slow.status_code == 201
         try:
             body = assert_problem(submit(client), 429, "queue-full")

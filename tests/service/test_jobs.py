@@ -7,7 +7,7 @@ import time
 from datetime import datetime
 
 import numpy as np
-from svc_helpers import SAMPLE, SAMPLE_POINTS, assert_problem, submit, wait_for
+from svc_helpers import SAMPLE, SAMPLE_POINTS, SLOW, assert_problem, submit, wait_for
 
 import featdet
 from featdet.cli import main as featdet_cli
@@ -15,7 +15,6 @@ from service.schemas import ResolvedParameters
 
 STATUS_KEYS = {"type", "processID", "jobID", "status", "message", "progress",
                "created", "started", "finished", "updated", "links"}
-SLOW = {"splitting": "naive", "radius": 20}  # minutes of work on the sample: cancelled long before
 
 
 def rfc3339(s: str) -> datetime:

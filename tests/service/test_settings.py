@@ -45,7 +45,8 @@ def test_readme_tables_are_up_to_date():
         "README's generated tables are out of date; run: python -m service.openapi_export")
     text = readme.read_text()
     for name, env in Settings.env_names().items():
-        assert f"`{env}`" in text and f"`{Settings.model_fields[name].json_schema_extra['flag']}`" in text
+        flag = Settings.model_fields[name].json_schema_extra["flag"]
+        assert f"`{env}`" in text and (flag is None or f"`{flag}`" in text)
 
 
 def test_cors_origins_turn_on_cors():

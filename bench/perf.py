@@ -1,0 +1,482 @@
+"""Speed and memory benchmark (issue 5): ``python bench/perf.py``.
+
+Fandisk (``featdet.mesh.fandisk``, sampled uniformly by area, x y z only) at 50K,
+200K, 1M, 4M and 10M points, written once to ``bench/out/fandisk_<n>.ply``. Each
+measurement is a separate ``featdet detect IN.ply -o OUT.ply --json`` process:
+
+- wall time of the whole process (interpreter start, imports, loading the compiled
+  kernels, reading, detecting, writing), measured by this script;
+- peak resident memory of that process (``ru_maxrss`` from ``os.wait4``);
+- the time of each stage as the CLI reports it (read, spacing, neighbours, normals,
+  orientation, weights, round_<z>, boundary, write); ``startup`` is the wall time
+  not covered by a stage (interpreter, imports, kernel loading, exit).
+
+Every configuration runs ``--repeat`` times (default 3; 10M once, see
+``--big-repeat``) and the table shows medians. Before each run the script waits
+(up to ``--wait-idle`` seconds) for the machine to be idle (CPU busy < ``--max-busy``
+over one second, from /proc/stat), since the cores are shared; the busy share seen
+before each run is recorded. One untimed run first compiles or loads the kernels.
+
+Configurations: ``default`` (featdet's defaults) and ``paper`` (``--preset paper``:
+r = 6 r̄, three rounds, bilateral weights), for every size; ``--presets`` picks.
+
+``--service`` also measures the web service (``featdet serve`` on a free port):
+upload-to-results time of a 200K cloud (vs the CLI's wall time), and the throughput
+of 20K-point jobs submitted by 4 concurrent clients.
+
+Writes ``bench/out/perf.json`` and replaces the ``## Speed and memory`` section of
+``docs/benchmarks.md`` (other sections untouched; ``--no-docs`` to skip).
+``--quick``: 50K and 200K only, one preset (default), two repeats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import platform
+import shutil
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "out"
+DOCS = ROOT / "docs" / "benchmarks.md"
+SECTION = "## Speed and memory"
+SIZES = [50_000, 200_000, 1_000_000, 4_000_000, 10_000_000]
+QUICK_SIZES = [50_000, 200_000]
+PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"]}
+STAGES = ["startup", "read", "spacing", "neighbours", "normals", "orientation", "weights",
+          "round_1", "round_2", "round_3", "boundary", "write"]
+TARGETS = {200_000: (1.5, None), 1_000_000: (8.0, 1536.0), 10_000_000: (None, 8192.0)}
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+# ----------------------------------------------------------------------------- clouds
+
+
+def cloud_path(n: int) -> Path:
+    """bench/out/fandisk_<n>.ply, generated (in a subprocess) when absent."""
+    path = OUT / f"fandisk_{n}.ply"
+    if not path.exists():
+        OUT.mkdir(parents=True, exist_ok=True)
+        code = (
+            "import sys; from featdet.mesh import fandisk; from featdet.cloud import PointCloud; "
+            "from featdet.io import write_cloud_ply; "
+            f"c = fandisk({n}, seed=0); write_cloud_ply(sys.argv[1], PointCloud.from_arrays(c.points))"
+        )
+        print(f"generating {path.name} ...", flush=True)
+        subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=_env())
+    return path
+
+
+# ----------------------------------------------------------------------------- idle check
+
+
+def _cpu_times() -> tuple[int, int]:
+    with open("/proc/stat") as fh:
+        fields = [int(v) for v in fh.readline().split()[1:]]
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    return sum(fields), idle
+
+
+def busy_share(interval: float = 1.0) -> float:
+    """Share of all CPUs busy over ``interval`` seconds (0..1)."""
+    try:
+        t0, i0 = _cpu_times()
+        time.sleep(interval)
+        t1, i1 = _cpu_times()
+    except OSError:
+        return 0.0
+    return 1.0 - (i1 - i0) / max(t1 - t0, 1)
+
+
+def wait_idle(max_busy: float, timeout: float) -> float:
+    """Wait until the machine is idle (or ``timeout``); return the last busy share."""
+    deadline = time.monotonic() + timeout
+    busy = busy_share()
+    while busy > max_busy and time.monotonic() < deadline:
+        busy = busy_share()
+    return busy
+
+
+# ----------------------------------------------------------------------------- one run
+
+
+def run_detect(path: Path, preset: str, extra: list[str] | None = None) -> dict:
+    """One ``featdet detect`` process: wall, peak RSS, CPU and the CLI's stage timings."""
+    out = OUT / f"result_{path.stem}_{preset}.ply"
+    cmd = [sys.executable, "-m", "featdet.cli", "detect", str(path), "-o", str(out), "--json",
+           "--no-progress", *PRESET_ARGS[preset], *(extra or [])]
+    with tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=_env())
+        data = proc.stdout.read()
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        proc.stdout.close()
+        if proc.returncode != 0:
+            err.seek(0)
+            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {err.read().decode()[-2000:]}")
+    report = json.loads(data)
+    timings = dict(report["timings"])
+    total = timings.pop("total", sum(timings.values()))
+    timings["startup"] = wall - total
+    return {
+        "wall": wall,
+        "maxrss_mb": usage.ru_maxrss / 1024.0,
+        "cpu": usage.ru_utime + usage.ru_stime,
+        "timings": timings,
+        "counts": report["counts"],
+    }
+
+
+def summarise(runs: list[dict]) -> dict:
+    stages = sorted({k for r in runs for k in r["timings"]})
+    return {
+        "runs": len(runs),
+        "wall": statistics.median(r["wall"] for r in runs),
+        "wall_all": [round(r["wall"], 3) for r in runs],
+        "maxrss_mb": statistics.median(r["maxrss_mb"] for r in runs),
+        "maxrss_max_mb": max(r["maxrss_mb"] for r in runs),
+        "cpu": statistics.median(r["cpu"] for r in runs),
+        "busy_before": [round(r["busy_before"], 2) for r in runs],
+        "stages": {s: statistics.median(r["timings"].get(s, 0.0) for r in runs) for s in stages},
+        "counts": runs[-1]["counts"],
+    }
+
+
+# ----------------------------------------------------------------------------- service
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Service:
+    """``featdet serve`` in a subprocess on a free port, with its own data dir."""
+
+    def __init__(self, workers: int | None = None):
+        self.port = _free_port()
+        self.dir = Path(tempfile.mkdtemp(prefix="featdet-bench-"))
+        cmd = [sys.executable, "-m", "featdet.cli", "serve", "--port", str(self.port),
+               "--data-dir", str(self.dir), "--log-level", "warning"]
+        if workers:
+            cmd += ["--workers", str(workers)]
+        self.log = open(self.dir / "server.log", "wb")
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, env=_env())
+        self.base = f"http://127.0.0.1:{self.port}"
+
+    def __enter__(self):
+        import httpx
+
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                r = httpx.get(self.base + "/ready", timeout=2)
+                if r.status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                pass
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.2)
+        self.__exit__()
+        raise RuntimeError(f"the service did not become ready; see {self.dir / 'server.log'}")
+
+    def __exit__(self, *exc):
+        self.proc.terminate()
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def service_job(client, path: Path, poll: float = 0.01) -> dict:
+    """Upload ``path``, poll until done, fetch the results; times in seconds."""
+    t0 = time.perf_counter()
+    with open(path, "rb") as fh:
+        r = client.post("/jobs", files={"file": (path.name, fh)})
+    r.raise_for_status()
+    t_up = time.perf_counter() - t0
+    url = r.headers.get("location") or f"/jobs/{r.json()['jobID']}"
+    info = r.json()
+    while info["status"] in ("accepted", "running"):
+        time.sleep(poll)
+        info = client.get(url).json()
+    if info["status"] != "successful":
+        raise RuntimeError(f"job {url} {info['status']}: {info.get('message')}")
+    res = client.get(url + "/results")
+    res.raise_for_status()
+    return {"total": time.perf_counter() - t0, "upload": t_up}
+
+
+def bench_service(cli_200k_wall: float | None, repeat: int, max_busy: float, wait: float) -> dict:
+    import httpx
+
+    out: dict = {}
+    big, small = cloud_path(200_000), cloud_path(20_000)
+    with Service() as svc, httpx.Client(base_url=svc.base, timeout=600) as client:
+        service_job(client, small)  # the first job of a fresh server is not timed
+        lat = []
+        for _ in range(repeat):
+            wait_idle(max_busy, wait)
+            lat.append(service_job(client, big))
+        out["latency_200k"] = {
+            "total": statistics.median(x["total"] for x in lat),
+            "upload": statistics.median(x["upload"] for x in lat),
+            "all": [round(x["total"], 3) for x in lat],
+            "cli_wall": cli_200k_wall,
+        }
+        # Throughput: 4 clients, each submitting jobs back to back.
+        n_clients, per_client = 4, 6
+        wait_idle(max_busy, wait)
+        times: list[float] = []
+        lock = threading.Lock()
+
+        def client_loop():
+            with httpx.Client(base_url=svc.base, timeout=600) as c:
+                for _ in range(per_client):
+                    t = service_job(c, small)["total"]
+                    with lock:
+                        times.append(t)
+
+        t0 = time.perf_counter()
+        threads = [threading.Thread(target=client_loop) for _ in range(n_clients)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        span = time.perf_counter() - t0
+        ready = httpx.get(svc.base + "/ready").json()
+        out["throughput_20k"] = {
+            "clients": n_clients,
+            "jobs": len(times),
+            "seconds": span,
+            "jobs_per_s": len(times) / span,
+            "latency_median": statistics.median(times),
+            "latency_max": max(times),
+            "workers": ready.get("workers") if isinstance(ready, dict) else None,
+        }
+    return out
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def machine() -> dict:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                                text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
+                               text=True).stdout.strip()
+    except OSError:
+        commit, dirty = "unknown", ""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((l.split(":", 1)[1].strip() for l in fh if l.startswith("model name")), cpu)
+    except OSError:
+        pass
+    try:
+        mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError):
+        mem_gb = float("nan")
+    import numpy
+
+    info = {
+        "date": _dt.date.today().isoformat(),
+        "commit": commit + ("+local changes" if dirty else ""),
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "memory_gb": round(mem_gb, 1),
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+    }
+    try:
+        import numba
+
+        info["numba"] = numba.__version__
+    except ImportError:
+        info["numba"] = None
+    info["backend"] = os.environ.get("FEATDET_BACKEND", "numba" if info["numba"] else "numpy")
+    return info
+
+
+def _fmt_n(n: int) -> str:
+    return f"{n // 1_000_000}M" if n % 1_000_000 == 0 else f"{n // 1000}K"
+
+
+def markdown(result: dict) -> str:
+    m = result["machine"]
+    lines = [SECTION, ""]
+    lines.append(
+        f"Generated by `python bench/perf.py{' ' + result['argv'] if result['argv'] else ''}` on {m['date']} "
+        f"at commit `{m['commit']}` ({m['cpu']}, {m['cores']} cores, {m['memory_gb']} GiB; Python "
+        f"{m['python']}, NumPy {m['numpy']}, Numba {m['numba']}, backend `{m['backend']}`). "
+        "Machine-readable: `bench/out/perf.json`."
+    )
+    lines.append("")
+    lines.append(
+        "Each cell is the median of separate `featdet detect IN.ply -o OUT.ply --json` processes "
+        "(runs per configuration in brackets) on Fandisk sampled uniformly (x y z, binary PLY). "
+        "*wall* is the whole process; *startup* is what no stage covers (interpreter, imports, "
+        "loading the compiled kernels, exit); *peak RSS* is the process's `ru_maxrss`. The 2 cores "
+        "are shared with other work: each run waited for an idle machine first (busy share seen "
+        "before the runs in the last column)."
+    )
+    for preset, rows in result["cli"].items():
+        lines.append("")
+        desc = "featdet's defaults" if preset == "default" else "`--preset paper` (r = 6 r̄, 3 rounds, bilateral weights)"
+        lines.append(f"### `featdet detect`, {desc}")
+        lines.append("")
+        present = [s for s in STAGES if any(s in r["stages"] and r["stages"][s] > 0 for r in rows.values())]
+        head = ["points", "wall s", "peak RSS MB", "µs/point"] + present + ["CPU s", "busy before"]
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+        for n, r in sorted(rows.items(), key=lambda kv: int(kv[0])):
+            n = int(n)
+            cells = [f"{_fmt_n(n)} ({r['runs']})", f"{r['wall']:.2f}", f"{r['maxrss_mb']:.0f}",
+                     f"{1e6 * r['wall'] / n:.2f}"]
+            cells += [f"{r['stages'].get(s, 0.0):.3f}" for s in present]
+            cells += [f"{r['cpu']:.2f}", ", ".join(f"{b:.0%}" for b in r["busy_before"])]
+            lines.append("| " + " | ".join(cells) + " |")
+    targets = result.get("targets")
+    if targets:
+        lines.append("")
+        lines.append("### Targets (issue 5; defaults, this machine)")
+        lines.append("")
+        lines.append("| target | measured | met |")
+        lines.append("|---|---|---|")
+        for t in targets:
+            lines.append(f"| {t['target']} | {t['measured']} | {'yes' if t['met'] else '**no**'} |")
+    svc = result.get("service")
+    if svc:
+        lines.append("")
+        lines.append("### Through the service (`featdet serve`, warm workers)")
+        lines.append("")
+        lat = svc["latency_200k"]
+        cli = lat.get("cli_wall")
+        ratio = f" = {lat['total'] / cli:.2f} × the CLI's {cli:.2f} s" if cli else ""
+        lines.append(
+            f"- 200K cloud, upload to results (median of {len(lat['all'])}: {lat['all']}): "
+            f"**{lat['total']:.2f} s**{ratio} (upload {lat['upload']:.2f} s)."
+        )
+        th = svc["throughput_20k"]
+        lines.append(
+            f"- 20K-point jobs from {th['clients']} concurrent clients: {th['jobs']} jobs in "
+            f"{th['seconds']:.1f} s = **{th['jobs_per_s']:.2f} jobs/s**; latency median "
+            f"{th['latency_median']:.2f} s, max {th['latency_max']:.2f} s."
+        )
+    notes = result.get("notes")
+    if notes:
+        lines.append("")
+        lines.extend(notes)
+    return "\n".join(lines) + "\n"
+
+
+def write_docs(section: str, path: Path) -> None:
+    """Replace the ``## Speed and memory`` section of ``path`` (up to the next ``## ``)."""
+    text = path.read_text() if path.exists() else "# Benchmarks\n"
+    lines = text.splitlines()
+    start = next((i for i, l in enumerate(lines) if l.rstrip() == SECTION), None)
+    if start is None:
+        new = text.rstrip("\n") + "\n\n" + section
+    else:
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+        before = "\n".join(lines[:start]).rstrip("\n")
+        after = "\n".join(lines[end:])
+        new = (before + "\n\n" if before else "") + section + ("\n" + after + "\n" if after else "")
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(new)
+    os.replace(tmp, path)
+
+
+def check_targets(cli: dict) -> list[dict]:
+    rows = cli.get("default", {})
+    out = []
+    for n, (t_max, m_max) in TARGETS.items():
+        r = rows.get(n) or rows.get(str(n))
+        if r is None:
+            continue
+        if t_max is not None:
+            out.append({"target": f"{_fmt_n(n)}: wall ≤ {t_max:g} s", "measured": f"{r['wall']:.2f} s",
+                        "met": r["wall"] <= t_max})
+        if m_max is not None:
+            out.append({"target": f"{_fmt_n(n)}: peak RSS ≤ {m_max / 1024:g} GB",
+                        "measured": f"{r['maxrss_mb'] / 1024:.2f} GB", "met": r["maxrss_mb"] <= m_max})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="50K and 200K only, default preset, 2 repeats")
+    ap.add_argument("--sizes", help="comma-separated point counts (default 50K,200K,1M,4M,10M)")
+    ap.add_argument("--presets", help="comma-separated: default, paper (default both; --quick: default)")
+    ap.add_argument("--repeat", type=int, help="runs per configuration, median shown (default 3; --quick: 2)")
+    ap.add_argument("--big-repeat", type=int, default=1, help="runs at 10M points and more")
+    ap.add_argument("--max-busy", type=float, default=0.15, help="idle = CPU busy share below this")
+    ap.add_argument("--wait-idle", type=float, default=120.0, help="seconds to wait for idle per run")
+    ap.add_argument("--service", action="store_true", help="also benchmark the web service")
+    ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
+    args = ap.parse_args(argv)
+    argv_text = " ".join(argv if argv is not None else sys.argv[1:])
+
+    sizes = QUICK_SIZES if args.quick else SIZES
+    if args.sizes:
+        sizes = [int(float(s)) for s in args.sizes.split(",")]
+    presets = args.presets.split(",") if args.presets else (["default"] if args.quick else ["default", "paper"])
+    repeat = args.repeat or (2 if args.quick else 3)
+
+    result = {"machine": machine(), "argv": argv_text, "cli": {}, "notes": []}
+    paths = {n: cloud_path(n) for n in sizes}
+    print("warm-up run (compiles the kernels the first time) ...", flush=True)
+    run_detect(paths[min(sizes)], presets[0])
+    for preset in presets:
+        rows = result["cli"].setdefault(preset, {})
+        for n in sizes:
+            runs = []
+            reps = args.big_repeat if n >= 10_000_000 else repeat
+            for i in range(reps):
+                busy = wait_idle(args.max_busy, args.wait_idle)
+                r = run_detect(paths[n], preset)
+                r["busy_before"] = busy
+                runs.append(r)
+                print(f"{preset:7s} {_fmt_n(n):>4s} run {i + 1}/{reps}: wall {r['wall']:.2f} s, "
+                      f"peak {r['maxrss_mb']:.0f} MB (busy before {busy:.0%})", flush=True)
+            rows[n] = summarise(runs)
+    result["targets"] = check_targets(result["cli"])
+    if args.service:
+        cli_200k = result["cli"].get("default", {}).get(200_000, {}).get("wall")
+        result["service"] = bench_service(cli_200k, repeat, args.max_busy, args.wait_idle)
+        print("service:", json.dumps(result["service"]), flush=True)
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "perf.json").write_text(json.dumps(result, indent=2, default=str))
+    text = markdown(result)
+    print(text)
+    if not args.no_docs:
+        write_docs(text, DOCS)
+        print(f"wrote {OUT / 'perf.json'} and {DOCS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""Choices made from the data: the noise level and the share α of feature points.
+
+Issue 3 ("a user rarely knows α"): with ``alpha_mode='auto'`` α is read off the
+distribution of the first-round saliency δ⁰ instead of being fixed.
+
+- :func:`estimate_noise` — σ̂, the median over the cloud of the RMS distance of a
+  point's ``k`` nearest neighbours (itself included) to their least-squares plane.
+  On a smooth surface sampled without noise it is ~0 (curvature contributes
+  ``O(κ·h²)`` at the k-NN scale ``h``); with Gaussian noise of standard deviation σ
+  along the normal it grows like ``σ·sqrt((k−3)/k)``. The median ignores the minority
+  of points whose patch straddles an edge.
+- :func:`otsu_threshold` — Otsu's threshold (maximum between-class variance) of a
+  sample, from a fixed 256-bin histogram over ``[0, q99.5]`` (deterministic, O(N)).
+- :func:`auto_threshold` / :func:`auto_alpha` — features are the points with
+  ``δ⁰ > max(factor · Otsu(δ⁰), floor)``. On a CAD shape δ⁰ is bimodal (≈0 on faces,
+  large on edges); Otsu sits between the modes, and the factor (> 1) moves the cut
+  towards the edge mode, where labelled edge bands end (measured: docs/benchmarks.md).
+  The floor (``min_saliency``) keeps a shape without edges (a plane: δ⁰ ≈ 0
+  everywhere, Otsu then splits round-off) free of features.
+
+All functions are vectorised; none loops over points.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _backend
+
+#: Neighbours used by the noise estimate (the smallest patch whose plane is stable).
+NOISE_K = 8
+#: Histogram bins of the Otsu threshold.
+OTSU_BINS = 256
+#: Upper quantile of the histogram range (a few huge corner values must not squash it).
+OTSU_UPPER_QUANTILE = 99.5
+
+
+def plane_residuals(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) -> np.ndarray:
+    """RMS distance of each point's first ``k`` neighbours to their least-squares plane.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    knn_idx : ndarray of int, shape (N, K), K >= k
+        Nearest neighbours of each point (itself first), as from
+        :func:`featdet.neighbors.knn`.
+    k : int
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        ``sqrt(λ_min)`` of each k-neighbourhood covariance (a length).
+    """
+    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
+        return _backend.kernels().plane_residuals(points, knn_idx, k)
+    k = min(k, knn_idx.shape[1])
+    out = np.empty(points.shape[0])
+    step = max(1, 2_000_000 // max(k, 1))
+    for s in range(0, points.shape[0], step):
+        nb = points[knn_idx[s : s + step, :k]]
+        nb = nb - nb.mean(axis=1, keepdims=True)
+        cov = np.einsum("cki,ckj->cij", nb, nb) / k
+        out[s : s + step] = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 0], 0.0))
+    return out
+
+
+def estimate_noise(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) -> float:
+    """σ̂: the median k-NN plane residual (a length; 0 on a clean plane).
+
+    See the module docstring. Measured on the PCEDNet clouds (in units of the mean
+    spacing r̄): clean ABC 0.00–0.02, ABC with noise 0.04 0.32–0.35, SHREC 0.03–0.10.
+    """
+    if knn_idx.shape[1] < 4:
+        return 0.0
+    return float(np.median(plane_residuals(points, knn_idx, k)))
+
+
+def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
+    """Otsu's threshold of ``values`` (N,) (non-negative), or 0 when undefined.
+
+    The histogram spans ``[0, q]`` with ``q`` the 99.5th percentile (larger values
+    are counted in the last bin). Returns the centre of the bin that maximises the
+    between-class variance ``w0·w1·(m0 − m1)²``; 0 when all values are equal.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
+        return 0.0
+    hi = float(np.percentile(values, OTSU_UPPER_QUANTILE))
+    if not hi > 0:
+        return 0.0
+    hist, edges = np.histogram(np.clip(values, 0.0, hi), bins=bins, range=(0.0, hi))
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    p = hist / hist.sum()
+    w0 = np.cumsum(p)
+    m = np.cumsum(p * centres)
+    w1 = 1.0 - w0
+    valid = (w0 > 1e-12) & (w1 > 1e-12)
+    if not valid.any():
+        return 0.0
+    between = np.zeros(bins)
+    between[valid] = (m[-1] * w0[valid] - m[valid]) ** 2 / (w0[valid] * w1[valid])
+    return float(centres[int(np.argmax(between))])
+
+
+def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0) -> float:
+    """The saliency cut of ``alpha_mode='auto'``: ``max(factor · Otsu(δ), floor)``."""
+    return max(float(factor) * otsu_threshold(delta), float(floor))
+
+
+def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0) -> tuple[float, float]:
+    """α chosen from the saliency distribution.
+
+    Parameters
+    ----------
+    delta : ndarray, shape (N,)
+        First-round saliency δ⁰ of every point.
+    factor : float
+        Multiple of Otsu's threshold (``auto_alpha_factor``).
+    floor : float
+        Absolute saliency at or below which no point is a feature.
+
+    Returns
+    -------
+    alpha : float
+        Share of the points with ``δ > threshold`` (may be 0).
+    threshold : float
+    """
+    threshold = auto_threshold(delta, factor, floor)
+    n = max(int(np.asarray(delta).size), 1)
+    return float(np.count_nonzero(delta > threshold)) / n, threshold
+
+
+def completed_schedule(n_points: int, alpha: float, rounds: int) -> list[int]:
+    """Cumulative |F| targets: the paper's α·M/2, +α·M/4, ... with the last round
+    completing α·M.
+
+    For ``rounds = 3`` this equals the paper's schedule (1/2, 3/4, 1); for fewer
+    rounds the last one takes the rest, so that an α chosen from the data is reached
+    (``rounds = 1``: all α·M at once, i.e. a plain threshold on δ⁰).
+    """
+    target = int(round(alpha * n_points))
+    out, share, step = [], 0.0, 0.5
+    for z in range(rounds):
+        share = min(1.0, share + step)
+        step = 0.25
+        out.append(int(round((1.0 if z == rounds - 1 else share) * target)))
+    return out
+
+
+#: Neighbour rank whose distance gives the density spacing.
+DENSITY_K = 16
+
+
+def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K) -> float:
+    """Sampling-invariant spacing h = sqrt(area per point), from k-NN distances.
+
+    With an areal density ρ, the k-th neighbour lies at ``d_k ≈ sqrt(k / (π ρ))``, so
+    ``h = median_i(d_k(p_i)) · sqrt(π / k) ≈ 1/sqrt(ρ)``. Unlike the mean
+    nearest-neighbour distance r̄ (which is ≈ 0.5/sqrt(ρ) for random sampling but
+    ≈ 0.93/sqrt(ρ) for blue-noise sampling), h does not depend on how regular the
+    sampling is, so a radius of "c spacings" holds about the same number of points on
+    any cloud (c = 2: about 4π ≈ 13).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    knn_idx : ndarray of int, shape (N, K)
+        Nearest neighbours, itself first; column ``min(k, K − 1)`` is used.
+    """
+    col = min(k, knn_idx.shape[1] - 1)
+    if col < 1:
+        raise ValueError("density spacing needs at least one neighbour per point")
+    d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
+    return float(np.median(d) * np.sqrt(np.pi / col))

@@ -1,0 +1,314 @@
+"""Memory a job will need, estimated before it runs, and the memory there is.
+
+A job that cannot fit is refused (at upload time when the header declares the
+point count, else by the worker before the detection allocates anything) instead
+of letting the machine swap or the OOM killer strike.
+
+The estimate is linear in the points N and in the expected neighbours per point K
+in the radius ball (the neighbour lists are the pipeline's largest arrays)::
+
+    bytes = SAFETY * (FIXED + N * (PER_POINT + PER_NEIGHBOUR * K)) + 2 * data_bytes
+
+with K = pi r^2 for a radius of r spacings (the density spacing makes such a ball
+hold about pi r^2 points; the nearest-neighbour spacing fewer, so this bounds it).
+FIXED covers the chunked queries (the boundary tensor's wider ball is computed in
+chunks of a fixed size, so it costs a constant, not per point).  Absolute radii
+are turned into K by the worker, counting neighbours around a sample of the cloud.
+``data_bytes`` is what the reader holds while reading (the file's data, or an
+NPZ's uncompressed arrays).
+
+The constants were measured on the real worker pipeline (read, detect, write the
+three result files) with ``resource.getrusage`` peak RSS, by
+``python -m service.memory measure``: synthetic cubes of 50 000 and 200 000 points,
+four parameter sets (the default radius 2 with and without boundaries, the paper's
+preset, radius 6), per backend; per point the largest slope at each K, FIXED the
+largest intercept (docs/reliability.md has the figures).  SAFETY = 1.5 on top.
+
+Available memory: ``MemAvailable`` of /proc/meminfo, lowered to the cgroup's
+headroom (``memory.max - memory.current``) in a container, and to
+``FEATDET_MAX_JOB_MEMORY_MB`` when that is set.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+MB = 1_000_000
+SAFETY = 1.5
+
+
+@dataclass(frozen=True)
+class Cost:
+    fixed: float  # bytes
+    per_point: float  # bytes per point
+    per_neighbour: float  # bytes per point and neighbour
+
+
+#: Measured 2026-12-14 (commit a22b21b + work in progress) with
+#: ``python -m service.memory measure``, rounded up; see docs/reliability.md.
+COSTS = {
+    "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26),
+    "numba": Cost(fixed=20 * MB, per_point=400, per_neighbour=6),
+}
+
+
+def backend_cost() -> Cost:
+    """The costs of the backend the detection runs on (the heavier one if unknown)."""
+    try:
+        from featdet import _backend
+
+        return COSTS.get(str(_backend.BACKEND), COSTS["numpy"])
+    except (ImportError, AttributeError):
+        return COSTS["numpy"]
+
+
+class MemoryLimitError(Exception):
+    """A job's estimated memory does not fit; the message says by how much."""
+
+    def __init__(self, message: str, need: int, available: int):
+        super().__init__(message)
+        self.need = need
+        self.available = available
+
+
+def expected_neighbours(params: dict[str, Any] | None, *, radius_spacings: float | None = None) -> float:
+    """K, the expected points per radius ball, for ``params`` (as the client gave them).
+
+    ``radius_spacings`` overrides the radius in spacings (the worker's count for an
+    absolute radius); otherwise an absolute radius counts as the default radius.
+    """
+    from featdet.params import parse_params
+
+    p = parse_params(params or {})
+    if radius_spacings is None:
+        radius_spacings = p.radius if p.length_unit == "spacing" else parse_params({}).radius
+    return max(math.pi * float(radius_spacings) ** 2, 1.0)
+
+
+def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Cost | None = None) -> int:
+    """Estimated peak memory of one job over the worker's idle footprint, in bytes."""
+    c = cost if cost is not None else backend_cost()
+    per_point = c.per_point + c.per_neighbour * max(float(neighbours), 0.0)
+    return int(SAFETY * (c.fixed + points * per_point) + 2 * data_bytes)
+
+
+def _meminfo_available(path: str = "/proc/meminfo") -> int | None:
+    try:
+        with open(path) as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _cgroup_headroom(root: str = "/sys/fs/cgroup") -> int | None:
+    # cgroup v2 (a container's memory limit); "max" means none.
+    try:
+        limit = Path(root, "memory.max").read_text().strip()
+        if limit == "max":
+            return None
+        return max(int(limit) - int(Path(root, "memory.current").read_text().strip()), 0)
+    except (OSError, ValueError):
+        return None
+
+
+def available_bytes(max_job_memory_mb: float = 0.0) -> tuple[int | None, str]:
+    """Memory a new job may use, and where that bound comes from (for messages)."""
+    bounds: list[tuple[int, str]] = []
+    avail = _meminfo_available()
+    if avail is not None:
+        bounds.append((avail, "available on the machine (MemAvailable)"))
+    headroom = _cgroup_headroom()
+    if headroom is not None:
+        bounds.append((headroom, "left under the container's memory limit"))
+    if max_job_memory_mb and max_job_memory_mb > 0:
+        bounds.append((int(max_job_memory_mb * MB), "allowed per job (FEATDET_MAX_JOB_MEMORY_MB)"))
+    if not bounds:
+        return None, "unknown"
+    return min(bounds)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    points: int
+    neighbours: float
+    need: int  # bytes
+    available: int | None
+    source: str
+
+    @property
+    def fits(self) -> bool:
+        return self.available is None or self.need <= self.available
+
+
+def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
+             data_bytes: int = 0, radius_spacings: float | None = None) -> Estimate:
+    k = expected_neighbours(params, radius_spacings=radius_spacings)
+    need = estimate_bytes(points, k, data_bytes)
+    available, source = available_bytes(max_job_memory_mb)
+    return Estimate(points, k, need, available, source)
+
+
+def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
+          data_bytes: int = 0, radius_spacings: float | None = None) -> Estimate:
+    """Raise :class:`MemoryLimitError` if the job cannot fit; else return the estimate."""
+    est = estimate(points, params, max_job_memory_mb, data_bytes=data_bytes, radius_spacings=radius_spacings)
+    if not est.fits:
+        assert est.available is not None
+        raise MemoryLimitError(
+            f"The job would need about {est.need / MB:,.0f} MB of memory ({points:,} points, "
+            f"about {est.neighbours:,.0f} neighbours per point) but only {est.available / MB:,.0f} MB "
+            f"are {est.source}; send a smaller cloud or a smaller radius.",
+            est.need, est.available,
+        )
+    return est
+
+
+def sampled_radius_spacings(points, radius_abs: float, samples: int = 256, seed: int = 0) -> float:
+    """sqrt(K / pi) for an absolute radius: K counted around ``samples`` random points.
+
+    Costs one KD-tree over the cloud (far smaller than the pipeline) and no neighbour
+    lists (counts only).
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    n = points.shape[0]
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(n, size=min(samples, n), replace=False)
+    tree = cKDTree(points)
+    counts = tree.query_ball_point(points[idx], float(radius_abs), return_length=True)
+    k = float(np.mean(counts))
+    return math.sqrt(k / math.pi)
+
+
+# -- measurement (python -m service.memory measure) -------------------------------------
+CONFIGS = {  # name -> params: K = 12.6 (radius 2) and 113 (radius 6), boundaries on and off
+    "no-boundary": {"boundary_threshold": 1.0},
+    "default": {},
+    "paper": {"preset": "paper"},
+    "radius-6": {"radius": 6.0, "boundary_threshold": 1.0},
+}
+
+
+def _measure_one(n: int, config: str, backend: str, out: str) -> None:
+    """Peak RSS of the worker pipeline on an n-point cube, over the warm worker's RSS.
+
+    In a fresh process: import and warm up as a worker does, then fork twice: a child
+    that exits at once (its ``ru_maxrss`` is the warm process's RSS, inherited) and one
+    that runs the pipeline (its ``ru_maxrss`` is that plus the job's peak); both read
+    with ``resource.getrusage(RUSAGE_CHILDREN)``.
+    """
+    import json
+    import resource
+    import tempfile
+
+    os.environ["FEATDET_BACKEND"] = backend
+    # GNU OpenMP does not survive fork(); Numba's own thread pool does (same memory use).
+    os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+    import numpy as np
+
+    import featdet
+    from featdet import synthetic
+
+    from . import worker
+
+    worker.warm_up()
+    params = CONFIGS[config]
+
+    def report(progress: float, message: str) -> None:
+        pass
+
+    def child_peak(task) -> int:
+        pid = os.fork()
+        if pid == 0:
+            try:
+                task()
+            finally:
+                os._exit(0)
+        _, status = os.waitpid(pid, 0)
+        if status != 0:
+            raise RuntimeError(f"measurement child failed ({status})")
+        return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+
+    with tempfile.TemporaryDirectory() as tmp:
+        small = Path(tmp, "small.npy")
+        np.save(small, synthetic.cube(2000, seed=1).points)
+        worker.run_pipeline(small, Path(tmp, "small", "results"), params, None, report)  # warm caches
+        big = Path(tmp, "big.npy")
+        np.save(big, synthetic.cube(n, seed=1).points)
+        base = child_peak(lambda: None)
+        peak = child_peak(lambda: worker.run_pipeline(big, Path(tmp, "big", "results"), params, None, report))
+    with open(out, "w") as f:
+        json.dump({"n": n, "config": config, "params": params, "backend": featdet._backend.BACKEND,
+                   "k": expected_neighbours(params), "base": base, "peak": peak, "cost": peak - base}, f)
+
+
+def measure(sizes=(50_000, 200_000), configs=tuple(CONFIGS), backends=("numpy", "numba")) -> dict:
+    """Measure every (backend, config, size); fit cost = fixed + N * per_point per config,
+    and per_point = PER_POINT + PER_NEIGHBOUR * K over the configs."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    import numpy as np
+
+    rows = []
+    for backend in backends:
+        for config in configs:
+            for n in sizes:
+                with tempfile.NamedTemporaryFile(suffix=".json") as tf:
+                    subprocess.run([sys.executable, "-m", "service.memory", "_one", str(n), config, backend,
+                                    tf.name], check=True)
+                    rows.append(json.loads(Path(tf.name).read_text()))
+                r = rows[-1]
+                print(f"{r['backend']:6s} {config:12s} n={n:>8,} K={r['k']:6.1f} cost={r['cost'] / MB:8.1f} MB "
+                      f"({r['cost'] / n:7.0f} B/point)", flush=True)
+    fits = []
+    for backend in backends:
+        for config in configs:
+            pts = sorted((r["n"], r["cost"], r["k"]) for r in rows if r["backend"] == backend and r["config"] == config)
+            (n0, c0, k), (n1, c1, _) = pts[0], pts[-1]
+            slope = (c1 - c0) / (n1 - n0)
+            fits.append({"backend": backend, "config": config, "k": k, "per_point": slope,
+                         "fixed": c0 - slope * n0})
+    costs = {}
+    for backend in backends:
+        mine = [f for f in fits if f["backend"] == backend]
+        ks = sorted({f["k"] for f in mine})
+        worst = [max(f["per_point"] for f in mine if f["k"] == k) for k in ks]  # largest slope at each K
+        b = (worst[-1] - worst[0]) / (ks[-1] - ks[0]) if len(ks) > 1 else 0.0
+        a = worst[0] - b * ks[0]
+        costs[backend] = {"per_point": a, "per_neighbour": b, "fixed": max(f["fixed"] for f in mine)}
+    summary = {"rows": rows, "fits": fits, "costs": costs}
+    for f in fits:
+        print(f"fit {f['backend']:6s} {f['config']:12s} K={f['k']:6.1f}: {f['per_point']:7.0f} B/point, "
+              f"fixed {f['fixed'] / MB:6.1f} MB")
+    for backend, c in costs.items():
+        print(f"{backend}: per point {c['per_point']:.0f} + {c['per_neighbour']:.1f} * K bytes; "
+              f"fixed {c['fixed'] / MB:.0f} MB")
+    return summary
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    if len(sys.argv) >= 2 and sys.argv[1] == "_one":
+        _measure_one(int(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5])
+    elif len(sys.argv) >= 2 and sys.argv[1] == "measure":
+        summary = measure()
+        out = Path("bench/out/memory.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"wrote {out}")
+    else:
+        print("usage: python -m service.memory measure", file=sys.stderr)
+        sys.exit(2)

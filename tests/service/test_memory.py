@@ -1,0 +1,73 @@
+"""The memory estimate: its model, the memory it compares against, and a real measurement."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+from svc_helpers import REPO
+
+from service import memory
+
+
+def test_neighbours_follow_the_radius():
+    assert memory.expected_neighbours({}) == pytest.approx(math.pi * 2.0 ** 2)
+    assert memory.expected_neighbours({"radius": 6}) == pytest.approx(math.pi * 36)
+    # An absolute radius is unknown without the cloud: the default, unless the worker counted it.
+    assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3}) == pytest.approx(math.pi * 4)
+    assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3},
+                                      radius_spacings=10) == pytest.approx(math.pi * 100)
+
+
+def test_estimate_grows_with_points_neighbours_and_data():
+    cost = memory.Cost(fixed=100, per_point=10, per_neighbour=1)
+    assert memory.estimate_bytes(0, 0, cost=cost) == int(memory.SAFETY * 100)
+    assert memory.estimate_bytes(1000, 5, cost=cost) == int(memory.SAFETY * (100 + 1000 * 15))
+    assert memory.estimate_bytes(1000, 5, 7, cost=cost) == int(memory.SAFETY * (100 + 1000 * 15)) + 14
+
+
+def test_available_memory_is_the_smallest_bound(monkeypatch, tmp_path):
+    meminfo = tmp_path / "meminfo"
+    meminfo.write_text("MemTotal:       24000000 kB\nMemAvailable:    2000000 kB\n")
+    real = memory._meminfo_available
+    monkeypatch.setattr(memory, "_meminfo_available", lambda: real(str(meminfo)))
+    monkeypatch.setattr(memory, "_cgroup_headroom", lambda: None)
+    assert memory.available_bytes(0) == (2_048_000_000, "available on the machine (MemAvailable)")
+    assert memory.available_bytes(500) == (500_000_000, "allowed per job (FEATDET_MAX_JOB_MEMORY_MB)")
+    monkeypatch.setattr(memory, "_cgroup_headroom", lambda: 300_000_000)
+    assert memory.available_bytes(500)[1] == "left under the container's memory limit"
+
+
+def test_cgroup_headroom(tmp_path):
+    (tmp_path / "memory.max").write_text("1000000000\n")
+    (tmp_path / "memory.current").write_text("400000000\n")
+    assert memory._cgroup_headroom(str(tmp_path)) == 600_000_000
+    (tmp_path / "memory.max").write_text("max\n")
+    assert memory._cgroup_headroom(str(tmp_path)) is None
+    assert memory._cgroup_headroom(str(tmp_path / "absent")) is None
+    assert memory._meminfo_available(str(tmp_path / "absent")) is None
+
+
+def test_check_refuses_with_a_message(monkeypatch):
+    monkeypatch.setattr(memory, "available_bytes", lambda cap: (100 * memory.MB, "allowed per job (X)"))
+    with pytest.raises(memory.MemoryLimitError) as info:
+        memory.check(10_000_000, {}, 100)
+    assert "10,000,000 points" in str(info.value) and "only 100 MB are allowed per job (X)" in str(info.value)
+    monkeypatch.setattr(memory, "available_bytes", lambda cap: (None, "unknown"))
+    assert memory.check(10**9, {}).fits  # nothing known: nothing refused
+
+
+def test_estimate_bounds_a_measured_peak(tmp_path):
+    """The worker pipeline's real peak RSS (getrusage, in a fresh process) on 30 000 points
+    stays under the estimate, for the backend in use."""
+    from featdet import _backend
+
+    out = tmp_path / "m.json"
+    subprocess.run([sys.executable, "-m", "service.memory", "_one", "30000", "default", _backend.BACKEND, str(out)],
+                   cwd=REPO, check=True, timeout=300)
+    row = json.loads(out.read_text())
+    estimate = memory.estimate_bytes(30_000, memory.expected_neighbours({}), cost=memory.COSTS[row["backend"]])
+    assert 0 < row["cost"] < estimate, row

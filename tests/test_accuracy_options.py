@@ -1,0 +1,221 @@
+"""The accuracy levers of issue 3: each on tiny hand-checkable inputs, plus end-to-end bars."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import synthetic
+from featdet.adaptive import (auto_alpha, completed_schedule, density_spacing, estimate_noise,
+                              otsu_threshold)
+from featdet.denoise import clipped_projection
+from featdet.detector import feature_schedule
+from featdet.errors import ParameterError
+from featdet.metrics import score
+from featdet.neighbors import build_tree, knn, radius_neighbors
+from featdet.params import PRESETS, parse_params
+from featdet.saliency import weight_terms
+from featdet.weights import weight_terms_mean
+
+
+# ------------------------------------------------------------------ auto alpha (Otsu)
+
+
+def test_otsu_splits_a_bimodal_sample_between_its_modes():
+    rng = np.random.default_rng(0)
+    low = rng.normal(1.0, 0.1, 900)
+    high = rng.normal(5.0, 0.3, 100)
+    t = otsu_threshold(np.abs(np.r_[low, high]))
+    assert 1.0 < t < 4.0
+    assert (low > t).mean() < 0.01 and (high > t).all()
+
+
+def test_auto_alpha_on_a_bimodal_saliency_finds_the_high_mode():
+    # 90 % of the points near 0, 10 % near 1: alpha must be the share of the high mode.
+    rng = np.random.default_rng(1)
+    delta = np.r_[np.abs(rng.normal(0.0, 0.02, 9000)), rng.uniform(0.8, 1.2, 1000)]
+    alpha, threshold = auto_alpha(delta, factor=1.25)
+    assert alpha == pytest.approx(0.1, abs=0.002)
+    assert 0.1 < threshold < 0.8
+
+
+def test_auto_alpha_is_zero_on_a_constant_saliency_and_respects_the_floor():
+    assert auto_alpha(np.zeros(100), 1.25) == (0.0, 0.0)
+    delta = np.r_[np.zeros(90), np.full(10, 0.5)]
+    alpha, threshold = auto_alpha(delta, 1.0, floor=0.6)
+    assert alpha == 0.0 and threshold == 0.6
+
+
+def test_completed_schedule_reaches_alpha_and_matches_the_paper_for_three_rounds():
+    assert completed_schedule(1000, 0.08, 3) == feature_schedule(1000, 0.08, 3) == [40, 60, 80]
+    assert completed_schedule(1000, 0.08, 1) == [80]
+    assert completed_schedule(1000, 0.08, 2) == [40, 80]
+
+
+def test_fixed_alpha_mode_is_kept():
+    c = synthetic.cube(3000, seed=2)
+    r = featdet.detect(c.points, {"alpha_mode": "fixed", "alpha": 0.1, "rounds": 1, "min_saliency": 0})
+    assert r.feature.sum() == round(0.05 * 3000)  # the paper's schedule: alpha*M/2 in round 1
+    assert r.params.alpha_used == 0.1
+
+
+# ------------------------------------------------------------------ noise and denoising
+
+
+def _noisy_plane(n=3000, sigma=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    xy = rng.random((n, 2))
+    return np.c_[xy, rng.normal(0.0, sigma, n) if sigma else np.zeros(n)]
+
+
+def test_noise_estimate_is_zero_on_a_plane_and_grows_with_noise():
+    clean = _noisy_plane()
+    idx = knn(clean, 17)
+    assert estimate_noise(clean, idx) < 1e-12
+    noisy = _noisy_plane(sigma=0.002)
+    est = estimate_noise(noisy, knn(noisy, 17))
+    assert 0.0008 < est < 0.003  # ~ sigma·sqrt((k-3)/k), with k = 8
+
+
+def test_clipped_projection_flattens_noise_but_keeps_an_edge():
+    # A noisy plane: the projection removes most of the height.
+    noisy = _noisy_plane(sigma=0.002, seed=3)
+    idx = knn(noisy, 17)
+    sig = estimate_noise(noisy, idx)
+    out = clipped_projection(noisy, idx, 3 * sig)
+    assert np.std(out[:, 2]) < 0.6 * np.std(noisy[:, 2])
+    # No point moves by more than the limit.
+    assert np.linalg.norm(out - noisy, axis=1).max() <= 3 * sig + 1e-12
+    # limit 0: nothing moves.
+    assert np.array_equal(clipped_projection(noisy, idx, 0.0), noisy)
+
+
+def test_clipped_projection_moves_edge_points_by_at_most_the_limit():
+    c = synthetic.cube(4000, seed=1)
+    idx = knn(c.points, 17)
+    out = clipped_projection(c.points, idx, 1e-4)
+    # An unclipped projection rounds the edges by ~the k-NN radius; the clip keeps them.
+    assert np.linalg.norm(out - c.points, axis=1).max() <= 1e-4 + 1e-12
+
+
+# ------------------------------------------------------------------ density spacing
+
+
+def test_density_spacing_is_the_same_for_random_and_regular_sampling():
+    g = np.linspace(0, 1, 60)
+    grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    grid = np.c_[grid, np.zeros(len(grid))]
+    rng = np.random.default_rng(0)
+    rand = np.c_[rng.random((3600, 2)), np.zeros(3600)]
+    h_grid = density_spacing(grid, knn(grid, 17))
+    h_rand = density_spacing(rand, knn(rand, 17))
+    step = 1 / 59
+    assert h_grid == pytest.approx(step, rel=0.15)
+    assert h_rand == pytest.approx(1 / 60, rel=0.15)  # sqrt(area / N)
+    # whereas the mean nearest-neighbour distance differs by ~2x between the two
+    from featdet.neighbors import mean_spacing
+    assert mean_spacing(grid) / mean_spacing(rand) > 1.6
+
+
+# ------------------------------------------------------------------ weight statistic
+
+
+def test_mean_weight_peaks_on_the_crease_std_beside_it():
+    # PCA normals on a sampled cube: on an edge they bisect the faces, so the angle
+    # spread (the paper's std) is smaller there than two spacings away, while the
+    # mean angle is largest on the edge.
+    from featdet.neighbors import mean_spacing
+    from featdet.normals import covariance_normals, orient_mst
+    c = synthetic.cube(12000, seed=1)
+    pts = c.points
+    sp = mean_spacing(pts)
+    idx = knn(pts, 17)
+    nrm = orient_mst(pts, covariance_normals(pts, idx), idx)
+    ip, ind = radius_neighbors(pts, 4 * sp)
+    rho_std, _ = weight_terms(pts, nrm, ip, ind)
+    rho_mean, _ = weight_terms_mean(pts, nrm, ip, ind)
+    srt = np.sort(np.abs(pts), axis=1)
+    dist = (0.5 - srt[:, 1]) / sp  # distance to the nearest edge, in spacings
+    on = dist < 0.5
+    beside = (dist > 2.0) & (dist < 2.5)
+    assert rho_mean[on].mean() > rho_mean[beside].mean() + 0.015
+    assert rho_std[on].mean() < rho_std[beside].mean()
+
+
+# ------------------------------------------------------------------ parameters
+
+
+def test_levers_are_validated_with_the_common_message():
+    with pytest.raises(ParameterError, match="'denoise' parameter must be a number in \\[0, 20\\]"):
+        parse_params({"denoise": -1})
+    with pytest.raises(ParameterError, match="one of 'fixed', 'auto'"):
+        parse_params({"alpha_mode": "guess"})
+    with pytest.raises(ParameterError, match="auto_alpha_factor"):
+        parse_params({"auto_alpha_factor": 0})
+    with pytest.raises(ParameterError, match="one of 'std', 'mean'"):
+        parse_params({"weight_statistic": "max"})
+    with pytest.raises(ParameterError, match="one of 'nearest', 'density'"):
+        parse_params({"spacing_mode": "x"})
+    with pytest.raises(ParameterError, match="radius_noise"):
+        parse_params({"radius_noise": -0.5})
+
+
+def test_paper_preset_turns_every_lever_off():
+    p = parse_params({"preset": "paper"})
+    assert (p.alpha_mode, p.denoise, p.weight_statistic, p.radius_noise, p.spacing_mode) == (
+        "fixed", 0.0, "std", 0.0, "nearest")
+    assert (p.radius, p.weight, p.rounds, p.alpha, p.boundary_threshold, p.min_saliency) == (
+        6.0, "bilateral", 3, 0.08, 0.45, 0.0)
+    d = parse_params()
+    for name in ("alpha_mode", "denoise", "spacing_mode", "radius", "weight", "rounds", "boundary_threshold"):
+        assert getattr(d, name) == PRESETS["default"][name]
+
+
+def test_every_new_field_has_a_description_and_an_example():
+    from featdet.params import DetectParams
+    for name in ("alpha_mode", "auto_alpha_factor", "denoise", "weight_statistic", "radius_noise",
+                 "spacing_mode"):
+        f = DetectParams.model_fields[name]
+        assert f.description and f.examples
+
+
+# ------------------------------------------------------------------ end to end
+
+
+def test_clean_plane_gives_no_features_with_the_defaults():
+    r = featdet.detect(_noisy_plane(4000))
+    assert not r.feature.any() and r.params.alpha_used == 0.0
+
+
+def test_cube_edges_found_with_the_defaults():
+    c = synthetic.cube(8000, seed=1)
+    r = featdet.detect(c.points)
+    s = score(r.labels != 0, c.feature)
+    assert s["f1"] >= 0.75, s
+    paper = featdet.detect(c.points, {"preset": "paper"})
+    assert s["f1"] > score(paper.labels != 0, c.feature)["f1"] + 0.3
+
+
+def test_noisy_cube_edges_found_and_denoise_helps():
+    c = synthetic.cube(8000, seed=1, noise=0.003)
+    f_on = score(featdet.detect(c.points).labels != 0, c.feature)["f1"]
+    f_off = score(featdet.detect(c.points, {"denoise": 0}).labels != 0, c.feature)["f1"]
+    assert f_on >= 0.65 and f_on >= f_off - 0.02
+
+
+def test_default_reports_what_it_chose():
+    c = synthetic.cube(3000, seed=4)
+    r = featdet.detect(c.points)
+    p = r.params
+    assert 0 < p.alpha_used < 0.3 and p.saliency_threshold_abs > 0
+    assert p.noise_abs >= 0 and p.radius_abs == pytest.approx(p.radius * p.spacing)
+    assert r.feature.sum() == round(p.alpha_used * 3000)
+    assert not r.boundary.any()  # boundaries are opt-in by default
+
+
+def test_radius_noise_grows_the_radius():
+    c = synthetic.cube(3000, seed=4, noise=0.003)
+    a = featdet.detect(c.points)
+    b = featdet.detect(c.points, {"radius_noise": 2.0})
+    assert b.params.radius_abs == pytest.approx(a.params.radius_abs + 2.0 * a.params.noise_abs)

@@ -1,0 +1,327 @@
+"""The compiled (Numba) kernels equal the NumPy reference path and brute force.
+
+Every test that takes the ``backend`` fixture runs once per implementation (the
+SciPy-style "one fixture running a test over both implementations"); the
+``both`` helper runs a function under each backend and returns the two results.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import _backend, adaptive, boundary, denoise, neighbors, normals, saliency, splitting, synthetic
+
+BACKENDS = ["numpy"] + (["numba"] if _backend.HAVE_NUMBA else [])
+needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not installed")
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request, monkeypatch):
+    """Runs a test over both implementations."""
+    monkeypatch.setattr(_backend, "BACKEND", request.param)
+    return request.param
+
+
+def both(monkeypatch, fn, *args, **kw):
+    """(numpy result, numba result) of ``fn(*args, **kw)``."""
+    out = []
+    for name in ("numpy", "numba"):
+        monkeypatch.setattr(_backend, "BACKEND", name)
+        out.append(fn(*args, **kw))
+    return out
+
+
+def crease(n, seed=0, noise=0.01):
+    """A noisy crease (two planes meeting at x = 0.5) in the unit square, and random normals."""
+    rng = np.random.default_rng(seed)
+    pts = rng.random((n, 3))
+    pts[:, 2] = 0.15 * np.abs(pts[:, 0] - 0.5) + noise * rng.standard_normal(n)
+    nrm = rng.standard_normal((n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    return pts, nrm
+
+
+def brute_dist(points, queries=None):
+    queries = points if queries is None else queries
+    return np.linalg.norm(queries[:, None, :] - points[None, :, :], axis=2)
+
+
+# ----------------------------------------------------------------------------- neighbours
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_mean_spacing_is_brute_force(backend, seed):
+    pts, _ = crease(700, seed)
+    pts[5] = pts[6]  # a duplicate contributes 0
+    d = brute_dist(pts)
+    np.fill_diagonal(d, np.inf)
+    assert neighbors.mean_spacing(pts) == pytest.approx(d.min(axis=1).mean(), rel=1e-12)
+
+
+@pytest.mark.parametrize("k", [1, 2, 7, 17])
+def test_knn_is_brute_force(backend, k):
+    pts, _ = crease(600, 1)
+    pts = np.vstack([pts, [[5.0, 5.0, 5.0]]])  # an outlier: the ring search must reach it
+    idx = neighbors.knn(pts, k)
+    assert idx.shape == (len(pts), k) and idx.dtype == np.int64
+    d = brute_dist(pts)
+    got = np.take_along_axis(d, idx, axis=1)
+    ref = np.sort(d, axis=1)[:, :k]
+    assert np.allclose(got, ref, rtol=0, atol=1e-15)  # same distances: same neighbours up to ties
+    assert (np.diff(got, axis=1) >= 0).all()  # rows sorted by distance
+    assert (idx[:, 0] == np.arange(len(pts))).all()  # no duplicates here: itself first
+
+
+def test_knn_with_more_neighbours_than_points(backend):
+    pts = np.random.default_rng(0).random((5, 3))
+    idx = neighbors.knn(pts, 9)
+    assert idx.shape == (5, 5)
+    assert all(sorted(r) == list(range(5)) for r in idx.tolist())
+
+
+@pytest.mark.parametrize("sort", [True, False])
+def test_radius_neighbors_are_brute_force(backend, sort):
+    rng = np.random.default_rng(3)
+    pts = rng.random((500, 3))
+    pts[:60] *= 0.1  # uneven density
+    ip, ind = neighbors.radius_neighbors(pts, 0.15, sort=sort)
+    d = brute_dist(pts)
+    assert ind.dtype == np.int32 and ip[-1] == (d < 0.15).sum()
+    for i in range(len(pts)):
+        row = ind[ip[i] : ip[i + 1]]
+        assert sorted(row.tolist()) == np.flatnonzero(d[i] < 0.15).tolist()
+        if sort:
+            assert (np.diff(d[i, row]) >= 0).all()
+
+
+def test_radius_neighbors_of_other_queries(backend):
+    rng = np.random.default_rng(4)
+    pts = rng.random((300, 3))
+    qs = np.vstack([rng.random((25, 3)), [[3.0, 3.0, 3.0], [-0.1, 0.5, 0.5]]])  # one far, one just outside
+    ip, ind = neighbors.radius_neighbors(pts, 0.2, queries=qs)
+    d = brute_dist(pts, qs)
+    for i in range(len(qs)):
+        assert sorted(ind[ip[i] : ip[i + 1]].tolist()) == np.flatnonzero(d[i] < 0.2).tolist()
+
+
+def test_spatial_order_is_a_local_permutation(backend):
+    pts, _ = crease(3000, 2)
+    perm = neighbors.spatial_order(pts)
+    assert perm.dtype == np.int64 and np.array_equal(np.sort(perm), np.arange(len(pts)))
+    # neighbours in space are near in the order: the mean index gap of nearest neighbours shrinks
+    nn = neighbors.knn(pts, 2)[:, 1]
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(perm.size)
+    assert np.abs(inv[nn] - inv).mean() < 0.2 * np.abs(nn - np.arange(len(pts))).mean()
+
+
+@needs_numba
+def test_morton_order_equals_the_numpy_one(monkeypatch):
+    from featdet import _kernels
+
+    pts, _ = crease(2000, 2)
+    monkeypatch.setattr(_backend, "BACKEND", "numpy")
+    assert np.array_equal(_kernels.morton_order(pts), neighbors.spatial_order(pts))
+
+
+@needs_numba
+def test_degenerate_grids(monkeypatch):
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    same = np.zeros((6, 3))
+    assert neighbors.knn(same, 3).shape == (6, 3)
+    ip, ind = neighbors.radius_neighbors(same, 0.5)
+    assert (np.diff(ip) == 6).all()
+    line = np.c_[np.arange(50.0), np.zeros(50), np.zeros(50)]  # flat in two axes
+    assert neighbors.mean_spacing(line) == pytest.approx(1.0)
+    ip, ind = neighbors.radius_neighbors(line, 1.5)
+    assert np.diff(ip).tolist() == [2] + [3] * 48 + [2]
+    ip, ind = neighbors.radius_neighbors(line, 0.0)
+    assert ip[-1] == 0
+
+
+# ----------------------------------------------------------------------------- normals
+
+
+def test_pca_normals_are_the_reference_up_to_sign(monkeypatch):
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    pts, _ = crease(3000, 5, noise=0.002)
+    nb = neighbors.knn(pts, 12)
+    a, b = both(monkeypatch, normals.covariance_normals, pts, nb)
+    assert np.allclose(np.linalg.norm(b, axis=1), 1.0)
+    assert np.abs(np.einsum("ij,ij->i", a, b)).min() > 1 - 1e-9
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_orientation_equals_the_reference(monkeypatch, seed):
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((700, 3))
+    a /= np.linalg.norm(a, axis=1)[:, None]
+    b = a[:300] * 0.4 + np.array([4.0, 0, 0])  # a second component
+    pts = np.vstack([a, b, crease(600, seed)[0] + np.array([0, 6.0, 0])])  # and a third
+    nb = neighbors.knn(pts, 10)
+    raw = normals.covariance_normals(pts, nb) * rng.choice([-1.0, 1.0], size=(len(pts), 1))
+    ref = normals.orient_mst_reference(pts, raw, nb)
+    fast_np, fast_nb = both(monkeypatch, normals.orient_mst, pts, raw, nb)
+    assert np.array_equal(fast_np, ref)
+    assert np.array_equal(fast_nb, ref)
+
+
+# ----------------------------------------------------------------------------- saliency
+
+
+def brute_rows(ip, ind):
+    return [ind[ip[i] : ip[i + 1]] for i in range(ip.size - 1)]
+
+
+def test_weight_terms_are_brute_force(backend):
+    pts, nrm = crease(800, 6)
+    ip, ind = neighbors.radius_neighbors(pts, 0.1)
+    rho, pi = saliency.weight_terms(pts, nrm, ip, ind)
+    for i, row in enumerate(brute_rows(ip, ind)[:200]):
+        theta = np.arccos(np.clip(nrm[row] @ nrm[i], -1, 1))
+        c = pts[row] - pts[row].mean(0)
+        _, vecs = np.linalg.eigh(c.T @ c / len(row))
+        dist = np.abs(c @ vecs[:, 0])
+        # arccos near 1 turns round-off of n_i.n_i into ~1e-8 rad: compare loosely
+        assert rho[i] == pytest.approx(theta.std(), abs=1e-7)
+        assert pi[i] == pytest.approx(dist.std(), rel=1e-7, abs=1e-13)
+
+
+def test_centroids_with_a_mask_are_brute_force(backend):
+    pts, nrm = crease(600, 7)
+    ip, ind = neighbors.radius_neighbors(pts, 0.12)
+    mask = np.random.default_rng(0).random(ind.size) < 0.6
+    off, cnt = saliency.centroid_offsets(pts, ip, ind, mask)
+    proj = saliency.centroid_projection(pts, nrm, ip, ind, mask)
+    full = saliency.centroid_projection(pts, nrm, ip, ind)
+    for i, row in enumerate(brute_rows(ip, ind)):
+        m = mask[ip[i] : ip[i + 1]]
+        want = (pts[row[m]] - pts[i]).mean(0) if m.any() else np.zeros(3)
+        assert cnt[i] == m.sum()
+        assert np.allclose(off[i], want, atol=1e-15)
+        assert proj[i] == pytest.approx(abs(want @ nrm[i]), abs=1e-15)
+        assert full[i] == pytest.approx(abs((pts[row] - pts[i]).mean(0) @ nrm[i]), abs=1e-15)
+
+
+# ----------------------------------------------------------------------------- splitting
+
+
+@pytest.fixture(params=["brute", "sweep"])
+def split_path(request, monkeypatch):
+    """The Numba splitting evaluates short rows by brute force, long ones by the sweep."""
+    if _backend.HAVE_NUMBA:
+        from featdet import _kernels
+
+        monkeypatch.setattr(_kernels, "SPLIT_BRUTE_MAX", 10**6 if request.param == "brute" else 0)
+    return request.param
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sweep_selects_the_reference_half_on_both_backends(backend, split_path, seed):
+    if backend == "numpy" and split_path == "sweep":
+        pytest.skip("one NumPy path")
+    pts, nrm = crease(1500, seed)
+    ip, ind = neighbors.radius_neighbors(pts, 0.08, sort=backend == "numpy")
+    rows = np.arange(0, len(pts), 2)
+    mask = np.ones(ind.size, dtype=bool)
+    for _ in range(2):  # Ω¹ then Ω²
+        fast = splitting.split_sweep(pts, nrm, ip, ind, mask, rows)
+        ref = splitting.split_reference(pts, nrm, ip, ind, mask, rows)
+        d_fast = saliency.centroid_projection(pts, nrm, ip, ind, fast)
+        d_ref = saliency.centroid_projection(pts, nrm, ip, ind, ref)
+        # Halves may differ only where two of them tie: δ must agree all the same.
+        assert np.allclose(d_fast[rows], d_ref[rows], rtol=1e-9, atol=1e-15)
+        differ = np.unique(neighbors.row_ids(ip)[fast != ref])
+        assert differ.size <= max(1, rows.size // 200)
+        assert not (fast & ~mask).any()
+        mask = ref
+
+
+def test_sweep_keeps_rows_without_a_plane(backend, split_path):
+    pts = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]])
+    nrm = np.tile([0, 0, 1.0], (3, 1))
+    ip = np.array([0, 3, 4, 5])
+    ind = np.array([0, 1, 2, 1, 2], dtype=np.int32)
+    mask = np.ones(5, dtype=bool)
+    assert splitting.split_sweep(pts, nrm, ip, ind, mask, np.array([0])).all()
+
+
+# ----------------------------------------------------------------------------- boundary
+
+
+def test_voting_tensors_and_scores_are_brute_force(backend):
+    rng = np.random.default_rng(1)
+    pts = np.vstack([rng.random((250, 3)), np.c_[rng.random((250, 2)), np.zeros(250)]])
+    rb = 0.3
+    got = boundary.voting_tensors(pts, rb)
+    score, mask = boundary.detect_boundary(pts, rb, 0.4)
+    for i in range(0, len(pts), 7):
+        d = np.linalg.norm(pts - pts[i], axis=1)
+        nb = pts[d < rb]
+        w = np.exp(-(d[d < rb] ** 2) / rb**2)
+        c = nb - nb.mean(0)
+        ref = (w[:, None, None] * np.einsum("ei,ej->eij", c, c)).sum(0) / w.sum()
+        assert np.allclose(got[i], ref, rtol=1e-10, atol=1e-14)
+    assert np.allclose(score, boundary.boundary_scores(got), atol=1e-12)
+    assert np.array_equal(mask, score > 0.4)
+
+
+@pytest.mark.parametrize("t", [(3.0, 1.0, 0.0), (1.0, 1.0, 0.0), (4.0, 2.0, 0.5), (1.0, 0.0, 0.0),
+                               (1.0, 0.4, 0.3), (2.0, 2.0, 2.0), (1.0, 1e-6, 1e-6), (5.0, 5.0 - 1e-9, 1.0)])
+def test_boundary_score_formula_on_hard_spectra(backend, t):
+    q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
+    tensor = q @ np.diag(t) @ q.T
+    t1, t2, t3 = t
+    want = 0.0 if not (t2 > 1e-12 * t1) else (t1 - t2) / (t1 + t2 + t3) * (t2 - 2 * t3) / t2
+    assert boundary.boundary_scores(tensor[None])[0] == pytest.approx(want, abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- levers
+
+
+def test_local_planes_and_residuals_equal_the_reference(monkeypatch):
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    pts, _ = crease(2000, 8, noise=0.003)
+    nb = neighbors.knn(pts, 17)
+    (c0, n0), (c1, n1) = both(monkeypatch, denoise.local_planes, pts, nb)
+    assert np.allclose(c0, c1, atol=1e-14)
+    assert np.abs(np.einsum("ij,ij->i", n0, n1)).min() > 1 - 1e-9
+    r0, r1 = both(monkeypatch, adaptive.plane_residuals, pts, nb, 8)
+    assert np.allclose(r0, r1, rtol=1e-8, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- whole runs
+
+
+@pytest.mark.parametrize("params", [None, {"preset": "paper"}, {"preset": "paper", "radius": 3.0}])
+def test_detect_is_the_same_on_both_backends(monkeypatch, params):
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    cloud = synthetic.cube(6000, seed=3, noise=0.002)
+    a, b = both(monkeypatch, featdet.detect, cloud.points, params)
+    assert a.params.spacing == pytest.approx(b.params.spacing, rel=1e-12)
+    assert np.abs(np.einsum("ij,ij->i", a.normals, b.normals)).min() > 1 - 1e-6
+    assert (a.feature != b.feature).mean() <= 0.002  # ties (equal δ) may be ranked apart
+    assert (a.boundary != b.boundary).mean() <= 0.001
+    assert np.allclose(a.boundary_score, b.boundary_score, atol=1e-5)
+
+
+@needs_numba
+def test_warm_up_loads_every_kernel_a_detection_uses(monkeypatch):
+    from featdet import _kernels
+
+    _kernels.warm_up()
+    assert _kernels.warm_up() == 0.0  # idempotent
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    before = {name: len(f.signatures) for name, f in vars(_kernels).items() if hasattr(f, "signatures")}
+    for params in (None, {"preset": "paper"}, {"preset": "paper", "normals": "input"}):
+        c = synthetic.cube(3000, seed=4)
+        featdet.detect(featdet.PointCloud.from_arrays(c.points, c.normals), params)
+    after = {name: len(f.signatures) for name, f in vars(_kernels).items() if hasattr(f, "signatures")}
+    assert after == before, "a detection compiled a kernel that warm_up() did not"
