@@ -56,11 +56,34 @@ PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"]}
 STAGES = ["startup", "read", "spacing", "neighbours", "normals", "orientation", "weights",
           "round_1", "round_2", "round_3", "boundary", "write"]
 TARGETS = {200_000: (1.5, None), 1_000_000: (8.0, 1536.0), 10_000_000: (None, 8192.0)}
+NOTES = [
+    "### How",
+    "",
+    "- Backend: compiled Numba kernels (`featdet/_kernels.py`, cached on disk, loaded by "
+    "`featdet._kernels.warm_up()` in each service worker) with the NumPy code kept as the reference "
+    "(`FEATDET_BACKEND=numpy`); `tests/test_kernels.py` runs each check on both and against brute force.",
+    "- The detector works on the points in grid order (`neighbors.spatial_order`) and returns results "
+    "in input order: neighbours are near in memory for every kernel.",
+    "- Neighbourhoods: uniform grids instead of k-d trees; each cell's candidate block is gathered once "
+    "and scanned branch-free (SIMD) by all its points; radius balls in CSR (int32 ids, rows unsorted "
+    "inside the detector), filled in two passes; the r_b balls of the boundary are never stored "
+    "(tensor, eigenvalues and score fused per point).",
+    "- 3x3 eigenproblems in closed form; MST orientation by parallel Borůvka on the kNN rows; short "
+    "neighbourhoods split by vectorised brute force over the halves, long ones by the azimuth sweep.",
+    "- Memory: O(N) per stage besides the Ω⁰ CSR (4 bytes per neighbour) and the kNN array "
+    "(8 bytes × k per point); nothing materialises the r_b balls.",
+    "- Process overhead: the interpreter, NumPy, pydantic and Numba imports and the loading of the "
+    "cached kernels cost a fixed ~0.9 s per `featdet detect` process (see the fixed cost above); "
+    "`gc.freeze()` before exit saves the final collection over Numba's objects (~0.15 s). The "
+    "service pays it once per worker.",
+]
 
 
-def _env() -> dict[str, str]:
+def _env(backend: str | None = None) -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    if backend:
+        env["FEATDET_BACKEND"] = backend
     return env
 
 
@@ -115,14 +138,14 @@ def wait_idle(max_busy: float, timeout: float) -> float:
 # ----------------------------------------------------------------------------- one run
 
 
-def run_detect(path: Path, preset: str, extra: list[str] | None = None) -> dict:
+def run_detect(path: Path, preset: str, extra: list[str] | None = None, backend: str | None = None) -> dict:
     """One ``featdet detect`` process: wall, peak RSS, CPU and the CLI's stage timings."""
     out = OUT / f"result_{path.stem}_{preset}.ply"
     cmd = [sys.executable, "-m", "featdet.cli", "detect", str(path), "-o", str(out), "--json",
            "--no-progress", *PRESET_ARGS[preset], *(extra or [])]
     with tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=_env())
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=_env(backend))
         data = proc.stdout.read()
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
@@ -185,7 +208,7 @@ class Service:
     def __enter__(self):
         import httpx
 
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 900  # a cold kernel cache compiles first (minutes)
         while time.monotonic() < deadline:
             try:
                 r = httpx.get(self.base + "/ready", timeout=2)
@@ -196,8 +219,10 @@ class Service:
             if self.proc.poll() is not None:
                 break
             time.sleep(0.2)
+        self.log.flush()
+        text = (self.dir / "server.log").read_text(errors="replace")[-3000:]
         self.__exit__()
-        raise RuntimeError(f"the service did not become ready; see {self.dir / 'server.log'}")
+        raise RuntimeError(f"the service did not become ready:\n{text}")
 
     def __exit__(self, *exc):
         self.proc.terminate()
@@ -342,10 +367,22 @@ def markdown(result: dict) -> str:
         "are shared with other work: each run waited for an idle machine first (busy share seen "
         "before the runs in the last column)."
     )
-    for preset, rows in result["cli"].items():
+    fixed = result.get("fixed")
+    if fixed:
         lines.append("")
-        desc = "featdet's defaults" if preset == "default" else "`--preset paper` (r = 6 r̄, 3 rounds, bilateral weights)"
-        lines.append(f"### `featdet detect`, {desc}")
+        lines.append(
+            f"Fixed cost of a `featdet detect` process (a {fixed['points'] // 1000}K-point cloud, median of "
+            f"{fixed['runs']}): **{fixed['wall']:.2f} s** wall, of which {fixed['startup']:.2f} s outside the "
+            f"stages (interpreter start, imports, exit) and ~{fixed['spacing']:.2f} s in the first stage "
+            "(importing Numba and loading its cached kernels; ~0 with the NumPy backend)."
+        )
+    tables = [(f"`featdet detect`, {'featdet' + chr(39) + 's defaults' if p == 'default' else '`--preset paper` (r = 6 r̄, 3 rounds, bilateral weights)'}", rows)
+              for p, rows in result["cli"].items()]
+    tables += [(f"NumPy reference path (`FEATDET_BACKEND=numpy`, i.e. before issue 5), {p}", rows)
+               for p, rows in result.get("reference", {}).items()]
+    for title, rows in tables:
+        lines.append("")
+        lines.append(f"### {title}")
         lines.append("")
         present = [s for s in STAGES if any(s in r["stages"] and r["stages"][s] > 0 for r in rows.values())]
         head = ["points", "wall s", "peak RSS MB", "µs/point"] + present + ["CPU s", "busy before"]
@@ -435,6 +472,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-busy", type=float, default=0.15, help="idle = CPU busy share below this")
     ap.add_argument("--wait-idle", type=float, default=120.0, help="seconds to wait for idle per run")
     ap.add_argument("--service", action="store_true", help="also benchmark the web service")
+    ap.add_argument("--reference-sizes", default="",
+                    help="also run these sizes once with FEATDET_BACKEND=numpy (the reference path)")
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
     args = ap.parse_args(argv)
     argv_text = " ".join(argv if argv is not None else sys.argv[1:])
@@ -445,10 +484,21 @@ def main(argv: list[str] | None = None) -> int:
     presets = args.presets.split(",") if args.presets else (["default"] if args.quick else ["default", "paper"])
     repeat = args.repeat or (2 if args.quick else 3)
 
-    result = {"machine": machine(), "argv": argv_text, "cli": {}, "notes": []}
+    result = {"machine": machine(), "argv": argv_text, "cli": {}, "notes": NOTES}
     paths = {n: cloud_path(n) for n in sizes}
     print("warm-up run (compiles the kernels the first time) ...", flush=True)
     run_detect(paths[min(sizes)], presets[0])
+    tiny = cloud_path(2_000)
+    fixed = []
+    for _ in range(repeat):
+        busy = wait_idle(args.max_busy, args.wait_idle)
+        r = run_detect(tiny, "default")
+        r["busy_before"] = busy
+        fixed.append(r)
+    fs = summarise(fixed)
+    result["fixed"] = {"points": 2000, "runs": fs["runs"], "wall": fs["wall"],
+                       "startup": fs["stages"].get("startup", 0.0), "spacing": fs["stages"].get("spacing", 0.0)}
+    print(f"fixed cost: {fs['wall']:.2f} s", flush=True)
     for preset in presets:
         rows = result["cli"].setdefault(preset, {})
         for n in sizes:
@@ -462,6 +512,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{preset:7s} {_fmt_n(n):>4s} run {i + 1}/{reps}: wall {r['wall']:.2f} s, "
                       f"peak {r['maxrss_mb']:.0f} MB (busy before {busy:.0%})", flush=True)
             rows[n] = summarise(runs)
+    ref_sizes = [int(float(x)) for x in args.reference_sizes.split(",") if x]
+    for preset in presets if ref_sizes else []:
+        rows = result.setdefault("reference", {}).setdefault(preset, {})
+        for n in ref_sizes:
+            busy = wait_idle(args.max_busy, args.wait_idle)
+            r = run_detect(cloud_path(n), preset, backend="numpy")
+            r["busy_before"] = busy
+            print(f"numpy {preset:7s} {_fmt_n(n):>4s}: wall {r['wall']:.2f} s, peak {r['maxrss_mb']:.0f} MB", flush=True)
+            rows[n] = summarise([r])
     result["targets"] = check_targets(result["cli"])
     if args.service:
         cli_200k = result["cli"].get("default", {}).get(200_000, {}).get("wall")

@@ -1,22 +1,34 @@
 """Compiled (Numba) kernels behind the public functions of neighbors, normals,
-saliency, splitting and boundary.
+saliency, splitting and boundary (and the PCA of the denoise / noise levers).
 
 Each public function keeps its NumPy implementation as the reference; when
 :data:`featdet._backend.BACKEND` is ``"numba"`` it calls the kernel here instead.
 The kernels compute the same quantities by the same formulas, one neighbourhood at
-a time in compiled loops, in parallel over both cores (``prange``), with scratch
-memory per chunk instead of per-entry temporaries.
+a time in compiled loops, in parallel over the cores (``prange``), with scratch
+memory per chunk instead of per-entry temporaries (tests/test_kernels.py checks
+both paths against each other and against brute force).
 
-Neighbour search uses a uniform grid (:class:`Grid`): points sorted by cell, cells
-of size ``h >= radius`` so that a ball lies in the 3x3x3 block around its centre's
-cell; k-nearest queries grow the block ring by ring until the k-th distance is
-covered. Radius balls, kNN rows and tensors come out in the caller's point order.
+- Neighbour search: a uniform grid (:class:`Grid`), points sorted by cell, the
+  coordinates copied per coordinate (SoA). Kernels loop over cells: the candidates
+  of a cell's block (3x3x3 cells; 5x5x5 half-size cells for the boundary ball) are
+  gathered once into contiguous scratch, and every query of the cell runs one
+  branch-free, vectorised loop over them. Column ranges come from cursors that
+  only move forward (cells are visited in key order), not from binary searches.
+  k-nearest queries grow the block ring by ring until the k-th distance is covered.
+  Results come out in the caller's point order.
+- 3x3 symmetric eigenproblems: closed form (trigonometric) with a cross-product
+  eigenvector and a Rayleigh-quotient eigenvalue; Jacobi when eigenvalues nearly
+  coincide.
+- Normal orientation: Borůvka's MST directly on the kNN rows, in parallel over row
+  blocks, then a BFS.
+- Splitting: brute force over the halves for short rows (vectorised), the azimuth
+  sweep of featdet.splitting for long ones.
 
 Compilation is cached on disk (``cache=True``); :func:`warm_up` loads (or compiles)
 every kernel with the argument types the wrappers pass, so a service worker pays it
 once at start and never in a job. Every wrapper casts its arguments to those types
-(float64 coordinates, int64 offsets, int32 neighbour ids), so no call triggers a
-new compilation.
+(float64 coordinates, int64 offsets and kNN ids, int32 CSR ids), so no call triggers
+a new compilation.
 """
 
 from __future__ import annotations
@@ -36,10 +48,6 @@ _QBITS = 40
 _FULL = np.int64(1) << _QBITS
 _HALF = np.int64(1) << (_QBITS - 1)
 _EDGE_EPS = 1e-9  # as featdet.normals
-
-
-def _n_chunks(n: int, per_thread: int = 8) -> int:
-    return max(1, min(n, per_thread * get_num_threads()))
 
 
 # ----------------------------------------------------------------------------- 3x3 eigen
@@ -1147,6 +1155,19 @@ def _find(parent, x):
     return x
 
 
+@njit(**_PJIT)
+def _flatten(parent, root):
+    """root[v] = the root of v in the union-find forest ``parent``; then parent = root."""
+    n = parent.size
+    for v in prange(n):
+        x = np.int64(v)  # a prange index may be unsigned: uint64 and int64 unify to float64
+        while parent[x] != x:
+            x = parent[x]
+        root[v] = x
+    for v in prange(n):
+        parent[v] = root[v]
+
+
 @njit(inline="always", **_JIT)
 def _edge_better(cost, key, bc, bk):
     """(cost, key) < (bc, bk): edges ordered by cost, then by (min id, max id)."""
@@ -1196,13 +1217,7 @@ def _mst_orient_signs(points, normals, nbr, nblk):
                 c += 1
         act[i] = c
     while True:
-        for v in prange(n):  # flatten the union-find forest (read-only walks)
-            r = v
-            while uf[r] != r:
-                r = uf[r]
-            comp[v] = r
-        for v in prange(n):
-            uf[v] = comp[v]
+        _flatten(uf, comp)
         for blk in prange(nblk):
             bcb = bc[blk]
             bkb = bk[blk]

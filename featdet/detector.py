@@ -28,6 +28,7 @@ from .boundary import detect_boundary
 from .denoise import clipped_projection
 from .cloud import PointCloud
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
+from .io import MAX_COORDINATE
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order
 from .normals import check_normals, covariance_normals, orient_mst
 from .params import DetectParams, ResolvedParams, parse_params
@@ -155,6 +156,12 @@ def _check_points(points: np.ndarray) -> None:
     if not finite.all():
         first = int(np.flatnonzero(~finite)[0])
         raise CloudFormatError(f"coordinates contain NaN or infinite values (first at point {first})")
+    huge = (np.abs(points) > MAX_COORDINATE).any(axis=1)
+    if huge.any():
+        first = int(np.flatnonzero(huge)[0])
+        raise CloudFormatError(
+            f"coordinates beyond ±{MAX_COORDINATE:g} cannot be processed (first at point {first})"
+        )
 
 
 def detect(

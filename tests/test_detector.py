@@ -120,6 +120,7 @@ def test_progress_reports_advance_to_one(cube):
         (np.zeros((20, 2)), CloudFormatError, "shape (N, 3)"),
         (np.r_[np.random.default_rng(0).random((20, 3)), [[np.nan, 0, 0]]], CloudFormatError, "NaN"),
         (np.ones((50, 3)), CloudFormatError, "degenerate"),
+        (np.r_[np.random.default_rng(0).random((20, 3)), [[0, 0, 1e300]]], CloudFormatError, "beyond"),
     ],
 )
 def test_bad_clouds_are_refused_clearly(points, error, fragment):
