@@ -56,6 +56,23 @@ def covariance_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
     return out
 
 
+def _riemannian_mst(normals: np.ndarray, neighbors: np.ndarray):
+    """Symmetric MST (CSR, N x N) of the kNN graph with Hoppe's cost 1 − |n_i·n_j|."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    n, k = neighbors.shape
+    rows = np.repeat(np.arange(n), k)
+    cols = neighbors.ravel()
+    keep = rows != cols
+    rows, cols = rows[keep], cols[keep]
+    cost = 1.0 - np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols])) + _EDGE_EPS
+    graph = coo_matrix((cost, (rows, cols)), shape=(n, n)).tocsr()
+    graph = graph.maximum(graph.T)  # symmetric: an edge if either is a neighbour of the other
+    tree = minimum_spanning_tree(graph)
+    return tree.maximum(tree.T).tocsr()
+
+
 def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
     """Orient ``normals`` consistently by minimum-spanning-tree propagation.
 
@@ -77,18 +94,10 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -
         sign = _backend.kernels().mst_orient_signs(points, normals, neighbors)
         return normals * sign[:, None]
     from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-    n, k = neighbors.shape
-    rows = np.repeat(np.arange(n), k)
-    cols = neighbors.ravel()
-    keep = rows != cols
-    rows, cols = rows[keep], cols[keep]
-    cost = 1.0 - np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols])) + _EDGE_EPS
-    graph = coo_matrix((cost, (rows, cols)), shape=(n, n)).tocsr()
-    graph = graph.maximum(graph.T)  # symmetric: an edge if either is a neighbour of the other
-    tree = minimum_spanning_tree(graph)
-    tree = tree.maximum(tree.T).tocsr()
+    n = neighbors.shape[0]
+    tree = _riemannian_mst(normals, neighbors)
 
     # One seed per component: its highest point; a virtual root joins all seeds.
     ncomp, comp = connected_components(tree, directed=False)
@@ -128,19 +137,8 @@ def orient_mst_reference(points: np.ndarray, normals: np.ndarray, neighbors: np.
 
     Same tree, seeds and rule as :func:`orient_mst`; for tests only.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import minimum_spanning_tree
-
-    n, k = neighbors.shape
-    rows = np.repeat(np.arange(n), k)
-    cols = neighbors.ravel()
-    keep = rows != cols
-    rows, cols = rows[keep], cols[keep]
-    cost = 1.0 - np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols])) + _EDGE_EPS
-    graph = coo_matrix((cost, (rows, cols)), shape=(n, n)).tocsr()
-    graph = graph.maximum(graph.T)
-    tree = minimum_spanning_tree(graph)
-    tree = tree.maximum(tree.T).tocsr()
+    n = neighbors.shape[0]
+    tree = _riemannian_mst(normals, neighbors)
     out = normals.copy()
     seen = np.zeros(n, dtype=bool)
     for s in np.argsort(-points[:, 2], kind="stable"):
