@@ -73,10 +73,32 @@ NOTES = [
     "- Memory: O(N) per stage besides the Ω⁰ CSR (4 bytes per neighbour) and the kNN array "
     "(8 bytes × k per point); nothing materialises the r_b balls.",
     "- Process overhead: the interpreter, NumPy, pydantic and Numba imports and the loading of the "
-    "cached kernels cost a fixed ~0.9 s per `featdet detect` process (see the fixed cost above); "
-    "`gc.freeze()` before exit saves the final collection over Numba's objects (~0.15 s). The "
-    "service pays it once per worker.",
+    "cached kernels are a fixed cost per `featdet detect` process (measured above); `gc.freeze()` "
+    "before exit saves the final collection over Numba's objects (~0.15 s). The service pays it once "
+    "per worker (`featdet._kernels.warm_up()` in the worker initializer).",
 ]
+
+
+def shortfalls(result: dict) -> list[str]:
+    """Sentences on the targets not met, with the numbers that explain them."""
+    out = []
+    rows = result["cli"].get("default", {})
+    r = rows.get(200_000) or rows.get("200000")
+    fixed = result.get("fixed")
+    if r and r["wall"] > 1.5 and fixed:
+        compute = r["wall"] - fixed["wall"]
+        svc = result.get("service", {}).get("latency_200k", {}).get("total")
+        out.append(
+            f"- **200K ≤ 1.5 s is not met** ({r['wall']:.2f} s, best run {min(r['wall_all']):.2f} s). "
+            f"A `featdet detect` process costs {fixed['wall']:.2f} s before any real work (the 2K-point "
+            f"run: ~{fixed['spacing']:.2f} s importing Numba and loading its cached kernels, "
+            f"{fixed['startup']:.2f} s interpreter start, imports and exit); the detection of 200K "
+            f"points adds {compute:.2f} s, most of it the two k-NN queries, the MST orientation and the "
+            "boundary tensors (table above). Without Numba the fixed cost is ~0.5 s lower but the "
+            "detection is ~6x slower."
+            + (f" Through the service, where workers are warm, the same cloud takes {svc:.2f} s." if svc else "")
+        )
+    return out
 
 
 def _env(backend: str | None = None) -> dict[str, str]:
@@ -422,6 +444,14 @@ def markdown(result: dict) -> str:
             f"{th['seconds']:.1f} s = **{th['jobs_per_s']:.2f} jobs/s**; latency median "
             f"{th['latency_median']:.2f} s, max {th['latency_max']:.2f} s."
         )
+        if svc.get("note"):
+            lines.append(f"- {svc['note']}")
+    short = shortfalls(result)
+    if short:
+        lines.append("")
+        lines.append("### What is short")
+        lines.append("")
+        lines.extend(short)
     notes = result.get("notes")
     if notes:
         lines.append("")
@@ -475,8 +505,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference-sizes", default="",
                     help="also run these sizes once with FEATDET_BACKEND=numpy (the reference path)")
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
+    ap.add_argument("--from-json", type=Path, help="only re-render docs from a saved perf.json")
     args = ap.parse_args(argv)
     argv_text = " ".join(argv if argv is not None else sys.argv[1:])
+    if args.from_json:
+        result = json.loads(args.from_json.read_text())
+        result["notes"] = NOTES
+        for table in ("cli", "reference"):  # JSON keys are strings
+            for preset, rows in result.get(table, {}).items():
+                result[table][preset] = {int(n): r for n, r in rows.items()}
+        write_docs(markdown(result), DOCS)
+        print(f"re-rendered {DOCS}")
+        return 0
 
     sizes = QUICK_SIZES if args.quick else SIZES
     if args.sizes:

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import time
 
 import numpy as np
@@ -1877,15 +1878,25 @@ def morton_order(points):
 _WARM: dict[str, float] = {}
 
 
-def warm_up() -> float:
+def warm_up(omp_wait_policy: str | None = "PASSIVE") -> float:
     """Load (or compile, the first time on a machine) every kernel; seconds taken.
 
     Call it once per process before timing-sensitive work, e.g. in each service
     worker's initializer: afterwards no job pays for compilation or cache loading.
     Idempotent: later calls return at once.
+
+    ``omp_wait_policy`` sets ``OMP_WAIT_POLICY`` (unless the environment already does)
+    before the first parallel kernel starts the OpenMP threads. ``"PASSIVE"`` (the
+    default, for service workers: several processes share the cores) makes idle
+    threads sleep instead of spinning: 20K-point jobs from 4 clients on 2 workers
+    went from 6.3 to 9.7 jobs/s on 2 cores. A lone process (the CLI, which does not
+    call this) is ~0.1 s faster at 200K points with spinning threads; pass None to
+    leave the policy alone.
     """
     if "seconds" in _WARM:
         return 0.0
+    if omp_wait_policy:
+        os.environ.setdefault("OMP_WAIT_POLICY", omp_wait_policy)
     t0 = time.perf_counter()
     from . import boundary, neighbors, normals, saliency, splitting
     from . import _backend
