@@ -9,7 +9,7 @@ round.
 Issue 3 adds levers around it (docs/method.md, "Accuracy levers"): a noise estimate
 σ̂ and a noise-clipped projection of the points before everything else
 (:mod:`featdet.denoise`), a radius that may grow with σ̂, the weight's statistic
-(:mod:`featdet.weights`), and α chosen from the first-round saliency
+(``weight_statistic``, :func:`featdet.saliency.weight_terms`), and α chosen from the first-round saliency
 (:mod:`featdet.adaptive`). With the ``paper`` preset every lever is off and the
 pipeline is the paper's.
 """
@@ -35,7 +35,6 @@ from .params import DetectParams, ResolvedParams, parse_params
 from .result import Detection
 from .saliency import bilateral_weight, centroid_projection, weight_terms
 from .splitting import SPLITTERS
-from .weights import weight_statistics
 
 Progress = Callable[[str, float], None]
 
@@ -265,7 +264,7 @@ def detect(
     if resolved.weight == "none":
         weight = np.ones(n_pts)  # k = 1: rho and pi are not needed
     else:
-        rho, pi = weight_statistics(work, used_normals, indptr, indices, resolved.weight_statistic)
+        rho, pi = weight_terms(work, used_normals, indptr, indices, resolved.weight_statistic)
         weight = bilateral_weight(rho, pi, resolved.mu_n, resolved.mu_p_abs, resolved.weight)
     stages.done("weights")
 

@@ -25,7 +25,9 @@ Supported inputs (by extension, or the ``format`` argument of :func:`read_cloud`
 
 Security: sizes declared by a file (PLY element counts, NPY shapes) are checked
 against the file size and ``max_points`` *before* anything is allocated, so a
-small file claiming 10^12 points is refused at once.
+small file claiming 10^12 points is refused at once. :func:`inspect_cloud` runs
+just those header checks (the readers' own) and tells the declared point count,
+e.g. for a server deciding whether to queue an upload.
 
 Writers (:func:`write_cloud_ply`, :func:`write_result_ply`) write binary
 little-endian PLY atomically: to a temporary file in the target directory,
@@ -52,7 +54,9 @@ from .errors import CloudFormatError
 
 __all__ = [
     "SUPPORTED_FORMATS",
+    "CloudInfo",
     "detect_format",
+    "inspect_cloud",
     "read_cloud",
     "write_cloud_ply",
     "write_result_ply",
@@ -177,18 +181,91 @@ def read_cloud(
     if max_points is not None and (isinstance(max_points, bool) or int(max_points) < 1):
         raise ValueError(f"max_points must be a positive integer or None, got {max_points!r}")
     fmt = _normalise_format(format) if format is not None else detect_format(path)
+
+    def read(f: BinaryIO, size: int) -> PointCloud:
+        if fmt == "ply":
+            return _read_ply(f, size, max_points)
+        if fmt == "npy":
+            return _read_npy(f, size, max_points)
+        if fmt == "npz":
+            return _read_npz(f, max_points)
+        return _read_text(f.read(), fmt, max_points)
+
+    return _with_file(path, fmt, read)
+
+
+@dataclass(frozen=True)
+class CloudInfo:
+    """What a cloud file's header declares.
+
+    ``points`` is the declared number of points; ``data_bytes`` the bytes a reader
+    will hold while reading (the file's data, or an NPZ's uncompressed arrays).
+    """
+
+    points: int
+    data_bytes: int
+
+
+def inspect_cloud(path: str | os.PathLike, format: str | None = None) -> CloudInfo | None:
+    """The point count a cloud file declares, from its header alone.
+
+    Runs the checks of :func:`read_cloud` that need nothing but the header and the
+    file size (a valid format; a vertex element with scalar x y z; declared counts
+    the file can hold), reading at most the header (64 KiB) and an NPZ's zip
+    directory, so a header claiming 10^12 points costs nothing. A file that passes
+    can still fail :func:`read_cloud` for what is in its body (bad numbers, NaN).
+
+    Parameters
+    ----------
+    path : str or path-like
+    format : str, optional
+        As for :func:`read_cloud`.
+
+    Returns
+    -------
+    CloudInfo or None
+        None for text formats (``.xyz``, ``.txt``, ``.csv``), which declare no count.
+
+    Raises
+    ------
+    CloudFormatError
+        The header is invalid or declares more than the file holds.
+    """
+    fmt = _normalise_format(format) if format is not None else detect_format(path)
+    if fmt in _TEXT_FORMATS:
+        return None
+
+    def inspect(f: BinaryIO, size: int) -> CloudInfo:
+        if fmt == "ply":
+            _, vertex, available = _ply_header_checked(f, size)
+            return CloudInfo(int(vertex.count), int(available))
+        if fmt == "npy":
+            header = _npy_header(f, "NPY array")
+            _npy_fits(header, size, "NPY array")
+            _check_npy_layout(header.shape, header.dtype)
+            return CloudInfo(int(header.shape[0]), int(header.nbytes))
+        with _npz_archive(f) as archive:
+            members = _npz_members(archive)
+            info = members["points"]
+            with archive.open(info) as member:
+                header = _npy_header(member, "NPZ array 'points'")
+            _check_npz_points(header)
+            _npy_fits(header, info.file_size, "NPZ array 'points'")
+            # Every (N,) member is read too: count their uncompressed sizes (a zip bomb
+            # of highly compressible members must not pass as a small upload).
+            return CloudInfo(int(header.shape[0]), int(sum(i.file_size for i in members.values())))
+
+    return _with_file(path, fmt, inspect)
+
+
+def _with_file(path: str | os.PathLike, fmt: str, task: Callable[[BinaryIO, int], object]):
+    """``task(file, size)`` on ``path`` opened for reading, every failure a CloudFormatError."""
     try:
         size = os.path.getsize(path)
         if size == 0:
             raise CloudFormatError("empty file")
         with open(path, "rb") as f:
-            if fmt == "ply":
-                return _read_ply(f, size, max_points)
-            if fmt == "npy":
-                return _read_npy(f, size, max_points)
-            if fmt == "npz":
-                return _read_npz(f, max_points)
-            return _read_text(f.read(), fmt, max_points)
+            return task(f, size)
     except CloudFormatError:
         raise
     except OSError as exc:
@@ -629,7 +706,9 @@ def _vertex_element(header: _PlyHeader) -> _PlyElement:
     return vertex
 
 
-def _read_ply(f: BinaryIO, size: int, max_points: int | None) -> PointCloud:
+def _ply_header_checked(f: BinaryIO, size: int, max_points: int | None = None,
+                        ) -> tuple[_PlyHeader, _PlyElement, int]:
+    """Parse and check the header: (header, vertex element, bytes of data after it)."""
     header = _parse_ply_header(f.read(PLY_HEADER_LIMIT + 1), size)
     vertex = _vertex_element(header)
     _check_max_points(vertex.count, max_points)
@@ -643,6 +722,11 @@ def _read_ply(f: BinaryIO, size: int, max_points: int | None) -> PointCloud:
             f"PLY header declares {_describe_counts(header.elements)} but the file holds only "
             f"{available} bytes of data (expected at least {needed})"
         )
+    return header, vertex, available
+
+
+def _read_ply(f: BinaryIO, size: int, max_points: int | None) -> PointCloud:
+    header, vertex, available = _ply_header_checked(f, size, max_points)
     if header.ascii:
         f.seek(header.data_offset)
         return _read_ply_ascii(f, header, vertex)
@@ -774,15 +858,20 @@ def _npy_header(fp: BinaryIO, what: str) -> _NpyHeader:
     return _NpyHeader(tuple(int(d) for d in shape), bool(fortran), dtype, fp.tell())
 
 
-def _npy_data(fp: BinaryIO, header: _NpyHeader, available: int, what: str) -> np.ndarray:
-    """Read the data after ``header``; ``available`` is the stream's size from its magic on."""
+def _npy_fits(header: _NpyHeader, available: int, what: str) -> None:
+    """Refuse a shape the stream (``available`` bytes from its magic on) cannot hold."""
     nbytes, room = header.nbytes, max(available - header.offset, 0)
-    # Checked before reading, so a forged shape allocates nothing.
     if nbytes > room:
         raise CloudFormatError(
             f"{what} declares shape {header.shape} ({nbytes} bytes) but holds only "
             f"{room} bytes of data"
         )
+
+
+def _npy_data(fp: BinaryIO, header: _NpyHeader, available: int, what: str) -> np.ndarray:
+    """Read the data after ``header``; ``available`` is the stream's size from its magic on."""
+    _npy_fits(header, available, what)  # before reading: a forged shape allocates nothing
+    nbytes = header.nbytes
     data = fp.read(nbytes)
     if len(data) != nbytes:
         raise CloudFormatError(f"{what} ends after {len(data)} of {nbytes} bytes of data")
@@ -796,26 +885,34 @@ def _numeric(a: np.ndarray, kinds: str = "biuf") -> bool:
     return a.dtype.fields is None and a.dtype.kind in kinds and a.dtype.subdtype is None
 
 
-def _read_npy(f: BinaryIO, size: int, max_points: int | None) -> PointCloud:
-    header = _npy_header(f, "NPY array")
-    if header.shape:
-        _check_max_points(header.shape[0], max_points)
-    arr = _npy_data(f, header, size, "NPY array")
-    if arr.dtype.names is not None:
-        return _from_structured(arr)
-    if arr.ndim != 2 or arr.shape[1] not in (3, 4, 6, 7) or not _numeric(arr, "iuf"):
+def _check_npy_layout(shape: tuple[int, ...], dtype: np.dtype) -> None:
+    """An NPY cloud is a numeric (N, 3|4|6|7) array or a structured (N,) one with x, y, z."""
+    if dtype.names is not None:
+        if len(shape) != 1:
+            raise CloudFormatError(f"structured NPY array has shape {shape}; expected (N,)")
+        for axis in "xyz":
+            if axis not in dtype.names:
+                raise CloudFormatError(f"structured NPY array has no {axis!r} field")
+    elif len(shape) != 2 or shape[1] not in (3, 4, 6, 7) or dtype.kind not in "iuf" or dtype.subdtype is not None:
         raise CloudFormatError(
-            f"NPY array has shape {arr.shape} and dtype {arr.dtype}; expected a numeric "
+            f"NPY array has shape {shape} and dtype {dtype}; expected a numeric "
             "(N, 3), (N, 4), (N, 6) or (N, 7) array (x y z [nx ny nz] [label]) or a "
             "structured array with fields x, y, z"
         )
+
+
+def _read_npy(f: BinaryIO, size: int, max_points: int | None) -> PointCloud:
+    header = _npy_header(f, "NPY array")
+    _check_npy_layout(header.shape, header.dtype)
+    _check_max_points(header.shape[0], max_points)
+    arr = _npy_data(f, header, size, "NPY array")
+    if arr.dtype.names is not None:
+        return _from_structured(arr)
     names = _positional_names(arr.shape[1])
     return _build_cloud({name: arr[:, j] for j, name in enumerate(names)}, "npy")
 
 
 def _from_structured(arr: np.ndarray) -> PointCloud:
-    if arr.ndim != 1:
-        raise CloudFormatError(f"structured NPY array has shape {arr.shape}; expected (N,)")
     props = {}
     for name in arr.dtype.names:
         field = arr[name]
@@ -824,29 +921,39 @@ def _from_structured(arr: np.ndarray) -> PointCloud:
                 f"field {name!r} has dtype {arr.dtype.fields[name][0]}; fields must be numeric scalars"
             )
         props[_check_name(name)] = field
-    for axis in "xyz":
-        if axis not in props:
-            raise CloudFormatError(f"structured NPY array has no {axis!r} field")
     return _build_cloud(props, "npy")
 
 
-def _read_npz(f: BinaryIO, max_points: int | None) -> PointCloud:
+def _npz_archive(f: BinaryIO) -> zipfile.ZipFile:
     try:
-        archive = zipfile.ZipFile(f)
+        return zipfile.ZipFile(f)
     except (zipfile.BadZipFile, OSError, ValueError) as exc:
         raise CloudFormatError(f"not an NPZ file: {exc}") from exc
-    with archive:
-        members = {i.filename[:-4]: i for i in archive.infolist() if i.filename.endswith(".npy")}
-        if "points" not in members:
-            keys = ", ".join(members) or "none"
-            raise CloudFormatError(f"NPZ file has no 'points' array (arrays: {keys})")
+
+
+def _npz_members(archive: zipfile.ZipFile) -> dict[str, zipfile.ZipInfo]:
+    """The archive's arrays by name; 'points' must be one of them."""
+    members = {i.filename[:-4]: i for i in archive.infolist() if i.filename.endswith(".npy")}
+    if "points" not in members:
+        keys = ", ".join(members) or "none"
+        raise CloudFormatError(f"NPZ file has no 'points' array (arrays: {keys})")
+    return members
+
+
+def _check_npz_points(h: _NpyHeader) -> None:
+    if len(h.shape) != 2 or h.shape[1] != 3 or h.dtype.kind not in "iuf":
+        raise CloudFormatError(
+            f"NPZ array 'points' has shape {h.shape} and dtype {h.dtype}; "
+            "expected a numeric (N, 3) array"
+        )
+
+
+def _read_npz(f: BinaryIO, max_points: int | None) -> PointCloud:
+    with _npz_archive(f) as archive:
+        members = _npz_members(archive)
 
         def check_points(h: _NpyHeader) -> bool:
-            if len(h.shape) != 2 or h.shape[1] != 3 or h.dtype.kind not in "iuf":
-                raise CloudFormatError(
-                    f"NPZ array 'points' has shape {h.shape} and dtype {h.dtype}; "
-                    "expected a numeric (N, 3) array"
-                )
+            _check_npz_points(h)
             _check_max_points(h.shape[0], max_points)
             return True
 

@@ -80,19 +80,28 @@ def centroid_projection(points, normals, indptr, indices, mask=None):
     return np.abs(np.einsum("ij,ij->i", off, normals))
 
 
-def weight_terms(points, normals, indptr, indices):
+def weight_terms(points, normals, indptr, indices, statistic: str = "std"):
     """ρ_i and π_i of Eq. 4–5 over Ω⁰.
 
-    ρ_i is the population standard deviation of θ_ij = arccos(n_i·n_j) (radians),
-    π_i that of d_ij, the unsigned distance of p_j to the least-squares plane of
-    Ω⁰(p_i) (through its centroid, normal = smallest-eigenvalue eigenvector).
-    Both include j = i.
+    With ``statistic="std"`` (the paper) ρ_i is the population standard deviation of
+    θ_ij = arccos(n_i·n_j) (radians) and π_i that of d_ij, the unsigned distance of
+    p_j to the least-squares plane of Ω⁰(p_i) (through its centroid, normal = the
+    smallest-eigenvalue eigenvector). Both include j = i.
+
+    ``statistic="mean"`` (parameter ``weight_statistic``) takes their means instead.
+    On a thin edge the standard deviation peaks *beside* the edge: a point on the
+    crease has a PCA normal that bisects the two faces, so every θ_ij is about half
+    the dihedral turn and their spread is small, while a point one or two spacings
+    away sees θ ≈ 0 on its own face and the full turn on the other, the largest
+    spread. The means are largest on the crease and fall off away from it.
 
     Returns
     -------
     rho, pi : ndarray, shape (N,)
     """
-    if _backend.use_numba():
+    if statistic not in ("std", "mean"):
+        raise ValueError(f"unknown weight statistic {statistic!r}; expected 'std' or 'mean'")
+    if statistic == "std" and _backend.use_numba():
         pts, ip, ind, _, _ = _csr_args(points, indptr, indices, None)
         nrm = np.ascontiguousarray(normals, dtype=np.float64)
         n = ip.size - 1
@@ -108,10 +117,15 @@ def weight_terms(points, normals, indptr, indices):
         own_local = row_ids(ip)
         own = own_local + start
         nb = indices[sl]
-        cnt = np.diff(ip).astype(np.float64)
+        cnt = np.maximum(np.diff(ip).astype(np.float64), 1.0)  # j = i is always there
+
+        def reduce(values):
+            if statistic == "mean":
+                return segment_sum(values, ip) / cnt
+            return _segment_std(values, ip, own_local, cnt)
 
         cos = np.clip(np.einsum("ij,ij->i", normals[nb], normals[own]), -1.0, 1.0)
-        rho[start:stop] = _segment_std(np.arccos(cos), ip, own_local, cnt)
+        rho[start:stop] = reduce(np.arccos(cos))
 
         d = points[nb] - points[own]  # relative coordinates: no cancellation far from 0
         mean = segment_sum(d, ip) / cnt[:, None]
@@ -120,7 +134,7 @@ def weight_terms(points, normals, indptr, indices):
         _, vecs = np.linalg.eigh(cov)
         plane_n = vecs[:, :, 0]
         dist = np.abs(np.einsum("ij,ij->i", c, plane_n[own_local]))
-        pi[start:stop] = _segment_std(dist, ip, own_local, cnt)
+        pi[start:stop] = reduce(dist)
     return rho, pi
 
 

@@ -13,12 +13,12 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 import anyio
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 
-from . import __version__, logs, recovery
-from fastapi import Depends
+from . import __version__, logs, memory, recovery
+from .admission import MemoryGate
 
 from .deps import ServiceState, reject_unknown_query
 from .executor import Executor, LocalProcessExecutor
@@ -67,13 +67,15 @@ def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics)
     return LocalProcessExecutor(
         store,
         WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points,
-                     settings.max_job_memory_mb),
+                     settings.max_job_memory_mb, settings.memory_budget_mb),
         settings.jobs_dir.resolve(),
         workers=settings.workers,
         max_queue=settings.max_queue,
         job_timeout_s=settings.job_timeout_s,
         on_finished=metrics.job_finished,
         initargs=(settings.log_level, settings.log_format, os.getpid()),  # workers die with this process
+        gate=MemoryGate(settings.memory_budget_mb),
+        need=lambda job: memory.job_need(job.input_path, job.input_format, job.params),
     )
 
 

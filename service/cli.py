@@ -37,6 +37,8 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cors-origins", metavar="LIST", help=help_of("cors_origins"))
     p.add_argument("--max-job-memory-mb", type=float, metavar="MB",
                    help=help_of("max_job_memory_mb") + " (default 0)")
+    p.add_argument("--memory-budget-mb", type=float, metavar="MB",
+                   help=help_of("memory_budget_mb") + " (default 0)")
     p.add_argument("--log-level", help=help_of("log_level") + " (default info)")
     p.add_argument("--log-format", choices=["json", "text"], help=help_of("log_format") + " (default json)")
 
@@ -53,7 +55,8 @@ def run_serve(args: argparse.Namespace) -> int:
             max_upload_mb=args.max_upload_mb, max_queue=args.max_queue,
             job_timeout_s=args.job_timeout, max_points=args.max_points,
             cors_origins=args.cors_origins, log_level=args.log_level,
-            max_job_memory_mb=args.max_job_memory_mb, log_format=args.log_format,
+            max_job_memory_mb=args.max_job_memory_mb, memory_budget_mb=args.memory_budget_mb,
+            log_format=args.log_format,
         )
     except SettingsError as exc:
         print(f"featdet serve: {exc}", file=sys.stderr)

@@ -18,6 +18,9 @@ executor itself only decides *when* a job runs and *when it must be stopped*.
   nothing the job might still write is kept (its files are removed).
 * One supervisor thread owns the slots and handles every event (submit, cancel,
   job done, warm-up done, time-outs), so no state is shared between callbacks.
+* Memory-aware admission (optional ``gate``): the job at the head of the queue starts
+  only when its estimated memory fits beside what the running jobs have reserved
+  (:mod:`service.admission`); otherwise it waits there, first in, first out.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from pathlib import Path
 from typing import Protocol
 
 from . import files
+from .admission import Decision, MemoryGate, Reservation, Verdict
 from .store import Job, JobStatus, JobStore
 from .worker import WorkerConfig, init_worker, run_job, warm_up
 
@@ -67,6 +71,8 @@ class ExecutorStats:
     busy: int  # jobs handed to a worker
     queued: int  # jobs waiting for a worker
     accepting: bool  # started and not shutting down
+    reserved_bytes: int = 0  # estimated memory of the running jobs
+    waiting_for_memory: bool = False  # the queue's head waits for memory, not for a worker
 
 
 class Executor(Protocol):
@@ -106,6 +112,8 @@ class _Slot:
     deadline: float = float("inf")
     warm_failures: int = 0
     retry_at: float = 0.0
+    idle_rss: int | None = None  # the warm worker's resident memory before any job
+    reserved: int = 0  # the running job's estimated memory
 
 
 def default_mp_context() -> multiprocessing.context.BaseContext:
@@ -139,6 +147,8 @@ class LocalProcessExecutor:
         on_finished: FinishedHook | None = None,
         initializer: Callable[..., None] | None = init_worker,
         initargs: tuple = (),
+        gate: MemoryGate | None = None,
+        need: Callable[[Job], int | None] | None = None,
     ):
         self.store = store
         self.config = config
@@ -152,6 +162,10 @@ class LocalProcessExecutor:
         self._on_finished = on_finished
         self._initializer = initializer
         self._initargs = initargs
+        self._gate = gate
+        self._need = need or (lambda job: None)
+        self._needs: dict[str, int | None] = {}  # job id -> estimate, computed once
+        self._waiting: tuple[str, str] | None = None  # (job id, why) of a head waiting for memory
         self._events: queue.Queue[tuple] = queue.Queue()
         self._lock = threading.Lock()  # guards _pending, _busy, _live, _accepting
         self._pending: deque[str] = deque()
@@ -186,7 +200,9 @@ class LocalProcessExecutor:
 
     def stats(self) -> ExecutorStats:
         with self._lock:
-            return ExecutorStats(self.workers, self._live, self._busy, len(self._pending), self._accepting)
+            return ExecutorStats(self.workers, self._live, self._busy, len(self._pending), self._accepting,
+                                 sum(s.reserved for s in self._slots if s.job_id is not None),
+                                 self._waiting is not None)
 
     def shutdown(self) -> None:
         with self._lock:
@@ -235,7 +251,7 @@ class LocalProcessExecutor:
             with self._lock:
                 self._live -= 1
         slot.generation += 1
-        slot.pid = None
+        slot.pid, slot.idle_rss = None, None
         slot.pool = ProcessPoolExecutor(max_workers=1, mp_context=self._ctx,
                                         initializer=self._initializer, initargs=self._initargs)
         generation, index = slot.generation, slot.index
@@ -247,6 +263,7 @@ class LocalProcessExecutor:
         exc = slot.warm_future.exception()
         if exc is None:
             slot.pid = int(slot.warm_future.result())
+            slot.idle_rss = self._gate_rss(slot.pid)
             slot.warm_failures = 0
             with self._lock:
                 self._live += 1
@@ -277,36 +294,78 @@ class LocalProcessExecutor:
                 self._new_pool(slot)
 
     def _dispatch(self) -> None:
-        for slot in self._slots:
-            if slot.pool is None or slot.pid is None or slot.job_id is not None:
-                continue
-            job_id = self._next_job()
-            if job_id is None:
+        while True:
+            slot = next((s for s in self._slots
+                         if s.pool is not None and s.pid is not None and s.job_id is None), None)
+            if slot is None:
                 return
-            try:
-                fut = slot.pool.submit(self._task, self.config, job_id)
-            except (BrokenProcessPool, RuntimeError):
-                # The idle worker died: put the job back first in line, renew the slot.
-                with self._lock:
-                    self._pending.appendleft(job_id)
-                self._new_pool(slot)
-                continue
-            generation, index = slot.generation, slot.index
-            slot.job_id, slot.future = job_id, fut
-            slot.deadline = time.monotonic() + self.job_timeout_s
+            job = self._head_job()
+            if job is None:
+                self._waiting = None
+                return
+            decision = self._admit(job)
+            if decision.verdict == Verdict.wait:
+                if self._waiting is None or self._waiting[0] != job.job_id:
+                    log.info("job %s waits for memory: %s", job.job_id, decision.reason)
+                self._waiting = (job.job_id, decision.reason)
+                return
+            self._waiting = None
             with self._lock:
-                self._busy += 1
-            fut.add_done_callback(lambda _f: self._events.put(("done", index, generation)))
+                if not self._pending or self._pending[0] != job.job_id:
+                    continue  # cancelled meanwhile
+                self._pending.popleft()
+            need = self._needs.pop(job.job_id, None) or 0
+            if decision.verdict == Verdict.never:
+                if self.store.finish(job.job_id, JobStatus.failed, decision.reason,
+                                     from_status=[JobStatus.accepted]):
+                    log.warning("job %s: %s", job.job_id, decision.reason)
+                files.remove_results(job.result_dir)
+                self._finished(job.job_id)
+                continue
+            self._start(slot, job.job_id, need)
 
-    def _next_job(self) -> str | None:
+    def _start(self, slot: _Slot, job_id: str, need: int) -> None:
+        try:
+            fut = slot.pool.submit(self._task, self.config, job_id)
+        except (BrokenProcessPool, RuntimeError):
+            # The idle worker died: put the job back first in line, renew the slot.
+            with self._lock:
+                self._pending.appendleft(job_id)
+            self._needs[job_id] = need
+            self._new_pool(slot)
+            return
+        generation, index = slot.generation, slot.index
+        slot.job_id, slot.future, slot.reserved = job_id, fut, need
+        slot.deadline = time.monotonic() + self.job_timeout_s
+        with self._lock:
+            self._busy += 1
+        fut.add_done_callback(lambda _f: self._events.put(("done", index, generation)))
+
+    def _admit(self, job: Job) -> Decision:
+        if self._gate is None:
+            return Decision(Verdict.start, None, "no memory admission")
+        if job.job_id not in self._needs:
+            self._needs[job.job_id] = self._need(job)
+        running = [Reservation(s.reserved, s.pid, s.idle_rss) for s in self._slots if s.job_id is not None]
+        return self._gate.decide(self._needs[job.job_id], running)
+
+    def _gate_rss(self, pid: int | None) -> int | None:
+        return self._gate.rss(pid) if self._gate is not None else None
+
+    def _head_job(self) -> Job | None:
+        """The first queued job still ``accepted`` (left in the queue); stale ids are dropped."""
         while True:
             with self._lock:
                 if not self._pending:
                     return None
-                job_id = self._pending.popleft()
+                job_id = self._pending[0]
             job = self.store.get(job_id)
             if job is not None and job.status == JobStatus.accepted:
-                return job_id
+                return job
+            with self._lock:
+                if self._pending and self._pending[0] == job_id:
+                    self._pending.popleft()
+            self._needs.pop(job_id, None)
             if job is not None and job.status == JobStatus.dismissed:
                 files.remove_job_files(self.jobs_dir, job_id)
 
@@ -316,6 +375,7 @@ class LocalProcessExecutor:
             if queued:
                 self._pending.remove(job_id)
         if queued:
+            self._needs.pop(job_id, None)
             files.remove_job_files(self.jobs_dir, job_id)
             self._finished(job_id)
             return
@@ -333,7 +393,7 @@ class LocalProcessExecutor:
     def _job_done(self, slot: _Slot) -> None:
         job_id, fut = slot.job_id, slot.future
         assert job_id is not None and fut is not None
-        slot.job_id, slot.future, slot.deadline = None, None, float("inf")
+        slot.job_id, slot.future, slot.deadline, slot.reserved = None, None, float("inf"), 0
         with self._lock:
             self._busy -= 1
         exc = fut.exception()

@@ -118,8 +118,13 @@ def _cgroup_headroom(root: str = "/sys/fs/cgroup") -> int | None:
         return None
 
 
-def available_bytes(max_job_memory_mb: float = 0.0) -> tuple[int | None, str]:
-    """Memory a new job may use, and where that bound comes from (for messages)."""
+def available_bytes(max_job_memory_mb: float = 0.0, memory_budget_mb: float = 0.0) -> tuple[int | None, str]:
+    """Memory a new job may use, and where that bound comes from (for messages).
+
+    The smallest of: the machine's MemAvailable, the container's headroom, the per-job
+    cap ``max_job_memory_mb`` and the budget for all running jobs ``memory_budget_mb``
+    (one job alone can never use more than the whole budget); 0 = no such bound.
+    """
     bounds: list[tuple[int, str]] = []
     avail = _meminfo_available()
     if avail is not None:
@@ -129,6 +134,9 @@ def available_bytes(max_job_memory_mb: float = 0.0) -> tuple[int | None, str]:
         bounds.append((headroom, "left under the container's memory limit"))
     if max_job_memory_mb and max_job_memory_mb > 0:
         bounds.append((int(max_job_memory_mb * MB), "allowed per job (FEATDET_MAX_JOB_MEMORY_MB)"))
+    if memory_budget_mb and memory_budget_mb > 0:
+        bounds.append((int(memory_budget_mb * MB),
+                       "in the memory budget for all running jobs (FEATDET_MEMORY_BUDGET_MB)"))
     if not bounds:
         return None, "unknown"
     return min(bounds)
@@ -148,17 +156,20 @@ class Estimate:
 
 
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
-             data_bytes: int = 0, radius_spacings: float | None = None) -> Estimate:
+             data_bytes: int = 0, radius_spacings: float | None = None,
+             memory_budget_mb: float = 0.0) -> Estimate:
     k = expected_neighbours(params, radius_spacings=radius_spacings)
     need = estimate_bytes(points, k, data_bytes)
-    available, source = available_bytes(max_job_memory_mb)
+    available, source = available_bytes(max_job_memory_mb, memory_budget_mb)
     return Estimate(points, k, need, available, source)
 
 
 def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
-          data_bytes: int = 0, radius_spacings: float | None = None) -> Estimate:
+          data_bytes: int = 0, radius_spacings: float | None = None,
+          memory_budget_mb: float = 0.0) -> Estimate:
     """Raise :class:`MemoryLimitError` if the job cannot fit; else return the estimate."""
-    est = estimate(points, params, max_job_memory_mb, data_bytes=data_bytes, radius_spacings=radius_spacings)
+    est = estimate(points, params, max_job_memory_mb, data_bytes=data_bytes, radius_spacings=radius_spacings,
+                   memory_budget_mb=memory_budget_mb)
     if not est.fits:
         assert est.available is not None
         raise MemoryLimitError(
@@ -168,6 +179,49 @@ def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float =
             est.need, est.available,
         )
     return est
+
+
+def job_need(input_path: Path, input_format: str, params: dict[str, Any] | None) -> int | None:
+    """Estimated bytes a stored job will need, from its file alone (no body is parsed).
+
+    Binary formats: the point count their header declares.  Text formats: the number
+    of lines, an upper bound on the points (header and blank lines count too), found
+    by one pass over the file.  None when the file cannot tell (the worker will fail
+    the job with the reader's message).
+    """
+    from featdet.io import inspect_cloud
+
+    try:
+        declared = inspect_cloud(Path(input_path), input_format)
+        if declared is not None:
+            return estimate_bytes(declared.points, expected_neighbours(params), declared.data_bytes)
+        return estimate_bytes(count_lines(Path(input_path)), expected_neighbours(params))
+    except Exception:  # unreadable or malformed: not this function's to report
+        return None
+
+
+def count_lines(path: Path, chunk: int = 1 << 20) -> int:
+    """Lines in a text file (a last line without a newline counts)."""
+    lines, last = 0, b"\n"
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            lines += block.count(b"\n")
+            last = block[-1:]
+    return lines + (last != b"\n")
+
+
+def process_rss(pid: int | None) -> int | None:
+    """Resident memory of process ``pid`` in bytes (Linux /proc), None if unknown."""
+    if pid is None:
+        return None
+    try:
+        with open(f"/proc/{int(pid)}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def sampled_radius_spacings(points, radius_abs: float, samples: int = 256, seed: int = 0) -> float:

@@ -61,6 +61,12 @@ class ServiceMetrics:
                [("", executor.queued)])
         metric("featdet_jobs_running", "gauge", "Jobs handed to a worker process.",
                [("", executor.busy)])
+        metric("featdet_memory_reserved_bytes", "gauge",
+               "Estimated peak memory of the running jobs (their admission reservations).",
+               [("", executor.reserved_bytes)])
+        metric("featdet_queue_waiting_for_memory", "gauge",
+               "1 when the next queued job waits for memory rather than for a worker.",
+               [("", int(executor.waiting_for_memory))])
         metric("featdet_workers", "gauge", "Configured worker processes.", [("", executor.workers)])
         metric("featdet_workers_live", "gauge", "Worker processes ready to take a job.",
                [("", executor.live_workers)])

@@ -20,6 +20,7 @@ _SETTING_DEFAULTS = {
     "cors_origins": "empty (CORS off)",
     "api_keys": "empty (no authentication)",
     "max_job_memory_mb": "`0` (what is available)",
+    "memory_budget_mb": "`0` (the machine's free memory)",
 }
 
 

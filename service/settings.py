@@ -93,6 +93,17 @@ class Settings(BaseModel):
         "it fails before the detection allocates anything.",
         json_schema_extra={"env": "FEATDET_MAX_JOB_MEMORY_MB", "flag": "--max-job-memory-mb"},
     )
+    memory_budget_mb: float = Field(
+        0.0,
+        ge=0,
+        description="Most memory all running jobs together may use, in MB; 0 = no budget beyond "
+        "the machine's. A queued job starts only when its estimated memory fits beside what the "
+        "running jobs have reserved, within this budget and within the memory the machine has "
+        "free; otherwise it waits at the head of the queue (first in, first out). A job whose "
+        "estimate exceeds the whole budget is refused (413 at upload when the header declares "
+        "its points, else it fails).",
+        json_schema_extra={"env": "FEATDET_MEMORY_BUDGET_MB", "flag": "--memory-budget-mb"},
+    )
     api_keys: tuple[str, ...] = Field(
         (),
         repr=False,

@@ -49,6 +49,7 @@ class WorkerConfig:
     data_dir: str
     max_points: int | None = None
     max_job_memory_mb: float = 0.0
+    memory_budget_mb: float = 0.0
 
 
 _stores: dict[str, SQLiteJobStore] = {}
@@ -170,7 +171,8 @@ def run_job(cfg: WorkerConfig, job_id: str) -> str:
         try:
             summary = run_pipeline(job.input_path, job.result_dir, job.params, job.truth, report,
                                    job_id=job_id, input_format=job.input_format,
-                                   max_points=cfg.max_points, max_job_memory_mb=cfg.max_job_memory_mb)
+                                   max_points=cfg.max_points, max_job_memory_mb=cfg.max_job_memory_mb,
+                                   memory_budget_mb=cfg.memory_budget_mb)
         except Exception as exc:  # every failure becomes the job's message
             message = failure_message(exc)
             files.remove_results(job.result_dir)
@@ -198,6 +200,7 @@ def run_pipeline(
     input_format: str | None = None,
     max_points: int | None = None,
     max_job_memory_mb: float = 0.0,
+    memory_budget_mb: float = 0.0,
 ) -> str:
     """Read, check the memory, detect, score, write the results; return the summary."""
     import featdet
@@ -205,22 +208,23 @@ def run_pipeline(
     import featdet.metrics
     from featdet.params import parse_params
 
-    from .inspect import declared_points
 
     t0 = time.perf_counter()
     report(READ, "Reading the input cloud.")
     fmt = (input_format or input_path.suffix).lower().lstrip(".")
     parsed = parse_params(params)
-    declared = declared_points(input_path, fmt)
+    declared = featdet.io.inspect_cloud(input_path, fmt)
     if declared is not None:  # known from the header: refuse before reading the body
-        memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes)
+        memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes,
+                     memory_budget_mb=memory_budget_mb)
     cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points)
     n = len(cloud)
     radius_spacings = None
     if parsed.length_unit == "absolute":
         radius_spacings = memory.sampled_radius_spacings(cloud.points, parsed.radius)
     if declared is None or radius_spacings is not None:  # now the count (or K) is known
-        memory.check(n, params, max_job_memory_mb, radius_spacings=radius_spacings)
+        memory.check(n, params, max_job_memory_mb, radius_spacings=radius_spacings,
+                     memory_budget_mb=memory_budget_mb)
     t_read = time.perf_counter() - t0
 
     def on_progress(stage: str, fraction: float) -> None:

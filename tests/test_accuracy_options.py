@@ -16,7 +16,6 @@ from featdet.metrics import score
 from featdet.neighbors import build_tree, knn, radius_neighbors
 from featdet.params import PRESETS, parse_params
 from featdet.saliency import weight_terms
-from featdet.weights import weight_terms_mean
 
 
 # ------------------------------------------------------------------ auto alpha (Otsu)
@@ -134,13 +133,15 @@ def test_mean_weight_peaks_on_the_crease_std_beside_it():
     nrm = orient_mst(pts, covariance_normals(pts, idx), idx)
     ip, ind = radius_neighbors(pts, 4 * sp)
     rho_std, _ = weight_terms(pts, nrm, ip, ind)
-    rho_mean, _ = weight_terms_mean(pts, nrm, ip, ind)
+    rho_mean, _ = weight_terms(pts, nrm, ip, ind, "mean")
     srt = np.sort(np.abs(pts), axis=1)
     dist = (0.5 - srt[:, 1]) / sp  # distance to the nearest edge, in spacings
     on = dist < 0.5
     beside = (dist > 2.0) & (dist < 2.5)
     assert rho_mean[on].mean() > rho_mean[beside].mean() + 0.015
     assert rho_std[on].mean() < rho_std[beside].mean()
+    with pytest.raises(ValueError, match="unknown weight statistic 'median'"):
+        weight_terms(pts, nrm, ip, ind, "median")
 
 
 # ------------------------------------------------------------------ parameters

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import time
 from io import BytesIO
 from pathlib import Path
@@ -744,3 +745,55 @@ def test_million_line_text_is_fast(tmp_path):
     cloud = io.read_cloud(tmp_path / "big.xyz")
     assert time.perf_counter() - start < 5.0
     assert len(cloud) == 1_000_000
+
+
+# -- inspect_cloud: the header checks alone ------------------------------------------
+def _clouds_on_disk(tmp_path):
+    pts = np.random.default_rng(0).random((50, 3))
+    cloud = PointCloud(pts)
+    io.write_cloud_ply(tmp_path / "c.ply", cloud)
+    np.save(tmp_path / "c.npy", pts)
+    np.savez(tmp_path / "c.npz", points=pts, label=np.arange(50))
+    np.savetxt(tmp_path / "c.xyz", pts)
+    return tmp_path
+
+
+def test_inspect_cloud_declares_what_read_cloud_reads(tmp_path):
+    d = _clouds_on_disk(tmp_path)
+    for name in ("c.ply", "c.npy", "c.npz"):
+        info = io.inspect_cloud(d / name)
+        assert info.points == len(io.read_cloud(d / name)) == 50, name
+        assert info.data_bytes >= 50 * 3 * 4, name
+    assert io.inspect_cloud(d / "c.npz").data_bytes >= 50 * 3 * 8 + 50 * 8  # every member counts
+    assert io.inspect_cloud(d / "c.xyz") is None  # text declares no count
+    assert io.inspect_cloud(d / "c.npy", "npy").points == 50
+
+
+@pytest.mark.parametrize("name, content", [
+    ("empty.ply", b""),
+    ("junk.ply", b"\x00\x01garbage"),
+    ("huge.ply", ply_bytes(["format binary_little_endian 1.0", "element vertex 1000000000000",
+                            "property float x", "property float y", "property float z"], b"\0" * 12)),
+    ("noz.ply", ply_bytes(["format ascii 1.0", "element vertex 1", "property float x",
+                           "property float y"], b"0 0\n")),
+    ("bad.npy", b"\x93NUMPY\x01\x00garbage"),
+    ("bad.npz", b"PK\x03\x04 not a zip"),
+])
+def test_inspect_cloud_refuses_a_bad_header_as_read_cloud_does(tmp_path, name, content):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(CloudFormatError) as by_read:
+        io.read_cloud(path)
+    with pytest.raises(CloudFormatError) as by_inspect:
+        io.inspect_cloud(path)
+    assert str(by_inspect.value) == str(by_read.value)
+
+
+def test_inspect_cloud_refuses_wrong_npy_layouts(tmp_path):
+    np.save(tmp_path / "a.npy", np.zeros((10, 5)))
+    np.save(tmp_path / "b.npy", np.zeros(10, dtype=[("x", "f8"), ("y", "f8")]))
+    np.savez(tmp_path / "c.npz", points=np.zeros((10, 2)))
+    for name, message in [("a.npy", "expected a numeric"), ("b.npy", "has no 'z' field"),
+                          ("c.npz", "expected a numeric (N, 3) array")]:
+        with pytest.raises(CloudFormatError, match=re.escape(message)):
+            io.inspect_cloud(tmp_path / name)

@@ -41,6 +41,8 @@ def test_weight_terms_by_hand():
     assert rho[0] == pytest.approx(math.sqrt(0.08 / 3))
     # collinear points lie on their least-squares plane: pi = 0
     assert np.allclose(pi, 0, atol=1e-12)
+    rho_mean, _ = weight_terms(pts, nrm, ip, ind, "mean")
+    assert rho_mean[0] == pytest.approx(0.2) and rho_mean[1] == pytest.approx(0.4 / 3)
 
 
 def test_plane_distance_spread_by_hand():
@@ -52,6 +54,7 @@ def test_plane_distance_spread_by_hand():
     _, pi = weight_terms(pts, nrm, ip, ind)
     d = np.array([0.2, 0.2, 0.2, 0.2, 0.8])
     assert pi[0] == pytest.approx(d.std())
+    assert weight_terms(pts, nrm, ip, ind, "mean")[1][0] == pytest.approx(d.mean())
 
 
 def test_bilateral_weight_modes():

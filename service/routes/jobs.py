@@ -13,13 +13,13 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, StreamingResponse
 
 from featdet.errors import CloudFormatError, ParameterError
+from featdet.io import inspect_cloud
 from featdet.params import parse_params
 
 from .. import files, memory
 from ..auth import OwnerDep
 from ..deps import StateDep
 from ..executor import ExecutorStopped, QueueFull
-from ..inspect import declared_points
 from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
 from ..schemas import REL_RESULTS, JobList, Link, Results, StatusInfo
@@ -125,7 +125,7 @@ def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
     memory than the job may have -> 413 ``cloud-too-large``.  Text formats declare
     nothing: their worker tells.
     """
-    declared = declared_points(path, ext)
+    declared = inspect_cloud(path, ext)
     if declared is None:
         return
     n = declared.points
@@ -138,7 +138,8 @@ def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
         raise ProblemError(422, BASE + "invalid-cloud",
                            f"The cloud has {n} points; the method needs at least {least}.", field="file")
     try:
-        memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes)
+        memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes,
+                     memory_budget_mb=settings.memory_budget_mb)
     except memory.MemoryLimitError as exc:
         raise ProblemError(413, BASE + "cloud-too-large", str(exc), field="file") from None
 

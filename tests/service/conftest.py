@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
 from svc_helpers import Server
+
+from service.store import SQLiteJobStore
 
 
 @pytest.fixture(scope="session")
@@ -23,3 +26,9 @@ def client(server: Server) -> Iterator[httpx.Client]:
     with httpx.Client(base_url=server.url, timeout=30) as c:
         yield c
 
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> SQLiteJobStore:
+    """A fresh SQLite job store in the test's directory."""
+    return SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path)

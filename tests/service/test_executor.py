@@ -6,59 +6,11 @@ import time
 from pathlib import Path
 
 import pytest
-import svc_fake_tasks
+from svc_executor import make_executor, new_job, status, wait
 
 from service import files
-from service.executor import LocalProcessExecutor, QueueFull
-from service.store import Job, JobStatus, SQLiteJobStore
-from service.worker import WorkerConfig
-
-
-@pytest.fixture
-def store(tmp_path: Path) -> SQLiteJobStore:
-    return SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path)
-
-
-def make_executor(store: SQLiteJobStore, tmp_path: Path, **kw) -> LocalProcessExecutor:
-    finished: list[Job] = []
-    ex = LocalProcessExecutor(
-        store, WorkerConfig(str(store.db_path), str(tmp_path)), tmp_path / "jobs",
-        workers=kw.pop("workers", 2), max_queue=kw.pop("max_queue", 4),
-        job_timeout_s=kw.pop("job_timeout_s", 60), task=svc_fake_tasks.run,
-        on_finished=finished.append, **kw,
-    )
-    ex.finished = finished  # type: ignore[attr-defined]
-    ex.start()
-    wait(lambda: ex.stats().live_workers == ex.workers, 30, "workers to start")
-    return ex
-
-
-def new_job(store: SQLiteJobStore, tmp_path: Path, **params) -> str:
-    import uuid
-
-    job_id = str(uuid.uuid4())
-    jobs = tmp_path / "jobs"
-    inp = files.input_path(jobs, job_id, "ply")
-    inp.parent.mkdir(parents=True)
-    inp.write_bytes(b"ply\n")
-    store.create(Job(job_id=job_id, status=JobStatus.accepted, input_path=inp,
-                     result_dir=files.result_dir(jobs, job_id), input_format="ply",
-                     input_bytes=4, params=params))
-    return job_id
-
-
-def wait(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
-
-
-def status(store: SQLiteJobStore, job_id: str) -> JobStatus:
-    job = store.get(job_id)
-    assert job is not None
-    return job.status
+from service.executor import QueueFull
+from service.store import JobStatus
 
 
 def test_crash_fails_only_that_job_and_the_slot_recovers(store, tmp_path):

@@ -39,6 +39,9 @@ def test_available_memory_is_the_smallest_bound(monkeypatch, tmp_path):
     assert memory.available_bytes(500) == (500_000_000, "allowed per job (FEATDET_MAX_JOB_MEMORY_MB)")
     monkeypatch.setattr(memory, "_cgroup_headroom", lambda: 300_000_000)
     assert memory.available_bytes(500)[1] == "left under the container's memory limit"
+    monkeypatch.setattr(memory, "_cgroup_headroom", lambda: None)
+    assert memory.available_bytes(500, 200) == (
+        200_000_000, "in the memory budget for all running jobs (FEATDET_MEMORY_BUDGET_MB)")
 
 
 def test_cgroup_headroom(tmp_path):
@@ -52,11 +55,11 @@ def test_cgroup_headroom(tmp_path):
 
 
 def test_check_refuses_with_a_message(monkeypatch):
-    monkeypatch.setattr(memory, "available_bytes", lambda cap: (100 * memory.MB, "allowed per job (X)"))
+    monkeypatch.setattr(memory, "available_bytes", lambda *caps: (100 * memory.MB, "allowed per job (X)"))
     with pytest.raises(memory.MemoryLimitError) as info:
         memory.check(10_000_000, {}, 100)
     assert "10,000,000 points" in str(info.value) and "only 100 MB are allowed per job (X)" in str(info.value)
-    monkeypatch.setattr(memory, "available_bytes", lambda cap: (None, "unknown"))
+    monkeypatch.setattr(memory, "available_bytes", lambda *caps: (None, "unknown"))
     assert memory.check(10**9, {}).fits  # nothing known: nothing refused
 
 
