@@ -76,6 +76,7 @@ def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics)
         initargs=(settings.log_level, settings.log_format, os.getpid()),  # workers die with this process
         gate=MemoryGate(settings.memory_budget_mb),
         need=lambda job: memory.job_need(job.input_path, job.input_format, job.params),
+        max_attempts=settings.job_attempts,
     )
 
 
@@ -92,7 +93,7 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
         metrics = ServiceMetrics()
         executor = executor_factory(settings, store, metrics)
         executor.start()
-        recovery.recover(store, executor, settings.jobs_dir.resolve())
+        recovery.recover(store, executor, settings.jobs_dir.resolve(), settings.job_attempts)
         app.state.service = ServiceState(settings, store, executor, metrics, supported_extensions())
         log.info("featdet service: data dir %s, %d workers, API keys %s", settings.data_dir.resolve(),
                  settings.workers, "on" if settings.api_keys else "off")

@@ -33,12 +33,17 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-upload-mb", type=float, metavar="MB", help=help_of("max_upload_mb") + " (default 200)")
     p.add_argument("--max-queue", type=int, metavar="N", help=help_of("max_queue") + " (default 32)")
     p.add_argument("--job-timeout", type=float, metavar="S", help=help_of("job_timeout_s") + " (default 3600)")
+    p.add_argument("--job-attempts", type=int, metavar="N", help=help_of("job_attempts") + " (default 2)")
     p.add_argument("--max-points", type=int, metavar="N", help=help_of("max_points") + " (default 20000000)")
     p.add_argument("--cors-origins", metavar="LIST", help=help_of("cors_origins"))
     p.add_argument("--max-job-memory-mb", type=float, metavar="MB",
                    help=help_of("max_job_memory_mb") + " (default 0)")
     p.add_argument("--memory-budget-mb", type=float, metavar="MB",
                    help=help_of("memory_budget_mb") + " (default 0)")
+    p.add_argument("--upload-idle-timeout", type=float, metavar="S",
+                   help=help_of("upload_idle_timeout_s") + " (default 30)")
+    p.add_argument("--upload-timeout", type=float, metavar="S", help=help_of("upload_timeout_s") + " (default 900)")
+    p.add_argument("--max-jobs-per-key", type=int, metavar="N", help=help_of("max_jobs_per_key") + " (default 0)")
     p.add_argument("--log-level", help=help_of("log_level") + " (default info)")
     p.add_argument("--log-format", choices=["json", "text"], help=help_of("log_format") + " (default json)")
 
@@ -53,9 +58,11 @@ def run_serve(args: argparse.Namespace) -> int:
         settings = Settings.load(
             host=args.host, port=args.port, workers=args.workers, data_dir=args.data_dir,
             max_upload_mb=args.max_upload_mb, max_queue=args.max_queue,
-            job_timeout_s=args.job_timeout, max_points=args.max_points,
+            job_timeout_s=args.job_timeout, job_attempts=args.job_attempts, max_points=args.max_points,
             cors_origins=args.cors_origins, log_level=args.log_level,
             max_job_memory_mb=args.max_job_memory_mb, memory_budget_mb=args.memory_budget_mb,
+            upload_idle_timeout_s=args.upload_idle_timeout, upload_timeout_s=args.upload_timeout,
+            max_jobs_per_key=args.max_jobs_per_key,
             log_format=args.log_format,
         )
     except SettingsError as exc:

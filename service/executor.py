@@ -73,6 +73,7 @@ class ExecutorStats:
     accepting: bool  # started and not shutting down
     reserved_bytes: int = 0  # estimated memory of the running jobs
     waiting_for_memory: bool = False  # the queue's head waits for memory, not for a worker
+    retry_after_s: int = 5  # seconds until a place in the queue is likely to free up
 
 
 class Executor(Protocol):
@@ -92,7 +93,8 @@ class Executor(Protocol):
     def stats(self) -> ExecutorStats: ...
 
     def shutdown(self) -> None:
-        """Stop workers; running jobs are failed, queued ones stay ``accepted``."""
+        """Stop workers; running jobs are queued again while they have attempts left (else
+        failed), queued ones stay ``accepted``."""
         ...
 
 
@@ -149,6 +151,7 @@ class LocalProcessExecutor:
         initargs: tuple = (),
         gate: MemoryGate | None = None,
         need: Callable[[Job], int | None] | None = None,
+        max_attempts: int = 1,
     ):
         self.store = store
         self.config = config
@@ -163,6 +166,7 @@ class LocalProcessExecutor:
         self._initializer = initializer
         self._initargs = initargs
         self._gate = gate
+        self.max_attempts = max_attempts  # a graceful stop queues a job again while it has attempts left
         self._need = need or (lambda job: None)
         self._needs: dict[str, int | None] = {}  # job id -> estimate, computed once
         self._waiting: tuple[str, str] | None = None  # (job id, why) of a head waiting for memory
@@ -202,7 +206,7 @@ class LocalProcessExecutor:
         with self._lock:
             return ExecutorStats(self.workers, self._live, self._busy, len(self._pending), self._accepting,
                                  sum(s.reserved for s in self._slots if s.job_id is not None),
-                                 self._waiting is not None)
+                                 self._waiting is not None, self._retry_after_locked())
 
     def shutdown(self) -> None:
         with self._lock:
@@ -460,22 +464,26 @@ class LocalProcessExecutor:
                 log.exception("on_finished hook failed for job %s", job_id)
 
     def _stop_all(self) -> None:
+        # Stop the running jobs' workers first, so none of them writes after we decide.
+        interrupted = [slot.job_id for slot in self._slots if slot.job_id is not None]
         for slot in self._slots:
             if slot.job_id is not None:
-                self.store.finish(
-                    slot.job_id,
-                    JobStatus.failed,
-                    "The service stopped while this job was running; submit it again.",
-                    from_status=[JobStatus.running],
-                )
-                job = self.store.get(slot.job_id)
                 self._kill(slot)
-                if job is not None and job.status == JobStatus.failed:
-                    files.remove_results(job.result_dir)
         for slot in self._slots:
             if slot.pool is not None:
                 slot.pool.shutdown(wait=True, cancel_futures=True)
                 slot.pool = None
+        for job_id in interrupted:
+            job = self.store.get(job_id)
+            if job is None or job.status != JobStatus.running:
+                continue  # it finished (or was dismissed) before its worker stopped
+            if job.attempts < self.max_attempts:
+                self.store.requeue(job_id, "Queued again: the service stopped while this job was running.")
+            else:
+                self.store.finish(job_id, JobStatus.failed,
+                                  "The service stopped while this job was running; submit it again.",
+                                  from_status=[JobStatus.running])
+            files.remove_results(job.result_dir)
         with self._lock:
             self._live = 0
             self._busy = 0

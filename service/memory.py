@@ -96,15 +96,20 @@ def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Co
     return int(SAFETY * (c.fixed + points * per_point) + 2 * data_bytes)
 
 
-def _meminfo_available(path: str = "/proc/meminfo") -> int | None:
+def _proc_kb(path: str, key: str) -> int | None:
+    """The ``key:  <n> kB`` line of a /proc file, in bytes; None if absent or unreadable."""
     try:
         with open(path) as f:
             for line in f:
-                if line.startswith("MemAvailable:"):
+                if line.startswith(key + ":"):
                     return int(line.split()[1]) * 1024
     except (OSError, ValueError, IndexError):
         pass
     return None
+
+
+def _meminfo_available(path: str = "/proc/meminfo") -> int | None:
+    return _proc_kb(path, "MemAvailable")
 
 
 def _cgroup_headroom(root: str = "/sys/fs/cgroup") -> int | None:
@@ -212,16 +217,7 @@ def count_lines(path: Path, chunk: int = 1 << 20) -> int:
 
 def process_rss(pid: int | None) -> int | None:
     """Resident memory of process ``pid`` in bytes (Linux /proc), None if unknown."""
-    if pid is None:
-        return None
-    try:
-        with open(f"/proc/{int(pid)}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
+    return None if pid is None else _proc_kb(f"/proc/{int(pid)}/status", "VmRSS")
 
 
 def sampled_radius_spacings(points, radius_abs: float, samples: int = 256, seed: int = 0) -> float:
@@ -311,8 +307,6 @@ def measure(sizes=(50_000, 200_000), configs=tuple(CONFIGS), backends=("numpy", 
     import subprocess
     import sys
     import tempfile
-
-    import numpy as np
 
     rows = []
     for backend in backends:

@@ -34,10 +34,12 @@ TYPES: dict[str, str] = {
     BASE + "invalid-upload": "Invalid upload",
     BASE + "unsupported-format": "Unsupported point-cloud format",
     BASE + "payload-too-large": "Upload too large",
+    BASE + "upload-timeout": "Upload too slow",
     BASE + "cloud-too-large": "Cloud too large",
     BASE + "unauthorized": "Unauthorized",
     BASE + "insufficient-storage": "Insufficient storage",
     BASE + "queue-full": "Job queue full",
+    BASE + "quota-exceeded": "Too many jobs for this key",
     BASE + "invalid-cloud": "Invalid point cloud",
     BASE + "job-failed": "Job failed",
     BASE + "job-dismissed": "Job dismissed",
@@ -169,9 +171,12 @@ _RESPONSE_TEXT = {
     404: "Not found: no such job, or its results are not ready.",
     413: "Upload larger than the limit (FEATDET_MAX_UPLOAD_MB), or a cloud with more points or "
          "needing more memory than the server allows.",
+    408: "The upload stalled (no data for FEATDET_UPLOAD_IDLE_TIMEOUT seconds) or took longer than "
+         "FEATDET_UPLOAD_TIMEOUT seconds.",
     415: "Unsupported media type or point-cloud format.",
     422: "Invalid parameters, form fields or query parameters.",
-    429: "Job queue full; retry after the Retry-After seconds.",
+    429: "Job queue full, or this API key has FEATDET_MAX_JOBS_PER_KEY unfinished jobs; retry after "
+         "the Retry-After seconds.",
     500: "Unexpected server error.",
     503: "Service not ready (worker pool or job store unusable).",
     507: "The server's disk is full; retry later.",

@@ -11,19 +11,33 @@ from .store import JobStatus, JobStore
 
 log = logging.getLogger("featdet.service")
 
-INTERRUPTED = "The service restarted while this job was running; submit it again."
+#: The message of a job queued again after a restart interrupted it.
+REQUEUED = "Queued again: the service restarted while this job was running."
 
 
-def fail_interrupted(store: JobStore) -> list[str]:
-    """Fail the jobs left ``running`` by a previous run (call before any worker starts)."""
-    failed = []
+def interrupted_message(attempts: int) -> str:
+    """The failure message of a job interrupted on its last allowed attempt."""
+    times = "once" if attempts == 1 else f"on each of its {attempts} attempts"
+    return (f"The service restarted while this job was running ({times}; FEATDET_JOB_ATTEMPTS = "
+            f"{attempts}); it was not started again. Submit it again.")
+
+
+def requeue_or_fail_interrupted(store: JobStore, max_attempts: int) -> tuple[list[str], list[str]]:
+    """Jobs left ``running`` by a previous run: queued again while they have attempts
+    left, else failed (call before any worker starts).  Returns (requeued, failed) ids."""
+    requeued, failed = [], []
     for job_id in store.ids_with_status(JobStatus.running):
-        if store.finish(job_id, JobStatus.failed, INTERRUPTED, from_status=[JobStatus.running]):
-            job = store.get(job_id)
-            if job is not None:
-                files.remove_results(job.result_dir)
+        job = store.get(job_id)
+        if job is None:
+            continue
+        files.remove_results(job.result_dir)  # whatever the interrupted run left
+        if job.attempts < max_attempts:
+            if store.requeue(job_id, REQUEUED):
+                requeued.append(job_id)
+        elif store.finish(job_id, JobStatus.failed, interrupted_message(max_attempts),
+                          from_status=[JobStatus.running]):
             failed.append(job_id)
-    return failed
+    return requeued, failed
 
 
 def requeue_accepted(store: JobStore, executor: Executor) -> list[str]:
@@ -47,11 +61,11 @@ def remove_orphans(store: JobStore, jobs_dir: Path) -> list[str]:
     return files.remove_orphans(jobs_dir, known)
 
 
-def recover(store: JobStore, executor: Executor, jobs_dir: Path) -> None:
+def recover(store: JobStore, executor: Executor, jobs_dir: Path, max_attempts: int = 1) -> None:
     """Run at start-up, with the executor started."""
-    failed = fail_interrupted(store)
+    again, failed = requeue_or_fail_interrupted(store, max_attempts)
     orphans = remove_orphans(store, jobs_dir)
-    queued = requeue_accepted(store, executor)
-    if failed or queued or orphans:
-        log.info("recovered jobs: %d failed as interrupted, %d queued again, %d orphan dirs removed",
-                 len(failed), len(queued), len(orphans))
+    queued = requeue_accepted(store, executor)  # the interrupted ones are older: first in line
+    if again or failed or queued or orphans:
+        log.info("recovered jobs: %d interrupted queued again, %d failed as interrupted, %d queued "
+                 "in all, %d orphan dirs removed", len(again), len(failed), len(queued), len(orphans))

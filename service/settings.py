@@ -59,6 +59,28 @@ class Settings(BaseModel):
         "larger ones are answered 413 while streaming.",
         json_schema_extra={"env": "FEATDET_MAX_UPLOAD_MB", "flag": "--max-upload-mb"},
     )
+    upload_idle_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        description="Seconds an upload may go without sending any data; a stalled upload is "
+        "answered 408 and its connection closed, so slow clients cannot hold the server's "
+        "connections.",
+        json_schema_extra={"env": "FEATDET_UPLOAD_IDLE_TIMEOUT", "flag": "--upload-idle-timeout"},
+    )
+    upload_timeout_s: float = Field(
+        900.0,
+        gt=0,
+        description="Most seconds one upload may take from its first byte to its last; past it, 408.",
+        json_schema_extra={"env": "FEATDET_UPLOAD_TIMEOUT", "flag": "--upload-timeout"},
+    )
+    max_jobs_per_key: int = Field(
+        0,
+        ge=0,
+        description="Most unfinished (queued or running) jobs one API key may have; past it POST "
+        "/jobs answers 429 to that key only, so one client cannot fill the queue for the others. "
+        "0 = no quota (and none without FEATDET_API_KEYS).",
+        json_schema_extra={"env": "FEATDET_MAX_JOBS_PER_KEY", "flag": "--max-jobs-per-key"},
+    )
     max_queue: int = Field(
         32,
         ge=0,
@@ -70,6 +92,16 @@ class Settings(BaseModel):
         gt=0,
         description="Time limit of one running job, in seconds; a job past it is stopped and failed.",
         json_schema_extra={"env": "FEATDET_JOB_TIMEOUT", "flag": "--job-timeout"},
+    )
+    job_attempts: int = Field(
+        2,
+        ge=1,
+        le=10,
+        description="Times a job may be started. A job that was running when the server stopped "
+        "or crashed is queued again (first in line) until it has been started this often, then "
+        "failed with a message saying so; 1 = never start a job twice. A job whose own worker "
+        "crashed is not retried (the job may be the cause).",
+        json_schema_extra={"env": "FEATDET_JOB_ATTEMPTS", "flag": "--job-attempts"},
     )
     max_points: int = Field(
         20_000_000,

@@ -75,6 +75,7 @@ class Job:
     updated: datetime = field(default_factory=utcnow)
     worker_pid: int | None = None
     owner: str | None = None  # "sha256:<digest of the API key>"; None without keys
+    attempts: int = 0  # times a worker started it (a restart may queue it again)
 
     @property
     def duration_s(self) -> float | None:
@@ -105,7 +106,11 @@ class JobStore(Protocol):
         ...
 
     def mark_running(self, job_id: str, worker_pid: int) -> bool:
-        """accepted -> running; False if the job is no longer accepted."""
+        """accepted -> running (one more attempt); False if the job is no longer accepted."""
+        ...
+
+    def requeue(self, job_id: str, message: str) -> bool:
+        """running -> accepted (to be started again); False if the job is no longer running."""
         ...
 
     def set_progress(self, job_id: str, progress: int, message: str) -> bool:
@@ -146,16 +151,19 @@ CREATE TABLE IF NOT EXISTS jobs (
     params       TEXT NOT NULL,
     truth        TEXT,
     worker_pid   INTEGER,
-    owner        TEXT
+    owner        TEXT,
+    attempts     INTEGER NOT NULL DEFAULT 0
 );
 CREATE INDEX IF NOT EXISTS jobs_status_created ON jobs (status, created);
 CREATE INDEX IF NOT EXISTS jobs_created ON jobs (created);
 """
-_SCHEMA_VERSION = 2  # 2: owner
+_SCHEMA_VERSION = 3  # 2: owner; 3: attempts
 _COLUMNS = (
     "job_id status message progress created started finished updated input_path "
-    "result_dir input_format input_bytes params truth worker_pid owner"
+    "result_dir input_format input_bytes params truth worker_pid owner attempts"
 ).split()
+# Columns added after version 1, with their declarations: older stores get them on open.
+_ADDED = {"owner": "TEXT", "attempts": "INTEGER NOT NULL DEFAULT 0"}
 
 
 class SQLiteJobStore:
@@ -175,9 +183,11 @@ class SQLiteJobStore:
         with self._conn() as conn:
             conn.executescript(_SCHEMA)
             columns = {r[1] for r in conn.execute("PRAGMA table_info(jobs)")}
-            if "owner" not in columns:  # a version-1 store: jobs without an owner
-                try:
-                    conn.execute("ALTER TABLE jobs ADD COLUMN owner TEXT")
+            for name, decl in _ADDED.items():
+                if name in columns:
+                    continue
+                try:  # an older store: its jobs get the column's default
+                    conn.execute(f"ALTER TABLE jobs ADD COLUMN {name} {decl}")
                 except sqlite3.OperationalError as exc:  # another process was first
                     if "duplicate column" not in str(exc):
                         raise
@@ -233,6 +243,7 @@ class SQLiteJobStore:
             truth=row["truth"],
             worker_pid=row["worker_pid"],
             owner=row["owner"],
+            attempts=int(row["attempts"]),
         )
 
     # -- JobStore ---------------------------------------------------------------
@@ -254,6 +265,7 @@ class SQLiteJobStore:
             "truth": job.truth,
             "worker_pid": job.worker_pid,
             "owner": job.owner,
+            "attempts": job.attempts,
         }
         cols = ", ".join(_COLUMNS)
         marks = ", ".join(f":{c}" for c in _COLUMNS)
@@ -299,8 +311,17 @@ class SQLiteJobStore:
         now = _to_text(utcnow())
         cur = self._conn().execute(
             "UPDATE jobs SET status = 'running', started = ?, updated = ?, worker_pid = ?, "
-            "progress = MAX(progress, 1), message = 'Started.' WHERE job_id = ? AND status = 'accepted'",
+            "progress = MAX(progress, 1), message = 'Started.', attempts = attempts + 1 "
+            "WHERE job_id = ? AND status = 'accepted'",
             (now, now, worker_pid, job_id),
+        )
+        return cur.rowcount == 1
+
+    def requeue(self, job_id: str, message: str) -> bool:
+        cur = self._conn().execute(
+            "UPDATE jobs SET status = 'accepted', started = NULL, worker_pid = NULL, progress = 0, "
+            "message = ?, updated = ? WHERE job_id = ? AND status = 'running'",
+            (message, _to_text(utcnow()), job_id),
         )
         return cur.rowcount == 1
 

@@ -10,11 +10,14 @@ limit.
 from __future__ import annotations
 
 import errno
+import math
 import re
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
+import anyio
 from python_multipart.exceptions import MultipartParseError
 from python_multipart.multipart import MultipartParser, MultipartState, parse_options_header
 from starlette.requests import ClientDisconnect, Request
@@ -42,6 +45,33 @@ def _too_large(max_bytes: int) -> ProblemError:
         f"The upload is larger than the limit of {max_bytes / 1e6:g} MB "
         "(FEATDET_MAX_UPLOAD_MB).",
     )
+
+
+def _too_slow(detail: str) -> ProblemError:
+    # Connection: close, so the stalled client's socket is not kept for another request.
+    return ProblemError(408, BASE + "upload-timeout", detail, headers={"Connection": "close"})
+
+
+async def _chunks(request: Request, idle_s: float, total_s: float):
+    """The request body's chunks, raising 408 when one is ``idle_s`` late or the whole
+    body takes more than ``total_s`` (a slow-loris client must not hold a connection)."""
+    stream = request.stream().__aiter__()
+    deadline = time.monotonic() + total_s
+    while True:
+        left = deadline - time.monotonic()
+        wait = min(idle_s, left)
+        try:
+            with anyio.fail_after(max(wait, 0.0)):
+                chunk = await stream.__anext__()
+        except StopAsyncIteration:
+            return
+        except TimeoutError:
+            if wait < idle_s:
+                raise _too_slow(f"The upload took longer than {total_s:g} s (FEATDET_UPLOAD_TIMEOUT) "
+                                "and was abandoned.") from None
+            raise _too_slow(f"No data arrived for {idle_s:g} s (FEATDET_UPLOAD_IDLE_TIMEOUT); the upload "
+                            "was abandoned.") from None
+        yield chunk
 
 
 def _storage_problem(exc: OSError) -> ProblemError:
@@ -183,11 +213,13 @@ class _Receiver:
 
 
 async def receive_upload(
-    request: Request, dest_dir: Path, max_bytes: int, extensions: tuple[str, ...]
+    request: Request, dest_dir: Path, max_bytes: int, extensions: tuple[str, ...],
+    *, idle_timeout_s: float = math.inf, timeout_s: float = math.inf,
 ) -> Upload:
     """Stream the form into ``dest_dir``; raise :class:`ProblemError` on any problem.
 
-    On error the caller removes ``dest_dir``.
+    ``idle_timeout_s``: most seconds between two chunks; ``timeout_s``: most seconds for
+    the whole body (both answered 408).  On error the caller removes ``dest_dir``.
     """
     ctype, options = parse_options_header(request.headers.get("content-type", ""))
     boundary = options.get(b"boundary")
@@ -206,7 +238,7 @@ async def receive_upload(
     parser = MultipartParser(boundary, receiver.callbacks())
     total = 0
     try:
-        async for chunk in request.stream():
+        async for chunk in _chunks(request, idle_timeout_s, timeout_s):
             total += len(chunk)
             if receiver.error is not None:
                 if total > max_bytes + DRAIN_BYTES:
@@ -222,6 +254,8 @@ async def receive_upload(
                                            f"The multipart body is malformed: {exc}."))
     except ClientDisconnect:
         receiver.fail(ProblemError(400, BASE + "invalid-upload", "The client closed the connection mid-upload."))
+    except ProblemError as exc:  # too slow: no draining, answer at once
+        receiver.fail(exc)
     finally:
         receiver.close_quietly()
     if receiver.error is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import uuid
 from collections.abc import Iterator
 from typing import Annotated, Any, Literal
@@ -144,6 +145,33 @@ def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
         raise ProblemError(413, BASE + "cloud-too-large", str(exc), field="file") from None
 
 
+_quota_lock = threading.Lock()  # one API process: counting and creating are atomic under it
+
+
+def check_quota(state, owner: str) -> None:
+    """429 if ``owner`` already has FEATDET_MAX_JOBS_PER_KEY unfinished jobs."""
+    limit = state.settings.max_jobs_per_key
+    _, unfinished = state.store.list(UNFINISHED, limit=1, owner=owner)
+    if unfinished >= limit:
+        retry = state.executor.stats().retry_after_s
+        raise ProblemError(
+            429, BASE + "quota-exceeded",
+            f"This API key already has {unfinished} unfinished jobs, the most one key may have "
+            f"(FEATDET_MAX_JOBS_PER_KEY = {limit}); retry in {retry} s, when one has finished.",
+            headers={"Retry-After": str(retry)})
+
+
+def create_within_quota(state, job: Job) -> None:
+    """Store ``job``, checking its owner's quota again under a lock (two uploads of the
+    same key racing each other cannot both take the last place)."""
+    if job.owner is None or not state.settings.max_jobs_per_key:
+        state.store.create(job)
+        return
+    with _quota_lock:
+        check_quota(state, job.owner)
+        state.store.create(job)
+
+
 def visible(job: Job | None, owner: str | None) -> Job | None:
     """``job`` if the caller may see it (no keys: everyone; else its owner only)."""
     if job is None or (owner is not None and job.owner != owner):
@@ -192,7 +220,7 @@ SUBMIT_BODY = {
         201: {"description": "Job accepted; its status is at the Location header.",
               "headers": {"Location": {"description": "URL of the new job.",
                                        "schema": {"type": "string", "example": "/jobs/0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"}}}},
-        **problem_responses(400, 401, 413, 415, 422, 429, 503, 507),
+        **problem_responses(400, 401, 408, 413, 415, 422, 429, 503, 507),
     },
 )
 async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSONResponse:
@@ -207,7 +235,11 @@ async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSON
     job_id_var.set(job_id)  # for the log lines written while it is received
     dest = files.job_dir(settings.jobs_dir, job_id)
     try:
-        upload = await receive_upload(request, dest, settings.max_upload_bytes, state.extensions)
+        if owner is not None and settings.max_jobs_per_key:  # refuse before the upload is read
+            await run_in_threadpool(check_quota, state, owner)
+        upload = await receive_upload(request, dest, settings.max_upload_bytes, state.extensions,
+                                      idle_timeout_s=settings.upload_idle_timeout_s,
+                                      timeout_s=settings.upload_timeout_s)
         params, truth = parse_job_params(upload.fields.get("params"))
         await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings)
         job = Job(
@@ -222,7 +254,7 @@ async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSON
             message="Queued.",
             owner=owner,
         )
-        await run_in_threadpool(state.store.create, job)
+        await run_in_threadpool(create_within_quota, state, job)
         try:
             state.executor.submit(job_id)
         except QueueFull as exc:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import svc_fake_tasks
+from svc_helpers import wait
 
 from service import files
 from service.executor import LocalProcessExecutor
@@ -39,14 +39,6 @@ def new_job(store: SQLiteJobStore, tmp_path: Path, **params) -> str:
                      result_dir=files.result_dir(jobs, job_id), input_format="ply",
                      input_bytes=4, params=params))
     return job_id
-
-
-def wait(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 def status(store: SQLiteJobStore, job_id: str) -> JobStatus:

@@ -120,6 +120,15 @@ def wait_for(client: httpx.Client, job_id: str, statuses=("successful", "failed"
         time.sleep(0.1)
 
 
+def wait(pred, timeout: float, what: str) -> None:
+    """Poll ``pred`` until it is true; fail naming ``what`` after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
 def assert_problem(r: httpx.Response, status: int, type_suffix: str, field: str | None = None) -> dict:
     """The response is an RFC 9457 problem of the given status and type."""
     assert r.status_code == status, r.text

@@ -114,7 +114,7 @@ def test_executor_runs_jobs_one_at_a_time_when_memory_allows_only_one(store, tmp
 def test_executor_keeps_first_in_first_out_and_fails_what_never_fits(store, tmp_path):
     ex = make_executor(store, tmp_path, workers=2, gate=gate(budget_mb=1000), need=need_from_params)
     try:
-        running = new_job(store, tmp_path, fake="sleep", seconds=1.5, need_mb=500)
+        running = new_job(store, tmp_path, fake="sleep", seconds=3.0, need_mb=500)
         too_big = new_job(store, tmp_path, fake="ok", need_mb=5000)
         big = new_job(store, tmp_path, fake="ok", need_mb=800)
         small = new_job(store, tmp_path, fake="ok", need_mb=100)
@@ -122,9 +122,9 @@ def test_executor_keeps_first_in_first_out_and_fails_what_never_fits(store, tmp_
             ex.submit(j)
         wait(lambda: status(store, too_big) == JobStatus.failed, 20, "the oversized job to fail")
         assert "FEATDET_MEMORY_BUDGET_MB" in store.get(too_big).message
+        wait(lambda: status(store, running) == JobStatus.running, 20, "the first job to start")
         wait(lambda: ex.stats().waiting_for_memory, 20, "the 800 MB job to wait")
         # The 100 MB job would fit beside the running one, but does not overtake the 800 MB one.
-        assert status(store, running) == JobStatus.running
         assert status(store, big) == status(store, small) == JobStatus.accepted
         for j in (running, big, small):
             wait(lambda j=j: status(store, j) == JobStatus.successful, 30, "all jobs")

@@ -13,18 +13,17 @@ import shutil
 import signal
 import socket
 import subprocess
-import time
 import uuid
 from pathlib import Path
 
 import httpx
 import pytest
 import svc_fake_tasks
-from svc_helpers import SAMPLE, SLOW, Server, assert_problem, submit, wait_for
+from svc_helpers import SAMPLE, SLOW, Server, assert_problem, submit, wait, wait_for
 
 from service import files
 from service.executor import LocalProcessExecutor
-from service.recovery import INTERRUPTED
+from service.recovery import interrupted_message
 from service.store import Job, JobStatus, SQLiteJobStore
 from service.worker import DISK_FULL, WorkerConfig
 
@@ -44,14 +43,6 @@ def _alive(pid: int) -> bool:
     except (FileNotFoundError, ProcessLookupError):
         return False
     return state not in ("Z", "X")
-
-
-def _wait(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 def _results(c: httpx.Client, job_id: str) -> dict[str, bytes]:
@@ -76,7 +67,7 @@ def test_worker_sigkilled_mid_job(client, server):
     assert_problem(client.get(f"/jobs/{slow}/results"), 404, "job-failed")
     for job_id in others:  # the other jobs finish, on the other worker and the new one
         assert wait_for(client, job_id, timeout=60)["status"] == "successful"
-    _wait(lambda: client.get("/ready").json().get("live_workers") == 2, 60, "the pool to be rebuilt")
+    wait(lambda: client.get("/ready").json().get("live_workers") == 2, 60, "the pool to be rebuilt")
     after = submit(client).json()["jobID"]
     assert wait_for(client, after)["status"] == "successful"
     assert _job(server, after).worker_pid != pid and not _alive(pid)
@@ -95,7 +86,9 @@ def _start_cut_off_upload(port: int) -> socket.socket:
 
 def test_server_sigkilled_and_restarted(tmp_path):
     data = tmp_path / "data"
-    srv = Server(data, env={"FEATDET_WORKERS": "1"}).start()
+    # One attempt per job: the interrupted SLOW job (minutes of work) fails instead of being
+    # started again ahead of the queued ones (re-runs are tested in test_restart.py).
+    srv = Server(data, env={"FEATDET_WORKERS": "1", "FEATDET_JOB_ATTEMPTS": "1"}).start()
     sock = None
     try:
         with httpx.Client(base_url=srv.url, timeout=30) as c:
@@ -108,16 +101,16 @@ def test_server_sigkilled_and_restarted(tmp_path):
             known = {done, running, *queued}
             worker = _job(srv, running).worker_pid
             sock = _start_cut_off_upload(srv.port)
-            _wait(lambda: set(os.listdir(data / "jobs")) - known, 10, "the cut-off upload's directory")
+            wait(lambda: set(os.listdir(data / "jobs")) - known, 10, "the cut-off upload's directory")
             (cut_off,) = set(os.listdir(data / "jobs")) - known
         srv.kill()  # SIGKILL: no shutdown code runs
         # The orphaned worker dies with it (it watches the server) instead of running on alone.
-        _wait(lambda: not _alive(worker), 15, "the orphaned worker to die")
+        wait(lambda: not _alive(worker), 15, "the orphaned worker to die")
         srv.start(same_port=True)
         with httpx.Client(base_url=srv.url, timeout=30) as c:
             assert _results(c, done) == before  # finished results intact, byte for byte
             info = c.get(f"/jobs/{running}").json()
-            assert info["status"] == "failed" and info["message"] == INTERRUPTED
+            assert info["status"] == "failed" and info["message"] == interrupted_message(1)
             for job_id in queued:  # queued jobs run after the restart
                 assert wait_for(c, job_id, timeout=60)["status"] == "successful"
             assert not (data / "jobs" / cut_off).exists()  # the cut-off upload left nothing
@@ -222,7 +215,7 @@ def test_enospc_at_every_rename(tmp_path):
                              input_bytes=inp.stat().st_size))
             ex.submit(job_id)
             ids[at] = job_id
-        _wait(lambda: all(store.get(j).status.finished for j in ids.values()), 120, "the jobs")
+        wait(lambda: all(store.get(j).status.finished for j in ids.values()), 120, "the jobs")
         for at, job_id in ids.items():
             job = store.get(job_id)
             partial = files.partial_result_dir(job.result_dir)

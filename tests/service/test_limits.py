@@ -120,3 +120,87 @@ def test_time_limit_fails_the_job_and_replaces_its_worker(timeout_server):
         killed, fresh = _worker_pid(timeout_server, slow), _worker_pid(timeout_server, queued)
         assert killed and fresh and killed != fresh  # a new worker process ran the next job
         assert not (timeout_server.data_dir / "jobs" / slow / "results").exists()
+
+
+# -- slow uploads and per-key quotas ----------------------------------------------------
+ALICE, BOB = "alice-key-0123456789abcdef", "bob-key-fedcba9876543210"
+
+
+@pytest.fixture(scope="module")
+def guarded_server(tmp_path_factory):
+    srv = Server(tmp_path_factory.mktemp("guarded") / "data", env={
+        "FEATDET_WORKERS": "1", "FEATDET_UPLOAD_IDLE_TIMEOUT": "1", "FEATDET_UPLOAD_TIMEOUT": "3",
+        "FEATDET_API_KEYS": f"{ALICE},{BOB}", "FEATDET_MAX_JOBS_PER_KEY": "1"})
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+def _raw_upload(server: Server, key: str, pieces, pause: float) -> tuple[bytes, float]:
+    """POST /jobs over a raw socket, sending ``pieces`` of the body ``pause`` s apart and
+    never finishing; return what the server answered and when (s after the headers)."""
+    import socket
+    import time
+
+    boundary = "b0undary"
+    head = (f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="c.xyz"\r\n'
+            "Content-Type: application/octet-stream\r\n\r\n").encode()
+    headers = (f"POST /jobs HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {key}\r\n"
+               f"Content-Type: multipart/form-data; boundary={boundary}\r\n"
+               "Content-Length: 1000000\r\n\r\n").encode()
+    with socket.create_connection(("127.0.0.1", server.port), timeout=20) as s:
+        s.sendall(headers + head)
+        t0 = time.monotonic()
+        s.settimeout(pause)
+        answer = b""
+        for piece in pieces:
+            try:
+                answer = s.recv(65536)
+            except socket.timeout:
+                s.sendall(piece)
+                continue
+            break
+        s.settimeout(20)
+        while b"\r\n\r\n" not in answer or not answer.rstrip().endswith(b"}"):
+            more = s.recv(65536)
+            if not more:
+                break
+            answer += more
+        return answer, time.monotonic() - t0
+
+
+def test_a_stalled_upload_is_answered_408_and_the_server_goes_on(guarded_server):
+    answer, after = _raw_upload(guarded_server, ALICE, [b"0 0 0\n"], pause=0.2)  # then silence
+    assert answer.startswith(b"HTTP/1.1 408"), answer[:200]
+    assert b"application/problem+json" in answer and b"upload-timeout" in answer
+    assert b"FEATDET_UPLOAD_IDLE_TIMEOUT" in answer and b"connection: close" in answer.lower()
+    assert 0.9 < after < 10, after
+    with httpx.Client(base_url=guarded_server.url, timeout=30,
+                      headers={"Authorization": f"Bearer {ALICE}"}) as c:
+        assert c.get("/jobs").json()["numberMatched"] == 0  # nothing half-uploaded was kept
+        job = submit(c).json()["jobID"]
+        assert wait_for(c, job)["status"] == "successful"
+
+
+def test_a_trickling_upload_is_stopped_at_the_total_time_limit(guarded_server):
+    answer, after = _raw_upload(guarded_server, ALICE, [b"0 0 0\n"] * 100, pause=0.5)
+    assert answer.startswith(b"HTTP/1.1 408"), answer[:200]
+    assert b"FEATDET_UPLOAD_TIMEOUT" in answer
+    assert 2.5 < after < 10, after
+
+
+def test_one_key_cannot_queue_more_than_its_quota(guarded_server):
+    with httpx.Client(base_url=guarded_server.url, timeout=30, headers={"Authorization": f"Bearer {ALICE}"}) as a, \
+         httpx.Client(base_url=guarded_server.url, timeout=30, headers={"Authorization": f"Bearer {BOB}"}) as b:
+        slow = submit(a, params=SLOW).json()["jobID"]
+        r = submit(a)
+        body = assert_problem(r, 429, "quota-exceeded")
+        assert "FEATDET_MAX_JOBS_PER_KEY = 1" in body["detail"] and int(r.headers["Retry-After"]) >= 1
+        other = submit(b)  # another key is not held back
+        assert other.status_code == 201, other.text
+        assert a.delete(f"/jobs/{slow}").status_code == 200
+        assert wait_for(b, other.json()["jobID"])["status"] == "successful"
+        again = submit(a)
+        assert again.status_code == 201, again.text
+        assert wait_for(a, again.json()["jobID"])["status"] == "successful"
+        assert 'featdet_jobs_rejected_total{reason="quota-exceeded"} 1' in a.get("/metrics").text

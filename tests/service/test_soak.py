@@ -28,21 +28,19 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-import pytest
 from clouds import cube, npy, ply_ascii, ply_binary, xyz
 from svc_helpers import REPO, SAMPLE, Server
 
 import featdet
 from featdet.io import read_cloud
 from service.problems import TYPES
-from service.recovery import INTERRUPTED
 from service.store import SQLiteJobStore
 
 JOBS = int(os.environ.get("FEATDET_SOAK_JOBS", "250"))
 CLIENTS = 8
 BAD_EVERY = 5  # one spec in five is a bad input
 SUMMARY = REPO / "bench" / "out" / "soak.json"
-FAULT_MESSAGES = (INTERRUPTED, "exited unexpectedly")
+FAULT_MESSAGES = ("restarted while this job was running", "exited unexpectedly")
 
 
 @dataclass(frozen=True)

@@ -56,3 +56,38 @@ def test_list_filter_count_and_delete(tmp_path):
     assert store.ids_with_status(JobStatus.accepted) == ["j0", "j2", "j4"]
     assert store.delete("j0") and not store.delete("j0")
     store.ping()
+
+
+def test_attempts_count_starts_and_requeue_puts_a_running_job_back(tmp_path):
+    store = SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path)
+    make(store, tmp_path, "a")
+    assert store.get("a").attempts == 0
+    assert not store.requeue("a", "again")  # only a running job can be put back
+    assert store.mark_running("a", 11)
+    assert store.set_progress("a", 60, "half way")
+    assert store.requeue("a", "Queued again.")
+    job = store.get("a")
+    assert (job.status, job.message, job.progress, job.started, job.worker_pid, job.attempts) == (
+        JobStatus.accepted, "Queued again.", 0, None, None, 1)
+    assert store.mark_running("a", 12) and store.get("a").attempts == 2
+
+
+def test_an_older_store_gains_the_new_columns(tmp_path):
+    import sqlite3
+
+    db = tmp_path / "jobs.sqlite3"
+    conn = sqlite3.connect(db)  # a version-1 store: neither owner nor attempts
+    conn.execute(
+        "CREATE TABLE jobs (job_id TEXT PRIMARY KEY, status TEXT NOT NULL, message TEXT NOT NULL, "
+        "progress INTEGER NOT NULL, created TEXT NOT NULL, started TEXT, finished TEXT, updated TEXT NOT NULL, "
+        "input_path TEXT NOT NULL, result_dir TEXT NOT NULL, input_format TEXT NOT NULL, "
+        "input_bytes INTEGER NOT NULL, params TEXT NOT NULL, truth TEXT, worker_pid INTEGER)")
+    conn.execute("INSERT INTO jobs VALUES ('old', 'running', 'Started.', 5, '2026-01-01T00:00:00.000000Z', "
+                 "'2026-01-01T00:00:01.000000Z', NULL, '2026-01-01T00:00:01.000000Z', 'jobs/old/input.ply', "
+                 "'jobs/old/results', 'ply', 10, '{}', NULL, 7)")
+    conn.commit()
+    conn.close()
+    store = SQLiteJobStore(db, tmp_path)
+    job = store.get("old")
+    assert job.owner is None and job.attempts == 0 and job.status == JobStatus.running
+    assert store._conn().execute("PRAGMA user_version").fetchone()[0] == 3
