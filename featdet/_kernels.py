@@ -14,8 +14,15 @@ both paths against each other and against brute force).
   gathered once into contiguous scratch, and every query of the cell runs one
   branch-free, vectorised loop over them. Column ranges come from cursors that
   only move forward (cells are visited in key order), not from binary searches.
-  k-nearest queries grow the block ring by ring until the k-th distance is covered.
-  Results come out in the caller's point order.
+  k-nearest queries grow the block ring by ring until the k-th distance is covered,
+  up to MAX_RING rings. Results come out in the caller's point order.
+- Clouds a uniform grid does not fit take SciPy's KD-tree instead, with the same
+  results: the few queries that MAX_RING rings do not settle (far outliers), kNN
+  clouds whose fullest cell would hold most of the cloud (GRID_MAX_POPULATION), and
+  grids that do not fit (:attr:`Grid.fits`: more than GRID_MAX_SPAN cells along an
+  axis, where floating-point cell indices lose precision, or cells coarsened to keep
+  int64 keys); radius and boundary wrappers then return None and the caller runs
+  the reference path.
 - 3x3 symmetric eigenproblems: closed form (trigonometric) with a cross-product
   eigenvector and a Rayleigh-quotient eigenvalue; Jacobi when eigenvalues nearly
   coincide.
@@ -274,7 +281,7 @@ class Grid:
         Cell c holds sorted points cstart[c]:cstart[c+1].
     """
 
-    __slots__ = ("h", "lo", "dims", "order", "sp", "ukeys", "cstart", "params")
+    __slots__ = ("h", "lo", "dims", "order", "sp", "ukeys", "cstart", "params", "coarsened", "span")
 
     def __init__(self, points: np.ndarray, h: float, pad: int = 2):
         points = np.ascontiguousarray(points, dtype=np.float64)
@@ -283,9 +290,15 @@ class Grid:
         h = float(h)
         if not h > 0 or not math.isfinite(h):
             h = float(ext.max()) or 1.0
-        # Keys must fit int64: coarsen the cells for absurd extent/h ratios.
+        # Keys must fit int64: coarsen the cells for absurd extent/h ratios. The
+        # results stay exact, but cells may then hold most of the cloud (quadratic
+        # time): callers check ``fits`` and take the KD-tree path instead.
+        h0 = h
+        h = max(h, 1e-300)  # 1 / h finite (subnormal extents)
         while np.prod(np.floor(ext / h) + 1.0 + 2 * pad) > 2.0**62:
             h *= 2.0
+        self.coarsened = h > h0
+        self.span = float(ext.max()) / h  # cells along the longest axis
         dims = (np.floor(ext / h).astype(np.int64) + 1 + 2 * pad).astype(np.int64)
         self.h, self.lo, self.dims = h, lo, dims
         # params: origin shifted by pad cells, so that cell = floor((x - lo) / h) + 2
@@ -300,6 +313,26 @@ class Grid:
     def n_cells(self) -> int:
         return int(self.ukeys.size)
 
+    def max_population(self) -> int:
+        """Points in the fullest cell."""
+        return int(np.diff(self.cstart).max()) if self.ukeys.size else 0
+
+    @property
+    def fits(self) -> bool:
+        """Whether the cells have the side asked for and cell indices are precise.
+
+        A cell index is floor((x - lo) / h) in floating point: with GRID_MAX_SPAN
+        cells along an axis its error stays near 1e-8 cells, so only pairs within
+        ~1e-8 h of a ball's rim could be misjudged (round-off, as in any search).
+        Beyond it (a far outlier with a small radius) or with coarsened cells,
+        callers take the KD-tree.
+        """
+        return not self.coarsened and self.span <= GRID_MAX_SPAN
+
+
+#: Cells along the longest axis beyond which a grid is not used (see Grid.fits).
+GRID_MAX_SPAN = float(2**26)
+
 
 @njit(**_PJIT)
 def cell_keys(points, params, dims):
@@ -307,11 +340,15 @@ def cell_keys(points, params, dims):
     out = np.empty(n, dtype=np.int64)
     ny, nz = dims[1], dims[2]
     inv = params[3]
+    # Clamped to the grid, border cells included: a query outside the grid lands in a
+    # border cell (no neighbours, see _query_cells_valid) instead of converting an
+    # out-of-range float to int64 (undefined) or aliasing another cell's key.
+    tx, ty, tz = float(dims[0] - 1), float(dims[1] - 1), float(dims[2] - 1)
     for i in prange(n):
-        cx = np.int64(math.floor((points[i, 0] - params[0]) * inv)) + 2
-        cy = np.int64(math.floor((points[i, 1] - params[1]) * inv)) + 2
-        cz = np.int64(math.floor((points[i, 2] - params[2]) * inv)) + 2
-        out[i] = (cx * ny + cy) * nz + cz
+        fx = min(max(math.floor((points[i, 0] - params[0]) * inv) + 2.0, 0.0), tx)
+        fy = min(max(math.floor((points[i, 1] - params[1]) * inv) + 2.0, 0.0), ty)
+        fz = min(max(math.floor((points[i, 2] - params[2]) * inv) + 2.0, 0.0), tz)
+        out[i] = (np.int64(fx) * ny + np.int64(fy)) * nz + np.int64(fz)
     return out
 
 
@@ -729,12 +766,16 @@ def _query_cells(grid, queries):
 
 
 def radius_csr(points, radius, queries=None, sort=True):
-    """CSR radius balls (open), as featdet.neighbors.radius_neighbors."""
+    """CSR radius balls (open), as featdet.neighbors.radius_neighbors; None when a
+    grid of cells of side ``radius`` does not fit the cloud (:attr:`Grid.fits`: far
+    outliers): the caller then takes the KD-tree path."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     nq = points.shape[0] if queries is None else len(queries)
     if points.shape[0] == 0 or nq == 0:
         return np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int32)
     grid = Grid(points, radius)
+    if not grid.fits:
+        return None
     Q, qkeys, qstart, qrow = _query_cells(grid, queries)
     r2 = float(radius) ** 2
     counts_sorted = ball_count(Q, qkeys, qstart, grid.sp, grid.ukeys, grid.cstart, grid.dims, r2,
@@ -787,19 +828,27 @@ def _scan_ranges_knn(sp, x, y, z, rlo, rhi, m, bd, bi, cnt, k):
 KNN_REACH = 0.9
 
 
+#: Largest ring the grid kNN / nearest-other searches grow to. A query not settled by
+#: then (a far outlier: the shells it would scan grow as ring², their number as its
+#: distance / h) is flagged, and the wrapper answers it with a KD-tree.
+MAX_RING = 4
+
+
 @njit(**_PJIT)
-def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist):
+def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
     """k nearest of every sorted point (itself included), rows out[order[a]].
 
     Any point closer than R h to a query lies in the cells within ring R of its
     cell. Candidates of the 3x3x3 block closer than h are compacted (branch-free)
     and ranked; if fewer than k are, the block is ranked in full and shells of
     growing ring R are added until the k-th distance is <= R h. (Candidates within
-    KNN_REACH h are ranked first: fewer insertions, rarely too few.)
+    KNN_REACH h are ranked first: fewer insertions, rarely too few.) Rings stop at
+    MAX_RING: a query still unsettled gets todo[order[a]] = 1 (else 0), its row is
+    left to the caller.
     """
     nc = ukeys.size
     nch = min(nc, 1024) if nc > 0 else 1
-    max_ring = max(dims[0], max(dims[1], dims[2]))
+    max_ring = max(dims[0], max(dims[1], dims[2]))  # covers every cell
     h_in = h * (1.0 - 1e-12)
     thr = (KNN_REACH * h_in) ** 2
     for ch in prange(nch):
@@ -844,6 +893,7 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist):
                     ci[nin] = bi[p]
                     nin += d2[p] <= thr
                 cnt = 0
+                done = True
                 if nin >= k:
                     for p in range(nin):
                         cnt = _insert(bd, bj, cnt, k, cd[p], ci[p])
@@ -851,9 +901,14 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist):
                     for p in range(pop):
                         cnt = _insert(bd, bj, cnt, k, d2[p], bi[p])
                     ring = 1
-                    while ring <= max_ring:
+                    while True:
                         reach = ring * h_in
                         if cnt == k and bd[k - 1] <= reach * reach:
+                            break
+                        if ring >= max_ring:  # every cell scanned
+                            break
+                        if ring >= MAX_RING:
+                            done = False
                             break
                         ring += 1
                         need = 8 * ring + 2 * (2 * ring - 1) * (2 * ring - 1)
@@ -864,6 +919,7 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist):
                         ms = _block_ranges(cx, cy, cz, ring, dims, ukeys, cstart, rlo, rhi)
                         cnt = _scan_ranges_knn(sp, x, y, z, rlo, rhi, ms, bd, bj, cnt, k)
                 row = order[a]
+                todo[row] = not done
                 for t in range(k):
                     out[row, t] = order[bj[t]] if t < cnt else order[a]
                     if want_dist:
@@ -897,8 +953,9 @@ def _scan_ranges_min(sp, a, x, y, z, rlo, rhi, m, best):
 
 
 @njit(**_PJIT)
-def nearest_other(sp, order, ukeys, cstart, dims, h, out):
-    """Distance from every sorted point to its nearest other point, out[order[a]]."""
+def nearest_other(sp, order, ukeys, cstart, dims, h, out, todo):
+    """Distance from every sorted point to its nearest other point, out[order[a]];
+    todo[order[a]] = 1 where MAX_RING rings did not settle it (as knn_grid)."""
     nc = ukeys.size
     nch = min(nc, 1024) if nc > 0 else 1
     max_ring = max(dims[0], max(dims[1], dims[2]))
@@ -931,10 +988,16 @@ def nearest_other(sp, order, ukeys, cstart, dims, h, out):
             for a in range(cstart[c], cstart[c + 1]):
                 x, y, z = sp[0, a], sp[1, a], sp[2, a]
                 best = _buf_min_other(bx, by, bz, bi, pop, a, x, y, z, np.inf)
+                done = True
                 ring = 1
-                while ring <= max_ring:
+                while True:
                     reach = ring * h_in
                     if best <= reach * reach:
+                        break
+                    if ring >= max_ring:  # every cell scanned
+                        break
+                    if ring >= MAX_RING:
+                        done = False
                         break
                     ring += 1
                     need = 8 * ring + 2 * (2 * ring - 1) * (2 * ring - 1)
@@ -945,6 +1008,7 @@ def nearest_other(sp, order, ukeys, cstart, dims, h, out):
                     ms = _block_ranges(cx, cy, cz, ring, dims, ukeys, cstart, rlo, rhi)
                     best = _scan_ranges_min(sp, a, x, y, z, rlo, rhi, ms, best)
                 out[order[a]] = math.sqrt(best)
+                todo[order[a]] = not done
     return out
 
 
@@ -994,6 +1058,8 @@ def _occupancy_grid(points, target: float) -> Grid:
     if hit is not None and np.abs(hit[0] - bounds).max() <= 1e-3 * ext:
         return Grid(points, hit[1])
     quantum = ext / ((1 << 21) - 1)
+    if not quantum > 1e-300:  # subnormal extent: one cell (1 / quantum would overflow)
+        return Grid(points, ext)
     keys = morton_keys(points, lo, 1.0 / quantum)
     if not bool(np.all(keys[1:] >= keys[:-1])):
         keys = np.sort(keys)
@@ -1016,39 +1082,79 @@ def _occupancy_grid(points, target: float) -> Grid:
 #: Mean points per occupied cell for kNN queries (measured fastest on surfaces).
 KNN_OCCUPANCY = 9.0
 
+#: A kNN grid whose fullest cell holds more points than this (and than 64 times
+#: the target occupancy) is not used: the cloud is too uneven for one cell size
+#: (e.g. a dense cluster far from the rest, which the cell-size estimate, quantised
+#: over the whole extent, cannot resolve), and grid queries would take quadratic
+#: time in that cell. Such clouds take the KD-tree path.
+GRID_MAX_POPULATION = 2048
+
+
+def _grid_for_knn(points, target):
+    """The occupancy grid for kNN-type queries, or None when it is unsuitable."""
+    grid = _occupancy_grid(points, target)
+    if not grid.fits or grid.max_population() > max(GRID_MAX_POPULATION, 64.0 * target):
+        return None
+    return grid
+
+
+def _tree(points):
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points, leafsize=16, balanced_tree=False, compact_nodes=False)
+
+
+def _tree_knn(points, k, rows=None, tree=None):
+    """(dist, idx) of the k nearest neighbours of points[rows] (all when None), by KD-tree."""
+    tree = _tree(points) if tree is None else tree
+    q = points if rows is None else points[rows]
+    d, i = tree.query(q, k=k, workers=-1)
+    return d.reshape(q.shape[0], k), i.reshape(q.shape[0], k).astype(np.int64, copy=False)
+
+
+def _knn(points, k, want_dist):
+    n = points.shape[0]
+    out = np.empty((n, k), dtype=np.int64)
+    dist = np.empty((n, k)) if want_dist else np.empty((1, 1))
+    if n == 0 or k == 0:
+        return dist, out
+    grid = _grid_for_knn(points, max(KNN_OCCUPANCY, k / 2.0))
+    if grid is None:
+        return _tree_knn(points, k)
+    todo = np.empty(n, dtype=np.bool_)
+    knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, dist,
+             bool(want_dist), todo)
+    rows = np.flatnonzero(todo)
+    if rows.size:  # far outliers: beyond MAX_RING rings of the grid
+        d, i = _tree_knn(points, k, rows)
+        out[rows] = i
+        if want_dist:
+            dist[rows] = d
+    return dist, out
+
 
 def knn(points, k):
     """k nearest neighbours (itself included), int64 (N, k), rows by distance."""
     points = np.ascontiguousarray(points, dtype=np.float64)
-    n = points.shape[0]
-    k = min(int(k), n)
-    out = np.empty((n, k), dtype=np.int64)
-    if n == 0 or k == 0:
-        return out
-    grid = _occupancy_grid(points, max(KNN_OCCUPANCY, k / 2.0))
-    knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out,
-             np.empty((1, 1)), False)
-    return out
+    return _knn(points, min(int(k), points.shape[0]), False)[1]
 
 
 def knn_with_distances(points, k):
     points = np.ascontiguousarray(points, dtype=np.float64)
-    n = points.shape[0]
-    k = min(int(k), n)
-    out = np.empty((n, k), dtype=np.int64)
-    dist = np.empty((n, k))
-    if n == 0 or k == 0:
-        return dist, out
-    grid = _occupancy_grid(points, max(KNN_OCCUPANCY, k / 2.0))
-    knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, dist, True)
-    return dist, out
+    return _knn(points, min(int(k), points.shape[0]), True)
 
 
 def mean_spacing(points):
     points = np.ascontiguousarray(points, dtype=np.float64)
-    grid = _occupancy_grid(points, KNN_OCCUPANCY)  # the kNN's grid: calibrated once
+    grid = _grid_for_knn(points, KNN_OCCUPANCY)  # the kNN's grid: calibrated once
+    if grid is None:
+        return float(_tree_knn(points, 2)[0][:, 1].mean())
     out = np.empty(points.shape[0])
-    nearest_other(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, out)
+    todo = np.empty(points.shape[0], dtype=np.bool_)
+    nearest_other(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, out, todo)
+    rows = np.flatnonzero(todo)
+    if rows.size:  # far outliers
+        out[rows] = _tree_knn(points, 2, rows)[0][:, 1]
     return float(out.mean())
 
 
@@ -1806,13 +1912,16 @@ def boundary_grid(sp, order, ukeys, cstart, dims, rb, want_tensors, tensors, sco
 
 
 def boundary(points, radius_b, want_tensors=False):
-    """(scores (N,), tensors (N, 3, 3) or None) over open r_b balls."""
+    """(scores (N,), tensors (N, 3, 3) or None) over open r_b balls; None when the
+    grid does not fit the cloud (as :func:`radius_csr`)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
     scores = np.empty(n)
     tensors = np.empty((n, 3, 3)) if want_tensors else np.empty((1, 3, 3))
     if n:
         grid = Grid(points, 0.5 * radius_b, pad=3)
+        if not grid.fits:
+            return None
         boundary_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, float(radius_b),
                       bool(want_tensors), tensors, scores)
     return scores, (tensors if want_tensors else None)
@@ -1857,7 +1966,8 @@ def spatial_order(points):
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
-    return _occupancy_grid(points, KNN_OCCUPANCY).order
+    grid = _grid_for_knn(points, KNN_OCCUPANCY)
+    return morton_order(points) if grid is None else grid.order
 
 
 def morton_order(points):
@@ -1869,6 +1979,8 @@ def morton_order(points):
     lo = bounds[0]
     ext = float((bounds[1] - lo).max())
     scale = ((1 << 21) - 1) / ext if ext > 0 else 0.0
+    if not math.isfinite(scale):  # subnormal extent
+        scale = 0.0
     return np.argsort(morton_keys(points, lo, scale), kind="stable")
 
 

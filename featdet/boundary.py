@@ -50,7 +50,9 @@ def voting_tensors(points, radius_b, tree: cKDTree | None = None, chunk: int | N
     ndarray, shape (N, 3, 3)
     """
     if _backend.use_numba():
-        return _backend.kernels().boundary(points, radius_b, want_tensors=True)[1]
+        res = _backend.kernels().boundary(points, radius_b, want_tensors=True)
+        if res is not None:  # None: the grid does not fit the cloud (far outliers)
+            return res[1]
     tree = tree if tree is not None else build_tree(points)
     n = points.shape[0]
     if chunk is None:
@@ -93,7 +95,8 @@ def boundary_scores(tensors: np.ndarray) -> np.ndarray:
 def detect_boundary(points, radius_b, threshold, tree=None):
     """Boundary scores B (N,) and the boundary mask B > threshold (N,) bool."""
     if _backend.use_numba():
-        score = _backend.kernels().boundary(points, radius_b)[0]
-        return score, score > threshold
+        res = _backend.kernels().boundary(points, radius_b)
+        if res is not None:  # None: the grid does not fit the cloud (far outliers)
+            return res[0], res[0] > threshold
     score = boundary_scores(voting_tensors(points, radius_b, tree))
     return score, score > threshold

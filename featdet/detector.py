@@ -205,8 +205,20 @@ def detect(
         normals = np.asarray(normals)[perm]
 
     tree = None if _backend.use_numba() else build_tree(points)  # numba: grids, no tree
-    spacing = mean_spacing(points, tree)
-    if not spacing > 0:
+    n_pts = points.shape[0]
+    needs_noise = params.denoise > 0 or params.radius_noise > 0
+    density = params.spacing_mode == "density"
+    knn_all = None
+    if density:
+        # The density spacing replaces the mean spacing r̄, so r̄ is not computed
+        # (issue 5): r̄ = 0 (the error below) iff no point has a distinct nearest
+        # other point, which the kNN rows (itself among the first two) tell.
+        knn_all = knn(points, max(params.k_normals + 1, DENSITY_K + 1), tree)
+        spaced = _nearest_other_positive(points, knn_all)
+    else:
+        spacing = mean_spacing(points, tree)
+        spaced = spacing > 0
+    if not spaced:
         raise CloudFormatError("degenerate cloud: all points coincide with a neighbour (mean spacing is 0)")
     extent = np.ptp(points, axis=0).max()
     if extent <= 0:
@@ -214,15 +226,10 @@ def detect(
 
     # k nearest neighbours: for PCA normals, and for the density spacing, the noise
     # estimate and the denoising (issue 3) whenever a lever needs them.
-    n_pts = points.shape[0]
-    needs_noise = params.denoise > 0 or params.radius_noise > 0
-    density = params.spacing_mode == "density"
     knn_idx = None
     if params.normals == "estimate" or needs_noise or density:
-        k_query = params.k_normals + 1
-        if density:
-            k_query = max(k_query, DENSITY_K + 1)
-        knn_all = knn(points, k_query, tree)
+        if knn_all is None:
+            knn_all = knn(points, params.k_normals + 1, tree)
         knn_idx = knn_all[:, : params.k_normals + 1]
         if density:
             spacing = density_spacing(points, knn_all)
@@ -302,6 +309,22 @@ def detect(
         timings=stages.timings,
     )
     return _in_input_order(result, perm)
+
+
+def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
+    """Whether some point's nearest other point is at a distance > 0 (r̄ > 0).
+
+    ``knn_idx`` rows are sorted by distance with the point itself among the first two
+    (first unless it has a duplicate), so the distance to its nearest other point is
+    the larger of the first two distances of its row.
+    """
+    if knn_idx.shape[1] < 2:
+        return False
+    for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
+        d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
+        if bool((d > 0).any()):
+            return True
+    return False
 
 
 def _in_input_order(result: Detection, perm: np.ndarray) -> Detection:

@@ -103,7 +103,10 @@ def radius_neighbors(
         distance (when ``sort``).
     """
     if _backend.use_numba():
-        return _backend.kernels().radius_csr(points, radius, queries, sort)
+        res = _backend.kernels().radius_csr(points, radius, queries, sort)
+        if res is not None:
+            return res
+        # None: the grid does not fit the cloud (far outliers): the KD-tree below
     tree = tree if tree is not None else build_tree(points)
     queries = points if queries is None else queries
     nq = queries.shape[0]
@@ -161,7 +164,7 @@ def spatial_order(points: np.ndarray) -> np.ndarray:
     lo = points.min(axis=0)
     ext = float((points.max(axis=0) - lo).max())
     q = np.zeros(points.shape, dtype=np.uint64)
-    if ext > 0:
+    if ext > 0 and np.isfinite(((1 << 21) - 1) / ext):  # not for subnormal extents
         q = np.clip((points - lo) * (((1 << 21) - 1) / ext), 0, (1 << 21) - 1).astype(np.uint64)
     key = np.zeros(points.shape[0], dtype=np.uint64)
     for bit in range(21):  # interleave the bits of x, y, z

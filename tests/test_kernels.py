@@ -141,6 +141,179 @@ def test_degenerate_grids(monkeypatch):
     assert ip[-1] == 0
 
 
+def far_outlier(z, n=300, at=152):
+    """The fuzzing's cube with one point moved to height ``z`` (far outside the cloud)."""
+    pts = synthetic.cube(n, seed=2).points.copy()
+    pts[at, 2] = z
+    return pts
+
+
+def assert_neighbours_are_brute_force(pts, ks=(1, 2, 9, 31), radius=None):
+    """mean_spacing, knn (for each k) and radius balls of ``pts`` equal brute force."""
+    d = brute_dist(pts)
+    off = d.copy()
+    np.fill_diagonal(off, np.inf)
+    assert neighbors.mean_spacing(pts) == pytest.approx(off.min(axis=1).mean(), rel=1e-12)
+    ref_sorted = np.sort(d, axis=1)
+    for k in ks:
+        idx = neighbors.knn(pts, k)
+        k = min(k, len(pts))
+        assert idx.shape == (len(pts), k) and idx.min() >= 0 and idx.max() < len(pts)
+        got = np.take_along_axis(d, idx, axis=1)
+        assert np.allclose(got, ref_sorted[:, :k], rtol=1e-12, atol=1e-15)
+    radius = 0.15 if radius is None else radius
+    ip, ind = neighbors.radius_neighbors(pts, radius)
+    assert ip[-1] == (d < radius).sum()
+    for i in range(len(pts)):
+        assert sorted(ind[ip[i] : ip[i + 1]].tolist()) == np.flatnonzero(d[i] < radius).tolist()
+
+
+@pytest.mark.parametrize("z", [1e6, 1e9, -1e9, 1e30, 1e100])
+def test_far_outlier_neighbours_are_brute_force(backend, z):
+    # Issue 5: the grid's ring search grew to distance / h rings (shells of ring²
+    # cells, scratch allocated per ring) for such a point: MemoryError inside a
+    # parallel loop, rows left unwritten, out-of-bounds reads downstream.
+    assert_neighbours_are_brute_force(far_outlier(z))
+
+
+@pytest.mark.parametrize("z", [1e9, 1e100])
+def test_far_outlier_boundary_tensors_are_brute_force(backend, z):
+    pts = far_outlier(z)
+    rb = 0.3
+    got = boundary.voting_tensors(pts, rb)
+    score, _ = boundary.detect_boundary(pts, rb, 0.4)
+    for i in list(range(0, len(pts), 11)) + [152]:
+        d = np.linalg.norm(pts - pts[i], axis=1)
+        nb = pts[d < rb]
+        w = np.exp(-(d[d < rb] ** 2) / rb**2)
+        c = nb - nb.mean(0)
+        ref = (w[:, None, None] * np.einsum("ei,ej->eij", c, c)).sum(0) / w.sum()
+        assert np.allclose(got[i], ref, rtol=1e-10, atol=1e-14)
+    assert np.allclose(score, boundary.boundary_scores(got), atol=1e-12)
+
+
+def test_far_queries_have_no_radius_neighbours(backend):
+    pts = synthetic.cube(300, seed=2).points
+    qs = np.array([[0.5, 0.5, 1e9], [-1e100, 0.5, 0.5], [0.5, 1e100, 1e100], [0.5, 0.5, 0.5]])
+    ip, ind = neighbors.radius_neighbors(pts, 0.2, queries=qs)
+    d = brute_dist(pts, qs)
+    for i in range(len(qs)):
+        assert sorted(ind[ip[i] : ip[i + 1]].tolist()) == np.flatnonzero(d[i] < 0.2).tolist()
+
+
+def test_duplicated_points(backend):
+    rng = np.random.default_rng(5)
+    pts = rng.random((200, 3))
+    pts = np.vstack([pts, pts[:50], np.repeat(pts[7:8], 40, axis=0)])  # pairs and a pile of 41
+    assert_neighbours_are_brute_force(pts, ks=(1, 2, 9, 45))
+
+
+@pytest.mark.parametrize("shape", ["line", "plane", "diagonal"])
+def test_collinear_and_coplanar_clouds(backend, shape):
+    rng = np.random.default_rng(6)
+    t = rng.random((400, 3))
+    if shape == "line":
+        pts = np.c_[t[:, 0], np.zeros(400), np.zeros(400)]
+    elif shape == "plane":
+        pts = np.c_[t[:, :2], np.full(400, 3.0)]
+    else:  # a line along the diagonal, far from the origin
+        pts = 1e6 + t[:, :1] * np.array([[1.0, 1.0, 1.0]])
+    assert_neighbours_are_brute_force(pts, radius=0.02)
+
+
+@pytest.mark.parametrize("gap", [1e3, 1e9])
+def test_two_far_clusters(backend, gap):
+    rng = np.random.default_rng(7)
+    pts = np.vstack([rng.random((40, 3)), gap + rng.random((260, 3))])
+    # k = 50 > 40: the small cluster's rows reach into the far one
+    assert_neighbours_are_brute_force(pts, ks=(1, 9, 50), radius=0.3)
+
+
+def test_huge_extents(backend):
+    rng = np.random.default_rng(8)
+    pts = np.vstack([rng.random((250, 3)), rng.uniform(-1e9, 1e9, (50, 3))])
+    assert_neighbours_are_brute_force(pts, ks=(1, 2, 9, 31), radius=0.25)
+
+
+def test_a_dense_cluster_in_a_sparse_cloud(backend):
+    # One cell size cannot fit both parts: the numba backend gives up its grid
+    # (GRID_MAX_POPULATION) rather than scanning the cluster quadratically.
+    rng = np.random.default_rng(9)
+    pts = np.vstack([rng.random((400, 3)), 0.5 + 1e-4 * rng.random((2600, 3))])
+    d = None
+    for k in (2, 31):
+        idx = neighbors.knn(pts, k)
+        sub = np.arange(0, len(pts), 13)
+        d = np.linalg.norm(pts[sub, None, :] - pts[None, :, :], axis=2)
+        got = np.take_along_axis(d, idx[sub], axis=1)
+        assert np.allclose(got, np.sort(d, axis=1)[:, :k], rtol=1e-12, atol=1e-15)
+    assert neighbors.spatial_order(pts).size == len(pts)
+
+
+@needs_numba
+def test_grids_decline_what_they_cannot_search_exactly():
+    from featdet import _kernels
+
+    pts = far_outlier(1e9)
+    assert _kernels.Grid(np.delete(pts, 152, axis=0), 0.15).fits  # without the outlier
+    assert not _kernels.Grid(pts, 0.15).fits  # 7e9 cells along z: imprecise cell indices
+    assert not _kernels.Grid(far_outlier(1e100), 0.15).fits  # coarsened to keep int64 keys
+    # the ring search stops at MAX_RING and flags the outlier for the KD-tree
+    grid = _kernels._occupancy_grid(far_outlier(1e6), 9.0)
+    todo = np.empty(len(pts), dtype=np.bool_)
+    out = np.empty((len(pts), 5), dtype=np.int64)
+    _kernels.knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, 5, out,
+                      np.empty((1, 1)), False, todo)
+    assert np.flatnonzero(todo).tolist() == [152]
+    # one dense cluster: no grid for the kNN (it would hold 2600 points in a cell)
+    rng = np.random.default_rng(9)
+    dense = np.vstack([rng.random((400, 3)), 0.5 + 1e-4 * rng.random((2600, 3))])
+    assert _kernels._grid_for_knn(dense, 9.0) is None
+
+
+@pytest.mark.parametrize("params", [None, {"preset": "paper"}])
+def test_clouds_of_duplicates_are_refused_as_before(backend, params):
+    # The default run no longer computes the mean spacing (the density spacing
+    # replaces it); its zero test comes from the kNN rows instead, same error.
+    pts = np.random.default_rng(10).random((40, 3))
+    for cloud in (np.vstack([pts, pts]), np.zeros((30, 3))):
+        with pytest.raises(featdet.CloudFormatError, match="all points coincide with a neighbour"):
+            featdet.detect(cloud, params)
+    one_apart = np.vstack([pts, pts, pts[:1] + 1e-3])  # one point without a duplicate
+    assert featdet.detect(one_apart, params).labels.shape == (81,)
+
+
+@pytest.mark.parametrize("scale", [5e-324, 1e-310, 1e-300])
+def test_subnormal_extents(backend, scale):
+    # The kNN grid's cell-size estimate divided by ext / 2**21 (0 for subnormal
+    # extents: ZeroDivisionError); every distance underflows to 0 here.
+    pts = np.zeros((60, 3))
+    pts[:, 0] = np.arange(60) * scale
+    pts[:, 1] = (np.arange(60) % 7) * scale
+    assert neighbors.mean_spacing(pts) == 0.0
+    idx = neighbors.knn(pts, 5)
+    assert idx.shape == (60, 5) and idx.min() >= 0 and idx.max() < 60
+    assert np.array_equal(np.sort(neighbors.spatial_order(pts)), np.arange(60))
+    with pytest.raises(featdet.CloudFormatError, match="mean spacing is 0"):
+        featdet.detect(pts, None)
+
+
+@pytest.mark.parametrize(
+    "z, params",
+    [(z, p) for z in (1e6, 1e9, 1e30, -1e100) for p in ({"denoise": 0}, {"preset": "paper"})] + [(1e6, None)],
+)
+def test_detect_with_a_far_outlier_is_the_same_on_both_backends(monkeypatch, z, params):
+    # Not the default run beyond ~1e7: the outlier's plane residual (the PCA of a
+    # neighbourhood 1e9 long and 0.1 wide, condition ~1e20) is round-off in both
+    # backends, and whether it falls above or below the median moves the noise
+    # estimate, hence the denoising, of the whole cloud.
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    a, b = both(monkeypatch, featdet.detect, far_outlier(z), params)
+    assert np.array_equal(a.labels, b.labels)
+    assert a.params.spacing == pytest.approx(b.params.spacing, rel=1e-12)
+
+
 # ----------------------------------------------------------------------------- normals
 
 
