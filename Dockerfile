@@ -25,6 +25,11 @@ COPY --from=build /wheels /wheels
 RUN pip install /wheels/*.whl && rm -rf /wheels
 USER featdet
 WORKDIR /home/featdet
+# Compile the Numba kernels into the image, so no container start pays for it. The cache
+# is specific to the build machine's CPU: on another CPU the first worker recompiles it
+# (about a minute) into this directory.
+ENV NUMBA_CACHE_DIR=/home/featdet/.numba-cache
+RUN python -c "import featdet._kernels as k; print(f'kernels compiled in {k.warm_up():.0f} s')"
 VOLUME ["/data"]
 EXPOSE 8000
 # slim images have no curl: ask /health with the standard library.

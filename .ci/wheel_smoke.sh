@@ -30,6 +30,10 @@ echo "wheel smoke: installing it in a fresh virtual environment"
 "$PY" -m venv "$WORK/venv"
 "$WORK/venv/bin/pip" install -q --disable-pip-version-check "$WORK"/wheels/featdet-*.whl
 BIN="$WORK/venv/bin"
+echo "wheel smoke: compiling the Numba kernels, as the Dockerfile's build step does"
+NUMBA_CACHE_DIR="$WORK/numba-cache" "$BIN/python" -c \
+    "import featdet._kernels as k; print(f'wheel smoke: kernels compiled in {k.warm_up():.0f} s')"
+export NUMBA_CACHE_DIR="$WORK/numba-cache"
 
 # Run outside the source tree with a clean PYTHONPATH: only the installed package counts.
 cd "$WORK"

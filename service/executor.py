@@ -182,8 +182,12 @@ class LocalProcessExecutor:
 
     # -- Executor interface (any thread) ------------------------------------------
     def start(self) -> None:
-        for slot in self._slots:
-            self._new_pool(slot)
+        # One worker first: on a fresh install it compiles the Numba kernels and caches
+        # them; the others start when it is warm and only load them (instead of each
+        # compiling the same code at once).
+        self._new_pool(self._slots[0])
+        for slot in self._slots[1:]:
+            slot.retry_at = float("inf")  # see _release_waiting
         with self._lock:
             self._accepting = True
         self._thread = threading.Thread(target=self._run, name="featdet-executor", daemon=True)
@@ -265,6 +269,7 @@ class LocalProcessExecutor:
     def _warm_done(self, slot: _Slot) -> None:
         assert slot.warm_future is not None
         exc = slot.warm_future.exception()
+        self._release_waiting()
         if exc is None:
             slot.pid = int(slot.warm_future.result())
             slot.idle_rss = self._gate_rss(slot.pid)
@@ -281,6 +286,13 @@ class LocalProcessExecutor:
         if slot.pool is not None:
             slot.pool.shutdown(wait=False, cancel_futures=True)
         slot.pool, slot.retry_at = None, time.monotonic() + delay
+
+    def _release_waiting(self) -> None:
+        """Start the workers held back until the first one had warmed up (see start)."""
+        for slot in self._slots:
+            if slot.pool is None and slot.retry_at == float("inf"):
+                slot.retry_at = 0.0
+                self._new_pool(slot)
 
     def _check_slots(self) -> None:
         now = time.monotonic()

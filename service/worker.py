@@ -124,7 +124,10 @@ def warm_up() -> int:
         if _backend.use_numba():
             from featdet import _kernels
 
-            _kernels.warm_up()
+            seconds = _kernels.warm_up()
+            if seconds > 5:  # a cold cache: this worker compiled them for the others
+                log.warning("compiled the Numba kernels in %.0f s (first start on this installation; "
+                            "cached for later starts)", seconds)
     except (ImportError, AttributeError):
         pass
     return os.getpid()

@@ -12,6 +12,22 @@ SHARED_DATA = Path(os.environ.get("FEATDET_SHARED_DATA", REPO.parent / "shared" 
 PCEDNET = SHARED_DATA / "pcednet"
 
 
+def pytest_sessionstart(session) -> None:
+    """Compile (first run on a machine) or load the Numba kernels once, up front.
+
+    Otherwise the first test to need them, and every service worker the tests start,
+    would compile them at the same time on a fresh install (a minute of CPU each).
+    """
+    from featdet import _backend
+
+    if _backend.HAVE_NUMBA and _backend.BACKEND == "numba":
+        from featdet import _kernels
+
+        seconds = _kernels.warm_up(omp_wait_policy=None)
+        if seconds > 5:
+            print(f"\nfeatdet: compiled the Numba kernels in {seconds:.0f} s (cached for later runs)")
+
+
 @pytest.fixture
 def pcednet_dir() -> Path:
     """Root of the PCEDNet labelled clouds; skips the test when it is not here."""
