@@ -8,11 +8,14 @@ distribution of the first-round saliency δ⁰ instead of being fixed.
   On a smooth surface sampled without noise it is ~0 (curvature contributes
   ``O(κ·h²)`` at the k-NN scale ``h``); with Gaussian noise of standard deviation σ
   along the normal it grows like ``σ·sqrt((k−3)/k)``. The median ignores the minority
-  of points whose patch straddles an edge.
+  of points whose patch straddles an edge. :func:`estimate_noise_two_scale`
+  (``noise_model='two_scale'``) also removes the part due to curvature, from the
+  growth of the residual between 8 and 16 neighbours.
 - :func:`otsu_threshold` — Otsu's threshold (maximum between-class variance) of a
   sample, from a fixed 256-bin histogram over ``[0, q99.5]`` (deterministic, O(N)).
 - :func:`auto_threshold` / :func:`auto_alpha` — features are the points with
-  ``δ⁰ > max(factor · Otsu(δ⁰), floor)``. On a CAD shape δ⁰ is bimodal (≈0 on faces,
+  ``δ⁰ > max(factor · Otsu(δ⁰), floor)`` (+ ``noise_margin`` · σ̂; with ``scale_noise``
+  Otsu is taken on the base scale and the cut applied to the multi-scale δ⁰). On a CAD shape δ⁰ is bimodal (≈0 on faces,
   large on edges); Otsu sits between the modes, and the factor (> 1) moves the cut
   towards the edge mode, where labelled edge bands end (measured: docs/benchmarks.md).
   The floor (``min_saliency``) keeps a shape without edges (a plane: δ⁰ ≈ 0
@@ -75,6 +78,37 @@ def estimate_noise(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) ->
     return float(np.median(plane_residuals(points, knn_idx, k)))
 
 
+#: Larger neighbourhood of the curvature-corrected noise estimate.
+NOISE_K_WIDE = 16
+#: (R_16 / R_8)² of pure Gaussian noise on a plane (measured: 1.43–1.59 for
+#: σ = 0.1–0.3 spacings); a curved noise-free patch gives 4 (R_k ∝ k).
+NOISE_GROWTH = 1.5
+
+
+def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
+                             k: int = NOISE_K, k_wide: int = NOISE_K_WIDE) -> float:
+    """σ̂ with the curvature part of the plane residual removed (``noise_model='two_scale'``).
+
+    The residual of a k-neighbourhood mixes noise and curvature: ``R_k² ≈ σ_k² + b²k²``,
+    where the noise term barely grows with k (``σ_16² ≈ 1.5 σ_8²``) while a curved
+    patch's height spread grows like its area (``R_k ∝ k``). Two scales separate
+    them: per point ``b² = (R_16² − 1.5 R_8²)/(16² − 1.5·8²)`` and
+    ``σ_i² = R_8² − 8² b² = 1.6 R_8² − 0.4 R_16²``, clipped to ``[0, R_8²]``; σ̂ is the
+    median of σ_i. Pure noise gives ``σ̂ = median R_8`` (the ``plane`` estimate), a
+    noise-free curved surface 0 (measured: SHREC 0.00–0.003 spacings instead of
+    0.02–0.075; ABC with noise 0.04 0.25–0.27 instead of 0.30–0.34).
+    """
+    if knn_idx.shape[1] < k_wide:
+        return estimate_noise(points, knn_idx, k)
+    r8 = plane_residuals(points, knn_idx, k) ** 2
+    r16 = plane_residuals(points, knn_idx, k_wide) ** 2
+    g = NOISE_GROWTH
+    ka, kb = float(k), float(k_wide)
+    b2 = (r16 - g * r8) / (kb * kb - g * ka * ka)
+    sig2 = np.clip(r8 - ka * ka * b2, 0.0, r8)
+    return float(np.sqrt(np.median(sig2)))
+
+
 def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
     """Otsu's threshold of ``values`` (N,) (non-negative), or 0 when undefined.
 
@@ -107,7 +141,8 @@ def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0) -> floa
     return max(float(factor) * otsu_threshold(delta), float(floor))
 
 
-def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0) -> tuple[float, float]:
+def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
+               reference: np.ndarray | None = None, margin: float = 0.0) -> tuple[float, float]:
     """α chosen from the saliency distribution.
 
     Parameters
@@ -118,6 +153,11 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0) -> tuple[fl
         Multiple of Otsu's threshold (``auto_alpha_factor``).
     floor : float
         Absolute saliency at or below which no point is a feature.
+    reference : ndarray, shape (N,), optional
+        Values whose Otsu threshold sets the cut (``delta`` when omitted); with
+        ``scale_noise`` the base-scale δ, while ``delta`` is the multi-scale one.
+    margin : float
+        Added to the cut (``noise_margin`` × σ̂, a length).
 
     Returns
     -------
@@ -125,7 +165,7 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0) -> tuple[fl
         Share of the points with ``δ > threshold`` (may be 0).
     threshold : float
     """
-    threshold = auto_threshold(delta, factor, floor)
+    threshold = auto_threshold(delta if reference is None else reference, factor, floor) + float(margin)
     n = max(int(np.asarray(delta).size), 1)
     return float(np.count_nonzero(delta > threshold)) / n, threshold
 

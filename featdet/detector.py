@@ -9,8 +9,9 @@ round.
 Issue 3 adds levers around it (docs/method.md, "Accuracy levers"): a noise estimate
 σ̂ and a noise-clipped projection of the points before everything else
 (:mod:`featdet.denoise`), a radius that may grow with σ̂, the weight's statistic
-(``weight_statistic``, :func:`featdet.saliency.weight_terms`), and α chosen from the first-round saliency
-(:mod:`featdet.adaptive`). With the ``paper`` preset every lever is off and the
+(``weight_statistic``, :func:`featdet.saliency.weight_terms`), α chosen from the first-round
+saliency (:mod:`featdet.adaptive`), and a second, wider scale whose size grows with σ̂: a
+point must be salient at both (``scale_noise``, :func:`featdet.saliency.multiscale_saliency`). With the ``paper`` preset every lever is off and the
 pipeline is the paper's.
 """
 
@@ -22,7 +23,8 @@ from typing import Callable
 
 import numpy as np
 
-from .adaptive import DENSITY_K, auto_alpha, completed_schedule, density_spacing, estimate_noise
+from .adaptive import (DENSITY_K, NOISE_K_WIDE, auto_alpha, completed_schedule, density_spacing,
+                       estimate_noise, estimate_noise_two_scale)
 from . import _backend
 from .boundary import detect_boundary
 from .denoise import clipped_projection
@@ -33,7 +35,8 @@ from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_
 from .normals import check_normals, covariance_normals, orient_mst
 from .params import DetectParams, ResolvedParams, parse_params
 from .result import Detection
-from .saliency import bilateral_weight, centroid_projection, weight_terms
+from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
+                       weight_terms)
 from .splitting import SPLITTERS
 
 Progress = Callable[[str, float], None]
@@ -48,6 +51,7 @@ _STAGE_END = {
     "normals": 0.22,
     "orientation": 0.32,
     "weights": 0.45,
+    "wide_scale": 0.5,
     "rounds": 0.75,
     "boundary": 1.0,
 }
@@ -206,14 +210,17 @@ def detect(
 
     tree = None if _backend.use_numba() else build_tree(points)  # numba: grids, no tree
     n_pts = points.shape[0]
-    needs_noise = params.denoise > 0 or params.radius_noise > 0
+    needs_noise = (params.denoise > 0 or params.radius_noise > 0 or params.scale_noise > 0
+                   or params.noise_margin > 0)
     density = params.spacing_mode == "density"
+    two_scale = needs_noise and params.noise_model == "two_scale"
+    k_wide = NOISE_K_WIDE + 1 if two_scale else 0  # the two-scale noise estimate's neighbours
     knn_all = None
     if density:
         # The density spacing replaces the mean spacing r̄, so r̄ is not computed
         # (issue 5): r̄ = 0 (the error below) iff no point has a distinct nearest
         # other point, which the kNN rows (itself among the first two) tell.
-        knn_all = knn(points, max(params.k_normals + 1, DENSITY_K + 1), tree)
+        knn_all = knn(points, max(params.k_normals + 1, DENSITY_K + 1, k_wide), tree)
         spaced = _nearest_other_positive(points, knn_all)
     else:
         spacing = mean_spacing(points, tree)
@@ -227,17 +234,19 @@ def detect(
     # k nearest neighbours: for PCA normals, and for the density spacing, the noise
     # estimate and the denoising (issue 3) whenever a lever needs them.
     knn_idx = None
+    noise = 0.0
     if params.normals == "estimate" or needs_noise or density:
         if knn_all is None:
-            knn_all = knn(points, params.k_normals + 1, tree)
+            knn_all = knn(points, max(params.k_normals + 1, k_wide), tree)
         knn_idx = knn_all[:, : params.k_normals + 1]
         if density:
             spacing = density_spacing(points, knn_all)
+        if needs_noise:
+            noise = estimate_noise_two_scale(points, knn_all) if two_scale else estimate_noise(points, knn_all)
         del knn_all
     resolved = params.resolve(spacing)
     stages.done("spacing")
 
-    noise = estimate_noise(points, knn_idx) if knn_idx is not None else 0.0
     work, work_tree = points, tree
     if params.denoise > 0 and noise > 0:
         work = clipped_projection(points, knn_idx, params.denoise * noise)
@@ -276,8 +285,20 @@ def detect(
     stages.done("weights")
 
     delta0 = weight * centroid_projection(work, used_normals, indptr, indices)
+    base_delta = delta0
+    if params.scale_noise > 0 and noise > 0:
+        # Second, wider scale (issue 3, scale_noise): keep what is salient at both.
+        r_wide = resolved.radius_abs * (1.0 + params.scale_noise * noise / resolved.spacing)
+        per_row = indices.size / max(n_pts, 1) * (r_wide / resolved.radius_abs) ** 2
+        wide = weight * centroid_projection_wide(work, used_normals, r_wide, work_tree, per_row)
+        delta0 = multiscale_saliency(delta0, wide, resolved.radius_abs, r_wide)
+        del wide
+        resolved = dataclasses.replace(resolved, wide_radius_abs=float(r_wide))
+        stages.done("wide_scale")
     if resolved.alpha_mode == "auto":
-        alpha, threshold = auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs)
+        # The cut is read off the base scale's δ (the wide scale only vetoes points).
+        alpha, threshold = auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
+                                      reference=base_delta, margin=resolved.noise_margin * noise)
         targets = completed_schedule(n_pts, alpha, resolved.rounds)
         resolved = dataclasses.replace(resolved, alpha_used=alpha, saliency_threshold_abs=threshold)
     else:

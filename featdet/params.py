@@ -48,6 +48,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
+        "noise_model": "plane",
+        "scale_noise": 0.0,
+        "noise_margin": 0.0,
     },
 }
 # featdet's defaults (issue 3): chosen on the tuning half of the labelled clouds and
@@ -72,8 +75,17 @@ PRESETS["default"] = {
     "rounds": 1,
     # alpha from the saliency distribution (Otsu x 1.25) instead of a fixed 8 %.
     "alpha_mode": "auto",
-    # Noise-clipped projection by at most 3 σ̂ before everything else.
-    "denoise": 3.0,
+    # Noise-clipped projection by at most 4 σ̂ before everything else (σ̂ from the
+    # curvature-corrected two-scale estimate, which is ~0 on noise-free curved shapes).
+    "denoise": 4.0,
+    "noise_model": "two_scale",
+    # Noisy clouds: a ball of 2 spacings + 1 σ̂, and a feature must stay salient at a
+    # second, wider scale r·(1 + 4.8 σ̂/h) (about 2.3 r at σ̂ = 0.28 h), which averages
+    # the noise out; on clean clouds σ̂ ≈ 0 and both are inert.
+    "radius_noise": 1.0,
+    "scale_noise": 4.8,
+    # ...and the auto cut sits 0.15 σ̂ above factor x Otsu.
+    "noise_margin": 0.15,
     # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
     # fixed alpha the paper still labels alpha*M such points on a plane; we do not.
     "min_saliency": 0.01,
@@ -205,9 +217,9 @@ class DetectParams(BaseModel):
         ge=0,
         le=20,
         description="Noise-clipped projection before detection: each point moves towards "
-        "its k_normals-NN plane by at most denoise x the estimated noise (median 8-NN "
-        "plane residual); 0 = off (the paper). Removes noise, keeps sharp edges.",
-        examples=[3.0],
+        "its k_normals-NN plane by at most denoise x the estimated noise (see noise_model); "
+        "0 = off (the paper). Removes noise, keeps sharp edges.",
+        examples=[4.0],
     )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
@@ -229,6 +241,30 @@ class DetectParams(BaseModel):
         description="Radius grown with the estimated noise: r = radius + radius_noise x "
         "noise (noise in the unit of radius); 0 = the radius as given (the paper).",
         examples=[0.0],
+    )
+    noise_model: Literal["plane", "two_scale"] = Field(
+        PRESETS["default"]["noise_model"],
+        description="Noise estimate used by denoise, radius_noise, scale_noise and noise_margin: "
+        "'plane' = median 8-NN plane residual; 'two_scale' = the same with the curvature part "
+        "removed (8-NN and 16-NN residuals), ~0 on noise-free curved surfaces.",
+        examples=["two_scale"],
+    )
+    scale_noise: float = Field(
+        PRESETS["default"]["scale_noise"],
+        ge=0,
+        le=50,
+        description="Second, wider scale of the saliency: r2 = r x (1 + scale_noise x noise/spacing); "
+        "a point's saliency is r x min(delta_r/r, delta_r2/r2), i.e. it must be salient at both "
+        "scales (the auto cut is still read off delta_r); 0 or a noise-free cloud = one scale (the paper).",
+        examples=[4.8],
+    )
+    noise_margin: float = Field(
+        PRESETS["default"]["noise_margin"],
+        ge=0,
+        le=20,
+        description="With alpha_mode='auto': the saliency cut is raised by noise_margin x the "
+        "estimated noise (a length); 0 = no margin.",
+        examples=[0.15],
     )
     seed: int = Field(
         0,
@@ -299,6 +335,9 @@ class ResolvedParams:
     weight_statistic: str
     radius_noise: float
     spacing_mode: str
+    noise_model: str
+    scale_noise: float
+    noise_margin: float
     spacing: float
     radius_abs: float
     mu_p_abs: float
@@ -307,6 +346,9 @@ class ResolvedParams:
     boundary_radius_abs: float = 0.0
     #: Estimated noise σ̂ (a length), set by :func:`featdet.detect` (0 until then).
     noise_abs: float = 0.0
+    #: r2, the wider scale of ``scale_noise`` (a length; 0 = one scale), set by
+    #: :func:`featdet.detect`.
+    wide_radius_abs: float = 0.0
     #: The share of feature points actually aimed at: ``alpha``, or the one chosen
     #: from the data with ``alpha_mode='auto'`` (set by :func:`featdet.detect`).
     alpha_used: float | None = None

@@ -182,3 +182,59 @@ def bilateral_weight(rho, pi, mu_n, mu_p, mode="bilateral"):
         log_k += pi / mu_p
     # exp overflows past ~709: such a point is maximally salient anyway.
     return np.exp(np.minimum(log_k, 700.0))
+
+
+#: Entries of one query chunk of :func:`centroid_projection_wide` (~24 bytes each).
+WIDE_CHUNK_ENTRIES = 8_000_000
+
+
+def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row=None):
+    """D_i = |(c_i − p_i)·n_i| over the plain radius ball of ``radius``, shape (N,).
+
+    The wider scale of ``scale_noise`` (issue 3): the same quantity as
+    :func:`centroid_projection` on Ω⁰, for a ball that may hold many more points, so
+    the balls are queried chunk by chunk and never kept (peak memory
+    ~``WIDE_CHUNK_ENTRIES`` entries whatever the cloud size).
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+    radius : float
+    tree : cKDTree, optional
+        Over ``points`` (NumPy backend).
+    entries_per_row : float, optional
+        Expected ball size, to size the chunks (measured on the first chunk if omitted).
+    """
+    from .neighbors import radius_neighbors
+
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    n = points.shape[0]
+    out = np.empty(n)
+    per_row = max(float(entries_per_row or 64.0), 1.0)
+    step = max(1, int(WIDE_CHUNK_ENTRIES // per_row))
+    start = 0
+    while start < n:
+        stop = min(n, start + step)
+        q = points[start:stop]
+        ip, ind = radius_neighbors(points, radius, tree, queries=q, sort=False)
+        cnt = np.diff(ip).astype(np.float64)
+        # Relative to the query point: precise far from the origin.
+        rel = points[ind] - np.repeat(q, np.diff(ip), axis=0)
+        off = segment_sum(rel, ip) / np.maximum(cnt, 1.0)[:, None]
+        out[start:stop] = np.abs(np.einsum("ij,ij->i", off, normals[start:stop]))
+        start = stop
+    return out
+
+
+def multiscale_saliency(delta, delta_wide, radius, radius_wide):
+    """``r · min(δ_r / r, δ_r2 / r2)``: salient at both scales (``scale_noise``).
+
+    δ/r is dimensionless — on a sharp crease it depends on the dihedral angle only, so
+    an edge point keeps its value at both scales — whereas the noise part of δ shrinks
+    as the wider ball averages more points, and a point 1–2 balls beside an edge is
+    salient at the wide scale only. The minimum keeps what persists across scales;
+    the result is in δ_r's unit (a length), so thresholds on δ_r still apply.
+    """
+    if not radius_wide > radius:
+        return np.asarray(delta, dtype=np.float64)
+    return np.minimum(delta, delta_wide * (radius / radius_wide))

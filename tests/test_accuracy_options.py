@@ -217,6 +217,124 @@ def test_default_reports_what_it_chose():
 
 def test_radius_noise_grows_the_radius():
     c = synthetic.cube(3000, seed=4, noise=0.003)
-    a = featdet.detect(c.points)
+    a = featdet.detect(c.points, {"radius_noise": 0.0})
     b = featdet.detect(c.points, {"radius_noise": 2.0})
     assert b.params.radius_abs == pytest.approx(a.params.radius_abs + 2.0 * a.params.noise_abs)
+
+
+# ------------------------------------------------------------------ issue 3, second pass:
+# curvature-corrected noise, a second (wider) scale, a noise margin on the cut
+
+
+def _sphere(n=6000, radius=1.0, sigma=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    r = radius + (rng.normal(0.0, sigma, n) if sigma else 0.0)
+    return v * np.atleast_1d(r)[:, None] if sigma else v * radius
+
+
+def test_two_scale_noise_ignores_curvature_and_keeps_the_noise():
+    from featdet.adaptive import estimate_noise_two_scale
+    # A noise-free, strongly curved surface: the plane residual is curvature, not noise.
+    ball = _sphere(4000, radius=0.2)
+    idx = knn(ball, 17)
+    plane_est = estimate_noise(ball, idx)
+    assert plane_est > 1e-4
+    assert estimate_noise_two_scale(ball, idx) < 0.1 * plane_est
+    # Pure noise on a plane: both estimates agree (within the spread of R16/R8).
+    noisy = _noisy_plane(6000, sigma=0.002, seed=5)
+    idx = knn(noisy, 17)
+    a, b = estimate_noise(noisy, idx), estimate_noise_two_scale(noisy, idx)
+    assert 0.8 * a < b <= a + 1e-12
+    # Too few neighbours for the wide scale: falls back to the plane estimate.
+    assert estimate_noise_two_scale(noisy, idx[:, :9]) == estimate_noise(noisy, idx[:, :9])
+
+
+def test_noise_model_changes_only_the_estimate():
+    c = synthetic.cube(3000, seed=4, noise=0.003)
+    plane = featdet.detect(c.points, {"noise_model": "plane"})
+    two = featdet.detect(c.points, {"noise_model": "two_scale"})
+    assert plane.params.noise_abs > 0 and two.params.noise_abs > 0
+    assert two.params.noise_abs <= plane.params.noise_abs
+
+
+def test_centroid_projection_wide_equals_the_omega0_projection_at_the_same_radius():
+    from featdet.saliency import centroid_projection, centroid_projection_wide
+    import featdet.saliency as sal
+    c = synthetic.cube(2000, seed=3)
+    nrm = featdet.detect(c.points, {"preset": "paper"}).normals
+    r = 0.08
+    ip, ind = radius_neighbors(c.points, r, sort=False)
+    ref = centroid_projection(c.points, nrm, ip, ind)
+    old = sal.WIDE_CHUNK_ENTRIES
+    try:
+        sal.WIDE_CHUNK_ENTRIES = 5000  # many chunks
+        got = centroid_projection_wide(c.points, nrm, r, entries_per_row=40)
+    finally:
+        sal.WIDE_CHUNK_ENTRIES = old
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
+
+
+def test_multiscale_saliency_keeps_what_is_salient_at_both_scales():
+    from featdet.saliency import multiscale_saliency
+    # Crease-like: delta grows with r (same delta/r) -> kept; noise-like: delta does
+    # not grow -> reduced to delta_wide * r/r2; one scale when r2 <= r.
+    d = np.array([0.10, 0.10, 0.10])
+    wide = np.array([0.20, 0.10, 0.40])
+    out = multiscale_saliency(d, wide, 1.0, 2.0)
+    np.testing.assert_allclose(out, [0.10, 0.05, 0.10])
+    assert np.array_equal(multiscale_saliency(d, wide, 1.0, 1.0), d)
+
+
+def test_scale_noise_is_inert_without_noise_and_thins_noise_features():
+    clean = synthetic.cube(3000, seed=4)
+    a = featdet.detect(clean.points, {"scale_noise": 0.0})
+    b = featdet.detect(clean.points, {"scale_noise": 4.8})
+    if b.params.noise_abs == 0:
+        assert b.params.wide_radius_abs == 0.0 and np.array_equal(a.feature, b.feature)
+    # A noisy plane has no edge: the single scale labels a share of the noise, the
+    # second scale almost none.
+    plane = _noisy_plane(8000, sigma=0.004, seed=2)
+    one = featdet.detect(plane, {"scale_noise": 0.0, "noise_margin": 0.0})
+    two = featdet.detect(plane, {"scale_noise": 4.8, "noise_margin": 0.0})
+    assert two.params.wide_radius_abs > two.params.radius_abs
+    assert two.feature.mean() < 0.5 * one.feature.mean()
+    # The saliency reported is the multi-scale one: never above the base scale's.
+    base = featdet.detect(plane, {"scale_noise": 0.0, "noise_margin": 0.0, "rounds": 1})
+    assert (two.saliency <= base.saliency + 1e-6).all()
+
+
+def test_noise_margin_raises_the_auto_cut_by_margin_times_noise():
+    c = synthetic.cube(3000, seed=4, noise=0.003)
+    a = featdet.detect(c.points, {"noise_margin": 0.0})
+    b = featdet.detect(c.points, {"noise_margin": 0.5})
+    assert b.params.saliency_threshold_abs == pytest.approx(
+        a.params.saliency_threshold_abs + 0.5 * a.params.noise_abs)
+    assert b.feature.sum() <= a.feature.sum()
+    alpha, t = auto_alpha(np.r_[np.zeros(90), np.ones(10)], 1.0, reference=np.r_[np.zeros(90), np.ones(10)],
+                          margin=2.0)
+    assert alpha == 0.0 and t > 2.0
+
+
+def test_noisy_plane_gets_few_features_with_the_defaults():
+    # With the plane-residual noise and one scale, Otsu split the noise: 12-19 % of a
+    # noisy plane were features. The defaults now stay below 5 %.
+    for sigma in (0.002, 0.004):
+        r = featdet.detect(_noisy_plane(8000, sigma=sigma, seed=7))
+        assert r.feature.mean() < 0.05, (sigma, r.feature.mean())
+
+
+def test_new_levers_validate_and_the_paper_preset_turns_them_off():
+    with pytest.raises(ParameterError, match="one of 'plane', 'two_scale'"):
+        parse_params({"noise_model": "mad"})
+    with pytest.raises(ParameterError, match="'scale_noise' parameter must be a number in \\[0, 50\\]"):
+        parse_params({"scale_noise": -1})
+    with pytest.raises(ParameterError, match="noise_margin"):
+        parse_params({"noise_margin": 21})
+    p = parse_params({"preset": "paper"})
+    assert (p.noise_model, p.scale_noise, p.noise_margin) == ("plane", 0.0, 0.0)
+    from featdet.params import DetectParams
+    for name in ("noise_model", "scale_noise", "noise_margin"):
+        f = DetectParams.model_fields[name]
+        assert f.description and f.examples
