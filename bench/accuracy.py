@@ -15,7 +15,8 @@ the ``## Accuracy`` section of ``docs/benchmarks.md`` (other sections untouched)
 
 Options: ``--quick`` (defaults and paper only, no ablation), ``--fandisk-points N``
 (default 50000), ``--timing-points N`` (Fandisk size of the timing runs, default
-200000; 0 skips them), ``--no-docs``.
+200000; 0 skips them), ``--no-sweep`` (skip the Fandisk grid of "defaults vs the best
+setting"), ``--no-docs``.
 """
 
 from __future__ import annotations
@@ -72,10 +73,17 @@ ABLATION = {
     "- radius 2 (radius 6)": {"radius": PAPER["radius"]},
     "- no weight (bilateral std)": {"weight": "bilateral"},
     "- single round (3 rounds)": {"rounds": 3},
-    "- boundaries off (eps_b 0.45)": {"boundary_threshold": PAPER["boundary_threshold"]},
+    "+ boundaries off (eps_b 1)": {"boundary_threshold": 1.0},
     "- saliency floor (0)": {"min_saliency": 0.0},
     "+ bilateral mean weight": {"weight": "bilateral", "weight_statistic": "mean"},
-    "+ radius_noise 1": {"radius_noise": 1.0},
+    "- radius_noise (0)": {"radius_noise": 0.0},
+    "- two-scale noise (plane residual)": {"noise_model": "plane"},
+    "- second scale (scale_noise 0)": {"scale_noise": 0.0},
+    "- noise margin (0)": {"noise_margin": 0.0},
+    "- issue-3 second pass (plane noise, one scale, no margin, denoise 3, radius_noise 0)": {
+        "noise_model": "plane", "scale_noise": 0.0, "noise_margin": 0.0, "denoise": 3.0,
+        "radius_noise": 0.0},
+    "+ radius 3": {"radius": 3.0},
     "paper": {"preset": "paper"},
 }
 METRICS = ["precision", "recall", "iou", "f1", "mcc"]
@@ -159,6 +167,31 @@ def competitor_rows(clouds):
         if rows:
             res[comp] = rows
     return res
+
+
+#: Fandisk clouds of the goal "default within 0.05 of the best setting found" and the
+#: grid searched for that best (the defaults with these fields changed).
+SWEEP_CLOUDS = ["noise_0.003", "noise_0.010"]
+SWEEP_GRID = {"radius": [2.0, 2.5, 3.0, 3.5, 4.0], "auto_alpha_factor": [1.0, 1.25, 1.5],
+              "scale_noise": [0.0, 4.8]}
+
+
+def fandisk_sweep(clouds):
+    """{cloud: {"default": f1, "best": f1, "best_config": {...}}} over SWEEP_GRID."""
+    import itertools
+    chosen = [c for c in clouds if c[0] == "fandisk" and c[1] in SWEEP_CLOUDS]
+    out = {f"fandisk/{c[1]}": {"default": None, "best": -1.0, "best_config": None} for c in chosen}
+    keys = list(SWEEP_GRID)
+    for values in itertools.product(*(SWEEP_GRID[k] for k in keys)):
+        cfg = dict(zip(keys, values))
+        for set_name, name, points, truth, _ in chosen:
+            f1 = score(featdet.detect(points, cfg).labels != 0, truth)["f1"]
+            row = out[f"{set_name}/{name}"]
+            if f1 > row["best"]:
+                row["best"], row["best_config"] = f1, cfg
+    for set_name, name, points, truth, _ in chosen:
+        out[f"{set_name}/{name}"]["default"] = score(featdet.detect(points).labels != 0, truth)["f1"]
+    return out
 
 
 def timing(points_n: int):
@@ -272,6 +305,20 @@ def markdown(result) -> str:
             row.append(_fmt(r["f1"]) if r else "–")
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
+    if result.get("sweep"):
+        grid = ", ".join(f"`{k}` in {v}" for k, v in SWEEP_GRID.items())
+        lines.append("### Fandisk: defaults against the best setting of a grid")
+        lines.append("")
+        lines.append(f"Grid: the defaults with {grid} ({np.prod([len(v) for v in SWEEP_GRID.values()])} "
+                     "settings). Goal (issue 3): the defaults within 0.05 of the best.")
+        lines.append("")
+        lines.append("| cloud | default | best | gap | best setting |")
+        lines.append("|---|---|---|---|---|")
+        for key, row in result["sweep"].items():
+            cfg = ", ".join(f"{k}={v}" for k, v in row["best_config"].items())
+            lines.append(f"| {key} | {_fmt(row['default'])} | {_fmt(row['best'])} | "
+                         f"{_fmt(row['best'] - row['default'])} | {cfg} |")
+        lines.append("")
     if result["timing"]:
         lines.append(f"### Timings (Fandisk, {next(iter(result['timing'].values()))['points']} points, this machine, shared)")
         lines.append("")
@@ -304,6 +351,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fandisk-points", type=int, default=50000)
     ap.add_argument("--timing-points", type=int, default=200000)
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
+    ap.add_argument("--no-sweep", action="store_true", help="skip the Fandisk grid (default vs best)")
     args = ap.parse_args(argv)
 
     clouds = load_clouds(args.fandisk_points)
@@ -328,6 +376,10 @@ def main(argv=None) -> int:
     result["means_validation"] = set_means(result["clouds"]["default"], clouds, "validation")
     result["competitors"] = competitor_rows(clouds)
     result["competitor_means"] = {c: set_means(rows, clouds) for c, rows in result["competitors"].items()}
+    result["sweep"] = {} if args.no_sweep else fandisk_sweep(clouds)
+    for key, row in result["sweep"].items():
+        print(f"sweep {key}: default {row['default']:.3f}, best {row['best']:.3f} at {row['best_config']}",
+              flush=True)
     result["timing"] = timing(args.timing_points)
     for label, t in result["timing"].items():
         print(f"timing {label}: {t['seconds']:.2f} s  F1 {t['f1']:.3f}", flush=True)
