@@ -41,6 +41,11 @@ from .splitting import SPLITTERS
 
 Progress = Callable[[str, float], None]
 
+#: Largest r₂ / r of ``scale_noise`` (the defaults give ~2.3 on noisy clouds); bounds
+#: the wide balls (a 4 r ball holds ~16x the points of Ω⁰) on clouds that are not
+#: surfaces (σ̂ ~ spacing).
+MAX_SCALE_RATIO = 4.0
+
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
 MIN_POINTS = 10
 
@@ -288,7 +293,8 @@ def detect(
     base_delta = delta0
     if params.scale_noise > 0 and noise > 0:
         # Second, wider scale (issue 3, scale_noise): keep what is salient at both.
-        r_wide = resolved.radius_abs * (1.0 + params.scale_noise * noise / resolved.spacing)
+        ratio = min(1.0 + params.scale_noise * noise / resolved.spacing, MAX_SCALE_RATIO)
+        r_wide = resolved.radius_abs * ratio
         per_row = indices.size / max(n_pts, 1) * (r_wide / resolved.radius_abs) ** 2
         wide = weight * centroid_projection_wide(work, used_normals, r_wide, work_tree, per_row)
         delta0 = multiscale_saliency(delta0, wide, resolved.radius_abs, r_wide)

@@ -253,7 +253,7 @@ class DetectParams(BaseModel):
         PRESETS["default"]["scale_noise"],
         ge=0,
         le=50,
-        description="Second, wider scale of the saliency: r2 = r x (1 + scale_noise x noise/spacing); "
+        description="Second, wider scale of the saliency: r2 = r x min(1 + scale_noise x noise/spacing, 4); "
         "a point's saliency is r x min(delta_r/r, delta_r2/r2), i.e. it must be salient at both "
         "scales (the auto cut is still read off delta_r); 0 or a noise-free cloud = one scale (the paper).",
         examples=[4.8],

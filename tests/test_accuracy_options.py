@@ -338,3 +338,11 @@ def test_new_levers_validate_and_the_paper_preset_turns_them_off():
     for name in ("noise_model", "scale_noise", "noise_margin"):
         f = DetectParams.model_fields[name]
         assert f.description and f.examples
+
+
+def test_scale_ratio_is_capped():
+    from featdet.detector import MAX_SCALE_RATIO
+    c = synthetic.cube(2000, seed=4, noise=0.01)
+    r = featdet.detect(c.points, {"scale_noise": 50.0})
+    assert r.params.noise_abs > 0
+    assert r.params.wide_radius_abs == pytest.approx(MAX_SCALE_RATIO * r.params.radius_abs)
