@@ -186,6 +186,9 @@ def bilateral_weight(rho, pi, mu_n, mu_p, mode="bilateral"):
 
 #: Entries of one query chunk of :func:`centroid_projection_wide` (~24 bytes each).
 WIDE_CHUNK_ENTRIES = 8_000_000
+#: Up to this many expected entries (4 bytes each) the wide balls are built at once
+#: and reduced by :func:`centroid_projection` (fused kernel with Numba).
+WIDE_SINGLE_ENTRIES = 48_000_000
 
 
 def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row=None):
@@ -193,8 +196,9 @@ def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row
 
     The wider scale of ``scale_noise`` (issue 3): the same quantity as
     :func:`centroid_projection` on Ω⁰, for a ball that may hold many more points, so
-    the balls are queried chunk by chunk and never kept (peak memory
-    ~``WIDE_CHUNK_ENTRIES`` entries whatever the cloud size).
+    the balls are built at once only when they are expected to hold at most
+    ``WIDE_SINGLE_ENTRIES`` entries, else queried chunk by chunk and never kept (peak
+    memory ~``WIDE_CHUNK_ENTRIES`` entries whatever the cloud size).
 
     Parameters
     ----------
@@ -209,8 +213,11 @@ def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row
 
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
-    out = np.empty(n)
     per_row = max(float(entries_per_row or 64.0), 1.0)
+    if per_row * n <= WIDE_SINGLE_ENTRIES:
+        ip, ind = radius_neighbors(points, radius, tree, sort=False)
+        return centroid_projection(points, normals, ip, ind)
+    out = np.empty(n)
     step = max(1, int(WIDE_CHUNK_ENTRIES // per_row))
     start = 0
     while start < n:

@@ -267,12 +267,14 @@ def test_centroid_projection_wide_equals_the_omega0_projection_at_the_same_radiu
     r = 0.08
     ip, ind = radius_neighbors(c.points, r, sort=False)
     ref = centroid_projection(c.points, nrm, ip, ind)
-    old = sal.WIDE_CHUNK_ENTRIES
+    np.testing.assert_allclose(centroid_projection_wide(c.points, nrm, r, entries_per_row=40), ref,
+                               rtol=1e-9, atol=1e-12)  # one pass
+    old = sal.WIDE_CHUNK_ENTRIES, sal.WIDE_SINGLE_ENTRIES
     try:
-        sal.WIDE_CHUNK_ENTRIES = 5000  # many chunks
+        sal.WIDE_CHUNK_ENTRIES, sal.WIDE_SINGLE_ENTRIES = 5000, 0  # many chunks
         got = centroid_projection_wide(c.points, nrm, r, entries_per_row=40)
     finally:
-        sal.WIDE_CHUNK_ENTRIES = old
+        sal.WIDE_CHUNK_ENTRIES, sal.WIDE_SINGLE_ENTRIES = old
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
 
 
