@@ -46,6 +46,11 @@ Progress = Callable[[str, float], None]
 #: surfaces (σ̂ ~ spacing).
 MAX_SCALE_RATIO = 4.0
 
+#: Largest growth of the radius by ``radius_noise`` (r ≤ 2 × radius): without a bound a
+#: cloud that is mostly noise would get balls of any size, and the memory a job needs
+#: could not be known before it runs (service.memory assumes this bound).
+MAX_NOISE_RADIUS_RATIO = 2.0
+
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
 MIN_POINTS = 10
 
@@ -258,7 +263,8 @@ def detect(
         work_tree = None if tree is None else build_tree(work)  # numba: no tree
         if params.normals == "estimate":
             knn_idx = knn(work, params.k_normals + 1, work_tree)
-    radius_abs = resolved.radius_abs + params.radius_noise * noise
+    radius_abs = min(resolved.radius_abs + params.radius_noise * noise,
+                     MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
     resolved = dataclasses.replace(resolved, radius_abs=float(radius_abs), noise_abs=float(noise))
     indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
     stages.done("neighbours")

@@ -239,7 +239,8 @@ class DetectParams(BaseModel):
         ge=0,
         le=50,
         description="Radius grown with the estimated noise: r = radius + radius_noise x "
-        "noise (noise in the unit of radius); 0 = the radius as given (the paper).",
+        "noise (noise in the unit of radius), at most 2 x radius; 0 = the radius as given "
+        "(the paper).",
         examples=[0.0],
     )
     noise_model: Literal["plane", "two_scale"] = Field(

@@ -11,6 +11,14 @@ in the radius ball (the neighbour lists are the pipeline's largest arrays)::
 
 with K = pi r^2 for a radius of r spacings (the density spacing makes such a ball
 hold about pi r^2 points; the nearest-neighbour spacing fewer, so this bounds it).
+Noise can make the balls wider, and how wide is known only once the detection has
+estimated it, so the estimate takes the largest the detector allows: with
+``radius_noise`` the radius may grow to 2 r (K = 4 pi r^2), and with ``scale_noise``
+a second ball of up to 4 times that radius is built, at once when all of them hold at
+most ``featdet.saliency.WIDE_SINGLE_ENTRIES`` entries (PER_NEIGHBOUR bytes each), else
+in chunks (WIDE_CHUNK bytes, whatever the cloud's size)::
+
+    + SAFETY * min(N * K * 16 * PER_NEIGHBOUR, max(WIDE_SINGLE_ENTRIES * PER_NEIGHBOUR, WIDE_CHUNK))
 FIXED covers the chunked queries (the boundary tensor's wider ball is computed in
 chunks of a fixed size, so it costs a constant, not per point).  Absolute radii
 are turned into K by the worker, counting neighbours around a sample of the cloud.
@@ -46,14 +54,20 @@ class Cost:
     fixed: float  # bytes
     per_point: float  # bytes per point
     per_neighbour: float  # bytes per point and neighbour
+    wide_chunk: float = 0.0  # bytes of scale_noise's chunked wide balls
 
 
 #: Measured 2026-12-14 (commit a22b21b + work in progress) with
 #: ``python -m service.memory measure``, rounded up; see docs/reliability.md.
 COSTS = {
-    "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26),
-    "numba": Cost(fixed=20 * MB, per_point=400, per_neighbour=6),
+    "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26, wide_chunk=900 * MB),
+    "numba": Cost(fixed=20 * MB, per_point=400, per_neighbour=6, wide_chunk=750 * MB),
 }
+
+#: The detector's bounds on noise-grown balls (featdet.detector), as ratios of radii.
+NOISE_RADIUS_RATIO = 2.0
+WIDE_RADIUS_RATIO = 4.0
+WIDE_SINGLE_ENTRIES = 48_000_000  # featdet.saliency.WIDE_SINGLE_ENTRIES
 
 
 def backend_cost() -> Cost:
@@ -76,24 +90,41 @@ class MemoryLimitError(Exception):
 
 
 def expected_neighbours(params: dict[str, Any] | None, *, radius_spacings: float | None = None) -> float:
-    """K, the expected points per radius ball, for ``params`` (as the client gave them).
+    """K, the most points per radius ball to expect, for ``params`` (as the client gave them).
 
     ``radius_spacings`` overrides the radius in spacings (the worker's count for an
-    absolute radius); otherwise an absolute radius counts as the default radius.
+    absolute radius); otherwise an absolute radius counts as the default radius. With
+    ``radius_noise`` the radius may grow to twice its value on a noisy cloud.
     """
     from featdet.params import parse_params
 
     p = parse_params(params or {})
     if radius_spacings is None:
         radius_spacings = p.radius if p.length_unit == "spacing" else parse_params({}).radius
-    return max(math.pi * float(radius_spacings) ** 2, 1.0)
+    grow = NOISE_RADIUS_RATIO if p.radius_noise > 0 else 1.0
+    return max(math.pi * (float(radius_spacings) * grow) ** 2, 1.0)
 
 
-def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Cost | None = None) -> int:
-    """Estimated peak memory of one job over the worker's idle footprint, in bytes."""
+def has_wide_scale(params: dict[str, Any] | None) -> bool:
+    """Whether the job may build ``scale_noise``'s second, wider balls."""
+    from featdet.params import parse_params
+
+    return parse_params(params or {}).scale_noise > 0
+
+
+def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Cost | None = None,
+                   wide: bool = False) -> int:
+    """Estimated peak memory of one job over the worker's idle footprint, in bytes.
+
+    ``wide``: the job may build ``scale_noise``'s wider balls (see the module docstring).
+    """
     c = cost if cost is not None else backend_cost()
-    per_point = c.per_point + c.per_neighbour * max(float(neighbours), 0.0)
-    return int(SAFETY * (c.fixed + points * per_point) + 2 * data_bytes)
+    k = min(max(float(neighbours), 0.0), max(points, 1))  # a ball holds at most the cloud
+    total = c.fixed + points * (c.per_point + c.per_neighbour * k)
+    if wide:
+        entries = points * k * WIDE_RADIUS_RATIO**2
+        total += min(entries * c.per_neighbour, max(WIDE_SINGLE_ENTRIES * c.per_neighbour, c.wide_chunk))
+    return int(SAFETY * total + 2 * data_bytes)
 
 
 def _proc_kb(path: str, key: str) -> int | None:
@@ -163,8 +194,8 @@ class Estimate:
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
              data_bytes: int = 0, radius_spacings: float | None = None,
              memory_budget_mb: float = 0.0) -> Estimate:
-    k = expected_neighbours(params, radius_spacings=radius_spacings)
-    need = estimate_bytes(points, k, data_bytes)
+    k = min(expected_neighbours(params, radius_spacings=radius_spacings), max(points, 1))
+    need = estimate_bytes(points, k, data_bytes, wide=has_wide_scale(params))
     available, source = available_bytes(max_job_memory_mb, memory_budget_mb)
     return Estimate(points, k, need, available, source)
 
@@ -198,9 +229,10 @@ def job_need(input_path: Path, input_format: str, params: dict[str, Any] | None)
 
     try:
         declared = inspect_cloud(Path(input_path), input_format)
+        k, wide = expected_neighbours(params), has_wide_scale(params)
         if declared is not None:
-            return estimate_bytes(declared.points, expected_neighbours(params), declared.data_bytes)
-        return estimate_bytes(count_lines(Path(input_path)), expected_neighbours(params))
+            return estimate_bytes(declared.points, k, declared.data_bytes, wide=wide)
+        return estimate_bytes(count_lines(Path(input_path)), k, wide=wide)
     except Exception:  # unreadable or malformed: not this function's to report
         return None
 
@@ -244,7 +276,9 @@ CONFIGS = {  # name -> params: K = 12.6 (radius 2) and 113 (radius 6), boundarie
     "default": {},
     "paper": {"preset": "paper"},
     "radius-6": {"radius": 6.0, "boundary_threshold": 1.0},
+    "noisy": {},  # the defaults on a cube with Gaussian noise of one spacing: the widest balls
 }
+NOISY_SIGMA_SPACINGS = 1.0
 
 
 def _measure_one(n: int, config: str, backend: str, out: str) -> None:
@@ -292,7 +326,11 @@ def _measure_one(n: int, config: str, backend: str, out: str) -> None:
         np.save(small, synthetic.cube(2000, seed=1).points)
         worker.run_pipeline(small, Path(tmp, "small", "results"), params, None, report)  # warm caches
         big = Path(tmp, "big.npy")
-        np.save(big, synthetic.cube(n, seed=1).points)
+        pts = synthetic.cube(n, seed=1).points
+        if config == "noisy":  # a unit cube: spacing ~ sqrt(6 / n)
+            sigma = NOISY_SIGMA_SPACINGS * math.sqrt(6.0 / n)
+            pts = pts + np.random.default_rng(0).normal(0.0, sigma, pts.shape)
+        np.save(big, pts)
         base = child_peak(lambda: None)
         peak = child_peak(lambda: worker.run_pipeline(big, Path(tmp, "big", "results"), params, None, report))
     with open(out, "w") as f:

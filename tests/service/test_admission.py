@@ -70,11 +70,14 @@ def test_job_need_reads_headers_and_counts_text_lines(tmp_path):
 
     declared = inspect_cloud(SAMPLE, "ply")
     assert memory.job_need(SAMPLE, "ply", {}) == memory.estimate_bytes(
-        declared.points, memory.expected_neighbours({}), declared.data_bytes)
+        declared.points, memory.expected_neighbours({}), declared.data_bytes, wide=True)
     txt = tmp_path / "c.xyz"
     txt.write_text("x y z\n" + "0 0 0\n" * 999 + "1 1 1")
     assert memory.count_lines(txt) == 1001
-    assert memory.job_need(txt, "xyz", {"radius": 6}) == memory.estimate_bytes(1001, memory.expected_neighbours({"radius": 6}))
+    assert memory.job_need(txt, "xyz", {"radius": 6}) == memory.estimate_bytes(
+        1001, memory.expected_neighbours({"radius": 6}), wide=True)
+    assert memory.job_need(txt, "xyz", {"preset": "paper"}) == memory.estimate_bytes(
+        1001, memory.expected_neighbours({"preset": "paper"}))  # one scale: no wide balls
     assert memory.job_need(tmp_path / "absent.ply", "ply", {}) is None
 
 
@@ -160,7 +163,7 @@ def budget_server(tmp_path_factory):
 
     declared = inspect_cloud(SAMPLE, "ply")
     one = memory.estimate_bytes(declared.points, memory.expected_neighbours({}), declared.data_bytes,
-                                cost=memory.COSTS["numpy"])
+                                cost=memory.COSTS["numpy"], wide=True)
     srv = Server(tmp_path_factory.mktemp("budget") / "data", env={
         "FEATDET_BACKEND": "numpy", "FEATDET_MEMORY_BUDGET_MB": f"{1.5 * one / MB:.0f}"})
     srv.start()

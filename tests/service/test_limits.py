@@ -20,7 +20,8 @@ BIG = 12_000  # points: under MAX_POINTS, over the memory limit
 
 def _limit_mb() -> float:
     k = memory.expected_neighbours({})
-    fits, too_big = memory.estimate_bytes(3_000, k), memory.estimate_bytes(BIG, k)
+    wide = memory.has_wide_scale({})
+    fits, too_big = memory.estimate_bytes(3_000, k, wide=wide), memory.estimate_bytes(BIG, k, wide=wide)
     assert fits < too_big
     return (fits + too_big) / 2 / memory.MB
 

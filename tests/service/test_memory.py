@@ -14,11 +14,14 @@ from service import memory
 
 
 def test_neighbours_follow_the_radius():
-    assert memory.expected_neighbours({}) == pytest.approx(math.pi * 2.0 ** 2)
-    assert memory.expected_neighbours({"radius": 6}) == pytest.approx(math.pi * 36)
+    # radius_noise (on by default) may double the radius on a noisy cloud: K for 2 r.
+    assert memory.expected_neighbours({"radius_noise": 0}) == pytest.approx(math.pi * 2.0 ** 2)
+    assert memory.expected_neighbours({"radius": 6, "radius_noise": 0}) == pytest.approx(math.pi * 36)
+    assert memory.expected_neighbours({"radius": 6}) == pytest.approx(math.pi * 144)
     # An absolute radius is unknown without the cloud: the default, unless the worker counted it.
-    assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3}) == pytest.approx(math.pi * 4)
-    assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3},
+    assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3, "radius_noise": 0}) == \
+        pytest.approx(math.pi * 4)
+    assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3, "radius_noise": 0},
                                       radius_spacings=10) == pytest.approx(math.pi * 100)
 
 
@@ -63,14 +66,31 @@ def test_check_refuses_with_a_message(monkeypatch):
     assert memory.check(10**9, {}).fits  # nothing known: nothing refused
 
 
-def test_estimate_bounds_a_measured_peak(tmp_path):
+@pytest.mark.parametrize("config", ["default", "noisy"])
+def test_estimate_bounds_a_measured_peak(tmp_path, config):
     """The worker pipeline's real peak RSS (getrusage, in a fresh process) on 30 000 points
-    stays under the estimate, for the backend in use."""
+    stays under the estimate, for the backend in use, on a clean cube and on a noisy one
+    (noise of one spacing: the noise-grown radius and the wide second scale)."""
     from featdet import _backend
 
     out = tmp_path / "m.json"
-    subprocess.run([sys.executable, "-m", "service.memory", "_one", "30000", "default", _backend.BACKEND, str(out)],
+    subprocess.run([sys.executable, "-m", "service.memory", "_one", "30000", config, _backend.BACKEND, str(out)],
                    cwd=REPO, check=True, timeout=300)
     row = json.loads(out.read_text())
-    estimate = memory.estimate_bytes(30_000, memory.expected_neighbours({}), cost=memory.COSTS[row["backend"]])
+    estimate = memory.estimate_bytes(30_000, memory.expected_neighbours({}), cost=memory.COSTS[row["backend"]],
+                                     wide=memory.has_wide_scale({}))
     assert 0 < row["cost"] < estimate, row
+
+
+def test_noise_widens_the_estimate_within_the_detectors_bounds():
+    k_paper = memory.expected_neighbours({"preset": "paper"})
+    assert k_paper == pytest.approx(math.pi * 36)  # no radius_noise: the radius as given
+    assert memory.expected_neighbours({}) == pytest.approx(math.pi * 4.0 ** 2)  # 2 x radius 2
+    assert memory.has_wide_scale({}) and not memory.has_wide_scale({"preset": "paper"})
+    cost = memory.COSTS["numba"]
+    clean = memory.estimate_bytes(10**6, 50, cost=cost)
+    # The wide balls add at most the larger of a one-pass build and a chunked one.
+    extra = memory.estimate_bytes(10**6, 50, cost=cost, wide=True) - clean
+    assert extra == pytest.approx(memory.SAFETY * cost.wide_chunk, rel=1e-6)
+    small = memory.estimate_bytes(2000, 50, cost=cost, wide=True) - memory.estimate_bytes(2000, 50, cost=cost)
+    assert small == pytest.approx(memory.SAFETY * 2000 * 50 * 16 * cost.per_neighbour, rel=1e-6)
