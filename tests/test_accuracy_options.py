@@ -222,6 +222,15 @@ def test_radius_noise_grows_the_radius():
     assert b.params.radius_abs == pytest.approx(a.params.radius_abs + 2.0 * a.params.noise_abs)
 
 
+def test_radius_noise_grows_the_radius_at_most_twofold():
+    # Noise of several spacings: r + radius_noise * noise would be far over 2 r.
+    c = synthetic.cube(3000, seed=4, noise=0.05)
+    a = featdet.detect(c.points, {"radius_noise": 0.0})
+    b = featdet.detect(c.points, {"radius_noise": 50.0})
+    assert a.params.radius_abs + 50.0 * a.params.noise_abs > 2 * a.params.radius_abs
+    assert b.params.radius_abs == pytest.approx(2 * a.params.radius_abs)
+
+
 # ------------------------------------------------------------------ issue 3, second pass:
 # curvature-corrected noise, a second (wider) scale, a noise margin on the cut
 
