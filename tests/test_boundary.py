@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 
+import brute
+
 from featdet.boundary import boundary_scores, detect_boundary, voting_tensors
 
 
@@ -29,12 +31,7 @@ def test_voting_tensor_by_brute_force():
     rb = 0.3
     got = voting_tensors(pts, rb, chunk=17)
     for i in (0, 5, 77, 149):
-        d = np.linalg.norm(pts - pts[i], axis=1)
-        nb = pts[d < rb]
-        w = np.exp(-(d[d < rb] ** 2) / rb**2)
-        c = nb - nb.mean(0)
-        ref = (w[:, None, None] * np.einsum("ei,ej->eij", c, c)).sum(0) / w.sum()
-        assert np.allclose(got[i], ref, rtol=1e-10, atol=1e-14)
+        assert np.allclose(got[i], brute.voting_tensor(pts, i, rb), rtol=1e-10, atol=1e-14)
 
 
 def test_disk_rim_is_boundary_and_interior_is_not():

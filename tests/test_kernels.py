@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import brute
+
 import featdet
 from featdet import _backend, adaptive, boundary, denoise, neighbors, normals, saliency, splitting, synthetic
 
@@ -183,12 +185,7 @@ def test_far_outlier_boundary_tensors_are_brute_force(backend, z):
     got = boundary.voting_tensors(pts, rb)
     score, _ = boundary.detect_boundary(pts, rb, 0.4)
     for i in list(range(0, len(pts), 11)) + [152]:
-        d = np.linalg.norm(pts - pts[i], axis=1)
-        nb = pts[d < rb]
-        w = np.exp(-(d[d < rb] ** 2) / rb**2)
-        c = nb - nb.mean(0)
-        ref = (w[:, None, None] * np.einsum("ei,ej->eij", c, c)).sum(0) / w.sum()
-        assert np.allclose(got[i], ref, rtol=1e-10, atol=1e-14)
+        assert np.allclose(got[i], brute.voting_tensor(pts, i, rb), rtol=1e-10, atol=1e-14)
     assert np.allclose(score, boundary.boundary_scores(got), atol=1e-12)
 
 
@@ -434,12 +431,7 @@ def test_voting_tensors_and_scores_are_brute_force(backend):
     got = boundary.voting_tensors(pts, rb)
     score, mask = boundary.detect_boundary(pts, rb, 0.4)
     for i in range(0, len(pts), 7):
-        d = np.linalg.norm(pts - pts[i], axis=1)
-        nb = pts[d < rb]
-        w = np.exp(-(d[d < rb] ** 2) / rb**2)
-        c = nb - nb.mean(0)
-        ref = (w[:, None, None] * np.einsum("ei,ej->eij", c, c)).sum(0) / w.sum()
-        assert np.allclose(got[i], ref, rtol=1e-10, atol=1e-14)
+        assert np.allclose(got[i], brute.voting_tensor(pts, i, rb), rtol=1e-10, atol=1e-14)
     assert np.allclose(score, boundary.boundary_scores(got), atol=1e-12)
     assert np.array_equal(mask, score > 0.4)
 
