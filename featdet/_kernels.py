@@ -1426,45 +1426,37 @@ def _mst_orient_signs(points, normals, nbr, nblk):
 # ----------------------------------------------------------------------------- saliency
 
 
+@njit(inline="always", **_JIT)
+def _mean_offset(points, indptr, indices, mask, use_mask, i):
+    """Mean of p_j - p_i over row i's (masked) entries, and their count (mean 0 if none)."""
+    px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+    sx = sy = sz = 0.0
+    c = 0
+    for e in range(indptr[i], indptr[i + 1]):
+        if use_mask and not mask[e]:
+            continue
+        j = indices[e]
+        sx += points[j, 0] - px
+        sy += points[j, 1] - py
+        sz += points[j, 2] - pz
+        c += 1
+    den = max(c, 1)
+    return sx / den, sy / den, sz / den, c
+
+
 @njit(**_PJIT)
 def centroid_offsets_csr(points, indptr, indices, mask, use_mask, off, counts):
     n = indptr.size - 1
     for i in prange(n):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        sx = sy = sz = 0.0
-        c = 0
-        for e in range(indptr[i], indptr[i + 1]):
-            if use_mask and not mask[e]:
-                continue
-            j = indices[e]
-            sx += points[j, 0] - px
-            sy += points[j, 1] - py
-            sz += points[j, 2] - pz
-            c += 1
-        den = max(c, 1)
-        off[i, 0] = sx / den
-        off[i, 1] = sy / den
-        off[i, 2] = sz / den
-        counts[i] = c
+        off[i, 0], off[i, 1], off[i, 2], counts[i] = _mean_offset(points, indptr, indices, mask, use_mask, i)
 
 
 @njit(**_PJIT)
 def centroid_projection_csr(points, normals, indptr, indices, mask, use_mask, out):
     n = indptr.size - 1
     for i in prange(n):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        sx = sy = sz = 0.0
-        c = 0
-        for e in range(indptr[i], indptr[i + 1]):
-            if use_mask and not mask[e]:
-                continue
-            j = indices[e]
-            sx += points[j, 0] - px
-            sy += points[j, 1] - py
-            sz += points[j, 2] - pz
-            c += 1
-        den = max(c, 1)
-        out[i] = abs(sx / den * normals[i, 0] + sy / den * normals[i, 1] + sz / den * normals[i, 2])
+        ox, oy, oz, _ = _mean_offset(points, indptr, indices, mask, use_mask, i)
+        out[i] = abs(ox * normals[i, 0] + oy * normals[i, 1] + oz * normals[i, 2])
 
 
 @njit(**_PJIT)
