@@ -26,7 +26,6 @@ import datetime as _dt
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -41,6 +40,7 @@ from featdet.io import read_cloud  # noqa: E402
 from featdet.mesh import fandisk, shared_data_root  # noqa: E402
 from featdet.metrics import score, truth_from_cloud  # noqa: E402
 from featdet.params import PRESETS  # noqa: E402
+from report import commit_label, replace_section  # noqa: E402  (bench/report.py)
 
 COMPETITORS = ["pced", "abc", "CA", "pcpnetabc", "ecnet"]
 COMPETITOR_NAMES = {
@@ -87,17 +87,6 @@ ABLATION = {
     "paper": {"preset": "paper"},
 }
 METRICS = ["precision", "recall", "iou", "f1", "mcc"]
-
-
-def commit() -> str:
-    try:
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
-                             capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True).stdout.strip()
-        return rev + ("+local changes" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def load_clouds(fandisk_points: int):
@@ -330,21 +319,6 @@ def markdown(result) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_docs(text: str, path: Path) -> None:
-    """Replace the ``## Accuracy`` section of ``path`` (up to the next ``## ``), keep the rest."""
-    old = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n\n"
-    lines = old.splitlines(keepends=True)
-    start = next((i for i, l in enumerate(lines) if l.rstrip() == "## Accuracy"), None)
-    if start is None:
-        new = old.rstrip("\n") + "\n\n" + text
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
-        new = "".join(lines[:start]) + text + ("\n" if end < len(lines) else "") + "".join(lines[end:])
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(new, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="defaults and paper only (no ablation)")
@@ -357,7 +331,7 @@ def main(argv=None) -> int:
     clouds = load_clouds(args.fandisk_points)
     configs = {"default": {}, "paper": {"preset": "paper"}} if args.quick else dict(ABLATION)
     result = {
-        "date": _dt.date.today().isoformat(), "commit": commit(),
+        "date": _dt.date.today().isoformat(), "commit": commit_label(ROOT),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "fandisk_points": args.fandisk_points,
         "tuning": sorted("/".join(k) for k in TUNING),
@@ -388,7 +362,7 @@ def main(argv=None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "accuracy.json").write_text(json.dumps(result, indent=1, default=float), encoding="utf-8")
     if not args.no_docs:
-        write_docs(markdown(result), ROOT / "docs" / "benchmarks.md")
+        replace_section(ROOT / "docs" / "benchmarks.md", "## Accuracy", markdown(result))
     print(f"wrote {out_dir / 'accuracy.json'}" + ("" if args.no_docs else " and docs/benchmarks.md"))
     return 0
 

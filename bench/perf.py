@@ -46,6 +46,8 @@ import threading
 import time
 from pathlib import Path
 
+from report import commit_label, replace_section  # bench/report.py
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
 DOCS = ROOT / "docs" / "benchmarks.md"
@@ -329,13 +331,6 @@ def bench_service(cli_200k_wall: float | None, repeat: int, max_busy: float, wai
 
 
 def machine() -> dict:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                                text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True,
-                               text=True).stdout.strip()
-    except OSError:
-        commit, dirty = "unknown", ""
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as fh:
@@ -350,7 +345,7 @@ def machine() -> dict:
 
     info = {
         "date": _dt.date.today().isoformat(),
-        "commit": commit + ("+local changes" if dirty else ""),
+        "commit": commit_label(ROOT),
         "cpu": cpu,
         "cores": os.cpu_count(),
         "memory_gb": round(mem_gb, 1),
@@ -459,23 +454,6 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_docs(section: str, path: Path) -> None:
-    """Replace the ``## Speed and memory`` section of ``path`` (up to the next ``## ``)."""
-    text = path.read_text() if path.exists() else "# Benchmarks\n"
-    lines = text.splitlines()
-    start = next((i for i, l in enumerate(lines) if l.rstrip() == SECTION), None)
-    if start is None:
-        new = text.rstrip("\n") + "\n\n" + section
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
-        before = "\n".join(lines[:start]).rstrip("\n")
-        after = "\n".join(lines[end:])
-        new = (before + "\n\n" if before else "") + section + ("\n" + after + "\n" if after else "")
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(new)
-    os.replace(tmp, path)
-
-
 def check_targets(cli: dict) -> list[dict]:
     rows = cli.get("default", {})
     out = []
@@ -514,7 +492,7 @@ def main(argv: list[str] | None = None) -> int:
         for table in ("cli", "reference"):  # JSON keys are strings
             for preset, rows in result.get(table, {}).items():
                 result[table][preset] = {int(n): r for n, r in rows.items()}
-        write_docs(markdown(result), DOCS)
+        replace_section(DOCS, SECTION, markdown(result))
         print(f"re-rendered {DOCS}")
         return 0
 
@@ -572,7 +550,7 @@ def main(argv: list[str] | None = None) -> int:
     text = markdown(result)
     print(text)
     if not args.no_docs:
-        write_docs(text, DOCS)
+        replace_section(DOCS, SECTION, text)
         print(f"wrote {OUT / 'perf.json'} and {DOCS}")
     return 0
 
