@@ -45,6 +45,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+# The detector's bounds on noise-grown balls, as ratios of radii, and the largest wide
+# balls it builds in one pass: the estimate must follow them, so it reads them.
+from featdet.detector import MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO
+from featdet.saliency import WIDE_SINGLE_ENTRIES
+
 MB = 1_000_000
 SAFETY = 1.5
 
@@ -63,11 +68,6 @@ COSTS = {
     "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26, wide_chunk=900 * MB),
     "numba": Cost(fixed=20 * MB, per_point=400, per_neighbour=6, wide_chunk=750 * MB),
 }
-
-#: The detector's bounds on noise-grown balls (featdet.detector), as ratios of radii.
-NOISE_RADIUS_RATIO = 2.0
-WIDE_RADIUS_RATIO = 4.0
-WIDE_SINGLE_ENTRIES = 48_000_000  # featdet.saliency.WIDE_SINGLE_ENTRIES
 
 
 def backend_cost() -> Cost:
@@ -101,7 +101,7 @@ def expected_neighbours(params: dict[str, Any] | None, *, radius_spacings: float
     p = parse_params(params or {})
     if radius_spacings is None:
         radius_spacings = p.radius if p.length_unit == "spacing" else parse_params({}).radius
-    grow = NOISE_RADIUS_RATIO if p.radius_noise > 0 else 1.0
+    grow = MAX_NOISE_RADIUS_RATIO if p.radius_noise > 0 else 1.0
     return max(math.pi * (float(radius_spacings) * grow) ** 2, 1.0)
 
 
@@ -122,7 +122,7 @@ def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Co
     k = min(max(float(neighbours), 0.0), max(points, 1))  # a ball holds at most the cloud
     total = c.fixed + points * (c.per_point + c.per_neighbour * k)
     if wide:
-        entries = points * k * WIDE_RADIUS_RATIO**2
+        entries = points * k * MAX_SCALE_RATIO**2
         total += min(entries * c.per_neighbour, max(WIDE_SINGLE_ENTRIES * c.per_neighbour, c.wide_chunk))
     return int(SAFETY * total + 2 * data_bytes)
 
