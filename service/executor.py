@@ -43,6 +43,7 @@ from typing import Protocol
 
 from . import files
 from .admission import Decision, MemoryGate, Reservation, Verdict
+from .recovery import requeue_or_fail
 from .store import Job, JobStatus, JobStore
 from .worker import WorkerConfig, init_worker, run_job, warm_up
 
@@ -169,7 +170,7 @@ class LocalProcessExecutor:
         self.max_attempts = max_attempts  # a graceful stop queues a job again while it has attempts left
         self._need = need or (lambda job: None)
         self._needs: dict[str, int | None] = {}  # job id -> estimate, computed once
-        self._waiting: tuple[str, str] | None = None  # (job id, why) of a head waiting for memory
+        self._waiting: str | None = None  # id of the queue's head while it waits for memory
         self._events: queue.Queue[tuple] = queue.Queue()
         self._lock = threading.Lock()  # guards _pending, _busy, _live, _accepting
         self._pending: deque[str] = deque()
@@ -321,9 +322,9 @@ class LocalProcessExecutor:
                 return
             decision = self._admit(job)
             if decision.verdict == Verdict.wait:
-                if self._waiting is None or self._waiting[0] != job.job_id:
+                if self._waiting != job.job_id:  # log once per job
                     log.info("job %s waits for memory: %s", job.job_id, decision.reason)
-                self._waiting = (job.job_id, decision.reason)
+                self._waiting = job.job_id
                 return
             self._waiting = None
             with self._lock:
@@ -489,13 +490,9 @@ class LocalProcessExecutor:
             job = self.store.get(job_id)
             if job is None or job.status != JobStatus.running:
                 continue  # it finished (or was dismissed) before its worker stopped
-            if job.attempts < self.max_attempts:
-                self.store.requeue(job_id, "Queued again: the service stopped while this job was running.")
-            else:
-                self.store.finish(job_id, JobStatus.failed,
-                                  "The service stopped while this job was running; submit it again.",
-                                  from_status=[JobStatus.running])
-            files.remove_results(job.result_dir)
+            requeue_or_fail(self.store, job, self.max_attempts,
+                            "Queued again: the service stopped while this job was running.",
+                            "The service stopped while this job was running; submit it again.")
         with self._lock:
             self._live = 0
             self._busy = 0

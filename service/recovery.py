@@ -1,13 +1,17 @@
-"""What the service does with the jobs it finds in the store when it starts."""
+"""Jobs a run of the service leaves behind: what a start does with them, and how a cut-off
+run is queued again or failed (also at a graceful stop)."""
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import files
-from .executor import Executor
-from .store import JobStatus, JobStore
+from .store import Job, JobStatus, JobStore
+
+if TYPE_CHECKING:  # the executor imports this module (requeue_or_fail)
+    from .executor import Executor
 
 log = logging.getLogger("featdet.service")
 
@@ -22,6 +26,18 @@ def interrupted_message(attempts: int) -> str:
             f"{attempts}); it was not started again. Submit it again.")
 
 
+def requeue_or_fail(store: JobStore, job: Job, max_attempts: int, requeued: str, failed: str) -> bool:
+    """A job whose run was cut off (by a restart or a stop): back to ``accepted`` with
+    message ``requeued`` while it has been started fewer than ``max_attempts`` times,
+    else ``failed`` with message ``failed``; whatever the run had written is removed.
+    True if it was queued again."""
+    files.remove_results(job.result_dir)
+    if job.attempts < max_attempts:
+        return store.requeue(job.job_id, requeued)
+    store.finish(job.job_id, JobStatus.failed, failed, from_status=[JobStatus.running])
+    return False
+
+
 def requeue_or_fail_interrupted(store: JobStore, max_attempts: int) -> tuple[list[str], list[str]]:
     """Jobs left ``running`` by a previous run: queued again while they have attempts
     left, else failed (call before any worker starts).  Returns (requeued, failed) ids."""
@@ -30,17 +46,14 @@ def requeue_or_fail_interrupted(store: JobStore, max_attempts: int) -> tuple[lis
         job = store.get(job_id)
         if job is None:
             continue
-        files.remove_results(job.result_dir)  # whatever the interrupted run left
-        if job.attempts < max_attempts:
-            if store.requeue(job_id, REQUEUED):
-                requeued.append(job_id)
-        elif store.finish(job_id, JobStatus.failed, interrupted_message(max_attempts),
-                          from_status=[JobStatus.running]):
+        if requeue_or_fail(store, job, max_attempts, REQUEUED, interrupted_message(max_attempts)):
+            requeued.append(job_id)
+        else:
             failed.append(job_id)
     return requeued, failed
 
 
-def requeue_accepted(store: JobStore, executor: Executor) -> list[str]:
+def requeue_accepted(store: JobStore, executor: "Executor") -> list[str]:
     """Queue the jobs left ``accepted`` by a previous run, oldest first."""
     ids = store.ids_with_status(JobStatus.accepted)
     for job_id in ids:
@@ -61,7 +74,7 @@ def remove_orphans(store: JobStore, jobs_dir: Path) -> list[str]:
     return files.remove_orphans(jobs_dir, known)
 
 
-def recover(store: JobStore, executor: Executor, jobs_dir: Path, max_attempts: int = 1) -> None:
+def recover(store: JobStore, executor: "Executor", jobs_dir: Path, max_attempts: int = 1) -> None:
     """Run at start-up, with the executor started."""
     again, failed = requeue_or_fail_interrupted(store, max_attempts)
     orphans = remove_orphans(store, jobs_dir)
