@@ -225,12 +225,14 @@ def detect(
     density = params.spacing_mode == "density"
     two_scale = needs_noise and params.noise_model == "two_scale"
     k_wide = NOISE_K_WIDE + 1 if two_scale else 0  # the two-scale noise estimate's neighbours
+    # One kNN query serves the normals, the density spacing and the noise estimate.
+    k_query = max(params.k_normals + 1, DENSITY_K + 1 if density else 0, k_wide)
     knn_all = None
     if density:
         # The density spacing replaces the mean spacing r̄, so r̄ is not computed
         # (issue 5): r̄ = 0 (the error below) iff no point has a distinct nearest
         # other point, which the kNN rows (itself among the first two) tell.
-        knn_all = knn(points, max(params.k_normals + 1, DENSITY_K + 1, k_wide), tree)
+        knn_all = knn(points, k_query, tree)
         spaced = _nearest_other_positive(points, knn_all)
     else:
         spacing = mean_spacing(points, tree)
@@ -247,7 +249,7 @@ def detect(
     noise = 0.0
     if params.normals == "estimate" or needs_noise or density:
         if knn_all is None:
-            knn_all = knn(points, max(params.k_normals + 1, k_wide), tree)
+            knn_all = knn(points, k_query, tree)
         knn_idx = knn_all[:, : params.k_normals + 1]
         if density:
             spacing = density_spacing(points, knn_all)
