@@ -109,6 +109,9 @@ class _Slot:
     generation: int = 0
     pool: ProcessPoolExecutor | None = None
     pid: int | None = None  # the worker's pid once warm
+    # Its multiprocessing.Process, kept once warm: the pool drops its own reference when it
+    # breaks, and the exit status that names a kill would be lost with it.
+    process: multiprocessing.process.BaseProcess | None = None
     warm_future: Future | None = None
     job_id: str | None = None
     future: Future | None = None
@@ -260,7 +263,7 @@ class LocalProcessExecutor:
             with self._lock:
                 self._live -= 1
         slot.generation += 1
-        slot.pid, slot.idle_rss = None, None
+        slot.pid, slot.idle_rss, slot.process = None, None, None
         slot.pool = ProcessPoolExecutor(max_workers=1, mp_context=self._ctx,
                                         initializer=self._initializer, initargs=self._initargs)
         generation, index = slot.generation, slot.index
@@ -274,6 +277,7 @@ class LocalProcessExecutor:
         if exc is None:
             slot.pid = int(slot.warm_future.result())
             slot.idle_rss = self._gate_rss(slot.pid)
+            slot.process = (getattr(slot.pool, "_processes", None) or {}).get(slot.pid)  # private: best effort
             slot.warm_failures = 0
             with self._lock:
                 self._live += 1
@@ -444,9 +448,9 @@ class LocalProcessExecutor:
     def _death_message(slot: _Slot) -> str:
         """Why the slot's worker died, as precisely as its exit status tells."""
         code = None
-        try:  # the pool keeps its Process objects (a private attribute: best effort)
+        try:  # the Process kept when the worker became warm, else the pool's own
             procs = getattr(slot.pool, "_processes", None) or {}
-            proc = procs.get(slot.pid) if slot.pid is not None else None
+            proc = slot.process or (procs.get(slot.pid) if slot.pid is not None else None)
             if proc is not None:
                 proc.join(timeout=1.0)
                 code = proc.exitcode

@@ -102,3 +102,22 @@ def test_queue_is_bounded(store, tmp_path):
     assert status(store, a) == JobStatus.failed
     assert "service stopped" in store.get(a).message
     assert status(store, b) == JobStatus.accepted and status(store, c) == JobStatus.accepted
+
+
+def test_death_message_names_the_kill_after_the_pool_dropped_its_process():
+    # A broken pool clears its own table of processes, possibly before the supervisor
+    # asks it for the dead worker's exit status: the slot keeps the Process for that.
+    import multiprocessing
+    import os
+    import signal
+
+    from service.executor import LocalProcessExecutor, _Slot
+
+    proc = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(60,))
+    proc.start()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.join(10)
+    message = LocalProcessExecutor._death_message(_Slot(index=0, pid=proc.pid, process=proc))
+    assert "killed by SIGKILL" in message and "submit it again" in message
+    unknown = LocalProcessExecutor._death_message(_Slot(index=0, pid=proc.pid))
+    assert "it may have run out of memory" in unknown
