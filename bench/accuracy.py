@@ -16,7 +16,8 @@ the ``## Accuracy`` section of ``docs/benchmarks.md`` (other sections untouched)
 Options: ``--quick`` (defaults and paper only, no ablation), ``--fandisk-points N``
 (default 50000), ``--timing-points N`` (Fandisk size of the timing runs, default
 200000; 0 skips them), ``--no-sweep`` (skip the Fandisk grid of "defaults vs the best
-setting"), ``--no-docs``.
+setting"), ``--no-docs``. A full run takes about 11 minutes on this machine's 2 cores,
+6 of them in the Fandisk grid (112 settings, some with very wide balls).
 """
 
 from __future__ import annotations
@@ -70,20 +71,26 @@ ABLATION = {
     "- auto alpha (fixed alpha=0.08, 3 rounds)": {"alpha_mode": "fixed", "rounds": 3},
     "- denoise": {"denoise": 0.0},
     "- density spacing (mean NN)": {"spacing_mode": "nearest"},
-    "- radius 2 (radius 6)": {"radius": PAPER["radius"]},
+    f"- radius {PRESETS['default']['radius']:g} (radius 6)": {"radius": PAPER["radius"]},
     "- no weight (bilateral std)": {"weight": "bilateral"},
     "- single round (3 rounds)": {"rounds": 3},
-    "+ boundaries off (eps_b 1)": {"boundary_threshold": 1.0},
+    "+ boundaries on (eps_b 0.45)": {"boundary_threshold": PAPER["boundary_threshold"]},
     "- saliency floor (0)": {"min_saliency": 0.0},
     "+ bilateral mean weight": {"weight": "bilateral", "weight_statistic": "mean"},
     "- radius_noise (0)": {"radius_noise": 0.0},
-    "- two-scale noise (plane residual)": {"noise_model": "plane"},
+    "- wide noise (the 8/16 two-scale estimate)": {"noise_model": "two_scale"},
+    "- curvature-corrected noise (plane residual)": {"noise_model": "plane"},
     "- second scale (scale_noise 0)": {"scale_noise": 0.0},
     "- noise margin (0)": {"noise_margin": 0.0},
     "- issue-3 second pass (plane noise, one scale, no margin, denoise 3, radius_noise 0)": {
         "noise_model": "plane", "scale_noise": 0.0, "noise_margin": 0.0, "denoise": 3.0,
         "radius_noise": 0.0},
+    "+ radius 2": {"radius": 2.0},
     "+ radius 3": {"radius": 3.0},
+    "- issue-3 third pass (the previous defaults: radius 2 + 1 σ̂, 8/16 noise, scale_noise 4.8, "
+    "Otsu x 1.25, margin 0.15, boundaries on)": {
+        "radius": 2.0, "radius_noise": 1.0, "noise_model": "two_scale", "scale_noise": 4.8,
+        "auto_alpha_factor": 1.25, "noise_margin": 0.15, "boundary_threshold": PAPER["boundary_threshold"]},
     "paper": {"preset": "paper"},
 }
 METRICS = ["precision", "recall", "iou", "f1", "mcc"]
@@ -161,8 +168,8 @@ def competitor_rows(clouds):
 #: Fandisk clouds of the goal "default within 0.05 of the best setting found" and the
 #: grid searched for that best (the defaults with these fields changed).
 SWEEP_CLOUDS = ["noise_0.003", "noise_0.010"]
-SWEEP_GRID = {"radius": [2.0, 2.5, 3.0, 3.5, 4.0], "auto_alpha_factor": [1.0, 1.25, 1.5],
-              "scale_noise": [0.0, 4.8]}
+SWEEP_GRID = {"radius": [1.6, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0], "auto_alpha_factor": [0.85, 1.0, 1.25, 1.5],
+              "scale_noise": [0.0, 2.0, 4.0, 4.8]}
 
 
 def fandisk_sweep(clouds):
@@ -189,7 +196,7 @@ def timing(points_n: int):
     c = fandisk(points_n, noise=0.0, seed=1)
     cfgs = {
         "default": {},
-        "paper at the default radius (2 density spacings)": {
+        f"paper at the default radius ({PRESETS['default']['radius']:g} density spacings)": {
             "preset": "paper", "radius": PRESETS["default"]["radius"],
             "spacing_mode": PRESETS["default"]["spacing_mode"]},
         "paper": {"preset": "paper"},

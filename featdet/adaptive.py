@@ -10,14 +10,16 @@ distribution of the first-round saliency δ⁰ instead of being fixed.
   along the normal it grows like ``σ·sqrt((k−3)/k)``. The median ignores the minority
   of points whose patch straddles an edge. :func:`estimate_noise_two_scale`
   (``noise_model='two_scale'``) also removes the part due to curvature, from the
-  growth of the residual between 8 and 16 neighbours.
+  growth of the residual between 8 and 16 neighbours; :func:`estimate_noise_wide`
+  (``'wide'``) repeats it on 16 and 32 neighbours, where it does not saturate when
+  the noise nears the spacing.
 - :func:`otsu_threshold` — Otsu's threshold (maximum between-class variance) of a
   sample, from a fixed 256-bin histogram over ``[0, q99.5]`` (deterministic, O(N)).
 - :func:`auto_threshold` / :func:`auto_alpha` — features are the points with
   ``δ⁰ > max(factor · Otsu(δ⁰), floor)`` (+ ``noise_margin`` · σ̂; with ``scale_noise``
   Otsu is taken on the base scale and the cut applied to the multi-scale δ⁰). On a CAD shape δ⁰ is bimodal (≈0 on faces,
-  large on edges); Otsu sits between the modes, and the factor (> 1) moves the cut
-  towards the edge mode, where labelled edge bands end (measured: docs/benchmarks.md).
+  large on edges); Otsu sits between the modes, and a factor > 1 moves the cut
+  towards the edge mode, which narrows the bands (the default is 1: docs/method.md).
   The floor (``min_saliency``) keeps a shape without edges (a plane: δ⁰ ≈ 0
   everywhere, Otsu then splits round-off) free of features.
 
@@ -107,6 +109,51 @@ def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
     b2 = (r16 - g * r8) / (kb * kb - g * ka * ka)
     sig2 = np.clip(r8 - ka * ka * b2, 0.0, r8)
     return float(np.sqrt(np.median(sig2)))
+
+
+#: Neighbours of the wider pair of ``noise_model='wide'`` (residuals of 16 and 32 NN).
+NOISE_K_WIDEST = 32
+#: Two-scale σ̂ below this share of the spacing is read as no noise by ``'wide'``: the
+#: estimate's own bias on noise-free shapes (measured 0.000–0.016 h on SHREC and clean
+#: ABC; the noisy clouds give 0.25–0.3 h).
+NOISE_GATE = 0.02
+#: Largest ratio of the ``'wide'`` estimate to the two-scale one: the wide pair also sees
+#: the shape on small models, the 8/16 pair bounds how much of it can be noise.
+NOISE_WIDE_GAIN = 2.5
+
+
+def estimate_noise_wide(points: np.ndarray, knn_idx: np.ndarray, spacing: float,
+                        small: float | None = None) -> float:
+    """σ̂ of ``noise_model='wide'``: the two-scale estimate from 16 and 32 neighbours.
+
+    The 8-NN residual saturates once the noise σ nears the spacing: the 8 nearest
+    neighbours of a point are then the ones nearest to it *across* the noisy layer, and
+    the density spacing h itself grows with σ, so the two-scale σ̂/h stays at 0.25–0.29
+    from σ = 0.5 h to σ = 3 h (ABC with noise 0.04, Fandisk at 0.3–2.5 %). The same
+    estimate on 16 and 32 neighbours, whose balls are twice as wide, keeps growing
+    (0.38–0.40 h, 0.47 h, 0.59 h) but also sees the shape of small models, so it is
+    kept within ``[1, NOISE_WIDE_GAIN]`` × the 8/16 estimate ``small``, and a ``small``
+    below ``NOISE_GATE`` × ``spacing`` (the estimate's bias on noise-free curved
+    shapes) gives 0.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    knn_idx : ndarray of int, shape (N, K), K > NOISE_K_WIDEST
+        Nearest neighbours, itself first.
+    spacing : float
+        The spacing unit h (a length).
+    small : float, optional
+        :func:`estimate_noise_two_scale` of the same cloud, if already computed.
+    """
+    if small is None:
+        small = estimate_noise_two_scale(points, knn_idx)
+    if not small >= NOISE_GATE * spacing:
+        return 0.0
+    if knn_idx.shape[1] <= NOISE_K_WIDEST:
+        return float(small)
+    wide = estimate_noise_two_scale(points, knn_idx, NOISE_K_WIDE, NOISE_K_WIDEST)
+    return float(np.clip(wide, small, NOISE_WIDE_GAIN * small))
 
 
 def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:

@@ -23,8 +23,8 @@ from typing import Callable
 
 import numpy as np
 
-from .adaptive import (DENSITY_K, NOISE_K_WIDE, auto_alpha, completed_schedule, density_spacing,
-                       estimate_noise, estimate_noise_two_scale)
+from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, auto_alpha, completed_schedule,
+                       density_spacing, estimate_noise, estimate_noise_two_scale, estimate_noise_wide)
 from . import _backend
 from .boundary import detect_boundary
 from .denoise import clipped_projection
@@ -223,7 +223,7 @@ def detect(
     needs_noise = (params.denoise > 0 or params.radius_noise > 0 or params.scale_noise > 0
                    or params.noise_margin > 0)
     density = params.spacing_mode == "density"
-    two_scale = needs_noise and params.noise_model == "two_scale"
+    two_scale = needs_noise and params.noise_model in ("two_scale", "wide")
     k_wide = NOISE_K_WIDE + 1 if two_scale else 0  # the two-scale noise estimate's neighbours
     # One kNN query serves the normals, the density spacing and the noise estimate.
     k_query = max(params.k_normals + 1, DENSITY_K + 1 if density else 0, k_wide)
@@ -256,6 +256,8 @@ def detect(
         if needs_noise:
             noise = estimate_noise_two_scale(points, knn_all) if two_scale else estimate_noise(points, knn_all)
         del knn_all
+        if needs_noise and params.noise_model == "wide":
+            noise = _wide_noise(points, noise, spacing, tree)
     resolved = params.resolve(spacing)
     stages.done("spacing")
 
@@ -344,6 +346,17 @@ def detect(
         timings=stages.timings,
     )
     return _in_input_order(result, perm)
+
+
+def _wide_noise(points: np.ndarray, small: float, spacing: float, tree) -> float:
+    """``noise_model='wide'``: σ̂ from 16 and 32 neighbours, given the 8/16 estimate.
+
+    The 33 neighbours are queried only past the gate (a noisy cloud): clean clouds, the
+    common case, pay nothing for them.
+    """
+    if not small >= NOISE_GATE * spacing:
+        return 0.0
+    return estimate_noise_wide(points, knn(points, NOISE_K_WIDEST + 1, tree), spacing, small=small)
 
 
 def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:

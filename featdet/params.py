@@ -58,34 +58,42 @@ PRESETS: dict[str, dict[str, Any]] = {
 # and docs/benchmarks.md the measured effect of each.
 PRESETS["default"] = {
     **PRESETS["paper"],
-    # Thin CAD edges: the labelled edge bands are ~3 spacings wide; a ball of 2
-    # spacings (~13 points) localises them, a 6 r̄ ball smears them over 12 spacings.
-    "radius": 2.0,
+    # Thin CAD edges: the labelled edge bands are ~3 spacings wide; a ball of 1.6
+    # spacings (~8 points) localises them and resolves detail 2 spacings apart (SHREC),
+    # a 6 r̄ ball smears them over 12 spacings. Noise widens it (radius_noise below).
+    "radius": 1.6,
     # Spacing = sqrt(area per point), not the nearest-neighbour distance (which halves
     # on randomly sampled clouds and would leave ~4 points in the ball).
     "spacing_mode": "density",
-    # Boundaries stay on, as in the paper: on the closed labelled clouds they cost
-    # < 0.01 mean F1 (SHREC; nothing on ABC), and open scans need them. The tensor
-    # needs a wider ball than the small default radius: 2r = 4 spacings finds 58 % of
-    # an open disk's rim, 6 spacings 80 %+.
+    # Boundaries off (boundary_threshold 1): no labelled set counts a rim as an edge,
+    # and on the open ones (SHREC 04 and 11, TwoPlane90) the rims cost 0.02 (SHREC)
+    # and 0.05 (PCEDNet default) mean F1. Open scans ask for them with
+    # boundary_threshold 0.45 (the paper's value; the paper preset has them on). The
+    # tensor then needs a wider ball than the small default radius: 2r = 4 spacings
+    # finds 58 % of an open disk's rim, 6 spacings 80 %+.
+    "boundary_threshold": 1.0,
     "boundary_radius": 6.0,
     # The bilateral weight's standard deviations peak beside a thin edge, not on it.
     "weight": "none",
     # Splitting rounds grow δ beside edges; one round = a threshold on δ⁰.
     "rounds": 1,
-    # alpha from the saliency distribution (Otsu x 1.25) instead of a fixed 8 %.
+    # alpha from the saliency distribution (Otsu's threshold) instead of a fixed 8 %.
     "alpha_mode": "auto",
-    # Noise-clipped projection by at most 4 σ̂ before everything else (σ̂ from the
-    # curvature-corrected two-scale estimate, which is ~0 on noise-free curved shapes).
+    "auto_alpha_factor": 1.0,
+    # Noise-clipped projection by at most 4 σ̂ before everything else. σ̂ is the
+    # curvature-corrected two-scale estimate on 16 and 32 neighbours ('wide'): ~0 on
+    # noise-free curved shapes, and unlike the 8/16 one it still grows once the noise
+    # nears the spacing (ABC with noise 0.04: 0.39 h; Fandisk 0.3 %: 0.47 h, 1 %: 0.59 h).
     "denoise": 4.0,
-    "noise_model": "two_scale",
-    # Noisy clouds: a ball of 2 spacings + 1 σ̂, and a feature must stay salient at a
-    # second, wider scale r·(1 + 4.8 σ̂/h) (about 2.3 r at σ̂ = 0.28 h), which averages
-    # the noise out; on clean clouds σ̂ ≈ 0 and both are inert.
-    "radius_noise": 1.0,
-    "scale_noise": 4.8,
-    # ...and the auto cut sits 0.15 σ̂ above factor x Otsu.
-    "noise_margin": 0.15,
+    "noise_model": "wide",
+    # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
+    # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
+    # scale r·(1 + 4 σ̂/h) (about 2.6 r on ABC with noise), which averages the noise
+    # out; on clean clouds σ̂ = 0 and both are inert.
+    "radius_noise": 1.8,
+    "scale_noise": 4.0,
+    # ...and the auto cut sits 0.25 σ̂ above factor x Otsu.
+    "noise_margin": 0.25,
     # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
     # fixed alpha the paper still labels alpha*M such points on a plane; we do not.
     "min_saliency": 0.01,
@@ -243,12 +251,14 @@ class DetectParams(BaseModel):
         "(the paper).",
         examples=[0.0],
     )
-    noise_model: Literal["plane", "two_scale"] = Field(
+    noise_model: Literal["plane", "two_scale", "wide"] = Field(
         PRESETS["default"]["noise_model"],
         description="Noise estimate used by denoise, radius_noise, scale_noise and noise_margin: "
         "'plane' = median 8-NN plane residual; 'two_scale' = the same with the curvature part "
-        "removed (8-NN and 16-NN residuals), ~0 on noise-free curved surfaces.",
-        examples=["two_scale"],
+        "removed (8-NN and 16-NN residuals), ~0 on noise-free curved surfaces; 'wide' = "
+        "two_scale on 16 and 32 neighbours, within 1-2.5 x two_scale, 0 when two_scale is "
+        "below 0.02 spacings (does not saturate when the noise nears the spacing).",
+        examples=["wide"],
     )
     scale_noise: float = Field(
         PRESETS["default"]["scale_noise"],

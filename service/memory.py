@@ -28,7 +28,7 @@ NPZ's uncompressed arrays).
 The constants were measured on the real worker pipeline (read, detect, write the
 three result files) with ``resource.getrusage`` peak RSS, by
 ``python -m service.memory measure``: synthetic cubes of 50 000 and 200 000 points,
-four parameter sets (the default radius 2 with and without boundaries, the paper's
+four parameter sets (the defaults with and without boundaries, the paper's
 preset, radius 6), per backend; per point the largest slope at each K, FIXED the
 largest intercept (docs/reliability.md has the figures).  SAFETY = 1.5 on top.
 
@@ -271,9 +271,9 @@ def sampled_radius_spacings(points, radius_abs: float, samples: int = 256, seed:
 
 
 # -- measurement (python -m service.memory measure) -------------------------------------
-CONFIGS = {  # name -> params: K = 12.6 (radius 2) and 113 (radius 6), boundaries on and off
-    "no-boundary": {"boundary_threshold": 1.0},
-    "default": {},
+CONFIGS = {  # name -> params: K = 8 (radius 1.6) and 113 (radius 6), boundaries on and off
+    "boundary": {"boundary_threshold": 0.45},
+    "default": {},  # boundaries off
     "paper": {"preset": "paper"},
     "radius-6": {"radius": 6.0, "boundary_threshold": 1.0},
     "noisy": {},  # the defaults on a cube with Gaussian noise of one spacing: the widest balls

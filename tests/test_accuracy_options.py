@@ -268,6 +268,52 @@ def test_noise_model_changes_only_the_estimate():
     assert two.params.noise_abs <= plane.params.noise_abs
 
 
+def test_wide_noise_keeps_growing_where_the_two_scale_estimate_saturates():
+    from featdet.adaptive import NOISE_WIDE_GAIN, estimate_noise_two_scale, estimate_noise_wide
+    # Noise of sigma = 0.5, 1 and 2 spacings on a plane (h = 1/sqrt(n)): the 8/16 estimate
+    # gives 0.52, 0.30, 0.17 of sigma (it hardly moves), the 16/32 one 0.82, 0.63, 0.40.
+    n = 6000
+    h = 1.0 / np.sqrt(n)
+    last_two = last_wide = 0.0
+    for level in (0.5, 1.0, 2.0):
+        noisy = _noisy_plane(n, sigma=level * h, seed=5)
+        idx = knn(noisy, 33)
+        two = estimate_noise_two_scale(noisy, idx)
+        wide = estimate_noise_wide(noisy, idx, density_spacing(noisy, idx))
+        assert two < wide <= NOISE_WIDE_GAIN * two and wide < level * h
+        if last_two:
+            assert wide - last_wide > 2 * (two - last_two)  # grows more than twice as fast
+        last_two, last_wide = two, wide
+    # Little noise: both see it, the wide estimate a bit more (0.71 and 0.88 of sigma).
+    low = _noisy_plane(n, sigma=0.1 * h, seed=5)
+    idx = knn(low, 33)
+    assert 0.6 * 0.1 * h < estimate_noise_two_scale(low, idx) <= estimate_noise_wide(
+        low, idx, density_spacing(low, idx)) < 0.1 * h
+    # Too few neighbours for the wide pair: the 8/16 estimate.
+    assert estimate_noise_wide(low, idx[:, :17], h) == estimate_noise_two_scale(low, idx[:, :17])
+
+
+def test_wide_noise_is_zero_below_the_gate():
+    from featdet.adaptive import NOISE_GATE, estimate_noise_wide
+    ball = _sphere(4000, radius=0.2)  # noise-free and curved: the shape is not noise
+    idx = knn(ball, 33)
+    assert estimate_noise_wide(ball, idx, density_spacing(ball, idx)) == 0.0
+    assert estimate_noise_wide(_noisy_plane(), knn(_noisy_plane(), 33), 0.02) == 0.0
+    # The gate reads the 8/16 estimate against the spacing given.
+    noisy = _noisy_plane(3000, sigma=0.001, seed=1)
+    idx = knn(noisy, 33)
+    assert estimate_noise_wide(noisy, idx, 0.01, small=0.99 * NOISE_GATE * 0.01) == 0.0
+    assert estimate_noise_wide(noisy, idx, 0.01, small=NOISE_GATE * 0.01) > 0.0
+
+
+def test_wide_noise_model_in_the_detector():
+    c = synthetic.cube(3000, seed=4, noise=0.003)
+    two = featdet.detect(c.points, {"noise_model": "two_scale"})
+    wide = featdet.detect(c.points, {"noise_model": "wide"})
+    assert wide.params.noise_abs > two.params.noise_abs > 0
+    assert featdet.detect(synthetic.cube(3000, seed=4).points).params.noise_abs == 0.0
+
+
 def test_centroid_projection_wide_equals_the_omega0_projection_at_the_same_radius():
     from featdet.saliency import centroid_projection, centroid_projection_wide
     import featdet.saliency as sal
@@ -305,14 +351,14 @@ def test_scale_noise_is_inert_without_noise_and_thins_noise_features():
     if b.params.noise_abs == 0:
         assert b.params.wide_radius_abs == 0.0 and np.array_equal(a.feature, b.feature)
     # A noisy plane has no edge: the single scale labels a share of the noise, the
-    # second scale almost none.
+    # second scale almost none (defaults otherwise: 1.4 % and 0.2 % of the points).
     plane = _noisy_plane(8000, sigma=0.004, seed=2)
-    one = featdet.detect(plane, {"scale_noise": 0.0, "noise_margin": 0.0})
-    two = featdet.detect(plane, {"scale_noise": 4.8, "noise_margin": 0.0})
+    one = featdet.detect(plane, {"scale_noise": 0.0})
+    two = featdet.detect(plane, {"scale_noise": 4.8})
     assert two.params.wide_radius_abs > two.params.radius_abs
-    assert two.feature.mean() < 0.5 * one.feature.mean()
+    assert one.feature.mean() > 0.005 and two.feature.mean() < 0.5 * one.feature.mean()
     # The saliency reported is the multi-scale one: never above the base scale's.
-    base = featdet.detect(plane, {"scale_noise": 0.0, "noise_margin": 0.0, "rounds": 1})
+    base = featdet.detect(plane, {"scale_noise": 0.0, "rounds": 1})
     assert (two.saliency <= base.saliency + 1e-6).all()
 
 

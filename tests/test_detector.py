@@ -61,9 +61,18 @@ def test_small_noise_leaves_the_cube_result_close(cube, cube_result):
     assert noisy_f1 >= clean_f1 - 0.15
 
 
+def test_boundaries_are_off_by_default_and_found_when_asked():
+    # No labelled set counts rims as edges, so the defaults leave them out (docs/method.md);
+    # boundary_threshold at the paper's 0.45 turns the tensor stage on.
+    d = synthetic.disk(N, seed=4)
+    assert featdet.detect(d.points).params.boundary_threshold == 1.0
+    assert not featdet.detect(d.points).boundary.any()
+    assert featdet.detect(d.points, {"preset": "paper"}).boundary.any()
+
+
 def test_open_disk_rim_is_boundary():
     d = synthetic.disk(N, seed=4)
-    r = featdet.detect(d.points)
+    r = featdet.detect(d.points, {"boundary_threshold": 0.45})
     radius = np.linalg.norm(d.points[:, :2], axis=1)
     rim = radius > 0.5 - 0.5 * d.spacing
     # B ≈ 0.5 on a straight rim and fluctuates with random sampling, so at the paper's

@@ -10,17 +10,20 @@ import sys
 import pytest
 from svc_helpers import REPO
 
+from featdet.params import PRESETS
 from service import memory
+
+RADIUS = PRESETS["default"]["radius"]
 
 
 def test_neighbours_follow_the_radius():
     # radius_noise (on by default) may double the radius on a noisy cloud: K for 2 r.
-    assert memory.expected_neighbours({"radius_noise": 0}) == pytest.approx(math.pi * 2.0 ** 2)
+    assert memory.expected_neighbours({"radius_noise": 0}) == pytest.approx(math.pi * RADIUS ** 2)
     assert memory.expected_neighbours({"radius": 6, "radius_noise": 0}) == pytest.approx(math.pi * 36)
     assert memory.expected_neighbours({"radius": 6}) == pytest.approx(math.pi * 144)
     # An absolute radius is unknown without the cloud: the default, unless the worker counted it.
     assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3, "radius_noise": 0}) == \
-        pytest.approx(math.pi * 4)
+        pytest.approx(math.pi * RADIUS ** 2)
     assert memory.expected_neighbours({"length_unit": "absolute", "radius": 0.3, "radius_noise": 0},
                                       radius_spacings=10) == pytest.approx(math.pi * 100)
 
@@ -85,7 +88,7 @@ def test_estimate_bounds_a_measured_peak(tmp_path, config):
 def test_noise_widens_the_estimate_within_the_detectors_bounds():
     k_paper = memory.expected_neighbours({"preset": "paper"})
     assert k_paper == pytest.approx(math.pi * 36)  # no radius_noise: the radius as given
-    assert memory.expected_neighbours({}) == pytest.approx(math.pi * 4.0 ** 2)  # 2 x radius 2
+    assert memory.expected_neighbours({}) == pytest.approx(math.pi * (2 * RADIUS) ** 2)  # 2 x the radius
     assert memory.has_wide_scale({}) and not memory.has_wide_scale({"preset": "paper"})
     cost = memory.COSTS["numba"]
     clean = memory.estimate_bytes(10**6, 50, cost=cost)
