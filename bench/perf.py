@@ -73,7 +73,7 @@ NOTES = [
     "- 3x3 eigenproblems in closed form; MST orientation by parallel Borůvka on the kNN rows; short "
     "neighbourhoods split by vectorised brute force over the halves, long ones by the azimuth sweep.",
     "- Memory: O(N) per stage besides the Ω⁰ CSR (4 bytes per neighbour) and the kNN array "
-    "(8 bytes × k per point); nothing materialises the r_b balls.",
+    "(8 bytes × k per point); nothing materialises the r_b balls or scale_noise's wide balls (summed in one grid scan).",
     "- Process overhead: the interpreter, NumPy, pydantic and Numba imports and the loading of the "
     "cached kernels are a fixed cost per `featdet detect` process (measured above); `gc.freeze()` "
     "before exit saves the final collection over Numba's objects (~0.15 s). The service pays it once "

@@ -1919,6 +1919,84 @@ def boundary(points, radius_b, want_tensors=False):
     return scores, (tensors if want_tensors else None)
 
 
+@njit(fastmath=_FM, **_JIT)  # not inlined: keeps fastmath, so the loop is SIMD
+def _offset_sums(bx, by, bz, pop, x, y, z, r2, acc):
+    """Branch-free count and Σd over the candidates inside the open ball (d = p_j - p_i)."""
+    cnt = sx = sy = sz = 0.0
+    for p in range(pop):
+        dx = bx[p] - x
+        dy = by[p] - y
+        dz = bz[p] - z
+        inside = 1.0 if dx * dx + dy * dy + dz * dz < r2 else 0.0
+        cnt += inside
+        sx += inside * dx
+        sy += inside * dy
+        sz += inside * dz
+    acc[0] = cnt
+    acc[1] = sx
+    acc[2] = sy
+    acc[3] = sz
+
+
+@njit(**_PJIT)
+def ball_offsets_grid(sp, order, ukeys, cstart, dims, r, out):
+    """Mean offset c_i - p_i of each open r ball, without storing the balls.
+
+    The scan of :func:`boundary_grid` (cells of side >= r / 2, the 5x5x5 block around a
+    point's cell) with plain sums; outputs go to rows order[a]. A ball with no point
+    (r = 0) gives 0.
+    """
+    nc = ukeys.size
+    nch = min(nc, 1024) if nc > 0 else 1
+    r2 = r * r
+    X, Y, Z = sp[0], sp[1], sp[2]
+    for ch in prange(nch):
+        offs = _column_offsets(dims, 2)
+        rlo = np.empty(offs.size, dtype=np.int64)
+        rhi = np.empty(offs.size, dtype=np.int64)
+        clo = np.zeros(offs.size, dtype=np.int64)
+        chi = np.zeros(offs.size, dtype=np.int64)
+        cap = 256
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        bi = np.empty(cap, dtype=np.int64)
+        acc = np.empty(4)
+        for c in range(ch * nc // nch, (ch + 1) * nc // nch):
+            m = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi, 2)
+            pop = _block_pop(rlo, rhi, m)
+            if pop > cap:
+                cap = pop
+                bx = np.empty(cap)
+                by = np.empty(cap)
+                bz = np.empty(cap)
+                bi = np.empty(cap, dtype=np.int64)
+            _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+            for i in range(cstart[c], cstart[c + 1]):
+                _offset_sums(bx, by, bz, pop, X[i], Y[i], Z[i], r2, acc)
+                row = order[i]
+                cnt = acc[0]
+                if cnt == 0.0:
+                    out[row, 0] = out[row, 1] = out[row, 2] = 0.0
+                else:
+                    out[row, 0] = acc[1] / cnt
+                    out[row, 1] = acc[2] / cnt
+                    out[row, 2] = acc[3] / cnt
+
+
+def ball_offsets(points, radius):
+    """Mean offsets (N, 3) of the open ``radius`` balls (the point itself included); None
+    when the grid does not fit the cloud (as :func:`radius_csr`)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    out = np.empty((points.shape[0], 3))
+    if points.shape[0]:
+        grid = Grid(points, 0.5 * radius, pad=3)
+        if not grid.fits:
+            return None
+        ball_offsets_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, float(radius), out)
+    return out
+
+
 # ----------------------------------------------------------------------------- spatial order
 
 
@@ -2027,6 +2105,7 @@ def warm_up(omp_wait_policy: str | None = "PASSIVE") -> float:
         splitting.split_sweep(pts, nrm, ip, ind, mask, np.arange(0, 300, 2))
         boundary.detect_boundary(pts, 0.3, 0.5)
         boundary.voting_tensors(pts, 0.3)
+        saliency.centroid_projection_wide(pts, nrm, 0.3)
         boundary.boundary_scores(np.eye(3)[None].repeat(2, 0))
         local_planes(pts, nb)
         plane_residuals(pts, nb, 5)

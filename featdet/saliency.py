@@ -198,7 +198,9 @@ def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row
     :func:`centroid_projection` on Ω⁰, for a ball that may hold many more points, so
     the balls are built at once only when they are expected to hold at most
     ``WIDE_SINGLE_ENTRIES`` entries, else queried chunk by chunk and never kept (peak
-    memory ~``WIDE_CHUNK_ENTRIES`` entries whatever the cloud size).
+    memory ~``WIDE_CHUNK_ENTRIES`` entries whatever the cloud size). With Numba one
+    fused grid scan sums each ball without storing it (O(N) memory; Fandisk 200K at 0.3 %
+    noise, r₂ ≈ 8.7 spacings: 0.09 s instead of 5.4 s); the NumPy code below is the reference.
 
     Parameters
     ----------
@@ -213,6 +215,10 @@ def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row
 
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
+    if _backend.use_numba():  # compiled kernel (issue 5); None: the grid cannot hold the cloud
+        off = _backend.kernels().ball_offsets(points, radius)
+        if off is not None:
+            return np.abs(np.einsum("ij,ij->i", off, normals))
     per_row = max(float(entries_per_row or 64.0), 1.0)
     if per_row * n <= WIDE_SINGLE_ENTRIES:
         ip, ind = radius_neighbors(points, radius, tree, sort=False)

@@ -19,6 +19,11 @@ most ``featdet.saliency.WIDE_SINGLE_ENTRIES`` entries (PER_NEIGHBOUR bytes each)
 in chunks (WIDE_CHUNK bytes, whatever the cloud's size)::
 
     + SAFETY * min(N * K * 16 * PER_NEIGHBOUR, max(WIDE_SINGLE_ENTRIES * PER_NEIGHBOUR, WIDE_CHUNK))
+
+That is the NumPy backend's cost. The Numba backend sums each wide ball in one grid
+scan without storing it, O(N), which PER_POINT covers (measured on a cube with noise
+of one spacing: 513 MB for 1M points against an estimate of 918 MB). Caveat: a cloud
+whose grid the kernels decline (a far outlier) runs the NumPy code on either backend.
 FIXED covers the chunked queries (the boundary tensor's wider ball is computed in
 chunks of a fixed size, so it costs a constant, not per point).  Absolute radii
 are turned into K by the worker, counting neighbours around a sample of the cloud.
@@ -60,13 +65,14 @@ class Cost:
     per_point: float  # bytes per point
     per_neighbour: float  # bytes per point and neighbour
     wide_chunk: float = 0.0  # bytes of scale_noise's chunked wide balls
+    wide_balls: bool = True  # whether scale_noise's wide balls are stored (NumPy), or summed in a scan
 
 
 #: Measured 2026-12-14 (commit a22b21b + work in progress) with
 #: ``python -m service.memory measure``, rounded up; see docs/reliability.md.
 COSTS = {
     "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26, wide_chunk=900 * MB),
-    "numba": Cost(fixed=20 * MB, per_point=400, per_neighbour=6, wide_chunk=750 * MB),
+    "numba": Cost(fixed=20 * MB, per_point=400, per_neighbour=6, wide_balls=False),
 }
 
 
@@ -121,7 +127,7 @@ def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Co
     c = cost if cost is not None else backend_cost()
     k = min(max(float(neighbours), 0.0), max(points, 1))  # a ball holds at most the cloud
     total = c.fixed + points * (c.per_point + c.per_neighbour * k)
-    if wide:
+    if wide and c.wide_balls:
         entries = points * k * MAX_SCALE_RATIO**2
         total += min(entries * c.per_neighbour, max(WIDE_SINGLE_ENTRIES * c.per_neighbour, c.wide_chunk))
     return int(SAFETY * total + 2 * data_bytes)

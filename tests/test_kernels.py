@@ -421,6 +421,38 @@ def test_sweep_keeps_rows_without_a_plane(backend, split_path):
     assert splitting.split_sweep(pts, nrm, ip, ind, mask, np.array([0])).all()
 
 
+# ----------------------------------------------------------------------------- wide scale
+
+
+def brute_wide_projection(pts, nrm, r):
+    d = brute_dist(pts)
+    return np.array([abs((pts[d[i] < r].mean(axis=0) - pts[i]) @ nrm[i]) for i in range(len(pts))])
+
+
+@pytest.mark.parametrize("chunked", [False, True])
+def test_wide_projection_is_brute_force(backend, chunked, monkeypatch):
+    # scale_noise's wide balls: one fused grid scan with Numba; CSR at once or by
+    # chunks of queries with NumPy.
+    pts, nrm = crease(900, seed=3)
+    pts[10] = pts[11]  # a duplicate counts twice in its ball
+    if chunked:
+        monkeypatch.setattr(saliency, "WIDE_SINGLE_ENTRIES", 0)
+        monkeypatch.setattr(saliency, "WIDE_CHUNK_ENTRIES", 5000)
+    for r in (0.03, 0.12, 0.4):
+        np.testing.assert_allclose(saliency.centroid_projection_wide(pts, nrm, r),
+                                   brute_wide_projection(pts, nrm, r), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("z", [1e6, 1e9, 1e100])
+def test_far_outlier_wide_projection_is_brute_force(backend, z):
+    pts = far_outlier(z)
+    rng = np.random.default_rng(0)
+    nrm = rng.standard_normal(pts.shape)
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    got = saliency.centroid_projection_wide(pts, nrm, 0.3)
+    np.testing.assert_allclose(got, brute_wide_projection(pts, nrm, 0.3), rtol=1e-9, atol=1e-9)
+
+
 # ----------------------------------------------------------------------------- boundary
 
 

@@ -11,6 +11,7 @@ import pytest
 from svc_helpers import REPO
 
 from featdet.params import PRESETS
+from featdet.saliency import WIDE_SINGLE_ENTRIES
 from service import memory
 
 RADIUS = PRESETS["default"]["radius"]
@@ -90,10 +91,14 @@ def test_noise_widens_the_estimate_within_the_detectors_bounds():
     assert k_paper == pytest.approx(math.pi * 36)  # no radius_noise: the radius as given
     assert memory.expected_neighbours({}) == pytest.approx(math.pi * (2 * RADIUS) ** 2)  # 2 x the radius
     assert memory.has_wide_scale({}) and not memory.has_wide_scale({"preset": "paper"})
-    cost = memory.COSTS["numba"]
+    cost = memory.COSTS["numpy"]
     clean = memory.estimate_bytes(10**6, 50, cost=cost)
-    # The wide balls add at most the larger of a one-pass build and a chunked one.
+    # NumPy stores the wide balls: at most the larger of a one-pass build and a chunked one.
     extra = memory.estimate_bytes(10**6, 50, cost=cost, wide=True) - clean
-    assert extra == pytest.approx(memory.SAFETY * cost.wide_chunk, rel=1e-6)
+    assert extra == pytest.approx(memory.SAFETY * max(WIDE_SINGLE_ENTRIES * cost.per_neighbour, cost.wide_chunk),
+                                  rel=1e-6)
     small = memory.estimate_bytes(2000, 50, cost=cost, wide=True) - memory.estimate_bytes(2000, 50, cost=cost)
     assert small == pytest.approx(memory.SAFETY * 2000 * 50 * 16 * cost.per_neighbour, rel=1e-6)
+    # Numba sums each wide ball in a grid scan: nothing stored beyond the per-point cost.
+    fused = memory.COSTS["numba"]
+    assert memory.estimate_bytes(10**6, 50, cost=fused, wide=True) == memory.estimate_bytes(10**6, 50, cost=fused)
