@@ -576,6 +576,32 @@ def _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi):
     return p
 
 
+@njit(inline="always", **_JIT)
+def _scan_buffers(dims, ring):
+    """One thread's scratch for block scans: column offsets, cursors and ranges of the
+    block's columns, and candidate buffers (grown by :func:`_gather_cell`)."""
+    offs = _column_offsets(dims, ring)
+    k = offs.size
+    return (offs, np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64), np.zeros(k, dtype=np.int64),
+            np.zeros(k, dtype=np.int64), np.empty(256), np.empty(256), np.empty(256),
+            np.empty(256, dtype=np.int64))
+
+
+@njit(inline="always", **_JIT)
+def _gather_cell(c, ring, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z, bx, by, bz, bi):
+    """The candidates of the block around cell ``c`` into the buffers, which grow when
+    needed: (count, bx, by, bz, bi)."""
+    m = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi, ring)
+    pop = _block_pop(rlo, rhi, m)
+    if pop > bx.size:
+        bx = np.empty(pop)
+        by = np.empty(pop)
+        bz = np.empty(pop)
+        bi = np.empty(pop, dtype=np.int64)
+    _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+    return pop, bx, by, bz, bi
+
+
 @njit(fastmath=_FM, **_JIT)  # not inlined: keeps fastmath, so the loop is SIMD
 def _buf_count(bx, by, bz, pop, x, y, z, r2):
     cnt = 0
@@ -1852,30 +1878,13 @@ def boundary_grid(sp, order, ukeys, cstart, dims, rb, want_tensors, tensors, sco
     inv = 1.0 / r2 if r2 > 0 else 0.0
     X, Y, Z = sp[0], sp[1], sp[2]
     for ch in prange(nch):
-        offs = _column_offsets(dims, 2)
-        rlo = np.empty(offs.size, dtype=np.int64)
-        rhi = np.empty(offs.size, dtype=np.int64)
-        clo = np.zeros(offs.size, dtype=np.int64)
-        chi = np.zeros(offs.size, dtype=np.int64)
-        cap = 256
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
-        bi = np.empty(cap, dtype=np.int64)
+        offs, rlo, rhi, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 2)
         a = np.empty((3, 3))
         v = np.empty((3, 3))
         acc = np.empty(14)
         for c in range(ch * nc // nch, (ch + 1) * nc // nch):
-            cx, cy, cz = _key_cell(ukeys[c], dims)
-            m = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi, 2)
-            pop = _block_pop(rlo, rhi, m)
-            if pop > cap:
-                cap = pop
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                bi = np.empty(cap, dtype=np.int64)
-            _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+            pop, bx, by, bz, bi = _gather_cell(c, 2, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z,
+                                               bx, by, bz, bi)
             for i in range(cstart[c], cstart[c + 1]):
                 _tensor_sums(bx, by, bz, pop, X[i], Y[i], Z[i], r2, inv, acc)
                 cnt, sw = acc[0], acc[4]
@@ -1951,27 +1960,11 @@ def ball_offsets_grid(sp, order, ukeys, cstart, dims, r, out):
     r2 = r * r
     X, Y, Z = sp[0], sp[1], sp[2]
     for ch in prange(nch):
-        offs = _column_offsets(dims, 2)
-        rlo = np.empty(offs.size, dtype=np.int64)
-        rhi = np.empty(offs.size, dtype=np.int64)
-        clo = np.zeros(offs.size, dtype=np.int64)
-        chi = np.zeros(offs.size, dtype=np.int64)
-        cap = 256
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
-        bi = np.empty(cap, dtype=np.int64)
+        offs, rlo, rhi, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 2)
         acc = np.empty(4)
         for c in range(ch * nc // nch, (ch + 1) * nc // nch):
-            m = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi, 2)
-            pop = _block_pop(rlo, rhi, m)
-            if pop > cap:
-                cap = pop
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                bi = np.empty(cap, dtype=np.int64)
-            _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+            pop, bx, by, bz, bi = _gather_cell(c, 2, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z,
+                                               bx, by, bz, bi)
             for i in range(cstart[c], cstart[c + 1]):
                 _offset_sums(bx, by, bz, pop, X[i], Y[i], Z[i], r2, acc)
                 row = order[i]
