@@ -17,8 +17,10 @@ Every configuration runs ``--repeat`` times (default 3; 10M once, see
 over one second, from /proc/stat), since the cores are shared; the busy share seen
 before each run is recorded. One untimed run first compiles or loads the kernels.
 
-Configurations: ``default`` (featdet's defaults) and ``paper`` (``--preset paper``:
-r = 6 r̄, three rounds, bilateral weights), for every size; ``--presets`` picks.
+Configurations: ``default`` (featdet's defaults), ``paper`` (``--preset paper``:
+r = 6 r̄, three rounds, bilateral weights) and ``noisy`` (the defaults on Fandisk with
+Gaussian noise of 0.3 % of the diagonal, where the noise levers work: the 33-NN noise
+estimate, the grown radius, the wide second scale), for every size; ``--presets`` picks.
 
 ``--service`` also measures the web service (``featdet serve`` on a free port):
 upload-to-results time of a 200K cloud (vs the CLI's wall time), and the throughput
@@ -54,9 +56,11 @@ DOCS = ROOT / "docs" / "benchmarks.md"
 SECTION = "## Speed and memory"
 SIZES = [50_000, 200_000, 1_000_000, 4_000_000, 10_000_000]
 QUICK_SIZES = [50_000, 200_000]
-PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"]}
+PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"], "noisy": []}
+#: Noise of the cloud each configuration runs on (a share of Fandisk's diagonal).
+CLOUD_NOISE = {"noisy": 0.003}
 STAGES = ["startup", "read", "spacing", "neighbours", "normals", "orientation", "weights",
-          "round_1", "round_2", "round_3", "boundary", "write"]
+          "wide_scale", "round_1", "round_2", "round_3", "boundary", "write"]
 TARGETS = {200_000: (1.5, None), 1_000_000: (8.0, 1536.0), 10_000_000: (None, 8192.0)}
 NOTES = [
     "### How",
@@ -114,15 +118,15 @@ def _env(backend: str | None = None) -> dict[str, str]:
 # ----------------------------------------------------------------------------- clouds
 
 
-def cloud_path(n: int) -> Path:
-    """bench/out/fandisk_<n>.ply, generated (in a subprocess) when absent."""
-    path = OUT / f"fandisk_{n}.ply"
+def cloud_path(n: int, noise: float = 0.0) -> Path:
+    """bench/out/fandisk_<n>[_noise<noise>].ply, generated (in a subprocess) when absent."""
+    path = OUT / (f"fandisk_{n}.ply" if not noise else f"fandisk_{n}_noise{noise:g}.ply")
     if not path.exists():
         OUT.mkdir(parents=True, exist_ok=True)
         code = (
             "import sys; from featdet.mesh import fandisk; from featdet.cloud import PointCloud; "
             "from featdet.io import write_cloud_ply; "
-            f"c = fandisk({n}, seed=0); write_cloud_ply(sys.argv[1], PointCloud.from_arrays(c.points))"
+            f"c = fandisk({n}, seed=0, noise={noise!r}); write_cloud_ply(sys.argv[1], PointCloud.from_arrays(c.points))"
         )
         print(f"generating {path.name} ...", flush=True)
         subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=_env())
@@ -366,6 +370,13 @@ def _fmt_n(n: int) -> str:
     return f"{n // 1_000_000}M" if n % 1_000_000 == 0 else f"{n // 1000}K"
 
 
+TITLES = {
+    "default": "featdet's defaults",
+    "paper": "`--preset paper` (r = 6 r̄, 3 rounds, bilateral weights)",
+    "noisy": "featdet's defaults on Fandisk with noise 0.3 % of the diagonal (the noise levers at work)",
+}
+
+
 def markdown(result: dict) -> str:
     m = result["machine"]
     lines = [SECTION, ""]
@@ -393,8 +404,7 @@ def markdown(result: dict) -> str:
             f"stages (interpreter start, imports, exit) and ~{fixed['spacing']:.2f} s in the first stage "
             "(importing Numba and loading its cached kernels; ~0 with the NumPy backend)."
         )
-    tables = [(f"`featdet detect`, {'featdet' + chr(39) + 's defaults' if p == 'default' else '`--preset paper` (r = 6 r̄, 3 rounds, bilateral weights)'}", rows)
-              for p, rows in result["cli"].items()]
+    tables = [(f"`featdet detect`, {TITLES.get(p, p)}", rows) for p, rows in result["cli"].items()]
     tables += [(f"NumPy reference path (`FEATDET_BACKEND=numpy`, i.e. before issue 5), {p}", rows)
                for p, rows in result.get("reference", {}).items()]
     for title, rows in tables:
@@ -474,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="50K and 200K only, default preset, 2 repeats")
     ap.add_argument("--sizes", help="comma-separated point counts (default 50K,200K,1M,4M,10M)")
-    ap.add_argument("--presets", help="comma-separated: default, paper (default both; --quick: default)")
+    ap.add_argument("--presets", help="comma-separated: default, paper, noisy (default all three; --quick: default)")
     ap.add_argument("--repeat", type=int, help="runs per configuration, median shown (default 3; --quick: 2)")
     ap.add_argument("--big-repeat", type=int, default=1, help="runs at 10M points and more")
     ap.add_argument("--max-busy", type=float, default=0.15, help="idle = CPU busy share below this")
@@ -499,13 +509,13 @@ def main(argv: list[str] | None = None) -> int:
     sizes = QUICK_SIZES if args.quick else SIZES
     if args.sizes:
         sizes = [int(float(s)) for s in args.sizes.split(",")]
-    presets = args.presets.split(",") if args.presets else (["default"] if args.quick else ["default", "paper"])
+    presets = args.presets.split(",") if args.presets else (["default"] if args.quick else ["default", "paper", "noisy"])
     repeat = args.repeat or (2 if args.quick else 3)
 
     result = {"machine": machine(), "argv": argv_text, "cli": {}, "notes": NOTES}
-    paths = {n: cloud_path(n) for n in sizes}
+    paths = {(p, n): cloud_path(n, CLOUD_NOISE.get(p, 0.0)) for p in presets for n in sizes}
     print("warm-up run (compiles the kernels the first time) ...", flush=True)
-    run_detect(paths[min(sizes)], presets[0])
+    run_detect(paths[presets[0], min(sizes)], presets[0])
     tiny = cloud_path(2_000)
     fixed = []
     for _ in range(repeat):
@@ -524,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
             reps = args.big_repeat if n >= 10_000_000 else repeat
             for i in range(reps):
                 busy = wait_idle(args.max_busy, args.wait_idle)
-                r = run_detect(paths[n], preset)
+                r = run_detect(paths[preset, n], preset)
                 r["busy_before"] = busy
                 runs.append(r)
                 print(f"{preset:7s} {_fmt_n(n):>4s} run {i + 1}/{reps}: wall {r['wall']:.2f} s, "
@@ -535,7 +545,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = result.setdefault("reference", {}).setdefault(preset, {})
         for n in ref_sizes:
             busy = wait_idle(args.max_busy, args.wait_idle)
-            r = run_detect(cloud_path(n), preset, backend="numpy")
+            r = run_detect(cloud_path(n, CLOUD_NOISE.get(preset, 0.0)), preset, backend="numpy")
             r["busy_before"] = busy
             print(f"numpy {preset:7s} {_fmt_n(n):>4s}: wall {r['wall']:.2f} s, peak {r['maxrss_mb']:.0f} MB", flush=True)
             rows[n] = summarise([r])
