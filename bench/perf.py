@@ -94,14 +94,19 @@ def shortfalls(result: dict) -> list[str]:
     if r and r["wall"] > 1.5 and fixed:
         compute = r["wall"] - fixed["wall"]
         svc = result.get("service", {}).get("latency_200k", {}).get("total")
+        # The stages that cost most beyond the fixed cost (the first stage also loads the kernels).
+        own = {k: v - (fixed["spacing"] if k == "spacing" else 0.0) for k, v in r["stages"].items()
+               if k != "startup"}
+        refs = result.get("reference", {}).get("default", {})
+        ref = refs.get(200_000) or refs.get("200000")
+        top = ", ".join(f"{k} {v:.2f} s" for k, v in sorted(own.items(), key=lambda kv: -kv[1])[:3])
         out.append(
             f"- **200K ≤ 1.5 s is not met** ({r['wall']:.2f} s, best run {min(r['wall_all']):.2f} s). "
             f"A `featdet detect` process costs {fixed['wall']:.2f} s before any real work (the 2K-point "
             f"run: ~{fixed['spacing']:.2f} s importing Numba and loading its cached kernels, "
             f"{fixed['startup']:.2f} s interpreter start, imports and exit); the detection of 200K "
-            f"points adds {compute:.2f} s, most of it the two k-NN queries, the MST orientation and the "
-            "boundary tensors (table above). Without Numba the fixed cost is ~0.5 s lower but the "
-            "detection is ~6x slower."
+            f"points adds {compute:.2f} s, most of it {top} (the first stage less the kernel loading). "
+            + (f"The NumPy reference path takes {ref['wall']:.2f} s." if ref else "")
             + (f" Through the service, where workers are warm, the same cloud takes {svc:.2f} s." if svc else "")
         )
     return out

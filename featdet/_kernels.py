@@ -1280,6 +1280,25 @@ def plane_residuals(points, nbr, k):
     return np.sqrt(np.maximum(lmin, 0.0))
 
 
+def rows_plane_residuals(points, nbr, k):
+    """:func:`plane_residuals` of any M neighbourhoods ``nbr`` (M, K) of ``points``,
+    e.g. those of a sample of the points; each is summed relative to its first entry
+    (normally its own point), which knn_pca takes as row i's point: they come first."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    nbr = np.ascontiguousarray(nbr, dtype=np.int64)
+    m, width = nbr.shape
+    k = min(int(k), width)
+    lmin = np.empty(m)
+    step = 8192  # rows per gathered block: a few MB whatever M
+    for s in range(0, m if k else 0, step):
+        part = nbr[s : s + step]
+        c = part.shape[0]
+        local = np.concatenate([points[part[:, 0]], points[part].reshape(-1, 3)])
+        idx = (c + np.arange(c * width, dtype=np.int64)).reshape(c, width)
+        knn_pca(local, idx, k, _NONE2, _NONE2, lmin[s : s + c], False, False, True)
+    return np.sqrt(np.maximum(lmin, 0.0))
+
+
 @njit(inline="always", **_JIT)
 def _find(parent, x):
     while parent[x] != x:

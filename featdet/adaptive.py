@@ -58,11 +58,24 @@ def plane_residuals(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) -
     """
     if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
         return _backend.kernels().plane_residuals(points, knn_idx, k)
-    k = min(k, knn_idx.shape[1])
-    out = np.empty(points.shape[0])
+    return _residuals_reference(points, knn_idx, k)
+
+
+def _rows_plane_residuals(points: np.ndarray, nbr: np.ndarray, k: int) -> np.ndarray:
+    """:func:`plane_residuals` of the neighbourhoods listed by ``nbr`` (M, K), any rows."""
+    if nbr.shape[0] == points.shape[0]:  # every point's row, itself first: no gathering
+        return plane_residuals(points, nbr, k)
+    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
+        return _backend.kernels().rows_plane_residuals(points, nbr, k)
+    return _residuals_reference(points, nbr, k)
+
+
+def _residuals_reference(points: np.ndarray, nbr: np.ndarray, k: int) -> np.ndarray:
+    k = min(k, nbr.shape[1])
+    out = np.empty(nbr.shape[0])
     step = max(1, 2_000_000 // max(k, 1))
-    for s in range(0, points.shape[0], step):
-        nb = points[knn_idx[s : s + step, :k]]
+    for s in range(0, nbr.shape[0], step):
+        nb = points[nbr[s : s + step, :k]]
         nb = nb - nb.mean(axis=1, keepdims=True)
         cov = np.einsum("cki,ckj->cij", nb, nb) / k
         out[s : s + step] = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 0], 0.0))
@@ -104,11 +117,15 @@ def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
         return estimate_noise(points, knn_idx, k)
     r8 = plane_residuals(points, knn_idx, k) ** 2
     r16 = plane_residuals(points, knn_idx, k_wide) ** 2
+    return float(np.sqrt(np.median(_noise_part(r8, r16, k, k_wide))))
+
+
+def _noise_part(ra2: np.ndarray, rb2: np.ndarray, ka: float, kb: float) -> np.ndarray:
+    """Per point σ_i² from the squared residuals of ka and kb neighbours (see above)."""
     g = NOISE_GROWTH
-    ka, kb = float(k), float(k_wide)
-    b2 = (r16 - g * r8) / (kb * kb - g * ka * ka)
-    sig2 = np.clip(r8 - ka * ka * b2, 0.0, r8)
-    return float(np.sqrt(np.median(sig2)))
+    ka, kb = float(ka), float(kb)
+    b2 = (rb2 - g * ra2) / (kb * kb - g * ka * ka)
+    return np.clip(ra2 - ka * ka * b2, 0.0, ra2)
 
 
 #: Neighbours of the wider pair of ``noise_model='wide'`` (residuals of 16 and 32 NN).
@@ -117,6 +134,9 @@ NOISE_K_WIDEST = 32
 #: estimate's own bias on noise-free shapes (measured 0.000–0.016 h on SHREC and clean
 #: ABC; the noisy clouds give 0.25–0.3 h).
 NOISE_GATE = 0.02
+#: Points whose 33 neighbours the ``'wide'`` estimate queries, at most (an even sample of
+#: a larger cloud in spatial order: the median of 50K residuals is as stable as of all).
+NOISE_SAMPLE = 50_000
 #: Largest ratio of the ``'wide'`` estimate to the two-scale one: the wide pair also sees
 #: the shape on small models, the 8/16 pair bounds how much of it can be noise.
 NOISE_WIDE_GAIN = 2.5
@@ -136,15 +156,20 @@ def estimate_noise_wide(points: np.ndarray, knn_idx: np.ndarray, spacing: float,
     below ``NOISE_GATE`` × ``spacing`` (the estimate's bias on noise-free curved
     shapes) gives 0.
 
+    The residuals are those of the rows of ``knn_idx``, which may list the neighbours
+    of a sample of the points only (the median needs no more: the detector samples
+    ``NOISE_SAMPLE`` of a large cloud); ``small`` is then required.
+
     Parameters
     ----------
     points : ndarray, shape (N, 3)
-    knn_idx : ndarray of int, shape (N, K), K > NOISE_K_WIDEST
-        Nearest neighbours, itself first.
+    knn_idx : ndarray of int, shape (M, K), K > NOISE_K_WIDEST
+        Nearest neighbours (the point itself first) of M of the points, M <= N.
     spacing : float
         The spacing unit h (a length).
     small : float, optional
-        :func:`estimate_noise_two_scale` of the same cloud, if already computed.
+        :func:`estimate_noise_two_scale` of the whole cloud; computed from ``knn_idx``
+        (all points) if omitted.
     """
     if small is None:
         small = estimate_noise_two_scale(points, knn_idx)
@@ -152,7 +177,9 @@ def estimate_noise_wide(points: np.ndarray, knn_idx: np.ndarray, spacing: float,
         return 0.0
     if knn_idx.shape[1] <= NOISE_K_WIDEST:
         return float(small)
-    wide = estimate_noise_two_scale(points, knn_idx, NOISE_K_WIDE, NOISE_K_WIDEST)
+    ra2 = _rows_plane_residuals(points, knn_idx, NOISE_K_WIDE) ** 2
+    rb2 = _rows_plane_residuals(points, knn_idx, NOISE_K_WIDEST) ** 2
+    wide = float(np.sqrt(np.median(_noise_part(ra2, rb2, NOISE_K_WIDE, NOISE_K_WIDEST))))
     return float(np.clip(wide, small, NOISE_WIDE_GAIN * small))
 
 

@@ -23,8 +23,9 @@ from typing import Callable
 
 import numpy as np
 
-from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, auto_alpha, completed_schedule,
-                       density_spacing, estimate_noise, estimate_noise_two_scale, estimate_noise_wide)
+from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
+                       completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
+                       estimate_noise_wide)
 from . import _backend
 from .boundary import detect_boundary
 from .denoise import clipped_projection
@@ -352,11 +353,16 @@ def _wide_noise(points: np.ndarray, small: float, spacing: float, tree) -> float
     """``noise_model='wide'``: σ̂ from 16 and 32 neighbours, given the 8/16 estimate.
 
     The 33 neighbours are queried only past the gate (a noisy cloud): clean clouds, the
-    common case, pay nothing for them.
+    common case, pay nothing for them; the detection works on the points in spatial
+    order, so every n/NOISE_SAMPLE-th point is an even sample.
     """
     if not small >= NOISE_GATE * spacing:
         return 0.0
-    return estimate_noise_wide(points, knn(points, NOISE_K_WIDEST + 1, tree), spacing, small=small)
+    n = points.shape[0]
+    # An even sample of a large cloud (in spatial order, so spread over it): one KD-tree
+    # query of NOISE_SAMPLE rows instead of 33 neighbours for every point.
+    rows = None if n <= NOISE_SAMPLE else np.linspace(0, n - 1, NOISE_SAMPLE).round().astype(np.int64)
+    return estimate_noise_wide(points, knn(points, NOISE_K_WIDEST + 1, tree, rows=rows), spacing, small=small)
 
 
 def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:

@@ -56,14 +56,22 @@ def mean_spacing(points: np.ndarray, tree: cKDTree | None = None) -> float:
     return float(dist[:, 1].mean())
 
 
-def knn(points: np.ndarray, k: int, tree: cKDTree | None = None) -> np.ndarray:
+def knn(points: np.ndarray, k: int, tree: cKDTree | None = None, rows: np.ndarray | None = None) -> np.ndarray:
     """Indices of the ``k`` nearest neighbours of each point, itself included.
+
+    ``rows``: only those points' neighbours (a KD-tree query on both backends, the tree
+    built if not given), shape (len(rows), min(k, N)).
 
     Returns
     -------
     ndarray of int64, shape (N, min(k, N))
         Row ``i`` is sorted by distance; its first entry is normally ``i``.
     """
+    if rows is not None:
+        tree = tree if tree is not None else build_tree(points)
+        k = min(k, points.shape[0])
+        _, idx = tree.query(points[np.asarray(rows)], k=k, workers=-1)
+        return idx.reshape(len(rows), k).astype(np.int64, copy=False)
     if _backend.use_numba():
         return _backend.kernels().knn(points, k)
     tree = tree if tree is not None else build_tree(points)

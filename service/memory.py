@@ -22,7 +22,7 @@ in chunks (WIDE_CHUNK bytes, whatever the cloud's size)::
 
 That is the NumPy backend's cost. The Numba backend sums each wide ball in one grid
 scan without storing it, O(N), which PER_POINT covers (measured on a cube with noise
-of one spacing: 513 MB for 1M points against an estimate of 918 MB). Caveat: a cloud
+of one spacing: 524 MB for 1M points against an estimate of 949 MB). Caveat: a cloud
 whose grid the kernels decline (a far outlier) runs the NumPy code on either backend.
 FIXED covers the chunked queries (the boundary tensor's wider ball is computed in
 chunks of a fixed size, so it costs a constant, not per point).  Absolute radii
@@ -72,7 +72,7 @@ class Cost:
 #: ``python -m service.memory measure``, rounded up; see docs/reliability.md.
 COSTS = {
     "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26, wide_chunk=900 * MB),
-    "numba": Cost(fixed=20 * MB, per_point=400, per_neighbour=6, wide_balls=False),
+    "numba": Cost(fixed=40 * MB, per_point=400, per_neighbour=6, wide_balls=False),
 }
 
 

@@ -306,6 +306,15 @@ def test_wide_noise_is_zero_below_the_gate():
     assert estimate_noise_wide(noisy, idx, 0.01, small=NOISE_GATE * 0.01) > 0.0
 
 
+def test_wide_noise_of_a_sample_is_the_full_estimate(monkeypatch):
+    import featdet.detector as detector
+    c = synthetic.cube(6000, seed=4, noise=0.004)
+    full = featdet.detect(c.points).params.noise_abs
+    monkeypatch.setattr(detector, "NOISE_SAMPLE", 1500)  # every 4th point
+    sampled = featdet.detect(c.points).params.noise_abs
+    assert full > 0 and sampled == pytest.approx(full, rel=0.05)
+
+
 def test_wide_noise_model_in_the_detector():
     c = synthetic.cube(3000, seed=4, noise=0.003)
     two = featdet.detect(c.points, {"noise_model": "two_scale"})

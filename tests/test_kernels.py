@@ -493,6 +493,26 @@ def test_local_planes_and_residuals_equal_the_reference(monkeypatch):
     assert np.allclose(r0, r1, rtol=1e-8, atol=1e-9)
 
 
+def test_residuals_of_a_sample_of_rows_are_those_of_the_full_rows(backend):
+    # noise_model='wide' measures 33-NN residuals of a sample of a large cloud.
+    pts, _ = crease(3000, 9, noise=0.003)
+    pts += 1e4  # summed relative to each row's own point: precise away from the origin
+    nb = neighbors.knn(pts, 33)
+    rows = np.linspace(0, 2999, 400).round().astype(np.int64)
+    for k in (16, 32):
+        np.testing.assert_allclose(adaptive._rows_plane_residuals(pts, nb[rows], k),
+                                   adaptive.plane_residuals(pts, nb, k)[rows], rtol=1e-7, atol=1e-12)
+
+
+def test_knn_of_some_rows_is_brute_force(backend):
+    pts, _ = crease(1500, 10)
+    rows = np.array([0, 7, 700, 1499])
+    got = neighbors.knn(pts, 9, rows=rows)
+    d = brute_dist(pts)[rows]
+    assert got.shape == (4, 9) and (got[:, 0] == rows).all()
+    np.testing.assert_allclose(np.take_along_axis(d, got, 1), np.sort(d, axis=1)[:, :9], rtol=1e-12)
+
+
 # ----------------------------------------------------------------------------- whole runs
 
 
