@@ -30,14 +30,16 @@ echo "wheel smoke: installing it in a fresh virtual environment"
 "$PY" -m venv "$WORK/venv"
 "$WORK/venv/bin/pip" install -q --disable-pip-version-check "$WORK"/wheels/featdet-*.whl
 BIN="$WORK/venv/bin"
-echo "wheel smoke: compiling the Numba kernels, as the Dockerfile's build step does"
-NUMBA_CACHE_DIR="$WORK/numba-cache" "$BIN/python" -c \
-    "import featdet._kernels as k; print(f'wheel smoke: kernels compiled in {k.warm_up():.0f} s')"
 export NUMBA_CACHE_DIR="$WORK/numba-cache"
 
-# Run outside the source tree with a clean PYTHONPATH: only the installed package counts.
+# Run outside the source tree with a clean PYTHONPATH: only the installed package counts
+# (from the source tree, `python -c` would import ./featdet and compile *its* kernels,
+# leaving the installed ones to compile in the server's first worker).
 cd "$WORK"
 unset PYTHONPATH
+echo "wheel smoke: compiling the Numba kernels, as the Dockerfile's build step does"
+"$BIN/python" -c "import featdet._kernels as k; t = k.warm_up(); \
+print(f'wheel smoke: kernels of {k.__file__} compiled in {t:.0f} s')"
 PORT=$("$BIN/python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 URL="http://127.0.0.1:$PORT"
 echo "wheel smoke: featdet serve on $URL"
