@@ -115,17 +115,17 @@ def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
     """
     if knn_idx.shape[1] < k_wide:
         return estimate_noise(points, knn_idx, k)
-    r8 = plane_residuals(points, knn_idx, k) ** 2
-    r16 = plane_residuals(points, knn_idx, k_wide) ** 2
-    return float(np.sqrt(np.median(_noise_part(r8, r16, k, k_wide))))
+    return _two_scale_noise(points, knn_idx, k, k_wide)
 
 
-def _noise_part(ra2: np.ndarray, rb2: np.ndarray, ka: float, kb: float) -> np.ndarray:
-    """Per point σ_i² from the squared residuals of ka and kb neighbours (see above)."""
-    g = NOISE_GROWTH
-    ka, kb = float(ka), float(kb)
+def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int) -> float:
+    """Median over the rows of ``nbr`` of σ_i from the residuals of ka and kb neighbours:
+    σ_i² = R_a² − ka² b² with b² = (R_b² − g R_a²)/(kb² − g ka²), clipped to [0, R_a²]."""
+    ra2 = _rows_plane_residuals(points, nbr, ka) ** 2
+    rb2 = _rows_plane_residuals(points, nbr, kb) ** 2
+    g, ka, kb = NOISE_GROWTH, float(ka), float(kb)
     b2 = (rb2 - g * ra2) / (kb * kb - g * ka * ka)
-    return np.clip(ra2 - ka * ka * b2, 0.0, ra2)
+    return float(np.sqrt(np.median(np.clip(ra2 - ka * ka * b2, 0.0, ra2))))
 
 
 #: Neighbours of the wider pair of ``noise_model='wide'`` (residuals of 16 and 32 NN).
@@ -177,9 +177,7 @@ def estimate_noise_wide(points: np.ndarray, knn_idx: np.ndarray, spacing: float,
         return 0.0
     if knn_idx.shape[1] <= NOISE_K_WIDEST:
         return float(small)
-    ra2 = _rows_plane_residuals(points, knn_idx, NOISE_K_WIDE) ** 2
-    rb2 = _rows_plane_residuals(points, knn_idx, NOISE_K_WIDEST) ** 2
-    wide = float(np.sqrt(np.median(_noise_part(ra2, rb2, NOISE_K_WIDE, NOISE_K_WIDEST))))
+    wide = _two_scale_noise(points, knn_idx, NOISE_K_WIDE, NOISE_K_WIDEST)
     return float(np.clip(wide, small, NOISE_WIDE_GAIN * small))
 
 

@@ -224,8 +224,9 @@ def detect(
     needs_noise = (params.denoise > 0 or params.radius_noise > 0 or params.scale_noise > 0
                    or params.noise_margin > 0)
     density = params.spacing_mode == "density"
-    two_scale = needs_noise and params.noise_model in ("two_scale", "wide")
-    k_wide = NOISE_K_WIDE + 1 if two_scale else 0  # the two-scale noise estimate's neighbours
+    # 'two_scale' and 'wide' both start from the curvature-corrected 8/16-NN estimate.
+    curvature_corrected = needs_noise and params.noise_model in ("two_scale", "wide")
+    k_wide = NOISE_K_WIDE + 1 if curvature_corrected else 0  # that estimate's neighbours
     # One kNN query serves the normals, the density spacing and the noise estimate.
     k_query = max(params.k_normals + 1, DENSITY_K + 1 if density else 0, k_wide)
     knn_all = None
@@ -255,7 +256,8 @@ def detect(
         if density:
             spacing = density_spacing(points, knn_all)
         if needs_noise:
-            noise = estimate_noise_two_scale(points, knn_all) if two_scale else estimate_noise(points, knn_all)
+            noise = (estimate_noise_two_scale(points, knn_all) if curvature_corrected
+                     else estimate_noise(points, knn_all))
         del knn_all
         if needs_noise and params.noise_model == "wide":
             noise = _wide_noise(points, noise, spacing, tree)
