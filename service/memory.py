@@ -64,15 +64,16 @@ class Cost:
     fixed: float  # bytes
     per_point: float  # bytes per point
     per_neighbour: float  # bytes per point and neighbour
-    wide_chunk: float = 0.0  # bytes of scale_noise's chunked wide balls
-    wide_balls: bool = True  # whether scale_noise's wide balls are stored (NumPy), or summed in a scan
+    # Bytes of scale_noise's wide balls when built in chunks; None: the backend never
+    # stores them (Numba sums each in a grid scan, inside per_point).
+    wide_chunk: float | None = None
 
 
 #: Measured 2026-12-14 (commit a22b21b + work in progress) with
 #: ``python -m service.memory measure``, rounded up; see docs/reliability.md.
 COSTS = {
     "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26, wide_chunk=900 * MB),
-    "numba": Cost(fixed=40 * MB, per_point=400, per_neighbour=6, wide_balls=False),
+    "numba": Cost(fixed=40 * MB, per_point=400, per_neighbour=6),
 }
 
 
@@ -127,7 +128,7 @@ def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Co
     c = cost if cost is not None else backend_cost()
     k = min(max(float(neighbours), 0.0), max(points, 1))  # a ball holds at most the cloud
     total = c.fixed + points * (c.per_point + c.per_neighbour * k)
-    if wide and c.wide_balls:
+    if wide and c.wide_chunk is not None:
         entries = points * k * MAX_SCALE_RATIO**2
         total += min(entries * c.per_neighbour, max(WIDE_SINGLE_ENTRIES * c.per_neighbour, c.wide_chunk))
     return int(SAFETY * total + 2 * data_bytes)
