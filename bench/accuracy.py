@@ -1,28 +1,43 @@
-"""Accuracy benchmark (issue 3): ``python bench/accuracy.py``.
+"""Accuracy benchmark: ``python bench/accuracy.py``.
 
-Scores featdet's defaults, the ``paper`` preset, an ablation (the defaults minus each
-lever) and every competitor output present, on
+Scores featdet's defaults, the ``paper`` preset, an ablation (the defaults with one
+lever changed) and every competitor output present, on
 
 - every labelled cloud in ``../shared/data/pcednet/<set>/GT`` (PCEDNet supplementary
-  material, Himeur et al., ACM TOG 2022, CC-BY 3.0; label = non-white colour), and
+  material, Himeur et al., ACM TOG 2022, CC-BY 3.0; label = non-white colour);
+- the 67 labelled CAD clouds of ``../shared/data/cadset`` (ABC, trimesh and Prusa i3
+  parts; ``clean/`` and ``noisy/`` are the sets ``cad_clean`` and ``cad_noisy``;
+  label = vertex property ``label``);
 - Fandisk sampled from its mesh (``featdet.mesh.fandisk``) with analytic ground truth
   (sharp edges > 30 degrees, band 1 spacing), noise 0 %, 0.3 %, 1 %, 1.5 %, 2.5 % of
   the bounding-box diagonal, and a non-uniformly sampled version.
 
-The prediction scored is ``detection.labels != 0`` (feature or boundary); a
-competitor's is its non-white points. Writes ``bench/out/accuracy.json`` and replaces
-the ``## Accuracy`` section of ``docs/benchmarks.md`` (other sections untouched).
+**Folds.** Every cloud is in the ``tune`` or the ``validate`` fold, by shape family
+(near-duplicates in one fold): cadset's own ``fold`` column (``manifest.csv``), and
+``bench/folds.csv`` for PCEDNet's sets and Fandisk (an ABC model's clean and noisy
+copies share a fold; the fractal cube and its five noisy copies are one family).
+Defaults are chosen on ``tune`` only; every table reports both.
 
-Options: ``--quick`` (defaults and paper only, no ablation), ``--fandisk-points N``
-(default 50000), ``--timing-points N`` (Fandisk size of the timing runs, default
-200000; 0 skips them), ``--no-sweep`` (skip the Fandisk grid of "defaults vs the best
-setting"), ``--no-docs``. A full run takes about 11 minutes on this machine's 2 cores,
-6 of them in the Fandisk grid (112 settings, some with very wide balls).
+Per set and fold: mean Pre / Rec / IoU / F1, the worst cloud, the share of clouds
+below F1 0.3, and the published detectors' means on the same clouds. The prediction
+scored is ``detection.labels != 0`` (feature or boundary); a competitor's is its
+non-white points. Writes ``bench/out/accuracy.json`` and replaces the ``## Accuracy``
+section of ``docs/benchmarks.md`` (other sections untouched).
+
+Options: ``--sets a,b`` (default: all), ``--quick`` (defaults and paper only),
+``--no-ablation``, ``--fandisk-points N`` (default 50000), ``--timing-points N``
+(Fandisk size of the timing runs, default 200000; 0 skips them), ``--sweep`` (the
+Fandisk grid of "defaults vs the best setting", 112 settings, ~6 min), ``--no-docs``.
+Clouds run one after the other: a 30K-point cloud takes ~0.5 s, so a configuration
+over all sets takes ~2 minutes on this machine's 2 (shared) cores, and a process pool
+would mostly compete with the other jobs on them. A full run (11 configurations) takes
+about 25 minutes.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import datetime as _dt
 import json
 import os
@@ -51,57 +66,58 @@ COMPETITOR_NAMES = {
     "pcpnetabc": "PCPNet (trained on ABC)",
     "ecnet": "EC-Net",
 }
-SET_ORDER = ["abc", "abc_noise_0.04", "shrec", "default", "fandisk"]
+SET_ORDER = ["abc", "abc_noise_0.04", "shrec", "default", "cad_clean", "cad_noisy", "fandisk"]
+FOLDS = ["tune", "validate"]
+#: A cloud below this F1 counts as a failure (the goals: none in a clean set).
+FAIL_F1 = 0.3
 FANDISK_NOISE = [0.0, 0.003, 0.01, 0.015, 0.025]
 FANDISK_NONUNIFORM = 0.7
 
-#: Clouds the defaults were tuned on; every other cloud is validation only.
-TUNING = {
-    ("abc", "0133"), ("abc", "7022"), ("abc", "7041"),
-    ("abc_noise_0.04", "0133"), ("abc_noise_0.04", "7022"), ("abc_noise_0.04", "7041"),
-    ("shrec", "04"),
-    ("fandisk", "noise_0.000"), ("fandisk", "noise_0.003"), ("fandisk", "nonuniform"),
-}
+
+
+def read_folds() -> dict[tuple[str, str], str]:
+    """{(set, cloud): 'tune'|'validate'}: ``bench/folds.csv`` and cadset's manifest."""
+    folds = {}
+    with open(ROOT / "bench" / "folds.csv", newline="", encoding="utf-8") as fh:
+        for row in csv.DictReader(fh):
+            folds[(row["set"], row["cloud"])] = row["fold"]
+    manifest = shared_data_root() / "cadset" / "manifest.csv"
+    if manifest.is_file():
+        with open(manifest, newline="", encoding="utf-8") as fh:
+            for row in csv.DictReader(fh):
+                for kind in ("clean", "noisy"):
+                    folds[(f"cad_{kind}", row["name"])] = row["fold"]
+    return folds
+
+
+FOLD_OF = read_folds()
+
 
 #: Ablation: the defaults with one lever put back to the paper's behaviour.
 PAPER = PRESETS["paper"]
 ABLATION = {
     "default": {},
-    "- auto alpha (fixed alpha=0.08; 1 round takes alpha/2)": {"alpha_mode": "fixed"},
+    "- thin walls (walls off)": {"walls": "off"},
     "- auto alpha (fixed alpha=0.08, 3 rounds)": {"alpha_mode": "fixed", "rounds": 3},
     "- denoise": {"denoise": 0.0},
     "- density spacing (mean NN)": {"spacing_mode": "nearest"},
-    f"- radius {PRESETS['default']['radius']:g} (radius 6)": {"radius": PAPER["radius"]},
-    "- no weight (bilateral std)": {"weight": "bilateral"},
-    "- single round (3 rounds)": {"rounds": 3},
-    "+ boundaries on (eps_b 0.45)": {"boundary_threshold": PAPER["boundary_threshold"]},
-    "- saliency floor (0)": {"min_saliency": 0.0},
-    "+ bilateral mean weight": {"weight": "bilateral", "weight_statistic": "mean"},
     "- radius_noise (0)": {"radius_noise": 0.0},
     "- wide noise (the 8/16 two-scale estimate)": {"noise_model": "two_scale"},
-    "- curvature-corrected noise (plane residual)": {"noise_model": "plane"},
     "- second scale (scale_noise 0)": {"scale_noise": 0.0},
     "- noise margin (0)": {"noise_margin": 0.0},
-    "- issue-3 second pass (plane noise, one scale, no margin, denoise 3, radius_noise 0)": {
-        "noise_model": "plane", "scale_noise": 0.0, "noise_margin": 0.0, "denoise": 3.0,
-        "radius_noise": 0.0},
     "+ radius 2": {"radius": 2.0},
-    "+ radius 3": {"radius": 3.0},
-    "- issue-3 third pass (the previous defaults: radius 2 + 1 σ̂, 8/16 noise, scale_noise 4.8, "
-    "Otsu x 1.25, margin 0.15, boundaries on)": {
-        "radius": 2.0, "radius_noise": 1.0, "noise_model": "two_scale", "scale_noise": 4.8,
-        "auto_alpha_factor": 1.25, "noise_margin": 0.15, "boundary_threshold": PAPER["boundary_threshold"]},
     "paper": {"preset": "paper"},
 }
 METRICS = ["precision", "recall", "iou", "f1", "mcc"]
 
 
-def load_clouds(fandisk_points: int):
-    """[(set, name, points, truth, {competitor: pred})]"""
+def load_clouds(fandisk_points: int, sets=None):
+    """[(set, name, points, truth, {competitor: pred})] of the chosen sets (None = all)."""
     out = []
+    want = (lambda name: True) if sets is None else (lambda name: name in sets)
     base = shared_data_root() / "pcednet"
     if base.is_dir():
-        for set_dir in sorted(p for p in base.iterdir() if (p / "GT").is_dir()):
+        for set_dir in sorted(p for p in base.iterdir() if (p / "GT").is_dir() and want(p.name)):
             for gt_path in sorted((set_dir / "GT").glob("*.ply")):
                 cloud = read_cloud(gt_path)
                 truth = truth_from_cloud(cloud, "color")
@@ -116,14 +132,28 @@ def load_clouds(fandisk_points: int):
                 out.append((set_dir.name, gt_path.stem, cloud.points, truth, comps))
     else:
         print(f"warning: {base} not found; PCEDNet clouds skipped", file=sys.stderr)
-    try:
-        for noise in FANDISK_NOISE:
-            c = fandisk(fandisk_points, noise=noise, seed=1)
-            out.append(("fandisk", f"noise_{noise:.3f}", c.points, c.feature, {}))
-        c = fandisk(fandisk_points, noise=0.0, seed=1, nonuniform=FANDISK_NONUNIFORM)
-        out.append(("fandisk", "nonuniform", c.points, c.feature, {}))
-    except FileNotFoundError as exc:
-        print(f"warning: {exc}; Fandisk skipped", file=sys.stderr)
+    cad = shared_data_root() / "cadset"
+    for kind in ("clean", "noisy"):
+        if not want(f"cad_{kind}"):
+            continue
+        if not (cad / kind).is_dir():
+            print(f"warning: {cad / kind} not found; cad_{kind} skipped", file=sys.stderr)
+            continue
+        for path in sorted((cad / kind).glob("*.ply")):
+            cloud = read_cloud(path)
+            out.append((f"cad_{kind}", path.stem, cloud.points, truth_from_cloud(cloud, "label"), {}))
+    if want("fandisk"):
+        try:
+            for noise in FANDISK_NOISE:
+                c = fandisk(fandisk_points, noise=noise, seed=1)
+                out.append(("fandisk", f"noise_{noise:.3f}", c.points, c.feature, {}))
+            c = fandisk(fandisk_points, noise=0.0, seed=1, nonuniform=FANDISK_NONUNIFORM)
+            out.append(("fandisk", "nonuniform", c.points, c.feature, {}))
+        except FileNotFoundError as exc:
+            print(f"warning: {exc}; Fandisk skipped", file=sys.stderr)
+    missing = [f"{s}/{n}" for s, n, *_ in out if (s, n) not in FOLD_OF]
+    if missing:
+        raise SystemExit(f"no fold for {', '.join(missing)}: add them to bench/folds.csv")
     return out
 
 
@@ -136,20 +166,30 @@ def run_config(clouds, overrides):
         s = score(det.labels != 0, truth)
         s["seconds"] = elapsed
         s["alpha_used"] = det.params.alpha_used
+        s["noise_spacings"] = det.params.noise_abs / det.params.spacing
+        s["labelled"] = float(np.count_nonzero(det.labels)) / det.labels.size
         rows[f"{set_name}/{name}"] = s
     return rows
 
 
-def set_means(rows, clouds, which=None):
-    """{set: {metric: mean}} over the clouds of each set (which: 'tuning'|'validation'|None)."""
+def fold_stats(rows, clouds, metric_rows=None):
+    """{set: {fold: stats}} with fold in tune/validate/all; stats = mean of each metric,
+    n, the worst cloud (name, F1) and the share of clouds below :data:`FAIL_F1`.
+
+    ``metric_rows`` restricts the clouds to those present in it (a competitor's)."""
     out = {}
     for set_name in SET_ORDER:
-        keys = [f"{s}/{n}" for s, n, *_ in clouds if s == set_name
-                and (which is None or ((s, n) in TUNING) == (which == "tuning"))]
-        keys = [k for k in keys if k in rows]
-        if keys:
-            out[set_name] = {m: float(np.mean([rows[k][m] for k in keys])) for m in METRICS}
-            out[set_name]["n"] = len(keys)
+        for fold in FOLDS + ["all"]:
+            keys = [f"{s}/{n}" for s, n, *_ in clouds if s == set_name
+                    and (fold == "all" or FOLD_OF[(s, n)] == fold)]
+            keys = [k for k in keys if k in rows]
+            if not keys:
+                continue
+            st = {m: float(np.mean([rows[k][m] for k in keys])) for m in METRICS}
+            worst = min(keys, key=lambda k: rows[k]["f1"])
+            st.update(n=len(keys), worst=worst.split("/", 1)[1], worst_f1=float(rows[worst]["f1"]),
+                      below=float(np.mean([rows[k]["f1"] < FAIL_F1 for k in keys])))
+            out.setdefault(set_name, {})[fold] = st
     return out
 
 
@@ -219,6 +259,11 @@ def _fmt(x):
     return f"{x:.3f}"
 
 
+def _fold_cell(st) -> str:
+    return (f"**{_fmt(st['f1'])}** (n {st['n']}; worst {st['worst']} {_fmt(st['worst_f1'])}; "
+            f"< {FAIL_F1}: {st['below'] * 100:.0f} %)")
+
+
 def markdown(result) -> str:
     lines = ["## Accuracy", ""]
     lines.append(f"Generated by `python bench/accuracy.py` on {result['date']} at commit "
@@ -227,86 +272,91 @@ def markdown(result) -> str:
     lines.append("Data: the labelled clouds of PCEDNet's supplementary material (Himeur, Lejemble, "
                  "Pellegrini, Paulin, Barthe, Mellado, *PCEDNet*, ACM TOG 41(1), 2022; "
                  "STORM-IRIT/pcednet-supp, CC-BY 3.0), label = non-white colour, competitors' "
-                 "outputs scored by the same code; and Fandisk sampled from its mesh "
-                 f"({result['fandisk_points']} points, truth = within 1 spacing of an edge sharper "
-                 "than 30 degrees; noise in % of the bounding-box diagonal; `nonuniform` = density "
-                 f"varying {FANDISK_NONUNIFORM} along x). Prediction = feature or boundary.")
+                 "outputs scored by the same code; the 67 CAD clouds of `cadset` (`cad_clean`, and "
+                 "`cad_noisy` with Gaussian noise of 0.5 mean spacings; ABC models, Koch et al. CVPR "
+                 "2019; trimesh's test models, MIT; Prusa i3 printed parts, © Prusa Research, GPL-2.0; "
+                 "truth = within 0.8 spacings of an ABC sharp curve or a mesh edge sharper than 30°); "
+                 f"and Fandisk sampled from its mesh ({result['fandisk_points']} points, truth = within "
+                 "1 spacing of an edge sharper than 30 degrees; noise in % of the bounding-box diagonal; "
+                 f"`nonuniform` = density varying {FANDISK_NONUNIFORM} along x). Prediction = feature "
+                 "or boundary.")
     lines.append("")
-    lines.append("**Tuning / validation split.** Defaults were chosen on the tuning clouds only: "
-                 + ", ".join(f"`{s}/{n}`" for s, n in sorted(TUNING))
-                 + " (plus the analytic cube of `featdet.synthetic`). Every other cloud "
-                 "(`abc/7033`, `abc/7043`, the same two noisy, `shrec/11`, `shrec/15`, all of "
-                 "`default`, Fandisk 1 %, 1.5 %, 2.5 %) is validation. Caveat: a first "
-                 "exploration (ranking quality at the best threshold per cloud) printed every "
-                 "cloud; the parameter choices used the tuning means.")
+    lines.append("**Folds.** Every cloud is in the `tune` or the `validate` fold by shape family "
+                 "(cadset: its manifest's `fold`; PCEDNet and Fandisk: `bench/folds.csv`, where an ABC "
+                 "model's clean and noisy copies share a fold and the fractal cube's six copies are one "
+                 "family). Defaults were chosen on `tune` only. Goals: mean F1 ABC ≥ 0.85, ABC noisy "
+                 "≥ 0.50, SHREC ≥ 0.65, cad_clean ≥ 0.80, cad_noisy ≥ 0.55, no clean cloud below 0.30.")
     lines.append("")
-    # main table
-    lines.append("### Mean F1 per set")
+    lines.append("### Mean F1 per set and fold (defaults)")
     lines.append("")
-    header = ["set", "n", "featdet default", "featdet paper"] + [COMPETITOR_NAMES[c] for c in COMPETITORS]
-    lines.append("| " + " | ".join(header) + " |")
-    lines.append("|" + "---|" * len(header))
+    lines.append("| set | tune | validate | all | featdet paper (all) |")
+    lines.append("|---|---|---|---|---|")
+    d, p = result["stats"]["default"], result["stats"].get("paper", {})
     for set_name in SET_ORDER:
-        d = result["means"]["default"].get(set_name)
-        if not d:
+        if set_name not in d:
             continue
-        p = result["means"]["paper"][set_name]
-        row = [set_name, str(d["n"]), f"**{_fmt(d['f1'])}**", _fmt(p["f1"])]
-        for comp in COMPETITORS:
-            cm = result["competitor_means"].get(comp, {}).get(set_name)
-            row.append(_fmt(cm["f1"]) if cm else "–")
-        lines.append("| " + " | ".join(row) + " |")
+        cells = [_fold_cell(d[set_name][f]) if f in d[set_name] else "–" for f in FOLDS + ["all"]]
+        pa = p.get(set_name, {}).get("all")
+        lines.append(f"| {set_name} | " + " | ".join(cells) + f" | {_fmt(pa['f1']) if pa else '–'} |")
     lines.append("")
-    lines.append("Tuning vs validation (mean F1 of the defaults): " + "; ".join(
-        f"{s}: {_fmt(result['means_tuning'][s]['f1']) if s in result['means_tuning'] else '–'} / "
-        f"{_fmt(result['means_validation'][s]['f1']) if s in result['means_validation'] else '–'}"
-        for s in SET_ORDER if s in result["means"]["default"]) + ".")
+    comps = [c for c in COMPETITORS if result["competitor_stats"].get(c)]
+    if comps:
+        lines.append("### Beside the published detectors (mean F1 on the same clouds: tune / validate / all)")
+        lines.append("")
+        lines.append("| set | featdet default | " + " | ".join(COMPETITOR_NAMES[c] for c in comps) + " |")
+        lines.append("|---|---|" + "---|" * len(comps))
+        for set_name in SET_ORDER:
+            if not any(set_name in result["competitor_stats"][c] for c in comps):
+                continue
+
+            def cell(st):
+                return " / ".join(_fmt(st[f]["f1"]) if f in st else "–" for f in FOLDS + ["all"])
+            row = [cell(d[set_name])]
+            for c in comps:
+                st = result["competitor_stats"][c].get(set_name)
+                row.append(cell(st) if st else "–")
+            lines.append(f"| {set_name} | " + " | ".join(row) + " |")
+        lines.append("")
+    lines.append("### All metrics per set and fold (defaults: mean Pre / Rec / IoU / F1 / MCC)")
     lines.append("")
-    # all metrics per set
-    lines.append("### All metrics per set (mean Pre / Rec / IoU / F1 / MCC)")
-    lines.append("")
-    lines.append("| set | method | Pre | Rec | IoU | F1 | MCC |")
+    lines.append("| set | fold | Pre | Rec | IoU | F1 | MCC |")
     lines.append("|---|---|---|---|---|---|---|")
     for set_name in SET_ORDER:
-        for label, means in [("featdet default", result["means"]["default"]), ("featdet paper", result["means"]["paper"])] + [
-                (COMPETITOR_NAMES[c], result["competitor_means"].get(c, {})) for c in COMPETITORS]:
-            m = means.get(set_name)
-            if m:
-                lines.append(f"| {set_name} | {label} | " + " | ".join(_fmt(m[k]) for k in METRICS) + " |")
+        for fold in FOLDS + ["all"]:
+            st = d.get(set_name, {}).get(fold)
+            if st:
+                lines.append(f"| {set_name} | {fold} | " + " | ".join(_fmt(st[k]) for k in METRICS) + " |")
     lines.append("")
-    # ablation
-    if len(result["means"]) > 2:
-        lines.append("### Ablation (mean F1 per set; each row = the defaults with one lever changed)")
+    if len(result["stats"]) > 2:
+        lines.append("### Ablation (mean F1 per set, tune / validate; each row = the defaults with one lever changed)")
         lines.append("")
-        sets = [s for s in SET_ORDER if s in result["means"]["default"]]
+        sets = [s for s in SET_ORDER if s in d]
         lines.append("| configuration | " + " | ".join(sets) + " | seconds (all clouds) |")
         lines.append("|---|" + "---|" * (len(sets) + 1))
-        for label in result["means"]:
-            m = result["means"][label]
+        for label, st in result["stats"].items():
             secs = sum(r["seconds"] for r in result["clouds"][label].values())
-            lines.append(f"| {label} | " + " | ".join(_fmt(m[s]["f1"]) for s in sets) + f" | {secs:.1f} |")
+            cells = [" / ".join(_fmt(st[s][f]["f1"]) if f in st.get(s, {}) else "–" for f in FOLDS) for s in sets]
+            lines.append(f"| {label} | " + " | ".join(cells) + f" | {secs:.1f} |")
         lines.append("")
-    # per cloud
-    lines.append("### Per cloud (F1; default alpha chosen in brackets)")
+    lines.append("### Per cloud (F1 of the defaults; share labelled / estimated noise in spacings in brackets)")
     lines.append("")
-    header = ["cloud", "default", "paper"] + COMPETITORS
+    header = ["cloud", "fold", "default", "paper"] + COMPETITORS
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * len(header))
-    for key, d in result["clouds"]["default"].items():
-        p = result["clouds"]["paper"][key]
-        row = [key + (" (tuning)" if tuple(key.split("/", 1)) in TUNING else ""),
-               f"{_fmt(d['f1'])} ({d['alpha_used']:.3f})", _fmt(p["f1"])]
+    for key, r in result["clouds"]["default"].items():
+        pr = result["clouds"].get("paper", {}).get(key)
+        row = [key, FOLD_OF[tuple(key.split("/", 1))],
+               f"{_fmt(r['f1'])} ({r['labelled']:.3f} / {r['noise_spacings']:.2f})", _fmt(pr["f1"]) if pr else "–"]
         for comp in COMPETITORS:
-            r = result["competitors"].get(comp, {}).get(key)
-            row.append(_fmt(r["f1"]) if r else "–")
+            c = result["competitors"].get(comp, {}).get(key)
+            row.append(_fmt(c["f1"]) if c else "–")
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
     if result.get("sweep"):
         grid = ", ".join(f"`{k}` in {v}" for k, v in SWEEP_GRID.items())
         lines.append("### Fandisk: defaults against the best setting of a grid")
         lines.append("")
-        lines.append(f"Grid: the defaults with {grid} ({np.prod([len(v) for v in SWEEP_GRID.values()])} "
-                     "settings). Goal (issue 3): the defaults within 0.05 of the best.")
+        lines.append(f"Grid: the defaults with {grid} ({np.prod([len(v) for v in SWEEP_GRID.values()])} settings).")
         lines.append("")
         lines.append("| cloud | default | best | gap | best setting |")
         lines.append("|---|---|---|---|---|")
@@ -326,42 +376,55 @@ def markdown(result) -> str:
     return "\n".join(lines) + "\n"
 
 
+def summary_line(label, stats) -> str:
+    parts = []
+    for s, st in stats.items():
+        parts.append(f"{s}=" + "/".join(f"{st[f]['f1']:.3f}" for f in FOLDS if f in st)
+                     + f"(worst {st['all']['worst']} {st['all']['worst_f1']:.2f})")
+    return f"{label:45s} " + " ".join(parts)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="defaults and paper only (no ablation)")
+    ap.add_argument("--sets", help="comma-separated sets (default: all): " + ", ".join(SET_ORDER))
+    ap.add_argument("--quick", action="store_true", help="defaults and paper only (no ablation, no timing)")
+    ap.add_argument("--no-ablation", action="store_true", help="defaults and paper only")
     ap.add_argument("--fandisk-points", type=int, default=50000)
     ap.add_argument("--timing-points", type=int, default=200000)
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
-    ap.add_argument("--no-sweep", action="store_true", help="skip the Fandisk grid (default vs best)")
+    ap.add_argument("--sweep", action="store_true", help="run the Fandisk grid (default vs best)")
     args = ap.parse_args(argv)
+    sets = None
+    if args.sets:
+        sets = [s.strip() for s in args.sets.split(",") if s.strip()]
+        unknown = [s for s in sets if s not in SET_ORDER]
+        if unknown:
+            ap.error(f"unknown set(s) {', '.join(unknown)}; choose from {', '.join(SET_ORDER)}")
 
-    clouds = load_clouds(args.fandisk_points)
-    configs = {"default": {}, "paper": {"preset": "paper"}} if args.quick else dict(ABLATION)
+    clouds = load_clouds(args.fandisk_points, sets)
+    few = args.quick or args.no_ablation
+    configs = {"default": {}, "paper": {"preset": "paper"}} if few else dict(ABLATION)
     result = {
-        "date": _dt.date.today().isoformat(), "commit": commit_label(ROOT),
+        "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "commit": commit_label(ROOT),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "fandisk_points": args.fandisk_points,
-        "tuning": sorted("/".join(k) for k in TUNING),
-        "configs": configs, "clouds": {}, "means": {},
+        "folds": {"/".join(k): v for k, v in FOLD_OF.items()},
+        "configs": configs, "clouds": {}, "stats": {},
     }
     for label, cfg in configs.items():
         t0 = time.perf_counter()
         result["clouds"][label] = run_config(clouds, cfg)
-        result["means"][label] = set_means(result["clouds"][label], clouds)
-        print(f"{label:40s} " + " ".join(f"{s}={m['f1']:.3f}" for s, m in result["means"][label].items())
-              + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
-    # "default" and "paper" first in the tables
-    order = ["default"] + [k for k in result["means"] if k not in ("default", "paper")] + ["paper"]
-    result["means"] = {k: result["means"][k] for k in order}
-    result["means_tuning"] = set_means(result["clouds"]["default"], clouds, "tuning")
-    result["means_validation"] = set_means(result["clouds"]["default"], clouds, "validation")
+        result["stats"][label] = fold_stats(result["clouds"][label], clouds)
+        print(summary_line(label, result["stats"][label]) + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+    order = ["default"] + [k for k in result["stats"] if k not in ("default", "paper")] + ["paper"]
+    result["stats"] = {k: result["stats"][k] for k in order}
     result["competitors"] = competitor_rows(clouds)
-    result["competitor_means"] = {c: set_means(rows, clouds) for c, rows in result["competitors"].items()}
-    result["sweep"] = {} if args.no_sweep else fandisk_sweep(clouds)
+    result["competitor_stats"] = {c: fold_stats(rows, clouds) for c, rows in result["competitors"].items()}
+    result["sweep"] = fandisk_sweep(clouds) if args.sweep else {}
     for key, row in result["sweep"].items():
         print(f"sweep {key}: default {row['default']:.3f}, best {row['best']:.3f} at {row['best_config']}",
               flush=True)
-    result["timing"] = timing(args.timing_points)
+    result["timing"] = {} if args.quick else timing(args.timing_points)
     for label, t in result["timing"].items():
         print(f"timing {label}: {t['seconds']:.2f} s  F1 {t['f1']:.3f}", flush=True)
 
