@@ -101,7 +101,7 @@ NOISE_GROWTH = 1.5
 
 
 def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
-                             k: int = NOISE_K, k_wide: int = NOISE_K_WIDE) -> float:
+                             k: int = NOISE_K, k_wide: int = NOISE_K_WIDE, face=None) -> float:
     """σ̂ with the curvature part of the plane residual removed (``noise_model='two_scale'``).
 
     The residual of a k-neighbourhood mixes noise and curvature: ``R_k² ≈ σ_k² + b²k²``,
@@ -115,17 +115,25 @@ def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
     """
     if knn_idx.shape[1] < k_wide:
         return estimate_noise(points, knn_idx, k)
-    return _two_scale_noise(points, knn_idx, k, k_wide)
+    return _two_scale_noise(points, knn_idx, k, k_wide, face)
 
 
-def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int) -> float:
+def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face=None) -> float:
     """Median over the rows of ``nbr`` of σ_i from the residuals of ka and kb neighbours:
-    σ_i² = R_a² − ka² b² with b² = (R_b² − g R_a²)/(kb² − g ka²), clipped to [0, R_a²]."""
+    σ_i² = R_a² − ka² b² with b² = (R_b² − g R_a²)/(kb² − g ka²), clipped to [0, R_a²].
+
+    ``face`` = (wall, spread) of :func:`featdet.sheets.sheet_split`: a point on a thin wall
+    gets the spread of its own face instead (its residuals measure the wall's thickness).
+    """
     ra2 = _rows_plane_residuals(points, nbr, ka) ** 2
     rb2 = _rows_plane_residuals(points, nbr, kb) ** 2
     g, ka, kb = NOISE_GROWTH, float(ka), float(kb)
     b2 = (rb2 - g * ra2) / (kb * kb - g * ka * ka)
-    return float(np.sqrt(np.median(np.clip(ra2 - ka * ka * b2, 0.0, ra2))))
+    sig2 = np.clip(ra2 - ka * ka * b2, 0.0, ra2)
+    if face is not None:
+        wall, spread = face
+        sig2 = np.where(wall, spread ** 2, sig2)
+    return float(np.sqrt(np.median(sig2)))
 
 
 #: Neighbours of the wider pair of ``noise_model='wide'`` (residuals of 16 and 32 NN).
@@ -263,7 +271,24 @@ def completed_schedule(n_points: int, alpha: float, rounds: int) -> list[int]:
 DENSITY_K = 16
 
 
-def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K) -> float:
+def local_spacings(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K) -> np.ndarray:
+    """Per-point spacing ``d_k(p_i)·sqrt(π/k)`` ≈ 1/sqrt(local density), shape (N,).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    knn_idx : ndarray of int, shape (N, K)
+        Nearest neighbours, itself first; column ``min(k, K − 1)`` is used.
+    """
+    col = min(k, knn_idx.shape[1] - 1)
+    if col < 1:
+        raise ValueError("density spacing needs at least one neighbour per point")
+    d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
+    return d * np.sqrt(np.pi / col)
+
+
+def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K,
+                    local: np.ndarray | None = None) -> float:
     """Sampling-invariant spacing h = sqrt(area per point), from k-NN distances.
 
     With an areal density ρ, the k-th neighbour lies at ``d_k ≈ sqrt(k / (π ρ))``, so
@@ -278,9 +303,9 @@ def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K)
     points : ndarray, shape (N, 3)
     knn_idx : ndarray of int, shape (N, K)
         Nearest neighbours, itself first; column ``min(k, K − 1)`` is used.
+    local : ndarray, shape (N,), optional
+        :func:`local_spacings` if already computed.
     """
-    col = min(k, knn_idx.shape[1] - 1)
-    if col < 1:
-        raise ValueError("density spacing needs at least one neighbour per point")
-    d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
-    return float(np.median(d) * np.sqrt(np.pi / col))
+    if local is None:
+        local = local_spacings(points, knn_idx, k)
+    return float(np.median(local))

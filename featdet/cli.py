@@ -137,6 +137,7 @@ def run_detect(args: argparse.Namespace) -> int:
         "output": str(args.output) if args.output else None,
         "counts": result.counts,
         "parameters": result.params.as_dict(),
+        "diagnostics": result.diagnostics,
         "timings": {k: round(v, 6) for k, v in timings.items()},
         "metrics": scores,
     }
@@ -155,6 +156,8 @@ def run_detect(args: argparse.Namespace) -> int:
             )
         if args.output:
             print(f"wrote {args.output}")
+        for warning in result.diagnostics.get("warnings", []):
+            print(f"featdet: warning: {warning}", file=sys.stderr)
     return EXIT_OK
 
 

@@ -25,7 +25,8 @@ import numpy as np
 
 from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
-                       estimate_noise_wide)
+                       estimate_noise_wide, local_spacings)
+from .diagnostics import diagnose, spacing_variation
 from . import _backend
 from .boundary import detect_boundary
 from .denoise import clipped_projection
@@ -38,6 +39,7 @@ from .params import DetectParams, ResolvedParams, parse_params
 from .result import Detection
 from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
                        weight_terms)
+from .sheets import keep_entries, own_face_mask, sheet_split
 from .splitting import SPLITTERS
 
 Progress = Callable[[str, float], None]
@@ -249,14 +251,20 @@ def detect(
     # estimate and the denoising (issue 3) whenever a lever needs them.
     knn_idx = None
     noise = 0.0
+    walls = None
+    local = None
     if params.normals == "estimate" or needs_noise or density:
         if knn_all is None:
             knn_all = knn(points, k_query, tree)
         knn_idx = knn_all[:, : params.k_normals + 1]
+        local = local_spacings(points, knn_all)  # also the diagnostics' density variation
         if density:
-            spacing = density_spacing(points, knn_all)
+            spacing = density_spacing(points, knn_all, local=local)
+        if params.walls == "split":
+            walls = sheet_split(points, knn_all, spacing)
         if needs_noise:
-            noise = (estimate_noise_two_scale(points, knn_all) if curvature_corrected
+            face = None if walls is None else (walls[0], walls[3])
+            noise = (estimate_noise_two_scale(points, knn_all, face=face) if curvature_corrected
                      else estimate_noise(points, knn_all))
         del knn_all
         if needs_noise and params.noise_model == "wide":
@@ -274,6 +282,10 @@ def detect(
                      MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
     resolved = dataclasses.replace(resolved, radius_abs=float(radius_abs), noise_abs=float(noise))
     indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
+    if walls is not None and walls[0].any():
+        # Thin walls: a wall point's ball keeps its own face only.
+        keep = own_face_mask(work, indptr, indices, walls[0], walls[1], walls[2])
+        indptr, indices = keep_entries(indptr, indices, keep)
     stages.done("neighbours")
 
     if params.normals == "input":
@@ -338,6 +350,10 @@ def detect(
         boundary = np.zeros(n_pts, dtype=bool)
     stages.done("boundary")
 
+    diagnostics = diagnose(
+        n_points=n_pts, labelled=int(np.count_nonzero(feature | boundary)), spacing=resolved.spacing,
+        noise=noise if needs_noise else None, variation=spacing_variation(local),
+        wall_share=None if walls is None else float(walls[0].mean()))
     result = Detection(
         feature=feature,
         boundary=boundary,
@@ -347,6 +363,7 @@ def detect(
         normals_estimated=params.normals == "estimate",
         params=resolved,
         timings=stages.timings,
+        diagnostics=diagnostics,
     )
     return _in_input_order(result, perm)
 

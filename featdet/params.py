@@ -51,6 +51,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "noise_model": "plane",
         "scale_noise": 0.0,
         "noise_margin": 0.0,
+        "walls": "off",
     },
 }
 # featdet's defaults (issue 3): chosen on the tuning half of the labelled clouds and
@@ -97,6 +98,8 @@ PRESETS["default"] = {
     # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
     # fixed alpha the paper still labels alpha*M such points on a plane; we do not.
     "min_saliency": 0.01,
+    # Thin walls (1-2 spacings): a ball keeps its point's own face (featdet/sheets.py).
+    "walls": "split",
 }
 
 
@@ -277,6 +280,13 @@ class DetectParams(BaseModel):
         "estimated noise (a length); 0 = no margin.",
         examples=[0.15],
     )
+    walls: Literal["split", "off"] = Field(
+        PRESETS["default"]["walls"],
+        description="Thin walls: 'split' finds points whose neighbourhood holds two parallel faces "
+        "(the best two-group split of the neighbours' heights explains at least 90 percent of their variance) "
+        "and keeps only the point's own face in its ball and noise estimate; 'off' = the paper.",
+        examples=["split"],
+    )
     seed: int = Field(
         0,
         ge=0,
@@ -349,6 +359,7 @@ class ResolvedParams:
     noise_model: str
     scale_noise: float
     noise_margin: float
+    walls: str
     spacing: float
     radius_abs: float
     mu_p_abs: float

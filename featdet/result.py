@@ -34,6 +34,10 @@ class Detection:
         The parameters as resolved for this cloud (absolute lengths included).
     timings : dict of str to float
         Seconds spent in each stage.
+    diagnostics : dict
+        How sure the result is, for a user without ground truth: estimated noise,
+        spacing variation, thin-wall and labelled shares, and plain-words warnings
+        (:func:`featdet.diagnostics.diagnose`).
     """
 
     feature: np.ndarray
@@ -44,6 +48,7 @@ class Detection:
     normals_estimated: bool
     params: ResolvedParams
     timings: dict[str, float] = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)
 
     @property
     def labels(self) -> np.ndarray:

@@ -159,6 +159,29 @@ class Metrics(BaseModel):
     mcc: float = Field(description="Matthews correlation coefficient; 0 when undefined.", examples=[0.62])
 
 
+class Diagnostics(BaseModel):
+    """How sure the result is, for a user without ground truth (featdet.diagnostics)."""
+
+    noise_spacings: float | None = Field(
+        description="Estimated noise, in spacings (0 = none found; null = not estimated, as with "
+        "the paper preset, whose levers do not use it).", examples=[0.0])
+    noise_abs: float | None = Field(description="Estimated noise, as a length (null = not estimated).",
+                                    examples=[0.0])
+    spacing: float = Field(description="The spacing unit used, as a length.", examples=[0.0455])
+    spacing_variation: float | None = Field(
+        description="90th over 10th percentile of the local point spacing: 1 = even sampling, "
+        "1.3-1.5 = random sampling, more = density changing across the cloud; null when not measured.",
+        examples=[1.2])
+    thin_wall_share: float | None = Field(
+        description="Share of points whose neighbourhood holds both faces of a thin wall "
+        "(null with walls='off').", examples=[0.0])
+    labelled_share: float = Field(description="Share of points labelled feature or boundary.", examples=[0.08])
+    warnings: list[str] = Field(
+        description="Plain-words warnings when the cloud is outside what the defaults handle "
+        "(implausible labelled share, noise near the spacing, very uneven density); empty when none.",
+        examples=[[]])
+
+
 class Results(BaseModel):
     """The results of a successful job (GET /jobs/{jobID}/results, JSON)."""
 
@@ -174,6 +197,7 @@ class Results(BaseModel):
     parameters: ResolvedParameters = Field(  # type: ignore[valid-type]
         description="The parameters as resolved for this cloud."
     )
+    diagnostics: Diagnostics = Field(description="How sure the result is: noise, sampling, warnings.")
     timings: dict[str, float] = Field(
         description="Seconds spent per stage ('read', the detection stages, 'write', 'total').",
         examples=[{"read": 0.004, "normals": 0.12, "total": 0.9}],

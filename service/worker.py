@@ -264,6 +264,7 @@ def run_pipeline(
         "counts": counts,
         "metrics": metrics,
         "parameters": {**_plain(detection.params.as_dict()), "truth": truth},
+        "diagnostics": _plain(detection.diagnostics),
         "timings": timings,
     }
     files.atomic_write_bytes(partial / files.RESULT_JSON, json.dumps(document, separators=(",", ":")).encode())

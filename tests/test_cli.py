@@ -27,6 +27,9 @@ def test_detect_round_trips_a_ply(cube_ply, tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["counts"]["points"] == 4000
     assert report["parameters"]["radius_abs"] > 0 and report["parameters"]["spacing"] > 0
+    diag = report["diagnostics"]
+    assert diag["labelled_share"] == report["counts"]["feature_or_boundary"] / 4000
+    assert diag["noise_spacings"] == 0.0 and diag["warnings"] == []  # a clean cube
     assert {"read", "neighbours", "boundary", "write", "total"} <= set(report["timings"])
     assert 0 <= report["metrics"]["f1"] <= 1 and report["metrics"]["tp"] > 0
     v = PlyData.read(str(out))["vertex"]

@@ -7,11 +7,12 @@ import time
 from datetime import datetime
 
 import numpy as np
+import pytest
 from svc_helpers import SAMPLE, SAMPLE_POINTS, SLOW, assert_problem, submit, wait_for
 
 import featdet
 from featdet.cli import main as featdet_cli
-from service.schemas import ResolvedParameters
+from service.schemas import Diagnostics, ResolvedParameters
 
 STATUS_KEYS = {"type", "processID", "jobID", "status", "message", "progress",
                "created", "started", "finished", "updated", "links"}
@@ -46,7 +47,7 @@ def test_full_flow_with_ground_truth(client, tmp_path):
     res = client.get(f"/jobs/{info['jobID']}/results")
     assert res.status_code == 200 and res.headers["content-type"].startswith("application/json")
     body = res.json()
-    assert set(body) == {"jobID", "labels", "counts", "metrics", "parameters", "timings"}
+    assert set(body) == {"jobID", "labels", "counts", "metrics", "parameters", "diagnostics", "timings"}
     labels = np.array(body["labels"])
     assert labels.shape == (SAMPLE_POINTS,) and set(np.unique(labels)) <= {0, 1, 2}
     assert body["counts"]["points"] == SAMPLE_POINTS
@@ -60,6 +61,10 @@ def test_full_flow_with_ground_truth(client, tmp_path):
     assert set(params) == set(ResolvedParameters.model_fields)  # documented == served
     assert params["truth"] == "label" and params["preset"] == "default"
     assert params["spacing"] > 0 and params["radius_abs"] > 0
+    diag = body["diagnostics"]
+    assert set(diag) == set(Diagnostics.model_fields)  # documented == served
+    assert diag["labelled_share"] == pytest.approx(body["counts"]["feature_or_boundary"] / SAMPLE_POINTS)
+    assert diag["spacing"] == pytest.approx(params["spacing"]) and isinstance(diag["warnings"], list)
     assert body["timings"]["total"] > 0
 
     # PLY: byte for byte what `featdet detect -o` writes.

@@ -1,0 +1,89 @@
+"""How sure a result is: figures a user without ground truth can read, and warnings.
+
+Every :class:`featdet.result.Detection` carries a ``diagnostics`` dict (CLI ``--json``,
+the service's results JSON) built by :func:`diagnose`:
+
+- ``noise_spacings`` / ``noise_abs``: the estimated noise σ̂, in spacings and as a length
+  (None when no lever uses it, e.g. the ``paper`` preset: it is then not estimated);
+- ``spacing``: the spacing unit used (a length);
+- ``spacing_variation``: the 90th over the 10th percentile of the local spacing (from each
+  point's 16th neighbour): 1 for an even sampling, 1.3–1.5 for a random one, more where the
+  density changes across the cloud;
+- ``thin_wall_share``: the share of points whose neighbourhood holds two faces of a thin
+  wall (``walls='split'``; :mod:`featdet.sheets`);
+- ``labelled_share``: the share of points labelled feature or boundary;
+- ``warnings``: plain sentences, one per figure outside what the defaults were tuned on.
+
+The thresholds are those of the labelled data the defaults were chosen on: edge shares of
+1–35 % (so > 30 % labelled is implausible for a CAD part, 0 % for anything with an edge),
+noise up to ~0.5 spacings (beyond it the labelled 1-spacing edge bands drown), density
+varying by < 2x.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+#: Above this share of labelled points a result is most likely over-labelled.
+MAX_PLAUSIBLE_SHARE = 0.30
+#: Estimated noise, in spacings, from which edges narrower than the noise are lost.
+NOISE_WARNING = 0.5
+#: Local spacing ratio (90th / 10th percentile) above which the density is called uneven.
+SPACING_WARNING = 2.0
+
+
+def spacing_variation(local: np.ndarray | None) -> float | None:
+    """q90 / q10 of the per-point local spacings (N,); None when not available."""
+    if local is None or local.size == 0:
+        return None
+    lo, hi = np.percentile(local, [10, 90])
+    return float(hi / lo) if lo > 0 else None
+
+
+def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | None,
+             variation: float | None, wall_share: float | None) -> dict[str, Any]:
+    """The ``diagnostics`` block of one detection.
+
+    Parameters
+    ----------
+    n_points : int
+        Points of the cloud.
+    labelled : int
+        Points labelled feature or boundary.
+    spacing : float
+        The spacing unit h (a length).
+    noise : float or None
+        Estimated noise σ̂ (a length); None when no lever needed it (not estimated).
+    variation : float or None
+        :func:`spacing_variation` of the cloud.
+    wall_share : float or None
+        Share of points on a thin wall (None when ``walls='off'``).
+    """
+    share = labelled / max(n_points, 1)
+    noise_sp = None if noise is None else (noise / spacing if spacing > 0 else 0.0)
+    warnings = []
+    if labelled == 0:
+        warnings.append("No point was labelled. Either the shape has no sharp edge at this scale, or "
+                        "its edges are weaker than the cut: try a smaller auto_alpha_factor or radius.")
+    elif share > MAX_PLAUSIBLE_SHARE:
+        warnings.append(f"{share * 100:.0f} % of the points are labelled; CAD parts have 1-35 % edge "
+                        "points, so this result is most likely over-labelled (a curved or finely "
+                        "detailed shape, or noise read as edges). Try a larger auto_alpha_factor.")
+    if noise_sp is not None and noise_sp >= NOISE_WARNING:
+        warnings.append(f"The estimated noise ({noise_sp:.2f} spacings) is close to the point spacing: "
+                        "edges are located only to within the noise, and accuracy is low.")
+    if variation is not None and variation > SPACING_WARNING:
+        warnings.append(f"The point density varies strongly across the cloud (local spacing varies "
+                        f"{variation:.1f}x between dense and sparse parts): the radius, set in spacings, "
+                        "is too small in the sparse parts and too large in the dense ones.")
+    return {
+        "noise_spacings": None if noise_sp is None else float(noise_sp),
+        "noise_abs": None if noise is None else float(noise),
+        "spacing": float(spacing),
+        "spacing_variation": variation,
+        "thin_wall_share": wall_share,
+        "labelled_share": float(share),
+        "warnings": warnings,
+    }

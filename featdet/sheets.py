@@ -1,0 +1,248 @@
+"""Thin walls: telling the two faces of a wall apart in a point's neighbourhood.
+
+A wall thinner than the neighbourhood (1–2 spacings on printed and sheet-metal parts)
+puts points of *both* faces into every k-NN patch and radius ball near it. Its faces
+are parallel, so the patch's plane is still the faces' plane, but the heights of the
+neighbours above that plane fall into two tight groups, one per face, ``t`` apart.
+Every quantity that assumes one surface per ball then reads the wall as shape or
+noise: the plane residual (the noise estimate) reads ``t/2`` as noise, and the
+centroid projection D reads ``t/2`` as saliency, on every point of the wall.
+
+Noise and geometry of one surface give a different height distribution: Gaussian
+noise is unimodal (the best two-group split of a Gaussian sample explains
+``η ≈ 2/π ≈ 0.64`` of its variance), a curved patch's heights spread evenly
+(``η ≈ 0.75``), a crease's heights grow linearly with the distance to it (no gap).
+Two parallel faces give two groups whose spread is their own noise, so ``η → 1``.
+:func:`sheet_split` finds, per point, the best two-group split of its k-NN heights
+(Otsu's criterion on the sorted heights); the point is *on a wall* when the split
+explains at least :data:`SHEET_ETA` of the variance and the groups are at least
+:data:`SHEET_MIN_GAP` spacings apart. Its own face is the group holding itself.
+
+:func:`own_face_mask` then keeps, of each wall point's radius ball, the entries on its
+own face; :func:`face_residuals` gives the noise estimate the spread of the own face.
+Everything is vectorised over points; :func:`sheet_split_reference` is the plain
+per-point loop it is tested against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .neighbors import row_ids
+
+#: Share of the height variance the two-group split must explain for a wall. A Gaussian
+#: sample of 16 gives 0.64–0.75 (the largest of 30K patches' splits exceed 0.85 for
+#: 1–3 % of the points of the noisy clouds), a noise-free wall 0.95–1.
+SHEET_ETA = 0.9
+#: Smallest distance between the two groups' mean heights, in spacings, for a wall: two
+#: groups closer than this are round-off on a flat patch (and move D by < 0.1 spacing).
+SHEET_MIN_GAP = 0.2
+#: Fewest points of a face: each group of a wall split holds at least this many.
+SHEET_MIN_POINTS = 3
+#: Refits of the plane to the point's own group before the final split.
+REFITS = 2
+#: Neighbours whose heights are split (the point itself included).
+SHEET_K = 16
+
+
+def _frames(points: np.ndarray, knn_idx: np.ndarray, k: int) -> np.ndarray:
+    """PCA normal (smallest-eigenvalue eigenvector) of each k-NN patch, shape (N, 3)."""
+    out = np.empty((knn_idx.shape[0], 3))
+    step = 200_000
+    for s in range(0, knn_idx.shape[0], step):
+        nb = points[knn_idx[s : s + step, :k]]
+        d = nb - nb.mean(axis=1, keepdims=True)
+        cov = np.einsum("cki,ckj->cij", d, d)
+        out[s : s + step] = np.linalg.eigh(cov)[1][:, :, 0]
+    return out
+
+
+def _pca_normal(nb: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
+    """Smallest-eigenvalue eigenvector of each (weighted) patch (C, k, 3), shape (C, 3)."""
+    if weight is None:
+        weight = np.ones(nb.shape[:2])
+    w = weight / weight.sum(axis=1, keepdims=True)
+    d = nb - np.einsum("ck,cki->ci", w, nb)[:, None, :]
+    return np.linalg.eigh(np.einsum("ck,cki,ckj->cij", weight, d, d))[1][:, :, 0]
+
+
+def _best_split(h: np.ndarray):
+    """Otsu's two-group split of each row of heights ``h`` (C, k), the point's own at 0.
+
+    Returns eta (explained share), gap (difference of the group means), cut (midpoint
+    between the groups) and the own group's variance, each shape (C,).
+    """
+    k = h.shape[1]
+    hs = np.sort(h, axis=1)
+    cs = np.cumsum(hs, axis=1)
+    cs2 = np.cumsum(hs * hs, axis=1)
+    total = hs.var(axis=1)
+    m = np.arange(1, k)  # split after m sorted heights: groups [0, m) and [m, k)
+    low_mean = cs[:, :-1] / m
+    high_mean = (cs[:, -1:] - cs[:, :-1]) / (k - m)
+    between = (m / k) * (1 - m / k) * (high_mean - low_mean) ** 2
+    # Each group must hold enough points to be a face (one stray point is no wall).
+    between[:, (m < SHEET_MIN_POINTS) | (k - m < SHEET_MIN_POINTS)] = -1.0
+    best = np.argmax(between, axis=1)
+    r = np.arange(hs.shape[0])
+    eta = np.where(total > 0, between[r, best] / np.where(total > 0, total, 1.0), 0.0)
+    gap = high_mean[r, best] - low_mean[r, best]
+    cut = 0.5 * (hs[r, best] + hs[r, best + 1])
+    own_low = 0.0 < cut
+    mm = best + 1
+    cnt = np.where(own_low, mm, k - mm).astype(np.float64)
+    s1 = np.where(own_low, cs[r, best], cs[:, -1] - cs[r, best])
+    s2 = np.where(own_low, cs2[r, best], cs2[:, -1] - cs2[r, best])
+    var_own = np.maximum(s2 / cnt - (s1 / cnt) ** 2, 0.0)
+    return eta, gap, cut, var_own, total
+
+
+def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int = SHEET_K,
+                eta_min: float = SHEET_ETA, min_gap: float = SHEET_MIN_GAP):
+    """Per point: is its k-NN patch two parallel faces, and where is the cut between them.
+
+    The heights are taken along the normal of the patch and of its nearest half (the
+    patch's plane is tilted when it holds a second face unevenly); the frame whose
+    heights split best is kept, its plane refitted :data:`REFITS` times to the point's
+    own group, and the heights split again. A few wall points whose patch is too uneven
+    for either frame stay undetected (they keep their whole ball, as without the rule).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    knn_idx : ndarray of int, shape (N, K), K >= k
+        Nearest neighbours, the point itself first.
+    spacing : float
+        The spacing unit h (a length).
+    k : int
+        Neighbours whose heights are split.
+    eta_min, min_gap : float
+        :data:`SHEET_ETA` and :data:`SHEET_MIN_GAP` (the latter in spacings).
+
+    Returns
+    -------
+    wall : ndarray of bool, shape (N,)
+        The patch is two faces.
+    normal : ndarray, shape (N, 3)
+        The normal of the own face's plane (the frame of the heights).
+    cut : ndarray, shape (N,)
+        Height, relative to the point and along ``normal``, between the two faces
+        (meaningful where ``wall``); the point's own face is the side of height 0.
+    spread : ndarray, shape (N,)
+        RMS height of the point's own group about its mean where ``wall`` (a length),
+        else of the whole patch.
+    """
+    k = min(k, knn_idx.shape[1])
+    n = points.shape[0]
+    normal = np.empty((n, 3))
+    wall = np.zeros(n, dtype=bool)
+    cut = np.zeros(n)
+    spread = np.zeros(n)
+    step = 100_000
+    for s in range(0, n, step):
+        rows = slice(s, min(s + step, n))
+        nb = points[knn_idx[rows, :k]] - points[rows][:, None, :]
+        # Candidate frames: the plane of the patch and that of its nearest half (mostly the
+        # point's own face; the patch's plane is tilted when it holds a second face
+        # unevenly); the one whose heights split best is refined.
+        cands = [_pca_normal(nb), _pca_normal(nb[:, : k // 2])]
+        nrm = h = c = eta = None
+        for cand in cands:
+            hc = np.einsum("cki,ci->ck", nb, cand)
+            ec, _, cc, _, _ = _best_split(hc)
+            if nrm is None:
+                nrm, h, c, eta = cand, hc, cc, ec
+                continue
+            better = ec > eta
+            nrm = np.where(better[:, None], cand, nrm)
+            h = np.where(better[:, None], hc, h)
+            c, eta = np.where(better, cc, c), np.where(better, ec, eta)
+        for _ in range(REFITS):  # refit the plane to the own group (the side of 0), split again
+            own = np.where(c[:, None] > 0, h < c[:, None], h >= c[:, None])
+            own[own.sum(axis=1) < 3] = True  # too few to fit a plane: keep the patch's
+            nrm = _pca_normal(nb, own.astype(np.float64))
+            h = np.einsum("cki,ci->ck", nb, nrm)
+            _, _, c, _, _ = _best_split(h)
+        eta, gap, c, var_own, total = _best_split(h)
+        ok = (eta >= eta_min) & (gap >= min_gap * spacing)
+        normal[rows], wall[rows], cut[rows] = nrm, ok, c
+        spread[rows] = np.sqrt(np.where(ok, var_own, total))
+    return wall, normal, cut, spread
+
+
+def _split_reference(h: list[float], k: int):
+    """Best split of sorted heights ``h``: (explained share, gap, cut, own group, all)."""
+    total = float(np.var(h))
+    best, best_m = -1.0, SHEET_MIN_POINTS
+    for m in range(SHEET_MIN_POINTS, k - SHEET_MIN_POINTS + 1):
+        lo, hi = np.mean(h[:m]), np.mean(h[m:])
+        between = (m / k) * (1 - m / k) * (hi - lo) ** 2
+        if between > best:
+            best, best_m = between, m
+    lo, hi = h[:best_m], h[best_m:]
+    cut = 0.5 * (h[best_m - 1] + h[best_m])
+    eta = best / total if total > 0 else 0.0
+    return eta, float(np.mean(hi) - np.mean(lo)), cut, (lo if 0.0 < cut else hi), total
+
+
+def sheet_split_reference(points, knn_idx, spacing, k=SHEET_K, eta_min=SHEET_ETA, min_gap=SHEET_MIN_GAP):
+    """:func:`sheet_split`, one point at a time with plain loops (the test reference)."""
+    k = min(k, knn_idx.shape[1])
+    n = points.shape[0]
+    wall = np.zeros(n, dtype=bool)
+    normal = np.zeros((n, 3))
+    cut = np.zeros(n)
+    spread = np.zeros(n)
+    for i in range(n):
+        nb = points[knn_idx[i, :k]]
+        best = None
+        for cand in (nb, nb[: k // 2]):
+            d = cand - cand.mean(axis=0)
+            nrm = np.linalg.eigh(d.T @ d)[1][:, 0]
+            heights = [float((q - points[i]) @ nrm) for q in nb]
+            eta, _, c, _, _ = _split_reference(sorted(heights), k)
+            if best is None or eta > best[0]:
+                best = (eta, nrm, heights, c)
+        _, nrm, heights, c = best
+        for _ in range(REFITS):
+            own = [q for q, hq in zip(nb, heights) if (hq < c if c > 0 else hq >= c)]
+            own = np.array(own if len(own) >= 3 else nb)
+            d = own - own.mean(axis=0)
+            nrm = np.linalg.eigh(d.T @ d)[1][:, 0]
+            heights = [float((q - points[i]) @ nrm) for q in nb]
+            c = _split_reference(sorted(heights), k)[2]
+        heights = sorted(heights)
+        eta, gap, c, own_h, total = _split_reference(heights, k)
+        ok = eta >= eta_min and gap >= min_gap * spacing
+        wall[i], normal[i], cut[i] = ok, nrm, c
+        spread[i] = np.sqrt(np.var(own_h)) if ok else np.sqrt(total)
+    return wall, normal, cut, spread
+
+
+def own_face_mask(points: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
+                  wall: np.ndarray, normal: np.ndarray, cut: np.ndarray) -> np.ndarray:
+    """Entries of the CSR balls that lie on their point's own face, shape (E,) of bool.
+
+    Rows of points not on a wall keep every entry; a wall point keeps the neighbours on
+    the side of ``cut`` that holds itself (height 0).
+    """
+    keep = np.ones(indices.size, dtype=bool)
+    rows = np.flatnonzero(wall)
+    if rows.size == 0:
+        return keep
+    own = row_ids(indptr)
+    sel = wall[own]
+    e = np.flatnonzero(sel)
+    i = own[e]
+    h = np.einsum("ij,ij->i", points[indices[e]] - points[i], normal[i])
+    keep[e] = np.where(cut[i] > 0, h < cut[i], h >= cut[i])
+    return keep
+
+
+def keep_entries(indptr: np.ndarray, indices: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The CSR neighbourhoods with only the entries where ``keep`` (E,) is True."""
+    counts = np.add.reduceat(keep.astype(np.int64), indptr[:-1]) if indices.size else np.zeros(indptr.size - 1, np.int64)
+    counts = np.where(indptr[1:] > indptr[:-1], counts, 0)
+    new_ptr = np.zeros_like(indptr)
+    np.cumsum(counts, out=new_ptr[1:])
+    return new_ptr, indices[keep]
