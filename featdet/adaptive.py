@@ -216,13 +216,87 @@ def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
     return float(centres[int(np.argmax(between))])
 
 
-def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0) -> float:
-    """The saliency cut of ``alpha_mode='auto'``: ``max(factor · Otsu(δ), floor)``."""
-    return max(float(factor) * otsu_threshold(delta), float(floor))
+#: Re-splits of the upper class at most (``cut_separation``): each takes the tail's own
+#: Otsu threshold; two reach from a curvature mode to the edge mode on the shapes measured.
+MAX_RESPLITS = 2
+
+
+def split_separation(values: np.ndarray, threshold: float) -> float:
+    """Share of the variance of ``values`` (N,) that the split at ``threshold`` explains,
+    ``w0·w1·(m1 − m0)² / var`` (Otsu's criterion, normalised), in [0, 1]; 0 if undefined."""
+    values = np.asarray(values, dtype=np.float64)
+    upper = values > threshold
+    n1 = int(np.count_nonzero(upper))
+    var = float(values.var()) if values.size else 0.0
+    if n1 == 0 or n1 == values.size or not var > 0:
+        return 0.0
+    w1 = n1 / values.size
+    gap = float(values[upper].mean() - values[~upper].mean())
+    return w1 * (1.0 - w1) * gap * gap / var
+
+
+#: Pooled standard deviations between the two classes' means above which a split is a
+#: valley whatever share of the variance it explains (unimodal samples: at most ~4.5).
+MIN_CLASS_DISTANCE = 5.0
+
+
+def class_distance(values: np.ndarray, threshold: float) -> float:
+    """Distance between the means of the two classes of the split at ``threshold``, in
+    pooled within-class standard deviations (Fisher's d'); inf if both are constant, 0
+    if a class is empty."""
+    values = np.asarray(values, dtype=np.float64)
+    upper = values > threshold
+    n1 = int(np.count_nonzero(upper))
+    if n1 == 0 or n1 == values.size:
+        return 0.0
+    hi, lo = values[upper], values[~upper]
+    w1 = n1 / values.size
+    pooled = (1.0 - w1) * lo.var() + w1 * hi.var()
+    gap = float(hi.mean() - lo.mean())
+    return gap / float(np.sqrt(pooled)) if pooled > 0 else float("inf")
+
+
+def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS) -> float:
+    """Otsu's threshold, taken again on the upper class while the split is not a valley.
+
+    Otsu always splits a sample in two. When δ has an edge mode apart from the face and
+    curvature values, the split explains most of its variance (0.7–0.9 on CAD clouds);
+    a unimodal sample's best split explains much less whatever its shape (Gaussian
+    2/π ≈ 0.64, exponential 0.65, half-normal 0.68, log-normal below). Then the cut may
+    lie inside the curvature mode (a cylinder or fillet with few sharp edges), so while
+    the split explains less than ``min_separation`` of the variance, the cut moves to the
+    Otsu threshold of the values above it, at most ``max_resplits`` times. The explained
+    share is ``w0·w1·gap²/var``: it shrinks with the smaller class, so a split whose
+    classes lie :data:`MIN_CLASS_DISTANCE` pooled standard deviations apart is kept
+    whatever it explains (sharp edges on 1 % of the points, e.g. the rims of a long
+    cylinder: 11–13 apart; the best split of a unimodal sample: Gaussian 2.5,
+    exponential 3.5, log-normal σ=1 4.5). Values are clipped at their 99.5th percentile
+    first, as in :func:`otsu_threshold`.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    t = otsu_threshold(values)
+    if min_separation <= 0 or values.size == 0:
+        return t
+    v = np.minimum(values, np.percentile(values, OTSU_UPPER_QUANTILE))
+    for _ in range(max_resplits):
+        if split_separation(v, t) >= min_separation or class_distance(v, t) >= MIN_CLASS_DISTANCE:
+            break
+        t_up = otsu_threshold(v[v > t])
+        if not t_up > t:
+            break
+        t = t_up
+    return t
+
+
+def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0, separation: float = 0.0) -> float:
+    """The saliency cut of ``alpha_mode='auto'``: ``max(factor · T(δ), floor)``, with T
+    :func:`separated_otsu` (plain Otsu when ``separation`` is 0)."""
+    return max(float(factor) * separated_otsu(delta, separation), float(floor))
 
 
 def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
-               reference: np.ndarray | None = None, margin: float = 0.0) -> tuple[float, float]:
+               reference: np.ndarray | None = None, margin: float = 0.0,
+               separation: float = 0.0) -> tuple[float, float]:
     """α chosen from the saliency distribution.
 
     Parameters
@@ -238,6 +312,8 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
         ``scale_noise`` the base-scale δ, while ``delta`` is the multi-scale one.
     margin : float
         Added to the cut (``noise_margin`` × σ̂, a length).
+    separation : float
+        ``cut_separation``: see :func:`separated_otsu` (0 = plain Otsu).
 
     Returns
     -------
@@ -245,7 +321,8 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
         Share of the points with ``δ > threshold`` (may be 0).
     threshold : float
     """
-    threshold = auto_threshold(delta if reference is None else reference, factor, floor) + float(margin)
+    threshold = auto_threshold(delta if reference is None else reference, factor, floor,
+                               separation) + float(margin)
     n = max(int(np.asarray(delta).size), 1)
     return float(np.count_nonzero(delta > threshold)) / n, threshold
 

@@ -329,7 +329,8 @@ def detect(
     if resolved.alpha_mode == "auto":
         # The cut is read off the base scale's δ (the wide scale only vetoes points).
         alpha, threshold = auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
-                                      reference=base_delta, margin=resolved.noise_margin * noise)
+                                      reference=base_delta, margin=resolved.noise_margin * noise,
+                                      separation=resolved.cut_separation)
         targets = completed_schedule(n_pts, alpha, resolved.rounds)
         resolved = dataclasses.replace(resolved, alpha_used=alpha, saliency_threshold_abs=threshold)
     else:

@@ -52,6 +52,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "scale_noise": 0.0,
         "noise_margin": 0.0,
         "walls": "off",
+        "cut_separation": 0.0,
     },
 }
 # featdet's defaults (issue 3): chosen on the tuning half of the labelled clouds and
@@ -100,6 +101,10 @@ PRESETS["default"] = {
     "min_saliency": 0.01,
     # Thin walls (1-2 spacings): a ball keeps its point's own face (featdet/sheets.py).
     "walls": "split",
+    # Otsu's split must explain >= 70 % of the variance of delta (a unimodal sample's best
+    # split explains <= 68 %): else the cut is taken again on the tail (curved shapes with
+    # few sharp edges; featdet.adaptive.separated_otsu).
+    "cut_separation": 0.7,
 }
 
 
@@ -280,6 +285,15 @@ class DetectParams(BaseModel):
         "estimated noise (a length); 0 = no margin.",
         examples=[0.15],
     )
+    cut_separation: float = Field(
+        PRESETS["default"]["cut_separation"],
+        ge=0,
+        lt=1,
+        description="With alpha_mode='auto': the share of the saliency's variance Otsu's split must "
+        "explain (a unimodal sample's best split explains at most about 0.68); while it explains less, "
+        "the cut moves to the Otsu threshold of the values above it (at most twice). 0 = plain Otsu.",
+        examples=[0.7],
+    )
     walls: Literal["split", "off"] = Field(
         PRESETS["default"]["walls"],
         description="Thin walls: 'split' finds points whose neighbourhood holds two parallel faces "
@@ -360,6 +374,7 @@ class ResolvedParams:
     scale_noise: float
     noise_margin: float
     walls: str
+    cut_separation: float
     spacing: float
     radius_abs: float
     mu_p_abs: float
