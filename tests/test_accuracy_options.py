@@ -307,10 +307,10 @@ def test_wide_noise_is_zero_below_the_gate():
 
 
 def test_wide_noise_of_a_sample_is_the_full_estimate(monkeypatch):
-    import featdet.detector as detector
+    import featdet.stages as stages
     c = synthetic.cube(6000, seed=4, noise=0.004)
     full = featdet.detect(c.points).params.noise_abs
-    monkeypatch.setattr(detector, "NOISE_SAMPLE", 1500)  # every 4th point
+    monkeypatch.setattr(stages, "NOISE_SAMPLE", 1500)  # every 4th point
     sampled = featdet.detect(c.points).params.noise_abs
     assert full > 0 and sampled == pytest.approx(full, rel=0.05)
 

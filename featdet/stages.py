@@ -1,0 +1,519 @@
+"""The stages of :func:`featdet.detector.detect`, one function each, in pipeline order.
+
+Every stage takes what it needs and returns what the next needs; every accuracy lever
+(docs/method.md, "Accuracy levers") lives inside the stage it changes, so that with
+the ``paper`` preset each stage is the paper's step:
+
+0. :func:`checked_cloud` - the input as a :class:`~featdet.cloud.PointCloud`, validated.
+1. :func:`spatially_ordered` - the points in spatial order (neighbours close in memory).
+2. :func:`spacing_and_noise` - the cloud's global statistics (:class:`CloudStats`:
+   spacing r̄ or the density spacing, noise σ̂), and the k-NN rows found on the way.
+   :func:`cloud_stats` computes the same value for a caller (e.g. once for a whole
+   cloud, then passed to the detection of each tile).
+3. :func:`denoised` - the noise-clipped projection of the points (``denoise``).
+4. :func:`neighbourhoods` - Ω⁰, the radius balls (radius grown with σ̂: ``radius_noise``).
+5. :func:`normals_of` - input normals, or PCA normals oriented by an MST.
+6. :func:`weights` - k_i from ρ_i and π_i (``weight``, ``weight_statistic``).
+7. :func:`first_saliency` - δ⁰ = k·D on Ω⁰, vetoed by a wider scale (``scale_noise``).
+8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`) and the
+   structure-to-detail rounds (:func:`structure_to_detail`).
+9. :func:`boundary_points` - the boundary score and labels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from . import _backend
+from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
+                       completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
+                       estimate_noise_wide)
+from .boundary import detect_boundary
+from .cloud import PointCloud
+from .denoise import clipped_projection
+from .errors import CloudFormatError, CloudTooSmallError, ParameterError
+from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order
+from .normals import check_normals, covariance_normals, orient_mst
+from .io import MAX_COORDINATE
+from .params import DetectParams, ResolvedParams, parse_params
+from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
+                       weight_terms)
+from .splitting import SPLITTERS
+
+Progress = Callable[[str, float], None]
+
+#: Largest r₂ / r of ``scale_noise`` (the defaults give ~2.3 on noisy clouds); bounds
+#: the wide balls (a 4 r ball holds ~16x the points of Ω⁰) on clouds that are not
+#: surfaces (σ̂ ~ spacing).
+MAX_SCALE_RATIO = 4.0
+
+#: Largest growth of the radius by ``radius_noise`` (r ≤ 2 × radius): without a bound a
+#: cloud that is mostly noise would get balls of any size, and the memory a job needs
+#: could not be known before it runs (service.memory assumes this bound).
+MAX_NOISE_RADIUS_RATIO = 2.0
+
+# Share of the run (for progress) at which each stage ends; measured on ~200K points.
+STAGE_END = {
+    "spacing": 0.03,
+    "neighbours": 0.12,
+    "normals": 0.22,
+    "orientation": 0.32,
+    "weights": 0.45,
+    "wide_scale": 0.5,
+    "rounds": 0.75,
+    "boundary": 1.0,
+}
+
+
+class Stages:
+    """Times each stage and reports progress."""
+
+    def __init__(self, progress: Progress | None):
+        self.progress = progress
+        self.timings: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def done(self, stage: str, fraction: float | None = None) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self._t)
+        self._t = now
+        if self.progress is not None:
+            self.progress(stage, STAGE_END.get(stage, 0.0) if fraction is None else fraction)
+
+
+@dataclass(frozen=True)
+class CloudStats:
+    """Global statistics of a cloud, the input of every length the parameters scale.
+
+    Attributes
+    ----------
+    spacing : float
+        r̄ (mean nearest-neighbour distance) or, with ``spacing_mode='density'``, the
+        density spacing h; the unit of the radii.
+    noise : float
+        σ̂, the noise estimate (0 when no lever needs it or the cloud is clean).
+    cut : float or None
+        With ``alpha_mode='auto'``: the saliency threshold that sets α (None: chosen
+        from this cloud's first-round saliency, :func:`auto_cut`). A caller detecting
+        parts of a cloud passes the whole cloud's cut so that every part cuts alike.
+    """
+
+    spacing: float
+    noise: float = 0.0
+    cut: float | None = None
+
+
+#: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
+MIN_POINTS = 10
+
+
+def checked_cloud(data: PointCloud | np.ndarray, normals: np.ndarray | None) -> PointCloud:
+    """``data`` as a PointCloud (with ``normals``, for an array), its points checked.
+
+    Raises
+    ------
+    CloudFormatError, CloudTooSmallError
+    """
+    cloud = data if isinstance(data, PointCloud) else None
+    if cloud is None:
+        points = np.asarray(data, dtype=np.float64)
+        _check_points(points)
+        cloud = PointCloud.from_arrays(points, normals)
+    _check_points(cloud.points)
+    return cloud
+
+
+def _check_points(points: np.ndarray) -> None:
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise CloudFormatError(f"points must have shape (N, 3), got {points.shape}")
+    if points.shape[0] < MIN_POINTS:
+        raise CloudTooSmallError(
+            f"the cloud has {points.shape[0]} points; the method needs at least {MIN_POINTS}"
+        )
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        first = int(np.flatnonzero(~finite)[0])
+        raise CloudFormatError(f"coordinates contain NaN or infinite values (first at point {first})")
+    huge = (np.abs(points) > MAX_COORDINATE).any(axis=1)
+    if huge.any():
+        first = int(np.flatnonzero(huge)[0])
+        raise CloudFormatError(
+            f"coordinates beyond ±{MAX_COORDINATE:g} cannot be processed (first at point {first})"
+        )
+
+
+def _needs_noise(params: DetectParams) -> bool:
+    return params.denoise > 0 or params.radius_noise > 0 or params.scale_noise > 0 or params.noise_margin > 0
+
+
+def _curvature_corrected(params: DetectParams) -> bool:
+    # 'two_scale' and 'wide' both start from the curvature-corrected 8/16-NN estimate.
+    return _needs_noise(params) and params.noise_model in ("two_scale", "wide")
+
+
+def _knn_width(params: DetectParams) -> int:
+    """Neighbours of the one kNN query that serves the normals, the density spacing and σ̂."""
+    k_wide = NOISE_K_WIDE + 1 if _curvature_corrected(params) else 0
+    return max(params.k_normals + 1, DENSITY_K + 1 if params.spacing_mode == "density" else 0, k_wide)
+
+
+def _needs_knn(params: DetectParams) -> bool:
+    return params.normals == "estimate" or _needs_noise(params) or params.spacing_mode == "density"
+
+
+def spatially_ordered(cloud: PointCloud, normals: np.ndarray | None):
+    """The points in spatial order (neighbours close in memory), for speed.
+
+    Returns
+    -------
+    points : ndarray, shape (N, 3)
+        ``cloud.points[perm]``.
+    perm : ndarray of int, shape (N,)
+    normals : ndarray, shape (N, 3) or None
+        The given normals (``normals``, else ``cloud.normals``) in the same order.
+    tree : cKDTree or None
+        The KD-tree of ``points`` for the NumPy backend (the compiled one uses grids).
+    """
+    points = cloud.points
+    perm = spatial_order(points)
+    points = points[perm]
+    normals = cloud.normals if normals is None else normals
+    if normals is not None and np.shape(normals)[:1] == perm.shape:
+        normals = np.asarray(normals)[perm]
+    tree = None if _backend.use_numba() else build_tree(points)
+    return points, perm, normals, tree
+
+
+def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
+    """The cloud's :class:`CloudStats`, and the k-NN rows the query for them found.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        In spatial order (the ``wide`` noise model samples every n/NOISE_SAMPLE-th point).
+    params : DetectParams
+    tree : cKDTree, optional
+
+    Returns
+    -------
+    stats : CloudStats
+    knn_rows : ndarray of int64, shape (N, K) or None
+        The k nearest neighbours (K = :func:`_knn_width`), when a later stage needs them.
+
+    Raises
+    ------
+    CloudFormatError
+        The cloud is degenerate (spacing 0 or zero extent).
+    """
+    needs_noise = _needs_noise(params)
+    density = params.spacing_mode == "density"
+    knn_all = None
+    if density:
+        # The density spacing replaces r̄, so r̄ is not computed: r̄ = 0 (the error
+        # below) iff no point has a distinct nearest other point, which the kNN rows
+        # (itself among the first two) tell.
+        knn_all = knn(points, _knn_width(params), tree)
+        spaced = _nearest_other_positive(points, knn_all)
+    else:
+        spacing = mean_spacing(points, tree)
+        spaced = spacing > 0
+    _check_extent(points, spaced)
+    noise = 0.0
+    if _needs_knn(params):
+        if knn_all is None:
+            knn_all = knn(points, _knn_width(params), tree)
+        if density:
+            spacing = density_spacing(points, knn_all)
+        if needs_noise:
+            noise = (estimate_noise_two_scale(points, knn_all) if _curvature_corrected(params)
+                     else estimate_noise(points, knn_all))
+            if params.noise_model == "wide":
+                noise = _wide_noise(points, noise, spacing, tree)
+    return CloudStats(spacing=float(spacing), noise=float(noise)), knn_all
+
+
+def cloud_stats(cloud: PointCloud | np.ndarray, params: DetectParams | dict | None = None) -> CloudStats:
+    """:class:`CloudStats` of a whole cloud, as :func:`featdet.detector.detect` computes them.
+
+    Pass the result as ``detect(part, params, stats=...)`` to detect parts (tiles) of
+    the cloud with the whole cloud's spacing and noise.
+    """
+    params = params if isinstance(params, DetectParams) else parse_params(params)
+    points, _, _, tree = spatially_ordered(checked_cloud(cloud, None), None)
+    return spacing_and_noise(points, params, tree)[0]
+
+
+def _check_extent(points: np.ndarray, spaced: bool) -> None:
+    if not spaced:
+        raise CloudFormatError("degenerate cloud: all points coincide with a neighbour (mean spacing is 0)")
+    if np.ptp(points, axis=0).max() <= 0:
+        raise CloudFormatError("degenerate cloud: all points are equal")
+
+
+def knn_rows(points: np.ndarray, params: DetectParams, tree=None) -> np.ndarray | None:
+    """The k-NN rows :func:`spacing_and_noise` would return, for given statistics."""
+    if not _needs_knn(params):
+        return None
+    return knn(points, _knn_width(params), tree)
+
+
+def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, stats: CloudStats, tree=None):
+    """The points the method works on (``denoise``: projected onto local planes).
+
+    Returns
+    -------
+    work : ndarray, shape (N, 3)
+    work_tree : cKDTree or None
+    knn_idx : ndarray of int64, shape (N, k_normals + 1) or None
+        The normals' neighbours, found among ``work``.
+    """
+    knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
+    if not (params.denoise > 0 and stats.noise > 0):
+        return points, tree, knn_idx
+    work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
+    work_tree = None if tree is None else build_tree(work)  # numba: no tree
+    if params.normals == "estimate":
+        knn_idx = knn(work, params.k_normals + 1, work_tree)
+    return work, work_tree, knn_idx
+
+
+def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectParams, stats: CloudStats,
+                   work_tree=None):
+    """Ω⁰: the balls of radius r (grown with σ̂ by ``radius_noise``, at most 2x).
+
+    Returns
+    -------
+    resolved : ResolvedParams
+        With the radius used and σ̂.
+    indptr, indices : CSR Ω⁰ neighbourhoods
+    """
+    radius_abs = min(resolved.radius_abs + params.radius_noise * stats.noise,
+                     MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
+    resolved = dataclasses.replace(resolved, radius_abs=float(radius_abs), noise_abs=float(stats.noise))
+    indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
+    return resolved, indptr, indices
+
+
+def normals_of(work: np.ndarray, knn_idx: np.ndarray | None, params: DetectParams, given: np.ndarray | None,
+               stages: Stages) -> np.ndarray:
+    """The normals, shape (N, 3): the input ones, or PCA normals oriented by an MST."""
+    if params.normals == "input":
+        if given is None:
+            raise ParameterError(
+                "The 'normals' parameter is 'input' but the cloud has no normals (nx, ny, nz). "
+                "Use normals='estimate'.",
+                "normals",
+            )
+        try:
+            used = check_normals(given, work.shape[0])
+        except ValueError as exc:
+            raise CloudFormatError(str(exc)) from None
+        stages.done("normals")
+        return used
+    raw = covariance_normals(work, knn_idx)
+    stages.done("normals")
+    used = orient_mst(work, raw, knn_idx)
+    stages.done("orientation")
+    return used
+
+
+def weights(work: np.ndarray, normals: np.ndarray, indptr, indices, resolved: ResolvedParams) -> np.ndarray:
+    """k_i, shape (N,): the bilateral weight of ρ_i and π_i (1 with ``weight='none'``)."""
+    if resolved.weight == "none":
+        return np.ones(work.shape[0])  # k = 1: rho and pi are not needed
+    rho, pi = weight_terms(work, normals, indptr, indices, resolved.weight_statistic)
+    return bilateral_weight(rho, pi, resolved.mu_n, resolved.mu_p_abs, resolved.weight)
+
+
+def first_saliency(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr, indices,
+                   resolved: ResolvedParams, params: DetectParams, stats: CloudStats, stages: Stages,
+                   work_tree=None):
+    """δ⁰ = k·D on Ω⁰; with ``scale_noise`` a point must also be salient at a wider scale.
+
+    Returns
+    -------
+    delta0 : ndarray, shape (N,)
+        The saliency the first round selects on.
+    base_delta : ndarray, shape (N,)
+        δ⁰ at the base scale alone (the auto cut reads it; the wide scale only vetoes).
+    resolved : ResolvedParams
+        With the wide radius, if used.
+    """
+    delta0 = weight * centroid_projection(work, normals, indptr, indices)
+    base_delta = delta0
+    if params.scale_noise > 0 and stats.noise > 0:
+        n_pts = work.shape[0]
+        ratio = min(1.0 + params.scale_noise * stats.noise / resolved.spacing, MAX_SCALE_RATIO)
+        r_wide = resolved.radius_abs * ratio
+        per_row = indices.size / max(n_pts, 1) * (r_wide / resolved.radius_abs) ** 2
+        wide = weight * centroid_projection_wide(work, normals, r_wide, work_tree, per_row)
+        delta0 = multiscale_saliency(delta0, wide, resolved.radius_abs, r_wide)
+        del wide
+        resolved = dataclasses.replace(resolved, wide_radius_abs=float(r_wide))
+        stages.done("wide_scale")
+    return delta0, base_delta, resolved
+
+
+def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats):
+    """``alpha_mode='auto'``: α and the saliency threshold, from the first-round δ.
+
+    The threshold is ``stats.cut`` when given (e.g. a whole cloud's, for one of its
+    tiles), else Otsu's on ``base_delta`` (× ``auto_alpha_factor``, + ``noise_margin``·σ̂);
+    α is the share of points with ``delta0`` above it.
+    """
+    if stats.cut is not None:
+        n = max(int(delta0.size), 1)
+        return float(np.count_nonzero(delta0 > stats.cut)) / n, float(stats.cut)
+    return auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
+                      reference=base_delta, margin=resolved.noise_margin * stats.noise)
+
+
+def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr, indices, delta0: np.ndarray,
+              base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats, stages: Stages):
+    """The cut, then Algorithm 1's rounds.
+
+    Returns
+    -------
+    feature : ndarray of bool, shape (N,)
+    saliency : ndarray of float64, shape (N,)
+    resolved : ResolvedParams
+        With α used (and the threshold, in auto mode).
+    """
+    n_pts = work.shape[0]
+    if resolved.alpha_mode == "auto":
+        alpha, threshold = auto_cut(delta0, base_delta, resolved, stats)
+        targets = completed_schedule(n_pts, alpha, resolved.rounds)
+        resolved = dataclasses.replace(resolved, alpha_used=alpha, saliency_threshold_abs=threshold)
+    else:
+        targets = feature_schedule(n_pts, resolved.alpha, resolved.rounds)
+        resolved = dataclasses.replace(resolved, alpha_used=resolved.alpha)
+    feature, saliency = structure_to_detail(
+        work, normals, weight, indptr, indices, resolved, stages, targets=targets, delta0=delta0
+    )
+    return feature, saliency, resolved
+
+
+def feature_schedule(n_points: int, alpha: float, rounds: int) -> list[int]:
+    """Cumulative |F| targets per round: α·M/2, then +α·M/4 per round, capped at α·M."""
+    target = int(round(alpha * n_points))
+    cumulative, share, step = [], 0.0, 0.5
+    for _ in range(rounds):
+        share = min(1.0, share + step)
+        step = 0.25
+        cumulative.append(int(round(share * target)))
+    return cumulative
+
+
+def structure_to_detail(points, normals, weight, indptr, indices, params: ResolvedParams, stages=None,
+                        *, targets=None, delta0=None):
+    """Algorithm 1: the feature set F and the last saliency of each point.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+    weight : ndarray, shape (N,)
+        k_i, fixed for all rounds.
+    indptr, indices : CSR Ω⁰ neighbourhoods
+    params : ResolvedParams
+    targets : list of int, optional
+        Cumulative |F| per round; the paper's :func:`feature_schedule` for
+        ``params.alpha`` when omitted.
+    delta0 : ndarray, shape (N,), optional
+        δ on Ω⁰ if already computed (round 1 then reuses it).
+
+    Returns
+    -------
+    feature : ndarray of bool, shape (N,)
+    saliency : ndarray of float64, shape (N,)
+    """
+    n = points.shape[0]
+    split = SPLITTERS[params.splitting]
+    feature = np.zeros(n, dtype=bool)
+    saliency = np.zeros(n) if delta0 is None else np.asarray(delta0, dtype=np.float64).copy()
+    candidates = np.arange(n)
+    mask = np.ones(indices.size, dtype=bool)
+    if targets is None:
+        targets = feature_schedule(n, params.alpha, params.rounds)
+    for z, target in enumerate(targets):
+        if feature.sum() >= targets[-1] or candidates.size == 0:
+            break
+        if z == 0 and delta0 is not None:
+            delta = saliency
+        else:
+            delta = weight * centroid_projection(points, normals, indptr, indices, mask)
+        saliency[candidates] = delta[candidates]
+        # Descending δ; ties by index so that results are reproducible.
+        order = candidates[np.lexsort((candidates, -delta[candidates]))]
+        take = min(max(0, target - int(feature.sum())), order.size)
+        drop = min(int(round(params.gamma * order.size)), order.size - take)
+        # Only points salient beyond the floor may become features (floor 0: the paper).
+        chosen = order[:take]
+        if params.min_saliency_abs > 0:
+            chosen = chosen[delta[chosen] > params.min_saliency_abs]
+        feature[chosen] = True
+        candidates = np.sort(order[take : order.size - drop])
+        if z + 1 < len(targets) and candidates.size:
+            mask = split(points, normals, indptr, indices, mask, candidates)
+        if stages is not None:
+            span = STAGE_END["rounds"] - STAGE_END["weights"]
+            stages.done(f"round_{z + 1}", STAGE_END["weights"] + span * (z + 1) / len(targets))
+    return feature, saliency
+
+
+def boundary_points(points: np.ndarray, resolved: ResolvedParams, tree=None):
+    """The boundary score and labels, on the input points (not the denoised ones).
+
+    Returns
+    -------
+    score : ndarray, shape (N,)
+    boundary : ndarray of bool, shape (N,)
+    resolved : ResolvedParams
+        With the boundary radius used.
+    """
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    rb = resolved.boundary_radius * unit if resolved.boundary_radius > 0 else 2.0 * resolved.radius_abs
+    resolved = dataclasses.replace(resolved, boundary_radius_abs=rb)
+    if resolved.boundary_threshold < 1.0:
+        score, boundary = detect_boundary(points, rb, resolved.boundary_threshold, tree)
+    else:
+        n_pts = points.shape[0]
+        score = np.zeros(n_pts)
+        boundary = np.zeros(n_pts, dtype=bool)
+    return score, boundary, resolved
+
+
+def _wide_noise(points: np.ndarray, small: float, spacing: float, tree) -> float:
+    """``noise_model='wide'``: σ̂ from 16 and 32 neighbours, given the 8/16 estimate.
+
+    The 33 neighbours are queried only past the gate (a noisy cloud): clean clouds, the
+    common case, pay nothing for them; the detection works on the points in spatial
+    order, so every n/NOISE_SAMPLE-th point is an even sample.
+    """
+    if not small >= NOISE_GATE * spacing:
+        return 0.0
+    n = points.shape[0]
+    # An even sample of a large cloud (in spatial order, so spread over it): one KD-tree
+    # query of NOISE_SAMPLE rows instead of 33 neighbours for every point.
+    rows = None if n <= NOISE_SAMPLE else np.linspace(0, n - 1, NOISE_SAMPLE).round().astype(np.int64)
+    return estimate_noise_wide(points, knn(points, NOISE_K_WIDEST + 1, tree, rows=rows), spacing, small=small)
+
+
+def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
+    """Whether some point's nearest other point is at a distance > 0 (r̄ > 0).
+
+    ``knn_idx`` rows are sorted by distance with the point itself among the first two
+    (first unless it has a duplicate), so the distance to its nearest other point is
+    the larger of the first two distances of its row.
+    """
+    if knn_idx.shape[1] < 2:
+        return False
+    for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
+        d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
+        if bool((d > 0).any()):
+            return True
+    return False
