@@ -141,3 +141,35 @@ def test_collinear_cloud_does_not_crash():
     pts = np.c_[np.linspace(0, 1, 200), np.zeros(200), np.zeros(200)]
     r = featdet.detect(pts)
     assert r.labels.shape == (200,)
+
+
+def test_statistics_passed_in_give_the_same_detection(cube, cube_result):
+    import dataclasses
+
+    from featdet.detector import cloud_stats
+    from featdet.params import parse_params
+
+    params = parse_params(None)
+    stats = cloud_stats(cube.points, params)
+    assert stats.spacing == cube_result.params.spacing and stats.noise == cube_result.params.noise_abs
+    again = featdet.detect(cube.points, params, stats)
+    assert np.array_equal(again.feature, cube_result.feature)
+    assert np.array_equal(again.saliency, cube_result.saliency)
+    # The auto cut passed in is used as given: the detection's own cut gives its labels,
+    # a higher one fewer features.
+    cut = cube_result.params.saliency_threshold_abs
+    same = featdet.detect(cube.points, params, dataclasses.replace(stats, cut=cut))
+    assert np.array_equal(same.feature, cube_result.feature)
+    higher = featdet.detect(cube.points, params, dataclasses.replace(stats, cut=2 * cut))
+    assert higher.params.saliency_threshold_abs == 2 * cut
+    assert 0 < higher.feature.sum() < cube_result.feature.sum()
+
+
+def test_statistics_of_a_whole_cloud_serve_a_part(cube):
+    from featdet.detector import cloud_stats
+
+    stats = cloud_stats(cube.points)
+    part = cube.points[cube.points[:, 0] < 0.5]
+    result = featdet.detect(part, None, stats)
+    assert result.params.spacing == stats.spacing
+    assert result.feature.shape == (part.shape[0],) and result.feature.any()
