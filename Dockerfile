@@ -29,7 +29,7 @@ WORKDIR /home/featdet
 # is specific to the build machine's CPU: on another CPU the first worker recompiles it
 # (about a minute) into this directory.
 ENV NUMBA_CACHE_DIR=/home/featdet/.numba-cache
-RUN python -c "import featdet._kernels as k; print(f'kernels compiled in {k.warm_up():.0f} s')"
+RUN python -c "from featdet.kernels.warmup import warm_up; print(f'kernels compiled in {warm_up():.0f} s')"
 VOLUME ["/data"]
 EXPOSE 8000
 # slim images have no curl: ask /health with the standard library.

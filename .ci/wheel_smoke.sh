@@ -38,7 +38,7 @@ export NUMBA_CACHE_DIR="$WORK/numba-cache"
 cd "$WORK"
 unset PYTHONPATH
 echo "wheel smoke: compiling the Numba kernels, as the Dockerfile's build step does"
-"$BIN/python" -c "import featdet._kernels as k; t = k.warm_up(); \
+"$BIN/python" -c "import featdet.kernels.warmup as k; t = k.warm_up(); \
 print(f'wheel smoke: kernels of {k.__file__} compiled in {t:.0f} s')"
 PORT=$("$BIN/python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 URL="http://127.0.0.1:$PORT"

@@ -65,8 +65,8 @@ TARGETS = {200_000: (1.5, None), 1_000_000: (8.0, 1536.0), 10_000_000: (None, 81
 NOTES = [
     "### How",
     "",
-    "- Backend: compiled Numba kernels (`featdet/_kernels.py`, cached on disk, loaded by "
-    "`featdet._kernels.warm_up()` in each service worker) with the NumPy code kept as the reference "
+    "- Backend: compiled Numba kernels (`featdet/kernels/`, cached on disk, loaded by "
+    "`featdet.kernels.warmup.warm_up()` in each service worker) with the NumPy code kept as the reference "
     "(`FEATDET_BACKEND=numpy`); `tests/test_kernels.py` runs each check on both and against brute force.",
     "- The detector works on the points in grid order (`neighbors.spatial_order`) and returns results "
     "in input order: neighbours are near in memory for every kernel.",
@@ -81,7 +81,7 @@ NOTES = [
     "- Process overhead: the interpreter, NumPy, pydantic and Numba imports and the loading of the "
     "cached kernels are a fixed cost per `featdet detect` process (measured above); `gc.freeze()` "
     "before exit saves the final collection over Numba's objects (~0.15 s). The service pays it once "
-    "per worker (`featdet._kernels.warm_up()` in the worker initializer).",
+    "per worker (`featdet.kernels.warmup.warm_up()` in the worker initializer).",
 ]
 
 

@@ -1,6 +1,6 @@
 """Which implementation the per-neighbourhood kernels run: compiled Numba or NumPy.
 
-``BACKEND`` is ``"numba"`` (the compiled kernels of :mod:`featdet._kernels`) when
+``BACKEND`` is ``"numba"`` (the compiled kernels of :mod:`featdet.kernels`) when
 Numba is installed, else ``"numpy"`` (the reference path, plain NumPy/SciPy). The
 environment variable ``FEATDET_BACKEND=numpy`` (or ``numba``) overrides the choice at
 import; tests and callers may also assign ``featdet._backend.BACKEND`` at run time,
@@ -49,7 +49,7 @@ def use_numba() -> bool:
         return False
     if not _IMPORTED:
         try:
-            from . import _kernels  # noqa: F401  (imports numba once)
+            from .kernels import grid  # noqa: F401  (imports numba once; every kernel module uses it)
         except Exception as exc:  # pragma: no cover - a broken Numba installation
             warnings.warn(f"Numba kernels unavailable ({exc}); falling back to numpy", stacklevel=2)
             BACKEND = "numpy"
@@ -63,9 +63,3 @@ def use_numba() -> bool:
 
 _IMPORTED: list = []
 
-
-def kernels():
-    """The :mod:`featdet._kernels` module (imports Numba)."""
-    from . import _kernels
-
-    return _kernels

@@ -32,6 +32,14 @@ import numpy as np
 
 from . import _backend
 
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import normals
+
+    return normals
+
+
 #: Neighbours used by the noise estimate (the smallest patch whose plane is stable).
 NOISE_K = 8
 #: Histogram bins of the Otsu threshold.
@@ -57,7 +65,7 @@ def plane_residuals(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) -
         ``sqrt(λ_min)`` of each k-neighbourhood covariance (a length).
     """
     if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
-        return _backend.kernels().plane_residuals(points, knn_idx, k)
+        return _kernels().plane_residuals(points, knn_idx, k)
     return _residuals_reference(points, knn_idx, k)
 
 
@@ -66,7 +74,7 @@ def _rows_plane_residuals(points: np.ndarray, nbr: np.ndarray, k: int) -> np.nda
     if nbr.shape[0] == points.shape[0]:  # every point's row, itself first: no gathering
         return plane_residuals(points, nbr, k)
     if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
-        return _backend.kernels().rows_plane_residuals(points, nbr, k)
+        return _kernels().rows_plane_residuals(points, nbr, k)
     return _residuals_reference(points, nbr, k)
 
 

@@ -29,6 +29,14 @@ from . import _backend
 from .neighbors import CHUNK_ENTRIES, build_tree, radius_neighbors, row_ids
 from .saliency import segment_sum
 
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import boundary
+
+    return boundary
+
+
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
 
@@ -50,7 +58,7 @@ def voting_tensors(points, radius_b, tree: cKDTree | None = None, chunk: int | N
     ndarray, shape (N, 3, 3)
     """
     if _backend.use_numba():
-        res = _backend.kernels().boundary(points, radius_b, want_tensors=True)
+        res = _kernels().boundary(points, radius_b, want_tensors=True)
         if res is not None:  # None: the grid does not fit the cloud (far outliers)
             return res[1]
     tree = tree if tree is not None else build_tree(points)
@@ -80,7 +88,7 @@ def voting_tensors(points, radius_b, tree: cKDTree | None = None, chunk: int | N
 def boundary_scores(tensors: np.ndarray) -> np.ndarray:
     """B_i of Eq. 8 from tensors (N, 3, 3); shape (N,)."""
     if _backend.use_numba():
-        return _backend.kernels().boundary_scores3(np.ascontiguousarray(tensors, dtype=np.float64))
+        return _kernels().boundary_scores3(np.ascontiguousarray(tensors, dtype=np.float64))
     t = np.linalg.eigvalsh(tensors)[:, ::-1]  # descending
     t = np.maximum(t, 0.0)  # round-off can make a PSD eigenvalue slightly negative
     t1, t2, t3 = t[:, 0], t[:, 1], t[:, 2]
@@ -95,7 +103,7 @@ def boundary_scores(tensors: np.ndarray) -> np.ndarray:
 def detect_boundary(points, radius_b, threshold, tree=None):
     """Boundary scores B (N,) and the boundary mask B > threshold (N,) bool."""
     if _backend.use_numba():
-        res = _backend.kernels().boundary(points, radius_b)
+        res = _kernels().boundary(points, radius_b)
         if res is not None:  # None: the grid does not fit the cloud (far outliers)
             return res[0], res[0] > threshold
     score = boundary_scores(voting_tensors(points, radius_b, tree))

@@ -25,6 +25,13 @@ import numpy as np
 from . import _backend
 
 
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import normals
+
+    return normals
+
+
 def local_planes(points: np.ndarray, knn_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centroid and unit PCA normal of each point's k-neighbourhood.
 
@@ -38,7 +45,7 @@ def local_planes(points: np.ndarray, knn_idx: np.ndarray) -> tuple[np.ndarray, n
     centroids, normals : ndarray, shape (N, 3)
     """
     if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
-        return _backend.kernels().local_planes(points, knn_idx)
+        return _kernels().local_planes(points, knn_idx)
     n, k = knn_idx.shape
     cen = np.empty((n, 3))
     nrm = np.empty((n, 3))

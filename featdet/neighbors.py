@@ -6,7 +6,7 @@ This avoids SciPy's Python lists of lists (slow and memory hungry) and lets ever
 per-neighbourhood kernel run as flat array operations with ``np.add.reduceat``.
 
 Two backends (:mod:`featdet._backend`): the NumPy/SciPy reference below (a
-``cKDTree``), or compiled grid searches (:mod:`featdet._kernels`), which ignore a
+``cKDTree``), or compiled grid searches (:mod:`featdet.kernels`), which ignore a
 ``tree`` argument. Both return the same neighbours; only the order of neighbours at
 exactly equal distances may differ.
 """
@@ -18,6 +18,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import _backend
+
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import neighbors
+
+    return neighbors
+
+
+def _order_kernels():
+    from .kernels import order
+
+    return order
+
 
 if TYPE_CHECKING:  # SciPy is imported when a tree is first needed (start-up time)
     from scipy.spatial import cKDTree
@@ -50,7 +64,7 @@ def mean_spacing(points: np.ndarray, tree: cKDTree | None = None) -> float:
     if points.shape[0] < 2:
         raise ValueError("mean spacing needs at least 2 points")
     if _backend.use_numba():
-        return _backend.kernels().mean_spacing(points)
+        return _kernels().mean_spacing(points)
     tree = tree if tree is not None else build_tree(points)
     dist, _ = tree.query(points, k=2, workers=-1)
     return float(dist[:, 1].mean())
@@ -73,7 +87,7 @@ def knn(points: np.ndarray, k: int, tree: cKDTree | None = None, rows: np.ndarra
         _, idx = tree.query(points[np.asarray(rows)], k=k, workers=-1)
         return idx.reshape(len(rows), k).astype(np.int64, copy=False)
     if _backend.use_numba():
-        return _backend.kernels().knn(points, k)
+        return _kernels().knn(points, k)
     tree = tree if tree is not None else build_tree(points)
     k = min(k, points.shape[0])
     _, idx = tree.query(points, k=k, workers=-1)
@@ -111,7 +125,7 @@ def radius_neighbors(
         distance (when ``sort``).
     """
     if _backend.use_numba():
-        res = _backend.kernels().radius_csr(points, radius, queries, sort)
+        res = _kernels().radius_csr(points, radius, queries, sort)
         if res is not None:
             return res
         # None: the grid does not fit the cloud (far outliers): the KD-tree below
@@ -165,7 +179,7 @@ def spatial_order(points: np.ndarray) -> np.ndarray:
     Numba one by the cells of its kNN grid (what its grids traverse fastest).
     """
     if _backend.use_numba():
-        return _backend.kernels().spatial_order(points)
+        return _order_kernels().spatial_order(points)
     points = np.asarray(points, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)

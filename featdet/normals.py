@@ -24,6 +24,14 @@ import numpy as np
 from . import _backend
 from .neighbors import CHUNK_ENTRIES
 
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import normals
+
+    return normals
+
+
 _EDGE_EPS = 1e-9  # csgraph treats 0-cost edges as absent; keep parallel normals connected
 
 
@@ -43,7 +51,7 @@ def covariance_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
         the sign is arbitrary (see :func:`orient_mst`).
     """
     if _backend.use_numba():
-        return _backend.kernels().pca_normals(points, neighbors)
+        return _kernels().pca_normals(points, neighbors)
     n, k = neighbors.shape
     out = np.empty((n, 3), dtype=np.float64)
     step = max(1, CHUNK_ENTRIES // max(k, 1))
@@ -91,7 +99,7 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -
         component's highest point has a normal with non-negative z.
     """
     if _backend.use_numba():
-        sign = _backend.kernels().mst_orient_signs(points, normals, neighbors)
+        sign = _kernels().mst_orient_signs(points, normals, neighbors)
         return normals * sign[:, None]
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, connected_components

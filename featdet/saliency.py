@@ -17,6 +17,13 @@ from . import _backend
 from .neighbors import row_chunks, row_ids, sub_csr
 
 
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import saliency
+
+    return saliency
+
+
 def segment_sum(values: np.ndarray, indptr: np.ndarray) -> np.ndarray:
     """Sum of ``values`` (E, ...) over each CSR row; empty rows give 0."""
     n = indptr.size - 1
@@ -47,7 +54,7 @@ def centroid_offsets(points, indptr, indices, mask=None):
         pts, ip, ind, m, use = _csr_args(points, indptr, indices, mask)
         off = np.empty((ip.size - 1, 3))
         counts = np.empty(ip.size - 1, dtype=np.int64)
-        _backend.kernels().centroid_offsets_csr(pts, ip, ind, m, use, off, counts)
+        _kernels().centroid_offsets_csr(pts, ip, ind, m, use, off, counts)
         return off, counts
     n = indptr.size - 1
     off = np.zeros((n, 3))
@@ -74,7 +81,7 @@ def centroid_projection(points, normals, indptr, indices, mask=None):
         pts, ip, ind, m, use = _csr_args(points, indptr, indices, mask)
         out = np.empty(ip.size - 1)
         nrm = np.ascontiguousarray(normals, dtype=np.float64)
-        _backend.kernels().centroid_projection_csr(pts, nrm, ip, ind, m, use, out)
+        _kernels().centroid_projection_csr(pts, nrm, ip, ind, m, use, out)
         return out
     off, _ = centroid_offsets(points, indptr, indices, mask)
     return np.abs(np.einsum("ij,ij->i", off, normals))
@@ -107,7 +114,7 @@ def weight_terms(points, normals, indptr, indices, statistic: str = "std"):
         n = ip.size - 1
         rho, pi = np.empty(n), np.empty(n)
         kmax = int(np.diff(ip).max()) if n else 0
-        _backend.kernels().weight_terms_csr(pts, nrm, ip, ind, kmax, rho, pi)
+        _kernels().weight_terms_csr(pts, nrm, ip, ind, kmax, rho, pi)
         return rho, pi
     n = indptr.size - 1
     rho = np.zeros(n)
@@ -216,7 +223,7 @@ def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
     if _backend.use_numba():  # compiled kernel (issue 5); None: the grid cannot hold the cloud
-        off = _backend.kernels().ball_offsets(points, radius)
+        off = _kernels().ball_offsets(points, radius)
         if off is not None:
             return np.abs(np.einsum("ij,ij->i", off, normals))
     per_row = max(float(entries_per_row or 64.0), 1.0)

@@ -34,6 +34,14 @@ import numpy as np
 from . import _backend
 from .neighbors import size_chunks
 
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import splitting
+
+    return splitting
+
+
 _AXIS_TOL = 1e-9  # relative to the neighbourhood extent: "on the axis" / "c_i = p_i"
 _QBITS = 40  # azimuth quantisation: 2π ↦ 2**40 steps (≈ 6e-12 rad)
 _FULL = np.int64(1) << _QBITS
@@ -96,7 +104,7 @@ def split_sweep(points, normals, indptr, indices, mask, rows):
     if _backend.use_numba():
         ip = np.ascontiguousarray(indptr, dtype=np.int64)
         kmax = int((ip[rows + 1] - ip[rows]).max())
-        _backend.kernels().split_rows(
+        _kernels().split_rows(
             np.ascontiguousarray(points, dtype=np.float64),
             np.ascontiguousarray(normals, dtype=np.float64),
             ip,

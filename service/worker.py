@@ -122,9 +122,9 @@ def warm_up() -> int:
         from featdet import _backend
 
         if _backend.use_numba():
-            from featdet import _kernels
+            from featdet.kernels.warmup import warm_up
 
-            seconds = _kernels.warm_up()
+            seconds = warm_up()
             if seconds > 5:  # a cold cache: this worker compiled them for the others
                 log.warning("compiled the Numba kernels in %.0f s (first start on this installation; "
                             "cached for later starts)", seconds)

@@ -21,9 +21,9 @@ def pytest_sessionstart(session) -> None:
     from featdet import _backend
 
     if _backend.HAVE_NUMBA and _backend.BACKEND == "numba":
-        from featdet import _kernels
+        from featdet.kernels.warmup import warm_up
 
-        seconds = _kernels.warm_up(omp_wait_policy=None)
+        seconds = warm_up(omp_wait_policy=None)
         if seconds > 5:
             print(f"\nfeatdet: compiled the Numba kernels in {seconds:.0f} s (cached for later runs)")
 

@@ -121,11 +121,11 @@ def test_spatial_order_is_a_local_permutation(backend):
 
 @needs_numba
 def test_morton_order_equals_the_numpy_one(monkeypatch):
-    from featdet import _kernels
+    from featdet.kernels import order
 
     pts, _ = crease(2000, 2)
     monkeypatch.setattr(_backend, "BACKEND", "numpy")
-    assert np.array_equal(_kernels.morton_order(pts), neighbors.spatial_order(pts))
+    assert np.array_equal(order.morton_order(pts), neighbors.spatial_order(pts))
 
 
 @needs_numba
@@ -249,23 +249,24 @@ def test_a_dense_cluster_in_a_sparse_cloud(backend):
 
 @needs_numba
 def test_grids_decline_what_they_cannot_search_exactly():
-    from featdet import _kernels
+    from featdet.kernels import grid as kgrid
+    from featdet.kernels import neighbors as kneighbors
 
     pts = far_outlier(1e9)
-    assert _kernels.Grid(np.delete(pts, 152, axis=0), 0.15).fits  # without the outlier
-    assert not _kernels.Grid(pts, 0.15).fits  # 7e9 cells along z: imprecise cell indices
-    assert not _kernels.Grid(far_outlier(1e100), 0.15).fits  # coarsened to keep int64 keys
+    assert kgrid.Grid(np.delete(pts, 152, axis=0), 0.15).fits  # without the outlier
+    assert not kgrid.Grid(pts, 0.15).fits  # 7e9 cells along z: imprecise cell indices
+    assert not kgrid.Grid(far_outlier(1e100), 0.15).fits  # coarsened to keep int64 keys
     # the ring search stops at MAX_RING and flags the outlier for the KD-tree
-    grid = _kernels._occupancy_grid(far_outlier(1e6), 9.0)
+    grid = kgrid._occupancy_grid(far_outlier(1e6), 9.0)
     todo = np.empty(len(pts), dtype=np.bool_)
     out = np.empty((len(pts), 5), dtype=np.int64)
-    _kernels.knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, 5, out,
-                      np.empty((1, 1)), False, todo)
+    kneighbors.knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, 5, out,
+                        np.empty((1, 1)), False, todo)
     assert np.flatnonzero(todo).tolist() == [152]
     # one dense cluster: no grid for the kNN (it would hold 2600 points in a cell)
     rng = np.random.default_rng(9)
     dense = np.vstack([rng.random((400, 3)), 0.5 + 1e-4 * rng.random((2600, 3))])
-    assert _kernels._grid_for_knn(dense, 9.0) is None
+    assert kgrid._grid_for_knn(dense, 9.0) is None
 
 
 @pytest.mark.parametrize("params", [None, {"preset": "paper"}])
@@ -385,9 +386,9 @@ def test_centroids_with_a_mask_are_brute_force(backend):
 def split_path(request, monkeypatch):
     """The Numba splitting evaluates short rows by brute force, long ones by the sweep."""
     if _backend.HAVE_NUMBA:
-        from featdet import _kernels
+        from featdet.kernels import splitting as ksplitting
 
-        monkeypatch.setattr(_kernels, "SPLIT_BRUTE_MAX", 10**6 if request.param == "brute" else 0)
+        monkeypatch.setattr(ksplitting, "SPLIT_BRUTE_MAX", 10**6 if request.param == "brute" else 0)
     return request.param
 
 
@@ -531,14 +532,24 @@ def test_detect_is_the_same_on_both_backends(monkeypatch, params):
 
 @needs_numba
 def test_warm_up_loads_every_kernel_a_detection_uses(monkeypatch):
-    from featdet import _kernels
+    import importlib
+    import pkgutil
 
-    _kernels.warm_up()
-    assert _kernels.warm_up() == 0.0  # idempotent
+    import featdet.kernels
+    from featdet.kernels.warmup import warm_up
+
+    warm_up()
+    assert warm_up() == 0.0  # idempotent
     monkeypatch.setattr(_backend, "BACKEND", "numba")
-    before = {name: len(f.signatures) for name, f in vars(_kernels).items() if hasattr(f, "signatures")}
+    modules = [importlib.import_module(f"featdet.kernels.{m.name}") for m in pkgutil.iter_modules(featdet.kernels.__path__)]
+
+    def signatures():
+        return {(m.__name__, name): len(f.signatures) for m in modules for name, f in vars(m).items()
+                if hasattr(f, "signatures")}
+
+    before = signatures()
     for params in (None, {"preset": "paper"}, {"preset": "paper", "normals": "input"}):
         c = synthetic.cube(3000, seed=4)
         featdet.detect(featdet.PointCloud.from_arrays(c.points, c.normals), params)
-    after = {name: len(f.signatures) for name, f in vars(_kernels).items() if hasattr(f, "signatures")}
+    after = signatures()
     assert after == before, "a detection compiled a kernel that warm_up() did not"

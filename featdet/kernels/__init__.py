@@ -1,0 +1,59 @@
+"""Compiled (Numba) kernels, one module per concern, beside the NumPy module each speeds up.
+
+=================  =============================================  ====================
+module             kernels                                        imported by
+=================  =============================================  ====================
+``grid``           uniform grids, block gathering, Morton keys    the kernels below
+``eigen``          3x3 symmetric eigenproblems                    normals, saliency,
+                                                                  boundary kernels
+``sort``           in-place sorts of short runs                   neighbors, splitting
+                                                                  kernels
+``neighbors``      radius balls, kNN, mean spacing                featdet.neighbors
+``order``          spatial order of the points                    featdet.neighbors
+``normals``        PCA of kNN rows, MST orientation               featdet.normals,
+                                                                  .denoise, .adaptive
+``saliency``       centroid projections, weight terms, wide balls featdet.saliency
+``splitting``      neighbourhood splitting                        featdet.splitting
+``boundary``       boundary scores and voting tensors             featdet.boundary
+``warmup``         :func:`~featdet.kernels.warmup.warm_up`        service workers, tests
+=================  =============================================  ====================
+
+No kernel module imports featdet outside this package, and this ``__init__`` imports
+nothing (importing a NumPy module never imports Numba).
+
+Each public function keeps its NumPy implementation as the reference; when
+:data:`featdet._backend.BACKEND` is ``"numba"`` it calls its kernel module instead.
+The kernels compute the same quantities by the same formulas, one neighbourhood at
+a time in compiled loops, in parallel over the cores (``prange``), with scratch
+memory per chunk instead of per-entry temporaries (tests/test_kernels.py checks
+both paths against each other and against brute force).
+
+- Neighbour search: a uniform grid (:class:`featdet.kernels.grid.Grid`), points sorted by cell, the
+  coordinates copied per coordinate (SoA). Kernels loop over cells: the candidates
+  of a cell's block (3x3x3 cells; 5x5x5 half-size cells for the boundary ball) are
+  gathered once into contiguous scratch, and every query of the cell runs one
+  branch-free, vectorised loop over them. Column ranges come from cursors that
+  only move forward (cells are visited in key order), not from binary searches.
+  k-nearest queries grow the block ring by ring until the k-th distance is covered,
+  up to MAX_RING rings. Results come out in the caller's point order.
+- Clouds a uniform grid does not fit take SciPy's KD-tree instead, with the same
+  results: the few queries that MAX_RING rings do not settle (far outliers), kNN
+  clouds whose fullest cell would hold most of the cloud (GRID_MAX_POPULATION), and
+  grids that do not fit (:attr:`Grid.fits`: more than GRID_MAX_SPAN cells along an
+  axis, where floating-point cell indices lose precision, or cells coarsened to keep
+  int64 keys); radius and boundary wrappers then return None and the caller runs
+  the reference path.
+- 3x3 symmetric eigenproblems: closed form (trigonometric) with a cross-product
+  eigenvector and a Rayleigh-quotient eigenvalue; Jacobi when eigenvalues nearly
+  coincide.
+- Normal orientation: Borůvka's MST directly on the kNN rows, in parallel over row
+  blocks, then a BFS.
+- Splitting: brute force over the halves for short rows (vectorised), the azimuth
+  sweep of featdet.splitting for long ones.
+
+Compilation is cached on disk (``cache=True``); :func:`~featdet.kernels.warmup.warm_up` loads (or compiles)
+every kernel with the argument types the wrappers pass, so a service worker pays it
+once at start and never in a job. Every wrapper casts its arguments to those types
+(float64 coordinates, int64 offsets and kNN ids, int32 CSR ids), so no call triggers
+a new compilation.
+"""

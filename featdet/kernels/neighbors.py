@@ -1,0 +1,432 @@
+"""Radius balls, k nearest neighbours and the mean spacing (behind featdet.neighbors).
+
+k-nearest queries grow the block ring by ring until the k-th distance is covered, up
+to MAX_RING rings; the few queries not settled by then (far outliers) and clouds a
+grid does not suit take SciPy's KD-tree instead, with the same results. Results come
+out in the caller's point order.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ._jit import _JIT, _PJIT
+from .grid import Grid, KNN_OCCUPANCY, _block_gather, _block_pop, _block_ranges, _buf_count, _buf_d2, _column_offsets, _cursor_ranges, _grid_for_knn, _key_cell, _query_cells_valid, _unique_sorted, cell_keys
+from .sort import _sort_pairs
+
+
+@njit(**_PJIT)
+def ball_count(Q, qkeys, qstart, sp, ukeys, cstart, dims, r2, counts):
+    """counts[a] = |{b : ||sp[:, b] - Q[:, a]||² < r2}| for queries sorted by cell.
+
+    Query cell c (key qkeys[c], same grid as the points) holds queries
+    qstart[c]:qstart[c+1].
+    """
+    ncq = qkeys.size
+    nch = min(ncq, 1024) if ncq > 0 else 1
+    X, Y, Z = sp[0], sp[1], sp[2]
+    for ch in prange(nch):
+        rlo = np.empty(9, dtype=np.int64)
+        rhi = np.empty(9, dtype=np.int64)
+        clo = np.zeros(9, dtype=np.int64)
+        chi = np.zeros(9, dtype=np.int64)
+        offs = _column_offsets(dims)
+        cap = 256
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        bi = np.empty(cap, dtype=np.int64)
+        for c in range(ch * ncq // nch, (ch + 1) * ncq // nch):
+            cx, cy, cz = _key_cell(qkeys[c], dims)
+            if not _query_cells_valid(cx, cy, cz, dims):
+                for a in range(qstart[c], qstart[c + 1]):
+                    counts[a] = 0  # farther than h from every point
+                continue
+            m = _cursor_ranges(qkeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi)
+            pop = _block_pop(rlo, rhi, m)
+            if pop > cap:
+                cap = pop
+                bx = np.empty(cap)
+                by = np.empty(cap)
+                bz = np.empty(cap)
+                bi = np.empty(cap, dtype=np.int64)
+            _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+            for a in range(qstart[c], qstart[c + 1]):
+                counts[a] = _buf_count(bx, by, bz, pop, Q[0, a], Q[1, a], Q[2, a], r2)
+    return counts
+
+
+@njit(**_PJIT)
+def ball_fill(Q, qkeys, qstart, qrow, sp, order, ukeys, cstart, dims, r2, indptr, indices, sort):
+    """Fill CSR row qrow[a] with the original ids of the ball of query a (sorted by cell).
+
+    Rows are sorted by distance when ``sort``, else in grid order. Candidates are
+    compacted branch-free (write always, advance when inside).
+    """
+    ncq = qkeys.size
+    nch = min(ncq, 1024) if ncq > 0 else 1
+    X, Y, Z = sp[0], sp[1], sp[2]
+    for ch in prange(nch):
+        rlo = np.empty(9, dtype=np.int64)
+        rhi = np.empty(9, dtype=np.int64)
+        clo = np.zeros(9, dtype=np.int64)
+        chi = np.zeros(9, dtype=np.int64)
+        offs = _column_offsets(dims)
+        cap = 256
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        bi = np.empty(cap, dtype=np.int64)
+        d2 = np.empty(cap)
+        dbuf = np.empty(cap + 1)
+        ibuf = np.empty(cap + 1, dtype=np.int64)
+        for c in range(ch * ncq // nch, (ch + 1) * ncq // nch):
+            cx, cy, cz = _key_cell(qkeys[c], dims)
+            if not _query_cells_valid(cx, cy, cz, dims):
+                continue
+            m = _cursor_ranges(qkeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi)
+            pop = _block_pop(rlo, rhi, m)
+            if pop > cap:
+                cap = pop
+                bx = np.empty(cap)
+                by = np.empty(cap)
+                bz = np.empty(cap)
+                bi = np.empty(cap, dtype=np.int64)
+                d2 = np.empty(cap)
+                dbuf = np.empty(cap + 1)
+                ibuf = np.empty(cap + 1, dtype=np.int64)
+            _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+            for a in range(qstart[c], qstart[c + 1]):
+                row = qrow[a]
+                s = indptr[row]
+                if indptr[row + 1] == s:
+                    continue
+                _buf_d2(bx, by, bz, pop, Q[0, a], Q[1, a], Q[2, a], d2)
+                cnt = 0
+                for p in range(pop):
+                    dbuf[cnt] = d2[p]
+                    ibuf[cnt] = bi[p]
+                    cnt += d2[p] < r2
+                if sort:
+                    _sort_pairs(dbuf, ibuf, cnt)
+                for t in range(cnt):
+                    indices[s + t] = order[ibuf[t]]
+    return indices
+
+
+def _query_cells(grid, queries):
+    """Queries sorted by the grid's cells: (Q (3, q), qkeys, qstart, qrow)."""
+    if queries is None:
+        return grid.sp, grid.ukeys, grid.cstart, grid.order
+    qs = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    keys = cell_keys(qs, grid.params, grid.dims)
+    qrow = np.argsort(keys, kind="stable")
+    qkeys, qstart = _unique_sorted(keys[qrow])
+    return np.ascontiguousarray(qs[qrow].T), qkeys, qstart, qrow
+
+
+def radius_csr(points, radius, queries=None, sort=True):
+    """CSR radius balls (open), as featdet.neighbors.radius_neighbors; None when a
+    grid of cells of side ``radius`` does not fit the cloud (:attr:`Grid.fits`: far
+    outliers): the caller then takes the KD-tree path."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    nq = points.shape[0] if queries is None else len(queries)
+    if points.shape[0] == 0 or nq == 0:
+        return np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int32)
+    grid = Grid(points, radius)
+    if not grid.fits:
+        return None
+    Q, qkeys, qstart, qrow = _query_cells(grid, queries)
+    r2 = float(radius) ** 2
+    counts_sorted = ball_count(Q, qkeys, qstart, grid.sp, grid.ukeys, grid.cstart, grid.dims, r2,
+                               np.empty(nq, dtype=np.int64))
+    counts = np.empty(nq, dtype=np.int64)
+    counts[qrow] = counts_sorted
+    indptr = np.zeros(nq + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.empty(int(indptr[-1]), dtype=np.int32)
+    ball_fill(Q, qkeys, qstart, qrow, grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, r2,
+              indptr, indices, bool(sort))
+    return indptr, indices
+
+
+@njit(inline="always", **_JIT)
+def _insert(bd, bi, cnt, k, d2, idx):
+    """Insert (d2, idx) into the ascending best list of length cnt (<= k)."""
+    if cnt == k:
+        if d2 >= bd[k - 1]:
+            return cnt
+        j = k - 1
+    else:
+        j = cnt
+        cnt += 1
+    while j > 0 and bd[j - 1] > d2:
+        bd[j] = bd[j - 1]
+        bi[j] = bi[j - 1]
+        j -= 1
+    bd[j] = d2
+    bi[j] = idx
+    return cnt
+
+
+@njit(inline="always", **_JIT)
+def _scan_ranges_knn(sp, x, y, z, rlo, rhi, m, bd, bi, cnt, k):
+    X, Y, Z = sp[0], sp[1], sp[2]
+    for t in range(m):
+        for b in range(rlo[t], rhi[t]):
+            dx = X[b] - x
+            dy = Y[b] - y
+            dz = Z[b] - z
+            cnt = _insert(bd, bi, cnt, k, dx * dx + dy * dy + dz * dz, b)
+    return cnt
+
+
+#: Share of the cell side within which kNN candidates are ranked first (measured).
+KNN_REACH = 0.9
+
+
+#: Largest ring the grid kNN / nearest-other searches grow to. A query not settled by
+#: then (a far outlier: the shells it would scan grow as ring², their number as its
+#: distance / h) is flagged, and the wrapper answers it with a KD-tree.
+MAX_RING = 4
+
+
+@njit(**_PJIT)
+def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
+    """k nearest of every sorted point (itself included), rows out[order[a]].
+
+    Any point closer than R h to a query lies in the cells within ring R of its
+    cell. Candidates of the 3x3x3 block closer than h are compacted (branch-free)
+    and ranked; if fewer than k are, the block is ranked in full and shells of
+    growing ring R are added until the k-th distance is <= R h. (Candidates within
+    KNN_REACH h are ranked first: fewer insertions, rarely too few.) Rings stop at
+    MAX_RING: a query still unsettled gets todo[order[a]] = 1 (else 0), its row is
+    left to the caller.
+    """
+    nc = ukeys.size
+    nch = min(nc, 1024) if nc > 0 else 1
+    max_ring = max(dims[0], max(dims[1], dims[2]))  # covers every cell
+    h_in = h * (1.0 - 1e-12)
+    thr = (KNN_REACH * h_in) ** 2
+    for ch in prange(nch):
+        rlo1 = np.empty(9, dtype=np.int64)
+        rhi1 = np.empty(9, dtype=np.int64)
+        clo = np.zeros(9, dtype=np.int64)
+        chi = np.zeros(9, dtype=np.int64)
+        offs = _column_offsets(dims)
+        capr = 64
+        rlo = np.empty(capr, dtype=np.int64)
+        rhi = np.empty(capr, dtype=np.int64)
+        cap = 256
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        bi = np.empty(cap, dtype=np.int64)
+        d2 = np.empty(cap)
+        cd = np.empty(cap + 1)
+        ci = np.empty(cap + 1, dtype=np.int64)
+        bd = np.empty(k)
+        bj = np.empty(k, dtype=np.int64)
+        for c in range(ch * nc // nch, (ch + 1) * nc // nch):
+            cx, cy, cz = _key_cell(ukeys[c], dims)
+            m1 = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo1, rhi1)
+            pop = _block_pop(rlo1, rhi1, m1)
+            if pop > cap:
+                cap = pop
+                bx = np.empty(cap)
+                by = np.empty(cap)
+                bz = np.empty(cap)
+                bi = np.empty(cap, dtype=np.int64)
+                d2 = np.empty(cap)
+                cd = np.empty(cap + 1)
+                ci = np.empty(cap + 1, dtype=np.int64)
+            _block_gather(rlo1, rhi1, m1, sp[0], sp[1], sp[2], bx, by, bz, bi)
+            for a in range(cstart[c], cstart[c + 1]):
+                x, y, z = sp[0, a], sp[1, a], sp[2, a]
+                _buf_d2(bx, by, bz, pop, x, y, z, d2)
+                nin = 0
+                for p in range(pop):
+                    cd[nin] = d2[p]
+                    ci[nin] = bi[p]
+                    nin += d2[p] <= thr
+                cnt = 0
+                done = True
+                if nin >= k:
+                    for p in range(nin):
+                        cnt = _insert(bd, bj, cnt, k, cd[p], ci[p])
+                else:
+                    for p in range(pop):
+                        cnt = _insert(bd, bj, cnt, k, d2[p], bi[p])
+                    ring = 1
+                    while True:
+                        reach = ring * h_in
+                        if cnt == k and bd[k - 1] <= reach * reach:
+                            break
+                        if ring >= max_ring:  # every cell scanned
+                            break
+                        if ring >= MAX_RING:
+                            done = False
+                            break
+                        ring += 1
+                        need = 8 * ring + 2 * (2 * ring - 1) * (2 * ring - 1)
+                        if need > capr:
+                            capr = need
+                            rlo = np.empty(capr, dtype=np.int64)
+                            rhi = np.empty(capr, dtype=np.int64)
+                        ms = _block_ranges(cx, cy, cz, ring, dims, ukeys, cstart, rlo, rhi)
+                        cnt = _scan_ranges_knn(sp, x, y, z, rlo, rhi, ms, bd, bj, cnt, k)
+                row = order[a]
+                todo[row] = not done
+                for t in range(k):
+                    out[row, t] = order[bj[t]] if t < cnt else order[a]
+                    if want_dist:
+                        dist[row, t] = math.sqrt(bd[t]) if t < cnt else np.inf
+    return out
+
+
+@njit(fastmath={"reassoc", "contract", "nsz", "nnan"}, **_JIT)  # not inlined: SIMD
+def _buf_min_other(bx, by, bz, bi, pop, a, x, y, z, best):
+    for p in range(pop):
+        dx = bx[p] - x
+        dy = by[p] - y
+        dz = bz[p] - z
+        d2 = dx * dx + dy * dy + dz * dz
+        d2 = np.inf if bi[p] == a else d2
+        best = min(best, d2)
+    return best
+
+
+@njit(inline="always", **_JIT)
+def _scan_ranges_min(sp, a, x, y, z, rlo, rhi, m, best):
+    X, Y, Z = sp[0], sp[1], sp[2]
+    for t in range(m):
+        for b in range(rlo[t], rhi[t]):
+            if b != a:
+                dx = X[b] - x
+                dy = Y[b] - y
+                dz = Z[b] - z
+                best = min(best, dx * dx + dy * dy + dz * dz)
+    return best
+
+
+@njit(**_PJIT)
+def nearest_other(sp, order, ukeys, cstart, dims, h, out, todo):
+    """Distance from every sorted point to its nearest other point, out[order[a]];
+    todo[order[a]] = 1 where MAX_RING rings did not settle it (as knn_grid)."""
+    nc = ukeys.size
+    nch = min(nc, 1024) if nc > 0 else 1
+    max_ring = max(dims[0], max(dims[1], dims[2]))
+    h_in = h * (1.0 - 1e-12)
+    for ch in prange(nch):
+        rlo1 = np.empty(9, dtype=np.int64)
+        rhi1 = np.empty(9, dtype=np.int64)
+        clo = np.zeros(9, dtype=np.int64)
+        chi = np.zeros(9, dtype=np.int64)
+        offs = _column_offsets(dims)
+        capr = 64
+        rlo = np.empty(capr, dtype=np.int64)
+        rhi = np.empty(capr, dtype=np.int64)
+        cap = 256
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        bi = np.empty(cap, dtype=np.int64)
+        for c in range(ch * nc // nch, (ch + 1) * nc // nch):
+            cx, cy, cz = _key_cell(ukeys[c], dims)
+            m1 = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo1, rhi1)
+            pop = _block_pop(rlo1, rhi1, m1)
+            if pop > cap:
+                cap = pop
+                bx = np.empty(cap)
+                by = np.empty(cap)
+                bz = np.empty(cap)
+                bi = np.empty(cap, dtype=np.int64)
+            _block_gather(rlo1, rhi1, m1, sp[0], sp[1], sp[2], bx, by, bz, bi)
+            for a in range(cstart[c], cstart[c + 1]):
+                x, y, z = sp[0, a], sp[1, a], sp[2, a]
+                best = _buf_min_other(bx, by, bz, bi, pop, a, x, y, z, np.inf)
+                done = True
+                ring = 1
+                while True:
+                    reach = ring * h_in
+                    if best <= reach * reach:
+                        break
+                    if ring >= max_ring:  # every cell scanned
+                        break
+                    if ring >= MAX_RING:
+                        done = False
+                        break
+                    ring += 1
+                    need = 8 * ring + 2 * (2 * ring - 1) * (2 * ring - 1)
+                    if need > capr:
+                        capr = need
+                        rlo = np.empty(capr, dtype=np.int64)
+                        rhi = np.empty(capr, dtype=np.int64)
+                    ms = _block_ranges(cx, cy, cz, ring, dims, ukeys, cstart, rlo, rhi)
+                    best = _scan_ranges_min(sp, a, x, y, z, rlo, rhi, ms, best)
+                out[order[a]] = math.sqrt(best)
+                todo[order[a]] = not done
+    return out
+
+
+def _tree(points):
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points, leafsize=16, balanced_tree=False, compact_nodes=False)
+
+
+def _tree_knn(points, k, rows=None, tree=None):
+    """(dist, idx) of the k nearest neighbours of points[rows] (all when None), by KD-tree."""
+    tree = _tree(points) if tree is None else tree
+    q = points if rows is None else points[rows]
+    d, i = tree.query(q, k=k, workers=-1)
+    return d.reshape(q.shape[0], k), i.reshape(q.shape[0], k).astype(np.int64, copy=False)
+
+
+def _knn(points, k, want_dist):
+    n = points.shape[0]
+    out = np.empty((n, k), dtype=np.int64)
+    dist = np.empty((n, k)) if want_dist else np.empty((1, 1))
+    if n == 0 or k == 0:
+        return dist, out
+    grid = _grid_for_knn(points, max(KNN_OCCUPANCY, k / 2.0))
+    if grid is None:
+        return _tree_knn(points, k)
+    todo = np.empty(n, dtype=np.bool_)
+    knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, dist,
+             bool(want_dist), todo)
+    rows = np.flatnonzero(todo)
+    if rows.size:  # far outliers: beyond MAX_RING rings of the grid
+        d, i = _tree_knn(points, k, rows)
+        out[rows] = i
+        if want_dist:
+            dist[rows] = d
+    return dist, out
+
+
+def knn(points, k):
+    """k nearest neighbours (itself included), int64 (N, k), rows by distance."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    return _knn(points, min(int(k), points.shape[0]), False)[1]
+
+
+def knn_with_distances(points, k):
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    return _knn(points, min(int(k), points.shape[0]), True)
+
+
+def mean_spacing(points):
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    grid = _grid_for_knn(points, KNN_OCCUPANCY)  # the kNN's grid: calibrated once
+    if grid is None:
+        return float(_tree_knn(points, 2)[0][:, 1].mean())
+    out = np.empty(points.shape[0])
+    todo = np.empty(points.shape[0], dtype=np.bool_)
+    nearest_other(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, out, todo)
+    rows = np.flatnonzero(todo)
+    if rows.size:  # far outliers
+        out[rows] = _tree_knn(points, 2, rows)[0][:, 1]
+    return float(out.mean())

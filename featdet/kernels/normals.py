@@ -1,0 +1,299 @@
+"""PCA of kNN rows (normals, local planes, plane residuals) and the MST orientation of
+normals (behind featdet.normals, featdet.denoise and featdet.adaptive).
+
+Orientation: Borůvka's MST directly on the kNN rows, in parallel over row blocks,
+then a BFS.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import get_num_threads, njit, prange
+
+from ._jit import _JIT, _PJIT
+from .eigen import _min_eig3
+
+_EDGE_EPS = 1e-9  # as featdet.normals
+
+
+@njit(**_PJIT)
+def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
+    """PCA of the first ``k`` neighbours of each row of ``nbr``.
+
+    Fills (when wanted) cen[i] = their centroid, nrm[i] = the unit eigenvector of the
+    smallest eigenvalue of their covariance (sign arbitrary), lmin[i] = that
+    eigenvalue of the covariance divided by k (a squared length, >= 0 up to
+    round-off). Sums are taken relative to p_i (precise far from the origin).
+    """
+    n = nbr.shape[0]
+    nch = min(n, 1024) if n > 0 else 1
+    for ch in prange(nch):
+        a = np.empty((3, 3))
+        v = np.empty((3, 3))
+        for i in range(ch * n // nch, (ch + 1) * n // nch):
+            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+            sx = sy = sz = 0.0
+            for t in range(k):
+                j = nbr[i, t]
+                sx += points[j, 0] - px
+                sy += points[j, 1] - py
+                sz += points[j, 2] - pz
+            mx, my, mz = sx / k, sy / k, sz / k
+            c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+            for t in range(k):
+                j = nbr[i, t]
+                dx = points[j, 0] - px - mx
+                dy = points[j, 1] - py - my
+                dz = points[j, 2] - pz - mz
+                c00 += dx * dx
+                c01 += dx * dy
+                c02 += dx * dz
+                c11 += dy * dy
+                c12 += dy * dz
+                c22 += dz * dz
+            if want_cen:
+                cen[i, 0] = px + mx
+                cen[i, 1] = py + my
+                cen[i, 2] = pz + mz
+            a[0, 0], a[0, 1], a[0, 2] = c00, c01, c02
+            a[1, 0], a[1, 1], a[1, 2] = c01, c11, c12
+            a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
+            lam, nx, ny, nz = _min_eig3(a, v)
+            if want_lmin:
+                lmin[i] = lam / k
+            if want_nrm:
+                nrm[i, 0] = nx
+                nrm[i, 1] = ny
+                nrm[i, 2] = nz
+
+
+_NONE2 = np.empty((1, 3))
+
+
+_NONE1 = np.empty(1)
+
+
+def _pca_args(points, nbr, k):
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    nbr = np.ascontiguousarray(nbr, dtype=np.int64)
+    if nbr.ndim != 2 or nbr.shape[0] != points.shape[0]:
+        raise ValueError(f"neighbours must have shape ({points.shape[0]}, k), got {nbr.shape}")
+    k = nbr.shape[1] if k is None else min(int(k), nbr.shape[1])
+    return points, nbr, k
+
+
+def pca_normals(points, nbr):
+    """featdet.normals.covariance_normals."""
+    points, nbr, k = _pca_args(points, nbr, None)
+    out = np.empty((points.shape[0], 3))
+    if k:
+        knn_pca(points, nbr, k, _NONE2, out, _NONE1, False, True, False)
+    return out
+
+
+def local_planes(points, nbr):
+    """Centroids and unit PCA normals of the kNN rows (featdet.denoise.local_planes)."""
+    points, nbr, k = _pca_args(points, nbr, None)
+    cen = np.empty((points.shape[0], 3))
+    nrm = np.empty((points.shape[0], 3))
+    if k:
+        knn_pca(points, nbr, k, cen, nrm, _NONE1, True, True, False)
+    return cen, nrm
+
+
+def plane_residuals(points, nbr, k):
+    """sqrt of the smallest covariance eigenvalue of the first k neighbours
+    (featdet.adaptive.plane_residuals)."""
+    points, nbr, k = _pca_args(points, nbr, k)
+    lmin = np.empty(points.shape[0])
+    if k:
+        knn_pca(points, nbr, k, _NONE2, _NONE2, lmin, False, False, True)
+    return np.sqrt(np.maximum(lmin, 0.0))
+
+
+def rows_plane_residuals(points, nbr, k):
+    """:func:`plane_residuals` of any M neighbourhoods ``nbr`` (M, K) of ``points``,
+    e.g. those of a sample of the points; each is summed relative to its first entry
+    (normally its own point), which knn_pca takes as row i's point: they come first."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    nbr = np.ascontiguousarray(nbr, dtype=np.int64)
+    m, width = nbr.shape
+    k = min(int(k), width)
+    lmin = np.empty(m)
+    step = 8192  # rows per gathered block: a few MB whatever M
+    for s in range(0, m if k else 0, step):
+        part = nbr[s : s + step]
+        c = part.shape[0]
+        local = np.concatenate([points[part[:, 0]], points[part].reshape(-1, 3)])
+        idx = (c + np.arange(c * width, dtype=np.int64)).reshape(c, width)
+        knn_pca(local, idx, k, _NONE2, _NONE2, lmin[s : s + c], False, False, True)
+    return np.sqrt(np.maximum(lmin, 0.0))
+
+
+@njit(inline="always", **_JIT)
+def _find(parent, x):
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@njit(**_PJIT)
+def _flatten(parent, root):
+    """root[v] = the root of v in the union-find forest ``parent``; then parent = root."""
+    n = parent.size
+    for v in prange(n):
+        x = np.int64(v)  # a prange index may be unsigned: uint64 and int64 unify to float64
+        while parent[x] != x:
+            x = parent[x]
+        root[v] = x
+    for v in prange(n):
+        parent[v] = root[v]
+
+
+@njit(inline="always", **_JIT)
+def _edge_better(cost, key, bc, bk):
+    """(cost, key) < (bc, bk): edges ordered by cost, then by (min id, max id)."""
+    return cost < bc or (cost == bc and key < bk)
+
+
+_NO_EDGE = np.int64(2**62)
+
+
+def mst_orient_signs(points, normals, nbr):
+    """Signs (+1/-1) orienting ``normals`` by MST propagation (see _mst_orient_signs)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    nbr = np.ascontiguousarray(nbr, dtype=np.int64)
+    return _mst_orient_signs(points, normals, nbr, max(1, min(get_num_threads(), 4)))
+
+
+@njit(**_PJIT)
+def _mst_orient_signs(points, normals, nbr, nblk):
+    """Signs (+1/-1) orienting ``normals`` by MST propagation, as normals.orient_mst.
+
+    Borůvka over the symmetric kNN graph with cost 1 - |n_i.n_j| + eps, edges ordered
+    by (cost, min id, max id), so the tree is unique; one seed per component (its
+    highest point, lowest id on ties; its normal made z >= 0), then a BFS.
+
+    Each round scans the edges still leaving their component, in parallel over row
+    blocks; every block keeps its own best edge per component (an edge (i, j) is a
+    candidate of both components), merged after the scan. Edges found inside a
+    component are swapped out of their row for good (components only merge).
+    """
+    n, k = nbr.shape
+    uf = np.arange(n)
+    comp = np.arange(n)
+    bc = np.empty((nblk, n))
+    bk = np.empty((nblk, n), dtype=np.int64)
+    tu = np.empty(max(n - 1, 1), dtype=np.int64)
+    tv = np.empty(max(n - 1, 1), dtype=np.int64)
+    ntree = 0
+    nb = np.empty((n, k), dtype=np.int32)
+    act = np.zeros(n, dtype=np.int64)
+    for i in prange(n):
+        c = 0
+        for t in range(k):
+            j = nbr[i, t]
+            if j != i and j >= 0:
+                nb[i, c] = j
+                c += 1
+        act[i] = c
+    while True:
+        _flatten(uf, comp)
+        for blk in prange(nblk):
+            bcb = bc[blk]
+            bkb = bk[blk]
+            for v in range(n):
+                bcb[v] = np.inf
+                bkb[v] = _NO_EDGE
+            for i in range(blk * n // nblk, (blk + 1) * n // nblk):
+                ci = comp[i]
+                nix, niy, niz = normals[i, 0], normals[i, 1], normals[i, 2]
+                t = 0
+                c = act[i]
+                while t < c:
+                    j = nb[i, t]
+                    cj = comp[j]
+                    if cj == ci:
+                        c -= 1
+                        nb[i, t] = nb[i, c]
+                        nb[i, c] = j
+                        continue
+                    t += 1
+                    cost = 1.0 - abs(nix * normals[j, 0] + niy * normals[j, 1] + niz * normals[j, 2]) + _EDGE_EPS
+                    key = (min(i, j) << 32) | max(i, j)
+                    if _edge_better(cost, key, bcb[ci], bkb[ci]):
+                        bcb[ci] = cost
+                        bkb[ci] = key
+                    if _edge_better(cost, key, bcb[cj], bkb[cj]):
+                        bcb[cj] = cost
+                        bkb[cj] = key
+                act[i] = c
+        merged = 0
+        for c in range(n):
+            if comp[c] != c:
+                continue
+            cost = bc[0, c]
+            key = bk[0, c]
+            for blk in range(1, nblk):
+                if _edge_better(bc[blk, c], bk[blk, c], cost, key):
+                    cost = bc[blk, c]
+                    key = bk[blk, c]
+            if key == _NO_EDGE:
+                continue
+            u = key >> 32
+            w = key & 0xFFFFFFFF
+            ru = _find(uf, u)
+            rw = _find(uf, w)
+            if ru != rw:
+                uf[ru] = rw
+                tu[ntree] = u
+                tv[ntree] = w
+                ntree += 1
+                merged += 1
+        if merged == 0:
+            break
+    for v in range(n):
+        comp[v] = _find(uf, v)
+    # tree adjacency (CSR)
+    deg = np.zeros(n + 1, dtype=np.int64)
+    for e in range(ntree):
+        deg[tu[e] + 1] += 1
+        deg[tv[e] + 1] += 1
+    for v in range(n):
+        deg[v + 1] += deg[v]
+    adj = np.empty(2 * ntree, dtype=np.int64)
+    fill = deg[:n].copy()
+    for e in range(ntree):
+        adj[fill[tu[e]]] = tv[e]
+        fill[tu[e]] += 1
+        adj[fill[tv[e]]] = tu[e]
+        fill[tv[e]] += 1
+    # seeds: highest z per component, lowest id on ties
+    seed = np.full(n, -1, dtype=np.int64)
+    for v in range(n):
+        c = comp[v]
+        if seed[c] < 0 or points[v, 2] > points[seed[c], 2]:
+            seed[c] = v
+    sign = np.zeros(n)
+    queue = np.empty(n, dtype=np.int64)
+    for c in range(n):
+        s = seed[c]
+        if s < 0:
+            continue
+        sign[s] = -1.0 if normals[s, 2] < 0 else 1.0
+        head = 0
+        tail = 1
+        queue[0] = s
+        while head < tail:
+            u = queue[head]
+            head += 1
+            for e in range(deg[u], deg[u + 1]):
+                w = adj[e]
+                if sign[w] == 0.0:
+                    dot = normals[w, 0] * normals[u, 0] + normals[w, 1] * normals[u, 1] + normals[w, 2] * normals[u, 2]
+                    sign[w] = -sign[u] if dot < 0 else sign[u]
+                    queue[tail] = w
+                    tail += 1
+    return sign

@@ -1,0 +1,37 @@
+"""The spatial order of the points (behind featdet.neighbors.spatial_order)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .grid import KNN_OCCUPANCY, _bounds, _grid_for_knn, morton_keys
+
+
+def spatial_order(points):
+    """Permutation putting points in grid order: cells of the kNN grid (about
+    KNN_OCCUPANCY points each) in row-major order, int64 (N,).
+
+    Every later grid (kNN, radius, boundary) then reads and writes the arrays in
+    nearly sequential order, and CSR neighbours are close in memory.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    grid = _grid_for_knn(points, KNN_OCCUPANCY)
+    return morton_order(points) if grid is None else grid.order
+
+
+def morton_order(points):
+    """Permutation putting points in Z order (Morton), int64 (N,)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    bounds = _bounds(points)
+    lo = bounds[0]
+    ext = float((bounds[1] - lo).max())
+    scale = ((1 << 21) - 1) / ext if ext > 0 else 0.0
+    if not math.isfinite(scale):  # subnormal extent
+        scale = 0.0
+    return np.argsort(morton_keys(points, lo, scale), kind="stable")

@@ -1,0 +1,92 @@
+"""Load (or compile) every kernel once per process, before any job needs it.
+
+The calls and their argument types come from the table :data:`WARM_UP` (float64
+coordinates, int64 offsets and kNN ids, int32 CSR ids, bool masks: what the NumPy
+modules' wrappers cast to), not from the public functions, so this module imports only
+the kernel modules. tests/test_kernels.py checks that a detection after
+:func:`warm_up` compiles nothing new.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+
+import numpy as np
+
+from . import boundary, neighbors, normals, order, saliency, splitting
+
+
+def _examples() -> dict[str, object]:
+    """A small flat cloud and its neighbourhoods, in the kernels' argument types."""
+    rng = np.random.default_rng(0)
+    pts = rng.random((300, 3))
+    pts[:, 2] *= 0.05
+    nb = neighbors.knn(pts, 8)
+    raw = normals.pca_normals(pts, nb)
+    nrm = raw * normals.mst_orient_signs(pts, raw, nb)[:, None]
+    ip, ind = neighbors.radius_csr(pts, 0.15, None, False)
+    n = ip.size - 1
+    ind = ind.astype(np.int32)
+    return dict(pts=pts, nb=nb, nrm=np.ascontiguousarray(nrm), ip=ip, ind=ind, n=n,
+                kmax=int(np.diff(ip).max()), mask=np.ones(ind.size, dtype=bool),
+                no_mask=np.ones(1, dtype=bool), rows=np.arange(0, 300, 2, dtype=np.int64))
+
+
+#: Every kernel entry point with example arguments (a function of :func:`_examples`).
+WARM_UP = (
+    (order.spatial_order, lambda a: (a["pts"],)),
+    (order.morton_order, lambda a: (a["pts"],)),
+    (neighbors.mean_spacing, lambda a: (a["pts"],)),
+    (neighbors.knn_with_distances, lambda a: (a["pts"], 3)),
+    (neighbors.radius_csr, lambda a: (a["pts"], 0.15, None, True)),
+    (neighbors.radius_csr, lambda a: (a["pts"], 0.15, a["pts"][:7], False)),
+    (normals.local_planes, lambda a: (a["pts"], a["nb"])),
+    (normals.plane_residuals, lambda a: (a["pts"], a["nb"], 5)),
+    (normals.rows_plane_residuals, lambda a: (a["pts"], a["nb"][:50], 5)),
+    (saliency.weight_terms_csr, lambda a: (a["pts"], a["nrm"], a["ip"], a["ind"], a["kmax"],
+                                           np.empty(a["n"]), np.empty(a["n"]))),
+    (saliency.centroid_projection_csr, lambda a: (a["pts"], a["nrm"], a["ip"], a["ind"], a["mask"], True,
+                                                  np.empty(a["n"]))),
+    (saliency.centroid_offsets_csr, lambda a: (a["pts"], a["ip"], a["ind"], a["no_mask"], False,
+                                               np.empty((a["n"], 3)), np.empty(a["n"], dtype=np.int64))),
+    (saliency.ball_offsets, lambda a: (a["pts"], 0.3)),
+    (splitting.split_rows, lambda a: (a["pts"], a["nrm"], a["ip"], a["ind"], a["mask"], a["rows"], a["kmax"],
+                                      a["mask"].copy())),
+    (boundary.boundary, lambda a: (a["pts"], 0.3)),
+    (boundary.boundary, lambda a: (a["pts"], 0.3, True)),
+    (boundary.boundary_scores3, lambda a: (np.ascontiguousarray(np.eye(3)[None].repeat(2, 0)),)),
+)
+
+_WARM: dict[str, float] = {}
+
+
+def warm_up(omp_wait_policy: str | None = "PASSIVE") -> float:
+    """Load (or compile, the first time on a machine) every kernel; seconds taken.
+
+    Call it once per process before timing-sensitive work, e.g. in each service
+    worker's initializer: afterwards no job pays for compilation or cache loading.
+    Idempotent: later calls return at once.
+
+    ``omp_wait_policy`` sets ``OMP_WAIT_POLICY`` (unless the environment already does)
+    before the first parallel kernel starts the OpenMP threads. ``"PASSIVE"`` (the
+    default, for service workers: several processes share the cores) makes idle
+    threads sleep instead of spinning: 20K-point jobs from 4 clients on 2 workers
+    went from 6.3 to 9.7 jobs/s on 2 cores. A lone process (the CLI, which does not
+    call this) is ~0.1 s faster at 200K points with spinning threads; pass None to
+    leave the policy alone.
+    """
+    if "seconds" in _WARM:
+        return 0.0
+    if omp_wait_policy:
+        os.environ.setdefault("OMP_WAIT_POLICY", omp_wait_policy)
+    t0 = time.perf_counter()
+    examples = _examples()
+    for kernel, args in WARM_UP:
+        kernel(*args(examples))
+    # Everything loaded so far lives as long as the process: keep the cyclic GC from
+    # walking it in every later full collection (a service worker's jobs run faster).
+    gc.freeze()
+    _WARM["seconds"] = time.perf_counter() - t0
+    return _WARM["seconds"]
