@@ -1,3 +1,5 @@
+# Long file: every shape beside the sampling, distance and truth helpers they share
+# (a shape and its ground truth are read together); 20 lines over 600.
 """Synthetic point clouds with analytic ground truth, for tests and benchmarks.
 
 Every shape function has the signature::

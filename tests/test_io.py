@@ -182,8 +182,8 @@ def test_huge_declared_count_is_refused_from_the_header(tmp_path, monkeypatch, f
     def forbidden(*args, **kwargs):
         raise AssertionError("the body must not be read")
 
-    monkeypatch.setattr(io.np, "fromfile", forbidden)
-    monkeypatch.setattr(io, "_Lines", forbidden)
+    monkeypatch.setattr(np, "fromfile", forbidden)
+    monkeypatch.setattr(io.ply, "_Lines", forbidden)
     start = time.perf_counter()
     with pytest.raises(CloudFormatError) as info:
         io.read_cloud(path)
