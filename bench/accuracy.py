@@ -1,4 +1,4 @@
-"""Accuracy benchmark (issue 3): ``python bench/accuracy.py``.
+"""Accuracy benchmark: ``python bench/accuracy.py``.
 
 Scores featdet's defaults, the ``paper`` preset, an ablation (the defaults minus each
 lever) and every competitor output present, on
@@ -306,7 +306,7 @@ def markdown(result) -> str:
         lines.append("### Fandisk: defaults against the best setting of a grid")
         lines.append("")
         lines.append(f"Grid: the defaults with {grid} ({np.prod([len(v) for v in SWEEP_GRID.values()])} "
-                     "settings). Goal (issue 3): the defaults within 0.05 of the best.")
+                     "settings). Goal: the defaults within 0.05 of the best.")
         lines.append("")
         lines.append("| cloud | default | best | gap | best setting |")
         lines.append("|---|---|---|---|---|")

@@ -1,4 +1,4 @@
-"""Speed and memory benchmark (issue 5): ``python bench/perf.py``.
+"""Speed and memory benchmark: ``python bench/perf.py``.
 
 Fandisk (``featdet.mesh.fandisk``, sampled uniformly by area, x y z only) at 50K,
 200K, 1M, 4M and 10M points, written once to ``bench/out/fandisk_<n>.ply``. Each
@@ -410,7 +410,7 @@ def markdown(result: dict) -> str:
             "(importing Numba and loading its cached kernels; ~0 with the NumPy backend)."
         )
     tables = [(f"`featdet detect`, {TITLES.get(p, p)}", rows) for p, rows in result["cli"].items()]
-    tables += [(f"NumPy reference path (`FEATDET_BACKEND=numpy`, i.e. before issue 5), {p}", rows)
+    tables += [(f"NumPy reference path (`FEATDET_BACKEND=numpy`, i.e. without the compiled kernels), {p}", rows)
                for p, rows in result.get("reference", {}).items()]
     for title, rows in tables:
         lines.append("")
@@ -430,7 +430,7 @@ def markdown(result: dict) -> str:
     targets = result.get("targets")
     if targets:
         lines.append("")
-        lines.append("### Targets (issue 5; defaults, this machine)")
+        lines.append("### Targets (defaults, this machine)")
         lines.append("")
         lines.append("| target | measured | met |")
         lines.append("|---|---|---|")

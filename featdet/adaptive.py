@@ -1,6 +1,6 @@
 """Choices made from the data: the noise level and the share α of feature points.
 
-Issue 3 ("a user rarely knows α"): with ``alpha_mode='auto'`` α is read off the
+A user rarely knows α: with ``alpha_mode='auto'`` α is read off the
 distribution of the first-round saliency δ⁰ instead of being fixed.
 
 - :func:`estimate_noise` — σ̂, the median over the cloud of the RMS distance of a
@@ -64,7 +64,7 @@ def plane_residuals(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) -
     ndarray, shape (N,)
         ``sqrt(λ_min)`` of each k-neighbourhood covariance (a length).
     """
-    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
         return _kernels().plane_residuals(points, knn_idx, k)
     return _residuals_reference(points, knn_idx, k)
 
@@ -73,7 +73,7 @@ def _rows_plane_residuals(points: np.ndarray, nbr: np.ndarray, k: int) -> np.nda
     """:func:`plane_residuals` of the neighbourhoods listed by ``nbr`` (M, K), any rows."""
     if nbr.shape[0] == points.shape[0]:  # every point's row, itself first: no gathering
         return plane_residuals(points, nbr, k)
-    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
         return _kernels().rows_plane_residuals(points, nbr, k)
     return _residuals_reference(points, nbr, k)
 

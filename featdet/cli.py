@@ -257,7 +257,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         # The process ends next: move every object to the permanent generation so the
         # interpreter's final collection does not walk the ~10^6 objects of Numba and
-        # LLVM (0.15-0.2 s per run, issue 5). Objects are still freed by refcounting.
+        # LLVM (0.15-0.2 s per run, measured). Objects are still freed by refcounting.
         gc.freeze()
 
 

@@ -1,6 +1,6 @@
 """Noise-clipped projection: denoise a cloud without rounding its sharp edges.
 
-Issue 3, lever ``denoise``. Each point moves along the PCA normal of its k nearest
+The ``denoise`` lever. Each point moves along the PCA normal of its k nearest
 neighbours towards their least-squares plane, by its signed height
 ``h_i = (p_i − c_i)·n_i`` (``c_i`` the neighbours' centroid) **clipped to**
 ``±limit``, with ``limit = denoise · σ̂`` (σ̂ from
@@ -44,7 +44,7 @@ def local_planes(points: np.ndarray, knn_idx: np.ndarray) -> tuple[np.ndarray, n
     -------
     centroids, normals : ndarray, shape (N, 3)
     """
-    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
         return _kernels().local_planes(points, knn_idx)
     n, k = knn_idx.shape
     cen = np.empty((n, 3))

@@ -29,7 +29,7 @@ from .errors import ParameterError
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's recommended values (Section 4.1): r in [5, 10] r̄, mu_n in
     # [0.07, 0.25], mu_p in [0.2, 0.8] r̄, gamma in [0.15, 0.25], eps_b in [0.3, 0.6];
-    # and the paper's behaviour for every lever added by issue 3 (fixed alpha, no
+    # and the paper's behaviour for every accuracy lever (fixed alpha, no
     # denoising, standard deviations in the weight, a radius that ignores noise).
     "paper": {
         "alpha": 0.08,
@@ -53,8 +53,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "noise_margin": 0.0,
     },
 }
-# featdet's defaults (issue 3): chosen on the tuning half of the labelled clouds and
-# checked on the other half; docs/method.md "Accuracy levers (issue 3)" gives the why
+# featdet's defaults: chosen on the tuning half of the labelled clouds and
+# checked on the other half; docs/method.md "Accuracy levers" gives the why
 # and docs/benchmarks.md the measured effect of each.
 PRESETS["default"] = {
     **PRESETS["paper"],

@@ -201,7 +201,7 @@ WIDE_SINGLE_ENTRIES = 48_000_000
 def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row=None):
     """D_i = |(c_i − p_i)·n_i| over the plain radius ball of ``radius``, shape (N,).
 
-    The wider scale of ``scale_noise`` (issue 3): the same quantity as
+    The wider scale of ``scale_noise``: the same quantity as
     :func:`centroid_projection` on Ω⁰, for a ball that may hold many more points, so
     the balls are built at once only when they are expected to hold at most
     ``WIDE_SINGLE_ENTRIES`` entries, else queried chunk by chunk and never kept (peak
@@ -222,7 +222,7 @@ def centroid_projection_wide(points, normals, radius, tree=None, entries_per_row
 
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
-    if _backend.use_numba():  # compiled kernel (issue 5); None: the grid cannot hold the cloud
+    if _backend.use_numba():  # compiled kernel; None: the grid cannot hold the cloud
         off = _kernels().ball_offsets(points, radius)
         if off is not None:
             return np.abs(np.einsum("ij,ij->i", off, normals))

@@ -1,4 +1,4 @@
-"""The accuracy levers of issue 3: each on tiny hand-checkable inputs, plus end-to-end bars."""
+"""The accuracy levers: each on tiny hand-checkable inputs, plus end-to-end bars."""
 
 from __future__ import annotations
 
@@ -231,7 +231,7 @@ def test_radius_noise_grows_the_radius_at_most_twofold():
     assert b.params.radius_abs == pytest.approx(2 * a.params.radius_abs)
 
 
-# ------------------------------------------------------------------ issue 3, second pass:
+# ------------------------------------------------------------------ second pass of levers:
 # curvature-corrected noise, a second (wider) scale, a noise margin on the cut
 
 

@@ -1,4 +1,4 @@
-"""Reader checks added for the service's reliability work (issue 6)."""
+"""Reader checks the service relies on: truncated, forged and hostile files."""
 
 from __future__ import annotations
 

@@ -172,7 +172,7 @@ def assert_neighbours_are_brute_force(pts, ks=(1, 2, 9, 31), radius=None):
 
 @pytest.mark.parametrize("z", [1e6, 1e9, -1e9, 1e30, 1e100])
 def test_far_outlier_neighbours_are_brute_force(backend, z):
-    # Issue 5: the grid's ring search grew to distance / h rings (shells of ring²
+    # Once the grid's ring search grew to distance / h rings (shells of ring²
     # cells, scratch allocated per ring) for such a point: MemoryError inside a
     # parallel loop, rows left unwritten, out-of-bounds reads downstream.
     assert_neighbours_are_brute_force(far_outlier(z))
