@@ -19,7 +19,7 @@ from fastapi.openapi.utils import get_openapi
 
 from . import __version__, logs, memory, recovery
 from .admission import MemoryGate
-
+from .auth import KeyRing
 from .deps import ServiceState, reject_unknown_query
 from .executor import Executor, LocalProcessExecutor
 from .metrics import ServiceMetrics
@@ -92,9 +92,11 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
         store = SQLiteJobStore(settings.db_path, settings.data_dir)
         metrics = ServiceMetrics()
         executor = executor_factory(settings, store, metrics)
+        metrics.watch(store.count_by_status, executor.stats)
         executor.start()
         recovery.recover(store, executor, settings.jobs_dir.resolve(), settings.job_attempts)
-        app.state.service = ServiceState(settings, store, executor, metrics, supported_extensions())
+        app.state.service = ServiceState(settings, store, executor, metrics, supported_extensions(),
+                                         KeyRing(settings.api_keys))
         log.info("featdet service: data dir %s, %d workers, API keys %s", settings.data_dir.resolve(),
                  settings.workers, "on" if settings.api_keys else "off")
         try:

@@ -4,7 +4,8 @@ Without keys the service is open and every client sees every job.  With keys, ev
 ``/jobs`` request and ``/metrics`` need a valid key (401 problem otherwise, with
 ``WWW-Authenticate: Bearer``), and each key sees only the jobs it submitted: another
 key's job answers 404 exactly as if it did not exist.  ``/health``, ``/ready``, the
-landing page, the sample and the API description stay open.
+landing page, the sample and the API description stay open.  ``deps.OwnerDep`` is what
+a request handler asks for; this module knows keys, not the running service.
 
 Keys are compared in constant time (every configured key is compared, on SHA-256
 digests), and a job's owner is stored as ``sha256:<hex digest of the key>``: the
@@ -16,12 +17,9 @@ from __future__ import annotations
 import hashlib
 import hmac
 from collections.abc import Iterable
-from typing import Annotated
 
-from fastapi import Depends, Request
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import HTTPBearer
 
-from .deps import StateDep
 from .problems import BASE, ProblemError
 
 REALM = "featdet"
@@ -69,16 +67,12 @@ def _unauthorized(detail: str, error: str | None = None) -> ProblemError:
     return ProblemError(401, BASE + "unauthorized", detail, headers={"WWW-Authenticate": challenge})
 
 
-def get_owner(
-    request: Request,
-    state: StateDep,
-    _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
-) -> str | None:
-    """The caller's owner id; None when the server has no keys (everyone sees all)."""
-    ring: KeyRing = state.keyring
+def authenticate(ring: KeyRing, header: str | None) -> str | None:
+    """The owner id of the ``Authorization`` header's key; None when ``ring`` has no keys
+    (everyone sees all).  Raises a 401 :class:`ProblemError` for a missing, malformed or
+    unknown key."""
     if not ring.enabled:
         return None
-    header = request.headers.get("authorization")
     if header is None:
         raise _unauthorized("This server requires an API key: send it as 'Authorization: Bearer <key>'.")
     scheme, _, token = header.strip().partition(" ")
@@ -89,6 +83,3 @@ def get_owner(
     if owner is None:
         raise _unauthorized("The API key is not valid.", "invalid_token")
     return owner
-
-
-OwnerDep = Annotated[str | None, Depends(get_owner)]

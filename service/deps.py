@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials
 
+from .auth import KeyRing, authenticate, bearer_scheme
 from .executor import Executor
 from .metrics import ServiceMetrics
 from .problems import BASE, ProblemError
@@ -23,13 +25,7 @@ class ServiceState:
     executor: Executor
     metrics: ServiceMetrics
     extensions: tuple[str, ...]  # upload extensions the core reads
-    keyring: Any = None  # service.auth.KeyRing (no keys: open service)
-
-    def __post_init__(self) -> None:
-        if self.keyring is None:
-            from .auth import KeyRing
-
-            self.keyring = KeyRing(self.settings.api_keys)
+    keyring: KeyRing  # no keys: an open service
 
 
 def get_state(request: Request) -> ServiceState:
@@ -50,6 +46,19 @@ def get_executor(state: "StateDep") -> Executor:
 StateDep = Annotated[ServiceState, Depends(get_state)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 ExecutorDep = Annotated[Executor, Depends(get_executor)]
+
+
+def get_owner(
+    request: Request,
+    state: StateDep,
+    _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
+) -> str | None:
+    """The caller's owner id (:func:`service.auth.authenticate`); None when the server
+    has no keys.  ``_credentials`` only puts the scheme in the OpenAPI document."""
+    return authenticate(state.keyring, request.headers.get("authorization"))
+
+
+OwnerDep = Annotated[str | None, Depends(get_owner)]
 
 
 def reject_unknown_query(request: Request) -> None:

@@ -1,7 +1,7 @@
 """Running jobs: the :class:`Executor` interface and its local process-pool implementation.
 
 The API talks to an ``Executor`` only through ``submit`` / ``cancel`` / ``stats`` /
-``start`` / ``shutdown``; a cluster executor (a later issue) implements the same
+``start`` / ``shutdown``; an executor on other machines would implement the same
 five methods.  Workers report progress and final status to the job store, so the
 executor itself only decides *when* a job runs and *when it must be stopped*.
 

@@ -5,18 +5,22 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from . import files
 from .store import Job, JobStatus, JobStore
-
-if TYPE_CHECKING:  # the executor imports this module (requeue_or_fail)
-    from .executor import Executor
 
 log = logging.getLogger("featdet.service")
 
 #: The message of a job queued again after a restart interrupted it.
 REQUEUED = "Queued again: the service restarted while this job was running."
+
+
+class Submits(Protocol):
+    """What recovery asks of an executor (``service.executor.Executor`` has it): the
+    executor applies this module's policy, so this module does not import it."""
+
+    def submit(self, job_id: str, *, recovered: bool = False) -> None: ...
 
 
 def interrupted_message(attempts: int) -> str:
@@ -53,7 +57,7 @@ def requeue_or_fail_interrupted(store: JobStore, max_attempts: int) -> tuple[lis
     return requeued, failed
 
 
-def requeue_accepted(store: JobStore, executor: "Executor") -> list[str]:
+def requeue_accepted(store: JobStore, executor: Submits) -> list[str]:
     """Queue the jobs left ``accepted`` by a previous run, oldest first."""
     ids = store.ids_with_status(JobStatus.accepted)
     for job_id in ids:
@@ -74,7 +78,7 @@ def remove_orphans(store: JobStore, jobs_dir: Path) -> list[str]:
     return files.remove_orphans(jobs_dir, known)
 
 
-def recover(store: JobStore, executor: "Executor", jobs_dir: Path, max_attempts: int = 1) -> None:
+def recover(store: JobStore, executor: Submits, jobs_dir: Path, max_attempts: int = 1) -> None:
     """Run at start-up, with the executor started."""
     again, failed = requeue_or_fail_interrupted(store, max_attempts)
     orphans = remove_orphans(store, jobs_dir)

@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import PlainTextResponse
 
-from ..auth import OwnerDep
-from ..deps import StateDep
+from ..deps import OwnerDep, StateDep
+from ..metrics import CONTENT_TYPE
 from ..problems import BASE, ProblemError, problem_responses
 from ..schemas import Health, Readiness
 
@@ -62,6 +62,6 @@ def ready(state: StateDep) -> Readiness:
 )
 def metrics(state: StateDep, _owner: OwnerDep) -> PlainTextResponse:
     """Jobs by status, queue depth, workers, and the run-time histogram of successful jobs
-    (of all clients). With API keys, any valid key may read them."""
-    text = state.metrics.render(state.store.count_by_status(), state.executor.stats())
-    return PlainTextResponse(text, media_type="text/plain; version=0.0.4; charset=utf-8")
+    (of all clients), plus the API process's standard `process_*` metrics. With API keys,
+    any valid key may read them."""
+    return PlainTextResponse(state.metrics.render(), media_type=CONTENT_TYPE)

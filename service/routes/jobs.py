@@ -18,8 +18,7 @@ from featdet.io import inspect_cloud
 from featdet.params import parse_params
 
 from .. import files, memory
-from ..auth import OwnerDep
-from ..deps import StateDep
+from ..deps import OwnerDep, StateDep
 from ..executor import ExecutorStopped, QueueFull
 from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses

@@ -31,7 +31,9 @@ def test_metrics_are_prometheus_text(client):
     for line in samples:
         name_labels, value = line.rsplit(" ", 1)
         float(value)
-        assert name_labels.startswith("featdet_")
+        assert name_labels.startswith(("featdet_", "process_")), line  # ours and the standard ones
+    assert any(line.startswith("process_resident_memory_bytes ") for line in samples)
+    assert not any("_created" in line for line in samples)
     count = next(float(line.split()[-1]) for line in samples
                  if line.startswith("featdet_job_duration_seconds_count"))
     assert count >= 1

@@ -78,7 +78,7 @@ def test_estimate_bounds_a_measured_peak(tmp_path, config):
     from featdet import _backend
 
     out = tmp_path / "m.json"
-    subprocess.run([sys.executable, "-m", "service.memory", "_one", "30000", config, _backend.BACKEND, str(out)],
+    subprocess.run([sys.executable, "-m", "service.memory_measure", "_one", "30000", config, _backend.BACKEND, str(out)],
                    cwd=REPO, check=True, timeout=300)
     row = json.loads(out.read_text())
     estimate = memory.estimate_bytes(30_000, memory.expected_neighbours({}), cost=memory.COSTS[row["backend"]],
