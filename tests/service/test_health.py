@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+from datetime import datetime, timedelta, timezone
+from pathlib import Path
+
+from prometheus_client.parser import text_string_to_metric_families
 from svc_helpers import SAMPLE, submit, wait_for
+
+from service.metrics import ServiceMetrics
+from service.store import Job, JobStatus
 
 
 def test_health(client):
@@ -37,6 +44,31 @@ def test_metrics_are_prometheus_text(client):
     count = next(float(line.split()[-1]) for line in samples
                  if line.startswith("featdet_job_duration_seconds_count"))
     assert count >= 1
+
+
+def _samples(metrics: ServiceMetrics) -> dict[tuple[str, tuple], float]:
+    return {(s.name, tuple(sorted(s.labels.items()))): s.value
+            for family in text_string_to_metric_families(metrics.render()) for s in family.samples}
+
+
+def test_each_app_counts_on_its_own_registry():
+    """Two ServiceMetrics in one process (as two apps) neither clash nor share counts;
+    a 3 s job lands in the le=5 bucket and not in le=2.5."""
+    a, b = ServiceMetrics(), ServiceMetrics()
+    start = datetime(2026, 1, 1, tzinfo=timezone.utc)
+    job = Job("j", JobStatus.successful, Path("in.ply"), Path("results"), "ply", 1,
+              started=start, finished=start + timedelta(seconds=3))
+    a.job_finished(job)
+    a.upload_rejected("queue-full")
+    sa, sb = _samples(a), _samples(b)
+    assert sa[("featdet_job_duration_seconds_bucket", (("le", "5.0"),))] == 1
+    assert sa[("featdet_job_duration_seconds_bucket", (("le", "2.5"),))] == 0
+    assert sa[("featdet_job_duration_seconds_sum", ())] == 3
+    assert sa[("featdet_jobs_finished_total", (("status", "successful"),))] == 1
+    assert sa[("featdet_jobs_rejected_total", (("reason", "queue-full"),))] == 1
+    assert sb[("featdet_job_duration_seconds_count", ())] == 0
+    assert sb[("featdet_jobs_finished_total", (("status", "successful"),))] == 0
+    assert ("featdet_jobs_rejected_total", (("reason", "queue-full"),)) not in sb
 
 
 def test_landing_page_links(client):
