@@ -27,7 +27,7 @@ from .params import DetectParams, parse_params
 from .result import Detection
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
                      boundary_points, checked_cloud, cloud_stats, denoised, feature_schedule, first_saliency,
-                     knn_rows, neighbourhoods, normals_of, selection, spacing_and_noise, spatially_ordered,
+                     given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
                      structure_to_detail, weights)
 
 __all__ = ["detect", "CloudStats", "cloud_stats", "feature_schedule", "structure_to_detail",
@@ -68,38 +68,24 @@ def detect(
     """
     params = params if isinstance(params, DetectParams) else parse_params(params)
     cloud = checked_cloud(cloud, normals)
-    stages = Stages(progress)
+    run = Stages(progress)  # run(stage, function, *args): times the stage, reports progress
     points, perm, given_normals, tree = spatially_ordered(cloud, normals)
-    if stats is None:
-        stats, knn_all = spacing_and_noise(points, params, tree)
-    else:
-        knn_all = knn_rows(points, params, tree)
+    stats, knn_all = run("spacing", given_or_computed_stats, points, params, tree, stats)
     resolved = params.resolve(stats.spacing)
-    stages.done("spacing")
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
-    del knn_all
-    resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree)
-    stages.done("neighbours")
-    used_normals = normals_of(work, knn_idx, params, given_normals, stages)
-    weight = weights(work, used_normals, indptr, indices, resolved)
-    stages.done("weights")
+    del knn_all  # memory: the rows denoising replaced
+    resolved, indptr, indices = run("neighbours", neighbourhoods, work, resolved, params, stats, work_tree)
+    used_normals = normals_of(work, knn_idx, params, given_normals, run)
+    weight = run("weights", weights, work, used_normals, indptr, indices, resolved)
     delta0, base_delta, resolved = first_saliency(work, used_normals, weight, indptr, indices, resolved,
-                                                  params, stats, stages, work_tree)
+                                                  params, stats, run, work_tree)
     feature, saliency, resolved = selection(work, used_normals, weight, indptr, indices, delta0, base_delta,
-                                            resolved, stats, stages)
-    del indptr, indices
-    score, boundary, resolved = boundary_points(points, resolved, tree)
-    stages.done("boundary")
-    result = Detection(
-        feature=feature,
-        boundary=boundary,
-        saliency=saliency.astype(np.float32),
-        boundary_score=score.astype(np.float32),
-        normals=used_normals,
-        normals_estimated=params.normals == "estimate",
-        params=resolved,
-        timings=stages.timings,
-    )
+                                            resolved, stats, run)
+    del indptr, indices  # memory: the balls are not needed for the boundary
+    score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
+    result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
+                       boundary_score=score.astype(np.float32), normals=used_normals,
+                       normals_estimated=params.normals == "estimate", params=resolved, timings=run.timings)
     return _in_input_order(result, perm)
 
 

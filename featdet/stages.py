@@ -79,11 +79,18 @@ class Stages:
         self._t = time.perf_counter()
 
     def done(self, stage: str, fraction: float | None = None) -> None:
+        """``stage`` ended: its time is the time since the previous stage ended."""
         now = time.perf_counter()
         self.timings[stage] = self.timings.get(stage, 0.0) + (now - self._t)
         self._t = now
         if self.progress is not None:
             self.progress(stage, STAGE_END.get(stage, 0.0) if fraction is None else fraction)
+
+    def __call__(self, stage: str, function: Callable, *args):
+        """``function(*args)``, then :meth:`done` for ``stage``."""
+        out = function(*args)
+        self.done(stage)
+        return out
 
 
 @dataclass(frozen=True)
@@ -235,6 +242,13 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
             if params.noise_model == "wide":
                 noise = _wide_noise(points, noise, spacing, tree)
     return CloudStats(spacing=float(spacing), noise=float(noise)), knn_all
+
+
+def given_or_computed_stats(points: np.ndarray, params: DetectParams, tree=None, stats: CloudStats | None = None):
+    """:func:`spacing_and_noise`, or ``stats`` as given with the kNN rows the next stages need."""
+    if stats is None:
+        return spacing_and_noise(points, params, tree)
+    return stats, knn_rows(points, params, tree)
 
 
 def cloud_stats(cloud: PointCloud | np.ndarray, params: DetectParams | dict | None = None) -> CloudStats:
