@@ -1,6 +1,6 @@
 """Choices made from the data: the noise level and the share α of feature points.
 
-Issue 3 ("a user rarely knows α"): with ``alpha_mode='auto'`` α is read off the
+A user rarely knows α: with ``alpha_mode='auto'`` α is read off the
 distribution of the first-round saliency δ⁰ instead of being fixed.
 
 - :func:`estimate_noise` — σ̂, the median over the cloud of the RMS distance of a
@@ -32,6 +32,14 @@ import numpy as np
 
 from . import _backend
 
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import normals
+
+    return normals
+
+
 #: Neighbours used by the noise estimate (the smallest patch whose plane is stable).
 NOISE_K = 8
 #: Histogram bins of the Otsu threshold.
@@ -56,8 +64,8 @@ def plane_residuals(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) -
     ndarray, shape (N,)
         ``sqrt(λ_min)`` of each k-neighbourhood covariance (a length).
     """
-    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
-        return _backend.kernels().plane_residuals(points, knn_idx, k)
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
+        return _kernels().plane_residuals(points, knn_idx, k)
     return _residuals_reference(points, knn_idx, k)
 
 
@@ -65,8 +73,8 @@ def _rows_plane_residuals(points: np.ndarray, nbr: np.ndarray, k: int) -> np.nda
     """:func:`plane_residuals` of the neighbourhoods listed by ``nbr`` (M, K), any rows."""
     if nbr.shape[0] == points.shape[0]:  # every point's row, itself first: no gathering
         return plane_residuals(points, nbr, k)
-    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
-        return _backend.kernels().rows_plane_residuals(points, nbr, k)
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
+        return _kernels().rows_plane_residuals(points, nbr, k)
     return _residuals_reference(points, nbr, k)
 
 
@@ -123,7 +131,9 @@ def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face
     σ_i² = R_a² − ka² b² with b² = (R_b² − g R_a²)/(kb² − g ka²), clipped to [0, R_a²].
 
     ``face`` = (wall, spread) of :func:`featdet.sheets.sheet_split`: a point on a thin wall
-    gets the spread of its own face instead (its residuals measure the wall's thickness).
+    has residuals that measure the wall's thickness, and its own face's spread measures
+    noise and that face's curvature (a curved wall); both bound its noise from above, so
+    it gets the smaller.
     """
     ra2 = _rows_plane_residuals(points, nbr, ka) ** 2
     rb2 = _rows_plane_residuals(points, nbr, kb) ** 2
@@ -132,7 +142,7 @@ def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face
     sig2 = np.clip(ra2 - ka * ka * b2, 0.0, ra2)
     if face is not None:
         wall, spread = face
-        sig2 = np.where(wall, spread ** 2, sig2)
+        sig2 = np.where(wall, np.minimum(spread ** 2, sig2), sig2)
     return float(np.sqrt(np.median(sig2)))
 
 

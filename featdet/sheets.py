@@ -8,14 +8,12 @@ Every quantity that assumes one surface per ball then reads the wall as shape or
 noise: the plane residual (the noise estimate) reads ``t/2`` as noise, and the
 centroid projection D reads ``t/2`` as saliency, on every point of the wall.
 
-Noise and geometry of one surface give a different height distribution: Gaussian
-noise is unimodal (the best two-group split of a Gaussian sample explains
-``η ≈ 2/π ≈ 0.64`` of its variance), a curved patch's heights spread evenly
-(``η ≈ 0.75``), a crease's heights grow linearly with the distance to it (no gap).
-Two parallel faces give two groups whose spread is their own noise, so ``η → 1``.
+Noise and geometry of one surface give no such groups: Gaussian noise is unimodal, a
+curved patch's heights spread evenly, and beside a crease the far face is tilted, so
+its heights above the near face's plane spread over a good part of their distance.
 :func:`sheet_split` finds, per point, the best two-group split of its k-NN heights
-(Otsu's criterion on the sorted heights); the point is *on a wall* when the split
-explains at least :data:`SHEET_ETA` of the variance and the groups are at least
+(Otsu's criterion on the sorted heights); the point is *on a wall* when both groups
+are flat, each within :data:`SHEET_FLATNESS` of their distance (RMS), and at least
 :data:`SHEET_MIN_GAP` spacings apart. Its own face is the group holding itself.
 
 :func:`own_face_mask` then keeps, of each wall point's radius ball, the entries on its
@@ -26,14 +24,27 @@ per-point loop it is tested against.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .neighbors import row_ids
 
-#: Share of the height variance the two-group split must explain for a wall. A Gaussian
-#: sample of 16 gives 0.64–0.75 (the largest of 30K patches' splits exceed 0.85 for
-#: 1–3 % of the points of the noisy clouds), a noise-free wall 0.95–1.
-SHEET_ETA = 0.9
+
+class Walls(NamedTuple):
+    """:func:`sheet_split` of a cloud: per point, shapes (N,) and (N, 3)."""
+
+    wall: np.ndarray
+    normal: np.ndarray
+    cut: np.ndarray
+    spread: np.ndarray
+
+#: Largest RMS height of either face about its mean, as a share of the distance between
+#: the two faces: a wall's faces are flat and parallel (a noise-free wall: ~0), whereas
+#: the far face of a crease is tilted, so its heights above the near face's plane spread
+#: over a good part of their distance to it (0.2–0.3 of it for the few points of the far
+#: face a 16-NN patch holds beside an edge), and a noisy patch spreads everywhere.
+SHEET_FLATNESS = 0.1
 #: Smallest distance between the two groups' mean heights, in spacings, for a wall: two
 #: groups closer than this are round-off on a flat patch (and move D by < 0.1 spacing).
 SHEET_MIN_GAP = 0.2
@@ -70,7 +81,7 @@ def _best_split(h: np.ndarray):
     """Otsu's two-group split of each row of heights ``h`` (C, k), the point's own at 0.
 
     Returns eta (explained share), gap (difference of the group means), cut (midpoint
-    between the groups) and the own group's variance, each shape (C,).
+    between the groups), the own group's and the other group's variances, each (C,).
     """
     k = h.shape[1]
     hs = np.sort(h, axis=1)
@@ -94,11 +105,14 @@ def _best_split(h: np.ndarray):
     s1 = np.where(own_low, cs[r, best], cs[:, -1] - cs[r, best])
     s2 = np.where(own_low, cs2[r, best], cs2[:, -1] - cs2[r, best])
     var_own = np.maximum(s2 / cnt - (s1 / cnt) ** 2, 0.0)
-    return eta, gap, cut, var_own, total
+    cnt_o = k - cnt
+    s1_o, s2_o = cs[:, -1] - s1, cs2[:, -1] - s2
+    var_other = np.maximum(s2_o / cnt_o - (s1_o / cnt_o) ** 2, 0.0)
+    return eta, gap, cut, var_own, var_other
 
 
 def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int = SHEET_K,
-                eta_min: float = SHEET_ETA, min_gap: float = SHEET_MIN_GAP):
+                flatness: float = SHEET_FLATNESS, min_gap: float = SHEET_MIN_GAP):
     """Per point: is its k-NN patch two parallel faces, and where is the cut between them.
 
     The heights are taken along the normal of the patch and of its nearest half (the
@@ -116,11 +130,12 @@ def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int 
         The spacing unit h (a length).
     k : int
         Neighbours whose heights are split.
-    eta_min, min_gap : float
-        :data:`SHEET_ETA` and :data:`SHEET_MIN_GAP` (the latter in spacings).
+    flatness, min_gap : float
+        :data:`SHEET_FLATNESS` and :data:`SHEET_MIN_GAP` (the latter in spacings).
 
     Returns
     -------
+    Walls, with
     wall : ndarray of bool, shape (N,)
         The patch is two faces.
     normal : ndarray, shape (N, 3)
@@ -163,15 +178,16 @@ def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int 
             nrm = _pca_normal(nb, own.astype(np.float64))
             h = np.einsum("cki,ci->ck", nb, nrm)
             _, _, c, _, _ = _best_split(h)
-        eta, gap, c, var_own, total = _best_split(h)
-        ok = (eta >= eta_min) & (gap >= min_gap * spacing)
+        _, gap, c, var_own, var_other = _best_split(h)
+        limit = (flatness * gap) ** 2
+        ok = (gap >= min_gap * spacing) & (var_own <= limit) & (var_other <= limit)
         normal[rows], wall[rows], cut[rows] = nrm, ok, c
-        spread[rows] = np.sqrt(np.where(ok, var_own, total))
-    return wall, normal, cut, spread
+        spread[rows] = np.sqrt(np.where(ok, var_own, h.var(axis=1)))
+    return Walls(wall, normal, cut, spread)
 
 
 def _split_reference(h: list[float], k: int):
-    """Best split of sorted heights ``h``: (explained share, gap, cut, own group, all)."""
+    """Best split of sorted heights ``h``: (explained share, gap, cut, own group, other group)."""
     total = float(np.var(h))
     best, best_m = -1.0, SHEET_MIN_POINTS
     for m in range(SHEET_MIN_POINTS, k - SHEET_MIN_POINTS + 1):
@@ -182,10 +198,11 @@ def _split_reference(h: list[float], k: int):
     lo, hi = h[:best_m], h[best_m:]
     cut = 0.5 * (h[best_m - 1] + h[best_m])
     eta = best / total if total > 0 else 0.0
-    return eta, float(np.mean(hi) - np.mean(lo)), cut, (lo if 0.0 < cut else hi), total
+    own, other = (lo, hi) if 0.0 < cut else (hi, lo)
+    return eta, float(np.mean(hi) - np.mean(lo)), cut, own, other
 
 
-def sheet_split_reference(points, knn_idx, spacing, k=SHEET_K, eta_min=SHEET_ETA, min_gap=SHEET_MIN_GAP):
+def sheet_split_reference(points, knn_idx, spacing, k=SHEET_K, flatness=SHEET_FLATNESS, min_gap=SHEET_MIN_GAP):
     """:func:`sheet_split`, one point at a time with plain loops (the test reference)."""
     k = min(k, knn_idx.shape[1])
     n = points.shape[0]
@@ -212,11 +229,12 @@ def sheet_split_reference(points, knn_idx, spacing, k=SHEET_K, eta_min=SHEET_ETA
             heights = [float((q - points[i]) @ nrm) for q in nb]
             c = _split_reference(sorted(heights), k)[2]
         heights = sorted(heights)
-        eta, gap, c, own_h, total = _split_reference(heights, k)
-        ok = eta >= eta_min and gap >= min_gap * spacing
+        _, gap, c, own_h, other_h = _split_reference(heights, k)
+        ok = (gap >= min_gap * spacing and np.std(own_h) <= flatness * gap
+              and np.std(other_h) <= flatness * gap)
         wall[i], normal[i], cut[i] = ok, nrm, c
-        spread[i] = np.sqrt(np.var(own_h)) if ok else np.sqrt(total)
-    return wall, normal, cut, spread
+        spread[i] = np.sqrt(np.var(own_h)) if ok else np.sqrt(np.var(heights))
+    return Walls(wall, normal, cut, spread)
 
 
 def own_face_mask(points: np.ndarray, indptr: np.ndarray, indices: np.ndarray,

@@ -1,4 +1,4 @@
-"""The accuracy levers of issue 3: each on tiny hand-checkable inputs, plus end-to-end bars."""
+"""The accuracy levers: each on tiny hand-checkable inputs, plus end-to-end bars."""
 
 from __future__ import annotations
 
@@ -231,7 +231,7 @@ def test_radius_noise_grows_the_radius_at_most_twofold():
     assert b.params.radius_abs == pytest.approx(2 * a.params.radius_abs)
 
 
-# ------------------------------------------------------------------ issue 3, second pass:
+# ------------------------------------------------------------------ second pass of levers:
 # curvature-corrected noise, a second (wider) scale, a noise margin on the cut
 
 
@@ -307,10 +307,10 @@ def test_wide_noise_is_zero_below_the_gate():
 
 
 def test_wide_noise_of_a_sample_is_the_full_estimate(monkeypatch):
-    import featdet.detector as detector
+    import featdet.stages as stages
     c = synthetic.cube(6000, seed=4, noise=0.004)
     full = featdet.detect(c.points).params.noise_abs
-    monkeypatch.setattr(detector, "NOISE_SAMPLE", 1500)  # every 4th point
+    monkeypatch.setattr(stages, "NOISE_SAMPLE", 1500)  # every 4th point
     sampled = featdet.detect(c.points).params.noise_abs
     assert full > 0 and sampled == pytest.approx(full, rel=0.05)
 
