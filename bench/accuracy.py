@@ -98,6 +98,8 @@ PAPER = PRESETS["paper"]
 ABLATION = {
     "default": {},
     "- thin walls (walls off)": {"walls": "off"},
+    "- cut separation (plain Otsu)": {"cut_separation": 0.0},
+    "- both new rules (walls off, plain Otsu: the previous defaults)": {"walls": "off", "cut_separation": 0.0},
     "- auto alpha (fixed alpha=0.08, 3 rounds)": {"alpha_mode": "fixed", "rounds": 3},
     "- denoise": {"denoise": 0.0},
     "- density spacing (mean NN)": {"spacing_mode": "nearest"},
