@@ -25,13 +25,13 @@ non-white points. Writes ``bench/out/accuracy.json`` and replaces the ``## Accur
 section of ``docs/benchmarks.md`` (other sections untouched).
 
 Options: ``--sets a,b`` (default: all), ``--quick`` (defaults and paper only),
-``--no-ablation``, ``--fandisk-points N`` (default 50000), ``--timing-points N``
+``--no-ablation``, ``--full-ablation`` (also the earlier levers), ``--fandisk-points N`` (default 50000), ``--timing-points N``
 (Fandisk size of the timing runs, default 200000; 0 skips them), ``--sweep`` (the
 Fandisk grid of "defaults vs the best setting", 112 settings, ~6 min), ``--no-docs``.
 Clouds run one after the other: a 30K-point cloud takes ~0.5 s, so a configuration
 over all sets takes ~2 minutes on this machine's 2 (shared) cores, and a process pool
-would mostly compete with the other jobs on them. A full run (11 configurations) takes
-about 25 minutes.
+would mostly compete with the other jobs on them. A run with the ablation (5 configurations) takes
+about 40 minutes on the shared machine (``--full-ablation``: twice that).
 """
 
 from __future__ import annotations
@@ -93,6 +93,7 @@ def read_folds() -> dict[tuple[str, str], str]:
 FOLD_OF = read_folds()
 
 
+PAPER_CFG = {"preset": "paper"}
 #: Ablation: the defaults with one lever put back to the paper's behaviour.
 PAPER = PRESETS["paper"]
 ABLATION = {
@@ -100,6 +101,10 @@ ABLATION = {
     "- thin walls (walls off)": {"walls": "off"},
     "- cut separation (plain Otsu)": {"cut_separation": 0.0},
     "- both new rules (walls off, plain Otsu: the previous defaults)": {"walls": "off", "cut_separation": 0.0},
+    "paper": {"preset": "paper"},
+}
+#: Further rows with ``--full-ablation``: the earlier levers, one at a time.
+MORE_ABLATION = {
     "- auto alpha (fixed alpha=0.08, 3 rounds)": {"alpha_mode": "fixed", "rounds": 3},
     "- denoise": {"denoise": 0.0},
     "- density spacing (mean NN)": {"spacing_mode": "nearest"},
@@ -108,7 +113,6 @@ ABLATION = {
     "- second scale (scale_noise 0)": {"scale_noise": 0.0},
     "- noise margin (0)": {"noise_margin": 0.0},
     "+ radius 2": {"radius": 2.0},
-    "paper": {"preset": "paper"},
 }
 METRICS = ["precision", "recall", "iou", "f1", "mcc"]
 
@@ -391,6 +395,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sets", help="comma-separated sets (default: all): " + ", ".join(SET_ORDER))
     ap.add_argument("--quick", action="store_true", help="defaults and paper only (no ablation, no timing)")
     ap.add_argument("--no-ablation", action="store_true", help="defaults and paper only")
+    ap.add_argument("--full-ablation", action="store_true", help="also the earlier levers, one at a time")
     ap.add_argument("--fandisk-points", type=int, default=50000)
     ap.add_argument("--timing-points", type=int, default=200000)
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
@@ -406,6 +411,8 @@ def main(argv=None) -> int:
     clouds = load_clouds(args.fandisk_points, sets)
     few = args.quick or args.no_ablation
     configs = {"default": {}, "paper": {"preset": "paper"}} if few else dict(ABLATION)
+    if args.full_ablation and not few:
+        configs = {**{k: v for k, v in configs.items() if k != "paper"}, **MORE_ABLATION, "paper": PAPER_CFG}
     result = {
         "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "commit": commit_label(ROOT),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
