@@ -103,6 +103,10 @@ ABLATION = {
     "- both new rules (walls off, plain Otsu: the previous defaults)": {"walls": "off", "cut_separation": 0.0},
     "paper": {"preset": "paper"},
 }
+#: Sets the ablation rows run on by default: the noise-free ones. Both new rules act on
+#: noise-free clouds only (no wall is flat under noise of half its thickness; the cut
+#: rule is off once noise is found), so on the noisy sets these rows equal the defaults.
+ABLATION_SETS = ["abc", "shrec", "default", "cad_clean"]
 #: Further rows with ``--full-ablation``: the earlier levers, one at a time.
 MORE_ABLATION = {
     "- auto alpha (fixed alpha=0.08, 3 rounds)": {"alpha_mode": "fixed", "rounds": 3},
@@ -336,12 +340,16 @@ def markdown(result) -> str:
     if len(result["stats"]) > 2:
         lines.append("### Ablation (mean F1 per set, tune / validate; each row = the defaults with one lever changed)")
         lines.append("")
+        lines.append(f"Rows other than the defaults and the paper ran on {', '.join(result['ablation_sets'])} "
+                     "(the two new rules act on noise-free clouds only).")
+        lines.append("")
         sets = [s for s in SET_ORDER if s in d]
         lines.append("| configuration | " + " | ".join(sets) + " | seconds (all clouds) |")
         lines.append("|---|" + "---|" * (len(sets) + 1))
         for label, st in result["stats"].items():
             secs = sum(r["seconds"] for r in result["clouds"][label].values())
-            cells = [" / ".join(_fmt(st[s][f]["f1"]) if f in st.get(s, {}) else "–" for f in FOLDS) for s in sets]
+            cells = [" / ".join(_fmt(st[s][f]["f1"]) if f in st.get(s, {}) else "–" for f in FOLDS)
+                     if s in st else "–" for s in sets]
             lines.append(f"| {label} | " + " | ".join(cells) + f" | {secs:.1f} |")
         lines.append("")
     lines.append("### Per cloud (F1 of the defaults; share labelled / estimated noise in spacings in brackets)")
@@ -396,6 +404,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="defaults and paper only (no ablation, no timing)")
     ap.add_argument("--no-ablation", action="store_true", help="defaults and paper only")
     ap.add_argument("--full-ablation", action="store_true", help="also the earlier levers, one at a time")
+    ap.add_argument("--ablation-sets", default=",".join(ABLATION_SETS),
+                    help="sets the ablation rows run on (default: the noise-free ones, where the two new "
+                    "rules act)")
     ap.add_argument("--fandisk-points", type=int, default=50000)
     ap.add_argument("--timing-points", type=int, default=200000)
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
@@ -420,9 +431,12 @@ def main(argv=None) -> int:
         "folds": {"/".join(k): v for k, v in FOLD_OF.items()},
         "configs": configs, "clouds": {}, "stats": {},
     }
+    ablation_sets = {s.strip() for s in args.ablation_sets.split(",") if s.strip()}
+    result["ablation_sets"] = sorted(ablation_sets)
     for label, cfg in configs.items():
         t0 = time.perf_counter()
-        result["clouds"][label] = run_config(clouds, cfg)
+        chosen = clouds if label in ("default", "paper") else [c for c in clouds if c[0] in ablation_sets]
+        result["clouds"][label] = run_config(chosen, cfg)
         result["stats"][label] = fold_stats(result["clouds"][label], clouds)
         print(summary_line(label, result["stats"][label]) + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
     order = ["default"] + [k for k in result["stats"] if k not in ("default", "paper")] + ["paper"]

@@ -421,9 +421,13 @@ def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParam
     if stats.cut is not None:
         n = max(int(delta0.size), 1)
         return float(np.count_nonzero(delta0 > stats.cut)) / n, float(stats.cut)
+    # The edge-mode test (cut_separation) reads the spread of δ as the shape's: on a
+    # noisy cloud the noise alone makes δ unimodal and blurs the edge mode, so the test
+    # says nothing about the shape there; it applies to clouds read as noise-free.
+    separation = resolved.cut_separation if stats.noise == 0 else 0.0
     return auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
                       reference=base_delta, margin=resolved.noise_margin * stats.noise,
-                      separation=resolved.cut_separation)
+                      separation=separation)
 
 
 def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr, indices, delta0: np.ndarray,

@@ -54,3 +54,12 @@ def test_a_cylinder_with_few_edges_is_not_over_labelled(radius, height):
 
 def test_paper_preset_has_plain_otsu_off():
     assert featdet.parse_params({"preset": "paper"}).cut_separation == 0.0
+
+
+def test_the_rule_is_off_on_a_noisy_cloud():
+    # Noise alone makes δ unimodal: the edge-mode test would read it as curvature.
+    c = synthetic.cube(6000, seed=0, noise=0.004)
+    det = featdet.detect(c.points)
+    assert det.params.noise_abs > 0
+    plain = featdet.detect(c.points, {"cut_separation": 0.0})
+    assert np.array_equal(det.labels, plain.labels)
