@@ -25,7 +25,7 @@ from .executor import Executor, LocalProcessExecutor
 from .metrics import ServiceMetrics
 from .middleware import RequestContextMiddleware
 from .problems import Problem, install_handlers
-from .routes import health, jobs, meta
+from .routes import health, jobs, meta, web
 from .schemas import JobParameters
 from .settings import Settings
 from .store import JobStore, SQLiteJobStore
@@ -114,6 +114,10 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
         openapi_tags=TAGS,
         lifespan=lifespan,
         dependencies=[Depends(reject_unknown_query)],
+        # Swagger UI from packaged assets (routes/web.py), not a CDN; no ReDoc (it would
+        # need its own bundle and web fonts from another host).
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.service = None
     app.state.settings = settings
@@ -127,9 +131,11 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
         )
     app.add_middleware(RequestContextMiddleware)  # outermost: ids on CORS answers too
     install_handlers(app)
+    app.include_router(web.router)  # GET / (web app or JSON landing) and /docs
     app.include_router(meta.router)
     app.include_router(jobs.router)
     app.include_router(health.router)
+    app.mount(web.ASSETS, web.static_files(), name="web")
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app
 

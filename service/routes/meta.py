@@ -21,9 +21,10 @@ def sample_path():
     return resources.files("featdet") / "data" / "sample.ply"
 
 
-@router.get("/", summary="Landing page", response_model=Landing)
 def landing(request: Request) -> Landing:
-    """What this service is, with links to its API description, jobs, sample and checks."""
+    """What this service is, with links to its API description, jobs, sample and checks.
+
+    The JSON answer of ``GET /`` (routes/web.py negotiates between it and the web app)."""
     root = request.scope.get("root_path", "")
     return Landing(
         title="featdet",
