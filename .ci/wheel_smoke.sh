@@ -74,6 +74,14 @@ jobs = json.load(urllib.request.urlopen(sys.argv[3] + "/jobs"))
 job_id = jobs["jobs"][0]["jobID"]
 results = json.load(urllib.request.urlopen(f"{sys.argv[3]}/jobs/{job_id}/results"))
 assert len(results["labels"]) == 2904
+# The web app and Swagger UI come from the wheel's package data, not the source tree.
+page = urllib.request.urlopen(urllib.request.Request(sys.argv[3] + "/", headers={"Accept": "text/html"}))
+assert page.headers["content-type"].startswith("text/html") and b'id="cloud-file"' in page.read()
+assert b"swagger-ui-bundle.js" in urllib.request.urlopen(sys.argv[3] + "/docs").read()
+for asset in ("app.js", "viewer.js", "vendor/three/three.module.js", "vendor/three/three.core.js",
+              "vendor/three/OrbitControls.js", "vendor/swagger-ui/swagger-ui-bundle.js",
+              "vendor/swagger-ui/swagger-ui.css"):
+    assert urllib.request.urlopen(f"{sys.argv[3]}/web/{asset}").status == 200, asset
 metrics = urllib.request.urlopen(sys.argv[3] + "/metrics").read().decode()
 assert 'featdet_jobs{status="successful"} 1' in metrics
 print("wheel smoke: results ok:", json.dumps(summary["metrics"]))

@@ -39,7 +39,7 @@ cp "$T/LICENSE" "$T/build/three.module.js" "$T/build/three.core.js" "$DEST/three
 cp "$T/examples/jsm/controls/OrbitControls.js" "$DEST/three/"
 S="$WORK/swagger-ui-dist/package"
 cp "$S/LICENSE" "$S/NOTICE" "$S/swagger-ui-bundle.js" "$S/swagger-ui-bundle.js.LICENSE.txt" \
-   "$S/swagger-ui.css" "$S/favicon-32x32.png" "$DEST/swagger-ui/"
+   "$S/swagger-ui.css" "$DEST/swagger-ui/"
 # The bundles end with a sourceMappingURL comment; the maps are not shipped, so the
 # browser's developer tools would ask for a missing file.
 sed -i '/^\/\/# sourceMappingURL=/d' "$DEST/swagger-ui/swagger-ui-bundle.js"

@@ -187,6 +187,7 @@ function ensureViewer() {
   if (viewer) return viewer;
   if (!webglAvailable()) throw new Error("this browser has no WebGL, so it cannot show the cloud");
   viewer = new Viewer(viewerEl);
+  viewerEl.viewer = viewer;  // for the browser tests and the screenshot tool
   return viewer;
 }
 
@@ -265,9 +266,11 @@ function showSummary(jobId, cloud, results) {
   body.replaceChildren();
   const m = results.metrics;
   if (m) {
-    const titles = { precision: "Precision", recall: "Recall", iou: "IoU", f1: "F1", mcc: "MCC",
+    const titles = { f1: "F1", precision: "Precision", recall: "Recall", iou: "IoU", mcc: "MCC",
       tp: "TP", fp: "FP", tn: "TN", fn: "FN" };
-    for (const [key, value] of Object.entries(m)) {
+    const keys = [...Object.keys(titles), ...Object.keys(m).filter((k) => !(k in titles))];
+    for (const key of keys) {
+      const value = m[key];
       if (typeof value !== "number") continue;
       const tr = document.createElement("tr");
       const th = document.createElement("th"); th.textContent = titles[key] || key;
@@ -445,6 +448,7 @@ function closeViewer() {
 // -- API key ------------------------------------------------------------------------
 const keyInput = $("api-key");
 keyInput.value = localStorage.getItem("featdet.apiKey") || "";
+$("api-key-form").addEventListener("submit", (e) => e.preventDefault());
 keyInput.addEventListener("change", () => {
   const key = keyInput.value.trim();
   if (key) localStorage.setItem("featdet.apiKey", key);

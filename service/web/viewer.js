@@ -1,7 +1,9 @@
 // The 3D viewer: one THREE.Points (one draw call) whose shader colours each point by its
 // label or its saliency, hides the labels switched off and sizes points in multiples of
 // the cloud's spacing. Toggles, colour mode and size are uniforms: changing them uploads
-// nothing. It renders on demand (a camera move, a control change), not in a loop.
+// nothing. It renders on demand (a camera move, a control change), not in a loop. A big
+// cloud is shuffled once on load, so that while the camera moves a prefix of it (a uniform
+// subsample of INTERACTIVE_POINTS) is drawn, and the whole cloud when it stops.
 import * as THREE from "three";
 import { OrbitControls } from "./vendor/three/OrbitControls.js";
 
@@ -53,6 +55,8 @@ const FRAGMENT = /* glsl */ `
     gl_FragColor = vec4(vColor, 1.0);
   }`;
 
+const INTERACTIVE_POINTS = 400_000;
+
 export class Viewer {
   /** @param {HTMLElement} container the #viewer element; the canvas goes inside it. */
   constructor(container) {
@@ -68,9 +72,12 @@ export class Viewer {
     this.controls = new OrbitControls(this.camera, this.canvas);
     this.controls.screenSpacePanning = true;
     this.controls.addEventListener("change", () => this.render());
+    this.moving = false;
+    this.controls.addEventListener("start", () => { this.moving = true; });
+    this.controls.addEventListener("end", () => { this.moving = false; this.render(); });
     this.uniforms = {
       uShow: { value: new THREE.Vector3(1, 1, 1) },
-      uSize: { value: 1.2 },
+      uSize: { value: 2 },
       uSpacing: { value: 0.01 },
       uProjection: { value: 1 },
       uMode: { value: 0 },
@@ -104,6 +111,7 @@ export class Viewer {
       this.points.geometry.dispose();
     }
     const n = cloud.count;
+    if (n > INTERACTIVE_POINTS) shuffle(cloud);
     const g = new THREE.BufferGeometry();
     g.setAttribute("position", new THREE.BufferAttribute(cloud.positions, 3));
     g.setAttribute("label", new THREE.BufferAttribute(cloud.labels || new Uint8Array(n), 1));
@@ -126,7 +134,7 @@ export class Viewer {
     const r = this.cloud ? this.cloud.radius : 1;
     this.camera.near = r / 200;
     this.camera.far = r * 200;
-    this.camera.position.set(1.1, 0.9, 1.6).normalize().multiplyScalar(r * 2.9);
+    this.camera.position.set(1.1, 0.9, 1.6).normalize().multiplyScalar(r * 2.5);
     this.camera.up.set(0, 1, 0);
     this.controls.target.set(0, 0, 0);
     this.camera.updateProjectionMatrix();
@@ -141,10 +149,38 @@ export class Viewer {
   get saliencyMax() { return this.uniforms.uSalMax.value; }
 
   render() {
+    if (this.points) {
+      const n = this.cloud.count;
+      this.points.geometry.setDrawRange(0, this.moving ? Math.min(n, INTERACTIVE_POINTS) : n);
+    }
     this.renderer.render(this.scene, this.camera);
     this.frame += 1;
     this.container.dataset.frames = String(this.frame);
   }
+}
+
+/** Permute the cloud's points (Fisher-Yates), every attribute alike. */
+function shuffle(cloud) {
+  const n = cloud.count;
+  const order = new Uint32Array(n);
+  for (let i = 0; i < n; i++) order[i] = i;
+  for (let i = n - 1; i > 0; i--) {
+    const j = Math.floor(Math.random() * (i + 1));
+    const t = order[i]; order[i] = order[j]; order[j] = t;
+  }
+  const permute = (a, k) => {
+    if (!a) return a;
+    const out = new a.constructor(a.length);
+    for (let i = 0; i < n; i++) {
+      const src = k * order[i], dst = k * i;
+      for (let c = 0; c < k; c++) out[dst + c] = a[src + c];
+    }
+    return out;
+  };
+  cloud.positions = permute(cloud.positions, 3);
+  cloud.normals = permute(cloud.normals, 3);
+  cloud.labels = permute(cloud.labels, 1);
+  cloud.saliency = permute(cloud.saliency, 1);
 }
 
 /** The ramp's top: the 99th percentile of the saliency (a few outliers would wash it out). */
