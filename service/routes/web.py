@@ -127,6 +127,7 @@ def app_page(request: Request, extensions: tuple[str, ...]) -> HTMLResponse:
 @router.get(
     "/",
     summary="Landing page",
+    operation_id="getLandingPage",
     tags=["meta"],
     response_model=Landing,
     responses={200: {

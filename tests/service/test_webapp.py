@@ -17,6 +17,7 @@ import time
 from urllib.parse import urlsplit
 
 import httpx
+import numpy as np
 import pytest
 from svc_helpers import SAMPLE, SAMPLE_POINTS, submit, wait_for
 
@@ -239,6 +240,18 @@ def test_browser_flow_upload_watch_view_reload(chromium, server):
         page.locator("input[name=colour][value=saliency]").check()
         ramp = canvas_colours(page)
         assert ramp["grey"] < counts["grey"] / 4, ramp
+        # Orbiting (a drag) and zooming (the wheel) redraw a different picture.
+        frames = int(page.locator("#viewer").get_attribute("data-frames"))
+        before = page.locator("#viewer canvas").screenshot()
+        box = page.locator("#viewer canvas").bounding_box()
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.mouse.down()
+        page.mouse.move(box["x"] + box["width"] / 2 + 120, box["y"] + box["height"] / 2 + 40, steps=4)
+        page.mouse.up()
+        page.mouse.wheel(0, 300)
+        assert int(page.locator("#viewer").get_attribute("data-frames")) > frames + 2
+        assert page.locator("#viewer canvas").screenshot() != before
+        page.click("#reset-view")
         # The list, after a reload: the job is there, newest first, with its downloads.
         page.reload()
         item = page.locator(f"#jobs li[data-job-id='{job_id}']")
@@ -248,6 +261,9 @@ def test_browser_flow_upload_watch_view_reload(chromium, server):
         formats = item.locator("a.download").evaluate_all("as => as.map(a => a.dataset.format)")
         assert {"ply", "npy", "json"} <= set(formats)
         page.wait_for_selector("#viewer[data-state=ready]")  # #job=<id> reopens it
+        page.evaluate("() => { document.querySelector('#viewer').dataset.state = 'reopening'; }")
+        item.locator("button.open").click()  # and so does its entry in the list
+        page.wait_for_selector(f"#viewer[data-state=ready][data-job-id='{job_id}']")
         with httpx.Client(base_url=server.url) as client:
             for a in item.locator("a.download").evaluate_all("as => as.map(a => a.href)"):
                 assert client.get(a).status_code == 200, a
@@ -289,6 +305,36 @@ def test_browser_failed_job_and_refused_upload_show_the_problem(chromium, server
         assert page.locator("#job-status").inner_text().startswith("failed")
         # The 422 of the refused upload is the page's own answer, not an error of the page.
         log.errors = [e for e in log.errors if "422" not in e]
+        log.check()
+    finally:
+        context.close()
+
+
+def test_browser_shows_boundary_blue_on_an_open_surface(chromium, server, tmp_path):
+    """An open L-shaped sheet (.xyz) with boundary detection on: its fold is red, its rim
+    blue, the rest grey."""
+    u = np.linspace(0.0, 1.0, 36)
+    a, b = np.meshgrid(u, u)
+    sheet = np.concatenate([np.c_[a.ravel(), b.ravel(), np.zeros(a.size)],            # z = 0
+                            np.c_[a.ravel(), np.zeros(a.size), b.ravel()][36:]])      # y = 0, fold shared
+    cloud = tmp_path / "sheet.xyz"
+    np.savetxt(cloud, sheet, fmt="%.6f")
+    context = chromium.new_context()
+    page = context.new_page()
+    log = PageLog(page, server.url)
+    try:
+        page.goto(server.url + "/")
+        page.wait_for_selector("#param-preset")
+        page.set_input_files("#cloud-file", str(cloud))
+        page.locator("#advanced-params").evaluate("d => d.open = true")
+        page.fill("#param-boundary_threshold", "0.45")
+        page.click("#run")
+        page.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+        assert page.locator("#viewer").get_attribute("data-points") == str(len(sheet))
+        boundary = int(page.locator("[data-count='2']").inner_text().strip("()").replace(",", ""))
+        assert boundary > 0
+        counts = canvas_colours(page)
+        assert counts["blue"] > 50 and counts["red"] > 20 and counts["grey"] > 500, counts
         log.check()
     finally:
         context.close()
