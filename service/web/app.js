@@ -42,6 +42,24 @@ async function api(url, { method = "GET", body, accept } = {}) {
 
 const fetchJson = async (url) => (await api(url)).json();
 
+/** POST /jobs with XMLHttpRequest, for its upload progress (fetch has none). */
+function postJob(body, onProgress) {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open("POST", `${ROOT}/jobs`);
+    for (const [k, v] of Object.entries(headers())) xhr.setRequestHeader(k, v);
+    xhr.upload.onprogress = (e) => e.lengthComputable && onProgress(e.loaded / e.total);
+    xhr.onerror = () => reject(new ApiError("the upload failed (connection lost?)", 0, null));
+    xhr.onload = () => {
+      let doc = null;
+      try { doc = JSON.parse(xhr.responseText); } catch (e) { /* not JSON */ }
+      if (xhr.status >= 200 && xhr.status < 300 && doc) resolve(doc);
+      else reject(new ApiError((doc && (doc.detail || doc.title)) || `${xhr.status} ${xhr.statusText}`, xhr.status, doc));
+    };
+    xhr.send(body);
+  });
+}
+
 // -- job status ---------------------------------------------------------------------
 const statusEl = $("job-status");
 const progressEl = $("job-progress");
@@ -138,7 +156,11 @@ $("params-form").addEventListener("submit", async (event) => {
   statusEl.textContent = `uploading ${file.name}...`;
   statusEl.dataset.status = "uploading";
   try {
-    const info = await (await api(`${ROOT}/jobs`, { method: "POST", body })).json();
+    const info = await postJob(body, (done) => {
+      statusEl.textContent = `uploading ${file.name}: ${Math.round(100 * done)}%`;
+      progressEl.hidden = false;
+      progressEl.value = 100 * done;
+    });
     names.set(info.jobID, file.name);
     showStatus(info);
     refreshJobs();
