@@ -14,12 +14,13 @@ import hashlib
 import json
 import os
 import time
+from pathlib import Path
 from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
 import pytest
-from svc_helpers import SAMPLE, SAMPLE_POINTS, submit, wait_for
+from svc_helpers import SAMPLE, SAMPLE_POINTS, Server, submit, wait_for
 
 from service.routes.web import _accept_quality, web_dir
 
@@ -338,6 +339,39 @@ def test_browser_shows_boundary_blue_on_an_open_surface(chromium, server, tmp_pa
         log.check()
     finally:
         context.close()
+
+
+def test_browser_with_api_keys(chromium, tmp_path):
+    """On a server with API keys the page asks for one; with it, the sample runs, the list
+    shows the key's jobs and a download (fetched with the key) works."""
+    key = "k" * 20 + "-webapp-test"
+    srv = Server(tmp_path / "data", env={"FEATDET_API_KEYS": key, "FEATDET_WORKERS": "1"}).start()
+    context = chromium.new_context(accept_downloads=True)
+    page = context.new_page()
+    log = PageLog(page, srv.url)
+    try:
+        page.goto(srv.url + "/")
+        page.wait_for_selector("#param-preset")  # the parameters' schema is open
+        page.wait_for_function("() => document.querySelector('#jobs-message').textContent.includes('API key')")
+        page.fill("#api-key", key)
+        page.dispatch_event("#api-key", "change")
+        page.wait_for_function("() => document.querySelector('#jobs-message').textContent === 'No jobs yet.'")
+        page.click("#use-sample")  # fetches /samples/cube.ply, sets truth=label
+        page.wait_for_function("() => !document.querySelector('#run').disabled")
+        assert page.locator("#param-truth").input_value() == "label"
+        page.click("#run")
+        page.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+        assert page.locator("#metrics td[data-metric=f1]").count() == 1
+        link = page.locator("#jobs li a.download[data-format=npy]")
+        with page.expect_download() as download:
+            link.click()
+        assert Path(download.value.path()).read_bytes()[:6] == b"\x93NUMPY"
+        # The page's 401s before the key was given are its own answers, not errors of the page.
+        log.errors = [e for e in log.errors if "401" not in e]
+        log.check()
+    finally:
+        context.close()
+        srv.stop()
 
 
 def test_docs_render_offline(chromium, server):
