@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from fastapi.responses import FileResponse
 
 from .. import __version__
@@ -21,11 +21,10 @@ def sample_path():
     return resources.files("featdet") / "data" / "sample.ply"
 
 
-def landing(request: Request) -> Landing:
-    """What this service is, with links to its API description, jobs, sample and checks.
-
-    The JSON answer of ``GET /`` (routes/web.py negotiates between it and the web app)."""
-    root = request.scope.get("root_path", "")
+def landing_document(root: str = "") -> Landing:
+    """The JSON landing page, for a server mounted at ``root``: what this service is, with
+    links to its API description, jobs, sample and checks. ``GET /`` (routes/web.py)
+    answers it to API clients, the web app to browsers."""
     return Landing(
         title="featdet",
         description="Feature detection on point clouds (Robust and Accurate Feature Detection "

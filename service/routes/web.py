@@ -2,7 +2,7 @@
 
 ``GET /`` negotiates: a browser (``Accept`` preferring ``text/html``) or ``?f=html`` gets
 the single-page app in ``service/web/``; everything else, ``?f=json`` included, gets the
-JSON landing document that :func:`service.routes.meta.landing` builds. Every script,
+JSON landing document that :func:`service.routes.meta.landing_document` builds. Every script,
 style sheet and icon the pages use is served from ``/web/`` (``service/web/``, package
 data), so both work without any other host: the app's page also says so to the browser
 with a Content-Security-Policy allowing only its own origin.
@@ -144,16 +144,13 @@ def landing(
         "document) or 'html' (the web app). Default: HTML when Accept prefers text/html, "
         "else JSON.", examples=["json"])] = None,
 ) -> Response:
-    """The JSON landing page for API clients; the web app for browsers."""
+    """The landing page: JSON for API clients (links to the API description, jobs, sample
+    and checks); the web app for browsers."""
     if wants_html(request, f):
         state = getattr(request.app.state, "service", None)  # None while starting or stopping
         return app_page(request, state.extensions if state is not None else ())
-    doc = meta.landing(request)
-    if isinstance(doc, Response):
-        doc.headers["Vary"] = "Accept"
-        return doc
-    body = doc.model_dump(mode="json") if hasattr(doc, "model_dump") else doc
-    return JSONResponse(body, headers={"Vary": "Accept"})
+    doc = meta.landing_document(request.scope.get("root_path", ""))
+    return JSONResponse(doc.model_dump(mode="json"), headers={"Vary": "Accept"})
 
 
 # -- Swagger UI -------------------------------------------------------------------
