@@ -74,7 +74,7 @@ def run_serve(args: argparse.Namespace) -> int:
     print(
         f"featdet: serving on http://{settings.host}:{settings.port} "
         f"(data dir {settings.data_dir.resolve()}, {settings.workers} workers); "
-        f"try: curl http://{settings.host}:{settings.port}/",
+        f"open http://{settings.host}:{settings.port}/ in a browser (the web app), or curl it (JSON)",
         file=sys.stderr, flush=True,
     )
     # log_config=None keeps the JSON handlers configured above; our access log replaces uvicorn's.

@@ -208,6 +208,11 @@ def test_browser_flow_upload_watch_view_reload(chromium, server):
     try:
         page.goto(server.url + "/")
         page.wait_for_selector("#param-preset")  # the form is built from the server's schema
+        # ... from the OGC process description when the landing page links the processes.
+        links = httpx.get(server.url + "/?f=json").json()["links"]
+        source = ("process description" if any(link["href"].endswith("/processes") for link in links)
+                  else "OpenAPI document")
+        assert page.locator("#params-form").get_attribute("data-source") == source
         assert page.locator("#param-preset").input_value() == "default"
         assert page.locator("#param-alpha").input_value() == "0.08"  # the preset's value shown
         page.set_input_files("#cloud-file", str(SAMPLE))
