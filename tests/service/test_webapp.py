@@ -246,6 +246,12 @@ def test_browser_flow_upload_watch_view_reload(chromium, server):
         page.locator("input[name=colour][value=saliency]").check()
         ramp = canvas_colours(page)
         assert ramp["grey"] < counts["grey"] / 4, ramp
+        # Smaller points: fewer lit pixels.
+        page.locator("input[name=colour][value=labels]").check()
+        page.fill("#point-size", "0.5")
+        small = canvas_colours(page)
+        assert small["grey"] + small["red"] < 0.75 * (counts["grey"] + counts["red"]), small
+        page.fill("#point-size", "2")
         # Orbiting (a drag) and zooming (the wheel) redraw a different picture.
         frames = int(page.locator("#viewer").get_attribute("data-frames"))
         before = page.locator("#viewer canvas").screenshot()
