@@ -162,6 +162,7 @@ $("params-form").addEventListener("submit", async (event) => {
       progressEl.value = 100 * done;
     });
     names.set(info.jobID, file.name);
+    history.replaceState(null, "", `#job=${info.jobID}`);  // a reload follows it on
     showStatus(info);
     refreshJobs();
     follow(info.jobID);
@@ -422,6 +423,9 @@ function jobItem(job) {
       $("jobs-message").textContent = e.message;
     }
     if (opened === job.jobID && !UNFINISHED.has(job.status)) closeViewer();
+    if (location.hash === `#job=${job.jobID}` && !UNFINISHED.has(job.status)) {
+      history.replaceState(null, "", location.pathname + location.search);
+    }
     refreshJobs();
   });
   actions.appendChild(dismiss);
@@ -481,9 +485,10 @@ keyInput.addEventListener("change", () => {
 // -- start --------------------------------------------------------------------------
 setUpForm();
 refreshJobs().then(() => {
+  // #job=<id> (set when a job is submitted or opened): follow it, or show its result.
   const m = /^#job=([0-9a-fA-F-]{8,64})$/.exec(location.hash);
-  if (m) {
-    const li = jobsEl.querySelector(`li[data-job-id="${m[1]}"]`);
-    if (li && li.dataset.status === "successful") openResult(m[1]);
-  }
+  if (!m) return;
+  const li = jobsEl.querySelector(`li[data-job-id="${m[1]}"]`);
+  if (li && li.dataset.status === "successful") openResult(m[1]);
+  else if (li && UNFINISHED.has(li.dataset.status)) follow(m[1]);
 });

@@ -20,7 +20,7 @@ from urllib.parse import urlsplit
 import httpx
 import numpy as np
 import pytest
-from svc_helpers import SAMPLE, SAMPLE_POINTS, Server, submit, wait_for
+from svc_helpers import SAMPLE, SAMPLE_POINTS, SLOW, Server, submit, wait_for
 
 from service.routes.web import _accept_quality, web_dir
 
@@ -317,6 +317,36 @@ def test_browser_failed_job_and_refused_upload_show_the_problem(chromium, server
         assert page.locator("#job-status").inner_text().startswith("failed")
         # The 422 of the refused upload is the page's own answer, not an error of the page.
         log.errors = [e for e in log.errors if "422" not in e]
+        log.check()
+    finally:
+        context.close()
+
+
+def test_browser_follows_a_running_job_after_reload_and_cancels_it(chromium, server):
+    """A reload while the job runs follows it on (#job=<id>); Cancel in the list dismisses it."""
+    context = chromium.new_context()
+    page = context.new_page()
+    log = PageLog(page, server.url)
+    try:
+        page.goto(server.url + "/")
+        page.wait_for_selector("#param-preset")
+        page.set_input_files("#cloud-file", str(SAMPLE))
+        page.locator("#advanced-params").evaluate("d => d.open = true")
+        page.select_option("#param-preset", SLOW["preset"])
+        page.select_option("#param-splitting", SLOW["splitting"])
+        page.fill("#param-radius", str(SLOW["radius"]))
+        page.fill("#param-rounds", str(SLOW["rounds"]))
+        page.click("#run")
+        page.wait_for_function("() => document.querySelector('#job-status').dataset.status === 'running'",
+                               timeout=30_000)
+        job_id = page.locator("#job-status").get_attribute("data-job-id")
+        page.reload()
+        page.wait_for_function("() => document.querySelector('#job-status').dataset.status === 'running'")
+        assert page.locator("#job-status").get_attribute("data-job-id") == job_id
+        item = page.locator(f"#jobs li[data-job-id='{job_id}']")
+        item.locator("button.dismiss").click()
+        page.wait_for_function("() => document.querySelector('#job-status').dataset.status === 'dismissed'")
+        page.wait_for_selector(f"#jobs li[data-job-id='{job_id}'][data-status=dismissed]")
         log.check()
     finally:
         context.close()
