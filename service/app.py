@@ -80,7 +80,33 @@ def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics)
     )
 
 
-def create_app(settings: Settings | None = None, executor_factory: ExecutorFactory = local_executor) -> FastAPI:
+def dask_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) -> Executor:
+    try:
+        from .dask_executor import DaskExecutor
+    except ImportError as exc:  # pragma: no cover - the extra is missing
+        raise RuntimeError("FEATDET_EXECUTOR=dask needs the 'distributed' package: "
+                           "pip install 'featdet[cluster]'") from exc
+    return DaskExecutor(
+        store,
+        WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points,
+                     settings.max_job_memory_mb, settings.memory_budget_mb),
+        settings.jobs_dir.resolve(),
+        scheduler=str(settings.dask_scheduler),
+        max_queue=settings.max_queue,
+        job_timeout_s=settings.job_timeout_s,
+        on_finished=metrics.job_finished,
+        need=lambda job: memory.job_need(job.input_path, job.input_format, job.params),
+        max_attempts=settings.job_attempts,
+    )
+
+
+def default_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) -> Executor:
+    """The executor FEATDET_EXECUTOR names."""
+    factory = dask_executor if settings.executor == "dask" else local_executor
+    return factory(settings, store, metrics)
+
+
+def create_app(settings: Settings | None = None, executor_factory: ExecutorFactory = default_executor) -> FastAPI:
     """The service, configured by ``settings`` (default: from ``FEATDET_*`` variables)."""
     settings = settings if settings is not None else Settings.load()
 
@@ -95,8 +121,9 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
         executor.start()
         recovery.recover(store, executor, settings.jobs_dir.resolve(), settings.job_attempts)
         app.state.service = ServiceState(settings, store, executor, metrics, supported_extensions())
-        log.info("featdet service: data dir %s, %d workers, API keys %s", settings.data_dir.resolve(),
-                 settings.workers, "on" if settings.api_keys else "off")
+        log.info("featdet service: data dir %s, %s, API keys %s", settings.data_dir.resolve(),
+                 f"Dask scheduler {settings.dask_scheduler}" if settings.executor == "dask"
+                 else f"{settings.workers} workers", "on" if settings.api_keys else "off")
         try:
             yield
         finally:

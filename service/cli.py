@@ -29,6 +29,8 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", help=help_of("host") + " (default 127.0.0.1)")
     p.add_argument("--port", type=int, help=help_of("port") + " (default 8000)")
     p.add_argument("--workers", type=int, metavar="N", help=help_of("workers"))
+    p.add_argument("--executor", choices=["local", "dask"], help=help_of("executor") + " (default local)")
+    p.add_argument("--dask-scheduler", metavar="ADDRESS", help=help_of("dask_scheduler"))
     p.add_argument("--data-dir", type=Path, metavar="DIR", help=help_of("data_dir") + " (default ./featdet-data)")
     p.add_argument("--max-upload-mb", type=float, metavar="MB", help=help_of("max_upload_mb") + " (default 200)")
     p.add_argument("--max-queue", type=int, metavar="N", help=help_of("max_queue") + " (default 32)")
@@ -63,7 +65,7 @@ def run_serve(args: argparse.Namespace) -> int:
             max_job_memory_mb=args.max_job_memory_mb, memory_budget_mb=args.memory_budget_mb,
             upload_idle_timeout_s=args.upload_idle_timeout, upload_timeout_s=args.upload_timeout,
             max_jobs_per_key=args.max_jobs_per_key,
-            log_format=args.log_format,
+            log_format=args.log_format, executor=args.executor, dask_scheduler=args.dask_scheduler,
         )
     except SettingsError as exc:
         print(f"featdet serve: {exc}", file=sys.stderr)
@@ -71,9 +73,11 @@ def run_serve(args: argparse.Namespace) -> int:
     from .logs import configure_logging
 
     configure_logging(settings.log_level, settings.log_format, uvicorn=True)
+    runs_on = (f"jobs on the Dask cluster at {settings.dask_scheduler}" if settings.executor == "dask"
+               else f"{settings.workers} workers")
     print(
         f"featdet: serving on http://{settings.host}:{settings.port} "
-        f"(data dir {settings.data_dir.resolve()}, {settings.workers} workers); "
+        f"(data dir {settings.data_dir.resolve()}, {runs_on}); "
         f"try: curl http://{settings.host}:{settings.port}/",
         file=sys.stderr, flush=True,
     )

@@ -1,9 +1,10 @@
 """Running jobs: the :class:`Executor` interface and its local process-pool implementation.
 
 The API talks to an ``Executor`` only through ``submit`` / ``cancel`` / ``stats`` /
-``start`` / ``shutdown``; a cluster executor (a later issue) implements the same
-five methods.  Workers report progress and final status to the job store, so the
-executor itself only decides *when* a job runs and *when it must be stopped*.
+``start`` / ``shutdown``; the cluster executor (:mod:`service.dask_executor`)
+implements the same five methods.  The local pool's workers report progress and final
+status to the job store, so this executor itself only decides *when* a job runs and
+*when it must be stopped*.
 
 :class:`LocalProcessExecutor` design
 -------------------------------------
@@ -75,6 +76,10 @@ class ExecutorStats:
     reserved_bytes: int = 0  # estimated memory of the running jobs
     waiting_for_memory: bool = False  # the queue's head waits for memory, not for a worker
     retry_after_s: int = 5  # seconds until a place in the queue is likely to free up
+    executor: str = "local"  # "local" (this machine's pool) or "dask"
+    cluster: str | None = None  # the Dask scheduler's address
+    worker_jobs: tuple[tuple[str, int], ...] = ()  # (worker, jobs it runs now) for every live worker
+    cluster_error: str | None = None  # why the cluster cannot be reached, if it cannot
 
 
 class Executor(Protocol):
@@ -214,7 +219,9 @@ class LocalProcessExecutor:
         with self._lock:
             return ExecutorStats(self.workers, self._live, self._busy, len(self._pending), self._accepting,
                                  sum(s.reserved for s in self._slots if s.job_id is not None),
-                                 self._waiting is not None, self._retry_after_locked())
+                                 self._waiting is not None, self._retry_after_locked(),
+                                 worker_jobs=tuple((f"local pid {s.pid}", int(s.job_id is not None))
+                                                   for s in self._slots if s.pid is not None))
 
     def shutdown(self) -> None:
         with self._lock:

@@ -70,6 +70,11 @@ class ServiceMetrics:
         metric("featdet_workers", "gauge", "Configured worker processes.", [("", executor.workers)])
         metric("featdet_workers_live", "gauge", "Worker processes ready to take a job.",
                [("", executor.live_workers)])
+        metric("featdet_executor_info", "gauge",
+               "Where jobs run: executor 'local' or 'dask', and the Dask scheduler's address.",
+               [(f'{{executor="{executor.executor}",cluster="{_label(executor.cluster or "")}"}}', 1)])
+        metric("featdet_worker_jobs_running", "gauge", "Jobs each live worker runs now.",
+               [(f'{{worker="{_label(w)}"}}', n) for w, n in executor.worker_jobs])
         with self._lock:
             metric("featdet_jobs_submitted_total", "counter", "Jobs accepted by POST /jobs.",
                    [("", self.submitted)])
@@ -87,6 +92,11 @@ class ServiceMetrics:
             lines.append(f"{name}_sum {_num(self.duration_sum)}")
             lines.append(f"{name}_count {self.duration_count}")
         return "\n".join(lines) + "\n"
+
+
+def _label(v: str) -> str:
+    """A Prometheus label value, escaped."""
+    return v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
 
 
 def _num(v: float) -> str:

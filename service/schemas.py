@@ -67,6 +67,18 @@ class StatusInfo(BaseModel):
         examples=[EXAMPLE_TIME],
     )
     updated: datetime = Field(description="Last change of this status (RFC 3339, UTC).", examples=[EXAMPLE_TIME])
+    worker: str | None = Field(
+        None,
+        description="The worker running the job, or the last one that ran it: `local pid <N>` in the "
+        "local pool, a Dask worker's name and address on a cluster; null while queued.",
+        examples=["w1 (tcp://10.0.0.7:40123)"],
+    )
+    cluster: str | None = Field(
+        None,
+        description="The Dask scheduler of the cluster whose worker runs (or ran) the job; null in "
+        "the local pool.",
+        examples=["tcp://10.0.0.5:8786"],
+    )
     links: list[Link] = Field(
         description="'self' (this status) and the results in JSON, PLY and NPY "
         f"(rel {REL_RESULTS}; 404 result-not-ready until the job is successful).",
@@ -195,6 +207,16 @@ class Readiness(BaseModel):
     running: int = Field(description="Jobs handed to a worker.", examples=[1])
     queued: int = Field(description="Jobs waiting for a worker.", examples=[0])
     max_queue: int = Field(description="Jobs that may wait before POST /jobs answers 429.", examples=[32])
+    executor: Literal["local", "dask"] = Field(
+        "local", description="Where jobs run: the local process pool or a Dask cluster.", examples=["local"])
+    cluster: str | None = Field(
+        None, description="The Dask scheduler's address (executor 'dask'); null for the local pool.",
+        examples=[None])
+    worker_names: list[str] = Field(
+        default_factory=list,
+        description="The live workers: `local pid <N>`, or each Dask worker's name and address.",
+        examples=[["local pid 4242", "local pid 4243"]],
+    )
 
 
 class Landing(BaseModel):

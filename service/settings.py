@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 
 class SettingsError(ValueError):
@@ -51,6 +51,18 @@ class Settings(BaseModel):
         description="Number of detection worker processes (default: the number of CPUs). "
         "The HTTP server itself is one process.",
         json_schema_extra={"env": "FEATDET_WORKERS", "flag": "--workers"},
+    )
+    executor: Literal["local", "dask"] = Field(
+        "local",
+        description="Where jobs run: `local` (a pool of FEATDET_WORKERS processes on this machine) "
+        "or `dask` (the workers of a Dask cluster, whose scheduler FEATDET_DASK_SCHEDULER names; "
+        "needs the `cluster` extra and a data dir every worker reads and writes at the same path).",
+        json_schema_extra={"env": "FEATDET_EXECUTOR", "flag": "--executor"},
+    )
+    dask_scheduler: str | None = Field(
+        None,
+        description="Address of the Dask scheduler for `--executor dask`, e.g. `tcp://10.0.0.5:8786`.",
+        json_schema_extra={"env": "FEATDET_DASK_SCHEDULER", "flag": "--dask-scheduler"},
     )
     max_upload_mb: float = Field(
         200.0,
@@ -156,6 +168,12 @@ class Settings(BaseModel):
         json_schema_extra={"env": "FEATDET_LOG_FORMAT", "flag": "--log-format"},
     )
 
+    @model_validator(mode="after")
+    def _check_executor(self) -> "Settings":
+        if self.executor == "dask" and not self.dask_scheduler:
+            raise ValueError("executor 'dask' needs FEATDET_DASK_SCHEDULER (--dask-scheduler tcp://HOST:PORT)")
+        return self
+
     @field_validator("cors_origins", mode="before")
     @classmethod
     def _split_origins(cls, value: Any) -> Any:
@@ -225,6 +243,8 @@ class Settings(BaseModel):
         except ValidationError as exc:
             err = exc.errors()[0]
             name = str(err["loc"][0]) if err["loc"] else ""
+            if not name:  # a check across fields (_check_executor)
+                raise SettingsError(f"Invalid configuration: {err['msg'].removeprefix('Value error, ')}.") from None
             where = origin.get(name, name)
             got = "" if name == "api_keys" else f" (got {err.get('input')!r})"  # never echo keys
             raise SettingsError(f"Invalid {where}: {err['msg']}{got}.") from None

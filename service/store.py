@@ -73,7 +73,8 @@ class Job:
     started: datetime | None = None
     finished: datetime | None = None
     updated: datetime = field(default_factory=utcnow)
-    worker_pid: int | None = None
+    worker_pid: int | None = None  # the local worker process (None on a cluster)
+    worker: str | None = None  # who runs it: "local pid N", or a cluster worker's name and address
     owner: str | None = None  # "sha256:<digest of the API key>"; None without keys
     attempts: int = 0  # times a worker started it (a restart may queue it again)
 
@@ -105,8 +106,9 @@ class JobStore(Protocol):
         """Ids of the jobs with ``status``, oldest first."""
         ...
 
-    def mark_running(self, job_id: str, worker_pid: int) -> bool:
-        """accepted -> running (one more attempt); False if the job is no longer accepted."""
+    def mark_running(self, job_id: str, worker_pid: int | None, worker: str | None = None) -> bool:
+        """accepted -> running (one more attempt) on ``worker`` (default: "local pid
+        <worker_pid>"); False if the job is no longer accepted."""
         ...
 
     def requeue(self, job_id: str, message: str) -> bool:
@@ -152,18 +154,19 @@ CREATE TABLE IF NOT EXISTS jobs (
     truth        TEXT,
     worker_pid   INTEGER,
     owner        TEXT,
-    attempts     INTEGER NOT NULL DEFAULT 0
+    attempts     INTEGER NOT NULL DEFAULT 0,
+    worker       TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status_created ON jobs (status, created);
 CREATE INDEX IF NOT EXISTS jobs_created ON jobs (created);
 """
-_SCHEMA_VERSION = 3  # 2: owner; 3: attempts
+_SCHEMA_VERSION = 4  # 2: owner; 3: attempts; 4: worker
 _COLUMNS = (
     "job_id status message progress created started finished updated input_path "
-    "result_dir input_format input_bytes params truth worker_pid owner attempts"
+    "result_dir input_format input_bytes params truth worker_pid owner attempts worker"
 ).split()
 # Columns added after version 1, with their declarations: older stores get them on open.
-_ADDED = {"owner": "TEXT", "attempts": "INTEGER NOT NULL DEFAULT 0"}
+_ADDED = {"owner": "TEXT", "attempts": "INTEGER NOT NULL DEFAULT 0", "worker": "TEXT"}
 
 
 class SQLiteJobStore:
@@ -244,6 +247,7 @@ class SQLiteJobStore:
             worker_pid=row["worker_pid"],
             owner=row["owner"],
             attempts=int(row["attempts"]),
+            worker=row["worker"],
         )
 
     # -- JobStore ---------------------------------------------------------------
@@ -266,6 +270,7 @@ class SQLiteJobStore:
             "worker_pid": job.worker_pid,
             "owner": job.owner,
             "attempts": job.attempts,
+            "worker": job.worker,
         }
         cols = ", ".join(_COLUMNS)
         marks = ", ".join(f":{c}" for c in _COLUMNS)
@@ -307,19 +312,21 @@ class SQLiteJobStore:
         )
         return [r[0] for r in rows]
 
-    def mark_running(self, job_id: str, worker_pid: int) -> bool:
+    def mark_running(self, job_id: str, worker_pid: int | None, worker: str | None = None) -> bool:
         now = _to_text(utcnow())
+        if worker is None and worker_pid is not None:
+            worker = f"local pid {worker_pid}"
         cur = self._conn().execute(
-            "UPDATE jobs SET status = 'running', started = ?, updated = ?, worker_pid = ?, "
+            "UPDATE jobs SET status = 'running', started = ?, updated = ?, worker_pid = ?, worker = ?, "
             "progress = MAX(progress, 1), message = 'Started.', attempts = attempts + 1 "
             "WHERE job_id = ? AND status = 'accepted'",
-            (now, now, worker_pid, job_id),
+            (now, now, worker_pid, worker, job_id),
         )
         return cur.rowcount == 1
 
     def requeue(self, job_id: str, message: str) -> bool:
         cur = self._conn().execute(
-            "UPDATE jobs SET status = 'accepted', started = NULL, worker_pid = NULL, progress = 0, "
+            "UPDATE jobs SET status = 'accepted', started = NULL, worker_pid = NULL, worker = NULL, progress = 0, "
             "message = ?, updated = ? WHERE job_id = ? AND status = 'running'",
             (message, _to_text(utcnow()), job_id),
         )

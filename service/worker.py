@@ -1,13 +1,17 @@
 """The code that runs in a worker process: one job, from its input file to its result files.
 
-Only the job id and a few paths cross the process boundary; the worker reads the
-input from disk, reports progress and its final status straight to the job store
-(its own SQLite connection), and writes its results to disk.
+A job reaches the code that runs it as a :class:`JobSpec` (its kind, its files' paths
+and its parameters: never arrays) and a :class:`TaskContext` (how to report progress,
+whether it was cancelled, how to run sub-tasks); :func:`run_task` is that entry point,
+the same for every executor.  The local pool's worker (:func:`run_job`) reads the spec
+from the job store and reports to it straight (its own SQLite connection); a cluster
+worker (:mod:`service.dask_executor`) never touches the store and reports through the
+cluster instead.
 
-Results are written into ``<job>/.results-partial/`` and that directory is renamed
-to ``<job>/results/`` once every file in it is complete and synced: a result
-directory is all there or absent, and a job becomes ``successful`` only after the
-rename.  A failure at any point (disk full, the process killed) leaves no result to
+Results are written into a scratch directory (``<job>/.results-partial/``, one per
+attempt on a cluster) and that directory is renamed to ``<job>/results/`` once every
+file in it is complete and synced: a result directory is all there or absent, it is
+published once, and a job becomes ``successful`` only after the rename.  A failure at any point (disk full, the process killed) leaves no result to
 serve.
 """
 
@@ -18,10 +22,11 @@ import io
 import json
 import logging
 import os
+import shutil
 import sqlite3
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +56,95 @@ class WorkerConfig:
     max_job_memory_mb: float = 0.0
     memory_budget_mb: float = 0.0
 
+
+class JobCancelled(Exception):
+    """The job was cancelled (DELETE, time limit, shutdown): raised from the progress
+    report, so a task stops between stages and inside long ones."""
+
+
+def _in_process_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
+    return [fn(item) for item in items]
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """One job as a task: what to run (``kind``) on which files with which parameters.
+
+    Small and picklable (paths as strings): it is all that crosses a process or network
+    boundary; the input is read from, and the results written to, the shared data dir.
+    """
+
+    job_id: str
+    kind: str
+    input_path: str
+    result_dir: str
+    input_format: str
+    params: dict[str, Any] = field(default_factory=dict)
+    truth: str | None = None
+    max_points: int | None = None
+    max_job_memory_mb: float = 0.0
+    memory_budget_mb: float = 0.0
+
+    @classmethod
+    def of(cls, job: Any, cfg: WorkerConfig) -> "JobSpec":
+        """The spec of a stored job (``job``: :class:`service.store.Job`)."""
+        return cls(job.job_id, job_kind(job), str(job.input_path), str(job.result_dir), job.input_format,
+                   dict(job.params), job.truth, cfg.max_points, cfg.max_job_memory_mb, cfg.memory_budget_mb)
+
+
+@dataclass
+class TaskContext:
+    """What a running task may ask of whoever runs it.
+
+    ``report(progress, message)``: progress 0-100 and a message for the job's status.
+    ``cancelled()``: True once the job must stop; checked at every report, which then
+    raises :class:`JobCancelled`.  ``map(fn, items)``: run ``fn`` over ``items`` as
+    sub-tasks (in this process here; as tasks of the same cluster under Dask) and return
+    the results in order: ``fn`` and the items must be picklable and should carry paths,
+    not arrays.  ``scratch_tag``: names this attempt's scratch directory (None: the
+    single ``.results-partial``, where one attempt runs at a time).
+    """
+
+    report: Report
+    cancelled: Callable[[], bool] = lambda: False
+    map: Callable[[Callable[[Any], Any], Iterable[Any]], list[Any]] = _in_process_map
+    scratch_tag: str | None = None
+
+    def progress(self, progress: float, message: str) -> None:
+        if self.cancelled():
+            raise JobCancelled(message)
+        self.report(progress, message)
+
+
+#: Task kinds: ``kind -> fn(spec, ctx) -> summary message``.  Other processes (segmentation,
+#: lines, ...) register theirs here and run through every executor unchanged.
+TASKS: dict[str, Callable[[JobSpec, TaskContext], str]] = {}
+
+
+def job_kind(job: Any) -> str:
+    """The task kind of a stored job (every stored job is a detection for now)."""
+    return getattr(job, "kind", None) or "detect"
+
+
+def run_task(spec: JobSpec, ctx: TaskContext) -> str:
+    """Run one job's task; return its summary message.  Raises what the task raises
+    (:class:`JobCancelled` when cancelled); the caller turns it into the job's status."""
+    try:
+        task = TASKS[spec.kind]
+    except KeyError:
+        raise ValueError(f"unknown job kind {spec.kind!r} (known: {', '.join(sorted(TASKS))})") from None
+    return task(spec, ctx)
+
+
+def detect_task(spec: JobSpec, ctx: TaskContext) -> str:
+    """The ``detect`` kind: :func:`run_pipeline` on the spec's files."""
+    return run_pipeline(Path(spec.input_path), Path(spec.result_dir), spec.params, spec.truth, ctx.progress,
+                        job_id=spec.job_id, input_format=spec.input_format, max_points=spec.max_points,
+                        max_job_memory_mb=spec.max_job_memory_mb, memory_budget_mb=spec.memory_budget_mb,
+                        scratch_tag=ctx.scratch_tag)
+
+
+TASKS["detect"] = detect_task
 
 _stores: dict[str, SQLiteJobStore] = {}
 
@@ -172,10 +266,7 @@ def run_job(cfg: WorkerConfig, job_id: str) -> str:
                 store.set_progress(job_id, p, message)
 
         try:
-            summary = run_pipeline(job.input_path, job.result_dir, job.params, job.truth, report,
-                                   job_id=job_id, input_format=job.input_format,
-                                   max_points=cfg.max_points, max_job_memory_mb=cfg.max_job_memory_mb,
-                                   memory_budget_mb=cfg.memory_budget_mb)
+            summary = run_task(JobSpec.of(job, cfg), TaskContext(report))
         except Exception as exc:  # every failure becomes the job's message
             message = failure_message(exc)
             files.remove_results(job.result_dir)
@@ -204,8 +295,13 @@ def run_pipeline(
     max_points: int | None = None,
     max_job_memory_mb: float = 0.0,
     memory_budget_mb: float = 0.0,
+    scratch_tag: str | None = None,
 ) -> str:
-    """Read, check the memory, detect, score, write the results; return the summary."""
+    """Read, check the memory, detect, score, write the results; return the summary.
+
+    The results are written to the scratch directory named by ``scratch_tag``
+    (:func:`service.files.partial_result_dir`) and published once.
+    """
     import featdet
     import featdet.io
     import featdet.metrics
@@ -246,8 +342,8 @@ def run_pipeline(
 
     report(WRITE, "Writing the results.")
     t1 = time.perf_counter()
-    partial = files.partial_result_dir(result_dir)
-    files.remove_results(result_dir)  # leftovers of an earlier, interrupted run
+    partial = files.partial_result_dir(result_dir, scratch_tag)
+    shutil.rmtree(partial, ignore_errors=True)  # leftovers of this scratch's earlier, interrupted run
     partial.mkdir(parents=True)
     featdet.io.write_result_ply(partial / files.RESULT_PLY, cloud, detection)
     buf = io.BytesIO()

@@ -27,7 +27,8 @@ def health() -> Health:
 )
 def ready(state: StateDep) -> Readiness:
     """200 when the job store is readable and writable and at least one worker process
-    can take a job; otherwise a 503 problem saying which part is not ready."""
+    (or, on a cluster, one Dask worker) can take a job; otherwise a 503 problem saying
+    which part is not ready. Names the executor, the cluster and the live workers."""
     try:
         state.store.ping()
     except Exception as exc:
@@ -36,6 +37,10 @@ def ready(state: StateDep) -> Readiness:
     if not stats.accepting:
         raise ProblemError(503, BASE + "not-ready", "The worker pool is not running (starting or stopping).")
     if stats.live_workers < 1:
+        if stats.executor == "dask":
+            why = f" ({stats.cluster_error})" if stats.cluster_error else ""
+            raise ProblemError(503, BASE + "not-ready",
+                               f"No Dask worker is connected to the scheduler at {stats.cluster}{why}.")
         raise ProblemError(
             503, BASE + "not-ready",
             f"No worker process is ready yet (0 of {stats.workers}); they may still be starting.",
@@ -47,6 +52,9 @@ def ready(state: StateDep) -> Readiness:
         running=stats.busy,
         queued=stats.queued,
         max_queue=state.settings.max_queue,
+        executor=stats.executor,
+        cluster=stats.cluster,
+        worker_names=[name for name, _ in stats.worker_jobs],
     )
 
 

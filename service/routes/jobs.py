@@ -54,6 +54,8 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
         started=job.started,
         finished=job.finished,
         updated=job.updated,
+        worker=job.worker,
+        cluster=_cluster_of(request, job),
         links=[
             Link(href=href, rel="self", type=JSON, title="This job's status"),
             Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON, title="Results (JSON)"),
@@ -61,6 +63,14 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
             Link(href=f"{href}/results?format=npy", rel=REL_RESULTS, type=NPY, title="Labels (NumPy .npy)"),
         ],
     )
+
+
+def _cluster_of(request: Request, job: Job) -> str | None:
+    """The Dask scheduler a job's worker belongs to (None for the local pool)."""
+    if job.worker is None or job.worker.startswith("local pid"):
+        return None
+    settings = request.app.state.settings
+    return settings.dask_scheduler if settings.executor == "dask" else None
 
 
 def no_such_job(job_id: str) -> ProblemError:

@@ -67,16 +67,19 @@ def test_attempts_count_starts_and_requeue_puts_a_running_job_back(tmp_path):
     assert store.set_progress("a", 60, "half way")
     assert store.requeue("a", "Queued again.")
     job = store.get("a")
-    assert (job.status, job.message, job.progress, job.started, job.worker_pid, job.attempts) == (
-        JobStatus.accepted, "Queued again.", 0, None, None, 1)
+    assert (job.status, job.message, job.progress, job.started, job.worker_pid, job.worker, job.attempts) == (
+        JobStatus.accepted, "Queued again.", 0, None, None, None, 1)
     assert store.mark_running("a", 12) and store.get("a").attempts == 2
+    assert store.get("a").worker == "local pid 12"
+    assert store.requeue("a", "Lost.") and store.mark_running("a", None, "w2 (tcp://10.0.0.2:4001)")
+    assert (store.get("a").worker, store.get("a").worker_pid) == ("w2 (tcp://10.0.0.2:4001)", None)
 
 
 def test_an_older_store_gains_the_new_columns(tmp_path):
     import sqlite3
 
     db = tmp_path / "jobs.sqlite3"
-    conn = sqlite3.connect(db)  # a version-1 store: neither owner nor attempts
+    conn = sqlite3.connect(db)  # a version-1 store: neither owner nor attempts nor worker
     conn.execute(
         "CREATE TABLE jobs (job_id TEXT PRIMARY KEY, status TEXT NOT NULL, message TEXT NOT NULL, "
         "progress INTEGER NOT NULL, created TEXT NOT NULL, started TEXT, finished TEXT, updated TEXT NOT NULL, "
@@ -89,5 +92,5 @@ def test_an_older_store_gains_the_new_columns(tmp_path):
     conn.close()
     store = SQLiteJobStore(db, tmp_path)
     job = store.get("old")
-    assert job.owner is None and job.attempts == 0 and job.status == JobStatus.running
-    assert store._conn().execute("PRAGMA user_version").fetchone()[0] == 3
+    assert job.owner is None and job.attempts == 0 and job.worker is None and job.status == JobStatus.running
+    assert store._conn().execute("PRAGMA user_version").fetchone()[0] == 4

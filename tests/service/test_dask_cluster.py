@@ -1,0 +1,215 @@
+"""The service on a real Dask cluster: a scheduler and two workers on loopback, started here.
+
+``dask scheduler`` (with ``allowed-failures`` 1, as the README recommends) and two
+``dask worker`` processes (one thread each, ``--resources MEMORY=...``), and ``featdet
+serve --executor dask`` pointed at them.  Jobs spread over both workers, a DELETE frees
+its worker for the next job, and a worker SIGKILLed mid-job has its job run again on
+the other one.  What happened where is read from the workers' task events on the
+scheduler (the topic the service follows), not from timings.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from clouds import ply_binary
+from svc_helpers import REPO, SAMPLE, Server, free_port, submit, wait, wait_for
+
+pytest.importorskip("distributed", reason="the cluster extra (distributed) is not installed")
+
+from distributed import Client  # noqa: E402
+
+from service.dask_executor import TOPIC  # noqa: E402
+from service.make_sample import cube_surface  # noqa: E402
+from service.store import SQLiteJobStore  # noqa: E402
+
+DASK = Path(sys.executable).with_name("dask")
+WORKERS = ("w1", "w2")
+MEMORY_BYTES = 3_000_000_000  # each worker's MEMORY resource: any job of these tests fits
+
+
+@dataclass
+class Cluster:
+    address: str
+    tmp: Path
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def spawn(self, name: str, *args: str) -> None:
+        env = {**os.environ, "PYTHONPATH": str(REPO),
+               # The README's recommendation: a task whose worker dies twice is failed, so an
+               # out-of-memory job cannot take down the cluster one worker at a time.
+               "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1"}
+        with open(self.tmp / f"{name}.log", "wb") as log:
+            self.procs[name] = subprocess.Popen([str(DASK), *args], cwd=REPO, env=env, stdout=log,
+                                                stderr=subprocess.STDOUT)
+
+    def log(self, name: str) -> str:
+        path = self.tmp / f"{name}.log"
+        return path.read_text(errors="replace")[-3000:] if path.exists() else ""
+
+    def stop(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory) -> Iterator[Cluster]:
+    if not DASK.exists():
+        pytest.skip(f"the dask command is not installed beside {sys.executable}")
+    port = free_port()
+    c = Cluster(f"tcp://127.0.0.1:{port}", tmp_path_factory.mktemp("dask"))
+    try:
+        c.spawn("scheduler", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")
+        for name in WORKERS:
+            c.spawn(name, "worker", c.address, "--name", name, "--nthreads", "1", "--no-nanny",
+                    "--host", "127.0.0.1", "--no-dashboard", "--resources", f"MEMORY={MEMORY_BYTES}")
+        with Client(c.address, timeout=60) as client:
+            try:
+                client.wait_for_workers(len(WORKERS), timeout=120)
+            except TimeoutError:
+                raise RuntimeError("the Dask workers did not join:\n" +
+                                   "\n".join(c.log(n) for n in ("scheduler", *WORKERS))) from None
+        yield c
+    finally:
+        c.stop()
+
+
+@pytest.fixture(scope="module")
+def events(cluster: Cluster) -> Iterator[Client]:
+    """A client of the cluster, for reading the task events."""
+    with Client(cluster.address, timeout=30) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def server(cluster: Cluster, tmp_path_factory) -> Iterator[Server]:
+    srv = Server(tmp_path_factory.mktemp("dask-srv") / "data",
+                 env={"FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": cluster.address,
+                      "FEATDET_JOB_ATTEMPTS": "2", "FEATDET_MAX_UPLOAD_MB": "100"})
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def c(server: Server) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        yield client
+
+
+def _cloud(tmp: Path, n: int) -> Path:
+    """A noisy cube surface of 6 n^2 points, as binary PLY (n=224: 301,056 points, ~3 s)."""
+    path = tmp / f"cube{n}.ply"
+    if not path.exists():
+        points, _ = cube_surface(n)
+        points = points + np.random.default_rng(n).normal(0, 0.05 / n, points.shape)
+        path.write_bytes(ply_binary(points))
+    return path
+
+
+@pytest.fixture(scope="module")
+def medium(tmp_path_factory) -> Path:
+    return _cloud(tmp_path_factory.mktemp("clouds"), 224)
+
+
+@pytest.fixture(scope="module")
+def large(tmp_path_factory) -> Path:
+    return _cloud(tmp_path_factory.mktemp("clouds"), 450)  # 1,215,000 points
+
+
+def _task_events(client: Client, job_id: str | None = None) -> list[dict]:
+    """The task events workers logged (start, progress, end), in the scheduler's order."""
+    out = [msg for _t, msg in client.get_events(TOPIC)]
+    return [m for m in out if job_id is None or m["job"] == job_id]
+
+
+def _names(label: str) -> str:
+    return label.split(" ", 1)[0]  # "w1 (tcp://...)" -> "w1"
+
+
+def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, cluster, events, medium):
+    ready = c.get("/ready").json()
+    assert ready["executor"] == "dask" and ready["cluster"] == cluster.address
+    assert sorted(_names(w) for w in ready["worker_names"]) == list(WORKERS)
+    jobs = [submit(c, medium).json()["jobID"] for _ in WORKERS]
+    infos = [wait_for(c, j, timeout=120) for j in jobs]
+    assert [i["status"] for i in infos] == ["successful"] * 2, infos
+    # Both handed over at once, one thread per worker: one job on each.
+    assert sorted(_names(i["worker"]) for i in infos) == list(WORKERS), infos
+    assert all(i["cluster"] == cluster.address for i in infos)
+    labels = c.get(f"/jobs/{jobs[0]}/results", params={"format": "npy"})
+    assert labels.status_code == 200
+    assert c.get(f"/jobs/{jobs[0]}/results").json()["counts"]["points"] == 6 * 224**2
+    metrics = c.get("/metrics").text
+    assert f'featdet_executor_info{{executor="dask",cluster="{cluster.address}"}} 1' in metrics
+    for name in WORKERS:
+        assert f'featdet_worker_jobs_running{{worker="{name} (tcp://127.0.0.1:' in metrics
+    for job in jobs:  # the service saw every stage through the events, not the store
+        actions = [m["action"] for m in _task_events(events, job)]
+        assert actions[0] == "start" and actions[-1] == "end" and "progress" in actions
+
+
+def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events, medium, large):
+    busy = submit(c, large).json()["jobID"]  # keeps the other worker busy meanwhile
+    wait_for(c, busy, statuses=("running",), timeout=60)
+    doomed = submit(c, medium).json()["jobID"]
+    running = wait_for(c, doomed, statuses=("running", "successful", "failed"), timeout=60)
+    assert running["status"] == "running", running
+    freed = _names(running["worker"])
+    assert freed != _names(c.get(f"/jobs/{busy}").json()["worker"])
+    nxt = submit(c, SAMPLE).json()["jobID"]
+    assert c.get(f"/jobs/{nxt}").json()["status"] == "accepted"  # no free worker: queued in the service
+    r = c.delete(f"/jobs/{doomed}")
+    assert r.status_code == 200 and r.json()["status"] == "dismissed"
+    done = wait_for(c, nxt, timeout=60)
+    assert done["status"] == "successful", done
+    assert _names(done["worker"]) == freed  # the next job ran on the worker the DELETE freed...
+    log = [(m["job"], m["action"], m.get("status")) for m in _task_events(events) if m["name"] == freed]
+    end = log.index((doomed, "end", "cancelled"))  # ...which stopped the dismissed job first
+    assert log.index((nxt, "start", None)) > end
+    assert c.get(f"/jobs/{busy}").json()["status"] == "running"  # the other worker was busy all along
+    assert c.delete(f"/jobs/{busy}").json()["status"] == "dismissed"
+    wait(lambda: any(m["action"] == "end" for m in _task_events(events, busy)), 60, "the large job to stop")
+    wait(lambda: not (server.data_dir / "jobs" / doomed).exists(), 10, "the dismissed job's files to go")
+
+
+def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, events, medium):
+    job = submit(c, medium).json()["jobID"]
+    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
+    assert info["status"] == "running", info
+    victim = _names(info["worker"])
+    cluster.procs[victim].send_signal(signal.SIGKILL)
+    cluster.procs[victim].wait()
+    done = wait_for(c, job, timeout=120)  # never left running
+    survivor = next(n for n in WORKERS if n != victim)
+    assert done["status"] == "successful", done
+    assert _names(done["worker"]) == survivor
+    starts = [m["name"] for m in _task_events(events, job) if m["action"] == "start"]
+    assert starts == [victim, survivor]
+    store = SQLiteJobStore(server.data_dir / "jobs.sqlite3", server.data_dir)
+    try:
+        assert store.get(job).attempts == 2
+    finally:
+        store.close()
+    ready = c.get("/ready").json()
+    assert [_names(w) for w in ready["worker_names"]] == [survivor]
+    # Each attempt wrote its own scratch directory; one result was published, no scratch is left.
+    left = sorted(p.name for p in (server.data_dir / "jobs" / job).iterdir())
+    assert left == ["input.ply", "results"], left
