@@ -270,6 +270,7 @@ class DaskExecutor:
                 reserved_bytes=sum(r.need for r in started), waiting_for_memory=False,
                 retry_after_s=self._retry_after_locked(), executor="dask", cluster=self.scheduler,
                 worker_jobs=tuple(sorted(by_worker.items())), cluster_error=self._cluster_error,
+                max_job_bytes=int(max(offered)) if (offered := self._memory_offered_locked()) else None,
             )
 
     def shutdown(self) -> None:
@@ -345,8 +346,12 @@ class DaskExecutor:
 
     def _memory_offered(self) -> list[float]:
         with self._lock:
-            return [float(w.get("resources", {}).get(MEMORY, 0)) for w in self._workers.values()
-                    if MEMORY in (w.get("resources") or {})]
+            return self._memory_offered_locked()
+
+    def _memory_offered_locked(self) -> list[float]:
+        """The MEMORY resource of each worker that declares one."""
+        return [float(w["resources"][MEMORY]) for w in self._workers.values()
+                if MEMORY in (w.get("resources") or {})]
 
     def _dispatch(self) -> None:
         while True:

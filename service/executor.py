@@ -80,6 +80,7 @@ class ExecutorStats:
     cluster: str | None = None  # the Dask scheduler's address
     worker_jobs: tuple[tuple[str, int], ...] = ()  # (worker, jobs it runs now) for every live worker
     cluster_error: str | None = None  # why the cluster cannot be reached, if it cannot
+    max_job_bytes: int | None = None  # most memory one job can get (a cluster's largest MEMORY resource)
 
 
 class Executor(Protocol):

@@ -128,7 +128,7 @@ def _min_points() -> int:
         return 1
 
 
-def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
+def check_declared(path, ext: str, params: dict[str, Any], settings, max_job_bytes: int | None = None) -> None:
     """Refuse, before queueing, a cloud whose header alone shows it cannot run.
 
     Invalid headers and counts the file cannot hold -> 422 ``invalid-cloud`` (the
@@ -148,6 +148,19 @@ def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
     if n < least:
         raise ProblemError(422, BASE + "invalid-cloud",
                            f"The cloud has {n} points; the method needs at least {least}.", field="file")
+    if settings.executor == "dask":
+        # This machine's memory is not the workers': the limit is the largest MEMORY resource
+        # a worker offers (``max_job_bytes``) and FEATDET_MAX_JOB_MEMORY_MB.
+        need = memory.estimate(n, params, data_bytes=declared.data_bytes).need
+        limits = [(max_job_bytes, "the most any Dask worker offers (its MEMORY resource)"),
+                  (int(settings.max_job_memory_mb * memory.MB) or None, "allowed (FEATDET_MAX_JOB_MEMORY_MB)")]
+        for limit, what in limits:
+            if limit is not None and need > limit:
+                raise ProblemError(413, BASE + "cloud-too-large",
+                                   f"The job would need about {need / memory.MB:,.0f} MB of memory ({n:,} "
+                                   f"points) but only {limit / memory.MB:,.0f} MB are {what}; send a smaller "
+                                   "cloud or a smaller radius.", field="file")
+        return
     try:
         memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes,
                      memory_budget_mb=settings.memory_budget_mb)
@@ -251,7 +264,8 @@ async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSON
                                       idle_timeout_s=settings.upload_idle_timeout_s,
                                       timeout_s=settings.upload_timeout_s)
         params, truth = parse_job_params(upload.fields.get("params"))
-        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings)
+        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings,
+                                state.executor.stats().max_job_bytes)
         job = Job(
             job_id=job_id,
             status=JobStatus.accepted,

@@ -10,6 +10,7 @@ scheduler (the topic the service follows), not from timings.
 
 from __future__ import annotations
 
+import operator
 import os
 import signal
 import subprocess
@@ -23,19 +24,19 @@ import httpx
 import numpy as np
 import pytest
 from clouds import ply_binary
-from svc_helpers import REPO, SAMPLE, Server, free_port, submit, wait, wait_for
+from svc_helpers import REPO, SAMPLE, Server, assert_problem, free_port, submit, wait, wait_for
 
 pytest.importorskip("distributed", reason="the cluster extra (distributed) is not installed")
 
 from distributed import Client  # noqa: E402
 
-from service.dask_executor import TOPIC  # noqa: E402
+from service.dask_executor import TOPIC, _cluster_map  # noqa: E402
 from service.make_sample import cube_surface  # noqa: E402
 from service.store import SQLiteJobStore  # noqa: E402
 
 DASK = Path(sys.executable).with_name("dask")
 WORKERS = ("w1", "w2")
-MEMORY_BYTES = 3_000_000_000  # each worker's MEMORY resource: any job of these tests fits
+MEMORY_BYTES = 2_000_000_000  # each worker's MEMORY resource (the large cloud needs ~1.2 GB)
 
 
 @dataclass
@@ -190,6 +191,27 @@ def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events
     wait(lambda: not (server.data_dir / "jobs" / doomed).exists(), 10, "the dismissed job's files to go")
 
 
+def test_memory_admission_uses_the_workers_memory_resource(c, server, medium, tmp_path):
+    too_big = {"radius": 8}  # about 2.4 GB for this cloud: more than a worker's MEMORY
+    r = submit(c, medium, params=too_big)
+    assert_problem(r, 413, "cloud-too-large", field="file")
+    assert "MEMORY" in r.json()["detail"]
+    # A text cloud declares nothing: the service finds out before handing it to Dask.
+    xyz = tmp_path / "cloud.xyz"
+    from featdet.io import read_cloud
+
+    np.savetxt(xyz, np.asarray(read_cloud(medium).points), fmt="%.6f")
+    job = submit(c, xyz, params=too_big).json()["jobID"]
+    info = wait_for(c, job, timeout=60)
+    assert info["status"] == "failed" and "more than any Dask worker offers" in info["message"], info
+    assert info["worker"] is None  # it never reached one
+
+
+def test_sub_tasks_of_a_task_run_on_the_same_cluster(events):
+    # TaskContext.map on a worker: the sub-tasks are tasks of the cluster, results in order.
+    assert events.submit(_cluster_map, operator.neg, [1, 2, 3], pure=False).result(timeout=30) == [-1, -2, -3]
+
+
 def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, events, medium):
     job = submit(c, medium).json()["jobID"]
     info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
@@ -213,3 +235,21 @@ def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, 
     # Each attempt wrote its own scratch directory; one result was published, no scratch is left.
     left = sorted(p.name for p in (server.data_dir / "jobs" / job).iterdir())
     assert left == ["input.ply", "results"], left
+
+
+def test_a_job_whose_last_attempt_loses_its_worker_fails_naming_it(c, server, cluster, medium):
+    server.stop()
+    server.env["FEATDET_JOB_ATTEMPTS"] = "1"  # never start a job twice
+    server.start(same_port=True)
+    job = submit(c, medium).json()["jobID"]
+    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
+    assert info["status"] == "running", info
+    victim = _names(info["worker"])
+    cluster.procs[victim].send_signal(signal.SIGKILL)  # the last worker: nowhere to run it again
+    cluster.procs[victim].wait()
+    done = wait_for(c, job, timeout=60)
+    assert done["status"] == "failed", done
+    assert f"The worker running this job, {victim} (tcp://127.0.0.1:" in done["message"], done
+    assert "was lost" in done["message"] and "FEATDET_JOB_ATTEMPTS = 1" in done["message"], done
+    r = c.get("/ready")
+    assert r.status_code == 503 and "No Dask worker is connected" in r.json()["detail"], r.text
