@@ -29,6 +29,7 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", help=help_of("host") + " (default 127.0.0.1)")
     p.add_argument("--port", type=int, help=help_of("port") + " (default 8000)")
     p.add_argument("--workers", type=int, metavar="N", help=help_of("workers"))
+    p.add_argument("--store-path", type=Path, metavar="FILE", help=help_of("store_path"))
     p.add_argument("--executor", choices=["local", "dask"], help=help_of("executor") + " (default local)")
     p.add_argument("--dask-scheduler", metavar="ADDRESS", help=help_of("dask_scheduler"))
     p.add_argument("--data-dir", type=Path, metavar="DIR", help=help_of("data_dir") + " (default ./featdet-data)")
@@ -66,6 +67,7 @@ def run_serve(args: argparse.Namespace) -> int:
             upload_idle_timeout_s=args.upload_idle_timeout, upload_timeout_s=args.upload_timeout,
             max_jobs_per_key=args.max_jobs_per_key,
             log_format=args.log_format, executor=args.executor, dask_scheduler=args.dask_scheduler,
+            store_path=args.store_path,
         )
     except SettingsError as exc:
         print(f"featdet serve: {exc}", file=sys.stderr)

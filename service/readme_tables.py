@@ -21,6 +21,8 @@ _SETTING_DEFAULTS = {
     "api_keys": "empty (no authentication)",
     "max_job_memory_mb": "`0` (what is available)",
     "memory_budget_mb": "`0` (the machine's free memory)",
+    "store_path": "`<data dir>/jobs.sqlite3`",
+    "dask_scheduler": "none",
 }
 
 

@@ -32,6 +32,13 @@ class Settings(BaseModel):
         description="Directory holding the job store (SQLite) and every job's input and results.",
         json_schema_extra={"env": "FEATDET_DATA_DIR", "flag": "--data-dir"},
     )
+    store_path: Path | None = Field(
+        None,
+        description="The job store's SQLite file (default: `jobs.sqlite3` in the data dir). On a "
+        "cluster, where the data dir is a network file system, put it on the service's local disk: "
+        "SQLite must not live on a network file system (only the service opens it).",
+        json_schema_extra={"env": "FEATDET_STORE_PATH", "flag": "--store-path"},
+    )
     host: str = Field(
         "127.0.0.1",
         description="Address `featdet serve` listens on (0.0.0.0 in the container).",
@@ -111,8 +118,9 @@ class Settings(BaseModel):
         le=10,
         description="Times a job may be started. A job that was running when the server stopped "
         "or crashed is queued again (first in line) until it has been started this often, then "
-        "failed with a message saying so; 1 = never start a job twice. A job whose own worker "
-        "crashed is not retried (the job may be the cause).",
+        "failed with a message saying so; 1 = never start a job twice. In the local pool a job whose "
+        "own worker crashed is not retried (the job may be the cause); on a Dask cluster a job whose "
+        "worker was lost runs again on another worker within the same count.",
         json_schema_extra={"env": "FEATDET_JOB_ATTEMPTS", "flag": "--job-attempts"},
     )
     max_points: int = Field(
@@ -203,7 +211,7 @@ class Settings(BaseModel):
     # workers agree on the layout.
     @property
     def db_path(self) -> Path:
-        return self.data_dir / "jobs.sqlite3"
+        return self.store_path if self.store_path is not None else self.data_dir / "jobs.sqlite3"
 
     @property
     def jobs_dir(self) -> Path:
