@@ -24,6 +24,7 @@ import httpx
 import numpy as np
 import pytest
 from clouds import ply_binary
+from prometheus_client.parser import text_string_to_metric_families
 from svc_helpers import REPO, SAMPLE, Server, assert_problem, free_port, submit, wait, wait_for
 
 pytest.importorskip("distributed", reason="the cluster extra (distributed) is not installed")
@@ -158,10 +159,12 @@ def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, clu
     labels = c.get(f"/jobs/{jobs[0]}/results", params={"format": "npy"})
     assert labels.status_code == 200
     assert c.get(f"/jobs/{jobs[0]}/results").json()["counts"]["points"] == 6 * 224**2
-    metrics = c.get("/metrics").text
-    assert f'featdet_executor_info{{executor="dask",cluster="{cluster.address}"}} 1' in metrics
-    for name in WORKERS:
-        assert f'featdet_worker_jobs_running{{worker="{name} (tcp://127.0.0.1:' in metrics
+    samples = {(s.name, tuple(sorted(s.labels.items()))): s.value
+               for f in text_string_to_metric_families(c.get("/metrics").text) for s in f.samples}
+    assert samples[("featdet_executor_info", (("cluster", cluster.address), ("executor", "dask")))] == 1
+    per_worker = sorted(_names(dict(labels)["worker"]) for name, labels in samples
+                        if name == "featdet_worker_jobs_running")
+    assert per_worker == list(WORKERS)
     for job in jobs:  # the service saw every stage through the events, not the store
         actions = [m["action"] for m in _task_events(events, job)]
         assert actions[0] == "start" and actions[-1] == "end" and "progress" in actions
