@@ -37,7 +37,7 @@ from service.store import SQLiteJobStore  # noqa: E402
 
 DASK = Path(sys.executable).with_name("dask")
 WORKERS = ("w1", "w2")
-MEMORY_BYTES = 2_000_000_000  # each worker's MEMORY resource (the large cloud needs ~1.2 GB)
+MEMORY_BYTES = 1_500_000_000  # each worker's MEMORY resource (the large cloud needs ~0.75 GB)
 
 
 @dataclass
@@ -117,7 +117,7 @@ def c(server: Server) -> Iterator[httpx.Client]:
 
 
 def _cloud(tmp: Path, n: int) -> Path:
-    """A noisy cube surface of 6 n^2 points, as binary PLY (n=224: 301,056 points, ~3 s)."""
+    """A noisy cube surface of 6 n^2 points, as binary PLY."""
     path = tmp / f"cube{n}.ply"
     if not path.exists():
         points, _ = cube_surface(n)
@@ -128,12 +128,12 @@ def _cloud(tmp: Path, n: int) -> Path:
 
 @pytest.fixture(scope="module")
 def medium(tmp_path_factory) -> Path:
-    return _cloud(tmp_path_factory.mktemp("clouds"), 224)
+    return _cloud(tmp_path_factory.mktemp("clouds"), 180)  # 194,400 points: ~1.5 s of detection
 
 
 @pytest.fixture(scope="module")
 def large(tmp_path_factory) -> Path:
-    return _cloud(tmp_path_factory.mktemp("clouds"), 450)  # 1,215,000 points
+    return _cloud(tmp_path_factory.mktemp("clouds"), 360)  # 777,600 points: ~6 s
 
 
 def _task_events(client: Client, job_id: str | None = None) -> list[dict]:
@@ -158,7 +158,7 @@ def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, clu
     assert all(i["cluster"] == cluster.address for i in infos)
     labels = c.get(f"/jobs/{jobs[0]}/results", params={"format": "npy"})
     assert labels.status_code == 200
-    assert c.get(f"/jobs/{jobs[0]}/results").json()["counts"]["points"] == 6 * 224**2
+    assert c.get(f"/jobs/{jobs[0]}/results").json()["counts"]["points"] == 6 * 180**2
     samples = {(s.name, tuple(sorted(s.labels.items()))): s.value
                for f in text_string_to_metric_families(c.get("/metrics").text) for s in f.samples}
     assert samples[("featdet_executor_info", (("cluster", cluster.address), ("executor", "dask")))] == 1
@@ -195,7 +195,7 @@ def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events
 
 
 def test_memory_admission_uses_the_workers_memory_resource(c, server, medium, tmp_path):
-    too_big = {"radius": 8}  # about 2.4 GB for this cloud: more than a worker's MEMORY
+    too_big = {"radius": 10}  # about 2.4 GB for this cloud: more than a worker's MEMORY
     r = submit(c, medium, params=too_big)
     assert_problem(r, 413, "cloud-too-large", field="file")
     assert "MEMORY" in r.json()["detail"]
