@@ -53,6 +53,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from distributed.diagnostics.plugin import WorkerPlugin
+
 from . import files
 from .executor import ExecutorStats, ExecutorStopped, FinishedHook, QueueFull
 from .recovery import requeue_or_fail
@@ -140,7 +142,7 @@ def run_remote(spec: JobSpec) -> dict[str, Any]:
     return {"status": status, "message": message, "worker": name, "address": address}
 
 
-class WarmUp:
+class WarmUp(WorkerPlugin):
     """Worker plugin: load featdet and its compiled kernels when a worker joins, in a thread
     (a cold Numba cache compiles for a minute; the worker's event loop must not wait)."""
 
@@ -151,12 +153,6 @@ class WarmUp:
         from .worker import warm_up
 
         threading.Thread(target=warm_up, name="featdet-warm-up", daemon=True).start()
-
-    def teardown(self, worker: Any) -> None:
-        pass
-
-    def transition(self, *args: Any, **kwargs: Any) -> None:
-        pass
 
 
 # -- the service side ---------------------------------------------------------------------

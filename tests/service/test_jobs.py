@@ -14,7 +14,7 @@ from featdet.cli import main as featdet_cli
 from service.schemas import ResolvedParameters
 
 STATUS_KEYS = {"type", "processID", "jobID", "status", "message", "progress",
-               "created", "started", "finished", "updated", "links"}
+               "created", "started", "finished", "updated", "worker", "cluster", "links"}
 
 
 def rfc3339(s: str) -> datetime:
@@ -38,6 +38,7 @@ def test_full_flow_with_ground_truth(client, tmp_path):
         time.sleep(0.05)
         info = client.get(r.headers["location"]).json()
     assert info["status"] == "successful", info
+    assert info["worker"].startswith("local pid ") and info["cluster"] is None, info
     assert info["progress"] == 100
     assert seen_progress == sorted(seen_progress)  # never goes back
     created, started, finished = (rfc3339(info[k]) for k in ("created", "started", "finished"))

@@ -67,3 +67,13 @@ def test_cors_origins_turn_on_cors():
     r = asyncio.run(ask(Settings(cors_origins=("https://ui.example",))))
     assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "https://ui.example"
     assert "access-control-allow-origin" not in asyncio.run(ask(Settings())).headers
+
+
+def test_the_dask_executor_needs_a_scheduler_address():
+    with pytest.raises(SettingsError, match="FEATDET_DASK_SCHEDULER"):
+        Settings.load({"FEATDET_EXECUTOR": "dask"})
+    s = Settings.load({"FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": "tcp://10.0.0.5:8786"})
+    assert (s.executor, s.dask_scheduler) == ("dask", "tcp://10.0.0.5:8786")
+    assert Settings.load({}).executor == "local"
+    with pytest.raises(SettingsError, match="FEATDET_EXECUTOR"):
+        Settings.load({"FEATDET_EXECUTOR": "ray"})
