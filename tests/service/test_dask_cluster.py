@@ -240,10 +240,18 @@ def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, 
     assert left == ["input.ply", "results"], left
 
 
-def test_a_job_whose_last_attempt_loses_its_worker_fails_naming_it(c, server, cluster, medium):
+def test_time_limit_and_a_last_attempt_losing_its_worker(c, server, cluster, events, medium, large):
     server.stop()
-    server.env["FEATDET_JOB_ATTEMPTS"] = "1"  # never start a job twice
+    # Never start a job twice; a time limit the large cloud always passes (it runs >= 6 s)
+    # and the medium one does not reach before its worker is killed.
+    server.env.update(FEATDET_JOB_ATTEMPTS="1", FEATDET_JOB_TIMEOUT="3")
     server.start(same_port=True)
+    slow = submit(c, large).json()["jobID"]
+    info = wait_for(c, slow, timeout=60)
+    assert info["status"] == "failed" and "time limit of 3 s" in info["message"], info
+    # Stopped, not left running on its worker: the task ended, cancelled.
+    wait(lambda: (slow, "end", "cancelled") in [(m["job"], m["action"], m.get("status"))
+                                                for m in _task_events(events, slow)], 60, "the task to stop")
     job = submit(c, medium).json()["jobID"]
     info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
     assert info["status"] == "running", info
