@@ -102,9 +102,11 @@ def events(cluster: Cluster) -> Iterator[Client]:
 
 @pytest.fixture(scope="module")
 def server(cluster: Cluster, tmp_path_factory) -> Iterator[Server]:
-    srv = Server(tmp_path_factory.mktemp("dask-srv") / "data",
-                 env={"FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": cluster.address,
-                      "FEATDET_JOB_ATTEMPTS": "2", "FEATDET_MAX_UPLOAD_MB": "100"})
+    root = tmp_path_factory.mktemp("dask-srv")
+    # As the README advises: the job store outside the (shared) data dir.
+    srv = Server(root / "data", env={"FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": cluster.address,
+                                     "FEATDET_STORE_PATH": str(root / "local" / "jobs.sqlite3"),
+                                     "FEATDET_JOB_ATTEMPTS": "2", "FEATDET_MAX_UPLOAD_MB": "100"})
     srv.start()
     yield srv
     srv.stop()
@@ -228,7 +230,8 @@ def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, 
     assert _names(done["worker"]) == survivor
     starts = [m["name"] for m in _task_events(events, job) if m["action"] == "start"]
     assert starts == [victim, survivor]
-    store = SQLiteJobStore(server.data_dir / "jobs.sqlite3", server.data_dir)
+    assert not (server.data_dir / "jobs.sqlite3").exists()
+    store = SQLiteJobStore(Path(server.env["FEATDET_STORE_PATH"]), server.data_dir)
     try:
         assert store.get(job).attempts == 2
     finally:

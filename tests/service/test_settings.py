@@ -77,3 +77,9 @@ def test_the_dask_executor_needs_a_scheduler_address():
     assert Settings.load({}).executor == "local"
     with pytest.raises(SettingsError, match="FEATDET_EXECUTOR"):
         Settings.load({"FEATDET_EXECUTOR": "ray"})
+
+
+def test_the_job_store_may_live_outside_the_data_dir(tmp_path):
+    assert Settings.load({"FEATDET_DATA_DIR": str(tmp_path)}).db_path == tmp_path / "jobs.sqlite3"
+    s = Settings.load({"FEATDET_DATA_DIR": str(tmp_path), "FEATDET_STORE_PATH": str(tmp_path / "l" / "j.db")})
+    assert s.db_path == tmp_path / "l" / "j.db"
