@@ -428,8 +428,8 @@ class DaskExecutor:
             f"Queued again: the worker running this job, {label}, was lost (attempt {job.attempts} of "
             f"{self.max_attempts}); it starts again on another worker.",
             f"The worker running this job, {label}, was lost, and the job had been started "
-            f"{job.attempts} times (FEATDET_JOB_ATTEMPTS = {self.max_attempts}); it was not started again. "
-            "Submit it again.")
+            f"{'once' if job.attempts == 1 else f'{job.attempts} times'} (FEATDET_JOB_ATTEMPTS = "
+            f"{self.max_attempts}); it was not started again. Submit it again.")
         if not requeued:
             self._request_cancel(run)
 
