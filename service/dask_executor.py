@@ -95,7 +95,8 @@ def _cluster_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
 def run_remote(spec: JobSpec) -> dict[str, Any]:
     """The Dask task of one job: :func:`service.worker.run_task` with reports as Dask events.
 
-    Returns ``{"status": "successful"|"failed"|"cancelled", "message", "worker", "address"}``; never raises for a failure of the job itself (that is its outcome).
+    Returns ``{"status": "successful"|"failed"|"cancelled", "message", "worker", "address"}``;
+    never raises for a failure of the job itself (that is its outcome).
     """
     from distributed import Event, get_worker
 
@@ -527,7 +528,15 @@ class DaskExecutor:
             self.store.finish(job_id, JobStatus.failed, message)
             self._cleanup(job_id)
             return
-        result = fut.result()
+        try:  # a small dict, still on the worker: gathered now
+            result = fut.result(timeout=30)
+        except Exception as exc:  # its worker died right after the task ended, say
+            message = ("Internal error: the job's outcome could not be read from its worker "
+                       f"({type(exc).__name__}: {exc}).")
+            log.error("job %s: %s", job_id, message)
+            self.store.finish(job_id, JobStatus.failed, message)
+            self._cleanup(job_id)
+            return
         status, message = result.get("status"), str(result.get("message", ""))
         label = worker_label(result.get("worker"), result.get("address"))
         if status == "successful":

@@ -11,8 +11,8 @@ cluster instead.
 Results are written into a scratch directory (``<job>/.results-partial/``, one per
 attempt on a cluster) and that directory is renamed to ``<job>/results/`` once every
 file in it is complete and synced: a result directory is all there or absent, it is
-published once, and a job becomes ``successful`` only after the rename.  A failure at any point (disk full, the process killed) leaves no result to
-serve.
+published once, and a job becomes ``successful`` only after the rename.  A failure at
+any point (disk full, the process killed) leaves no result to serve.
 """
 
 from __future__ import annotations

@@ -15,7 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -243,18 +242,31 @@ def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, 
     assert left == ["input.ply", "results"], left
 
 
-def test_time_limit_and_a_last_attempt_losing_its_worker(c, server, cluster, events, medium, large):
-    server.stop()
-    # Never start a job twice; a time limit the large cloud always passes (it runs >= 6 s)
-    # and the medium one does not reach before its worker is killed.
+def _ends(events: Client, job_id: str) -> list[str]:
+    return [m.get("status") for m in _task_events(events, job_id) if m["action"] == "end"]
+
+
+def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server, cluster, events, medium,
+                                                                       large):
+    slow = submit(c, large).json()["jobID"]
+    assert wait_for(c, slow, statuses=("running", "successful", "failed"), timeout=60)["status"] == "running"
+    server.stop()  # graceful: the running job is queued again and its task told to stop
+    store = SQLiteJobStore(Path(server.env["FEATDET_STORE_PATH"]), server.data_dir)
+    try:
+        job = store.get(slow)
+        assert (job.status.value, job.message) == (
+            "accepted", "Queued again: the service stopped while this job was running."), job
+    finally:
+        store.close()
+    wait(lambda: _ends(events, slow) == ["cancelled"], 60, "the stopped service's task to stop")
+    # Never start a job twice from now on; a time limit the large cloud always passes (it
+    # runs >= 6 s) and the medium one does not reach before its worker is killed.
     server.env.update(FEATDET_JOB_ATTEMPTS="1", FEATDET_JOB_TIMEOUT="3")
     server.start(same_port=True)
-    slow = submit(c, large).json()["jobID"]
-    info = wait_for(c, slow, timeout=60)
+    info = wait_for(c, slow, timeout=60)  # the queued job runs again, on the restarted service
     assert info["status"] == "failed" and "time limit of 3 s" in info["message"], info
     # Stopped, not left running on its worker: the task ended, cancelled.
-    wait(lambda: (slow, "end", "cancelled") in [(m["job"], m["action"], m.get("status"))
-                                                for m in _task_events(events, slow)], 60, "the task to stop")
+    wait(lambda: _ends(events, slow) == ["cancelled", "cancelled"], 60, "the timed-out task to stop")
     job = submit(c, medium).json()["jobID"]
     info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
     assert info["status"] == "running", info
