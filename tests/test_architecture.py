@@ -1,5 +1,7 @@
-"""The packages' import graphs have no cycles (function-level and TYPE_CHECKING imports
-count too): a module imports what it builds on, never what builds on it."""
+"""The shape of the house: the packages' import graphs have no cycles (function-level
+and TYPE_CHECKING imports count too: a module imports what it builds on, never what
+builds on it), compiled kernels import nothing they serve, and no source file is over
+MAX_LINES lines unless it says why at its top."""
 
 from __future__ import annotations
 
@@ -9,7 +11,16 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ["service"]
+PACKAGES = ["featdet", "service"]
+
+#: Folders whose .py files must stay short.
+SOURCE_DIRS = ["featdet", "service", "tests", "bench"]
+
+#: Longest source file without a stated reason.
+MAX_LINES = 600
+
+#: A file longer than MAX_LINES says why in a line starting with this, near its top.
+LONG_FILE_MARKER = "# Long file:"
 
 
 def import_graph(package: str) -> dict[str, set[str]]:
@@ -75,3 +86,27 @@ def test_no_import_cycle(package):
     assert len(graph) > 1, f"no modules found under {package}/"
     cycle = find_cycle(graph)
     assert cycle is None, f"import cycle in {package}: {' -> '.join(cycle)}"
+
+
+def test_kernel_modules_import_nothing_they_serve():
+    for name, deps in import_graph("featdet").items():
+        if name.startswith("featdet.kernels"):
+            outside = {d for d in deps if not d.startswith("featdet.kernels")}
+            assert not outside, f"{name} imports {sorted(outside)}"
+
+
+def _states_a_reason(path: Path) -> bool:
+    head = path.read_text(encoding="utf-8").splitlines()[:40]
+    return any(line.startswith(LONG_FILE_MARKER) for line in head)
+
+
+def test_source_files_are_short_or_say_why():
+    long = []
+    for folder in SOURCE_DIRS:
+        for path in sorted((REPO / folder).rglob("*.py")):
+            with path.open(encoding="utf-8") as f:
+                n = sum(1 for _ in f)
+            if n > MAX_LINES and not _states_a_reason(path):
+                long.append(f"{path.relative_to(REPO)} ({n} lines)")
+    assert not long, (f"over {MAX_LINES} lines without a '{LONG_FILE_MARKER} ...' line at the top: "
+                      + ", ".join(long))
