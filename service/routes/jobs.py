@@ -53,6 +53,8 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
         started=job.started,
         finished=job.finished,
         updated=job.updated,
+        worker=job.worker,
+        cluster=_cluster_of(request, job),
         links=[
             Link(href=href, rel="self", type=JSON, title="This job's status"),
             Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON, title="Results (JSON)"),
@@ -60,6 +62,14 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
             Link(href=f"{href}/results?format=npy", rel=REL_RESULTS, type=NPY, title="Labels (NumPy .npy)"),
         ],
     )
+
+
+def _cluster_of(request: Request, job: Job) -> str | None:
+    """The Dask scheduler a job's worker belongs to (None for the local pool)."""
+    if job.worker is None or job.worker.startswith("local pid"):
+        return None
+    settings = request.app.state.settings
+    return settings.dask_scheduler if settings.executor == "dask" else None
 
 
 def no_such_job(job_id: str) -> ProblemError:
@@ -117,7 +127,7 @@ def _min_points() -> int:
         return 1
 
 
-def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
+def check_declared(path, ext: str, params: dict[str, Any], settings, max_job_bytes: int | None = None) -> None:
     """Refuse, before queueing, a cloud whose header alone shows it cannot run.
 
     Invalid headers and counts the file cannot hold -> 422 ``invalid-cloud`` (the
@@ -137,6 +147,19 @@ def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
     if n < least:
         raise ProblemError(422, BASE + "invalid-cloud",
                            f"The cloud has {n} points; the method needs at least {least}.", field="file")
+    if settings.executor == "dask":
+        # This machine's memory is not the workers': the limit is the largest MEMORY resource
+        # a worker offers (``max_job_bytes``) and FEATDET_MAX_JOB_MEMORY_MB.
+        need = memory.estimate(n, params, data_bytes=declared.data_bytes).need
+        limits = [(max_job_bytes, "the most any Dask worker offers (its MEMORY resource)"),
+                  (int(settings.max_job_memory_mb * memory.MB) or None, "allowed (FEATDET_MAX_JOB_MEMORY_MB)")]
+        for limit, what in limits:
+            if limit is not None and need > limit:
+                raise ProblemError(413, BASE + "cloud-too-large",
+                                   f"The job would need about {need / memory.MB:,.0f} MB of memory ({n:,} "
+                                   f"points) but only {limit / memory.MB:,.0f} MB are {what}; send a smaller "
+                                   "cloud or a smaller radius.", field="file")
+        return
     try:
         memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes,
                      memory_budget_mb=settings.memory_budget_mb)
@@ -240,7 +263,8 @@ async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSON
                                       idle_timeout_s=settings.upload_idle_timeout_s,
                                       timeout_s=settings.upload_timeout_s)
         params, truth = parse_job_params(upload.fields.get("params"))
-        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings)
+        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings,
+                                state.executor.stats().max_job_bytes)
         job = Job(
             job_id=job_id,
             status=JobStatus.accepted,

@@ -67,3 +67,19 @@ def test_cors_origins_turn_on_cors():
     r = asyncio.run(ask(Settings(cors_origins=("https://ui.example",))))
     assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "https://ui.example"
     assert "access-control-allow-origin" not in asyncio.run(ask(Settings())).headers
+
+
+def test_the_dask_executor_needs_a_scheduler_address():
+    with pytest.raises(SettingsError, match="FEATDET_DASK_SCHEDULER"):
+        Settings.load({"FEATDET_EXECUTOR": "dask"})
+    s = Settings.load({"FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": "tcp://10.0.0.5:8786"})
+    assert (s.executor, s.dask_scheduler) == ("dask", "tcp://10.0.0.5:8786")
+    assert Settings.load({}).executor == "local"
+    with pytest.raises(SettingsError, match="FEATDET_EXECUTOR"):
+        Settings.load({"FEATDET_EXECUTOR": "ray"})
+
+
+def test_the_job_store_may_live_outside_the_data_dir(tmp_path):
+    assert Settings.load({"FEATDET_DATA_DIR": str(tmp_path)}).db_path == tmp_path / "jobs.sqlite3"
+    s = Settings.load({"FEATDET_DATA_DIR": str(tmp_path), "FEATDET_STORE_PATH": str(tmp_path / "l" / "j.db")})
+    assert s.db_path == tmp_path / "l" / "j.db"
