@@ -59,3 +59,14 @@ def test_detect_reports_diagnostics():
     # The paper's method estimates no noise: the block says so instead of reporting 0.
     paper = featdet.detect(cube.points, {"preset": "paper"}).diagnostics
     assert paper["noise_spacings"] is None and paper["thin_wall_share"] is None
+
+
+def test_cli_prints_the_warnings_on_stderr(tmp_path, capsys):
+    from featdet.cli import main
+    from featdet.io import write_cloud_ply
+
+    path = tmp_path / "plane.ply"
+    write_cloud_ply(path, synthetic.plane(3000, seed=0).to_cloud())
+    assert main(["detect", str(path)]) == 0
+    err = capsys.readouterr().err
+    assert "featdet: warning: No point was labelled." in err
