@@ -112,7 +112,8 @@ def _best_split(h: np.ndarray):
 
 
 def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int = SHEET_K,
-                flatness: float = SHEET_FLATNESS, min_gap: float = SHEET_MIN_GAP):
+                flatness: float = SHEET_FLATNESS, min_gap: float = SHEET_MIN_GAP,
+                rows: np.ndarray | None = None):
     """Per point: is its k-NN patch two parallel faces, and where is the cut between them.
 
     The heights are taken along the normal of the patch and of its nearest half (the
@@ -132,6 +133,9 @@ def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int 
         Neighbours whose heights are split.
     flatness, min_gap : float
         :data:`SHEET_FLATNESS` and :data:`SHEET_MIN_GAP` (the latter in spacings).
+    rows : ndarray of int, optional
+        Only these points are split (the others are no wall, with their patch's normal
+        left 0 and spread 0): :func:`wall_candidates`.
 
     Returns
     -------
@@ -149,13 +153,14 @@ def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int 
     """
     k = min(k, knn_idx.shape[1])
     n = points.shape[0]
-    normal = np.empty((n, 3))
+    normal = np.zeros((n, 3))
     wall = np.zeros(n, dtype=bool)
     cut = np.zeros(n)
     spread = np.zeros(n)
+    todo = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
     step = 100_000
-    for s in range(0, n, step):
-        rows = slice(s, min(s + step, n))
+    for s in range(0, todo.size, step):
+        rows = todo[s : s + step]
         nb = points[knn_idx[rows, :k]] - points[rows][:, None, :]
         # Candidate frames: the plane of the patch and that of its nearest half (mostly the
         # point's own face; the patch's plane is tilted when it holds a second face
@@ -235,6 +240,18 @@ def sheet_split_reference(points, knn_idx, spacing, k=SHEET_K, flatness=SHEET_FL
         wall[i], normal[i], cut[i] = ok, nrm, c
         spread[i] = np.sqrt(np.var(own_h)) if ok else np.sqrt(np.var(heights))
     return Walls(wall, normal, cut, spread)
+
+
+#: A wall patch holds >= SHEET_MIN_POINTS points of each face, SHEET_MIN_GAP apart, so its
+#: plane residual is at least about sqrt(3/16 · 13/16) · 0.2 ≈ 0.078 spacings; the gate
+#: takes half of that (room for uneven patches). Faces of clean parts read ~0.
+WALL_GATE = 0.04
+
+
+def wall_candidates(r16: np.ndarray, spacing: float) -> np.ndarray:
+    """Points that may be on a thin wall, indices (M,): a 16-NN plane residual ``r16``
+    >= :data:`WALL_GATE` spacings (the others' patches are too flat to hold two faces)."""
+    return np.flatnonzero(r16 >= WALL_GATE * spacing)
 
 
 def own_face_mask(points: np.ndarray, indptr: np.ndarray, indices: np.ndarray,

@@ -34,7 +34,7 @@ import numpy as np
 from . import _backend
 from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
-                       estimate_noise_wide, local_spacings)
+                       _rows_plane_residuals, estimate_noise_wide, local_spacings)
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .denoise import clipped_projection
@@ -46,7 +46,7 @@ from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
 from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
                        weight_terms)
-from .sheets import Walls, keep_entries, own_face_mask, sheet_split
+from .sheets import SHEET_K, Walls, keep_entries, own_face_mask, sheet_split, wall_candidates
 from .splitting import SPLITTERS
 
 Progress = Callable[[str, float], None]
@@ -264,7 +264,10 @@ def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectPar
     (:func:`featdet.sheets.sheet_split`); None when off or without k-NN rows."""
     if params.walls != "split" or knn_all is None:
         return None
-    return sheet_split(points, knn_all, spacing)
+    # Only patches with some height spread can hold two faces (speed: the split costs
+    # ~15 us a point, the residual kernel far less).
+    rows = wall_candidates(_rows_plane_residuals(points, knn_all, SHEET_K), spacing)
+    return sheet_split(points, knn_all, spacing, rows=rows)
 
 
 def given_or_computed_stats(points: np.ndarray, params: DetectParams, tree=None, stats: CloudStats | None = None):

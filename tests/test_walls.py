@@ -115,3 +115,14 @@ def test_a_noisy_plane_still_gets_its_noise_estimated():
 def test_paper_preset_keeps_walls_off():
     assert featdet.parse_params({"preset": "paper"}).walls == "off"
     assert featdet.parse_params({}).walls == "split"
+
+
+def test_the_residual_gate_skips_no_wall():
+    from featdet.adaptive import _rows_plane_residuals
+    from featdet.sheets import wall_candidates
+
+    for pts in (thin_plate(), featdet.synthetic.cube(6000, seed=0).points, plane(40, noise=0.2)):
+        idx = knn(pts, SHEET_K + 1)
+        h = density_spacing(pts, idx)
+        rows = wall_candidates(_rows_plane_residuals(pts, idx, SHEET_K), h)
+        np.testing.assert_array_equal(sheet_split(pts, idx, h, rows=rows).wall, sheet_split(pts, idx, h).wall)
