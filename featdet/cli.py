@@ -1,4 +1,5 @@
-"""The ``featdet`` command line: ``detect`` locally, ``serve`` and ``submit`` for the service.
+"""The ``featdet`` command line: ``detect`` (and the applications ``segment``, ``lines``,
+``reconstruct``) locally, ``serve`` and ``submit`` for the service.
 
 Every detection parameter of :class:`featdet.params.DetectParams` is a flag
 (``--mu-n`` for ``mu_n``), with its help generated from the model, so the CLI and
@@ -51,29 +52,35 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def add_param_arguments(parser: argparse.ArgumentParser) -> None:
-    """One flag per detection parameter, typed and documented from the model."""
-    group = parser.add_argument_group("detection parameters (defaults from --preset)")
-    for name, field in DetectParams.model_fields.items():
+def add_param_arguments(parser: argparse.ArgumentParser, model: type = DetectParams, *,
+                        title: str = "detection parameters (defaults from --preset)",
+                        prefix: str = "param_", flags: dict[str, str] | None = None) -> None:
+    """One flag per parameter of ``model``, typed and documented from the model.
+
+    ``flags`` renames some flags (``{"source": "--from"}``); values land in
+    ``args.<prefix><name>``, None when not given.
+    """
+    group = parser.add_argument_group(title)
+    for name, field in model.model_fields.items():
         ann = field.annotation
         kind = int if ann is int else (float if ann is float else str)
         default = field.default
         group.add_argument(
-            _flag(name),
-            dest=f"param_{name}",
+            (flags or {}).get(name, _flag(name)),
+            dest=f"{prefix}{name}",
             type=kind,
             default=None,
             metavar=name.upper() if kind is not str else None,
             choices=getattr(ann, "__args__", None) if kind is str else None,
-            help=f"{field.description} Allowed: {allowed_values(name)}; default {default!r}.",
+            help=f"{field.description} Allowed: {allowed_values(name, model)}; default {default!r}.".replace("%", "%%"),
         )
 
 
-def collect_params(args: argparse.Namespace) -> dict[str, Any]:
-    """Parameters the user gave on the command line, by name."""
+def collect_params(args: argparse.Namespace, model: type = DetectParams, prefix: str = "param_") -> dict[str, Any]:
+    """Parameters of ``model`` the user gave on the command line, by name."""
     out = {}
-    for name in DetectParams.model_fields:
-        value = getattr(args, f"param_{name}", None)
+    for name in model.model_fields:
+        value = getattr(args, f"{prefix}{name}", None)
         if value is not None:
             out[name] = value
     return out
@@ -184,6 +191,57 @@ def _add_applications(sub) -> None:
     lines.set_defaults(func=run_lines)
 
 
+def _add_reconstruct(sub) -> None:
+    from .applications.reconstruct import ReconstructParams
+
+    rec = sub.add_parser(
+        "reconstruct",
+        help="reconstruct a watertight mesh from a cloud's detected features (iPSR)",
+        description="Detect features, then run iterative screened Poisson reconstruction (iPSR, Hou et al. "
+        "2022) on them, with no input normals (paper Section 5). Needs PyMeshLab: pip install "
+        "'featdet[reconstruct]'.",
+    )
+    rec.add_argument("input", help="input cloud")
+    rec.add_argument("-o", "--output", required=True, help="output mesh: .ply (binary) or .obj")
+    rec.add_argument("--json", action="store_true", help="print one JSON document with counts, parameters, timings")
+    add_param_arguments(rec, ReconstructParams, title="reconstruction parameters", prefix="rec_",
+                        flags={"source": "--from"})
+    add_param_arguments(rec)
+    rec.set_defaults(func=run_reconstruct)
+
+
+def run_reconstruct(args: argparse.Namespace) -> int:
+    from .applications.reconstruct import (ReconstructParams, mesh_format, parse_reconstruct_params,
+                                           reconstruct, write_mesh)
+
+    mesh_format(args.output)  # a bad extension fails before minutes of work
+    rparams = parse_reconstruct_params(collect_params(args, ReconstructParams, "rec_"))
+    t0 = time.perf_counter()
+    cloud, result = _detect_file(args)
+    t_detect = time.perf_counter() - t0
+    bar = ProgressBar(enabled=sys.stderr.isatty())
+    try:
+        rec = reconstruct(cloud.points, result.labels != 0, result.normals, result.params.spacing, rparams,
+                          progress=bar)
+    finally:
+        bar.close()
+    t1 = time.perf_counter()
+    write_mesh(args.output, rec.vertices, rec.faces)
+    timings = {"detect": t_detect, **{k: v for k, v in rec.timings.items() if k != "total"},
+               "write": time.perf_counter() - t1}
+    timings["total"] = t_detect + rec.timings["total"] + timings["write"]
+    if args.json:
+        print(json.dumps({"input": str(args.input), "output": str(args.output), "counts": result.counts,
+                          "mesh": rec.summary(), "parameters": rparams.model_dump(),
+                          "timings": {k: round(v, 6) for k, v in timings.items()}}, indent=2))
+    else:
+        s = rec.summary()
+        print(f"{s['faces']} faces, {s['vertices']} vertices ({'watertight' if s['watertight'] else 'NOT watertight'}) "
+              f"from {s['points_used']} of {len(cloud)} points; {s['iterations']} rounds ({s['stop']}) "
+              f"in {timings['total']:.1f} s; wrote {args.output}")
+    return EXIT_OK
+
+
 def _detect_file(args):
     from . import io
     from .detector import detect
@@ -238,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_detect(sub)
     _add_applications(sub)
+    _add_reconstruct(sub)
     try:
         from service.cli import add_service_subcommands
         from service.openapi_export import add_openapi_subcommand

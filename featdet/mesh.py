@@ -241,6 +241,23 @@ def boundary_edges(vertices, faces) -> np.ndarray:
     return edges[counts == 1]
 
 
+def is_watertight(faces) -> bool:
+    """Whether every edge of the triangles is shared by exactly two faces.
+
+    A closed, edge-manifold surface (no border, no edge of three or more faces). An
+    empty mesh is not watertight.
+
+    Parameters
+    ----------
+    faces : array_like, shape (F, 3), int
+    """
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        return False
+    _, counts, _, _ = _edge_faces(f.astype(np.int64, copy=False))
+    return bool((counts == 2).all())
+
+
 # ------------------------------------------------------------------------- distance
 
 
@@ -435,5 +452,5 @@ def fandisk(n_points: int, **kw) -> SyntheticCloud:
     return sample_mesh(vertices, faces, n_points, name="fandisk", **kw)
 
 
-__all__ = ["read_obj", "sharp_edges", "boundary_edges", "near_segments", "sample_mesh",
+__all__ = ["read_obj", "sharp_edges", "boundary_edges", "is_watertight", "near_segments", "sample_mesh",
            "fandisk", "shared_data_root", "shared_mesh_path", "SharedDataNotFoundError"]

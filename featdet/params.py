@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import annotated_types as at
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ParameterError
+
+M = TypeVar("M", bound=BaseModel)
 
 #: Values each preset gives to the parameters the caller leaves out.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -389,9 +391,10 @@ def _describe_range(meta: list[Any]) -> str | None:
     return f"{left}, {right}"
 
 
-def allowed_values(name: str) -> str:
-    """Human description of what parameter ``name`` accepts."""
-    field = DetectParams.model_fields[name]
+def allowed_values(name: str, model: type[BaseModel] | None = None) -> str:
+    """Human description of what parameter ``name`` of ``model`` (default
+    :class:`DetectParams`) accepts."""
+    field = (model or DetectParams).model_fields[name]
     ann = field.annotation
     choices = getattr(ann, "__args__", None)
     if choices and all(isinstance(c, str) for c in choices):
@@ -401,24 +404,24 @@ def allowed_values(name: str) -> str:
     return f"{kind} in {rng}" if rng else kind
 
 
-def _message(err: dict[str, Any]) -> tuple[str, str | None]:
+def _message(err: dict[str, Any], model: type[BaseModel]) -> tuple[str, str | None]:
     loc = err.get("loc") or ()
     name = str(loc[0]) if loc else None
     got = err.get("input")
     if err["type"] == "extra_forbidden":
-        allowed = ", ".join(DetectParams.model_fields)
+        allowed = ", ".join(model.model_fields)
         return f"Unknown parameter {name!r}. Allowed parameters: {allowed}.", name
-    if name is None or name not in DetectParams.model_fields:
+    if name is None or name not in model.model_fields:
         # Raised by a model-level validator; its text already follows the template.
         msg = str(err.get("msg", "invalid parameters"))
         msg = msg.removeprefix("Value error, ")
-        for field in DetectParams.model_fields:
+        for field in model.model_fields:
             if f"'{field}'" in msg:
                 return msg, field
         return msg, None
     if isinstance(got, float) and not math.isfinite(got):
         got = str(got)
-    return f"The {name!r} parameter must be {allowed_values(name)}. Got {got!r} instead.", name
+    return f"The {name!r} parameter must be {allowed_values(name, model)}. Got {got!r} instead.", name
 
 
 def parse_params(data: dict[str, Any] | DetectParams | None = None, **overrides: Any) -> DetectParams:
@@ -431,7 +434,23 @@ def parse_params(data: dict[str, Any] | DetectParams | None = None, **overrides:
     **overrides
         Further parameters, taking precedence over ``data``.
     """
-    if isinstance(data, DetectParams):
+    return validate_model(DetectParams, data, **overrides)
+
+
+def validate_model(model: type[M], data: dict[str, Any] | BaseModel | None = None, **overrides: Any) -> M:
+    """Validate parameters against ``model`` (any featdet parameter model), raising
+    :class:`ParameterError` with the one message template of this module.
+
+    Parameters
+    ----------
+    model : type of pydantic BaseModel
+        :class:`DetectParams` or another parameter model (e.g. the reconstruction's).
+    data : dict or model instance, optional
+        Parameters by name; missing ones take the model's defaults.
+    **overrides
+        Further parameters, taking precedence over ``data``.
+    """
+    if isinstance(data, BaseModel):
         data = data.model_dump(exclude_unset=True)
     if data is not None and not isinstance(data, dict):
         raise ParameterError(
@@ -442,16 +461,16 @@ def parse_params(data: dict[str, Any] | DetectParams | None = None, **overrides:
         if not isinstance(key, str):
             raise ParameterError(f"Parameter names must be strings. Got {key!r} instead.")
         # pydantic accepts nan/inf for floats and bools for numbers; we do not.
-        if isinstance(value, bool) and key in DetectParams.model_fields:
+        if isinstance(value, bool) and key in model.model_fields and model.model_fields[key].annotation is not bool:
             raise ParameterError(
-                f"The {key!r} parameter must be {allowed_values(key)}. Got {value!r} instead.", key
+                f"The {key!r} parameter must be {allowed_values(key, model)}. Got {value!r} instead.", key
             )
         if isinstance(value, float) and not math.isfinite(value):
             raise ParameterError(
                 f"The {key!r} parameter must be a finite number. Got {value!r} instead.", key
             )
     try:
-        return DetectParams(**merged)
+        return model(**merged)
     except ValidationError as exc:
-        message, name = _message(exc.errors()[0])
+        message, name = _message(exc.errors()[0], model)
         raise ParameterError(message, name) from None
