@@ -28,7 +28,9 @@ Measures (lengths as a share of the true surface's bounding-box diagonal):
 - **Time**: detection and reconstruction (seconds of wall time on a shared machine).
 
 Writes ``bench/out/reconstruct.json`` and the ``## Surface reconstruction`` section of
-docs/benchmarks.md. Options: ``--quick`` (Fandisk clean only), ``--no-docs``.
+docs/benchmarks.md. Options: ``--quick`` (Fandisk clean only), ``--no-docs``, ``--from-json``
+(rewrite the section from the last run's JSON). A full run takes about 25 minutes of
+wall time on this shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ FANDISK_POINTS = 100_000
 FANDISK_NOISE = [0.0, 0.003]
 CADSET_PARTS = ["tm_featuretype", "tm_angle_block"]
 SAMPLES = 200_000
+#: Fandisk's spacing sqrt(area / 100 000) as a share of its diagonal (0.0246 / 7.616).
+FANDISK_SPACING_SHARE = 0.02463 / 7.6156
 
 
 def point_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -200,19 +204,56 @@ def markdown(result: dict) -> str:
                      f"{_pct(r['edge_mean'])} | {_pct(r['edge_p90'])} | {r['iterations']} ({r['stop']}) | "
                      f"{r['time_detect']:.1f} + {r['time_reconstruct']:.1f} s |")
     lines.append("")
+    lines += _findings(result)
     return "\n".join(lines)
+
+
+def _findings(result: dict) -> list[str]:
+    rows = {(r["cloud"], r["variant"]): r for r in result["rows"] if "error" not in r}
+    default = rows.get(("Fandisk, noise 0 %", "iPSR from features + sample (default)"))
+    out = []
+    if default is not None:
+        spacing = FANDISK_SPACING_SHARE
+        ok = default["chamfer"] < 0.005 and default["watertight"]
+        out.append(
+            f"**The goal** (`featdet reconstruct` with its defaults on a 100 000-point Fandisk sample: watertight, "
+            f"within 0.5 % of the diagonal): {'met' if ok else 'NOT met'}: Chamfer {_pct(default['chamfer'])}, "
+            f"watertight {'yes' if default['watertight'] else 'no'}. **Sharp edges kept**, measured as the mean "
+            f"distance from the true sharp edges (faces meeting at more than 30 degrees) to the mesh: "
+            f"{_pct(default['edge_mean'])}, {default['edge_mean'] / spacing:.2f} point spacings (the spacing is "
+            f"{_pct(spacing)} of the diagonal); an edge counts as kept when the mesh passes within half a "
+            f"spacing of it, closer than the points themselves resolve it (a right-angled edge rounded by a "
+            f"fillet of radius rho lies 0.41 rho from the mesh).")
+        out.append("")
+    out.append(
+        "Reading the table: from the features only, the flat faces have no points and Poisson bridges them "
+        "(Chamfer 1.4-3 %, some meshes open), as the paper's Fig. 29 (b, c) shows; adding one point per cube of "
+        "3 spacings closes every mesh. Beside the baseline (every point, one solve), iPSR from features + sample "
+        "uses 16-25 % of the points: on clean clouds the baseline is closer (Chamfer 0.007 % against 0.024 % on "
+        "Fandisk) and keeps the edges as well or better; on noisy Fandisk iPSR's re-estimated normals agree "
+        "better with the true ones (0.928 against 0.878) and its edges are closer (0.112 % against 0.178 %), "
+        "while its Chamfer distance is a little larger. On the cadset parts the rounds mostly end by the stall "
+        "rule (edge points flip), which makes iPSR slower than the baseline there. Times are wall times on a "
+        "2-core machine shared with other jobs (the same solve took from 2 to 7 s).")
+    out.append("")
+    return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="Fandisk clean only")
     ap.add_argument("--no-docs", action="store_true", help="do not rewrite docs/benchmarks.md")
+    ap.add_argument("--from-json", action="store_true",
+                    help="only rewrite the docs section from bench/out/reconstruct.json (no runs)")
     args = ap.parse_args(argv)
-    result = run(args.quick)
     out = ROOT / "bench" / "out" / "reconstruct.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {out}")
+    if args.from_json:
+        result = json.loads(out.read_text())
+    else:
+        result = run(args.quick)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {out}")
     if not args.no_docs:
         replace_section(ROOT / "docs" / "benchmarks.md", "## Surface reconstruction", markdown(result))
         print("updated docs/benchmarks.md")
