@@ -215,15 +215,17 @@ def _findings(result: dict) -> list[str]:
     if default is not None:
         spacing = FANDISK_SPACING_SHARE
         ok = default["chamfer"] < 0.005 and default["watertight"]
+        kept = default["edge_mean"] < 0.5 * spacing
         out.append(
             f"**The goal** (`featdet reconstruct` with its defaults on a 100 000-point Fandisk sample: watertight, "
-            f"within 0.5 % of the diagonal): {'met' if ok else 'NOT met'}: Chamfer {_pct(default['chamfer'])}, "
-            f"watertight {'yes' if default['watertight'] else 'no'}. **Sharp edges kept**, measured as the mean "
-            f"distance from the true sharp edges (faces meeting at more than 30 degrees) to the mesh: "
-            f"{_pct(default['edge_mean'])}, {default['edge_mean'] / spacing:.2f} point spacings (the spacing is "
-            f"{_pct(spacing)} of the diagonal); an edge counts as kept when the mesh passes within half a "
-            f"spacing of it, closer than the points themselves resolve it (a right-angled edge rounded by a "
-            f"fillet of radius rho lies 0.41 rho from the mesh).")
+            f"within 0.5 % of the diagonal, sharp edges kept): Chamfer {_pct(default['chamfer'])}, watertight "
+            f"{'yes' if default['watertight'] else 'no'} ({'met' if ok else 'NOT met'}). Sharp edges "
+            f"{'kept' if kept else 'NOT kept'}: the mean distance from the true sharp edges (faces meeting at "
+            f"more than 30 degrees) to the mesh is {_pct(default['edge_mean'])} of the diagonal, "
+            f"{default['edge_mean'] / spacing:.2f} point spacings (the spacing is {_pct(spacing)} of the "
+            f"diagonal); an edge counts as kept when the mesh passes within half a spacing of it on average, "
+            f"closer than the points themselves resolve it (a right-angled edge rounded by a fillet of radius "
+            f"rho lies 0.41 rho from the mesh, so half a spacing is a fillet of 1.2 spacings).")
         out.append("")
     out.append(
         "Reading the table: from the features only, the flat faces have no points and Poisson bridges them "

@@ -158,16 +158,15 @@ def test_cli_round_trip_writes_a_watertight_mesh(tmp_path, capsys):
     c = synthetic.cube(4000, seed=0)
     cloud = tmp_path / "cube.npy"
     np.save(cloud, c.points)
-    for name in ("mesh.obj", "mesh.ply"):
-        out = tmp_path / name
-        code = main(["reconstruct", str(cloud), "-o", str(out), "--from", "all", "--depth", "6",
-                     "--iterations", "3", "--json"])
-        assert code == 0
-        report = json.loads(capsys.readouterr().out)
-        v, f = read_obj(out) if name.endswith(".obj") else read_mesh_ply(out)
-        assert report["mesh"]["faces"] == len(f) and report["mesh"]["watertight"] and is_watertight(f)
-        assert report["parameters"]["source"] == "all" and report["parameters"]["depth"] == 6
-        assert cube_distance(v).mean() < 0.01 * np.sqrt(3)
+    out = tmp_path / "mesh.obj"  # the PLY writer is the service test's (and the round trip's above)
+    code = main(["reconstruct", str(cloud), "-o", str(out), "--from", "all", "--depth", "6",
+                 "--iterations", "2", "--json"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    v, f = read_obj(out)
+    assert report["mesh"]["faces"] == len(f) and report["mesh"]["watertight"] and is_watertight(f)
+    assert report["parameters"]["source"] == "all" and report["parameters"]["depth"] == 6
+    assert cube_distance(v).mean() < 0.01 * np.sqrt(3)
 
 
 def test_cli_errors(tmp_path, capsys):

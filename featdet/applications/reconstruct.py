@@ -69,9 +69,10 @@ class ReconstructParams(BaseModel):
     """Parameters of :func:`reconstruct`. Unknown keys are rejected.
 
     The paper names iPSR without its settings; the iPSR values are Hou et al.'s
-    (point weight 10, 10 neighbours, 30 iterations at most). The octree depth is 8,
-    not their 10: on a 100 000-point part the depth-8 cells are about one point
-    spacing, and depth 10 takes 3 times as long for no measured gain (bench/reconstruct.py).
+    (point weight 10, 10 neighbours, 30 iterations at most). The octree depth is 9,
+    not their 10: on a 100 000-point Fandisk sample the depth-9 cells are about half a
+    point spacing, which brings the mesh to 0.40 spacings of the true sharp edges (0.56
+    at depth 8); depth 10 measured the same as 9 (0.39) at more cost.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -92,12 +93,12 @@ class ReconstructParams(BaseModel):
         examples=[3.0],
     )
     depth: int = Field(
-        8,
+        9,
         ge=4,
         le=12,
         description="Largest octree depth of the screened Poisson solver (cells of 1/2^depth of the "
         "bounding cube).",
-        examples=[8],
+        examples=[9],
     )
     point_weight: float = Field(
         10.0,
