@@ -138,6 +138,12 @@ def reconstruct_step(cloud, detection, options, out: Path, report: StepReport) -
                       f"of {len(cloud)} points, {summary['iterations']} rounds ({summary['stop']}).")
 
 
+def run_reconstruct(ctx) -> tuple[dict[str, Any], str]:
+    """The process runner: ``ctx`` carries ``cloud``, ``detection``, ``options`` (a
+    validated ReconstructParams), ``out`` and ``report(fraction, message)``."""
+    return reconstruct_step(ctx.cloud, ctx.detection, ctx.options, ctx.out, ctx.report)
+
+
 def run_pipeline(
     input_path: Path,
     result_dir: Path,
