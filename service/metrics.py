@@ -100,3 +100,13 @@ class _StateCollector(Collector):
             ("featdet_workers_live", "Worker processes ready to take a job.", ex.live_workers),
         ):
             yield GaugeMetricFamily(name, help_, value=value)
+        info = GaugeMetricFamily("featdet_executor_info",
+                                 "Where jobs run: executor 'local' or 'dask', and the Dask scheduler's address.",
+                                 labels=["executor", "cluster"])
+        info.add_metric([ex.executor, ex.cluster or ""], 1)
+        yield info
+        per_worker = GaugeMetricFamily("featdet_worker_jobs_running", "Jobs each live worker runs now.",
+                                       labels=["worker"])
+        for worker, n in ex.worker_jobs:
+            per_worker.add_metric([worker], n)
+        yield per_worker
