@@ -227,17 +227,26 @@ def _findings(result: dict) -> list[str]:
             f"closer than the points themselves resolve it (a right-angled edge rounded by a fillet of radius "
             f"rho lies 0.41 rho from the mesh, so half a spacing is a fillet of 1.2 spacings).")
         out.append("")
-    out.append(
-        "Reading the table: from the features only, the flat faces have no points and Poisson bridges them "
-        "(Chamfer 1.4-3 %, some meshes open), as the paper's Fig. 29 (b, c) shows; adding one point per cube of "
-        "3 spacings closes every mesh. Beside the baseline (every point, one solve), iPSR from features + sample "
-        "uses 16-25 % of the points: on clean clouds the baseline is closer (Chamfer 0.007 % against 0.024 % on "
-        "Fandisk) and keeps the edges as well or better; on noisy Fandisk iPSR's re-estimated normals agree "
-        "better with the true ones (0.928 against 0.878) and its edges are closer (0.112 % against 0.178 %), "
-        "while its Chamfer distance is a little larger. On the cadset parts the rounds mostly end by the stall "
-        "rule (edge points flip), which makes iPSR slower than the baseline there. Times are wall times on a "
-        "2-core machine shared with other jobs (the same solve took from 2 to 7 s).")
-    out.append("")
+    feats = [r for (c, v), r in rows.items() if v == "iPSR from features"]
+    fs = [r for (c, v), r in rows.items() if v == "iPSR from features + sample (default)"]
+    base = {c: r for (c, v), r in rows.items() if v.startswith("baseline")}
+    if feats and fs:
+        open_ = sum(not r["watertight"] for r in feats)
+        share = [r["points_used"] / r["points"] for r in fs]
+        closer_edges = [r["cloud"] for r in fs if r["cloud"] in base and r["edge_mean"] < base[r["cloud"]]["edge_mean"]]
+        closer = [r["cloud"] for r in fs if r["cloud"] in base and r["chamfer"] < base[r["cloud"]]["chamfer"]]
+        out.append(
+            f"Reading the table: from the features only, the flat faces have no points and Poisson bridges "
+            f"them (Chamfer {100 * min(r['chamfer'] for r in feats):.1f}-{100 * max(r['chamfer'] for r in feats):.1f} %, "
+            f"{open_} of {len(feats)} meshes open), as the paper's Fig. 29 (b, c) shows; adding one point per "
+            f"cube of 3 spacings closes {sum(r['watertight'] for r in fs)} of {len(fs)}. It uses "
+            f"{100 * min(share):.0f}-{100 * max(share):.0f} % of the points. Beside the baseline (every point, one "
+            f"solve), its Chamfer distance is smaller on {len(closer)} of {len(fs)} clouds "
+            f"({', '.join(closer) or 'none'}) and its mesh is closer to the true sharp edges on "
+            f"{len(closer_edges)} ({', '.join(closer_edges) or 'none'}). On the cadset parts the rounds mostly end by "
+            f"the stall rule (edge points keep flipping), which makes iPSR slower than the baseline there. Times "
+            f"are wall times on a 2-core machine shared with other jobs (the same solve took from 2 to 7 s).")
+        out.append("")
     return out
 
 
