@@ -17,7 +17,7 @@ from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 
-from . import __version__, logs, memory, recovery
+from . import __version__, logs, memory, processes, recovery
 from .admission import MemoryGate
 
 from .deps import ServiceState, reject_unknown_query
@@ -25,8 +25,8 @@ from .executor import Executor, LocalProcessExecutor
 from .metrics import ServiceMetrics
 from .middleware import RequestContextMiddleware
 from .problems import Problem, install_handlers
-from .routes import health, jobs, meta
-from .schemas import JobParameters
+from .routes import health, jobs, meta, processes as process_routes
+from .schemas import ExecuteRequest, JobParameters
 from .settings import Settings
 from .store import JobStore, SQLiteJobStore
 from .worker import WorkerConfig
@@ -38,17 +38,24 @@ ExecutorFactory = Callable[[Settings, JobStore, ServiceMetrics], Executor]
 
 DESCRIPTION = """\
 Feature detection on point clouds, after *Robust and Accurate Feature Detection on
-Point Clouds* (CAD 2023), as an asynchronous job API shaped after OGC API - Processes
-(Part 1: Core).
+Point Clouds* (CAD 2023), as OGC API - Processes - Part 1: Core (1.0; classes core,
+ogc-process-description, json, job-list, dismiss): three processes (`featdet-detect`,
+`featdet-segment`, `featdet-lines`) run as jobs in one worker pool.
 
-1. `POST /jobs` a cloud (multipart field `file`) with optional `params` (JSON).
+1. Submit: `POST /processes/{processID}/execution` (a JSON execute request, the cloud
+   inline as base64) or `POST /jobs` (multipart: the cloud in `file`, optional `params`
+   and `process`).
 2. Poll `GET /jobs/{jobID}` until `status` is `successful` (or `failed`).
-3. `GET /jobs/{jobID}/results` (JSON), `?format=ply` or `?format=npy`.
+3. `GET /jobs/{jobID}/results`: the OGC outputs document (`format=outputs`, the default
+   for jobs created through /processes), featdet's JSON (`format=json`, the default for
+   POST /jobs), or one output's file (`ply`, `npy`, `obj`, `geojson`).
 
-Every error is an RFC 9457 `application/problem+json` document.
+Every error is an RFC 9457 `application/problem+json` document (OGC exception types
+for unknown processes and jobs, and results not ready).
 """
 
 TAGS = [
+    {"name": "processes", "description": "OGC API - Processes: conformance, the processes, execution."},
     {"name": "jobs", "description": "Submit clouds, follow jobs, fetch results."},
     {"name": "health", "description": "Liveness, readiness and metrics for operators."},
     {"name": "meta", "description": "Landing page and the bundled sample cloud."},
@@ -75,7 +82,8 @@ def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics)
         on_finished=metrics.job_finished,
         initargs=(settings.log_level, settings.log_format, os.getpid()),  # workers die with this process
         gate=MemoryGate(settings.memory_budget_mb),
-        need=lambda job: memory.job_need(job.input_path, job.input_format, job.params),
+        need=lambda job: memory.job_need(job.input_path, job.input_format, job.params,
+                                         processes.extra_per_point(job.process_id, job.options)),
         max_attempts=settings.job_attempts,
     )
 
@@ -128,14 +136,31 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
     app.add_middleware(RequestContextMiddleware)  # outermost: ids on CORS answers too
     install_handlers(app)
     app.include_router(meta.router)
+    app.include_router(process_routes.router)
     app.include_router(jobs.router)
     app.include_router(health.router)
-    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    app.openapi = lambda: _openapi(app, optional_auth=not settings.api_keys)  # type: ignore[method-assign]
     return app
 
 
-def _openapi(app: FastAPI) -> dict[str, Any]:
-    """FastAPI's document, with problem+json for every error and the upload's schema."""
+#: OpenAPI links from a job's creation (and its status) to the operations on it, so that
+#: clients and testers can follow a job (schemathesis' stateful phase does).
+_JOB_LINKS = {
+    "GetJobStatus": ("getJob", "The job's status."),
+    "GetJobResults": ("getResults", "The job's results (404 result-not-ready until it is successful)."),
+    "DismissJob": ("dismissJob", "Cancel the job, or remove it once finished."),
+}
+
+
+def _job_links(*names: str) -> dict[str, Any]:
+    return {name: {"operationId": _JOB_LINKS[name][0], "description": _JOB_LINKS[name][1],
+                   "parameters": {"jobID": "$response.body#/jobID"}} for name in names}
+
+
+def _openapi(app: FastAPI, optional_auth: bool = True) -> dict[str, Any]:
+    """FastAPI's document, with problem+json for every error, the upload's schema, links
+    from job creation to the job's operations, and the bearer scheme marked optional when
+    the server has no API keys (``optional_auth``): the document matches the configuration."""
     if app.openapi_schema is not None:
         return app.openapi_schema
     doc = get_openapi(
@@ -153,6 +178,7 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
     for name, sub in params.pop("$defs", {}).items():
         schemas.setdefault(name, sub)
     schemas["JobParameters"] = params
+    schemas["ExecuteRequest"] = ExecuteRequest.model_json_schema(ref_template="#/components/schemas/{model}")
     for path in doc["paths"].values():
         for op in path.values():
             # Every operation refuses query parameters it does not take (deps.reject_unknown_query).
@@ -164,6 +190,14 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
                     response["content"] = {
                         "application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}
                     }
+    for path, item in doc["paths"].items():
+        for method, op in item.items():
+            if op.get("security") and optional_auth:
+                op["security"] = [{}, *op["security"]]
+    ops = {op.get("operationId"): op for item in doc["paths"].values() for op in item.values()}
+    for op_id, code in (("submitJob", "201"), ("execute", "201")):
+        ops[op_id]["responses"][code]["links"] = _job_links("GetJobStatus", "GetJobResults", "DismissJob")
+    ops["getJob"]["responses"]["200"]["links"] = _job_links("GetJobResults", "DismissJob")
     app.openapi_schema = doc
     return doc
 

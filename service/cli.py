@@ -44,6 +44,8 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
                    help=help_of("upload_idle_timeout_s") + " (default 30)")
     p.add_argument("--upload-timeout", type=float, metavar="S", help=help_of("upload_timeout_s") + " (default 900)")
     p.add_argument("--max-jobs-per-key", type=int, metavar="N", help=help_of("max_jobs_per_key") + " (default 0)")
+    p.add_argument("--fetch-allow", metavar="HOSTS", help=help_of("fetch_allow") + " (default: none)")
+    p.add_argument("--sync-max-points", type=int, metavar="N", help=help_of("sync_max_points") + " (default 200000)")
     p.add_argument("--log-level", help=help_of("log_level") + " (default info)")
     p.add_argument("--log-format", choices=["json", "text"], help=help_of("log_format") + " (default json)")
 
@@ -62,7 +64,8 @@ def run_serve(args: argparse.Namespace) -> int:
             cors_origins=args.cors_origins, log_level=args.log_level,
             max_job_memory_mb=args.max_job_memory_mb, memory_budget_mb=args.memory_budget_mb,
             upload_idle_timeout_s=args.upload_idle_timeout, upload_timeout_s=args.upload_timeout,
-            max_jobs_per_key=args.max_jobs_per_key,
+            max_jobs_per_key=args.max_jobs_per_key, fetch_allow=args.fetch_allow,
+            sync_max_points=args.sync_max_points,
             log_format=args.log_format,
         )
     except SettingsError as exc:

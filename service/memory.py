@@ -120,14 +120,17 @@ def has_wide_scale(params: dict[str, Any] | None) -> bool:
 
 
 def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Cost | None = None,
-                   wide: bool = False) -> int:
+                   wide: bool = False, extra_per_point: float = 0.0) -> int:
     """Estimated peak memory of one job over the worker's idle footprint, in bytes.
 
     ``wide``: the job may build ``scale_noise``'s wider balls (see the module docstring).
+    ``extra_per_point``: bytes per point of the process's own step after the detection
+    (``service.processes.Process.memory_per_point``; counted as if held beside the
+    detection's peak, an upper bound).
     """
     c = cost if cost is not None else backend_cost()
     k = min(max(float(neighbours), 0.0), max(points, 1))  # a ball holds at most the cloud
-    total = c.fixed + points * (c.per_point + c.per_neighbour * k)
+    total = c.fixed + points * (c.per_point + c.per_neighbour * k + max(float(extra_per_point), 0.0))
     if wide and c.wide_chunk is not None:
         entries = points * k * MAX_SCALE_RATIO**2
         total += min(entries * c.per_neighbour, max(WIDE_SINGLE_ENTRIES * c.per_neighbour, c.wide_chunk))
@@ -200,19 +203,19 @@ class Estimate:
 
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
              data_bytes: int = 0, radius_spacings: float | None = None,
-             memory_budget_mb: float = 0.0) -> Estimate:
+             memory_budget_mb: float = 0.0, extra_per_point: float = 0.0) -> Estimate:
     k = min(expected_neighbours(params, radius_spacings=radius_spacings), max(points, 1))
-    need = estimate_bytes(points, k, data_bytes, wide=has_wide_scale(params))
+    need = estimate_bytes(points, k, data_bytes, wide=has_wide_scale(params), extra_per_point=extra_per_point)
     available, source = available_bytes(max_job_memory_mb, memory_budget_mb)
     return Estimate(points, k, need, available, source)
 
 
 def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
           data_bytes: int = 0, radius_spacings: float | None = None,
-          memory_budget_mb: float = 0.0) -> Estimate:
+          memory_budget_mb: float = 0.0, extra_per_point: float = 0.0) -> Estimate:
     """Raise :class:`MemoryLimitError` if the job cannot fit; else return the estimate."""
     est = estimate(points, params, max_job_memory_mb, data_bytes=data_bytes, radius_spacings=radius_spacings,
-                   memory_budget_mb=memory_budget_mb)
+                   memory_budget_mb=memory_budget_mb, extra_per_point=extra_per_point)
     if not est.fits:
         assert est.available is not None
         raise MemoryLimitError(
@@ -224,7 +227,8 @@ def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float =
     return est
 
 
-def job_need(input_path: Path, input_format: str, params: dict[str, Any] | None) -> int | None:
+def job_need(input_path: Path, input_format: str, params: dict[str, Any] | None,
+             extra_per_point: float = 0.0) -> int | None:
     """Estimated bytes a stored job will need, from its file alone (no body is parsed).
 
     Binary formats: the point count their header declares.  Text formats: the number
@@ -238,8 +242,9 @@ def job_need(input_path: Path, input_format: str, params: dict[str, Any] | None)
         declared = inspect_cloud(Path(input_path), input_format)
         k, wide = expected_neighbours(params), has_wide_scale(params)
         if declared is not None:
-            return estimate_bytes(declared.points, k, declared.data_bytes, wide=wide)
-        return estimate_bytes(count_lines(Path(input_path)), k, wide=wide)
+            return estimate_bytes(declared.points, k, declared.data_bytes, wide=wide,
+                                  extra_per_point=extra_per_point)
+        return estimate_bytes(count_lines(Path(input_path)), k, wide=wide, extra_per_point=extra_per_point)
     except Exception:  # unreadable or malformed: not this function's to report
         return None
 

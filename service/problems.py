@@ -48,6 +48,9 @@ TYPES: dict[str, str] = {
     BASE + "not-acceptable": "Not acceptable",
     BASE + "not-ready": "Service not ready",
     BASE + "internal-error": "Internal server error",
+    BASE + "reference-not-allowed": "Input by reference not allowed",
+    BASE + "reference-failed": "Input by reference could not be fetched",
+    OGC + "no-such-process": "No such process",
     OGC + "no-such-job": "No such job",
     OGC + "result-not-ready": "Result not ready",
 }

@@ -7,9 +7,9 @@ every field carries a description and an example.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, ConfigDict, Field, RootModel, create_model
 
 from featdet.params import DetectParams
 
@@ -43,7 +43,7 @@ class StatusInfo(BaseModel):
         "process", description="Kind of job; always 'process'.", examples=["process"]
     )
     processID: str = Field(
-        PROCESS_ID, description="The process the job runs: feature detection.", examples=[PROCESS_ID]
+        PROCESS_ID, description="The process the job runs (GET /processes lists them).", examples=[PROCESS_ID]
     )
     jobID: str = Field(description="Unguessable job identifier.", examples=[EXAMPLE_ID])
     status: JobStatus = Field(
@@ -208,3 +208,85 @@ class Landing(BaseModel):
         examples=[[{"href": "/openapi.json", "rel": "service-desc",
                     "type": "application/vnd.oai.openapi+json;version=3.1", "title": "OpenAPI"}]],
     )
+
+
+class Outputs(RootModel[dict[str, Any]]):
+    """The OGC API - Processes outputs document of a job: each output id (of the process
+    description) -> its value: a plain value (e.g. the labels as an array), a qualified
+    value ``{"value": ..., "mediaType": ...}`` (objects; files as base64 with
+    ``"encoding": "base64"``), or a link ``{"href": ..., "type": ...}`` (by reference)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "labels": [0, 1, 1, 0],
+        "summary": {"value": {"counts": {"points": 4}}, "mediaType": "application/json"},
+        "cloud": {"href": f"/jobs/{EXAMPLE_ID}/results?format=ply", "type": "application/x-ply",
+                  "rel": REL_RESULTS, "title": "Labelled cloud"}}]})
+
+
+# -- OGC API - Processes: discovery and execution -------------------------------------
+class Conformance(BaseModel):
+    """The conformance classes this server implements."""
+
+    conformsTo: list[str] = Field(description="Conformance class URIs.",
+                                  examples=[["http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/core"]])
+
+
+class ProcessSummary(BaseModel):
+    """A process, as listed by GET /processes."""
+
+    model_config = ConfigDict(extra="allow")
+
+    id: str = Field(description="The process identifier.", examples=[PROCESS_ID])
+    title: str = Field(description="Name of the process.", examples=["Feature detection"])
+    description: str = Field(description="What it does.", examples=["Labels every point of a cloud."])
+    version: str = Field(description="Version of the process.", examples=["0.1.0"])
+    keywords: list[str] = Field(description="Keywords.", examples=[["point cloud"]])
+    jobControlOptions: list[Literal["sync-execute", "async-execute", "dismiss"]] = Field(
+        description="How it can be executed: synchronously (small clouds, no Prefer header), "
+        "asynchronously (Prefer: respond-async), and dismissed.",
+        examples=[["async-execute", "sync-execute", "dismiss"]])
+    outputTransmission: list[Literal["value", "reference"]] = Field(
+        description="How outputs can be sent: inline (value) or as links (reference).",
+        examples=[["value", "reference"]])
+    links: list[Link] = Field(description="'self': the process description; its execution endpoint.",
+                              examples=[[{"href": f"/processes/{PROCESS_ID}", "rel": "self",
+                                          "type": "application/json", "title": "Process description"}]])
+
+
+class ProcessList(BaseModel):
+    """The processes this server runs."""
+
+    processes: list[ProcessSummary] = Field(description="Every process.", examples=[[]])
+    links: list[Link] = Field(description="'self'.", examples=[[{"href": "/processes", "rel": "self",
+                                                                    "type": "application/json",
+                                                                    "title": "Processes"}]])
+
+
+class ProcessDescription(ProcessSummary):
+    """A process's full description: its inputs and outputs with their JSON schemas."""
+
+    inputs: dict[str, Any] = Field(description="Input id -> title, description, minOccurs, maxOccurs and "
+                                   "JSON schema ('cloud' is the point cloud; the others are parameters).",
+                                   examples=[{"alpha": {"title": "Alpha", "schema": {"type": "number"}}}])
+    outputs: dict[str, Any] = Field(description="Output id -> title, description and JSON schema.",
+                                    examples=[{"labels": {"title": "Labels", "schema": {"type": "array"}}}])
+
+
+class ExecuteRequest(BaseModel):
+    """An OGC API - Processes execute request (JSON)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    inputs: dict[str, Any] = Field(
+        description="'cloud' (required): {\"value\": <base64>, \"mediaType\": \"application/x-ply\", "
+        "\"encoding\": \"base64\"} or, where the server allows the host, {\"href\": <URL>}; every other "
+        "input (the process's parameters, see its description) as a plain value or {\"value\": ...}.",
+        examples=[{"cloud": {"value": "cGx5CmZvcm1hdCBiaW5hcnlfbGl0dGxlX2VuZGlhbiAxLjAK",
+                             "mediaType": "application/x-ply", "encoding": "base64"}, "truth": "label"}])
+    outputs: dict[str, Any] | None = Field(
+        None, description="Optional: the outputs wanted (id -> {\"transmissionMode\": \"value\" | "
+        "\"reference\"}); all outputs, each in its default mode, when absent.",
+        examples=[{"labels": {"transmissionMode": "value"}}])
+    response: Literal["document"] = Field(
+        "document", description="Only 'document' (the outputs document) is supported.", examples=["document"])
+    subscriber: dict[str, Any] | None = Field(None, description="Not supported: ignored.", examples=[None])

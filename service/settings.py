@@ -144,6 +144,23 @@ class Settings(BaseModel):
         "jobs. Empty: no authentication. Environment only (a flag would show the keys to `ps`).",
         json_schema_extra={"env": "FEATDET_API_KEYS", "flag": None},
     )
+    fetch_allow: tuple[str, ...] = Field(
+        (),
+        description="Hosts an OGC execute request may name inputs by reference from (`{\"href\": URL}`), "
+        "comma-separated host names or `host:port`; the server fetches such a URL itself (http or https, "
+        "no redirects, within FEATDET_MAX_UPLOAD_MB). Empty: inputs by reference are refused, since a "
+        "server that fetches any URL can be made to reach internal hosts (SSRF).",
+        json_schema_extra={"env": "FEATDET_FETCH_ALLOW", "flag": "--fetch-allow"},
+    )
+    sync_max_points: int = Field(
+        200_000,
+        ge=0,
+        description="Largest cloud, in points, that an OGC execute request without `Prefer: "
+        "respond-async` runs synchronously (the answer is the outputs document); larger ones, and "
+        "text clouds of more lines, run as asynchronous jobs (201 and the job's status). 0 = never "
+        "synchronously.",
+        json_schema_extra={"env": "FEATDET_SYNC_MAX_POINTS", "flag": "--sync-max-points"},
+    )
     log_level: str = Field(
         "info",
         description="Log level of the server: critical, error, warning, info or debug.",
@@ -156,7 +173,7 @@ class Settings(BaseModel):
         json_schema_extra={"env": "FEATDET_LOG_FORMAT", "flag": "--log-format"},
     )
 
-    @field_validator("cors_origins", mode="before")
+    @field_validator("cors_origins", "fetch_allow", mode="before")
     @classmethod
     def _split_origins(cls, value: Any) -> Any:
         if isinstance(value, str):

@@ -76,6 +76,11 @@ class Job:
     worker_pid: int | None = None
     owner: str | None = None  # "sha256:<digest of the API key>"; None without keys
     attempts: int = 0  # times a worker started it (a restart may queue it again)
+    process_id: str = "featdet-detect"  # an id of service.processes.PROCESSES
+    options: dict[str, Any] = field(default_factory=dict)  # the process's own inputs, validated
+    # The outputs an OGC execute request asked for (id -> {"transmissionMode": ...}): the
+    # job's results default to the OGC outputs document. None: submitted by POST /jobs.
+    outputs: dict[str, Any] | None = None
 
     @property
     def duration_s(self) -> float | None:
@@ -152,18 +157,23 @@ CREATE TABLE IF NOT EXISTS jobs (
     truth        TEXT,
     worker_pid   INTEGER,
     owner        TEXT,
-    attempts     INTEGER NOT NULL DEFAULT 0
+    attempts     INTEGER NOT NULL DEFAULT 0,
+    process_id   TEXT NOT NULL DEFAULT 'featdet-detect',
+    options      TEXT NOT NULL DEFAULT '{}',
+    outputs      TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status_created ON jobs (status, created);
 CREATE INDEX IF NOT EXISTS jobs_created ON jobs (created);
 """
-_SCHEMA_VERSION = 3  # 2: owner; 3: attempts
+_SCHEMA_VERSION = 4  # 2: owner; 3: attempts; 4: process_id, options, outputs
 _COLUMNS = (
     "job_id status message progress created started finished updated input_path "
-    "result_dir input_format input_bytes params truth worker_pid owner attempts"
+    "result_dir input_format input_bytes params truth worker_pid owner attempts process_id options outputs"
 ).split()
 # Columns added after version 1, with their declarations: older stores get them on open.
-_ADDED = {"owner": "TEXT", "attempts": "INTEGER NOT NULL DEFAULT 0"}
+_ADDED = {"owner": "TEXT", "attempts": "INTEGER NOT NULL DEFAULT 0",
+          "process_id": "TEXT NOT NULL DEFAULT 'featdet-detect'", "options": "TEXT NOT NULL DEFAULT '{}'",
+          "outputs": "TEXT"}
 
 
 class SQLiteJobStore:
@@ -244,6 +254,9 @@ class SQLiteJobStore:
             worker_pid=row["worker_pid"],
             owner=row["owner"],
             attempts=int(row["attempts"]),
+            process_id=row["process_id"],
+            options=json.loads(row["options"]),
+            outputs=None if row["outputs"] is None else json.loads(row["outputs"]),
         )
 
     # -- JobStore ---------------------------------------------------------------
@@ -266,6 +279,9 @@ class SQLiteJobStore:
             "worker_pid": job.worker_pid,
             "owner": job.owner,
             "attempts": job.attempts,
+            "process_id": job.process_id,
+            "options": json.dumps(job.options, sort_keys=True),
+            "outputs": None if job.outputs is None else json.dumps(job.outputs, sort_keys=True),
         }
         cols = ", ".join(_COLUMNS)
         marks = ", ".join(f":{c}" for c in _COLUMNS)

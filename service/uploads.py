@@ -24,7 +24,20 @@ from starlette.requests import ClientDisconnect, Request
 
 from .problems import BASE, ProblemError, insufficient_storage
 
-FILE_FIELD, PARAMS_FIELD = "file", "params"
+#: Media types a cloud may be sent as -> the reader's format (its file extension). The
+#: file name's extension wins; the part's Content-Type is used when it has none.
+CLOUD_MEDIA_TYPES: dict[str, str] = {
+    "application/x-ply": "ply",
+    "application/ply": "ply",
+    "text/x-xyz": "xyz",
+    "text/plain": "txt",
+    "text/csv": "csv",
+    "application/x-npy": "npy",
+    "application/x-npz": "npz",
+}
+
+FILE_FIELD, PARAMS_FIELD, PROCESS_FIELD = "file", "params", "process"
+TEXT_FIELDS = (PARAMS_FIELD, PROCESS_FIELD)
 MAX_FIELD_BYTES = 64 * 1024
 # After refusing an upload, read (and drop) this much more of the body so the
 # client gets to read our answer instead of a reset connection; past it, stop.
@@ -98,6 +111,7 @@ class _Receiver:
         self._header_name = b""
         self._header_value = b""
         self._disposition = b""
+        self._content_type = b""
         self._part: str | None = None  # "file", "field" or None (ignored)
         self._name = ""
         self._text = bytearray()
@@ -131,11 +145,14 @@ class _Receiver:
 
     def on_part_begin(self) -> None:
         self._disposition, self._part, self._name = b"", None, ""
+        self._content_type = b""
         self._text = bytearray()
 
     def on_header_end(self) -> None:
         if self._header_name.lower() == b"content-disposition":
             self._disposition = self._header_value
+        elif self._header_name.lower() == b"content-type":
+            self._content_type = self._header_value
         self._header_name = self._header_value = b""
 
     def on_headers_finished(self) -> None:
@@ -151,6 +168,9 @@ class _Receiver:
                                               field=FILE_FIELD))
             filename = options.get(b"filename", b"").decode("utf-8", "replace")
             ext = extension_of(filename)
+            if ext not in self.extensions:  # no known extension: the part's declared media type
+                media = parse_options_header(self._content_type)[0].decode("latin-1").lower()
+                ext = CLOUD_MEDIA_TYPES.get(media, ext)
             if ext not in self.extensions:
                 got = f"'.{ext}'" if ext else "no extension"
                 return self.fail(ProblemError(
@@ -166,16 +186,16 @@ class _Receiver:
                 return self.fail(_storage_problem(exc))
             self.upload = Upload(path, ext, 0)
             self._part = "file"
-        elif name == PARAMS_FIELD:
-            if PARAMS_FIELD in self.fields:
+        elif name in TEXT_FIELDS:
+            if name in self.fields:
                 return self.fail(ProblemError(422, BASE + "invalid-upload",
-                                              "The form has more than one 'params' part.", field=PARAMS_FIELD))
+                                              f"The form has more than one {name!r} part.", field=name))
             self._part = "field"
         else:
             self.fail(ProblemError(
                 422, BASE + "invalid-upload",
                 f"Unknown form field {name!r}. The form takes 'file' (the cloud) and, optionally, "
-                "'params' (a JSON object).", field=name or "form"))
+                "'params' (a JSON object) and 'process' (a process id).", field=name or "form"))
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         if self.error is not None:
@@ -192,8 +212,8 @@ class _Receiver:
             self._text += data[start:end]
             if len(self._text) > MAX_FIELD_BYTES:
                 self.fail(ProblemError(422, BASE + "invalid-upload",
-                                       f"The 'params' field is longer than {MAX_FIELD_BYTES // 1024} KiB.",
-                                       field=PARAMS_FIELD))
+                                       f"The {self._name!r} field is longer than {MAX_FIELD_BYTES // 1024} KiB.",
+                                       field=self._name))
 
     def on_part_end(self) -> None:
         if self.error is not None:
@@ -208,7 +228,7 @@ class _Receiver:
                 self.fields[self._name] = self._text.decode("utf-8")
             except UnicodeDecodeError:
                 self.fail(ProblemError(422, BASE + "invalid-parameter",
-                                       "The 'params' field is not valid UTF-8 text.", field=PARAMS_FIELD))
+                                       f"The {self._name!r} field is not valid UTF-8 text.", field=self._name))
         self._part = None
 
 
@@ -272,3 +292,24 @@ async def receive_upload(
         raise ProblemError(422, BASE + "invalid-upload", "The uploaded file is empty.", field=FILE_FIELD)
     upload.fields = receiver.fields
     return upload
+
+
+async def receive_body(request: Request, max_bytes: int, *, idle_timeout_s: float = math.inf,
+                       timeout_s: float = math.inf) -> bytes:
+    """The whole request body (a JSON execute request), at most ``max_bytes``.
+
+    Same limits as :func:`receive_upload`: 413 past ``max_bytes`` (at once when the
+    Content-Length says so), 408 when the body stalls or takes too long.
+    """
+    length = request.headers.get("content-length")
+    if length is not None and length.isdigit() and int(length) > max_bytes:
+        raise _too_large(max_bytes)
+    body = bytearray()
+    try:
+        async for chunk in _chunks(request, idle_timeout_s, timeout_s):
+            body += chunk
+            if len(body) > max_bytes:
+                raise _too_large(max_bytes)
+    except ClientDisconnect:
+        raise ProblemError(400, BASE + "invalid-upload", "The client closed the connection mid-request.") from None
+    return bytes(body)

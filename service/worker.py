@@ -175,7 +175,8 @@ def run_job(cfg: WorkerConfig, job_id: str) -> str:
             summary = run_pipeline(job.input_path, job.result_dir, job.params, job.truth, report,
                                    job_id=job_id, input_format=job.input_format,
                                    max_points=cfg.max_points, max_job_memory_mb=cfg.max_job_memory_mb,
-                                   memory_budget_mb=cfg.memory_budget_mb)
+                                   memory_budget_mb=cfg.memory_budget_mb, process_id=job.process_id,
+                                   options=job.options)
         except Exception as exc:  # every failure becomes the job's message
             message = failure_message(exc)
             files.remove_results(job.result_dir)
@@ -204,13 +205,25 @@ def run_pipeline(
     max_points: int | None = None,
     max_job_memory_mb: float = 0.0,
     memory_budget_mb: float = 0.0,
+    process_id: str = "featdet-detect",
+    options: dict[str, Any] | None = None,
 ) -> str:
-    """Read, check the memory, detect, score, write the results; return the summary."""
+    """Read, check the memory, detect, score, run the process's own step (its runner),
+    write the results; return the summary message."""
     import featdet
     import featdet.io
     import featdet.metrics
     from featdet.params import parse_params
 
+    from .processes import PROCESSES, parse_options
+    from .runners import RunContext
+
+    process = PROCESSES[process_id]
+    opts = parse_options(process, options or {})
+    extra = process.memory_per_point(opts)
+    # The detection fills DETECT..DETECT_END alone; a process with a step of its own
+    # leaves the last quarter of that range to it.
+    detect_end = DETECT_END if process_id == "featdet-detect" else DETECT + 0.75 * (DETECT_END - DETECT)
 
     t0 = time.perf_counter()
     report(READ, "Reading the input cloud.")
@@ -219,7 +232,7 @@ def run_pipeline(
     declared = featdet.io.inspect_cloud(input_path, fmt)
     if declared is not None:  # known from the header: refuse before reading the body
         memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes,
-                     memory_budget_mb=memory_budget_mb)
+                     memory_budget_mb=memory_budget_mb, extra_per_point=extra)
     cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points)
     n = len(cloud)
     radius_spacings = None
@@ -227,12 +240,12 @@ def run_pipeline(
         radius_spacings = memory.sampled_radius_spacings(cloud.points, parsed.radius)
     if declared is None or radius_spacings is not None:  # now the count (or K) is known
         memory.check(n, params, max_job_memory_mb, radius_spacings=radius_spacings,
-                     memory_budget_mb=memory_budget_mb)
+                     memory_budget_mb=memory_budget_mb, extra_per_point=extra)
     t_read = time.perf_counter() - t0
 
     def on_progress(stage: str, fraction: float) -> None:
         fraction = min(max(float(fraction), 0.0), 1.0)
-        report(DETECT + (DETECT_END - DETECT) * fraction, f"Detecting features ({stage} done).")
+        report(DETECT + (detect_end - DETECT) * fraction, f"Detecting features ({stage} done).")
 
     report(DETECT, "Detecting features.")
     detection = featdet.detect(cloud, parsed, progress=on_progress)
@@ -244,18 +257,25 @@ def run_pipeline(
         truth_bool = featdet.metrics.truth_from_cloud(cloud, truth)
         metrics = _plain(featdet.metrics.score(labels != 0, truth_bool))
 
-    report(WRITE, "Writing the results.")
     t1 = time.perf_counter()
     partial = files.partial_result_dir(result_dir)
     files.remove_results(result_dir)  # leftovers of an earlier, interrupted run
     partial.mkdir(parents=True)
-    featdet.io.write_result_ply(partial / files.RESULT_PLY, cloud, detection)
+    step_start = detect_end if process_id != "featdet-detect" else WRITE
+
+    def step_progress(fraction: float, message: str) -> None:
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        report(step_start + (WRITE - step_start) * fraction, message)
+
+    report(step_start, "Writing the results." if process_id == "featdet-detect" else "Running " + process.title + ".")
+    extra_doc, message = process.runner(RunContext(cloud, detection, opts, partial, step_progress))
     buf = io.BytesIO()
     np.save(buf, labels, allow_pickle=False)
     files.atomic_write_bytes(partial / files.LABELS_NPY, buf.getvalue())
     timings = {k: round(float(v), 6) for k, v in detection.timings.items()}
     timings["read"] = round(t_read, 6)
-    timings["write"] = round(time.perf_counter() - t1, 6)
+    timings[process_id.removeprefix("featdet-") if process_id != "featdet-detect" else "write"] = round(
+        time.perf_counter() - t1, 6)
     timings["total"] = round(time.perf_counter() - t0, 6)
     counts = {k: int(v) for k, v in detection.counts.items()}
     document = {
@@ -266,12 +286,13 @@ def run_pipeline(
         "parameters": {**_plain(detection.params.as_dict()), "truth": truth},
         "timings": timings,
     }
+    if process_id != "featdet-detect":
+        document["process"] = process_id
+        document["options"] = opts.model_dump()
+    document.update(extra_doc)
     files.atomic_write_bytes(partial / files.RESULT_JSON, json.dumps(document, separators=(",", ":")).encode())
     files.publish_results(partial, result_dir)
-    return (
-        f"Detection finished: {counts.get('feature', 0)} feature and "
-        f"{counts.get('boundary', 0)} boundary points out of {counts.get('points', labels.size)}."
-    )
+    return message
 
 
 def _plain(d: dict[str, Any]) -> dict[str, Any]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import threading
@@ -19,22 +20,20 @@ from featdet.params import parse_params
 
 from .. import files, memory
 from ..auth import OwnerDep
+from ..processes import FORMATS, PROCESSES, Process, extra_per_point, split_inputs
 from ..deps import StateDep
 from ..executor import ExecutorStopped, QueueFull
 from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
-from ..schemas import REL_RESULTS, JobList, Link, Results, StatusInfo
+from ..schemas import REL_RESULTS, JobList, Link, Outputs, Results, StatusInfo
 from ..store import FINISHED, UNFINISHED, Job, JobStatus
-from ..uploads import receive_upload
+from ..uploads import CLOUD_MEDIA_TYPES, receive_upload
+
+_EXTENSIONS = sorted(set(CLOUD_MEDIA_TYPES.values()))
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
 JSON, PLY, NPY = "application/json", "application/x-ply", "application/x-npy"
-RESULT_FILES = {  # ?format= -> (file, media type, download name suffix)
-    "json": (files.RESULT_JSON, JSON, ".json"),
-    "ply": (files.RESULT_PLY, PLY, ".ply"),
-    "npy": (files.LABELS_NPY, NPY, "-labels.npy"),
-}
 
 JobID = Annotated[str, PathParam(description="The job's identifier, as returned by POST /jobs.",
                                  examples=["0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"])]
@@ -45,7 +44,14 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
                 message: str | None = None) -> StatusInfo:
     root = request.scope.get("root_path", "")
     href = f"{root}/jobs/{job.job_id}"
+    process = PROCESSES.get(job.process_id, PROCESSES["featdet-detect"])
+    links = [Link(href=href, rel="self", type=JSON, title="This job's status"),
+             Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON,
+                  title="Results (OGC outputs document)" if job.outputs is not None else "Results (JSON)")]
+    links += [Link(href=f"{href}/results?format={o.format}", rel=REL_RESULTS, type=o.media_type,
+                   title=f"{o.title} ({o.format})") for o in process.outputs if o.format != "json"]
     return StatusInfo(
+        processID=job.process_id,
         jobID=job.job_id,
         status=status or job.status,
         message=job.message if message is None else message,
@@ -54,12 +60,7 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
         started=job.started,
         finished=job.finished,
         updated=job.updated,
-        links=[
-            Link(href=href, rel="self", type=JSON, title="This job's status"),
-            Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON, title="Results (JSON)"),
-            Link(href=f"{href}/results?format=ply", rel=REL_RESULTS, type=PLY, title="Labelled cloud (PLY)"),
-            Link(href=f"{href}/results?format=npy", rel=REL_RESULTS, type=NPY, title="Labels (NumPy .npy)"),
-        ],
+        links=links,
     )
 
 
@@ -68,10 +69,14 @@ def no_such_job(job_id: str) -> ProblemError:
                         f"There is no job {job_id!r} (it may have been removed with DELETE).")
 
 
-def parse_job_params(text: str | None) -> tuple[dict[str, Any], str | None]:
-    """The ``params`` form field -> (detection parameters, truth). Raises on any problem."""
+def parse_job_params(text: str | None, process: Process | None = None
+                     ) -> tuple[dict[str, Any], str | None, dict[str, Any]]:
+    """The ``params`` form field -> (detection parameters, truth, the process's options).
+
+    Raises on any problem."""
+    process = process or PROCESSES["featdet-detect"]
     if text is None or not text.strip():
-        return {}, None
+        return {}, None, {}
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -90,13 +95,20 @@ def parse_job_params(text: str | None) -> tuple[dict[str, Any], str | None]:
         raise ProblemError(422, BASE + "invalid-parameter",
                            f"The 'params' field must be a JSON object of name: value. "
                            f"Got a JSON {type(data).__name__} instead.", field="params")
-    truth = data.pop("truth", None)
-    if truth is not None and (not isinstance(truth, str) or not truth.strip()):
+    # ParameterError -> 422 invalid-parameter with the field (problems.py)
+    return split_inputs(process, data)
+
+
+def process_of(name: str | None) -> Process:
+    """The ``process`` form field -> its registry entry (default featdet-detect)."""
+    if name is None or not name.strip():
+        return PROCESSES["featdet-detect"]
+    process = PROCESSES.get(name.strip())
+    if process is None:
         raise ProblemError(422, BASE + "invalid-parameter",
-                           "The 'truth' parameter must be the name of a vertex property or 'color'. "
-                           f"Got {truth!r} instead.", field="params.truth")
-    parse_params(data)  # ParameterError -> 422 invalid-parameter with the field (problems.py)
-    return data, truth
+                           f"Unknown process {name.strip()[:60]!r}; the processes are: "
+                           f"{', '.join(PROCESSES)} (GET /processes).", field="process")
+    return process
 
 
 def _reason(exc: BaseException) -> str:
@@ -118,7 +130,7 @@ def _min_points() -> int:
         return 1
 
 
-def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
+def check_declared(path, ext: str, params: dict[str, Any], settings, extra: float = 0.0) -> int | None:
     """Refuse, before queueing, a cloud whose header alone shows it cannot run.
 
     Invalid headers and counts the file cannot hold -> 422 ``invalid-cloud`` (the
@@ -128,7 +140,7 @@ def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
     """
     declared = inspect_cloud(path, ext)
     if declared is None:
-        return
+        return None
     n = declared.points
     if n > settings.max_points:
         raise ProblemError(413, BASE + "cloud-too-large",
@@ -140,9 +152,10 @@ def check_declared(path, ext: str, params: dict[str, Any], settings) -> None:
                            f"The cloud has {n} points; the method needs at least {least}.", field="file")
     try:
         memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes,
-                     memory_budget_mb=settings.memory_budget_mb)
+                     memory_budget_mb=settings.memory_budget_mb, extra_per_point=extra)
     except memory.MemoryLimitError as exc:
         raise ProblemError(413, BASE + "cloud-too-large", str(exc), field="file") from None
+    return n
 
 
 _quota_lock = threading.Lock()  # one API process: counting and creating are atomic under it
@@ -179,6 +192,26 @@ def visible(job: Job | None, owner: str | None) -> Job | None:
     return job
 
 
+async def enqueue(request: Request, state, job: Job) -> None:
+    """Store ``job`` and queue it: 429 when the queue is full, 503 when stopping (the
+    caller removes the job's files on any error)."""
+    await run_in_threadpool(create_within_quota, state, job)
+    try:
+        state.executor.submit(job.job_id)
+    except QueueFull as exc:
+        await run_in_threadpool(state.store.delete, job.job_id)
+        raise ProblemError(
+            429, BASE + "queue-full",
+            f"The job queue is full ({exc.limit} unfinished jobs); retry in {exc.retry_after} s.",
+            headers={"Retry-After": str(exc.retry_after)},
+        ) from None
+    except ExecutorStopped:
+        await run_in_threadpool(state.store.delete, job.job_id)
+        raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.") from None
+    state.metrics.job_submitted()
+    request.state.job_id = job.job_id  # the access-log line names the job it created
+
+
 # -- operations ---------------------------------------------------------------------
 SUBMIT_BODY = {
     "required": True,
@@ -192,19 +225,30 @@ SUBMIT_BODY = {
                         "type": "string",
                         "format": "binary",
                         "description": "The point cloud, in any format the core reads, told by the "
-                        "file name's extension (.ply, .xyz, ...). Stored as input.<ext>; the "
-                        "name is not kept.",
+                        "file name's extension (" + ", ".join(f".{e}" for e in _EXTENSIONS) + ") or, "
+                        "when the name has none of them, by the part's Content-Type (" +
+                        ", ".join(CLOUD_MEDIA_TYPES) + "); anything else is answered 415. Stored as "
+                        "input.<ext>; the name is not kept.",
                     },
                     "params": {
                         "$ref": "#/components/schemas/JobParameters",
                         "description": "Optional JSON object: detection parameters (see "
-                        "JobParameters) plus 'truth'. Unknown keys and invalid values are "
+                        "JobParameters) plus 'truth', and the process's own parameters (GET "
+                        "/processes/{processID}). Unknown keys and invalid values are "
                         "rejected with 422 before the job is queued.",
+                    },
+                    "process": {
+                        "type": "string",
+                        "enum": list(PROCESSES),
+                        "default": "featdet-detect",
+                        "description": "Optional: the process to run (GET /processes); default featdet-detect.",
                     },
                 },
             },
-            "encoding": {"params": {"contentType": "application/json"}},
-            "example": {"file": "(binary PLY)", "params": {"alpha": 0.08, "truth": "label"}},
+            "encoding": {"params": {"contentType": "application/json"},
+                         "file": {"contentType": ", ".join(CLOUD_MEDIA_TYPES)}},
+            "example": {"file": "(binary PLY)", "params": {"alpha": 0.08, "truth": "label"},
+                        "process": "featdet-detect"},
         }
     },
 }
@@ -212,7 +256,8 @@ SUBMIT_BODY = {
 
 @router.post(
     "",
-    summary="Submit a detection job",
+    summary="Submit a job (multipart upload)",
+    operation_id="submitJob",
     status_code=201,
     response_model=StatusInfo,
     openapi_extra={"requestBody": SUBMIT_BODY},
@@ -240,8 +285,10 @@ async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSON
         upload = await receive_upload(request, dest, settings.max_upload_bytes, state.extensions,
                                       idle_timeout_s=settings.upload_idle_timeout_s,
                                       timeout_s=settings.upload_timeout_s)
-        params, truth = parse_job_params(upload.fields.get("params"))
-        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings)
+        process = process_of(upload.fields.get("process"))
+        params, truth, options = parse_job_params(upload.fields.get("params"), process)
+        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings,
+                                extra_per_point(process.id, options))
         job = Job(
             job_id=job_id,
             status=JobStatus.accepted,
@@ -253,32 +300,21 @@ async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSON
             truth=truth,
             message="Queued.",
             owner=owner,
+            process_id=process.id,
+            options=options,
         )
-        await run_in_threadpool(create_within_quota, state, job)
-        try:
-            state.executor.submit(job_id)
-        except QueueFull as exc:
-            await run_in_threadpool(state.store.delete, job_id)
-            raise ProblemError(
-                429, BASE + "queue-full",
-                f"The job queue is full ({exc.limit} unfinished jobs); retry in {exc.retry_after} s.",
-                headers={"Retry-After": str(exc.retry_after)},
-            ) from None
-        except ExecutorStopped:
-            await run_in_threadpool(state.store.delete, job_id)
-            raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.") from None
+        await enqueue(request, state, job)
     except BaseException as exc:
         files.remove_job_files(settings.jobs_dir, job_id)
         state.metrics.upload_rejected(_reason(exc))
         raise
-    state.metrics.job_submitted()
-    request.state.job_id = job_id  # the access-log line names the job it created
     info = status_info(request, job)
     return JSONResponse(info.model_dump(mode="json"), status_code=201,
                         headers={"Location": info.links[0].href})
 
 
-@router.get("", summary="List jobs", response_model=JobList, responses=problem_responses(401, 422))
+@router.get("", summary="List jobs", operation_id="listJobs", response_model=JobList,
+            responses=problem_responses(401, 422))
 def list_jobs(
     request: Request,
     state: StateDep,
@@ -307,7 +343,7 @@ def list_jobs(
     return JobList(jobs=[status_info(request, j) for j in jobs], numberMatched=total, links=links)
 
 
-@router.get("/{jobID}", summary="Get a job's status", response_model=StatusInfo,
+@router.get("/{jobID}", summary="Get a job's status", operation_id="getJob", response_model=StatusInfo,
             responses=problem_responses(401, 404))
 def get_job(request: Request, state: StateDep, owner: OwnerDep, jobID: JobID) -> StatusInfo:
     """The job's status, progress (0-100), message and timestamps."""
@@ -317,7 +353,7 @@ def get_job(request: Request, state: StateDep, owner: OwnerDep, jobID: JobID) ->
     return status_info(request, job)
 
 
-@router.delete("/{jobID}", summary="Dismiss or remove a job", response_model=StatusInfo,
+@router.delete("/{jobID}", summary="Dismiss or remove a job", operation_id="dismissJob", response_model=StatusInfo,
                responses=problem_responses(401, 404))
 def dismiss_job(request: Request, state: StateDep, owner: OwnerDep, jobID: JobID) -> StatusInfo:
     """A queued or running job is cancelled: it becomes `dismissed` (its worker is
@@ -341,36 +377,75 @@ def dismiss_job(request: Request, state: StateDep, owner: OwnerDep, jobID: JobID
                        message=f"The {job.status.value} job and its files were removed.")
 
 
+RESULT_MEDIA = {o.format: o.media_type for p in PROCESSES.values() for o in p.outputs}
+
+
 @router.get(
     "/{jobID}/results",
     summary="Get a job's results",
-    response_model=Results,
+    operation_id="getResults",
+    response_model=Results | Outputs,
     responses={
-        200: {"description": "The results: JSON (default), the labelled PLY, or the labels as .npy.",
+        200: {"description": "The results: featdet's JSON document (`format=json`, the default for jobs "
+              "submitted with POST /jobs), the OGC outputs document (`format=outputs`, the default for jobs "
+              "created by POST /processes/{processID}/execution), or one output's file.",
               "content": {
-                  PLY: {"schema": {"type": "string", "format": "binary",
-                                   "description": "The input cloud with the labels and scores added, "
-                                   "exactly as `featdet detect` writes it."}},
-                  NPY: {"schema": {"type": "string", "format": "binary",
-                                   "description": "The labels as a NumPy uint8 array of shape (N,)."}},
+                  **{media: {"schema": {"type": "string", "format": "binary",
+                                        "description": "One output's file (see the process description)."}}
+                     for media in sorted(set(RESULT_MEDIA.values()) - {JSON})},
               }},
         **problem_responses(401, 404, 422, 500),
     },
 )
 def get_results(
+    request: Request,
     state: StateDep,
     owner: OwnerDep,
     jobID: JobID,
-    format: Annotated[Literal["json", "ply", "npy"], Query(
-        description="json: labels, counts, metrics, parameters, timings; ply: the labelled "
-        "cloud as the CLI writes it; npy: the labels as a NumPy array.",
-        examples=["json"])] = "json",
-) -> StreamingResponse:
+    format: Annotated[Literal[FORMATS] | None, Query(  # type: ignore[valid-type]
+        description="json: featdet's results document (labels, counts, metrics, parameters, timings); "
+        "outputs: the OGC API - Processes outputs document; ply: the labelled (or segmented) cloud; "
+        "npy: the labels (featdet-detect) or region ids (featdet-segment) as a NumPy array; obj, "
+        "geojson: the polylines of featdet-lines. Default: outputs for jobs created through "
+        "/processes/{processID}/execution, json otherwise.",
+        examples=["json"])] = None,
+) -> Any:
     """The results of a successful job. Until then: 404 with the OGC `result-not-ready`
     type (queued or running), or `job-failed` / `job-dismissed`."""
     job = visible(state.store.get(jobID), owner)
     if job is None:
         raise no_such_job(jobID)
+    check_results_ready(job)
+    if format is None:
+        format = "outputs" if job.outputs is not None else "json"
+    process = PROCESSES[job.process_id]
+    if format == "outputs":
+        return JSONResponse(outputs_document(request, state, job, owner))
+    output = process.by_format(format)
+    if output is None:
+        takes = ", ".join(["json", "outputs", *(o.format for o in process.outputs if o.format != "json")])
+        raise ProblemError(404, BASE + "not-found",
+                           f"Process {job.process_id} has no {format!r} result; its formats are: {takes}.")
+    fh = open_result(state, job, output.file, owner)
+    size = os.fstat(fh.fileno()).st_size
+
+    def chunks() -> Iterator[bytes]:
+        with fh:
+            while data := fh.read(1 << 20):
+                yield data
+
+    kind = "inline" if format == "json" else "attachment"
+    suffix = {"npy": "-labels.npy" if job.process_id == "featdet-detect" else f"-{output.id}.npy"}.get(
+        format, "." + format)
+    return StreamingResponse(chunks(), media_type=output.media_type, headers={
+        "Content-Length": str(size),
+        "Content-Disposition": f'{kind}; filename="featdet-{job.job_id}{suffix}"',
+    })
+
+
+def check_results_ready(job: Job) -> None:
+    """404 with the OGC type while the job runs, or job-failed / job-dismissed."""
+    jobID = job.job_id
     if job.status in UNFINISHED:
         raise ProblemError(404, OGC + "result-not-ready",
                            f"Job {jobID} is {job.status.value} ({job.progress}%); poll /jobs/{jobID} "
@@ -380,25 +455,50 @@ def get_results(
     if job.status == JobStatus.dismissed:
         raise ProblemError(404, BASE + "job-dismissed", f"Job {jobID} was dismissed, so it has no results.")
     assert job.status in FINISHED
-    name, media_type, suffix = RESULT_FILES[format]
+
+
+def open_result(state, job: Job, name: str, owner: str | None):
+    """One of the job's result files, open for reading."""
     try:
         # Opened here, not when the body is sent: a DELETE racing this request removes
         # the name, not the data being served.
-        fh = open(job.result_dir / name, "rb")
+        return open(job.result_dir / name, "rb")
     except FileNotFoundError:
-        if visible(state.store.get(jobID), owner) is None:  # removed meanwhile
-            raise no_such_job(jobID) from None
+        if visible(state.store.get(job.job_id), owner) is None:  # removed meanwhile
+            raise no_such_job(job.job_id) from None
         raise ProblemError(500, BASE + "internal-error",
-                           f"The results of job {jobID} are missing from the data directory.") from None
-    size = os.fstat(fh.fileno()).st_size
+                           f"The results of job {job.job_id} are missing from the data directory.") from None
 
-    def chunks() -> Iterator[bytes]:
-        with fh:
-            while data := fh.read(1 << 20):
-                yield data
 
-    kind = "inline" if format == "json" else "attachment"
-    return StreamingResponse(chunks(), media_type=media_type, headers={
-        "Content-Length": str(size),
-        "Content-Disposition": f'{kind}; filename="featdet-{job.job_id}{suffix}"',
-    })
+def outputs_document(request: Request, state, job: Job, owner: str | None) -> dict[str, Any]:
+    """The OGC outputs document of a successful job: output id -> inline value or link.
+
+    The outputs and transmission modes are those of the execute request (all outputs,
+    each in its default mode, when it named none).
+    """
+    process = PROCESSES[job.process_id]
+    root = request.scope.get("root_path", "")
+    with open_result(state, job, files.RESULT_JSON, owner) as fh:
+        document = json.load(fh)
+    wanted = job.outputs or {o.id: {} for o in process.outputs}
+    out: dict[str, Any] = {}
+    for output_id, spec in wanted.items():
+        o = process.output(output_id)
+        if o is None:
+            continue
+        mode = (spec or {}).get("transmissionMode") or o.transmission
+        if mode == "reference":
+            out[o.id] = {"href": f"{root}/jobs/{job.job_id}/results?format={o.format}", "rel": REL_RESULTS,
+                         "type": o.media_type, "title": o.title}
+        elif o.value is not None:
+            value = o.value(document)
+            out[o.id] = {"value": value, "mediaType": o.media_type} if isinstance(value, dict) else value
+        else:
+            with open_result(state, job, o.file, owner) as fh:
+                data = fh.read()
+            if o.media_type.startswith(("text/", "model/obj")):
+                out[o.id] = {"value": data.decode("utf-8"), "mediaType": o.media_type}
+            else:
+                out[o.id] = {"value": base64.b64encode(data).decode("ascii"), "mediaType": o.media_type,
+                             "encoding": "base64"}
+    return out

@@ -21,27 +21,42 @@ def sample_path():
     return resources.files("featdet") / "data" / "sample.ply"
 
 
-@router.get("/", summary="Landing page", response_model=Landing)
-def landing(request: Request) -> Landing:
-    """What this service is, with links to its API description, jobs, sample and checks."""
-    root = request.scope.get("root_path", "")
+OGC_REL = "http://www.opengis.net/def/rel/ogc/1.0/"
+JSON = "application/json"
+
+
+def landing_document(root: str = "") -> Landing:
+    """The JSON landing page, for a server mounted at ``root`` (the one place it is built:
+    any other rendering of ``GET /`` starts from this)."""
     return Landing(
         title="featdet",
         description="Feature detection on point clouds (Robust and Accurate Feature Detection "
-        "on Point Clouds, CAD 2023). POST a cloud to /jobs, poll the job, fetch its results.",
+        "on Point Clouds, CAD 2023), as OGC API - Processes: detection, segmentation and "
+        "feature lines. POST a cloud to /jobs or an execute request to "
+        "/processes/{processID}/execution, poll the job, fetch its results.",
         version=__version__,
         links=[
+            Link(href=f"{root}/", rel="self", type=JSON, title="This document"),
             Link(href=f"{root}/openapi.json", rel="service-desc",
                  type="application/vnd.oai.openapi+json;version=3.1", title="OpenAPI description"),
             Link(href=f"{root}/docs", rel="service-doc", type="text/html", title="Interactive API documentation"),
-            Link(href=f"{root}/jobs", rel="http://www.opengis.net/def/rel/ogc/1.0/job-list",
-                 type="application/json", title="Jobs"),
+            Link(href=f"{root}/conformance", rel="http://www.opengis.net/def/rel/ogc/1.0/conformance",
+                 type=JSON, title="Conformance classes"),
+            Link(href=f"{root}/processes", rel=OGC_REL + "processes", type=JSON, title="Processes"),
+            Link(href=f"{root}/jobs", rel=OGC_REL + "job-list", type=JSON, title="Jobs"),
             Link(href=f"{root}/samples/cube.ply", rel="enclosure", type=PLY_TYPE,
                  title="Sample cloud (cube, ground truth in 'label')"),
-            Link(href=f"{root}/health", rel="status", type="application/json", title="Liveness"),
-            Link(href=f"{root}/ready", rel="status", type="application/json", title="Readiness"),
+            Link(href=f"{root}/health", rel="status", type=JSON, title="Liveness"),
+            Link(href=f"{root}/ready", rel="status", type=JSON, title="Readiness"),
         ],
     )
+
+
+@router.get("/", summary="Landing page", operation_id="getLandingPage", response_model=Landing)
+def landing(request: Request) -> Landing:
+    """What this service is, with links to its API description, conformance, processes,
+    jobs, sample and checks (OGC API - Processes landing page)."""
+    return landing_document(request.scope.get("root_path", ""))
 
 
 @router.get(

@@ -68,7 +68,10 @@ def test_every_field_has_description_and_example():
             body = op.get("requestBody", {}).get("content", {})
             for media in body.values():
                 assert media.get("example"), f"{method} {path} request body has no example"
-                for prop, sub in media["schema"]["properties"].items():
+                schema = media["schema"]
+                if "$ref" in schema:
+                    schema = doc["components"]["schemas"][schema["$ref"].rsplit("/", 1)[-1]]
+                for prop, sub in schema["properties"].items():
                     if not sub.get("description"):
                         missing.append(f"{method} {path} body.{prop}: description")
     assert not missing, "\n".join(missing)

@@ -90,4 +90,6 @@ def test_an_older_store_gains_the_new_columns(tmp_path):
     store = SQLiteJobStore(db, tmp_path)
     job = store.get("old")
     assert job.owner is None and job.attempts == 0 and job.status == JobStatus.running
-    assert store._conn().execute("PRAGMA user_version").fetchone()[0] == 3
+    # An old job ran the detection and was submitted with POST /jobs (featdet's results document).
+    assert (job.process_id, job.options, job.outputs) == ("featdet-detect", {}, None)
+    assert store._conn().execute("PRAGMA user_version").fetchone()[0] == 4
