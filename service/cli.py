@@ -93,10 +93,15 @@ def _add_submit_arguments(p: argparse.ArgumentParser) -> None:
                    metavar="URL", help="Service URL [env FEATDET_SERVER] (default http://127.0.0.1:8000).")
     p.add_argument("--params", default=None, metavar="JSON",
                    help='Parameters as a JSON object, e.g. \'{"alpha": 0.1, "truth": "label"}\'.')
+    p.add_argument("--process", default="featdet-detect", metavar="ID",
+                   help="Process to run: featdet-detect (default), featdet-segment or featdet-lines "
+                   "(GET /processes on the server lists them); its own parameters go in --params too.")
     p.add_argument("--wait", action="store_true",
                    help="Wait for the job to finish, with a progress bar; print the results summary.")
-    p.add_argument("-o", "--output", type=Path, metavar="OUT.ply",
-                   help="Save the labelled PLY here (implies --wait).")
+    p.add_argument("-o", "--output", type=Path, metavar="OUT",
+                   help="Save a result file here (implies --wait); its extension picks which: .ply the "
+                   "labelled (segmented) cloud, .npy the labels (region ids), .obj or .geojson the "
+                   "polylines of featdet-lines.")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="Give up waiting after S seconds (the job keeps running).")
     p.add_argument("--quiet", action="store_true", help="No progress bar.")
@@ -164,8 +169,10 @@ def run_submit(args: argparse.Namespace) -> int:
     try:
         with httpx.Client(base_url=base, timeout=httpx.Timeout(60.0, connect=10.0), headers=headers) as client:
             with open(args.file, "rb") as fh:
-                data = {"params": args.params} if args.params is not None else None
-                r = client.post("/jobs", files={"file": (args.file.name, fh)}, data=data)
+                data = {"params": args.params} if args.params is not None else {}
+                if args.process != "featdet-detect":  # older servers know no 'process' field
+                    data["process"] = args.process
+                r = client.post("/jobs", files={"file": (args.file.name, fh)}, data=data or None)
             if r.status_code != 201:
                 return fail(_problem_text(r))
             info = r.json()
@@ -207,10 +214,12 @@ def _wait(client: Any, job_url: str, info: dict[str, Any], args: argparse.Namesp
     r = client.get(f"{job_url}/results")
     if r.status_code != 200:
         return fail(_problem_text(r))
-    summary = {k: v for k, v in r.json().items() if k != "labels"}
+    # The per-point arrays and the polylines go to files, not to the summary on stdout.
+    summary = {k: v for k, v in r.json().items() if k not in ("labels", "segments", "lines")}
     if args.output is not None:
+        fmt = {".npy": "npy", ".obj": "obj", ".geojson": "geojson"}.get(args.output.suffix.lower(), "ply")
         tmp = args.output.with_name(args.output.name + ".part")
-        with client.stream("GET", f"{job_url}/results", params={"format": "ply"}) as resp:
+        with client.stream("GET", f"{job_url}/results", params={"format": fmt}) as resp:
             if resp.status_code != 200:
                 resp.read()
                 return fail(_problem_text(resp))

@@ -96,13 +96,16 @@ class Server:
 
 
 def submit(client: httpx.Client, path: Path = SAMPLE, params: dict | str | None = None,
-           filename: str | None = None, content: bytes | None = None) -> httpx.Response:
-    """POST /jobs with a file (from ``path`` or ``content``) and optional params."""
+           filename: str | None = None, content: bytes | None = None, process: str | None = None) -> httpx.Response:
+    """POST /jobs with a file (from ``path`` or ``content``), optional params and process."""
     import json
 
-    data = None
+    data = {}
     if params is not None:
-        data = {"params": params if isinstance(params, str) else json.dumps(params)}
+        data["params"] = params if isinstance(params, str) else json.dumps(params)
+    if process is not None:
+        data["process"] = process
+    data = data or None
     body = content if content is not None else path.read_bytes()
     return client.post("/jobs", files={"file": (filename or path.name, body)}, data=data)
 

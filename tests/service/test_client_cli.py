@@ -55,3 +55,16 @@ def test_submit_reports_problems(server, tmp_path, capsys):
     assert submit_main([str(tmp_path / "missing.ply"), "--server", server.url]) == 2
     assert submit_main([str(SAMPLE), "--server", "http://127.0.0.1:9"]) == 1
     assert "cannot talk to" in capsys.readouterr().err
+
+
+def test_submit_any_process(server, tmp_path, capsys):
+    out = tmp_path / "lines.obj"
+    code = submit_main([str(SAMPLE), "--server", server.url, "--process", "featdet-lines", "--quiet", "-o", str(out)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    summary = json.loads(captured.out)
+    assert summary["process"] == "featdet-lines" and summary["polylines"] >= 1 and "lines" not in summary
+    text = out.read_text()
+    assert sum(line.startswith("l ") for line in text.splitlines()) == summary["polylines"]
+    assert submit_main([str(SAMPLE), "--server", server.url, "--process", "featdet-nope"]) == 1
+    assert "Unknown process 'featdet-nope'" in capsys.readouterr().err
