@@ -198,6 +198,13 @@ def _openapi(app: FastAPI, optional_auth: bool = True) -> dict[str, Any]:
     for op_id, code in (("submitJob", "201"), ("execute", "201")):
         ops[op_id]["responses"][code]["links"] = _job_links("GetJobStatus", "GetJobResults", "DismissJob")
     ops["getJob"]["responses"]["200"]["links"] = _job_links("GetJobResults", "DismissJob")
+    for op_id, pointer in (("getProcesses", "$response.body#/processes/0/id"), ("describeProcess", "$response.body#/id")):
+        ops[op_id]["responses"]["200"]["links"] = {
+            "Execute": {"operationId": "execute", "description": "Execute this process.",
+                        "parameters": {"processID": pointer}},
+            **({"DescribeProcess": {"operationId": "describeProcess", "description": "The first process's description.",
+                                    "parameters": {"processID": pointer}}} if op_id == "getProcesses" else {}),
+        }
     app.openapi_schema = doc
     return doc
 
