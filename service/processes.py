@@ -34,8 +34,20 @@ from featdet.params import DetectParams
 
 from . import __version__, files, runners
 from .schemas import TRUTH_DESCRIPTION
-from .uploads import CLOUD_MEDIA_TYPES
 
+
+#: Media types a cloud may be sent as -> the reader's format (its file extension): an OGC
+#: input's mediaType, or a multipart part's Content-Type when the file name has no known
+#: extension (the extension wins).
+CLOUD_MEDIA_TYPES: dict[str, str] = {
+    "application/x-ply": "ply",
+    "application/ply": "ply",
+    "text/x-xyz": "xyz",
+    "text/plain": "txt",
+    "text/csv": "csv",
+    "application/x-npy": "npy",
+    "application/x-npz": "npz",
+}
 
 JSON, PLY, NPY = "application/json", "application/x-ply", "application/x-npy"
 OBJ, GEOJSON = "model/obj", "application/geo+json"

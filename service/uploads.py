@@ -23,18 +23,8 @@ from python_multipart.multipart import MultipartParser, MultipartState, parse_op
 from starlette.requests import ClientDisconnect, Request
 
 from .problems import BASE, ProblemError, insufficient_storage
+from .processes import CLOUD_MEDIA_TYPES
 
-#: Media types a cloud may be sent as -> the reader's format (its file extension). The
-#: file name's extension wins; the part's Content-Type is used when it has none.
-CLOUD_MEDIA_TYPES: dict[str, str] = {
-    "application/x-ply": "ply",
-    "application/ply": "ply",
-    "text/x-xyz": "xyz",
-    "text/plain": "txt",
-    "text/csv": "csv",
-    "application/x-npy": "npy",
-    "application/x-npz": "npz",
-}
 
 FILE_FIELD, PARAMS_FIELD, PROCESS_FIELD = "file", "params", "process"
 TEXT_FIELDS = (PARAMS_FIELD, PROCESS_FIELD)

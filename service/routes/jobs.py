@@ -19,15 +19,14 @@ from featdet.io import inspect_cloud
 from featdet.params import parse_params
 
 from .. import files, memory
-from ..auth import OwnerDep
-from ..processes import FORMATS, PROCESSES, Process, extra_per_point, split_inputs
-from ..deps import StateDep
+from ..deps import OwnerDep, StateDep
 from ..executor import ExecutorStopped, QueueFull
 from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
 from ..schemas import REL_RESULTS, JobList, Link, Outputs, Results, StatusInfo
 from ..store import FINISHED, UNFINISHED, Job, JobStatus
-from ..uploads import CLOUD_MEDIA_TYPES, receive_upload
+from ..processes import CLOUD_MEDIA_TYPES, FORMATS, PROCESSES, Process, extra_per_point, split_inputs
+from ..uploads import receive_upload
 
 _EXTENSIONS = sorted(set(CLOUD_MEDIA_TYPES.values()))
 

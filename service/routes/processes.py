@@ -23,15 +23,15 @@ from pydantic import ValidationError
 from featdet.errors import ParameterError
 
 from .. import files, memory
-from ..auth import OwnerDep
-from ..deps import StateDep
+from ..deps import OwnerDep, StateDep
 from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
-from ..processes import PROCESSES, Process, describe_inputs, describe_outputs, extra_per_point, split_inputs
 from ..schemas import (Conformance, ExecuteRequest, Link, Outputs, ProcessDescription, ProcessList,
                        ProcessSummary, StatusInfo)
 from ..store import FINISHED, Job, JobStatus
-from ..uploads import CLOUD_MEDIA_TYPES, extension_of, receive_body
+from ..processes import (CLOUD_MEDIA_TYPES, PROCESSES, Process, describe_inputs, describe_outputs,
+                         extra_per_point, split_inputs)
+from ..uploads import extension_of, receive_body
 from .jobs import (_reason, check_declared, check_quota, enqueue, outputs_document, status_info, visible)
 
 router = APIRouter(tags=["processes"])
