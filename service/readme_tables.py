@@ -53,7 +53,22 @@ def settings_table() -> str:
     return "\n".join(rows)
 
 
-TABLES = {"parameters": parameters_table, "configuration": settings_table}
+def processes_table() -> str:
+    """One row per entry of the process table: its own parameters and its outputs."""
+    from .processes import PROCESSES
+
+    rows = ["| Process | Its own parameters (besides the detection's and `truth`) | Outputs (`?format=`, media type) |",
+            "| --- | --- | --- |"]
+    for p in PROCESSES.values():
+        own = "; ".join(f"`{name}` (default `{json.dumps(f.default)}`): {(f.description or '').rstrip('.')}"
+                        for name, f in p.options.model_fields.items()) or "none"
+        outs = "; ".join(f"`{o.id}` (`{o.format}`, `{o.media_type}`{', inline by default' if o.transmission == 'value' else ''})"
+                         for o in p.outputs)
+        rows.append(f"| `{p.id}`: {_cell(p.description)} | {_cell(own)} | {_cell(outs)} |")
+    return "\n".join(rows)
+
+
+TABLES = {"parameters": parameters_table, "configuration": settings_table, "processes": processes_table}
 
 
 def render(text: str) -> str:

@@ -26,7 +26,8 @@ def test_export_check_mode(tmp_path, capsys):
     stale, stale_readme = tmp_path / "openapi.json", tmp_path / "README.md"
     stale.write_text("{}")
     stale_readme.write_text("<!-- BEGIN parameters -->\nSTALE-TABLE\n<!-- END parameters -->\n"
-                            "<!-- BEGIN configuration -->\n<!-- END configuration -->\n")
+                            "<!-- BEGIN configuration -->\n<!-- END configuration -->\n"
+                            "<!-- BEGIN processes -->\n<!-- END processes -->\n")
     assert export_main(["--check", "-o", str(stale), "--readme", str(stale_readme)]) == 1
     assert export_main(["-o", str(stale), "--readme", str(stale_readme)]) == 0
     assert stale.read_text() == render_openapi()
