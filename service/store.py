@@ -98,10 +98,10 @@ class JobStore(Protocol):
 
     def list(
         self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0,
-        owner: str | None = None,
+        owner: str | None = None, process_ids: Sequence[str] = (),
     ) -> tuple[list[Job], int]:
-        """Jobs newest first, and the number matching ``statuses`` (all when empty) and
-        ``owner`` (any when None)."""
+        """Jobs newest first, and the number matching ``statuses`` (all when empty),
+        ``owner`` (any when None) and ``process_ids`` (any when empty)."""
         ...
 
     def count_by_status(self) -> dict[JobStatus, int]: ...
@@ -293,7 +293,7 @@ class SQLiteJobStore:
 
     def list(
         self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0,
-        owner: str | None = None,
+        owner: str | None = None, process_ids: Sequence[str] = (),
     ) -> tuple[list[Job], int]:
         clauses, args = [], []
         if statuses:
@@ -302,6 +302,9 @@ class SQLiteJobStore:
         if owner is not None:
             clauses.append("owner = ?")
             args.append(owner)
+        if process_ids:
+            clauses.append(f"process_id IN ({', '.join('?' * len(process_ids))})")
+            args.extend(process_ids)
         where = ("WHERE " + " AND ".join(clauses)) if clauses else ""
         conn = self._conn()
         total = conn.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0]

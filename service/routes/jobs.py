@@ -7,6 +7,7 @@ import json
 import os
 import threading
 import uuid
+from urllib.parse import quote
 from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
@@ -324,12 +325,19 @@ def list_jobs(
     limit: Annotated[int, Query(ge=1, le=1000, description="Jobs per page.", examples=[50])] = 50,
     offset: Annotated[int, Query(ge=0, le=1_000_000_000, description="Jobs to skip (newest first).",
                                  examples=[0])] = 0,
+    processID: Annotated[list[str], Query(
+        description="Only jobs of these processes (repeat the parameter for several).",
+        examples=[["featdet-detect"]])] = [],
+    type: Annotated[list[Literal["process"]], Query(
+        description="Only jobs of this kind; every job is a 'process' job (OGC API - Processes).",
+        examples=[["process"]])] = [],
 ) -> JobList:
-    """Jobs newest first, one page at a time, optionally filtered by status. With API
-    keys, only the caller's jobs."""
-    jobs, total = state.store.list(status, limit=limit, offset=offset, owner=owner)
+    """Jobs newest first, one page at a time, optionally filtered by status and process.
+    With API keys, only the caller's jobs."""
+    jobs, total = state.store.list(status, limit=limit, offset=offset, owner=owner, process_ids=processID)
     root = request.scope.get("root_path", "")
-    filt = "".join(f"&status={s.value}" for s in status)
+    filt = "".join(f"&status={s.value}" for s in status) + "".join(
+        f"&processID={quote(p, safe='')}" for p in processID) + "".join(f"&type={t}" for t in type)
 
     def page(rel: str, off: int, title: str) -> Link:
         return Link(href=f"{root}/jobs?limit={limit}&offset={off}{filt}", rel=rel, type=JSON, title=title)

@@ -102,3 +102,16 @@ def test_noise_widens_the_estimate_within_the_detectors_bounds():
     # Numba sums each wide ball in a grid scan: nothing stored beyond the per-point cost.
     fused = memory.COSTS["numba"]
     assert memory.estimate_bytes(10**6, 50, cost=fused, wide=True) == memory.estimate_bytes(10**6, 50, cost=fused)
+
+
+def test_a_process_step_adds_its_bytes_per_point_to_the_estimate():
+    from service.processes import PROCESSES, extra_per_point
+
+    assert extra_per_point("featdet-detect", {}) == 0
+    seg, lines = extra_per_point("featdet-segment", {}), extra_per_point("featdet-lines", {})
+    assert seg > 0 and lines > 0
+    assert extra_per_point("featdet-segment", {"neighbours": 32}) > seg  # more links, more bytes
+    n, k = 1_000_000, 10.0
+    base = memory.estimate_bytes(n, k)
+    assert memory.estimate_bytes(n, k, extra_per_point=seg) - base == pytest.approx(memory.SAFETY * n * seg, rel=1e-6)
+    assert set(PROCESSES) >= {"featdet-detect", "featdet-segment", "featdet-lines"}

@@ -260,3 +260,16 @@ def test_landing_links_resolve(ogc):
         r = ogc.get(link["href"])
         assert r.status_code == 200, link
         assert r.headers["content-type"].split(";")[0] in (link["type"].split(";")[0], "application/json"), link
+
+
+def test_job_list_filters_by_process(ogc):
+    r = submit(ogc, process="featdet-lines")
+    job_id = r.json()["jobID"]
+    page = ogc.get("/jobs", params={"processID": "featdet-lines", "type": "process", "limit": 1000}).json()
+    assert job_id in {j["jobID"] for j in page["jobs"]}
+    assert {j["processID"] for j in page["jobs"]} == {"featdet-lines"}
+    assert "processID=featdet-lines" in page["links"][0]["href"]
+    others = ogc.get("/jobs", params={"processID": "featdet-segment", "limit": 1000}).json()
+    assert job_id not in {j["jobID"] for j in others["jobs"]}
+    assert_problem(ogc.get("/jobs", params={"type": "nope"}), 422, "invalid-request", "query.type.0")
+    wait_for(ogc, job_id)
