@@ -176,7 +176,8 @@ PROCESSES: dict[str, Process] = {p.id: p for p in (
         "With the defaults the sample cube splits into its 6 faces.",
         options=SegmentOptions,
         runner=runners.run_segment,
-        # knn of k+1 neighbours and the sparse graph over it: ~110 bytes per point and link.
+        # knn of k+1 neighbours and the sparse graph over it: ~110 bytes per point and link
+        # (measured on a 200K cube with the defaults: 365 bytes per point beyond the detection).
         memory_per_point=lambda o: 110.0 * (o.neighbours + 1),  # type: ignore[attr-defined]
         keywords=("point cloud", "segmentation", "region growing"),
         outputs=(
@@ -198,8 +199,10 @@ PROCESSES: dict[str, Process] = {p.id: p for p in (
         options=LinesOptions,
         runner=runners.run_lines,
         # The refinement's per-neighbour arrays (offsets, 3x3 products) over the feature points,
-        # ~150 bytes per neighbour in a ball of refine_radius; bounded as if every point were one.
-        memory_per_point=lambda o: 150.0 * max(math.pi * o.refine_radius**2, 1.0),  # type: ignore[attr-defined]
+        # ~150 bytes per neighbour in a ball of refine_radius, counted for a quarter of the
+        # points (features are typically under 15 % of a cloud). Measured on a 200K cube with
+        # the defaults: the step stays under the detection's own peak.
+        memory_per_point=lambda o: 0.25 * 150.0 * max(math.pi * o.refine_radius**2, 1.0),  # type: ignore[attr-defined]
         keywords=("point cloud", "feature lines", "polylines"),
         outputs=(
             Output("lines", "Polylines (GeoJSON)", "The polylines as a GeoJSON MultiLineString geometry whose "
