@@ -133,7 +133,7 @@ def create_app(settings: Settings | None = None, executor_factory: ExecutorFacto
             allow_origins=list(settings.cors_origins),
             allow_methods=["GET", "POST", "DELETE"],
             allow_headers=["*"],
-            expose_headers=["Location", "Retry-After"],
+            expose_headers=["Location", "Retry-After", "Preference-Applied"],
         )
     app.add_middleware(RequestContextMiddleware)  # outermost: ids on CORS answers too
     install_handlers(app)

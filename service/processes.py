@@ -160,11 +160,11 @@ PROCESSES: dict[str, Process] = {p.id: p for p in (
         options=NoOptions,
         runner=runners.run_detect,
         keywords=("point cloud", "feature detection", "edges"),
-        outputs=(
-            LABELS,
+        outputs=(  # the cloud first: the statusInfo links keep their order (JSON, PLY, NPY)
             Output("cloud", "Labelled cloud", "The input cloud with scalar_label, scalar_saliency, "
                    "scalar_boundary and label colours, as `featdet detect -o` writes it (binary PLY).",
                    "ply", files.RESULT_PLY, PLY),
+            LABELS,
             _summary_output("The detection's summary"),
         ),
     ),

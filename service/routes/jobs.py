@@ -397,8 +397,10 @@ RESULT_MEDIA = {o.format: o.media_type for p in PROCESSES.values() for o in p.ou
               "submitted with POST /jobs), the OGC outputs document (`format=outputs`, the default for jobs "
               "created by POST /processes/{processID}/execution), or one output's file.",
               "content": {
-                  **{media: {"schema": {"type": "string", "format": "binary",
-                                        "description": "One output's file (see the process description)."}}
+                  **{media: {"schema": {"type": "object", "description": "A GeoJSON Feature (the polylines)."}
+                             if media.endswith("+json") else
+                             {"type": "string", "format": "binary",
+                              "description": "One output's file (see the process description)."}}
                      for media in sorted(set(RESULT_MEDIA.values()) - {JSON})},
               }},
         **problem_responses(401, 404, 422, 500),
