@@ -1,4 +1,4 @@
-"""Speed and memory benchmark (issue 5): ``python bench/perf.py``.
+"""Speed and memory benchmark: ``python bench/perf.py``.
 
 Fandisk (``featdet.mesh.fandisk``, sampled uniformly by area, x y z only) at 50K,
 200K, 1M, 4M and 10M points, written once to ``bench/out/fandisk_<n>.ply``. Each
@@ -65,8 +65,8 @@ TARGETS = {200_000: (1.5, None), 1_000_000: (8.0, 1536.0), 10_000_000: (None, 81
 NOTES = [
     "### How",
     "",
-    "- Backend: compiled Numba kernels (`featdet/_kernels.py`, cached on disk, loaded by "
-    "`featdet._kernels.warm_up()` in each service worker) with the NumPy code kept as the reference "
+    "- Backend: compiled Numba kernels (`featdet/kernels/`, cached on disk, loaded by "
+    "`featdet.kernels.warmup.warm_up()` in each service worker) with the NumPy code kept as the reference "
     "(`FEATDET_BACKEND=numpy`); `tests/test_kernels.py` runs each check on both and against brute force.",
     "- The detector works on the points in grid order (`neighbors.spatial_order`) and returns results "
     "in input order: neighbours are near in memory for every kernel.",
@@ -81,7 +81,7 @@ NOTES = [
     "- Process overhead: the interpreter, NumPy, pydantic and Numba imports and the loading of the "
     "cached kernels are a fixed cost per `featdet detect` process (measured above); `gc.freeze()` "
     "before exit saves the final collection over Numba's objects (~0.15 s). The service pays it once "
-    "per worker (`featdet._kernels.warm_up()` in the worker initializer).",
+    "per worker (`featdet.kernels.warmup.warm_up()` in the worker initializer).",
 ]
 
 
@@ -410,7 +410,7 @@ def markdown(result: dict) -> str:
             "(importing Numba and loading its cached kernels; ~0 with the NumPy backend)."
         )
     tables = [(f"`featdet detect`, {TITLES.get(p, p)}", rows) for p, rows in result["cli"].items()]
-    tables += [(f"NumPy reference path (`FEATDET_BACKEND=numpy`, i.e. before issue 5), {p}", rows)
+    tables += [(f"NumPy reference path (`FEATDET_BACKEND=numpy`, i.e. without the compiled kernels), {p}", rows)
                for p, rows in result.get("reference", {}).items()]
     for title, rows in tables:
         lines.append("")
@@ -430,7 +430,7 @@ def markdown(result: dict) -> str:
     targets = result.get("targets")
     if targets:
         lines.append("")
-        lines.append("### Targets (issue 5; defaults, this machine)")
+        lines.append("### Targets (defaults, this machine)")
         lines.append("")
         lines.append("| target | measured | met |")
         lines.append("|---|---|---|")
