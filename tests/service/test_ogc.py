@@ -272,3 +272,13 @@ def test_job_list_filters_by_process(ogc):
     assert job_id not in {j["jobID"] for j in others["jobs"]}
     assert_problem(ogc.get("/jobs", params={"type": "nope"}), 422, "invalid-request", "query.type.0")
     wait_for(ogc, job_id)
+
+
+def test_upload_without_extension_is_read_by_its_declared_media_type(ogc):
+    """POST /jobs declares the file part's media types; a part named without a known
+    extension is read by its Content-Type (the extension wins when there is one)."""
+    body = SAMPLE.read_bytes()
+    r = ogc.post("/jobs", files={"file": ("cloud", body, "application/x-ply")})
+    assert r.status_code == 201, r.text
+    assert wait_for(ogc, r.json()["jobID"])["status"] == "successful"
+    assert_problem(ogc.post("/jobs", files={"file": ("cloud", body, "image/png")}), 415, "unsupported-format", "file")
