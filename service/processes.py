@@ -86,6 +86,14 @@ class Process:
     memory_per_point: Callable[[BaseModel], float] = lambda options: 0.0
     keywords: tuple[str, ...] = ()
     version: str = __version__
+    # Share of the detection's progress range (10-90 %) left to the runner, and the name
+    # of its entry in the results' timings.
+    step_share: float = 0.25
+    step: str = ""  # default: the id without 'featdet-'
+
+    @property
+    def step_name(self) -> str:
+        return self.step or self.id.removeprefix("featdet-")
 
     def output(self, output_id: str) -> Output | None:
         return next((o for o in self.outputs if o.id == output_id), None)
@@ -159,6 +167,8 @@ PROCESSES: dict[str, Process] = {p.id: p for p in (
         "Robust and Accurate Feature Detection on Point Clouds (CAD 2023).",
         options=NoOptions,
         runner=runners.run_detect,
+        step_share=0.0,  # its runner only writes the labelled PLY
+        step="write",
         keywords=("point cloud", "feature detection", "edges"),
         outputs=(  # the cloud first: the statusInfo links keep their order (JSON, PLY, NPY)
             Output("cloud", "Labelled cloud", "The input cloud with scalar_label, scalar_saliency, "
@@ -219,6 +229,9 @@ PROCESSES: dict[str, Process] = {p.id: p for p in (
         ),
     ),
 )}
+
+#: The process of a job that names none (POST /jobs without a 'process' field, older jobs).
+DEFAULT_PROCESS = "featdet-detect"
 
 #: ?format= names of GET /jobs/{jobID}/results: every output's file, plus the OGC outputs document.
 FORMATS = ("json", "outputs", *sorted({o.format for p in PROCESSES.values() for o in p.outputs} - {"json"}))

@@ -221,9 +221,8 @@ def run_pipeline(
     process = PROCESSES[process_id]
     opts = parse_options(process, options or {})
     extra = process.memory_per_point(opts)
-    # The detection fills DETECT..DETECT_END alone; a process with a step of its own
-    # leaves the last quarter of that range to it.
-    detect_end = DETECT_END if process_id == "featdet-detect" else DETECT + 0.75 * (DETECT_END - DETECT)
+    # The detection fills DETECT..DETECT_END but the share the process's own step takes.
+    detect_end = DETECT + (1.0 - process.step_share) * (DETECT_END - DETECT)
 
     t0 = time.perf_counter()
     report(READ, "Reading the input cloud.")
@@ -261,21 +260,20 @@ def run_pipeline(
     partial = files.partial_result_dir(result_dir)
     files.remove_results(result_dir)  # leftovers of an earlier, interrupted run
     partial.mkdir(parents=True)
-    step_start = detect_end if process_id != "featdet-detect" else WRITE
+    step_start = min(detect_end, WRITE)
 
     def step_progress(fraction: float, message: str) -> None:
         fraction = min(max(float(fraction), 0.0), 1.0)
         report(step_start + (WRITE - step_start) * fraction, message)
 
-    report(step_start, "Writing the results." if process_id == "featdet-detect" else "Running " + process.title + ".")
+    report(step_start, "Writing the results." if process.step_share == 0 else f"Running {process.title.lower()}.")
     extra_doc, message = process.runner(RunContext(cloud, detection, opts, partial, step_progress))
     buf = io.BytesIO()
     np.save(buf, labels, allow_pickle=False)
     files.atomic_write_bytes(partial / files.LABELS_NPY, buf.getvalue())
     timings = {k: round(float(v), 6) for k, v in detection.timings.items()}
     timings["read"] = round(t_read, 6)
-    timings[process_id.removeprefix("featdet-") if process_id != "featdet-detect" else "write"] = round(
-        time.perf_counter() - t1, 6)
+    timings[process.step_name] = round(time.perf_counter() - t1, 6)
     timings["total"] = round(time.perf_counter() - t0, 6)
     counts = {k: int(v) for k, v in detection.counts.items()}
     document = {
@@ -286,7 +284,7 @@ def run_pipeline(
         "parameters": {**_plain(detection.params.as_dict()), "truth": truth},
         "timings": timings,
     }
-    if process_id != "featdet-detect":
+    if process.options.model_fields:  # a process without options (detection) keeps the old document
         document["process"] = process_id
         document["options"] = opts.model_dump()
     document.update(extra_doc)

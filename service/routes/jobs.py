@@ -26,7 +26,8 @@ from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
 from ..schemas import REL_RESULTS, JobList, Link, Outputs, Results, StatusInfo
 from ..store import FINISHED, UNFINISHED, Job, JobStatus
-from ..processes import CLOUD_MEDIA_TYPES, FORMATS, PROCESSES, Process, extra_per_point, split_inputs
+from ..processes import (CLOUD_MEDIA_TYPES, DEFAULT_PROCESS, FORMATS, PROCESSES, Process, extra_per_point,
+                         split_inputs)
 from ..uploads import receive_upload
 
 _EXTENSIONS = sorted(set(CLOUD_MEDIA_TYPES.values()))
@@ -44,7 +45,7 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
                 message: str | None = None) -> StatusInfo:
     root = request.scope.get("root_path", "")
     href = f"{root}/jobs/{job.job_id}"
-    process = PROCESSES.get(job.process_id, PROCESSES["featdet-detect"])
+    process = PROCESSES.get(job.process_id, PROCESSES[DEFAULT_PROCESS])
     links = [Link(href=href, rel="self", type=JSON, title="This job's status"),
              Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON,
                   title="Results (OGC outputs document)" if job.outputs is not None else "Results (JSON)")]
@@ -74,7 +75,7 @@ def parse_job_params(text: str | None, process: Process | None = None
     """The ``params`` form field -> (detection parameters, truth, the process's options).
 
     Raises on any problem."""
-    process = process or PROCESSES["featdet-detect"]
+    process = process or PROCESSES[DEFAULT_PROCESS]
     if text is None or not text.strip():
         return {}, None, {}
     try:
@@ -102,7 +103,7 @@ def parse_job_params(text: str | None, process: Process | None = None
 def process_of(name: str | None) -> Process:
     """The ``process`` form field -> its registry entry (default featdet-detect)."""
     if name is None or not name.strip():
-        return PROCESSES["featdet-detect"]
+        return PROCESSES[DEFAULT_PROCESS]
     process = PROCESSES.get(name.strip())
     if process is None:
         raise ProblemError(422, BASE + "invalid-parameter",
@@ -240,7 +241,7 @@ SUBMIT_BODY = {
                     "process": {
                         "type": "string",
                         "enum": list(PROCESSES),
-                        "default": "featdet-detect",
+                        "default": DEFAULT_PROCESS,
                         "description": "Optional: the process to run (GET /processes); default featdet-detect.",
                     },
                 },
@@ -444,8 +445,7 @@ def get_results(
                 yield data
 
     kind = "inline" if format == "json" else "attachment"
-    suffix = {"npy": "-labels.npy" if job.process_id == "featdet-detect" else f"-{output.id}.npy"}.get(
-        format, "." + format)
+    suffix = f"-{output.id}.npy" if format == "npy" else "." + format  # featdet-<id>-labels.npy as before
     return StreamingResponse(chunks(), media_type=output.media_type, headers={
         "Content-Length": str(size),
         "Content-Disposition": f'{kind}; filename="featdet-{job.job_id}{suffix}"',
