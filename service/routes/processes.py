@@ -178,7 +178,7 @@ async def execute(
         wanted = check_outputs(process, req.outputs)
         path, ext = await receive_cloud(cloud, dest, state)
         points = await run_in_threadpool(check_declared, path, ext, params, settings,
-                                         extra_per_point(process.id, options))
+                                         state.executor.stats().max_job_bytes, extra_per_point(process.id, options))
         if points is None:  # a text cloud: its lines bound its points
             points = await run_in_threadpool(memory.count_lines, path)
         job = Job(job_id=job_id, status=JobStatus.accepted, input_path=path,
