@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from fastapi.responses import FileResponse
 
 from .. import __version__
@@ -26,8 +26,10 @@ JSON = "application/json"
 
 
 def landing_document(root: str = "") -> Landing:
-    """The JSON landing page, for a server mounted at ``root`` (the one place it is built:
-    any other rendering of ``GET /`` starts from this)."""
+    """The JSON landing page, for a server mounted at ``root``: what this service is, with
+    links to its API description, the OGC conformance classes, processes and jobs, the
+    sample and the checks. ``GET /`` (routes/web.py) answers it to API clients, the web
+    app to browsers."""
     return Landing(
         title="featdet",
         description="Feature detection on point clouds (Robust and Accurate Feature Detection "
@@ -50,13 +52,6 @@ def landing_document(root: str = "") -> Landing:
             Link(href=f"{root}/ready", rel="status", type=JSON, title="Readiness"),
         ],
     )
-
-
-@router.get("/", summary="Landing page", operation_id="getLandingPage", response_model=Landing)
-def landing(request: Request) -> Landing:
-    """What this service is, with links to its API description, conformance, processes,
-    jobs, sample and checks (OGC API - Processes landing page)."""
-    return landing_document(request.scope.get("root_path", ""))
 
 
 @router.get(
