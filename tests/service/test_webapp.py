@@ -150,8 +150,10 @@ class PageLog:
         self.errors: list[str] = []
         page.on("console", lambda msg: msg.type == "error" and self.errors.append(f"console: {msg.text}"))
         page.on("pageerror", lambda exc: self.errors.append(f"page error: {exc}"))
-        page.on("requestfailed", lambda req: req.url.startswith(origin) and
-                self.errors.append(f"request failed: {req.url} {req.failure}"))
+        # net::ERR_ABORTED is the browser cancelling a fetch still in flight when the page
+        # navigates away (a reload mid-poll): not a failed request.
+        page.on("requestfailed", lambda req: req.url.startswith(origin) and req.failure != "net::ERR_ABORTED"
+                and self.errors.append(f"request failed: {req.url} {req.failure}"))
         page.route("**/*", self._route)
 
     def _route(self, route) -> None:
