@@ -84,12 +84,15 @@ class JobSpec:
     max_points: int | None = None
     max_job_memory_mb: float = 0.0
     memory_budget_mb: float = 0.0
+    process_id: str = "featdet-detect"  # an id of service.processes.PROCESSES
+    options: dict[str, Any] = field(default_factory=dict)  # that process's own inputs
 
     @classmethod
     def of(cls, job: Any, cfg: WorkerConfig) -> "JobSpec":
         """The spec of a stored job (``job``: :class:`service.store.Job`)."""
         return cls(job.job_id, job_kind(job), str(job.input_path), str(job.result_dir), job.input_format,
-                   dict(job.params), job.truth, cfg.max_points, cfg.max_job_memory_mb, cfg.memory_budget_mb)
+                   dict(job.params), job.truth, cfg.max_points, cfg.max_job_memory_mb, cfg.memory_budget_mb,
+                   job.process_id, dict(job.options))
 
 
 @dataclass
@@ -116,8 +119,10 @@ class TaskContext:
         self.report(progress, message)
 
 
-#: Task kinds: ``kind -> fn(spec, ctx) -> summary message``.  Other processes (segmentation,
-#: lines, ...) register theirs here and run through every executor unchanged.
+#: Task kinds: ``kind -> fn(spec, ctx) -> summary message``.  Every process of
+#: ``service.processes.PROCESSES`` (detection, segmentation, lines, ...) runs as the
+#: ``detect`` kind: the detection, then the process's runner (``spec.process_id``); a kind
+#: of its own is for work that does not start with a detection.
 TASKS: dict[str, Callable[[JobSpec, TaskContext], str]] = {}
 
 
@@ -141,7 +146,7 @@ def detect_task(spec: JobSpec, ctx: TaskContext) -> str:
     return run_pipeline(Path(spec.input_path), Path(spec.result_dir), spec.params, spec.truth, ctx.progress,
                         job_id=spec.job_id, input_format=spec.input_format, max_points=spec.max_points,
                         max_job_memory_mb=spec.max_job_memory_mb, memory_budget_mb=spec.memory_budget_mb,
-                        scratch_tag=ctx.scratch_tag)
+                        scratch_tag=ctx.scratch_tag, process_id=spec.process_id, options=spec.options)
 
 
 TASKS["detect"] = detect_task
@@ -296,8 +301,11 @@ def run_pipeline(
     max_job_memory_mb: float = 0.0,
     memory_budget_mb: float = 0.0,
     scratch_tag: str | None = None,
+    process_id: str = "featdet-detect",
+    options: dict[str, Any] | None = None,
 ) -> str:
-    """Read, check the memory, detect, score, write the results; return the summary.
+    """Read, check the memory, detect, score, run the process's own step (its runner,
+    ``service.processes``), write the results; return the summary message.
 
     The results are written to the scratch directory named by ``scratch_tag``
     (:func:`service.files.partial_result_dir`) and published once.
@@ -307,6 +315,14 @@ def run_pipeline(
     import featdet.metrics
     from featdet.params import parse_params
 
+    from .processes import PROCESSES, parse_options
+    from .runners import RunContext
+
+    process = PROCESSES[process_id]
+    opts = parse_options(process, options or {})
+    extra = process.memory_per_point(opts)
+    # The detection fills DETECT..DETECT_END but the share the process's own step takes.
+    detect_end = DETECT + (1.0 - process.step_share) * (DETECT_END - DETECT)
 
     t0 = time.perf_counter()
     report(READ, "Reading the input cloud.")
@@ -315,7 +331,7 @@ def run_pipeline(
     declared = featdet.io.inspect_cloud(input_path, fmt)
     if declared is not None:  # known from the header: refuse before reading the body
         memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes,
-                     memory_budget_mb=memory_budget_mb)
+                     memory_budget_mb=memory_budget_mb, extra_per_point=extra)
     cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points)
     n = len(cloud)
     radius_spacings = None
@@ -323,12 +339,12 @@ def run_pipeline(
         radius_spacings = memory.sampled_radius_spacings(cloud.points, parsed.radius)
     if declared is None or radius_spacings is not None:  # now the count (or K) is known
         memory.check(n, params, max_job_memory_mb, radius_spacings=radius_spacings,
-                     memory_budget_mb=memory_budget_mb)
+                     memory_budget_mb=memory_budget_mb, extra_per_point=extra)
     t_read = time.perf_counter() - t0
 
     def on_progress(stage: str, fraction: float) -> None:
         fraction = min(max(float(fraction), 0.0), 1.0)
-        report(DETECT + (DETECT_END - DETECT) * fraction, f"Detecting features ({stage} done).")
+        report(DETECT + (detect_end - DETECT) * fraction, f"Detecting features ({stage} done).")
 
     report(DETECT, "Detecting features.")
     detection = featdet.detect(cloud, parsed, progress=on_progress)
@@ -340,18 +356,24 @@ def run_pipeline(
         truth_bool = featdet.metrics.truth_from_cloud(cloud, truth)
         metrics = _plain(featdet.metrics.score(labels != 0, truth_bool))
 
-    report(WRITE, "Writing the results.")
     t1 = time.perf_counter()
     partial = files.partial_result_dir(result_dir, scratch_tag)
     shutil.rmtree(partial, ignore_errors=True)  # leftovers of this scratch's earlier, interrupted run
     partial.mkdir(parents=True)
-    featdet.io.write_result_ply(partial / files.RESULT_PLY, cloud, detection)
+    step_start = min(detect_end, WRITE)
+
+    def step_progress(fraction: float, message: str) -> None:
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        report(step_start + (WRITE - step_start) * fraction, message)
+
+    report(step_start, "Writing the results." if process.step_share == 0 else f"Running {process.title.lower()}.")
+    extra_doc, message = process.runner(RunContext(cloud, detection, opts, partial, step_progress))
     buf = io.BytesIO()
     np.save(buf, labels, allow_pickle=False)
     files.atomic_write_bytes(partial / files.LABELS_NPY, buf.getvalue())
     timings = {k: round(float(v), 6) for k, v in detection.timings.items()}
     timings["read"] = round(t_read, 6)
-    timings["write"] = round(time.perf_counter() - t1, 6)
+    timings[process.step_name] = round(time.perf_counter() - t1, 6)
     timings["total"] = round(time.perf_counter() - t0, 6)
     counts = {k: int(v) for k, v in detection.counts.items()}
     document = {
@@ -362,12 +384,13 @@ def run_pipeline(
         "parameters": {**_plain(detection.params.as_dict()), "truth": truth},
         "timings": timings,
     }
+    if process.options.model_fields:  # a process without options (detection) keeps the old document
+        document["process"] = process_id
+        document["options"] = opts.model_dump()
+    document.update(extra_doc)
     files.atomic_write_bytes(partial / files.RESULT_JSON, json.dumps(document, separators=(",", ":")).encode())
     files.publish_results(partial, result_dir)
-    return (
-        f"Detection finished: {counts.get('feature', 0)} feature and "
-        f"{counts.get('boundary', 0)} boundary points out of {counts.get('points', labels.size)}."
-    )
+    return message
 
 
 def _plain(d: dict[str, Any]) -> dict[str, Any]:

@@ -26,7 +26,8 @@ def test_export_check_mode(tmp_path, capsys):
     stale, stale_readme = tmp_path / "openapi.json", tmp_path / "README.md"
     stale.write_text("{}")
     stale_readme.write_text("<!-- BEGIN parameters -->\nSTALE-TABLE\n<!-- END parameters -->\n"
-                            "<!-- BEGIN configuration -->\n<!-- END configuration -->\n")
+                            "<!-- BEGIN configuration -->\n<!-- END configuration -->\n"
+                            "<!-- BEGIN processes -->\n<!-- END processes -->\n")
     assert export_main(["--check", "-o", str(stale), "--readme", str(stale_readme)]) == 1
     assert export_main(["-o", str(stale), "--readme", str(stale_readme)]) == 0
     assert stale.read_text() == render_openapi()
@@ -68,7 +69,10 @@ def test_every_field_has_description_and_example():
             body = op.get("requestBody", {}).get("content", {})
             for media in body.values():
                 assert media.get("example"), f"{method} {path} request body has no example"
-                for prop, sub in media["schema"]["properties"].items():
+                schema = media["schema"]
+                if "$ref" in schema:
+                    schema = doc["components"]["schemas"][schema["$ref"].rsplit("/", 1)[-1]]
+                for prop, sub in schema["properties"].items():
                     if not sub.get("description"):
                         missing.append(f"{method} {path} body.{prop}: description")
     assert not missing, "\n".join(missing)
