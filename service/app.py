@@ -39,8 +39,8 @@ ExecutorFactory = Callable[[Settings, JobStore, ServiceMetrics], Executor]
 DESCRIPTION = """\
 Feature detection on point clouds, after *Robust and Accurate Feature Detection on
 Point Clouds* (CAD 2023), as OGC API - Processes - Part 1: Core (1.0; classes core,
-ogc-process-description, json, job-list, dismiss): three processes (`featdet-detect`,
-`featdet-segment`, `featdet-lines`) run as jobs in one worker pool.
+ogc-process-description, json, job-list, dismiss): four processes (`featdet-detect`,
+`featdet-segment`, `featdet-lines`, `featdet-reconstruct`) run as jobs in one worker pool.
 
 1. Submit: `POST /processes/{processID}/execution` (a JSON execute request, the cloud
    inline as base64) or `POST /jobs` (multipart: the cloud in `file`, optional `params`

@@ -100,14 +100,16 @@ def _add_submit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default=None, metavar="JSON",
                    help='Parameters as a JSON object, e.g. \'{"alpha": 0.1, "truth": "label"}\'.')
     p.add_argument("--process", default="featdet-detect", metavar="ID",
-                   help="Process to run: featdet-detect (default), featdet-segment or featdet-lines "
+                   help="Process to run: featdet-detect (default), featdet-segment, featdet-lines or "
+                   "featdet-reconstruct "
                    "(GET /processes on the server lists them); its own parameters go in --params too.")
     p.add_argument("--wait", action="store_true",
                    help="Wait for the job to finish, with a progress bar; print the results summary.")
     p.add_argument("-o", "--output", type=Path, metavar="OUT",
                    help="Save a result file here (implies --wait); its extension picks which: .ply the "
-                   "labelled (segmented) cloud, .npy the labels (region ids), .obj or .geojson the "
-                   "polylines of featdet-lines.")
+                   "labelled (segmented) cloud or featdet-reconstruct's mesh, .npy the labels (region ids), "
+                   ".obj the polylines of featdet-lines or the mesh of featdet-reconstruct, .geojson the "
+                   "polylines.")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="Give up waiting after S seconds (the job keeps running).")
     p.add_argument("--quiet", action="store_true", help="No progress bar.")

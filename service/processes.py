@@ -30,9 +30,10 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from featdet.errors import ParameterError
+from featdet.applications.reconstruct import ReconstructParams
 from featdet.params import DetectParams
 
-from . import __version__, files, runners
+from . import __version__, files, reconstruct, runners
 from .schemas import TRUTH_DESCRIPTION
 
 
@@ -226,6 +227,30 @@ PROCESSES: dict[str, Process] = {p.id: p for p in (
             Output("obj", "Polylines (OBJ)", "The polylines as a Wavefront OBJ of vertices and 'l' elements.",
                    "obj", files.LINES_OBJ, OBJ, schema={"type": "string"}),
             _summary_output("The number of polylines and their total length"),
+        ),
+    ),
+    Process(
+        id="featdet-reconstruct",
+        title="Surface reconstruction (iPSR)",
+        description="Detects the features, then reconstructs a triangle mesh from them by iterative screened "
+        "Poisson reconstruction (iPSR, Hou et al., SIGGRAPH 2022; the paper's Section 5), with no input normals: "
+        "by default from the features plus a thinned sample of the other points. The progress moves after every "
+        "Poisson solve (one per round of normal updates). A cloud without features, too few points or a "
+        "degenerate surface fails the job with the reason. Needs the server's reconstruct extra (PyMeshLab).",
+        options=ReconstructParams,
+        runner=reconstruct.run_reconstruct,
+        # Screened Poisson's octree over the points it is given (service/reconstruct.py: measured peak RSS).
+        memory_per_point=reconstruct.bytes_per_point,
+        keywords=("point cloud", "surface reconstruction", "screened Poisson", "iPSR", "mesh"),
+        step_share=0.85,  # the solves take most of the job
+        outputs=(
+            Output("mesh", "Mesh (PLY)", "The reconstructed triangle mesh as a binary little-endian PLY "
+                   "(float32 x, y, z; int32 vertex_indices).", "ply", reconstruct.MESH_PLY, PLY),
+            Output("mesh_obj", "Mesh (OBJ)", "The same mesh as a Wavefront OBJ ('v' and 'f' records).",
+                   "obj", reconstruct.MESH_OBJ, OBJ, schema={"type": "string"}),
+            LABELS,
+            _summary_output("The mesh's vertices, faces and points used, the rounds and why they stopped, "
+                            "whether it is watertight"),
         ),
     ),
 )}

@@ -4,9 +4,9 @@
   features (:mod:`featdet.applications.reconstruct`), progress after every Poisson
   solve, the mesh written as PLY and OBJ; it returns ``(document, message)``, the
   keys to add to the job's ``result.json`` and the job's final message.
-- :func:`run_pipeline` is the whole job from its input file, in the manner of
-  :func:`service.worker.run_pipeline`: read, check the memory, detect, reconstruct,
-  write, publish (all files or none).
+- :func:`run_reconstruct` is that step as the process table's runner
+  (:mod:`service.processes`); the worker reads, checks the memory, detects, runs it
+  and publishes the results (all files or none).
 - :func:`bytes_per_point` and :func:`reconstruct_bytes` are the memory the step
   needs beyond the detection's estimate (:mod:`service.memory`).
 
@@ -27,13 +27,12 @@ Before the detection M is not known; it is bounded by ``N * min(1, FEATURE_SHARE
 1 / sample_step**2)`` (a cube of ``sample_step`` spacings holds about sample_step**2
 points of a surface; FEATURE_SHARE is the largest edge share of the labelled sets,
 0.35) for ``features+sample``, by ``FEATURE_SHARE * N`` for ``features`` and by N for
-``all``. :mod:`service.memory` multiplies by its SAFETY factor.
+``all``. :mod:`service.memory` adds :func:`bytes_per_point` to its per-point cost and
+multiplies by its SAFETY factor; FIXED is within the detection's own fixed cost.
 """
 
 from __future__ import annotations
 
-import io
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -41,13 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from . import files, memory
-from .worker import _plain
+from . import memory
 
 MESH_PLY, MESH_OBJ = "mesh.ply", "mesh.obj"
-
-#: Progress (0-100) at which the whole job's stages start (run_pipeline).
-READ, DETECT, RECONSTRUCT, WRITE = 2, 5, 30, 97
 
 FIXED = 40 * memory.MB
 PER_USED_POINT = 6000.0
@@ -77,25 +72,6 @@ def reconstruct_bytes(points: int, options) -> int:
     return int(FIXED + points * bytes_per_point(options))
 
 
-def check_memory(points: int, params: dict[str, Any] | None, options, max_job_memory_mb: float = 0.0, *,
-                 data_bytes: int = 0, memory_budget_mb: float = 0.0) -> memory.Estimate:
-    """Detection plus reconstruction against the memory there is; raises
-    :class:`service.memory.MemoryLimitError` (the job's message) when it cannot fit."""
-    k = min(memory.expected_neighbours(params), max(points, 1))
-    need = memory.estimate_bytes(points, k, data_bytes, wide=memory.has_wide_scale(params)) + \
-        int(memory.SAFETY * reconstruct_bytes(points, options))
-    available, source = memory.available_bytes(max_job_memory_mb, memory_budget_mb)
-    est = memory.Estimate(points, k, need, available, source)
-    if not est.fits:
-        assert est.available is not None
-        raise memory.MemoryLimitError(
-            f"The reconstruction would need about {need / memory.MB:,.0f} MB of memory ({points:,} points, "
-            f"octree depth {options.depth}) but only {est.available / memory.MB:,.0f} MB are {est.source}; "
-            "send a smaller cloud, a smaller depth or source='features+sample' with a larger sample_step.",
-            need, est.available)
-    return est
-
-
 def reconstruct_step(cloud, detection, options, out: Path, report: StepReport) -> tuple[dict[str, Any], str]:
     """iPSR on the detection's features; writes ``mesh.ply`` and ``mesh.obj`` into ``out``.
 
@@ -113,7 +89,8 @@ def reconstruct_step(cloud, detection, options, out: Path, report: StepReport) -
     -------
     document : dict
         ``mesh`` (counts, rounds, why they stopped, the change per round, watertight)
-        and ``reconstruction`` (parameters, timings).
+        and ``reconstruction_timings`` (seconds per part of the step); the worker adds
+        the options as resolved.
     message : str
     """
     from featdet.applications.reconstruct import reconstruct, write_mesh
@@ -132,7 +109,7 @@ def reconstruct_step(cloud, detection, options, out: Path, report: StepReport) -
     timings = {k: round(float(v), 6) for k, v in rec.timings.items()}
     timings["write_mesh"] = round(time.perf_counter() - t0, 6)
     summary = rec.summary()
-    document = {"mesh": summary, "reconstruction": {"parameters": options.model_dump(), "timings": timings}}
+    document = {"mesh": summary, "reconstruction_timings": timings}
     closed = "watertight" if rec.watertight else "not watertight"
     return document, (f"Reconstruction finished: {summary['faces']} faces ({closed}) from {summary['points_used']} "
                       f"of {len(cloud)} points, {summary['iterations']} rounds ({summary['stop']}).")
@@ -142,73 +119,3 @@ def run_reconstruct(ctx) -> tuple[dict[str, Any], str]:
     """The process runner: ``ctx`` carries ``cloud``, ``detection``, ``options`` (a
     validated ReconstructParams), ``out`` and ``report(fraction, message)``."""
     return reconstruct_step(ctx.cloud, ctx.detection, ctx.options, ctx.out, ctx.report)
-
-
-def run_pipeline(
-    input_path: Path,
-    result_dir: Path,
-    params: dict[str, Any],
-    options: dict[str, Any] | None,
-    report: Callable[[float, str], None],
-    *,
-    job_id: str | None = None,
-    input_format: str | None = None,
-    max_points: int | None = None,
-    max_job_memory_mb: float = 0.0,
-    memory_budget_mb: float = 0.0,
-) -> str:
-    """One ``featdet-reconstruct`` job: cloud file + parameters -> mesh files; return the message.
-
-    ``params`` are the detection's, ``options`` the reconstruction's (both validated
-    here, with :class:`featdet.errors.ParameterError`). ``report(progress 0-100,
-    message)`` as :func:`service.worker.run_pipeline`'s. Results in ``result_dir``:
-    ``mesh.ply``, ``mesh.obj``, ``labels.npy`` and ``result.json``.
-    """
-    import featdet
-    import featdet.io
-    from featdet.applications.reconstruct import parse_reconstruct_params
-    from featdet.params import parse_params
-
-    t0 = time.perf_counter()
-    report(READ, "Reading the input cloud.")
-    fmt = (input_format or input_path.suffix).lower().lstrip(".")
-    parsed = parse_params(params)
-    opts = parse_reconstruct_params(options or {})
-    declared = featdet.io.inspect_cloud(input_path, fmt)
-    if declared is not None:  # known from the header: refuse before reading the body
-        check_memory(declared.points, params, opts, max_job_memory_mb, data_bytes=declared.data_bytes,
-                     memory_budget_mb=memory_budget_mb)
-    cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points)
-    if declared is None:
-        check_memory(len(cloud), params, opts, max_job_memory_mb, memory_budget_mb=memory_budget_mb)
-    t_read = time.perf_counter() - t0
-
-    def on_detect(stage: str, fraction: float) -> None:
-        fraction = min(max(float(fraction), 0.0), 1.0)
-        report(DETECT + (RECONSTRUCT - DETECT) * fraction, f"Detecting features ({stage} done).")
-
-    report(DETECT, "Detecting features.")
-    detection = featdet.detect(cloud, parsed, progress=on_detect)
-
-    def on_step(fraction: float, message: str) -> None:
-        report(RECONSTRUCT + (WRITE - RECONSTRUCT) * min(max(fraction, 0.0), 1.0), message)
-
-    partial = files.partial_result_dir(result_dir)
-    files.remove_results(result_dir)  # leftovers of an earlier, interrupted run
-    partial.mkdir(parents=True)
-    document, message = reconstruct_step(cloud, detection, opts, partial, on_step)
-
-    report(WRITE, "Writing the results.")
-    labels = np.asarray(detection.labels)
-    buf = io.BytesIO()
-    np.save(buf, labels, allow_pickle=False)
-    files.atomic_write_bytes(partial / files.LABELS_NPY, buf.getvalue())
-    timings = {k: round(float(v), 6) for k, v in detection.timings.items()}
-    timings["read"] = round(t_read, 6)
-    timings["total"] = round(time.perf_counter() - t0, 6)
-    result = {"jobID": job_id, "counts": {k: int(v) for k, v in detection.counts.items()},
-              "parameters": _plain(detection.params.as_dict()),
-              "timings": timings, **document}
-    files.atomic_write_bytes(partial / files.RESULT_JSON, json.dumps(result, separators=(",", ":")).encode())
-    files.publish_results(partial, result_dir)
-    return message

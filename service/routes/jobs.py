@@ -438,9 +438,10 @@ def get_results(
     jobID: JobID,
     format: Annotated[Literal[FORMATS] | None, Query(  # type: ignore[valid-type]
         description="json: featdet's results document (labels, counts, metrics, parameters, timings); "
-        "outputs: the OGC API - Processes outputs document; ply: the labelled (or segmented) cloud; "
-        "npy: the labels (featdet-detect) or region ids (featdet-segment) as a NumPy array; obj, "
-        "geojson: the polylines of featdet-lines. Default: outputs for jobs created through "
+        "outputs: the OGC API - Processes outputs document; ply: the labelled (or segmented) cloud, or "
+        "the mesh of featdet-reconstruct; npy: the labels (featdet-detect, featdet-reconstruct) or region ids "
+        "(featdet-segment) as a NumPy array; obj: the polylines of featdet-lines or the mesh of "
+        "featdet-reconstruct; geojson: the polylines of featdet-lines. Default: outputs for jobs created through "
         "/processes/{processID}/execution, json otherwise.",
         examples=["json"])] = None,
 ) -> Any:

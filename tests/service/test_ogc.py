@@ -45,7 +45,7 @@ def owslib_wait(api, job_id: str, timeout: float = 120.0) -> dict:
     return info
 
 
-def test_owslib_lists_describes_executes_and_dismisses_all_three(ogc_server, ogc):
+def test_owslib_lists_describes_executes_and_dismisses(ogc_server, ogc):
     api = owslib_processes.Processes(ogc_server.url)
     rels = {link["rel"] for link in api.links}
     assert {"self", "service-desc", "http://www.opengis.net/def/rel/ogc/1.0/conformance",
@@ -53,7 +53,7 @@ def test_owslib_lists_describes_executes_and_dismisses_all_three(ogc_server, ogc
             "http://www.opengis.net/def/rel/ogc/1.0/job-list"} <= rels
     assert any(c.endswith("/conf/core") for c in api.conformance()["conformsTo"])
     listed = {p["id"]: p for p in api.processes()}
-    assert set(listed) == {"featdet-detect", "featdet-segment", "featdet-lines"}
+    assert set(listed) == {"featdet-detect", "featdet-segment", "featdet-lines", "featdet-reconstruct"}
     for p in listed.values():
         assert "async-execute" in p["jobControlOptions"] and p["version"] and p["links"]
         assert set(p["outputTransmission"]) == {"value", "reference"}
