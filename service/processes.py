@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from featdet.errors import ParameterError
 from featdet.applications.reconstruct import ReconstructParams
-from featdet.params import DetectParams
+from featdet.params import DetectParams, validate_model
 
 from . import __version__, files, reconstruct, runners
 from .schemas import TRUTH_DESCRIPTION
@@ -357,18 +357,8 @@ def split_inputs(process: Process, values: dict[str, Any], where: str = "inputs"
 
 
 def parse_options(process: Process, options: dict[str, Any]) -> BaseModel:
-    """The process's options, validated; :class:`ParameterError` names the one at fault."""
-    for name, value in options.items():
-        if isinstance(value, bool) or (isinstance(value, float) and not math.isfinite(value)):
-            raise ParameterError(f"The {name!r} parameter must be a finite number. Got {value!r} instead.", name)
-    try:
-        return process.options(**options)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        name = str(err["loc"][0]) if err.get("loc") else None
-        msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
-        raise ParameterError(f"The {name!r} parameter is invalid: {msg}. Got {err.get('input')!r} instead.",
-                             name) from None
+    """The process's options, validated with the detection parameters' one message template."""
+    return validate_model(process.options, options)
 
 
 def result_file(process: Process, result_dir: Path, fmt: str) -> Path | None:

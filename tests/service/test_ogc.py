@@ -222,7 +222,8 @@ def test_bad_execute_requests_are_refused_before_queueing(ogc, request_body, sta
 
 def test_segment_parameters_are_validated(ogc):
     r = ogc.post("/processes/featdet-segment/execution", json={"inputs": {"cloud": CLOUD, "max_angle": 0}})
-    assert "greater than 0" in assert_problem(r, 422, "invalid-parameter", "inputs.max_angle")["detail"]
+    detail = assert_problem(r, 422, "invalid-parameter", "inputs.max_angle")["detail"]
+    assert detail == "The 'max_angle' parameter must be a number in (0, 90]. Got 0 instead."
     # A detection-only job has no segment parameters.
     assert_problem(submit(ogc, params={"min_size": 5}), 422, "invalid-parameter", "params.min_size")
     assert_problem(submit(ogc, process="featdet-nope"), 422, "invalid-parameter", "process")
