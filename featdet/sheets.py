@@ -18,8 +18,9 @@ are flat, each within :data:`SHEET_FLATNESS` of their distance (RMS), and at lea
 
 :func:`own_face_mask` then keeps, of each wall point's radius ball, the entries on its
 own face; :func:`face_residuals` gives the noise estimate the spread of the own face.
-Everything is vectorised over points; :func:`sheet_split_reference` is the plain
-per-point loop it is tested against.
+On the numba backend both run as compiled kernels (featdet.kernels.sheets); the
+NumPy path is vectorised over points; :func:`sheet_split_reference` is the plain
+per-point loop both are tested against.
 """
 
 from __future__ import annotations
@@ -28,7 +29,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _backend
 from .neighbors import row_ids
+
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import sheets
+
+    return sheets
 
 
 class Walls(NamedTuple):
@@ -158,6 +167,12 @@ def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int 
     cut = np.zeros(n)
     spread = np.zeros(n)
     todo = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
+        _kernels().sheet_split_rows(np.ascontiguousarray(points, dtype=np.float64),
+                                    np.ascontiguousarray(knn_idx, dtype=np.int64), todo, int(k),
+                                    float(spacing), float(flatness), float(min_gap),
+                                    SHEET_MIN_POINTS, REFITS, wall, normal, cut, spread)
+        return Walls(wall, normal, cut, spread)
     step = 100_000
     for s in range(0, todo.size, step):
         rows = todo[s : s + step]
@@ -264,6 +279,12 @@ def own_face_mask(points: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
     keep = np.ones(indices.size, dtype=bool)
     rows = np.flatnonzero(wall)
     if rows.size == 0:
+        return keep
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
+        _kernels().own_face_csr(np.ascontiguousarray(points, dtype=np.float64), np.asarray(indptr, dtype=np.int64),
+                                np.asarray(indices, dtype=np.int32), np.asarray(wall, dtype=bool),
+                                np.ascontiguousarray(normal, dtype=np.float64),
+                                np.asarray(cut, dtype=np.float64), keep)
         return keep
     own = row_ids(indptr)
     sel = wall[own]

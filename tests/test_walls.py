@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import featdet
+import featdet.synthetic  # (featdet does not import it)
 from featdet.adaptive import density_spacing, estimate_noise_two_scale
 from featdet.neighbors import knn, radius_neighbors
 from featdet.sheets import SHEET_K, keep_entries, own_face_mask, sheet_split, sheet_split_reference
@@ -126,3 +127,57 @@ def test_the_residual_gate_skips_no_wall():
         h = density_spacing(pts, idx)
         rows = wall_candidates(_rows_plane_residuals(pts, idx, SHEET_K), h)
         np.testing.assert_array_equal(sheet_split(pts, idx, h, rows=rows).wall, sheet_split(pts, idx, h).wall)
+
+
+def _same_split(a, b):
+    """Two :class:`Walls` agree: the same wall mask; on the walls the same spread, and
+    frame and cut up to the frame's sign. (Off a wall these are unused, and on an exactly
+    flat patch, e.g. a face of the cube, they split heights of round-off size, any way.)"""
+    np.testing.assert_array_equal(a.wall, b.wall)
+    w = a.wall
+    sign = np.sign(np.einsum("ij,ij->i", a.normal[w], b.normal[w]))
+    np.testing.assert_allclose(a.normal[w] * sign[:, None], b.normal[w], atol=1e-8)
+    np.testing.assert_allclose(a.cut[w] * sign, b.cut[w], atol=1e-8)
+    np.testing.assert_allclose(a.spread[w], b.spread[w], atol=1e-8)
+
+
+@pytest.mark.skipif(not featdet._backend.HAVE_NUMBA, reason="Numba is not installed")
+def test_compiled_split_equals_the_numpy_path_and_the_reference(monkeypatch):
+    from featdet import _backend
+
+    rng = np.random.default_rng(5)
+    clouds = [thin_plate(14, seed=3), thin_plate(14, thickness=1.0, noise=0.05, seed=4),
+              plane(16, noise=0.2, seed=6), featdet.synthetic.cube(1500, seed=1).points,
+              rng.normal(size=(200, 3))]
+    for pts in clouds:
+        idx = knn(pts, SHEET_K + 1)
+        h = density_spacing(pts, idx)
+        rows = np.arange(0, len(pts), 3)
+        got = {}
+        for name in ("numba", "numpy"):
+            monkeypatch.setattr(_backend, "BACKEND", name)
+            got[name] = (sheet_split(pts, idx, h), sheet_split(pts, idx, h, rows=rows))
+        _same_split(got["numba"][0], got["numpy"][0])
+        _same_split(got["numba"][1], got["numpy"][1])
+        _same_split(got["numba"][0], sheet_split_reference(pts, idx, h))
+        # The own-face entries of the radius balls, from the same split.
+        wall, normal, cut, _ = got["numpy"][0]
+        indptr, indices = radius_neighbors(pts, 2.5 * h, sort=False)
+        keep = {}
+        for name in ("numba", "numpy"):
+            monkeypatch.setattr(_backend, "BACKEND", name)
+            keep[name] = own_face_mask(pts, indptr, indices, wall, normal, cut)
+        np.testing.assert_array_equal(keep["numba"], keep["numpy"])
+
+
+def test_compiled_split_finds_the_plates_walls(monkeypatch):
+    # The comparison above is only as good as the walls it meets: the plates have many.
+    from featdet import _backend
+
+    monkeypatch.setattr(_backend, "BACKEND", "numba" if _backend.HAVE_NUMBA else "numpy")
+    for pts in (thin_plate(14, seed=3), thin_plate(14, thickness=1.0, noise=0.05, seed=4)):
+        idx = knn(pts, SHEET_K + 1)
+        walls = sheet_split(pts, idx, density_spacing(pts, idx))
+        assert walls.wall.mean() > 0.5
+        indptr, indices = radius_neighbors(pts, 2.5, sort=False)
+        assert not own_face_mask(pts, indptr, indices, *walls[:3]).all()

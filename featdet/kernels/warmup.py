@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from . import boundary, neighbors, normals, order, saliency, splitting
+from . import boundary, neighbors, normals, order, saliency, sheets, splitting
 
 
 def _examples() -> dict[str, object]:
@@ -54,6 +54,11 @@ WARM_UP = (
     (saliency.ball_offsets, lambda a: (a["pts"], 0.3)),
     (splitting.split_rows, lambda a: (a["pts"], a["nrm"], a["ip"], a["ind"], a["mask"], a["rows"], a["kmax"],
                                       a["mask"].copy())),
+    (sheets.sheet_split_rows, lambda a: (a["pts"], a["nb"], a["rows"], 8, 0.05, 0.1, 0.2, 3, 2,
+                                         np.zeros(a["n"], dtype=bool), np.zeros((a["n"], 3)),
+                                         np.zeros(a["n"]), np.zeros(a["n"]))),
+    (sheets.own_face_csr, lambda a: (a["pts"], a["ip"], a["ind"], a["mask"][: a["n"]], a["nrm"],
+                                     np.zeros(a["n"]), a["mask"].copy())),
     (boundary.boundary, lambda a: (a["pts"], 0.3)),
     (boundary.boundary, lambda a: (a["pts"], 0.3, True)),
     (boundary.boundary_scores3, lambda a: (np.ascontiguousarray(np.eye(3)[None].repeat(2, 0)),)),
