@@ -265,7 +265,7 @@ def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectPar
     if params.walls != "split" or knn_all is None:
         return None
     # Only patches with some height spread can hold two faces (speed: the split costs
-    # ~15 us a point, the residual kernel far less).
+    # ~15 us a point in NumPy, ~1 us compiled, the residual kernel far less).
     rows = wall_candidates(_rows_plane_residuals(points, knn_all, SHEET_K), spacing)
     return sheet_split(points, knn_all, spacing, rows=rows)
 
