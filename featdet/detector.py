@@ -41,6 +41,7 @@ def detect(
     *,
     normals: np.ndarray | None = None,
     progress: Progress | None = None,
+    map_tiles=None,
 ) -> Detection:
     """Detect feature and boundary points of a point cloud.
 
@@ -57,6 +58,9 @@ def detect(
         Input normals for ``normals='input'`` (overrides ``cloud.normals``).
     progress : callable(stage: str, fraction: float), optional
         Called after each stage with the share of the run done.
+    map_tiles : callable(fn, tasks) -> results, optional
+        With ``tile_points``: how the tiles run (:func:`featdet.tiling.process_map`, a
+        local process pool, by default; ``map`` runs them here one at a time).
 
     Returns
     -------
@@ -68,6 +72,10 @@ def detect(
     """
     params = params if isinstance(params, DetectParams) else parse_params(params)
     cloud = checked_cloud(cloud, normals)
+    if params.tile_points and len(cloud) > params.tile_points:
+        from .tiling import detect_tiled
+
+        return detect_tiled(cloud, params, stats, normals=normals, progress=progress, map_tiles=map_tiles)
     stages = Stages(progress)
     points, perm, given_normals, tree = spatially_ordered(cloud, normals)
     if stats is None:

@@ -25,6 +25,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from .errors import ParameterError
 
+#: Smallest ``tile_points`` (a smaller tile would be mostly halo).
+MIN_TILE_POINTS = 1000
+
 #: Values each preset gives to the parameters the caller leaves out.
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's recommended values (Section 4.1): r in [5, 10] r̄, mu_n in
@@ -284,6 +287,16 @@ class DetectParams(BaseModel):
         description="Seed for anything random (kept for reproducibility).",
         examples=[0],
     )
+    tile_points: int = Field(
+        0,
+        ge=0,
+        le=10**10,
+        description="Tiled detection of large clouds: a cloud of more points is split into "
+        "spatial tiles of at most this many points (plus a halo), detected in parallel with "
+        "the whole cloud's spacing, noise and cut, with the same labels as untiled; 0 = never "
+        f"tile, else at least {MIN_TILE_POINTS}. Needs rounds=1 and weight='none' or normals='input'.",
+        examples=[0],
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -306,6 +319,32 @@ class DetectParams(BaseModel):
                         f"The {name!r} parameter must be in (0, 50] with length_unit='spacing'. "
                         f"Got {value!r} instead."
                     )
+        return self
+
+    @model_validator(mode="after")
+    def _check_tiling(self) -> "DetectParams":
+        if self.tile_points == 0:
+            return self
+        if self.tile_points < MIN_TILE_POINTS:
+            raise ValueError(
+                f"The 'tile_points' parameter must be 0 (no tiling) or at least {MIN_TILE_POINTS}. "
+                f"Got {self.tile_points!r} instead."
+            )
+        if self.rounds != 1:
+            # Later rounds rank the candidates of the whole cloud and split neighbourhoods
+            # between rankings: one barrier per round, not implemented.
+            raise ValueError(
+                "The 'tile_points' parameter needs rounds=1 (later rounds rank the whole cloud). "
+                f"Got rounds={self.rounds!r} instead."
+            )
+        if self.weight != "none" and self.normals == "estimate":
+            # The weight's normal angles depend on the normals' signs, which the MST
+            # orientation sets over the whole cloud (a tile would orient differently).
+            raise ValueError(
+                "The 'tile_points' parameter needs weight='none' or normals='input': the "
+                "weight depends on the sign of estimated normals, which are oriented over the "
+                f"whole cloud. Got weight={self.weight!r} instead."
+            )
         return self
 
     def resolve(self, spacing: float) -> "ResolvedParams":
@@ -340,6 +379,7 @@ class ResolvedParams:
     length_unit: str
     splitting: str
     seed: int
+    tile_points: int
     alpha_mode: str
     auto_alpha_factor: float
     denoise: float

@@ -398,6 +398,21 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
     return feature, saliency, resolved
 
 
+def one_round_selection(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams,
+                        stats: CloudStats):
+    """:func:`selection` with ``rounds=1``, which reads no geometry: the points with the
+    top δ⁰ (all those above the auto cut), e.g. over the δ⁰ of a whole cloud's tiles.
+
+    Runs the same code as :func:`selection` (one round splits no neighbourhood), with
+    empty stand-ins for the points, normals and neighbourhoods.
+    """
+    if resolved.rounds != 1:
+        raise ValueError("one_round_selection needs rounds=1")
+    n = int(delta0.size)
+    return selection(np.empty((n, 0)), np.empty((n, 0)), np.ones(n), np.zeros(n + 1, np.int64),
+                     np.zeros(0, np.int32), delta0, base_delta, resolved, stats, None)
+
+
 def feature_schedule(n_points: int, alpha: float, rounds: int) -> list[int]:
     """Cumulative |F| targets per round: α·M/2, then +α·M/4 per round, capped at α·M."""
     target = int(round(alpha * n_points))

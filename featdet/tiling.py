@@ -1,0 +1,529 @@
+"""Tiled detection of large clouds (``tile_points``): the labels of the untiled run.
+
+A cloud of more than ``tile_points`` points is cut by kd median splits (longest axis
+first) into tiles of at most ``tile_points`` *core* points. Each tile is detected on
+its core plus a *halo*: every point of the cloud within ``H`` of the core's box, with
+``H`` covering the largest neighbourhood a core point depends on. The steps that are
+not local are done once, over the whole cloud, by the caller's process:
+
+1. the global statistics (:class:`~featdet.stages.CloudStats`: spacing, noise), by
+   :func:`featdet.stages.cloud_stats`, whatever estimators it uses, then passed to
+   every tile;
+2. the cut: each tile returns δ⁰ (and the base-scale δ the auto cut reads) of its core
+   points; the selection (:func:`featdet.stages.selection`, one round) then runs on the
+   concatenated arrays, so the auto cut (Otsu's threshold of all points) and α are
+   those of the untiled run, exactly.
+
+A tile is *certified* when its halo is wide enough for every core point (see
+:func:`_certify`): the points a core point's results depend on are in the tile, with
+the same k nearest neighbours as in the whole cloud. A tile that is not gets rerun
+with a wider halo. Memory: a tile's run is bounded by the tile (core + halo); the
+caller keeps the cloud and O(N) result arrays.
+
+Normals. δ = |(c − p)·n| does not depend on a normal's sign, nor does the boundary
+score (no normals), so with ``weight='none'`` (the default) no label depends on the
+orientation. Each tile orients its normals by its own MST and the tiles' signs are
+then reconciled on their halo overlap (a tile is flipped when its halo normals point
+against the owning tiles' ones), so the output normals are consistent across tiles;
+they may differ in sign from an untiled run's (a different MST). The bilateral,
+'normal' and 'position' weights read the angles between neighbouring normals, so
+:class:`~featdet.params.DetectParams` refuses ``tile_points`` with them unless the
+normals are the input's (``normals='input'``); later rounds (``rounds`` > 1) rank the
+whole cloud between splits and are refused too.
+
+Tiles run through a *map function* ``map_tiles(fn, tasks) -> results`` (in task
+order): :func:`process_map` (a local process pool, the default), the builtin ``map``
+(in process, one tile at a time) or any executor's adapter (e.g. Dask's
+``client.map`` + ``client.gather``); ``fn`` and the tasks are picklable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from .cloud import PointCloud
+from .params import DetectParams, ResolvedParams
+from .result import Detection
+from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
+                     checked_cloud, cloud_stats, denoised, first_saliency, knn_rows, neighbourhoods, normals_of,
+                     one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
+
+log = logging.getLogger(__name__)
+
+MapTiles = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
+
+#: Widenings of a tile's halo before giving up (each at least doubles it).
+MAX_ATTEMPTS = 4
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One tile: its core box and the cloud's points it is detected on.
+
+    Attributes
+    ----------
+    ids : ndarray of int64, shape (M,)
+        Indices into the cloud of the tile's points (core and halo), ascending.
+    core : ndarray of bool, shape (M,)
+        Which of them are core points (each cloud point is the core of one tile).
+    lo, hi : ndarray, shape (3,)
+        The core's box (the kd cell; ±inf on the cloud's outer sides).
+    halo : float
+        H: the tile holds every cloud point within H of the box (per axis).
+    """
+
+    ids: np.ndarray
+    core: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    halo: float
+
+
+@dataclass(frozen=True)
+class TileTask:
+    """What a tile's run needs (picklable: arrays, parameters, statistics)."""
+
+    index: int
+    points: np.ndarray
+    normals: np.ndarray | None
+    core: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    halo: float
+    params: DetectParams
+    stats: CloudStats
+
+
+@dataclass
+class TileResult:
+    """A tile's per-core-point results (in the order of its core points' ids).
+
+    ``needed_halo`` is set (and the arrays are None) when the halo was too narrow.
+    """
+
+    index: int
+    delta0: np.ndarray | None = None
+    base_delta: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    halo_normals: np.ndarray | None = None
+    boundary_score: np.ndarray | None = None
+    boundary: np.ndarray | None = None
+    resolved: ResolvedParams | None = None
+    needed_halo: float | None = None
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- tiles
+
+
+def kd_cells(points: np.ndarray, tile_points: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Kd median splits (longest axis of the cell's points) into cells of ≤ ``tile_points``.
+
+    Returns
+    -------
+    list of (ids, lo, hi)
+        The cloud indices of each cell (ascending) and its box (±inf outside the cloud).
+    """
+    out = []
+    todo = [(np.arange(points.shape[0]), np.full(3, -np.inf), np.full(3, np.inf))]
+    while todo:
+        ids, lo, hi = todo.pop()
+        if ids.size <= tile_points:
+            out.append((np.sort(ids), lo, hi))
+            continue
+        sub = points[ids]
+        axis = int(np.argmax(np.ptp(sub, axis=0)))
+        half = ids.size // 2
+        part = np.argpartition(sub[:, axis], half)
+        split = float(sub[part[half], axis])
+        left, right = ids[part[:half]], ids[part[half:]]
+        # Every left point has a coordinate <= split, every right one >= split: the two
+        # closed boxes meet on the plane, each point is the core of one cell.
+        lo_l, hi_l, lo_r, hi_r = lo.copy(), hi.copy(), lo.copy(), hi.copy()
+        hi_l[axis] = split
+        lo_r[axis] = split
+        todo.append((right, lo_r, hi_r))
+        todo.append((left, lo_l, hi_l))
+    return out
+
+
+def tile_of(points: np.ndarray, core_ids: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> Tile:
+    """The :class:`Tile` of a kd cell: its core and every point within ``halo`` of its box."""
+    inside = np.ones(points.shape[0], dtype=bool)
+    for axis in range(3):
+        c = points[:, axis]
+        if np.isfinite(lo[axis]):
+            inside &= c >= lo[axis] - halo
+        if np.isfinite(hi[axis]):
+            inside &= c <= hi[axis] + halo
+    inside[core_ids] = True  # (points on a split plane are inside anyway)
+    ids = np.flatnonzero(inside)
+    core = np.zeros(ids.size, dtype=bool)
+    core[np.searchsorted(ids, core_ids)] = True
+    return Tile(ids=ids, core=core, lo=lo, hi=hi, halo=float(halo))
+
+
+def reach_lengths(params: DetectParams, stats: CloudStats) -> tuple[float, float, float]:
+    """(R, L, r_b): the widest ball of the working points, the most a point is moved by
+    denoising, and the boundary radius (0 when boundaries are off), as lengths.
+
+    Mirrors the lengths :func:`featdet.stages.neighbourhoods`, :func:`~featdet.stages.first_saliency`,
+    :func:`~featdet.stages.denoised` and :func:`~featdet.stages.boundary_points` use; it only
+    sizes the first halo (a tile certifies itself with the lengths its run used).
+    """
+    resolved = params.resolve(stats.spacing)
+    r = min(resolved.radius_abs + params.radius_noise * stats.noise, MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
+    if params.scale_noise > 0 and stats.noise > 0:
+        r *= min(1.0 + params.scale_noise * stats.noise / resolved.spacing, MAX_SCALE_RATIO)
+    move = params.denoise * stats.noise if params.denoise > 0 else 0.0
+    unit = resolved.spacing if params.length_unit == "spacing" else 1.0
+    rb = 0.0
+    if params.boundary_threshold < 1.0:
+        rb = params.boundary_radius * unit if params.boundary_radius > 0 else 2.0 * resolved.radius_abs
+    return float(r), float(move), float(rb)
+
+
+def first_halo(params: DetectParams, stats: CloudStats) -> float:
+    """A halo that certifies the tiles of an evenly sampled surface (reruns cover the rest).
+
+    R + 2L for the balls, plus twice a generous k-th neighbour distance (the ball's points
+    need their own k nearest neighbours, and so do the neighbours of the normals' PCA).
+    """
+    r, move, rb = reach_lengths(params, stats)
+    k = _knn_width(params) if _needs_knn(params) else 0
+    # The k-th neighbour of an even surface sample lies at ~sqrt(k/pi) spacings; 1.6x
+    # covers the sparser spots of a random sample.
+    knn_reach = 1.6 * np.sqrt(max(k, 1) / np.pi) * stats.spacing if k else 0.0
+    return float(max(max(r, knn_reach) + 2.0 * move + knn_reach, rb) * 1.05)
+
+
+# ----------------------------------------------------------------------------- one tile
+
+
+def run_tile(task: TileTask) -> TileResult:
+    """Detect one tile up to δ⁰ and the boundary score; certify its halo.
+
+    Runs the stages of :func:`featdet.detect` (without the selection, done over the
+    whole cloud) on the tile's points with the whole cloud's statistics. Module-level,
+    so process pools and cluster executors can pickle it.
+    """
+    params, stats = task.params, task.stats
+    stages = Stages(None)
+    cloud = PointCloud.from_arrays(task.points, task.normals)
+    points, perm, given, tree = spatially_ordered(cloud, task.normals)
+    knn_all = knn_rows(points, params, tree)
+    resolved = params.resolve(stats.spacing)
+    stages.done("spacing")
+    needed = _certify_knn(points, knn_all, task, perm, params, stats)
+    if needed is not None:
+        return TileResult(task.index, needed_halo=needed, timings=stages.timings)
+    work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
+    knn_orig = knn_all
+    resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree)
+    stages.done("neighbours")
+    used_normals = normals_of(work, knn_idx, params, given, stages)
+    weight = weights(work, used_normals, indptr, indices, resolved)
+    stages.done("weights")
+    delta0, base_delta, resolved = first_saliency(work, used_normals, weight, indptr, indices, resolved,
+                                                  params, stats, stages, work_tree)
+    del indptr, indices
+    score, boundary, resolved = boundary_points(points, resolved, tree)
+    stages.done("boundary")
+    needed = _certify_reach(points, work, knn_orig, knn_idx, task, perm, params, stats, resolved)
+    if needed is not None:
+        return TileResult(task.index, needed_halo=needed, timings=stages.timings)
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(perm.size)
+    core = task.core
+    back = inverse  # tile-sorted -> tile order (ascending cloud ids)
+    return TileResult(
+        index=task.index,
+        delta0=delta0[back][core],
+        base_delta=base_delta[back][core],
+        normals=used_normals[back][core],
+        halo_normals=used_normals[back][~core],
+        boundary_score=score[back][core],
+        boundary=boundary[back][core],
+        resolved=resolved,
+        timings=stages.timings,
+    )
+
+
+def _outside_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> np.ndarray:
+    """Per point, the distance to the nearest cloud point that can lie outside the tile:
+    to the nearest face of the halo box (inf on the cloud's outer sides), shape (M,)."""
+    d = np.full(points.shape[0], np.inf)
+    for axis in range(3):
+        if np.isfinite(lo[axis]):
+            d = np.minimum(d, points[:, axis] - (lo[axis] - halo))
+        if np.isfinite(hi[axis]):
+            d = np.minimum(d, (hi[axis] + halo) - points[:, axis])
+    return d
+
+
+def _core_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Euclidean distance of each point to the core box (0 inside), shape (M,)."""
+    below = np.where(np.isfinite(lo), lo - points, -np.inf)
+    above = np.where(np.isfinite(hi), points - hi, -np.inf)
+    gap = np.maximum(np.maximum(below, above), 0.0)
+    return np.sqrt((gap * gap).sum(axis=1))
+
+
+def _kth_distance(points: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+    if rows is None or rows.shape[1] == 0:
+        return np.zeros(points.shape[0])
+    return np.linalg.norm(points[rows[:, -1]] - points, axis=1)
+
+
+def _certify_knn(points, knn_all, task: TileTask, perm, params, stats) -> float | None:
+    """Core points' k nearest neighbours are the whole cloud's (else: the halo needed).
+
+    A point's kNN found in the tile are the cloud's when its k-th distance is below its
+    distance to the outside of the tile (every closer cloud point is in the tile).
+    Checked here for the core (cheap, before the work); :func:`_certify_reach` checks
+    every point a core point depends on.
+    """
+    if knn_all is None:
+        return None
+    core = task.core[perm]
+    dk = _kth_distance(points, knn_all)[core]
+    out = _outside_distance(points[core], task.lo, task.hi, task.halo)
+    if bool(np.all(dk < out)):
+        return None
+    dist = _core_distance(points[core], task.lo, task.hi)
+    return _widened(task.halo, float(np.max(dist + dk)))
+
+
+def _certify_reach(points, work, knn_orig, knn_idx, task: TileTask, perm, params, stats,
+                   resolved: ResolvedParams) -> float | None:
+    """Whether the halo held everything the core's δ⁰, normals and boundary scores read.
+
+    A core point p reads the working points within R of its own (R: the widest ball,
+    Ω⁰ or the second scale) and its normal's k nearest working points, at distance
+    d_w(p); a working point is its input point moved by at most L (denoising), so these
+    are input points within reach = max(R, d_w(p)) + 2L of p. (A point further away
+    cannot enter the ball, whatever its kNN, since it moves by at most L.) The tile
+    holds them iff reach ≤ H; their positions are the cloud's iff each one's k nearest
+    input neighbours are (its k-th distance below its distance to the outside of the
+    tile). The boundary score reads the input points within r_b ≤ H.
+    """
+    move = params.denoise * stats.noise if (params.denoise > 0 and stats.noise > 0) else 0.0
+    ball = max(resolved.radius_abs, resolved.wide_radius_abs)
+    core = task.core[perm]
+    dw = _kth_distance(work, knn_idx)[core] if knn_idx is not None else np.zeros(int(core.sum()))
+    reach = max(ball, float(dw.max(initial=0.0))) + 2.0 * move
+    need = max(reach, resolved.boundary_radius_abs if resolved.boundary_threshold < 1.0 else 0.0)
+    halo = task.halo * (1.0 - 1e-9)
+    if need > halo:
+        return _widened(task.halo, need + _knn_excess(points, knn_orig))
+    if knn_orig is None or move == 0.0:
+        return None  # the working points are the input points (or need no kNN)
+    near = _core_distance(points, task.lo, task.hi) <= reach * (1.0 + 1e-9)
+    dk = np.linalg.norm(points[knn_orig[near, -1]] - points[near], axis=1)
+    out = _outside_distance(points[near], task.lo, task.hi, task.halo)
+    if bool(np.all(dk < out)):
+        return None
+    dist = _core_distance(points[near], task.lo, task.hi)
+    return _widened(task.halo, float(np.max(dist + dk)))
+
+
+def _knn_excess(points, knn_orig) -> float:
+    return float(np.max(_kth_distance(points, knn_orig), initial=0.0)) if knn_orig is not None else 0.0
+
+
+def _widened(halo: float, needed: float) -> float:
+    return float(max(2.0 * halo, needed * 1.05))
+
+
+# ----------------------------------------------------------------------------- map functions
+
+
+def process_map(workers: int | None = None) -> MapTiles:
+    """A map function over a local process pool of ``workers`` (default: the CPU count).
+
+    Each worker runs its kernels on ``cpu_count // workers`` threads, so the pool does
+    not oversubscribe the cores. One worker: tiles run in this process, one at a time.
+    """
+
+    def _map(fn, tasks):
+        tasks = list(tasks)
+        n = min(workers or os.cpu_count() or 1, len(tasks))
+        if n <= 1:
+            return [fn(t) for t in tasks]
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        threads = max(1, (os.cpu_count() or 1) // n)
+        # spawn: the parent's OpenMP/TBB threads (Numba's kernels) must not be forked.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=(threads,)) as pool:
+            return list(pool.map(fn, tasks))
+
+    return _map
+
+
+def _init_worker(threads: int) -> None:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from . import _backend
+
+    if _backend.use_numba():
+        import numba
+
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
+# ----------------------------------------------------------------------------- the whole cloud
+
+
+def detect_tiled(
+    cloud: PointCloud | np.ndarray,
+    params: DetectParams,
+    stats: CloudStats | None = None,
+    *,
+    normals: np.ndarray | None = None,
+    progress: Progress | None = None,
+    map_tiles: MapTiles | None = None,
+) -> Detection:
+    """:func:`featdet.detect` of a cloud in tiles of ``params.tile_points`` core points.
+
+    Parameters
+    ----------
+    cloud : PointCloud or ndarray, shape (N, 3)
+    params : DetectParams
+        With ``tile_points`` > 0 (``rounds`` = 1; weights that ignore normal signs or
+        input normals: checked by the model).
+    stats : CloudStats, optional
+        The whole cloud's; computed here (once) when omitted. A ``cut`` is used as given.
+    normals : ndarray, shape (N, 3), optional
+        Input normals (``normals='input'``).
+    progress : callable(stage, fraction), optional
+    map_tiles : callable(fn, tasks) -> results, optional
+        How tiles run (:func:`process_map` by default).
+
+    Returns
+    -------
+    Detection
+        As :func:`featdet.detect` returns, in input order; ``timings`` has ``spacing``
+        (the statistics), ``tiles`` (all tiles' runs, wall), ``selection`` and the
+        tiles' summed stage times as ``tile_<stage>``.
+    """
+    cloud = checked_cloud(cloud, normals)
+    points = cloud.points
+    given = cloud.normals if normals is None else np.asarray(normals, dtype=np.float64)
+    if params.normals != "input":
+        given = None
+    n = points.shape[0]
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    if stats is None:
+        stats = cloud_stats(cloud, params)
+    timings["spacing"] = time.perf_counter() - t
+    if progress is not None:
+        progress("spacing", 0.1)
+    cells = kd_cells(points, params.tile_points)
+    halo = first_halo(params, stats)
+    tiles: dict[int, Tile] = {}
+    results: dict[int, TileResult] = {}
+    todo = {i: halo for i in range(len(cells))}
+    run = map_tiles or process_map()
+    tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
+    t = time.perf_counter()
+    reruns = 0
+    for attempt in range(MAX_ATTEMPTS + 1):
+        if not todo:
+            break
+        tasks = []
+        for i, h in todo.items():
+            ids, lo, hi = cells[i]
+            tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
+            tiles[i] = tile
+            tasks.append(TileTask(i, points[tile.ids], None if given is None else given[tile.ids], tile.core,
+                                  lo, hi, tile.halo, params, tile_stats))
+        todo = {}
+        for res in run(run_tile, tasks):
+            if res.needed_halo is not None:
+                todo[res.index] = res.needed_halo
+                reruns += 1
+            else:
+                results[res.index] = res
+                if progress is not None:
+                    progress("tiles", 0.1 + 0.85 * len(results) / len(cells))
+        del tasks
+    if todo:  # an infinite halo (the whole cloud) always certifies
+        raise RuntimeError(f"tiles {sorted(todo)} could not be certified")
+    timings["tiles"] = time.perf_counter() - t
+    log.info("%d points in %d tiles: %d with halos (first halo %.3g = %.1f spacings), %d reruns",
+             n, len(cells), sum(tl.ids.size for tl in tiles.values()), halo, halo / stats.spacing, reruns)
+    t = time.perf_counter()
+    delta0, base_delta = np.empty(n), np.empty(n)
+    used = np.empty((n, 3))
+    score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
+    resolved = None
+    for i, res in results.items():
+        ids = tiles[i].ids[tiles[i].core]
+        delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
+        score[ids], boundary[ids] = res.boundary_score, res.boundary
+        resolved = res.resolved if resolved is None else resolved
+        if res.resolved != resolved:
+            raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
+        for stage, sec in res.timings.items():
+            timings[f"tile_{stage}"] = timings.get(f"tile_{stage}", 0.0) + sec
+    if params.normals == "estimate":
+        _reconcile_signs(used, tiles, results)
+    feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
+    timings["selection"] = time.perf_counter() - t
+    if progress is not None:
+        progress("selection", 1.0)
+    return Detection(
+        feature=feature,
+        boundary=boundary,
+        saliency=saliency.astype(np.float32),
+        boundary_score=score,
+        normals=used,
+        normals_estimated=params.normals == "estimate",
+        params=resolved,
+        timings=timings,
+    )
+
+
+def _reconcile_signs(normals: np.ndarray, tiles: dict[int, Tile], results: dict[int, TileResult]) -> None:
+    """Flip whole tiles so that their normals agree with their neighbours' on the halos.
+
+    A tile's halo points are core points of other tiles; the sum of the dot products of
+    the two estimates tells whether the tiles' MSTs chose opposite signs. Tiles are
+    fixed in breadth-first order from tile 0 (in place, on the core normals).
+    """
+    owner = np.empty(normals.shape[0], dtype=np.int64)
+    for i, tile in tiles.items():
+        owner[tile.ids[tile.core]] = i
+    agree: dict[tuple[int, int], float] = {}
+    for i, tile in tiles.items():
+        halo_ids = tile.ids[~tile.core]
+        if halo_ids.size == 0:
+            continue
+        dots = np.einsum("ij,ij->i", results[i].halo_normals, normals[halo_ids])
+        sums = np.bincount(owner[halo_ids], weights=dots, minlength=len(tiles))
+        for j in np.flatnonzero(sums):
+            key = (min(i, int(j)), max(i, int(j)))
+            agree[key] = agree.get(key, 0.0) + float(sums[j])
+    sign = {0: 1.0}
+    queue = [0]
+    while queue:
+        i = queue.pop(0)
+        for (a, b), s in agree.items():
+            if i not in (a, b):
+                continue
+            j = b if a == i else a
+            if j not in sign:
+                sign[j] = sign[i] * (1.0 if s >= 0 else -1.0)
+                queue.append(j)
+    for i, tile in tiles.items():
+        if sign.get(i, 1.0) < 0:
+            normals[tile.ids[tile.core]] *= -1.0
