@@ -1,6 +1,6 @@
 """Noise-clipped projection: denoise a cloud without rounding its sharp edges.
 
-Issue 3, lever ``denoise``. Each point moves along the PCA normal of its k nearest
+The ``denoise`` lever. Each point moves along the PCA normal of its k nearest
 neighbours towards their least-squares plane, by its signed height
 ``h_i = (p_i − c_i)·n_i`` (``c_i`` the neighbours' centroid) **clipped to**
 ``±limit``, with ``limit = denoise · σ̂`` (σ̂ from
@@ -25,6 +25,13 @@ import numpy as np
 from . import _backend
 
 
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from .kernels import normals
+
+    return normals
+
+
 def local_planes(points: np.ndarray, knn_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centroid and unit PCA normal of each point's k-neighbourhood.
 
@@ -37,8 +44,8 @@ def local_planes(points: np.ndarray, knn_idx: np.ndarray) -> tuple[np.ndarray, n
     -------
     centroids, normals : ndarray, shape (N, 3)
     """
-    if _backend.use_numba():  # compiled kernel (issue 5); the code below is the reference
-        return _backend.kernels().local_planes(points, knn_idx)
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
+        return _kernels().local_planes(points, knn_idx)
     n, k = knn_idx.shape
     cen = np.empty((n, 3))
     nrm = np.empty((n, 3))
