@@ -83,10 +83,11 @@ def _add_detect(sub) -> None:
     p = sub.add_parser(
         "detect",
         help="detect feature and boundary points of a point cloud file",
-        description="Detect feature and boundary points; write a labelled binary PLY.",
+        description="Detect feature and boundary points; write a labelled binary PLY (or LAS/LAZ).",
     )
-    p.add_argument("input", help="input cloud: .ply, .xyz, .txt, .csv, .npy or .npz")
-    p.add_argument("-o", "--output", help="output PLY with scalar_label, scalar_saliency, scalar_boundary")
+    p.add_argument("input", help="input cloud: .ply, .xyz, .txt, .csv, .npy, .npz, .las or .laz")
+    p.add_argument("-o", "--output", help="output PLY with scalar_label, scalar_saliency, scalar_boundary; "
+                   "or .las/.laz: the input's points and header with extra bytes label and saliency")
     p.add_argument(
         "--truth",
         metavar="FIELD|color",
@@ -127,7 +128,7 @@ def run_detect(args: argparse.Namespace) -> int:
 
     if args.output:
         t0 = time.perf_counter()
-        io.write_result_ply(args.output, cloud, result)
+        io.write_result(args.output, cloud, result, source=args.input)
         timings["write"] = time.perf_counter() - t0
     timings["total"] = sum(timings.values())
 

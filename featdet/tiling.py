@@ -411,8 +411,8 @@ def detect_tiled(
     -------
     Detection
         As :func:`featdet.detect` returns, in input order; ``timings`` has ``spacing``
-        (the statistics), ``tiles`` (all tiles' runs, wall), ``selection`` and the
-        tiles' summed stage times as ``tile_<stage>``.
+        (the statistics), ``tiles`` (all tiles' runs, wall) and ``selection`` (the
+        tiles' own stage times are logged at INFO).
     """
     cloud = checked_cloud(cloud, normals)
     points = cloud.points
@@ -466,6 +466,7 @@ def detect_tiled(
     used = np.empty((n, 3))
     score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
     resolved = None
+    tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
     for i, res in results.items():
         ids = tiles[i].ids[tiles[i].core]
         delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
@@ -474,11 +475,12 @@ def detect_tiled(
         if res.resolved != resolved:
             raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
         for stage, sec in res.timings.items():
-            timings[f"tile_{stage}"] = timings.get(f"tile_{stage}", 0.0) + sec
+            tile_time[stage] = tile_time.get(stage, 0.0) + sec
     if params.normals == "estimate":
         _reconcile_signs(used, tiles, results)
     feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
     timings["selection"] = time.perf_counter() - t
+    log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:
         progress("selection", 1.0)
     return Detection(

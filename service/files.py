@@ -2,7 +2,8 @@
 
 Layout: ``<data_dir>/jobs/<jobID>/input.<ext>`` (the upload; the client's file name
 never reaches the file system) and ``<data_dir>/jobs/<jobID>/results/``
-(``result.json``, ``result.ply``, ``labels.npy``).  The worker writes the results
+(``result.json``, ``result.ply``, ``labels.npy``; for a LAS or LAZ input also
+``result.las`` or ``result.laz``, the input with the labels added).  The worker writes the results
 into ``.results-partial/`` beside it and renames that directory to ``results/``
 once every file is complete and synced (:func:`publish_results`): a ``results/``
 directory is always whole.
@@ -17,6 +18,8 @@ from pathlib import Path
 RESULT_JSON = "result.json"
 RESULT_PLY = "result.ply"
 LABELS_NPY = "labels.npy"
+#: The labelled LAS/LAZ (input format -> file), written for LAS and LAZ inputs.
+RESULT_LAS = {"las": "result.las", "laz": "result.laz"}
 
 
 def job_dir(jobs_dir: Path, job_id: str) -> Path:

@@ -197,11 +197,26 @@ class Estimate:
         return self.available is None or self.need <= self.available
 
 
+#: Tiled jobs (``tile_points``): bytes per point of the whole cloud that the job keeps
+#: besides one tile (the statistics' pass: a sorted copy and the 17-NN rows; then the
+#: per-point results), and the most points a tile holds per core point (its halo).
+#: Estimated from the arrays' sizes, not measured like COSTS.
+TILED_PER_POINT = 300
+TILE_HALO_FACTOR = 1.5
+
+
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
              data_bytes: int = 0, radius_spacings: float | None = None,
              memory_budget_mb: float = 0.0) -> Estimate:
+    from featdet.params import parse_params
+
     k = min(expected_neighbours(params, radius_spacings=radius_spacings), max(points, 1))
-    need = estimate_bytes(points, k, data_bytes, wide=has_wide_scale(params))
+    tile = parse_params(params or {}).tile_points
+    if tile and points > tile:  # one tile at a time (the worker runs them in turn)
+        need = (estimate_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, data_bytes, wide=has_wide_scale(params))
+                + int(SAFETY * points * TILED_PER_POINT))
+    else:
+        need = estimate_bytes(points, k, data_bytes, wide=has_wide_scale(params))
     available, source = available_bytes(max_job_memory_mb, memory_budget_mb)
     return Estimate(points, k, need, available, source)
 

@@ -43,6 +43,7 @@ TYPES: dict[str, str] = {
     BASE + "invalid-cloud": "Invalid point cloud",
     BASE + "job-failed": "Job failed",
     BASE + "job-dismissed": "Job dismissed",
+    BASE + "format-not-available": "Result format not available",
     BASE + "not-found": "Not found",
     BASE + "method-not-allowed": "Method not allowed",
     BASE + "not-acceptable": "Not acceptable",

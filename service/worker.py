@@ -235,7 +235,9 @@ def run_pipeline(
         report(DETECT + (DETECT_END - DETECT) * fraction, f"Detecting features ({stage} done).")
 
     report(DETECT, "Detecting features.")
-    detection = featdet.detect(cloud, parsed, progress=on_progress)
+    # Tiles (tile_points) run here one at a time: the executor already shares the cores
+    # between jobs, and its memory admission counts one job per worker.
+    detection = featdet.detect(cloud, parsed, progress=on_progress, map_tiles=map)
     labels = np.asarray(detection.labels)
 
     metrics = None
@@ -250,6 +252,8 @@ def run_pipeline(
     files.remove_results(result_dir)  # leftovers of an earlier, interrupted run
     partial.mkdir(parents=True)
     featdet.io.write_result_ply(partial / files.RESULT_PLY, cloud, detection)
+    if fmt in files.RESULT_LAS:  # the input's points, dimensions and header + label, saliency
+        featdet.io.write_result(partial / files.RESULT_LAS[fmt], cloud, detection, source=input_path)
     buf = io.BytesIO()
     np.save(buf, labels, allow_pickle=False)
     files.atomic_write_bytes(partial / files.LABELS_NPY, buf.getvalue())

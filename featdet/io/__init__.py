@@ -22,6 +22,9 @@ Supported inputs (by extension, or the ``format`` argument of :func:`read_cloud`
 ``.npz``
     ``points`` (N, 3) required, ``normals`` (N, 3) optional; every other (N,)
     numeric array becomes a property (other arrays are ignored).
+``.las``, ``.laz``
+    ASPRS LAS 1.0-1.4, LAZ (LASzip) by laspy with lazrs, streamed in chunks; ``x y z``
+    scaled, every other dimension a property (:mod:`.las`).
 
 Security: sizes declared by a file (PLY element counts, NPY shapes) are checked
 against the file size and ``max_points`` *before* anything is allocated, so a
@@ -31,13 +34,15 @@ e.g. for a server deciding whether to queue an upload.
 
 Writers (:func:`write_cloud_ply`, :func:`write_result_ply`) write binary
 little-endian PLY atomically: to a temporary file in the target directory,
-then renamed over the target.
+then renamed over the target; :func:`write_result` picks the writer by the target's
+extension (``.las``/``.laz``: :func:`.las.write_result_las`, which copies a LAS source's
+points and header and adds ``label`` and ``saliency``).
 
 Layout: this module is the front (format detection, :func:`read_cloud`,
 :func:`inspect_cloud`, the format table); one module per format holds its reader
 and header checks (:mod:`.ply`, which also writes, :mod:`.text`, :mod:`.npy` for NPY
-and NPZ); :mod:`.common` assembles and checks the cloud every reader returns. A LAS
-reader goes in ``las.py`` with one entry in ``_FORMATS``.
+and NPZ, :mod:`.las` for LAS and LAZ); :mod:`.common` assembles and checks the cloud
+every reader returns.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ from typing import BinaryIO, Callable, NamedTuple
 
 from ..cloud import PointCloud
 from ..errors import CloudFormatError
-from . import npy, ply, text
+from . import las, npy, ply, text
 from .common import MAX_COORDINATE, CloudInfo
 from .ply import LABEL_COLORS, PLY_HEADER_LIMIT, write_cloud_ply, write_result_ply
 
@@ -59,6 +64,7 @@ __all__ = [
     "inspect_cloud",
     "read_cloud",
     "write_cloud_ply",
+    "write_result",
     "write_result_ply",
     "LABEL_COLORS",
     "MAX_COORDINATE",
@@ -83,17 +89,23 @@ _FORMATS: dict[str, _Format] = {
     "csv": _Format(text.read, None),
     "npy": _Format(npy.read_npy_file, npy.inspect_npy),
     "npz": _Format(npy.read_npz_file, npy.inspect_npz),
+    "las": _Format(las.read, las.inspect),
+    "laz": _Format(las.read, las.inspect_laz),
 }
+
+#: Formats whose results :func:`write_result` writes by copying the source file.
+LAS_FORMATS = ("las", "laz")
 
 #: File extensions :func:`read_cloud` understands.
 SUPPORTED_FORMATS: tuple[str, ...] = tuple("." + name for name in _FORMATS)
 
 
 def detect_format(path: str | os.PathLike) -> str:
-    """Return the format of ``path``: ``"ply"``, ``"xyz"``, ``"txt"``, ``"csv"``, ``"npy"`` or ``"npz"``.
+    """Return the format of ``path``: ``"ply"``, ``"xyz"``, ``"txt"``, ``"csv"``, ``"npy"``,
+    ``"npz"``, ``"las"`` or ``"laz"``.
 
     The extension decides (case-insensitive). A file without an extension is
-    recognised by its magic bytes (PLY, NPY or NPZ); text files need an extension.
+    recognised by its magic bytes (PLY, NPY, NPZ or LAS); text files need an extension.
 
     Raises
     ------
@@ -114,6 +126,8 @@ def detect_format(path: str | os.PathLike) -> str:
         return "npy"
     if magic[:4] == b"PK\x03\x04":
         return "npz"
+    if magic[:4] == b"LASF":
+        return "las"  # LAZ too: the reader tells compressed points from the header
     raise CloudFormatError(
         f"cannot tell the format of a file without an extension; supported: {_supported()}"
     )
@@ -216,3 +230,22 @@ def _with_file(path: str | os.PathLike, fmt: str, task: Callable[[BinaryIO, int]
         raise CloudFormatError("not enough memory to read the cloud") from exc
     except Exception as exc:  # anything a malformed file makes numpy/zipfile raise
         raise CloudFormatError(f"cannot parse the {fmt.upper()} file: {exc}") from exc
+
+
+def write_result(path: str | os.PathLike, cloud: PointCloud, detection,
+                 source: str | os.PathLike | None = None) -> None:
+    """Write the labelled cloud to ``path``, in the format its extension names, atomically.
+
+    ``.las``/``.laz``: a LAS/LAZ ``source`` (the file ``cloud`` was read from) is copied
+    point by point with its header and ``label``/``saliency`` added
+    (:func:`.las.write_result_las`); another source is written as a new LAS
+    (:func:`.las.write_cloud_las`). Anything else: :func:`write_result_ply`.
+    """
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix in LAS_FORMATS:
+        if source is not None and cloud.source_format in LAS_FORMATS:
+            las.write_result_las(path, source, detection)
+        else:
+            las.write_cloud_las(path, cloud, detection)
+        return
+    write_result_ply(path, cloud, detection)

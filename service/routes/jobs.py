@@ -29,10 +29,13 @@ from ..uploads import receive_upload
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
 JSON, PLY, NPY = "application/json", "application/x-ply", "application/x-npy"
+LAS, LAZ = "application/vnd.las", "application/vnd.laszip"
 RESULT_FILES = {  # ?format= -> (file, media type, download name suffix)
     "json": (files.RESULT_JSON, JSON, ".json"),
     "ply": (files.RESULT_PLY, PLY, ".ply"),
     "npy": (files.LABELS_NPY, NPY, "-labels.npy"),
+    "las": (files.RESULT_LAS["las"], LAS, ".las"),
+    "laz": (files.RESULT_LAS["laz"], LAZ, ".laz"),
 }
 
 JobID = Annotated[str, PathParam(description="The job's identifier, as returned by POST /jobs.",
@@ -58,8 +61,18 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
             Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON, title="Results (JSON)"),
             Link(href=f"{href}/results?format=ply", rel=REL_RESULTS, type=PLY, title="Labelled cloud (PLY)"),
             Link(href=f"{href}/results?format=npy", rel=REL_RESULTS, type=NPY, title="Labels (NumPy .npy)"),
+            *_las_links(href, job),
         ],
     )
+
+
+def _las_links(href: str, job: Job) -> list[Link]:
+    fmt = (job.input_format or "").lower()
+    if fmt not in files.RESULT_LAS:
+        return []
+    media = LAS if fmt == "las" else LAZ
+    return [Link(href=f"{href}/results?format={fmt}", rel=REL_RESULTS, type=media,
+                 title=f"Labelled cloud ({fmt.upper()}: the input with label and saliency)")]
 
 
 def no_such_job(job_id: str) -> ProblemError:
@@ -345,13 +358,19 @@ def dismiss_job(request: Request, state: StateDep, owner: OwnerDep, jobID: JobID
     summary="Get a job's results",
     response_model=Results,
     responses={
-        200: {"description": "The results: JSON (default), the labelled PLY, or the labels as .npy.",
+        200: {"description": "The results: JSON (default), the labelled PLY, the labels as .npy, "
+              "or (LAS/LAZ inputs) the labelled LAS/LAZ.",
               "content": {
                   PLY: {"schema": {"type": "string", "format": "binary",
                                    "description": "The input cloud with the labels and scores added, "
                                    "exactly as `featdet detect` writes it."}},
                   NPY: {"schema": {"type": "string", "format": "binary",
                                    "description": "The labels as a NumPy uint8 array of shape (N,)."}},
+                  LAS: {"schema": {"type": "string", "format": "binary",
+                                   "description": "For a LAS input: every input point, dimension and "
+                                   "header record, plus extra bytes label (uint8) and saliency (float32)."}},
+                  LAZ: {"schema": {"type": "string", "format": "binary",
+                                   "description": "The same for a LAZ input, compressed."}},
               }},
         **problem_responses(401, 404, 422, 500),
     },
@@ -360,9 +379,10 @@ def get_results(
     state: StateDep,
     owner: OwnerDep,
     jobID: JobID,
-    format: Annotated[Literal["json", "ply", "npy"], Query(
+    format: Annotated[Literal["json", "ply", "npy", "las", "laz"], Query(
         description="json: labels, counts, metrics, parameters, timings; ply: the labelled "
-        "cloud as the CLI writes it; npy: the labels as a NumPy array.",
+        "cloud as the CLI writes it; npy: the labels as a NumPy array; las / laz (for a LAS / "
+        "LAZ input): the input with extra bytes label and saliency.",
         examples=["json"])] = "json",
 ) -> StreamingResponse:
     """The results of a successful job. Until then: 404 with the OGC `result-not-ready`
@@ -380,6 +400,12 @@ def get_results(
         raise ProblemError(404, BASE + "job-dismissed", f"Job {jobID} was dismissed, so it has no results.")
     assert job.status in FINISHED
     name, media_type, suffix = RESULT_FILES[format]
+    if format in files.RESULT_LAS and (job.input_format or "").lower() != format:
+        got = f"'.{job.input_format}'" if job.input_format else "not LAS/LAZ"
+        raise ProblemError(404, BASE + "format-not-available",
+                           f"Job {jobID} has no {format.upper()} result: format={format} is written for a "
+                           f"{format.upper()} input, and this job's input was {got}. Use format=ply or npy.",
+                           field="format")
     try:
         # Opened here, not when the body is sent: a DELETE racing this request removes
         # the name, not the data being served.

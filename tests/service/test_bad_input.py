@@ -156,7 +156,9 @@ CASES = [
     # -- unsupported formats -----------------------------------------------------------
     Case("docx", "cloud.docx", _sample, Problem(415, "unsupported-format", "Supported extensions", "file")),
     Case("no-extension", "cloud", _sample, Problem(415, "unsupported-format", "no extension", "file")),
-    Case("las", "scan.las", _random, Problem(415, "unsupported-format", "'.las'", "file")),
+    Case("e57", "scan.e57", _random, Problem(415, "unsupported-format", "'.e57'", "file")),
+    Case("las-garbage", "scan.las", _random, Problem(422, "invalid-cloud", "LAS", "file")),
+    Case("laz-garbage", "scan.laz", _random, Problem(422, "invalid-cloud", "LAZ", "file")),
     # -- parameters --------------------------------------------------------------------
     Case("unknown-parameter", "a.ply", _sample, Problem(422, "invalid-parameter", "Unknown parameter 'colour'",
                                                         "params.colour"), {"colour": 1}),

@@ -102,3 +102,14 @@ def test_noise_widens_the_estimate_within_the_detectors_bounds():
     # Numba sums each wide ball in a grid scan: nothing stored beyond the per-point cost.
     fused = memory.COSTS["numba"]
     assert memory.estimate_bytes(10**6, 50, cost=fused, wide=True) == memory.estimate_bytes(10**6, 50, cost=fused)
+
+
+def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
+    n, tile = 20_000_000, 2_000_000
+    untiled = memory.estimate(n, {}).need
+    tiled = memory.estimate(n, {"tile_points": tile}).need
+    one_tile = memory.estimate(int(memory.TILE_HALO_FACTOR * tile), {}).need
+    assert tiled == one_tile + int(memory.SAFETY * n * memory.TILED_PER_POINT)
+    assert tiled < untiled
+    # A cloud below tile_points is not tiled: the same estimate as without.
+    assert memory.estimate(tile, {"tile_points": tile}).need == memory.estimate(tile, {}).need
