@@ -32,9 +32,11 @@ normals are the input's (``normals='input'``); later rounds (``rounds`` > 1) ran
 whole cloud between splits and are refused too.
 
 Tiles run through a *map function* ``map_tiles(fn, tasks) -> results`` (in task
-order): :func:`process_map` (a local process pool, the default), the builtin ``map``
-(in process, one tile at a time) or any executor's adapter (e.g. Dask's
-``client.map`` + ``client.gather``); ``fn`` and the tasks are picklable.
+order): :func:`process_map` (a local process pool, the default; ``spawn``ed, so a
+script calling it needs the ``if __name__ == "__main__":`` guard), the builtin ``map``
+(in process, one tile at a time: what the service's workers use) or an executor's
+adapter such as :func:`dask_map` (``client.scatter`` + ``client.map`` + ``client.gather``);
+``fn`` and the tasks are picklable.
 """
 
 from __future__ import annotations
@@ -365,6 +367,24 @@ def process_map(workers: int | None = None) -> MapTiles:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=(threads,)) as pool:
             return list(pool.map(fn, tasks))
+
+    return _map
+
+
+def dask_map(client) -> MapTiles:
+    """A map function running the tiles as tasks of a Dask ``distributed.Client``.
+
+    The tasks (each a tile's points) are scattered to the workers first, so that they
+    travel worker to worker rather than inside the task graph; results are gathered in
+    task order. ``pure=False``: a tile rerun with a wider halo is a new task.
+    """
+
+    def _map(fn, tasks):
+        tasks = list(tasks)
+        if not tasks:
+            return []
+        data = client.scatter(tasks)
+        return client.gather(client.map(fn, data, pure=False))
 
     return _map
 
