@@ -19,12 +19,13 @@ from .metrics import score, truth_from_cloud
 from .params import DetectParams, parse_params
 from .result import BOUNDARY, FEATURE, NON_FEATURE, Detection
 
-from .io import read_cloud, write_cloud_ply, write_result_ply
+from .io import read_cloud, write_cloud_ply, write_result, write_result_ply
 
 __version__ = "0.1.0"
 
 __all__ = [
     "BOUNDARY", "FEATURE", "NON_FEATURE", "CloudFormatError", "CloudStats", "CloudTooSmallError",
     "DetectParams", "Detection", "FeatdetError", "ParameterError", "PointCloud",
-    "cloud_stats", "detect", "parse_params", "read_cloud", "score", "truth_from_cloud", "write_cloud_ply", "write_result_ply",
+    "cloud_stats", "detect", "parse_params", "read_cloud", "score", "truth_from_cloud", "write_cloud_ply", "write_result",
+    "write_result_ply",
 ]
