@@ -59,6 +59,8 @@ from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progre
 
 log = logging.getLogger(__name__)
 
+#: ``map_tiles(fn, tasks) -> results``: ``fn`` applied to every task (an iterable, possibly
+#: lazy), results in task order (any iterable).
 MapTiles = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
 
 #: Widenings of a tile's halo before giving up (each at least doubles it).
@@ -352,21 +354,31 @@ def process_map(workers: int | None = None) -> MapTiles:
 
     Each worker runs its kernels on ``cpu_count // workers`` threads, so the pool does
     not oversubscribe the cores. One worker: tiles run in this process, one at a time.
+    Results come in task order, lazily (a generator), as do the tasks taken.
     """
 
     def _map(fn, tasks):
-        tasks = list(tasks)
-        n = min(workers or os.cpu_count() or 1, len(tasks))
+        n = workers or os.cpu_count() or 1
         if n <= 1:
-            return [fn(t) for t in tasks]
+            yield from map(fn, tasks)
+            return
         import multiprocessing
+        from collections import deque
         from concurrent.futures import ProcessPoolExecutor
 
         threads = max(1, (os.cpu_count() or 1) // n)
         # spawn: the parent's OpenMP/TBB threads (Numba's kernels) must not be forked.
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=(threads,)) as pool:
-            return list(pool.map(fn, tasks))
+            # At most 2 tiles per worker submitted (pickled) at a time: the parent's memory
+            # holds the tiles in flight, not all of them.
+            pending = deque()
+            for task in tasks:
+                pending.append(pool.submit(fn, task))
+                if len(pending) >= 2 * n:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
 
     return _map
 
@@ -450,54 +462,61 @@ def detect_tiled(
     cells = kd_cells(points, params.tile_points)
     halo = first_halo(params, stats)
     tiles: dict[int, Tile] = {}
-    results: dict[int, TileResult] = {}
     todo = {i: halo for i in range(len(cells))}
     run = map_tiles or process_map()
     tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
+    # Filled as the tiles' results arrive (a result is dropped once copied: the parent
+    # holds O(N) arrays once, not per tile as well).
+    delta0, base_delta = np.empty(n), np.empty(n)
+    used = np.empty((n, 3))
+    score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
+    halo_normals: dict[int, np.ndarray] = {}
+    resolved = None
+    tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
+    done = 0
+
+    def tasks_for(todo: dict[int, float], attempt: int):
+        # One tile's points at a time: a lazy map function holds only the tiles in flight.
+        for i, h in todo.items():
+            ids, lo, hi = cells[i]
+            tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
+            tiles[i] = tile
+            yield TileTask(i, points[tile.ids], None if given is None else given[tile.ids], tile.core,
+                           lo, hi, tile.halo, params, tile_stats)
+
     t = time.perf_counter()
     reruns = 0
     for attempt in range(MAX_ATTEMPTS + 1):
         if not todo:
             break
-        tasks = []
-        for i, h in todo.items():
-            ids, lo, hi = cells[i]
-            tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
-            tiles[i] = tile
-            tasks.append(TileTask(i, points[tile.ids], None if given is None else given[tile.ids], tile.core,
-                                  lo, hi, tile.halo, params, tile_stats))
-        todo = {}
-        for res in run(run_tile, tasks):
+        wider: dict[int, float] = {}
+        for res in run(run_tile, tasks_for(todo, attempt)):
             if res.needed_halo is not None:
-                todo[res.index] = res.needed_halo
+                wider[res.index] = res.needed_halo
                 reruns += 1
-            else:
-                results[res.index] = res
-                if progress is not None:
-                    progress("tiles", 0.1 + 0.85 * len(results) / len(cells))
-        del tasks
+                continue
+            tile = tiles[res.index]
+            ids = tile.ids[tile.core]
+            delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
+            score[ids], boundary[ids] = res.boundary_score, res.boundary
+            halo_normals[res.index] = res.halo_normals
+            resolved = res.resolved if resolved is None else resolved
+            if res.resolved != resolved:
+                raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
+            for stage, sec in res.timings.items():
+                tile_time[stage] = tile_time.get(stage, 0.0) + sec
+            done += 1
+            if progress is not None:
+                progress("tiles", 0.1 + 0.85 * done / len(cells))
+        todo = wider
     if todo:  # an infinite halo (the whole cloud) always certifies
         raise RuntimeError(f"tiles {sorted(todo)} could not be certified")
     timings["tiles"] = time.perf_counter() - t
     log.info("%d points in %d tiles: %d with halos (first halo %.3g = %.1f spacings), %d reruns",
              n, len(cells), sum(tl.ids.size for tl in tiles.values()), halo, halo / stats.spacing, reruns)
     t = time.perf_counter()
-    delta0, base_delta = np.empty(n), np.empty(n)
-    used = np.empty((n, 3))
-    score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
-    resolved = None
-    tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
-    for i, res in results.items():
-        ids = tiles[i].ids[tiles[i].core]
-        delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
-        score[ids], boundary[ids] = res.boundary_score, res.boundary
-        resolved = res.resolved if resolved is None else resolved
-        if res.resolved != resolved:
-            raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
-        for stage, sec in res.timings.items():
-            tile_time[stage] = tile_time.get(stage, 0.0) + sec
     if params.normals == "estimate":
-        _reconcile_signs(used, tiles, results)
+        _reconcile_signs(used, tiles, halo_normals)
     feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
     timings["selection"] = time.perf_counter() - t
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
@@ -515,7 +534,7 @@ def detect_tiled(
     )
 
 
-def _reconcile_signs(normals: np.ndarray, tiles: dict[int, Tile], results: dict[int, TileResult]) -> None:
+def _reconcile_signs(normals: np.ndarray, tiles: dict[int, Tile], halo_normals: dict[int, np.ndarray]) -> None:
     """Flip whole tiles so that their normals agree with their neighbours' on the halos.
 
     A tile's halo points are core points of other tiles; the sum of the dot products of
@@ -530,7 +549,7 @@ def _reconcile_signs(normals: np.ndarray, tiles: dict[int, Tile], results: dict[
         halo_ids = tile.ids[~tile.core]
         if halo_ids.size == 0:
             continue
-        dots = np.einsum("ij,ij->i", results[i].halo_normals, normals[halo_ids])
+        dots = np.einsum("ij,ij->i", halo_normals[i], normals[halo_ids])
         sums = np.bincount(owner[halo_ids], weights=dots, minlength=len(tiles))
         for j in np.flatnonzero(sums):
             key = (min(i, int(j)), max(i, int(j)))
