@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from perf import DOCS, OUT, _env, _fmt_n, busy_share, cloud_path, machine  # noqa: E402
+from perf import DOCS, OUT, _env, _fmt_n, cloud_path, machine  # noqa: E402
 from report import replace_section  # noqa: E402
 
 SECTION = "## Tiled detection"
@@ -126,8 +126,8 @@ def markdown(result: dict) -> str:
         "(sampled every 50 ms); *busy* is the share of both cores in use during the run, by anything (the "
         "machine is shared with other work, so walls are upper bounds).",
         "",
-        "| points | run | wall s | peak (sum) MB | spacing s | tiles s | labels differing | features | busy |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| points | run | wall s | peak (sum) MB | spacing s | tiles s | labels differing | features | busy | commit |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in result["rows"]:
         for kind in ("untiled", "tiled"):
@@ -138,32 +138,68 @@ def markdown(result: dict) -> str:
             label = kind if kind == "untiled" else f"tiled ({_fmt_n(row['tile_points'])})"
             lines.append(f"| {_fmt_n(row['points'])} | {label} | {r['wall']:.2f} | {r['peak_tree_mb']:.0f} | "
                          f"{t.get('spacing', 0):.2f} | {tiles} | {differ} | {r['counts']['feature']:,} | "
-                         f"{100 * r['busy']:.0f}% |")
-    lines.append("")
+                         f"{100 * r['busy']:.0f}% | `{row.get('commit', m['commit'])}` |")
+    lines += ["", "### Targets at scale (defaults, `featdet detect`, this machine)", "",
+              "| target | measured | met |", "|---|---|---|"]
+    by_n = {row["points"]: row for row in result["rows"]}
+    for n, wall_max, mem_max in TARGETS:
+        row = by_n.get(n)
+        if row is None:
+            continue
+        for kind in ("untiled", "tiled"):
+            r = row[kind]
+            what = "" if kind == "untiled" else f" with `--tile-points {row['tile_points']:,}`"
+            lines.append(f"| {_fmt_n(n)}{what}: wall ≤ {wall_max:g} s | {r['wall']:.1f} s "
+                         f"(busy {100 * r['busy']:.0f}%) | {'yes' if r['wall'] <= wall_max else 'no'} |")
+            if mem_max is not None:
+                lines.append(f"| {_fmt_n(n)}{what}: peak ≤ {mem_max / 1000:g} GB | {r['peak_tree_mb'] / 1000:.2f} GB "
+                             f"| {'yes' if r['peak_tree_mb'] <= mem_max else 'no'} |")
+    lines += ["", *NOTES, ""]
     return "\n".join(lines)
+
+
+#: (points, wall s, peak MB or None): the speed and memory targets at scale.
+TARGETS = [(1_000_000, 2.0, None), (10_000_000, 20.0, 3000.0)]
+
+NOTES = [
+    "### Notes",
+    "",
+    "- Tiled = untiled: the labels of every point are compared; the statistics (spacing, noise) are "
+    "computed once over the whole cloud and the cut once over all tiles' δ⁰, and each tile certifies its "
+    "halo (README, *Large scenes*). The tiles' normals are oriented per tile and reconciled on the halos.",
+    "- Memory: a tiled run holds the whole cloud's statistics pass (a sorted copy and the 17-NN rows, "
+    "~200 bytes per point) and O(N) result arrays in the calling process, plus one tile per worker "
+    "process; the untiled run holds every stage's arrays for the whole cloud.",
+    "- Time: tiling does not make a run faster on 2 cores: the statistics pass repeats the k-NN query "
+    "the untiled run shares with the normals, and the halos add points. It bounds memory per worker, "
+    "and lets the tiles of one cloud run on several machines (`featdet.tiling.dask_map`).",
+]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="3000000,10000000")
-    ap.add_argument("--tile-points", type=int, default=2_000_000)
+    ap.add_argument("--tile-points", type=int, default=2_000_000,
+                    help="tile size (a cloud not above it is tiled in quarters)")
     ap.add_argument("--no-docs", action="store_true")
     args = ap.parse_args(argv)
-    rows = []
+    saved = OUT / "tiles.json"
+    # Rows of earlier runs (other sizes) are kept: sizes can be measured one at a time.
+    rows = {r["points"]: r for r in json.loads(saved.read_text())["rows"]} if saved.exists() else {}
     for n in [int(s) for s in args.sizes.split(",")]:
         path = cloud_path(n)
-        busy_share()
+        tile = args.tile_points if n > args.tile_points else n // 4
         untiled = run(path, OUT / f"tiles_untiled_{n}.ply", [])
-        tiled = run(path, OUT / f"tiles_tiled_{n}.ply", ["--tile-points", str(args.tile_points)])
+        tiled = run(path, OUT / f"tiles_tiled_{n}.ply", ["--tile-points", str(tile)])
         a, b = labels_of(OUT / f"tiles_untiled_{n}.ply"), labels_of(OUT / f"tiles_tiled_{n}.ply")
         differ = int((a != b).sum())
-        rows.append({"points": n, "tile_points": args.tile_points, "untiled": untiled, "tiled": tiled,
-                     "differ": differ})
+        rows[n] = {"points": n, "tile_points": tile, "untiled": untiled, "tiled": tiled, "differ": differ,
+                   "commit": machine()["commit"]}
         print(f"{n}: untiled {untiled['wall']:.1f} s {untiled['peak_tree_mb']:.0f} MB, tiled {tiled['wall']:.1f} s "
               f"{tiled['peak_tree_mb']:.0f} MB, {differ} labels differ", flush=True)
     argline = " ".join(argv if argv is not None else sys.argv[1:])
-    result = {"machine": machine(), "args": argline, "rows": rows}
-    (OUT / "tiles.json").write_text(json.dumps(result, indent=1))
+    result = {"machine": machine(), "args": argline, "rows": [rows[k] for k in sorted(rows)]}
+    saved.write_text(json.dumps(result, indent=1))
     if not args.no_docs:
         replace_section(DOCS, SECTION, markdown(result))
     return 0

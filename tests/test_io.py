@@ -24,7 +24,8 @@ from io_support import CUBE, N, V3, XYZ_PROPS, assert_valid_cloud, ply_bytes, ve
 def test_detect_format():
     assert io.detect_format("a/b.PLY") == "ply"
     assert io.detect_format("c.csv") == "csv"
-    assert set(io.SUPPORTED_FORMATS) == {".ply", ".xyz", ".txt", ".csv", ".npy", ".npz"}
+    assert set(io.SUPPORTED_FORMATS) == {".ply", ".xyz", ".txt", ".csv", ".npy", ".npz", ".las", ".laz"}
+    assert io.detect_format("scan.LAZ") == "laz"
     with pytest.raises(CloudFormatError, match=r"unsupported format '\.obj'; supported: \.ply"):
         io.detect_format("mesh.obj")
 
