@@ -132,8 +132,15 @@ def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int) -> f
     ra2 = _rows_plane_residuals(points, nbr, ka) ** 2
     rb2 = _rows_plane_residuals(points, nbr, kb) ** 2
     g, ka, kb = NOISE_GROWTH, float(ka), float(kb)
-    b2 = (rb2 - g * ra2) / (kb * kb - g * ka * ka)
-    return float(np.sqrt(np.median(np.clip(ra2 - ka * ka * b2, 0.0, ra2))))
+    # clip(ra2 - ka² b2, 0, ra2) with b2 = (rb2 - g ra2) / (kb² - g ka²), computed in place
+    # (the same operations element by element; no (N,) temporaries beside ra2 and rb2).
+    b2 = rb2
+    b2 -= g * ra2
+    b2 /= kb * kb - g * ka * ka
+    b2 *= ka * ka
+    np.subtract(ra2, b2, out=b2)
+    np.clip(b2, 0.0, ra2, out=b2)
+    return float(np.sqrt(np.median(b2)))
 
 
 #: Neighbours of the wider pair of ``noise_model='wide'`` (residuals of 16 and 32 NN).
@@ -290,5 +297,23 @@ def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K)
     col = min(k, knn_idx.shape[1] - 1)
     if col < 1:
         raise ValueError("density spacing needs at least one neighbour per point")
-    d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
+    d = neighbour_distances(points, knn_idx, col)
     return float(np.median(d) * np.sqrt(np.pi / col))
+
+
+#: Rows of the kNN array whose distances are gathered at once (two (rows, 3) temporaries).
+DISTANCE_CHUNK = 1 << 20
+
+
+def neighbour_distances(points: np.ndarray, knn_idx: np.ndarray, col: int) -> np.ndarray:
+    """||p_i − p_knn[i, col]|| for every row, shape (N,), computed in chunks of rows.
+
+    The same values as one ``np.linalg.norm`` over all rows (element by element), without
+    its two (N, 3) temporaries: 480 MB at 10M points, the peak of the statistics pass.
+    """
+    n = knn_idx.shape[0]
+    out = np.empty(n)
+    for s in range(0, n, DISTANCE_CHUNK):
+        e = min(n, s + DISTANCE_CHUNK)
+        out[s:e] = np.linalg.norm(points[knn_idx[s:e, col]] - points[s:e], axis=1)
+    return out

@@ -32,7 +32,7 @@ import numpy as np
 from . import _backend
 from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
-                       estimate_noise_wide)
+                       estimate_noise_wide, neighbour_distances)
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .denoise import clipped_projection
@@ -542,7 +542,6 @@ def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
     if knn_idx.shape[1] < 2:
         return False
     for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
-        d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
-        if bool((d > 0).any()):
+        if bool((neighbour_distances(points, knn_idx, col) > 0).any()):
             return True
     return False
