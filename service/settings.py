@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 
 class SettingsError(ValueError):
@@ -32,6 +32,13 @@ class Settings(BaseModel):
         description="Directory holding the job store (SQLite) and every job's input and results.",
         json_schema_extra={"env": "FEATDET_DATA_DIR", "flag": "--data-dir"},
     )
+    store_path: Path | None = Field(
+        None,
+        description="The job store's SQLite file (default: `jobs.sqlite3` in the data dir). On a "
+        "cluster, where the data dir is a network file system, put it on the service's local disk: "
+        "SQLite must not live on a network file system (only the service opens it).",
+        json_schema_extra={"env": "FEATDET_STORE_PATH", "flag": "--store-path"},
+    )
     host: str = Field(
         "127.0.0.1",
         description="Address `featdet serve` listens on (0.0.0.0 in the container).",
@@ -51,6 +58,18 @@ class Settings(BaseModel):
         description="Number of detection worker processes (default: the number of CPUs). "
         "The HTTP server itself is one process.",
         json_schema_extra={"env": "FEATDET_WORKERS", "flag": "--workers"},
+    )
+    executor: Literal["local", "dask"] = Field(
+        "local",
+        description="Where jobs run: `local` (a pool of FEATDET_WORKERS processes on this machine) "
+        "or `dask` (the workers of a Dask cluster, whose scheduler FEATDET_DASK_SCHEDULER names; "
+        "needs the `cluster` extra and a data dir every worker reads and writes at the same path).",
+        json_schema_extra={"env": "FEATDET_EXECUTOR", "flag": "--executor"},
+    )
+    dask_scheduler: str | None = Field(
+        None,
+        description="Address of the Dask scheduler for `--executor dask`, e.g. `tcp://10.0.0.5:8786`.",
+        json_schema_extra={"env": "FEATDET_DASK_SCHEDULER", "flag": "--dask-scheduler"},
     )
     max_upload_mb: float = Field(
         200.0,
@@ -99,8 +118,9 @@ class Settings(BaseModel):
         le=10,
         description="Times a job may be started. A job that was running when the server stopped "
         "or crashed is queued again (first in line) until it has been started this often, then "
-        "failed with a message saying so; 1 = never start a job twice. A job whose own worker "
-        "crashed is not retried (the job may be the cause).",
+        "failed with a message saying so; 1 = never start a job twice. In the local pool a job whose "
+        "own worker crashed is not retried (the job may be the cause); on a Dask cluster a job whose "
+        "worker was lost runs again on another worker within the same count.",
         json_schema_extra={"env": "FEATDET_JOB_ATTEMPTS", "flag": "--job-attempts"},
     )
     max_points: int = Field(
@@ -156,6 +176,12 @@ class Settings(BaseModel):
         json_schema_extra={"env": "FEATDET_LOG_FORMAT", "flag": "--log-format"},
     )
 
+    @model_validator(mode="after")
+    def _check_executor(self) -> "Settings":
+        if self.executor == "dask" and not self.dask_scheduler:
+            raise ValueError("executor 'dask' needs FEATDET_DASK_SCHEDULER (--dask-scheduler tcp://HOST:PORT)")
+        return self
+
     @field_validator("cors_origins", mode="before")
     @classmethod
     def _split_origins(cls, value: Any) -> Any:
@@ -185,7 +211,7 @@ class Settings(BaseModel):
     # workers agree on the layout.
     @property
     def db_path(self) -> Path:
-        return self.data_dir / "jobs.sqlite3"
+        return self.store_path if self.store_path is not None else self.data_dir / "jobs.sqlite3"
 
     @property
     def jobs_dir(self) -> Path:
@@ -225,6 +251,8 @@ class Settings(BaseModel):
         except ValidationError as exc:
             err = exc.errors()[0]
             name = str(err["loc"][0]) if err["loc"] else ""
+            if not name:  # a check across fields (_check_executor)
+                raise SettingsError(f"Invalid configuration: {err['msg'].removeprefix('Value error, ')}.") from None
             where = origin.get(name, name)
             got = "" if name == "api_keys" else f" (got {err.get('input')!r})"  # never echo keys
             raise SettingsError(f"Invalid {where}: {err['msg']}{got}.") from None
