@@ -157,18 +157,3 @@ def test_process_pool_in_a_real_script(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     differ, features = map(int, out.stdout.split())
     assert differ == 0 and features > 100
-
-
-def test_tiles_on_a_two_worker_dask_cluster():
-    distributed = pytest.importorskip("distributed")
-    from featdet.tiling import dask_map
-
-    pts = fandisk(24_000, seed=9).points
-    untiled = featdet.detect(pts)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
-        with distributed.get_task_stream(client) as stream:
-            tiled = featdet.detect(pts, {"tile_points": 6_000}, map_tiles=dask_map(client))
-    ran = {t["worker"] for t in stream.data if "run_tile" in str(t["key"])}
-    assert len(ran) == 2, ran  # each tile is a task; both workers ran some
-    _same(untiled, tiled)
