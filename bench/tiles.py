@@ -111,6 +111,10 @@ def labels_of(path: Path):
     return read_cloud(path).properties["scalar_label"]
 
 
+def _busy(r: dict) -> str:
+    return "–" if r.get("busy") is None else f"{100 * r['busy']:.0f}%"
+
+
 def markdown(result: dict) -> str:
     m = result["machine"]
     lines = [
@@ -130,15 +134,17 @@ def markdown(result: dict) -> str:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in result["rows"]:
-        for kind in ("untiled", "tiled"):
-            r = row[kind]
+        # "extra": further tiled runs of the same cloud with other tile sizes.
+        runs = [("untiled", row["untiled"], None, None), ("tiled", row["tiled"], row["tile_points"], row["differ"])]
+        runs += [("tiled", e, e["tile_points"], e["differ"]) for e in row.get("extra", [])]
+        for kind, r, tile, ndiff in runs:
             t = r["timings"]
-            differ = "" if kind == "untiled" else f"**{row['differ']}** of {row['points']:,}"
+            differ = "" if kind == "untiled" else f"**{ndiff}** of {row['points']:,}"
             tiles = f"{t['tiles']:.2f}" if "tiles" in t else "–"
-            label = kind if kind == "untiled" else f"tiled ({_fmt_n(row['tile_points'])})"
+            label = kind if kind == "untiled" else f"tiled ({_fmt_n(tile)})"
             lines.append(f"| {_fmt_n(row['points'])} | {label} | {r['wall']:.2f} | {r['peak_tree_mb']:.0f} | "
                          f"{t.get('spacing', 0):.2f} | {tiles} | {differ} | {r['counts']['feature']:,} | "
-                         f"{100 * r['busy']:.0f}% | `{row.get('commit', m['commit'])}` |")
+                         f"{_busy(r)} | `{row.get('commit', m['commit'])}` |")
     lines += ["", "### Targets at scale (defaults, `featdet detect`, this machine)", "",
               "| target | measured | met |", "|---|---|---|"]
     by_n = {row["points"]: row for row in result["rows"]}
@@ -146,11 +152,12 @@ def markdown(result: dict) -> str:
         row = by_n.get(n)
         if row is None:
             continue
-        for kind in ("untiled", "tiled"):
-            r = row[kind]
-            what = "" if kind == "untiled" else f" with `--tile-points {row['tile_points']:,}`"
+        runs = [("untiled", row["untiled"], None), ("tiled", row["tiled"], row["tile_points"])]
+        runs += [("tiled", e, e["tile_points"]) for e in row.get("extra", [])]
+        for kind, r, tile in runs:
+            what = "" if kind == "untiled" else f" with `--tile-points {tile:,}`"
             lines.append(f"| {_fmt_n(n)}{what}: wall ≤ {wall_max:g} s | {r['wall']:.1f} s "
-                         f"(busy {100 * r['busy']:.0f}%) | {'yes' if r['wall'] <= wall_max else 'no'} |")
+                         f"(busy {_busy(r)}) | {'yes' if r['wall'] <= wall_max else 'no'} |")
             if mem_max is not None:
                 lines.append(f"| {_fmt_n(n)}{what}: peak ≤ {mem_max / 1000:g} GB | {r['peak_tree_mb'] / 1000:.2f} GB "
                              f"| {'yes' if r['peak_tree_mb'] <= mem_max else 'no'} |")
@@ -170,6 +177,16 @@ NOTES = [
     "- Memory: a tiled run holds the whole cloud's statistics pass (a sorted copy and the 17-NN rows, "
     "~200 bytes per point) and O(N) result arrays in the calling process, plus one tile per worker "
     "process; the untiled run holds every stage's arrays for the whole cloud.",
+    "- Busy 100 % means other work competed for both cores during the whole run (load average 6-17 "
+    "from other jobs on this shared machine when these were measured): walls are then several times "
+    "the idle ones (*Speed and memory* above: 4.5 s at 1M, 39 s at 10M untiled), and the tiled and "
+    "untiled walls of a row are not comparable to each other either. The peaks and the labels do not "
+    "depend on the load.",
+    "- The speed targets (1M ≤ 2 s, 10M ≤ 20 s) are not met with or without tiles: on an idle machine "
+    "the untiled 1M run spends ~1 s in process start-up and kernel loading, ~0.35 s reading and writing, "
+    "and ~3 s detecting, of which the statistics pass (spatial order, the 17-NN query, two PCA "
+    "residual passes: ~1.3 CPU-s at 1M) and the MST orientation of the normals (~1.2 CPU-s) are the "
+    "largest; neither changed here.",
     "- Time: tiling does not make a run faster on 2 cores: the statistics pass repeats the k-NN query "
     "the untiled run shares with the normals, and the halos add points. It bounds memory per worker, "
     "and lets the tiles of one cloud run on several machines (`featdet.tiling.dask_map`).",
