@@ -84,13 +84,9 @@ def worker_label(name: Any, address: str | None) -> str:
 
 # -- the worker side ----------------------------------------------------------------------
 def _cluster_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
-    """TaskContext.map on a Dask worker: sub-tasks on the same cluster, results in order.
-
-    The items are scattered first (:func:`featdet.tiling.dask_map`): a tiled job's items
-    are its tiles' points, which then travel worker to worker, not in the task graph.
-    """
+    """TaskContext.map on a Dask worker: sub-tasks on the same cluster, results in order;
+    the items (a tiled job's tiles) scattered first, not put in the graph (``dask_map``)."""
     from distributed import worker_client
-
     from featdet.tiling import dask_map
 
     with worker_client() as client:  # secedes this thread while the sub-tasks run
