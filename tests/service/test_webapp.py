@@ -60,7 +60,7 @@ def test_root_negotiates_html_and_json(client):
     assert "default-src 'none'" in csp and "connect-src 'self'" in csp
     # The file input accepts every format the service reads.
     accept = page.text.split('id="cloud-file"', 1)[1].split('accept="', 1)[1].split('"', 1)[0]
-    assert sorted(accept.split(",")) == sorted("." + e for e in ("ply", "xyz", "txt", "csv", "npy", "npz"))
+    assert sorted(accept.split(",")) == sorted("." + e for e in ("ply", "xyz", "txt", "csv", "npy", "npz", "las", "laz"))
     for headers, query in (({}, {}), ({"Accept": "application/json"}, {}),
                            ({"Accept": BROWSER_ACCEPT}, {"f": "json"})):
         r = client.get("/", headers=headers, params=query)
