@@ -216,6 +216,25 @@ def test_sub_tasks_of_a_task_run_on_the_same_cluster(events):
     assert events.submit(_cluster_map, operator.neg, [1, 2, 3], pure=False).result(timeout=30) == [-1, -2, -3]
 
 
+def test_a_tiled_job_runs_its_tiles_on_both_workers(c, events, medium):
+    # Before the tests that kill workers and stop the service: it needs both workers.
+    import io
+
+    import featdet
+
+    job = submit(c, medium, params={"tile_points": 50_000}).json()["jobID"]
+    info = wait_for(c, job, timeout=240)
+    assert info["status"] == "successful", info
+    assert "tiles" in c.get(f"/jobs/{job}/results").json()["timings"]
+    # The job's task ran its tiles as sub-tasks of the cluster, on both workers (each
+    # worker's state log names the keys it ran).
+    ran = events.run(lambda dask_worker: len({str(e[0]) for e in dask_worker.state.log
+                                              if "run_tile" in str(e[0])}))
+    assert len(ran) == 2 and all(n > 0 for n in ran.values()), ran
+    labels = np.load(io.BytesIO(c.get(f"/jobs/{job}/results", params={"format": "npy"}).content))
+    np.testing.assert_array_equal(labels, featdet.detect(featdet.read_cloud(medium)).labels)
+
+
 def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, events, medium):
     job = submit(c, medium).json()["jobID"]
     info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
@@ -279,21 +298,3 @@ def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server,
     assert "was lost" in done["message"] and "FEATDET_JOB_ATTEMPTS = 1" in done["message"], done
     r = c.get("/ready")
     assert r.status_code == 503 and "No Dask worker is connected" in r.json()["detail"], r.text
-
-
-def test_a_tiled_job_runs_its_tiles_on_both_workers(c, events, medium):
-    import io
-
-    import featdet
-
-    job = submit(c, medium, params={"tile_points": 50_000}).json()["jobID"]
-    info = wait_for(c, job, timeout=240)
-    assert info["status"] == "successful", info
-    assert "tiles" in c.get(f"/jobs/{job}/results").json()["timings"]
-    # The job's task ran its tiles as sub-tasks of the cluster, on both workers (each
-    # worker's state log names the keys it ran).
-    ran = events.run(lambda dask_worker: len({str(e[0]) for e in dask_worker.state.log
-                                              if "run_tile" in str(e[0])}))
-    assert len(ran) == 2 and all(n > 0 for n in ran.values()), ran
-    labels = np.load(io.BytesIO(c.get(f"/jobs/{job}/results", params={"format": "npy"}).content))
-    np.testing.assert_array_equal(labels, featdet.detect(featdet.read_cloud(medium)).labels)
