@@ -144,7 +144,7 @@ def markdown(result: dict) -> str:
             label = kind if kind == "untiled" else f"tiled ({_fmt_n(tile)})"
             lines.append(f"| {_fmt_n(row['points'])} | {label} | {r['wall']:.2f} | {r['peak_tree_mb']:.0f} | "
                          f"{t.get('spacing', 0):.2f} | {tiles} | {differ} | {r['counts']['feature']:,} | "
-                         f"{_busy(r)} | `{row.get('commit', m['commit'])}` |")
+                         f"{_busy(r)} | `{r.get('commit', row.get('commit', m['commit']))}` |")
     lines += ["", "### Targets at scale (defaults, `featdet detect`, this machine)", "",
               "| target | measured | met |", "|---|---|---|"]
     by_n = {row["points"]: row for row in result["rows"]}
