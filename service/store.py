@@ -77,6 +77,11 @@ class Job:
     worker: str | None = None  # who runs it: "local pid N", or a cluster worker's name and address
     owner: str | None = None  # "sha256:<digest of the API key>"; None without keys
     attempts: int = 0  # times a worker started it (a restart may queue it again)
+    process_id: str = "featdet-detect"  # an id of service.processes.PROCESSES
+    options: dict[str, Any] = field(default_factory=dict)  # the process's own inputs, validated
+    # The outputs an OGC execute request asked for (id -> {"transmissionMode": ...}): the
+    # job's results default to the OGC outputs document. None: submitted by POST /jobs.
+    outputs: dict[str, Any] | None = None
 
     @property
     def duration_s(self) -> float | None:
@@ -94,10 +99,10 @@ class JobStore(Protocol):
 
     def list(
         self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0,
-        owner: str | None = None,
+        owner: str | None = None, process_ids: Sequence[str] = (),
     ) -> tuple[list[Job], int]:
-        """Jobs newest first, and the number matching ``statuses`` (all when empty) and
-        ``owner`` (any when None)."""
+        """Jobs newest first, and the number matching ``statuses`` (all when empty),
+        ``owner`` (any when None) and ``process_ids`` (any when empty)."""
         ...
 
     def count_by_status(self) -> dict[JobStatus, int]: ...
@@ -155,18 +160,24 @@ CREATE TABLE IF NOT EXISTS jobs (
     worker_pid   INTEGER,
     owner        TEXT,
     attempts     INTEGER NOT NULL DEFAULT 0,
-    worker       TEXT
+    worker       TEXT,
+    process_id   TEXT NOT NULL DEFAULT 'featdet-detect',
+    options      TEXT NOT NULL DEFAULT '{}',
+    outputs      TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status_created ON jobs (status, created);
 CREATE INDEX IF NOT EXISTS jobs_created ON jobs (created);
 """
-_SCHEMA_VERSION = 4  # 2: owner; 3: attempts; 4: worker
+_SCHEMA_VERSION = 5  # 2: owner; 3: attempts; 4: worker; 5: process_id, options, outputs
 _COLUMNS = (
     "job_id status message progress created started finished updated input_path "
-    "result_dir input_format input_bytes params truth worker_pid owner attempts worker"
+    "result_dir input_format input_bytes params truth worker_pid owner attempts worker "
+    "process_id options outputs"
 ).split()
 # Columns added after version 1, with their declarations: older stores get them on open.
-_ADDED = {"owner": "TEXT", "attempts": "INTEGER NOT NULL DEFAULT 0", "worker": "TEXT"}
+_ADDED = {"owner": "TEXT", "attempts": "INTEGER NOT NULL DEFAULT 0", "worker": "TEXT",
+          "process_id": "TEXT NOT NULL DEFAULT 'featdet-detect'", "options": "TEXT NOT NULL DEFAULT '{}'",
+          "outputs": "TEXT"}
 
 
 class SQLiteJobStore:
@@ -248,6 +259,9 @@ class SQLiteJobStore:
             owner=row["owner"],
             attempts=int(row["attempts"]),
             worker=row["worker"],
+            process_id=row["process_id"],
+            options=json.loads(row["options"]),
+            outputs=None if row["outputs"] is None else json.loads(row["outputs"]),
         )
 
     # -- JobStore ---------------------------------------------------------------
@@ -271,6 +285,9 @@ class SQLiteJobStore:
             "owner": job.owner,
             "attempts": job.attempts,
             "worker": job.worker,
+            "process_id": job.process_id,
+            "options": json.dumps(job.options, sort_keys=True),
+            "outputs": None if job.outputs is None else json.dumps(job.outputs, sort_keys=True),
         }
         cols = ", ".join(_COLUMNS)
         marks = ", ".join(f":{c}" for c in _COLUMNS)
@@ -282,7 +299,7 @@ class SQLiteJobStore:
 
     def list(
         self, statuses: Sequence[JobStatus] = (), limit: int = 50, offset: int = 0,
-        owner: str | None = None,
+        owner: str | None = None, process_ids: Sequence[str] = (),
     ) -> tuple[list[Job], int]:
         clauses, args = [], []
         if statuses:
@@ -291,6 +308,9 @@ class SQLiteJobStore:
         if owner is not None:
             clauses.append("owner = ?")
             args.append(owner)
+        if process_ids:
+            clauses.append(f"process_id IN ({', '.join('?' * len(process_ids))})")
+            args.extend(process_ids)
         where = ("WHERE " + " AND ".join(clauses)) if clauses else ""
         conn = self._conn()
         total = conn.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0]

@@ -113,3 +113,16 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     assert tiled < untiled
     # A cloud below tile_points is not tiled: the same estimate as without.
     assert memory.estimate(tile, {"tile_points": tile}).need == memory.estimate(tile, {}).need
+
+
+def test_a_process_step_adds_its_bytes_per_point_to_the_estimate():
+    from service.processes import PROCESSES, extra_per_point
+
+    assert extra_per_point("featdet-detect", {}) == 0
+    seg, lines = extra_per_point("featdet-segment", {}), extra_per_point("featdet-lines", {})
+    assert seg > 0 and lines > 0
+    assert extra_per_point("featdet-segment", {"neighbours": 32}) > seg  # more links, more bytes
+    n, k = 1_000_000, 10.0
+    base = memory.estimate_bytes(n, k)
+    assert memory.estimate_bytes(n, k, extra_per_point=seg) - base == pytest.approx(memory.SAFETY * n * seg, rel=1e-6)
+    assert set(PROCESSES) >= {"featdet-detect", "featdet-segment", "featdet-lines"}
