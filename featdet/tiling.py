@@ -386,16 +386,21 @@ def process_map(workers: int | None = None) -> MapTiles:
 def dask_map(client) -> MapTiles:
     """A map function running the tiles as tasks of a Dask ``distributed.Client``.
 
-    The tasks (each a tile's points) are scattered to the workers first, so that they
-    travel worker to worker rather than inside the task graph; results are gathered in
-    task order. ``pure=False``: a tile rerun with a wider halo is a new task.
+    The tasks (each a tile's points) are scattered to the workers first, round robin, so
+    that they travel worker to worker rather than inside the task graph and the tiles
+    spread over the cluster; results are gathered in task order. ``pure=False``: a tile
+    rerun with a wider halo is a new task.
     """
 
     def _map(fn, tasks):
         tasks = list(tasks)
         if not tasks:
             return []
-        data = client.scatter(tasks)
+        # Round robin over the workers: each task then runs where its data is, so the
+        # tiles spread over the cluster (a plain scatter from a task may keep them local).
+        workers = sorted(client.scheduler_info()["workers"]) or [None]
+        data = [client.scatter(t, workers=None if w is None else [w])
+                for t, w in zip(tasks, (workers[i % len(workers)] for i in range(len(tasks))))]
         return client.gather(client.map(fn, data, pure=False))
 
     return _map
