@@ -27,12 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from featdet.errors import ParameterError
-from featdet.params import DetectParams
+from featdet.applications.reconstruct import ReconstructParams
+from featdet.params import DetectParams, validate_model
 
-from . import __version__, files, runners
+from . import __version__, files, reconstruct, runners
 from .schemas import TRUTH_DESCRIPTION
 
 
@@ -230,6 +231,30 @@ PROCESSES: dict[str, Process] = {p.id: p for p in (
             _summary_output("The number of polylines and their total length"),
         ),
     ),
+    Process(
+        id="featdet-reconstruct",
+        title="Surface reconstruction (iPSR)",
+        description="Detects the features, then reconstructs a triangle mesh from them by iterative screened "
+        "Poisson reconstruction (iPSR, Hou et al., SIGGRAPH 2022; the paper's Section 5), with no input normals: "
+        "by default from the features plus a thinned sample of the other points. The progress moves after every "
+        "Poisson solve (one per round of normal updates). A cloud without features, too few points or a "
+        "degenerate surface fails the job with the reason. Needs the server's reconstruct extra (PyMeshLab).",
+        options=ReconstructParams,
+        runner=reconstruct.run_reconstruct,
+        # Screened Poisson's octree over the points it is given (service/reconstruct.py: measured peak RSS).
+        memory_per_point=reconstruct.bytes_per_point,
+        keywords=("point cloud", "surface reconstruction", "screened Poisson", "iPSR", "mesh"),
+        step_share=0.85,  # the solves take most of the job
+        outputs=(
+            Output("mesh", "Mesh (PLY)", "The reconstructed triangle mesh as a binary little-endian PLY "
+                   "(float32 x, y, z; int32 vertex_indices).", "ply", reconstruct.MESH_PLY, PLY),
+            Output("mesh_obj", "Mesh (OBJ)", "The same mesh as a Wavefront OBJ ('v' and 'f' records).",
+                   "obj", reconstruct.MESH_OBJ, OBJ, schema={"type": "string"}),
+            LABELS,
+            _summary_output("The mesh's vertices, faces and points used, the rounds and why they stopped, "
+                            "whether it is watertight"),
+        ),
+    ),
 )}
 
 #: The process of a job that names none (POST /jobs without a 'process' field, older jobs).
@@ -334,18 +359,8 @@ def split_inputs(process: Process, values: dict[str, Any], where: str = "inputs"
 
 
 def parse_options(process: Process, options: dict[str, Any]) -> BaseModel:
-    """The process's options, validated; :class:`ParameterError` names the one at fault."""
-    for name, value in options.items():
-        if isinstance(value, bool) or (isinstance(value, float) and not math.isfinite(value)):
-            raise ParameterError(f"The {name!r} parameter must be a finite number. Got {value!r} instead.", name)
-    try:
-        return process.options(**options)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        name = str(err["loc"][0]) if err.get("loc") else None
-        msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
-        raise ParameterError(f"The {name!r} parameter is invalid: {msg}. Got {err.get('input')!r} instead.",
-                             name) from None
+    """The process's options, validated with the detection parameters' one message template."""
+    return validate_model(process.options, options)
 
 
 def result_file(process: Process, result_dir: Path, fmt: str) -> Path | None:

@@ -45,7 +45,7 @@ def owslib_wait(api, job_id: str, timeout: float = 120.0) -> dict:
     return info
 
 
-def test_owslib_lists_describes_executes_and_dismisses_all_three(ogc_server, ogc):
+def test_owslib_lists_describes_executes_and_dismisses(ogc_server, ogc):
     api = owslib_processes.Processes(ogc_server.url)
     rels = {link["rel"] for link in api.links}
     assert {"self", "service-desc", "http://www.opengis.net/def/rel/ogc/1.0/conformance",
@@ -53,7 +53,7 @@ def test_owslib_lists_describes_executes_and_dismisses_all_three(ogc_server, ogc
             "http://www.opengis.net/def/rel/ogc/1.0/job-list"} <= rels
     assert any(c.endswith("/conf/core") for c in api.conformance()["conformsTo"])
     listed = {p["id"]: p for p in api.processes()}
-    assert set(listed) == {"featdet-detect", "featdet-segment", "featdet-lines"}
+    assert set(listed) == {"featdet-detect", "featdet-segment", "featdet-lines", "featdet-reconstruct"}
     for p in listed.values():
         assert "async-execute" in p["jobControlOptions"] and p["version"] and p["links"]
         assert set(p["outputTransmission"]) == {"value", "reference"}
@@ -222,7 +222,8 @@ def test_bad_execute_requests_are_refused_before_queueing(ogc, request_body, sta
 
 def test_segment_parameters_are_validated(ogc):
     r = ogc.post("/processes/featdet-segment/execution", json={"inputs": {"cloud": CLOUD, "max_angle": 0}})
-    assert "greater than 0" in assert_problem(r, 422, "invalid-parameter", "inputs.max_angle")["detail"]
+    detail = assert_problem(r, 422, "invalid-parameter", "inputs.max_angle")["detail"]
+    assert detail == "The 'max_angle' parameter must be a number in (0, 90]. Got 0 instead."
     # A detection-only job has no segment parameters.
     assert_problem(submit(ogc, params={"min_size": 5}), 422, "invalid-parameter", "params.min_size")
     assert_problem(submit(ogc, process="featdet-nope"), 422, "invalid-parameter", "process")
