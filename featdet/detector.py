@@ -26,7 +26,8 @@ from .cloud import PointCloud
 from .params import DetectParams, parse_params
 from .result import Detection
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
-                     boundary_points, checked_cloud, cloud_stats, denoised, feature_schedule, first_saliency,
+                     boundary_points, checked_cloud, cloud_stats, denoised, diagnostics_of, feature_schedule,
+                     first_saliency,
                      given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
                      structure_to_detail, weights)
 
@@ -78,11 +79,12 @@ def detect(
         return detect_tiled(cloud, params, stats, normals=normals, progress=progress, map_tiles=map_tiles)
     run = Stages(progress)  # run(stage, function, *args): times the stage, reports progress
     points, perm, given_normals, tree = spatially_ordered(cloud, normals)
-    stats, knn_all = run("spacing", given_or_computed_stats, points, params, tree, stats)
+    stats, knn_all, walls = run("spacing", given_or_computed_stats, points, params, tree, stats)
     resolved = params.resolve(stats.spacing)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
-    resolved, indptr, indices = run("neighbours", neighbourhoods, work, resolved, params, stats, work_tree)
+    resolved, indptr, indices = run("neighbours", neighbourhoods, work, resolved, params, stats, work_tree,
+                                    walls)
     used_normals = normals_of(work, knn_idx, params, given_normals, run)
     weight = run("weights", weights, work, used_normals, indptr, indices, resolved)
     delta0, base_delta, resolved = first_saliency(work, used_normals, weight, indptr, indices, resolved,
@@ -93,7 +95,9 @@ def detect(
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
                        boundary_score=score.astype(np.float32), normals=used_normals,
-                       normals_estimated=params.normals == "estimate", params=resolved, timings=run.timings)
+                       normals_estimated=params.normals == "estimate", params=resolved, timings=run.timings,
+                       diagnostics=diagnostics_of(points.shape[0], feature, boundary, params, resolved, stats,
+                                                  walls))
     return _in_input_order(result, perm)
 
 

@@ -7,16 +7,18 @@ the ``paper`` preset each stage is the paper's step:
 0. :func:`checked_cloud` - the input as a :class:`~featdet.cloud.PointCloud`, validated.
 1. :func:`spatially_ordered` - the points in spatial order (neighbours close in memory).
 2. :func:`spacing_and_noise` - the cloud's global statistics (:class:`CloudStats`:
-   spacing r̄ or the density spacing, noise σ̂), and the k-NN rows found on the way.
+   spacing r̄ or the density spacing, noise σ̂), the k-NN rows found on the way, and
+   the thin walls among them (``walls``, :func:`thin_walls`).
    :func:`cloud_stats` computes the same value for a caller (e.g. once for a whole
    cloud, then passed to the detection of each tile).
 3. :func:`denoised` - the noise-clipped projection of the points (``denoise``).
-4. :func:`neighbourhoods` - Ω⁰, the radius balls (radius grown with σ̂: ``radius_noise``).
+4. :func:`neighbourhoods` - Ω⁰, the radius balls (radius grown with σ̂: ``radius_noise``;
+   a thin wall's point keeps its own face: ``walls``).
 5. :func:`normals_of` - input normals, or PCA normals oriented by an MST.
 6. :func:`weights` - k_i from ρ_i and π_i (``weight``, ``weight_statistic``).
 7. :func:`first_saliency` - δ⁰ = k·D on Ω⁰, vetoed by a wider scale (``scale_noise``).
-8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`) and the
-   structure-to-detail rounds (:func:`structure_to_detail`).
+8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`, with
+   ``cut_separation``) and the structure-to-detail rounds (:func:`structure_to_detail`).
 9. :func:`boundary_points` - the boundary score and labels.
 """
 
@@ -32,10 +34,11 @@ import numpy as np
 from . import _backend
 from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
-                       estimate_noise_wide, neighbour_distances)
+                       _rows_plane_residuals, estimate_noise_wide, local_spacings, neighbour_distances)
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .denoise import clipped_projection
+from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order
 from .normals import check_normals, covariance_normals, orient_mst
@@ -43,6 +46,7 @@ from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
 from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
                        weight_terms)
+from .sheets import SHEET_K, Walls, keep_entries, own_face_mask, sheet_split, wall_candidates
 from .splitting import SPLITTERS
 
 Progress = Callable[[str, float], None]
@@ -108,11 +112,15 @@ class CloudStats:
         With ``alpha_mode='auto'``: the saliency threshold that sets α (None: chosen
         from this cloud's first-round saliency, :func:`auto_cut`). A caller detecting
         parts of a cloud passes the whole cloud's cut so that every part cuts alike.
+    spacing_variation : float or None
+        q90 / q10 of the local spacings (:func:`featdet.diagnostics.spacing_variation`;
+        None when no k-NN query was made). Reported only, in the diagnostics.
     """
 
     spacing: float
     noise: float = 0.0
     cut: float | None = None
+    spacing_variation: float | None = None
 
 
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
@@ -211,6 +219,8 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
     stats : CloudStats
     knn_rows : ndarray of int64, shape (N, K) or None
         The k nearest neighbours (K = :func:`_knn_width`), when a later stage needs them.
+    walls : Walls or None
+        :func:`thin_walls` (``walls='split'``); its points' noise is their own face's.
 
     Raises
     ------
@@ -231,24 +241,42 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
         spaced = spacing > 0
     _check_extent(points, spaced)
     noise = 0.0
+    variation = walls = None
     if _needs_knn(params):
         if knn_all is None:
             knn_all = knn(points, _knn_width(params), tree)
+        local = local_spacings(points, knn_all)
+        variation = spacing_variation(local)
         if density:
-            spacing = density_spacing(points, knn_all)
+            spacing = density_spacing(points, knn_all, local=local)
+        walls = thin_walls(points, knn_all, params, spacing)
         if needs_noise:
-            noise = (estimate_noise_two_scale(points, knn_all) if _curvature_corrected(params)
+            face = None if walls is None else (walls.wall, walls.spread)
+            noise = (estimate_noise_two_scale(points, knn_all, face=face) if _curvature_corrected(params)
                      else estimate_noise(points, knn_all))
             if params.noise_model == "wide":
                 noise = _wide_noise(points, noise, spacing, tree)
-    return CloudStats(spacing=float(spacing), noise=float(noise)), knn_all
+    return CloudStats(spacing=float(spacing), noise=float(noise), spacing_variation=variation), knn_all, walls
+
+
+def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, spacing: float) -> Walls | None:
+    """``walls='split'``: the points whose k-NN patch is two faces of a thin wall
+    (:func:`featdet.sheets.sheet_split`); None when off or without k-NN rows."""
+    if params.walls != "split" or knn_all is None:
+        return None
+    # Only patches with some height spread can hold two faces (speed: the split costs
+    # ~15 us a point, the residual kernel far less).
+    rows = wall_candidates(_rows_plane_residuals(points, knn_all, SHEET_K), spacing)
+    return sheet_split(points, knn_all, spacing, rows=rows)
 
 
 def given_or_computed_stats(points: np.ndarray, params: DetectParams, tree=None, stats: CloudStats | None = None):
-    """:func:`spacing_and_noise`, or ``stats`` as given with the kNN rows the next stages need."""
+    """:func:`spacing_and_noise`, or ``stats`` as given with the kNN rows (and thin walls)
+    the next stages need."""
     if stats is None:
         return spacing_and_noise(points, params, tree)
-    return stats, knn_rows(points, params, tree)
+    rows = knn_rows(points, params, tree)
+    return stats, rows, thin_walls(points, rows, params, stats.spacing)
 
 
 def cloud_stats(cloud: PointCloud | np.ndarray, params: DetectParams | dict | None = None) -> CloudStats:
@@ -260,6 +288,15 @@ def cloud_stats(cloud: PointCloud | np.ndarray, params: DetectParams | dict | No
     params = params if isinstance(params, DetectParams) else parse_params(params)
     points, _, _, tree = spatially_ordered(checked_cloud(cloud, None), None)
     return spacing_and_noise(points, params, tree)[0]
+
+
+def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, params: DetectParams,
+                   resolved: ResolvedParams, stats: CloudStats, walls: Walls | None) -> dict:
+    """The result's ``diagnostics`` block (:func:`featdet.diagnostics.diagnose`)."""
+    return diagnose(n_points=n_points, labelled=int(np.count_nonzero(feature | boundary)),
+                    spacing=resolved.spacing, noise=stats.noise if _needs_noise(params) else None,
+                    variation=stats.spacing_variation,
+                    wall_share=None if walls is None else float(walls.wall.mean()))
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:
@@ -297,8 +334,9 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
 
 
 def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectParams, stats: CloudStats,
-                   work_tree=None):
-    """Ω⁰: the balls of radius r (grown with σ̂ by ``radius_noise``, at most 2x).
+                   work_tree=None, walls: Walls | None = None):
+    """Ω⁰: the balls of radius r (grown with σ̂ by ``radius_noise``, at most 2x); the
+    ball of a point on a thin wall keeps its own face (``walls``).
 
     Returns
     -------
@@ -310,6 +348,9 @@ def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectPar
                      MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
     resolved = dataclasses.replace(resolved, radius_abs=float(radius_abs), noise_abs=float(stats.noise))
     indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
+    if walls is not None and walls.wall.any():
+        keep = own_face_mask(work, indptr, indices, walls.wall, walls.normal, walls.cut)
+        indptr, indices = keep_entries(indptr, indices, keep)
     return resolved, indptr, indices
 
 
@@ -383,8 +424,13 @@ def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParam
     if stats.cut is not None:
         n = max(int(delta0.size), 1)
         return float(np.count_nonzero(delta0 > stats.cut)) / n, float(stats.cut)
+    # The edge-mode test (cut_separation) reads the spread of δ as the shape's: on a
+    # noisy cloud the noise alone makes δ unimodal and blurs the edge mode, so the test
+    # says nothing about the shape there; it applies to clouds read as noise-free.
+    separation = resolved.cut_separation if stats.noise == 0 else 0.0
     return auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
-                      reference=base_delta, margin=resolved.noise_margin * stats.noise)
+                      reference=base_delta, margin=resolved.noise_margin * stats.noise,
+                      separation=separation)
 
 
 def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr, indices, delta0: np.ndarray,
@@ -542,6 +588,7 @@ def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
     if knn_idx.shape[1] < 2:
         return False
     for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
-        if bool((neighbour_distances(points, knn_idx, col) > 0).any()):
+        d = neighbour_distances(points, knn_idx, col)
+        if bool((d > 0).any()):
             return True
     return False

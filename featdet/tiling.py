@@ -54,7 +54,8 @@ from .cloud import PointCloud
 from .params import DetectParams, ResolvedParams
 from .result import Detection
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
-                     checked_cloud, cloud_stats, denoised, first_saliency, knn_rows, neighbourhoods, normals_of,
+                     checked_cloud, cloud_stats, denoised, first_saliency, given_or_computed_stats, neighbourhoods,
+                     normals_of,
                      one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
 
 log = logging.getLogger(__name__)
@@ -222,7 +223,8 @@ def run_tile(task: TileTask) -> TileResult:
     stages = Stages(None)
     cloud = PointCloud.from_arrays(task.points, task.normals)
     points, perm, given, tree = spatially_ordered(cloud, task.normals)
-    knn_all = knn_rows(points, params, tree)
+    # The kNN rows and the thin walls (walls='split') of the tile's points: both local.
+    _, knn_all, walls = given_or_computed_stats(points, params, tree, stats)
     resolved = params.resolve(stats.spacing)
     stages.done("spacing")
     needed = _certify_knn(points, knn_all, task, perm, params, stats)
@@ -230,7 +232,7 @@ def run_tile(task: TileTask) -> TileResult:
         return TileResult(task.index, needed_halo=needed, timings=stages.timings)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     knn_orig = knn_all
-    resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree)
+    resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree, walls)
     stages.done("neighbours")
     used_normals = normals_of(work, knn_idx, params, given, stages)
     weight = weights(work, used_normals, indptr, indices, resolved)

@@ -389,6 +389,7 @@ def run_pipeline(
         "counts": counts,
         "metrics": metrics,
         "parameters": {**_plain(detection.params.as_dict()), "truth": truth},
+        "diagnostics": _plain(detection.diagnostics),
         "timings": timings,
     }
     if process.options.model_fields:  # a process without options (detection) keeps the old document

@@ -1,0 +1,65 @@
+"""cut_separation: Otsu's cut moved out of a curvature mode when δ has no edge mode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import synthetic
+from featdet.adaptive import class_distance, otsu_threshold, separated_otsu, split_separation
+
+
+def test_separation_and_distance_by_hand():
+    v = np.array([0.0, 0.0, 1.0, 1.0])
+    assert split_separation(v, 0.5) == pytest.approx(1.0)
+    assert class_distance(v, 0.5) == float("inf")
+    assert split_separation(v, 2.0) == 0.0 and class_distance(v, 2.0) == 0.0
+    v = np.array([0.0, 1.0, 2.0, 3.0])  # var 1.25; split at 1.5: gap 2, w 1/2 -> 0.8
+    assert split_separation(v, 1.5) == pytest.approx(0.25 * 4 / 1.25)
+    assert class_distance(v, 1.5) == pytest.approx(2 / 0.5)
+
+
+def test_a_bimodal_sample_keeps_otsu_and_a_tail_moves_it():
+    rng = np.random.default_rng(0)
+    faces = np.abs(rng.normal(0.0, 0.02, 9000))
+    edges = rng.normal(0.3, 0.03, 1000)
+    bimodal = np.r_[faces, edges]
+    assert separated_otsu(bimodal, 0.7) == otsu_threshold(bimodal)
+    # A curvature mode (log-normal) with a few edges far above: plain Otsu cuts the
+    # curvature tail, the rule finds the edges.
+    curved = np.r_[rng.lognormal(np.log(0.06), 0.5, 9800), rng.normal(0.2, 0.02, 200)]
+    plain, moved = otsu_threshold(curved), separated_otsu(curved, 0.7)
+    assert (curved > plain).mean() > 0.15  # 2 % edges, ~20 % labelled
+    assert moved > plain and abs((curved > moved).mean() - 0.02) < 0.005
+    assert separated_otsu(curved, 0.0) == plain  # 0 = off
+
+
+@pytest.mark.parametrize("radius,height", [(0.03, 3.0), (0.2, 6.0)])
+def test_a_cylinder_with_few_edges_is_not_over_labelled(radius, height):
+    # Thin: the side's curvature makes a mode of δ that plain Otsu splits (40 % labelled
+    # against 0.7 % edge points). Stout: the rims are a small, clearly separate class,
+    # which the rule must leave alone.
+    c = synthetic.cylinder(20000, seed=0, radius=radius, height=height)
+    det = featdet.detect(c.points)
+    share = float(np.count_nonzero(det.labels)) / c.points.shape[0]
+    assert share < 2 * c.feature.mean()
+    assert featdet.score(det.labels != 0, c.feature)["f1"] > 0.6
+    plain = featdet.detect(c.points, {"cut_separation": 0.0})
+    if radius < 0.1:
+        assert np.count_nonzero(plain.labels) / c.points.shape[0] > 0.3  # what the rule fixes
+    else:
+        assert np.array_equal(plain.labels, det.labels)
+
+
+def test_paper_preset_has_plain_otsu_off():
+    assert featdet.parse_params({"preset": "paper"}).cut_separation == 0.0
+
+
+def test_the_rule_is_off_on_a_noisy_cloud():
+    # Noise alone makes δ unimodal: the edge-mode test would read it as curvature.
+    c = synthetic.cube(6000, seed=0, noise=0.004)
+    det = featdet.detect(c.points)
+    assert det.params.noise_abs > 0
+    plain = featdet.detect(c.points, {"cut_separation": 0.0})
+    assert np.array_equal(det.labels, plain.labels)
