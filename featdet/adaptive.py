@@ -370,8 +370,26 @@ def local_spacings(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K) 
     col = min(k, knn_idx.shape[1] - 1)
     if col < 1:
         raise ValueError("density spacing needs at least one neighbour per point")
-    d = np.linalg.norm(points[knn_idx[:, col]] - points, axis=1)
+    d = neighbour_distances(points, knn_idx, col)
     return d * np.sqrt(np.pi / col)
+
+
+#: Rows of the kNN array whose distances are gathered at once (two (rows, 3) temporaries).
+DISTANCE_CHUNK = 1 << 20
+
+
+def neighbour_distances(points: np.ndarray, knn_idx: np.ndarray, col: int) -> np.ndarray:
+    """||p_i − p_knn[i, col]|| for every row, shape (N,), computed in chunks of rows.
+
+    The same values as one ``np.linalg.norm`` over all rows (element by element), without
+    its two (N, 3) temporaries: 480 MB at 10M points, the peak of the statistics pass.
+    """
+    n = knn_idx.shape[0]
+    out = np.empty(n)
+    for s in range(0, n, DISTANCE_CHUNK):
+        e = min(n, s + DISTANCE_CHUNK)
+        out[s:e] = np.linalg.norm(points[knn_idx[s:e, col]] - points[s:e], axis=1)
+    return out
 
 
 def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K,

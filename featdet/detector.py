@@ -42,6 +42,7 @@ def detect(
     *,
     normals: np.ndarray | None = None,
     progress: Progress | None = None,
+    map_tiles=None,
 ) -> Detection:
     """Detect feature and boundary points of a point cloud.
 
@@ -58,6 +59,9 @@ def detect(
         Input normals for ``normals='input'`` (overrides ``cloud.normals``).
     progress : callable(stage: str, fraction: float), optional
         Called after each stage with the share of the run done.
+    map_tiles : callable(fn, tasks) -> results, optional
+        With ``tile_points``: how the tiles run (:func:`featdet.tiling.process_map`, a
+        local process pool, by default; ``map`` runs them here one at a time).
 
     Returns
     -------
@@ -69,6 +73,10 @@ def detect(
     """
     params = params if isinstance(params, DetectParams) else parse_params(params)
     cloud = checked_cloud(cloud, normals)
+    if params.tile_points and len(cloud) > params.tile_points:
+        from .tiling import detect_tiled
+
+        return detect_tiled(cloud, params, stats, normals=normals, progress=progress, map_tiles=map_tiles)
     run = Stages(progress)  # run(stage, function, *args): times the stage, reports progress
     points, perm, given_normals, tree = spatially_ordered(cloud, normals)
     stats, knn_all, walls = run("spacing", given_or_computed_stats, points, params, tree, stats)

@@ -3,7 +3,8 @@
 Layout: ``<data_dir>/jobs/<jobID>/input.<ext>`` (the upload; the client's file name
 never reaches the file system) and ``<data_dir>/jobs/<jobID>/results/``
 (``result.json``, ``result.ply``, ``labels.npy``, and the files of the
-job's process: ``segments.npy``, ``lines.obj``, ``lines.geojson``).  The worker writes the results
+job's process: ``segments.npy``, ``lines.obj``, ``lines.geojson``; for a LAS or LAZ input
+also ``result.las`` or ``result.laz``, the input with the labels added).  The worker writes the results
 into a scratch directory beside it (``.results-partial/``, or ``.results-partial-<tag>/``
 with one tag per attempt where a job may run twice at once, as on a cluster) and
 renames it to ``results/`` once every file is complete and synced
@@ -24,6 +25,8 @@ LABELS_NPY = "labels.npy"
 SEGMENTS_NPY = "segments.npy"  # featdet-segment
 LINES_OBJ = "lines.obj"  # featdet-lines
 LINES_GEOJSON = "lines.geojson"  # featdet-lines
+#: The labelled LAS/LAZ (input format -> file), written for LAS and LAZ inputs.
+RESULT_LAS = {"las": "result.las", "laz": "result.laz"}
 
 
 def job_dir(jobs_dir: Path, job_id: str) -> Path:

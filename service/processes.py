@@ -48,6 +48,8 @@ CLOUD_MEDIA_TYPES: dict[str, str] = {
     "text/csv": "csv",
     "application/x-npy": "npy",
     "application/x-npz": "npz",
+    "application/vnd.las": "las",
+    "application/vnd.laszip": "laz",
 }
 
 JSON, PLY, NPY = "application/json", "application/x-ply", "application/x-npy"

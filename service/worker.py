@@ -146,7 +146,8 @@ def detect_task(spec: JobSpec, ctx: TaskContext) -> str:
     return run_pipeline(Path(spec.input_path), Path(spec.result_dir), spec.params, spec.truth, ctx.progress,
                         job_id=spec.job_id, input_format=spec.input_format, max_points=spec.max_points,
                         max_job_memory_mb=spec.max_job_memory_mb, memory_budget_mb=spec.memory_budget_mb,
-                        scratch_tag=ctx.scratch_tag, process_id=spec.process_id, options=spec.options)
+                        scratch_tag=ctx.scratch_tag, process_id=spec.process_id, options=spec.options,
+                        map_tiles=ctx.map)
 
 
 TASKS["detect"] = detect_task
@@ -303,6 +304,7 @@ def run_pipeline(
     scratch_tag: str | None = None,
     process_id: str = "featdet-detect",
     options: dict[str, Any] | None = None,
+    map_tiles: Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]] | None = None,
 ) -> str:
     """Read, check the memory, detect, score, run the process's own step (its runner,
     ``service.processes``), write the results; return the summary message.
@@ -347,7 +349,10 @@ def run_pipeline(
         report(DETECT + (detect_end - DETECT) * fraction, f"Detecting features ({stage} done).")
 
     report(DETECT, "Detecting features.")
-    detection = featdet.detect(cloud, parsed, progress=on_progress)
+    # Tiles (tile_points) run through the task's map: in this process one at a time on
+    # the local pool (which already shares the cores between jobs, and admits one job's
+    # memory per worker), as tasks of the cluster under Dask.
+    detection = featdet.detect(cloud, parsed, progress=on_progress, map_tiles=map_tiles or map)
     labels = np.asarray(detection.labels)
 
     metrics = None
@@ -368,6 +373,8 @@ def run_pipeline(
 
     report(step_start, "Writing the results." if process.step_share == 0 else f"Running {process.title.lower()}.")
     extra_doc, message = process.runner(RunContext(cloud, detection, opts, partial, step_progress))
+    if fmt in files.RESULT_LAS:  # the input's points, dimensions and header + label, saliency
+        featdet.io.write_result(partial / files.RESULT_LAS[fmt], cloud, detection, source=input_path)
     buf = io.BytesIO()
     np.save(buf, labels, allow_pickle=False)
     files.atomic_write_bytes(partial / files.LABELS_NPY, buf.getvalue())

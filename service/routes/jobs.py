@@ -35,6 +35,10 @@ _EXTENSIONS = sorted(set(CLOUD_MEDIA_TYPES.values()))
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
 JSON, PLY, NPY = "application/json", "application/x-ply", "application/x-npy"
+LAS, LAZ = "application/vnd.las", "application/vnd.laszip"
+#: ?format= beside the processes' outputs: a LAS/LAZ input's labelled copy (any process).
+LAS_FORMATS = {"las": LAS, "laz": LAZ}
+RESULT_FORMATS = (*FORMATS, *LAS_FORMATS)
 
 JobID = Annotated[str, PathParam(description="The job's identifier, as returned by POST /jobs.",
                                  examples=["0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"])]
@@ -51,6 +55,7 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
                   title="Results (OGC outputs document)" if job.outputs is not None else "Results (JSON)")]
     links += [Link(href=f"{href}/results?format={o.format}", rel=REL_RESULTS, type=o.media_type,
                    title=f"{o.title} ({o.format})") for o in process.outputs if o.format != "json"]
+    links += _las_links(href, job)
     return StatusInfo(
         processID=job.process_id,
         jobID=job.job_id,
@@ -65,6 +70,14 @@ def status_info(request: Request, job: Job, *, status: JobStatus | None = None,
         cluster=_cluster_of(request, job),
         links=links,
     )
+
+
+def _las_links(href: str, job: Job) -> list[Link]:
+    fmt = (job.input_format or "").lower()
+    if fmt not in LAS_FORMATS:
+        return []
+    return [Link(href=f"{href}/results?format={fmt}", rel=REL_RESULTS, type=LAS_FORMATS[fmt],
+                 title=f"Labelled cloud ({fmt.upper()}: the input with label and saliency)")]
 
 
 def _cluster_of(request: Request, job: Job) -> str | None:
@@ -427,6 +440,11 @@ RESULT_MEDIA = {o.format: o.media_type for p in PROCESSES.values() for o in p.ou
                              {"type": "string", "format": "binary",
                               "description": "One output's file (see the process description)."}}
                      for media in sorted(set(RESULT_MEDIA.values()) - {JSON})},
+                  LAS: {"schema": {"type": "string", "format": "binary",
+                                   "description": "For a LAS input: every input point, dimension and header "
+                                   "record, plus extra bytes label (uint8) and saliency (float32)."}},
+                  LAZ: {"schema": {"type": "string", "format": "binary",
+                                   "description": "The same for a LAZ input, compressed."}},
               }},
         **problem_responses(401, 404, 422, 500),
     },
@@ -436,12 +454,13 @@ def get_results(
     state: StateDep,
     owner: OwnerDep,
     jobID: JobID,
-    format: Annotated[Literal[FORMATS] | None, Query(  # type: ignore[valid-type]
+    format: Annotated[Literal[RESULT_FORMATS] | None, Query(  # type: ignore[valid-type]
         description="json: featdet's results document (labels, counts, metrics, parameters, timings); "
         "outputs: the OGC API - Processes outputs document; ply: the labelled (or segmented) cloud, or "
         "the mesh of featdet-reconstruct; npy: the labels (featdet-detect, featdet-reconstruct) or region ids "
         "(featdet-segment) as a NumPy array; obj: the polylines of featdet-lines or the mesh of "
-        "featdet-reconstruct; geojson: the polylines of featdet-lines. Default: outputs for jobs created through "
+        "featdet-reconstruct; geojson: the polylines of featdet-lines; las, laz (a LAS / LAZ input): the input with extra "
+        "bytes label and saliency. Default: outputs for jobs created through "
         "/processes/{processID}/execution, json otherwise.",
         examples=["json"])] = None,
 ) -> Any:
@@ -456,6 +475,8 @@ def get_results(
     process = PROCESSES[job.process_id]
     if format == "outputs":
         return JSONResponse(outputs_document(request, state, job, owner))
+    if format in LAS_FORMATS:
+        return _las_result(state, job, format, owner)
     output = process.by_format(format)
     if output is None:
         takes = ", ".join(["json", "outputs", *(o.format for o in process.outputs if o.format != "json")])
@@ -474,6 +495,28 @@ def get_results(
     return StreamingResponse(chunks(), media_type=output.media_type, headers={
         "Content-Length": str(size),
         "Content-Disposition": f'{kind}; filename="featdet-{job.job_id}{suffix}"',
+    })
+
+
+def _las_result(state, job: Job, fmt: str, owner: str | None) -> StreamingResponse:
+    """The labelled LAS/LAZ of a LAS/LAZ input (404 format-not-available for any other)."""
+    if (job.input_format or "").lower() != fmt:
+        got = f"'.{job.input_format}'" if job.input_format else "not LAS/LAZ"
+        raise ProblemError(404, BASE + "format-not-available",
+                           f"Job {job.job_id} has no {fmt.upper()} result: format={fmt} is written for a "
+                           f"{fmt.upper()} input, and this job's input was {got}. Use format=ply or npy.",
+                           field="format")
+    fh = open_result(state, job, files.RESULT_LAS[fmt], owner)
+    size = os.fstat(fh.fileno()).st_size
+
+    def chunks() -> Iterator[bytes]:
+        with fh:
+            while data := fh.read(1 << 20):
+                yield data
+
+    return StreamingResponse(chunks(), media_type=LAS_FORMATS[fmt], headers={
+        "Content-Length": str(size),
+        "Content-Disposition": f'attachment; filename="featdet-{job.job_id}.{fmt}"',
     })
 
 
