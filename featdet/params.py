@@ -57,6 +57,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "scale_noise": 0.0,
         "noise_margin": 0.0,
         "walls": "off",
+        "wall_noise": "spread",
         "cut_separation": 0.0,
     },
 }
@@ -106,6 +107,9 @@ PRESETS["default"] = {
     "min_saliency": 0.01,
     # Thin walls (1-2 spacings): a ball keeps its point's own face (featdet/sheets.py).
     "walls": "split",
+    # ...and a wall point's noise is its own face's, with the face's curvature removed by
+    # the two-scale rule (a curved wall's face is not flat: tm_round read 0.12 h of noise).
+    "wall_noise": "two_scale",
     # Otsu's split must explain >= 70 % of the variance of delta (a unimodal sample's best
     # split explains <= 68 %): else the cut is taken again on the tail (curved shapes with
     # few sharp edges; featdet.adaptive.separated_otsu).
@@ -307,6 +311,14 @@ class DetectParams(BaseModel):
         "and keeps only the point's own face in its ball and noise estimate; 'off' = the paper.",
         examples=["split"],
     )
+    wall_noise: Literal["two_scale", "spread"] = Field(
+        PRESETS["default"]["wall_noise"],
+        description="With walls='split': the noise of a point on a thin wall, from its own face only: "
+        "'two_scale' = the own face's plane residual with its curvature removed (16 and 32 neighbours, "
+        "as noise_model='two_scale'), so that a curved wall reads no noise; 'spread' = the own face's "
+        "height spread (includes the face's curvature).",
+        examples=["two_scale"],
+    )
     seed: int = Field(
         0,
         ge=0,
@@ -417,6 +429,7 @@ class ResolvedParams:
     scale_noise: float
     noise_margin: float
     walls: str
+    wall_noise: str
     cut_separation: float
     spacing: float
     radius_abs: float

@@ -302,3 +302,88 @@ def keep_entries(indptr: np.ndarray, indices: np.ndarray, keep: np.ndarray) -> t
     new_ptr = np.zeros_like(indptr)
     np.cumsum(counts, out=new_ptr[1:])
     return new_ptr, indices[keep]
+
+
+#: Neighbours of the wider own-face patch of :func:`face_noise` (the point itself first):
+#: a thin wall's own face holds about half of them, twice the points of its 16-NN face.
+FACE_K_WIDE = 32
+#: (R_wide / R_near)² of pure Gaussian noise on a plane (as ``adaptive.NOISE_GROWTH``).
+FACE_NOISE_GROWTH = 1.5
+
+
+def _face_residuals(nb: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """RMS distance of the ``own`` points of each patch (C, k, 3) to their least-squares
+    plane, and their count, each (C,)."""
+    w = own.astype(np.float64)
+    cnt = w.sum(axis=1)
+    safe = np.maximum(cnt, 1.0)
+    mean = np.einsum("ck,cki->ci", w, nb) / safe[:, None]
+    d = nb - mean[:, None, :]
+    cov = np.einsum("ck,cki,ckj->cij", w, d, d) / safe[:, None, None]
+    return np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 0], 0.0)), cnt
+
+
+def face_noise(points: np.ndarray, walls: Walls, knn_wide: np.ndarray, rows: np.ndarray,
+               k: int = SHEET_K) -> np.ndarray:
+    """Noise of each wall point's own face with the face's curvature removed, shape (M,).
+
+    A curved wall's own face is not flat: the spread of its heights (``walls.spread``)
+    grows with the face's curvature, which the noise estimate then reads as noise
+    (``tm_round``, a ring 1.4 spacings thick: 0.12 spacings of "noise" on a noise-free
+    cloud). The cure is the two-scale estimate of :func:`featdet.adaptive.estimate_noise_two_scale`
+    on the own face alone: the residual R_a of the own-face points among the ``k``
+    nearest and R_b of those among the ``FACE_K_WIDE`` nearest (``n_a``, ``n_b`` points);
+    noise barely grows between the two (``R_b² ≈ 1.5 R_a²``), a curved face's residual
+    grows like its area (``R ∝ n``), so ``b² = (R_b² − 1.5 R_a²)/(n_b² − 1.5 n_a²)`` and
+    ``σ² = R_a² − n_a² b²``, clipped to ``[0, R_a²]``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    walls : Walls
+        :func:`sheet_split` of the cloud (its ``normal`` and ``cut`` give the own face).
+    knn_wide : ndarray of int, shape (M, K), K > k
+        Nearest neighbours of the points ``rows`` (each itself first).
+    rows : ndarray of int, shape (M,)
+        The wall points.
+
+    Returns
+    -------
+    ndarray, shape (M,)
+        σ of each row (a length).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    out = np.empty(rows.size)
+    step = 50_000
+    for s in range(0, rows.size, step):
+        r = rows[s : s + step]
+        nb = points[knn_wide[s : s + step]] - points[r][:, None, :]
+        h = np.einsum("cki,ci->ck", nb, walls.normal[r])
+        c = walls.cut[r][:, None]
+        own = np.where(c > 0, h < c, h >= c)
+        ra, na = _face_residuals(nb[:, :k], own[:, :k])
+        rb, nb_cnt = _face_residuals(nb, own)
+        ra2, rb2, g = ra * ra, rb * rb, FACE_NOISE_GROWTH
+        denom = nb_cnt * nb_cnt - g * na * na
+        b2 = np.where(denom > 0, (rb2 - g * ra2) / np.where(denom > 0, denom, 1.0), 0.0)
+        out[s : s + step] = np.sqrt(np.clip(ra2 - na * na * b2, 0.0, ra2))
+    return out
+
+
+def face_noise_reference(points, walls, knn_wide, rows, k=SHEET_K):
+    """:func:`face_noise`, one point at a time with plain loops (the test reference)."""
+    out = []
+    for row, i in zip(knn_wide, rows):
+        faces = []
+        for kk in (k, len(row)):
+            nb = points[row[:kk]] - points[i]
+            h = nb @ walls.normal[i]
+            own = nb[h < walls.cut[i]] if walls.cut[i] > 0 else nb[h >= walls.cut[i]]
+            d = own - own.mean(axis=0)
+            lam = max(float(np.linalg.eigvalsh(d.T @ d / len(own))[0]), 0.0)
+            faces.append((lam, float(len(own))))
+        (ra2, na), (rb2, nb_) = faces
+        denom = nb_ * nb_ - FACE_NOISE_GROWTH * na * na
+        b2 = (rb2 - FACE_NOISE_GROWTH * ra2) / denom if denom > 0 else 0.0
+        out.append(np.sqrt(min(max(ra2 - na * na * b2, 0.0), ra2)))
+    return np.array(out)

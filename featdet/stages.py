@@ -46,7 +46,8 @@ from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
 from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
                        weight_terms)
-from .sheets import SHEET_K, Walls, keep_entries, own_face_mask, sheet_split, wall_candidates
+from .sheets import (FACE_K_WIDE, SHEET_K, Walls, face_noise, keep_entries, own_face_mask, sheet_split,
+                     wall_candidates)
 from .splitting import SPLITTERS
 
 Progress = Callable[[str, float], None]
@@ -251,7 +252,7 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
             spacing = density_spacing(points, knn_all, local=local)
         walls = thin_walls(points, knn_all, params, spacing)
         if needs_noise:
-            face = None if walls is None else (walls.wall, walls.spread)
+            face = None if walls is None else (walls.wall, wall_face_noise(points, walls, params, tree))
             noise = (estimate_noise_two_scale(points, knn_all, face=face) if _curvature_corrected(params)
                      else estimate_noise(points, knn_all))
             if params.noise_model == "wide":
@@ -268,6 +269,19 @@ def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectPar
     # ~15 us a point in NumPy, ~1 us compiled, the residual kernel far less).
     rows = wall_candidates(_rows_plane_residuals(points, knn_all, SHEET_K), spacing)
     return sheet_split(points, knn_all, spacing, rows=rows)
+
+
+def wall_face_noise(points: np.ndarray, walls: Walls, params: DetectParams, tree=None) -> np.ndarray:
+    """Per point, shape (N,): what bounds a thin-wall point's noise from its own face alone
+    (``wall_noise``): its face's spread (``'spread'``), or that spread with the face's
+    curvature removed (``'two_scale'``, :func:`featdet.sheets.face_noise`: a curved wall's
+    face is not flat). Only wall points' values are read."""
+    if params.wall_noise != "two_scale" or not walls.wall.any():
+        return walls.spread
+    rows = np.flatnonzero(walls.wall)
+    out = walls.spread.copy()
+    out[rows] = face_noise(points, walls, knn(points, FACE_K_WIDE + 1, tree, rows=rows), rows)
+    return out
 
 
 def given_or_computed_stats(points: np.ndarray, params: DetectParams, tree=None, stats: CloudStats | None = None):

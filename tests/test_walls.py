@@ -181,3 +181,62 @@ def test_compiled_split_finds_the_plates_walls(monkeypatch):
         assert walls.wall.mean() > 0.5
         indptr, indices = radius_neighbors(pts, 2.5, sort=False)
         assert not own_face_mask(pts, indptr, indices, *walls[:3]).all()
+
+
+def curved_wall(radius: float = 8.0, thickness: float = 1.4, height: int = 30, noise: float = 0.0,
+                seed: int = 0) -> np.ndarray:
+    """A tube wall: two coaxial cylinders ``thickness`` spacings apart, each evenly sampled."""
+    rng = np.random.default_rng(seed)
+    faces = []
+    for r in (radius, radius + thickness):
+        around = int(round(2 * np.pi * r))
+        g = jittered_grid(max(around, height), rng)
+        g = g[(g[:, 0] < around) & (g[:, 1] < height)]
+        t = g[:, 0] / around * 2 * np.pi
+        faces.append(np.c_[r * np.cos(t), r * np.sin(t), g[:, 1]])
+    pts = np.concatenate(faces)
+    return pts + rng.normal(0.0, noise, pts.shape) if noise else pts
+
+
+def test_face_noise_equals_its_reference():
+    from featdet.sheets import FACE_K_WIDE, face_noise, face_noise_reference
+
+    for pts in (curved_wall(height=10), thin_plate(12, noise=0.03, seed=4)):
+        idx = knn(pts, SHEET_K + 1)
+        walls = sheet_split(pts, idx, density_spacing(pts, idx))
+        rows = np.flatnonzero(walls.wall)
+        assert rows.size > 50
+        wide = knn(pts, FACE_K_WIDE + 1, rows=rows)
+        np.testing.assert_allclose(face_noise(pts, walls, wide, rows),
+                                   face_noise_reference(pts, walls, wide, rows), atol=1e-9)
+
+
+def test_a_curved_wall_reads_as_noise_free():
+    # tm_round's kind: the own face of a curved wall is curved, and its spread read as noise.
+    pts = curved_wall()
+    det = featdet.detect(pts)
+    assert det.diagnostics["thin_wall_share"] > 0.8
+    assert det.params.noise_abs == 0.0
+    spread = featdet.detect(pts, {"wall_noise": "spread"})
+    assert spread.params.noise_abs > 0.05 * spread.params.spacing  # what the rule fixes
+
+
+def test_face_noise_still_sees_the_noise_of_a_wall():
+    # Noise small enough for the faces to stay flat (walls found): the own face's two-scale
+    # residual is that noise, not 0 (the rule removes curvature, not noise).
+    from featdet.sheets import FACE_K_WIDE, face_noise
+
+    sigma = 0.05
+    pts = thin_plate(40, noise=sigma, seed=5)
+    idx = knn(pts, SHEET_K + 1)
+    h = density_spacing(pts, idx)
+    walls = sheet_split(pts, idx, h)
+    rows = np.flatnonzero(walls.wall)
+    assert rows.size > 0.5 * len(pts)
+    est = np.median(face_noise(pts, walls, knn(pts, FACE_K_WIDE + 1, rows=rows), rows))
+    assert 0.5 * sigma < est < 1.5 * sigma
+
+
+def test_paper_preset_keeps_the_face_spread():
+    assert featdet.parse_params({"preset": "paper"}).wall_noise == "spread"
+    assert featdet.parse_params({}).wall_noise == "two_scale"
