@@ -414,3 +414,19 @@ def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K,
     if local is None:
         local = local_spacings(points, knn_idx, k)
     return float(np.median(local))
+
+
+def nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
+    """Whether some point's nearest other point is at a distance > 0 (r̄ > 0).
+
+    ``knn_idx`` rows are sorted by distance with the point itself among the first two
+    (first unless it has a duplicate), so the distance to its nearest other point is
+    the larger of the first two distances of its row.
+    """
+    if knn_idx.shape[1] < 2:
+        return False
+    for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
+        d = neighbour_distances(points, knn_idx, col)
+        if bool((d > 0).any()):
+            return True
+    return False

@@ -26,7 +26,7 @@ from .cloud import PointCloud
 from .params import DetectParams, parse_params
 from .result import Detection
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
-                     boundary_points, checked_cloud, cloud_stats, denoised, diagnostics_of, feature_schedule,
+                     boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, feature_schedule,
                      first_saliency,
                      given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
                      structure_to_detail, weights)
@@ -91,6 +91,7 @@ def detect(
                                                   params, stats, run, work_tree)
     feature, saliency, resolved = selection(work, used_normals, weight, indptr, indices, delta0, base_delta,
                                             resolved, stats, run)
+    feature = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree)
     del indptr, indices  # memory: the balls are not needed for the boundary
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),

@@ -59,6 +59,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "walls": "off",
         "wall_noise": "spread",
         "cut_separation": 0.0,
+        "crease_band": 0.0,
     },
 }
 # featdet's defaults: chosen on the tuning half of the labelled clouds and
@@ -114,6 +115,10 @@ PRESETS["default"] = {
     # split explains <= 68 %): else the cut is taken again on the tail (curved shapes with
     # few sharp edges; featdet.adaptive.separated_otsu).
     "cut_separation": 0.7,
+    # Points near the cut on a crease of two flat faces (>= 30 deg) are features iff within
+    # 0.6 spacings of the faces' line (featdet/creases.py): the labelled bands are 0.8 mean
+    # NN spacings = 0.63 h either side of the line on the evenly sampled cadset clouds.
+    "crease_band": 0.6,
 }
 
 
@@ -303,6 +308,16 @@ class DetectParams(BaseModel):
         "the cut moves to the Otsu threshold of the values above it (at most twice). 0 = plain Otsu.",
         examples=[0.7],
     )
+    crease_band: float = Field(
+        PRESETS["default"]["crease_band"],
+        ge=0,
+        le=5,
+        description="With alpha_mode='auto' on a noise-free cloud: a point whose saliency is within a factor "
+        "1.5 of the cut and whose 32 neighbours are two flat faces meeting at >= 30 degrees is a feature iff "
+        "it lies within this many spacings of the faces' intersection line (or this length with "
+        "length_unit='absolute'); 0 = the cut alone.",
+        examples=[0.6],
+    )
     walls: Literal["split", "off"] = Field(
         PRESETS["default"]["walls"],
         description="Thin walls: 'split' finds points whose neighbourhood holds two parallel faces "
@@ -431,6 +446,7 @@ class ResolvedParams:
     walls: str
     wall_noise: str
     cut_separation: float
+    crease_band: float
     spacing: float
     radius_abs: float
     mu_p_abs: float

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _backend
-from .neighbors import row_ids
+from .neighbors import knn, row_ids
 
 
 def _kernels():
@@ -387,3 +387,16 @@ def face_noise_reference(points, walls, knn_wide, rows, k=SHEET_K):
         b2 = (rb2 - FACE_NOISE_GROWTH * ra2) / denom if denom > 0 else 0.0
         out.append(np.sqrt(min(max(ra2 - na * na * b2, 0.0), ra2)))
     return np.array(out)
+
+
+def face_noise_bound(points: np.ndarray, walls: Walls, mode: str, tree=None) -> np.ndarray:
+    """Per point, shape (N,): what bounds a thin-wall point's noise from its own face alone
+    (``wall_noise``): its face's spread (``'spread'``), or that spread with the face's
+    curvature removed (``'two_scale'``, :func:`face_noise`: a curved wall's face is not
+    flat). Only wall points' values are read; the 33 neighbours are queried for them only."""
+    if mode != "two_scale" or not walls.wall.any():
+        return walls.spread
+    rows = np.flatnonzero(walls.wall)
+    out = walls.spread.copy()
+    out[rows] = face_noise(points, walls, knn(points, FACE_K_WIDE + 1, tree, rows=rows), rows)
+    return out

@@ -18,7 +18,8 @@ the ``paper`` preset each stage is the paper's step:
 6. :func:`weights` - k_i from ρ_i and π_i (``weight``, ``weight_statistic``).
 7. :func:`first_saliency` - δ⁰ = k·D on Ω⁰, vetoed by a wider scale (``scale_noise``).
 8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`, with
-   ``cut_separation``) and the structure-to-detail rounds (:func:`structure_to_detail`).
+   ``cut_separation``) and the structure-to-detail rounds (:func:`structure_to_detail`);
+   then :func:`creases`: the points near the cut on a two-plane crease (``crease_band``).
 9. :func:`boundary_points` - the boundary score and labels.
 """
 
@@ -34,9 +35,10 @@ import numpy as np
 from . import _backend
 from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
-                       _rows_plane_residuals, estimate_noise_wide, local_spacings, neighbour_distances)
+                       _rows_plane_residuals, estimate_noise_wide, local_spacings, nearest_other_positive)
 from .boundary import detect_boundary
 from .cloud import PointCloud
+from .creases import crease_bands
 from .denoise import clipped_projection
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
@@ -46,7 +48,7 @@ from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
 from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
                        weight_terms)
-from .sheets import (FACE_K_WIDE, SHEET_K, Walls, face_noise, keep_entries, own_face_mask, sheet_split,
+from .sheets import (SHEET_K, Walls, face_noise_bound, keep_entries, own_face_mask, sheet_split,
                      wall_candidates)
 from .splitting import SPLITTERS
 
@@ -63,16 +65,8 @@ MAX_SCALE_RATIO = 4.0
 MAX_NOISE_RADIUS_RATIO = 2.0
 
 # Share of the run (for progress) at which each stage ends; measured on ~200K points.
-STAGE_END = {
-    "spacing": 0.03,
-    "neighbours": 0.12,
-    "normals": 0.22,
-    "orientation": 0.32,
-    "weights": 0.45,
-    "wide_scale": 0.5,
-    "rounds": 0.75,
-    "boundary": 1.0,
-}
+STAGE_END = {"spacing": 0.03, "neighbours": 0.12, "normals": 0.22, "orientation": 0.32, "weights": 0.45,
+             "wide_scale": 0.5, "rounds": 0.75, "creases": 0.78, "boundary": 1.0}
 
 
 class Stages:
@@ -236,7 +230,7 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
         # below) iff no point has a distinct nearest other point, which the kNN rows
         # (itself among the first two) tell.
         knn_all = knn(points, _knn_width(params), tree)
-        spaced = _nearest_other_positive(points, knn_all)
+        spaced = nearest_other_positive(points, knn_all)
     else:
         spacing = mean_spacing(points, tree)
         spaced = spacing > 0
@@ -252,7 +246,7 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
             spacing = density_spacing(points, knn_all, local=local)
         walls = thin_walls(points, knn_all, params, spacing)
         if needs_noise:
-            face = None if walls is None else (walls.wall, wall_face_noise(points, walls, params, tree))
+            face = None if walls is None else (walls.wall, face_noise_bound(points, walls, params.wall_noise, tree))
             noise = (estimate_noise_two_scale(points, knn_all, face=face) if _curvature_corrected(params)
                      else estimate_noise(points, knn_all))
             if params.noise_model == "wide":
@@ -269,19 +263,6 @@ def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectPar
     # ~15 us a point in NumPy, ~1 us compiled, the residual kernel far less).
     rows = wall_candidates(_rows_plane_residuals(points, knn_all, SHEET_K), spacing)
     return sheet_split(points, knn_all, spacing, rows=rows)
-
-
-def wall_face_noise(points: np.ndarray, walls: Walls, params: DetectParams, tree=None) -> np.ndarray:
-    """Per point, shape (N,): what bounds a thin-wall point's noise from its own face alone
-    (``wall_noise``): its face's spread (``'spread'``), or that spread with the face's
-    curvature removed (``'two_scale'``, :func:`featdet.sheets.face_noise`: a curved wall's
-    face is not flat). Only wall points' values are read."""
-    if params.wall_noise != "two_scale" or not walls.wall.any():
-        return walls.spread
-    rows = np.flatnonzero(walls.wall)
-    out = walls.spread.copy()
-    out[rows] = face_noise(points, walls, knn(points, FACE_K_WIDE + 1, tree, rows=rows), rows)
-    return out
 
 
 def given_or_computed_stats(points: np.ndarray, params: DetectParams, tree=None, stats: CloudStats | None = None):
@@ -472,6 +453,19 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
     return feature, saliency, resolved
 
 
+def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: np.ndarray,
+            resolved: ResolvedParams, stats: CloudStats, tree=None) -> np.ndarray:
+    """``crease_band``: the points near the auto cut on a crease of two flat faces are features
+    iff within ``crease_band`` of its line (:func:`featdet.creases.crease_bands`). Noise-free
+    clouds only (as ``cut_separation``: under noise the faces are not flat)."""
+    cut = resolved.saliency_threshold_abs
+    if not (resolved.crease_band > 0 and cut is not None and stats.noise == 0):
+        return feature
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    return crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
+                        spacing=resolved.spacing, floor=resolved.min_saliency_abs, tree=tree)
+
+
 def one_round_selection(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams,
                         stats: CloudStats):
     """:func:`selection` with ``rounds=1``, which reads no geometry: the points with the
@@ -591,18 +585,3 @@ def _wide_noise(points: np.ndarray, small: float, spacing: float, tree) -> float
     rows = None if n <= NOISE_SAMPLE else np.linspace(0, n - 1, NOISE_SAMPLE).round().astype(np.int64)
     return estimate_noise_wide(points, knn(points, NOISE_K_WIDEST + 1, tree, rows=rows), spacing, small=small)
 
-
-def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
-    """Whether some point's nearest other point is at a distance > 0 (r̄ > 0).
-
-    ``knn_idx`` rows are sorted by distance with the point itself among the first two
-    (first unless it has a duplicate), so the distance to its nearest other point is
-    the larger of the first two distances of its row.
-    """
-    if knn_idx.shape[1] < 2:
-        return False
-    for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
-        d = neighbour_distances(points, knn_idx, col)
-        if bool((d > 0).any()):
-            return True
-    return False

@@ -54,7 +54,8 @@ from .cloud import PointCloud
 from .params import DetectParams, ResolvedParams
 from .result import Detection
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
-                     checked_cloud, cloud_stats, denoised, first_saliency, given_or_computed_stats, neighbourhoods,
+                     checked_cloud, cloud_stats, creases, denoised, first_saliency, given_or_computed_stats,
+                     neighbourhoods,
                      normals_of,
                      one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
 
@@ -525,6 +526,7 @@ def detect_tiled(
     if params.normals == "estimate":
         _reconcile_signs(used, tiles, halo_normals)
     feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
+    feature = creases(points, used, delta0, feature, resolved, stats)  # needs the whole cloud's points
     timings["selection"] = time.perf_counter() - t
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:

@@ -1,0 +1,252 @@
+"""Creases located by two planes: the band of a sharp edge measured from its line.
+
+The saliency δ ranks points by how far their ball's centroid lies off their tangent
+plane, and the cut on δ sets the width of every band at once. But δ beside a crease
+depends on the crease's angle as much as on the distance to its line: a 90° crease's δ
+stays above the cut further from its line than a 35° one's, so one cut makes the sharp
+bands too wide and the shallow ones too narrow, and the points whose δ lies near the
+cut are the ones the ranking is least sure of.
+
+For those points (δ within a factor :data:`CREASE_WINDOW` of the cut) the geometry is
+asked directly. A crease is two planes meeting along a line, so the point's
+:data:`CREASE_K` nearest neighbours are split in two by their normals (two-means on
+the unit normals); the neighbours whose normal lies within :data:`CREASE_PURITY` of
+their group's mean are the faces' own points (those near the line have blended PCA
+normals and are left out); a least-squares plane is fitted to each face. When both
+faces hold at least :data:`CREASE_MIN_POINTS` points, are flat (RMS at most
+:data:`CREASE_FLATNESS` spacings) and meet at :data:`CREASE_MIN_ANGLE` or more, the
+point is on a crease when moreover every neighbour lies within :data:`CREASE_OFF_PLANE`
+of one of the two planes (a third face, as the far side of a thin rib, does not): it is
+a feature iff its distance to the planes' intersection line is at most ``crease_band``
+spacings. Anywhere else (one curved surface, a corner of three planes, a crease
+shallower than 30°) the cut decides, as without the rule.
+
+:func:`two_plane_fit` is vectorised over points; :func:`two_plane_fit_reference` is the
+plain per-point loop it is tested against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Neighbours whose normals and positions are fitted (the point itself included): a
+#: patch of about 3 spacings' radius, wide enough to hold both faces' own points beyond
+#: the ~2-spacing strip where PCA normals blend.
+CREASE_K = 32
+#: Largest angle between a face point's normal and its group's mean normal.
+CREASE_PURITY = np.radians(10.0)
+#: Fewest points on each face.
+CREASE_MIN_POINTS = 4
+#: Largest RMS distance of a face's points to its plane, in spacings (flat faces of a
+#: noise-free part: ~0; a face curved enough to matter, or a third face mixed in: more).
+CREASE_FLATNESS = 0.15
+#: Smallest RMS spread of a face's points across its widest direction but one, in spacings:
+#: a face's own points span a strip ~2 spacings wide beside the line (RMS ~0.6); a few
+#: points along a line leave the plane's tilt about it undetermined.
+CREASE_MIN_WIDTH = 0.0
+#: Largest distance of any neighbour to the nearer of the two planes, in spacings (three
+#: times the faces' flatness: a third face, as the far side of a thin rib, lies further).
+CREASE_OFF_PLANE = 0.45
+#: Smallest angle between the two faces' normals for a crease (the dihedral rule of
+#: sharp edges: the cadset truth and Fandisk's use 30°).
+CREASE_MIN_ANGLE = 30.0
+#: δ within [cut / CREASE_WINDOW, cut · CREASE_WINDOW] is decided by the two planes.
+CREASE_WINDOW = 1.5
+#: Two-means iterations on the normals.
+CREASE_ITERATIONS = 4
+#: Refits of the two planes, each neighbour assigned to the plane it is nearer to.
+CREASE_REFITS = 2
+#: Rows fitted at once (memory: a few (rows, K, 3) arrays).
+CREASE_CHUNK = 20_000
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+
+
+def _weighted_plane(nb: np.ndarray, w: np.ndarray, scale: float):
+    """Least-squares plane of the points ``nb`` (C, k, 3) with 0/1 weights ``w`` (C, k):
+    unit normal (C, 3), centroid (C, 3), RMS distance (C,), the latter inf where the
+    points are too close to a line for the plane to be known (:data:`CREASE_MIN_WIDTH`
+    × ``scale``, the spacing)."""
+    cnt = np.maximum(w.sum(axis=1), 1.0)
+    c = np.einsum("ck,cki->ci", w, nb) / cnt[:, None]
+    d = nb - c[:, None, :]
+    cov = np.einsum("ck,cki,ckj->cij", w, d, d) / cnt[:, None, None]
+    val, vec = np.linalg.eigh(cov)
+    rms = np.sqrt(np.maximum(val[:, 0], 0.0))
+    # Points along a line (a strip one point wide) leave the plane's tilt about it free.
+    return vec[:, :, 0], c, np.where(val[:, 1] >= CREASE_MIN_WIDTH ** 2 * scale ** 2, rms, np.inf)
+
+
+def _line_distance(n1, c1, n2, c2):
+    """Distance of the origin to the intersection line of the planes (n1, c1), (n2, c2),
+    each (C, 3); inf where the planes are (nearly) parallel."""
+    u = np.cross(n1, n2)
+    norm = np.linalg.norm(u, axis=1)
+    ok = norm > 1e-6
+    u = u / np.where(ok, norm, 1.0)[:, None]
+    a = np.stack([n1, n2, u], axis=1)
+    b = np.stack([np.einsum("ci,ci->c", n1, c1), np.einsum("ci,ci->c", n2, c2), np.zeros(len(n1))], axis=1)
+    x0 = np.zeros_like(n1)
+    if ok.any():
+        x0[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
+    # x0 is the point of the line nearest to the origin (it is orthogonal to u).
+    return np.where(ok, np.linalg.norm(x0, axis=1), np.inf)
+
+
+def two_plane_fit(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray,
+                  spacing: float):
+    """For each row: is its neighbourhood two flat faces, their angle and the row's
+    distance to their intersection line.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+        Points and their (oriented, unit) normals.
+    rows : ndarray of int, shape (M,)
+    knn_rows : ndarray of int, shape (M, K)
+        The nearest neighbours of each row (itself first).
+    spacing : float
+        The spacing unit h.
+
+    Returns
+    -------
+    crease : ndarray of bool, shape (M,)
+        Two faces of at least CREASE_MIN_POINTS points each, flat to CREASE_FLATNESS h,
+        meeting at CREASE_MIN_ANGLE degrees or more.
+    angle : ndarray, shape (M,)
+        Angle between the faces' normals, in degrees (meaningful where ``crease``).
+    distance : ndarray, shape (M,)
+        Distance of the row's point to the faces' intersection line (a length).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    m = rows.size
+    crease = np.zeros(m, dtype=bool)
+    angle = np.zeros(m)
+    distance = np.full(m, np.inf)
+    cos_pure = np.cos(CREASE_PURITY)
+    for s in range(0, m, CREASE_CHUNK):
+        r = rows[s : s + CREASE_CHUNK]
+        idx = knn_rows[s : s + CREASE_CHUNK]
+        nb = points[idx] - points[r][:, None, :]
+        nn = normals[idx]
+        sel = np.arange(r.size)
+        # Seeds: the neighbour normal furthest from the point's, then the one furthest from it.
+        a = nn[sel, np.einsum("cki,ci->ck", nn, normals[r]).argmin(axis=1)]
+        b = nn[sel, np.einsum("cki,ci->ck", nn, a).argmin(axis=1)]
+        for _ in range(CREASE_ITERATIONS):
+            in_a = np.einsum("cki,ci->ck", nn, a) >= np.einsum("cki,ci->ck", nn, b)
+            a = _unit(np.einsum("ck,cki->ci", in_a, nn))
+            b = _unit(np.einsum("ck,cki->ci", ~in_a, nn))
+        da, db = np.einsum("cki,ci->ck", nn, a), np.einsum("cki,ci->ck", nn, b)
+        face_a = ((da >= cos_pure) & (da >= db)).astype(np.float64)
+        face_b = ((db >= cos_pure) & (db > da)).astype(np.float64)
+        n1, c1, rms1 = _weighted_plane(nb, face_a, spacing)
+        n2, c2, rms2 = _weighted_plane(nb, face_b, spacing)
+        for _ in range(CREASE_REFITS):
+            # Positions decide the faces (blended normals near the line put points of both
+            # faces in one group): each neighbour goes to the plane it lies nearer to.
+            d1 = np.abs(np.einsum("cki,ci->ck", nb - c1[:, None, :], n1))
+            d2 = np.abs(np.einsum("cki,ci->ck", nb - c2[:, None, :], n2))
+            face_a, face_b = (d1 <= d2).astype(np.float64), (d1 > d2).astype(np.float64)
+            n1, c1, rms1 = _weighted_plane(nb, face_a, spacing)
+            n2, c2, rms2 = _weighted_plane(nb, face_b, spacing)
+        ang = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ci,ci->c", n1, n2)), 0.0, 1.0)))
+        # Every neighbour lies on one of the two planes (a third face, as a rib's far side,
+        # or a curved face does not): its distance to the nearer is at most CREASE_OFF_PLANE.
+        off = np.minimum(np.abs(np.einsum("cki,ci->ck", nb - c1[:, None, :], n1)),
+                         np.abs(np.einsum("cki,ci->ck", nb - c2[:, None, :], n2))).max(axis=1)
+        ok = ((off <= CREASE_OFF_PLANE * spacing) & (face_a.sum(axis=1) >= CREASE_MIN_POINTS)
+              & (face_b.sum(axis=1) >= CREASE_MIN_POINTS)
+              & (rms1 <= CREASE_FLATNESS * spacing) & (rms2 <= CREASE_FLATNESS * spacing)
+              & (ang >= CREASE_MIN_ANGLE))
+        crease[s : s + CREASE_CHUNK] = ok
+        angle[s : s + CREASE_CHUNK] = ang
+        distance[s : s + CREASE_CHUNK] = _line_distance(n1, c1, n2, c2)
+    return crease, angle, distance
+
+
+def two_plane_fit_reference(points, normals, rows, knn_rows, spacing):
+    """:func:`two_plane_fit`, one point at a time with plain loops (the test reference)."""
+    cos_pure = float(np.cos(CREASE_PURITY))
+    out = []
+    for i, idx in zip(rows, knn_rows):
+        nb = points[idx] - points[i]
+        nn = normals[idx]
+        a = nn[int(np.argmin(nn @ normals[i]))]
+        b = nn[int(np.argmin(nn @ a))]
+        for _ in range(CREASE_ITERATIONS):
+            in_a = nn @ a >= nn @ b
+            a, b = _unit(nn[in_a].sum(axis=0)), _unit(nn[~in_a].sum(axis=0))
+        def plane(keep):
+            pts = nb[keep] if keep.any() else np.zeros((1, 3))
+            c = pts.mean(axis=0)
+            val, vec = np.linalg.eigh((pts - c).T @ (pts - c) / len(pts))
+            rms = float(np.sqrt(max(val[0], 0.0))) if val[1] >= (CREASE_MIN_WIDTH * spacing) ** 2 else np.inf
+            return int(keep.sum()), vec[:, 0], c, rms
+
+        da, db = nn @ a, nn @ b
+        keep_a, keep_b = (da >= cos_pure) & (da >= db), (db >= cos_pure) & (db > da)
+        (k1, n1, c1, r1), (k2, n2, c2, r2) = plane(keep_a), plane(keep_b)
+        for _ in range(CREASE_REFITS):
+            near_a = np.abs((nb - c1) @ n1) <= np.abs((nb - c2) @ n2)
+            (k1, n1, c1, r1), (k2, n2, c2, r2) = plane(near_a), plane(~near_a)
+        ang = float(np.degrees(np.arccos(min(abs(float(n1 @ n2)), 1.0))))
+        u = np.cross(n1, n2)
+        if np.linalg.norm(u) > 1e-6:
+            u = u / np.linalg.norm(u)
+            x0 = np.linalg.solve(np.array([n1, n2, u]), np.array([n1 @ c1, n2 @ c2, 0.0]))
+            dist = float(np.linalg.norm(x0))
+        else:
+            dist = np.inf
+        off = max(min(abs(float((q - c1) @ n1)), abs(float((q - c2) @ n2))) for q in nb)
+        ok = (off <= CREASE_OFF_PLANE * spacing and k1 >= CREASE_MIN_POINTS and k2 >= CREASE_MIN_POINTS
+              and r1 <= CREASE_FLATNESS * spacing
+              and r2 <= CREASE_FLATNESS * spacing and ang >= CREASE_MIN_ANGLE)
+        out.append((ok, ang, dist))
+    crease, angle, distance = (np.array(v) for v in zip(*out)) if out else (np.zeros(0, bool), np.zeros(0),
+                                                                              np.zeros(0))
+    return crease.astype(bool), angle.astype(float), distance.astype(float)
+
+
+def ambiguous_rows(delta: np.ndarray, cut: float, floor: float = 0.0) -> np.ndarray:
+    """Points whose δ lies within a factor :data:`CREASE_WINDOW` of the cut (and above
+    ``floor``), indices (M,)."""
+    lo = max(cut / CREASE_WINDOW, floor)
+    return np.flatnonzero((delta > lo) & (delta < cut * CREASE_WINDOW))
+
+
+def crease_labels(feature: np.ndarray, rows: np.ndarray, crease: np.ndarray, distance: np.ndarray,
+                  band: float) -> np.ndarray:
+    """``feature`` (N,) with each of ``rows`` that is on a crease set to whether it lies
+    within ``band`` (a length) of the crease's line."""
+    out = feature.copy()
+    on = rows[crease]
+    out[on] = distance[crease] <= band
+    return out
+
+
+def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, feature: np.ndarray, *,
+                 cut: float, band: float, spacing: float, floor: float = 0.0, tree=None) -> np.ndarray:
+    """The labels ``feature`` (N,) with the points near the cut re-decided by the two planes.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+    delta : ndarray, shape (N,)
+        The saliency the cut was applied to.
+    feature : ndarray of bool, shape (N,)
+    cut, band, spacing, floor : float
+        The saliency cut, the band's half-width, the spacing unit h and the saliency floor
+        (``min_saliency``), all lengths.
+    tree : cKDTree, optional
+        Of ``points`` (built when needed if not given).
+    """
+    from .neighbors import knn  # (kept local: this module is otherwise NumPy only)
+
+    rows = ambiguous_rows(delta, cut, floor)
+    if rows.size == 0 or points.shape[0] < CREASE_K:
+        return feature
+    crease, _, distance = two_plane_fit(points, normals, rows, knn(points, CREASE_K, tree, rows=rows), spacing)
+    return crease_labels(feature, rows, crease, distance, band)

@@ -1,0 +1,116 @@
+"""Creases located by two planes (featdet.creases, crease_band): where the rule must act and
+where it must not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import synthetic
+from featdet.creases import (CREASE_K, ambiguous_rows, crease_bands, two_plane_fit,
+                             two_plane_fit_reference)
+from featdet.neighbors import knn
+
+
+def _fit(points, rows=None):
+    """The detection without the rule (its normals, spacing), some rows and their kNN."""
+    points = getattr(points, "points", points)
+    det = featdet.detect(points, {"crease_band": 0.0})
+    rows = np.arange(0, len(points), 7) if rows is None else rows
+    return det, det.params.spacing, rows, knn(points, CREASE_K, rows=rows)
+
+
+@pytest.mark.parametrize("make", [lambda: synthetic.two_planes(6000, seed=1, dihedral_deg=120.0),
+                                  lambda: synthetic.cube(6000, seed=2),
+                                  lambda: synthetic.cylinder(6000, seed=3)])
+def test_vectorised_fit_equals_the_reference(make):
+    cloud = make()
+    # A tiny jitter: on exact synthetic faces many neighbours are equally near both planes
+    # (round-off then decides their side, differently in the two codes).
+    pts = cloud.points + np.random.default_rng(0).normal(0.0, 1e-6, cloud.points.shape)
+    det, h, rows, idx = _fit(pts)
+    fast = two_plane_fit(pts, det.normals, rows, idx, h)
+    ref = two_plane_fit_reference(pts, det.normals, rows, idx, h)
+    np.testing.assert_array_equal(fast[0], ref[0])
+    # Angle and distance are what the rule reads where a crease is found (elsewhere a
+    # flat patch's faces are degenerate and their planes arbitrary).
+    # (A face whose two smallest spreads are nearly equal, as a curved strip, leaves its
+    # plane's normal to round-off: allow a few such rows.)
+    ok = ref[0]
+    assert ok.sum() > 20
+    same = (np.abs(fast[1] - ref[1]) < 1e-6) & np.isclose(fast[2], ref[2], rtol=1e-6, atol=1e-9)
+    assert same[ok].mean() > 0.98
+
+
+def test_a_crease_is_found_with_its_angle_and_distance():
+    # Two faces meeting along the y axis at a dihedral of 120 degrees: normals 60 degrees apart.
+    cloud = synthetic.two_planes(20000, seed=4, dihedral_deg=120.0)
+    p = cloud.points
+    det, h, _, _ = _fit(cloud)
+    line = np.hypot(p[:, 0], p[:, 2])  # distance to the y axis
+    inner = (p[:, 1] > 0.15) & (p[:, 1] < 0.85) & (line < 2.0 * h)
+    rows = np.flatnonzero(inner)
+    crease, angle, distance = two_plane_fit(p, det.normals, rows, knn(p, CREASE_K, rows=rows), h)
+    assert crease.mean() > 0.9
+    assert np.abs(angle[crease] - 60.0).max() < 3.0
+    assert np.abs(distance[crease] - line[rows][crease]).max() < 0.1 * h
+
+
+def test_no_crease_on_a_curved_surface_or_a_shallow_one():
+    # A cylinder's side (no crease: the faces are not flat) and a 20 degree crease (below
+    # the 30 degree rule) are left to the cut.
+    cyl = synthetic.cylinder(20000, seed=5, radius=0.5, height=1.0)
+    p = cyl.points
+    det, h, _, _ = _fit(cyl)
+    side = np.flatnonzero((np.abs(p[:, 2]) < 0.2) & (np.hypot(p[:, 0], p[:, 1]) > 0.49))
+    assert two_plane_fit(p, det.normals, side, knn(p, CREASE_K, rows=side), h)[0].mean() < 0.02
+    shallow = synthetic.two_planes(20000, seed=6, dihedral_deg=160.0)
+    q = shallow.points
+    det, h, _, _ = _fit(shallow)
+    near = np.flatnonzero((q[:, 1] > 0.15) & (q[:, 1] < 0.85) & (np.hypot(q[:, 0], q[:, 2]) < 2.0 * h))
+    assert not two_plane_fit(q, det.normals, near, knn(q, CREASE_K, rows=near), h)[0].any()
+
+
+def test_the_band_is_measured_from_the_line():
+    # A 90-degree crease: its δ stays above the cut far from the line; with the rule, the
+    # points near the cut are features iff within crease_band spacings of the line.
+    cloud = synthetic.two_planes(20000, seed=7, dihedral_deg=90.0)
+    p = cloud.points
+    off = featdet.detect(p, {"crease_band": 0.0})
+    on = featdet.detect(p)
+    h, cut = on.params.spacing, on.params.saliency_threshold_abs
+    line = np.hypot(p[:, 0], p[:, 2])
+    inner = (p[:, 1] > 0.1) & (p[:, 1] < 0.9) & (line < 0.9)
+    rows = ambiguous_rows(off.saliency, cut, on.params.min_saliency_abs)
+    assert rows.size > 50
+    changed = on.feature != off.feature
+    assert changed.any()
+    # Every change is a point near the cut, and it now agrees with the band of 0.6 h.
+    assert np.isin(np.flatnonzero(changed), rows).all()
+    ch = np.flatnonzero(changed & inner)
+    # (within 0.1 h of round-off of the fitted line: randomly sampled faces)
+    assert (line[ch][on.feature[ch]] <= 0.7 * h).all() and (line[ch][~on.feature[ch]] >= 0.5 * h).all()
+    band = inner & (line <= 0.6 * h)
+    assert on.feature[band].mean() >= off.feature[band].mean()
+    far = inner & (line > 1.2 * h)
+    assert on.feature[far].mean() <= off.feature[far].mean()
+
+
+def test_the_rule_is_inert_on_noisy_clouds_and_in_the_paper_preset():
+    noisy = synthetic.cube(8000, seed=8, noise=0.01)
+    on = featdet.detect(noisy.points)
+    assert on.params.noise_abs > 0
+    np.testing.assert_array_equal(on.feature, featdet.detect(noisy.points, {"crease_band": 0.0}).feature)
+    assert featdet.parse_params({"preset": "paper"}).crease_band == 0.0
+    assert featdet.parse_params({}).crease_band == 0.6
+
+
+def test_crease_bands_leaves_labels_alone_without_ambiguous_points():
+    cloud = synthetic.cube(3000, seed=9)
+    det = featdet.detect(cloud.points, {"crease_band": 0.0})
+    h = det.params.spacing
+    # A cut no δ comes near: nothing to re-decide.
+    huge = float(det.saliency.max()) * 10
+    out = crease_bands(cloud.points, det.normals, det.saliency, det.feature, cut=huge, band=0.6 * h, spacing=h)
+    np.testing.assert_array_equal(out, det.feature)
