@@ -23,6 +23,11 @@ shallower than 30°) the cut decides, as without the rule.
 
 :func:`two_plane_fit` is vectorised over points; :func:`two_plane_fit_reference` is the
 plain per-point loop it is tested against.
+
+``smooth_residual``: a feature point whose neighbours lie on one smooth surface (their
+best quadric height field leaves less than a 20° crease would, :func:`quadric_residuals`)
+is no feature: the sharp-edge labels exclude smooth curvature, which δ and the cut
+cannot tell from a crease (holes and fillets of a few spacings' radius).
 """
 
 from __future__ import annotations
@@ -227,8 +232,47 @@ def crease_labels(feature: np.ndarray, rows: np.ndarray, crease: np.ndarray, dis
     return out
 
 
+def quadric_residuals(points: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray) -> np.ndarray:
+    """RMS distance of each row's neighbours to their least-squares quadric height field
+    ``w = a + b u + c v + d u² + e uv + f v²`` in the patch's PCA frame, shape (M,).
+
+    A smooth surface (a plane, a cylinder, a fillet wider than the patch) leaves ~0; a
+    crease does not: the best quadric through a V of normals 20° apart leaves 0.031–0.045
+    spacings on 32 evenly spaced neighbours, of 30° 0.047–0.068 (measured on jittered
+    grids; the more the further the line is from the point).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    out = np.empty(rows.size)
+    for s in range(0, rows.size, CREASE_CHUNK):
+        nb = points[knn_rows[s : s + CREASE_CHUNK]] - points[rows[s : s + CREASE_CHUNK]][:, None, :]
+        d = nb - nb.mean(axis=1, keepdims=True)
+        frame = np.linalg.eigh(np.einsum("cki,ckj->cij", d, d))[1]
+        u, v, w = (np.einsum("cki,ci->ck", nb, frame[:, :, j]) for j in (2, 1, 0))
+        a = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
+        ata = np.einsum("ckp,ckq->cpq", a, a)
+        scale = np.trace(ata, axis1=1, axis2=2)[:, None, None] * 1e-12 + 1e-300
+        coef = np.linalg.solve(ata + scale * np.eye(6), np.einsum("ckp,ck->cp", a, w)[:, :, None])[:, :, 0]
+        out[s : s + CREASE_CHUNK] = np.sqrt(((w - np.einsum("ckp,cp->ck", a, coef)) ** 2).mean(axis=1))
+    return out
+
+
+def quadric_residuals_reference(points, rows, knn_rows):
+    """:func:`quadric_residuals`, one point at a time (``np.linalg.lstsq``; the test reference)."""
+    out = []
+    for i, idx in zip(rows, knn_rows):
+        nb = points[idx] - points[i]
+        d = nb - nb.mean(axis=0)
+        frame = np.linalg.eigh(d.T @ d)[1]
+        u, v, w = nb @ frame[:, 2], nb @ frame[:, 1], nb @ frame[:, 0]
+        a = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
+        coef = np.linalg.lstsq(a, w, rcond=None)[0]
+        out.append(float(np.sqrt(np.mean((w - a @ coef) ** 2))))
+    return np.array(out)
+
+
 def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, feature: np.ndarray, *,
-                 cut: float, band: float, spacing: float, floor: float = 0.0, tree=None) -> np.ndarray:
+                 cut: float, band: float, spacing: float, floor: float = 0.0, smooth: float = 0.0,
+                 tree=None) -> np.ndarray:
     """The labels ``feature`` (N,) with the points near the cut re-decided by the two planes.
 
     Parameters
@@ -238,15 +282,32 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         The saliency the cut was applied to.
     feature : ndarray of bool, shape (N,)
     cut, band, spacing, floor : float
-        The saliency cut, the band's half-width, the spacing unit h and the saliency floor
-        (``min_saliency``), all lengths.
+        The saliency cut, the band's half-width (0: no two-plane test), the spacing unit h
+        and the saliency floor (``min_saliency``), all lengths.
+    smooth : float
+        ``smooth_residual`` (a length): a feature whose CREASE_K neighbours lie within this
+        RMS of one quadric height field is on a smooth surface and is no feature (0: off).
     tree : cKDTree, optional
         Of ``points`` (built when needed if not given).
     """
     from .neighbors import knn  # (kept local: this module is otherwise NumPy only)
 
-    rows = ambiguous_rows(delta, cut, floor)
-    if rows.size == 0 or points.shape[0] < CREASE_K:
+    if points.shape[0] < CREASE_K:
         return feature
-    crease, _, distance = two_plane_fit(points, normals, rows, knn(points, CREASE_K, tree, rows=rows), spacing)
-    return crease_labels(feature, rows, crease, distance, band)
+    window = ambiguous_rows(delta, cut, floor) if band > 0 else np.zeros(0, np.int64)
+    rows = np.union1d(window, np.flatnonzero(feature)) if smooth > 0 else window
+    if rows.size == 0:
+        return feature
+    nbrs = knn(points, CREASE_K, tree, rows=rows)  # one query serves both tests
+    out = feature
+    if window.size:
+        at = np.searchsorted(rows, window)
+        crease, _, distance = two_plane_fit(points, normals, window, nbrs[at], spacing)
+        out = crease_labels(out, window, crease, distance, band)
+    if smooth > 0:
+        cand = np.flatnonzero(out[rows])
+        if cand.size:
+            flat = quadric_residuals(points, rows[cand], nbrs[cand]) <= smooth
+            out = out.copy()
+            out[rows[cand][flat]] = False
+    return out

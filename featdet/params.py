@@ -60,6 +60,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "wall_noise": "spread",
         "cut_separation": 0.0,
         "crease_band": 0.0,
+        "smooth_residual": 0.0,
     },
 }
 # featdet's defaults: chosen on the tuning half of the labelled clouds and
@@ -119,6 +120,9 @@ PRESETS["default"] = {
     # 0.6 spacings of the faces' line (featdet/creases.py): the labelled bands are 0.8 mean
     # NN spacings = 0.63 h either side of the line on the evenly sampled cadset clouds.
     "crease_band": 0.6,
+    # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
+    # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
+    "smooth_residual": 0.03,
 }
 
 
@@ -318,6 +322,15 @@ class DetectParams(BaseModel):
         "length_unit='absolute'); 0 = the cut alone.",
         examples=[0.6],
     )
+    smooth_residual: float = Field(
+        PRESETS["default"]["smooth_residual"],
+        ge=0,
+        le=1,
+        description="With alpha_mode='auto' on a noise-free cloud: a feature point whose 32 neighbours lie "
+        "within this RMS (in spacings, or a length with length_unit='absolute') of one quadric height "
+        "field is on a smooth surface (a hole, a fillet) and no feature; 0 = off.",
+        examples=[0.03],
+    )
     walls: Literal["split", "off"] = Field(
         PRESETS["default"]["walls"],
         description="Thin walls: 'split' finds points whose neighbourhood holds two parallel faces "
@@ -447,6 +460,7 @@ class ResolvedParams:
     wall_noise: str
     cut_separation: float
     crease_band: float
+    smooth_residual: float
     spacing: float
     radius_abs: float
     mu_p_abs: float

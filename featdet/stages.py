@@ -456,14 +456,15 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
 def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: np.ndarray,
             resolved: ResolvedParams, stats: CloudStats, tree=None) -> np.ndarray:
     """``crease_band``: the points near the auto cut on a crease of two flat faces are features
-    iff within ``crease_band`` of its line (:func:`featdet.creases.crease_bands`). Noise-free
-    clouds only (as ``cut_separation``: under noise the faces are not flat)."""
+    iff within ``crease_band`` of its line; ``smooth_residual``: no feature on a smooth patch
+    (:func:`featdet.creases.crease_bands`). Noise-free clouds only (as ``cut_separation``)."""
     cut = resolved.saliency_threshold_abs
-    if not (resolved.crease_band > 0 and cut is not None and stats.noise == 0):
+    if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0) and cut is not None and stats.noise == 0):
         return feature
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
     return crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
-                        spacing=resolved.spacing, floor=resolved.min_saliency_abs, tree=tree)
+                        spacing=resolved.spacing, floor=resolved.min_saliency_abs,
+                        smooth=resolved.smooth_residual * unit, tree=tree)
 
 
 def one_round_selection(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams,

@@ -114,3 +114,55 @@ def test_crease_bands_leaves_labels_alone_without_ambiguous_points():
     huge = float(det.saliency.max()) * 10
     out = crease_bands(cloud.points, det.normals, det.saliency, det.feature, cut=huge, band=0.6 * h, spacing=h)
     np.testing.assert_array_equal(out, det.feature)
+
+
+def test_quadric_residuals_equal_the_reference():
+    from featdet.creases import quadric_residuals, quadric_residuals_reference
+
+    cloud = synthetic.cube(4000, seed=10)
+    rows = np.arange(0, 4000, 11)
+    idx = knn(cloud.points, CREASE_K, rows=rows)
+    np.testing.assert_allclose(quadric_residuals(cloud.points, rows, idx),
+                               quadric_residuals_reference(cloud.points, rows, idx), rtol=1e-6, atol=1e-12)
+
+
+def test_a_smooth_patch_fits_one_quadric_and_a_crease_does_not():
+    from featdet.creases import quadric_residuals
+
+    # A cylinder of radius 5 spacings (a hole's kind) is smooth: its patches fit one quadric.
+    cyl = synthetic.cylinder(30000, seed=11, radius=0.5, height=1.0)
+    p = cyl.points
+    h = featdet.detect(p, {"crease_band": 0.0, "smooth_residual": 0.0}).params.spacing
+    side = np.flatnonzero((np.abs(p[:, 2]) < 0.3) & (np.hypot(p[:, 0], p[:, 1]) > 0.499))[::5]
+    assert np.median(quadric_residuals(p, side, knn(p, CREASE_K, rows=side))) < 0.03 * h
+    # A crease of 30 degrees (normals 30 apart: dihedral 150) does not, on its line.
+    wedge = synthetic.two_planes(20000, seed=12, dihedral_deg=150.0)
+    q = wedge.points
+    hq = featdet.detect(q, {"crease_band": 0.0, "smooth_residual": 0.0}).params.spacing
+    on = np.flatnonzero((q[:, 1] > 0.2) & (q[:, 1] < 0.8) & (np.hypot(q[:, 0], q[:, 2]) < 0.5 * hq))
+    assert np.quantile(quadric_residuals(q, on, knn(q, CREASE_K, rows=on)), 0.1) > 0.03 * hq
+
+
+def bumpy_crease(n: int = 60, seed: int = 0) -> np.ndarray:
+    """A height field on an evenly sampled square (spacing ~1): a V crease along x (normals
+    62 degrees apart) crossed by a smooth ridge along y (a Gaussian of width 5: radius of
+    curvature ~4 spacings on its crest, the kind of a hole or a fillet)."""
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(n), np.arange(n))
+    g = np.c_[gx.ravel(), gy.ravel()] + 0.5 + rng.uniform(-0.3, 0.3, (n * n, 2))
+    x, y = g[:, 0], g[:, 1]
+    return np.c_[x, y, 0.6 * np.abs(y - n / 2) + 6.0 * np.exp(-(x - n / 2) ** 2 / (2 * 5.0 ** 2))]
+
+
+def test_smooth_residual_drops_smooth_curvature_and_keeps_the_crease():
+    p = bumpy_crease()
+    on = featdet.detect(p)
+    off = featdet.detect(p, {"smooth_residual": 0.0})
+    assert on.params.noise_abs == 0.0
+    ridge = (np.abs(p[:, 0] - 30) < 6) & (np.abs(p[:, 1] - 30) > 6) & (p[:, 1] > 3) & (p[:, 1] < 57)
+    crease = (np.abs(p[:, 1] - 30) < 0.6) & (p[:, 0] > 3) & (p[:, 0] < 57)
+    assert off.feature[ridge].mean() > 0.05  # the cut alone labels the smooth ridge
+    assert on.feature[ridge].mean() < 0.5 * off.feature[ridge].mean()
+    assert on.feature[crease].mean() > 0.85
+    assert on.feature[crease].mean() >= off.feature[crease].mean() - 0.02
+    assert featdet.parse_params({"preset": "paper"}).smooth_residual == 0.0
