@@ -98,14 +98,19 @@ PAPER_CFG = {"preset": "paper"}
 PAPER = PRESETS["paper"]
 ABLATION = {
     "default": {},
+    "- crease band (crease_band 0: the cut alone)": {"crease_band": 0.0},
+    "- smooth patches (smooth_residual 0)": {"smooth_residual": 0.0},
+    "- curved-wall noise (wall_noise spread)": {"wall_noise": "spread"},
+    "- the three fifth-pass rules (the fourth pass's defaults)": {"crease_band": 0.0, "smooth_residual": 0.0,
+                                                                  "wall_noise": "spread"},
     "- thin walls (walls off)": {"walls": "off"},
     "- cut separation (plain Otsu)": {"cut_separation": 0.0},
-    "- both new rules (walls off, plain Otsu: the previous defaults)": {"walls": "off", "cut_separation": 0.0},
     "paper": {"preset": "paper"},
 }
-#: Sets the ablation rows run on by default: the noise-free ones. Both new rules act on
-#: noise-free clouds only (no wall is flat under noise of half its thickness; the cut
-#: rule is off once noise is found), so on the noisy sets these rows equal the defaults.
+#: Sets the ablation rows run on by default: the noise-free ones. The rules ablated act on
+#: noise-free clouds only (no wall is flat under noise of half its thickness; the cut,
+#: crease and smooth rules are off once noise is found), so on the noisy sets these rows
+#: equal the defaults.
 ABLATION_SETS = ["abc", "shrec", "default", "cad_clean"]
 #: Further rows with ``--full-ablation``: the earlier levers, one at a time.
 MORE_ABLATION = {
