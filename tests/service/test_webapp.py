@@ -372,6 +372,11 @@ def test_browser_shows_boundary_blue_on_an_open_surface(chromium, server, tmp_pa
         page.set_input_files("#cloud-file", str(cloud))
         page.locator("#advanced-params").evaluate("d => d.open = true")
         page.fill("#param-boundary_threshold", "0.45")
+        # The cut alone (crease_band 0): on this exact grid the default band (0.6 spacings
+        # either side of the fold's line; the next rows lie 1.01 away) keeps the fold's own
+        # row only, whose few pixels beside the blue rims are too few to count on. This
+        # test checks the colours, not the band.
+        page.fill("#param-crease_band", "0")
         page.click("#run")
         page.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
         assert page.locator("#viewer").get_attribute("data-points") == str(len(sheet))
