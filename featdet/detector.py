@@ -91,7 +91,7 @@ def detect(
                                                   params, stats, run, work_tree)
     feature, saliency, resolved = selection(work, used_normals, weight, indptr, indices, delta0, base_delta,
                                             resolved, stats, run)
-    feature = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree)
+    feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree)
     del indptr, indices  # memory: the balls are not needed for the boundary
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),

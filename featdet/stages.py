@@ -454,17 +454,19 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
 
 
 def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: np.ndarray,
-            resolved: ResolvedParams, stats: CloudStats, tree=None) -> np.ndarray:
+            resolved: ResolvedParams, stats: CloudStats, tree=None):
     """``crease_band``: the points near the auto cut on a crease of two flat faces are features
     iff within ``crease_band`` of its line; ``smooth_residual``: no feature on a smooth patch
-    (:func:`featdet.creases.crease_bands`). Noise-free clouds only (as ``cut_separation``)."""
+    (:func:`featdet.creases.crease_bands`). Noise-free clouds only (as ``cut_separation``).
+    Returns the labels and ``resolved`` with α used = the share labelled."""
     cut = resolved.saliency_threshold_abs
     if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0) and cut is not None and stats.noise == 0):
-        return feature
+        return feature, resolved
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
-    return crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
-                        spacing=resolved.spacing, floor=resolved.min_saliency_abs,
-                        smooth=resolved.smooth_residual * unit, tree=tree)
+    feature = crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
+                           spacing=resolved.spacing, floor=resolved.min_saliency_abs,
+                           smooth=resolved.smooth_residual * unit, tree=tree)
+    return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 
 
 def one_round_selection(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams,

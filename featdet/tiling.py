@@ -526,7 +526,7 @@ def detect_tiled(
     if params.normals == "estimate":
         _reconcile_signs(used, tiles, halo_normals)
     feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
-    feature = creases(points, used, delta0, feature, resolved, stats)  # needs the whole cloud's points
+    feature, resolved = creases(points, used, delta0, feature, resolved, stats)  # the whole cloud's points
     timings["selection"] = time.perf_counter() - t
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:
