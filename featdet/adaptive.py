@@ -69,6 +69,14 @@ def plane_residuals(points: np.ndarray, knn_idx: np.ndarray, k: int = NOISE_K) -
     return _residuals_reference(points, knn_idx, k)
 
 
+def plane_residual_pair(points: np.ndarray, knn_idx: np.ndarray, ka: int = NOISE_K, kb: int = 16):
+    """:func:`plane_residuals` of the first ``ka`` and of the first ``kb`` neighbours of
+    every row (the same values), in one pass over the rows on the numba backend."""
+    if _backend.use_numba():  # compiled kernel; the code below is the reference
+        return _kernels().plane_residual_pair(points, knn_idx, ka, kb)
+    return _residuals_reference(points, knn_idx, ka), _residuals_reference(points, knn_idx, kb)
+
+
 def _rows_plane_residuals(points: np.ndarray, nbr: np.ndarray, k: int) -> np.ndarray:
     """:func:`plane_residuals` of the neighbourhoods listed by ``nbr`` (M, K), any rows."""
     if nbr.shape[0] == points.shape[0]:  # every point's row, itself first: no gathering
@@ -109,7 +117,8 @@ NOISE_GROWTH = 1.5
 
 
 def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
-                             k: int = NOISE_K, k_wide: int = NOISE_K_WIDE, face=None) -> float:
+                             k: int = NOISE_K, k_wide: int = NOISE_K_WIDE, face=None,
+                             residuals=None) -> float:
     """σ̂ with the curvature part of the plane residual removed (``noise_model='two_scale'``).
 
     The residual of a k-neighbourhood mixes noise and curvature: ``R_k² ≈ σ_k² + b²k²``,
@@ -120,13 +129,16 @@ def estimate_noise_two_scale(points: np.ndarray, knn_idx: np.ndarray,
     median of σ_i. Pure noise gives ``σ̂ = median R_8`` (the ``plane`` estimate), a
     noise-free curved surface 0 (measured: SHREC 0.00–0.003 spacings instead of
     0.02–0.075; ABC with noise 0.04 0.25–0.27 instead of 0.30–0.34).
+
+    ``residuals``: the plane residuals of ``k`` and ``k_wide`` neighbours, if computed
+    already (:func:`plane_residual_pair`).
     """
     if knn_idx.shape[1] < k_wide:
         return estimate_noise(points, knn_idx, k)
-    return _two_scale_noise(points, knn_idx, k, k_wide, face)
+    return _two_scale_noise(points, knn_idx, k, k_wide, face, residuals)
 
 
-def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face=None) -> float:
+def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face=None, residuals=None) -> float:
     """Median over the rows of ``nbr`` of σ_i from the residuals of ka and kb neighbours:
     σ_i² = R_a² − ka² b² with b² = (R_b² − g R_a²)/(kb² − g ka²), clipped to [0, R_a²].
 
@@ -135,8 +147,10 @@ def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face
     noise and that face's curvature (a curved wall); both bound its noise from above, so
     it gets the smaller.
     """
-    ra2 = _rows_plane_residuals(points, nbr, ka) ** 2
-    rb2 = _rows_plane_residuals(points, nbr, kb) ** 2
+    ra, rb = residuals if residuals is not None else (_rows_plane_residuals(points, nbr, ka),
+                                                       _rows_plane_residuals(points, nbr, kb))
+    ra2 = ra ** 2
+    rb2 = rb ** 2
     g, ka, kb = NOISE_GROWTH, float(ka), float(kb)
     b2 = (rb2 - g * ra2) / (kb * kb - g * ka * ka)
     sig2 = np.clip(ra2 - ka * ka * b2, 0.0, ra2)
@@ -386,6 +400,8 @@ def neighbour_distances(points: np.ndarray, knn_idx: np.ndarray, col: int) -> np
     """
     n = knn_idx.shape[0]
     out = np.empty(n)
+    if _backend.use_numba() and knn_idx.dtype in (np.int32, np.int64) and knn_idx.flags.c_contiguous:  # compiled
+        return _kernels().column_distances(np.ascontiguousarray(points, dtype=np.float64), knn_idx, int(col), out)
     for s in range(0, n, DISTANCE_CHUNK):
         e = min(n, s + DISTANCE_CHUNK)
         out[s:e] = np.linalg.norm(points[knn_idx[s:e, col]] - points[s:e], axis=1)
@@ -414,3 +430,38 @@ def density_spacing(points: np.ndarray, knn_idx: np.ndarray, k: int = DENSITY_K,
     if local is None:
         local = local_spacings(points, knn_idx, k)
     return float(np.median(local))
+
+
+def top_ranked(ids: np.ndarray, values: np.ndarray, take: int) -> np.ndarray:
+    """The first ``take`` of ``ids`` (ascending) ranked by descending ``values``, ties by
+    id: ``ids[np.lexsort((ids, -values))][:take]`` as a set (in id order), found by a
+    partition instead of a full sort (speed: O(N))."""
+    size = ids.size
+    if take >= size:
+        return ids
+    if take <= 0:
+        return ids[:0]
+    if np.isnan(values).any():  # NaN ranks last in the sort: keep its rule
+        return np.sort(ids[np.lexsort((ids, -values))][:take])
+    kth = size - take
+    v = np.partition(values, kth)[kth]  # the take-th largest value
+    inside = values > v
+    tied = np.flatnonzero(values == v)[: take - int(np.count_nonzero(inside))]  # lowest ids first
+    inside[tied] = True
+    return ids[inside]
+
+
+def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
+    """Whether some point's nearest other point is at a distance > 0 (r̄ > 0).
+
+    ``knn_idx`` rows are sorted by distance with the point itself among the first two
+    (first unless it has a duplicate), so the distance to its nearest other point is
+    the larger of the first two distances of its row.
+    """
+    if knn_idx.shape[1] < 2:
+        return False
+    for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
+        d = neighbour_distances(points, knn_idx, col)
+        if bool((d > 0).any()):
+            return True
+    return False

@@ -85,7 +85,10 @@ def detect(
     del knn_all  # memory: the rows denoising replaced
     resolved, indptr, indices = run("neighbours", neighbourhoods, work, resolved, params, stats, work_tree,
                                     walls)
-    used_normals = normals_of(work, knn_idx, params, given_normals, run)
+    if walls is not None:  # memory: the diagnostics read only which points are on a wall
+        walls = walls._replace(normal=None, cut=None, spread=None)
+    used_normals = normals_of(work, knn_idx, params, given_normals, run, consume_knn=True)
+    del knn_idx  # memory: reordered by the orientation, read by nothing after it
     weight = run("weights", weights, work, used_normals, indptr, indices, resolved)
     delta0, base_delta, resolved = first_saliency(work, used_normals, weight, indptr, indices, resolved,
                                                   params, stats, run, work_tree)

@@ -24,7 +24,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .errors import CloudFormatError
 from .synthetic import (SHARP_ANGLE_DEG, SyntheticCloud, build_cloud,
@@ -326,6 +325,8 @@ def near_segments(points, seg_a, seg_b, distance: float, *, chunk: int = 1 << 18
         return out
     h = distance / 4
     samples, seg = _sample_segments(a, b, h)
+    from scipy.spatial import cKDTree  # on first use: start-up time of every featdet command
+
     tree = cKDTree(samples)
     reach = distance + h / 2
     for s in range(0, len(p), chunk):

@@ -78,20 +78,22 @@ def knn(points: np.ndarray, k: int, tree: cKDTree | None = None, rows: np.ndarra
 
     Returns
     -------
-    ndarray of int64, shape (N, min(k, N))
-        Row ``i`` is sorted by distance; its first entry is normally ``i``.
+    ndarray of int32 (int64 for 2**31 points or more), shape (N, min(k, N))
+        Row ``i`` is sorted by distance; its first entry is normally ``i``. (Ids as the
+        CSR balls': half the memory of int64, 680 MB at 10M points and k = 17.)
     """
+    dtype = np.int32 if points.shape[0] < 2**31 else np.int64
     if rows is not None:
         tree = tree if tree is not None else build_tree(points)
         k = min(k, points.shape[0])
         _, idx = tree.query(points[np.asarray(rows)], k=k, workers=-1)
-        return idx.reshape(len(rows), k).astype(np.int64, copy=False)
+        return idx.reshape(len(rows), k).astype(dtype)
     if _backend.use_numba():
         return _kernels().knn(points, k)
     tree = tree if tree is not None else build_tree(points)
     k = min(k, points.shape[0])
     _, idx = tree.query(points, k=k, workers=-1)
-    return idx.reshape(points.shape[0], k).astype(np.int64, copy=False)
+    return idx.reshape(points.shape[0], k).astype(dtype)
 
 
 def radius_neighbors(

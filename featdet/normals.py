@@ -81,7 +81,7 @@ def _riemannian_mst(normals: np.ndarray, neighbors: np.ndarray):
     return tree.maximum(tree.T).tocsr()
 
 
-def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
+def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, overwrite: bool = False) -> np.ndarray:
     """Orient ``normals`` consistently by minimum-spanning-tree propagation.
 
     Parameters
@@ -91,6 +91,10 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -
         Unit normals of arbitrary sign.
     neighbors : ndarray of int, shape (N, k)
         k-nearest-neighbour graph (self entries are ignored).
+    overwrite : bool
+        The numba backend may reorder the entries within each row of ``neighbors``
+        (int32, C-contiguous) instead of working on a copy (memory: 4 bytes per entry);
+        for a caller with no further use for them.
 
     Returns
     -------
@@ -99,7 +103,7 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -
         component's highest point has a normal with non-negative z.
     """
     if _backend.use_numba():
-        sign = _kernels().mst_orient_signs(points, normals, neighbors)
+        sign = _kernels().mst_orient_signs(points, normals, neighbors, overwrite)
         return normals * sign[:, None]
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, connected_components

@@ -40,6 +40,13 @@ def _kernels():
     return sheets
 
 
+def _ids(a: np.ndarray) -> np.ndarray:
+    """kNN ids as the kernels take them (int32 or int64, C-contiguous; no copy then)."""
+    if a.dtype in (np.int32, np.int64) and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
 class Walls(NamedTuple):
     """:func:`sheet_split` of a cloud: per point, shapes (N,) and (N, 3)."""
 
@@ -169,7 +176,7 @@ def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int 
     todo = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
     if _backend.use_numba():  # compiled kernel; the code below is the reference
         _kernels().sheet_split_rows(np.ascontiguousarray(points, dtype=np.float64),
-                                    np.ascontiguousarray(knn_idx, dtype=np.int64), todo, int(k),
+                                    _ids(knn_idx), todo, int(k),
                                     float(spacing), float(flatness), float(min_gap),
                                     SHEET_MIN_POINTS, REFITS, wall, normal, cut, spread)
         return Walls(wall, normal, cut, spread)
@@ -296,9 +303,16 @@ def own_face_mask(points: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
 
 
 def keep_entries(indptr: np.ndarray, indices: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The CSR neighbourhoods with only the entries where ``keep`` (E,) is True."""
-    counts = np.add.reduceat(keep.astype(np.int64), indptr[:-1]) if indices.size else np.zeros(indptr.size - 1, np.int64)
-    counts = np.where(indptr[1:] > indptr[:-1], counts, 0)
+    """The CSR neighbourhoods with only the entries where ``keep`` (E,) is True.
+
+    Rows lose the entries dropped (few: those of the wall points' other faces), so the
+    row of each dropped entry is found by bisection instead of counting every entry
+    (memory: no int64 copy of ``keep``; speed)."""
+    drop = np.flatnonzero(~keep)
+    if drop.size == 0:
+        return indptr, indices
+    rows = np.searchsorted(indptr, drop, side="right") - 1  # the row holding entry e
+    counts = np.diff(indptr) - np.bincount(rows, minlength=indptr.size - 1)
     new_ptr = np.zeros_like(indptr)
     np.cumsum(counts, out=new_ptr[1:])
     return new_ptr, indices[keep]

@@ -32,9 +32,10 @@ from typing import Callable
 import numpy as np
 
 from . import _backend
-from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
+from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale,
-                       _rows_plane_residuals, estimate_noise_wide, local_spacings, neighbour_distances)
+                       _nearest_other_positive, _rows_plane_residuals, estimate_noise_wide, local_spacings,
+                       plane_residual_pair, top_ranked)
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .denoise import clipped_projection
@@ -249,24 +250,34 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
         variation = spacing_variation(local)
         if density:
             spacing = density_spacing(points, knn_all, local=local)
-        walls = thin_walls(points, knn_all, params, spacing)
+        # The 8- and 16-NN plane residuals the wall split and the noise both read: one pass.
+        pair = None
+        if (params.walls == "split" and _curvature_corrected(params) and SHEET_K == NOISE_K_WIDE
+                and knn_all.shape[1] >= NOISE_K_WIDE):
+            pair = plane_residual_pair(points, knn_all, NOISE_K, NOISE_K_WIDE)
+        walls = thin_walls(points, knn_all, params, spacing, None if pair is None else pair[1])
         if needs_noise:
             face = None if walls is None else (walls.wall, walls.spread)
-            noise = (estimate_noise_two_scale(points, knn_all, face=face) if _curvature_corrected(params)
-                     else estimate_noise(points, knn_all))
+            noise = (estimate_noise_two_scale(points, knn_all, face=face, residuals=pair)
+                     if _curvature_corrected(params) else estimate_noise(points, knn_all))
             if params.noise_model == "wide":
                 noise = _wide_noise(points, noise, spacing, tree)
+        del pair
     return CloudStats(spacing=float(spacing), noise=float(noise), spacing_variation=variation), knn_all, walls
 
 
-def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, spacing: float) -> Walls | None:
+def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, spacing: float,
+               r16: np.ndarray | None = None) -> Walls | None:
     """``walls='split'``: the points whose k-NN patch is two faces of a thin wall
-    (:func:`featdet.sheets.sheet_split`); None when off or without k-NN rows."""
+    (:func:`featdet.sheets.sheet_split`); None when off or without k-NN rows.
+    ``r16``: the SHEET_K-NN plane residuals, if computed already."""
     if params.walls != "split" or knn_all is None:
         return None
     # Only patches with some height spread can hold two faces (speed: the split costs
     # ~15 us a point in NumPy, ~1 us compiled, the residual kernel far less).
-    rows = wall_candidates(_rows_plane_residuals(points, knn_all, SHEET_K), spacing)
+    if r16 is None:
+        r16 = _rows_plane_residuals(points, knn_all, SHEET_K)
+    rows = wall_candidates(r16, spacing)
     return sheet_split(points, knn_all, spacing, rows=rows)
 
 
@@ -355,8 +366,11 @@ def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectPar
 
 
 def normals_of(work: np.ndarray, knn_idx: np.ndarray | None, params: DetectParams, given: np.ndarray | None,
-               stages: Stages) -> np.ndarray:
-    """The normals, shape (N, 3): the input ones, or PCA normals oriented by an MST."""
+               stages: Stages, consume_knn: bool = False) -> np.ndarray:
+    """The normals, shape (N, 3): the input ones, or PCA normals oriented by an MST.
+
+    ``consume_knn``: the caller has no further use for ``knn_idx``, which the
+    orientation may then reorder within its rows instead of copying (memory)."""
     if params.normals == "input":
         if given is None:
             raise ParameterError(
@@ -372,7 +386,7 @@ def normals_of(work: np.ndarray, knn_idx: np.ndarray | None, params: DetectParam
         return used
     raw = covariance_normals(work, knn_idx)
     stages.done("normals")
-    used = orient_mst(work, raw, knn_idx)
+    used = orient_mst(work, raw, knn_idx, overwrite=consume_knn)
     stages.done("orientation")
     return used
 
@@ -521,17 +535,25 @@ def structure_to_detail(points, normals, weight, indptr, indices, params: Resolv
             delta = saliency
         else:
             delta = weight * centroid_projection(points, normals, indptr, indices, mask)
-        saliency[candidates] = delta[candidates]
-        # Descending δ; ties by index so that results are reproducible.
-        order = candidates[np.lexsort((candidates, -delta[candidates]))]
-        take = min(max(0, target - int(feature.sum())), order.size)
-        drop = min(int(round(params.gamma * order.size)), order.size - take)
+        if delta is not saliency:
+            saliency[candidates] = delta[candidates]
+        take = min(max(0, target - int(feature.sum())), candidates.size)
+        last = z + 1 == len(targets)
+        if last:  # only the chosen set matters: the top `take`, without sorting them all
+            chosen = top_ranked(candidates, delta[candidates], take)
+        else:
+            # Descending δ; ties by index so that results are reproducible.
+            order = candidates[np.lexsort((candidates, -delta[candidates]))]
+            drop = min(int(round(params.gamma * order.size)), order.size - take)
+            chosen = order[:take]
         # Only points salient beyond the floor may become features (floor 0: the paper).
-        chosen = order[:take]
         if params.min_saliency_abs > 0:
             chosen = chosen[delta[chosen] > params.min_saliency_abs]
         feature[chosen] = True
-        candidates = np.sort(order[take : order.size - drop])
+        if last:
+            candidates = candidates[:0]
+        else:
+            candidates = np.sort(order[take : order.size - drop])
         if z + 1 < len(targets) and candidates.size:
             mask = split(points, normals, indptr, indices, mask, candidates)
         if stages is not None:
@@ -576,19 +598,3 @@ def _wide_noise(points: np.ndarray, small: float, spacing: float, tree) -> float
     # query of NOISE_SAMPLE rows instead of 33 neighbours for every point.
     rows = None if n <= NOISE_SAMPLE else np.linspace(0, n - 1, NOISE_SAMPLE).round().astype(np.int64)
     return estimate_noise_wide(points, knn(points, NOISE_K_WIDEST + 1, tree, rows=rows), spacing, small=small)
-
-
-def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
-    """Whether some point's nearest other point is at a distance > 0 (r̄ > 0).
-
-    ``knn_idx`` rows are sorted by distance with the point itself among the first two
-    (first unless it has a duplicate), so the distance to its nearest other point is
-    the larger of the first two distances of its row.
-    """
-    if knn_idx.shape[1] < 2:
-        return False
-    for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
-        d = neighbour_distances(points, knn_idx, col)
-        if bool((d > 0).any()):
-            return True
-    return False

@@ -233,6 +233,7 @@ def run_tile(task: TileTask) -> TileResult:
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     knn_orig = knn_all
     resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree, walls)
+    del walls  # memory: read by nothing after the balls
     stages.done("neighbours")
     used_normals = normals_of(work, knn_idx, params, given, stages)
     weight = weights(work, used_normals, indptr, indices, resolved)

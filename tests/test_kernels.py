@@ -67,7 +67,7 @@ def test_knn_is_brute_force(backend, k):
     pts, _ = crease(600, 1)
     pts = np.vstack([pts, [[5.0, 5.0, 5.0]]])  # an outlier: the ring search must reach it
     idx = neighbors.knn(pts, k)
-    assert idx.shape == (len(pts), k) and idx.dtype == np.int64
+    assert idx.shape == (len(pts), k) and idx.dtype == np.int32  # ids as the CSR balls' (int64 from 2**31 points)
     d = brute_dist(pts)
     got = np.take_along_axis(d, idx, axis=1)
     ref = np.sort(d, axis=1)[:, :k]

@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import minimum_spanning_tree
 
 from ..neighbors import build_tree, radius_neighbors
 from ..saliency import segment_sum
@@ -81,6 +79,9 @@ def _tree_adjacency(nodes: np.ndarray, link: float):
     if pairs.size == 0:
         return [[] for _ in range(len(nodes))]
     w = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) + 1e-12
+    from scipy.sparse import coo_matrix  # SciPy on first use: start-up time of every featdet command
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
     g = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(len(nodes),) * 2)
     mst = minimum_spanning_tree(g).tocoo()
     adj: list[list[int]] = [[] for _ in range(len(nodes))]

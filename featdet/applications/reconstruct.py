@@ -36,15 +36,17 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.spatial import cKDTree
 
 from ..errors import FeatdetError
 from ..mesh import is_watertight
 from ..params import validate_model
+
+if TYPE_CHECKING:  # SciPy is imported on first use (start-up time of every featdet command)
+    from scipy.spatial import cKDTree
 
 Progress = Callable[[str, float], None]
 
@@ -346,6 +348,8 @@ def ipsr(points: np.ndarray, normals: np.ndarray, params: ReconstructParams, *,
     -------
     vertices, faces, normals, changes, stop, timings
     """
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(points)
     timings = {"poisson": 0.0, "update": 0.0}
     changes: list[float] = []

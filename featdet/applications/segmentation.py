@@ -10,8 +10,6 @@ dissolved ones) joins the region of its nearest assigned point.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from ..neighbors import build_tree, knn
 
@@ -67,6 +65,9 @@ def segment(
         nf = normals[free]
         cos = np.abs(np.einsum("ij,ij->i", nf[rows], nf[cols]))
         keep &= cos >= np.cos(np.radians(max_angle_deg))
+    from scipy.sparse import coo_matrix  # SciPy on first use: start-up time of every featdet command
+    from scipy.sparse.csgraph import connected_components
+
     graph = coo_matrix((np.ones(keep.sum()), (rows[keep], cols[keep])), shape=(free.size,) * 2)
     _, comp = connected_components(graph, directed=False)
 

@@ -94,6 +94,20 @@ class Grid:
         return not self.coarsened and self.span <= GRID_MAX_SPAN
 
 
+def id_dtype(n: int):
+    """dtype of point ids for a cloud of ``n`` points: int32 (half the memory of int64)
+    below 2**31 points, as the CSR ids; int64 beyond."""
+    return np.int32 if n < 2**31 else np.int64
+
+
+def ids(a):
+    """Neighbour ids ``a`` as the kernels take them: C-contiguous int32 or int64 (no
+    copy when they are), else copied to int64."""
+    if a.dtype in (np.int32, np.int64) and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
 #: Cells along the longest axis beyond which a grid is not used (see Grid.fits).
 GRID_MAX_SPAN = float(2**26)
 
@@ -345,7 +359,15 @@ def _scan_buffers(dims, ring):
 def _gather_cell(c, ring, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z, bx, by, bz, bi):
     """The candidates of the block around cell ``c`` into the buffers, which grow when
     needed: (count, bx, by, bz, bi)."""
-    m = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi, ring)
+    return _gather_key(ukeys[c], ring, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z, bx, by, bz, bi)
+
+
+@njit(inline="always", **_JIT)
+def _gather_key(key, ring, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z, bx, by, bz, bi):
+    """:func:`_gather_cell` for the block around the cell of key ``key`` (occupied or
+    not: e.g. a query's cell in the points' grid); keys of successive calls must not
+    decrease (:func:`_cursor_ranges`)."""
+    m = _cursor_ranges(key, offs, ukeys, cstart, clo, chi, rlo, rhi, ring)
     pop = _block_pop(rlo, rhi, m)
     if pop > bx.size:
         bx = np.empty(pop)

@@ -14,7 +14,8 @@ import numpy as np
 from numba import njit, prange
 
 from ._jit import _JIT, _PJIT
-from .grid import Grid, KNN_OCCUPANCY, _block_gather, _block_pop, _block_ranges, _buf_count, _buf_d2, _column_offsets, _cursor_ranges, _grid_for_knn, _key_cell, _query_cells_valid, _unique_sorted, cell_keys
+from .grid import (Grid, KNN_OCCUPANCY, _block_ranges, _buf_count, _buf_d2, _gather_cell, _gather_key, _grid_for_knn,
+                   _key_cell, _query_cells_valid, _scan_buffers, _unique_sorted, cell_keys, id_dtype)
 from .sort import _sort_pairs
 
 
@@ -29,31 +30,15 @@ def ball_count(Q, qkeys, qstart, sp, ukeys, cstart, dims, r2, counts):
     nch = min(ncq, 1024) if ncq > 0 else 1
     X, Y, Z = sp[0], sp[1], sp[2]
     for ch in prange(nch):
-        rlo = np.empty(9, dtype=np.int64)
-        rhi = np.empty(9, dtype=np.int64)
-        clo = np.zeros(9, dtype=np.int64)
-        chi = np.zeros(9, dtype=np.int64)
-        offs = _column_offsets(dims)
-        cap = 256
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
-        bi = np.empty(cap, dtype=np.int64)
+        offs, rlo, rhi, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 1)
         for c in range(ch * ncq // nch, (ch + 1) * ncq // nch):
             cx, cy, cz = _key_cell(qkeys[c], dims)
             if not _query_cells_valid(cx, cy, cz, dims):
                 for a in range(qstart[c], qstart[c + 1]):
                     counts[a] = 0  # farther than h from every point
                 continue
-            m = _cursor_ranges(qkeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi)
-            pop = _block_pop(rlo, rhi, m)
-            if pop > cap:
-                cap = pop
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                bi = np.empty(cap, dtype=np.int64)
-            _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+            pop, bx, by, bz, bi = _gather_key(qkeys[c], 1, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z,
+                                              bx, by, bz, bi)
             for a in range(qstart[c], qstart[c + 1]):
                 counts[a] = _buf_count(bx, by, bz, pop, Q[0, a], Q[1, a], Q[2, a], r2)
     return counts
@@ -70,35 +55,16 @@ def ball_fill(Q, qkeys, qstart, qrow, sp, order, ukeys, cstart, dims, r2, indptr
     nch = min(ncq, 1024) if ncq > 0 else 1
     X, Y, Z = sp[0], sp[1], sp[2]
     for ch in prange(nch):
-        rlo = np.empty(9, dtype=np.int64)
-        rhi = np.empty(9, dtype=np.int64)
-        clo = np.zeros(9, dtype=np.int64)
-        chi = np.zeros(9, dtype=np.int64)
-        offs = _column_offsets(dims)
-        cap = 256
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
-        bi = np.empty(cap, dtype=np.int64)
-        d2 = np.empty(cap)
-        dbuf = np.empty(cap + 1)
-        ibuf = np.empty(cap + 1, dtype=np.int64)
+        offs, rlo, rhi, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 1)
+        d2, dbuf, ibuf = _pair_buffers(bx.size)
         for c in range(ch * ncq // nch, (ch + 1) * ncq // nch):
             cx, cy, cz = _key_cell(qkeys[c], dims)
             if not _query_cells_valid(cx, cy, cz, dims):
                 continue
-            m = _cursor_ranges(qkeys[c], offs, ukeys, cstart, clo, chi, rlo, rhi)
-            pop = _block_pop(rlo, rhi, m)
-            if pop > cap:
-                cap = pop
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                bi = np.empty(cap, dtype=np.int64)
-                d2 = np.empty(cap)
-                dbuf = np.empty(cap + 1)
-                ibuf = np.empty(cap + 1, dtype=np.int64)
-            _block_gather(rlo, rhi, m, X, Y, Z, bx, by, bz, bi)
+            pop, bx, by, bz, bi = _gather_key(qkeys[c], 1, offs, ukeys, cstart, clo, chi, rlo, rhi, X, Y, Z,
+                                              bx, by, bz, bi)
+            if d2.size < pop:
+                d2, dbuf, ibuf = _pair_buffers(bx.size)
             for a in range(qstart[c], qstart[c + 1]):
                 row = qrow[a]
                 s = indptr[row]
@@ -115,6 +81,13 @@ def ball_fill(Q, qkeys, qstart, qrow, sp, order, ukeys, cstart, dims, r2, indptr
                 for t in range(cnt):
                     indices[s + t] = order[ibuf[t]]
     return indices
+
+
+@njit(inline="always", **_JIT)
+def _pair_buffers(cap):
+    """Squared distances of a block's candidates (cap) and the (distance, id) pairs
+    compacted from them (cap + 1: the branch-free compaction writes one past)."""
+    return np.empty(cap), np.empty(cap + 1), np.empty(cap + 1, dtype=np.int64)
 
 
 def _query_cells(grid, queries):
@@ -199,11 +172,13 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
     """k nearest of every sorted point (itself included), rows out[order[a]].
 
     Any point closer than R h to a query lies in the cells within ring R of its
-    cell. Candidates of the 3x3x3 block closer than h are compacted (branch-free)
-    and ranked; if fewer than k are, the block is ranked in full and shells of
-    growing ring R are added until the k-th distance is <= R h. (Candidates within
-    KNN_REACH h are ranked first: fewer insertions, rarely too few.) Rings stop at
-    MAX_RING: a query still unsettled gets todo[order[a]] = 1 (else 0), its row is
+    cell. The candidates of the 3x3x3 block closer than h are compacted (branch-free)
+    and, when at least k are, ranked: only those within KNN_REACH h when k of them are
+    (fewer insertions), else all of them. If fewer than k are, the block is ranked in
+    full and shells of growing ring R are added until the k-th distance is <= R h.
+    Each way ranks, in block order, a set that holds every candidate as close as the
+    k-th, so the rows (ties included) are those of ranking the whole block. Rings stop
+    at MAX_RING: a query still unsettled gets todo[order[a]] = 1 (else 0), its row is
     left to the caller.
     """
     nc = ukeys.size
@@ -211,51 +186,40 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
     max_ring = max(dims[0], max(dims[1], dims[2]))  # covers every cell
     h_in = h * (1.0 - 1e-12)
     thr = (KNN_REACH * h_in) ** 2
+    thr1 = h_in * h_in  # ring 1: what the block holds for sure
+    X, Y, Z = sp[0], sp[1], sp[2]
     for ch in prange(nch):
-        rlo1 = np.empty(9, dtype=np.int64)
-        rhi1 = np.empty(9, dtype=np.int64)
-        clo = np.zeros(9, dtype=np.int64)
-        chi = np.zeros(9, dtype=np.int64)
-        offs = _column_offsets(dims)
+        offs, rlo1, rhi1, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 1)
+        d2, cd, ci = _pair_buffers(bx.size)
         capr = 64
         rlo = np.empty(capr, dtype=np.int64)
         rhi = np.empty(capr, dtype=np.int64)
-        cap = 256
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
-        bi = np.empty(cap, dtype=np.int64)
-        d2 = np.empty(cap)
-        cd = np.empty(cap + 1)
-        ci = np.empty(cap + 1, dtype=np.int64)
         bd = np.empty(k)
         bj = np.empty(k, dtype=np.int64)
         for c in range(ch * nc // nch, (ch + 1) * nc // nch):
             cx, cy, cz = _key_cell(ukeys[c], dims)
-            m1 = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo1, rhi1)
-            pop = _block_pop(rlo1, rhi1, m1)
-            if pop > cap:
-                cap = pop
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                bi = np.empty(cap, dtype=np.int64)
-                d2 = np.empty(cap)
-                cd = np.empty(cap + 1)
-                ci = np.empty(cap + 1, dtype=np.int64)
-            _block_gather(rlo1, rhi1, m1, sp[0], sp[1], sp[2], bx, by, bz, bi)
+            pop, bx, by, bz, bi = _gather_cell(c, 1, offs, ukeys, cstart, clo, chi, rlo1, rhi1, X, Y, Z,
+                                               bx, by, bz, bi)
+            if d2.size < pop:
+                d2, cd, ci = _pair_buffers(bx.size)
             for a in range(cstart[c], cstart[c + 1]):
-                x, y, z = sp[0, a], sp[1, a], sp[2, a]
+                x, y, z = X[a], Y[a], Z[a]
                 _buf_d2(bx, by, bz, pop, x, y, z, d2)
-                nin = 0
+                n1 = 0  # compacted: within h
+                nin = 0  # of which within KNN_REACH h
                 for p in range(pop):
-                    cd[nin] = d2[p]
-                    ci[nin] = bi[p]
+                    cd[n1] = d2[p]
+                    ci[n1] = bi[p]
+                    n1 += d2[p] <= thr1
                     nin += d2[p] <= thr
                 cnt = 0
                 done = True
                 if nin >= k:
-                    for p in range(nin):
+                    for p in range(n1):
+                        if cd[p] <= thr:
+                            cnt = _insert(bd, bj, cnt, k, cd[p], ci[p])
+                elif n1 >= k:
+                    for p in range(n1):
                         cnt = _insert(bd, bj, cnt, k, cd[p], ci[p])
                 else:
                     for p in range(pop):
@@ -320,31 +284,16 @@ def nearest_other(sp, order, ukeys, cstart, dims, h, out, todo):
     nch = min(nc, 1024) if nc > 0 else 1
     max_ring = max(dims[0], max(dims[1], dims[2]))
     h_in = h * (1.0 - 1e-12)
+    X, Y, Z = sp[0], sp[1], sp[2]
     for ch in prange(nch):
-        rlo1 = np.empty(9, dtype=np.int64)
-        rhi1 = np.empty(9, dtype=np.int64)
-        clo = np.zeros(9, dtype=np.int64)
-        chi = np.zeros(9, dtype=np.int64)
-        offs = _column_offsets(dims)
+        offs, rlo1, rhi1, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 1)
         capr = 64
         rlo = np.empty(capr, dtype=np.int64)
         rhi = np.empty(capr, dtype=np.int64)
-        cap = 256
-        bx = np.empty(cap)
-        by = np.empty(cap)
-        bz = np.empty(cap)
-        bi = np.empty(cap, dtype=np.int64)
         for c in range(ch * nc // nch, (ch + 1) * nc // nch):
             cx, cy, cz = _key_cell(ukeys[c], dims)
-            m1 = _cursor_ranges(ukeys[c], offs, ukeys, cstart, clo, chi, rlo1, rhi1)
-            pop = _block_pop(rlo1, rhi1, m1)
-            if pop > cap:
-                cap = pop
-                bx = np.empty(cap)
-                by = np.empty(cap)
-                bz = np.empty(cap)
-                bi = np.empty(cap, dtype=np.int64)
-            _block_gather(rlo1, rhi1, m1, sp[0], sp[1], sp[2], bx, by, bz, bi)
+            pop, bx, by, bz, bi = _gather_cell(c, 1, offs, ukeys, cstart, clo, chi, rlo1, rhi1, X, Y, Z,
+                                               bx, by, bz, bi)
             for a in range(cstart[c], cstart[c + 1]):
                 x, y, z = sp[0, a], sp[1, a], sp[2, a]
                 best = _buf_min_other(bx, by, bz, bi, pop, a, x, y, z, np.inf)
@@ -388,13 +337,14 @@ def _tree_knn(points, k, rows=None, tree=None):
 
 def _knn(points, k, want_dist):
     n = points.shape[0]
-    out = np.empty((n, k), dtype=np.int64)
+    out = np.empty((n, k), dtype=id_dtype(n))
     dist = np.empty((n, k)) if want_dist else np.empty((1, 1))
     if n == 0 or k == 0:
         return dist, out
     grid = _grid_for_knn(points, max(KNN_OCCUPANCY, k / 2.0))
     if grid is None:
-        return _tree_knn(points, k)
+        d, i = _tree_knn(points, k)
+        return d, i.astype(out.dtype, copy=False)
     todo = np.empty(n, dtype=np.bool_)
     knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, dist,
              bool(want_dist), todo)
@@ -408,7 +358,7 @@ def _knn(points, k, want_dist):
 
 
 def knn(points, k):
-    """k nearest neighbours (itself included), int64 (N, k), rows by distance."""
+    """k nearest neighbours (itself included), (N, k) of :func:`id_dtype`, rows by distance."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     return _knn(points, min(int(k), points.shape[0]), False)[1]
 

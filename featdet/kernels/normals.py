@@ -7,11 +7,14 @@ then a BFS.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import get_num_threads, njit, prange
 
 from ._jit import _JIT, _PJIT
 from .eigen import _min_eig3
+from .grid import id_dtype, ids
 
 _EDGE_EPS = 1e-9  # as featdet.normals
 
@@ -67,6 +70,63 @@ def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
                 nrm[i, 2] = nz
 
 
+@njit(inline="always", **_JIT)
+def _row_lmin(points, nbr, i, k, a, v):
+    """knn_pca's lmin of row ``i`` (its first ``k`` neighbours), the same operations."""
+    px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+    sx = sy = sz = 0.0
+    for t in range(k):
+        j = nbr[i, t]
+        sx += points[j, 0] - px
+        sy += points[j, 1] - py
+        sz += points[j, 2] - pz
+    mx, my, mz = sx / k, sy / k, sz / k
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for t in range(k):
+        j = nbr[i, t]
+        dx = points[j, 0] - px - mx
+        dy = points[j, 1] - py - my
+        dz = points[j, 2] - pz - mz
+        c00 += dx * dx
+        c01 += dx * dy
+        c02 += dx * dz
+        c11 += dy * dy
+        c12 += dy * dz
+        c22 += dz * dz
+    a[0, 0], a[0, 1], a[0, 2] = c00, c01, c02
+    a[1, 0], a[1, 1], a[1, 2] = c01, c11, c12
+    a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
+    lam, _, _, _ = _min_eig3(a, v)
+    return lam / k
+
+
+@njit(**_PJIT)
+def knn_lmin_pair(points, nbr, ka, kb, la, lb):
+    """knn_pca's lmin for the first ``ka`` and the first ``kb`` neighbours of each row,
+    in one pass over the rows (each value equals knn_pca's, bit for bit)."""
+    n = nbr.shape[0]
+    nch = min(n, 1024) if n > 0 else 1
+    for ch in prange(nch):
+        a = np.empty((3, 3))
+        v = np.empty((3, 3))
+        for i in range(ch * n // nch, (ch + 1) * n // nch):
+            la[i] = _row_lmin(points, nbr, i, ka, a, v)
+            lb[i] = _row_lmin(points, nbr, i, kb, a, v)
+
+
+@njit(**_PJIT)
+def column_distances(points, nbr, col, out):
+    """out[i] = ||points[nbr[i, col]] - points[i]||, summed as NumPy's norm over axis 1
+    ((dx² + dy²) + dz², no fused multiply-add): the same values, bit for bit."""
+    for i in prange(nbr.shape[0]):
+        j = nbr[i, col]
+        dx = points[j, 0] - points[i, 0]
+        dy = points[j, 1] - points[i, 1]
+        dz = points[j, 2] - points[i, 2]
+        out[i] = math.sqrt((dx * dx + dy * dy) + dz * dz)
+    return out
+
+
 _NONE2 = np.empty((1, 3))
 
 
@@ -75,7 +135,7 @@ _NONE1 = np.empty(1)
 
 def _pca_args(points, nbr, k):
     points = np.ascontiguousarray(points, dtype=np.float64)
-    nbr = np.ascontiguousarray(nbr, dtype=np.int64)
+    nbr = ids(nbr)
     if nbr.ndim != 2 or nbr.shape[0] != points.shape[0]:
         raise ValueError(f"neighbours must have shape ({points.shape[0]}, k), got {nbr.shape}")
     k = nbr.shape[1] if k is None else min(int(k), nbr.shape[1])
@@ -109,6 +169,19 @@ def plane_residuals(points, nbr, k):
     if k:
         knn_pca(points, nbr, k, _NONE2, _NONE2, lmin, False, False, True)
     return np.sqrt(np.maximum(lmin, 0.0))
+
+
+def plane_residual_pair(points, nbr, ka, kb):
+    """:func:`plane_residuals` for ``ka`` and for ``kb`` neighbours, in one pass."""
+    points, nbr, ka = _pca_args(points, nbr, ka)
+    kb = min(int(kb), nbr.shape[1])
+    la = np.empty(points.shape[0])
+    lb = np.empty(points.shape[0])
+    if ka and kb:
+        knn_lmin_pair(points, nbr, ka, kb, la, lb)
+    else:  # no neighbours: as plane_residuals
+        return plane_residuals(points, nbr, ka), plane_residuals(points, nbr, kb)
+    return np.sqrt(np.maximum(la, 0.0)), np.sqrt(np.maximum(lb, 0.0))
 
 
 def rows_plane_residuals(points, nbr, k):
@@ -160,16 +233,24 @@ def _edge_better(cost, key, bc, bk):
 _NO_EDGE = np.int64(2**62)
 
 
-def mst_orient_signs(points, normals, nbr):
-    """Signs (+1/-1) orienting ``normals`` by MST propagation (see _mst_orient_signs)."""
+def mst_orient_signs(points, normals, nbr, overwrite=False):
+    """Signs (+1/-1) orienting ``normals`` by MST propagation (see _mst_orient_signs).
+
+    ``overwrite``: ``nbr`` (C-contiguous, of :func:`id_dtype`) may be reordered within
+    its rows (each row keeps its entries) instead of copied: the caller has no further
+    use for it (memory: the copy is 4 bytes per neighbour).
+    """
     points = np.ascontiguousarray(points, dtype=np.float64)
     normals = np.ascontiguousarray(normals, dtype=np.float64)
-    nbr = np.ascontiguousarray(nbr, dtype=np.int64)
+    n = nbr.shape[0]
+    dtype = id_dtype(n)
+    if not (overwrite and nbr.dtype == dtype and nbr.flags.c_contiguous and nbr.flags.writeable):
+        nbr = np.array(nbr, dtype=dtype, order="C")  # the kernel reorders the rows
     return _mst_orient_signs(points, normals, nbr, max(1, min(get_num_threads(), 4)))
 
 
 @njit(**_PJIT)
-def _mst_orient_signs(points, normals, nbr, nblk):
+def _mst_orient_signs(points, normals, nb, nblk):
     """Signs (+1/-1) orienting ``normals`` by MST propagation, as normals.orient_mst.
 
     Borůvka over the symmetric kNN graph with cost 1 - |n_i.n_j| + eps, edges ordered
@@ -179,39 +260,45 @@ def _mst_orient_signs(points, normals, nbr, nblk):
     Each round scans the edges still leaving their component, in parallel over row
     blocks; every block keeps its own best edge per component (an edge (i, j) is a
     candidate of both components), merged after the scan. Edges found inside a
-    component are swapped out of their row for good (components only merge).
+    component are swapped out of their row (of ``nb``, reordered in place) for good
+    (components only merge). Only the components' roots are reset and merged: a round
+    costs O(roots) besides its edges, and roots shrink several-fold per round.
     """
-    n, k = nbr.shape
+    n, k = nb.shape
     uf = np.arange(n)
     comp = np.arange(n)
     bc = np.empty((nblk, n))
     bk = np.empty((nblk, n), dtype=np.int64)
-    tu = np.empty(max(n - 1, 1), dtype=np.int64)
-    tv = np.empty(max(n - 1, 1), dtype=np.int64)
+    tu = np.empty(max(n - 1, 1), dtype=nb.dtype)
+    tv = np.empty(max(n - 1, 1), dtype=nb.dtype)
     ntree = 0
-    nb = np.empty((n, k), dtype=np.int32)
-    act = np.zeros(n, dtype=np.int64)
-    for i in prange(n):
+    act = np.zeros(n, dtype=nb.dtype)
+    for i in prange(n):  # the valid entries other than i first
         c = 0
         for t in range(k):
-            j = nbr[i, t]
+            j = nb[i, t]
             if j != i and j >= 0:
+                nb[i, t] = nb[i, c]
                 nb[i, c] = j
                 c += 1
         act[i] = c
+    roots = np.arange(n)
+    nroots = n
     while True:
         _flatten(uf, comp)
         for blk in prange(nblk):
             bcb = bc[blk]
             bkb = bk[blk]
-            for v in range(n):
-                bcb[v] = np.inf
-                bkb[v] = _NO_EDGE
+            for r in range(nroots):
+                bcb[roots[r]] = np.inf
+                bkb[roots[r]] = _NO_EDGE
             for i in range(blk * n // nblk, (blk + 1) * n // nblk):
+                c = act[i]
+                if c == 0:
+                    continue
                 ci = comp[i]
                 nix, niy, niz = normals[i, 0], normals[i, 1], normals[i, 2]
                 t = 0
-                c = act[i]
                 while t < c:
                     j = nb[i, t]
                     cj = comp[j]
@@ -222,7 +309,7 @@ def _mst_orient_signs(points, normals, nbr, nblk):
                         continue
                     t += 1
                     cost = 1.0 - abs(nix * normals[j, 0] + niy * normals[j, 1] + niz * normals[j, 2]) + _EDGE_EPS
-                    key = (min(i, j) << 32) | max(i, j)
+                    key = (min(np.int64(i), np.int64(j)) << 32) | max(np.int64(i), np.int64(j))
                     if _edge_better(cost, key, bcb[ci], bkb[ci]):
                         bcb[ci] = cost
                         bkb[ci] = key
@@ -231,9 +318,8 @@ def _mst_orient_signs(points, normals, nbr, nblk):
                         bkb[cj] = key
                 act[i] = c
         merged = 0
-        for c in range(n):
-            if comp[c] != c:
-                continue
+        for r in range(nroots):  # ascending, as every root c (comp[c] == c) of the cloud
+            c = roots[r]
             cost = bc[0, c]
             key = bk[0, c]
             for blk in range(1, nblk):
@@ -254,6 +340,12 @@ def _mst_orient_signs(points, normals, nbr, nblk):
                 merged += 1
         if merged == 0:
             break
+        m = 0
+        for r in range(nroots):  # the roots left, still ascending
+            if uf[roots[r]] == roots[r]:
+                roots[m] = roots[r]
+                m += 1
+        nroots = m
     for v in range(n):
         comp[v] = _find(uf, v)
     # tree adjacency (CSR)
@@ -263,7 +355,7 @@ def _mst_orient_signs(points, normals, nbr, nblk):
         deg[tv[e] + 1] += 1
     for v in range(n):
         deg[v + 1] += deg[v]
-    adj = np.empty(2 * ntree, dtype=np.int64)
+    adj = np.empty(2 * ntree, dtype=nb.dtype)
     fill = deg[:n].copy()
     for e in range(ntree):
         adj[fill[tu[e]]] = tv[e]
@@ -271,13 +363,13 @@ def _mst_orient_signs(points, normals, nbr, nblk):
         adj[fill[tv[e]]] = tu[e]
         fill[tv[e]] += 1
     # seeds: highest z per component, lowest id on ties
-    seed = np.full(n, -1, dtype=np.int64)
+    seed = np.full(n, -1, dtype=nb.dtype)
     for v in range(n):
         c = comp[v]
         if seed[c] < 0 or points[v, 2] > points[seed[c], 2]:
             seed[c] = v
     sign = np.zeros(n)
-    queue = np.empty(n, dtype=np.int64)
+    queue = np.empty(n, dtype=nb.dtype)
     for c in range(n):
         s = seed[c]
         if s < 0:

@@ -1,7 +1,7 @@
 """Load (or compile) every kernel once per process, before any job needs it.
 
 The calls and their argument types come from the table :data:`WARM_UP` (float64
-coordinates, int64 offsets and kNN ids, int32 CSR ids, bool masks: what the NumPy
+coordinates, int64 offsets, int32 kNN and CSR ids, bool masks: what the NumPy
 modules' wrappers cast to), not from the public functions, so this module imports only
 the kernel modules. tests/test_kernels.py checks that a detection after
 :func:`warm_up` compiles nothing new.
@@ -44,6 +44,8 @@ WARM_UP = (
     (neighbors.radius_csr, lambda a: (a["pts"], 0.15, a["pts"][:7], False)),
     (normals.local_planes, lambda a: (a["pts"], a["nb"])),
     (normals.plane_residuals, lambda a: (a["pts"], a["nb"], 5)),
+    (normals.plane_residual_pair, lambda a: (a["pts"], a["nb"], 3, 5)),
+    (normals.column_distances, lambda a: (a["pts"], a["nb"], 2, np.empty(a["n"]))),
     (normals.rows_plane_residuals, lambda a: (a["pts"], a["nb"][:50], 5)),
     (saliency.weight_terms_csr, lambda a: (a["pts"], a["nrm"], a["ip"], a["ind"], a["kmax"],
                                            np.empty(a["n"]), np.empty(a["n"]))),

@@ -1,0 +1,118 @@
+"""Shortcuts taken for speed or memory give exactly what the plain code gives.
+
+Each fast path below replaces a simpler computation whose result it must reproduce
+bit for bit (the labels must not move): the fused residual pass, the compiled
+neighbour distances, the partial ranking of the last round, the CSR compaction of
+the wall split, the orientation working in place, and the kNN rows as int32.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import _backend, adaptive, neighbors, normals, synthetic
+from featdet.sheets import keep_entries
+
+BACKENDS = ["numpy"] + (["numba"] if _backend.HAVE_NUMBA else [])
+needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not installed")
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request, monkeypatch):
+    monkeypatch.setattr(_backend, "BACKEND", request.param)
+    return request.param
+
+
+def _noisy_part(n=3000, seed=0):
+    cloud = synthetic.cube(n, seed=seed, noise=0.004)
+    return cloud.points + 1e3  # far from the origin: sums relative to each point matter
+
+
+def test_residual_pair_equals_two_residual_passes(backend):
+    pts = _noisy_part()
+    nb = neighbors.knn(pts, 17)
+    r8, r16 = adaptive.plane_residual_pair(pts, nb, 8, 16)
+    assert np.array_equal(r8, adaptive.plane_residuals(pts, nb, 8))
+    assert np.array_equal(r16, adaptive.plane_residuals(pts, nb, 16))
+    # and the two-scale noise estimate given them is the one computing them
+    assert adaptive.estimate_noise_two_scale(pts, nb, residuals=(r8, r16)) == adaptive.estimate_noise_two_scale(pts, nb)
+
+
+def test_neighbour_distances_equal_numpys_norm(backend):
+    pts = _noisy_part(seed=1)
+    nb = neighbors.knn(pts, 17)
+    for col in (1, 16):
+        want = np.linalg.norm(pts[nb[:, col]] - pts, axis=1)
+        assert np.array_equal(adaptive.neighbour_distances(pts, nb, col), want)
+        assert np.array_equal(adaptive.neighbour_distances(pts, nb.astype(np.int64), col), want)
+
+
+def _ranked_by_sort(ids, values, take):
+    return np.sort(ids[np.lexsort((ids, -values))][:take])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_top_ranked_is_the_sorted_prefix(seed):
+    rng = np.random.default_rng(seed)
+    ids = np.sort(rng.choice(10_000, size=2000, replace=False))
+    values = np.round(rng.random(2000), 2)  # many ties, across the cut
+    values[::7] = 0.0
+    values[::11] = -0.0
+    for take in (0, 1, 5, 999, 1000, 1999, 2000, 2500):
+        assert np.array_equal(adaptive.top_ranked(ids, values, take), _ranked_by_sort(ids, values, take))
+    values[3] = np.nan
+    for take in (10, 1999):
+        assert np.array_equal(adaptive.top_ranked(ids, values, take), _ranked_by_sort(ids, values, take))
+
+
+def _keep_entries_reference(indptr, indices, keep):
+    rows = [indices[indptr[i]:indptr[i + 1]][keep[indptr[i]:indptr[i + 1]]] for i in range(indptr.size - 1)]
+    ptr = np.zeros_like(indptr)
+    np.cumsum([r.size for r in rows], out=ptr[1:])
+    return ptr, np.concatenate(rows).astype(indices.dtype)
+
+
+def test_keep_entries_equals_a_row_by_row_filter():
+    rng = np.random.default_rng(5)
+    sizes = rng.integers(0, 6, size=400)  # empty rows too
+    indptr = np.zeros(401, dtype=np.int64)
+    np.cumsum(sizes, out=indptr[1:])
+    indices = rng.integers(0, 400, size=int(indptr[-1])).astype(np.int32)
+    for share in (0.0, 0.02, 0.5, 1.0):
+        keep = rng.random(indices.size) >= share
+        got, want = keep_entries(indptr, indices, keep), _keep_entries_reference(indptr, indices, keep)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+@needs_numba
+def test_orientation_in_place_equals_on_a_copy(monkeypatch):
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    pts = _noisy_part(seed=2)
+    nb = neighbors.knn(pts, 17)
+    assert nb.dtype == np.int32
+    raw = normals.covariance_normals(pts, nb)
+    ref = normals.orient_mst_reference(pts, raw, nb)
+    copy = nb.copy()
+    assert np.array_equal(normals.orient_mst(pts, raw, nb), ref)
+    assert np.array_equal(nb, copy)  # not asked to: untouched
+    assert np.array_equal(normals.orient_mst(pts, raw, nb.astype(np.int64), overwrite=True), ref)
+    assert np.array_equal(normals.orient_mst(pts, raw, nb, overwrite=True), ref)
+    # in place: each row keeps its entries, in another order
+    assert np.array_equal(np.sort(nb, axis=1), np.sort(copy, axis=1))
+
+
+def test_detect_keeps_its_labels_with_int64_neighbours(backend, monkeypatch):
+    # The kNN rows are int32; the same detection from int64 rows gives the same result.
+    cloud = synthetic.cube(4000, seed=6, noise=0.002)
+    a = featdet.detect(cloud.points)
+    real = neighbors.knn
+
+    def knn64(*args, **kw):
+        return real(*args, **kw).astype(np.int64)
+
+    monkeypatch.setattr("featdet.stages.knn", knn64)
+    b = featdet.detect(cloud.points)
+    assert np.array_equal(a.labels, b.labels) and np.array_equal(a.saliency, b.saliency)
+    assert np.array_equal(a.normals, b.normals)
