@@ -118,8 +118,10 @@ def radius_csr(points, radius, queries=None, sort=True):
                                np.empty(nq, dtype=np.int64))
     counts = np.empty(nq, dtype=np.int64)
     counts[qrow] = counts_sorted
+    del counts_sorted
     indptr = np.zeros(nq + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
+    del counts  # memory: 16 bytes a query fewer while the balls are filled
     indices = np.empty(int(indptr[-1]), dtype=np.int32)
     ball_fill(Q, qkeys, qstart, qrow, grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, r2,
               indptr, indices, bool(sort))

@@ -211,19 +211,6 @@ def _find(parent, x):
     return x
 
 
-@njit(**_PJIT)
-def _flatten(parent, root):
-    """root[v] = the root of v in the union-find forest ``parent``; then parent = root."""
-    n = parent.size
-    for v in prange(n):
-        x = np.int64(v)  # a prange index may be unsigned: uint64 and int64 unify to float64
-        while parent[x] != x:
-            x = parent[x]
-        root[v] = x
-    for v in prange(n):
-        parent[v] = root[v]
-
-
 @njit(inline="always", **_JIT)
 def _edge_better(cost, key, bc, bk):
     """(cost, key) < (bc, bk): edges ordered by cost, then by (min id, max id)."""
@@ -282,10 +269,11 @@ def _mst_orient_signs(points, normals, nb, nblk):
                 nb[i, c] = j
                 c += 1
         act[i] = c
-    roots = np.arange(n)
+    roots = np.empty(n, dtype=nb.dtype)
+    for v in range(n):
+        roots[v] = v
     nroots = n
-    while True:
-        _flatten(uf, comp)
+    while True:  # comp[v]: the root of v's component (uf's root), for every v
         for blk in prange(nblk):
             bcb = bc[blk]
             bkb = bk[blk]
@@ -330,8 +318,8 @@ def _mst_orient_signs(points, normals, nb, nblk):
                 continue
             u = key >> 32
             w = key & 0xFFFFFFFF
-            ru = _find(uf, u)
-            rw = _find(uf, w)
+            ru = _find(uf, comp[u])  # comp[u] was a root when the round began: a short walk
+            rw = _find(uf, comp[w])
             if ru != rw:
                 uf[ru] = rw
                 tu[ntree] = u
@@ -340,14 +328,18 @@ def _mst_orient_signs(points, normals, nb, nblk):
                 merged += 1
         if merged == 0:
             break
+        # Relabel: every old root now points straight at its new root, and every
+        # point's label (an old root) follows it (one gather, no walks up the forest).
+        for r in range(nroots):
+            uf[roots[r]] = _find(uf, roots[r])
+        for v in prange(n):
+            comp[v] = uf[comp[v]]
         m = 0
         for r in range(nroots):  # the roots left, still ascending
             if uf[roots[r]] == roots[r]:
                 roots[m] = roots[r]
                 m += 1
         nroots = m
-    for v in range(n):
-        comp[v] = _find(uf, v)
     # tree adjacency (CSR)
     deg = np.zeros(n + 1, dtype=np.int64)
     for e in range(ntree):
