@@ -83,12 +83,14 @@ def detect(
     resolved = params.resolve(stats.spacing)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
+    # The normals before the balls (they read neither the other): the kNN rows are gone
+    # before the balls exist, so the two never share the peak (memory, 10M points).
+    used_normals = normals_of(work, knn_idx, params, given_normals, run, consume_knn=True)
+    del knn_idx  # memory: reordered by the orientation, read by nothing after it
     resolved, indptr, indices = run("neighbours", neighbourhoods, work, resolved, params, stats, work_tree,
                                     walls)
     if walls is not None:  # memory: the diagnostics read only which points are on a wall
         walls = walls._replace(normal=None, cut=None, spread=None)
-    used_normals = normals_of(work, knn_idx, params, given_normals, run, consume_knn=True)
-    del knn_idx  # memory: reordered by the orientation, read by nothing after it
     weight = run("weights", weights, work, used_normals, indptr, indices, resolved)
     delta0, base_delta, resolved = first_saliency(work, used_normals, weight, indptr, indices, resolved,
                                                   params, stats, run, work_tree)

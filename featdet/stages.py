@@ -14,7 +14,8 @@ the ``paper`` preset each stage is the paper's step:
 3. :func:`denoised` - the noise-clipped projection of the points (``denoise``).
 4. :func:`neighbourhoods` - Ω⁰, the radius balls (radius grown with σ̂: ``radius_noise``;
    a thin wall's point keeps its own face: ``walls``).
-5. :func:`normals_of` - input normals, or PCA normals oriented by an MST.
+5. :func:`normals_of` - input normals, or PCA normals oriented by an MST (run before 4:
+   neither reads the other, and the kNN rows go before the balls come: memory).
 6. :func:`weights` - k_i from ρ_i and π_i (``weight``, ``weight_statistic``).
 7. :func:`first_saliency` - δ⁰ = k·D on Ω⁰, vetoed by a wider scale (``scale_noise``).
 8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`, with
@@ -62,12 +63,12 @@ MAX_SCALE_RATIO = 4.0
 #: could not be known before it runs (service.memory assumes this bound).
 MAX_NOISE_RADIUS_RATIO = 2.0
 
-# Share of the run (for progress) at which each stage ends; measured on ~200K points.
+# Share of the run (for progress) at which each stage ends, in detect's order (~200K points).
 STAGE_END = {
     "spacing": 0.03,
-    "neighbours": 0.12,
-    "normals": 0.22,
-    "orientation": 0.32,
+    "normals": 0.13,
+    "orientation": 0.23,
+    "neighbours": 0.32,
     "weights": 0.45,
     "wide_scale": 0.5,
     "rounds": 0.75,
@@ -269,8 +270,7 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
 def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, spacing: float,
                r16: np.ndarray | None = None) -> Walls | None:
     """``walls='split'``: the points whose k-NN patch is two faces of a thin wall
-    (:func:`featdet.sheets.sheet_split`); None when off or without k-NN rows.
-    ``r16``: the SHEET_K-NN plane residuals, if computed already."""
+    (:func:`featdet.sheets.sheet_split`); None when off or without k-NN rows (``r16``: given residuals)."""
     if params.walls != "split" or knn_all is None:
         return None
     # Only patches with some height spread can hold two faces (speed: the split costs
