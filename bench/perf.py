@@ -74,14 +74,25 @@ NOTES = [
     "and scanned branch-free (SIMD) by all its points; radius balls in CSR (int32 ids, rows unsorted "
     "inside the detector), filled in two passes; the r_b balls of the boundary are never stored "
     "(tensor, eigenvalues and score fused per point).",
-    "- 3x3 eigenproblems in closed form; MST orientation by parallel Borůvka on the kNN rows; short "
-    "neighbourhoods split by vectorised brute force over the halves, long ones by the azimuth sweep.",
+    "- 3x3 eigenproblems in closed form; MST orientation by parallel Borůvka on the kNN rows (each round "
+    "resets, merges and relabels only the components' roots, and swaps the edges found inside a component "
+    "out of the rows, in place on the detector's own kNN rows); short neighbourhoods split by vectorised "
+    "brute force over the halves, long ones by the azimuth sweep.",
+    "- Statistics pass (the `spacing` stage): one 17-NN query serves the density spacing, the noise, the "
+    "thin-wall gate and the normals; one PCA pass gives both the 8- and the 16-NN plane residuals (the wall "
+    "gate and the two-scale noise read the same 16-NN values), and the k-th neighbour distances are "
+    "compiled (the same sums as NumPy's norm, bit for bit). The last round ranks only the `take` most "
+    "salient points (a partition, not a sort of all of them).",
     "- Memory: O(N) per stage besides the Ω⁰ CSR (4 bytes per neighbour) and the kNN array "
-    "(8 bytes × k per point); nothing materialises the r_b balls or scale_noise's wide balls (summed in one grid scan).",
+    "(4 bytes × k per point: int32 ids, like the CSR's); the normals and their orientation run before "
+    "the balls are built (neither reads the other), so the kNN rows are freed before the CSR exists; "
+    "nothing materialises the r_b balls or scale_noise's wide balls (summed in one grid scan).",
     "- Process overhead: the interpreter, NumPy, pydantic and Numba imports and the loading of the "
     "cached kernels are a fixed cost per `featdet detect` process (measured above); `gc.freeze()` "
     "before exit saves the final collection over Numba's objects (~0.15 s). The service pays it once "
-    "per worker (`featdet.kernels.warmup.warm_up()` in the worker initializer).",
+    "per worker (`featdet.kernels.warmup.warm_up()` in the worker initializer). SciPy is imported on "
+    "first use by featdet (`featdet --help`: 0.58 -> 0.30 CPU-s), but Numba imports it itself when "
+    "the first cached kernel loads (its BLAS check), so a detection still pays for it.",
 ]
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from .cloud import PointCloud
 from .params import DetectParams, parse_params
 from .result import Detection
+from .sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
                      boundary_points, checked_cloud, cloud_stats, denoised, diagnostics_of, feature_schedule,
                      first_saliency,
@@ -83,6 +84,7 @@ def detect(
     resolved = params.resolve(stats.spacing)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
+    walls = None if walls is None else wall_rows_only(walls)  # memory
     # The normals before the balls (they read neither the other): the kNN rows are gone
     # before the balls exist, so the two never share the peak (memory, 10M points).
     used_normals = normals_of(work, knn_idx, params, given_normals, run, consume_knn=True)

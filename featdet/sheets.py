@@ -276,6 +276,18 @@ def wall_candidates(r16: np.ndarray, spacing: float) -> np.ndarray:
     return np.flatnonzero(r16 >= WALL_GATE * spacing)
 
 
+def wall_rows_only(walls: Walls) -> Walls:
+    """``walls`` for :func:`own_face_mask` alone: ``normal`` and ``cut`` kept at the wall
+    points only, in fresh zero arrays (pages never written take no memory: the split
+    wrote every candidate's row), ``spread`` dropped (the noise estimate read it)."""
+    rows = np.flatnonzero(walls.wall)
+    normal = np.zeros_like(walls.normal)
+    cut = np.zeros_like(walls.cut)
+    normal[rows] = walls.normal[rows]
+    cut[rows] = walls.cut[rows]
+    return Walls(walls.wall, normal, cut, None)
+
+
 def own_face_mask(points: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
                   wall: np.ndarray, normal: np.ndarray, cut: np.ndarray) -> np.ndarray:
     """Entries of the CSR balls that lie on their point's own face, shape (E,) of bool.

@@ -116,3 +116,20 @@ def test_detect_keeps_its_labels_with_int64_neighbours(backend, monkeypatch):
     b = featdet.detect(cloud.points)
     assert np.array_equal(a.labels, b.labels) and np.array_equal(a.saliency, b.saliency)
     assert np.array_equal(a.normals, b.normals)
+
+
+def test_wall_rows_only_keep_the_own_face_mask(backend):
+    from featdet.sheets import own_face_mask, sheet_split, wall_rows_only
+
+    rng = np.random.default_rng(7)
+    xy = rng.random((3000, 2)) * 20
+    pts = np.column_stack([xy, np.where(rng.random(3000) < 0.5, 0.0, 0.6)])  # a thin wall
+    pts[:1000, 2] = xy[:1000, 0] * 0.3  # and a slope beside it
+    nb = neighbors.knn(pts, 17)
+    walls = sheet_split(pts, nb, 0.4)
+    assert walls.wall.any()
+    indptr, indices = neighbors.radius_neighbors(pts, 1.2, sort=False)
+    small = wall_rows_only(walls)
+    assert small.spread is None
+    assert np.array_equal(own_face_mask(pts, indptr, indices, small.wall, small.normal, small.cut),
+                          own_face_mask(pts, indptr, indices, walls.wall, walls.normal, walls.cut))

@@ -252,8 +252,11 @@ def _mst_orient_signs(points, normals, nb, nblk):
     costs O(roots) besides its edges, and roots shrink several-fold per round.
     """
     n, k = nb.shape
-    uf = np.arange(n)
-    comp = np.arange(n)
+    uf = np.empty(n, dtype=nb.dtype)  # ids: int32 below 2**31 points (memory)
+    comp = np.empty(n, dtype=nb.dtype)
+    for v in range(n):
+        uf[v] = v
+        comp[v] = v
     bc = np.empty((nblk, n))
     bk = np.empty((nblk, n), dtype=np.int64)
     tu = np.empty(max(n - 1, 1), dtype=nb.dtype)
