@@ -61,7 +61,8 @@ PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"], "noisy": []}
 CLOUD_NOISE = {"noisy": 0.003}
 STAGES = ["startup", "read", "spacing", "neighbours", "normals", "orientation", "weights",
           "wide_scale", "round_1", "round_2", "round_3", "boundary", "write"]
-TARGETS = {200_000: (1.5, None), 1_000_000: (8.0, 1536.0), 10_000_000: (None, 8192.0)}
+#: (wall s, peak RSS MB) per size, defaults; 1M and 10M: issue #15's targets.
+TARGETS = {200_000: (1.5, None), 1_000_000: (2.0, 1536.0), 10_000_000: (20.0, 3072.0)}
 NOTES = [
     "### How",
     "",
