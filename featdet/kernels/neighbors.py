@@ -174,13 +174,11 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
     """k nearest of every sorted point (itself included), rows out[order[a]].
 
     Any point closer than R h to a query lies in the cells within ring R of its
-    cell. The candidates of the 3x3x3 block closer than h are compacted (branch-free)
-    and, when at least k are, ranked: only those within KNN_REACH h when k of them are
-    (fewer insertions), else all of them. If fewer than k are, the block is ranked in
-    full and shells of growing ring R are added until the k-th distance is <= R h.
-    Each way ranks, in block order, a set that holds every candidate as close as the
-    k-th, so the rows (ties included) are those of ranking the whole block. Rings stop
-    at MAX_RING: a query still unsettled gets todo[order[a]] = 1 (else 0), its row is
+    cell. Candidates of the 3x3x3 block closer than h are compacted (branch-free)
+    and ranked; if fewer than k are, the block is ranked in full and shells of
+    growing ring R are added until the k-th distance is <= R h. (Candidates within
+    KNN_REACH h are ranked first: fewer insertions, rarely too few.) Rings stop at
+    MAX_RING: a query still unsettled gets todo[order[a]] = 1 (else 0), its row is
     left to the caller.
     """
     nc = ukeys.size
@@ -188,7 +186,6 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
     max_ring = max(dims[0], max(dims[1], dims[2]))  # covers every cell
     h_in = h * (1.0 - 1e-12)
     thr = (KNN_REACH * h_in) ** 2
-    thr1 = h_in * h_in  # ring 1: what the block holds for sure
     X, Y, Z = sp[0], sp[1], sp[2]
     for ch in prange(nch):
         offs, rlo1, rhi1, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 1)
@@ -207,21 +204,15 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
             for a in range(cstart[c], cstart[c + 1]):
                 x, y, z = X[a], Y[a], Z[a]
                 _buf_d2(bx, by, bz, pop, x, y, z, d2)
-                n1 = 0  # compacted: within h
-                nin = 0  # of which within KNN_REACH h
+                nin = 0
                 for p in range(pop):
-                    cd[n1] = d2[p]
-                    ci[n1] = bi[p]
-                    n1 += d2[p] <= thr1
+                    cd[nin] = d2[p]
+                    ci[nin] = bi[p]
                     nin += d2[p] <= thr
                 cnt = 0
                 done = True
                 if nin >= k:
-                    for p in range(n1):
-                        if cd[p] <= thr:
-                            cnt = _insert(bd, bj, cnt, k, cd[p], ci[p])
-                elif n1 >= k:
-                    for p in range(n1):
+                    for p in range(nin):
                         cnt = _insert(bd, bj, cnt, k, cd[p], ci[p])
                 else:
                     for p in range(pop):
