@@ -25,6 +25,7 @@ import numpy as np
 from .cloud import PointCloud
 from .params import DetectParams, parse_params
 from .result import Detection
+from .sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
                      boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, feature_schedule,
                      first_saliency,
@@ -83,9 +84,15 @@ def detect(
     resolved = params.resolve(stats.spacing)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
+    walls = None if walls is None else wall_rows_only(walls)  # memory
+    # The normals before the balls (they read neither the other): the kNN rows are gone
+    # before the balls exist, so the two never share the peak (memory, 10M points).
+    used_normals = normals_of(work, knn_idx, params, given_normals, run, consume_knn=True)
+    del knn_idx  # memory: reordered by the orientation, read by nothing after it
     resolved, indptr, indices = run("neighbours", neighbourhoods, work, resolved, params, stats, work_tree,
                                     walls)
-    used_normals = normals_of(work, knn_idx, params, given_normals, run)
+    if walls is not None:  # memory: the diagnostics read only which points are on a wall
+        walls = walls._replace(normal=None, cut=None, spread=None)
     weight = run("weights", weights, work, used_normals, indptr, indices, resolved)
     delta0, base_delta, resolved = first_saliency(work, used_normals, weight, indptr, indices, resolved,
                                                   params, stats, run, work_tree)
