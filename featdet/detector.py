@@ -29,7 +29,7 @@ from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudS
                      boundary_points, checked_cloud, cloud_stats, denoised, diagnostics_of, feature_schedule,
                      first_saliency,
                      given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
-                     structure_to_detail, weights)
+                     structure_to_detail, thinned_band, weights)
 
 __all__ = ["detect", "CloudStats", "cloud_stats", "feature_schedule", "structure_to_detail",
            "MIN_POINTS", "MAX_SCALE_RATIO", "MAX_NOISE_RADIUS_RATIO"]
@@ -92,6 +92,7 @@ def detect(
     feature, saliency, resolved = selection(work, used_normals, weight, indptr, indices, delta0, base_delta,
                                             resolved, stats, run)
     del indptr, indices  # memory: the balls are not needed for the boundary
+    feature = run("ridge", thinned_band, points, used_normals, feature, saliency, resolved, stats, tree)
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
                        boundary_score=score.astype(np.float32), normals=used_normals,

@@ -58,6 +58,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "noise_margin": 0.0,
         "walls": "off",
         "cut_separation": 0.0,
+        "ridge_band": 0.0,
     },
 }
 # featdet's defaults: chosen on the tuning half of the labelled clouds and
@@ -95,10 +96,10 @@ PRESETS["default"] = {
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
-    # scale r·(1 + 4 σ̂/h) (about 2.6 r on ABC with noise), which averages the noise
+    # scale r·(1 + 2 σ̂/h) (about 1.7 r on noisy CAD parts), which averages the noise
     # out; on clean clouds σ̂ = 0 and both are inert.
     "radius_noise": 1.8,
-    "scale_noise": 4.0,
+    "scale_noise": 2.0,
     # ...and the auto cut sits 0.25 σ̂ above factor x Otsu.
     "noise_margin": 0.25,
     # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
@@ -110,6 +111,9 @@ PRESETS["default"] = {
     # split explains <= 68 %): else the cut is taken again on the tail (curved shapes with
     # few sharp edges; featdet.adaptive.separated_otsu).
     "cut_separation": 0.7,
+    # Noisy clouds: a feature point must lie within 0.8 spacings (the labelled band's
+    # half-width) of the ridge of saliency across its crease (featdet/ridge.py).
+    "ridge_band": 0.8,
 }
 
 
@@ -299,6 +303,15 @@ class DetectParams(BaseModel):
         "the cut moves to the Otsu threshold of the values above it (at most twice). 0 = plain Otsu.",
         examples=[0.7],
     )
+    ridge_band: float = Field(
+        PRESETS["default"]["ridge_band"],
+        ge=0,
+        le=10,
+        description="Noisy clouds (estimated noise > 0): a feature point is kept only within ridge_band "
+        "spacings (or a length with length_unit='absolute') of the ridge of saliency across its crease, "
+        "the saliency-weighted mean line of its 3-spacing ball; 0 = no thinning (the paper).",
+        examples=[0.8],
+    )
     walls: Literal["split", "off"] = Field(
         PRESETS["default"]["walls"],
         description="Thin walls: 'split' finds points whose neighbourhood holds two parallel faces "
@@ -418,6 +431,7 @@ class ResolvedParams:
     noise_margin: float
     walls: str
     cut_separation: float
+    ridge_band: float
     spacing: float
     radius_abs: float
     mu_p_abs: float

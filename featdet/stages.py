@@ -1,3 +1,4 @@
+# Long file: one function per stage of detect, in pipeline order, so that the detector reads as their sequence
 """The stages of :func:`featdet.detector.detect`, one function each, in pipeline order.
 
 Every stage takes what it needs and returns what the next needs; every accuracy lever
@@ -19,7 +20,8 @@ the ``paper`` preset each stage is the paper's step:
 7. :func:`first_saliency` - δ⁰ = k·D on Ω⁰, vetoed by a wider scale (``scale_noise``).
 8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`, with
    ``cut_separation``) and the structure-to-detail rounds (:func:`structure_to_detail`).
-9. :func:`boundary_points` - the boundary score and labels.
+9. :func:`thinned_band` - on a noisy cloud, the features near the ridge of δ (``ridge_band``).
+10. :func:`boundary_points` - the boundary score and labels.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
 from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
                        weight_terms)
+from .ridge import RIDGE_FLOOR, RIDGE_REACH, thin_to_ridge
 from .sheets import SHEET_K, Walls, keep_entries, own_face_mask, sheet_split, wall_candidates
 from .splitting import SPLITTERS
 
@@ -70,6 +73,7 @@ STAGE_END = {
     "weights": 0.45,
     "wide_scale": 0.5,
     "rounds": 0.75,
+    "ridge": 0.78,
     "boundary": 1.0,
 }
 
@@ -538,6 +542,19 @@ def structure_to_detail(points, normals, weight, indptr, indices, params: Resolv
             span = STAGE_END["rounds"] - STAGE_END["weights"]
             stages.done(f"round_{z + 1}", STAGE_END["weights"] + span * (z + 1) / len(targets))
     return feature, saliency
+
+
+def thinned_band(points: np.ndarray, normals: np.ndarray, feature: np.ndarray, saliency: np.ndarray,
+                 resolved: ResolvedParams, stats: CloudStats, tree=None) -> np.ndarray:
+    """``ridge_band`` on a noisy cloud (σ̂ > 0): the features within ``ridge_band`` of the
+    ridge of δ (:mod:`featdet.ridge`; ``points`` = the input ones, not the denoised)."""
+    if not (resolved.ridge_band > 0 and stats.noise > 0 and feature.any()):
+        return feature
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    cut = resolved.saliency_threshold_abs
+    cut = float(saliency[feature].min()) if cut is None else cut
+    return thin_to_ridge(points, normals, feature, saliency, resolved.ridge_band * unit,
+                         RIDGE_REACH * resolved.spacing, RIDGE_FLOOR * cut, tree)
 
 
 def boundary_points(points: np.ndarray, resolved: ResolvedParams, tree=None):

@@ -56,7 +56,7 @@ from .result import Detection
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
                      checked_cloud, cloud_stats, denoised, first_saliency, given_or_computed_stats, neighbourhoods,
                      normals_of,
-                     one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
+                     one_round_selection, spatially_ordered, thinned_band, weights, _knn_width, _needs_knn)
 
 log = logging.getLogger(__name__)
 
@@ -525,6 +525,8 @@ def detect_tiled(
     if params.normals == "estimate":
         _reconcile_signs(used, tiles, halo_normals)
     feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
+    # The ridge test reads the input points around each feature: one pass over the whole cloud.
+    feature = thinned_band(cloud.points, used, feature, saliency, resolved, stats)
     timings["selection"] = time.perf_counter() - t
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:
