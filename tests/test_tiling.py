@@ -53,6 +53,8 @@ def test_tiled_noisy_cloud_with_every_noise_lever():
     tiled = featdet.detect(pts, params, map_tiles=map)
     untiled = featdet.detect(pts)
     assert tiled.params.noise_abs > 0 and tiled.params.wide_radius_abs > 0
+    # ...and the ridge band, which reads the whole cloud's points after the tiles, thinned it.
+    assert featdet.detect(pts, {"ridge_band": 0.0}).feature.sum() > untiled.feature.sum()
     _same(untiled, tiled)
 
 
