@@ -135,6 +135,12 @@ def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face
     noise and that face's curvature (a curved wall); both bound its noise from above, so
     it gets the smaller.
     """
+    return float(np.sqrt(np.median(two_scale_variances(points, nbr, ka, kb, face))))
+
+
+def two_scale_variances(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face=None) -> np.ndarray:
+    """σ_i² of :func:`_two_scale_noise` for every row of ``nbr``, shape (M,): the median
+    of these over the cloud is σ̂², so parts of a cloud (tiles) can each compute theirs."""
     ra2 = _rows_plane_residuals(points, nbr, ka) ** 2
     rb2 = _rows_plane_residuals(points, nbr, kb) ** 2
     g, ka, kb = NOISE_GROWTH, float(ka), float(kb)
@@ -143,7 +149,7 @@ def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face
     if face is not None:
         wall, spread = face
         sig2 = np.where(wall, np.minimum(spread ** 2, sig2), sig2)
-    return float(np.sqrt(np.median(sig2)))
+    return sig2
 
 
 #: Neighbours of the wider pair of ``noise_model='wide'`` (residuals of 16 and 32 NN).

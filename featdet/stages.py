@@ -291,12 +291,13 @@ def cloud_stats(cloud: PointCloud | np.ndarray, params: DetectParams | dict | No
 
 
 def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, params: DetectParams,
-                   resolved: ResolvedParams, stats: CloudStats, walls: Walls | None) -> dict:
-    """The result's ``diagnostics`` block (:func:`featdet.diagnostics.diagnose`)."""
+                   resolved: ResolvedParams, stats: CloudStats, walls: Walls | float | None) -> dict:
+    """The result's ``diagnostics`` block (:func:`featdet.diagnostics.diagnose`); ``walls``:
+    the thin walls, or their share of the points (a tiled run counts them per tile)."""
+    share = None if walls is None else float(walls) if isinstance(walls, float) else float(walls.wall.mean())
     return diagnose(n_points=n_points, labelled=int(np.count_nonzero(feature | boundary)),
                     spacing=resolved.spacing, noise=stats.noise if _needs_noise(params) else None,
-                    variation=stats.spacing_variation,
-                    wall_share=None if walls is None else float(walls.wall.mean()))
+                    variation=stats.spacing_variation, wall_share=share)
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:

@@ -54,9 +54,8 @@ from .cloud import PointCloud
 from .params import DetectParams, ResolvedParams
 from .result import Detection
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
-                     checked_cloud, cloud_stats, denoised, first_saliency, given_or_computed_stats, neighbourhoods,
-                     normals_of,
-                     one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
+                     checked_cloud, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
+                     neighbourhoods, normals_of, one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +65,8 @@ MapTiles = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
 
 #: Widenings of a tile's halo before giving up (each at least doubles it).
 MAX_ATTEMPTS = 4
+#: Share of a tiled run's progress at which the statistics pass ends (when computed).
+STATS_SHARE = 0.3
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,7 @@ class TileResult:
     boundary: np.ndarray | None = None
     resolved: ResolvedParams | None = None
     needed_halo: float | None = None
+    walls: int = 0  # core points on a thin wall (walls='split'), for the diagnostics
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
@@ -258,6 +260,7 @@ def run_tile(task: TileTask) -> TileResult:
         boundary_score=score[back][core],
         boundary=boundary[back][core],
         resolved=resolved,
+        walls=0 if walls is None else int(np.count_nonzero(walls.wall[back][core])),
         timings=stages.timings,
     )
 
@@ -461,16 +464,18 @@ def detect_tiled(
     n = points.shape[0]
     timings: dict[str, float] = {}
     t = time.perf_counter()
-    if stats is None:
-        stats = cloud_stats(cloud, params)
+    cells = kd_cells(points, params.tile_points)
+    run = map_tiles or process_map()
+    if stats is None:  # reduced from the tiles' own statistics (featdet.tiled_stats)
+        from .tiled_stats import tiled_cloud_stats
+
+        stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
     timings["spacing"] = time.perf_counter() - t
     if progress is not None:
-        progress("spacing", 0.1)
-    cells = kd_cells(points, params.tile_points)
+        progress("spacing", STATS_SHARE)
     halo = first_halo(params, stats)
     tiles: dict[int, Tile] = {}
     todo = {i: halo for i in range(len(cells))}
-    run = map_tiles or process_map()
     tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
     # Filled as the tiles' results arrive (a result is dropped once copied: the parent
     # holds O(N) arrays once, not per tile as well).
@@ -479,6 +484,7 @@ def detect_tiled(
     score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
     halo_normals: dict[int, np.ndarray] = {}
     resolved = None
+    wall_points = 0
     tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
     done = 0
 
@@ -507,6 +513,7 @@ def detect_tiled(
             delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
             score[ids], boundary[ids] = res.boundary_score, res.boundary
             halo_normals[res.index] = res.halo_normals
+            wall_points += res.walls
             resolved = res.resolved if resolved is None else resolved
             if res.resolved != resolved:
                 raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
@@ -514,7 +521,7 @@ def detect_tiled(
                 tile_time[stage] = tile_time.get(stage, 0.0) + sec
             done += 1
             if progress is not None:
-                progress("tiles", 0.1 + 0.85 * done / len(cells))
+                progress("tiles", STATS_SHARE + (0.95 - STATS_SHARE) * done / len(cells))
         todo = wider
     if todo:  # an infinite halo (the whole cloud) always certifies
         raise RuntimeError(f"tiles {sorted(todo)} could not be certified")
@@ -538,6 +545,8 @@ def detect_tiled(
         normals_estimated=params.normals == "estimate",
         params=resolved,
         timings=timings,
+        diagnostics=diagnostics_of(n, feature, boundary, params, resolved, stats,
+                                   wall_points / n if params.walls == "split" else None),
     )
 
 
