@@ -351,74 +351,7 @@ def _widened(halo: float, needed: float) -> float:
     return float(max(2.0 * halo, needed * 1.05))
 
 
-# ----------------------------------------------------------------------------- map functions
-
-
-def process_map(workers: int | None = None) -> MapTiles:
-    """A map function over a local process pool of ``workers`` (default: the CPU count).
-
-    Each worker runs its kernels on ``cpu_count // workers`` threads, so the pool does
-    not oversubscribe the cores. One worker: tiles run in this process, one at a time.
-    Results come in task order, lazily (a generator), as do the tasks taken.
-    """
-
-    def _map(fn, tasks):
-        n = workers or os.cpu_count() or 1
-        if n <= 1:
-            yield from map(fn, tasks)
-            return
-        import multiprocessing
-        from collections import deque
-        from concurrent.futures import ProcessPoolExecutor
-
-        threads = max(1, (os.cpu_count() or 1) // n)
-        # spawn: the parent's OpenMP/TBB threads (Numba's kernels) must not be forked.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=(threads,)) as pool:
-            # At most 2 tiles per worker submitted (pickled) at a time: the parent's memory
-            # holds the tiles in flight, not all of them.
-            pending = deque()
-            for task in tasks:
-                pending.append(pool.submit(fn, task))
-                if len(pending) >= 2 * n:
-                    yield pending.popleft().result()
-            while pending:
-                yield pending.popleft().result()
-
-    return _map
-
-
-def dask_map(client) -> MapTiles:
-    """A map function running the tiles as tasks of a Dask ``distributed.Client``.
-
-    The tasks (each a tile's points) are scattered to the workers first, round robin, so
-    that they travel worker to worker rather than inside the task graph and the tiles
-    spread over the cluster; results are gathered in task order. ``pure=False``: a tile
-    rerun with a wider halo is a new task.
-    """
-
-    def _map(fn, tasks):
-        tasks = list(tasks)
-        if not tasks:
-            return []
-        # Round robin over the workers: each task then runs where its data is, so the
-        # tiles spread over the cluster (a plain scatter from a task may keep them local).
-        workers = sorted(client.scheduler_info()["workers"]) or [None]
-        data = [client.scatter(t, workers=None if w is None else [w])
-                for t, w in zip(tasks, (workers[i % len(workers)] for i in range(len(tasks))))]
-        return client.gather(client.map(fn, data, pure=False))
-
-    return _map
-
-
-def _init_worker(threads: int) -> None:
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    from . import _backend
-
-    if _backend.use_numba():
-        import numba
-
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+from .tile_maps import dask_map, process_map  # noqa: E402,F401 (the map functions, re-exported)
 
 
 # ----------------------------------------------------------------------------- the whole cloud

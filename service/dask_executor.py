@@ -48,7 +48,7 @@ import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -83,14 +83,16 @@ def worker_label(name: Any, address: str | None) -> str:
 
 
 # -- the worker side ----------------------------------------------------------------------
-def _cluster_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
-    """TaskContext.map on a Dask worker: sub-tasks on the same cluster, results in order;
-    the items (a tiled job's tiles) scattered first, not put in the graph (``dask_map``)."""
+def _cluster_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+    """TaskContext.map on a Dask worker: sub-tasks on the same cluster, results in order
+    as they come (a few in flight: the job holds a few tiles' results, not all, and its
+    progress reports, hence its cancel checks, come between tiles); the items (a tiled
+    job's tiles) scattered first, not put in the graph (``dask_map``)."""
     from distributed import worker_client
     from featdet.tiling import dask_map
 
     with worker_client() as client:  # secedes this thread while the sub-tasks run
-        return list(dask_map(client)(fn, items))
+        yield from dask_map(client)(fn, items)
 
 
 def run_remote(spec: JobSpec) -> dict[str, Any]:

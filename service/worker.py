@@ -25,7 +25,7 @@ import os
 import shutil
 import sqlite3
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,8 +62,9 @@ class JobCancelled(Exception):
     report, so a task stops between stages and inside long ones."""
 
 
-def _in_process_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
-    return [fn(item) for item in items]
+def _in_process_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+    # Lazy: the caller takes (and reports, so checks its cancel) one result at a time.
+    return map(fn, items)
 
 
 @dataclass(frozen=True)
@@ -103,14 +104,14 @@ class TaskContext:
     ``cancelled()``: True once the job must stop; checked at every report, which then
     raises :class:`JobCancelled`.  ``map(fn, items)``: run ``fn`` over ``items`` as
     sub-tasks (in this process here; as tasks of the same cluster under Dask) and return
-    the results in order: ``fn`` and the items must be picklable and should carry paths,
-    not arrays.  ``scratch_tag``: names this attempt's scratch directory (None: the
+    the results in order, lazily (an iterable): ``fn`` and the items must be picklable
+    and should carry paths, not arrays.  ``scratch_tag``: names this attempt's scratch directory (None: the
     single ``.results-partial``, where one attempt runs at a time).
     """
 
     report: Report
     cancelled: Callable[[], bool] = lambda: False
-    map: Callable[[Callable[[Any], Any], Iterable[Any]], list[Any]] = _in_process_map
+    map: Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]] = _in_process_map
     scratch_tag: str | None = None
 
     def progress(self, progress: float, message: str) -> None:

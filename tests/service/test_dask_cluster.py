@@ -213,7 +213,9 @@ def test_memory_admission_uses_the_workers_memory_resource(c, server, medium, tm
 
 def test_sub_tasks_of_a_task_run_on_the_same_cluster(events):
     # TaskContext.map on a worker: the sub-tasks are tasks of the cluster, results in order.
-    assert events.submit(_cluster_map, operator.neg, [1, 2, 3], pure=False).result(timeout=30) == [-1, -2, -3]
+    # Lazily: the results come as the caller takes them (collected here, inside the task).
+    task = events.submit(lambda: list(_cluster_map(operator.neg, [1, 2, 3])), pure=False)
+    assert task.result(timeout=30) == [-1, -2, -3]
 
 
 def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
