@@ -335,7 +335,7 @@ def run_pipeline(
     if declared is not None:  # known from the header: refuse before reading the body
         memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes,
                      memory_budget_mb=memory_budget_mb, extra_per_point=extra)
-    cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points)
+    cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points, keep=_scene_dims(parsed, truth, declared))
     n = len(cloud)
     radius_spacings = None
     if parsed.length_unit == "absolute":
@@ -400,6 +400,19 @@ def run_pipeline(
     files.atomic_write_bytes(partial / files.RESULT_JSON, json.dumps(document, separators=(",", ":")).encode())
     files.publish_results(partial, result_dir)
     return message
+
+
+def _scene_dims(parsed: Any, truth: str | None, declared: Any) -> set[str] | None:
+    """What of a large LAS/LAZ scene (tiled: more points than ``tile_points``) to read
+    besides the coordinates: the input normals and the ground truth, if used; None (all
+    dimensions) for any other cloud. The labelled LAS/LAZ result keeps every dimension
+    anyway (it re-reads the source); the PLY result of such a scene has x y z and labels."""
+    if declared is None or not parsed.tile_points or declared.points <= parsed.tile_points:
+        return None
+    keep = {"nx", "ny", "nz"} if parsed.normals == "input" else set()
+    if truth is not None:
+        keep |= {"red", "green", "blue"} if truth in ("color", "colour") else {truth}
+    return keep
 
 
 def _plain(d: dict[str, Any]) -> dict[str, Any]:

@@ -179,3 +179,16 @@ def test_cli_tiled_laz_equals_untiled(tmp_path, scene_laz):
     assert "tiles" in json.loads(r.stdout)["timings"]
     det = featdet.detect(io.read_cloud(scene_laz))
     np.testing.assert_array_equal(laspy.read(str(out)).label, det.labels)
+
+
+def test_a_points_only_read_streams_the_coordinates_and_the_kept_dimensions(tmp_path):
+    from featdet.io import read_cloud
+
+    path = write_scene(tmp_path / "scene.laz", 3_000)
+    full = read_cloud(path)
+    slim = read_cloud(path, keep={"classification", "my value"})
+    np.testing.assert_array_equal(slim.points, full.points)
+    assert set(slim.properties) == {"x", "y", "z", "classification", "my_value"}
+    np.testing.assert_array_equal(slim.properties["classification"], full.properties["classification"])
+    np.testing.assert_array_equal(slim.properties["my_value"], full.properties["my_value"])
+    assert set(read_cloud(path, keep=()).properties) == {"x", "y", "z"}

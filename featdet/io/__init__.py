@@ -149,6 +149,7 @@ def read_cloud(
     format: str | None = None,
     *,
     max_points: int | None = None,
+    keep=None,
 ) -> PointCloud:
     """Read a point cloud file.
 
@@ -161,6 +162,10 @@ def read_cloud(
         leading dot is allowed); by default :func:`detect_format` decides.
     max_points : int, optional
         Refuse clouds with more points than this, before reading their data.
+    keep : collection of str, optional
+        LAS/LAZ only: read the coordinates and these dimensions (e.g. ``nx ny nz``),
+        not every dimension (what a large scene's detection needs); other formats
+        read everything.
 
     Returns
     -------
@@ -179,6 +184,8 @@ def read_cloud(
     fmt = _normalise_format(format) if format is not None else detect_format(path)
 
     reader = _FORMATS[fmt].read
+    if keep is not None and fmt in LAS_FORMATS:
+        return _with_file(path, fmt, lambda f, size: las.read(f, size, fmt, max_points, keep))
     return _with_file(path, fmt, lambda f, size: reader(f, size, fmt, max_points))
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..cloud import PointCloud
 from ..errors import CloudFormatError
-from .common import CloudInfo, _atomic_write, _build_cloud, _check_max_points
+from .common import CloudInfo, _atomic_write, _build_cloud, _check_finite, _check_max_points
 
 #: Points decompressed / copied at a time (a chunk of records plus its arrays).
 CHUNK_POINTS = 1_000_000
@@ -114,8 +114,14 @@ def _property_name(name: str) -> str:
     return "_".join(name.split()) or "unnamed"
 
 
-def read(f: BinaryIO, size: int, fmt: str, max_points: int | None) -> PointCloud:
-    """The cloud in the LAS/LAZ file ``f`` of ``size`` bytes, read in chunks."""
+def read(f: BinaryIO, size: int, fmt: str, max_points: int | None, keep=None) -> PointCloud:
+    """The cloud in the LAS/LAZ file ``f`` of ``size`` bytes, read in chunks.
+
+    ``keep``: the only dimensions to read besides the coordinates (property names,
+    e.g. ``nx ny nz`` or a ground truth); None reads every dimension.
+    """
+    if keep is not None:
+        return _read_points(f, size, fmt, max_points, {_property_name(k) for k in keep})
     with _open(f, fmt) as reader:
         info = _check_header(reader, f, size, fmt)
         n = info.points
@@ -152,6 +158,43 @@ def read(f: BinaryIO, size: int, fmt: str, max_points: int | None) -> PointCloud
                 f"truncated {fmt.upper()} file: the header declares {n:,} points but {start:,} could be read"
             )
     return _build_cloud({**coords, **props}, fmt)
+
+
+def _read_points(f: BinaryIO, size: int, fmt: str, max_points: int | None, keep: set[str]) -> PointCloud:
+    """:func:`read` of the coordinates (straight into the (N, 3) array, chunk by chunk)
+    and the dimensions in ``keep`` only: a scene's other dimensions are never held
+    (a labelled LAS/LAZ result re-reads them from the source)."""
+    with _open(f, fmt) as reader:
+        n = _check_header(reader, f, size, fmt).points
+        _check_max_points(n, max_points)
+        if n == 0:
+            raise CloudFormatError("the cloud has no points")
+        dims = [d for d in reader.header.point_format.dimension_names if _property_name(d) in keep]
+        points = np.empty((n, 3))
+        props: dict[str, np.ndarray] = {}
+        start = 0
+        for chunk in reader.chunk_iterator(CHUNK_POINTS):
+            stop = start + len(chunk)
+            if stop > n:
+                raise CloudFormatError(f"the {fmt.upper()} file holds more points than its header declares ({n:,})")
+            for i, axis in enumerate("xyz"):
+                points[start:stop, i] = chunk[axis]
+            for d in dims:
+                values = np.asarray(chunk[d])
+                if values.ndim == 1:
+                    props.setdefault(_property_name(d), np.empty(n, dtype=values.dtype.newbyteorder("=")))
+                    props[_property_name(d)][start:stop] = values
+            start = stop
+        if start != n:
+            raise CloudFormatError(
+                f"truncated {fmt.upper()} file: the header declares {n:,} points but {start:,} could be read"
+            )
+    _check_finite(points, "coordinates", None)
+    normals = None
+    if all(k in props for k in ("nx", "ny", "nz")):
+        normals = np.stack([props[k].astype(np.float64) for k in ("nx", "ny", "nz")], axis=1)
+        _check_finite(normals, "normals", None)
+    return PointCloud(points, normals, {"x": points[:, 0], "y": points[:, 1], "z": points[:, 2], **props}, fmt)
 
 
 def _result_header(source_header):
