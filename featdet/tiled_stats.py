@@ -121,7 +121,8 @@ def run_stats_tile(task: StatsTask) -> StatsResult:
         d1 = neighbour_distances(points, rows, 1)
         flags["spaced1"] = bool((d1[core] > 0).any())
         flags["spaced0"] = bool((neighbour_distances(points, rows, 0)[core] > 0).any())
-        values["nearest"] = d1[core][back]
+        if params.spacing_mode != "density":
+            values["nearest"] = d1[core][back]
         if _needs_knn(params):
             values["local"] = local_spacings(points, rows)[core][back]
         return StatsResult(task.index, values, flags)
