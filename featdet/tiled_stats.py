@@ -44,6 +44,7 @@ from .diagnostics import spacing_variation
 from .errors import CloudFormatError
 from .neighbors import knn, spatial_order
 from .params import DetectParams
+from .tile_geometry import _core_distance, _outside_distance, _widened, tile_of
 from .stages import (CloudStats, Progress, _curvature_corrected, _knn_width, _needs_knn, _needs_noise,
                      spatially_ordered, thin_walls)
 from .cloud import PointCloud
@@ -86,8 +87,6 @@ class StatsResult:
 def _needed(points, which, rows, lo, hi, halo) -> float | None:
     """None when the k nearest neighbours in the tile of the points ``which`` (their rows:
     ``rows``) are the cloud's (see :func:`featdet.tiling._certify_knn`), else a wider halo."""
-    from .tiling import _core_distance, _outside_distance, _widened
-
     if rows is None or rows.shape[0] == 0 or rows.shape[1] == 0:
         return None
     at = points[which]
@@ -164,8 +163,6 @@ def sampled_spacing(points: np.ndarray) -> float:
 
 def _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, share):
     """Run one statistics pass over the cells; per core point values in cloud order."""
-    from .tiling import tile_of
-
     n = points.shape[0]
     out: dict[str, np.ndarray] = {}
     flags: dict[str, bool] = {}

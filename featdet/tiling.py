@@ -6,9 +6,9 @@ its core plus a *halo*: every point of the cloud within ``H`` of the core's box,
 ``H`` covering the largest neighbourhood a core point depends on. The steps that are
 not local are done once, over the whole cloud, by the caller's process:
 
-1. the global statistics (:class:`~featdet.stages.CloudStats`: spacing, noise), by
-   :func:`featdet.stages.cloud_stats`, whatever estimators it uses, then passed to
-   every tile;
+1. the global statistics (:class:`~featdet.stages.CloudStats`: spacing, noise), reduced
+   from per-point values each tile computes for its core points
+   (:mod:`featdet.tiled_stats`: the untiled values exactly), then passed to every tile;
 2. the cut: each tile returns δ⁰ (and the base-scale δ the auto cut reads) of its core
    points; the selection (:func:`featdet.stages.selection`, one round) then runs on the
    concatenated arrays, so the auto cut (Otsu's threshold of all points) and α are
@@ -18,7 +18,8 @@ A tile is *certified* when its halo is wide enough for every core point (see
 :func:`_certify`): the points a core point's results depend on are in the tile, with
 the same k nearest neighbours as in the whole cloud. A tile that is not gets rerun
 with a wider halo. Memory: a tile's run is bounded by the tile (core + halo); the
-caller keeps the cloud and O(N) result arrays.
+caller keeps the cloud, O(N) per-point statistics and result arrays, and the tiles in
+flight (the map functions are lazy), never a k-NN row of the whole cloud.
 
 Normals. δ = |(c − p)·n| does not depend on a normal's sign, nor does the boundary
 score (no normals), so with ``weight='none'`` (the default) no label depends on the
@@ -43,7 +44,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
@@ -53,6 +53,9 @@ import numpy as np
 from .cloud import PointCloud
 from .params import DetectParams, ResolvedParams
 from .result import Detection
+from .tile_geometry import (Tile, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
+                            kd_cells, tile_of)
+from .tile_maps import dask_map, process_map  # noqa: F401 (the map functions, re-exported)
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
                      checked_cloud, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
                      neighbourhoods, normals_of, one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
@@ -67,29 +70,6 @@ MapTiles = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
 MAX_ATTEMPTS = 4
 #: Share of a tiled run's progress at which the statistics pass ends (when computed).
 STATS_SHARE = 0.3
-
-
-@dataclass(frozen=True)
-class Tile:
-    """One tile: its core box and the cloud's points it is detected on.
-
-    Attributes
-    ----------
-    ids : ndarray of int64, shape (M,)
-        Indices into the cloud of the tile's points (core and halo), ascending.
-    core : ndarray of bool, shape (M,)
-        Which of them are core points (each cloud point is the core of one tile).
-    lo, hi : ndarray, shape (3,)
-        The core's box (the kd cell; ±inf on the cloud's outer sides).
-    halo : float
-        H: the tile holds every cloud point within H of the box (per axis).
-    """
-
-    ids: np.ndarray
-    core: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    halo: float
 
 
 @dataclass(frozen=True)
@@ -127,54 +107,7 @@ class TileResult:
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
-# ----------------------------------------------------------------------------- tiles
-
-
-def kd_cells(points: np.ndarray, tile_points: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Kd median splits (longest axis of the cell's points) into cells of ≤ ``tile_points``.
-
-    Returns
-    -------
-    list of (ids, lo, hi)
-        The cloud indices of each cell (ascending) and its box (±inf outside the cloud).
-    """
-    out = []
-    todo = [(np.arange(points.shape[0]), np.full(3, -np.inf), np.full(3, np.inf))]
-    while todo:
-        ids, lo, hi = todo.pop()
-        if ids.size <= tile_points:
-            out.append((np.sort(ids), lo, hi))
-            continue
-        sub = points[ids]
-        axis = int(np.argmax(np.ptp(sub, axis=0)))
-        half = ids.size // 2
-        part = np.argpartition(sub[:, axis], half)
-        split = float(sub[part[half], axis])
-        left, right = ids[part[:half]], ids[part[half:]]
-        # Every left point has a coordinate <= split, every right one >= split: the two
-        # closed boxes meet on the plane, each point is the core of one cell.
-        lo_l, hi_l, lo_r, hi_r = lo.copy(), hi.copy(), lo.copy(), hi.copy()
-        hi_l[axis] = split
-        lo_r[axis] = split
-        todo.append((right, lo_r, hi_r))
-        todo.append((left, lo_l, hi_l))
-    return out
-
-
-def tile_of(points: np.ndarray, core_ids: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> Tile:
-    """The :class:`Tile` of a kd cell: its core and every point within ``halo`` of its box."""
-    inside = np.ones(points.shape[0], dtype=bool)
-    for axis in range(3):
-        c = points[:, axis]
-        if np.isfinite(lo[axis]):
-            inside &= c >= lo[axis] - halo
-        if np.isfinite(hi[axis]):
-            inside &= c <= hi[axis] + halo
-    inside[core_ids] = True  # (points on a split plane are inside anyway)
-    ids = np.flatnonzero(inside)
-    core = np.zeros(ids.size, dtype=bool)
-    core[np.searchsorted(ids, core_ids)] = True
-    return Tile(ids=ids, core=core, lo=lo, hi=hi, halo=float(halo))
+# ----------------------------------------------------------------------------- tiles (featdet.tile_geometry)
 
 
 def reach_lengths(params: DetectParams, stats: CloudStats) -> tuple[float, float, float]:
@@ -265,32 +198,6 @@ def run_tile(task: TileTask) -> TileResult:
     )
 
 
-def _outside_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> np.ndarray:
-    """Per point, the distance to the nearest cloud point that can lie outside the tile:
-    to the nearest face of the halo box (inf on the cloud's outer sides), shape (M,)."""
-    d = np.full(points.shape[0], np.inf)
-    for axis in range(3):
-        if np.isfinite(lo[axis]):
-            d = np.minimum(d, points[:, axis] - (lo[axis] - halo))
-        if np.isfinite(hi[axis]):
-            d = np.minimum(d, (hi[axis] + halo) - points[:, axis])
-    return d
-
-
-def _core_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Euclidean distance of each point to the core box (0 inside), shape (M,)."""
-    below = np.where(np.isfinite(lo), lo - points, -np.inf)
-    above = np.where(np.isfinite(hi), points - hi, -np.inf)
-    gap = np.maximum(np.maximum(below, above), 0.0)
-    return np.sqrt((gap * gap).sum(axis=1))
-
-
-def _kth_distance(points: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
-    if rows is None or rows.shape[1] == 0:
-        return np.zeros(points.shape[0])
-    return np.linalg.norm(points[rows[:, -1]] - points, axis=1)
-
-
 def _certify_knn(points, knn_all, task: TileTask, perm, params, stats) -> float | None:
     """Core points' k nearest neighbours are the whole cloud's (else: the halo needed).
 
@@ -345,13 +252,6 @@ def _certify_reach(points, work, knn_orig, knn_idx, task: TileTask, perm, params
 
 def _knn_excess(points, knn_orig) -> float:
     return float(np.max(_kth_distance(points, knn_orig), initial=0.0)) if knn_orig is not None else 0.0
-
-
-def _widened(halo: float, needed: float) -> float:
-    return float(max(2.0 * halo, needed * 1.05))
-
-
-from .tile_maps import dask_map, process_map  # noqa: E402,F401 (the map functions, re-exported)
 
 
 # ----------------------------------------------------------------------------- the whole cloud

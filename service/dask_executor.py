@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import shutil
 import threading
 import time
@@ -56,7 +55,8 @@ from typing import Any
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from . import files
-from .executor import ExecutorStats, ExecutorStopped, FinishedHook, QueueFull
+from .executor import ExecutorStats, ExecutorStopped, QueueFull
+from .supervisor import FinishedHook, Supervised
 from .recovery import requeue_or_fail
 from .store import Job, JobStatus, JobStore
 from .worker import JobCancelled, JobSpec, TaskContext, WorkerConfig, failure_message, run_task
@@ -179,10 +179,10 @@ class _Run:
         return worker_label(self.name, self.address)
 
 
-class DaskExecutor:
+class DaskExecutor(Supervised):
     """:class:`~service.executor.Executor` on a Dask ``distributed`` cluster (see the module docstring)."""
 
-    TICK_S = 0.25
+    THREAD_NAME = "featdet-dask-executor"
     REFRESH_S = 1.0  # how often the scheduler's worker list is read
     CANCEL_GRACE_S = 10.0  # a cancelled task that has not ended by then: Future.cancel
 
@@ -208,16 +208,14 @@ class DaskExecutor:
         self.job_timeout_s = job_timeout_s
         self.max_attempts = max_attempts
         self.connect_timeout_s = connect_timeout_s
-        self._on_finished = on_finished
+        self._init_supervisor(on_finished)
         self._need = need or (lambda job: None)
         self.client: Any = None  # the distributed.Client, once started
-        self._events: queue.Queue[tuple] = queue.Queue()
         self._lock = threading.Lock()  # guards the fields read by stats() and submit()
         self._pending: deque[str] = deque()
         self._runs: dict[str, _Run] = {}
         self._workers: dict[str, dict[str, Any]] = {}  # address -> scheduler_info entry
         self._accepting = False
-        self._thread: threading.Thread | None = None
         self._refreshed = 0.0
         self._mean_s: float | None = None
         self._cluster_error: str | None = None
@@ -240,8 +238,7 @@ class DaskExecutor:
         self._refresh(force=True)
         with self._lock:
             self._accepting = True
-        self._thread = threading.Thread(target=self._run, name="featdet-dask-executor", daemon=True)
-        self._thread.start()
+        self._start_supervisor()
         log.info("Dask executor: scheduler %s, %d workers", self.scheduler, len(self._workers))
 
     def submit(self, job_id: str, *, recovered: bool = False) -> None:
@@ -253,9 +250,6 @@ class DaskExecutor:
                 raise QueueFull(self._retry_after_locked(), limit)
             self._pending.append(job_id)
         self._events.put(("wake",))
-
-    def cancel(self, job_id: str) -> None:
-        self._events.put(("cancel", job_id))
 
     def stats(self) -> ExecutorStats:
         with self._lock:
@@ -274,12 +268,7 @@ class DaskExecutor:
             )
 
     def shutdown(self) -> None:
-        with self._lock:
-            self._accepting = False
-        if self._thread is not None:
-            self._events.put(("stop",))
-            self._thread.join(timeout=30)
-            self._thread = None
+        self._stop_supervisor()
         if self.client is not None:
             try:
                 self.client.close(timeout=10)
@@ -293,23 +282,11 @@ class DaskExecutor:
         if isinstance(msg, dict) and msg.get("action") == "remove-worker":
             self._events.put(("lost", msg.get("worker")))
 
-    # -- supervisor thread ---------------------------------------------------------------
-    def _run(self) -> None:
-        while True:
-            try:
-                event = self._events.get(timeout=self.TICK_S)
-            except queue.Empty:
-                event = ("tick",)
-            try:
-                if event[0] == "stop":
-                    self._stop_all()
-                    return
-                self._handle(event)
-                self._refresh()
-                self._check_runs()
-                self._dispatch()
-            except Exception:  # the supervisor must survive anything
-                log.exception("Dask executor supervisor error on %r", event)
+    # -- supervisor thread (service.supervisor.Supervised runs the loop) -----------------
+    def _after_event(self) -> None:
+        self._refresh()
+        self._check_runs()
+        self._dispatch()
 
     def _handle(self, event: tuple) -> None:
         kind = event[0]
@@ -573,16 +550,6 @@ class DaskExecutor:
             Event(cancel_event_name(run.key), client=self.client).clear()  # frees it on the scheduler
         except Exception:
             pass
-
-    def _finished(self, job_id: str) -> None:
-        if self._on_finished is None:
-            return
-        job = self.store.get(job_id)
-        if job is not None and job.status.finished:
-            try:
-                self._on_finished(job)
-            except Exception:
-                log.exception("on_finished hook failed for job %s", job_id)
 
     def _stop_all(self) -> None:
         for run in list(self._runs.values()):

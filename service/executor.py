@@ -30,7 +30,6 @@ import logging
 import math
 import multiprocessing
 import os
-import queue
 import signal
 import threading
 import time
@@ -46,6 +45,7 @@ from . import files
 from .admission import Decision, MemoryGate, Reservation, Verdict
 from .recovery import requeue_or_fail
 from .store import Job, JobStatus, JobStore
+from .supervisor import FinishedHook, Supervised  # noqa: F401 (FinishedHook: re-exported)
 from .worker import WorkerConfig, init_worker, run_job, warm_up
 
 log = logging.getLogger("featdet.service.executor")
@@ -105,8 +105,6 @@ class Executor(Protocol):
         ...
 
 
-#: Called in the supervisor thread once a job reached a final status through the executor.
-FinishedHook = Callable[[Job], None]
 
 
 @dataclass
@@ -139,10 +137,10 @@ def default_mp_context() -> multiprocessing.context.BaseContext:
     return multiprocessing.get_context("spawn")
 
 
-class LocalProcessExecutor:
+class LocalProcessExecutor(Supervised):
     """:class:`Executor` over local worker processes (see the module docstring)."""
 
-    TICK_S = 0.25
+    THREAD_NAME = "featdet-executor"
 
     def __init__(
         self,
@@ -172,7 +170,7 @@ class LocalProcessExecutor:
         self._task = task
         self._warm = warm
         self._ctx = mp_context or default_mp_context()
-        self._on_finished = on_finished
+        self._init_supervisor(on_finished)
         self._initializer = initializer
         self._initargs = initargs
         self._gate = gate
@@ -180,14 +178,12 @@ class LocalProcessExecutor:
         self._need = need or (lambda job: None)
         self._needs: dict[str, int | None] = {}  # job id -> estimate, computed once
         self._waiting: str | None = None  # id of the queue's head while it waits for memory
-        self._events: queue.Queue[tuple] = queue.Queue()
         self._lock = threading.Lock()  # guards _pending, _busy, _live, _accepting
         self._pending: deque[str] = deque()
         self._busy = 0
         self._live = 0
         self._accepting = False
         self._slots = [_Slot(i) for i in range(workers)]
-        self._thread: threading.Thread | None = None
         self._mean_s: float | None = None  # running mean job duration, for Retry-After
 
     # -- Executor interface (any thread) ------------------------------------------
@@ -200,8 +196,7 @@ class LocalProcessExecutor:
             slot.retry_at = float("inf")  # see _release_waiting
         with self._lock:
             self._accepting = True
-        self._thread = threading.Thread(target=self._run, name="featdet-executor", daemon=True)
-        self._thread.start()
+        self._start_supervisor()
 
     def submit(self, job_id: str, *, recovered: bool = False) -> None:
         with self._lock:
@@ -213,9 +208,6 @@ class LocalProcessExecutor:
             self._pending.append(job_id)
         self._events.put(("wake",))
 
-    def cancel(self, job_id: str) -> None:
-        self._events.put(("cancel", job_id))
-
     def stats(self) -> ExecutorStats:
         with self._lock:
             return ExecutorStats(self.workers, self._live, self._busy, len(self._pending), self._accepting,
@@ -225,29 +217,12 @@ class LocalProcessExecutor:
                                                    for s in self._slots if s.pid is not None))
 
     def shutdown(self) -> None:
-        with self._lock:
-            self._accepting = False
-        if self._thread is not None:
-            self._events.put(("stop",))
-            self._thread.join(timeout=30)
-            self._thread = None
+        self._stop_supervisor()
 
-    # -- supervisor thread ---------------------------------------------------------
-    def _run(self) -> None:
-        while True:
-            try:
-                event = self._events.get(timeout=self.TICK_S)
-            except queue.Empty:
-                event = ("tick",)
-            try:
-                if event[0] == "stop":
-                    self._stop_all()
-                    return
-                self._handle(event)
-                self._check_slots()
-                self._dispatch()
-            except Exception:  # the supervisor must survive anything
-                log.exception("executor supervisor error on %r", event)
+    # -- supervisor thread (service.supervisor.Supervised runs the loop) -------------
+    def _after_event(self) -> None:
+        self._check_slots()
+        self._dispatch()
 
     def _handle(self, event: tuple) -> None:
         kind = event[0]
@@ -477,16 +452,6 @@ class LocalProcessExecutor:
             why = "it may have run out of memory"
         return (f"The worker process running this job exited unexpectedly ({why}); the job was "
                 "stopped and a fresh worker took its place. Other jobs are not affected; submit it again.")
-
-    def _finished(self, job_id: str) -> None:
-        if self._on_finished is None:
-            return
-        job = self.store.get(job_id)
-        if job is not None and job.status.finished:
-            try:
-                self._on_finished(job)
-            except Exception:
-                log.exception("on_finished hook failed for job %s", job_id)
 
     def _stop_all(self) -> None:
         # Stop the running jobs' workers first, so none of them writes after we decide.

@@ -1,0 +1,111 @@
+"""The geometry of tiles: kd cells, a tile's core and halo, the distances that certify it.
+
+Used by :mod:`featdet.tiling` (the detection of a tile) and :mod:`featdet.tiled_stats`
+(its statistics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One tile: its core box and the cloud's points it is detected on.
+
+    Attributes
+    ----------
+    ids : ndarray of int64, shape (M,)
+        Indices into the cloud of the tile's points (core and halo), ascending.
+    core : ndarray of bool, shape (M,)
+        Which of them are core points (each cloud point is the core of one tile).
+    lo, hi : ndarray, shape (3,)
+        The core's box (the kd cell; ±inf on the cloud's outer sides).
+    halo : float
+        H: the tile holds every cloud point within H of the box (per axis).
+    """
+
+    ids: np.ndarray
+    core: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    halo: float
+
+
+def kd_cells(points: np.ndarray, tile_points: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Kd median splits (longest axis of the cell's points) into cells of ≤ ``tile_points``.
+
+    Returns
+    -------
+    list of (ids, lo, hi)
+        The cloud indices of each cell (ascending) and its box (±inf outside the cloud).
+    """
+    out = []
+    todo = [(np.arange(points.shape[0]), np.full(3, -np.inf), np.full(3, np.inf))]
+    while todo:
+        ids, lo, hi = todo.pop()
+        if ids.size <= tile_points:
+            out.append((np.sort(ids), lo, hi))
+            continue
+        sub = points[ids]
+        axis = int(np.argmax(np.ptp(sub, axis=0)))
+        half = ids.size // 2
+        part = np.argpartition(sub[:, axis], half)
+        split = float(sub[part[half], axis])
+        left, right = ids[part[:half]], ids[part[half:]]
+        # Every left point has a coordinate <= split, every right one >= split: the two
+        # closed boxes meet on the plane, each point is the core of one cell.
+        lo_l, hi_l, lo_r, hi_r = lo.copy(), hi.copy(), lo.copy(), hi.copy()
+        hi_l[axis] = split
+        lo_r[axis] = split
+        todo.append((right, lo_r, hi_r))
+        todo.append((left, lo_l, hi_l))
+    return out
+
+
+def tile_of(points: np.ndarray, core_ids: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> Tile:
+    """The :class:`Tile` of a kd cell: its core and every point within ``halo`` of its box."""
+    inside = np.ones(points.shape[0], dtype=bool)
+    for axis in range(3):
+        c = points[:, axis]
+        if np.isfinite(lo[axis]):
+            inside &= c >= lo[axis] - halo
+        if np.isfinite(hi[axis]):
+            inside &= c <= hi[axis] + halo
+    inside[core_ids] = True  # (points on a split plane are inside anyway)
+    ids = np.flatnonzero(inside)
+    core = np.zeros(ids.size, dtype=bool)
+    core[np.searchsorted(ids, core_ids)] = True
+    return Tile(ids=ids, core=core, lo=lo, hi=hi, halo=float(halo))
+
+
+def _outside_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> np.ndarray:
+    """Per point, the distance to the nearest cloud point that can lie outside the tile:
+    to the nearest face of the halo box (inf on the cloud's outer sides), shape (M,)."""
+    d = np.full(points.shape[0], np.inf)
+    for axis in range(3):
+        if np.isfinite(lo[axis]):
+            d = np.minimum(d, points[:, axis] - (lo[axis] - halo))
+        if np.isfinite(hi[axis]):
+            d = np.minimum(d, (hi[axis] + halo) - points[:, axis])
+    return d
+
+
+def _core_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Euclidean distance of each point to the core box (0 inside), shape (M,)."""
+    below = np.where(np.isfinite(lo), lo - points, -np.inf)
+    above = np.where(np.isfinite(hi), points - hi, -np.inf)
+    gap = np.maximum(np.maximum(below, above), 0.0)
+    return np.sqrt((gap * gap).sum(axis=1))
+
+
+def _kth_distance(points: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+    if rows is None or rows.shape[1] == 0:
+        return np.zeros(points.shape[0])
+    return np.linalg.norm(points[rows[:, -1]] - points, axis=1)
+
+
+def _widened(halo: float, needed: float) -> float:
+    return float(max(2.0 * halo, needed * 1.05))
