@@ -1,5 +1,6 @@
-# featdet detection service.
+# featdet detection service (with the cluster extra: also a Dask scheduler or worker).
 #   docker build -t featdet . && docker run -p 8000:8000 -v featdet-data:/data featdet
+#   docker run --network host -v /shared/featdet:/shared/featdet featdet dask worker tcp://HOST:8786 --nthreads 1
 # .ci/wheel_smoke.sh performs the same steps (wheel, fresh environment, install,
 # `featdet serve`, health check) without a Docker engine.
 
@@ -22,7 +23,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin featdet \
     && mkdir -p /data && chown featdet:featdet /data
 COPY --from=build /wheels /wheels
-RUN pip install /wheels/*.whl && rm -rf /wheels
+# With the cluster extra (Dask distributed): the same image runs `featdet serve --executor
+# dask`, `dask scheduler` and `dask worker` (README, "Running on a cluster"). Not the
+# reconstruct extra: PyMeshLab is GPL, and the image stays under featdet's licence.
+RUN pip install "$(echo /wheels/featdet-*.whl)[cluster]" && rm -rf /wheels
 USER featdet
 WORKDIR /home/featdet
 # Compile the Numba kernels into the image, so no container start pays for it. The cache
