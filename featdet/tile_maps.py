@@ -46,7 +46,7 @@ def process_map(workers: int | None = None) -> MapTiles:
     return _map
 
 
-def dask_map(client, in_flight: int | None = None) -> MapTiles:
+def dask_map(client, in_flight: int | None = None, exclude: tuple[str, ...] = ()) -> MapTiles:
     """A map function running the tiles as tasks of a Dask ``distributed.Client``.
 
     Each task (a tile's points) is scattered to a worker first, round robin, so that it
@@ -56,19 +56,26 @@ def dask_map(client, in_flight: int | None = None) -> MapTiles:
     twice the workers) are scattered or running at a time and the results come in task
     order as they are taken, so the caller holds a few tiles, not all of them, and may
     stop between tiles (closing the generator cancels the tiles in flight).
+
+    ``exclude``: workers (addresses) that run no tile while others exist, e.g. the worker
+    of the task that calls this (it holds the whole cloud's arrays: a tile beside them
+    would double its peak). The tiles are then restricted to the other workers of the
+    moment they are submitted.
     """
 
     def _map(fn, tasks):
         from collections import deque
 
-        workers = sorted(client.scheduler_info()["workers"]) or [None]
-        limit = in_flight or 2 * len(workers)
         pending: deque = deque()
         try:
             for i, task in enumerate(tasks):
-                w = workers[i % len(workers)]
+                workers = sorted(client.scheduler_info()["workers"])
+                others = [w for w in workers if w not in exclude]
+                use = others or workers or [None]
+                limit = in_flight or 2 * len(use)
+                w = use[i % len(use)]
                 data = client.scatter(task, workers=None if w is None else [w])
-                pending.append((client.submit(fn, data, pure=False), data))
+                pending.append((client.submit(fn, data, pure=False, workers=others or None), data))
                 del task, data
                 if len(pending) >= limit:
                     fut, _ = pending.popleft()

@@ -364,7 +364,9 @@ def detect_tiled(
     t = time.perf_counter()
     if params.normals == "estimate":
         _reconcile_signs(used, tiles, halo_normals)
+    del tiles, halo_normals  # memory: the selection's sort needs O(N) temporaries
     feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
+    del delta0, base_delta
     timings["selection"] = time.perf_counter() - t
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:

@@ -35,7 +35,8 @@ How a job runs
   alone leaves a running task running while the scheduler shows its worker idle.
 * Sub-tasks: the task's :class:`~service.worker.TaskContext` ``map`` runs sub-tasks on
   the same cluster (``worker_client``: the parent's thread secedes while they run), so
-  a job split into tiles can spread them over every worker.
+  a job split into tiles spreads them over the other workers (its own holds the
+  whole-cloud arrays; it runs tiles only on a one-worker cluster).
 """
 
 from __future__ import annotations
@@ -87,12 +88,14 @@ def _cluster_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any
     """TaskContext.map on a Dask worker: sub-tasks on the same cluster, results in order
     as they come (a few in flight: the job holds a few tiles' results, not all, and its
     progress reports, hence its cancel checks, come between tiles); the items (a tiled
-    job's tiles) scattered first, not put in the graph (``dask_map``)."""
-    from distributed import worker_client
+    job's tiles) scattered first, not put in the graph (``dask_map``), and run on the
+    other workers while there are any (this one holds the job's whole-cloud arrays)."""
+    from distributed import get_worker, worker_client
     from featdet.tiling import dask_map
 
+    own = get_worker().address  # holds the job's arrays: its tiles run elsewhere if they can
     with worker_client() as client:  # secedes this thread while the sub-tasks run
-        yield from dask_map(client)(fn, items)
+        yield from dask_map(client, exclude=(own,))(fn, items)
 
 
 def run_remote(spec: JobSpec) -> dict[str, Any]:

@@ -336,6 +336,10 @@ def _ascii_column(column: np.ndarray, prop: _PlyProperty, lines: np.ndarray) -> 
     return column.astype(dtype)
 
 
+#: Rows of the binary table packed at a time when writing.
+WRITE_ROWS = 1 << 20
+
+
 def write_cloud_ply(
     path: str | os.PathLike,
     cloud: PointCloud,
@@ -376,9 +380,7 @@ def write_cloud_ply(
     for comment in comments:
         if not comment.isascii() or "\n" in comment or "\r" in comment:
             raise ValueError(f"PLY comments must be one line of ASCII, got {comment!r}")
-    table = np.empty(n, dtype=[(name, value.dtype) for name, value in fields])
-    for name, value in fields:
-        table[name] = value
+    dtype = np.dtype([(name, value.dtype) for name, value in fields])
     lines = ["ply", "format binary_little_endian 1.0"]
     lines += [f"comment {c}" for c in comments]
     lines.append(f"element vertex {n}")
@@ -388,7 +390,14 @@ def write_cloud_ply(
 
     def write(f: BinaryIO) -> None:
         f.write(head)
-        f.write(table.view(np.uint8))  # the packed rows, without a copy
+        # The packed rows, a block at a time: a large cloud's table is never held whole.
+        table = np.empty(min(n, WRITE_ROWS), dtype=dtype)
+        for start in range(0, n, WRITE_ROWS):
+            stop = min(n, start + WRITE_ROWS)
+            block = table[: stop - start]
+            for name, value in fields:
+                block[name] = value[start:stop]
+            f.write(block.view(np.uint8))
 
     _atomic_write(path, write)
 
