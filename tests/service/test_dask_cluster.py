@@ -238,6 +238,20 @@ def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
     np.testing.assert_array_equal(labels, featdet.detect(featdet.read_cloud(medium)).labels)
 
 
+def test_delete_of_a_tiled_job_stops_it_between_tiles(c, events, medium):
+    # The cancel is checked as each tile's result comes in (not only at the ends of the
+    # stages): the job stops during its statistics pass, its remaining tiles never run.
+    job = submit(c, medium, params={"tile_points": 10_000}).json()["jobID"]
+    wait(lambda: "(statistics done)" in (c.get(f"/jobs/{job}").json().get("message") or ""), 120,
+         "the job's first statistics tiles")
+    assert c.delete(f"/jobs/{job}").json()["status"] == "dismissed"
+    wait(lambda: any(m["action"] == "end" for m in _task_events(events, job)), 60, "the tiled job to stop")
+    ends = [m for m in _task_events(events, job) if m["action"] == "end"]
+    assert [m["status"] for m in ends] == ["cancelled"]
+    messages = [m.get("message") or "" for m in _task_events(events, job) if m["action"] == "progress"]
+    assert not any("(tiles done)" in m or "selection" in m for m in messages), messages
+
+
 def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, events, medium):
     job = submit(c, medium).json()["jobID"]
     info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
