@@ -523,8 +523,10 @@ def structure_to_detail(points, normals, weight, indptr, indices, params: Resolv
         else:
             delta = weight * centroid_projection(points, normals, indptr, indices, mask)
         saliency[candidates] = delta[candidates]
-        # Descending δ; ties by index so that results are reproducible.
-        order = candidates[np.lexsort((candidates, -delta[candidates]))]
+        # Descending δ; ties by index so that results are reproducible (candidates = arange(n)
+        # in round 1: the same order without two O(N) gathers, for a tiled cloud's memory).
+        full = candidates.size == n
+        order = np.lexsort((candidates, -delta)) if full else candidates[np.lexsort((candidates, -delta[candidates]))]
         take = min(max(0, target - int(feature.sum())), order.size)
         drop = min(int(round(params.gamma * order.size)), order.size - take)
         # Only points salient beyond the floor may become features (floor 0: the paper).

@@ -56,9 +56,11 @@ from .result import Detection
 from .tile_geometry import (Tile, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
                             kd_cells, tile_of)
 from .tile_maps import dask_map, process_map  # noqa: F401 (the map functions, re-exported)
-from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
+from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
+                     boundary_points,
                      checked_cloud, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
-                     neighbourhoods, normals_of, one_round_selection, spatially_ordered, weights, _knn_width, _needs_knn)
+                     neighbourhoods, normals_of, one_round_selection, spatially_ordered, weights, _knn_width,
+                     _needs_knn)
 
 log = logging.getLogger(__name__)
 
@@ -364,9 +366,16 @@ def detect_tiled(
     t = time.perf_counter()
     if params.normals == "estimate":
         _reconcile_signs(used, tiles, halo_normals)
-    del tiles, halo_normals  # memory: the selection's sort needs O(N) temporaries
-    feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
-    del delta0, base_delta
+    # Memory: the selection's sort needs O(N) temporaries; the tile index, the halos and
+    # the base-scale δ⁰ (once the auto cut is read off it: the same cut, and the same α,
+    # as the selection's own auto_cut) are not needed any more.
+    del tiles, halo_normals, cells
+    cut_stats = stats
+    if resolved.alpha_mode == "auto" and stats.cut is None:
+        cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats)[1])
+    del base_delta
+    feature, saliency, resolved = one_round_selection(delta0, delta0, resolved, cut_stats)
+    del delta0
     timings["selection"] = time.perf_counter() - t
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:
