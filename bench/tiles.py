@@ -174,9 +174,11 @@ NOTES = [
     "- Tiled = untiled: the labels of every point are compared; the statistics (spacing, noise) are "
     "computed once over the whole cloud and the cut once over all tiles' δ⁰, and each tile certifies its "
     "halo (README, *Large scenes*). The tiles' normals are oriented per tile and reconciled on the halos.",
-    "- Memory: a tiled run holds the whole cloud's statistics pass (a sorted copy and the 17-NN rows, "
-    "~200 bytes per point) and O(N) result arrays in the calling process, plus one tile per worker "
-    "process; the untiled run holds every stage's arrays for the whole cloud.",
+    "- Memory: when these rows were measured, a tiled run held the whole cloud's statistics pass (a "
+    "sorted copy and the 17-NN rows, ~200 bytes per point) and O(N) result arrays in the calling process, "
+    "plus one tile per worker process; the untiled run holds every stage's arrays for the whole cloud. "
+    "The statistics are now reduced from the tiles (`featdet/tiled_stats.py`): the calling process no "
+    "longer holds any k-NN row (*A LAZ scene on a Dask cluster* below measures it).",
     "- Busy 100 % means other work competed for both cores during the whole run (load average 6-17 "
     "from other jobs on this shared machine when these were measured): walls are then several times "
     "the idle ones (*Speed and memory* above: 4.5 s at 1M, 39 s at 10M untiled), and the tiled and "
