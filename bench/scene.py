@@ -260,8 +260,33 @@ def markdown(result: dict) -> str:
                      f"{cpu.get('w1', 0):.0f} + {cpu.get('w2', 0):.0f} | {100 * r.get('busy', 0):.0f}% | "
                      f"{r.get('load', ['?', '?'])[0]} → {r.get('load', ['?', '?'])[1]} | "
                      f"{'yes' if r.get('laz_checked') else 'no'} |")
-    lines += ["", *result.get("notes", []), ""]
+    lines += ["", *result.get("notes", NOTES), ""]
     return "\n".join(lines)
+
+
+NOTES = [
+    "### Notes",
+    "",
+    "- Where the memory is: the job's worker reads the scene's coordinates only (chunk by chunk, "
+    "straight into the (N, 3) array: 480 MB at 20M), reduces the statistics from per-point values the "
+    "tiles send (`featdet/tiled_stats.py`: no k-NN row of the whole cloud), and holds the tiles' "
+    "results (δ⁰, normals, boundary scores: ~45 bytes per point) for the one-round selection over all "
+    "points, then writes the results. The tiles run on the other worker (`dask_map` keeps the job's "
+    "own worker for the job): its peak is one tile (≤ 2M core points plus the halo) and the few tiles "
+    "in flight.",
+    "- The 20M scene's first run at `521ecb9` + the lazy `dask_map` (before the selection's memory was "
+    "trimmed and with tiles on both workers) peaked at 2.75 GB on the job's worker (in the one-round "
+    "selection: two O(N) gathers and the base-scale δ⁰) and 0.93 GB on the other; the row above is "
+    "after that fix.",
+    "- Time: the statistics take two passes over the tiles (the spacing, then σ̂, which needs the "
+    "spacing for the thin walls), each repeating the tile's 17-NN query, so a tiled run makes three "
+    "k-NN queries per point where an untiled one makes one; on two cores shared with the job's own "
+    "reading and writing, and with other work on the machine (*busy*, *load*), the wall is not a "
+    "speed figure. The *CPU s* columns are the workers' own user + system time.",
+    "- The service's memory estimate for a tiled job (`service/memory.py`, `TILED_PER_POINT` and one "
+    "tile at `estimate_bytes`) is 11.7 GB for this job, several times what it used: a worker "
+    "declaring `MEMORY` below that refuses it (these workers declare 100 GB).",
+]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -283,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(row, indent=1), flush=True)
     rows[(row["points"], row["tile_points"])] = row
     result = {"machine": machine(), "args": " ".join(argv if argv is not None else sys.argv[1:]),
-              "rows": [rows[k] for k in sorted(rows)], "notes": old.get("notes", [])}
+              "rows": [rows[k] for k in sorted(rows)], "notes": NOTES}
     saved.write_text(json.dumps(result, indent=1))
     if not args.no_docs:
         replace_section(DOCS, SECTION, markdown(result))

@@ -469,9 +469,10 @@ def one_round_selection(delta0: np.ndarray, base_delta: np.ndarray, resolved: Re
     """
     if resolved.rounds != 1:
         raise ValueError("one_round_selection needs rounds=1")
-    n = int(delta0.size)
-    return selection(np.empty((n, 0)), np.empty((n, 0)), np.ones(n), np.zeros(n + 1, np.int64),
-                     np.zeros(0, np.int32), delta0, base_delta, resolved, stats, None)
+    n = int(delta0.size)  # the stand-ins hold no memory (a tiled cloud's N is large)
+    return selection(np.empty((n, 0)), np.empty((n, 0)), np.broadcast_to(1.0, (n,)),
+                     np.broadcast_to(np.int64(0), (n + 1,)), np.zeros(0, np.int32), delta0, base_delta,
+                     resolved, stats, None)
 
 
 def feature_schedule(n_points: int, alpha: float, rounds: int) -> list[int]:
