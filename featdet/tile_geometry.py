@@ -43,7 +43,9 @@ def kd_cells(points: np.ndarray, tile_points: int) -> list[tuple[np.ndarray, np.
         The cloud indices of each cell (ascending) and its box (±inf outside the cloud).
     """
     out = []
-    todo = [(np.arange(points.shape[0]), np.full(3, -np.inf), np.full(3, np.inf))]
+    # int32 ids below 2^31 points: the caller keeps every cell's ids (and tile's) at once.
+    index = np.int32 if points.shape[0] < 2**31 else np.int64
+    todo = [(np.arange(points.shape[0], dtype=index), np.full(3, -np.inf), np.full(3, np.inf))]
     while todo:
         ids, lo, hi = todo.pop()
         if ids.size <= tile_points:
@@ -75,7 +77,7 @@ def tile_of(points: np.ndarray, core_ids: np.ndarray, lo: np.ndarray, hi: np.nda
         if np.isfinite(hi[axis]):
             inside &= c <= hi[axis] + halo
     inside[core_ids] = True  # (points on a split plane are inside anyway)
-    ids = np.flatnonzero(inside)
+    ids = np.flatnonzero(inside).astype(core_ids.dtype, copy=False)
     core = np.zeros(ids.size, dtype=bool)
     core[np.searchsorted(ids, core_ids)] = True
     return Tile(ids=ids, core=core, lo=lo, hi=hi, halo=float(halo))
