@@ -22,7 +22,7 @@ degenerate cloud       nearest other point at a distance > 0       any
 Medians and percentiles depend on the multiset of values only, so the reduced values
 are *the* untiled values, bit for bit (up to ties in a k-NN query). Two passes: the
 spacing first (pass 1), then σ̂ (pass 2), because the thin walls (``walls='split'``)
-that σ̂ reads are found with the spacing. ``noise_model='wide'`` samples
+that σ̂ reads are found with the spacing; past the noise gate, ``'wide'``'s sample (pass 3). ``noise_model='wide'`` samples
 ``NOISE_SAMPLE`` points evenly in the *spatial order* of the whole cloud
 (:func:`featdet.neighbors.spatial_order`): the caller computes that order (an O(N)
 sort of the points, no neighbours) and hands each tile the ids of its sampled points,
@@ -59,8 +59,8 @@ MAX_ATTEMPTS = 4
 class StatsTask:
     """A statistics tile: its points (core + halo, ascending cloud ids), what to compute.
 
-    ``spacing`` None: pass 1 (spacing); else pass 2 (noise) with that spacing.
-    ``sample``: indices into ``points`` of the ``wide`` model's sampled core points.
+    ``spacing`` None: pass 1 (spacing); else pass 2 (noise) with that spacing, or, with
+    ``sample`` (indices into ``points`` of the ``wide`` model's sampled core points), pass 3.
     """
 
     index: int
@@ -104,14 +104,10 @@ def run_stats_tile(task: StatsTask) -> StatsResult:
     core = task.core[perm]
     values: dict[str, np.ndarray] = {}
     flags: dict[str, bool] = {}
+    if task.spacing is not None and task.sample is not None:  # the wide noise's sample only
+        return _wide_tile(task, points, perm, tree)
     rows = knn(points, _knn_width(params) if _needs_knn(params) else 2, tree)
     needed = _needed(points, core, rows[core], task.lo, task.hi, task.halo)
-    if needed is None and task.sample is not None and task.sample.size:
-        inverse = np.empty_like(perm)
-        inverse[perm] = np.arange(perm.size)
-        sampled = inverse[task.sample]
-        wide_rows = knn(points, NOISE_K_WIDEST + 1, tree, rows=sampled)
-        needed = _needed(points, sampled, wide_rows, task.lo, task.hi, task.halo)
     if needed is not None:
         return StatsResult(task.index, needed_halo=needed)
     # Values in the tile's order of core ids (ascending): order = rows of the core, by id.
@@ -134,9 +130,21 @@ def run_stats_tile(task: StatsTask) -> StatsResult:
             values["noise_plane"] = plane_residuals(points, rows, NOISE_K)[core][back]
     elif rows.shape[1] >= 4:
         values["noise_plane"] = plane_residuals(points, rows, NOISE_K)[core][back]
-    if task.sample is not None and task.sample.size:
-        values["wide"] = two_scale_variances(points, wide_rows, NOISE_K_WIDE, NOISE_K_WIDEST)
     return StatsResult(task.index, values, flags)
+
+
+def _wide_tile(task: StatsTask, points, perm, tree) -> StatsResult:
+    """σ_i² of the 16/32-NN pair for the tile's sampled core points (``noise_model='wide'``)."""
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(perm.size)
+    sampled = inverse[task.sample]
+    if not sampled.size:
+        return StatsResult(task.index, {"wide": np.zeros(0)}, {})
+    wide_rows = knn(points, NOISE_K_WIDEST + 1, tree, rows=sampled)
+    needed = _needed(points, sampled, wide_rows, task.lo, task.hi, task.halo)
+    if needed is not None:
+        return StatsResult(task.index, needed_halo=needed)
+    return StatsResult(task.index, {"wide": two_scale_variances(points, wide_rows, NOISE_K_WIDE, NOISE_K_WIDEST)}, {})
 
 
 def wide_sample(points: np.ndarray) -> np.ndarray:
@@ -241,17 +249,23 @@ def tiled_cloud_stats(points: np.ndarray, params: DetectParams, cells, map_tiles
     del values, local
     noise = 0.0
     if noise_needed:
-        wide = params.noise_model == "wide"
-        sample = wide_sample(points) if wide else None
-        kk = NOISE_K_WIDEST + 1 if wide else k
-        halo = float(3.0 * np.sqrt(kk / np.pi) * spacing)
-        values, _ = _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, (mid, share[1]))
+        halo = float(3.0 * np.sqrt(k / np.pi) * spacing)
+        values, _ = _pass(points, cells, halo, params, map_tiles, spacing, None, progress, (mid, share[1]))
         if "noise" in values:
             noise = float(np.sqrt(np.median(values["noise"])))
         elif "noise_plane" in values:
             noise = float(np.median(values["noise_plane"]))
-        if wide:
+        del values
+        if params.noise_model == "wide" and noise >= NOISE_GATE * spacing:
+            # Past the gate only (a noisy cloud), as the untiled run: the whole cloud's
+            # spatial order (O(N) memory for a moment) picks the sample, a pass over the
+            # tiles gives its residuals.
+            sample = wide_sample(points)
+            halo = float(3.0 * np.sqrt((NOISE_K_WIDEST + 1) / np.pi) * spacing)
+            values, _ = _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, (share[1],) * 2)
             noise = _wide(noise, spacing, values["wide"], points.shape[0])
+        elif params.noise_model == "wide":
+            noise = 0.0
     return CloudStats(spacing=spacing, noise=noise, spacing_variation=variation)
 
 
