@@ -247,7 +247,7 @@ def markdown(result: dict) -> str:
              "A synthetic LAZ scene (Fandisk scaled to 100 m, UTM coordinates on a 0.1 mm grid, point format 7) "
              "uploaded to `featdet serve --executor dask` on `dask scheduler` and two `dask worker --nworkers 1 "
              "--nthreads 1` on loopback (all under `nice`), featdet's defaults with `tile_points`. The job runs "
-             "on one worker and its tiles (statistics, then detection) on both. *peak* is each worker process's "
+             "on one worker and its tiles (statistics, then detection) on the other. *peak* is each worker process's "
              "`VmHWM` (peak RSS, from /proc; the nanny excluded); *busy* the share of both cores in use during "
              "the job, by anything; *load* the 1-min load average at the start and the end.", "",
              "| points | LAZ MB | tile_points | status | wall s | peak w1 MB | peak w2 MB | CPU s w1 + w2 | "
@@ -267,25 +267,29 @@ def markdown(result: dict) -> str:
 NOTES = [
     "### Notes",
     "",
-    "- Where the memory is: the job's worker reads the scene's coordinates only (chunk by chunk, "
-    "straight into the (N, 3) array: 480 MB at 20M), reduces the statistics from per-point values the "
-    "tiles send (`featdet/tiled_stats.py`: no k-NN row of the whole cloud), and holds the tiles' "
-    "results (δ⁰, normals, boundary scores: ~45 bytes per point) for the one-round selection over all "
-    "points, then writes the results. The tiles run on the other worker (`dask_map` keeps the job's "
-    "own worker for the job): its peak is one tile (≤ 2M core points plus the halo) and the few tiles "
-    "in flight.",
-    "- The 20M scene's first run at `521ecb9` + the lazy `dask_map` (before the selection's memory was "
-    "trimmed and with tiles on both workers) peaked at 2.75 GB on the job's worker (in the one-round "
-    "selection: two O(N) gathers and the base-scale δ⁰) and 0.93 GB on the other; the row above is "
-    "after that fix.",
+    "- Target of issue 15: peak ≤ 2.5 GB per worker. The tile worker's peak (0.92 GB) meets it; the "
+    "job's worker peaks at 2.61 GB (10⁹ bytes; 2.43 GiB), 4 % over it in decimal units.",
+    "- Where the job's worker memory is: the scene's coordinates only (read chunk by chunk straight into "
+    "the (N, 3) array: 480 MB at 20M), the per-point statistics values the tiles send "
+    "(`featdet/tiled_stats.py`: no k-NN row of the whole cloud), then the tiles' results (δ⁰, base δ⁰, "
+    "normals, boundary scores: ~45 bytes per point) and the tile index, for the one-round selection "
+    "over all points and the writing; its idle footprint is ~0.27 GB. Its peak (sampled RSS: at the end "
+    "of the tiles, before the writing) is ~117 bytes per point over the idle footprint. The tiles run "
+    "on the other worker (`dask_map` keeps the job's own worker for the job): its peak is one tile "
+    "(≤ 2M core points plus the halo) and the few tiles in flight.",
+    "- Earlier runs of the same scene on this branch: tiles on both workers (before `dask_map` kept them "
+    "off the job's worker): 2.63 GB on the job's worker while a tile ran beside it (stopped there); "
+    "tiles on the other worker: 2.75 GB; then 2.62 GB after trimming the selection's O(N) temporaries "
+    "(zero-stride stand-ins, int32 tile ids, the spatial order for the wide-noise sample only past the "
+    "noise gate). The remaining peak is the O(N) float64 result arrays beside the cloud.",
     "- Time: the statistics take two passes over the tiles (the spacing, then σ̂, which needs the "
-    "spacing for the thin walls), each repeating the tile's 17-NN query, so a tiled run makes three "
-    "k-NN queries per point where an untiled one makes one; on two cores shared with the job's own "
-    "reading and writing, and with other work on the machine (*busy*, *load*), the wall is not a "
-    "speed figure. The *CPU s* columns are the workers' own user + system time.",
-    "- The service's memory estimate for a tiled job (`service/memory.py`, `TILED_PER_POINT` and one "
-    "tile at `estimate_bytes`) is 11.7 GB for this job, several times what it used: a worker "
-    "declaring `MEMORY` below that refuses it (these workers declare 100 GB).",
+    "spacing for the thin walls; a third for a noisy cloud's wide-noise sample), each repeating the "
+    "tile's 17-NN query, so a tiled run makes three k-NN queries per point where an untiled one makes "
+    "one; the machine is shared (*busy*, *load*), so the wall is not a speed figure. *CPU s* is each "
+    "worker's own user + system time (w1 ran the job, w2 the tiles).",
+    "- The service's memory estimate for a tiled job (`service/memory.py`: `TILED_PER_POINT` and one "
+    "tile at `estimate_bytes`) is 11.7 GB for this job, 4.5 times what its worker used: a worker "
+    "declaring `MEMORY` below it refuses the job (these workers declare 100 GB).",
 ]
 
 
