@@ -38,9 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE,
-                       NOISE_WIDE_GAIN, local_spacings, neighbour_distances, plane_residuals,
+                       NOISE_WIDE_GAIN, local_spacings, neighbour_distances, plane_residual_pair, plane_residuals,
                        two_scale_variances)
 from .diagnostics import spacing_variation
+from .sheets import SHEET_K
 from .errors import CloudFormatError
 from .neighbors import knn, spatial_order
 from .params import DetectParams
@@ -121,11 +122,16 @@ def run_stats_tile(task: StatsTask) -> StatsResult:
         if _needs_knn(params):
             values["local"] = local_spacings(points, rows)[core][back]
         return StatsResult(task.index, values, flags)
-    walls = thin_walls(points, rows, params, task.spacing)
+    # The residual pair as the untiled run shares it (stages.spacing_and_noise): the same values.
+    pair = None
+    if (params.walls == "split" and _curvature_corrected(params) and SHEET_K == NOISE_K_WIDE
+            and rows.shape[1] >= NOISE_K_WIDE):
+        pair = plane_residual_pair(points, rows, NOISE_K, NOISE_K_WIDE)
+    walls = thin_walls(points, rows, params, task.spacing, None if pair is None else pair[1])
     if _curvature_corrected(params):
         face = None if walls is None else (walls.wall, walls.spread)
         if rows.shape[1] >= NOISE_K_WIDE:
-            values["noise"] = two_scale_variances(points, rows, NOISE_K, NOISE_K_WIDE, face)[core][back]
+            values["noise"] = two_scale_variances(points, rows, NOISE_K, NOISE_K_WIDE, face, pair)[core][back]
         else:
             values["noise_plane"] = plane_residuals(points, rows, NOISE_K)[core][back]
     elif rows.shape[1] >= 4:

@@ -170,6 +170,8 @@ def run_tile(task: TileTask) -> TileResult:
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     knn_orig = knn_all
     resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree, walls)
+    n_walls = 0 if walls is None else int(np.count_nonzero(walls.wall[task.core[perm]]))  # core points
+    del walls  # memory: read by nothing after the balls
     stages.done("neighbours")
     used_normals = normals_of(work, knn_idx, params, given, stages)
     weight = weights(work, used_normals, indptr, indices, resolved)
@@ -195,7 +197,7 @@ def run_tile(task: TileTask) -> TileResult:
         boundary_score=score[back][core],
         boundary=boundary[back][core],
         resolved=resolved,
-        walls=0 if walls is None else int(np.count_nonzero(walls.wall[back][core])),
+        walls=n_walls,
         timings=stages.timings,
     )
 
