@@ -310,12 +310,12 @@ def cloud_stats(cloud: PointCloud | np.ndarray, params: DetectParams | dict | No
 
 
 def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, params: DetectParams,
-                   resolved: ResolvedParams, stats: CloudStats, walls: Walls | None) -> dict:
-    """The result's ``diagnostics`` block (:func:`featdet.diagnostics.diagnose`)."""
+                   resolved: ResolvedParams, stats: CloudStats, walls: Walls | float | None) -> dict:
+    """The result's ``diagnostics`` (:func:`featdet.diagnostics.diagnose`); ``walls``: or their share."""
+    share = None if walls is None else float(walls) if isinstance(walls, float) else float(walls.wall.mean())
     return diagnose(n_points=n_points, labelled=int(np.count_nonzero(feature | boundary)),
                     spacing=resolved.spacing, noise=stats.noise if _needs_noise(params) else None,
-                    variation=stats.spacing_variation,
-                    wall_share=None if walls is None else float(walls.wall.mean()))
+                    variation=stats.spacing_variation, wall_share=share)
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:
@@ -505,8 +505,8 @@ def one_round_selection(delta0: np.ndarray, base_delta: np.ndarray, resolved: Re
     """
     if resolved.rounds != 1:
         raise ValueError("one_round_selection needs rounds=1")
-    n = int(delta0.size)
-    return selection(np.empty((n, 0)), np.empty((n, 0)), np.ones(n), np.zeros(n + 1, np.int64),
+    n, zero = int(delta0.size), np.broadcast_to  # stand-ins that hold no memory (a tiled cloud's N)
+    return selection(np.empty((n, 0)), np.empty((n, 0)), zero(1.0, (n,)), zero(np.int64(0), (n + 1,)),
                      np.zeros(0, np.int32), delta0, base_delta, resolved, stats, None)
 
 

@@ -6,9 +6,9 @@ its core plus a *halo*: every point of the cloud within ``H`` of the core's box,
 ``H`` covering the largest neighbourhood a core point depends on. The steps that are
 not local are done once, over the whole cloud, by the caller's process:
 
-1. the global statistics (:class:`~featdet.stages.CloudStats`: spacing, noise), by
-   :func:`featdet.stages.cloud_stats`, whatever estimators it uses, then passed to
-   every tile;
+1. the global statistics (:class:`~featdet.stages.CloudStats`: spacing, noise), reduced
+   from per-point values each tile computes for its core points
+   (:mod:`featdet.tiled_stats`: the untiled values exactly), then passed to every tile;
 2. the cut: each tile returns δ⁰ (and the base-scale δ the auto cut reads) of its core
    points; the selection (:func:`featdet.stages.selection`, one round) then runs on the
    concatenated arrays, so the auto cut (Otsu's threshold of all points) and α are
@@ -18,7 +18,8 @@ A tile is *certified* when its halo is wide enough for every core point (see
 :func:`_certify`): the points a core point's results depend on are in the tile, with
 the same k nearest neighbours as in the whole cloud. A tile that is not gets rerun
 with a wider halo. Memory: a tile's run is bounded by the tile (core + halo); the
-caller keeps the cloud and O(N) result arrays.
+caller keeps the cloud, O(N) per-point statistics and result arrays, and the tiles in
+flight (the map functions are lazy), never a k-NN row of the whole cloud.
 
 Normals. δ = |(c − p)·n| does not depend on a normal's sign, nor does the boundary
 score (no normals), so with ``weight='none'`` (the default) no label depends on the
@@ -43,7 +44,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
@@ -53,11 +53,14 @@ import numpy as np
 from .cloud import PointCloud
 from .params import DetectParams, ResolvedParams
 from .result import Detection
-from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, boundary_points,
-                     checked_cloud, cloud_stats, creases, denoised, first_saliency, given_or_computed_stats,
-                     neighbourhoods,
-                     normals_of,
-                     one_round_selection, spatially_ordered, thinned_band, weights, _knn_width, _needs_knn)
+from .tile_geometry import (Tile, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
+                            kd_cells, tile_of)
+from .tile_maps import dask_map, process_map  # noqa: F401 (the map functions, re-exported)
+from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
+                     boundary_points,
+                     checked_cloud, creases, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
+                     neighbourhoods, normals_of, one_round_selection, spatially_ordered, thinned_band, weights, _knn_width,
+                     _needs_knn)
 
 log = logging.getLogger(__name__)
 
@@ -67,29 +70,8 @@ MapTiles = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
 
 #: Widenings of a tile's halo before giving up (each at least doubles it).
 MAX_ATTEMPTS = 4
-
-
-@dataclass(frozen=True)
-class Tile:
-    """One tile: its core box and the cloud's points it is detected on.
-
-    Attributes
-    ----------
-    ids : ndarray of int64, shape (M,)
-        Indices into the cloud of the tile's points (core and halo), ascending.
-    core : ndarray of bool, shape (M,)
-        Which of them are core points (each cloud point is the core of one tile).
-    lo, hi : ndarray, shape (3,)
-        The core's box (the kd cell; ±inf on the cloud's outer sides).
-    halo : float
-        H: the tile holds every cloud point within H of the box (per axis).
-    """
-
-    ids: np.ndarray
-    core: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    halo: float
+#: Share of a tiled run's progress at which the statistics pass ends (when computed).
+STATS_SHARE = 0.3
 
 
 @dataclass(frozen=True)
@@ -123,57 +105,11 @@ class TileResult:
     boundary: np.ndarray | None = None
     resolved: ResolvedParams | None = None
     needed_halo: float | None = None
+    walls: int = 0  # core points on a thin wall (walls='split'), for the diagnostics
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
-# ----------------------------------------------------------------------------- tiles
-
-
-def kd_cells(points: np.ndarray, tile_points: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Kd median splits (longest axis of the cell's points) into cells of ≤ ``tile_points``.
-
-    Returns
-    -------
-    list of (ids, lo, hi)
-        The cloud indices of each cell (ascending) and its box (±inf outside the cloud).
-    """
-    out = []
-    todo = [(np.arange(points.shape[0]), np.full(3, -np.inf), np.full(3, np.inf))]
-    while todo:
-        ids, lo, hi = todo.pop()
-        if ids.size <= tile_points:
-            out.append((np.sort(ids), lo, hi))
-            continue
-        sub = points[ids]
-        axis = int(np.argmax(np.ptp(sub, axis=0)))
-        half = ids.size // 2
-        part = np.argpartition(sub[:, axis], half)
-        split = float(sub[part[half], axis])
-        left, right = ids[part[:half]], ids[part[half:]]
-        # Every left point has a coordinate <= split, every right one >= split: the two
-        # closed boxes meet on the plane, each point is the core of one cell.
-        lo_l, hi_l, lo_r, hi_r = lo.copy(), hi.copy(), lo.copy(), hi.copy()
-        hi_l[axis] = split
-        lo_r[axis] = split
-        todo.append((right, lo_r, hi_r))
-        todo.append((left, lo_l, hi_l))
-    return out
-
-
-def tile_of(points: np.ndarray, core_ids: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> Tile:
-    """The :class:`Tile` of a kd cell: its core and every point within ``halo`` of its box."""
-    inside = np.ones(points.shape[0], dtype=bool)
-    for axis in range(3):
-        c = points[:, axis]
-        if np.isfinite(lo[axis]):
-            inside &= c >= lo[axis] - halo
-        if np.isfinite(hi[axis]):
-            inside &= c <= hi[axis] + halo
-    inside[core_ids] = True  # (points on a split plane are inside anyway)
-    ids = np.flatnonzero(inside)
-    core = np.zeros(ids.size, dtype=bool)
-    core[np.searchsorted(ids, core_ids)] = True
-    return Tile(ids=ids, core=core, lo=lo, hi=hi, halo=float(halo))
+# ----------------------------------------------------------------------------- tiles (featdet.tile_geometry)
 
 
 def reach_lengths(params: DetectParams, stats: CloudStats) -> tuple[float, float, float]:
@@ -234,6 +170,7 @@ def run_tile(task: TileTask) -> TileResult:
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     knn_orig = knn_all
     resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree, walls)
+    n_walls = 0 if walls is None else int(np.count_nonzero(walls.wall[task.core[perm]]))  # core points
     del walls  # memory: read by nothing after the balls
     stages.done("neighbours")
     used_normals = normals_of(work, knn_idx, params, given, stages)
@@ -260,34 +197,9 @@ def run_tile(task: TileTask) -> TileResult:
         boundary_score=score[back][core],
         boundary=boundary[back][core],
         resolved=resolved,
+        walls=n_walls,
         timings=stages.timings,
     )
-
-
-def _outside_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> np.ndarray:
-    """Per point, the distance to the nearest cloud point that can lie outside the tile:
-    to the nearest face of the halo box (inf on the cloud's outer sides), shape (M,)."""
-    d = np.full(points.shape[0], np.inf)
-    for axis in range(3):
-        if np.isfinite(lo[axis]):
-            d = np.minimum(d, points[:, axis] - (lo[axis] - halo))
-        if np.isfinite(hi[axis]):
-            d = np.minimum(d, (hi[axis] + halo) - points[:, axis])
-    return d
-
-
-def _core_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Euclidean distance of each point to the core box (0 inside), shape (M,)."""
-    below = np.where(np.isfinite(lo), lo - points, -np.inf)
-    above = np.where(np.isfinite(hi), points - hi, -np.inf)
-    gap = np.maximum(np.maximum(below, above), 0.0)
-    return np.sqrt((gap * gap).sum(axis=1))
-
-
-def _kth_distance(points: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
-    if rows is None or rows.shape[1] == 0:
-        return np.zeros(points.shape[0])
-    return np.linalg.norm(points[rows[:, -1]] - points, axis=1)
 
 
 def _certify_knn(points, knn_all, task: TileTask, perm, params, stats) -> float | None:
@@ -346,80 +258,6 @@ def _knn_excess(points, knn_orig) -> float:
     return float(np.max(_kth_distance(points, knn_orig), initial=0.0)) if knn_orig is not None else 0.0
 
 
-def _widened(halo: float, needed: float) -> float:
-    return float(max(2.0 * halo, needed * 1.05))
-
-
-# ----------------------------------------------------------------------------- map functions
-
-
-def process_map(workers: int | None = None) -> MapTiles:
-    """A map function over a local process pool of ``workers`` (default: the CPU count).
-
-    Each worker runs its kernels on ``cpu_count // workers`` threads, so the pool does
-    not oversubscribe the cores. One worker: tiles run in this process, one at a time.
-    Results come in task order, lazily (a generator), as do the tasks taken.
-    """
-
-    def _map(fn, tasks):
-        n = workers or os.cpu_count() or 1
-        if n <= 1:
-            yield from map(fn, tasks)
-            return
-        import multiprocessing
-        from collections import deque
-        from concurrent.futures import ProcessPoolExecutor
-
-        threads = max(1, (os.cpu_count() or 1) // n)
-        # spawn: the parent's OpenMP/TBB threads (Numba's kernels) must not be forked.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=(threads,)) as pool:
-            # At most 2 tiles per worker submitted (pickled) at a time: the parent's memory
-            # holds the tiles in flight, not all of them.
-            pending = deque()
-            for task in tasks:
-                pending.append(pool.submit(fn, task))
-                if len(pending) >= 2 * n:
-                    yield pending.popleft().result()
-            while pending:
-                yield pending.popleft().result()
-
-    return _map
-
-
-def dask_map(client) -> MapTiles:
-    """A map function running the tiles as tasks of a Dask ``distributed.Client``.
-
-    The tasks (each a tile's points) are scattered to the workers first, round robin, so
-    that they travel worker to worker rather than inside the task graph and the tiles
-    spread over the cluster; results are gathered in task order. ``pure=False``: a tile
-    rerun with a wider halo is a new task.
-    """
-
-    def _map(fn, tasks):
-        tasks = list(tasks)
-        if not tasks:
-            return []
-        # Round robin over the workers: each task then runs where its data is, so the
-        # tiles spread over the cluster (a plain scatter from a task may keep them local).
-        workers = sorted(client.scheduler_info()["workers"]) or [None]
-        data = [client.scatter(t, workers=None if w is None else [w])
-                for t, w in zip(tasks, (workers[i % len(workers)] for i in range(len(tasks))))]
-        return client.gather(client.map(fn, data, pure=False))
-
-    return _map
-
-
-def _init_worker(threads: int) -> None:
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    from . import _backend
-
-    if _backend.use_numba():
-        import numba
-
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-
-
 # ----------------------------------------------------------------------------- the whole cloud
 
 
@@ -463,16 +301,18 @@ def detect_tiled(
     n = points.shape[0]
     timings: dict[str, float] = {}
     t = time.perf_counter()
-    if stats is None:
-        stats = cloud_stats(cloud, params)
+    cells = kd_cells(points, params.tile_points)
+    run = map_tiles or process_map()
+    if stats is None:  # reduced from the tiles' own statistics (featdet.tiled_stats)
+        from .tiled_stats import tiled_cloud_stats
+
+        stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
     timings["spacing"] = time.perf_counter() - t
     if progress is not None:
-        progress("spacing", 0.1)
-    cells = kd_cells(points, params.tile_points)
+        progress("spacing", STATS_SHARE)
     halo = first_halo(params, stats)
     tiles: dict[int, Tile] = {}
     todo = {i: halo for i in range(len(cells))}
-    run = map_tiles or process_map()
     tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
     # Filled as the tiles' results arrive (a result is dropped once copied: the parent
     # holds O(N) arrays once, not per tile as well).
@@ -481,6 +321,7 @@ def detect_tiled(
     score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
     halo_normals: dict[int, np.ndarray] = {}
     resolved = None
+    wall_points = 0
     tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
     done = 0
 
@@ -509,6 +350,7 @@ def detect_tiled(
             delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
             score[ids], boundary[ids] = res.boundary_score, res.boundary
             halo_normals[res.index] = res.halo_normals
+            wall_points += res.walls
             resolved = res.resolved if resolved is None else resolved
             if res.resolved != resolved:
                 raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
@@ -516,7 +358,7 @@ def detect_tiled(
                 tile_time[stage] = tile_time.get(stage, 0.0) + sec
             done += 1
             if progress is not None:
-                progress("tiles", 0.1 + 0.85 * done / len(cells))
+                progress("tiles", STATS_SHARE + (0.95 - STATS_SHARE) * done / len(cells))
         todo = wider
     if todo:  # an infinite halo (the whole cloud) always certifies
         raise RuntimeError(f"tiles {sorted(todo)} could not be certified")
@@ -526,8 +368,17 @@ def detect_tiled(
     t = time.perf_counter()
     if params.normals == "estimate":
         _reconcile_signs(used, tiles, halo_normals)
-    feature, saliency, resolved = one_round_selection(delta0, base_delta, resolved, stats)
+    # Memory: the selection's sort needs O(N) temporaries; the tile index, the halos and
+    # the base-scale δ⁰ (once the auto cut is read off it: the same cut, and the same α,
+    # as the selection's own auto_cut) are not needed any more.
+    del tiles, halo_normals, cells
+    cut_stats = stats
+    if resolved.alpha_mode == "auto" and stats.cut is None:
+        cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats)[1])
+    del base_delta
+    feature, saliency, resolved = one_round_selection(delta0, delta0, resolved, cut_stats)
     feature, resolved = creases(points, used, delta0, feature, resolved, stats)  # the whole cloud's points
+    del delta0
     # The ridge test reads the input points around each feature: one pass over the whole cloud.
     feature = thinned_band(cloud.points, used, feature, saliency, resolved, stats)
     timings["selection"] = time.perf_counter() - t
@@ -543,6 +394,8 @@ def detect_tiled(
         normals_estimated=params.normals == "estimate",
         params=resolved,
         timings=timings,
+        diagnostics=diagnostics_of(n, feature, boundary, params, resolved, stats,
+                                   wall_points / n if params.walls == "split" else None),
     )
 
 

@@ -25,7 +25,7 @@ import os
 import shutil
 import sqlite3
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,8 +62,9 @@ class JobCancelled(Exception):
     report, so a task stops between stages and inside long ones."""
 
 
-def _in_process_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
-    return [fn(item) for item in items]
+def _in_process_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+    # Lazy: the caller takes (and reports, so checks its cancel) one result at a time.
+    return map(fn, items)
 
 
 @dataclass(frozen=True)
@@ -103,14 +104,14 @@ class TaskContext:
     ``cancelled()``: True once the job must stop; checked at every report, which then
     raises :class:`JobCancelled`.  ``map(fn, items)``: run ``fn`` over ``items`` as
     sub-tasks (in this process here; as tasks of the same cluster under Dask) and return
-    the results in order: ``fn`` and the items must be picklable and should carry paths,
-    not arrays.  ``scratch_tag``: names this attempt's scratch directory (None: the
+    the results in order, lazily (an iterable): ``fn`` and the items must be picklable
+    and should carry paths, not arrays.  ``scratch_tag``: names this attempt's scratch directory (None: the
     single ``.results-partial``, where one attempt runs at a time).
     """
 
     report: Report
     cancelled: Callable[[], bool] = lambda: False
-    map: Callable[[Callable[[Any], Any], Iterable[Any]], list[Any]] = _in_process_map
+    map: Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]] = _in_process_map
     scratch_tag: str | None = None
 
     def progress(self, progress: float, message: str) -> None:
@@ -334,7 +335,7 @@ def run_pipeline(
     if declared is not None:  # known from the header: refuse before reading the body
         memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes,
                      memory_budget_mb=memory_budget_mb, extra_per_point=extra)
-    cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points)
+    cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points, keep=_scene_dims(parsed, truth, declared))
     n = len(cloud)
     radius_spacings = None
     if parsed.length_unit == "absolute":
@@ -399,6 +400,19 @@ def run_pipeline(
     files.atomic_write_bytes(partial / files.RESULT_JSON, json.dumps(document, separators=(",", ":")).encode())
     files.publish_results(partial, result_dir)
     return message
+
+
+def _scene_dims(parsed: Any, truth: str | None, declared: Any) -> set[str] | None:
+    """What of a large LAS/LAZ scene (tiled: more points than ``tile_points``) to read
+    besides the coordinates: the input normals and the ground truth, if used; None (all
+    dimensions) for any other cloud. The labelled LAS/LAZ result keeps every dimension
+    anyway (it re-reads the source); the PLY result of such a scene has x y z and labels."""
+    if declared is None or not parsed.tile_points or declared.points <= parsed.tile_points:
+        return None
+    keep = {"nx", "ny", "nz"} if parsed.normals == "input" else set()
+    if truth is not None:
+        keep |= {"red", "green", "blue"} if truth in ("color", "colour") else {truth}
+    return keep
 
 
 def _plain(d: dict[str, Any]) -> dict[str, Any]:
