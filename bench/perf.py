@@ -60,7 +60,7 @@ PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"], "noisy": []}
 #: Noise of the cloud each configuration runs on (a share of Fandisk's diagonal).
 CLOUD_NOISE = {"noisy": 0.003}
 STAGES = ["startup", "read", "spacing", "normals", "orientation", "neighbours", "weights",  # detect's order
-          "wide_scale", "round_1", "round_2", "round_3", "boundary", "write"]
+          "wide_scale", "round_1", "round_2", "round_3", "creases", "ridge", "boundary", "write"]
 #: (wall s, peak RSS MB) per size, defaults; 1M and 10M: issue #15's targets.
 TARGETS = {200_000: (1.5, None), 1_000_000: (2.0, 1536.0), 10_000_000: (20.0, 3072.0)}
 NOTES = [
