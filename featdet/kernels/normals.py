@@ -19,60 +19,9 @@ from .grid import id_dtype, ids
 _EDGE_EPS = 1e-9  # as featdet.normals
 
 
-@njit(**_PJIT)
-def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
-    """PCA of the first ``k`` neighbours of each row of ``nbr``.
-
-    Fills (when wanted) cen[i] = their centroid, nrm[i] = the unit eigenvector of the
-    smallest eigenvalue of their covariance (sign arbitrary), lmin[i] = that
-    eigenvalue of the covariance divided by k (a squared length, >= 0 up to
-    round-off). Sums are taken relative to p_i (precise far from the origin).
-    """
-    n = nbr.shape[0]
-    nch = min(n, 1024) if n > 0 else 1
-    for ch in prange(nch):
-        a = np.empty((3, 3))
-        v = np.empty((3, 3))
-        for i in range(ch * n // nch, (ch + 1) * n // nch):
-            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-            sx = sy = sz = 0.0
-            for t in range(k):
-                j = nbr[i, t]
-                sx += points[j, 0] - px
-                sy += points[j, 1] - py
-                sz += points[j, 2] - pz
-            mx, my, mz = sx / k, sy / k, sz / k
-            c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-            for t in range(k):
-                j = nbr[i, t]
-                dx = points[j, 0] - px - mx
-                dy = points[j, 1] - py - my
-                dz = points[j, 2] - pz - mz
-                c00 += dx * dx
-                c01 += dx * dy
-                c02 += dx * dz
-                c11 += dy * dy
-                c12 += dy * dz
-                c22 += dz * dz
-            if want_cen:
-                cen[i, 0] = px + mx
-                cen[i, 1] = py + my
-                cen[i, 2] = pz + mz
-            a[0, 0], a[0, 1], a[0, 2] = c00, c01, c02
-            a[1, 0], a[1, 1], a[1, 2] = c01, c11, c12
-            a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
-            lam, nx, ny, nz = _min_eig3(a, v)
-            if want_lmin:
-                lmin[i] = lam / k
-            if want_nrm:
-                nrm[i, 0] = nx
-                nrm[i, 1] = ny
-                nrm[i, 2] = nz
-
-
 @njit(inline="always", **_JIT)
-def _row_lmin(points, nbr, i, k, a, v):
-    """knn_pca's lmin of row ``i`` (its first ``k`` neighbours), the same operations."""
+def _row_centroid_offset(points, nbr, i, k):
+    """Centroid of row ``i``'s first ``k`` neighbours relative to p_i (precise far from the origin)."""
     px, py, pz = points[i, 0], points[i, 1], points[i, 2]
     sx = sy = sz = 0.0
     for t in range(k):
@@ -80,7 +29,13 @@ def _row_lmin(points, nbr, i, k, a, v):
         sx += points[j, 0] - px
         sy += points[j, 1] - py
         sz += points[j, 2] - pz
-    mx, my, mz = sx / k, sy / k, sz / k
+    return sx / k, sy / k, sz / k
+
+
+@njit(inline="always", **_JIT)
+def _row_covariance(points, nbr, i, k, mx, my, mz, a):
+    """Fills ``a`` with the scatter (k x covariance) of row ``i``'s first ``k`` neighbours."""
+    px, py, pz = points[i, 0], points[i, 1], points[i, 2]
     c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     for t in range(k):
         j = nbr[i, t]
@@ -96,8 +51,45 @@ def _row_lmin(points, nbr, i, k, a, v):
     a[0, 0], a[0, 1], a[0, 2] = c00, c01, c02
     a[1, 0], a[1, 1], a[1, 2] = c01, c11, c12
     a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
+
+
+@njit(inline="always", **_JIT)
+def _row_lmin(points, nbr, i, k, a, v):
+    """knn_pca's lmin of row ``i`` (its first ``k`` neighbours), the same operations."""
+    mx, my, mz = _row_centroid_offset(points, nbr, i, k)
+    _row_covariance(points, nbr, i, k, mx, my, mz, a)
     lam, _, _, _ = _min_eig3(a, v)
     return lam / k
+
+
+@njit(**_PJIT)
+def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
+    """PCA of the first ``k`` neighbours of each row of ``nbr``.
+
+    Fills (when wanted) cen[i] = their centroid, nrm[i] = the unit eigenvector of the
+    smallest eigenvalue of their covariance (sign arbitrary), lmin[i] = that
+    eigenvalue of the covariance divided by k (a squared length, >= 0 up to
+    round-off). Sums are taken relative to p_i (precise far from the origin).
+    """
+    n = nbr.shape[0]
+    nch = min(n, 1024) if n > 0 else 1
+    for ch in prange(nch):
+        a = np.empty((3, 3))
+        v = np.empty((3, 3))
+        for i in range(ch * n // nch, (ch + 1) * n // nch):
+            mx, my, mz = _row_centroid_offset(points, nbr, i, k)
+            _row_covariance(points, nbr, i, k, mx, my, mz, a)
+            if want_cen:
+                cen[i, 0] = points[i, 0] + mx
+                cen[i, 1] = points[i, 1] + my
+                cen[i, 2] = points[i, 2] + mz
+            lam, nx, ny, nz = _min_eig3(a, v)
+            if want_lmin:
+                lmin[i] = lam / k
+            if want_nrm:
+                nrm[i, 0] = nx
+                nrm[i, 1] = ny
+                nrm[i, 2] = nz
 
 
 @njit(**_PJIT)
