@@ -134,7 +134,7 @@ def medium(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def large(tmp_path_factory) -> Path:
-    return _cloud(tmp_path_factory.mktemp("clouds"), 360)  # 777,600 points: ~6 s
+    return _cloud(tmp_path_factory.mktemp("clouds"), 360)  # 777,600 points: ~3 s (defaults), ~6 s (paper)
 
 
 def _task_events(client: Client, job_id: str | None = None) -> list[dict]:
@@ -172,7 +172,8 @@ def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, clu
 
 
 def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events, medium, large):
-    busy = submit(c, large).json()["jobID"]  # keeps the other worker busy meanwhile
+    # The paper preset keeps the other worker busy meanwhile (>= 6 s; the defaults take ~3 s).
+    busy = submit(c, large, params={"preset": "paper"}).json()["jobID"]
     wait_for(c, busy, statuses=("running",), timeout=60)
     doomed = submit(c, medium).json()["jobID"]
     running = wait_for(c, doomed, statuses=("running", "successful", "failed"), timeout=60)
@@ -284,7 +285,9 @@ def _ends(events: Client, job_id: str) -> list[str]:
 
 def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server, cluster, events, medium,
                                                                        large):
-    slow = submit(c, large).json()["jobID"]
+    # The paper preset (r = 6 r̄, three rounds): the large cloud's detection takes >= 6 s
+    # on 2 threads, so the 3 s time limit below always stops it (the defaults take ~3 s).
+    slow = submit(c, large, params={"preset": "paper"}).json()["jobID"]
     assert wait_for(c, slow, statuses=("running", "successful", "failed"), timeout=60)["status"] == "running"
     server.stop()  # graceful: the running job is queued again and its task told to stop
     store = SQLiteJobStore(Path(server.env["FEATDET_STORE_PATH"]), server.data_dir)
@@ -295,8 +298,8 @@ def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server,
     finally:
         store.close()
     wait(lambda: _ends(events, slow) == ["cancelled"], 60, "the stopped service's task to stop")
-    # Never start a job twice from now on; a time limit the large cloud always passes (it
-    # runs >= 6 s) and the medium one does not reach before its worker is killed.
+    # Never start a job twice from now on; a time limit the slow job always passes and
+    # the medium one does not reach before its worker is killed.
     server.env.update(FEATDET_JOB_ATTEMPTS="1", FEATDET_JOB_TIMEOUT="3")
     server.start(same_port=True)
     info = wait_for(c, slow, timeout=60)  # the queued job runs again, on the restarted service
