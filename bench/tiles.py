@@ -174,21 +174,18 @@ NOTES = [
     "- Tiled = untiled: the labels of every point are compared; the statistics (spacing, noise) are "
     "computed once over the whole cloud and the cut once over all tiles' δ⁰, and each tile certifies its "
     "halo (README, *Large scenes*). The tiles' normals are oriented per tile and reconciled on the halos.",
-    "- Memory: when these rows were measured, a tiled run held the whole cloud's statistics pass (a "
-    "sorted copy and the 17-NN rows, ~200 bytes per point) and O(N) result arrays in the calling process, "
-    "plus one tile per worker process; the untiled run holds every stage's arrays for the whole cloud. "
-    "The statistics are now reduced from the tiles (`featdet/tiled_stats.py`): the calling process no "
-    "longer holds any k-NN row (*A LAZ scene on a Dask cluster* below measures it).",
-    "- Busy 100 % means other work competed for both cores during the whole run (load average 6-17 "
-    "from other jobs on this shared machine when these were measured): walls are then several times "
-    "the idle ones (*Speed and memory* above: 4.5 s at 1M, 39 s at 10M untiled), and the tiled and "
-    "untiled walls of a row are not comparable to each other either. The peaks and the labels do not "
-    "depend on the load.",
-    "- The speed targets (1M ≤ 2 s, 10M ≤ 20 s) are not met with or without tiles: on an idle machine "
-    "the untiled 1M run spends ~1 s in process start-up and kernel loading, ~0.35 s reading and writing, "
-    "and ~3 s detecting, of which the statistics pass (spatial order, the 17-NN query, two PCA "
-    "residual passes: ~1.3 CPU-s at 1M) and the MST orientation of the normals (~1.2 CPU-s) are the "
-    "largest; neither changed here.",
+    "- Memory: a tiled run's calling process holds the cloud, the per-point statistics values the "
+    "tiles send (`featdet/tiled_stats.py`: no k-NN row of the whole cloud) and the O(N) result arrays "
+    "(δ⁰, normals, boundary scores) for the one-round selection; each tile worker holds one tile with "
+    "its halo. The untiled run holds every stage's arrays for the whole cloud. *peak (sum)* adds the "
+    "process's and its tile workers' RSS (MB = 2^20 bytes), so a tiled run on one machine is not "
+    "smaller than an untiled one; a cluster worker's own peak is measured in *A LAZ scene on a Dask "
+    "cluster* below.",
+    "- *busy* is the share of both cores in use during the run, by anything (this process and its "
+    "tile workers included); the peaks and the labels do not depend on the load.",
+    "- The speed target 10M ≤ 20 s is not met with or without tiles: the statistics pass (spatial "
+    "order, the 17-NN query, the residual pass, the thin-wall split) is the largest stage untiled "
+    "(*Speed and memory* above gives every stage).",
     "- Time: tiling does not make a run faster on 2 cores: the statistics pass repeats the k-NN query "
     "the untiled run shares with the normals, and the halos add points. It bounds memory per worker, "
     "and lets the tiles of one cloud run on several machines (`featdet.tiling.dask_map`).",
