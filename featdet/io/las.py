@@ -114,6 +114,35 @@ def _property_name(name: str) -> str:
     return "_".join(name.split()) or "unnamed"
 
 
+def _opened_chunks(f: BinaryIO, size: int, fmt: str, max_points: int | None):
+    """The file's header checked, then (reader, n, chunks): ``chunks`` yields (start, stop,
+    chunk) in order and fails if the body holds more or fewer points than the header says."""
+    reader = _open(f, fmt)
+    try:
+        n = _check_header(reader, f, size, fmt).points
+        _check_max_points(n, max_points)
+        if n == 0:
+            raise CloudFormatError("the cloud has no points")
+    except BaseException:
+        reader.close()
+        raise
+
+    def chunks():
+        start = 0
+        for chunk in reader.chunk_iterator(CHUNK_POINTS):
+            stop = start + len(chunk)
+            if stop > n:
+                raise CloudFormatError(f"the {fmt.upper()} file holds more points than its header declares ({n:,})")
+            yield start, stop, chunk
+            start = stop
+        if start != n:
+            raise CloudFormatError(
+                f"truncated {fmt.upper()} file: the header declares {n:,} points but {start:,} could be read"
+            )
+
+    return reader, n, chunks()
+
+
 def read(f: BinaryIO, size: int, fmt: str, max_points: int | None, keep=None) -> PointCloud:
     """The cloud in the LAS/LAZ file ``f`` of ``size`` bytes, read in chunks.
 
@@ -122,21 +151,12 @@ def read(f: BinaryIO, size: int, fmt: str, max_points: int | None, keep=None) ->
     """
     if keep is not None:
         return _read_points(f, size, fmt, max_points, {_property_name(k) for k in keep})
-    with _open(f, fmt) as reader:
-        info = _check_header(reader, f, size, fmt)
-        n = info.points
-        _check_max_points(n, max_points)
-        if n == 0:
-            raise CloudFormatError("the cloud has no points")
-        header = reader.header
-        dims = [d for d in header.point_format.dimension_names if d not in ("X", "Y", "Z")]
+    reader, n, chunks = _opened_chunks(f, size, fmt, max_points)
+    with reader:
+        dims = [d for d in reader.header.point_format.dimension_names if d not in ("X", "Y", "Z")]
         coords = {axis: np.empty(n) for axis in "xyz"}
         props: dict[str, np.ndarray] = {}
-        start = 0
-        for chunk in reader.chunk_iterator(CHUNK_POINTS):
-            stop = start + len(chunk)
-            if stop > n:
-                raise CloudFormatError(f"the {fmt.upper()} file holds more points than its header declares ({n:,})")
+        for start, stop, chunk in chunks:
             for axis in "xyz":
                 coords[axis][start:stop] = np.asarray(chunk[axis], dtype=np.float64)
             for d in dims:
@@ -152,11 +172,6 @@ def read(f: BinaryIO, size: int, fmt: str, max_points: int | None, keep=None) ->
                 if key not in props:
                     props[key] = np.empty(n, dtype=values.dtype)
                 props[key][start:stop] = values
-            start = stop
-        if start != n:
-            raise CloudFormatError(
-                f"truncated {fmt.upper()} file: the header declares {n:,} points but {start:,} could be read"
-            )
     return _build_cloud({**coords, **props}, fmt)
 
 
@@ -164,19 +179,12 @@ def _read_points(f: BinaryIO, size: int, fmt: str, max_points: int | None, keep:
     """:func:`read` of the coordinates (straight into the (N, 3) array, chunk by chunk)
     and the dimensions in ``keep`` only: a scene's other dimensions are never held
     (a labelled LAS/LAZ result re-reads them from the source)."""
-    with _open(f, fmt) as reader:
-        n = _check_header(reader, f, size, fmt).points
-        _check_max_points(n, max_points)
-        if n == 0:
-            raise CloudFormatError("the cloud has no points")
+    reader, n, chunks = _opened_chunks(f, size, fmt, max_points)
+    with reader:
         dims = [d for d in reader.header.point_format.dimension_names if _property_name(d) in keep]
         points = np.empty((n, 3))
         props: dict[str, np.ndarray] = {}
-        start = 0
-        for chunk in reader.chunk_iterator(CHUNK_POINTS):
-            stop = start + len(chunk)
-            if stop > n:
-                raise CloudFormatError(f"the {fmt.upper()} file holds more points than its header declares ({n:,})")
+        for start, stop, chunk in chunks:
             for i, axis in enumerate("xyz"):
                 points[start:stop, i] = chunk[axis]
             for d in dims:
@@ -184,11 +192,6 @@ def _read_points(f: BinaryIO, size: int, fmt: str, max_points: int | None, keep:
                 if values.ndim == 1:
                     props.setdefault(_property_name(d), np.empty(n, dtype=values.dtype.newbyteorder("=")))
                     props[_property_name(d)][start:stop] = values
-            start = stop
-        if start != n:
-            raise CloudFormatError(
-                f"truncated {fmt.upper()} file: the header declares {n:,} points but {start:,} could be read"
-            )
     _check_finite(points, "coordinates", None)
     normals = None
     if all(k in props for k in ("nx", "ny", "nz")):
