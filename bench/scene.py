@@ -271,7 +271,7 @@ NOTES = [
     "job's worker peaks at 2.61 GB (10⁹ bytes; 2.43 GiB), 4 % over it in decimal units.",
     "- Where the job's worker memory is: the scene's coordinates only (read chunk by chunk straight into "
     "the (N, 3) array: 480 MB at 20M), the per-point statistics values the tiles send "
-    "(`featdet/tiled_stats.py`: no k-NN row of the whole cloud), then the tiles' results (δ⁰, base δ⁰, "
+    "(`featdet/tiling/stats.py`: no k-NN row of the whole cloud), then the tiles' results (δ⁰, base δ⁰, "
     "normals, boundary scores: ~45 bytes per point) and the tile index, for the one-round selection "
     "over all points and the writing; its idle footprint is ~0.27 GB. Its peak (sampled RSS: at the end "
     "of the tiles, before the writing) is ~117 bytes per point over the idle footprint. The tiles run "

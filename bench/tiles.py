@@ -175,7 +175,7 @@ NOTES = [
     "computed once over the whole cloud and the cut once over all tiles' δ⁰, and each tile certifies its "
     "halo (README, *Large scenes*). The tiles' normals are oriented per tile and reconciled on the halos.",
     "- Memory: a tiled run's calling process holds the cloud, the per-point statistics values the "
-    "tiles send (`featdet/tiled_stats.py`: no k-NN row of the whole cloud) and the O(N) result arrays "
+    "tiles send (`featdet/tiling/stats.py`: no k-NN row of the whole cloud) and the O(N) result arrays "
     "(δ⁰, normals, boundary scores) for the one-round selection; each tile worker holds one tile with "
     "its halo. The untiled run holds every stage's arrays for the whole cloud. *peak (sum)* adds the "
     "process's and its tile workers' RSS (MB = 2^20 bytes), so a tiled run on one machine is not "

@@ -9,7 +9,7 @@ round.
 :func:`detect` runs the stages of :mod:`featdet.stages` in order. The accuracy levers
 (docs/method.md, "Accuracy levers") sit inside the stage they change: the noise
 estimate σ̂ (spacing and noise), the noise-clipped projection of the points
-(denoising, :mod:`featdet.denoise`), a radius that may grow with σ̂ (neighbourhoods),
+(denoising, :mod:`featdet.levers.denoise`), a radius that may grow with σ̂ (neighbourhoods),
 the weight's statistic (weights), a second, wider scale at which a point must also be
 salient (first saliency, :func:`featdet.saliency.multiscale_saliency`) and α chosen
 from the first-round saliency (selection, :func:`featdet.stages.auto_cut`). With the
@@ -25,7 +25,7 @@ import numpy as np
 from .cloud import PointCloud
 from .params import DetectParams, parse_params
 from .result import Detection
-from .sheets import wall_rows_only
+from .levers.sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
                      boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, feature_schedule,
                      first_saliency,

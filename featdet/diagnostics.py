@@ -10,7 +10,7 @@ the service's results JSON) built by :func:`diagnose`:
   point's 16th neighbour): 1 for an even sampling, 1.3–1.5 for a random one, more where the
   density changes across the cloud;
 - ``thin_wall_share``: the share of points whose neighbourhood holds two faces of a thin
-  wall (``walls='split'``; :mod:`featdet.sheets`);
+  wall (``walls='split'``; :mod:`featdet.levers.sheets`);
 - ``labelled_share``: the share of points labelled feature or boundary;
 - ``warnings``: plain sentences, one per figure outside what the defaults were tuned on.
 

@@ -108,24 +108,24 @@ PRESETS["default"] = {
     # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
     # fixed alpha the paper still labels alpha*M such points on a plane; we do not.
     "min_saliency": 0.01,
-    # Thin walls (1-2 spacings): a ball keeps its point's own face (featdet/sheets.py).
+    # Thin walls (1-2 spacings): a ball keeps its point's own face (featdet/levers/sheets.py).
     "walls": "split",
     # ...and a wall point's noise is its own face's, with the face's curvature removed by
     # the two-scale rule (a curved wall's face is not flat: tm_round read 0.12 h of noise).
     "wall_noise": "two_scale",
     # Otsu's split must explain >= 70 % of the variance of delta (a unimodal sample's best
     # split explains <= 68 %): else the cut is taken again on the tail (curved shapes with
-    # few sharp edges; featdet.adaptive.separated_otsu).
+    # few sharp edges; featdet.levers.adaptive.separated_otsu).
     "cut_separation": 0.7,
     # Points near the cut on a crease of two flat faces (>= 30 deg) are features iff within
-    # 0.6 spacings of the faces' line (featdet/creases.py): the labelled bands are 0.8 mean
+    # 0.6 spacings of the faces' line (featdet/levers/creases.py): the labelled bands are 0.8 mean
     # NN spacings = 0.63 h either side of the line on the evenly sampled cadset clouds.
     "crease_band": 0.6,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
     # Noisy clouds: a feature point must lie within 0.8 spacings (the labelled band's
-    # half-width) of the ridge of saliency across its crease (featdet/ridge.py).
+    # half-width) of the ridge of saliency across its crease (featdet/levers/ridge.py).
     "ridge_band": 0.8,
 }
 

@@ -36,14 +36,14 @@ from typing import Callable
 import numpy as np
 
 from . import _backend
-from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
+from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale, feature_schedule,
                        _nearest_other_positive, _rows_plane_residuals, estimate_noise_wide, local_spacings,
                        plane_residual_pair, top_ranked)
 from .boundary import detect_boundary
 from .cloud import PointCloud
-from .creases import crease_bands
-from .denoise import clipped_projection
+from .levers.creases import crease_bands
+from .levers.denoise import clipped_projection
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order
@@ -52,8 +52,8 @@ from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
 from .saliency import (bilateral_weight, centroid_projection, centroid_projection_wide, multiscale_saliency,
                        weight_terms)
-from .ridge import RIDGE_FLOOR, RIDGE_REACH, thin_to_ridge
-from .sheets import (SHEET_K, Walls, face_noise_bound, keep_entries, own_face_mask, sheet_split,
+from .levers.ridge import RIDGE_FLOOR, RIDGE_REACH, thin_to_ridge
+from .levers.sheets import (SHEET_K, Walls, face_noise_bound, keep_entries, own_face_mask, sheet_split,
                      wall_candidates)
 from .splitting import SPLITTERS
 
@@ -278,7 +278,7 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
 def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, spacing: float,
                r16: np.ndarray | None = None) -> Walls | None:
     """``walls='split'``: the points whose k-NN patch is two faces of a thin wall
-    (:func:`featdet.sheets.sheet_split`); None when off or without k-NN rows (``r16``: given residuals)."""
+    (:func:`featdet.levers.sheets.sheet_split`); None when off or without k-NN rows (``r16``: given residuals)."""
     if params.walls != "split" or knn_all is None:
         return None
     # Only patches with some height spread can hold two faces (speed: the split costs
@@ -483,7 +483,7 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
 def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: np.ndarray,
             resolved: ResolvedParams, stats: CloudStats, tree=None):
     """``crease_band`` (a point near the cut on a two-plane crease is a feature iff near its line)
-    and ``smooth_residual`` (none on a smooth patch): :func:`featdet.creases.crease_bands`, on
+    and ``smooth_residual`` (none on a smooth patch): :func:`featdet.levers.creases.crease_bands`, on
     noise-free clouds. Returns the labels and ``resolved`` with α used = the share labelled."""
     cut = resolved.saliency_threshold_abs
     if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0) and cut is not None and stats.noise == 0):
@@ -577,7 +577,7 @@ def structure_to_detail(points, normals, weight, indptr, indices, params: Resolv
 def thinned_band(points: np.ndarray, normals: np.ndarray, feature: np.ndarray, saliency: np.ndarray,
                  resolved: ResolvedParams, stats: CloudStats, tree=None) -> np.ndarray:
     """``ridge_band`` on a noisy cloud (σ̂ > 0): the features within ``ridge_band`` of the
-    ridge of δ (:mod:`featdet.ridge`; ``points`` = the input ones, not the denoised)."""
+    ridge of δ (:mod:`featdet.levers.ridge`; ``points`` = the input ones, not the denoised)."""
     if not (resolved.ridge_band > 0 and stats.noise > 0 and feature.any()):
         return feature
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0

@@ -7,9 +7,9 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.adaptive import (auto_alpha, completed_schedule, density_spacing, estimate_noise,
+from featdet.levers.adaptive import (auto_alpha, completed_schedule, density_spacing, estimate_noise,
                               otsu_threshold)
-from featdet.denoise import clipped_projection
+from featdet.levers.denoise import clipped_projection
 from featdet.detector import feature_schedule
 from featdet.errors import ParameterError
 from featdet.metrics import score
@@ -244,7 +244,7 @@ def _sphere(n=6000, radius=1.0, sigma=0.0, seed=0):
 
 
 def test_two_scale_noise_ignores_curvature_and_keeps_the_noise():
-    from featdet.adaptive import estimate_noise_two_scale
+    from featdet.levers.adaptive import estimate_noise_two_scale
     # A noise-free, strongly curved surface: the plane residual is curvature, not noise.
     ball = _sphere(4000, radius=0.2)
     idx = knn(ball, 17)
@@ -269,7 +269,7 @@ def test_noise_model_changes_only_the_estimate():
 
 
 def test_wide_noise_keeps_growing_where_the_two_scale_estimate_saturates():
-    from featdet.adaptive import NOISE_WIDE_GAIN, estimate_noise_two_scale, estimate_noise_wide
+    from featdet.levers.adaptive import NOISE_WIDE_GAIN, estimate_noise_two_scale, estimate_noise_wide
     # Noise of sigma = 0.5, 1 and 2 spacings on a plane (h = 1/sqrt(n)): the 8/16 estimate
     # gives 0.52, 0.30, 0.17 of sigma (it hardly moves), the 16/32 one 0.82, 0.63, 0.40.
     n = 6000
@@ -294,7 +294,7 @@ def test_wide_noise_keeps_growing_where_the_two_scale_estimate_saturates():
 
 
 def test_wide_noise_is_zero_below_the_gate():
-    from featdet.adaptive import NOISE_GATE, estimate_noise_wide
+    from featdet.levers.adaptive import NOISE_GATE, estimate_noise_wide
     ball = _sphere(4000, radius=0.2)  # noise-free and curved: the shape is not noise
     idx = knn(ball, 33)
     assert estimate_noise_wide(ball, idx, density_spacing(ball, idx)) == 0.0

@@ -1,4 +1,4 @@
-"""Creases located by two planes (featdet.creases, crease_band): where the rule must act and
+"""Creases located by two planes (featdet.levers.creases, crease_band): where the rule must act and
 where it must not."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.creases import (CREASE_K, ambiguous_rows, crease_bands, two_plane_fit,
+from featdet.levers.creases import (CREASE_K, ambiguous_rows, crease_bands, two_plane_fit,
                              two_plane_fit_reference)
 from featdet.neighbors import knn
 
@@ -117,7 +117,7 @@ def test_crease_bands_leaves_labels_alone_without_ambiguous_points():
 
 
 def test_quadric_residuals_equal_the_reference():
-    from featdet.creases import quadric_residuals, quadric_residuals_reference
+    from featdet.levers.creases import quadric_residuals, quadric_residuals_reference
 
     cloud = synthetic.cube(4000, seed=10)
     rows = np.arange(0, 4000, 11)
@@ -127,7 +127,7 @@ def test_quadric_residuals_equal_the_reference():
 
 
 def test_a_smooth_patch_fits_one_quadric_and_a_crease_does_not():
-    from featdet.creases import quadric_residuals
+    from featdet.levers.creases import quadric_residuals
 
     # A cylinder of radius 5 spacings (a hole's kind) is smooth: its patches fit one quadric.
     cyl = synthetic.cylinder(30000, seed=11, radius=0.5, height=1.0)

@@ -7,7 +7,7 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.adaptive import class_distance, otsu_threshold, separated_otsu, split_separation
+from featdet.levers.adaptive import class_distance, otsu_threshold, separated_otsu, split_separation
 
 
 def test_separation_and_distance_by_hand():

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import featdet
-from featdet import _backend, adaptive, neighbors, normals, synthetic
-from featdet.sheets import keep_entries
+from featdet import _backend, neighbors, normals, synthetic
+from featdet.levers import adaptive
+from featdet.levers.sheets import keep_entries
 
 BACKENDS = ["numpy"] + (["numba"] if _backend.HAVE_NUMBA else [])
 needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not installed")
@@ -119,7 +120,7 @@ def test_detect_keeps_its_labels_with_int64_neighbours(backend, monkeypatch):
 
 
 def test_wall_rows_only_keep_the_own_face_mask(backend):
-    from featdet.sheets import own_face_mask, sheet_split, wall_rows_only
+    from featdet.levers.sheets import own_face_mask, sheet_split, wall_rows_only
 
     rng = np.random.default_rng(7)
     xy = rng.random((3000, 2)) * 20

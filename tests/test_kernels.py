@@ -13,7 +13,8 @@ import pytest
 import brute
 
 import featdet
-from featdet import _backend, adaptive, boundary, denoise, neighbors, normals, saliency, splitting, synthetic
+from featdet import _backend, boundary, neighbors, normals, saliency, splitting, synthetic
+from featdet.levers import adaptive, denoise
 
 BACKENDS = ["numpy"] + (["numba"] if _backend.HAVE_NUMBA else [])
 needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not installed")

@@ -1,4 +1,4 @@
-"""The ridge test of noisy clouds (``ridge_band``, featdet/ridge.py)."""
+"""The ridge test of noisy clouds (``ridge_band``, featdet/levers/ridge.py)."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 
 import featdet
 from featdet.params import PRESETS, parse_params
-from featdet.ridge import ridge_distance, ridge_distance_reference, thin_to_ridge
+from featdet.levers.ridge import ridge_distance, ridge_distance_reference, thin_to_ridge
 
 
 def noisy_crease(n, sigma, turn_deg=90.0, seed=0):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from featdet import adaptive
+from featdet.levers import adaptive
 from featdet.mesh import fandisk
 from featdet.neighbors import knn, spatial_order
 

@@ -1,4 +1,4 @@
-"""The global statistics of a tiled cloud, reduced from its tiles (featdet.tiled_stats),
+"""The global statistics of a tiled cloud, reduced from its tiles (featdet.tiling.stats),
 the diagnostics of a tiled run, and stopping a run between tiles and between rounds."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import featdet
 from featdet.mesh import fandisk
 from featdet.params import parse_params
 from featdet.stages import cloud_stats
-from featdet.tiled_stats import StatsTask, run_stats_tile, tiled_cloud_stats, wide_sample
+from featdet.tiling.stats import StatsTask, run_stats_tile, tiled_cloud_stats, wide_sample
 from featdet.tiling import kd_cells, tile_of
 
 

@@ -1,4 +1,4 @@
-"""Thin walls (featdet.sheets, walls='split'): the two faces of a wall told apart."""
+"""Thin walls (featdet.levers.sheets, walls='split'): the two faces of a wall told apart."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 
 import featdet
 import featdet.synthetic  # (featdet does not import it)
-from featdet.adaptive import density_spacing, estimate_noise_two_scale
+from featdet.levers.adaptive import density_spacing, estimate_noise_two_scale
 from featdet.neighbors import knn, radius_neighbors
-from featdet.sheets import SHEET_K, keep_entries, own_face_mask, sheet_split, sheet_split_reference
+from featdet.levers.sheets import SHEET_K, keep_entries, own_face_mask, sheet_split, sheet_split_reference
 
 
 def jittered_grid(n: int, rng: np.random.Generator, jitter: float = 0.3) -> np.ndarray:
@@ -119,8 +119,8 @@ def test_paper_preset_keeps_walls_off():
 
 
 def test_the_residual_gate_skips_no_wall():
-    from featdet.adaptive import _rows_plane_residuals
-    from featdet.sheets import wall_candidates
+    from featdet.levers.adaptive import _rows_plane_residuals
+    from featdet.levers.sheets import wall_candidates
 
     for pts in (thin_plate(), featdet.synthetic.cube(6000, seed=0).points, plane(40, noise=0.2)):
         idx = knn(pts, SHEET_K + 1)
@@ -199,7 +199,7 @@ def curved_wall(radius: float = 8.0, thickness: float = 1.4, height: int = 30, n
 
 
 def test_face_noise_equals_its_reference():
-    from featdet.sheets import FACE_K_WIDE, face_noise, face_noise_reference
+    from featdet.levers.sheets import FACE_K_WIDE, face_noise, face_noise_reference
 
     for pts in (curved_wall(height=10), thin_plate(12, noise=0.03, seed=4)):
         idx = knn(pts, SHEET_K + 1)
@@ -224,7 +224,7 @@ def test_a_curved_wall_reads_as_noise_free():
 def test_face_noise_still_sees_the_noise_of_a_wall():
     # Noise small enough for the faces to stay flat (walls found): the own face's two-scale
     # residual is that noise, not 0 (the rule removes curvature, not noise).
-    from featdet.sheets import FACE_K_WIDE, face_noise
+    from featdet.levers.sheets import FACE_K_WIDE, face_noise
 
     sigma = 0.05
     pts = thin_plate(40, noise=sigma, seed=5)

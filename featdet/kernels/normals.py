@@ -1,5 +1,5 @@
 """PCA of kNN rows (normals, local planes, plane residuals) and the MST orientation of
-normals (behind featdet.normals, featdet.denoise and featdet.adaptive).
+normals (behind featdet.normals, featdet.levers.denoise and featdet.levers.adaptive).
 
 Orientation: Borůvka's MST directly on the kNN rows, in parallel over row blocks,
 then a BFS.
@@ -144,7 +144,7 @@ def pca_normals(points, nbr):
 
 
 def local_planes(points, nbr):
-    """Centroids and unit PCA normals of the kNN rows (featdet.denoise.local_planes)."""
+    """Centroids and unit PCA normals of the kNN rows (featdet.levers.denoise.local_planes)."""
     points, nbr, k = _pca_args(points, nbr, None)
     cen = np.empty((points.shape[0], 3))
     nrm = np.empty((points.shape[0], 3))
@@ -155,7 +155,7 @@ def local_planes(points, nbr):
 
 def plane_residuals(points, nbr, k):
     """sqrt of the smallest covariance eigenvalue of the first k neighbours
-    (featdet.adaptive.plane_residuals)."""
+    (featdet.levers.adaptive.plane_residuals)."""
     points, nbr, k = _pca_args(points, nbr, k)
     lmin = np.empty(points.shape[0])
     if k:

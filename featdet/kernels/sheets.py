@@ -1,4 +1,4 @@
-"""Thin walls (behind featdet.sheets.sheet_split and own_face_mask): the two-group
+"""Thin walls (behind featdet.levers.sheets.sheet_split and own_face_mask): the two-group
 split of each k-NN patch's heights and the own-face entries of the radius balls,
 one point per iteration with no temporaries (the NumPy path gathers (C, k, 3)
 blocks and sorts, sums and eigen-decomposes them in several passes).
@@ -18,7 +18,7 @@ from .eigen import _min_eig3
 @njit(inline="always", **_JIT)
 def _pca_normal(nb, weight, m, a, v):
     """Normal (smallest-eigenvalue eigenvector) of the first ``m`` rows of ``nb``
-    (k, 3), weighted by ``weight`` (k,) (0/1: a subset), as featdet.sheets._pca_normal."""
+    (k, 3), weighted by ``weight`` (k,) (0/1: a subset), as featdet.levers.sheets._pca_normal."""
     sw = 0.0
     for t in range(m):
         sw += weight[t]
@@ -53,7 +53,7 @@ def _heights(nb, k, nx, ny, nz, h):
 
 @njit(inline="always", **_JIT)
 def _best_split(h, k, min_points, hs, cs, cs2):
-    """Otsu's two-group split of the heights ``h`` (k,), as featdet.sheets._best_split:
+    """Otsu's two-group split of the heights ``h`` (k,), as featdet.levers.sheets._best_split:
     (eta, gap, cut, own group's variance, other group's variance, total variance)."""
     for t in range(k):  # insertion sort (k ~ 16)
         x = h[t]
@@ -103,7 +103,7 @@ def _best_split(h, k, min_points, hs, cs, cs2):
 @njit(**_PJIT)
 def sheet_split_rows(points, knn, rows, k, spacing, flatness, min_gap, min_points, refits,
                      wall, normal, cut, spread):
-    """featdet.sheets.sheet_split of the points ``rows`` (M,) of int64, with ``knn``
+    """featdet.levers.sheets.sheet_split of the points ``rows`` (M,) of int64, with ``knn``
     (N, K) of int64, K >= k >= 2; fills wall (N,) bool, normal (N, 3), cut (N,),
     spread (N,) at those rows (the others are left as they are)."""
     n = rows.shape[0]
@@ -163,7 +163,7 @@ def sheet_split_rows(points, knn, rows, k, spacing, flatness, min_gap, min_point
 
 @njit(**_PJIT)
 def own_face_csr(points, indptr, indices, wall, normal, cut, keep):
-    """featdet.sheets.own_face_mask: keep[e] = False for the entries of a wall point's
+    """featdet.levers.sheets.own_face_mask: keep[e] = False for the entries of a wall point's
     ball (CSR ``indptr`` int64, ``indices`` int32) off its own face; other entries are
     left as they are."""
     n = indptr.shape[0] - 1

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .neighbors import radius_neighbors, row_chunks, row_ids, sub_csr
-from .saliency import segment_sum
+from ..neighbors import radius_neighbors, row_chunks, row_ids, sub_csr
+from ..saliency import segment_sum
 
 #: Radius of the ball the ridge is fitted in, in spacings: it must reach past the ridge
 #: for a point up to a noisy ball radius (r ≈ 2.2 spacings at σ̂ ≈ 0.35) beside it, so

@@ -93,7 +93,7 @@ def dask_map(client, in_flight: int | None = None, exclude: tuple[str, ...] = ()
 
 def _init_worker(threads: int) -> None:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    from . import _backend
+    from .. import _backend
 
     if _backend.use_numba():
         import numba

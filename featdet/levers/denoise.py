@@ -4,7 +4,7 @@ The ``denoise`` lever. Each point moves along the PCA normal of its k nearest
 neighbours towards their least-squares plane, by its signed height
 ``h_i = (p_i − c_i)·n_i`` (``c_i`` the neighbours' centroid) **clipped to**
 ``±limit``, with ``limit = denoise · σ̂`` (σ̂ from
-:func:`featdet.adaptive.estimate_noise`)::
+:func:`featdet.levers.adaptive.estimate_noise`)::
 
     p_i' = p_i − clip(h_i, −limit, limit) · n_i
 
@@ -22,12 +22,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _backend
+from .. import _backend
 
 
 def _kernels():
     """The compiled kernels behind this module (imports Numba: numba backend only)."""
-    from .kernels import normals
+    from ..kernels import normals
 
     return normals
 

@@ -29,13 +29,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import _backend
-from .neighbors import knn, row_ids
+from .. import _backend
+from ..neighbors import knn, row_ids
 
 
 def _kernels():
     """The compiled kernels behind this module (imports Numba: numba backend only)."""
-    from .kernels import sheets
+    from ..kernels import sheets
 
     return sheets
 
@@ -356,7 +356,7 @@ def face_noise(points: np.ndarray, walls: Walls, knn_wide: np.ndarray, rows: np.
     A curved wall's own face is not flat: the spread of its heights (``walls.spread``)
     grows with the face's curvature, which the noise estimate then reads as noise
     (``tm_round``, a ring 1.4 spacings thick: 0.12 spacings of "noise" on a noise-free
-    cloud). The cure is the two-scale estimate of :func:`featdet.adaptive.estimate_noise_two_scale`
+    cloud). The cure is the two-scale estimate of :func:`featdet.levers.adaptive.estimate_noise_two_scale`
     on the own face alone: the residual R_a of the own-face points among the ``k``
     nearest and R_b of those among the ``FACE_K_WIDE`` nearest (``n_a``, ``n_b`` points);
     noise barely grows between the two (``R_b² ≈ 1.5 R_a²``), a curved face's residual

@@ -290,7 +290,7 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
     tree : cKDTree, optional
         Of ``points`` (built when needed if not given).
     """
-    from .neighbors import knn  # (kept local: this module is otherwise NumPy only)
+    from ..neighbors import knn  # (kept local: this module is otherwise NumPy only)
 
     if points.shape[0] < CREASE_K:
         return feature

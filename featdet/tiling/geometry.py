@@ -1,6 +1,6 @@
 """The geometry of tiles: kd cells, a tile's core and halo, the distances that certify it.
 
-Used by :mod:`featdet.tiling` (the detection of a tile) and :mod:`featdet.tiled_stats`
+Used by :mod:`featdet.tiling` (the detection of a tile) and :mod:`featdet.tiling.stats`
 (its statistics).
 """
 

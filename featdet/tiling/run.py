@@ -8,7 +8,7 @@ not local are done once, over the whole cloud, by the caller's process:
 
 1. the global statistics (:class:`~featdet.stages.CloudStats`: spacing, noise), reduced
    from per-point values each tile computes for its core points
-   (:mod:`featdet.tiled_stats`: the untiled values exactly), then passed to every tile;
+   (:mod:`featdet.tiling.stats`: the untiled values exactly), then passed to every tile;
 2. the cut: each tile returns δ⁰ (and the base-scale δ the auto cut reads) of its core
    points; the selection (:func:`featdet.stages.selection`, one round) then runs on the
    concatenated arrays, so the auto cut (Otsu's threshold of all points) and α are
@@ -50,13 +50,13 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from .cloud import PointCloud
-from .params import DetectParams, ResolvedParams
-from .result import Detection
-from .tile_geometry import (Tile, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
+from ..cloud import PointCloud
+from ..params import DetectParams, ResolvedParams
+from ..result import Detection
+from .geometry import (Tile, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
                             kd_cells, tile_of)
-from .tile_maps import dask_map, process_map  # noqa: F401 (the map functions, re-exported)
-from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
+from .maps import dask_map, process_map  # noqa: F401 (the map functions, re-exported)
+from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
                      boundary_points,
                      checked_cloud, creases, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
                      neighbourhoods, normals_of, one_round_selection, spatially_ordered, thinned_band, weights, _knn_width,
@@ -109,7 +109,7 @@ class TileResult:
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
-# ----------------------------------------------------------------------------- tiles (featdet.tile_geometry)
+# ----------------------------------------------------------------------------- tiles (featdet.tiling.geometry)
 
 
 def reach_lengths(params: DetectParams, stats: CloudStats) -> tuple[float, float, float]:
@@ -303,8 +303,8 @@ def detect_tiled(
     t = time.perf_counter()
     cells = kd_cells(points, params.tile_points)
     run = map_tiles or process_map()
-    if stats is None:  # reduced from the tiles' own statistics (featdet.tiled_stats)
-        from .tiled_stats import tiled_cloud_stats
+    if stats is None:  # reduced from the tiles' own statistics (featdet.tiling.stats)
+        from .stats import tiled_cloud_stats
 
         stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
     timings["spacing"] = time.perf_counter() - t

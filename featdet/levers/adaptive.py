@@ -30,12 +30,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _backend
+from .. import _backend
 
 
 def _kernels():
     """The compiled kernels behind this module (imports Numba: numba backend only)."""
-    from .kernels import normals
+    from ..kernels import normals
 
     return normals
 
@@ -142,7 +142,7 @@ def _two_scale_noise(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, face
     """Median over the rows of ``nbr`` of σ_i from the residuals of ka and kb neighbours:
     σ_i² = R_a² − ka² b² with b² = (R_b² − g R_a²)/(kb² − g ka²), clipped to [0, R_a²].
 
-    ``face`` = (wall, spread) of :func:`featdet.sheets.sheet_split`: a point on a thin wall
+    ``face`` = (wall, spread) of :func:`featdet.levers.sheets.sheet_split`: a point on a thin wall
     has residuals that measure the wall's thickness, and its own face's spread measures
     noise and that face's curvature (a curved wall); both bound its noise from above, so
     it gets the smaller.

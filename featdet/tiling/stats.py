@@ -37,18 +37,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE,
+from ..levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE,
                        NOISE_WIDE_GAIN, local_spacings, neighbour_distances, plane_residual_pair, plane_residuals,
                        two_scale_variances)
-from .diagnostics import spacing_variation
-from .sheets import SHEET_K
-from .errors import CloudFormatError
-from .neighbors import knn, spatial_order
-from .params import DetectParams
-from .tile_geometry import _core_distance, _outside_distance, _widened, tile_of
-from .stages import (CloudStats, Progress, _curvature_corrected, _knn_width, _needs_knn, _needs_noise,
+from ..diagnostics import spacing_variation
+from ..levers.sheets import SHEET_K
+from ..errors import CloudFormatError
+from ..neighbors import knn, spatial_order
+from ..params import DetectParams
+from .geometry import _core_distance, _outside_distance, _widened, tile_of
+from ..stages import (CloudStats, Progress, _curvature_corrected, _knn_width, _needs_knn, _needs_noise,
                      spatially_ordered, thin_walls)
-from .cloud import PointCloud
+from ..cloud import PointCloud
 
 #: Points of the sample that sizes the first halo of pass 1 (before the spacing is known).
 HALO_SAMPLE = 200_000
@@ -87,7 +87,7 @@ class StatsResult:
 
 def _needed(points, which, rows, lo, hi, halo) -> float | None:
     """None when the k nearest neighbours in the tile of the points ``which`` (their rows:
-    ``rows``) are the cloud's (see :func:`featdet.tiling._certify_knn`), else a wider halo."""
+    ``rows``) are the cloud's (see :func:`featdet.tiling.run._certify_knn`), else a wider halo."""
     if rows is None or rows.shape[0] == 0 or rows.shape[1] == 0:
         return None
     at = points[which]
@@ -228,7 +228,7 @@ def _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, sha
 def tiled_cloud_stats(points: np.ndarray, params: DetectParams, cells, map_tiles,
                       progress: Progress | None = None, share=(0.0, 0.3)) -> CloudStats:
     """:func:`featdet.stages.cloud_stats` of ``points``, computed in the tiles ``cells``
-    (:func:`featdet.tiling.kd_cells`) through ``map_tiles`` and reduced here.
+    (:func:`featdet.tiling.geometry.kd_cells`) through ``map_tiles`` and reduced here.
 
     Raises
     ------
@@ -276,7 +276,7 @@ def tiled_cloud_stats(points: np.ndarray, params: DetectParams, cells, map_tiles
 
 
 def _wide(small: float, spacing: float, sig2: np.ndarray, n: int) -> float:
-    """:func:`featdet.adaptive.estimate_noise_wide` from the sampled points' σ_i²."""
+    """:func:`featdet.levers.adaptive.estimate_noise_wide` from the sampled points' σ_i²."""
     if not small >= NOISE_GATE * spacing:
         return 0.0
     if min(NOISE_K_WIDEST + 1, n) <= NOISE_K_WIDEST or sig2.size == 0:

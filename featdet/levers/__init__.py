@@ -1,0 +1,13 @@
+"""The levers beyond the paper: choices read from the data, each a named option of
+:class:`featdet.params.DetectParams` that ``preset='paper'`` turns off (docs/method.md).
+
+- :mod:`.adaptive`: the noise level, the share α of feature points and the auto cut;
+- :mod:`.denoise`: noise-clipped projection (``denoise``);
+- :mod:`.sheets`: the two faces of a thin wall told apart (``walls``, ``wall_noise``);
+- :mod:`.creases`: a crease's band measured from its two planes (``crease_band``,
+  ``smooth_residual``);
+- :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).
+
+Each module keeps its NumPy reference beside the fast path; the stages of
+:mod:`featdet.stages` call them.
+"""
