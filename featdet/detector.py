@@ -23,6 +23,7 @@ import dataclasses
 import numpy as np
 
 from .cloud import PointCloud
+from .neighbors import take_rows
 from .params import DetectParams, parse_params
 from .result import Detection
 from .levers.sheets import wall_rows_only
@@ -115,7 +116,7 @@ def _in_input_order(result: Detection, perm: np.ndarray) -> Detection:
     inverse = np.empty_like(perm)
     inverse[perm] = np.arange(perm.size)
     per_point = {
-        f.name: getattr(result, f.name)[inverse]
+        f.name: take_rows(getattr(result, f.name), inverse)
         for f in dataclasses.fields(result)
         if isinstance(getattr(result, f.name), np.ndarray) and getattr(result, f.name).shape[:1] == perm.shape
     }

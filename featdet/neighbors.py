@@ -73,8 +73,9 @@ def mean_spacing(points: np.ndarray, tree: cKDTree | None = None) -> float:
 def knn(points: np.ndarray, k: int, tree: cKDTree | None = None, rows: np.ndarray | None = None) -> np.ndarray:
     """Indices of the ``k`` nearest neighbours of each point, itself included.
 
-    ``rows``: only those points' neighbours (a KD-tree query on both backends, the tree
-    built if not given), shape (len(rows), min(k, N)).
+    ``rows``: only those points' neighbours, shape (len(rows), min(k, N)): a KD-tree query
+    (the tree built if not given) on the NumPy backend, the kNN grid's search for those
+    points on the numba one (no tree: its build is the larger cost); the same neighbours.
 
     Returns
     -------
@@ -83,6 +84,8 @@ def knn(points: np.ndarray, k: int, tree: cKDTree | None = None, rows: np.ndarra
         CSR balls': half the memory of int64, 680 MB at 10M points and k = 17.)
     """
     dtype = np.int32 if points.shape[0] < 2**31 else np.int64
+    if rows is not None and _backend.use_numba():
+        return _kernels().knn_rows(points, k, rows)
     if rows is not None:
         tree = tree if tree is not None else build_tree(points)
         k = min(k, points.shape[0])
@@ -195,6 +198,16 @@ def spatial_order(points: np.ndarray) -> np.ndarray:
         for axis in range(3):
             key |= ((q[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
     return np.argsort(key, kind="stable")
+
+
+def take_rows(a: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    """``a[perm]`` (rows of ``a`` in the order ``perm``), gathered in parallel on the numba
+    backend for large (N, 3) float64 arrays (the same values)."""
+    if _backend.use_numba():
+        from .kernels import grid
+
+        return grid.take_rows(a, perm)
+    return a[perm]
 
 
 def row_ids(indptr: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ from .levers.creases import crease_bands
 from .levers.denoise import clipped_projection
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
-from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order
+from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
 from .normals import check_normals, covariance_normals, orient_mst
 from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
@@ -206,10 +206,10 @@ def spatially_ordered(cloud: PointCloud, normals: np.ndarray | None):
     """
     points = cloud.points
     perm = spatial_order(points)
-    points = points[perm]
+    points = take_rows(points, perm)
     normals = cloud.normals if normals is None else normals
     if normals is not None and np.shape(normals)[:1] == perm.shape:
-        normals = np.asarray(normals)[perm]
+        normals = take_rows(np.asarray(normals), perm)
     tree = None if _backend.use_numba() else build_tree(points)
     return points, perm, normals, tree
 
@@ -321,7 +321,7 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
 def _check_extent(points: np.ndarray, spaced: bool) -> None:
     if not spaced:
         raise CloudFormatError("degenerate cloud: all points coincide with a neighbour (mean spacing is 0)")
-    if np.ptp(points, axis=0).max() <= 0:
+    if not (points != points[0]).any():  # (np.ptp(points, axis=0).max() <= 0, contiguous: speed)
         raise CloudFormatError("degenerate cloud: all points are equal")
 
 

@@ -15,7 +15,8 @@ from numba import njit, prange
 
 from ._jit import _JIT, _PJIT
 from .grid import (Grid, KNN_OCCUPANCY, _block_ranges, _buf_count, _buf_d2, _gather_cell, _gather_key, _grid_for_knn,
-                   _key_cell, _query_cells_valid, _scan_buffers, _unique_sorted, cell_keys, id_dtype)
+                   _key_cell, _query_cells_valid, _scan_buffers, _unique_sorted, cell_keys, id_dtype,
+                   stable_argsort)
 from .sort import _sort_pairs
 
 
@@ -96,7 +97,7 @@ def _query_cells(grid, queries):
         return grid.sp, grid.ukeys, grid.cstart, grid.order
     qs = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
     keys = cell_keys(qs, grid.params, grid.dims)
-    qrow = np.argsort(keys, kind="stable")
+    qrow = stable_argsort(keys)
     qkeys, qstart = _unique_sorted(keys[qrow])
     return np.ascontiguousarray(qs[qrow].T), qkeys, qstart, qrow
 
@@ -170,8 +171,10 @@ MAX_RING = 4
 
 
 @njit(**_PJIT)
-def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
-    """k nearest of every sorted point (itself included), rows out[order[a]].
+def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo, slot, ring0):
+    """k nearest of every sorted point (itself included), rows out[order[a]]; with a
+    ``slot`` array (size N, else size 0), of the points with slot[order[a]] >= 0 only,
+    rows out[slot[order[a]]] (and todo alike).
 
     Any point closer than R h to a query lies in the cells within ring R of its
     cell. Candidates of the 3x3x3 block closer than h are compacted (branch-free)
@@ -180,15 +183,20 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
     KNN_REACH h are ranked first: fewer insertions, rarely too few.) Rings stop at
     MAX_RING: a query still unsettled gets todo[order[a]] = 1 (else 0), its row is
     left to the caller.
+
+    ``ring0`` (1 or 2, at most the grid's padding): the first block is the cells within
+    ``ring0`` of the query's (3x3x3 or 5x5x5: 2 for k well above the cells' occupancy),
+    its candidates within KNN_REACH ring0 h ranked first.
     """
     nc = ukeys.size
     nch = min(nc, 1024) if nc > 0 else 1
     max_ring = max(dims[0], max(dims[1], dims[2]))  # covers every cell
     h_in = h * (1.0 - 1e-12)
-    thr = (KNN_REACH * h_in) ** 2
+    thr = (KNN_REACH * ring0 * h_in) ** 2
     X, Y, Z = sp[0], sp[1], sp[2]
+    some = slot.size > 0
     for ch in prange(nch):
-        offs, rlo1, rhi1, clo, chi, bx, by, bz, bi = _scan_buffers(dims, 1)
+        offs, rlo1, rhi1, clo, chi, bx, by, bz, bi = _scan_buffers(dims, ring0)
         d2, cd, ci = _pair_buffers(bx.size)
         capr = 64
         rlo = np.empty(capr, dtype=np.int64)
@@ -196,12 +204,20 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
         bd = np.empty(k)
         bj = np.empty(k, dtype=np.int64)
         for c in range(ch * nc // nch, (ch + 1) * nc // nch):
+            if some:  # only the cells holding a wanted point
+                wanted = False
+                for a in range(cstart[c], cstart[c + 1]):
+                    wanted |= slot[order[a]] >= 0
+                if not wanted:
+                    continue
             cx, cy, cz = _key_cell(ukeys[c], dims)
-            pop, bx, by, bz, bi = _gather_cell(c, 1, offs, ukeys, cstart, clo, chi, rlo1, rhi1, X, Y, Z,
+            pop, bx, by, bz, bi = _gather_cell(c, ring0, offs, ukeys, cstart, clo, chi, rlo1, rhi1, X, Y, Z,
                                                bx, by, bz, bi)
             if d2.size < pop:
                 d2, cd, ci = _pair_buffers(bx.size)
             for a in range(cstart[c], cstart[c + 1]):
+                if some and slot[order[a]] < 0:
+                    continue
                 x, y, z = X[a], Y[a], Z[a]
                 _buf_d2(bx, by, bz, pop, x, y, z, d2)
                 nin = 0
@@ -217,7 +233,7 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
                 else:
                     for p in range(pop):
                         cnt = _insert(bd, bj, cnt, k, d2[p], bi[p])
-                    ring = 1
+                    ring = ring0
                     while True:
                         reach = ring * h_in
                         if cnt == k and bd[k - 1] <= reach * reach:
@@ -235,7 +251,7 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo):
                             rhi = np.empty(capr, dtype=np.int64)
                         ms = _block_ranges(cx, cy, cz, ring, dims, ukeys, cstart, rlo, rhi)
                         cnt = _scan_ranges_knn(sp, x, y, z, rlo, rhi, ms, bd, bj, cnt, k)
-                row = order[a]
+                row = slot[order[a]] if some else order[a]
                 todo[row] = not done
                 for t in range(k):
                     out[row, t] = order[bj[t]] if t < cnt else order[a]
@@ -340,7 +356,7 @@ def _knn(points, k, want_dist):
         return d, i.astype(out.dtype, copy=False)
     todo = np.empty(n, dtype=np.bool_)
     knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, dist,
-             bool(want_dist), todo)
+             bool(want_dist), todo, _ALL_ROWS, 1)
     rows = np.flatnonzero(todo)
     if rows.size:  # far outliers: beyond MAX_RING rings of the grid
         d, i = _tree_knn(points, k, rows)
@@ -348,6 +364,40 @@ def _knn(points, k, want_dist):
         if want_dist:
             dist[rows] = d
     return dist, out
+
+
+_ALL_ROWS = np.empty(0, dtype=np.int64)
+
+
+def knn_rows(points, k, rows):
+    """k nearest neighbours (itself included) of the points ``rows`` only, (M, k) of
+    :func:`id_dtype`, rows by distance (as :func:`knn`'s rows of those points, up to the
+    order of equal distances): the kNN grid's search for them, without a KD-tree of the
+    cloud (its build takes ~0.2 s a million points on one core)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    n = points.shape[0]
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+    k = min(int(k), n)
+    out = np.empty((rows.size, k), dtype=id_dtype(n))
+    if rows.size == 0 or k == 0:
+        return out
+    grid = _grid_for_knn(points, KNN_OCCUPANCY)  # the cloud's kNN grid (its cell side is cached)
+    if grid is None:
+        return _tree_knn(points, k, rows)[1].astype(out.dtype, copy=False)
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[rows] = np.arange(rows.size)
+    first = slot[rows]
+    if not np.array_equal(first, np.arange(rows.size)):  # rows listed twice: each once, then copied
+        uniq = np.unique(rows)
+        return knn_rows(points, k, uniq)[np.searchsorted(uniq, rows)]
+    todo = np.empty(rows.size, dtype=np.bool_)
+    ring0 = 1 if k <= 2 * KNN_OCCUPANCY else 2  # 33 neighbours: the 5x5x5 block holds them
+    knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, np.empty((1, 1)),
+             False, todo, slot, ring0)
+    far = np.flatnonzero(todo)
+    if far.size:  # far outliers: beyond MAX_RING rings of the grid
+        out[far] = _tree_knn(points, k, rows[far])[1]
+    return out
 
 
 def knn(points, k):

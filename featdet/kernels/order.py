@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .grid import KNN_OCCUPANCY, _bounds, _grid_for_knn, morton_keys
+from .grid import KNN_OCCUPANCY, _bounds, _grid_for_knn, morton_keys, stable_argsort
 
 
 def spatial_order(points):
@@ -34,4 +34,4 @@ def morton_order(points):
     scale = ((1 << 21) - 1) / ext if ext > 0 else 0.0
     if not math.isfinite(scale):  # subnormal extent
         scale = 0.0
-    return np.argsort(morton_keys(points, lo, scale), kind="stable")
+    return stable_argsort(morton_keys(points, lo, scale))

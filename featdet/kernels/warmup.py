@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from . import boundary, neighbors, normals, order, saliency, sheets, splitting
+from . import boundary, grid, neighbors, normals, order, saliency, sheets, splitting
 
 
 def _examples() -> dict[str, object]:
@@ -40,6 +40,10 @@ WARM_UP = (
     (order.morton_order, lambda a: (a["pts"],)),
     (neighbors.mean_spacing, lambda a: (a["pts"],)),
     (neighbors.knn_with_distances, lambda a: (a["pts"], 3)),
+    (neighbors.knn_rows, lambda a: (a["pts"], 5, a["rows"])),
+    (neighbors.knn_rows, lambda a: (a["pts"], 33, a["rows"])),
+    (grid._radix_argsort, lambda a: (np.arange(5, dtype=np.int64)[::-1].copy(),)),
+    (grid._take_rows, lambda a: (a["pts"], a["rows"])),
     (neighbors.radius_csr, lambda a: (a["pts"], 0.15, None, True)),
     (neighbors.radius_csr, lambda a: (a["pts"], 0.15, a["pts"][:7], False)),
     (normals.local_planes, lambda a: (a["pts"], a["nb"])),

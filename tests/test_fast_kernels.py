@@ -1,0 +1,100 @@
+"""The compiled helpers added for speed equal what they replace: the radix argsort
+equals NumPy's stable argsort, the parallel gather equals fancy indexing, and the kNN
+grid's search for some rows equals the full kNN's rows and brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import _backend, neighbors, synthetic
+
+needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not installed")
+
+
+@needs_numba
+@pytest.mark.parametrize("high", [1, 3, 1000, 2**21, 2**40, 2**62])
+def test_radix_argsort_is_the_stable_argsort(high):
+    from featdet.kernels import grid
+
+    rng = np.random.default_rng(high % 97)
+    for n in (1, 2, 17, 5000):
+        keys = rng.integers(0, high, n).astype(np.int64)
+        assert np.array_equal(grid._radix_argsort(keys), np.argsort(keys, kind="stable"))
+        keys.sort()
+        assert np.array_equal(grid._radix_argsort(keys), np.arange(n))
+    assert grid._radix_argsort(np.array([3, -1, 2], dtype=np.int64)) is None
+
+
+@needs_numba
+def test_stable_argsort_wrapper_above_and_below_the_radix_size(monkeypatch):
+    from featdet.kernels import grid
+
+    keys = np.random.default_rng(1).integers(0, 50, 3000).astype(np.int64)
+    for size in (10, 10**9):
+        monkeypatch.setattr(grid, "RADIX_MIN", size)
+        assert np.array_equal(grid.stable_argsort(keys), np.argsort(keys, kind="stable"))
+
+
+@needs_numba
+def test_take_rows_is_fancy_indexing(monkeypatch):
+    from featdet.kernels import grid
+
+    monkeypatch.setattr(grid, "RADIX_MIN", 10)
+    rng = np.random.default_rng(2)
+    a = rng.random((1000, 3))
+    perm = rng.permutation(1000)
+    assert np.array_equal(grid.take_rows(a, perm), a[perm])
+    b = a.astype(np.float32)  # other dtypes and shapes: NumPy
+    assert np.array_equal(grid.take_rows(b, perm), b[perm])
+    assert np.array_equal(grid.take_rows(a[:, 0], perm), a[perm, 0])
+
+
+@needs_numba
+@pytest.mark.parametrize("k", [1, 9, 17, 33])
+def test_knn_of_some_rows_is_the_full_knn(monkeypatch, k):
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    c = synthetic.cube(6000, seed=3)
+    rng = np.random.default_rng(k)
+    pts = c.points + 1e-4 * rng.standard_normal(c.points.shape)  # no equal distances
+    rows = np.sort(rng.choice(len(pts), 700, replace=False))
+    got = neighbors.knn(pts, k, rows=rows)
+    full = neighbors.knn(pts, k)[rows]
+    assert got.dtype == full.dtype and np.array_equal(got, full)
+    d = np.linalg.norm(pts[rows][:, None, :] - pts[None, :, :], axis=2)
+    np.testing.assert_allclose(np.take_along_axis(d, got.astype(np.int64), 1), np.sort(d, axis=1)[:, :k],
+                               rtol=1e-12)
+    # any order, repeated rows and none at all
+    some = np.array([5, 4000, 5, 17, 4000])
+    assert np.array_equal(neighbors.knn(pts, k, rows=some), neighbors.knn(pts, k)[some])
+    assert neighbors.knn(pts, k, rows=np.zeros(0, np.int64)).shape == (0, k)
+
+
+@needs_numba
+def test_knn_of_some_rows_of_a_far_outlier(monkeypatch):
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    pts = np.random.default_rng(4).random((3000, 3))
+    pts[:, 2] *= 0.01
+    pts[-1] = (0.5, 0.5, 400.0)  # beyond MAX_RING rings: the KD-tree answers it
+    rows = np.array([0, 2999])
+    got = neighbors.knn(pts, 12, rows=rows)
+    d = np.linalg.norm(pts[rows][:, None, :] - pts[None, :, :], axis=2)
+    np.testing.assert_allclose(np.take_along_axis(d, got.astype(np.int64), 1), np.sort(d, axis=1)[:, :12],
+                               rtol=1e-12)
+
+
+def test_detection_in_input_order_on_large_clouds_is_the_same(monkeypatch):
+    """The gathers above RADIX_MIN rows (parallel) give the labels of plain indexing."""
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    from featdet.kernels import grid
+
+    c = synthetic.cube(4000, seed=5)
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    a = featdet.detect(c.points)
+    monkeypatch.setattr(grid, "RADIX_MIN", 100)
+    grid._CELL_CACHE.clear()
+    b = featdet.detect(c.points)
+    assert np.array_equal(a.feature, b.feature) and np.array_equal(a.saliency, b.saliency)
+    assert np.array_equal(a.normals, b.normals)
