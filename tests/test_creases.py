@@ -24,7 +24,8 @@ def _fit(points, rows=None):
 @pytest.mark.parametrize("make", [lambda: synthetic.two_planes(6000, seed=1, dihedral_deg=120.0),
                                   lambda: synthetic.cube(6000, seed=2),
                                   lambda: synthetic.cylinder(6000, seed=3)])
-def test_vectorised_fit_equals_the_reference(make):
+def test_vectorised_fit_equals_the_reference(monkeypatch, make):
+    monkeypatch.setattr(featdet._backend, "BACKEND", "numpy")  # the NumPy code (the kernel: below)
     cloud = make()
     # A tiny jitter: on exact synthetic faces many neighbours are equally near both planes
     # (round-off then decides their side, differently in the two codes).
@@ -166,3 +167,66 @@ def test_smooth_residual_drops_smooth_curvature_and_keeps_the_crease():
     assert on.feature[crease].mean() > 0.85
     assert on.feature[crease].mean() >= off.feature[crease].mean() - 0.02
     assert featdet.parse_params({"preset": "paper"}).smooth_residual == 0.0
+
+
+
+def _first_face_sizes(normals, rows, idx):
+    """The smaller of the two faces of each row's two-means on the normals (before any fit)."""
+    from featdet.levers.creases import CREASE_ITERATIONS, CREASE_PURITY, _unit
+
+    out = []
+    for i, row in zip(rows, idx):
+        nn = normals[row]
+        a = nn[np.argmin(nn @ normals[i])]
+        b = nn[np.argmin(nn @ a)]
+        for _ in range(CREASE_ITERATIONS):
+            in_a = nn @ a >= nn @ b
+            a, b = _unit(nn[in_a].sum(axis=0)), _unit(nn[~in_a].sum(axis=0))
+        da, db = nn @ a, nn @ b
+        pure = np.cos(CREASE_PURITY)
+        out.append(min(((da >= pure) & (da >= db)).sum(), ((db >= pure) & (db > da)).sum()))
+    return np.array(out)
+
+
+@pytest.mark.skipif(not featdet._backend.HAVE_NUMBA, reason="numba is not installed")
+@pytest.mark.parametrize("make", [lambda: synthetic.two_planes(6000, seed=1, dihedral_deg=120.0),
+                                  lambda: synthetic.cube(6000, seed=2),
+                                  lambda: synthetic.cylinder(6000, seed=3)])
+def test_compiled_fits_equal_the_numpy_ones(monkeypatch, make):
+    """featdet.kernels.creases computes two_plane_fit and quadric_residuals as the NumPy code.
+
+    Where a face holds one or two points its plane is undetermined (two equal eigenvalues
+    0): LAPACK and the kernel's Jacobi pick different ones and the refits may end in
+    another pair of planes (a cube's corners, a cylinder's rim: 3 % of the rows), so the
+    kernel flags those rows and the wrapper takes the reference's values there."""
+    from featdet import _backend
+    from featdet.kernels import creases as kernel
+    from featdet.levers.creases import (CREASE_ITERATIONS, CREASE_MIN_ANGLE, CREASE_MIN_POINTS, CREASE_MIN_WIDTH,
+                                        CREASE_FLATNESS, CREASE_OFF_PLANE, CREASE_PURITY, CREASE_REFITS,
+                                        quadric_residuals)
+
+    cloud = make()
+    pts = cloud.points + np.random.default_rng(0).normal(0.0, 1e-6, cloud.points.shape)
+    det, h, rows, idx = _fit(pts)
+    out = {}
+    for name in ("numpy", "numba"):
+        monkeypatch.setattr(_backend, "BACKEND", name)
+        out[name] = two_plane_fit(pts, det.normals, rows, idx, h), quadric_residuals(pts, rows, idx)
+    (ref, qref), (fast, qfast) = out["numpy"], out["numba"]
+    np.testing.assert_array_equal(fast[0], ref[0])
+    ok = ref[0]
+    assert ok.sum() > 20
+    np.testing.assert_allclose(fast[1][ok], ref[1][ok], atol=1e-6)
+    np.testing.assert_allclose(fast[2][ok], ref[2][ok], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(qfast, qref, rtol=1e-6, atol=1e-12)
+    # The kernel alone (before the wrapper's redo): the same on every row it is sure of.
+    m = rows.size
+    crease, angle, distance, unsure = np.zeros(m, bool), np.zeros(m), np.zeros(m), np.zeros(m, bool)
+    kernel.two_plane_rows(pts, det.normals, rows.astype(np.int64), idx, h, float(np.cos(CREASE_PURITY)),
+                          CREASE_ITERATIONS, CREASE_REFITS, CREASE_MIN_POINTS, CREASE_FLATNESS, CREASE_OFF_PLANE,
+                          CREASE_MIN_ANGLE, CREASE_MIN_WIDTH, crease, angle, distance, unsure)
+    sure = ~unsure
+    assert sure.mean() > 0.6
+    np.testing.assert_array_equal(crease[sure], ref[0][sure])
+    np.testing.assert_allclose(angle[sure & ok], ref[1][sure & ok], atol=1e-6)
+    assert (_first_face_sizes(det.normals, rows, idx)[sure] >= 3).all()

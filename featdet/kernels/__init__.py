@@ -3,18 +3,21 @@
 =================  =============================================  ====================
 module             kernels                                        imported by
 =================  =============================================  ====================
-``grid``           uniform grids, block gathering, Morton keys    the kernels below
+``grid``           uniform grids, block gathering, Morton keys,   the kernels below,
+                   radix argsort, parallel row gathers            featdet.neighbors
 ``eigen``          3x3 symmetric eigenproblems                    normals, saliency,
                                                                   boundary kernels
 ``sort``           in-place sorts of short runs                   neighbors, splitting
                                                                   kernels
-``neighbors``      radius balls, kNN, mean spacing                featdet.neighbors
+``neighbors``      radius balls, kNN (of all or some points),     featdet.neighbors
+                   mean spacing
 ``order``          spatial order of the points                    featdet.neighbors
 ``normals``        PCA of kNN rows, MST orientation               featdet.normals,
                                                                   .denoise, .adaptive
 ``saliency``       centroid projections, weight terms, wide balls featdet.saliency
 ``splitting``      neighbourhood splitting                        featdet.splitting
 ``boundary``       boundary scores and voting tensors             featdet.boundary
+``creases``        two-plane fits, quadric residuals              featdet.levers.creases
 ``warmup``         :func:`~featdet.kernels.warmup.warm_up`        service workers, tests
 =================  =============================================  ====================
 

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from . import boundary, grid, neighbors, normals, order, saliency, sheets, splitting
+from . import boundary, creases, grid, neighbors, normals, order, saliency, sheets, splitting
 
 
 def _examples() -> dict[str, object]:
@@ -65,6 +65,12 @@ WARM_UP = (
                                          np.zeros(a["n"]), np.zeros(a["n"]))),
     (sheets.own_face_csr, lambda a: (a["pts"], a["ip"], a["ind"], a["mask"][: a["n"]], a["nrm"],
                                      np.zeros(a["n"]), a["mask"].copy())),
+    (creases.two_plane_rows, lambda a: (a["pts"], a["nrm"], a["rows"], a["nb"][a["rows"]], 0.05, 0.98, 4, 2, 4,
+                                        0.15, 0.45, 30.0, 0.0, np.zeros(a["rows"].size, dtype=bool),
+                                        np.zeros(a["rows"].size), np.zeros(a["rows"].size),
+                                        np.zeros(a["rows"].size, dtype=bool))),
+    (creases.quadric_rows, lambda a: (a["pts"], a["rows"], a["nb"][a["rows"]], np.zeros(a["rows"].size),
+                                      np.zeros(a["rows"].size, dtype=bool))),
     (boundary.boundary, lambda a: (a["pts"], 0.3)),
     (boundary.boundary, lambda a: (a["pts"], 0.3, True)),
     (boundary.boundary_scores3, lambda a: (np.ascontiguousarray(np.eye(3)[None].repeat(2, 0)),)),

@@ -22,7 +22,8 @@ spacings. Anywhere else (one curved surface, a corner of three planes, a crease
 shallower than 30°) the cut decides, as without the rule.
 
 :func:`two_plane_fit` is vectorised over points; :func:`two_plane_fit_reference` is the
-plain per-point loop it is tested against.
+plain per-point loop it is tested against. On the numba backend both tests run as
+compiled kernels (featdet.kernels.creases), the NumPy code kept as their reference.
 
 ``smooth_residual``: a feature point whose neighbours lie on one smooth surface (their
 best quadric height field leaves less than a 20° crease would, :func:`quadric_residuals`)
@@ -33,6 +34,22 @@ cannot tell from a crease (holes and fillets of a few spacings' radius).
 from __future__ import annotations
 
 import numpy as np
+
+from .. import _backend
+
+
+def _kernels():
+    """The compiled kernels behind this module (imports Numba: numba backend only)."""
+    from ..kernels import creases
+
+    return creases
+
+
+def _ids(a: np.ndarray) -> np.ndarray:
+    """kNN ids as the kernels take them (int32 or int64, C-contiguous; no copy then)."""
+    if a.dtype in (np.int32, np.int64) and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.int64)
 
 #: Neighbours whose normals and positions are fitted (the point itself included): a
 #: patch of about 3 spacings' radius, wide enough to hold both faces' own points beyond
@@ -126,6 +143,30 @@ def two_plane_fit(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, knn
         Distance of the row's point to the faces' intersection line (a length).
     """
     rows = np.asarray(rows, dtype=np.int64)
+    m = rows.size
+    if _backend.use_numba() and m:  # compiled kernel; _two_plane_fit_numpy is the reference
+        crease = np.zeros(m, dtype=bool)
+        angle = np.zeros(m)
+        distance = np.full(m, np.inf)
+        cos_pure = np.cos(CREASE_PURITY)
+        unsure = np.zeros(m, dtype=bool)
+        _kernels().two_plane_rows(np.ascontiguousarray(points, dtype=np.float64),
+                                  np.ascontiguousarray(normals, dtype=np.float64), rows, _ids(knn_rows),
+                                  float(spacing), float(cos_pure), CREASE_ITERATIONS, CREASE_REFITS,
+                                  CREASE_MIN_POINTS, CREASE_FLATNESS, CREASE_OFF_PLANE, CREASE_MIN_ANGLE,
+                                  CREASE_MIN_WIDTH, crease, angle, distance, unsure)
+        # Rows with a plane undetermined beyond round-off (one or two points on a face):
+        # the reference's LAPACK picks its plane, so that both backends label alike.
+        redo = np.flatnonzero(unsure)
+        if redo.size:
+            crease[redo], angle[redo], distance[redo] = _two_plane_fit_numpy(points, normals, rows[redo],
+                                                                             knn_rows[redo], spacing)
+        return crease, angle, distance
+    return _two_plane_fit_numpy(points, normals, rows, knn_rows, spacing)
+
+
+def _two_plane_fit_numpy(points, normals, rows, knn_rows, spacing):
+    """:func:`two_plane_fit` vectorised in NumPy (the reference of the kernel)."""
     m = rows.size
     crease = np.zeros(m, dtype=bool)
     angle = np.zeros(m)
@@ -242,6 +283,19 @@ def quadric_residuals(points: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray
     grids; the more the further the line is from the point).
     """
     rows = np.asarray(rows, dtype=np.int64)
+    if _backend.use_numba() and rows.size:  # compiled kernel; _quadric_residuals_numpy is the reference
+        out = np.empty(rows.size)
+        unsure = np.zeros(rows.size, dtype=bool)
+        _kernels().quadric_rows(np.ascontiguousarray(points, dtype=np.float64), rows, _ids(knn_rows), out, unsure)
+        redo = np.flatnonzero(unsure)  # the patch's normal undetermined: as the reference
+        if redo.size:
+            out[redo] = _quadric_residuals_numpy(points, rows[redo], knn_rows[redo])
+        return out
+    return _quadric_residuals_numpy(points, rows, knn_rows)
+
+
+def _quadric_residuals_numpy(points, rows, knn_rows):
+    """:func:`quadric_residuals` vectorised in NumPy (the reference of the kernel)."""
     out = np.empty(rows.size)
     for s in range(0, rows.size, CREASE_CHUNK):
         nb = points[knn_rows[s : s + CREASE_CHUNK]] - points[rows[s : s + CREASE_CHUNK]][:, None, :]
