@@ -98,3 +98,22 @@ def test_detection_in_input_order_on_large_clouds_is_the_same(monkeypatch):
     b = featdet.detect(c.points)
     assert np.array_equal(a.feature, b.feature) and np.array_equal(a.saliency, b.saliency)
     assert np.array_equal(a.normals, b.normals)
+
+
+@needs_numba
+@pytest.mark.parametrize("walls", [False, True])
+def test_two_scale_variances_are_the_numpy_ones_bit_for_bit(monkeypatch, walls):
+    from featdet.levers import adaptive
+
+    rng = np.random.default_rng(6)
+    pts = rng.random((3000, 3))
+    pts[:, 2] = 0.1 * np.sin(4 * pts[:, 0]) + 0.003 * rng.standard_normal(3000)
+    nb = neighbors.knn(pts, 17)
+    face = (rng.random(3000) < 0.2, 0.01 * rng.random(3000)) if walls else None
+    pair = adaptive.plane_residual_pair(pts, nb, 8, 16)  # the same residuals for both
+    out = []
+    for name in ("numpy", "numba"):
+        monkeypatch.setattr(_backend, "BACKEND", name)
+        out.append(adaptive.two_scale_variances(pts, nb, 8, 16, face, pair))
+    assert np.array_equal(out[0], out[1])
+    assert out[0].std() > 0

@@ -119,6 +119,24 @@ def column_distances(points, nbr, col, out):
     return out
 
 
+@njit(**_PJIT)
+def two_scale_sig2(ra, rb, ka, kb, g, wall, spread, has_face, out):
+    """featdet.levers.adaptive.two_scale_variances from the residuals ra, rb: the same
+    operations in the same order element by element (no fused multiply-add), so the
+    same values, without NumPy's eight (N,) temporaries."""
+    den = kb * kb - g * ka * ka
+    kk = ka * ka
+    for i in prange(ra.size):
+        ra2 = ra[i] * ra[i]
+        rb2 = rb[i] * rb[i]
+        b2 = (rb2 - g * ra2) / den
+        s = min(max(ra2 - kk * b2, 0.0), ra2)
+        if has_face and wall[i]:
+            s = min(spread[i] * spread[i], s)
+        out[i] = s
+    return out
+
+
 _NONE2 = np.empty((1, 3))
 
 

@@ -51,6 +51,8 @@ WARM_UP = (
     (normals.plane_residual_pair, lambda a: (a["pts"], a["nb"], 3, 5)),
     (normals.column_distances, lambda a: (a["pts"], a["nb"], 2, np.empty(a["n"]))),
     (normals.rows_plane_residuals, lambda a: (a["pts"], a["nb"][:50], 5)),
+    (normals.two_scale_sig2, lambda a: (a["pts"][:, 0].copy(), a["pts"][:, 1].copy(), 8.0, 16.0, 1.5,
+                                        a["mask"][: a["n"]], a["pts"][:, 2].copy(), True, np.empty(a["n"]))),
     (saliency.weight_terms_csr, lambda a: (a["pts"], a["nrm"], a["ip"], a["ind"], a["kmax"],
                                            np.empty(a["n"]), np.empty(a["n"]))),
     (saliency.centroid_projection_csr, lambda a: (a["pts"], a["nrm"], a["ip"], a["ind"], a["mask"], True,

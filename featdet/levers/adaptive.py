@@ -156,6 +156,12 @@ def two_scale_variances(points: np.ndarray, nbr: np.ndarray, ka: int, kb: int, f
     of these over the cloud is σ̂², so parts of a cloud (tiles) can each compute theirs."""
     ra, rb = residuals if residuals is not None else (_rows_plane_residuals(points, nbr, ka),
                                                        _rows_plane_residuals(points, nbr, kb))
+    if _backend.use_numba() and ra.dtype == np.float64 and rb.dtype == np.float64:  # compiled; below: the reference
+        wall, spread = face if face is not None else (np.zeros(1, dtype=bool), np.zeros(1))
+        return _kernels().two_scale_sig2(np.ascontiguousarray(ra), np.ascontiguousarray(rb), float(ka), float(kb),
+                                         float(NOISE_GROWTH), np.ascontiguousarray(wall, dtype=bool),
+                                         np.ascontiguousarray(spread, dtype=np.float64), face is not None,
+                                         np.empty(ra.size))
     ra2 = ra ** 2
     rb2 = rb ** 2
     g, ka, kb = NOISE_GROWTH, float(ka), float(kb)
@@ -478,6 +484,9 @@ def _nearest_other_positive(points: np.ndarray, knn_idx: np.ndarray) -> bool:
     """
     if knn_idx.shape[1] < 2:
         return False
+    head = knn_idx[: min(4096, knn_idx.shape[0])]  # settles it on nearly every cloud (speed)
+    if bool((neighbour_distances(points, head, 1) > 0).any()):
+        return True
     for col in (1, 0):  # column 1 settles it on any cloud with a distinct pair
         d = neighbour_distances(points, knn_idx, col)
         if bool((d > 0).any()):
