@@ -96,7 +96,7 @@ class Grid:
 
 #: Keys below which :func:`stable_argsort` leaves the sort to NumPy (its timsort is as
 #: fast there, and the radix kernel is then never loaded: start-up time).
-RADIX_MIN = 200_000
+RADIX_MIN = 500_000
 
 
 def stable_argsort(keys: np.ndarray) -> np.ndarray:
