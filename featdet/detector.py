@@ -23,7 +23,7 @@ import dataclasses
 import numpy as np
 
 from .cloud import PointCloud
-from .neighbors import take_rows
+from .neighbors import forget_grids, take_rows
 from .params import DetectParams, parse_params
 from .result import Detection
 from .levers.sheets import wall_rows_only
@@ -80,8 +80,11 @@ def detect(
 
         return detect_tiled(cloud, params, stats, normals=normals, progress=progress, map_tiles=map_tiles)
     run = Stages(progress)  # run(stage, function, *args): times the stage, reports progress
-    points, perm, given_normals, tree = spatially_ordered(cloud, normals)
-    stats, knn_all, walls = run("spacing", given_or_computed_stats, points, params, tree, stats)
+    points, perm, given_normals, tree = spatially_ordered(cloud, normals, keep_grid=True)
+    try:  # the kNN queries of the statistics reuse the grid of the spatial order
+        stats, knn_all, walls = run("spacing", given_or_computed_stats, points, params, tree, stats)
+    finally:
+        forget_grids()
     resolved = params.resolve(stats.spacing)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced

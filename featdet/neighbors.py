@@ -175,16 +175,18 @@ def radius_neighbors(
     return indptr, cols[perm]
 
 
-def spatial_order(points: np.ndarray) -> np.ndarray:
+def spatial_order(points: np.ndarray, keep_grid: bool = False) -> np.ndarray:
     """A permutation of ``points`` (N, 3) into spatial order, int64 (N,).
 
     Neighbourhood kernels run faster on points in this order (neighbours are close
     in memory); :func:`featdet.detect` works on the permuted cloud and returns its
     results in the input order. The NumPy backend sorts by Z (Morton) order, the
     Numba one by the cells of its kNN grid (what its grids traverse fastest).
+    ``keep_grid`` (numba): keep that grid for the kNN queries on ``points[perm]`` until
+    :func:`forget_grids` (they then skip bucketing the cloud again).
     """
     if _backend.use_numba():
-        return _order_kernels().spatial_order(points)
+        return _order_kernels().spatial_order(points, keep_grid)
     points = np.asarray(points, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
@@ -200,13 +202,21 @@ def spatial_order(points: np.ndarray) -> np.ndarray:
     return np.argsort(key, kind="stable")
 
 
+def forget_grids() -> None:
+    """Drop the grid :func:`spatial_order` kept (``keep_grid``), if any (memory)."""
+    if _backend.BACKEND == "numba" and _backend._IMPORTED:
+        from .kernels import grid
+
+        grid.forget_kept_grids()
+
+
 def take_rows(a: np.ndarray, perm: np.ndarray) -> np.ndarray:
     """``a[perm]`` (rows of ``a`` in the order ``perm``), gathered in parallel on the numba
     backend for large (N, 3) float64 arrays (the same values)."""
     if _backend.use_numba():
-        from .kernels import grid
+        from .kernels import sort
 
-        return grid.take_rows(a, perm)
+        return sort.take_rows(a, perm)
     return a[perm]
 
 

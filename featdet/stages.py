@@ -191,8 +191,12 @@ def _needs_knn(params: DetectParams) -> bool:
     return params.normals == "estimate" or _needs_noise(params) or params.spacing_mode == "density"
 
 
-def spatially_ordered(cloud: PointCloud, normals: np.ndarray | None):
+def spatially_ordered(cloud: PointCloud, normals: np.ndarray | None, keep_grid: bool = False):
     """The points in spatial order (neighbours close in memory), for speed.
+
+    ``keep_grid``: the compiled backend keeps its kNN grid for the queries of the next
+    stage (:func:`featdet.neighbors.spatial_order`); the caller then calls
+    :func:`featdet.neighbors.forget_grids`.
 
     Returns
     -------
@@ -205,7 +209,7 @@ def spatially_ordered(cloud: PointCloud, normals: np.ndarray | None):
         The KD-tree of ``points`` for the NumPy backend (the compiled one uses grids).
     """
     points = cloud.points
-    perm = spatial_order(points)
+    perm = spatial_order(points, keep_grid)
     points = take_rows(points, perm)
     normals = cloud.normals if normals is None else normals
     if normals is not None and np.shape(normals)[:1] == perm.shape:

@@ -16,39 +16,39 @@ needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not i
 @needs_numba
 @pytest.mark.parametrize("high", [1, 3, 1000, 2**21, 2**40, 2**62])
 def test_radix_argsort_is_the_stable_argsort(high):
-    from featdet.kernels import grid
+    from featdet.kernels import grid, sort
 
     rng = np.random.default_rng(high % 97)
     for n in (1, 2, 17, 5000):
         keys = rng.integers(0, high, n).astype(np.int64)
-        assert np.array_equal(grid._radix_argsort(keys), np.argsort(keys, kind="stable"))
+        assert np.array_equal(sort._radix_argsort(keys), np.argsort(keys, kind="stable"))
         keys.sort()
-        assert np.array_equal(grid._radix_argsort(keys), np.arange(n))
-    assert grid._radix_argsort(np.array([3, -1, 2], dtype=np.int64)) is None
+        assert np.array_equal(sort._radix_argsort(keys), np.arange(n))
+    assert sort._radix_argsort(np.array([3, -1, 2], dtype=np.int64)) is None
 
 
 @needs_numba
 def test_stable_argsort_wrapper_above_and_below_the_radix_size(monkeypatch):
-    from featdet.kernels import grid
+    from featdet.kernels import grid, sort
 
     keys = np.random.default_rng(1).integers(0, 50, 3000).astype(np.int64)
     for size in (10, 10**9):
-        monkeypatch.setattr(grid, "RADIX_MIN", size)
-        assert np.array_equal(grid.stable_argsort(keys), np.argsort(keys, kind="stable"))
+        monkeypatch.setattr(sort, "RADIX_MIN", size)
+        assert np.array_equal(sort.stable_argsort(keys), np.argsort(keys, kind="stable"))
 
 
 @needs_numba
 def test_take_rows_is_fancy_indexing(monkeypatch):
-    from featdet.kernels import grid
+    from featdet.kernels import grid, sort
 
-    monkeypatch.setattr(grid, "RADIX_MIN", 10)
+    monkeypatch.setattr(sort, "RADIX_MIN", 10)
     rng = np.random.default_rng(2)
     a = rng.random((1000, 3))
     perm = rng.permutation(1000)
-    assert np.array_equal(grid.take_rows(a, perm), a[perm])
+    assert np.array_equal(sort.take_rows(a, perm), a[perm])
     b = a.astype(np.float32)  # other dtypes and shapes: NumPy
-    assert np.array_equal(grid.take_rows(b, perm), b[perm])
-    assert np.array_equal(grid.take_rows(a[:, 0], perm), a[perm, 0])
+    assert np.array_equal(sort.take_rows(b, perm), b[perm])
+    assert np.array_equal(sort.take_rows(a[:, 0], perm), a[perm, 0])
 
 
 @needs_numba
@@ -88,12 +88,12 @@ def test_detection_in_input_order_on_large_clouds_is_the_same(monkeypatch):
     """The gathers above RADIX_MIN rows (parallel) give the labels of plain indexing."""
     if not _backend.HAVE_NUMBA:
         pytest.skip("numba is not installed")
-    from featdet.kernels import grid
+    from featdet.kernels import grid, sort
 
     c = synthetic.cube(4000, seed=5)
     monkeypatch.setattr(_backend, "BACKEND", "numba")
     a = featdet.detect(c.points)
-    monkeypatch.setattr(grid, "RADIX_MIN", 100)
+    monkeypatch.setattr(sort, "RADIX_MIN", 100)
     grid._CELL_CACHE.clear()
     b = featdet.detect(c.points)
     assert np.array_equal(a.feature, b.feature) and np.array_equal(a.saliency, b.saliency)
@@ -117,3 +117,34 @@ def test_two_scale_variances_are_the_numpy_ones_bit_for_bit(monkeypatch, walls):
         out.append(adaptive.two_scale_variances(pts, nb, 8, 16, face, pair))
     assert np.array_equal(out[0], out[1])
     assert out[0].std() > 0
+
+
+@needs_numba
+def test_the_kept_grid_is_the_grid_of_the_ordered_points(monkeypatch):
+    from featdet.kernels import grid, order, sort
+
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    monkeypatch.setattr(sort, "RADIX_MIN", 100)
+    pts = synthetic.cube(5000, seed=7).points
+    perm = order.spatial_order(pts, keep_grid=True)
+    ordered = pts[perm]
+    kept = grid._kept_grid(ordered, grid.KNN_OCCUPANCY)
+    grid._KEPT.clear()
+    fresh = grid._grid_for_knn(ordered, grid.KNN_OCCUPANCY)
+    assert kept is not None and kept is not fresh
+    for name in ("order", "sp", "ukeys", "cstart", "dims", "params"):
+        assert np.array_equal(getattr(kept, name), getattr(fresh, name)), name
+    assert kept.h == fresh.h
+    # only for those very coordinates, in that order
+    order.spatial_order(pts, keep_grid=True)
+    moved = ordered.copy()
+    moved[10, 2] += 1e-9
+    assert grid._kept_grid(moved, grid.KNN_OCCUPANCY) is None
+    assert grid._kept_grid(ordered[::-1].copy(), grid.KNN_OCCUPANCY) is None
+    assert grid._kept_grid(ordered, 2 * grid.KNN_OCCUPANCY) is None
+    # a detection forgets it after its statistics, and labels as without it
+    a = featdet.detect(pts)
+    assert grid._KEPT == []
+    monkeypatch.setattr(sort, "RADIX_MIN", 10**9)
+    b = featdet.detect(pts)
+    assert np.array_equal(a.feature, b.feature) and np.array_equal(a.saliency, b.saliency)

@@ -21,7 +21,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from . import sort as _sort
 from ._jit import _FM, _JIT, _PJIT
+from .sort import stable_argsort
 
 
 class Grid:
@@ -92,106 +94,6 @@ class Grid:
         callers take the KD-tree.
         """
         return not self.coarsened and self.span <= GRID_MAX_SPAN
-
-
-#: Keys below which :func:`stable_argsort` leaves the sort to NumPy (its timsort is as
-#: fast there, and the radix kernel is then never loaded: start-up time).
-RADIX_MIN = 500_000
-
-
-def stable_argsort(keys: np.ndarray) -> np.ndarray:
-    """``np.argsort(keys, kind="stable")`` of int64 ``keys`` (the same permutation: a stable
-    sort has one result); from RADIX_MIN keys, non-negative, by :func:`_radix_argsort`."""
-    keys = np.ascontiguousarray(keys, dtype=np.int64)
-    if keys.size < RADIX_MIN:
-        return np.argsort(keys, kind="stable")
-    out = _radix_argsort(keys)
-    return np.argsort(keys, kind="stable") if out is None else out
-
-
-def take_rows(a: np.ndarray, perm: np.ndarray) -> np.ndarray:
-    """``a[perm]`` of an (N, 3) float64 array, gathered in parallel from RADIX_MIN rows
-    (NumPy's fancy indexing of rows runs at ~0.13 us a row on one core)."""
-    if (a.ndim != 2 or a.shape[1] != 3 or a.dtype != np.float64 or not a.flags.c_contiguous
-            or perm.size < RADIX_MIN):
-        return a[perm]
-    return _take_rows(a, np.ascontiguousarray(perm, dtype=np.int64))
-
-
-@njit(**_JIT)
-def _radix_argsort(keys):
-    """Stable argsort of int64 keys by LSD radix sort (digits of <= 11 bits, as many
-    passes as the largest key needs; the identity when already sorted); None when a key
-    is negative."""
-    n = keys.size
-    mx = np.int64(0)
-    ordered = True
-    for i in range(n):
-        v = keys[i]
-        if v < 0:
-            return None
-        if v > mx:
-            mx = v
-        if i > 0 and v < keys[i - 1]:
-            ordered = False
-    if ordered:
-        return np.arange(n)
-    bits = 0
-    while bits < 63 and (mx >> bits) > 0:
-        bits += 1
-    passes = max(1, (bits + 10) // 11)
-    width = (bits + passes - 1) // passes
-    nb = 1 << width
-    mask = np.int64(nb - 1)
-    ka = np.empty(n, dtype=np.int64)
-    ia = np.empty(n, dtype=np.int64)
-    kb = np.empty(n if passes > 1 else 0, dtype=np.int64)
-    ib = np.empty(n if passes > 1 else 0, dtype=np.int64)
-    count = np.empty(nb, dtype=np.int64)
-    for p in range(passes):
-        shift = p * width
-        count[:] = 0
-        src = keys if p == 0 else (ka if p % 2 == 1 else kb)
-        for i in range(n):
-            count[(src[i] >> shift) & mask] += 1
-        acc = 0
-        for d in range(nb):
-            c = count[d]
-            count[d] = acc
-            acc += c
-        if p == 0:
-            for i in range(n):
-                d = (keys[i] >> shift) & mask
-                pos = count[d]
-                count[d] = pos + 1
-                ka[pos] = keys[i]
-                ia[pos] = i
-        elif p % 2 == 1:
-            for i in range(n):
-                d = (ka[i] >> shift) & mask
-                pos = count[d]
-                count[d] = pos + 1
-                kb[pos] = ka[i]
-                ib[pos] = ia[i]
-        else:
-            for i in range(n):
-                d = (kb[i] >> shift) & mask
-                pos = count[d]
-                count[d] = pos + 1
-                ka[pos] = kb[i]
-                ia[pos] = ib[i]
-    return ia if passes % 2 == 1 else ib
-
-
-@njit(**_PJIT)
-def _take_rows(a, perm):
-    out = np.empty((perm.size, 3))
-    for i in prange(perm.size):
-        j = perm[i]
-        out[i, 0] = a[j, 0]
-        out[i, 1] = a[j, 1]
-        out[i, 2] = a[j, 2]
-    return out
 
 
 def id_dtype(n: int):
@@ -582,8 +484,62 @@ KNN_OCCUPANCY = 9.0
 GRID_MAX_POPULATION = 2048
 
 
+#: The kNN grid of a cloud in its grid order, kept by :func:`keep_ordered_grid` until
+#: :func:`forget_kept_grids`: [(target, Grid)] or [].
+_KEPT: list = []
+
+
+def keep_ordered_grid(grid: Grid, target: float) -> None:
+    """Keep the grid that ``_grid_for_knn(points[grid.order], target)`` would build (from
+    RADIX_MIN points): the same cells, keys and coordinates (``grid.sp`` *is*
+    ``points[grid.order].T``), its order the identity. The kNN queries on the ordered
+    points then reuse it instead of bucketing the cloud again (~0.1 s a million points);
+    the caller forgets it when they are done (memory: 32 bytes a point)."""
+    _KEPT.clear()
+    n = grid.order.size
+    if n < _sort.RADIX_MIN:
+        return
+    kept = Grid.__new__(Grid)
+    for name in Grid.__slots__:
+        setattr(kept, name, getattr(grid, name))
+    kept.order = np.arange(n)
+    _KEPT.append((float(target), kept))
+
+
+def forget_kept_grids() -> None:
+    """Drop the grid of :func:`keep_ordered_grid`."""
+    _KEPT.clear()
+
+
+@njit(**_PJIT)
+def _same_coordinates(points, sp):
+    """Whether points[i, c] == sp[c, i] for every point i and axis c."""
+    n = points.shape[0]
+    nch = min(n, 64) if n > 0 else 1
+    bad = np.zeros(nch, dtype=np.bool_)
+    for ch in prange(nch):
+        for i in range(ch * n // nch, (ch + 1) * n // nch):
+            if points[i, 0] != sp[0, i] or points[i, 1] != sp[1, i] or points[i, 2] != sp[2, i]:
+                bad[ch] = True
+                break
+    return not bad.any()
+
+
+def _kept_grid(points, target):
+    """The kept grid when it is ``points``' (the same coordinates in the same order)."""
+    if not _KEPT or _KEPT[0][0] != float(target):
+        return None
+    grid = _KEPT[0][1]
+    if grid.sp.shape[1] != points.shape[0] or not _same_coordinates(points, grid.sp):
+        return None
+    return grid
+
+
 def _grid_for_knn(points, target):
     """The occupancy grid for kNN-type queries, or None when it is unsuitable."""
+    kept = _kept_grid(points, target)
+    if kept is not None:  # suitable: it was checked when it was built
+        return kept
     grid = _occupancy_grid(points, target)
     if not grid.fits or grid.max_population() > max(GRID_MAX_POPULATION, 64.0 * target):
         return None

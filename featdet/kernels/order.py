@@ -6,21 +6,28 @@ import math
 
 import numpy as np
 
-from .grid import KNN_OCCUPANCY, _bounds, _grid_for_knn, morton_keys, stable_argsort
+from .grid import KNN_OCCUPANCY, _bounds, _grid_for_knn, forget_kept_grids, keep_ordered_grid, morton_keys
+from .sort import stable_argsort
 
 
-def spatial_order(points):
+def spatial_order(points, keep_grid=False):
     """Permutation putting points in grid order: cells of the kNN grid (about
     KNN_OCCUPANCY points each) in row-major order, int64 (N,).
 
     Every later grid (kNN, radius, boundary) then reads and writes the arrays in
-    nearly sequential order, and CSR neighbours are close in memory.
+    nearly sequential order, and CSR neighbours are close in memory. ``keep_grid``: keep
+    the grid for the kNN queries on the ordered points (grid.keep_ordered_grid).
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
+    forget_kept_grids()
     grid = _grid_for_knn(points, KNN_OCCUPANCY)
-    return morton_order(points) if grid is None else grid.order
+    if grid is None:
+        return morton_order(points)
+    if keep_grid:
+        keep_ordered_grid(grid, KNN_OCCUPANCY)
+    return grid.order
 
 
 def morton_order(points):

@@ -1,10 +1,114 @@
-"""In-place sorts of short key runs inside kernels (no allocation): the radius balls' sorted rows and the splitting's azimuth sweep."""
+"""Sorts: in-place sorts of short key runs inside kernels (no allocation: the radius balls'
+sorted rows and the splitting's azimuth sweep), and the stable argsort of a grid's cell
+keys (LSD radix) with the parallel row gather that applies such an order."""
 
 from __future__ import annotations
 
-from numba import njit
+import numpy as np
+from numba import njit, prange
 
-from ._jit import _JIT
+from ._jit import _JIT, _PJIT
+
+#: Keys below which :func:`stable_argsort` leaves the sort to NumPy (its timsort is as
+#: fast there, and the radix kernel is then never loaded: start-up time).
+RADIX_MIN = 500_000
+
+
+def stable_argsort(keys: np.ndarray) -> np.ndarray:
+    """``np.argsort(keys, kind="stable")`` of int64 ``keys`` (the same permutation: a stable
+    sort has one result); from RADIX_MIN keys, non-negative, by :func:`_radix_argsort`."""
+    keys = np.ascontiguousarray(keys, dtype=np.int64)
+    if keys.size < RADIX_MIN:
+        return np.argsort(keys, kind="stable")
+    out = _radix_argsort(keys)
+    return np.argsort(keys, kind="stable") if out is None else out
+
+
+def take_rows(a: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    """``a[perm]`` of an (N, 3) float64 array, gathered in parallel from RADIX_MIN rows
+    (NumPy's fancy indexing of rows runs at ~0.13 us a row on one core)."""
+    if (a.ndim != 2 or a.shape[1] != 3 or a.dtype != np.float64 or not a.flags.c_contiguous
+            or perm.size < RADIX_MIN):
+        return a[perm]
+    return _take_rows(a, np.ascontiguousarray(perm, dtype=np.int64))
+
+
+@njit(**_JIT)
+def _radix_argsort(keys):
+    """Stable argsort of int64 keys by LSD radix sort (digits of <= 11 bits, as many
+    passes as the largest key needs; the identity when already sorted); None when a key
+    is negative."""
+    n = keys.size
+    mx = np.int64(0)
+    ordered = True
+    for i in range(n):
+        v = keys[i]
+        if v < 0:
+            return None
+        if v > mx:
+            mx = v
+        if i > 0 and v < keys[i - 1]:
+            ordered = False
+    if ordered:
+        return np.arange(n)
+    bits = 0
+    while bits < 63 and (mx >> bits) > 0:
+        bits += 1
+    passes = max(1, (bits + 10) // 11)
+    width = (bits + passes - 1) // passes
+    nb = 1 << width
+    mask = np.int64(nb - 1)
+    ka = np.empty(n, dtype=np.int64)
+    ia = np.empty(n, dtype=np.int64)
+    kb = np.empty(n if passes > 1 else 0, dtype=np.int64)
+    ib = np.empty(n if passes > 1 else 0, dtype=np.int64)
+    count = np.empty(nb, dtype=np.int64)
+    for p in range(passes):
+        shift = p * width
+        count[:] = 0
+        src = keys if p == 0 else (ka if p % 2 == 1 else kb)
+        for i in range(n):
+            count[(src[i] >> shift) & mask] += 1
+        acc = 0
+        for d in range(nb):
+            c = count[d]
+            count[d] = acc
+            acc += c
+        if p == 0:
+            for i in range(n):
+                d = (keys[i] >> shift) & mask
+                pos = count[d]
+                count[d] = pos + 1
+                ka[pos] = keys[i]
+                ia[pos] = i
+        elif p % 2 == 1:
+            for i in range(n):
+                d = (ka[i] >> shift) & mask
+                pos = count[d]
+                count[d] = pos + 1
+                kb[pos] = ka[i]
+                ib[pos] = ia[i]
+        else:
+            for i in range(n):
+                d = (kb[i] >> shift) & mask
+                pos = count[d]
+                count[d] = pos + 1
+                ka[pos] = kb[i]
+                ia[pos] = ib[i]
+    return ia if passes % 2 == 1 else ib
+
+
+@njit(**_PJIT)
+def _take_rows(a, perm):
+    out = np.empty((perm.size, 3))
+    for i in prange(perm.size):
+        j = perm[i]
+        out[i, 0] = a[j, 0]
+        out[i, 1] = a[j, 1]
+        out[i, 2] = a[j, 2]
+    return out
+
+
 
 
 @njit(inline="always", **_JIT)

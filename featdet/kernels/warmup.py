@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from . import boundary, creases, grid, neighbors, normals, order, saliency, sheets, splitting
+from . import boundary, creases, grid, neighbors, normals, order, saliency, sheets, sort, splitting
 
 
 def _examples() -> dict[str, object]:
@@ -42,8 +42,9 @@ WARM_UP = (
     (neighbors.knn_with_distances, lambda a: (a["pts"], 3)),
     (neighbors.knn_rows, lambda a: (a["pts"], 5, a["rows"])),
     (neighbors.knn_rows, lambda a: (a["pts"], 33, a["rows"])),
-    (grid._radix_argsort, lambda a: (np.arange(5, dtype=np.int64)[::-1].copy(),)),
-    (grid._take_rows, lambda a: (a["pts"], a["rows"])),
+    (sort._radix_argsort, lambda a: (np.arange(5, dtype=np.int64)[::-1].copy(),)),
+    (sort._take_rows, lambda a: (a["pts"], a["rows"])),
+    (grid._same_coordinates, lambda a: (a["pts"], np.ascontiguousarray(a["pts"].T))),
     (neighbors.radius_csr, lambda a: (a["pts"], 0.15, None, True)),
     (neighbors.radius_csr, lambda a: (a["pts"], 0.15, a["pts"][:7], False)),
     (normals.local_planes, lambda a: (a["pts"], a["nb"])),
