@@ -262,7 +262,7 @@ def test_grids_decline_what_they_cannot_search_exactly():
     todo = np.empty(len(pts), dtype=np.bool_)
     out = np.empty((len(pts), 5), dtype=np.int64)
     kneighbors.knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, 5, out,
-                        np.empty((1, 1)), False, todo)
+                        np.empty((1, 1)), False, todo, np.empty(0, dtype=np.int64), 1)
     assert np.flatnonzero(todo).tolist() == [152]
     # one dense cluster: no grid for the kNN (it would hold 2600 points in a cell)
     rng = np.random.default_rng(9)
