@@ -21,10 +21,12 @@ def test_radix_argsort_is_the_stable_argsort(high):
     rng = np.random.default_rng(high % 97)
     for n in (1, 2, 17, 5000):
         keys = rng.integers(0, high, n).astype(np.int64)
-        assert np.array_equal(sort._radix_argsort(keys), np.argsort(keys, kind="stable"))
+        order, skeys = sort._radix_argsort(keys)
+        assert np.array_equal(order, np.argsort(keys, kind="stable")) and np.array_equal(skeys, np.sort(keys))
         keys.sort()
-        assert np.array_equal(sort._radix_argsort(keys), np.arange(n))
-    assert sort._radix_argsort(np.array([3, -1, 2], dtype=np.int64)) is None
+        assert np.array_equal(sort._radix_argsort(keys)[0], np.arange(n))
+    negative = np.array([3, -1, 2, -1], dtype=np.int64)  # NumPy's sort
+    assert np.array_equal(sort.stable_argsort(negative), [1, 3, 2, 0])
 
 
 @needs_numba
@@ -35,6 +37,8 @@ def test_stable_argsort_wrapper_above_and_below_the_radix_size(monkeypatch):
     for size in (10, 10**9):
         monkeypatch.setattr(sort, "RADIX_MIN", size)
         assert np.array_equal(sort.stable_argsort(keys), np.argsort(keys, kind="stable"))
+        order, skeys = sort.stable_argsort(keys, with_keys=True)
+        assert np.array_equal(skeys, keys[order])
 
 
 @needs_numba

@@ -71,8 +71,9 @@ class Grid:
         self.params = np.array([lo[0] - (pad - 2) * h, lo[1] - (pad - 2) * h, lo[2] - (pad - 2) * h,
                                 1.0 / h], dtype=np.float64)
         keys = cell_keys(points, self.params, dims)
-        self.order = stable_argsort(keys)
-        self.ukeys, self.cstart = _unique_sorted_by(keys, self.order)
+        self.order, skeys = stable_argsort(keys, with_keys=True)
+        self.ukeys, self.cstart = _unique_sorted(skeys)
+        del skeys
         self.sp = _gather_t(points, self.order)
 
     @property
@@ -147,31 +148,6 @@ def _unique_sorted(skeys):
             ukeys[c] = skeys[i]
             cstart[c] = i
             c += 1
-    cstart[count] = n
-    return ukeys, cstart
-
-
-@njit(**_JIT)
-def _unique_sorted_by(keys, order):
-    """Distinct keys[order] (ascending) and where each run starts."""
-    n = order.size
-    count = 0
-    prev = np.int64(-1)
-    for i in range(n):
-        k = keys[order[i]]
-        if i == 0 or k != prev:
-            count += 1
-        prev = k
-    ukeys = np.empty(count, dtype=np.int64)
-    cstart = np.empty(count + 1, dtype=np.int64)
-    c = 0
-    for i in range(n):
-        k = keys[order[i]]
-        if i == 0 or k != prev:
-            ukeys[c] = k
-            cstart[c] = i
-            c += 1
-        prev = k
     cstart[count] = n
     return ukeys, cstart
 

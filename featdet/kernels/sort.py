@@ -14,14 +14,16 @@ from ._jit import _JIT, _PJIT
 RADIX_MIN = 500_000
 
 
-def stable_argsort(keys: np.ndarray) -> np.ndarray:
+def stable_argsort(keys: np.ndarray, with_keys: bool = False):
     """``np.argsort(keys, kind="stable")`` of int64 ``keys`` (the same permutation: a stable
-    sort has one result); from RADIX_MIN keys, non-negative, by :func:`_radix_argsort`."""
+    sort has one result); from RADIX_MIN non-negative keys by :func:`_radix_argsort`.
+    ``with_keys``: also ``keys[order]`` (a by-product of the radix sort: no gather)."""
     keys = np.ascontiguousarray(keys, dtype=np.int64)
-    if keys.size < RADIX_MIN:
-        return np.argsort(keys, kind="stable")
-    out = _radix_argsort(keys)
-    return np.argsort(keys, kind="stable") if out is None else out
+    if keys.size < RADIX_MIN or keys.min() < 0:
+        order = np.argsort(keys, kind="stable")
+        return (order, keys[order]) if with_keys else order
+    order, skeys = _radix_argsort(keys)
+    return (order, skeys) if with_keys else order
 
 
 def take_rows(a: np.ndarray, perm: np.ndarray) -> np.ndarray:
@@ -35,22 +37,20 @@ def take_rows(a: np.ndarray, perm: np.ndarray) -> np.ndarray:
 
 @njit(**_JIT)
 def _radix_argsort(keys):
-    """Stable argsort of int64 keys by LSD radix sort (digits of <= 11 bits, as many
-    passes as the largest key needs; the identity when already sorted); None when a key
-    is negative."""
+    """Stable argsort of non-negative int64 keys by LSD radix sort (digits of <= 11 bits,
+    as many passes as the largest key needs; the identity when already sorted), and the
+    sorted keys."""
     n = keys.size
     mx = np.int64(0)
     ordered = True
     for i in range(n):
         v = keys[i]
-        if v < 0:
-            return None
         if v > mx:
             mx = v
         if i > 0 and v < keys[i - 1]:
             ordered = False
     if ordered:
-        return np.arange(n)
+        return np.arange(n), keys
     bits = 0
     while bits < 63 and (mx >> bits) > 0:
         bits += 1
@@ -95,7 +95,7 @@ def _radix_argsort(keys):
                 count[d] = pos + 1
                 ka[pos] = kb[i]
                 ia[pos] = ib[i]
-    return ia if passes % 2 == 1 else ib
+    return (ia, ka) if passes % 2 == 1 else (ib, kb)
 
 
 @njit(**_PJIT)
