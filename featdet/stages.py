@@ -160,6 +160,8 @@ def _check_points(points: np.ndarray) -> None:
         raise CloudTooSmallError(
             f"the cloud has {points.shape[0]} points; the method needs at least {MIN_POINTS}"
         )
+    if -MAX_COORDINATE <= points.min() and points.max() <= MAX_COORDINATE:
+        return  # every coordinate finite and in range (NaN fails both): two reductions, no temporaries
     finite = np.isfinite(points).all(axis=1)
     if not finite.all():
         first = int(np.flatnonzero(~finite)[0])

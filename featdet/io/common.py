@@ -96,6 +96,8 @@ def _build_cloud(
 
 
 def _check_finite(values: np.ndarray, what: str, lines: np.ndarray | None) -> None:
+    if values.size and -MAX_COORDINATE <= values.min() and values.max() <= MAX_COORDINATE:
+        return  # every value finite and in range (NaN fails both): two reductions, no temporaries
     bad = ~np.isfinite(values).all(axis=1)
     if bad.any():
         first = int(np.argmax(bad))
