@@ -1,8 +1,10 @@
 """Stand-in worker tasks for the executor tests (imported by the worker processes).
 
 The job's ``params`` say what to do: ``{"fake": "ok"}`` succeeds at once,
-``{"fake": "sleep", "seconds": s}`` runs for ``s`` seconds, ``{"fake": "crash"}``
-kills its own process, as a segfault or the OOM killer would.
+``{"fake": "sleep", "seconds": s}`` runs for ``s`` seconds (with ``"until": path``: until
+that file exists, at most ``s`` seconds, so a test decides when it ends, whatever the
+machine's load), ``{"fake": "crash"}`` kills its own process, as a segfault or the OOM
+killer would.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ def run(cfg: WorkerConfig, job_id: str) -> str:
         os._exit(3)
     if kind == "sleep":
         end = time.monotonic() + float(job.params.get("seconds", 60))
-        while time.monotonic() < end:
+        until = job.params.get("until")
+        while time.monotonic() < end and not (until and Path(until).exists()):
             store.set_progress(job_id, 50, "sleeping")
             time.sleep(0.05)
     job.result_dir.mkdir(parents=True, exist_ok=True)

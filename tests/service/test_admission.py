@@ -97,15 +97,18 @@ def need_from_params(job):
 def test_executor_runs_jobs_one_at_a_time_when_memory_allows_only_one(store, tmp_path):
     ex = make_executor(store, tmp_path, workers=2, gate=gate(budget_mb=1000), need=need_from_params)
     try:
-        first = new_job(store, tmp_path, fake="sleep", seconds=1.0, need_mb=600)
+        release = tmp_path / "release-first"
+        first = new_job(store, tmp_path, fake="sleep", seconds=60, until=str(release), need_mb=600)
         second = new_job(store, tmp_path, fake="sleep", seconds=0.2, need_mb=600)
         ex.submit(first)
         ex.submit(second)
         wait(lambda: status(store, first) == JobStatus.running, 20, "the first job to start")
+        wait(lambda: ex.stats().waiting_for_memory, 20, "the second job to wait for memory")
         time.sleep(0.5)  # a free worker is there; memory is not
         assert status(store, second) == JobStatus.accepted
         stats = ex.stats()
         assert stats.waiting_for_memory and stats.reserved_bytes == 600 * MB and stats.busy == 1
+        release.touch()
         wait(lambda: status(store, second) == JobStatus.successful, 30, "the second job")
         a, b = store.get(first), store.get(second)
         assert a.status == JobStatus.successful and b.started >= a.finished
@@ -117,7 +120,8 @@ def test_executor_runs_jobs_one_at_a_time_when_memory_allows_only_one(store, tmp
 def test_executor_keeps_first_in_first_out_and_fails_what_never_fits(store, tmp_path):
     ex = make_executor(store, tmp_path, workers=2, gate=gate(budget_mb=1000), need=need_from_params)
     try:
-        running = new_job(store, tmp_path, fake="sleep", seconds=3.0, need_mb=500)
+        release = tmp_path / "release-running"
+        running = new_job(store, tmp_path, fake="sleep", seconds=60, until=str(release), need_mb=500)
         too_big = new_job(store, tmp_path, fake="ok", need_mb=5000)
         big = new_job(store, tmp_path, fake="ok", need_mb=800)
         small = new_job(store, tmp_path, fake="ok", need_mb=100)
@@ -129,6 +133,7 @@ def test_executor_keeps_first_in_first_out_and_fails_what_never_fits(store, tmp_
         wait(lambda: ex.stats().waiting_for_memory, 20, "the 800 MB job to wait")
         # The 100 MB job would fit beside the running one, but does not overtake the 800 MB one.
         assert status(store, big) == status(store, small) == JobStatus.accepted
+        release.touch()
         for j in (running, big, small):
             wait(lambda j=j: status(store, j) == JobStatus.successful, 30, "all jobs")
         assert store.get(big).started >= store.get(running).finished
@@ -140,7 +145,8 @@ def test_executor_keeps_first_in_first_out_and_fails_what_never_fits(store, tmp_
 def test_cancelling_a_job_that_waits_for_memory(store, tmp_path):
     ex = make_executor(store, tmp_path, workers=2, gate=gate(budget_mb=1000), need=need_from_params)
     try:
-        first = new_job(store, tmp_path, fake="sleep", seconds=1.0, need_mb=900)
+        release = tmp_path / "release-first"
+        first = new_job(store, tmp_path, fake="sleep", seconds=60, until=str(release), need_mb=900)
         waiting = new_job(store, tmp_path, fake="ok", need_mb=900)
         after = new_job(store, tmp_path, fake="ok", need_mb=50)
         for j in (first, waiting, after):
@@ -148,6 +154,7 @@ def test_cancelling_a_job_that_waits_for_memory(store, tmp_path):
         wait(lambda: ex.stats().waiting_for_memory, 20, "the second job to wait")
         assert store.finish(waiting, JobStatus.dismissed, "dismissed by the client")
         ex.cancel(waiting)
+        release.touch()
         wait(lambda: status(store, after) == JobStatus.successful, 30, "the job behind it")
         assert store.get(waiting).started is None
     finally:
