@@ -161,6 +161,10 @@ def _scan_ranges_knn(sp, x, y, z, rlo, rhi, m, bd, bi, cnt, k):
 
 #: Share of the cell side within which kNN candidates are ranked first (measured).
 KNN_REACH = 0.9
+#: The same for the 5x5x5 block (``ring0=2``; at most 2): the 33rd neighbour of a point
+#: on a surface lies within 1.3 cells of the kNN grid for ~99 % of the points (the
+#: others rank the whole block); 1.3 instead of 1.8 cells: 20 % faster (Fandisk 1M).
+KNN_REACH_WIDE = 1.3
 
 
 #: Largest ring the grid kNN / nearest-other searches grow to. A query not settled by
@@ -185,13 +189,13 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo, s
 
     ``ring0`` (1 or 2, at most the grid's padding): the first block is the cells within
     ``ring0`` of the query's (3x3x3 or 5x5x5: 2 for k well above the cells' occupancy),
-    its candidates within KNN_REACH ring0 h ranked first.
+    its candidates within KNN_REACH h (KNN_REACH_WIDE h) ranked first.
     """
     nc = ukeys.size
     nch = min(nc, 1024) if nc > 0 else 1
     max_ring = max(dims[0], max(dims[1], dims[2]))  # covers every cell
     h_in = h * (1.0 - 1e-12)
-    thr = (KNN_REACH * ring0 * h_in) ** 2
+    thr = (KNN_REACH * h_in) ** 2 if ring0 == 1 else (KNN_REACH_WIDE * h_in) ** 2
     X, Y, Z = sp[0], sp[1], sp[2]
     some = slot.size > 0
     for ch in prange(nch):
