@@ -3,12 +3,13 @@
 =================  =============================================  ====================
 module             kernels                                        imported by
 =================  =============================================  ====================
-``grid``           uniform grids, block gathering, Morton keys,   the kernels below,
-                   radix argsort, parallel row gathers            featdet.neighbors
+``grid``           uniform grids, block gathering, Morton keys,   the kernels below
+                   the kNN grid kept from the spatial order
 ``eigen``          3x3 symmetric eigenproblems                    normals, saliency,
                                                                   boundary kernels
-``sort``           in-place sorts of short runs                   neighbors, splitting
-                                                                  kernels
+``sort``           in-place sorts of short runs, the radix        neighbors, splitting,
+                   argsort of cell keys, parallel row gathers     grid kernels,
+                                                                  featdet.neighbors
 ``neighbors``      radius balls, kNN (of all or some points),     featdet.neighbors
                    mean spacing
 ``order``          spatial order of the points                    featdet.neighbors
@@ -38,7 +39,11 @@ both paths against each other and against brute force).
   branch-free, vectorised loop over them. Column ranges come from cursors that
   only move forward (cells are visited in key order), not from binary searches.
   k-nearest queries grow the block ring by ring until the k-th distance is covered,
-  up to MAX_RING rings. Results come out in the caller's point order.
+  up to MAX_RING rings. Results come out in the caller's point order. A kNN query of
+  some points only (``knn_rows``: the creases' and thin walls' 33 neighbours) runs the
+  same search over the cells holding them, no KD-tree. Cells are sorted by a stable
+  LSD radix sort (NumPy's permutation); the detector's kNN queries reuse the grid its
+  spatial order built (``keep_ordered_grid``: the same cells and coordinates, checked).
 - Clouds a uniform grid does not fit take SciPy's KD-tree instead, with the same
   results: the few queries that MAX_RING rings do not settle (far outliers), kNN
   clouds whose fullest cell would hold most of the cloud (GRID_MAX_POPULATION), and
@@ -51,6 +56,10 @@ both paths against each other and against brute force).
   coincide.
 - Normal orientation: Borůvka's MST directly on the kNN rows, in parallel over row
   blocks, then a BFS.
+- Creases: the two-plane fit (two-means on the normals, planes by Jacobi) and the
+  quadric residual of each row in compiled loops; a row whose plane is undetermined
+  beyond round-off (a face of 1-2 points) is recomputed by the NumPy reference, whose
+  LAPACK would pick another plane (so both backends label alike).
 - Splitting: brute force over the halves for short rows (vectorised), the azimuth
   sweep of featdet.splitting for long ones.
 
