@@ -28,6 +28,7 @@ from .result import Detection
 from .levers.sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
                      boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, feature_schedule,
+                     filtered_stats,
                      first_saliency,
                      given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
                      structure_to_detail, thinned_band, weights)
@@ -84,6 +85,12 @@ def detect(
     resolved = params.resolve(stats.spacing)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
+    thin_on = points  # the ridge band reads the input positions (the clip mode shifts creases)
+    if work is not points and params.denoise_mode == "normal_filter":
+        # The filtered cloud is the one detected: its own statistics, neighbours and walls.
+        stats, knn_idx, walls = run("filtered_stats", filtered_stats, work, params, stats, work_tree)
+        resolved = params.resolve(stats.spacing)
+        thin_on = work
     walls = None if walls is None else wall_rows_only(walls)  # memory
     # The normals before the balls (they read neither the other): the kNN rows are gone
     # before the balls exist, so the two never share the peak (memory, 10M points).
@@ -100,7 +107,7 @@ def detect(
                                             resolved, stats, run)
     feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree)
     del indptr, indices  # memory: the balls are not needed for the boundary
-    feature = run("ridge", thinned_band, points, used_normals, feature, saliency, resolved, stats, tree)
+    feature = run("ridge", thinned_band, thin_on, used_normals, feature, saliency, resolved, stats, tree)
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
                        boundary_score=score.astype(np.float32), normals=used_normals,

@@ -50,6 +50,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "alpha_mode": "fixed",
         "auto_alpha_factor": 1.25,
         "denoise": 0.0,
+        "denoise_mode": "clip",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -96,6 +97,10 @@ PRESETS["default"] = {
     # noise-free curved shapes, and unlike the 8/16 one it still grows once the noise
     # nears the spacing (ABC with noise 0.04: 0.39 h; Fandisk 0.3 %: 0.47 h, 1 %: 0.59 h).
     "denoise": 4.0,
+    # ...as a bilateral normal filter and the points moved onto their own face's filtered
+    # planes (featdet/levers/denoise.py); the detection then runs on the filtered cloud
+    # with its own noise estimate (the clean path where it reads no noise).
+    "denoise_mode": "normal_filter",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -258,6 +263,14 @@ class DetectParams(BaseModel):
         "its k_normals-NN plane by at most denoise x the estimated noise (see noise_model); "
         "0 = off (the paper). Removes noise, keeps sharp edges.",
         examples=[4.0],
+    )
+    denoise_mode: Literal["clip", "normal_filter"] = Field(
+        PRESETS["default"]["denoise_mode"],
+        description="How denoise (> 0, on a noisy cloud) denoises: 'clip' = the noise-clipped "
+        "projection; 'normal_filter' = bilateral normal filtering, then each point moved onto "
+        "its own face's filtered tangent planes, and the noise re-estimated on the result "
+        "(the clip factor is then unused).",
+        examples=["normal_filter"],
     )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
@@ -463,6 +476,7 @@ class ResolvedParams:
     alpha_mode: str
     auto_alpha_factor: float
     denoise: float
+    denoise_mode: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str

@@ -43,7 +43,7 @@ from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOIS
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .levers.creases import crease_bands
-from .levers.denoise import clipped_projection
+from .levers.denoise import clipped_projection, normal_filtered
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order
@@ -72,6 +72,7 @@ MAX_NOISE_RADIUS_RATIO = 2.0
 # Share of the run (for progress) at which each stage ends, in detect's order (~200K points).
 STAGE_END = {
     "spacing": 0.03,
+    "filtered_stats": 0.06,
     "normals": 0.13,
     "orientation": 0.23,
     "neighbours": 0.32,
@@ -125,12 +126,17 @@ class CloudStats:
     spacing_variation : float or None
         q90 / q10 of the local spacings (:func:`featdet.diagnostics.spacing_variation`;
         None when no k-NN query was made). Reported only, in the diagnostics.
+    filtered_from : float
+        With ``denoise_mode='normal_filter'``: σ̂ of the input cloud these statistics'
+        filtered cloud came from (0: the cloud is the input). A filtered cloud is never
+        read as noise-free by the edge-mode test of the cut (``cut_separation``).
     """
 
     spacing: float
     noise: float = 0.0
     cut: float | None = None
     spacing_variation: float | None = None
+    filtered_from: float = 0.0
 
 
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
@@ -314,7 +320,8 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
     """The result's ``diagnostics`` (:func:`featdet.diagnostics.diagnose`); ``walls``: or their share."""
     share = None if walls is None else float(walls) if isinstance(walls, float) else float(walls.wall.mean())
     return diagnose(n_points=n_points, labelled=int(np.count_nonzero(feature | boundary)),
-                    spacing=resolved.spacing, noise=stats.noise if _needs_noise(params) else None,
+                    spacing=resolved.spacing,
+                    noise=(stats.filtered_from or stats.noise) if _needs_noise(params) else None,
                     variation=stats.spacing_variation, wall_share=share)
 
 
@@ -345,11 +352,33 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
     if not (params.denoise > 0 and stats.noise > 0):
         return points, tree, knn_idx
+    if params.denoise_mode == "normal_filter":
+        work = normal_filtered(points, knn_idx)
+        return work, (None if tree is None else build_tree(work)), None  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
     return work, work_tree, knn_idx
+
+
+def filtered_stats(work: np.ndarray, params: DetectParams, stats: CloudStats, work_tree=None):
+    """``denoise_mode='normal_filter'``: the statistics, k-NN rows and thin walls of the
+    filtered cloud (:func:`spacing_and_noise` of ``work``), which the rest of the
+    detection reads instead of the input's: a cloud the filter made clean takes the
+    clean path (``crease_band``, ``smooth_residual``, no noise levers).
+
+    Returns
+    -------
+    stats : CloudStats
+        With ``filtered_from`` = the input's σ̂.
+    knn_idx : ndarray of int or None
+        The normals' neighbours among ``work``.
+    walls : Walls or None
+    """
+    new, knn_all, walls = spacing_and_noise(work, params, work_tree)
+    knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
+    return dataclasses.replace(new, filtered_from=float(stats.noise)), knn_idx, walls
 
 
 def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectParams, stats: CloudStats,
@@ -449,7 +478,8 @@ def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParam
     # The edge-mode test (cut_separation) reads the spread of δ as the shape's: on a
     # noisy cloud the noise alone makes δ unimodal and blurs the edge mode, so the test
     # says nothing about the shape there; it applies to clouds read as noise-free.
-    separation = resolved.cut_separation if stats.noise == 0 else 0.0
+    # A filtered cloud keeps some of its noise's spread in δ too (filtered_from).
+    separation = resolved.cut_separation if stats.noise == 0 and stats.filtered_from == 0 else 0.0
     return auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
                       reference=base_delta, margin=resolved.noise_margin * stats.noise,
                       separation=separation)

@@ -51,11 +51,14 @@ def test_tiled_noisy_cloud_with_every_noise_lever():
     pts = fandisk(60_000, seed=1, noise=0.003).points
     params = {"tile_points": 15_000}
     tiled = featdet.detect(pts, params, map_tiles=map)
-    untiled = featdet.detect(pts)
+    # Tiles denoise with the clipped projection (the normal filter is whole-cloud only).
+    untiled = featdet.detect(pts, {"denoise_mode": "clip"})
     assert tiled.params.noise_abs > 0 and tiled.params.wide_radius_abs > 0
+    assert tiled.params.denoise_mode == "clip"
     # ...and the ridge band, which reads the whole cloud's points after the tiles, thinned it.
-    assert featdet.detect(pts, {"ridge_band": 0.0}).feature.sum() > untiled.feature.sum()
+    assert featdet.detect(pts, {"ridge_band": 0.0, "denoise_mode": "clip"}).feature.sum() > untiled.feature.sum()
     _same(untiled, tiled)
+    assert featdet.detect(pts, {"denoise_mode": "clip", **params}, map_tiles=map).labels.tolist() == tiled.labels.tolist()
 
 
 def test_tiled_boundaries_and_fixed_alpha():

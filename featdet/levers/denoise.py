@@ -82,3 +82,92 @@ def clipped_projection(points: np.ndarray, knn_idx: np.ndarray, limit: float) ->
     cen, nrm = local_planes(points, knn_idx)
     height = np.einsum("ij,ij->i", points - cen, nrm)
     return points - np.clip(height, -limit, limit)[:, None] * nrm
+
+
+# ----------------------------------------------------------------------------- normal filtering
+
+#: Iterations of the bilateral normal filter and of the position update
+#: (``denoise_mode='normal_filter'``).
+NORMAL_ITERS = 10
+POSITION_ITERS = 10
+
+
+def _aligned(normals: np.ndarray, rows: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """The normals of ``rows`` (shape (C, k)), each flipped to agree with ``own`` (C, 3):
+    PCA normals are unoriented, so a neighbour's normal counts with the sign nearer to one's own."""
+    nj = normals[rows]
+    sign = np.where(np.einsum("ckj,cj->ck", nj, own) < 0, -1.0, 1.0)
+    return nj * sign[..., None]
+
+
+def _chunks(n: int, k: int):
+    step = max(1, 1_000_000 // max(k, 1))
+    return range(0, n, step), step
+
+
+def normal_scatter(normals: np.ndarray, knn_idx: np.ndarray) -> float:
+    """σ_r: the median ‖n_i − n_j‖ over every point's neighbours (sign-aligned, itself
+    excluded). Most neighbour pairs of a CAD cloud lie on one face, so the median is the
+    scatter that noise gives the PCA normals of one face; a crease's two faces differ by
+    far more (≥ 0.52 at the 30° of the sharp-edge rule) once the noise is averaged out."""
+    n, k = knn_idx.shape
+    starts, step = _chunks(n, k)
+    parts = []
+    for s in starts:
+        rows = knn_idx[s : s + step, 1:]
+        own = normals[s : s + step]
+        parts.append(np.linalg.norm(_aligned(normals, rows, own) - own[:, None, :], axis=2).ravel())
+    return float(np.median(np.concatenate(parts))) if parts else 0.0
+
+
+def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int = NORMAL_ITERS,
+                    position_iters: int = POSITION_ITERS) -> np.ndarray:
+    """Feature-preserving denoising: bilateral normal filtering, then the points moved
+    onto their neighbours' filtered tangent planes (the point form of Zheng et al. 2011,
+    "Bilateral normal filtering for mesh denoising", and Sun et al. 2007).
+
+    1. n_i: the PCA normal of the k-neighbourhood (``knn_idx``, the point itself first).
+    2. ``normal_iters`` times, n_i ← normalize(Σ_j w_s(‖p_i − p_j‖) w_r(‖n_i − n_j‖) n_j)
+       with Gaussian w_s of σ_s = the median distance to the k-th neighbour and w_r of
+       σ_r = :func:`normal_scatter` of the PCA normals (the data's own normal noise): the
+       neighbours on the other face of a crease count for ~nothing, so a face's normals
+       are averaged and the crease stays sharp.
+    3. ``position_iters`` times, p_i ← p_i + Σ_j w_r n_j n_jᵀ (p_j − p_i) / Σ_j w_r: each
+       point moves to the tangent planes of the neighbours on its own face.
+
+    Vectorised over chunks of points (no loop over points). Returns the moved points,
+    in the same order (labels map back 1:1).
+    """
+    p = np.asarray(points, dtype=np.float64).copy()
+    n, k = knn_idx.shape
+    if k < 3 or n == 0:
+        return p
+    _, nrm = local_planes(p, knn_idx)
+    dist = np.linalg.norm(p[knn_idx] - p[:, None, :], axis=2)
+    sigma_s = float(np.median(dist[:, -1]))
+    sigma_r = normal_scatter(nrm, knn_idx)
+    if not (sigma_s > 0 and sigma_r > 0):
+        return p
+    ws = np.exp(-0.5 * (dist / sigma_s) ** 2)
+    del dist
+    starts, step = _chunks(n, k)
+    for _ in range(normal_iters):
+        new = np.empty_like(nrm)
+        for s in starts:
+            own = nrm[s : s + step]
+            nj = _aligned(nrm, knn_idx[s : s + step], own)
+            wr = np.exp(-0.5 * ((nj - own[:, None, :]) ** 2).sum(axis=2) / sigma_r**2)
+            m = np.einsum("ck,ckj->cj", ws[s : s + step] * wr, nj)
+            new[s : s + step] = m / np.linalg.norm(m, axis=1, keepdims=True)
+        nrm = new
+    for _ in range(position_iters):
+        new = np.empty_like(p)
+        for s in starts:
+            rows = knn_idx[s : s + step]
+            own = nrm[s : s + step]
+            nj = _aligned(nrm, rows, own)
+            wr = np.exp(-0.5 * ((nj - own[:, None, :]) ** 2).sum(axis=2) / sigma_r**2)
+            h = np.einsum("ckj,ckj->ck", nj, p[rows] - p[s : s + step, None, :])
+            new[s : s + step] = p[s : s + step] + np.einsum("ck,ckj->cj", wr * h, nj) / wr.sum(axis=1, keepdims=True)
+        p = new
+    return p

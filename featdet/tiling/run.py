@@ -293,6 +293,11 @@ def detect_tiled(
         (the statistics), ``tiles`` (all tiles' runs, wall) and ``selection`` (the
         tiles' own stage times are logged at INFO).
     """
+    if params.denoise_mode == "normal_filter":
+        # The filter's iterations reach ~20 neighbours away and the filtered cloud's own
+        # statistics are a whole-cloud figure: tiles denoise with the clipped projection,
+        # whose reach their halos certify (docs/method.md, "sixth pass").
+        params = params.model_copy(update={"denoise_mode": "clip"})
     cloud = checked_cloud(cloud, normals)
     points = cloud.points
     given = cloud.normals if normals is None else np.asarray(normals, dtype=np.float64)

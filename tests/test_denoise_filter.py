@@ -1,0 +1,103 @@
+"""``denoise_mode='normal_filter'``: bilateral normal filtering and the position update
+(featdet/levers/denoise.py), and how the detector uses the filtered cloud."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import synthetic
+from featdet.errors import ParameterError
+from featdet.levers.denoise import clipped_projection, normal_filtered, normal_scatter, local_planes
+from featdet.neighbors import knn
+from featdet.params import PRESETS, parse_params
+
+
+def _crease_distance(p: np.ndarray) -> np.ndarray:
+    """Distance to the union of the squares z = 0 (x >= 0) and x = 0 (z >= 0)."""
+    x, z = p[:, 0], p[:, 2]
+    corner = np.hypot(x, z)
+    da = np.where(x >= 0, np.abs(z), corner)
+    db = np.where(z >= 0, np.abs(x), corner)
+    return np.minimum(da, db)
+
+
+@pytest.fixture(scope="module")
+def noisy_crease():
+    c = synthetic.two_planes(8000, seed=3, noise=0.003)  # σ ≈ 0.004 ≈ 0.35 spacings
+    p = c.points
+    inner = (p[:, 1] > 0.1) & (p[:, 1] < 0.9) & (p[:, 0] < 0.85) & (p[:, 2] < 0.85)
+    return c, inner
+
+
+def test_normal_filter_pulls_points_onto_the_faces_and_keeps_the_crease(noisy_crease):
+    c, inner = noisy_crease
+    rows = knn(c.points, 17)
+    out = normal_filtered(c.points, rows)
+    assert out.shape == c.points.shape
+    before, after = _crease_distance(c.points), _crease_distance(out)
+    h = c.spacing
+    near = inner & (np.hypot(c.points[:, 0], c.points[:, 2]) < 2.0 * h)
+    face = inner & ~near
+    assert after[face].mean() < 0.5 * before[face].mean()
+    # The crease stays sharp: near the line the points are on the two planes, unlike a
+    # plain projection onto each point's PCA plane, which rounds the crease off.
+    plain = clipped_projection(c.points, rows, np.inf)
+    assert after[near].mean() < 0.75 * before[near].mean()
+    assert after[near].mean() < 0.8 * _crease_distance(plain)[near].mean()
+    # No crease collapses onto its line.
+    assert (np.hypot(out[inner, 0], out[inner, 2]) < 0.1 * h).mean() < 0.01
+
+
+def test_normal_filter_keeps_the_order_and_a_clean_plane():
+    rng = np.random.default_rng(0)
+    p = np.c_[rng.random((2000, 2)), np.zeros(2000)]
+    rows = knn(p, 17)
+    out = normal_filtered(p, rows)
+    np.testing.assert_allclose(out[:, 2], 0.0, atol=1e-12)  # nothing leaves a flat plane
+    np.testing.assert_allclose(out[:, :2], p[:, :2], atol=1e-12)  # nor moves within it
+    perm = rng.permutation(p.shape[0])
+    inv = np.argsort(perm)
+    noisy = p + rng.normal(0, 0.003, p.shape)
+    a = normal_filtered(noisy, knn(noisy, 17))
+    b = normal_filtered(noisy[perm], knn(noisy[perm], 17))
+    np.testing.assert_allclose(b[inv], a, atol=1e-9)  # per point, whatever the order
+
+
+def test_normal_scatter_is_the_face_noise_of_the_pca_normals():
+    rng = np.random.default_rng(1)
+    flat = np.c_[rng.random((3000, 2)), np.zeros(3000)]
+    rows = knn(flat, 17)
+    _, n0 = local_planes(flat, rows)
+    assert normal_scatter(n0, rows) < 1e-9
+    noisy = flat + np.c_[np.zeros((3000, 2)), rng.normal(0, 0.004, 3000)]
+    _, n1 = local_planes(noisy, rows)
+    s = normal_scatter(n1, rows)
+    assert 0.02 < s < 0.5  # well below the 0.52 of two faces 30 degrees apart
+
+
+def test_denoise_mode_validates_and_the_paper_preset_clips():
+    assert PRESETS["paper"]["denoise_mode"] == "clip"
+    assert parse_params({"preset": "paper"}).denoise == 0
+    assert parse_params({}).denoise_mode == "normal_filter"
+    with pytest.raises(ParameterError, match="denoise_mode"):
+        parse_params({"denoise_mode": "median"})
+
+
+def test_the_filter_does_not_fire_on_a_clean_cloud():
+    c = synthetic.cube(4000, seed=2)
+    a = featdet.detect(c.points)
+    b = featdet.detect(c.points, {"denoise_mode": "clip"})
+    assert a.params.noise_abs == 0
+    np.testing.assert_array_equal(a.labels, b.labels)
+    assert "filtered_stats" not in a.timings
+
+
+def test_detection_on_the_filtered_crease(noisy_crease):
+    c, _ = noisy_crease
+    r = featdet.detect(c.points)
+    assert "filtered_stats" in r.timings and r.diagnostics["noise_spacings"] > 0.1
+    f = featdet.metrics.score(r.labels != 0, c.feature)["f1"]
+    clip = featdet.metrics.score(featdet.detect(c.points, {"denoise_mode": "clip"}).labels != 0, c.feature)["f1"]
+    assert f >= 0.6 and f >= clip - 0.05
