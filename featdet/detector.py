@@ -86,7 +86,7 @@ def detect(
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
     thin_on = points  # the ridge band reads the input positions (the clip mode shifts creases)
-    if work is not points and params.denoise_mode == "normal_filter":
+    if params.denoise_mode == "normal_filter" and work is not points and knn_idx is None:  # the filter ran
         # The filtered cloud is the one detected: its own statistics, neighbours and walls.
         stats, knn_idx, walls = run("filtered_stats", filtered_stats, work, params, stats, work_tree)
         resolved = params.resolve(stats.spacing)

@@ -353,8 +353,9 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     if not (params.denoise > 0 and stats.noise > 0):
         return points, tree, knn_idx
     if params.denoise_mode == "normal_filter":
-        work = normal_filtered(points, knn_idx)
-        return work, (None if tree is None else build_tree(work)), None  # kNN: filtered_stats
+        work = normal_filtered(points, knn_idx)  # None: normals too noisy to filter; clip
+        if work is not None:
+            return work, (None if tree is None else build_tree(work)), None  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":

@@ -9,7 +9,8 @@ import pytest
 import featdet
 from featdet import synthetic
 from featdet.errors import ParameterError
-from featdet.levers.denoise import clipped_projection, normal_filtered, normal_scatter, local_planes
+from featdet.levers.denoise import (SEPARABLE_SCATTER, clipped_projection, local_planes, normal_filtered,
+                                    normal_scatter)
 from featdet.neighbors import knn
 from featdet.params import PRESETS, parse_params
 
@@ -101,3 +102,18 @@ def test_detection_on_the_filtered_crease(noisy_crease):
     f = featdet.metrics.score(r.labels != 0, c.feature)["f1"]
     clip = featdet.metrics.score(featdet.detect(c.points, {"denoise_mode": "clip"}).labels != 0, c.feature)["f1"]
     assert f >= 0.6 and f >= clip - 0.05
+
+
+def test_too_noisy_normals_fall_back_to_the_clipped_projection():
+    # Normals whose scatter exceeds half the difference of two faces 30 degrees apart
+    # cannot keep such faces apart: the filter declines, the detector clips instead.
+    c = synthetic.cube(4000, seed=5, noise=0.02)
+    rows = knn(c.points, 17)
+    _, n0 = local_planes(c.points, rows)
+    assert normal_scatter(n0, rows) > SEPARABLE_SCATTER
+    assert normal_filtered(c.points, rows) is None
+    assert normal_filtered(c.points, rows, max_scatter=None) is not None
+    a = featdet.detect(c.points)
+    b = featdet.detect(c.points, {"denoise_mode": "clip"})
+    assert a.params.noise_abs > 0 and "filtered_stats" not in a.timings
+    np.testing.assert_array_equal(a.labels, b.labels)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _backend
+from .creases import CREASE_MIN_ANGLE
 
 
 def _kernels():
@@ -91,6 +92,13 @@ def clipped_projection(points: np.ndarray, knn_idx: np.ndarray, limit: float) ->
 NORMAL_ITERS = 10
 POSITION_ITERS = 10
 
+#: Largest normal scatter σ_r at which the filter runs: half the normal difference
+#: ‖n_a − n_b‖ = 2 sin(15°) ≈ 0.52 of two faces meeting at the sharp-edge angle (30°,
+#: :data:`featdet.levers.creases.CREASE_MIN_ANGLE`), i.e. such faces are two scatters
+#: apart. Noisier normals cannot tell a shallow crease's faces apart (the range weight
+#: then smooths across it): :func:`normal_filtered` returns None and the caller clips.
+SEPARABLE_SCATTER = float(np.sin(np.radians(CREASE_MIN_ANGLE / 2.0)))
+
 
 def _aligned(normals: np.ndarray, rows: np.ndarray, own: np.ndarray) -> np.ndarray:
     """The normals of ``rows`` (shape (C, k)), each flipped to agree with ``own`` (C, 3):
@@ -121,7 +129,8 @@ def normal_scatter(normals: np.ndarray, knn_idx: np.ndarray) -> float:
 
 
 def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int = NORMAL_ITERS,
-                    position_iters: int = POSITION_ITERS) -> np.ndarray:
+                    position_iters: int = POSITION_ITERS,
+                    max_scatter: float | None = SEPARABLE_SCATTER) -> np.ndarray | None:
     """Feature-preserving denoising: bilateral normal filtering, then the points moved
     onto their neighbours' filtered tangent planes (the point form of Zheng et al. 2011,
     "Bilateral normal filtering for mesh denoising", and Sun et al. 2007).
@@ -136,7 +145,9 @@ def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int =
        point moves to the tangent planes of the neighbours on its own face.
 
     Vectorised over chunks of points (no loop over points). Returns the moved points,
-    in the same order (labels map back 1:1).
+    in the same order (labels map back 1:1), or None when σ_r exceeds ``max_scatter``
+    (:data:`SEPARABLE_SCATTER`; None = no bound): the normals are then too noisy for
+    the range weight to keep a 30° crease's faces apart.
     """
     p = np.asarray(points, dtype=np.float64).copy()
     n, k = knn_idx.shape
@@ -146,6 +157,8 @@ def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int =
     dist = np.linalg.norm(p[knn_idx] - p[:, None, :], axis=2)
     sigma_s = float(np.median(dist[:, -1]))
     sigma_r = normal_scatter(nrm, knn_idx)
+    if max_scatter is not None and sigma_r > max_scatter:
+        return None
     if not (sigma_s > 0 and sigma_r > 0):
         return p
     ws = np.exp(-0.5 * (dist / sigma_s) ** 2)
