@@ -1,3 +1,4 @@
+# Long file: one validated field per parameter (with its description and example) and the presets beside them
 """The detection parameters: one validated model shared by the library, CLI and API.
 
 Constraints are declared once, on the pydantic fields (``ge``/``gt``/``le``/``lt``,
@@ -269,7 +270,8 @@ class DetectParams(BaseModel):
         description="How denoise (> 0, on a noisy cloud) denoises: 'clip' = the noise-clipped "
         "projection; 'normal_filter' = bilateral normal filtering, then each point moved onto "
         "its own face's filtered tangent planes, and the noise re-estimated on the result "
-        "(the clip factor is then unused).",
+        "(the clip factor is then unused); it falls back to 'clip' when the normals scatter more "
+        "than sin(15 deg) (too noisy to keep a 30-degree crease's faces apart).",
         examples=["normal_filter"],
     )
     weight_statistic: Literal["std", "mean"] = Field(
