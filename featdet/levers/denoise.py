@@ -90,7 +90,7 @@ def clipped_projection(points: np.ndarray, knn_idx: np.ndarray, limit: float) ->
 #: Iterations of the bilateral normal filter and of the position update
 #: (``denoise_mode='normal_filter'``).
 NORMAL_ITERS = 10
-POSITION_ITERS = 10
+POSITION_ITERS = 5
 
 #: Largest normal scatter σ_r at which the filter runs: half the normal difference
 #: ‖n_a − n_b‖ = 2 sin(15°) ≈ 0.52 of two faces meeting at the sharp-edge angle (30°,
@@ -154,23 +154,23 @@ def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int =
     if k < 3 or n == 0:
         return p
     _, nrm = local_planes(p, knn_idx)
-    dist = np.linalg.norm(p[knn_idx] - p[:, None, :], axis=2)
-    sigma_s = float(np.median(dist[:, -1]))
+    starts, step = _chunks(n, k)
+    kth = np.concatenate([np.linalg.norm(p[knn_idx[s : s + step, -1]] - p[s : s + step], axis=1) for s in starts])
+    sigma_s = float(np.median(kth))
     sigma_r = normal_scatter(nrm, knn_idx)
     if max_scatter is not None and sigma_r > max_scatter:
         return None
     if not (sigma_s > 0 and sigma_r > 0):
         return p
-    ws = np.exp(-0.5 * (dist / sigma_s) ** 2)
-    del dist
-    starts, step = _chunks(n, k)
     for _ in range(normal_iters):
         new = np.empty_like(nrm)
-        for s in starts:
+        for s in starts:  # chunks of rows: memory O(chunk x k), whatever the cloud's size
+            rows = knn_idx[s : s + step]
             own = nrm[s : s + step]
-            nj = _aligned(nrm, knn_idx[s : s + step], own)
-            wr = np.exp(-0.5 * ((nj - own[:, None, :]) ** 2).sum(axis=2) / sigma_r**2)
-            m = np.einsum("ck,ckj->cj", ws[s : s + step] * wr, nj)
+            nj = _aligned(nrm, rows, own)
+            d2 = ((p[rows] - p[s : s + step, None, :]) ** 2).sum(axis=2)  # the input positions
+            w = np.exp(-0.5 * (d2 / sigma_s**2 + ((nj - own[:, None, :]) ** 2).sum(axis=2) / sigma_r**2))
+            m = np.einsum("ck,ckj->cj", w, nj)
             new[s : s + step] = m / np.linalg.norm(m, axis=1, keepdims=True)
         nrm = new
     for _ in range(position_iters):
