@@ -264,8 +264,11 @@ def test_noise_model_changes_only_the_estimate():
     c = synthetic.cube(3000, seed=4, noise=0.003)
     plane = featdet.detect(c.points, {"noise_model": "plane"})
     two = featdet.detect(c.points, {"noise_model": "two_scale"})
-    assert plane.params.noise_abs > 0 and two.params.noise_abs > 0
-    assert two.params.noise_abs <= plane.params.noise_abs
+    # The input cloud's estimate (the diagnostics'; params.noise_abs is what the noise levers
+    # read, the filtered cloud's when denoise_mode='normal_filter' ran).
+    a, b = plane.diagnostics["noise_abs"], two.diagnostics["noise_abs"]
+    assert a > 0 and b > 0
+    assert b <= a
 
 
 def test_wide_noise_keeps_growing_where_the_two_scale_estimate_saturates():
@@ -309,9 +312,9 @@ def test_wide_noise_is_zero_below_the_gate():
 def test_wide_noise_of_a_sample_is_the_full_estimate(monkeypatch):
     import featdet.stages as stages
     c = synthetic.cube(6000, seed=4, noise=0.004)
-    full = featdet.detect(c.points).params.noise_abs
+    full = featdet.detect(c.points).diagnostics["noise_abs"]  # the input's estimate
     monkeypatch.setattr(stages, "NOISE_SAMPLE", 1500)  # every 4th point
-    sampled = featdet.detect(c.points).params.noise_abs
+    sampled = featdet.detect(c.points).diagnostics["noise_abs"]
     assert full > 0 and sampled == pytest.approx(full, rel=0.05)
 
 
@@ -319,7 +322,7 @@ def test_wide_noise_model_in_the_detector():
     c = synthetic.cube(3000, seed=4, noise=0.003)
     two = featdet.detect(c.points, {"noise_model": "two_scale"})
     wide = featdet.detect(c.points, {"noise_model": "wide"})
-    assert wide.params.noise_abs > two.params.noise_abs > 0
+    assert wide.diagnostics["noise_abs"] > two.diagnostics["noise_abs"] > 0  # the input's estimates
     assert featdet.detect(synthetic.cube(3000, seed=4).points).params.noise_abs == 0.0
 
 
@@ -361,13 +364,14 @@ def test_scale_noise_is_inert_without_noise_and_thins_noise_features():
         assert b.params.wide_radius_abs == 0.0 and np.array_equal(a.feature, b.feature)
     # A noisy plane has no edge: the single scale labels a share of the noise, the
     # second scale almost none (defaults otherwise: 1.4 % and 0.2 % of the points).
+    # (The clipped projection: the normal filter would leave the plane noise-free.)
     plane = _noisy_plane(8000, sigma=0.004, seed=2)
-    one = featdet.detect(plane, {"scale_noise": 0.0})
-    two = featdet.detect(plane, {"scale_noise": 4.8})
+    one = featdet.detect(plane, {"scale_noise": 0.0, "denoise_mode": "clip"})
+    two = featdet.detect(plane, {"scale_noise": 4.8, "denoise_mode": "clip"})
     assert two.params.wide_radius_abs > two.params.radius_abs
     assert one.feature.mean() > 0.005 and two.feature.mean() < 0.5 * one.feature.mean()
     # The saliency reported is the multi-scale one: never above the base scale's.
-    base = featdet.detect(plane, {"scale_noise": 0.0, "rounds": 1})
+    base = featdet.detect(plane, {"scale_noise": 0.0, "rounds": 1, "denoise_mode": "clip"})
     assert (two.saliency <= base.saliency + 1e-6).all()
 
 
@@ -409,6 +413,6 @@ def test_new_levers_validate_and_the_paper_preset_turns_them_off():
 def test_scale_ratio_is_capped():
     from featdet.detector import MAX_SCALE_RATIO
     c = synthetic.cube(2000, seed=4, noise=0.01)
-    r = featdet.detect(c.points, {"scale_noise": 50.0})
+    r = featdet.detect(c.points, {"scale_noise": 50.0, "denoise_mode": "clip"})  # σ̂ of the input
     assert r.params.noise_abs > 0
     assert r.params.wide_radius_abs == pytest.approx(MAX_SCALE_RATIO * r.params.radius_abs)

@@ -74,8 +74,10 @@ def test_noisy_crease_band_is_thinned_and_recall_holds():
     pts, t, y = noisy_crease(30000, 0.4, seed=0)
     inner = (y > 0.05) & (y < 0.95)
     truth = inner & (t < 0.8)
-    thin = featdet.detect(pts)
-    wide = featdet.detect(pts, {"ridge_band": 0.0})
+    # The clipped projection: the normal filter would leave this crease noise-free
+    # (σ̂ 0, the ridge band inert; test_denoise_filter.py covers that path).
+    thin = featdet.detect(pts, {"denoise_mode": "clip"})
+    wide = featdet.detect(pts, {"ridge_band": 0.0, "denoise_mode": "clip"})
     assert thin.params.noise_abs > 0  # the rule only acts on clouds read as noisy
     assert not (thin.feature & ~wide.feature).any()  # it only removes points
     beside = inner & (t > 1.6) & (t < 4.0)  # outside the labelled band, near the crease
