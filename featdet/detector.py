@@ -57,6 +57,8 @@ def detect(
         The cloud's spacing and noise (and auto cut); computed from ``cloud`` when
         omitted. Pass :func:`featdet.stages.cloud_stats` of a whole cloud to detect
         a part of it with the whole cloud's statistics.
+        Given statistics are used as given, so ``denoise_mode='normal_filter'`` (whose
+        filtered cloud has statistics of its own) then denoises with ``'clip'``.
     normals : ndarray, shape (N, 3), optional
         Input normals for ``normals='input'`` (overrides ``cloud.normals``).
     progress : callable(stage: str, fraction: float), optional
@@ -74,6 +76,10 @@ def detect(
     ParameterError, CloudFormatError, CloudTooSmallError
     """
     params = params if isinstance(params, DetectParams) else parse_params(params)
+    if stats is not None and params.denoise_mode == "normal_filter":
+        # Given statistics (a whole cloud's, for a part of it) are kept as given: the filtered
+        # cloud's own would replace them, so a part denoises as tiles do, by clipping.
+        params = params.model_copy(update={"denoise_mode": "clip"})
     cloud = checked_cloud(cloud, normals)
     if params.tile_points and len(cloud) > params.tile_points:
         from .tiling import detect_tiled

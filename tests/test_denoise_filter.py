@@ -117,3 +117,14 @@ def test_too_noisy_normals_fall_back_to_the_clipped_projection():
     b = featdet.detect(c.points, {"denoise_mode": "clip"})
     assert a.params.noise_abs > 0 and "filtered_stats" not in a.timings
     np.testing.assert_array_equal(a.labels, b.labels)
+
+
+def test_given_statistics_are_kept_and_the_part_clips(noisy_crease):
+    from featdet.stages import cloud_stats
+    c, _ = noisy_crease
+    stats = cloud_stats(c.points)
+    a = featdet.detect(c.points, stats=stats)
+    b = featdet.detect(c.points, {"denoise_mode": "clip"}, stats=stats)
+    assert a.params.denoise_mode == "clip" and "filtered_stats" not in a.timings
+    assert a.params.noise_abs == stats.noise > 0
+    np.testing.assert_array_equal(a.labels, b.labels)
