@@ -105,13 +105,13 @@ ABLATION = {
                                                                   "wall_noise": "spread"},
     "- thin walls (walls off)": {"walls": "off"},
     "- cut separation (plain Otsu)": {"cut_separation": 0.0},
+    "- normal filter (denoise_mode clip: the clipped projection)": {"denoise_mode": "clip"},
     "paper": {"preset": "paper"},
 }
-#: Sets the ablation rows run on by default: the noise-free ones. The rules ablated act on
-#: noise-free clouds only (no wall is flat under noise of half its thickness; the cut,
-#: crease and smooth rules are off once noise is found), so on the noisy sets these rows
-#: equal the defaults.
-ABLATION_SETS = ["abc", "shrec", "default", "cad_clean"]
+#: Sets the ablation rows run on by default: all of them. The noise-free rules act on
+#: noisy clouds too once the normal filter (denoise_mode='normal_filter') has made them
+#: clean, and the filter acts on noisy clouds only.
+ABLATION_SETS = list(SET_ORDER)
 #: Further rows with ``--full-ablation``: the earlier levers, one at a time.
 MORE_ABLATION = {
     "- auto alpha (fixed alpha=0.08, 3 rounds)": {"alpha_mode": "fixed", "rounds": 3},
@@ -346,7 +346,7 @@ def markdown(result) -> str:
         lines.append("### Ablation (mean F1 per set, tune / validate; each row = the defaults with one lever changed)")
         lines.append("")
         lines.append(f"Rows other than the defaults and the paper ran on {', '.join(result['ablation_sets'])} "
-                     "(the two new rules act on noise-free clouds only).")
+                     "(the noise-free rules also act on the noisy clouds the normal filter made clean).")
         lines.append("")
         sets = [s for s in SET_ORDER if s in d]
         lines.append("| configuration | " + " | ".join(sets) + " | seconds (all clouds) |")
@@ -410,8 +410,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-ablation", action="store_true", help="defaults and paper only")
     ap.add_argument("--full-ablation", action="store_true", help="also the earlier levers, one at a time")
     ap.add_argument("--ablation-sets", default=",".join(ABLATION_SETS),
-                    help="sets the ablation rows run on (default: the noise-free ones, where the two new "
-                    "rules act)")
+                    help="sets the ablation rows run on (default: all)")
     ap.add_argument("--fandisk-points", type=int, default=50000)
     ap.add_argument("--timing-points", type=int, default=200000)
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/benchmarks.md")
