@@ -63,6 +63,12 @@ def test_the_rule_is_off_on_a_noisy_cloud():
     # Noise alone makes δ unimodal: the edge-mode test would read it as curvature.
     c = synthetic.cube(6000, seed=0, noise=0.004)
     det = featdet.detect(c.points)
-    assert det.params.noise_abs > 0
+    # Read as noisy (the input's estimate; the normal filter then leaves it clean, and a
+    # filtered cloud keeps the rule off too: CloudStats.filtered_from).
+    assert det.diagnostics["noise_abs"] > 0
     plain = featdet.detect(c.points, {"cut_separation": 0.0})
     assert np.array_equal(det.labels, plain.labels)
+    clip = {"denoise_mode": "clip"}
+    assert featdet.detect(c.points, clip).params.noise_abs > 0
+    assert np.array_equal(featdet.detect(c.points, clip).labels,
+                          featdet.detect(c.points, {**clip, "cut_separation": 0.0}).labels)

@@ -107,8 +107,9 @@ def test_noise_free_thin_plate_reads_as_noise_free():
 
 def test_a_noisy_plane_still_gets_its_noise_estimated():
     pts = plane(60, noise=0.25)
-    on = featdet.detect(pts).params
-    off = featdet.detect(pts, {"walls": "off"}).params
+    clip = {"denoise_mode": "clip"}  # the input's estimate is what the noise levers read
+    on = featdet.detect(pts, clip).params
+    off = featdet.detect(pts, {**clip, "walls": "off"}).params
     assert on.noise_abs == pytest.approx(off.noise_abs, rel=0.05)
     assert 0.15 < on.noise_abs / on.spacing < 0.5
 
