@@ -128,3 +128,14 @@ def test_given_statistics_are_kept_and_the_part_clips(noisy_crease):
     assert a.params.denoise_mode == "clip" and "filtered_stats" not in a.timings
     assert a.params.noise_abs == stats.noise > 0
     np.testing.assert_array_equal(a.labels, b.labels)
+
+
+def test_normal_scatter_of_a_large_cloud_reads_an_even_sample(monkeypatch):
+    import featdet.levers.denoise as dn
+    rng = np.random.default_rng(4)
+    p = np.c_[rng.random((6000, 2)), rng.normal(0, 0.004, 6000)]
+    rows = knn(p, 17)
+    _, nr = local_planes(p, rows)
+    full = normal_scatter(nr, rows)
+    monkeypatch.setattr(dn, "NOISE_SAMPLE", 1500)  # every 4th row
+    assert dn.normal_scatter(nr, rows) == pytest.approx(full, rel=0.05)

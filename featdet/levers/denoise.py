@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _backend
+from .adaptive import NOISE_SAMPLE
 from .creases import CREASE_MIN_ANGLE
 
 
@@ -117,13 +118,17 @@ def normal_scatter(normals: np.ndarray, knn_idx: np.ndarray) -> float:
     """σ_r: the median ‖n_i − n_j‖ over every point's neighbours (sign-aligned, itself
     excluded). Most neighbour pairs of a CAD cloud lie on one face, so the median is the
     scatter that noise gives the PCA normals of one face; a crease's two faces differ by
-    far more (≥ 0.52 at the 30° of the sharp-edge rule) once the noise is averaged out."""
+    far more (≥ 0.52 at the 30° of the sharp-edge rule) once the noise is averaged out.
+    On a cloud of more than ``NOISE_SAMPLE`` points, over an even sample of that many
+    rows (as the noise estimate: a median needs no more)."""
     n, k = knn_idx.shape
-    starts, step = _chunks(n, k)
+    every = max(1, -(-n // NOISE_SAMPLE))
+    sample = knn_idx[::every]
+    starts, step = _chunks(sample.shape[0], k)
     parts = []
     for s in starts:
-        rows = knn_idx[s : s + step, 1:]
-        own = normals[s : s + step]
+        rows = sample[s : s + step, 1:]
+        own = normals[::every][s : s + step]
         parts.append(np.linalg.norm(_aligned(normals, rows, own) - own[:, None, :], axis=2).ravel())
     return float(np.median(np.concatenate(parts))) if parts else 0.0
 
