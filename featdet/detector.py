@@ -29,6 +29,7 @@ from .result import Detection
 from .levers.sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
                      boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, feature_schedule,
+                     filtered_stats,
                      first_saliency,
                      given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
                      structure_to_detail, thinned_band, weights)
@@ -57,6 +58,8 @@ def detect(
         The cloud's spacing and noise (and auto cut); computed from ``cloud`` when
         omitted. Pass :func:`featdet.stages.cloud_stats` of a whole cloud to detect
         a part of it with the whole cloud's statistics.
+        Given statistics are used as given, so ``denoise_mode='normal_filter'`` (whose
+        filtered cloud has statistics of its own) then denoises with ``'clip'``.
     normals : ndarray, shape (N, 3), optional
         Input normals for ``normals='input'`` (overrides ``cloud.normals``).
     progress : callable(stage: str, fraction: float), optional
@@ -74,6 +77,10 @@ def detect(
     ParameterError, CloudFormatError, CloudTooSmallError
     """
     params = params if isinstance(params, DetectParams) else parse_params(params)
+    if stats is not None and params.denoise_mode == "normal_filter":
+        # Given statistics (a whole cloud's, for a part of it) are kept as given: the filtered
+        # cloud's own would replace them, so a part denoises as tiles do, by clipping.
+        params = params.model_copy(update={"denoise_mode": "clip"})
     cloud = checked_cloud(cloud, normals)
     if params.tile_points and len(cloud) > params.tile_points:
         from .tiling import detect_tiled
@@ -88,6 +95,12 @@ def detect(
     resolved = params.resolve(stats.spacing)
     work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
+    thin_on = points  # the ridge band reads the input positions (the clip mode shifts creases)
+    if params.denoise_mode == "normal_filter" and work is not points and knn_idx is None:  # the filter ran
+        # The filtered cloud is the one detected: its own statistics, neighbours and walls.
+        stats, knn_idx, walls = run("filtered_stats", filtered_stats, work, params, stats, work_tree)
+        resolved = params.resolve(stats.spacing)
+        thin_on = work
     walls = None if walls is None else wall_rows_only(walls)  # memory
     # The normals before the balls (they read neither the other): the kNN rows are gone
     # before the balls exist, so the two never share the peak (memory, 10M points).
@@ -104,7 +117,7 @@ def detect(
                                             resolved, stats, run)
     feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree)
     del indptr, indices  # memory: the balls are not needed for the boundary
-    feature = run("ridge", thinned_band, points, used_normals, feature, saliency, resolved, stats, tree)
+    feature = run("ridge", thinned_band, thin_on, used_normals, feature, saliency, resolved, stats, tree)
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
                        boundary_score=score.astype(np.float32), normals=used_normals,
