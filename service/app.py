@@ -87,10 +87,17 @@ def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics)
     )
 
 
-def job_need(job) -> int | None:
-    """Bytes a stored job will need: the detection's estimate plus its process's step."""
+def job_need(job, tiles_apart: bool = False) -> int | None:
+    """Bytes a stored job will need: the detection's estimate plus its process's step
+    (``tiles_apart``: a tiled job's tiles reserve their own, on a Dask cluster)."""
     return memory.job_need(job.input_path, job.input_format, job.params,
-                           processes.extra_per_point(job.process_id, job.options))
+                           processes.extra_per_point(job.process_id, job.options), tiles_apart=tiles_apart)
+
+
+def dask_job_need(job) -> int | None:
+    """:func:`job_need` on a Dask cluster: the job's own process; each tile task reserves
+    its own ``MEMORY`` (:func:`service.memory.tile_task_bytes`)."""
+    return job_need(job, tiles_apart=True)
 
 
 def dask_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) -> Executor:
@@ -108,7 +115,7 @@ def dask_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) 
         max_queue=settings.max_queue,
         job_timeout_s=settings.job_timeout_s,
         on_finished=metrics.job_finished,
-        need=job_need,
+        need=dask_job_need,
         max_attempts=settings.job_attempts,
     )
 

@@ -35,8 +35,11 @@ How a job runs
   alone leaves a running task running while the scheduler shows its worker idle.
 * Sub-tasks: the task's :class:`~service.worker.TaskContext` ``map`` runs sub-tasks on
   the same cluster (``worker_client``: the parent's thread secedes while they run), so
-  a job split into tiles spreads them over the other workers (its own holds the
-  whole-cloud arrays; it runs tiles only on a one-worker cluster).
+  a job split into tiles spreads them over the cluster: each tile task reserves its
+  estimated memory as ``MEMORY`` when the workers declare it (the job's own worker then
+  takes tiles too when its ``MEMORY`` has room beside the job's reservation), else the
+  tiles run on the other workers (the job's own holds the whole-cloud arrays, unaccounted
+  for; it runs tiles only on a one-worker cluster).
 """
 
 from __future__ import annotations
@@ -88,14 +91,26 @@ def _cluster_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any
     """TaskContext.map on a Dask worker: sub-tasks on the same cluster, results in order
     as they come (a few in flight: the job holds a few tiles' results, not all, and its
     progress reports, hence its cancel checks, come between tiles); the items (a tiled
-    job's tiles) scattered first, not put in the graph (``dask_map``), and run on the
-    other workers while there are any (this one holds the job's whole-cloud arrays)."""
+    job's tiles) scattered first, not put in the graph (``dask_map``).
+
+    Where the tiles run: when the workers declare ``MEMORY``, each tile task reserves its
+    estimate (:func:`service.memory.tile_task_bytes`) and runs on any worker with room for
+    it, this one included (whose room is its ``MEMORY`` less this job's own reservation,
+    which the seceded task keeps); else on the other workers while there are any (this one
+    holds the job's whole-cloud arrays, and nothing would account for a tile beside them).
+    """
     from distributed import get_worker, worker_client
     from featdet.tiling import dask_map
 
-    own = get_worker().address  # holds the job's arrays: its tiles run elsewhere if they can
+    from .memory import tile_task_bytes
+
+    worker = get_worker()
+    own = worker.address
+    state = getattr(worker, "state", None)
+    ts = state.tasks.get(worker.get_current_task()) if state is not None else None
+    held = float((getattr(ts, "resource_restrictions", None) or {}).get(MEMORY, 0.0))
     with worker_client() as client:  # secedes this thread while the sub-tasks run
-        yield from dask_map(client, exclude=(own,))(fn, items)
+        yield from dask_map(client, exclude=(own,), memory=tile_task_bytes, reserved={own: held})(fn, items)
 
 
 def run_remote(spec: JobSpec) -> dict[str, Any]:

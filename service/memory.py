@@ -95,7 +95,14 @@ class MemoryLimitError(Exception):
         self.available = available
 
 
-def expected_neighbours(params: dict[str, Any] | None, *, radius_spacings: float | None = None) -> float:
+def _parsed(params):
+    """``params`` as :class:`featdet.params.DetectParams` (a dict as the client gave it, or one)."""
+    from featdet.params import DetectParams, parse_params
+
+    return params if isinstance(params, DetectParams) else parse_params(params or {})
+
+
+def expected_neighbours(params: Any, *, radius_spacings: float | None = None) -> float:
     """K, the most points per radius ball to expect, for ``params`` (as the client gave them).
 
     ``radius_spacings`` overrides the radius in spacings (the worker's count for an
@@ -104,18 +111,16 @@ def expected_neighbours(params: dict[str, Any] | None, *, radius_spacings: float
     """
     from featdet.params import parse_params
 
-    p = parse_params(params or {})
+    p = _parsed(params)
     if radius_spacings is None:
         radius_spacings = p.radius if p.length_unit == "spacing" else parse_params({}).radius
     grow = MAX_NOISE_RADIUS_RATIO if p.radius_noise > 0 else 1.0
     return max(math.pi * (float(radius_spacings) * grow) ** 2, 1.0)
 
 
-def has_wide_scale(params: dict[str, Any] | None) -> bool:
+def has_wide_scale(params: Any) -> bool:
     """Whether the job may build ``scale_noise``'s second, wider balls."""
-    from featdet.params import parse_params
-
-    return parse_params(params or {}).scale_noise > 0
+    return _parsed(params).scale_noise > 0
 
 
 def estimate_bytes(points: int, neighbours: float, data_bytes: int = 0, cost: Cost | None = None,
@@ -194,42 +199,93 @@ class Estimate:
     need: int  # bytes
     available: int | None
     source: str
+    tile: int = 0  # bytes of one tile's run (a tiled job), else 0
 
     @property
     def fits(self) -> bool:
         return self.available is None or self.need <= self.available
 
 
-#: Tiled jobs (``tile_points``): bytes per point of the whole cloud that the job keeps
-#: besides one tile (the statistics' pass: a sorted copy and the 17-NN rows; then the
-#: per-point results), and the most points a tile holds per core point (its halo).
-#: Estimated from the arrays' sizes, not measured like COSTS.
-TILED_PER_POINT = 300
+#: Tiled jobs (``tile_points``): bytes per point of the whole cloud that the job's own
+#: process holds besides its tiles (the coordinates, the statistics' per-point values, the
+#: tiles' results and the selection's and the writers' temporaries), measured with
+#: ``python bench/memprofile.py`` on the 20M-point LAZ scene (docs/benchmarks.md, *A LAZ
+#: scene on a Dask cluster*), rounded up; the most points a tile holds per core point
+#: (its halo: ~1.3 measured at 2M-point tiles); FIXED for the tiled job's constant part
+#: (a reader's chunk, a writer's block). The job's process counts SAFETY once on top.
+TILED_PER_POINT = 100
 TILE_HALO_FACTOR = 1.5
+TILED_FIXED = 100 * MB
+#: Formats read chunk by chunk straight into the points array when tiled (the reader's
+#: data never held whole: ``data_bytes`` does not count).
+STREAMED_FORMATS = ("las", "laz")
+
+
+def tile_bytes(points: int, neighbours: float, wide: bool = False) -> int:
+    """Estimated peak of one tile's run of ``points`` points (its core and halo), in bytes:
+    :func:`estimate_bytes` of that many points (no reader's data: a tile arrives as arrays).
+
+    The Dask executor reserves it as each tile task's ``MEMORY`` resource
+    (:func:`tile_task_bytes`); the local executor counts it in the job's estimate (its
+    tiles run in the job's process, one at a time).
+    """
+    return estimate_bytes(points, neighbours, 0, wide=wide)
+
+
+def tiled_job_bytes(points: int, data_bytes: int = 0, extra_per_point: float = 0.0) -> int:
+    """The estimated peak of a tiled job's own process without its tiles, in bytes:
+    the whole cloud's O(N) arrays (``TILED_PER_POINT``) and the process's step."""
+    per_point = TILED_PER_POINT + max(float(extra_per_point), 0.0)
+    return int(SAFETY * (TILED_FIXED + points * per_point) + 2 * data_bytes)
+
+
+def tile_task_bytes(task: Any) -> int | None:
+    """The ``MEMORY`` a tile task (:class:`featdet.tiling.TileTask` or a statistics tile)
+    reserves on a Dask worker: :func:`tile_bytes` of its points, with the most neighbours
+    its parameters allow (as the job's estimate); None for anything else."""
+    points, params = getattr(task, "points", None), getattr(task, "params", None)
+    if points is None or params is None or not hasattr(params, "tile_points"):
+        return None
+    return tile_bytes(int(points.shape[0]), expected_neighbours(params), has_wide_scale(params))
 
 
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
              data_bytes: int = 0, radius_spacings: float | None = None,
-             memory_budget_mb: float = 0.0, extra_per_point: float = 0.0) -> Estimate:
-    from featdet.params import parse_params
+             memory_budget_mb: float = 0.0, extra_per_point: float = 0.0,
+             input_format: str | None = None, tiles_apart: bool = False) -> Estimate:
+    """The job's :class:`Estimate`.
 
+    A tiled job (more points than its ``tile_points``): :func:`tiled_job_bytes` plus, unless
+    ``tiles_apart`` (a Dask cluster, where every tile task reserves its own memory), one
+    tile of ``TILE_HALO_FACTOR`` × ``tile_points`` points (the local executor runs the tiles
+    in the job's process, one at a time); a LAS/LAZ ``input_format`` is streamed (its
+    ``data_bytes`` do not count). ``Estimate.tile`` is that tile's estimate (0 untiled).
+    """
     k = min(expected_neighbours(params, radius_spacings=radius_spacings), max(points, 1))
-    tile = parse_params(params or {}).tile_points
-    if tile and points > tile:  # one tile at a time (the worker runs them in turn)
-        need = (estimate_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, data_bytes, wide=has_wide_scale(params))
-                + int(SAFETY * points * (TILED_PER_POINT + max(float(extra_per_point), 0.0))))
+    parsed = _parsed(params)
+    tile = parsed.tile_points
+    one_tile = 0
+    if tile and points > tile:
+        wide = has_wide_scale(parsed)
+        one_tile = tile_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, wide)
+        streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
+        need = tiled_job_bytes(points, 0 if streamed else data_bytes, extra_per_point)
+        if not tiles_apart:
+            need += one_tile
     else:
-        need = estimate_bytes(points, k, data_bytes, wide=has_wide_scale(params), extra_per_point=extra_per_point)
+        need = estimate_bytes(points, k, data_bytes, wide=has_wide_scale(parsed), extra_per_point=extra_per_point)
     available, source = available_bytes(max_job_memory_mb, memory_budget_mb)
-    return Estimate(points, k, need, available, source)
+    return Estimate(points, k, need, available, source, one_tile)
 
 
 def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
           data_bytes: int = 0, radius_spacings: float | None = None,
-          memory_budget_mb: float = 0.0, extra_per_point: float = 0.0) -> Estimate:
+          memory_budget_mb: float = 0.0, extra_per_point: float = 0.0,
+          input_format: str | None = None) -> Estimate:
     """Raise :class:`MemoryLimitError` if the job cannot fit; else return the estimate."""
     est = estimate(points, params, max_job_memory_mb, data_bytes=data_bytes, radius_spacings=radius_spacings,
-                   memory_budget_mb=memory_budget_mb, extra_per_point=extra_per_point)
+                   memory_budget_mb=memory_budget_mb, extra_per_point=extra_per_point,
+                   input_format=input_format)
     if not est.fits:
         assert est.available is not None
         raise MemoryLimitError(
@@ -242,8 +298,9 @@ def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float =
 
 
 def job_need(input_path: Path, input_format: str, params: dict[str, Any] | None,
-             extra_per_point: float = 0.0) -> int | None:
-    """Estimated bytes a stored job will need, from its file alone (no body is parsed).
+             extra_per_point: float = 0.0, tiles_apart: bool = False) -> int | None:
+    """Estimated bytes a stored job will need, from its file alone (no body is parsed):
+    :func:`estimate`'s (a tiled job's too; ``tiles_apart`` as there).
 
     Binary formats: the point count their header declares.  Text formats: the number
     of lines, an upper bound on the points (header and blank lines count too), found
@@ -254,11 +311,10 @@ def job_need(input_path: Path, input_format: str, params: dict[str, Any] | None,
 
     try:
         declared = inspect_cloud(Path(input_path), input_format)
-        k, wide = expected_neighbours(params), has_wide_scale(params)
-        if declared is not None:
-            return estimate_bytes(declared.points, k, declared.data_bytes, wide=wide,
-                                  extra_per_point=extra_per_point)
-        return estimate_bytes(count_lines(Path(input_path)), k, wide=wide, extra_per_point=extra_per_point)
+        points = declared.points if declared is not None else count_lines(Path(input_path))
+        data_bytes = declared.data_bytes if declared is not None else 0
+        return estimate(points, params, data_bytes=data_bytes, extra_per_point=extra_per_point,
+                        input_format=input_format, tiles_apart=tiles_apart).need
     except Exception:  # unreadable or malformed: not this function's to report
         return None
 

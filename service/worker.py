@@ -334,7 +334,7 @@ def run_pipeline(
     declared = featdet.io.inspect_cloud(input_path, fmt)
     if declared is not None:  # known from the header: refuse before reading the body
         memory.check(declared.points, params, max_job_memory_mb, data_bytes=declared.data_bytes,
-                     memory_budget_mb=memory_budget_mb, extra_per_point=extra)
+                     memory_budget_mb=memory_budget_mb, extra_per_point=extra, input_format=fmt)
     cloud = featdet.io.read_cloud(input_path, fmt, max_points=max_points, keep=_scene_dims(parsed, truth, declared))
     n = len(cloud)
     radius_spacings = None
@@ -342,7 +342,7 @@ def run_pipeline(
         radius_spacings = memory.sampled_radius_spacings(cloud.points, parsed.radius)
     if declared is None or radius_spacings is not None:  # now the count (or K) is known
         memory.check(n, params, max_job_memory_mb, radius_spacings=radius_spacings,
-                     memory_budget_mb=memory_budget_mb, extra_per_point=extra)
+                     memory_budget_mb=memory_budget_mb, extra_per_point=extra, input_format=fmt)
     t_read = time.perf_counter() - t0
 
     def on_progress(stage: str, fraction: float) -> None:

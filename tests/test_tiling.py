@@ -159,3 +159,24 @@ def test_process_pool_in_a_real_script(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     differ, features = map(int, out.stdout.split())
     assert differ == 0 and features > 100
+
+
+def test_the_tiled_tree_answers_the_whole_clouds_knn_rows():
+    # The crease test's k-NN, asked tile by tile (featdet.tiling.geometry.TiledTree): the
+    # rows of a tree over the whole cloud, including where the first halo is too narrow
+    # (a thin slab: the rows reach beyond it, so they are asked again wider).
+    from scipy.spatial import cKDTree
+
+    from featdet.tiling.geometry import TiledTree, kd_cells
+
+    rng = np.random.default_rng(0)
+    pts = rng.random((50_000, 3))
+    pts[:, 2] *= 0.01
+    rows = rng.choice(pts.shape[0], 3000, replace=False)
+    tree = TiledTree(pts, kd_cells(pts, 6000), halo=0.001)
+    dist, idx = tree.query(pts[rows], k=32, workers=-1)
+    want_d, want_i = cKDTree(pts).query(pts[rows], k=32)
+    assert np.array_equal(idx, want_i)
+    assert np.allclose(dist, want_d)
+    d1, i1 = tree.query(pts[rows], k=1)
+    assert i1.shape == (rows.size,) and np.array_equal(i1, rows)

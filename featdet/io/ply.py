@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -375,16 +375,17 @@ def write_cloud_ply(
     n = len(cloud)
     props = _writable_properties(cloud)
     for name, value in (extra or {}).items():
-        props[name] = np.asarray(value)
-    fields = [(_check_name(name), _ply_compatible(name, value, n)) for name, value in props.items()]
+        props[name] = value if isinstance(value, _Cast) else np.asarray(value)
+    # (name, values, PLY dtype): the values are cast a block at a time (no whole copy).
+    fields = [(_check_name(name), value, _ply_dtype(name, value, n)) for name, value in props.items()]
     for comment in comments:
         if not comment.isascii() or "\n" in comment or "\r" in comment:
             raise ValueError(f"PLY comments must be one line of ASCII, got {comment!r}")
-    dtype = np.dtype([(name, value.dtype) for name, value in fields])
+    dtype = np.dtype([(name, code) for name, _, code in fields])
     lines = ["ply", "format binary_little_endian 1.0"]
     lines += [f"comment {c}" for c in comments]
     lines.append(f"element vertex {n}")
-    lines += [f"property {_PLY_NAMES[value.dtype.str[1:]]} {name}" for name, value in fields]
+    lines += [f"property {_PLY_NAMES[code.str[1:]]} {name}" for name, _, code in fields]
     lines.append("end_header")
     head = ("\n".join(lines) + "\n").encode("ascii")
 
@@ -395,7 +396,7 @@ def write_cloud_ply(
         for start in range(0, n, WRITE_ROWS):
             stop = min(n, start + WRITE_ROWS)
             block = table[: stop - start]
-            for name, value in fields:
+            for name, value, _ in fields:
                 block[name] = value[start:stop]
             f.write(block.view(np.uint8))
 
@@ -409,16 +410,26 @@ def _writable_properties(cloud: PointCloud) -> dict[str, np.ndarray]:
         pts = cloud.points
         props = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2], **props}
     if cloud.normals is not None and not all(k in props for k in ("nx", "ny", "nz")):
-        nrm = np.asarray(cloud.normals, dtype=np.float32)
+        nrm = np.asarray(cloud.normals)
         items = list(props.items())
         at = [k for k, _ in items].index("z") + 1  # right after the coordinates
-        items[at:at] = [("nx", nrm[:, 0]), ("ny", nrm[:, 1]), ("nz", nrm[:, 2])]
+        items[at:at] = [(f"n{a}", _Cast(nrm[:, i], np.float32)) for i, a in enumerate("xyz")]
         props = dict(items)
     return props
 
 
-def _ply_compatible(name: str, value: np.ndarray, n: int) -> np.ndarray:
-    """Return ``value`` as a little-endian array of a PLY type, shape (N,)."""
+class _Cast:
+    """A column written as ``dtype`` (cast a block at a time, never copied whole)."""
+
+    def __init__(self, values: np.ndarray, dtype):
+        self.values, self.dtype, self.shape = values, np.dtype(dtype), values.shape
+
+    def __getitem__(self, key):
+        return self.values[key].astype(self.dtype)
+
+
+def _ply_dtype(name: str, value, n: int) -> np.dtype:
+    """The little-endian PLY type ``value`` (shape (N,)) is written as."""
     if value.shape != (n,):
         raise CloudFormatError(f"property {name!r} has shape {value.shape}; expected ({n},)")
     kind, size = value.dtype.kind, value.dtype.itemsize
@@ -434,7 +445,7 @@ def _ply_compatible(name: str, value: np.ndarray, n: int) -> np.ndarray:
         code = "f4" if size <= 4 else "f8"
     else:
         raise CloudFormatError(f"property {name!r} has dtype {value.dtype}, which PLY cannot store")
-    return np.ascontiguousarray(value, dtype="<" + code)
+    return np.dtype("<" + code)
 
 
 def write_result_ply(path: str | os.PathLike, cloud: PointCloud, detection) -> None:
@@ -466,17 +477,19 @@ def write_result_ply(path: str | os.PathLike, cloud: PointCloud, detection) -> N
             raise CloudFormatError(
                 f"detection {name} has shape {np.shape(value)} but the cloud has {n} points"
             )
-    extra: dict[str, np.ndarray] = {}
+    # Memory: every column is cast as its block is written (a large cloud's float32
+    # normals, say, are never copied whole).
+    extra: dict[str, Any] = {}
     if detection.normals_estimated:
-        normals = np.asarray(detection.normals, dtype=np.float32)
+        normals = np.asarray(detection.normals)
         if normals.shape != (n, 3):
             raise CloudFormatError(f"detection normals have shape {normals.shape}; expected ({n}, 3)")
-        extra.update(nx=normals[:, 0], ny=normals[:, 1], nz=normals[:, 2])
+        extra.update({f"n{a}": _Cast(normals[:, i], np.float32) for i, a in enumerate("xyz")})
     rgb = LABEL_COLORS[np.minimum(labels, len(LABEL_COLORS) - 1)]
     extra.update(red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2])
-    extra["scalar_label"] = labels.astype(np.uint8)
-    extra["scalar_saliency"] = np.asarray(detection.saliency, dtype=np.float32)
-    extra["scalar_boundary"] = np.asarray(detection.boundary_score, dtype=np.float32)
+    extra["scalar_label"] = labels.astype(np.uint8, copy=False)
+    extra["scalar_saliency"] = _Cast(np.asarray(detection.saliency), np.float32)
+    extra["scalar_boundary"] = _Cast(np.asarray(detection.boundary_score), np.float32)
     write_cloud_ply(path, cloud, extra, comments=(
         "featdet result: scalar_label 0 non-feature, 1 feature, 2 boundary",
     ))

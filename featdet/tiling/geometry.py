@@ -111,3 +111,52 @@ def _kth_distance(points: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
 
 def _widened(halo: float, needed: float) -> float:
     return float(max(2.0 * halo, needed * 1.05))
+
+
+class TiledTree:
+    """The k-NN queries of a KD-tree over the whole cloud, answered tile by tile.
+
+    Duck-types ``cKDTree.query(x, k)`` for a step of the whole cloud that reads the k
+    nearest neighbours of a few points (e.g. the crease test's window,
+    :func:`featdet.levers.creases.crease_bands`): each query point is answered by the kd
+    cell whose box holds it, from a tree over that cell's tile (its core and a halo of
+    ``halo``), and certified as a tile's rows are (its k-th distance below its distance to
+    the outside of the tile: no closer cloud point is left out); the uncertified ones are
+    asked again with a wider halo (the whole cloud at last). One tile's tree at a time,
+    never the whole cloud's (~17 bytes a point). The rows are the whole tree's, up to the
+    order of neighbours at exactly equal distances.
+    """
+
+    def __init__(self, points: np.ndarray, cells, halo: float, attempts: int = 4):
+        self.points, self.cells, self.halo, self.attempts = points, cells, float(halo), attempts
+
+    def query(self, x, k: int = 1, workers: int = 1, **kwargs):
+        from scipy.spatial import cKDTree
+
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        k = int(min(k, self.points.shape[0]))
+        dist = np.empty((x.shape[0], k))
+        idx = np.empty((x.shape[0], k), dtype=np.int64)
+        todo = np.ones(x.shape[0], dtype=bool)
+        for ids, lo, hi in self.cells:
+            inside = todo & np.all((x >= lo) & (x <= hi), axis=1)
+            which = np.flatnonzero(inside)
+            if which.size == 0:
+                continue
+            todo[which] = False
+            halo = self.halo
+            for attempt in range(self.attempts + 1):
+                tile = tile_of(self.points, ids, lo, hi, halo if attempt < self.attempts else np.inf)
+                sub = self.points[tile.ids]
+                d, j = cKDTree(sub, leafsize=16).query(x[which], k=k, workers=workers, **kwargs)
+                d, j = d.reshape(which.size, k), j.reshape(which.size, k)
+                ok = d[:, -1] < _outside_distance(x[which], lo, hi, tile.halo)
+                dist[which[ok]], idx[which[ok]] = d[ok], tile.ids[j[ok]]
+                which = which[~ok]
+                del tile, sub
+                if which.size == 0:
+                    break
+                halo = _widened(halo, float(np.max(_core_distance(x[which], lo, hi) + d[~ok, -1])))
+        if todo.any():
+            raise ValueError("query points outside every cell")
+        return (dist[:, 0], idx[:, 0]) if k == 1 else (dist, idx)  # as cKDTree.query's shapes

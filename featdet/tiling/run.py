@@ -51,11 +51,12 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from ..cloud import PointCloud
+from ..levers.creases import CREASE_K
 from ..params import DetectParams, ResolvedParams
 from ..result import Detection
-from .geometry import (Tile, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
+from .geometry import (Tile, TiledTree, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
                             kd_cells, tile_of)
-from .maps import dask_map, process_map  # noqa: F401 (the map functions, re-exported)
+from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
 from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
                      boundary_points,
                      checked_cloud, creases, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
@@ -356,6 +357,8 @@ def detect_tiled(
                 raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
             for stage, sec in res.timings.items():
                 tile_time[stage] = tile_time.get(stage, 0.0) + sec
+            del res
+            release_memory()  # the result's arrays, copied: freed for good
             done += 1
             if progress is not None:
                 progress("tiles", STATS_SHARE + (0.95 - STATS_SHARE) * done / len(cells))
@@ -371,16 +374,26 @@ def detect_tiled(
     # Memory: the selection's sort needs O(N) temporaries; the tile index, the halos and
     # the base-scale δ⁰ (once the auto cut is read off it: the same cut, and the same α,
     # as the selection's own auto_cut) are not needed any more.
+    boxes = [(np.zeros(0, np.int32), lo, hi) for _, lo, hi in cells]  # the cells' boxes (TiledTree)
     del tiles, halo_normals, cells
+    release_memory()
     cut_stats = stats
     if resolved.alpha_mode == "auto" and stats.cut is None:
         cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats)[1])
     del base_delta
     feature, saliency, resolved = one_round_selection(delta0, delta0, resolved, cut_stats)
-    feature, resolved = creases(points, used, delta0, feature, resolved, stats)  # the whole cloud's points
-    del delta0
+    if np.array_equal(saliency, delta0):  # one round: the saliency is δ⁰ (keep one copy)
+        delta0 = saliency
+    release_memory()
+    # The crease test reads the k-NN of the points near the cut: asked tile by tile (one
+    # tile's KD-tree at a time, not the whole cloud's).
+    tree = TiledTree(points, boxes, 3.0 * np.sqrt(CREASE_K / np.pi) * stats.spacing)
+    feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree)  # the whole cloud's points
+    del delta0, tree
     # The ridge test reads the input points around each feature: one pass over the whole cloud.
     feature = thinned_band(cloud.points, used, feature, saliency, resolved, stats)
+    saliency = saliency.astype(np.float32)
+    release_memory()
     timings["selection"] = time.perf_counter() - t
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:
@@ -388,7 +401,7 @@ def detect_tiled(
     return Detection(
         feature=feature,
         boundary=boundary,
-        saliency=saliency.astype(np.float32),
+        saliency=saliency,
         boundary_score=score,
         normals=used,
         normals_estimated=params.normals == "estimate",
@@ -406,7 +419,7 @@ def _reconcile_signs(normals: np.ndarray, tiles: dict[int, Tile], halo_normals: 
     the two estimates tells whether the tiles' MSTs chose opposite signs. Tiles are
     fixed in breadth-first order from tile 0 (in place, on the core normals).
     """
-    owner = np.empty(normals.shape[0], dtype=np.int64)
+    owner = np.empty(normals.shape[0], dtype=np.int32)
     for i, tile in tiles.items():
         owner[tile.ids[tile.core]] = i
     agree: dict[tuple[int, int], float] = {}

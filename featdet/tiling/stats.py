@@ -46,6 +46,7 @@ from ..errors import CloudFormatError
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
 from .geometry import _core_distance, _outside_distance, _widened, tile_of
+from .maps import release_memory
 from ..stages import (CloudStats, Progress, _curvature_corrected, _knn_width, _needs_knn, _needs_noise,
                      spatially_ordered, thin_walls)
 from ..cloud import PointCloud
@@ -214,6 +215,8 @@ def _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, sha
                 out[name][ids] = v
             for name, f in res.flags.items():
                 flags[name] = flags.get(name, False) or f
+            del res
+            release_memory()  # the result's arrays, copied: freed for good
             done += 1
             if progress is not None:
                 progress("statistics", share[0] + (share[1] - share[0]) * done / len(cells))

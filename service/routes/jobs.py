@@ -178,7 +178,11 @@ def check_declared(path, ext: str, params: dict[str, Any], settings, max_job_byt
     if settings.executor == "dask":
         # This machine's memory is not the workers': the limit is the largest MEMORY resource
         # a worker offers (``max_job_bytes``) and FEATDET_MAX_JOB_MEMORY_MB.
-        need = memory.estimate(n, params, data_bytes=declared.data_bytes, extra_per_point=extra).need
+        # A tiled job's tiles reserve their own memory on the cluster: the job and one tile
+        # must each fit a worker.
+        est = memory.estimate(n, params, data_bytes=declared.data_bytes, extra_per_point=extra, input_format=ext,
+                              tiles_apart=True)
+        need = max(est.need, est.tile)
         limits = [(max_job_bytes, "the most any Dask worker offers (its MEMORY resource)"),
                   (int(settings.max_job_memory_mb * memory.MB) or None, "allowed (FEATDET_MAX_JOB_MEMORY_MB)")]
         for limit, what in limits:
@@ -190,7 +194,7 @@ def check_declared(path, ext: str, params: dict[str, Any], settings, max_job_byt
         return n
     try:
         memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes,
-                     memory_budget_mb=settings.memory_budget_mb, extra_per_point=extra)
+                     memory_budget_mb=settings.memory_budget_mb, extra_per_point=extra, input_format=ext)
     except memory.MemoryLimitError as exc:
         raise ProblemError(413, BASE + "cloud-too-large", str(exc), field="file") from None
     return n

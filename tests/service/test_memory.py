@@ -106,13 +106,74 @@ def test_noise_widens_the_estimate_within_the_detectors_bounds():
 
 def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     n, tile = 20_000_000, 2_000_000
+    params = {"tile_points": tile}
     untiled = memory.estimate(n, {}).need
-    tiled = memory.estimate(n, {"tile_points": tile}).need
-    one_tile = memory.estimate(int(memory.TILE_HALO_FACTOR * tile), {}).need
-    assert tiled == one_tile + int(memory.SAFETY * n * memory.TILED_PER_POINT)
-    assert tiled < untiled
+    k = memory.expected_neighbours({})
+    one_tile = memory.tile_bytes(int(memory.TILE_HALO_FACTOR * tile), k, memory.has_wide_scale({}))
+    assert one_tile == memory.estimate_bytes(int(memory.TILE_HALO_FACTOR * tile), k, wide=True)
+    arrays = int(memory.SAFETY * (memory.TILED_FIXED + n * memory.TILED_PER_POINT))
+    # In the job's process (the local executor): its arrays and one tile at a time.
+    est = memory.estimate(n, params)
+    assert est.need == arrays + one_tile and est.tile == one_tile
+    assert est.need < untiled
+    # On a cluster, the tiles reserve their own memory: the job is its arrays only.
+    apart = memory.estimate(n, params, tiles_apart=True)
+    assert apart.need == arrays and apart.tile == one_tile
+    # A file read whole counts twice its data; a LAS/LAZ is streamed into the points array.
+    data = 10**9
+    assert memory.estimate(n, params, data_bytes=data).need == arrays + one_tile + 2 * data
+    assert memory.estimate(n, params, data_bytes=data, input_format="laz").need == arrays + one_tile
+    assert memory.estimate(n, params, data_bytes=data, input_format=".LAS").need == arrays + one_tile
     # A cloud below tile_points is not tiled: the same estimate as without.
-    assert memory.estimate(tile, {"tile_points": tile}).need == memory.estimate(tile, {}).need
+    assert memory.estimate(tile, params).need == memory.estimate(tile, {}).need
+    assert memory.estimate(tile, params).tile == 0
+
+
+def test_the_tiled_estimate_is_near_the_measured_peak_of_issue_15s_scene():
+    # The 20M-point LAZ scene of bench/scene.py (tiles of 2M) on a cluster: the job's
+    # worker measured below 2.2 GB (docs/benchmarks.md); its estimate is that within the
+    # safety factor, not the 4.5x of the untiled model (11.7 GB).
+    need = memory.estimate(20_000_000, {"tile_points": 2_000_000}, data_bytes=20_000_000 * 60,
+                           input_format="laz", tiles_apart=True).need
+    assert 2.0e9 <= need <= 1.5 * 2.2e9
+
+
+def test_a_tile_task_reserves_its_own_points_estimate():
+    from featdet.params import parse_params
+    from featdet.tiling.stats import StatsTask
+
+    import numpy as np
+
+    params = parse_params({"tile_points": 1000})
+    pts = np.zeros((1234, 3))
+    task = StatsTask(0, pts, np.ones(1234, bool), np.zeros(3), np.ones(3), 0.1, params)
+    k = memory.expected_neighbours({"tile_points": 1000})
+    assert memory.tile_task_bytes(task) == memory.tile_bytes(1234, k, memory.has_wide_scale({}))
+    assert memory.tile_task_bytes(object()) is None
+    assert memory.tile_task_bytes((1, 2)) is None
+    # DetectParams and the client's dict give the same neighbours.
+    assert memory.expected_neighbours(params) == k
+
+
+def test_the_job_need_of_a_stored_tiled_laz(tmp_path):
+    pytest.importorskip("laspy")
+    import numpy as np
+
+    from featdet.cloud import PointCloud
+    from featdet.io import inspect_cloud
+    from featdet.io.las import write_cloud_las
+
+    laz = tmp_path / "scene.laz"
+    write_cloud_las(laz, PointCloud.from_arrays(np.random.default_rng(0).random((3000, 3)), None))
+    declared = inspect_cloud(laz, "laz")
+    assert declared.points == 3000 and declared.data_bytes > 0
+    params = {"tile_points": 1000}
+    assert memory.job_need(laz, "laz", params) == memory.estimate(3000, params, input_format="laz").need
+    assert memory.job_need(laz, "laz", params, tiles_apart=True) == \
+        memory.estimate(3000, params, input_format="laz", tiles_apart=True).need < memory.job_need(laz, "laz", params)
+    # Untiled: the model of the whole cloud, with the data read.
+    assert memory.job_need(laz, "laz", {}) == memory.estimate_bytes(3000, memory.expected_neighbours({}),
+                                                                    declared.data_bytes, wide=True)
 
 
 def test_a_process_step_adds_its_bytes_per_point_to_the_estimate():
