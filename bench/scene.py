@@ -118,7 +118,7 @@ def _worker_pid(nanny: int) -> int | None:
     return None
 
 
-def run(n: int, tile_points: int, memory_limit: str) -> dict:
+def run(n: int, tile_points: int, memory_limit: str, memory_resource: float = 2.5e9) -> dict:
     import httpx
 
     path = scene_path(n)
@@ -133,14 +133,14 @@ def run(n: int, tile_points: int, memory_limit: str) -> dict:
                                        stdout=log, stderr=subprocess.STDOUT)
 
     result: dict = {"points": n, "tile_points": tile_points, "laz_mb": path.stat().st_size / 1e6,
-                    "memory_limit": memory_limit}
+                    "memory_limit": memory_limit, "memory_resource": memory_resource}
     try:
         spawn("scheduler", [str(DASK), "scheduler", "--host", "127.0.0.1", "--port", sched.rsplit(":", 1)[1],
                             "--no-dashboard"])
         for name in ("w1", "w2"):
             spawn(name, [str(DASK), "worker", sched, "--name", name, "--nworkers", "1", "--nthreads", "1",
                          "--host", "127.0.0.1", "--no-dashboard", "--memory-limit", memory_limit,
-                         "--resources", "MEMORY=100e9"])
+                         "--resources", f"MEMORY={memory_resource:.0f}"])
         port = _port()
         spawn("service", [sys.executable, "-m", "featdet.cli", "serve", "--executor", "dask", "--dask-scheduler",
                           sched, "--port", str(port), "--data-dir", str(tmp / "data"), "--max-upload-mb", "4000",
@@ -298,6 +298,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--points", type=int, default=20_000_000)
     ap.add_argument("--tile-points", type=int, default=2_000_000)
     ap.add_argument("--memory-limit", default="6GB", help="each dask worker's --memory-limit")
+    ap.add_argument("--memory-resource", type=float, default=TARGET_MB * 1e6,
+                    help="each dask worker's MEMORY resource, bytes (default: issue 15's 2.5 GB per worker): "
+                         "the job and each tile task reserve their estimates of it")
     ap.add_argument("--no-docs", action="store_true")
     ap.add_argument("--render", action="store_true", help="only re-render the docs from bench/out/scene.json")
     args = ap.parse_args(argv)
@@ -307,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     old = json.loads(saved.read_text()) if saved.exists() else {}
     rows = {(r["points"], r["tile_points"]): r for r in old.get("rows", [])}
-    row = run(args.points, args.tile_points, args.memory_limit)
+    row = run(args.points, args.tile_points, args.memory_limit, args.memory_resource)
     row["commit"] = machine()["commit"]
     print(json.dumps(row, indent=1), flush=True)
     rows[(row["points"], row["tile_points"])] = row

@@ -180,3 +180,48 @@ def test_the_tiled_tree_answers_the_whole_clouds_knn_rows():
     assert np.allclose(dist, want_d)
     d1, i1 = tree.query(pts[rows], k=1)
     assert i1.shape == (rows.size,) and np.array_equal(i1, rows)
+
+
+def test_dask_tiles_reserve_memory_where_it_fits():
+    # featdet.tiling.maps._placement: which workers a tile task may run on, and its resources.
+    from featdet.tiling.maps import _placement
+
+    info = {"a": {"resources": {"MEMORY": 3e9}}, "b": {"resources": {"MEMORY": 2e9}}}
+    workers = sorted(info)
+    # Declared MEMORY: a tile reserves its need; the job's own worker ("a", holding 2 GB for
+    # the job) takes tiles too when the rest of its MEMORY holds one.
+    assert _placement(info, workers, 1e9, ("a",), {"a": 2e9}) == (["a", "b"], {"MEMORY": 1e9})
+    assert _placement(info, workers, 1.5e9, ("a",), {"a": 2e9}) == (["b"], {"MEMORY": 1.5e9})
+    with pytest.raises(MemoryError, match="tile_points"):
+        _placement(info, workers, 2.5e9, ("a",), {"a": 2e9})
+    # No reservation (no estimate, or no MEMORY declared): the other workers, unreserved.
+    assert _placement(info, workers, None, ("a",), {}) == (["b"], None)
+    bare = {"a": {"resources": {}}, "b": {}}
+    assert _placement(bare, workers, 1e9, ("a",), {}) == (["b"], None)
+    assert _placement(bare, ["a"], 1e9, ("a",), {}) == (["a"], None)  # a one-worker cluster
+
+
+@pytest.mark.parametrize("params", [{}, {"preset": "paper", "rounds": 1}, {"min_saliency": 0.5},
+                                    {"alpha_mode": "fixed", "alpha": 0.3}])
+@pytest.mark.parametrize("cut", [None, 0.4])
+def test_the_lean_one_round_selection_is_one_round_selection(params, cut):
+    # detect_tiled's selection over the whole cloud (featdet.tiling.run.lean_one_round):
+    # the labels, saliency and resolved parameters of stages.one_round_selection, with
+    # ties (a coarse grid of values) and a NaN.
+    import dataclasses
+
+    from featdet.params import parse_params
+    from featdet.stages import CloudStats, one_round_selection
+    from featdet.tiling.run import lean_one_round
+
+    rng = np.random.default_rng(1)
+    delta0 = np.round(rng.random(20_000) ** 3, 3)
+    resolved = parse_params(params).resolve(0.01)
+    stats = CloudStats(spacing=0.01, noise=0.0, cut=cut)
+    for values in (delta0, np.where(np.arange(delta0.size) == 7, np.nan, delta0)):
+        want = one_round_selection(values, values, resolved, stats)
+        got = lean_one_round(values, resolved, stats)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        assert dataclasses.asdict(got[2]) == dataclasses.asdict(want[2]) or got[2] == want[2]
+        assert 0 < got[0].sum() < values.size

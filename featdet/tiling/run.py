@@ -51,6 +51,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from ..cloud import PointCloud
+from ..levers.adaptive import completed_schedule, feature_schedule, top_ranked
 from ..levers.creases import CREASE_K
 from ..params import DetectParams, ResolvedParams
 from ..result import Detection
@@ -312,7 +313,7 @@ def detect_tiled(
     if progress is not None:
         progress("spacing", STATS_SHARE)
     halo = first_halo(params, stats)
-    tiles: dict[int, Tile] = {}
+    halo_ids: dict[int, np.ndarray] = {}  # per tile, its halo points (ids): the signs' reconciliation
     todo = {i: halo for i in range(len(cells))}
     tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
     # Filled as the tiles' results arrive (a result is dropped once copied: the parent
@@ -320,7 +321,7 @@ def detect_tiled(
     delta0, base_delta = np.empty(n), np.empty(n)
     used = np.empty((n, 3))
     score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
-    halo_normals: dict[int, np.ndarray] = {}
+    halo_normals: dict[int, np.ndarray] = {}  # float32: only the signs of their sums are read
     resolved = None
     wall_points = 0
     tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
@@ -331,7 +332,7 @@ def detect_tiled(
         for i, h in todo.items():
             ids, lo, hi = cells[i]
             tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
-            tiles[i] = tile
+            halo_ids[i] = tile.ids[~tile.core]
             yield TileTask(i, points[tile.ids], None if given is None else given[tile.ids], tile.core,
                            lo, hi, tile.halo, params, tile_stats)
 
@@ -346,11 +347,10 @@ def detect_tiled(
                 wider[res.index] = res.needed_halo
                 reruns += 1
                 continue
-            tile = tiles[res.index]
-            ids = tile.ids[tile.core]
+            ids = cells[res.index][0]  # the tile's core points (ascending): the results' order
             delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
             score[ids], boundary[ids] = res.boundary_score, res.boundary
-            halo_normals[res.index] = res.halo_normals
+            halo_normals[res.index] = res.halo_normals.astype(np.float32)
             wall_points += res.walls
             resolved = res.resolved if resolved is None else resolved
             if res.resolved != resolved:
@@ -367,23 +367,21 @@ def detect_tiled(
         raise RuntimeError(f"tiles {sorted(todo)} could not be certified")
     timings["tiles"] = time.perf_counter() - t
     log.info("%d points in %d tiles: %d with halos (first halo %.3g = %.1f spacings), %d reruns",
-             n, len(cells), sum(tl.ids.size for tl in tiles.values()), halo, halo / stats.spacing, reruns)
+             n, len(cells), n + sum(h.size for h in halo_ids.values()), halo, halo / stats.spacing, reruns)
     t = time.perf_counter()
     if params.normals == "estimate":
-        _reconcile_signs(used, tiles, halo_normals)
+        _reconcile_signs(used, cells, halo_ids, halo_normals)
     # Memory: the selection's sort needs O(N) temporaries; the tile index, the halos and
     # the base-scale δ⁰ (once the auto cut is read off it: the same cut, and the same α,
     # as the selection's own auto_cut) are not needed any more.
     boxes = [(np.zeros(0, np.int32), lo, hi) for _, lo, hi in cells]  # the cells' boxes (TiledTree)
-    del tiles, halo_normals, cells
+    del halo_ids, halo_normals, cells
     release_memory()
     cut_stats = stats
     if resolved.alpha_mode == "auto" and stats.cut is None:
         cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats)[1])
     del base_delta
-    feature, saliency, resolved = one_round_selection(delta0, delta0, resolved, cut_stats)
-    if np.array_equal(saliency, delta0):  # one round: the saliency is δ⁰ (keep one copy)
-        delta0 = saliency
+    feature, saliency, resolved = lean_one_round(delta0, resolved, cut_stats)
     release_memory()
     # The crease test reads the k-NN of the points near the cut: asked tile by tile (one
     # tile's KD-tree at a time, not the whole cloud's).
@@ -412,23 +410,25 @@ def detect_tiled(
     )
 
 
-def _reconcile_signs(normals: np.ndarray, tiles: dict[int, Tile], halo_normals: dict[int, np.ndarray]) -> None:
+def _reconcile_signs(normals: np.ndarray, cells, halo_ids: dict[int, np.ndarray],
+                     halo_normals: dict[int, np.ndarray]) -> None:
     """Flip whole tiles so that their normals agree with their neighbours' on the halos.
 
-    A tile's halo points are core points of other tiles; the sum of the dot products of
-    the two estimates tells whether the tiles' MSTs chose opposite signs. Tiles are
-    fixed in breadth-first order from tile 0 (in place, on the core normals).
+    A tile's halo points (``halo_ids``) are core points of other tiles (``cells``); the
+    sum of the dot products of the two estimates tells whether the tiles' MSTs chose
+    opposite signs. Tiles are fixed in breadth-first order from tile 0 (in place, on
+    the core normals).
     """
     owner = np.empty(normals.shape[0], dtype=np.int32)
-    for i, tile in tiles.items():
-        owner[tile.ids[tile.core]] = i
+    for i, (ids, _, _) in enumerate(cells):
+        owner[ids] = i
+    tiles = dict(enumerate(cells))
     agree: dict[tuple[int, int], float] = {}
-    for i, tile in tiles.items():
-        halo_ids = tile.ids[~tile.core]
-        if halo_ids.size == 0:
+    for i, halo in halo_ids.items():
+        if halo.size == 0:
             continue
-        dots = np.einsum("ij,ij->i", halo_normals[i], normals[halo_ids])
-        sums = np.bincount(owner[halo_ids], weights=dots, minlength=len(tiles))
+        dots = np.einsum("ij,ij->i", halo_normals[i], normals[halo], dtype=np.float64)
+        sums = np.bincount(owner[halo], weights=dots, minlength=len(tiles))
         for j in np.flatnonzero(sums):
             key = (min(i, int(j)), max(i, int(j)))
             agree[key] = agree.get(key, 0.0) + float(sums[j])
@@ -443,6 +443,37 @@ def _reconcile_signs(normals: np.ndarray, tiles: dict[int, Tile], halo_normals: 
             if j not in sign:
                 sign[j] = sign[i] * (1.0 if s >= 0 else -1.0)
                 queue.append(j)
-    for i, tile in tiles.items():
+    for i, (ids, _, _) in tiles.items():
         if sign.get(i, 1.0) < 0:
-            normals[tile.ids[tile.core]] *= -1.0
+            normals[ids] *= -1.0
+
+
+def lean_one_round(delta0: np.ndarray, resolved: ResolvedParams, stats: CloudStats):
+    """:func:`featdet.stages.one_round_selection` of ``delta0`` (its ``base_delta`` the same
+    array), in less memory: the same rule (the cut or α, the top ``take`` by descending δ⁰,
+    ties by index, :func:`featdet.levers.adaptive.top_ranked`; the floor), without the
+    copies of δ⁰ and the int64 candidate ids the rounds' code keeps (~0.4 GB at 20M points).
+    Returns (feature, saliency, resolved), the saliency being ``delta0`` itself.
+    ``tests/test_tiling.py`` holds it equal to ``one_round_selection``.
+    """
+    if resolved.rounds != 1:
+        raise ValueError("lean_one_round needs rounds=1")
+    n = int(delta0.size)
+    if resolved.alpha_mode == "auto":
+        alpha, threshold = auto_cut(delta0, delta0, resolved, stats)
+        target = completed_schedule(n, alpha, 1)[-1]
+        resolved = dataclasses.replace(resolved, alpha_used=alpha, saliency_threshold_abs=threshold)
+    else:
+        target = feature_schedule(n, resolved.alpha, 1)[-1]
+        resolved = dataclasses.replace(resolved, alpha_used=resolved.alpha)
+    feature = np.zeros(n, dtype=bool)
+    if target <= 0 or n == 0:
+        return feature, delta0, resolved
+    ids = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
+    chosen = top_ranked(ids, delta0, min(int(target), n))
+    del ids
+    if resolved.min_saliency_abs > 0:
+        chosen = chosen[delta0[chosen] > resolved.min_saliency_abs]
+    feature[chosen] = True
+    return feature, delta0, resolved
+

@@ -219,6 +219,25 @@ def test_sub_tasks_of_a_task_run_on_the_same_cluster(events):
     assert task.result(timeout=30) == [-1, -2, -3]
 
 
+def test_tile_tasks_reserve_their_memory_estimate(events):
+    # The workers declare MEMORY: each tile task (here a statistics tile) reserves its
+    # estimate (service.memory.tile_task_bytes) as a Dask resource.
+    from featdet.params import parse_params
+    from featdet.tiling.stats import StatsTask
+    from service.memory import tile_task_bytes
+
+    def _reservation(task):  # (nested: pickled by value, the workers cannot import this module)
+        from distributed import get_worker
+
+        w = get_worker()
+        return dict(w.state.tasks[w.get_current_task()].resource_restrictions or {})
+
+    task = StatsTask(0, np.zeros((5000, 3)), np.ones(5000, bool), np.zeros(3), np.ones(3), 0.1,
+                     parse_params({"tile_points": 1000}))
+    got = events.submit(lambda: list(_cluster_map(_reservation, [task])), pure=False).result(timeout=60)
+    assert got == [{"MEMORY": float(tile_task_bytes(task))}]
+
+
 def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
     # Before the tests that kill workers and stop the service: it needs both workers.
     import io
