@@ -297,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", type=int, default=20_000_000)
     ap.add_argument("--tile-points", type=int, default=2_000_000)
-    ap.add_argument("--memory-limit", default="6GB", help="each dask worker's --memory-limit")
+    ap.add_argument("--memory-limit", default="3.3GB", help="each dask worker's --memory-limit (MEMORY is ~3/4 of it, as README advises)")
     ap.add_argument("--memory-resource", type=float, default=TARGET_MB * 1e6,
                     help="each dask worker's MEMORY resource, bytes (default: issue 15's 2.5 GB per worker): "
                          "the job and each tile task reserve their estimates of it")

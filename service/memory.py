@@ -211,11 +211,16 @@ class Estimate:
 #: tiles' results and the selection's and the writers' temporaries), measured with
 #: ``python bench/memprofile.py`` on the 20M-point LAZ scene (docs/benchmarks.md, *A LAZ
 #: scene on a Dask cluster*), rounded up; the most points a tile holds per core point
-#: (its halo: ~1.3 measured at 2M-point tiles); FIXED for the tiled job's constant part
-#: (a reader's chunk, a writer's block). The job's process counts SAFETY once on top.
+#: (its halo: ~1.3 measured at 2M-point tiles); TILED_FIXED for the tiled job's constant
+#: part (a reader's chunk, a writer's block). TILED_PER_POINT includes the results of the
+#: few tiles in flight (2M-point tiles at 20M points: ~20 of the 100 bytes).
 TILED_PER_POINT = 100
 TILE_HALO_FACTOR = 1.5
 TILED_FIXED = 100 * MB
+#: The margin on the tiled job's own arrays: smaller than SAFETY, which covers the
+#: model's extrapolation from 200K-point clouds and the neighbour counts; these are
+#: fixed-size arrays per point, measured at the scale they apply to.
+TILED_SAFETY = 1.15
 #: Formats read chunk by chunk straight into the points array when tiled (the reader's
 #: data never held whole: ``data_bytes`` does not count).
 STREAMED_FORMATS = ("las", "laz")
@@ -235,18 +240,27 @@ def tile_bytes(points: int, neighbours: float, wide: bool = False) -> int:
 def tiled_job_bytes(points: int, data_bytes: int = 0, extra_per_point: float = 0.0) -> int:
     """The estimated peak of a tiled job's own process without its tiles, in bytes:
     the whole cloud's O(N) arrays (``TILED_PER_POINT``) and the process's step."""
-    per_point = TILED_PER_POINT + max(float(extra_per_point), 0.0)
-    return int(SAFETY * (TILED_FIXED + points * per_point) + 2 * data_bytes)
+    return int(TILED_SAFETY * (TILED_FIXED + points * TILED_PER_POINT)
+               + SAFETY * points * max(float(extra_per_point), 0.0) + 2 * data_bytes)
 
 
 def tile_task_bytes(task: Any) -> int | None:
-    """The ``MEMORY`` a tile task (:class:`featdet.tiling.TileTask` or a statistics tile)
-    reserves on a Dask worker: :func:`tile_bytes` of its points, with the most neighbours
-    its parameters allow (as the job's estimate); None for anything else."""
+    """The ``MEMORY`` a tile task reserves on a Dask worker: :func:`tile_bytes` of its
+    points (core and halo). A detection tile (:class:`featdet.tiling.TileTask`) knows the
+    whole cloud's statistics, hence its balls' radius (grown with the noise: K for the
+    widest, :func:`featdet.tiling.reach_lengths`); a statistics tile builds no ball (its
+    k-NN rows are within the per-point cost: K = 0). None for anything else."""
     points, params = getattr(task, "points", None), getattr(task, "params", None)
     if points is None or params is None or not hasattr(params, "tile_points"):
         return None
-    return tile_bytes(int(points.shape[0]), expected_neighbours(params), has_wide_scale(params))
+    stats = getattr(task, "stats", None)
+    if stats is None:
+        return tile_bytes(int(points.shape[0]), 0.0)
+    from featdet.tiling import reach_lengths
+
+    radius = reach_lengths(params, stats)[0]
+    k = math.pi * (radius / stats.spacing) ** 2 if stats.spacing > 0 else expected_neighbours(params)
+    return tile_bytes(int(points.shape[0]), k, params.scale_noise > 0 and stats.noise > 0)
 
 
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,

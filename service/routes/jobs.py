@@ -178,11 +178,10 @@ def check_declared(path, ext: str, params: dict[str, Any], settings, max_job_byt
     if settings.executor == "dask":
         # This machine's memory is not the workers': the limit is the largest MEMORY resource
         # a worker offers (``max_job_bytes``) and FEATDET_MAX_JOB_MEMORY_MB.
-        # A tiled job's tiles reserve their own memory on the cluster: the job and one tile
-        # must each fit a worker.
-        est = memory.estimate(n, params, data_bytes=declared.data_bytes, extra_per_point=extra, input_format=ext,
-                              tiles_apart=True)
-        need = max(est.need, est.tile)
+        # A tiled job's tiles reserve their own memory on the cluster (a tile no worker has
+        # room for fails the job, naming tile_points): the job's own process here.
+        need = memory.estimate(n, params, data_bytes=declared.data_bytes, extra_per_point=extra, input_format=ext,
+                               tiles_apart=True).need
         limits = [(max_job_bytes, "the most any Dask worker offers (its MEMORY resource)"),
                   (int(settings.max_job_memory_mb * memory.MB) or None, "allowed (FEATDET_MAX_JOB_MEMORY_MB)")]
         for limit, what in limits:

@@ -111,7 +111,7 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     k = memory.expected_neighbours({})
     one_tile = memory.tile_bytes(int(memory.TILE_HALO_FACTOR * tile), k, memory.has_wide_scale({}))
     assert one_tile == memory.estimate_bytes(int(memory.TILE_HALO_FACTOR * tile), k, wide=True)
-    arrays = int(memory.SAFETY * (memory.TILED_FIXED + n * memory.TILED_PER_POINT))
+    arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + n * memory.TILED_PER_POINT))
     # In the job's process (the local executor): its arrays and one tile at a time.
     est = memory.estimate(n, params)
     assert est.need == arrays + one_tile and est.tile == one_tile
@@ -130,12 +130,13 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
 
 
 def test_the_tiled_estimate_is_near_the_measured_peak_of_issue_15s_scene():
-    # The 20M-point LAZ scene of bench/scene.py (tiles of 2M) on a cluster: the job's
-    # worker measured below 2.2 GB (docs/benchmarks.md); its estimate is that within the
-    # safety factor, not the 4.5x of the untiled model (11.7 GB).
+    # The 20M-point LAZ scene of bench/scene.py (tiles of 2M) on a cluster: the job's own
+    # process measured 1.97 GB over its idle footprint (bench/memprofile.py); its estimate
+    # is that within the margin, not the 4.5x of the untiled model (11.7 GB), and fits
+    # issue 15's 2.5 GB workers.
     need = memory.estimate(20_000_000, {"tile_points": 2_000_000}, data_bytes=20_000_000 * 60,
                            input_format="laz", tiles_apart=True).need
-    assert 2.0e9 <= need <= 1.5 * 2.2e9
+    assert 1.97e9 <= need <= 2.5e9
 
 
 def test_a_tile_task_reserves_its_own_points_estimate():
@@ -144,11 +145,22 @@ def test_a_tile_task_reserves_its_own_points_estimate():
 
     import numpy as np
 
+    from featdet.stages import CloudStats
+    from featdet.tiling import TileTask
+
     params = parse_params({"tile_points": 1000})
     pts = np.zeros((1234, 3))
-    task = StatsTask(0, pts, np.ones(1234, bool), np.zeros(3), np.ones(3), 0.1, params)
+    core = np.ones(1234, bool)
+    # A statistics tile builds no ball: its points' cost only.
+    task = StatsTask(0, pts, core, np.zeros(3), np.ones(3), 0.1, params)
+    assert memory.tile_task_bytes(task) == memory.tile_bytes(1234, 0.0)
+    # A detection tile: K of its balls as the cloud's noise grows them (clean: the radius).
     k = memory.expected_neighbours({"tile_points": 1000})
-    assert memory.tile_task_bytes(task) == memory.tile_bytes(1234, k, memory.has_wide_scale({}))
+    clean = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, params, CloudStats(spacing=0.01, noise=0.0))
+    plain = memory.tile_bytes(1234, math.pi * params.radius ** 2, False)
+    assert memory.tile_task_bytes(clean) == plain
+    noisy = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, params, CloudStats(spacing=0.01, noise=0.01))
+    assert plain < memory.tile_task_bytes(noisy) <= memory.tile_bytes(1234, 16 * k, True)
     assert memory.tile_task_bytes(object()) is None
     assert memory.tile_task_bytes((1, 2)) is None
     # DetectParams and the client's dict give the same neighbours.
