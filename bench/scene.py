@@ -267,29 +267,34 @@ def markdown(result: dict) -> str:
 NOTES = [
     "### Notes",
     "",
-    "- Target of issue 15: peak ≤ 2.5 GB per worker. The tile worker's peak (0.92 GB) meets it; the "
-    "job's worker peaks at 2.61 GB (10⁹ bytes; 2.43 GiB), 4 % over it in decimal units.",
-    "- Where the job's worker memory is: the scene's coordinates only (read chunk by chunk straight into "
-    "the (N, 3) array: 480 MB at 20M), the per-point statistics values the tiles send "
-    "(`featdet/tiling/stats.py`: no k-NN row of the whole cloud), then the tiles' results (δ⁰, base δ⁰, "
-    "normals, boundary scores: ~45 bytes per point) and the tile index, for the one-round selection "
-    "over all points and the writing; its idle footprint is ~0.27 GB. Its peak (sampled RSS: at the end "
-    "of the tiles, before the writing) is ~117 bytes per point over the idle footprint. The tiles run "
-    "on the other worker (`dask_map` keeps the job's own worker for the job): its peak is one tile "
-    "(≤ 2M core points plus the halo) and the few tiles in flight.",
-    "- Earlier runs of the same scene on this branch: tiles on both workers (before `dask_map` kept them "
-    "off the job's worker): 2.63 GB on the job's worker while a tile ran beside it (stopped there); "
-    "tiles on the other worker: 2.75 GB; then 2.62 GB after trimming the selection's O(N) temporaries "
-    "(zero-stride stand-ins, int32 tile ids, the spatial order for the wide-noise sample only past the "
-    "noise gate). The remaining peak is the O(N) float64 result arrays beside the cloud.",
+    "- Target of issue 15: peak ≤ 2.5 GB per worker (aim ≤ 2.2 GB). The job's worker peaks at 1.98 GB "
+    "(10⁹ bytes; 1.85 GiB), the tile worker at 0.73 GB. Before this round (2026-12-18, `abef85a`, "
+    "load 3.71 → 5.21): 2.61 GB (2.43 GiB) and 0.92 GB, 255 s wall, 90 + 163 CPU s.",
+    "- The workers declare `MEMORY=2.5e9` (`--memory-resource`, issue 15's budget, ~3/4 of their "
+    "`--memory-limit` 3.3GB as the README advises; before: 100 GB, since the tiled estimate was 11.7 GB). "
+    "The job reserves its estimate (`service/memory.py`, `tiled_job_bytes`: 2.42 GB at 20M points), each "
+    "tile task its own (`tile_task_bytes`: ~1.9 GB for a 2M-point tile with its halo on this clean cloud); "
+    "the job's worker has no room left for a tile, so the scheduler runs every tile on the other worker. "
+    "On larger workers the job's worker takes tiles too (a seceded task keeps its reservation).",
+    "- Where the job's worker memory is (`python bench/memprofile.py bench/out/scene_20000000.laz "
+    "--workers 2`: the same pipeline in one process, the tiles on a local pool, its RSS per step): "
+    "the coordinates (480 MB), the tiles' results (δ⁰, base δ⁰, normals, boundary scores: ~45 bytes "
+    "per point) and the halos' ids and float32 normals for the sign reconciliation; the peak (~99 bytes "
+    "per point over the idle footprint) comes as the tiles' last results arrive and in the auto cut. "
+    "What came down: the PLY writer copied every column whole (1.1 GB; now cast a block at a time), "
+    "the one-round selection's copies of δ⁰ and int64 candidate ids (0.5 GB; `lean_one_round`, held "
+    "equal to `one_round_selection`), the crease test's KD-tree of the whole cloud (0.3-0.5 GB; asked "
+    "tile by tile, `TiledTree`), the tiles' index (ids and core masks: the halo ids only), the freed "
+    "tiles' heap pages (`malloc_trim` after each result: ~0.3 GB kept otherwise).",
     "- Time: the statistics take two passes over the tiles (the spacing, then σ̂, which needs the "
     "spacing for the thin walls; a third for a noisy cloud's wide-noise sample), each repeating the "
     "tile's 17-NN query, so a tiled run makes three k-NN queries per point where an untiled one makes "
     "one; the machine is shared (*busy*, *load*), so the wall is not a speed figure. *CPU s* is each "
-    "worker's own user + system time (w1 ran the job, w2 the tiles).",
-    "- The service's memory estimate for a tiled job (`service/memory.py`: `TILED_PER_POINT` and one "
-    "tile at `estimate_bytes`) is 11.7 GB for this job, 4.5 times what its worker used: a worker "
-    "declaring `MEMORY` below it refuses the job (these workers declare 100 GB).",
+    "worker's own user + system time (the job's worker: reading, the selection with the crease test's "
+    "per-tile trees, the writing; the other: every tile).",
+    "- Left: a noisy scene's ridge test (`thinned_band`) still builds a KD-tree of the whole cloud "
+    "(~17 bytes per point); the auto cut's Otsu temporaries (~0.35 GB at 20M) and the LAZ reader's "
+    "transient (~0.6 GB while reading) are the next terms.",
 ]
 
 
@@ -297,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", type=int, default=20_000_000)
     ap.add_argument("--tile-points", type=int, default=2_000_000)
-    ap.add_argument("--memory-limit", default="3.3GB", help="each dask worker's --memory-limit (MEMORY is ~3/4 of it, as README advises)")
+    ap.add_argument("--memory-limit", default="3.3GB",
+                    help="each dask worker's --memory-limit (its MEMORY resource ~3/4 of it, as the README advises)")
     ap.add_argument("--memory-resource", type=float, default=TARGET_MB * 1e6,
                     help="each dask worker's MEMORY resource, bytes (default: issue 15's 2.5 GB per worker): "
                          "the job and each tile task reserve their estimates of it")

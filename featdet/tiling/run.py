@@ -61,7 +61,7 @@ from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map f
 from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
                      boundary_points,
                      checked_cloud, creases, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
-                     neighbourhoods, normals_of, one_round_selection, spatially_ordered, thinned_band, weights, _knn_width,
+                     neighbourhoods, normals_of, spatially_ordered, thinned_band, weights, _knn_width,
                      _needs_knn)
 
 log = logging.getLogger(__name__)
