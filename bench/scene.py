@@ -246,8 +246,10 @@ def markdown(result: dict) -> str:
              f"`{m['backend']}`). Machine-readable: `bench/out/scene.json`.", "",
              "A synthetic LAZ scene (Fandisk scaled to 100 m, UTM coordinates on a 0.1 mm grid, point format 7) "
              "uploaded to `featdet serve --executor dask` on `dask scheduler` and two `dask worker --nworkers 1 "
-             "--nthreads 1` on loopback (all under `nice`), featdet's defaults with `tile_points`. The job runs "
-             "on one worker and its tiles (statistics, then detection) on the other. *peak* is each worker process's "
+             "--nthreads 1 --resources MEMORY=…` on loopback (all under `nice`), featdet's defaults with "
+             "`tile_points`. "
+             "The job runs on one worker, its tiles (statistics, then detection) wherever their `MEMORY` "
+             "reservations fit (here: all on the other worker; see the notes). *peak* is each worker process's "
              "`VmHWM` (peak RSS, from /proc; the nanny excluded); *busy* the share of both cores in use during "
              "the job, by anything; *load* the 1-min load average at the start and the end.", "",
              "| points | LAZ MB | tile_points | status | wall s | peak w1 MB | peak w2 MB | CPU s w1 + w2 | "

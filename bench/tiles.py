@@ -182,7 +182,11 @@ NOTES = [
     "smaller than an untiled one; a cluster worker's own peak is measured in *A LAZ scene on a Dask "
     "cluster* below.",
     "- *busy* is the share of both cores in use during the run, by anything (this process and its "
-    "tile workers included); the peaks and the labels do not depend on the load.",
+    "tile workers included); the peaks and the labels do not depend on the load. The 2026-12-18 run "
+    "after the memory work of issue 15 (the crease test's k-NN by tiles, the lean one-round selection, "
+    "the PLY writer's per-block casts) was made beside other helpers' runs and the labels digest "
+    "(load ~4-6 on 2 cores): its wall times are not comparable with the earlier rows' (10M tiled: "
+    "2893 → 2653 MB peak).",
     "- The speed target 10M ≤ 20 s is not met with or without tiles: the statistics pass (spatial "
     "order, the 17-NN query, the residual pass, the thin-wall split) is the largest stage untiled "
     "(*Speed and memory* above gives every stage).",
