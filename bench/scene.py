@@ -291,7 +291,8 @@ NOTES = [
     "- Time: the statistics take two passes over the tiles (the spacing, then σ̂, which needs the "
     "spacing for the thin walls; a third for a noisy cloud's wide-noise sample), each repeating the "
     "tile's 17-NN query, so a tiled run makes three k-NN queries per point where an untiled one makes "
-    "one; the machine is shared (*busy*, *load*), so the wall is not a speed figure. *CPU s* is each "
+    "one (not shared yet: σ̂ needs the whole cloud's spacing first, so a tile's rows would have to stay "
+    "on its worker between the passes, or travel back to the job: O(N) rows there); the machine is shared (*busy*, *load*), so the wall is not a speed figure. *CPU s* is each "
     "worker's own user + system time (the job's worker: reading, the selection with the crease test's "
     "per-tile trees, the writing; the other: every tile).",
     "- Left: a noisy scene's ridge test (`thinned_band`) still builds a KD-tree of the whole cloud "

@@ -32,3 +32,8 @@ class ParameterError(FeatdetError):
 
 class CloudTooSmallError(FeatdetError):
     """The cloud has fewer points than the method needs."""
+
+
+class TileMemoryError(FeatdetError, MemoryError):
+    """A tile needs more memory than any cluster worker has room for (tiled detection on
+    Dask, :func:`featdet.tiling.dask_map`): smaller tiles or larger workers."""

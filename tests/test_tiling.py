@@ -192,8 +192,11 @@ def test_dask_tiles_reserve_memory_where_it_fits():
     # the job) takes tiles too when the rest of its MEMORY holds one.
     assert _placement(info, workers, 1e9, ("a",), {"a": 2e9}) == (["a", "b"], {"MEMORY": 1e9})
     assert _placement(info, workers, 1.5e9, ("a",), {"a": 2e9}) == (["b"], {"MEMORY": 1.5e9})
-    with pytest.raises(MemoryError, match="tile_points"):
+    from featdet.errors import FeatdetError, TileMemoryError
+
+    with pytest.raises(TileMemoryError, match="tile_points") as err:
         _placement(info, workers, 2.5e9, ("a",), {"a": 2e9})
+    assert isinstance(err.value, FeatdetError) and isinstance(err.value, MemoryError)  # the job's message
     # No reservation (no estimate, or no MEMORY declared): the other workers, unreserved.
     assert _placement(info, workers, None, ("a",), {}) == (["b"], None)
     bare = {"a": {"resources": {}}, "b": {}}

@@ -68,8 +68,9 @@ def dask_map(client, in_flight: int | None = None, exclude: tuple[str, ...] = ()
     scheduler runs a tile only where it fits beside what else runs there; ``reserved``
     (worker address -> bytes) is what a worker holds for the whole map, e.g. the calling
     job's own reservation on its worker (a seceded task keeps its resources). The tiles go
-    to the workers whose declared ``MEMORY`` less ``reserved`` holds one (:class:`MemoryError`
-    if none does: the task would never run), the calling job's worker included.
+    to the workers whose declared ``MEMORY`` less ``reserved`` holds one
+    (:class:`~featdet.errors.TileMemoryError` if none does: the task would never run), the
+    calling job's worker included.
 
     ``exclude``: workers (addresses) that run no tile while others exist, when there is
     no reservation (no ``memory``, or the workers declare no ``MEMORY``), e.g. the worker
@@ -118,9 +119,12 @@ def _placement(info: dict, workers: list[str], need: float | None, exclude, rese
     room = {w: m - float(reserved.get(w, 0.0)) for w, m in declared.items()}
     use = [w for w in workers if room.get(w, -1.0) >= need]
     if not use:
-        raise MemoryError(f"a tile needs about {need / 1e6:,.0f} MB of memory, more than any Dask worker has room "
-                          f"for (its MEMORY resource less what it holds: at most {max(room.values()) / 1e6:,.0f} MB); "
-                          "use smaller tiles (tile_points) or workers with more memory")
+        from ..errors import TileMemoryError
+
+        raise TileMemoryError(
+            f"A tile needs about {need / 1e6:,.0f} MB of memory, more than any Dask worker has room for "
+            f"(its MEMORY resource less what it holds: at most {max(room.values()) / 1e6:,.0f} MB); "
+            "use smaller tiles (tile_points) or workers with more memory.")
     return use, {MEMORY: max(float(need), 1.0)}
 
 
