@@ -269,13 +269,15 @@ def markdown(result: dict) -> str:
 NOTES = [
     "### Notes",
     "",
-    "- Target of issue 15: peak ≤ 2.5 GB per worker (aim ≤ 2.2 GB). The job's worker peaks at 1.98 GB "
-    "(10⁹ bytes; 1.85 GiB), the tile worker at 0.73 GB. Before this round (2026-12-18, `abef85a`, "
-    "load 3.71 → 5.21): 2.61 GB (2.43 GiB) and 0.92 GB, 255 s wall, 90 + 163 CPU s.",
+    "- Target of issue 15: peak ≤ 2.5 GB per worker (aim ≤ 2.2 GB). The job's worker peaks at 1.99 GB "
+    "(10⁹ bytes; 1.85 GiB), the tile worker at 0.74 GB. An earlier run of the same code (`1fa80d9`, "
+    "load 2.88 → 5.43): 1.98 GB and 0.73 GB, 354 s wall, 115 + 152 CPU s (job + tiles); this one ran "
+    "at load 7.4 → 5.8, hence its wall. Before this round (2026-12-18, `abef85a`, load 3.71 → 5.21): "
+    "2.61 GB (2.43 GiB) and 0.92 GB, 255 s wall, 90 + 163 CPU s.",
     "- The workers declare `MEMORY=2.5e9` (`--memory-resource`, issue 15's budget, ~3/4 of their "
     "`--memory-limit` 3.3GB as the README advises; before: 100 GB, since the tiled estimate was 11.7 GB). "
     "The job reserves its estimate (`service/memory.py`, `tiled_job_bytes`: 2.42 GB at 20M points), each "
-    "tile task its own (`tile_task_bytes`: ~1.9 GB for a 2M-point tile with its halo on this clean cloud); "
+    "tile task its own (`tile_task_bytes`: ~1.8-1.9 GB for a 2M-point tile with its halo on this clean cloud, where one measured 0.74 GB); "
     "the job's worker has no room left for a tile, so the scheduler runs every tile on the other worker. "
     "On larger workers the job's worker takes tiles too (a seceded task keeps its reservation).",
     "- Where the job's worker memory is (`python bench/memprofile.py bench/out/scene_20000000.laz "
