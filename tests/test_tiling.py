@@ -162,3 +162,72 @@ def test_process_pool_in_a_real_script(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     differ, features = map(int, out.stdout.split())
     assert differ == 0 and features > 100
+
+
+def test_the_tiled_tree_answers_the_whole_clouds_knn_rows():
+    # The crease test's k-NN, asked tile by tile (featdet.tiling.geometry.TiledTree): the
+    # rows of a tree over the whole cloud, including where the first halo is too narrow
+    # (a thin slab: the rows reach beyond it, so they are asked again wider).
+    from scipy.spatial import cKDTree
+
+    from featdet.tiling.geometry import TiledTree, kd_cells
+
+    rng = np.random.default_rng(0)
+    pts = rng.random((50_000, 3))
+    pts[:, 2] *= 0.01
+    rows = rng.choice(pts.shape[0], 3000, replace=False)
+    tree = TiledTree(pts, kd_cells(pts, 6000), halo=0.001)
+    dist, idx = tree.query(pts[rows], k=32, workers=-1)
+    want_d, want_i = cKDTree(pts).query(pts[rows], k=32)
+    assert np.array_equal(idx, want_i)
+    assert np.allclose(dist, want_d)
+    d1, i1 = tree.query(pts[rows], k=1)
+    assert i1.shape == (rows.size,) and np.array_equal(i1, rows)
+
+
+def test_dask_tiles_reserve_memory_where_it_fits():
+    # featdet.tiling.maps._placement: which workers a tile task may run on, and its resources.
+    from featdet.tiling.maps import _placement
+
+    info = {"a": {"resources": {"MEMORY": 3e9}}, "b": {"resources": {"MEMORY": 2e9}}}
+    workers = sorted(info)
+    # Declared MEMORY: a tile reserves its need; the job's own worker ("a", holding 2 GB for
+    # the job) takes tiles too when the rest of its MEMORY holds one.
+    assert _placement(info, workers, 1e9, ("a",), {"a": 2e9}) == (["a", "b"], {"MEMORY": 1e9})
+    assert _placement(info, workers, 1.5e9, ("a",), {"a": 2e9}) == (["b"], {"MEMORY": 1.5e9})
+    from featdet.errors import FeatdetError, TileMemoryError
+
+    with pytest.raises(TileMemoryError, match="tile_points") as err:
+        _placement(info, workers, 2.5e9, ("a",), {"a": 2e9})
+    assert isinstance(err.value, FeatdetError) and isinstance(err.value, MemoryError)  # the job's message
+    # No reservation (no estimate, or no MEMORY declared): the other workers, unreserved.
+    assert _placement(info, workers, None, ("a",), {}) == (["b"], None)
+    bare = {"a": {"resources": {}}, "b": {}}
+    assert _placement(bare, workers, 1e9, ("a",), {}) == (["b"], None)
+    assert _placement(bare, ["a"], 1e9, ("a",), {}) == (["a"], None)  # a one-worker cluster
+
+
+@pytest.mark.parametrize("params", [{}, {"preset": "paper", "rounds": 1}, {"min_saliency": 0.5},
+                                    {"alpha_mode": "fixed", "alpha": 0.3}])
+@pytest.mark.parametrize("cut", [None, 0.4])
+def test_the_lean_one_round_selection_is_one_round_selection(params, cut):
+    # detect_tiled's selection over the whole cloud (featdet.tiling.run.lean_one_round):
+    # the labels, saliency and resolved parameters of stages.one_round_selection, with
+    # ties (a coarse grid of values) and a NaN.
+    import dataclasses
+
+    from featdet.params import parse_params
+    from featdet.stages import CloudStats, one_round_selection
+    from featdet.tiling.run import lean_one_round
+
+    rng = np.random.default_rng(1)
+    delta0 = np.round(rng.random(20_000) ** 3, 3)
+    resolved = parse_params(params).resolve(0.01)
+    stats = CloudStats(spacing=0.01, noise=0.0, cut=cut)
+    for values in (delta0, np.where(np.arange(delta0.size) == 7, np.nan, delta0)):
+        want = one_round_selection(values, values, resolved, stats)
+        got = lean_one_round(values, resolved, stats)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        assert dataclasses.asdict(got[2]) == dataclasses.asdict(want[2]) or got[2] == want[2]
+        assert 0 < got[0].sum() < values.size
