@@ -1,3 +1,4 @@
+# Long file: every detection parameter is one validated field of one model (library, CLI and API share it)
 """The detection parameters: one validated model shared by the library, CLI and API.
 
 Constraints are declared once, on the pydantic fields (``ge``/``gt``/``le``/``lt``,
@@ -60,6 +61,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "wall_noise": "spread",
         "cut_separation": 0.0,
         "crease_band": 0.0,
+        "crease_neighbours": 32,
         "smooth_residual": 0.0,
         "ridge_band": 0.0,
     },
@@ -121,6 +123,9 @@ PRESETS["default"] = {
     # 0.6 spacings of the faces' line (featdet/levers/creases.py): the labelled bands are 0.8 mean
     # NN spacings = 0.63 h either side of the line on the evenly sampled cadset clouds.
     "crease_band": 0.6,
+    # ...the two faces fitted to the 20 nearest neighbours (a patch of ~2.5 local spacings, not
+    # ~3: detail 2-3 spacings apart, as on small printed parts, then stays out of it).
+    "crease_neighbours": 20,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
@@ -321,10 +326,19 @@ class DetectParams(BaseModel):
         ge=0,
         le=5,
         description="With alpha_mode='auto' on a noise-free cloud: a point whose saliency is within a factor "
-        "1.5 of the cut and whose 32 neighbours are two flat faces meeting at >= 30 degrees is a feature iff "
+        "1.5 of the cut and whose crease_neighbours nearest neighbours are two flat faces meeting at >= 30 "
+        "degrees is a feature iff "
         "it lies within this many spacings of the faces' intersection line (or this length with "
         "length_unit='absolute'); 0 = the cut alone.",
         examples=[0.6],
+    )
+    crease_neighbours: int = Field(
+        PRESETS["default"]["crease_neighbours"],
+        ge=8,
+        le=64,
+        description="With crease_band > 0: the number of nearest neighbours (the point included) the two "
+        "faces of the crease test are fitted to.",
+        examples=[20],
     )
     smooth_residual: float = Field(
         PRESETS["default"]["smooth_residual"],
@@ -473,6 +487,7 @@ class ResolvedParams:
     wall_noise: str
     cut_separation: float
     crease_band: float
+    crease_neighbours: int
     smooth_residual: float
     ridge_band: float
     spacing: float

@@ -491,7 +491,8 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
     feature = crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
                            spacing=resolved.spacing, floor=resolved.min_saliency_abs,
-                           smooth=resolved.smooth_residual * unit, tree=tree)
+                           smooth=resolved.smooth_residual * unit, tree=tree,
+                           neighbours=resolved.crease_neighbours)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 
 

@@ -156,13 +156,67 @@ def bumpy_crease(n: int = 60, seed: int = 0) -> np.ndarray:
 
 def test_smooth_residual_drops_smooth_curvature_and_keeps_the_crease():
     p = bumpy_crease()
-    on = featdet.detect(p)
-    off = featdet.detect(p, {"smooth_residual": 0.0})
+    # With 32 neighbours the two-plane rule reads the smooth ridge as a ~32-degree crease and
+    # labels its crest; the quadric test then drops it.
+    on = featdet.detect(p, {"crease_neighbours": 32})
+    off = featdet.detect(p, {"smooth_residual": 0.0, "crease_neighbours": 32})
     assert on.params.noise_abs == 0.0
     ridge = (np.abs(p[:, 0] - 30) < 6) & (np.abs(p[:, 1] - 30) > 6) & (p[:, 1] > 3) & (p[:, 1] < 57)
     crease = (np.abs(p[:, 1] - 30) < 0.6) & (p[:, 0] > 3) & (p[:, 0] < 57)
-    assert off.feature[ridge].mean() > 0.05  # the cut alone labels the smooth ridge
+    assert off.feature[ridge].mean() > 0.05
     assert on.feature[ridge].mean() < 0.5 * off.feature[ridge].mean()
     assert on.feature[crease].mean() > 0.85
     assert on.feature[crease].mean() >= off.feature[crease].mean() - 0.02
     assert featdet.parse_params({"preset": "paper"}).smooth_residual == 0.0
+    # The defaults' 20-neighbour patch does not read the ridge as a crease at all.
+    default = featdet.detect(p)
+    assert default.feature[ridge].mean() < 0.02 and default.feature[crease].mean() > 0.85
+
+
+def test_twenty_neighbours_reach_closer_to_corners_and_keep_the_edges():
+    # On a cube, the 32 nearest neighbours of an edge point 2-3 spacings from a corner hold
+    # the third face; the 20 nearest mostly do not: the rule then decides there too. Along the
+    # edges, away from the corners, both find the crease.
+    cube = synthetic.cube(60000, seed=2)
+    p = cube.points
+    det, h, _, _ = _fit(cube, rows=np.zeros(0, np.int64))
+    s = np.sort(np.minimum(p - p.min(axis=0), p.max(axis=0) - p), axis=1)
+    edge, corner = s[:, 1] < 0.6 * h, s[:, 2]  # within 0.6 h of an edge; along it to a corner
+
+    def share(rows, k):
+        return two_plane_fit(p, det.normals, rows, knn(p, k, rows=rows), h)[0].mean()
+
+    near = np.flatnonzero(edge & (corner >= 2 * h) & (corner < 3 * h))
+    far = np.flatnonzero(edge & (corner >= 6 * h))
+    assert near.size > 15 and far.size > 100
+    assert share(near, 20) >= 0.75 and share(near, 32) <= 0.6
+    assert share(far, 20) >= 0.9
+
+
+def test_twenty_neighbours_find_no_crease_on_a_cylinder_or_a_shallow_one():
+    cyl = synthetic.cylinder(20000, seed=5, radius=0.5, height=1.0)
+    p = cyl.points
+    det, h, _, _ = _fit(cyl, rows=np.zeros(0, np.int64))
+    side = np.flatnonzero((np.abs(p[:, 2]) < 0.2) & (np.hypot(p[:, 0], p[:, 1]) > 0.49))
+    assert two_plane_fit(p, det.normals, side, knn(p, 20, rows=side), h)[0].mean() < 0.02
+    shallow = synthetic.two_planes(20000, seed=6, dihedral_deg=160.0)
+    q = shallow.points
+    det, h, _, _ = _fit(shallow, rows=np.zeros(0, np.int64))
+    near = np.flatnonzero((q[:, 1] > 0.15) & (q[:, 1] < 0.85) & (np.hypot(q[:, 0], q[:, 2]) < 2.0 * h))
+    assert not two_plane_fit(q, det.normals, near, knn(q, 20, rows=near), h)[0].any()
+
+
+def test_crease_neighbours_is_the_fit_size_of_the_stage():
+    # crease_neighbours=32 is the fifth pass's rule; the default (20) changes only the points
+    # the two-plane rule decides (δ near the cut), and the paper preset keeps the rule off.
+    cube = synthetic.cube(20000, seed=13)
+    off = featdet.detect(cube.points, {"crease_band": 0.0, "smooth_residual": 0.0})
+    k20 = featdet.detect(cube.points, {"smooth_residual": 0.0})
+    k32 = featdet.detect(cube.points, {"smooth_residual": 0.0, "crease_neighbours": 32})
+    assert featdet.parse_params({}).crease_neighbours == 20
+    assert k20.params.crease_neighbours == 20 and k32.params.crease_neighbours == 32
+    rows = ambiguous_rows(off.saliency, k20.params.saliency_threshold_abs, k20.params.min_saliency_abs)
+    changed = np.flatnonzero(k20.feature != k32.feature)
+    assert changed.size > 0 and np.isin(changed, rows).all()
+    paper = featdet.parse_params({"preset": "paper"})
+    assert paper.crease_band == 0.0 and paper.crease_neighbours == 32

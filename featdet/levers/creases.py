@@ -272,7 +272,7 @@ def quadric_residuals_reference(points, rows, knn_rows):
 
 def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, feature: np.ndarray, *,
                  cut: float, band: float, spacing: float, floor: float = 0.0, smooth: float = 0.0,
-                 tree=None) -> np.ndarray:
+                 tree=None, neighbours: int = CREASE_K) -> np.ndarray:
     """The labels ``feature`` (N,) with the points near the cut re-decided by the two planes.
 
     Parameters
@@ -289,25 +289,29 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         RMS of one quadric height field is on a smooth surface and is no feature (0: off).
     tree : cKDTree, optional
         Of ``points`` (built when needed if not given).
+    neighbours : int
+        ``crease_neighbours``: the two faces are fitted to this many nearest neighbours (the
+        point included); the quadric of ``smooth`` always reads CREASE_K.
     """
     from ..neighbors import knn  # (kept local: this module is otherwise NumPy only)
 
-    if points.shape[0] < CREASE_K:
+    k = max(CREASE_K if smooth > 0 else 0, neighbours if band > 0 else 0)
+    if points.shape[0] < max(k, CREASE_K):
         return feature
     window = ambiguous_rows(delta, cut, floor) if band > 0 else np.zeros(0, np.int64)
     rows = np.union1d(window, np.flatnonzero(feature)) if smooth > 0 else window
     if rows.size == 0:
         return feature
-    nbrs = knn(points, CREASE_K, tree, rows=rows)  # one query serves both tests
+    nbrs = knn(points, k, tree, rows=rows)  # one query serves both tests (sorted by distance)
     out = feature
     if window.size:
         at = np.searchsorted(rows, window)
-        crease, _, distance = two_plane_fit(points, normals, window, nbrs[at], spacing)
+        crease, _, distance = two_plane_fit(points, normals, window, nbrs[at, :neighbours], spacing)
         out = crease_labels(out, window, crease, distance, band)
     if smooth > 0:
         cand = np.flatnonzero(out[rows])
         if cand.size:
-            flat = quadric_residuals(points, rows[cand], nbrs[cand]) <= smooth
+            flat = quadric_residuals(points, rows[cand], nbrs[cand, :CREASE_K]) <= smooth
             out = out.copy()
             out[rows[cand][flat]] = False
     return out
