@@ -306,7 +306,8 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
     out = feature
     if window.size:
         at = np.searchsorted(rows, window)
-        crease, _, distance = two_plane_fit(points, normals, window, nbrs[at, :neighbours], spacing)
+        crease, _, distance = two_plane_fit(points, normals, window, np.ascontiguousarray(nbrs[at, :neighbours]),
+                                            spacing)
         out = crease_labels(out, window, crease, distance, band)
     if smooth > 0:
         cand = np.flatnonzero(out[rows])
