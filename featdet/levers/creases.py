@@ -9,7 +9,9 @@ cut are the ones the ranking is least sure of.
 
 For those points (δ within a factor :data:`CREASE_WINDOW` of the cut) the geometry is
 asked directly. A crease is two planes meeting along a line, so the point's
-:data:`CREASE_K` nearest neighbours are split in two by their normals (two-means on
+``crease_neighbours`` nearest neighbours (20 by default; :data:`CREASE_K` = 32 before the
+sixth pass, when a patch that wide often held a third face near corners and close
+creases) are split in two by their normals (two-means on
 the unit normals); the neighbours whose normal lies within :data:`CREASE_PURITY` of
 their group's mean are the faces' own points (those near the line have blended PCA
 normals and are left out); a least-squares plane is fitted to each face. When both
@@ -34,9 +36,9 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Neighbours whose normals and positions are fitted (the point itself included): a
-#: patch of about 3 spacings' radius, wide enough to hold both faces' own points beyond
-#: the ~2-spacing strip where PCA normals blend.
+#: Neighbours of the quadric test of ``smooth_residual`` (the point itself included), and
+#: the default size of the two-plane fit when ``crease_bands`` is not given one (the
+#: detector passes ``crease_neighbours``, 20): a patch of about 3 spacings' radius.
 CREASE_K = 32
 #: Largest angle between a face point's normal and its group's mean normal.
 CREASE_PURITY = np.radians(10.0)
