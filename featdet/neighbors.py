@@ -220,6 +220,13 @@ def take_rows(a: np.ndarray, perm: np.ndarray) -> np.ndarray:
     return a[perm]
 
 
+def kernel_ids(a: np.ndarray) -> np.ndarray:
+    """kNN ids as the compiled kernels take them (int32 or int64, C-contiguous; no copy then)."""
+    if a.dtype in (np.int32, np.int64) and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
 def row_ids(indptr: np.ndarray) -> np.ndarray:
     """Row index of every CSR entry, shape (indptr[-1],)."""
     return np.repeat(np.arange(indptr.size - 1), np.diff(indptr))

@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _backend
+from ..neighbors import kernel_ids, knn
 
 
 def _kernels():
@@ -46,12 +47,6 @@ def _kernels():
 
     return creases
 
-
-def _ids(a: np.ndarray) -> np.ndarray:
-    """kNN ids as the kernels take them (int32 or int64, C-contiguous; no copy then)."""
-    if a.dtype in (np.int32, np.int64) and a.flags.c_contiguous:
-        return a
-    return np.ascontiguousarray(a, dtype=np.int64)
 
 #: Neighbours of the quadric test of ``smooth_residual`` (the point itself included), and
 #: the default size of the two-plane fit when ``crease_bands`` is not given one (the
@@ -153,7 +148,7 @@ def two_plane_fit(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, knn
         cos_pure = np.cos(CREASE_PURITY)
         unsure = np.zeros(m, dtype=bool)
         _kernels().two_plane_rows(np.ascontiguousarray(points, dtype=np.float64),
-                                  np.ascontiguousarray(normals, dtype=np.float64), rows, _ids(knn_rows),
+                                  np.ascontiguousarray(normals, dtype=np.float64), rows, kernel_ids(knn_rows),
                                   float(spacing), float(cos_pure), CREASE_ITERATIONS, CREASE_REFITS,
                                   CREASE_MIN_POINTS, CREASE_FLATNESS, CREASE_OFF_PLANE, CREASE_MIN_ANGLE,
                                   CREASE_MIN_WIDTH, crease, angle, distance, unsure)
@@ -288,7 +283,7 @@ def quadric_residuals(points: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray
     if _backend.use_numba() and rows.size:  # compiled kernel; _quadric_residuals_numpy is the reference
         out = np.empty(rows.size)
         unsure = np.zeros(rows.size, dtype=bool)
-        _kernels().quadric_rows(np.ascontiguousarray(points, dtype=np.float64), rows, _ids(knn_rows), out, unsure)
+        _kernels().quadric_rows(np.ascontiguousarray(points, dtype=np.float64), rows, kernel_ids(knn_rows), out, unsure)
         redo = np.flatnonzero(unsure)  # the patch's normal undetermined: as the reference
         if redo.size:
             out[redo] = _quadric_residuals_numpy(points, rows[redo], knn_rows[redo])
@@ -349,7 +344,6 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         ``crease_neighbours``: the two faces are fitted to this many nearest neighbours (the
         point included); the quadric of ``smooth`` always reads CREASE_K.
     """
-    from ..neighbors import knn  # (kept local: this module is otherwise NumPy only)
 
     k = max(CREASE_K if smooth > 0 else 0, neighbours if band > 0 else 0)
     if points.shape[0] < max(k, CREASE_K):

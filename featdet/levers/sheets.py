@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import _backend
-from ..neighbors import knn, row_ids
+from ..neighbors import kernel_ids, knn, row_ids
 
 
 def _kernels():
@@ -39,12 +39,6 @@ def _kernels():
 
     return sheets
 
-
-def _ids(a: np.ndarray) -> np.ndarray:
-    """kNN ids as the kernels take them (int32 or int64, C-contiguous; no copy then)."""
-    if a.dtype in (np.int32, np.int64) and a.flags.c_contiguous:
-        return a
-    return np.ascontiguousarray(a, dtype=np.int64)
 
 
 class Walls(NamedTuple):
@@ -176,7 +170,7 @@ def sheet_split(points: np.ndarray, knn_idx: np.ndarray, spacing: float, k: int 
     todo = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
     if _backend.use_numba():  # compiled kernel; the code below is the reference
         _kernels().sheet_split_rows(np.ascontiguousarray(points, dtype=np.float64),
-                                    _ids(knn_idx), todo, int(k),
+                                    kernel_ids(knn_idx), todo, int(k),
                                     float(spacing), float(flatness), float(min_gap),
                                     SHEET_MIN_POINTS, REFITS, wall, normal, cut, spread)
         return Walls(wall, normal, cut, spread)
