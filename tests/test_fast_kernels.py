@@ -152,3 +152,62 @@ def test_the_kept_grid_is_the_grid_of_the_ordered_points(monkeypatch):
     monkeypatch.setattr(sort, "RADIX_MIN", 10**9)
     b = featdet.detect(pts)
     assert np.array_equal(a.feature, b.feature) and np.array_equal(a.saliency, b.saliency)
+
+
+@needs_numba
+def test_band_selection_is_the_insertion():
+    """The kNN shortlist by distance bands keeps what inserting each candidate in turn
+    keeps, in the same order, equal distances (here: many) included."""
+    from featdet.kernels import neighbors as kn
+
+    rng = np.random.default_rng(6)
+    for trial in range(300):
+        nin = int(rng.integers(1, 80))
+        k = int(rng.integers(1, nin + 1))
+        levels = int(rng.integers(1, 12))  # few distinct distances: ties
+        cd = rng.integers(0, levels, nin).astype(np.float64) * (0.81 / levels)
+        if trial % 3 == 0:
+            cd = rng.random(nin) * 0.81
+        ci = rng.permutation(1000)[:nin].astype(np.int64)
+        ref_d, ref_i = np.empty(k), np.empty(k, dtype=np.int64)
+        cnt = 0
+        for p in range(nin):
+            cnt = kn._insert(ref_d, ref_i, cnt, k, cd[p], ci[p])
+        for nbands in (1, 3, 32):
+            bd, bi = np.empty(k), np.empty(k, dtype=np.int64)
+            cb, sd, si = np.empty(nin, np.int64), np.empty(nin), np.empty(nin, np.int64)
+            got = kn._band_select(cd, ci, nin, k, bd, bi, nbands / 0.81, nbands, np.empty(nbands, np.int64),
+                                  cb, sd, si)
+            assert got == cnt == k
+            assert np.array_equal(bd, ref_d) and np.array_equal(bi, ref_i)
+            assert np.array_equal(bd, np.sort(cd, kind="stable")[:k])
+
+
+@needs_numba
+@pytest.mark.parametrize("cloud", ["lattice", "surface"])
+def test_knn_grid_bands_equal_the_reference_insertion(cloud):
+    """knn_grid's rows with the banded shortlist equal those of the plain insertion (its
+    reference), ties in the same order (a lattice: every distance repeated)."""
+    from featdet.kernels import grid, neighbors as kn
+
+    rng = np.random.default_rng(7)
+    if cloud == "lattice":
+        g = np.arange(18, dtype=np.float64)
+        pts = np.stack(np.meshgrid(g, g, g[:6], indexing="ij"), -1).reshape(-1, 3)
+    else:
+        pts = synthetic.cube(6000, seed=8).points
+    pts = pts[rng.permutation(len(pts))]
+    for k, ring0, target in ((9, 1, None), (17, 1, None), (33, 2, grid.KNN_OCCUPANCY)):
+        g_ = grid._grid_for_knn(pts, target or max(grid.KNN_OCCUPANCY, k / 2.0))
+        n = len(pts)
+        rows = {}
+        for nbands in (0, 1, kn.KNN_BANDS):
+            out, todo = np.empty((n, k), np.int32), np.empty(n, np.bool_)
+            kn.knn_grid(g_.sp, g_.order, g_.ukeys, g_.cstart, g_.dims, g_.h, k, out, np.empty((1, 1)), False,
+                        todo, kn._ALL_ROWS, ring0, nbands)
+            assert not todo.any()
+            rows[nbands] = out
+        assert np.array_equal(rows[0], rows[1]) and np.array_equal(rows[0], rows[kn.KNN_BANDS])
+        d = np.linalg.norm(pts[:300, None, :] - pts[None, :, :], axis=2)
+        np.testing.assert_allclose(np.take_along_axis(d, rows[0][:300].astype(np.int64), 1),
+                                   np.sort(d, axis=1)[:, :k], rtol=1e-12, atol=1e-12)

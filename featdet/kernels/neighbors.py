@@ -147,6 +147,56 @@ def _insert(bd, bi, cnt, k, d2, idx):
     return cnt
 
 
+#: Distance bands of the kNN shortlist (:func:`_band_select`; 0: plain insertion, the
+#: reference). 32 bands of d² below the reach: ~1 candidate a band on a surface.
+KNN_BANDS = 32
+
+
+@njit(inline="always", **_JIT)
+def _band_buffers(cap):
+    """Scratch of :func:`_band_select` for ``cap`` candidates: band, distance, id."""
+    return np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap, dtype=np.int64)
+
+
+@njit(inline="always", **_JIT)
+def _band_select(cd, ci, nin, k, bd, bi, scale, nbands, hist, cb, sd, si):
+    """The k smallest (cd, position) of the nin >= k candidates into bd, bi, ascending:
+    what inserting them in their order with :func:`_insert` gives, bit for bit.
+
+    Each candidate gets the band min(int(cd * scale), nbands - 1), a non-decreasing
+    function of its distance, so a lower band means a strictly smaller distance. A
+    stable counting sort by band keeps the candidates' order within a band; inserting
+    the bands up to the one that completes k, in that order, then gives the same
+    list as inserting all in their order (equal distances stay in the order they had),
+    but each insertion shifts only within its band (few moves, predictable branches).
+    """
+    for b in range(nbands):
+        hist[b] = 0
+    top = nbands - 1
+    for q in range(nin):
+        b = min(np.int64(cd[q] * scale), top)
+        cb[q] = b
+        hist[b] += 1
+    s = 0
+    m = nin
+    for b in range(nbands):  # hist -> first position of each band; m: the bands up to the k-th
+        c = hist[b]
+        hist[b] = s
+        s += c
+        if s >= k and m == nin:
+            m = s
+    for q in range(nin):
+        b = cb[q]
+        pos = hist[b]
+        sd[pos] = cd[q]
+        si[pos] = ci[q]
+        hist[b] = pos + 1
+    cnt = 0
+    for q in range(m):
+        cnt = _insert(bd, bi, cnt, k, sd[q], si[q])
+    return cnt
+
+
 @njit(inline="always", **_JIT)
 def _scan_ranges_knn(sp, x, y, z, rlo, rhi, m, bd, bi, cnt, k):
     X, Y, Z = sp[0], sp[1], sp[2]
@@ -174,7 +224,7 @@ MAX_RING = 4
 
 
 @njit(**_PJIT)
-def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo, slot, ring0):
+def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo, slot, ring0, nbands=KNN_BANDS):
     """k nearest of every sorted point (itself included), rows out[order[a]]; with a
     ``slot`` array (size N, else size 0), of the points with slot[order[a]] >= 0 only,
     rows out[slot[order[a]]] (and todo alike).
@@ -190,17 +240,25 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo, s
     ``ring0`` (1 or 2, at most the grid's padding): the first block is the cells within
     ``ring0`` of the query's (3x3x3 or 5x5x5: 2 for k well above the cells' occupancy),
     its candidates within KNN_REACH h (KNN_REACH_WIDE h) ranked first.
+
+    ``nbands`` > 0: those candidates are ranked by :func:`_band_select` (bands of d²
+    up to the reach, the same rows); 0: each inserted in turn (the reference).
     """
     nc = ukeys.size
     nch = min(nc, 1024) if nc > 0 else 1
     max_ring = max(dims[0], max(dims[1], dims[2]))  # covers every cell
     h_in = h * (1.0 - 1e-12)
     thr = (KNN_REACH * h_in) ** 2 if ring0 == 1 else (KNN_REACH_WIDE * h_in) ** 2
+    scale = nbands / thr if thr > 0 else 0.0  # d² -> band
+    if not scale < 1e300:  # subnormal reach: one band (0 * inf would be NaN)
+        scale = 0.0
     X, Y, Z = sp[0], sp[1], sp[2]
     some = slot.size > 0
     for ch in prange(nch):
         offs, rlo1, rhi1, clo, chi, bx, by, bz, bi = _scan_buffers(dims, ring0)
         d2, cd, ci = _pair_buffers(bx.size)
+        cb, sd, si = _band_buffers(cd.size)
+        hist = np.empty(max(nbands, 1), dtype=np.int64)
         capr = 64
         rlo = np.empty(capr, dtype=np.int64)
         rhi = np.empty(capr, dtype=np.int64)
@@ -218,6 +276,7 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo, s
                                                bx, by, bz, bi)
             if d2.size < pop:
                 d2, cd, ci = _pair_buffers(bx.size)
+                cb, sd, si = _band_buffers(cd.size)
             for a in range(cstart[c], cstart[c + 1]):
                 if some and slot[order[a]] < 0:
                     continue
@@ -230,7 +289,9 @@ def knn_grid(sp, order, ukeys, cstart, dims, h, k, out, dist, want_dist, todo, s
                     nin += d2[p] <= thr
                 cnt = 0
                 done = True
-                if nin >= k:
+                if nin >= k and nbands > 0:
+                    cnt = _band_select(cd, ci, nin, k, bd, bj, scale, nbands, hist, cb, sd, si)
+                elif nin >= k:
                     for p in range(nin):
                         cnt = _insert(bd, bj, cnt, k, cd[p], ci[p])
                 else:
