@@ -53,15 +53,6 @@ def _row_covariance(points, nbr, i, k, mx, my, mz, a):
     a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
 
 
-@njit(inline="always", **_JIT)
-def _row_lmin(points, nbr, i, k, a, v):
-    """knn_pca's lmin of row ``i`` (its first ``k`` neighbours), the same operations."""
-    mx, my, mz = _row_centroid_offset(points, nbr, i, k)
-    _row_covariance(points, nbr, i, k, mx, my, mz, a)
-    lam, _, _, _ = _min_eig3(a, v)
-    return lam / k
-
-
 @njit(**_PJIT)
 def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
     """PCA of the first ``k`` neighbours of each row of ``nbr``.
@@ -95,15 +86,51 @@ def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
 @njit(**_PJIT)
 def knn_lmin_pair(points, nbr, ka, kb, la, lb):
     """knn_pca's lmin for the first ``ka`` and the first ``kb`` neighbours of each row,
-    in one pass over the rows (each value equals knn_pca's, bit for bit)."""
+    in one pass over the rows (each value equals knn_pca's, bit for bit: the offsets
+    p_j - p_i of the row are read once, then summed in knn_pca's order)."""
     n = nbr.shape[0]
     nch = min(n, 1024) if n > 0 else 1
+    km = max(ka, kb)
     for ch in prange(nch):
         a = np.empty((3, 3))
         v = np.empty((3, 3))
+        e = np.empty((3, max(km, 1)))
         for i in range(ch * n // nch, (ch + 1) * n // nch):
-            la[i] = _row_lmin(points, nbr, i, ka, a, v)
-            lb[i] = _row_lmin(points, nbr, i, kb, a, v)
+            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+            for t in range(km):
+                j = nbr[i, t]
+                e[0, t] = points[j, 0] - px
+                e[1, t] = points[j, 1] - py
+                e[2, t] = points[j, 2] - pz
+            la[i] = _offsets_lmin(e, ka, a, v)
+            lb[i] = _offsets_lmin(e, kb, a, v)
+
+
+@njit(inline="always", **_JIT)
+def _offsets_lmin(e, k, a, v):
+    """:func:`_row_lmin` from the row's offsets e[:, t] = p_j - p_i (the same operations)."""
+    sx = sy = sz = 0.0
+    for t in range(k):
+        sx += e[0, t]
+        sy += e[1, t]
+        sz += e[2, t]
+    mx, my, mz = sx / k, sy / k, sz / k
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for t in range(k):
+        dx = e[0, t] - mx
+        dy = e[1, t] - my
+        dz = e[2, t] - mz
+        c00 += dx * dx
+        c01 += dx * dy
+        c02 += dx * dz
+        c11 += dy * dy
+        c12 += dy * dz
+        c22 += dz * dz
+    a[0, 0], a[0, 1], a[0, 2] = c00, c01, c02
+    a[1, 0], a[1, 1], a[1, 2] = c01, c11, c12
+    a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
+    lam, _, _, _ = _min_eig3(a, v)
+    return lam / k
 
 
 @njit(**_PJIT)
