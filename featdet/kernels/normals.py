@@ -20,95 +20,20 @@ _EDGE_EPS = 1e-9  # as featdet.normals
 
 
 @njit(inline="always", **_JIT)
-def _row_centroid_offset(points, nbr, i, k):
-    """Centroid of row ``i``'s first ``k`` neighbours relative to p_i (precise far from the origin)."""
+def _row_offsets(points, nbr, i, k, e):
+    """e[:, t] = p_j - p_i for row ``i``'s first ``k`` neighbours j (read once per row)."""
     px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-    sx = sy = sz = 0.0
     for t in range(k):
         j = nbr[i, t]
-        sx += points[j, 0] - px
-        sy += points[j, 1] - py
-        sz += points[j, 2] - pz
-    return sx / k, sy / k, sz / k
+        e[0, t] = points[j, 0] - px
+        e[1, t] = points[j, 1] - py
+        e[2, t] = points[j, 2] - pz
 
 
 @njit(inline="always", **_JIT)
-def _row_covariance(points, nbr, i, k, mx, my, mz, a):
-    """Fills ``a`` with the scatter (k x covariance) of row ``i``'s first ``k`` neighbours."""
-    px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-    for t in range(k):
-        j = nbr[i, t]
-        dx = points[j, 0] - px - mx
-        dy = points[j, 1] - py - my
-        dz = points[j, 2] - pz - mz
-        c00 += dx * dx
-        c01 += dx * dy
-        c02 += dx * dz
-        c11 += dy * dy
-        c12 += dy * dz
-        c22 += dz * dz
-    a[0, 0], a[0, 1], a[0, 2] = c00, c01, c02
-    a[1, 0], a[1, 1], a[1, 2] = c01, c11, c12
-    a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
-
-
-@njit(**_PJIT)
-def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
-    """PCA of the first ``k`` neighbours of each row of ``nbr``.
-
-    Fills (when wanted) cen[i] = their centroid, nrm[i] = the unit eigenvector of the
-    smallest eigenvalue of their covariance (sign arbitrary), lmin[i] = that
-    eigenvalue of the covariance divided by k (a squared length, >= 0 up to
-    round-off). Sums are taken relative to p_i (precise far from the origin).
-    """
-    n = nbr.shape[0]
-    nch = min(n, 1024) if n > 0 else 1
-    for ch in prange(nch):
-        a = np.empty((3, 3))
-        v = np.empty((3, 3))
-        for i in range(ch * n // nch, (ch + 1) * n // nch):
-            mx, my, mz = _row_centroid_offset(points, nbr, i, k)
-            _row_covariance(points, nbr, i, k, mx, my, mz, a)
-            if want_cen:
-                cen[i, 0] = points[i, 0] + mx
-                cen[i, 1] = points[i, 1] + my
-                cen[i, 2] = points[i, 2] + mz
-            lam, nx, ny, nz = _min_eig3(a, v)
-            if want_lmin:
-                lmin[i] = lam / k
-            if want_nrm:
-                nrm[i, 0] = nx
-                nrm[i, 1] = ny
-                nrm[i, 2] = nz
-
-
-@njit(**_PJIT)
-def knn_lmin_pair(points, nbr, ka, kb, la, lb):
-    """knn_pca's lmin for the first ``ka`` and the first ``kb`` neighbours of each row,
-    in one pass over the rows (each value equals knn_pca's, bit for bit: the offsets
-    p_j - p_i of the row are read once, then summed in knn_pca's order)."""
-    n = nbr.shape[0]
-    nch = min(n, 1024) if n > 0 else 1
-    km = max(ka, kb)
-    for ch in prange(nch):
-        a = np.empty((3, 3))
-        v = np.empty((3, 3))
-        e = np.empty((3, max(km, 1)))
-        for i in range(ch * n // nch, (ch + 1) * n // nch):
-            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-            for t in range(km):
-                j = nbr[i, t]
-                e[0, t] = points[j, 0] - px
-                e[1, t] = points[j, 1] - py
-                e[2, t] = points[j, 2] - pz
-            la[i] = _offsets_lmin(e, ka, a, v)
-            lb[i] = _offsets_lmin(e, kb, a, v)
-
-
-@njit(inline="always", **_JIT)
-def _offsets_lmin(e, k, a, v):
-    """:func:`_row_lmin` from the row's offsets e[:, t] = p_j - p_i (the same operations)."""
+def _offsets_covariance(e, k, a):
+    """Centroid (mx, my, mz) of the first ``k`` offsets (relative to p_i: precise far
+    from the origin), and their scatter (k x covariance) into ``a``."""
     sx = sy = sz = 0.0
     for t in range(k):
         sx += e[0, t]
@@ -129,8 +54,58 @@ def _offsets_lmin(e, k, a, v):
     a[0, 0], a[0, 1], a[0, 2] = c00, c01, c02
     a[1, 0], a[1, 1], a[1, 2] = c01, c11, c12
     a[2, 0], a[2, 1], a[2, 2] = c02, c12, c22
-    lam, _, _, _ = _min_eig3(a, v)
-    return lam / k
+    return mx, my, mz
+
+
+@njit(**_PJIT)
+def knn_pca(points, nbr, k, cen, nrm, lmin, want_cen, want_nrm, want_lmin):
+    """PCA of the first ``k`` neighbours of each row of ``nbr``.
+
+    Fills (when wanted) cen[i] = their centroid, nrm[i] = the unit eigenvector of the
+    smallest eigenvalue of their covariance (sign arbitrary), lmin[i] = that
+    eigenvalue of the covariance divided by k (a squared length, >= 0 up to
+    round-off). Sums are taken relative to p_i (precise far from the origin).
+    """
+    n = nbr.shape[0]
+    nch = min(n, 1024) if n > 0 else 1
+    for ch in prange(nch):
+        a = np.empty((3, 3))
+        v = np.empty((3, 3))
+        e = np.empty((3, max(k, 1)))
+        for i in range(ch * n // nch, (ch + 1) * n // nch):
+            _row_offsets(points, nbr, i, k, e)
+            mx, my, mz = _offsets_covariance(e, k, a)
+            if want_cen:
+                cen[i, 0] = points[i, 0] + mx
+                cen[i, 1] = points[i, 1] + my
+                cen[i, 2] = points[i, 2] + mz
+            lam, nx, ny, nz = _min_eig3(a, v)
+            if want_lmin:
+                lmin[i] = lam / k
+            if want_nrm:
+                nrm[i, 0] = nx
+                nrm[i, 1] = ny
+                nrm[i, 2] = nz
+
+
+@njit(**_PJIT)
+def knn_lmin_pair(points, nbr, ka, kb, la, lb):
+    """knn_pca's lmin for the first ``ka`` and the first ``kb`` neighbours of each row,
+    in one pass over the rows (each value equals knn_pca's, bit for bit: the row's
+    offsets are read once for both)."""
+    n = nbr.shape[0]
+    nch = min(n, 1024) if n > 0 else 1
+    km = max(ka, kb)
+    for ch in prange(nch):
+        a = np.empty((3, 3))
+        v = np.empty((3, 3))
+        e = np.empty((3, max(km, 1)))
+        for i in range(ch * n // nch, (ch + 1) * n // nch):
+            _row_offsets(points, nbr, i, km, e)
+            _offsets_covariance(e, ka, a)
+            la[i] = _min_eig3(a, v)[0] / ka
+            _offsets_covariance(e, kb, a)
+            lb[i] = _min_eig3(a, v)[0] / kb
 
 
 @njit(**_PJIT)
