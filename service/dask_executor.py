@@ -216,7 +216,7 @@ class DaskExecutor(Supervised):
         on_finished: FinishedHook | None = None,
         need: Callable[[Job], int | None] | None = None,
         max_attempts: int = 1,
-        connect_timeout_s: float = 30.0,
+        connect_timeout_s: float | None = None,
     ):
         self.store = store
         self.config = config
@@ -243,7 +243,10 @@ class DaskExecutor(Supervised):
         from distributed import Client
 
         try:
-            self.client = Client(self.scheduler, timeout=self.connect_timeout_s, set_as_default=False)
+            # None: Dask's own setting (distributed.comm.timeouts.connect, 30 s unless
+            # DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT says otherwise).
+            timeout = {} if self.connect_timeout_s is None else {"timeout": self.connect_timeout_s}
+            self.client = Client(self.scheduler, set_as_default=False, **timeout)
         except (OSError, TimeoutError) as exc:
             raise RuntimeError(f"cannot connect to the Dask scheduler at {self.scheduler} "
                                f"(FEATDET_DASK_SCHEDULER): {exc}") from exc

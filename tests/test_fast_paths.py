@@ -104,8 +104,10 @@ def test_orientation_in_place_equals_on_a_copy(monkeypatch):
     assert np.array_equal(np.sort(nb, axis=1), np.sort(copy, axis=1))
 
 
+@pytest.mark.slow  # compiles every kernel a second time, for int64 rows (minutes on a loaded machine)
 def test_detect_keeps_its_labels_with_int64_neighbours(backend, monkeypatch):
-    # The kNN rows are int32; the same detection from int64 rows gives the same result.
+    # The kNN rows are int32 below 2**31 points; the same detection from int64 rows
+    # (clouds above that) gives the same result.
     cloud = synthetic.cube(4000, seed=6, noise=0.002)
     a = featdet.detect(cloud.points)
     real = neighbors.knn

@@ -260,7 +260,7 @@ def test_grids_decline_what_they_cannot_search_exactly():
     # the ring search stops at MAX_RING and flags the outlier for the KD-tree
     grid = kgrid._occupancy_grid(far_outlier(1e6), 9.0)
     todo = np.empty(len(pts), dtype=np.bool_)
-    out = np.empty((len(pts), 5), dtype=np.int64)
+    out = np.empty((len(pts), 5), dtype=np.int32)  # the rows' dtype below 2**31 points: compiled once
     kneighbors.knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, 5, out,
                         np.empty((1, 1)), False, todo, np.empty(0, dtype=np.int64), 1)
     assert np.flatnonzero(todo).tolist() == [152]

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import operator
 import os
+import re
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,10 +26,11 @@ import numpy as np
 import pytest
 from clouds import ply_binary
 from prometheus_client.parser import text_string_to_metric_families
-from svc_helpers import REPO, SAMPLE, Server, assert_problem, free_port, submit, wait, wait_for
+from svc_helpers import REPO, SAMPLE, Server, assert_problem, submit, wait, wait_for
 
 pytest.importorskip("distributed", reason="the cluster extra (distributed) is not installed")
 
+import dask  # noqa: E402
 from distributed import Client  # noqa: E402
 
 from service.dask_executor import TOPIC, _cluster_map  # noqa: E402
@@ -37,16 +40,23 @@ from service.store import SQLiteJobStore  # noqa: E402
 DASK = Path(sys.executable).with_name("dask")
 WORKERS = ("w1", "w2")
 MEMORY_BYTES = 1_500_000_000  # each worker's MEMORY resource (the large cloud needs ~0.75 GB)
+#: Connect and handshake timeouts of every process of the cluster, the service and this
+#: client. On a loaded machine a scheduler that misses the 30 s default handshake closes
+#: the stream ("Stream is closed"), so a slow CI run must not fail at set-up.
+DASK_TIMEOUTS = {"DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "180s",
+                 "DASK_DISTRIBUTED__COMM__TIMEOUTS__TCP": "180s"}
+START_TIMEOUT_S = 300.0  # a process's start, a worker's joining: generous, for loaded machines
+SCHEDULER_AT = re.compile(r"Scheduler at:\s+(tcp://\S+)")
 
 
 @dataclass
 class Cluster:
-    address: str
     tmp: Path
+    address: str = ""
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def spawn(self, name: str, *args: str) -> None:
-        env = {**os.environ, "PYTHONPATH": str(REPO),
+        env = {**os.environ, "PYTHONPATH": str(REPO), **DASK_TIMEOUTS,
                # The README's recommendation: a task whose worker dies twice is failed, so an
                # out-of-memory job cannot take down the cluster one worker at a time.
                "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1"}
@@ -54,9 +64,27 @@ class Cluster:
             self.procs[name] = subprocess.Popen([str(DASK), *args], cwd=REPO, env=env, stdout=log,
                                                 stderr=subprocess.STDOUT)
 
+    def start_scheduler(self) -> None:
+        """Start the scheduler on a port it picks itself and read its address from its log
+        (no race for a port picked here beforehand)."""
+        self.spawn("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard")
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            found = SCHEDULER_AT.search(self.log("scheduler"))
+            if found:
+                self.address = found.group(1)
+                return
+            if self.procs["scheduler"].poll() is not None:
+                raise RuntimeError(f"the Dask scheduler exited with {self.procs['scheduler'].returncode}")
+            time.sleep(0.2)
+        raise RuntimeError(f"the Dask scheduler did not start within {START_TIMEOUT_S:g} s")
+
     def log(self, name: str) -> str:
         path = self.tmp / f"{name}.log"
         return path.read_text(errors="replace")[-3000:] if path.exists() else ""
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {name}.log ---\n{self.log(name)}" for name in self.procs)
 
     def stop(self) -> None:
         for proc in self.procs.values():
@@ -70,23 +98,29 @@ class Cluster:
                 proc.wait()
 
 
+@pytest.fixture(scope="module", autouse=True)
+def patient_dask() -> Iterator[None]:
+    """This process's Dask clients wait as long as the cluster's processes do."""
+    with dask.config.set({"distributed.comm.timeouts.connect": DASK_TIMEOUTS["DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT"],
+                          "distributed.comm.timeouts.tcp": DASK_TIMEOUTS["DASK_DISTRIBUTED__COMM__TIMEOUTS__TCP"]}):
+        yield
+
+
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory) -> Iterator[Cluster]:
+def cluster(tmp_path_factory, patient_dask) -> Iterator[Cluster]:
     if not DASK.exists():
         pytest.skip(f"the dask command is not installed beside {sys.executable}")
-    port = free_port()
-    c = Cluster(f"tcp://127.0.0.1:{port}", tmp_path_factory.mktemp("dask"))
+    c = Cluster(tmp_path_factory.mktemp("dask"))
     try:
-        c.spawn("scheduler", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")
-        for name in WORKERS:
-            c.spawn(name, "worker", c.address, "--name", name, "--nthreads", "1", "--no-nanny",
-                    "--host", "127.0.0.1", "--no-dashboard", "--resources", f"MEMORY={MEMORY_BYTES}")
-        with Client(c.address, timeout=60) as client:
-            try:
-                client.wait_for_workers(len(WORKERS), timeout=120)
-            except TimeoutError:
-                raise RuntimeError("the Dask workers did not join:\n" +
-                                   "\n".join(c.log(n) for n in ("scheduler", *WORKERS))) from None
+        try:
+            c.start_scheduler()
+            for name in WORKERS:
+                c.spawn(name, "worker", c.address, "--name", name, "--nthreads", "1", "--no-nanny",
+                        "--host", "127.0.0.1", "--no-dashboard", "--resources", f"MEMORY={MEMORY_BYTES}")
+            with Client(c.address, timeout=START_TIMEOUT_S) as client:
+                client.wait_for_workers(len(WORKERS), timeout=START_TIMEOUT_S)
+        except (OSError, TimeoutError, RuntimeError) as exc:  # CommClosedError is an OSError
+            raise RuntimeError(f"the test cluster did not come up ({exc!r}):\n{c.logs()}") from exc
         yield c
     finally:
         c.stop()
@@ -95,7 +129,7 @@ def cluster(tmp_path_factory) -> Iterator[Cluster]:
 @pytest.fixture(scope="module")
 def events(cluster: Cluster) -> Iterator[Client]:
     """A client of the cluster, for reading the task events."""
-    with Client(cluster.address, timeout=30) as client:
+    with Client(cluster.address, timeout=START_TIMEOUT_S) as client:
         yield client
 
 
@@ -103,7 +137,7 @@ def events(cluster: Cluster) -> Iterator[Client]:
 def server(cluster: Cluster, tmp_path_factory) -> Iterator[Server]:
     root = tmp_path_factory.mktemp("dask-srv")
     # As the README advises: the job store outside the (shared) data dir.
-    srv = Server(root / "data", env={"FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": cluster.address,
+    srv = Server(root / "data", env={**DASK_TIMEOUTS, "FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": cluster.address,
                                      "FEATDET_STORE_PATH": str(root / "local" / "jobs.sqlite3"),
                                      "FEATDET_JOB_ATTEMPTS": "2", "FEATDET_MAX_UPLOAD_MB": "100"})
     srv.start()
