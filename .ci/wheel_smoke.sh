@@ -2,7 +2,8 @@
 # The Dockerfile's path without a Docker engine: build the wheel, install it in a fresh
 # virtual environment, start `featdet serve` on a loopback port with a temporary data dir,
 # poll /health as the HEALTHCHECK does, submit the bundled sample, wait, fetch the
-# results, stop the server.  Exits non-zero at the first thing that does not work.
+# results, stop the server (on the NumPy backend: see the kernels step below). Exits
+# non-zero at the first thing that does not work.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SRC=$(pwd)
@@ -37,9 +38,20 @@ export NUMBA_CACHE_DIR="$WORK/numba-cache"
 # leaving the installed ones to compile in the server's first worker).
 cd "$WORK"
 unset PYTHONPATH
-echo "wheel smoke: compiling the Numba kernels, as the Dockerfile's build step does"
-"$BIN/python" -c "import featdet.kernels.warmup as k; t = k.warm_up(); \
-print(f'wheel smoke: kernels of {k.__file__} compiled in {t:.0f} s')"
+# The kernels are imported, not compiled: compiling them (the Dockerfile's build step,
+# featdet.kernels.warmup.warm_up) is what the test suite does first, on the same sources,
+# and it costs minutes of CPU a second time here. The server then runs on NumPy.
+echo "wheel smoke: importing the Numba kernels (every module of featdet.kernels)"
+"$BIN/python" - <<'PYEOF' || fail "importing the kernels"
+import importlib, pkgutil
+import featdet.kernels as kernels
+names = [m.name for m in pkgutil.iter_modules(kernels.__path__, "featdet.kernels.")]
+for name in names:
+    importlib.import_module(name)
+assert "featdet.kernels.warmup" in names and len(names) > 5, names
+print(f"wheel smoke: {len(names)} kernel modules of {kernels.__path__[0]} import")
+PYEOF
+export FEATDET_BACKEND=numpy
 PORT=$("$BIN/python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 URL="http://127.0.0.1:$PORT"
 echo "wheel smoke: featdet serve on $URL"
