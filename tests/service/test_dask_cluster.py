@@ -46,6 +46,7 @@ MEMORY_BYTES = 1_500_000_000  # each worker's MEMORY resource (the large cloud n
 DASK_TIMEOUTS = {"DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "180s",
                  "DASK_DISTRIBUTED__COMM__TIMEOUTS__TCP": "180s"}
 START_TIMEOUT_S = 300.0  # a process's start, a worker's joining: generous, for loaded machines
+WAIT_S = 240.0  # a job's or a task's change of state: minutes, for a machine several times slower
 SCHEDULER_AT = re.compile(r"Scheduler at:\s+(tcp://\S+)")
 
 
@@ -147,7 +148,7 @@ def server(cluster: Cluster, tmp_path_factory) -> Iterator[Server]:
 
 @pytest.fixture(scope="module")
 def c(server: Server) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, timeout=30) as client:
+    with httpx.Client(base_url=server.url, timeout=120) as client:
         yield client
 
 
@@ -186,7 +187,7 @@ def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, clu
     assert ready["executor"] == "dask" and ready["cluster"] == cluster.address
     assert sorted(_names(w) for w in ready["worker_names"]) == list(WORKERS)
     jobs = [submit(c, medium).json()["jobID"] for _ in WORKERS]
-    infos = [wait_for(c, j, timeout=120) for j in jobs]
+    infos = [wait_for(c, j, timeout=WAIT_S) for j in jobs]
     assert [i["status"] for i in infos] == ["successful"] * 2, infos
     # Both handed over at once, one thread per worker: one job on each.
     assert sorted(_names(i["worker"]) for i in infos) == list(WORKERS), infos
@@ -208,9 +209,9 @@ def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, clu
 def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events, medium, large):
     # The paper preset keeps the other worker busy meanwhile (>= 6 s; the defaults take ~3 s).
     busy = submit(c, large, params={"preset": "paper"}).json()["jobID"]
-    wait_for(c, busy, statuses=("running",), timeout=60)
+    wait_for(c, busy, statuses=("running",), timeout=WAIT_S)
     doomed = submit(c, medium).json()["jobID"]
-    running = wait_for(c, doomed, statuses=("running", "successful", "failed"), timeout=60)
+    running = wait_for(c, doomed, statuses=("running", "successful", "failed"), timeout=WAIT_S)
     assert running["status"] == "running", running
     freed = _names(running["worker"])
     assert freed != _names(c.get(f"/jobs/{busy}").json()["worker"])
@@ -218,7 +219,7 @@ def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events
     assert c.get(f"/jobs/{nxt}").json()["status"] == "accepted"  # no free worker: queued in the service
     r = c.delete(f"/jobs/{doomed}")
     assert r.status_code == 200 and r.json()["status"] == "dismissed"
-    done = wait_for(c, nxt, timeout=60)
+    done = wait_for(c, nxt, timeout=WAIT_S)
     assert done["status"] == "successful", done
     assert _names(done["worker"]) == freed  # the next job ran on the worker the DELETE freed...
     log = [(m["job"], m["action"], m.get("status")) for m in _task_events(events) if m["name"] == freed]
@@ -226,7 +227,7 @@ def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events
     assert log.index((nxt, "start", None)) > end
     assert c.get(f"/jobs/{busy}").json()["status"] == "running"  # the other worker was busy all along
     assert c.delete(f"/jobs/{busy}").json()["status"] == "dismissed"
-    wait(lambda: any(m["action"] == "end" for m in _task_events(events, busy)), 60, "the large job to stop")
+    wait(lambda: any(m["action"] == "end" for m in _task_events(events, busy)), WAIT_S, "the large job to stop")
     wait(lambda: not (server.data_dir / "jobs" / doomed).exists(), 10, "the dismissed job's files to go")
 
 
@@ -241,7 +242,7 @@ def test_memory_admission_uses_the_workers_memory_resource(c, server, medium, tm
 
     np.savetxt(xyz, np.asarray(read_cloud(medium).points), fmt="%.6f")
     job = submit(c, xyz, params=too_big).json()["jobID"]
-    info = wait_for(c, job, timeout=60)
+    info = wait_for(c, job, timeout=WAIT_S)
     assert info["status"] == "failed" and "more than any Dask worker offers" in info["message"], info
     assert info["worker"] is None  # it never reached one
 
@@ -250,7 +251,7 @@ def test_sub_tasks_of_a_task_run_on_the_same_cluster(events):
     # TaskContext.map on a worker: the sub-tasks are tasks of the cluster, results in order.
     # Lazily: the results come as the caller takes them (collected here, inside the task).
     task = events.submit(lambda: list(_cluster_map(operator.neg, [1, 2, 3])), pure=False)
-    assert task.result(timeout=30) == [-1, -2, -3]
+    assert task.result(timeout=WAIT_S) == [-1, -2, -3]
 
 
 def test_tile_tasks_reserve_their_memory_estimate(events):
@@ -268,7 +269,7 @@ def test_tile_tasks_reserve_their_memory_estimate(events):
 
     task = StatsTask(0, np.zeros((5000, 3)), np.ones(5000, bool), np.zeros(3), np.ones(3), 0.1,
                      parse_params({"tile_points": 1000}))
-    got = events.submit(lambda: list(_cluster_map(_reservation, [task])), pure=False).result(timeout=60)
+    got = events.submit(lambda: list(_cluster_map(_reservation, [task])), pure=False).result(timeout=WAIT_S)
     assert got == [{"MEMORY": float(tile_task_bytes(task))}]
 
 
@@ -279,7 +280,7 @@ def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
     import featdet
 
     job = submit(c, medium, params={"tile_points": 50_000}).json()["jobID"]
-    info = wait_for(c, job, timeout=240)
+    info = wait_for(c, job, timeout=2 * WAIT_S)
     assert info["status"] == "successful", info
     assert "tiles" in c.get(f"/jobs/{job}/results").json()["timings"]
     # The job's task ran its tiles as sub-tasks of the cluster (each worker's state log
@@ -301,7 +302,7 @@ def test_delete_of_a_tiled_job_stops_it_between_tiles(c, events, medium):
     wait(lambda: "(statistics done)" in (c.get(f"/jobs/{job}").json().get("message") or ""), 120,
          "the job's first statistics tiles")
     assert c.delete(f"/jobs/{job}").json()["status"] == "dismissed"
-    wait(lambda: any(m["action"] == "end" for m in _task_events(events, job)), 60, "the tiled job to stop")
+    wait(lambda: any(m["action"] == "end" for m in _task_events(events, job)), WAIT_S, "the tiled job to stop")
     ends = [m for m in _task_events(events, job) if m["action"] == "end"]
     assert [m["status"] for m in ends] == ["cancelled"]
     messages = [m.get("message") or "" for m in _task_events(events, job) if m["action"] == "progress"]
@@ -310,12 +311,12 @@ def test_delete_of_a_tiled_job_stops_it_between_tiles(c, events, medium):
 
 def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, events, medium):
     job = submit(c, medium).json()["jobID"]
-    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
+    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=WAIT_S)
     assert info["status"] == "running", info
     victim = _names(info["worker"])
     cluster.procs[victim].send_signal(signal.SIGKILL)
     cluster.procs[victim].wait()
-    done = wait_for(c, job, timeout=120)  # never left running
+    done = wait_for(c, job, timeout=WAIT_S)  # never left running
     survivor = next(n for n in WORKERS if n != victim)
     assert done["status"] == "successful", done
     assert _names(done["worker"]) == survivor
@@ -343,7 +344,7 @@ def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server,
     # The paper preset (r = 6 r̄, three rounds): the large cloud's detection takes >= 6 s
     # on 2 threads, so the 3 s time limit below always stops it (the defaults take ~3 s).
     slow = submit(c, large, params={"preset": "paper"}).json()["jobID"]
-    assert wait_for(c, slow, statuses=("running", "successful", "failed"), timeout=60)["status"] == "running"
+    assert wait_for(c, slow, statuses=("running", "successful", "failed"), timeout=WAIT_S)["status"] == "running"
     server.stop()  # graceful: the running job is queued again and its task told to stop
     store = SQLiteJobStore(Path(server.env["FEATDET_STORE_PATH"]), server.data_dir)
     try:
@@ -357,17 +358,17 @@ def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server,
     # the medium one does not reach before its worker is killed.
     server.env.update(FEATDET_JOB_ATTEMPTS="1", FEATDET_JOB_TIMEOUT="3")
     server.start(same_port=True)
-    info = wait_for(c, slow, timeout=60)  # the queued job runs again, on the restarted service
+    info = wait_for(c, slow, timeout=WAIT_S)  # the queued job runs again, on the restarted service
     assert info["status"] == "failed" and "time limit of 3 s" in info["message"], info
     # Stopped, not left running on its worker: the task ended, cancelled.
     wait(lambda: _ends(events, slow) == ["cancelled", "cancelled"], 60, "the timed-out task to stop")
     job = submit(c, medium).json()["jobID"]
-    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
+    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=WAIT_S)
     assert info["status"] == "running", info
     victim = _names(info["worker"])
     cluster.procs[victim].send_signal(signal.SIGKILL)  # the last worker: nowhere to run it again
     cluster.procs[victim].wait()
-    done = wait_for(c, job, timeout=60)
+    done = wait_for(c, job, timeout=WAIT_S)
     assert done["status"] == "failed", done
     assert f"The worker running this job, {victim} (tcp://127.0.0.1:" in done["message"], done
     assert "was lost" in done["message"] and "FEATDET_JOB_ATTEMPTS = 1" in done["message"], done
