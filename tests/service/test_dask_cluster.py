@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import operator
 import os
+import re
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,10 +26,11 @@ import numpy as np
 import pytest
 from clouds import ply_binary
 from prometheus_client.parser import text_string_to_metric_families
-from svc_helpers import REPO, SAMPLE, Server, assert_problem, free_port, submit, wait, wait_for
+from svc_helpers import REPO, SAMPLE, Server, assert_problem, submit, wait, wait_for
 
 pytest.importorskip("distributed", reason="the cluster extra (distributed) is not installed")
 
+import dask  # noqa: E402
 from distributed import Client  # noqa: E402
 
 from service.dask_executor import TOPIC, _cluster_map  # noqa: E402
@@ -37,16 +40,24 @@ from service.store import SQLiteJobStore  # noqa: E402
 DASK = Path(sys.executable).with_name("dask")
 WORKERS = ("w1", "w2")
 MEMORY_BYTES = 1_500_000_000  # each worker's MEMORY resource (the large cloud needs ~0.75 GB)
+#: Connect and handshake timeouts of every process of the cluster, the service and this
+#: client. On a loaded machine a scheduler that misses the 30 s default handshake closes
+#: the stream ("Stream is closed"), so a slow CI run must not fail at set-up.
+DASK_TIMEOUTS = {"DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "180s",
+                 "DASK_DISTRIBUTED__COMM__TIMEOUTS__TCP": "180s"}
+START_TIMEOUT_S = 300.0  # a process's start, a worker's joining: generous, for loaded machines
+WAIT_S = 240.0  # a job's or a task's change of state: minutes, for a machine several times slower
+SCHEDULER_AT = re.compile(r"Scheduler at:\s+(tcp://\S+)")
 
 
 @dataclass
 class Cluster:
-    address: str
     tmp: Path
+    address: str = ""
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def spawn(self, name: str, *args: str) -> None:
-        env = {**os.environ, "PYTHONPATH": str(REPO),
+        env = {**os.environ, "PYTHONPATH": str(REPO), **DASK_TIMEOUTS,
                # The README's recommendation: a task whose worker dies twice is failed, so an
                # out-of-memory job cannot take down the cluster one worker at a time.
                "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1"}
@@ -54,9 +65,27 @@ class Cluster:
             self.procs[name] = subprocess.Popen([str(DASK), *args], cwd=REPO, env=env, stdout=log,
                                                 stderr=subprocess.STDOUT)
 
+    def start_scheduler(self) -> None:
+        """Start the scheduler on a port it picks itself and read its address from its log
+        (no race for a port picked here beforehand)."""
+        self.spawn("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard")
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            found = SCHEDULER_AT.search(self.log("scheduler"))
+            if found:
+                self.address = found.group(1)
+                return
+            if self.procs["scheduler"].poll() is not None:
+                raise RuntimeError(f"the Dask scheduler exited with {self.procs['scheduler'].returncode}")
+            time.sleep(0.2)
+        raise RuntimeError(f"the Dask scheduler did not start within {START_TIMEOUT_S:g} s")
+
     def log(self, name: str) -> str:
         path = self.tmp / f"{name}.log"
         return path.read_text(errors="replace")[-3000:] if path.exists() else ""
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {name}.log ---\n{self.log(name)}" for name in self.procs)
 
     def stop(self) -> None:
         for proc in self.procs.values():
@@ -70,23 +99,29 @@ class Cluster:
                 proc.wait()
 
 
+@pytest.fixture(scope="module", autouse=True)
+def patient_dask() -> Iterator[None]:
+    """This process's Dask clients wait as long as the cluster's processes do."""
+    with dask.config.set({"distributed.comm.timeouts.connect": DASK_TIMEOUTS["DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT"],
+                          "distributed.comm.timeouts.tcp": DASK_TIMEOUTS["DASK_DISTRIBUTED__COMM__TIMEOUTS__TCP"]}):
+        yield
+
+
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory) -> Iterator[Cluster]:
+def cluster(tmp_path_factory, patient_dask) -> Iterator[Cluster]:
     if not DASK.exists():
         pytest.skip(f"the dask command is not installed beside {sys.executable}")
-    port = free_port()
-    c = Cluster(f"tcp://127.0.0.1:{port}", tmp_path_factory.mktemp("dask"))
+    c = Cluster(tmp_path_factory.mktemp("dask"))
     try:
-        c.spawn("scheduler", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")
-        for name in WORKERS:
-            c.spawn(name, "worker", c.address, "--name", name, "--nthreads", "1", "--no-nanny",
-                    "--host", "127.0.0.1", "--no-dashboard", "--resources", f"MEMORY={MEMORY_BYTES}")
-        with Client(c.address, timeout=60) as client:
-            try:
-                client.wait_for_workers(len(WORKERS), timeout=120)
-            except TimeoutError:
-                raise RuntimeError("the Dask workers did not join:\n" +
-                                   "\n".join(c.log(n) for n in ("scheduler", *WORKERS))) from None
+        try:
+            c.start_scheduler()
+            for name in WORKERS:
+                c.spawn(name, "worker", c.address, "--name", name, "--nthreads", "1", "--no-nanny",
+                        "--host", "127.0.0.1", "--no-dashboard", "--resources", f"MEMORY={MEMORY_BYTES}")
+            with Client(c.address, timeout=START_TIMEOUT_S) as client:
+                client.wait_for_workers(len(WORKERS), timeout=START_TIMEOUT_S)
+        except (OSError, TimeoutError, RuntimeError) as exc:  # CommClosedError is an OSError
+            raise RuntimeError(f"the test cluster did not come up ({exc!r}):\n{c.logs()}") from exc
         yield c
     finally:
         c.stop()
@@ -95,7 +130,7 @@ def cluster(tmp_path_factory) -> Iterator[Cluster]:
 @pytest.fixture(scope="module")
 def events(cluster: Cluster) -> Iterator[Client]:
     """A client of the cluster, for reading the task events."""
-    with Client(cluster.address, timeout=30) as client:
+    with Client(cluster.address, timeout=START_TIMEOUT_S) as client:
         yield client
 
 
@@ -103,7 +138,7 @@ def events(cluster: Cluster) -> Iterator[Client]:
 def server(cluster: Cluster, tmp_path_factory) -> Iterator[Server]:
     root = tmp_path_factory.mktemp("dask-srv")
     # As the README advises: the job store outside the (shared) data dir.
-    srv = Server(root / "data", env={"FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": cluster.address,
+    srv = Server(root / "data", env={**DASK_TIMEOUTS, "FEATDET_EXECUTOR": "dask", "FEATDET_DASK_SCHEDULER": cluster.address,
                                      "FEATDET_STORE_PATH": str(root / "local" / "jobs.sqlite3"),
                                      "FEATDET_JOB_ATTEMPTS": "2", "FEATDET_MAX_UPLOAD_MB": "100"})
     srv.start()
@@ -113,7 +148,7 @@ def server(cluster: Cluster, tmp_path_factory) -> Iterator[Server]:
 
 @pytest.fixture(scope="module")
 def c(server: Server) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, timeout=30) as client:
+    with httpx.Client(base_url=server.url, timeout=120) as client:
         yield client
 
 
@@ -152,7 +187,7 @@ def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, clu
     assert ready["executor"] == "dask" and ready["cluster"] == cluster.address
     assert sorted(_names(w) for w in ready["worker_names"]) == list(WORKERS)
     jobs = [submit(c, medium).json()["jobID"] for _ in WORKERS]
-    infos = [wait_for(c, j, timeout=120) for j in jobs]
+    infos = [wait_for(c, j, timeout=WAIT_S) for j in jobs]
     assert [i["status"] for i in infos] == ["successful"] * 2, infos
     # Both handed over at once, one thread per worker: one job on each.
     assert sorted(_names(i["worker"]) for i in infos) == list(WORKERS), infos
@@ -174,9 +209,9 @@ def test_jobs_spread_over_both_workers_and_the_service_names_them(c, server, clu
 def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events, medium, large):
     # The paper preset keeps the other worker busy meanwhile (>= 6 s; the defaults take ~3 s).
     busy = submit(c, large, params={"preset": "paper"}).json()["jobID"]
-    wait_for(c, busy, statuses=("running",), timeout=60)
+    wait_for(c, busy, statuses=("running",), timeout=WAIT_S)
     doomed = submit(c, medium).json()["jobID"]
-    running = wait_for(c, doomed, statuses=("running", "successful", "failed"), timeout=60)
+    running = wait_for(c, doomed, statuses=("running", "successful", "failed"), timeout=WAIT_S)
     assert running["status"] == "running", running
     freed = _names(running["worker"])
     assert freed != _names(c.get(f"/jobs/{busy}").json()["worker"])
@@ -184,7 +219,7 @@ def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events
     assert c.get(f"/jobs/{nxt}").json()["status"] == "accepted"  # no free worker: queued in the service
     r = c.delete(f"/jobs/{doomed}")
     assert r.status_code == 200 and r.json()["status"] == "dismissed"
-    done = wait_for(c, nxt, timeout=60)
+    done = wait_for(c, nxt, timeout=WAIT_S)
     assert done["status"] == "successful", done
     assert _names(done["worker"]) == freed  # the next job ran on the worker the DELETE freed...
     log = [(m["job"], m["action"], m.get("status")) for m in _task_events(events) if m["name"] == freed]
@@ -192,7 +227,7 @@ def test_delete_of_a_running_job_frees_its_worker_for_the_next(c, server, events
     assert log.index((nxt, "start", None)) > end
     assert c.get(f"/jobs/{busy}").json()["status"] == "running"  # the other worker was busy all along
     assert c.delete(f"/jobs/{busy}").json()["status"] == "dismissed"
-    wait(lambda: any(m["action"] == "end" for m in _task_events(events, busy)), 60, "the large job to stop")
+    wait(lambda: any(m["action"] == "end" for m in _task_events(events, busy)), WAIT_S, "the large job to stop")
     wait(lambda: not (server.data_dir / "jobs" / doomed).exists(), 10, "the dismissed job's files to go")
 
 
@@ -207,7 +242,7 @@ def test_memory_admission_uses_the_workers_memory_resource(c, server, medium, tm
 
     np.savetxt(xyz, np.asarray(read_cloud(medium).points), fmt="%.6f")
     job = submit(c, xyz, params=too_big).json()["jobID"]
-    info = wait_for(c, job, timeout=60)
+    info = wait_for(c, job, timeout=WAIT_S)
     assert info["status"] == "failed" and "more than any Dask worker offers" in info["message"], info
     assert info["worker"] is None  # it never reached one
 
@@ -216,7 +251,7 @@ def test_sub_tasks_of_a_task_run_on_the_same_cluster(events):
     # TaskContext.map on a worker: the sub-tasks are tasks of the cluster, results in order.
     # Lazily: the results come as the caller takes them (collected here, inside the task).
     task = events.submit(lambda: list(_cluster_map(operator.neg, [1, 2, 3])), pure=False)
-    assert task.result(timeout=30) == [-1, -2, -3]
+    assert task.result(timeout=WAIT_S) == [-1, -2, -3]
 
 
 def test_tile_tasks_reserve_their_memory_estimate(events):
@@ -234,7 +269,7 @@ def test_tile_tasks_reserve_their_memory_estimate(events):
 
     task = StatsTask(0, np.zeros((5000, 3)), np.ones(5000, bool), np.zeros(3), np.ones(3), 0.1,
                      parse_params({"tile_points": 1000}))
-    got = events.submit(lambda: list(_cluster_map(_reservation, [task])), pure=False).result(timeout=60)
+    got = events.submit(lambda: list(_cluster_map(_reservation, [task])), pure=False).result(timeout=WAIT_S)
     assert got == [{"MEMORY": float(tile_task_bytes(task))}]
 
 
@@ -245,7 +280,7 @@ def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
     import featdet
 
     job = submit(c, medium, params={"tile_points": 50_000}).json()["jobID"]
-    info = wait_for(c, job, timeout=240)
+    info = wait_for(c, job, timeout=2 * WAIT_S)
     assert info["status"] == "successful", info
     assert "tiles" in c.get(f"/jobs/{job}/results").json()["timings"]
     # The job's task ran its tiles as sub-tasks of the cluster (each worker's state log
@@ -267,7 +302,7 @@ def test_delete_of_a_tiled_job_stops_it_between_tiles(c, events, medium):
     wait(lambda: "(statistics done)" in (c.get(f"/jobs/{job}").json().get("message") or ""), 120,
          "the job's first statistics tiles")
     assert c.delete(f"/jobs/{job}").json()["status"] == "dismissed"
-    wait(lambda: any(m["action"] == "end" for m in _task_events(events, job)), 60, "the tiled job to stop")
+    wait(lambda: any(m["action"] == "end" for m in _task_events(events, job)), WAIT_S, "the tiled job to stop")
     ends = [m for m in _task_events(events, job) if m["action"] == "end"]
     assert [m["status"] for m in ends] == ["cancelled"]
     messages = [m.get("message") or "" for m in _task_events(events, job) if m["action"] == "progress"]
@@ -276,12 +311,12 @@ def test_delete_of_a_tiled_job_stops_it_between_tiles(c, events, medium):
 
 def test_worker_sigkilled_mid_job_is_run_again_on_the_other(c, server, cluster, events, medium):
     job = submit(c, medium).json()["jobID"]
-    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
+    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=WAIT_S)
     assert info["status"] == "running", info
     victim = _names(info["worker"])
     cluster.procs[victim].send_signal(signal.SIGKILL)
     cluster.procs[victim].wait()
-    done = wait_for(c, job, timeout=120)  # never left running
+    done = wait_for(c, job, timeout=WAIT_S)  # never left running
     survivor = next(n for n in WORKERS if n != victim)
     assert done["status"] == "successful", done
     assert _names(done["worker"]) == survivor
@@ -309,7 +344,7 @@ def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server,
     # The paper preset (r = 6 r̄, three rounds): the large cloud's detection takes >= 6 s
     # on 2 threads, so the 3 s time limit below always stops it (the defaults take ~3 s).
     slow = submit(c, large, params={"preset": "paper"}).json()["jobID"]
-    assert wait_for(c, slow, statuses=("running", "successful", "failed"), timeout=60)["status"] == "running"
+    assert wait_for(c, slow, statuses=("running", "successful", "failed"), timeout=WAIT_S)["status"] == "running"
     server.stop()  # graceful: the running job is queued again and its task told to stop
     store = SQLiteJobStore(Path(server.env["FEATDET_STORE_PATH"]), server.data_dir)
     try:
@@ -323,17 +358,17 @@ def test_stop_restart_time_limit_and_a_last_attempt_losing_its_worker(c, server,
     # the medium one does not reach before its worker is killed.
     server.env.update(FEATDET_JOB_ATTEMPTS="1", FEATDET_JOB_TIMEOUT="3")
     server.start(same_port=True)
-    info = wait_for(c, slow, timeout=60)  # the queued job runs again, on the restarted service
+    info = wait_for(c, slow, timeout=WAIT_S)  # the queued job runs again, on the restarted service
     assert info["status"] == "failed" and "time limit of 3 s" in info["message"], info
     # Stopped, not left running on its worker: the task ended, cancelled.
     wait(lambda: _ends(events, slow) == ["cancelled", "cancelled"], 60, "the timed-out task to stop")
     job = submit(c, medium).json()["jobID"]
-    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=60)
+    info = wait_for(c, job, statuses=("running", "successful", "failed"), timeout=WAIT_S)
     assert info["status"] == "running", info
     victim = _names(info["worker"])
     cluster.procs[victim].send_signal(signal.SIGKILL)  # the last worker: nowhere to run it again
     cluster.procs[victim].wait()
-    done = wait_for(c, job, timeout=60)
+    done = wait_for(c, job, timeout=WAIT_S)
     assert done["status"] == "failed", done
     assert f"The worker running this job, {victim} (tcp://127.0.0.1:" in done["message"], done
     assert "was lost" in done["message"] and "FEATDET_JOB_ATTEMPTS = 1" in done["message"], done
