@@ -63,6 +63,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "cut_separation": 0.0,
         "crease_band": 0.0,
         "crease_neighbours": 32,
+        "crease_floor": 0.0,
         "smooth_residual": 0.0,
         "ridge_band": 0.0,
     },
@@ -131,6 +132,9 @@ PRESETS["default"] = {
     # ...the two faces fitted to the 20 nearest neighbours (a patch of ~2.5 local spacings, not
     # ~3: detail 2-3 spacings apart, as on small printed parts, then stays out of it).
     "crease_neighbours": 20,
+    # Off: deciding creases below the window too (crease_floor 0.5, the seventh pass) gains SHREC's
+    # tuning cloud only and costs clean ABC (docs/method.md, "seventh pass").
+    "crease_floor": 0.0,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
@@ -354,6 +358,17 @@ class DetectParams(BaseModel):
         "faces of the crease test are fitted to.",
         examples=[20],
     )
+    crease_floor: float = Field(
+        PRESETS["default"]["crease_floor"],
+        ge=0,
+        le=0.66,
+        description="With crease_band > 0: a point whose saliency lies between this fraction of the cut and "
+        "the window's lower end (cut / 1.5) is a feature when its crease_neighbours nearest neighbours are "
+        "two flat faces meeting at >= 30 degrees, it lies within crease_band of their line, and its 32 "
+        "neighbours leave their best quadric at least half the residual a crease of that angle leaves (a "
+        "crease, not a smooth bend read as two planes); 0 = off.",
+        examples=[0.5],
+    )
     smooth_residual: float = Field(
         PRESETS["default"]["smooth_residual"],
         ge=0,
@@ -503,6 +518,7 @@ class ResolvedParams:
     cut_separation: float
     crease_band: float
     crease_neighbours: int
+    crease_floor: float
     smooth_residual: float
     ridge_band: float
     spacing: float

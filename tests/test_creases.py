@@ -283,3 +283,79 @@ def test_crease_neighbours_is_the_fit_size_of_the_stage():
     assert changed.size > 0 and np.isin(changed, rows).all()
     paper = featdet.parse_params({"preset": "paper"})
     assert paper.crease_band == 0.0 and paper.crease_neighbours == 32
+
+
+@pytest.mark.parametrize("turn", [30.0, 60.0, 90.0])
+def test_the_v_residual_calibration_holds_on_sampled_creases(turn):
+    # CREASE_V_RESIDUAL: a V crease's 32 neighbours leave their best quadric ~0.21 sin(θ/2) h.
+    from featdet.levers.creases import CREASE_V_RESIDUAL, quadric_residuals
+
+    cloud = synthetic.two_planes(20000, seed=14, dihedral_deg=180.0 - turn)
+    p = cloud.points
+    h = featdet.detect(p, {"crease_band": 0.0, "smooth_residual": 0.0}).params.spacing
+    line = np.hypot(p[:, 0], p[:, 2])
+    on = np.flatnonzero((p[:, 1] > 0.2) & (p[:, 1] < 0.8) & (line < 0.6 * h))
+    ratio = np.median(quadric_residuals(p, on, knn(p, CREASE_K, rows=on))) / (
+        CREASE_V_RESIDUAL * np.sin(np.radians(turn) / 2) * h)
+    assert 0.75 < ratio < 1.33
+
+
+def _rule_inputs(points, **over):
+    """Normals and spacing of the detection without the rules, and a saliency that puts every
+    point below the window and above half the cut (δ = 0.6 × cut), so that the two-plane and
+    bend tests alone decide what crease_floor adds."""
+    det = featdet.detect(points, {"crease_band": 0.0, "smooth_residual": 0.0, **over})
+    return det.normals, det.params.spacing, np.full(len(points), 0.6), np.zeros(len(points), dtype=bool)
+
+
+def test_crease_floor_finds_a_sharp_crease_the_ball_underrates():
+    # A 35-degree crease (dihedral 145) whose δ lies below the window: the window leaves it to
+    # the cut; crease_floor 0.5 finds it, within crease_band of its line only, and nothing on the
+    # flat faces.
+    cloud = synthetic.two_planes(20000, seed=13, dihedral_deg=145.0)
+    p = cloud.points
+    normals, h, delta, base = _rule_inputs(p)
+    line = np.hypot(p[:, 0], p[:, 2])
+    inner = (p[:, 1] > 0.15) & (p[:, 1] < 0.85) & (np.linalg.norm(p - [0, p[:, 1].mean(), 0], axis=1) < 0.8)
+    kw = dict(cut=1.0, band=0.6 * h, spacing=h, smooth=0.03 * h, neighbours=20)
+    off = crease_bands(p, normals, delta, base, **kw)
+    on = crease_bands(p, normals, delta, base, low=0.5, **kw)
+    assert not off.any()
+    assert on[inner & (line < 0.4 * h)].mean() > 0.8
+    assert not on[inner & (line > 0.8 * h)].any()
+    # Below the floor (δ at 0.4 × cut) nothing is decided.
+    assert not crease_bands(p, normals, np.full(len(p), 0.4), base, low=0.5, **kw).any()
+
+
+def test_crease_floor_leaves_a_smooth_bend_read_as_two_planes(monkeypatch):
+    # The crest of a smooth ridge (radius of curvature ~4 spacings) that a 32-neighbour patch
+    # reads as two planes at ~32 degrees: its quadric residual (0.015 h typical) is far below a
+    # crease's of that angle (0.06 h), so the bend test keeps most of it out (smooth_residual
+    # off: the bend test alone decides), while the 62-degree V crease across it is found.
+    from featdet.levers import creases
+
+    p = bumpy_crease()
+    normals, h, delta, base = _rule_inputs(p, crease_neighbours=32)
+    crest = (np.abs(p[:, 0] - 30) < 1.5) & (np.abs(p[:, 1] - 30) > 6) & (p[:, 1] > 3) & (p[:, 1] < 57)
+    crease = (np.abs(p[:, 1] - 30) < 0.4) & (np.abs(p[:, 0] - 30) > 8) & (p[:, 0] > 3) & (p[:, 0] < 57)
+    kw = dict(cut=1.0, band=0.6 * h, spacing=h, smooth=0.0, neighbours=32, low=0.5)
+    on = crease_bands(p, normals, delta, base, **kw)
+    monkeypatch.setattr(creases, "CREASE_SHARPNESS", 0.0)  # no bend test: every two-plane fit counts
+    blind = crease_bands(p, normals, delta, base, **kw)
+    assert blind[crest].mean() > 0.6
+    assert on[crest].mean() < 0.2
+    assert on[crease].mean() > 0.8
+
+
+def test_crease_floor_is_an_option_off_by_default_and_in_the_paper_preset():
+    assert featdet.parse_params({}).crease_floor == 0.0
+    assert featdet.parse_params({"preset": "paper"}).crease_floor == 0.0
+    cube = synthetic.cube(6000, seed=15)
+    det = featdet.detect(cube.points, {"crease_floor": 0.5})
+    assert det.params.crease_floor == 0.5
+    # On a cube the edges are far above the cut: the option only adds, and only a few points.
+    default = featdet.detect(cube.points).feature
+    assert not (default & ~det.feature).any()
+    assert 0 <= (det.feature & ~default).sum() <= 0.005 * len(default)
+    with pytest.raises(featdet.errors.ParameterError):
+        featdet.parse_params({"crease_floor": 0.9})

@@ -27,6 +27,14 @@ shallower than 30°) the cut decides, as without the rule.
 plain per-point loop it is tested against. On the numba backend both tests run as
 compiled kernels (featdet.kernels.creases), the NumPy code kept as their reference.
 
+``crease_floor`` (off by default): the window's lower end moves down to ``crease_floor`` × the cut
+for the points whose two planes are a crease and not a smooth bend read as two planes: their
+:data:`CREASE_K` neighbours leave their best quadric at least half the residual a crease of the
+fitted angle leaves (:func:`sharper_than_a_bend`; :data:`CREASE_V_RESIDUAL`, measured on sampled
+V creases, so the test is calibrated by the geometry, not by a labelled set). Such a point is a
+feature iff within ``crease_band`` of the line: a crease whose δ the ball underrates (detail 2-3
+spacings apart cancels part of the centroid's offset).
+
 ``smooth_residual``: a feature point whose neighbours lie on one smooth surface (their
 best quadric height field leaves less than a 20° crease would, :func:`quadric_residuals`)
 is no feature: the sharp-edge labels exclude smooth curvature, which δ and the cut
@@ -71,6 +79,13 @@ CREASE_OFF_PLANE = 0.45
 CREASE_MIN_ANGLE = 30.0
 #: δ within [cut / CREASE_WINDOW, cut · CREASE_WINDOW] is decided by the two planes.
 CREASE_WINDOW = 1.5
+#: RMS residual of the best quadric through a V crease's CREASE_K neighbours, in spacings per
+#: sin(θ/2) (θ the angle between its faces' normals): 0.19-0.23 for points within 0.6 spacings
+#: of the line, 20-90 degrees (jittered grids; 0.21 × sin 15° = 0.054 h at 30°, as the
+#: 0.047-0.068 h measured for smooth_residual).
+CREASE_V_RESIDUAL = 0.21
+#: A two-plane fit is a crease when its quadric residual is at least this share of a V's.
+CREASE_SHARPNESS = 0.5
 #: Two-means iterations on the normals.
 CREASE_ITERATIONS = 4
 #: Refits of the two planes, each neighbour assigned to the plane it is nearer to.
@@ -260,6 +275,24 @@ def ambiguous_rows(delta: np.ndarray, cut: float, floor: float = 0.0) -> np.ndar
     return np.flatnonzero((delta > lo) & (delta < cut * CREASE_WINDOW))
 
 
+def low_rows(delta: np.ndarray, cut: float, low: float, floor: float = 0.0) -> np.ndarray:
+    """Points below the window whose δ is above ``low`` × the cut (and ``floor``), indices (M,);
+    none when ``low`` is 0."""
+    if low <= 0:
+        return np.zeros(0, np.int64)
+    return np.flatnonzero((delta > max(low * cut, floor)) & (delta <= cut / CREASE_WINDOW))
+
+
+def sharper_than_a_bend(residual: np.ndarray, angle: np.ndarray, spacing: float, smooth: float = 0.0) -> np.ndarray:
+    """Whether two planes meeting at ``angle`` degrees (M,) are a crease: the quadric residual
+    (M,) of their neighbours is above :data:`CREASE_SHARPNESS` × what a V of that angle leaves
+    (:data:`CREASE_V_RESIDUAL` × sin(θ/2) spacings) and above ``smooth`` (a length). A smooth
+    bend (a fillet, a tessellated hole) that a patch reads as two planes fits one quadric
+    far better than a crease of its angle would."""
+    need = CREASE_SHARPNESS * CREASE_V_RESIDUAL * np.sin(np.radians(angle) / 2.0) * spacing
+    return residual > np.maximum(need, smooth)
+
+
 def crease_labels(feature: np.ndarray, rows: np.ndarray, crease: np.ndarray, distance: np.ndarray,
                   band: float) -> np.ndarray:
     """``feature`` (N,) with each of ``rows`` that is on a crease set to whether it lies
@@ -323,7 +356,7 @@ def quadric_residuals_reference(points, rows, knn_rows):
 
 def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, feature: np.ndarray, *,
                  cut: float, band: float, spacing: float, floor: float = 0.0, smooth: float = 0.0,
-                 tree=None, neighbours: int = CREASE_K) -> np.ndarray:
+                 tree=None, neighbours: int = CREASE_K, low: float = 0.0) -> np.ndarray:
     """The labels ``feature`` (N,) with the points near the cut re-decided by the two planes.
 
     Parameters
@@ -343,13 +376,19 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
     neighbours : int
         ``crease_neighbours``: the two faces are fitted to this many nearest neighbours (the
         point included); the quadric of ``smooth`` always reads CREASE_K.
+    low : float
+        ``crease_floor``: the points with δ in (``low`` × cut, cut / CREASE_WINDOW] are
+        features when their two planes are a crease sharper than a bend
+        (:func:`sharper_than_a_bend`) and they lie within ``band`` of its line (0: off).
     """
 
-    k = max(CREASE_K if smooth > 0 else 0, neighbours if band > 0 else 0)
+    below = low_rows(delta, cut, low, floor) if band > 0 else np.zeros(0, np.int64)
+    k = max(CREASE_K if (smooth > 0 or below.size) else 0, neighbours if band > 0 else 0)
     if points.shape[0] < max(k, CREASE_K):
         return feature
     window = ambiguous_rows(delta, cut, floor) if band > 0 else np.zeros(0, np.int64)
     rows = np.union1d(window, np.flatnonzero(feature)) if smooth > 0 else window
+    rows = np.union1d(rows, below)
     if rows.size == 0:
         return feature
     nbrs = knn(points, k, tree, rows=rows)  # one query serves both tests (sorted by distance)
@@ -359,6 +398,16 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         crease, _, distance = two_plane_fit(points, normals, window, np.ascontiguousarray(nbrs[at, :neighbours]),
                                             spacing)
         out = crease_labels(out, window, crease, distance, band)
+    if below.size:
+        at = np.searchsorted(rows, below)
+        crease, angle, distance = two_plane_fit(points, normals, below, np.ascontiguousarray(nbrs[at, :neighbours]),
+                                                spacing)
+        near = np.flatnonzero(crease & (distance <= band))
+        if near.size:
+            sharp = sharper_than_a_bend(quadric_residuals(points, below[near], nbrs[at[near], :CREASE_K]),
+                                        angle[near], spacing, smooth)
+            out = out.copy()
+            out[below[near][sharp]] = True
     if smooth > 0:
         cand = np.flatnonzero(out[rows])
         if cand.size:
