@@ -365,8 +365,8 @@ class DetectParams(BaseModel):
         description="With crease_band > 0: a point whose saliency lies between this fraction of the cut and "
         "the window's lower end (cut / 1.5) is a feature when its crease_neighbours nearest neighbours are "
         "two flat faces meeting at >= 30 degrees, it lies within crease_band of their line, and its 32 "
-        "neighbours leave their best quadric at least half the residual a crease of that angle leaves (a "
-        "crease, not a smooth bend read as two planes); 0 = off.",
+        "neighbours leave their best quadric between half and twice the residual a V crease of that angle "
+        "leaves (a crease, neither a smooth bend read as two planes nor a corner); 0 = off.",
         examples=[0.5],
     )
     smooth_residual: float = Field(

@@ -330,8 +330,8 @@ def test_crease_floor_finds_a_sharp_crease_the_ball_underrates():
 def test_crease_floor_leaves_a_smooth_bend_read_as_two_planes(monkeypatch):
     # The crest of a smooth ridge (radius of curvature ~4 spacings) that a 32-neighbour patch
     # reads as two planes at ~32 degrees: its quadric residual (0.015 h typical) is far below a
-    # crease's of that angle (0.06 h), so the bend test keeps most of it out (smooth_residual
-    # off: the bend test alone decides), while the 62-degree V crease across it is found.
+    # crease's of that angle (0.06 h), so the V test keeps most of it out (smooth_residual off:
+    # the V test alone decides), while the 62-degree V crease across it is found.
     from featdet.levers import creases
 
     p = bumpy_crease()
@@ -340,11 +340,23 @@ def test_crease_floor_leaves_a_smooth_bend_read_as_two_planes(monkeypatch):
     crease = (np.abs(p[:, 1] - 30) < 0.4) & (np.abs(p[:, 0] - 30) > 8) & (p[:, 0] > 3) & (p[:, 0] < 57)
     kw = dict(cut=1.0, band=0.6 * h, spacing=h, smooth=0.0, neighbours=32, low=0.5)
     on = crease_bands(p, normals, delta, base, **kw)
-    monkeypatch.setattr(creases, "CREASE_SHARPNESS", 0.0)  # no bend test: every two-plane fit counts
+    monkeypatch.setattr(creases, "CREASE_SHARPNESS", 1e12)  # no V test: every two-plane fit counts
     blind = crease_bands(p, normals, delta, base, **kw)
     assert blind[crest].mean() > 0.6
     assert on[crest].mean() < 0.2
     assert on[crease].mean() > 0.8
+
+
+def test_like_a_crease_is_a_v_residual_within_a_factor_two():
+    from featdet.levers.creases import CREASE_V_RESIDUAL, like_a_crease
+
+    h, angle = 2.0, np.full(4, 60.0)
+    v = CREASE_V_RESIDUAL * np.sin(np.radians(30.0)) * h  # a 60-degree V's residual
+    got = like_a_crease(np.array([0.2, 0.6, 1.9, 2.5]) * v, angle, h)
+    # a smooth bend (a fifth of a V's), a V, a V and a half, a corner (2.5 V's)
+    np.testing.assert_array_equal(got, [False, True, True, False])
+    # smooth_residual is a floor of its own
+    assert not like_a_crease(np.array([0.6 * v]), angle[:1], h, smooth=0.7 * v)[0]
 
 
 def test_crease_floor_is_an_option_off_by_default_and_in_the_paper_preset():

@@ -27,13 +27,14 @@ shallower than 30°) the cut decides, as without the rule.
 plain per-point loop it is tested against. On the numba backend both tests run as
 compiled kernels (featdet.kernels.creases), the NumPy code kept as their reference.
 
-``crease_floor`` (off by default): the window's lower end moves down to ``crease_floor`` × the cut
-for the points whose two planes are a crease and not a smooth bend read as two planes: their
-:data:`CREASE_K` neighbours leave their best quadric at least half the residual a crease of the
-fitted angle leaves (:func:`sharper_than_a_bend`; :data:`CREASE_V_RESIDUAL`, measured on sampled
-V creases, so the test is calibrated by the geometry, not by a labelled set). Such a point is a
-feature iff within ``crease_band`` of the line: a crease whose δ the ball underrates (detail 2-3
-spacings apart cancels part of the centroid's offset).
+``crease_floor``: the window's lower end moves down to ``crease_floor`` × the cut for the points
+whose two planes are a crease as a V of their angle is one: their :data:`CREASE_K` neighbours leave
+their best quadric between half and twice the residual a V crease of the fitted angle leaves
+(:func:`like_a_crease`; :data:`CREASE_V_RESIDUAL`, measured on sampled V creases, so the test is
+calibrated by the geometry, not by a labelled set): less is a smooth bend read as two planes,
+more a corner or a third face. Such a point is a feature iff within ``crease_band`` of the line:
+a crease whose δ the ball underrates (detail 2-3 spacings apart cancels part of the centroid's
+offset).
 
 ``smooth_residual``: a feature point whose neighbours lie on one smooth surface (their
 best quadric height field leaves less than a 20° crease would, :func:`quadric_residuals`)
@@ -84,8 +85,9 @@ CREASE_WINDOW = 1.5
 #: of the line, 20-90 degrees (jittered grids; 0.21 × sin 15° = 0.054 h at 30°, as the
 #: 0.047-0.068 h measured for smooth_residual).
 CREASE_V_RESIDUAL = 0.21
-#: A two-plane fit is a crease when its quadric residual is at least this share of a V's.
-CREASE_SHARPNESS = 0.5
+#: A two-plane fit is a crease when its quadric residual is within this factor of a V's, either
+#: way (``crease_floor``): below, a smooth bend; above, a corner or a third face.
+CREASE_SHARPNESS = 2.0
 #: Two-means iterations on the normals.
 CREASE_ITERATIONS = 4
 #: Refits of the two planes, each neighbour assigned to the plane it is nearer to.
@@ -283,14 +285,14 @@ def low_rows(delta: np.ndarray, cut: float, low: float, floor: float = 0.0) -> n
     return np.flatnonzero((delta > max(low * cut, floor)) & (delta <= cut / CREASE_WINDOW))
 
 
-def sharper_than_a_bend(residual: np.ndarray, angle: np.ndarray, spacing: float, smooth: float = 0.0) -> np.ndarray:
-    """Whether two planes meeting at ``angle`` degrees (M,) are a crease: the quadric residual
-    (M,) of their neighbours is above :data:`CREASE_SHARPNESS` × what a V of that angle leaves
-    (:data:`CREASE_V_RESIDUAL` × sin(θ/2) spacings) and above ``smooth`` (a length). A smooth
-    bend (a fillet, a tessellated hole) that a patch reads as two planes fits one quadric
-    far better than a crease of its angle would."""
-    need = CREASE_SHARPNESS * CREASE_V_RESIDUAL * np.sin(np.radians(angle) / 2.0) * spacing
-    return residual > np.maximum(need, smooth)
+def like_a_crease(residual: np.ndarray, angle: np.ndarray, spacing: float, smooth: float = 0.0) -> np.ndarray:
+    """Whether two planes meeting at ``angle`` degrees (M,) are a crease as a V of that angle is:
+    the quadric residual (M,) of their neighbours lies within a factor :data:`CREASE_SHARPNESS`
+    of what a V leaves (:data:`CREASE_V_RESIDUAL` × sin(θ/2) spacings), and above ``smooth``
+    (a length). A smooth bend (a fillet, a tessellated hole) that a patch reads as two planes
+    fits one quadric far better than a crease of its angle; a corner or a third face far worse."""
+    v = CREASE_V_RESIDUAL * np.sin(np.radians(angle) / 2.0) * spacing
+    return (residual > np.maximum(v / CREASE_SHARPNESS, smooth)) & (residual <= v * CREASE_SHARPNESS)
 
 
 def crease_labels(feature: np.ndarray, rows: np.ndarray, crease: np.ndarray, distance: np.ndarray,
@@ -378,8 +380,8 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         point included); the quadric of ``smooth`` always reads CREASE_K.
     low : float
         ``crease_floor``: the points with δ in (``low`` × cut, cut / CREASE_WINDOW] are
-        features when their two planes are a crease sharper than a bend
-        (:func:`sharper_than_a_bend`) and they lie within ``band`` of its line (0: off).
+        features when their two planes are a crease as a V of their angle is
+        (:func:`like_a_crease`) and they lie within ``band`` of its line (0: off).
     """
 
     below = low_rows(delta, cut, low, floor) if band > 0 else np.zeros(0, np.int64)
@@ -404,7 +406,7 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
                                                 spacing)
         near = np.flatnonzero(crease & (distance <= band))
         if near.size:
-            sharp = sharper_than_a_bend(quadric_residuals(points, below[near], nbrs[at[near], :CREASE_K]),
+            sharp = like_a_crease(quadric_residuals(points, below[near], nbrs[at[near], :CREASE_K]),
                                         angle[near], spacing, smooth)
             out = out.copy()
             out[below[near][sharp]] = True
