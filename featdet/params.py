@@ -132,9 +132,10 @@ PRESETS["default"] = {
     # ...the two faces fitted to the 20 nearest neighbours (a patch of ~2.5 local spacings, not
     # ~3: detail 2-3 spacings apart, as on small printed parts, then stays out of it).
     "crease_neighbours": 20,
-    # Off: deciding creases below the window too (crease_floor 0.5, the seventh pass) gains SHREC's
-    # tuning cloud only and costs clean ABC (docs/method.md, "seventh pass").
-    "crease_floor": 0.0,
+    # ...and below the window down to half the cut, a two-plane crease whose 32 neighbours leave
+    # 1/2-2x the quadric residual of a V of its angle (not a bend, not a corner) is a feature
+    # within the band (featdet/levers/creases.py; docs/method.md, seventh pass).
+    "crease_floor": 0.5,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,

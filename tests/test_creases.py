@@ -359,15 +359,15 @@ def test_like_a_crease_is_a_v_residual_within_a_factor_two():
     assert not like_a_crease(np.array([0.6 * v]), angle[:1], h, smooth=0.7 * v)[0]
 
 
-def test_crease_floor_is_an_option_off_by_default_and_in_the_paper_preset():
-    assert featdet.parse_params({}).crease_floor == 0.0
+def test_crease_floor_is_on_by_default_and_off_in_the_paper_preset():
+    assert featdet.parse_params({}).crease_floor == 0.5
     assert featdet.parse_params({"preset": "paper"}).crease_floor == 0.0
     cube = synthetic.cube(6000, seed=15)
-    det = featdet.detect(cube.points, {"crease_floor": 0.5})
+    det = featdet.detect(cube.points)
     assert det.params.crease_floor == 0.5
     # On a cube the edges are far above the cut: the option only adds, and only a few points.
-    default = featdet.detect(cube.points).feature
-    assert not (default & ~det.feature).any()
-    assert 0 <= (det.feature & ~default).sum() <= 0.005 * len(default)
+    off = featdet.detect(cube.points, {"crease_floor": 0.0}).feature
+    assert not (off & ~det.feature).any()
+    assert 0 <= (det.feature & ~off).sum() <= 0.005 * len(off)
     with pytest.raises(featdet.errors.ParameterError):
         featdet.parse_params({"crease_floor": 0.9})
