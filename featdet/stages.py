@@ -520,8 +520,9 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
 def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: np.ndarray,
             resolved: ResolvedParams, stats: CloudStats, tree=None):
     """``crease_band`` (a point near the cut on a two-plane crease is a feature iff near its line;
-    with ``crease_floor``, also a sharp crease's point below the window) and ``smooth_residual`` (none on a smooth patch): :func:`featdet.levers.creases.crease_bands`, on
-    noise-free clouds. Returns the labels and ``resolved`` with α used = the share labelled."""
+    with ``crease_floor``, also a crease's point below the window) and ``smooth_residual`` (none on
+    a smooth patch): :func:`featdet.levers.creases.crease_bands`, on noise-free clouds. Returns
+    the labels and ``resolved`` with α used = the share labelled."""
     cut = resolved.saliency_threshold_abs
     if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0) and cut is not None and stats.noise == 0):
         return feature, resolved

@@ -407,7 +407,7 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         near = np.flatnonzero(crease & (distance <= band))
         if near.size:
             sharp = like_a_crease(quadric_residuals(points, below[near], nbrs[at[near], :CREASE_K]),
-                                        angle[near], spacing, smooth)
+                                  angle[near], spacing, smooth)
             out = out.copy()
             out[below[near][sharp]] = True
     if smooth > 0:
