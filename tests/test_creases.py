@@ -8,7 +8,7 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.levers.creases import (CREASE_K, ambiguous_rows, crease_bands, two_plane_fit,
+from featdet.levers.creases import (CREASE_K, ambiguous_rows, crease_bands, low_rows, two_plane_fit,
                              two_plane_fit_reference)
 from featdet.neighbors import knn
 
@@ -271,14 +271,17 @@ def test_twenty_neighbours_find_no_crease_on_a_cylinder_or_a_shallow_one():
 
 def test_crease_neighbours_is_the_fit_size_of_the_stage():
     # crease_neighbours=32 is the fifth pass's rule; the default (20) changes only the points
-    # the two-plane rule decides (δ near the cut), and the paper preset keeps the rule off.
+    # the two-plane rule decides (δ near the cut, or below it down to crease_floor × cut), and the paper preset keeps the rule off.
     cube = synthetic.cube(20000, seed=13)
     off = featdet.detect(cube.points, {"crease_band": 0.0, "smooth_residual": 0.0})
     k20 = featdet.detect(cube.points, {"smooth_residual": 0.0})
     k32 = featdet.detect(cube.points, {"smooth_residual": 0.0, "crease_neighbours": 32})
     assert featdet.parse_params({}).crease_neighbours == 20
     assert k20.params.crease_neighbours == 20 and k32.params.crease_neighbours == 32
-    rows = ambiguous_rows(off.saliency, k20.params.saliency_threshold_abs, k20.params.min_saliency_abs)
+    cut, floor = k20.params.saliency_threshold_abs, k20.params.min_saliency_abs
+    # (the window, and below it the points crease_floor decides by the same fit)
+    rows = np.union1d(ambiguous_rows(off.saliency, cut, floor),
+                      low_rows(off.saliency, cut, k20.params.crease_floor, floor))
     changed = np.flatnonzero(k20.feature != k32.feature)
     assert changed.size > 0 and np.isin(changed, rows).all()
     paper = featdet.parse_params({"preset": "paper"})
