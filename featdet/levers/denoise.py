@@ -120,17 +120,34 @@ def normal_scatter(normals: np.ndarray, knn_idx: np.ndarray) -> float:
     scatter that noise gives the PCA normals of one face; a crease's two faces differ by
     far more (≥ 0.52 at the 30° of the sharp-edge rule) once the noise is averaged out.
     On a cloud of more than ``NOISE_SAMPLE`` points, over an even sample of that many
-    rows (as the noise estimate: a median needs no more)."""
-    n, k = knn_idx.shape
-    every = max(1, -(-n // NOISE_SAMPLE))
-    sample = knn_idx[::every]
-    starts, step = _chunks(sample.shape[0], k)
+    rows (as the noise estimate: a median needs no more): every :func:`scatter_every`-th row."""
+    every = scatter_every(knn_idx.shape[0])
+    parts = neighbour_differences(normals, knn_idx[::every], normals[::every])
+    return float(np.median(parts)) if parts.size else 0.0
+
+
+def scatter_every(n: int) -> int:
+    """The step of the rows :func:`normal_scatter` reads, on a cloud of ``n`` points."""
+    return max(1, -(-n // NOISE_SAMPLE))
+
+
+def neighbour_differences(normals: np.ndarray, rows: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """The ‖n_i − n_j‖ (sign-aligned) of the points ``i`` of ``rows`` (their kNN rows, the
+    point itself first; ``own``: their normals) to their neighbours, flat: the values whose
+    median is :func:`normal_scatter` (a tiled run gathers them from its tiles)."""
+    starts, step = _chunks(rows.shape[0], rows.shape[1])
     parts = []
     for s in starts:
-        rows = sample[s : s + step, 1:]
-        own = normals[::every][s : s + step]
-        parts.append(np.linalg.norm(_aligned(normals, rows, own) - own[:, None, :], axis=2).ravel())
-    return float(np.median(np.concatenate(parts))) if parts else 0.0
+        o = own[s : s + step]
+        parts.append(np.linalg.norm(_aligned(normals, rows[s : s + step, 1:], o) - o[:, None, :], axis=2).ravel())
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def kth_distances(points: np.ndarray, knn_idx: np.ndarray) -> np.ndarray:
+    """Each point's distance to the last neighbour of its row: σ_s is their median."""
+    starts, step = _chunks(points.shape[0], knn_idx.shape[1])
+    parts = [np.linalg.norm(points[knn_idx[s : s + step, -1]] - points[s : s + step], axis=1) for s in starts]
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int = NORMAL_ITERS,
@@ -159,14 +176,26 @@ def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int =
     if k < 3 or n == 0:
         return p
     _, nrm = local_planes(p, knn_idx)
-    starts, step = _chunks(n, k)
-    kth = np.concatenate([np.linalg.norm(p[knn_idx[s : s + step, -1]] - p[s : s + step], axis=1) for s in starts])
-    sigma_s = float(np.median(kth))
+    sigma_s = float(np.median(kth_distances(p, knn_idx)))
     sigma_r = normal_scatter(nrm, knn_idx)
     if max_scatter is not None and sigma_r > max_scatter:
         return None
+    return filter_iterations(p, knn_idx, nrm, sigma_s, sigma_r, normal_iters, position_iters)
+
+
+def filter_iterations(p: np.ndarray, knn_idx: np.ndarray, nrm: np.ndarray, sigma_s: float, sigma_r: float,
+                      normal_iters: int = NORMAL_ITERS, position_iters: int = POSITION_ITERS) -> np.ndarray:
+    """Steps 2 and 3 of :func:`normal_filtered` with its scales σ_s and σ_r given (a tiled
+    run computes them over the whole cloud): the PCA normals ``nrm`` filtered, then the
+    points ``p`` moved (``p`` itself is returned when a scale is 0: nothing to filter).
+
+    Point i's result reads the rows of the points up to ``normal_iters + position_iters``
+    hops from it in the kNN graph (and the positions one hop further): a tile whose halo
+    holds them, with the whole cloud's rows, gives its core points' values exactly.
+    """
     if not (sigma_s > 0 and sigma_r > 0):
         return p
+    starts, step = _chunks(p.shape[0], knn_idx.shape[1])
     for _ in range(normal_iters):
         new = np.empty_like(nrm)
         for s in starts:  # chunks of rows: memory O(chunk x k), whatever the cloud's size

@@ -58,6 +58,7 @@ from ..result import Detection
 from .geometry import (Tile, TiledTree, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
                             kd_cells, tile_of)
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
+from ..neighbors import build_tree, take_rows
 from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
                      boundary_points,
                      checked_cloud, creases, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
@@ -89,6 +90,11 @@ class TileTask:
     halo: float
     params: DetectParams
     stats: CloudStats
+    #: ``denoise_mode='normal_filter'`` when the filter ran: ``points`` are the filtered
+    #: cloud's (detected as given, not denoised again) and these the input's, for the
+    #: boundary score; ``moved``: the most a filtered point moved (the boundary's reach).
+    input_points: np.ndarray | None = None
+    moved: float = 0.0
 
 
 @dataclass
@@ -169,7 +175,14 @@ def run_tile(task: TileTask) -> TileResult:
     needed = _certify_knn(points, knn_all, task, perm, params, stats)
     if needed is not None:
         return TileResult(task.index, needed_halo=needed, timings=stages.timings)
-    work, work_tree, knn_idx = denoised(points, knn_all, params, stats, tree)
+    filtered = task.input_points is not None
+    if filtered:  # the whole cloud's normal filter ran (featdet.tiling.filter): its points, as they are
+        work, work_tree = points, tree
+        knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
+        points = take_rows(np.asarray(task.input_points, dtype=np.float64), perm)  # the boundary's
+        tree = None if tree is None else build_tree(points)
+    else:  # a tile never filters on its own (the filter's scales are the whole cloud's): it clips
+        work, work_tree, knn_idx = denoised(points, knn_all, _clipping(params), stats, tree)
     knn_orig = knn_all
     resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree, walls)
     n_walls = 0 if walls is None else int(np.count_nonzero(walls.wall[task.core[perm]]))  # core points
@@ -183,7 +196,8 @@ def run_tile(task: TileTask) -> TileResult:
     del indptr, indices
     score, boundary, resolved = boundary_points(points, resolved, tree)
     stages.done("boundary")
-    needed = _certify_reach(points, work, knn_orig, knn_idx, task, perm, params, stats, resolved)
+    needed = _certify_reach(work if filtered else points, work, knn_orig, knn_idx, task, perm, params, stats,
+                            resolved)
     if needed is not None:
         return TileResult(task.index, needed_halo=needed, timings=stages.timings)
     inverse = np.empty_like(perm)
@@ -237,11 +251,16 @@ def _certify_reach(points, work, knn_orig, knn_idx, task: TileTask, perm, params
     tile). The boundary score reads the input points within r_b ≤ H.
     """
     move = params.denoise * stats.noise if (params.denoise > 0 and stats.noise > 0) else 0.0
+    if task.input_points is not None:
+        move = 0.0  # the points are the filtered cloud's, not moved again
     ball = max(resolved.radius_abs, resolved.wide_radius_abs)
     core = task.core[perm]
     dw = _kth_distance(work, knn_idx)[core] if knn_idx is not None else np.zeros(int(core.sum()))
     reach = max(ball, float(dw.max(initial=0.0))) + 2.0 * move
-    need = max(reach, resolved.boundary_radius_abs if resolved.boundary_threshold < 1.0 else 0.0)
+    # The boundary score reads the input points within r_b of a core point's input position:
+    # their filtered ones are within r_b + 2·moved of the core's (the box holds the filtered).
+    need = max(reach, resolved.boundary_radius_abs + 2.0 * task.moved if resolved.boundary_threshold < 1.0
+               else 0.0)
     halo = task.halo * (1.0 - 1e-9)
     if need > halo:
         return _widened(task.halo, need + _knn_excess(points, knn_orig))
@@ -254,6 +273,10 @@ def _certify_reach(points, work, knn_orig, knn_idx, task: TileTask, perm, params
         return None
     dist = _core_distance(points[near], task.lo, task.hi)
     return _widened(task.halo, float(np.max(dist + dk)))
+
+
+def _clipping(params: DetectParams) -> DetectParams:
+    return params.model_copy(update={"denoise_mode": "clip"}) if params.denoise_mode == "normal_filter" else params
 
 
 def _knn_excess(points, knn_orig) -> float:
@@ -295,18 +318,16 @@ def detect_tiled(
         (the statistics), ``tiles`` (all tiles' runs, wall) and ``selection`` (the
         tiles' own stage times are logged at INFO).
     """
-    if params.denoise_mode == "normal_filter":
-        # The filter's iterations reach ~20 neighbours away and the filtered cloud's own
-        # statistics are a whole-cloud figure: tiles denoise with the clipped projection,
-        # whose reach their halos certify (docs/method.md, "sixth pass").
-        params = params.model_copy(update={"denoise_mode": "clip"})
+    if stats is not None and params.denoise_mode == "normal_filter":
+        params = params.model_copy(update={"denoise_mode": "clip"})  # given statistics: as featdet.detect
     cloud = checked_cloud(cloud, normals)
-    points = cloud.points
+    points = inputs = cloud.points
     given = cloud.normals if normals is None else np.asarray(normals, dtype=np.float64)
     if params.normals != "input":
         given = None
     n = points.shape[0]
     timings: dict[str, float] = {}
+    moved = 0.0
     t = time.perf_counter()
     cells = kd_cells(points, params.tile_points)
     run = map_tiles or process_map()
@@ -314,10 +335,16 @@ def detect_tiled(
         from .stats import tiled_cloud_stats
 
         stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
-    timings["spacing"] = time.perf_counter() - t
+        timings["spacing"] = time.perf_counter() - t
+        if params.denoise_mode == "normal_filter" and params.denoise > 0 and stats.noise > 0:
+            points, cells, stats, moved = _filtered(points, params, cells, run, stats, timings)
+    timings.setdefault("spacing", time.perf_counter() - t)
     if progress is not None:
         progress("spacing", STATS_SHARE)
-    halo = first_halo(params, stats)
+    filtered = points is not inputs
+    halo = first_halo(params.model_copy(update={"denoise": 0.0}) if filtered else params, stats)
+    if filtered:  # the boundary's reach: its input points are within r_b + 2·moved of the filtered core
+        halo = max(halo, 1.05 * (reach_lengths(params, stats)[2] + 2.0 * moved))
     halo_ids: dict[int, np.ndarray] = {}  # per tile, its halo points (ids): the signs' reconciliation
     todo = {i: halo for i in range(len(cells))}
     tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
@@ -339,7 +366,8 @@ def detect_tiled(
             tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
             halo_ids[i] = tile.ids[~tile.core]
             yield TileTask(i, points[tile.ids], None if given is None else given[tile.ids], tile.core,
-                           lo, hi, tile.halo, params, tile_stats)
+                           lo, hi, tile.halo, params, tile_stats, inputs[tile.ids] if filtered else None,
+                           moved if filtered else 0.0)
 
     t = time.perf_counter()
     reruns = 0
@@ -393,8 +421,9 @@ def detect_tiled(
     tree = TiledTree(points, boxes, 3.0 * np.sqrt(CREASE_K / np.pi) * stats.spacing)
     feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree)  # the whole cloud's points
     del delta0, tree
-    # The ridge test reads the input points around each feature: one pass over the whole cloud.
-    feature = thinned_band(cloud.points, used, feature, saliency, resolved, stats)
+    # The ridge test reads the input points around each feature (the filtered ones when the
+    # filter ran, as the untiled run): one pass over the whole cloud.
+    feature = thinned_band(points, used, feature, saliency, resolved, stats)
     saliency = saliency.astype(np.float32)
     release_memory()
     timings["selection"] = time.perf_counter() - t
@@ -413,6 +442,34 @@ def detect_tiled(
         diagnostics=diagnostics_of(n, feature, boundary, params, resolved, stats,
                                    wall_points / n if params.walls == "split" else None),
     )
+
+
+def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, stats: CloudStats,
+              timings: dict[str, float]):
+    """The whole cloud's normal filter in tiles (:mod:`featdet.tiling.filter`) and the filtered
+    cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
+    untiled run's: (points, cells, stats, moved), the input's when the gate declines (the
+    tiles then clip). ``moved``: the largest displacement of a point by the filter."""
+    from .filter import tiled_normal_filter
+    from .stats import tiled_cloud_stats
+
+    t = time.perf_counter()
+    timings["spacing"] = timings.get("spacing", 0.0)
+    work, info = tiled_normal_filter(points, params, cells, run, stats.spacing)
+    timings["filter"] = time.perf_counter() - t
+    log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
+             info["reruns"], "" if work is not None else " (gate: the tiles clip)")
+    if work is None:
+        return points, cells, stats, 0.0
+    t = time.perf_counter()
+    step = 1 << 20
+    moved = max((float(np.sqrt(((work[s : s + step] - points[s : s + step]) ** 2).sum(axis=1).max()))
+                 for s in range(0, points.shape[0], step)), default=0.0)
+    cells = kd_cells(work, params.tile_points)  # the boxes of the filtered points (the tiles' detection)
+    # The untiled filtered cloud is in the input's spatial order: the wide noise samples that order.
+    new = tiled_cloud_stats(work, params, cells, run, None, order_of=points)
+    timings["filtered_stats"] = time.perf_counter() - t
+    return work, cells, dataclasses.replace(new, filtered_from=float(stats.noise)), moved
 
 
 def _reconcile_signs(normals: np.ndarray, cells, halo_ids: dict[int, np.ndarray],

@@ -229,9 +229,13 @@ def _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, sha
 
 
 def tiled_cloud_stats(points: np.ndarray, params: DetectParams, cells, map_tiles,
-                      progress: Progress | None = None, share=(0.0, 0.3)) -> CloudStats:
+                      progress: Progress | None = None, share=(0.0, 0.3), order_of: np.ndarray | None = None
+                      ) -> CloudStats:
     """:func:`featdet.stages.cloud_stats` of ``points``, computed in the tiles ``cells``
     (:func:`featdet.tiling.geometry.kd_cells`) through ``map_tiles`` and reduced here.
+
+    ``order_of``: the points whose spatial order the ``wide`` noise samples (default
+    ``points``; the filtered cloud of ``denoise_mode='normal_filter'`` keeps the input's order).
 
     Raises
     ------
@@ -269,7 +273,7 @@ def tiled_cloud_stats(points: np.ndarray, params: DetectParams, cells, map_tiles
             # Past the gate only (a noisy cloud), as the untiled run: the whole cloud's
             # spatial order (O(N) memory for a moment) picks the sample, a pass over the
             # tiles gives its residuals.
-            sample = wide_sample(points)
+            sample = wide_sample(points if order_of is None else order_of)
             halo = float(3.0 * np.sqrt((NOISE_K_WIDEST + 1) / np.pi) * spacing)
             values, _ = _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, (share[1],) * 2)
             noise = _wide(noise, spacing, values["wide"], points.shape[0])

@@ -1,0 +1,219 @@
+"""The normal filter of a tiled cloud (``denoise_mode='normal_filter'``): the untiled points, exactly.
+
+:func:`featdet.levers.denoise.normal_filtered` reads two whole-cloud scales and a gate,
+then iterates over the kNN rows:
+
+- σ_s, the median distance to the k-th neighbour, over every point;
+- σ_r, the median sign-aligned neighbour normal difference (of the PCA normals) over
+  the rows of every :func:`~featdet.levers.denoise.scatter_every`-th point of the cloud's
+  *spatial order* (:func:`featdet.neighbors.spatial_order`), and the gate σ_r ≤ sin 15°
+  (:data:`~featdet.levers.denoise.SEPARABLE_SCATTER`; past it the detection clips);
+- ``NORMAL_ITERS`` normal and ``POSITION_ITERS`` position iterations, each a point's
+  neighbours' values of the step before.
+
+Here, through the same map function as the tiles' detection (:mod:`featdet.tiling.maps`),
+one tile's points (core and halo) to a task:
+
+1. pass *scales*: each tile returns the k-th distances of its core points and the normal
+   differences of its core points that are among the sampled ones (the caller computes
+   the whole cloud's spatial order, an O(N) sort, and sends each tile the indices of its
+   sampled points, as :mod:`featdet.tiling.stats` does for the ``wide`` noise). The
+   medians of the gathered values are σ_s and σ_r: those of the untiled run (a median
+   depends on the multiset only), and so is the gate;
+2. pass *filter*: each tile runs the iterations with the caller's σ_s and σ_r and returns
+   its core points' filtered positions. A core point's result reads the kNN rows of the
+   points up to H = ``NORMAL_ITERS + POSITION_ITERS`` hops from it (the PCA normals one
+   row further, the positions one more): the tile certifies that every point within H hops
+   of its core (the closure of its own rows) has the whole cloud's k nearest neighbours
+   (its k-th distance below its distance to the outside of the tile, as
+   :func:`featdet.tiling.run._certify_knn`), else it asks for a wider halo.
+
+The filtered cloud is assembled in the caller's memory (24 bytes a point, beside the
+input's: the tiles' detection reads both, the filtered points for everything and the input
+ones for the boundary score, as the untiled run does).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cloud import PointCloud
+from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, filter_iterations,
+                              kth_distances, local_planes, neighbour_differences, scatter_every)
+from ..neighbors import knn, spatial_order
+from ..params import DetectParams
+from ..stages import Progress, _knn_width, spatially_ordered
+from .geometry import _core_distance, _outside_distance, _widened, tile_of
+from .maps import release_memory
+
+#: Widenings of a filter tile's halo before the whole cloud is its halo.
+MAX_ATTEMPTS = 4
+#: Hops of the kNN graph a filtered position depends on (its rows must be the cloud's).
+HOPS = NORMAL_ITERS + POSITION_ITERS
+
+
+@dataclass(frozen=True)
+class FilterTask:
+    """A filter tile: its points (core + halo, ascending cloud ids) and what to compute.
+
+    ``scales`` None: pass 1 (σ_s and σ_r's values; ``sample``: indices into ``points`` of
+    the sampled core points); else (σ_s, σ_r): pass 2, the filtered core positions.
+    """
+
+    index: int
+    points: np.ndarray
+    core: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    halo: float
+    params: DetectParams
+    scales: tuple[float, float] | None = None
+    sample: np.ndarray | None = None
+
+
+@dataclass
+class FilterResult:
+    """Per core point values (in the order of the tile's core ids), or the halo needed."""
+
+    index: int
+    kth: np.ndarray | None = None
+    differences: np.ndarray | None = None
+    points: np.ndarray | None = None
+    needed_halo: float | None = None
+    hops_reach: float = 0.0  # the farthest point (from the core box) whose rows were read
+
+
+def closure(rows: np.ndarray, start: np.ndarray, hops: int) -> np.ndarray:
+    """The points within ``hops`` steps of ``start`` (a mask) along the kNN ``rows``."""
+    reach = start.copy()
+    front = np.flatnonzero(start)
+    for _ in range(hops):
+        nxt = np.unique(rows[front].ravel())
+        front = nxt[~reach[nxt]]
+        if front.size == 0:
+            break
+        reach[front] = True
+    return reach
+
+
+def _rows_needed(points, which, rows, task: FilterTask) -> float | None:
+    """None when the rows of the points ``which`` (a mask) are the whole cloud's, else a wider halo."""
+    at = points[which]
+    dk = np.linalg.norm(points[rows[which, -1]] - at, axis=1)
+    if bool(np.all(dk < _outside_distance(at, task.lo, task.hi, task.halo))):
+        return None
+    return _widened(task.halo, float(np.max(_core_distance(at, task.lo, task.hi) + dk)))
+
+
+def run_filter_tile(task: FilterTask) -> FilterResult:
+    """One filter tile (module level: picklable for process pools and Dask)."""
+    params = task.params
+    points, perm, _, tree = spatially_ordered(PointCloud.from_arrays(task.points, None), None)
+    # The rows the untiled run filters with: the first k_normals + 1 of its one kNN query.
+    rows = knn(points, _knn_width(params), tree)[:, : params.k_normals + 1]
+    core = task.core[perm]
+    reach = closure(rows, core, 1 if task.scales is None else HOPS)
+    needed = _rows_needed(points, reach, rows, task)
+    if needed is not None:
+        return FilterResult(task.index, needed_halo=needed)
+    far = float(np.max(_core_distance(points[reach], task.lo, task.hi), initial=0.0))
+    _, nrm = local_planes(points, rows)
+    if task.scales is None:
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(perm.size)
+        sampled = inverse[task.sample] if task.sample is not None else np.zeros(0, dtype=np.int64)
+        diffs = neighbour_differences(nrm, rows[sampled], nrm[sampled])
+        return FilterResult(task.index, kth=kth_distances(points, rows)[core], differences=diffs, hops_reach=far)
+    moved = filter_iterations(points.copy(), rows, nrm, *task.scales)
+    back = np.empty_like(moved)
+    back[perm] = moved  # tile order: ascending cloud ids
+    return FilterResult(task.index, points=back[task.core], hops_reach=far)
+
+
+def first_filter_halo(params: DetectParams, spacing: float, hops: int) -> float:
+    """A halo for rows ``hops`` steps out: each step at most a k-th neighbour distance
+    (~√(k/π) spacings on an even surface sample; 1.2x for a random one). Reruns cover the rest."""
+    k = params.k_normals + 1
+    return float((hops + 1) * 1.2 * np.sqrt(k / np.pi) * spacing)
+
+
+def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result):
+    todo = {i: halo for i in range(len(cells))}
+    reruns = 0
+    for attempt in range(MAX_ATTEMPTS + 1):
+        if not todo:
+            break
+        tiles = {}
+
+        def tasks(todo=todo, attempt=attempt, tiles=tiles):
+            for i, h in todo.items():  # one tile's points at a time (a lazy map holds the tiles in flight)
+                ids, lo, hi = cells[i]
+                tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
+                tiles[i] = tile.ids[tile.core]
+                mine = None
+                if sample is not None:
+                    mine = np.flatnonzero(tile.core & np.isin(tile.ids, sample, assume_unique=True))
+                yield FilterTask(i, points[tile.ids], tile.core, lo, hi, tile.halo, params, scales, mine)
+
+        wider = {}
+        for res in map_tiles(run_filter_tile, tasks()):
+            if res.needed_halo is not None:
+                wider[res.index] = res.needed_halo
+                reruns += 1
+                continue
+            on_result(tiles.pop(res.index), res)
+            del res
+            release_memory()
+        todo = wider
+    if todo:
+        raise RuntimeError(f"filter tiles {sorted(todo)} could not be certified")
+    return reruns
+
+
+def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float,
+                        progress: Progress | None = None) -> tuple[np.ndarray | None, dict]:
+    """:func:`featdet.levers.denoise.normal_filtered` of the whole cloud ``points``, in the
+    tiles ``cells`` through ``map_tiles``: the filtered points (cloud order), or None when
+    the gate declines (σ_r > sin 15°: the detection clips). Also a dict of figures (σ_s,
+    σ_r, reruns) for the log. ``spacing`` (the input's) sizes the first halos.
+    """
+    n = points.shape[0]
+    perm = spatial_order(points)
+    sample = np.sort(perm[:: scatter_every(n)])  # the rows normal_scatter reads, as cloud ids
+    del perm
+    kth = np.empty(n)
+    diffs: list[np.ndarray] = []
+
+    def scales_of(ids, res):
+        kth[ids] = res.kth
+        diffs.append(res.differences)
+
+    reruns = _run_pass(points, cells, first_filter_halo(params, spacing, 1), params, map_tiles, None, sample,
+                       scales_of)
+    del sample
+    sigma_s = float(np.median(kth))
+    del kth
+    gathered = np.concatenate(diffs) if diffs else np.zeros(0)
+    del diffs
+    sigma_r = float(np.median(gathered)) if gathered.size else 0.0
+    del gathered
+    info = {"sigma_s": sigma_s, "sigma_r": sigma_r, "reruns": reruns}
+    if progress is not None:
+        progress("filter", 0.0)
+    if sigma_r > SEPARABLE_SCATTER:
+        return None, info
+    if not (sigma_s > 0 and sigma_r > 0):
+        return np.array(points, dtype=np.float64), info  # nothing moves (normal_filtered's copy)
+    work = np.empty((n, 3))
+
+    def filtered(ids, res):
+        work[ids] = res.points
+
+    reach = []
+    info["reruns"] += _run_pass(points, cells, first_filter_halo(params, spacing, HOPS), params, map_tiles,
+                                (sigma_s, sigma_r), None, lambda ids, res: (filtered(ids, res),
+                                                                           reach.append(res.hops_reach)))
+    info["hops_reach"] = max(reach, default=0.0)
+    return work, info
