@@ -79,7 +79,8 @@ def detect(
     params = params if isinstance(params, DetectParams) else parse_params(params)
     if stats is not None and params.denoise_mode == "normal_filter":
         # Given statistics (a whole cloud's, for a part of it) are kept as given: the filtered
-        # cloud's own would replace them, so a part denoises as tiles do, by clipping.
+        # cloud's own would replace them, and the filter's scales would be the part's, not the
+        # whole's; so a part clips (tiled or not). A whole cloud filters, tiled or not.
         params = params.model_copy(update={"denoise_mode": "clip"})
     cloud = checked_cloud(cloud, normals)
     if params.tile_points and len(cloud) > params.tile_points:

@@ -47,18 +47,72 @@ def test_tiled_labels_equal_untiled_on_200k(big):
 
 def test_tiled_noisy_cloud_with_every_noise_lever():
     # Denoising moves points, the radius grows with the noise, the second scale is wide:
-    # the halo must cover all of them.
+    # the halo must cover all of them. The normals here scatter past the normal filter's
+    # gate (sin 15 degrees), over the whole cloud as over the tiles: both clip.
     pts = fandisk(60_000, seed=1, noise=0.003).points
     params = {"tile_points": 15_000}
     tiled = featdet.detect(pts, params, map_tiles=map)
-    # Tiles denoise with the clipped projection (the normal filter is whole-cloud only).
-    untiled = featdet.detect(pts, {"denoise_mode": "clip"})
+    untiled = featdet.detect(pts)
     assert tiled.params.noise_abs > 0 and tiled.params.wide_radius_abs > 0
-    assert tiled.params.denoise_mode == "clip"
+    assert "filter" in tiled.timings and "filtered_stats" not in tiled.timings  # the gate declined
+    assert "filtered_stats" not in untiled.timings
     # ...and the ridge band, which reads the whole cloud's points after the tiles, thinned it.
     assert featdet.detect(pts, {"ridge_band": 0.0, "denoise_mode": "clip"}).feature.sum() > untiled.feature.sum()
     _same(untiled, tiled)
     assert featdet.detect(pts, {"denoise_mode": "clip", **params}, map_tiles=map).labels.tolist() == tiled.labels.tolist()
+
+
+@pytest.fixture(scope="module")
+def filtered_cloud():
+    # Noisy enough for the noise levers, not so noisy that the normal filter's gate declines.
+    from featdet import synthetic
+
+    pts = synthetic.two_planes(8_000, seed=3, noise=0.003).points
+    untiled = featdet.detect(pts)
+    assert "filtered_stats" in untiled.timings  # the untiled run filtered
+    return pts, untiled
+
+
+def test_tiled_normal_filter_gives_the_untiled_labels(filtered_cloud):
+    # featdet.tiling.filter: the whole cloud's sigma_s, sigma_r and gate from the tiles,
+    # each tile filtering its core with a halo over the filter's kNN closure, then the
+    # filtered cloud's statistics and its tiles' detection: the untiled run's labels.
+    pts, untiled = filtered_cloud
+    tiled = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    assert {"filter", "filtered_stats", "tiles"} <= set(tiled.timings)
+    assert tiled.params.denoise_mode == untiled.params.denoise_mode == "normal_filter"
+    assert tiled.diagnostics == untiled.diagnostics  # the filtered cloud's statistics (noise: the input's)
+    _same(untiled, tiled)
+
+
+def test_tiled_normal_filter_on_the_process_pool(filtered_cloud):
+    from featdet.tiling import process_map
+
+    pts, untiled = filtered_cloud
+    tiled = featdet.detect(pts, {"tile_points": 3_000}, map_tiles=process_map(2))
+    assert "filtered_stats" in tiled.timings
+    _same(untiled, tiled)
+
+
+def test_a_filter_tile_certifies_its_hops():
+    # A filtered position reads the rows HOPS steps out: a halo narrower than that reach
+    # asks for a wider one; the scales' pass (one hop) fits in a narrower halo.
+    from featdet.tiling.filter import HOPS, FilterTask, closure, run_filter_tile
+
+    pts = fandisk(20_000, seed=5, noise=0.001).points
+    params = parse_params({"tile_points": 5_000})
+    spacing = cloud_stats(pts, params).spacing
+    ids, lo, hi = kd_cells(pts, 5_000)[0]
+    tile = tile_of(pts, ids, lo, hi, 6.0 * spacing)
+    one = run_filter_tile(FilterTask(0, pts[tile.ids], tile.core, lo, hi, tile.halo, params, None,
+                                     np.flatnonzero(tile.core)[::7]))
+    assert one.needed_halo is None and one.kth.size == ids.size and one.differences.size > 0
+    full = run_filter_tile(FilterTask(0, pts[tile.ids], tile.core, lo, hi, tile.halo, params, (spacing, 0.1)))
+    assert full.points is None and full.needed_halo > tile.halo
+    rows = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 4]])
+    start = np.array([True, False, False, False, False])
+    assert closure(rows, start, 2).tolist() == [True, True, True, False, False]
+    assert closure(rows, start, HOPS).all()
 
 
 def test_tiled_boundaries_and_fixed_alpha():

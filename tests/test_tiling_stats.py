@@ -60,7 +60,7 @@ def test_the_wide_sample_is_the_untiled_runs(noisy):
 
 
 def test_tiled_diagnostics_are_the_untiled_ones(noisy):
-    untiled = featdet.detect(noisy, {"denoise_mode": "clip"})  # what tiles denoise with
+    untiled = featdet.detect(noisy)
     tiled = featdet.detect(noisy, {"tile_points": 15_000}, map_tiles=map)
     assert np.array_equal(untiled.labels, tiled.labels)
     assert tiled.diagnostics == untiled.diagnostics

@@ -255,8 +255,7 @@ def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
                                               if "run_tile" in str(e[0])}))
     assert sum(ran.values()) >= 4, ran
     labels = np.load(io.BytesIO(c.get(f"/jobs/{job}/results", params={"format": "npy"}).content))
-    # Tiles denoise by clipping (the normal filter is whole-cloud only).
-    untiled = featdet.detect(featdet.read_cloud(medium), {"denoise_mode": "clip"})
+    untiled = featdet.detect(featdet.read_cloud(medium))
     np.testing.assert_array_equal(labels, untiled.labels)
 
 

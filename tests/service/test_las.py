@@ -57,9 +57,7 @@ def test_laz_upload_gives_a_labelled_laz(client, scene, tmp_path):
 
 
 def test_tiled_job_labels_equal_untiled(client, scene):
-    # Tiles denoise by clipping (the normal filter is whole-cloud only): so does the untiled job.
-    jobs = [submit(client, scene, params=p).json()["jobID"]
-            for p in ({"denoise_mode": "clip"}, {"tile_points": 5_000})]
+    jobs = [submit(client, scene, params=p).json()["jobID"] for p in ({}, {"tile_points": 5_000})]
     for job in jobs:
         assert wait_for(client, job, timeout=180)["status"] == "successful"
     timings = client.get(f"/jobs/{jobs[1]}/results").json()["timings"]
