@@ -77,6 +77,7 @@ def run(path: Path, out: Path, extra: list[str]) -> dict:
            "--json", "--no-progress", *extra]
     t0 = time.perf_counter()
     c0 = _cpu()
+    load0 = os.getloadavg()[0]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
     peak = [0]
     done = threading.Event()
@@ -100,6 +101,7 @@ def run(path: Path, out: Path, extra: list[str]) -> dict:
         "wall": wall,
         "peak_tree_mb": peak[0] / 1e6,
         "busy": 1.0 - (c1[1] - c0[1]) / max(c1[0] - c0[0], 1),
+        "load": [load0, os.getloadavg()[0]],
         "timings": report["timings"],
         "counts": report["counts"],
     }
@@ -112,7 +114,12 @@ def labels_of(path: Path):
 
 
 def _busy(r: dict) -> str:
-    return "–" if r.get("busy") is None else f"{100 * r['busy']:.0f}%"
+    busy = "–" if r.get("busy") is None else f"{100 * r['busy']:.0f}%"
+    return busy + (f" (load {r['load'][0]:.1f} → {r['load'][1]:.1f})" if r.get("load") else "")
+
+
+def _points(row: dict) -> str:
+    return _fmt_n(row["points"]) + (f", noise {row['noise']:g}" if row.get("noise") else "")
 
 
 def markdown(result: dict) -> str:
@@ -142,12 +149,12 @@ def markdown(result: dict) -> str:
             differ = "" if kind == "untiled" else f"**{ndiff}** of {row['points']:,}"
             tiles = f"{t['tiles']:.2f}" if "tiles" in t else "–"
             label = kind if kind == "untiled" else f"tiled ({_fmt_n(tile)})"
-            lines.append(f"| {_fmt_n(row['points'])} | {label} | {r['wall']:.2f} | {r['peak_tree_mb']:.0f} | "
+            lines.append(f"| {_points(row)} | {label} | {r['wall']:.2f} | {r['peak_tree_mb']:.0f} | "
                          f"{t.get('spacing', 0):.2f} | {tiles} | {differ} | {r['counts']['feature']:,} | "
                          f"{_busy(r)} | `{r.get('commit', row.get('commit', m['commit']))}` |")
     lines += ["", "### Targets at scale (defaults, `featdet detect`, this machine)", "",
               "| target | measured | met |", "|---|---|---|"]
-    by_n = {row["points"]: row for row in result["rows"]}
+    by_n = {row["points"]: row for row in result["rows"] if not row.get("noise")}
     for n, wall_max, mem_max in TARGETS:
         row = by_n.get(n)
         if row is None:
@@ -190,6 +197,13 @@ NOTES = [
     "- The speed target 10M ≤ 20 s is not met with or without tiles: the statistics pass (spatial "
     "order, the 17-NN query, the residual pass, the thin-wall split) is the largest stage untiled "
     "(*Speed and memory* above gives every stage).",
+    "- Noisy rows (*noise* σ as a share of the diagonal, `bench/perf.py`'s noisy Fandisk): noise low "
+    "enough for the default normal filter to run (its gate: the PCA normals' scatter ≤ sin 15°). Tiles "
+    "filter too (`featdet/tiling/filter.py`: the scales from all tiles, each tile's core filtered with a "
+    "halo certified over the filter's 15-hop reach, then the filtered cloud's statistics and the tiles' "
+    "detection on it). Before that (14facc0, tiles clipping): 14,793 of 1,000,000 labels (1.48 %) "
+    "differed on Fandisk 1M at noise 0.0005 (tiles of 250K on a pool of 2; 20,689 features tiled "
+    "against 16,446 untiled; load ~12). *busy* is followed by the 1-minute load average at start → end.",
     "- Time: tiling does not make a run faster on 2 cores: the statistics pass repeats the k-NN query "
     "the untiled run shares with the normals, and the halos add points. It bounds memory per worker, "
     "and lets the tiles of one cloud run on several machines (`featdet.tiling.dask_map`).",
@@ -201,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="3000000,10000000")
     ap.add_argument("--tile-points", type=int, default=2_000_000,
                     help="tile size (a cloud not above it is tiled in quarters)")
+    ap.add_argument("--noise", type=float, default=0.0,
+                    help="Gaussian noise (share of the diagonal) of the clouds (bench/perf.py's noisy Fandisk)")
     ap.add_argument("--no-docs", action="store_true")
     ap.add_argument("--render", action="store_true", help="only re-render the docs from bench/out/tiles.json")
     args = ap.parse_args(argv)
@@ -209,16 +225,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     saved = OUT / "tiles.json"
     # Rows of earlier runs (other sizes) are kept: sizes can be measured one at a time.
-    rows = {r["points"]: r for r in json.loads(saved.read_text())["rows"]} if saved.exists() else {}
+    rows = ({(r["points"], r.get("noise", 0.0)): r for r in json.loads(saved.read_text())["rows"]}
+            if saved.exists() else {})
     for n in [int(s) for s in args.sizes.split(",")]:
-        path = cloud_path(n)
+        path = cloud_path(n, args.noise)
         tile = args.tile_points if n > args.tile_points else n // 4
         untiled = run(path, OUT / f"tiles_untiled_{n}.ply", [])
         tiled = run(path, OUT / f"tiles_tiled_{n}.ply", ["--tile-points", str(tile)])
         a, b = labels_of(OUT / f"tiles_untiled_{n}.ply"), labels_of(OUT / f"tiles_tiled_{n}.ply")
         differ = int((a != b).sum())
-        rows[n] = {"points": n, "tile_points": tile, "untiled": untiled, "tiled": tiled, "differ": differ,
-                   "commit": machine()["commit"]}
+        rows[(n, args.noise)] = {"points": n, "tile_points": tile, "untiled": untiled, "tiled": tiled,
+                                 "differ": differ, "commit": machine()["commit"]}
+        if args.noise:
+            rows[(n, args.noise)]["noise"] = args.noise
         print(f"{n}: untiled {untiled['wall']:.1f} s {untiled['peak_tree_mb']:.0f} MB, tiled {tiled['wall']:.1f} s "
               f"{tiled['peak_tree_mb']:.0f} MB, {differ} labels differ", flush=True)
     argline = " ".join(argv if argv is not None else sys.argv[1:])

@@ -85,6 +85,18 @@ def test_tiled_normal_filter_gives_the_untiled_labels(filtered_cloud):
     _same(untiled, tiled)
 
 
+def test_given_statistics_clip_tiled_or_not(filtered_cloud):
+    # Given statistics are used as given (a part of a cloud, with the whole's): the part
+    # clips, since the filter's scales and the filtered cloud's statistics would be its own.
+    pts, _ = filtered_cloud
+    stats = cloud_stats(pts, parse_params({}))
+    a = featdet.detect(pts, {}, stats)
+    b = featdet.detect(pts, {"tile_points": 2_000}, stats, map_tiles=map)
+    assert "filter" not in b.timings and "filtered_stats" not in a.timings
+    assert a.params.denoise_mode == b.params.denoise_mode == "clip"
+    _same(a, b)
+
+
 def test_tiled_normal_filter_on_the_process_pool(filtered_cloud):
     from featdet.tiling import process_map
 

@@ -173,11 +173,12 @@ def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result)
 
 
 def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float,
-                        progress: Progress | None = None) -> tuple[np.ndarray | None, dict]:
+                        progress: Progress | None = None, at: float = 0.0) -> tuple[np.ndarray | None, dict]:
     """:func:`featdet.levers.denoise.normal_filtered` of the whole cloud ``points``, in the
     tiles ``cells`` through ``map_tiles``: the filtered points (cloud order), or None when
     the gate declines (σ_r > sin 15°: the detection clips). Also a dict of figures (σ_s,
-    σ_r, reruns) for the log. ``spacing`` (the input's) sizes the first halos.
+    σ_r, reruns) for the log. ``spacing`` (the input's) sizes the first halos; ``progress``
+    is called as ``("filter", at)`` after each tile (a caller's cancel checks come there).
     """
     n = points.shape[0]
     perm = spatial_order(points)
@@ -189,6 +190,8 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     def scales_of(ids, res):
         kth[ids] = res.kth
         diffs.append(res.differences)
+        if progress is not None:
+            progress("filter", at)
 
     reruns = _run_pass(points, cells, first_filter_halo(params, spacing, 1), params, map_tiles, None, sample,
                        scales_of)
@@ -200,8 +203,6 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     sigma_r = float(np.median(gathered)) if gathered.size else 0.0
     del gathered
     info = {"sigma_s": sigma_s, "sigma_r": sigma_r, "reruns": reruns}
-    if progress is not None:
-        progress("filter", 0.0)
     if sigma_r > SEPARABLE_SCATTER:
         return None, info
     if not (sigma_s > 0 and sigma_r > 0):
@@ -210,6 +211,8 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
 
     def filtered(ids, res):
         work[ids] = res.points
+        if progress is not None:
+            progress("filter", at)
 
     reach = []
     info["reruns"] += _run_pass(points, cells, first_filter_halo(params, spacing, HOPS), params, map_tiles,

@@ -341,7 +341,7 @@ def detect_tiled(
         stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
         timings["spacing"] = time.perf_counter() - t
         if params.denoise_mode == "normal_filter" and params.denoise > 0 and stats.noise > 0:
-            points, cells, stats, moved = _filtered(points, params, cells, run, stats, timings)
+            points, cells, stats, moved = _filtered(points, params, cells, run, stats, timings, progress)
     timings.setdefault("spacing", time.perf_counter() - t)
     if progress is not None:
         progress("spacing", STATS_SHARE)
@@ -449,7 +449,7 @@ def detect_tiled(
 
 
 def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, stats: CloudStats,
-              timings: dict[str, float]):
+              timings: dict[str, float], progress: Progress | None):
     """The whole cloud's normal filter in tiles (:mod:`featdet.tiling.filter`) and the filtered
     cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
     untiled run's: (points, cells, stats, moved), the input's when the gate declines (the
@@ -458,8 +458,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     from .stats import tiled_cloud_stats
 
     t = time.perf_counter()
-    timings["spacing"] = timings.get("spacing", 0.0)
-    work, info = tiled_normal_filter(points, params, cells, run, stats.spacing)
+    work, info = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE)
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
@@ -471,7 +470,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
                  for s in range(0, points.shape[0], step)), default=0.0)
     cells = kd_cells(work, params.tile_points)  # the boxes of the filtered points (the tiles' detection)
     # The untiled filtered cloud is in the input's spatial order: the wide noise samples that order.
-    new = tiled_cloud_stats(work, params, cells, run, None, order_of=points)
+    new = tiled_cloud_stats(work, params, cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
     timings["filtered_stats"] = time.perf_counter() - t
     return work, cells, dataclasses.replace(new, filtered_from=float(stats.noise)), moved
 
