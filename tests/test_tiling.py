@@ -97,6 +97,7 @@ def test_given_statistics_clip_tiled_or_not(filtered_cloud):
     _same(a, b)
 
 
+@pytest.mark.slow  # seven spawned pools (statistics, filter, filtered statistics, tiles): ~50 s loaded
 def test_tiled_normal_filter_on_the_process_pool(filtered_cloud):
     from featdet.tiling import process_map
 
