@@ -112,7 +112,10 @@ def test_executor_runs_jobs_one_at_a_time_when_memory_allows_only_one(store, tmp
         wait(lambda: status(store, second) == JobStatus.successful, 30, "the second job")
         a, b = store.get(first), store.get(second)
         assert a.status == JobStatus.successful and b.started >= a.finished
-        assert not ex.stats().waiting_for_memory and ex.stats().reserved_bytes == 0
+        # The reservation is returned when the executor sees the job's end, just after the
+        # store does: waited for, not asserted at once (a race on a loaded machine).
+        wait(lambda: not ex.stats().waiting_for_memory and ex.stats().reserved_bytes == 0, 30,
+             "the second job's memory to be released")
     finally:
         ex.shutdown()
 

@@ -157,11 +157,13 @@ def test_full_queue_answers_429_with_retry_after(tight_server):
         finally:
             client.delete(f"/jobs/{slow.json()['jobID']}")
         # Once the cancelled job's worker is replaced, a place is free again.
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
+        # (A new worker loads the compiled kernels first: minutes on a loaded machine.)
+        deadline = time.monotonic() + 180
+        while True:
             ready = client.get("/ready")  # 503 while the killed worker is being replaced
             if ready.status_code == 200 and ready.json()["running"] == 0:
                 break
+            assert time.monotonic() < deadline, f"the replaced worker is not ready: {ready.text}"
             time.sleep(0.05)
         ok = submit(client)
         assert ok.status_code == 201, ok.text
