@@ -45,11 +45,9 @@ from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, f
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
 from ..stages import Progress, _knn_width, spatially_ordered
-from .geometry import _core_distance, _outside_distance, _widened, tile_of
+from .geometry import _core_distance, _outside_distance, _widened, certified_tiles
 from .maps import release_memory
 
-#: Widenings of a filter tile's halo before the whole cloud is its halo.
-MAX_ATTEMPTS = 4
 #: Hops of the kNN graph a filtered position depends on (its rows must be the cloud's).
 HOPS = NORMAL_ITERS + POSITION_ITERS
 
@@ -140,36 +138,17 @@ def first_filter_halo(params: DetectParams, spacing: float, hops: int) -> float:
 
 
 def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result):
-    todo = {i: halo for i in range(len(cells))}
-    reruns = 0
-    for attempt in range(MAX_ATTEMPTS + 1):
-        if not todo:
-            break
-        tiles = {}
+    reruns: list[int] = []
 
-        def tasks(todo=todo, attempt=attempt, tiles=tiles):
-            for i, h in todo.items():  # one tile's points at a time (a lazy map holds the tiles in flight)
-                ids, lo, hi = cells[i]
-                tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
-                tiles[i] = tile.ids[tile.core]
-                mine = None
-                if sample is not None:
-                    mine = np.flatnonzero(tile.core & np.isin(tile.ids, sample, assume_unique=True))
-                yield FilterTask(i, points[tile.ids], tile.core, lo, hi, tile.halo, params, scales, mine)
+    def make_task(i, tile, mine):
+        return FilterTask(i, points[tile.ids], tile.core, tile.lo, tile.hi, tile.halo, params, scales, mine)
 
-        wider = {}
-        for res in map_tiles(run_filter_tile, tasks()):
-            if res.needed_halo is not None:
-                wider[res.index] = res.needed_halo
-                reruns += 1
-                continue
-            on_result(tiles.pop(res.index), res)
-            del res
-            release_memory()
-        todo = wider
-    if todo:
-        raise RuntimeError(f"filter tiles {sorted(todo)} could not be certified")
-    return reruns
+    for ids, res in certified_tiles(points, cells, halo, run_filter_tile, make_task, map_tiles, sample,
+                                    "filter tiles", reruns):
+        on_result(ids, res)
+        del res
+        release_memory()
+    return len(reruns)
 
 
 def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float,

@@ -83,6 +83,63 @@ def tile_of(points: np.ndarray, core_ids: np.ndarray, lo: np.ndarray, hi: np.nda
     return Tile(ids=ids, core=core, lo=lo, hi=hi, halo=float(halo))
 
 
+#: A tile whose result asks for a wider halo runs again with it, this many times; then
+#: with the whole cloud as its halo (always certified).
+MAX_ATTEMPTS = 4
+
+
+def certified_tiles(points: np.ndarray, cells, halo: float, run_tile, make_task, map_tiles,
+                    sample: np.ndarray | None = None, what: str = "tiles", reruns: list[int] | None = None):
+    """Run one task per kd cell through ``map_tiles`` until every tile's result is certified.
+
+    ``make_task(index, tile, mine)`` builds a cell's task from its :class:`Tile` (core and
+    every point within its halo) and ``mine``, the tile positions of its core points that
+    are in ``sample`` (sorted cloud ids; None: no sample). ``run_tile(task)`` returns a
+    result with ``index`` and ``needed_halo`` (None, or the halo that would certify it):
+    such a tile runs again with that halo, after ``MAX_ATTEMPTS`` with the whole cloud.
+    ``reruns``, when given, gets the index of every tile run again (for the log).
+
+    Yields
+    ------
+    core_ids : ndarray of int
+        The cloud ids of the tile's core, ascending (the order of its core points in the task).
+    result
+        The tile's certified result, in the order ``map_tiles`` returns them.
+
+    Raises
+    ------
+    RuntimeError
+        A tile still uncertified with the whole cloud as its halo (``what`` names them).
+    """
+    todo = {i: halo for i in range(len(cells))}
+    for attempt in range(MAX_ATTEMPTS + 1):
+        if not todo:
+            return
+        cores: dict[int, np.ndarray] = {}
+
+        def tasks(todo=todo, attempt=attempt, cores=cores):
+            for i, h in todo.items():  # one tile's points at a time (a lazy map holds the tiles in flight)
+                ids, lo, hi = cells[i]
+                tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
+                cores[i] = tile.ids[tile.core]
+                mine = None
+                if sample is not None:
+                    mine = np.flatnonzero(tile.core & np.isin(tile.ids, sample, assume_unique=True))
+                yield make_task(i, tile, mine)
+
+        wider = {}
+        for res in map_tiles(run_tile, tasks()):
+            if res.needed_halo is not None:
+                wider[res.index] = res.needed_halo
+                if reruns is not None:
+                    reruns.append(res.index)
+                continue
+            yield cores.pop(res.index), res
+        todo = wider
+    if todo:
+        raise RuntimeError(f"{what} {sorted(todo)} could not be certified")
+
+
 def _outside_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> np.ndarray:
     """Per point, the distance to the nearest cloud point that can lie outside the tile:
     to the nearest face of the halo box (inf on the cloud's outer sides), shape (M,)."""

@@ -45,7 +45,7 @@ from ..levers.sheets import SHEET_K
 from ..errors import CloudFormatError
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
-from .geometry import _core_distance, _outside_distance, _widened, tile_of
+from .geometry import _core_distance, _outside_distance, _widened, certified_tiles
 from .maps import release_memory
 from ..stages import (CloudStats, Progress, _curvature_corrected, _knn_width, _needs_knn, _needs_noise,
                      spatially_ordered, thin_walls)
@@ -53,8 +53,6 @@ from ..cloud import PointCloud
 
 #: Points of the sample that sizes the first halo of pass 1 (before the spacing is known).
 HALO_SAMPLE = 200_000
-#: Widenings of a statistics tile's halo before the whole cloud is its halo.
-MAX_ATTEMPTS = 4
 
 
 @dataclass(frozen=True)
@@ -182,47 +180,27 @@ def _pass(points, cells, halo, params, map_tiles, spacing, sample, progress, sha
     out: dict[str, np.ndarray] = {}
     flags: dict[str, bool] = {}
     wide: list[np.ndarray] = []
-    todo = {i: halo for i in range(len(cells))}
     done = 0
-    for attempt in range(MAX_ATTEMPTS + 1):
-        if not todo:
-            break
-        tiles = {}
 
-        def tasks(todo=todo, attempt=attempt, tiles=tiles):
-            for i, h in todo.items():
-                ids, lo, hi = cells[i]
-                tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
-                tiles[i] = tile
-                mine = None
-                if sample is not None:
-                    mine = np.flatnonzero(tile.core & np.isin(tile.ids, sample, assume_unique=True))
-                yield StatsTask(i, points[tile.ids], tile.core, lo, hi, tile.halo, params, spacing, mine)
+    def make_task(i, tile, mine):
+        return StatsTask(i, points[tile.ids], tile.core, tile.lo, tile.hi, tile.halo, params, spacing, mine)
 
-        wider = {}
-        for res in map_tiles(run_stats_tile, tasks()):
-            if res.needed_halo is not None:
-                wider[res.index] = res.needed_halo
+    for ids, res in certified_tiles(points, cells, halo, run_stats_tile, make_task, map_tiles, sample,
+                                    "statistics tiles"):
+        for name, v in res.values.items():
+            if name == "wide":
+                wide.append(v)
                 continue
-            tile = tiles[res.index]
-            ids = tile.ids[tile.core]
-            for name, v in res.values.items():
-                if name == "wide":
-                    wide.append(v)
-                    continue
-                if name not in out:
-                    out[name] = np.empty(n, dtype=v.dtype)
-                out[name][ids] = v
-            for name, f in res.flags.items():
-                flags[name] = flags.get(name, False) or f
-            del res
-            release_memory()  # the result's arrays, copied: freed for good
-            done += 1
-            if progress is not None:
-                progress("statistics", share[0] + (share[1] - share[0]) * done / len(cells))
-        todo = wider
-    if todo:
-        raise RuntimeError(f"statistics tiles {sorted(todo)} could not be certified")
+            if name not in out:
+                out[name] = np.empty(n, dtype=v.dtype)
+            out[name][ids] = v
+        for name, f in res.flags.items():
+            flags[name] = flags.get(name, False) or f
+        del res
+        release_memory()  # the result's arrays, copied: freed for good
+        done += 1
+        if progress is not None:
+            progress("statistics", share[0] + (share[1] - share[0]) * done / len(cells))
     if sample is not None:
         out["wide"] = np.concatenate(wide) if wide else np.zeros(0)
     return out, flags
