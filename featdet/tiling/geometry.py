@@ -102,7 +102,8 @@ def certified_tiles(points: np.ndarray, cells, halo: float, run_tile, make_task,
     Yields
     ------
     core_ids : ndarray of int
-        The cloud ids of the tile's core, ascending (the order of its core points in the task).
+        The cloud ids of the tile's core (its cell's, ascending: the order of its core points
+        in the task).
     result
         The tile's certified result, in the order ``map_tiles`` returns them.
 
@@ -115,13 +116,11 @@ def certified_tiles(points: np.ndarray, cells, halo: float, run_tile, make_task,
     for attempt in range(MAX_ATTEMPTS + 1):
         if not todo:
             return
-        cores: dict[int, np.ndarray] = {}
 
-        def tasks(todo=todo, attempt=attempt, cores=cores):
+        def tasks(todo=todo, attempt=attempt):
             for i, h in todo.items():  # one tile's points at a time (a lazy map holds the tiles in flight)
                 ids, lo, hi = cells[i]
                 tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
-                cores[i] = tile.ids[tile.core]
                 mine = None
                 if sample is not None:
                     mine = np.flatnonzero(tile.core & np.isin(tile.ids, sample, assume_unique=True))
@@ -134,7 +133,7 @@ def certified_tiles(points: np.ndarray, cells, halo: float, run_tile, make_task,
                 if reruns is not None:
                     reruns.append(res.index)
                 continue
-            yield cores.pop(res.index), res
+            yield cells[res.index][0], res
         todo = wider
     if todo:
         raise RuntimeError(f"{what} {sorted(todo)} could not be certified")

@@ -60,7 +60,7 @@ from ..levers.creases import CREASE_K
 from ..params import DetectParams, ResolvedParams
 from ..result import Detection
 from .geometry import (Tile, TiledTree, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
-                            kd_cells, tile_of)
+                            certified_tiles, kd_cells, tile_of)
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
 from ..neighbors import build_tree, take_rows
 from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
@@ -75,8 +75,6 @@ log = logging.getLogger(__name__)
 #: lazy), results in task order (any iterable).
 MapTiles = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
 
-#: Widenings of a tile's halo before giving up (each at least doubles it).
-MAX_ATTEMPTS = 4
 #: Share of a tiled run's progress at which the statistics pass ends (when computed).
 STATS_SHARE = 0.3
 
@@ -350,7 +348,6 @@ def detect_tiled(
     if filtered:  # the boundary's reach: its input points are within r_b + 2·moved of the filtered core
         halo = max(halo, 1.05 * (reach_lengths(params, stats)[2] + 2.0 * moved))
     halo_ids: dict[int, np.ndarray] = {}  # per tile, its halo points (ids): the signs' reconciliation
-    todo = {i: halo for i in range(len(cells))}
     tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
     # Filled as the tiles' results arrive (a result is dropped once copied: the parent
     # holds O(N) arrays once, not per tile as well).
@@ -363,48 +360,33 @@ def detect_tiled(
     tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
     done = 0
 
-    def tasks_for(todo: dict[int, float], attempt: int):
-        # One tile's points at a time: a lazy map function holds only the tiles in flight.
-        for i, h in todo.items():
-            ids, lo, hi = cells[i]
-            tile = tile_of(points, ids, lo, hi, h if attempt < MAX_ATTEMPTS else np.inf)
-            halo_ids[i] = tile.ids[~tile.core]
-            yield TileTask(i, points[tile.ids], None if given is None else given[tile.ids], tile.core,
-                           lo, hi, tile.halo, params, tile_stats, inputs[tile.ids] if filtered else None,
-                           moved if filtered else 0.0)
+    def make_task(i, tile, _sample):
+        halo_ids[i] = tile.ids[~tile.core]  # a rerun's wider halo replaces the earlier one
+        return TileTask(i, points[tile.ids], None if given is None else given[tile.ids], tile.core,
+                        tile.lo, tile.hi, tile.halo, params, tile_stats, inputs[tile.ids] if filtered else None,
+                        moved if filtered else 0.0)
 
     t = time.perf_counter()
-    reruns = 0
-    for attempt in range(MAX_ATTEMPTS + 1):
-        if not todo:
-            break
-        wider: dict[int, float] = {}
-        for res in run(run_tile, tasks_for(todo, attempt)):
-            if res.needed_halo is not None:
-                wider[res.index] = res.needed_halo
-                reruns += 1
-                continue
-            ids = cells[res.index][0]  # the tile's core points (ascending): the results' order
-            delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
-            score[ids], boundary[ids] = res.boundary_score, res.boundary
-            halo_normals[res.index] = res.halo_normals.astype(np.float32)
-            wall_points += res.walls
-            resolved = res.resolved if resolved is None else resolved
-            if res.resolved != resolved:
-                raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
-            for stage, sec in res.timings.items():
-                tile_time[stage] = tile_time.get(stage, 0.0) + sec
-            del res
-            release_memory()  # the result's arrays, copied: freed for good
-            done += 1
-            if progress is not None:
-                progress("tiles", STATS_SHARE + (0.95 - STATS_SHARE) * done / len(cells))
-        todo = wider
-    if todo:  # an infinite halo (the whole cloud) always certifies
-        raise RuntimeError(f"tiles {sorted(todo)} could not be certified")
+    reruns: list[int] = []
+    for ids, res in certified_tiles(points, cells, halo, run_tile, make_task, run, what="tiles", reruns=reruns):
+        # ids: the tile's core points (ascending), the results' order
+        delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
+        score[ids], boundary[ids] = res.boundary_score, res.boundary
+        halo_normals[res.index] = res.halo_normals.astype(np.float32)
+        wall_points += res.walls
+        resolved = res.resolved if resolved is None else resolved
+        if res.resolved != resolved:
+            raise RuntimeError("tiles resolved different parameters")  # same stats: cannot happen
+        for stage, sec in res.timings.items():
+            tile_time[stage] = tile_time.get(stage, 0.0) + sec
+        del res
+        release_memory()  # the result's arrays, copied: freed for good
+        done += 1
+        if progress is not None:
+            progress("tiles", STATS_SHARE + (0.95 - STATS_SHARE) * done / len(cells))
     timings["tiles"] = time.perf_counter() - t
     log.info("%d points in %d tiles: %d with halos (first halo %.3g = %.1f spacings), %d reruns",
-             n, len(cells), n + sum(h.size for h in halo_ids.values()), halo, halo / stats.spacing, reruns)
+             n, len(cells), n + sum(h.size for h in halo_ids.values()), halo, halo / stats.spacing, len(reruns))
     t = time.perf_counter()
     if params.normals == "estimate":
         _reconcile_signs(used, cells, halo_ids, halo_normals)
