@@ -45,7 +45,7 @@ from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, f
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
 from ..stages import Progress, _knn_width, spatially_ordered
-from .geometry import _core_distance, _outside_distance, _widened, certified_tiles
+from .geometry import _core_distance, certified_tiles, knn_halo_needed
 from .maps import release_memory
 
 #: Hops of the kNN graph a filtered position depends on (its rows must be the cloud's).
@@ -96,15 +96,6 @@ def closure(rows: np.ndarray, start: np.ndarray, hops: int) -> np.ndarray:
     return reach
 
 
-def _rows_needed(points, which, rows, task: FilterTask) -> float | None:
-    """None when the rows of the points ``which`` (a mask) are the whole cloud's, else a wider halo."""
-    at = points[which]
-    dk = np.linalg.norm(points[rows[which, -1]] - at, axis=1)
-    if bool(np.all(dk < _outside_distance(at, task.lo, task.hi, task.halo))):
-        return None
-    return _widened(task.halo, float(np.max(_core_distance(at, task.lo, task.hi) + dk)))
-
-
 def run_filter_tile(task: FilterTask) -> FilterResult:
     """One filter tile (module level: picklable for process pools and Dask)."""
     params = task.params
@@ -113,7 +104,7 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
     rows = knn(points, _knn_width(params), tree)[:, : params.k_normals + 1]
     core = task.core[perm]
     reach = closure(rows, core, 1 if task.scales is None else HOPS)
-    needed = _rows_needed(points, reach, rows, task)
+    needed = knn_halo_needed(points, reach, rows[reach], task.lo, task.hi, task.halo)
     if needed is not None:
         return FilterResult(task.index, needed_halo=needed)
     far = float(np.max(_core_distance(points[reach], task.lo, task.hi), initial=0.0))

@@ -139,6 +139,24 @@ def certified_tiles(points: np.ndarray, cells, halo: float, run_tile, make_task,
         raise RuntimeError(f"{what} {sorted(todo)} could not be certified")
 
 
+def knn_halo_needed(points: np.ndarray, which: np.ndarray, rows: np.ndarray | None, lo: np.ndarray,
+                    hi: np.ndarray, halo: float) -> float | None:
+    """None when the k nearest neighbours found in a tile for its points ``which`` (a mask
+    or indices; ``rows``: their kNN rows, in that order) are the whole cloud's, else the
+    wider halo that would make them so.
+
+    A row is the cloud's when its k-th distance is below the point's distance to the
+    outside of the tile (every closer cloud point is then in the tile).
+    """
+    if rows is None or rows.shape[0] == 0 or rows.shape[1] == 0:
+        return None
+    at = points[which]
+    dk = np.linalg.norm(points[rows[:, -1]] - at, axis=1)
+    if bool(np.all(dk < _outside_distance(at, lo, hi, halo))):
+        return None
+    return _widened(halo, float(np.max(_core_distance(at, lo, hi) + dk)))
+
+
 def _outside_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: float) -> np.ndarray:
     """Per point, the distance to the nearest cloud point that can lie outside the tile:
     to the nearest face of the halo box (inf on the cloud's outer sides), shape (M,)."""

@@ -60,7 +60,7 @@ from ..levers.creases import CREASE_K
 from ..params import DetectParams, ResolvedParams
 from ..result import Detection
 from .geometry import (Tile, TiledTree, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
-                            certified_tiles, kd_cells, tile_of)
+                            certified_tiles, kd_cells, knn_halo_needed, tile_of)
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
 from ..neighbors import build_tree, take_rows
 from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
@@ -231,12 +231,7 @@ def _certify_knn(points, knn_all, task: TileTask, perm, params, stats) -> float 
     if knn_all is None:
         return None
     core = task.core[perm]
-    dk = _kth_distance(points, knn_all)[core]
-    out = _outside_distance(points[core], task.lo, task.hi, task.halo)
-    if bool(np.all(dk < out)):
-        return None
-    dist = _core_distance(points[core], task.lo, task.hi)
-    return _widened(task.halo, float(np.max(dist + dk)))
+    return knn_halo_needed(points, core, knn_all[core], task.lo, task.hi, task.halo)
 
 
 def _certify_reach(points, work, knn_orig, knn_idx, task: TileTask, perm, params, stats,

@@ -45,7 +45,7 @@ from ..levers.sheets import SHEET_K
 from ..errors import CloudFormatError
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
-from .geometry import _core_distance, _outside_distance, _widened, certified_tiles
+from .geometry import certified_tiles, knn_halo_needed
 from .maps import release_memory
 from ..stages import (CloudStats, Progress, _curvature_corrected, _knn_width, _needs_knn, _needs_noise,
                      spatially_ordered, thin_walls)
@@ -84,18 +84,6 @@ class StatsResult:
     needed_halo: float | None = None
 
 
-def _needed(points, which, rows, lo, hi, halo) -> float | None:
-    """None when the k nearest neighbours in the tile of the points ``which`` (their rows:
-    ``rows``) are the cloud's (see :func:`featdet.tiling.run._certify_knn`), else a wider halo."""
-    if rows is None or rows.shape[0] == 0 or rows.shape[1] == 0:
-        return None
-    at = points[which]
-    dk = np.linalg.norm(points[rows[:, -1]] - at, axis=1)
-    if bool(np.all(dk < _outside_distance(at, lo, hi, halo))):
-        return None
-    return _widened(halo, float(np.max(_core_distance(at, lo, hi) + dk)))
-
-
 def run_stats_tile(task: StatsTask) -> StatsResult:
     """One tile's per-point statistics (module level: picklable for process pools and Dask)."""
     params = task.params
@@ -107,7 +95,7 @@ def run_stats_tile(task: StatsTask) -> StatsResult:
     if task.spacing is not None and task.sample is not None:  # the wide noise's sample only
         return _wide_tile(task, points, perm, tree)
     rows = knn(points, _knn_width(params) if _needs_knn(params) else 2, tree)
-    needed = _needed(points, core, rows[core], task.lo, task.hi, task.halo)
+    needed = knn_halo_needed(points, core, rows[core], task.lo, task.hi, task.halo)
     if needed is not None:
         return StatsResult(task.index, needed_halo=needed)
     # Values in the tile's order of core ids (ascending): order = rows of the core, by id.
@@ -146,7 +134,7 @@ def _wide_tile(task: StatsTask, points, perm, tree) -> StatsResult:
     if not sampled.size:
         return StatsResult(task.index, {"wide": np.zeros(0)}, {})
     wide_rows = knn(points, NOISE_K_WIDEST + 1, tree, rows=sampled)
-    needed = _needed(points, sampled, wide_rows, task.lo, task.hi, task.halo)
+    needed = knn_halo_needed(points, sampled, wide_rows, task.lo, task.hi, task.halo)
     if needed is not None:
         return StatsResult(task.index, needed_halo=needed)
     return StatsResult(task.index, {"wide": two_scale_variances(points, wide_rows, NOISE_K_WIDE, NOISE_K_WIDEST)}, {})
