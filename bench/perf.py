@@ -15,7 +15,10 @@ Every configuration runs ``--repeat`` times (default 3; 10M once, see
 ``--big-repeat``) and the table shows medians. Before each run the script waits
 (up to ``--wait-idle`` seconds) for the machine to be idle (CPU busy < ``--max-busy``
 over one second, from /proc/stat), since the cores are shared; the busy share seen
-before each run is recorded. One untimed run first compiles or loads the kernels.
+before each run is recorded. One untimed run first compiles or loads the kernels,
+and featdet's and the service's modules are byte-compiled first (``compileall``), as
+``pip install`` does: with ``PYTHONDONTWRITEBYTECODE`` set (this machine's environment)
+a source checkout would otherwise compile ~50 modules from source in every process.
 
 Configurations: ``default`` (featdet's defaults), ``paper`` (``--preset paper``:
 r = 6 r̄, three rounds, bilateral weights) and ``noisy`` (the defaults on Fandisk with
@@ -148,6 +151,14 @@ def cloud_path(n: int, noise: float = 0.0) -> Path:
         print(f"generating {path.name} ...", flush=True)
         subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=_env())
     return path
+
+
+def byte_compile() -> None:
+    """Write the ``.pyc`` files of featdet and service, as an installed package has them."""
+    import compileall
+
+    for package in ("featdet", "service"):
+        compileall.compile_dir(str(ROOT / package), quiet=1)
 
 
 # ----------------------------------------------------------------------------- idle check
@@ -531,6 +542,7 @@ def main(argv: list[str] | None = None) -> int:
 
     result = {"machine": machine(), "argv": argv_text, "cli": {}, "notes": NOTES}
     paths = {(p, n): cloud_path(n, CLOUD_NOISE.get(p, 0.0)) for p in presets for n in sizes}
+    byte_compile()
     print("warm-up run (compiles the kernels the first time) ...", flush=True)
     run_detect(paths[presets[0], min(sizes)], presets[0])
     tiny = cloud_path(2_000)

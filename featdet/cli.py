@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from . import _process
 from .errors import FeatdetError, ParameterError
 from .params import DetectParams, allowed_values, parse_params
 
@@ -313,6 +314,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # Before build_parser imports NumPy: one BLAS thread, Numba's sleeping thread pool
+    # (featdet._process; only when this call starts the process, a user's setting wins).
+    _process.apply_cli_defaults(_process.command_of(argv))
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -216,6 +216,7 @@ def warm_up() -> int:
     """Import the core and load its compiled kernels (so the first job does not pay
     for them); return this process's id."""
     import featdet  # noqa: F401
+    import featdet.detector  # noqa: F401  (featdet's names load on first use)
     import featdet.io  # noqa: F401
     import featdet.metrics  # noqa: F401
 
