@@ -292,7 +292,9 @@ def run_lines(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``featdet`` parser; for ``command="detect"`` only that subcommand's (a detection
+    process then imports neither the applications nor the service: ~0.03 s)."""
     parser = argparse.ArgumentParser(
         prog="featdet",
         description="Feature detection on point clouds (Robust and Accurate Feature Detection "
@@ -300,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_detect(sub)
+    if command == "detect":
+        return parser
     _add_applications(sub)
     _add_reconstruct(sub)
     try:
@@ -317,8 +321,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # Before build_parser imports NumPy: one BLAS thread, Numba's sleeping thread pool
     # (featdet._process; only when this call starts the process, a user's setting wins).
-    _process.apply_cli_defaults(_process.command_of(argv))
-    parser = build_parser()
+    command = _process.command_of(argv)
+    _process.apply_cli_defaults(command)
+    parser = build_parser(command)
     args = parser.parse_args(argv)
     try:
         return _run(args)

@@ -81,3 +81,21 @@ def test_settings_apply_in_a_fresh_process():
     assert applied == {"NUMBA_THREADING_LAYER": "workqueue"}  # the user's BLAS setting is kept
     assert env == {"OPENBLAS_NUM_THREADS": "4", "NUMBA_THREADING_LAYER": "workqueue"}
     assert serve == {}
+
+
+def test_a_detect_process_imports_neither_the_applications_nor_the_service(cube_ply, tmp_path):
+    code = ("import sys, featdet.cli as c; c.main(sys.argv[1:]); "
+            "print(sorted(m for m in sys.modules if m.startswith(('service', 'featdet.applications'))))")
+    out = subprocess.run([sys.executable, "-c", code, "detect", str(cube_ply), "-o", str(tmp_path / "o.ply"),
+                          "--no-progress"], env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True,
+                         text=True, timeout=900, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"
+
+
+def test_the_full_parser_keeps_every_command():
+    from featdet.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert {"detect", "segment", "lines", "reconstruct"} <= set(sub.choices)
+    only = next(a for a in build_parser("detect")._actions if a.dest == "command")
+    assert set(only.choices) == {"detect"}
