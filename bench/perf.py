@@ -96,7 +96,10 @@ NOTES = [
     "before exit saves the final collection over Numba's objects (~0.15 s). The service pays it once "
     "per worker (`featdet.kernels.warmup.warm_up()` in the worker initializer). SciPy is imported on "
     "first use by featdet (`featdet --help`: 0.58 -> 0.30 CPU-s), but Numba imports it itself when "
-    "the first cached kernel loads (its BLAS check), so a detection still pays for it.",
+    "the first cached kernel loads (its BLAS check), so a detection still pays for it. A `featdet detect` "
+    "process runs with one OpenBLAS thread and Numba's `workqueue` layer (`featdet/_process.py`: "
+    "no spinning BLAS or OpenMP threads taking the cores from Numba's), and this script byte-compiles "
+    "featdet first, as an install does.",
 ]
 
 
