@@ -159,7 +159,6 @@ def cloud_path(n: int, noise: float = 0.0) -> Path:
 def byte_compile() -> None:
     """Write the ``.pyc`` files of featdet and service, as an installed package has them."""
     import compileall
-
     for package in ("featdet", "service"):
         compileall.compile_dir(str(ROOT / package), quiet=1)
 
