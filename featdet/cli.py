@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from ._pages import small_pages
 from .errors import FeatdetError, ParameterError
 from .params import DetectParams, allowed_values, parse_params
 
@@ -316,7 +317,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return _run(args)
+        with small_pages():  # the read, detect and write of large clouds: featdet._pages
+            return _run(args)
     finally:
         # The process ends next: move every object to the permanent generation so the
         # interpreter's final collection does not walk the ~10^6 objects of Numba and

@@ -22,6 +22,7 @@ import dataclasses
 
 import numpy as np
 
+from ._pages import small_pages
 from .cloud import PointCloud
 from .neighbors import forget_grids, take_rows
 from .params import DetectParams, parse_params
@@ -76,6 +77,11 @@ def detect(
     ------
     ParameterError, CloudFormatError, CloudTooSmallError
     """
+    with small_pages():  # memory first touch: featdet._pages
+        return _detect(cloud, params, stats, normals, progress, map_tiles)
+
+
+def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     params = params if isinstance(params, DetectParams) else parse_params(params)
     if stats is not None and params.denoise_mode == "normal_filter":
         # Given statistics (a whole cloud's, for a part of it) are kept as given: the filtered

@@ -81,7 +81,8 @@ def _riemannian_mst(normals: np.ndarray, neighbors: np.ndarray):
     return tree.maximum(tree.T).tocsr()
 
 
-def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, overwrite: bool = False) -> np.ndarray:
+def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, overwrite: bool = False,
+               out: np.ndarray | None = None) -> np.ndarray:
     """Orient ``normals`` consistently by minimum-spanning-tree propagation.
 
     Parameters
@@ -95,6 +96,9 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, o
         The numba backend may reorder the entries within each row of ``neighbors``
         (int32, C-contiguous) instead of working on a copy (memory: 4 bytes per entry);
         for a caller with no further use for them.
+    out : ndarray, shape (N, 3), optional
+        Where to write the result (may be ``normals`` itself: flipped in place, no
+        fresh (N, 3) array; memory).
 
     Returns
     -------
@@ -104,7 +108,7 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, o
     """
     if _backend.use_numba():
         sign = _kernels().mst_orient_signs(points, normals, neighbors, overwrite)
-        return normals * sign[:, None]
+        return np.multiply(normals, sign[:, None], out=out)
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, connected_components
 
@@ -141,7 +145,7 @@ def orient_mst(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, o
         flip = flip ^ np.where(done, False, flip[parent_full])
         parent_full = np.where(done, parent_full, parent_full[parent_full])
     sign = np.where(flip[:n], -1.0, 1.0)
-    return normals * sign[:, None]
+    return np.multiply(normals, sign[:, None], out=out)
 
 
 def orient_mst_reference(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -> np.ndarray:

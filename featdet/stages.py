@@ -430,7 +430,7 @@ def normals_of(work: np.ndarray, knn_idx: np.ndarray | None, params: DetectParam
         return used
     raw = covariance_normals(work, knn_idx)
     stages.done("normals")
-    used = orient_mst(work, raw, knn_idx, overwrite=consume_knn)
+    used = orient_mst(work, raw, knn_idx, overwrite=consume_knn, out=raw)  # raw: read by nothing else
     stages.done("orientation")
     return used
 

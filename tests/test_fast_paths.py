@@ -102,6 +102,12 @@ def test_orientation_in_place_equals_on_a_copy(monkeypatch):
     assert np.array_equal(normals.orient_mst(pts, raw, nb, overwrite=True), ref)
     # in place: each row keeps its entries, in another order
     assert np.array_equal(np.sort(nb, axis=1), np.sort(copy, axis=1))
+    # the normals flipped in place (out=normals), on both backends
+    for backend in ("numba", "numpy"):
+        monkeypatch.setattr(_backend, "BACKEND", backend)
+        own = raw.copy()
+        assert normals.orient_mst(pts, own, copy, out=own) is own
+        assert np.array_equal(own, ref)
 
 
 @pytest.mark.slow  # compiles every kernel a second time, for int64 rows (minutes on a loaded machine)

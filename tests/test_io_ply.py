@@ -45,6 +45,30 @@ def test_ply_without_normals(tmp_path):
     assert cloud.properties["x"].dtype == np.float64
 
 
+@pytest.mark.parametrize("text, byte_order", [(True, "="), (False, "<"), (False, ">")],
+                         ids=["ascii", "binary_le", "binary_be"])
+def test_ply_of_xyz_doubles(tmp_path, text, byte_order):
+    """x y z doubles alone (what featdet writes for bare coordinates): binary rows are read
+    straight into the points, whose columns the properties are (the coordinates held once)."""
+    rng = np.random.default_rng(3)
+    table = np.zeros(7, dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
+    for axis in "xyz":
+        table[axis] = rng.normal(size=7) * 1e3
+    cloud = io.read_cloud(write_ply(tmp_path / "c.ply", table, text=text, byte_order=byte_order))
+    assert_valid_cloud(cloud)
+    np.testing.assert_array_equal(cloud.points, np.column_stack([table[a] for a in "xyz"]))
+    assert cloud.points.dtype.isnative and cloud.points.flags.c_contiguous and cloud.points.flags.writeable
+    for j, axis in enumerate("xyz"):
+        value = cloud.properties[axis]
+        assert value.dtype == np.float64 and value.dtype.isnative
+        np.testing.assert_array_equal(value, table[axis])
+        if not text:
+            assert np.shares_memory(value, cloud.points)
+    table["y"][2] = np.nan
+    with pytest.raises(CloudFormatError, match="NaN"):
+        io.read_cloud(write_ply(tmp_path / "bad.ply", table, text=text, byte_order=byte_order))
+
+
 def test_ply_with_faces_after_vertices(tmp_path):
     table = vertex_table(4)
     path = write_ply(tmp_path / "mesh.ply", table, faces=[[0, 1, 2], [0, 2, 3]])

@@ -62,6 +62,7 @@ def _build_cloud(
     props: dict[str, np.ndarray],
     source_format: str,
     lines: np.ndarray | None = None,
+    owned: bool = False,
 ) -> PointCloud:
     """Assemble a checked :class:`PointCloud` from per-point properties.
 
@@ -73,12 +74,17 @@ def _build_cloud(
         Stored as ``PointCloud.source_format``.
     lines : ndarray of int, shape (N,), optional
         1-based file line of each point, quoted in error messages.
+    owned : bool
+        The arrays are the reader's own and writable (e.g. fields of the record array
+        ``np.fromfile`` returned): kept as they are when native-endian, not copied
+        (memory: at 10M points each float64 column copy is 80 MB of fresh pages).
     """
     for axis in "xyz":
         if axis not in props:
             raise CloudFormatError(f"vertex element has no {axis!r} property")
     # Owned, writable, native-endian copies (inputs may be read-only file buffers).
-    props = {k: np.array(v, dtype=v.dtype.newbyteorder("="), order="C") for k, v in props.items()}
+    props = {k: v if owned and v.dtype.isnative and v.flags.writeable
+             else np.array(v, dtype=v.dtype.newbyteorder("="), order="C") for k, v in props.items()}
     n = props["x"].shape[0]
     if n == 0:
         raise CloudFormatError("the cloud has no points")
@@ -93,6 +99,17 @@ def _build_cloud(
             normals[:, i] = props[name]
         _check_finite(normals, "normals", lines)
     return PointCloud(points, normals, props, source_format)
+
+
+def _cloud_of_points(points: np.ndarray, source_format: str) -> PointCloud:
+    """A checked :class:`PointCloud` of x y z coordinates alone, (N, 3) float64, owned:
+    its ``x``, ``y``, ``z`` properties are views of ``points`` (as
+    :meth:`PointCloud.from_arrays`'), so the coordinates are held once."""
+    if points.shape[0] == 0:
+        raise CloudFormatError("the cloud has no points")
+    _check_finite(points, "coordinates", None)
+    props = {"x": points[:, 0], "y": points[:, 1], "z": points[:, 2]}
+    return PointCloud(points, None, props, source_format)
 
 
 def _check_finite(values: np.ndarray, what: str, lines: np.ndarray | None) -> None:

@@ -17,7 +17,8 @@ import numpy as np
 
 from ..cloud import PointCloud
 from ..errors import CloudFormatError
-from .common import CloudInfo, _Lines, _atomic_write, _build_cloud, _check_max_points, _check_name, _parse_numbers
+from .common import (CloudInfo, _Lines, _atomic_write, _build_cloud, _check_max_points, _check_name, _cloud_of_points,
+                     _parse_numbers)
 
 
 #: RGB written by :func:`write_result_ply` for labels 0 (non-feature), 1 (feature), 2 (boundary).
@@ -266,10 +267,19 @@ def _read_ply_binary(f: BinaryIO, header: _PlyHeader, vertex: _PlyElement, avail
                 "the header does not match the data"
             )
     f.seek(header.data_offset + offset)
+    if [(p.name, p.code) for p in vertex.properties] == [("x", "f8"), ("y", "f8"), ("z", "f8")]:
+        # Rows of x y z doubles are the (N, 3) array itself: read into it (memory: no
+        # record array and column copies beside it, 2/3 of the pages at 10M points).
+        flat = np.fromfile(f, dtype=np.dtype(order + "f8"), count=3 * vertex.count)
+        if flat.size != 3 * vertex.count:  # guarded by the size check; kept for safety
+            raise CloudFormatError(f"PLY body ends after {flat.size // 3} of {vertex.count} vertices")
+        if not flat.dtype.isnative:
+            flat = flat.byteswap(inplace=True).view(flat.dtype.newbyteorder("="))
+        return _cloud_of_points(flat.reshape(vertex.count, 3), "ply")
     data = np.fromfile(f, dtype=vertex.dtype(order), count=vertex.count)
     if data.shape[0] != vertex.count:  # guarded by the size check; kept for safety
         raise CloudFormatError(f"PLY body ends after {data.shape[0]} of {vertex.count} vertices")
-    return _build_cloud({p.name: data[p.name] for p in vertex.properties}, "ply")
+    return _build_cloud({p.name: data[p.name] for p in vertex.properties}, "ply", owned=True)
 
 
 def _read_ply_with_plyfile(f: BinaryIO, vertex: _PlyElement) -> PointCloud:
