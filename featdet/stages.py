@@ -405,7 +405,7 @@ def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectPar
     indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
     if walls is not None and walls.wall.any():
         keep = own_face_mask(work, indptr, indices, walls.wall, walls.normal, walls.cut)
-        indptr, indices = keep_entries(indptr, indices, keep)
+        indptr, indices = keep_entries(indptr, indices, keep, in_place=True)  # the balls' own arrays
     return resolved, indptr, indices
 
 

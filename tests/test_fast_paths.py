@@ -88,6 +88,24 @@ def test_keep_entries_equals_a_row_by_row_filter():
 
 
 @needs_numba
+def test_keep_entries_in_place_equals_the_copy(monkeypatch):
+    """The compiled in-place compaction (the balls' own arrays) gives the NumPy copy's CSR."""
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    rng = np.random.default_rng(6)
+    sizes = rng.integers(0, 6, size=400)
+    indptr = np.zeros(401, dtype=np.int64)
+    np.cumsum(sizes, out=indptr[1:])
+    indices = rng.integers(0, 400, size=int(indptr[-1])).astype(np.int32)
+    for share in (0.0, 0.02, 0.5, 1.0):
+        keep = rng.random(indices.size) >= share
+        want = _keep_entries_reference(indptr, indices, keep)
+        ptr, ind = indptr.copy(), indices.copy()
+        got = keep_entries(ptr, ind, keep, in_place=True)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        assert got[0] is ptr and (got[1] is ind or got[1].base is ind)  # in place
+
+
+@needs_numba
 def test_orientation_in_place_equals_on_a_copy(monkeypatch):
     monkeypatch.setattr(_backend, "BACKEND", "numba")
     pts = _noisy_part(seed=2)

@@ -176,3 +176,22 @@ def own_face_csr(points, indptr, indices, wall, normal, cut, keep):
             j = indices[e]
             hj = (points[j, 0] - px) * nx + (points[j, 1] - py) * ny + (points[j, 2] - pz) * nz
             keep[e] = hj < c if c > 0 else hj >= c
+
+
+@njit(**_JIT)
+def compact_csr(indptr, indices, keep):
+    """featdet.levers.sheets.keep_entries in place: the entries of ``indices`` where
+    ``keep`` move to the front, row after row in order, and ``indptr`` becomes the new
+    row pointers; returns the entries kept (memory: no second CSR beside the first)."""
+    n = indptr.shape[0] - 1
+    w = indptr[0]
+    lo = indptr[0]
+    for i in range(n):
+        hi = indptr[i + 1]
+        for e in range(lo, hi):
+            if keep[e]:
+                indices[w] = indices[e]
+                w += 1
+        indptr[i + 1] = w
+        lo = hi
+    return w

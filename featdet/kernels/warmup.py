@@ -68,6 +68,7 @@ WARM_UP = (
                                          np.zeros(a["n"]), np.zeros(a["n"]))),
     (sheets.own_face_csr, lambda a: (a["pts"], a["ip"], a["ind"], a["mask"][: a["n"]], a["nrm"],
                                      np.zeros(a["n"]), a["mask"].copy())),
+    (sheets.compact_csr, lambda a: (a["ip"].copy(), a["ind"].copy(), a["mask"])),
     (creases.two_plane_rows, lambda a: (a["pts"], a["nrm"], a["rows"], a["nb"][a["rows"]], 0.05, 0.98, 4, 2, 4,
                                         0.15, 0.45, 30.0, 0.0, np.zeros(a["rows"].size, dtype=bool),
                                         np.zeros(a["rows"].size), np.zeros(a["rows"].size),

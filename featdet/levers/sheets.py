@@ -308,12 +308,22 @@ def own_face_mask(points: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
     return keep
 
 
-def keep_entries(indptr: np.ndarray, indices: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def keep_entries(indptr: np.ndarray, indices: np.ndarray, keep: np.ndarray,
+                 in_place: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The CSR neighbourhoods with only the entries where ``keep`` (E,) is True.
 
     Rows lose the entries dropped (few: those of the wall points' other faces), so the
     row of each dropped entry is found by bisection instead of counting every entry
-    (memory: no int64 copy of ``keep``; speed)."""
+    (memory: no int64 copy of ``keep``; speed). ``in_place`` (numba backend, int64
+    ``indptr``): the kept entries are moved to the front of ``indices`` and ``indptr``
+    rewritten (the caller's arrays; the returned ids are a view of the first entries),
+    instead of a new CSR beside the old (memory: ~0.4 GB of fresh pages at 10M points)."""
+    if (in_place and _backend.use_numba() and indptr.dtype == np.int64 and indptr.flags.c_contiguous
+            and indptr.flags.writeable and indices.flags.c_contiguous and indices.flags.writeable):
+        if keep.all():
+            return indptr, indices
+        kept = _kernels().compact_csr(indptr, indices, np.ascontiguousarray(keep, dtype=bool))
+        return indptr, indices[:kept]
     drop = np.flatnonzero(~keep)
     if drop.size == 0:
         return indptr, indices
