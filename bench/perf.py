@@ -59,7 +59,7 @@ QUICK_SIZES = [50_000, 200_000]
 PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"], "noisy": []}
 #: Noise of the cloud each configuration runs on (a share of Fandisk's diagonal).
 CLOUD_NOISE = {"noisy": 0.003}
-STAGES = ["startup", "read", "spacing", "normals", "orientation", "neighbours", "weights",  # detect's order
+STAGES = ["startup", "read", "order", "spacing", "normals", "orientation", "neighbours", "weights",  # detect's order
           "wide_scale", "round_1", "round_2", "round_3", "creases", "ridge", "boundary", "write"]
 #: (wall s, peak RSS MB) per size, defaults; 1M and 10M: issue #15's targets.
 TARGETS = {200_000: (1.5, None), 1_000_000: (2.0, 1536.0), 10_000_000: (20.0, 3072.0)}
@@ -107,7 +107,9 @@ def shortfalls(result: dict) -> list[str]:
         compute = r["wall"] - fixed["wall"]
         svc = result.get("service", {}).get("latency_200k", {}).get("total")
         # The stages that cost most beyond the fixed cost (the first stage also loads the kernels).
-        own = {k: v - (fixed["spacing"] if k == "spacing" else 0.0) for k, v in r["stages"].items()
+        stages = dict(r["stages"])  # the kernels load in the first two stages (order, spacing)
+        stages["spacing"] = stages.get("spacing", 0.0) + stages.pop("order", 0.0)
+        own = {k: v - (fixed["spacing"] if k == "spacing" else 0.0) for k, v in stages.items()
                if k != "startup"}
         refs = result.get("reference", {}).get("default", {})
         ref = refs.get(200_000) or refs.get("200000")
@@ -542,7 +544,7 @@ def main(argv: list[str] | None = None) -> int:
         fixed.append(r)
     fs = summarise(fixed)
     result["fixed"] = {"points": 2000, "runs": fs["runs"], "wall": fs["wall"],
-                       "startup": fs["stages"].get("startup", 0.0), "spacing": fs["stages"].get("spacing", 0.0)}
+                       "startup": fs["stages"].get("startup", 0.0), "spacing": fs["stages"].get("order", 0.0) + fs["stages"].get("spacing", 0.0)}  # the first stages
     print(f"fixed cost: {fs['wall']:.2f} s", flush=True)
     for preset in presets:
         rows = result["cli"].setdefault(preset, {})

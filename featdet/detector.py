@@ -94,7 +94,7 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
 
         return detect_tiled(cloud, params, stats, normals=normals, progress=progress, map_tiles=map_tiles)
     run = Stages(progress)  # run(stage, function, *args): times the stage, reports progress
-    points, perm, given_normals, tree = spatially_ordered(cloud, normals, keep_grid=True)
+    points, perm, given_normals, tree = run("order", spatially_ordered, cloud, normals, True)
     try:  # the kNN queries of the statistics reuse the grid of the spatial order
         stats, knn_all, walls = run("spacing", given_or_computed_stats, points, params, tree, stats)
     finally:

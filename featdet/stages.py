@@ -71,6 +71,7 @@ MAX_NOISE_RADIUS_RATIO = 2.0
 
 # Share of the run (for progress) at which each stage ends, in detect's order (~200K points).
 STAGE_END = {
+    "order": 0.01,
     "spacing": 0.03,
     "filtered_stats": 0.06,
     "normals": 0.13,

@@ -92,7 +92,7 @@ def test_outputs_are_complete_and_consistent(cube, cube_result):
     assert np.allclose(np.linalg.norm(r.normals, axis=1), 1)
     assert r.normals_estimated
     assert r.counts["points"] == n
-    assert {"neighbours", "normals", "weights", "round_1", "boundary"} <= set(r.timings)
+    assert {"order", "spacing", "neighbours", "normals", "weights", "round_1", "boundary"} <= set(r.timings)
 
 
 def test_detect_is_deterministic(cube):
