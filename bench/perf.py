@@ -84,6 +84,9 @@ NOTES = [
     "gate and the two-scale noise read the same 16-NN values), and the k-th neighbour distances are "
     "compiled (the same sums as NumPy's norm, bit for bit). The last round ranks only the `take` most "
     "salient points (a partition, not a sort of all of them).",
+    "- Pages: NumPy's huge-page `madvise` is off while featdet works (`featdet._pages`; on the benchmark VM "
+    "a huge page's first touch costs ~10x a 4 KiB page's); a binary PLY of x y z doubles is read straight into the "
+    "points; the orientation and the thin-wall compaction work in place.",
     "- Memory: O(N) per stage besides the Ω⁰ CSR (4 bytes per neighbour) and the kNN array "
     "(4 bytes × k per point: int32 ids, like the CSR's); the normals and their orientation run before "
     "the balls are built (neither reads the other), so the kNN rows are freed before the CSR exists; "
