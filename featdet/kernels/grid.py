@@ -431,7 +431,7 @@ def _occupancy_grid(points, target: float) -> Grid:
         return Grid(points, ext)
     keys = morton_keys(points, lo, 1.0 / quantum)
     if not bool(np.all(keys[1:] >= keys[:-1])):
-        keys = np.sort(keys)
+        keys.sort()  # in place: the keys are this function's own (memory)
     occ = n / _level_cells(keys)[:22].astype(np.float64)  # rising with the level
     lev = int(np.searchsorted(occ, target))  # occ[lev - 1] < target <= occ[lev]
     if lev <= 0:

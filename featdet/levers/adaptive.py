@@ -226,17 +226,18 @@ def estimate_noise_wide(points: np.ndarray, knn_idx: np.ndarray, spacing: float,
     return float(np.clip(wide, small, NOISE_WIDE_GAIN * small))
 
 
-def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
+def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS, upper: float | None = None) -> float:
     """Otsu's threshold of ``values`` (N,) (non-negative), or 0 when undefined.
 
     The histogram spans ``[0, q]`` with ``q`` the 99.5th percentile (larger values
-    are counted in the last bin). Returns the centre of the bin that maximises the
-    between-class variance ``w0·w1·(m0 − m1)²``; 0 when all values are equal.
+    are counted in the last bin; ``upper``: that percentile, already computed). Returns
+    the centre of the bin that maximises the between-class variance
+    ``w0·w1·(m0 − m1)²``; 0 when all values are equal.
     """
     values = np.asarray(values, dtype=np.float64)
     if values.size == 0:
         return 0.0
-    hi = float(np.percentile(values, OTSU_UPPER_QUANTILE))
+    hi = float(np.percentile(values, OTSU_UPPER_QUANTILE)) if upper is None else float(upper)
     if not hi > 0:
         return 0.0
     hist, edges = np.histogram(np.clip(values, 0.0, hi), bins=bins, range=(0.0, hi))
@@ -311,10 +312,13 @@ def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int 
     first, as in :func:`otsu_threshold`.
     """
     values = np.asarray(values, dtype=np.float64)
-    t = otsu_threshold(values)
-    if min_separation <= 0 or values.size == 0:
+    if values.size == 0:
+        return 0.0
+    hi = float(np.percentile(values, OTSU_UPPER_QUANTILE))  # once, for both (a copy and a partition of N)
+    t = otsu_threshold(values, upper=hi)
+    if min_separation <= 0:
         return t
-    v = np.minimum(values, np.percentile(values, OTSU_UPPER_QUANTILE))
+    v = np.minimum(values, hi)
     for _ in range(max_resplits):
         if split_separation(v, t) >= min_separation or class_distance(v, t) >= MIN_CLASS_DISTANCE:
             break
