@@ -39,7 +39,9 @@ def huge_pages_wanted() -> bool:
 @contextlib.contextmanager
 def small_pages():
     """NumPy arrays allocated inside the block are not madvised to huge pages (results
-    unchanged: only how the kernel backs the memory)."""
+    unchanged: only how the kernel backs the memory). The setting is process-wide: blocks
+    overlapping in several threads may leave it off after the last one ends (a hint to
+    the kernel only)."""
     setter = _setter()
     if setter is None or huge_pages_wanted():
         yield
