@@ -15,10 +15,8 @@ Every configuration runs ``--repeat`` times (default 3; 10M once, see
 ``--big-repeat``) and the table shows medians. Before each run the script waits
 (up to ``--wait-idle`` seconds) for the machine to be idle (CPU busy < ``--max-busy``
 over one second, from /proc/stat), since the cores are shared; the busy share seen
-before each run is recorded. One untimed run first compiles or loads the kernels,
-and featdet's and the service's modules are byte-compiled first (``compileall``), as
-``pip install`` does: with ``PYTHONDONTWRITEBYTECODE`` set (this machine's environment)
-a source checkout would otherwise compile ~50 modules from source in every process.
+before each run is recorded. One untimed run first compiles or loads the kernels, after
+featdet and service are byte-compiled (``compileall``, as ``pip install`` does).
 
 Configurations: ``default`` (featdet's defaults), ``paper`` (``--preset paper``:
 r = 6 r̄, three rounds, bilateral weights) and ``noisy`` (the defaults on Fandisk with
@@ -37,6 +35,7 @@ Writes ``bench/out/perf.json`` and replaces the ``## Speed and memory`` section 
 from __future__ import annotations
 
 import argparse
+import compileall
 import datetime as _dt
 import json
 import os
@@ -62,7 +61,7 @@ QUICK_SIZES = [50_000, 200_000]
 PRESET_ARGS = {"default": [], "paper": ["--preset", "paper"], "noisy": []}
 #: Noise of the cloud each configuration runs on (a share of Fandisk's diagonal).
 CLOUD_NOISE = {"noisy": 0.003}
-STAGES = ["startup", "read", "spacing", "normals", "orientation", "neighbours", "weights",  # detect's order
+STAGES = ["startup", "read", "order", "spacing", "normals", "orientation", "neighbours", "weights",  # detect's order
           "wide_scale", "round_1", "round_2", "round_3", "creases", "ridge", "boundary", "write"]
 #: (wall s, peak RSS MB) per size, defaults; 1M and 10M: issue #15's targets.
 TARGETS = {200_000: (1.5, None), 1_000_000: (2.0, 1536.0), 10_000_000: (20.0, 3072.0)}
@@ -87,6 +86,9 @@ NOTES = [
     "gate and the two-scale noise read the same 16-NN values), and the k-th neighbour distances are "
     "compiled (the same sums as NumPy's norm, bit for bit). The last round ranks only the `take` most "
     "salient points (a partition, not a sort of all of them).",
+    "- Pages: NumPy's huge-page `madvise` is off while featdet works (`featdet._pages`; on the benchmark VM "
+    "a huge page's first touch costs ~10x a 4 KiB page's); a binary PLY of x y z doubles is read straight into the "
+    "points; the orientation and the thin-wall compaction work in place.",
     "- Memory: O(N) per stage besides the Ω⁰ CSR (4 bytes per neighbour) and the kNN array "
     "(4 bytes × k per point: int32 ids, like the CSR's); the normals and their orientation run before "
     "the balls are built (neither reads the other), so the kNN rows are freed before the CSR exists; "
@@ -113,7 +115,9 @@ def shortfalls(result: dict) -> list[str]:
         compute = r["wall"] - fixed["wall"]
         svc = result.get("service", {}).get("latency_200k", {}).get("total")
         # The stages that cost most beyond the fixed cost (the first stage also loads the kernels).
-        own = {k: v - (fixed["spacing"] if k == "spacing" else 0.0) for k, v in r["stages"].items()
+        stages = dict(r["stages"])  # the kernels load in the first two stages (order, spacing)
+        stages["spacing"] = stages.get("spacing", 0.0) + stages.pop("order", 0.0)
+        own = {k: v - (fixed["spacing"] if k == "spacing" else 0.0) for k, v in stages.items()
                if k != "startup"}
         refs = result.get("reference", {}).get("default", {})
         ref = refs.get(200_000) or refs.get("200000")
@@ -154,13 +158,6 @@ def cloud_path(n: int, noise: float = 0.0) -> Path:
         print(f"generating {path.name} ...", flush=True)
         subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=_env())
     return path
-
-
-def byte_compile() -> None:
-    """Write the ``.pyc`` files of featdet and service, as an installed package has them."""
-    import compileall
-    for package in ("featdet", "service"):
-        compileall.compile_dir(str(ROOT / package), quiet=1)
 
 
 # ----------------------------------------------------------------------------- idle check
@@ -544,7 +541,8 @@ def main(argv: list[str] | None = None) -> int:
 
     result = {"machine": machine(), "argv": argv_text, "cli": {}, "notes": NOTES}
     paths = {(p, n): cloud_path(n, CLOUD_NOISE.get(p, 0.0)) for p in presets for n in sizes}
-    byte_compile()
+    for package in ("featdet", "service"):  # the .pyc an install has (PYTHONDONTWRITEBYTECODE is set here)
+        compileall.compile_dir(str(ROOT / package), quiet=1)
     print("warm-up run (compiles the kernels the first time) ...", flush=True)
     run_detect(paths[presets[0], min(sizes)], presets[0])
     tiny = cloud_path(2_000)
@@ -556,7 +554,7 @@ def main(argv: list[str] | None = None) -> int:
         fixed.append(r)
     fs = summarise(fixed)
     result["fixed"] = {"points": 2000, "runs": fs["runs"], "wall": fs["wall"],
-                       "startup": fs["stages"].get("startup", 0.0), "spacing": fs["stages"].get("spacing", 0.0)}
+                       "startup": fs["stages"].get("startup", 0.0), "spacing": fs["stages"].get("order", 0.0) + fs["stages"].get("spacing", 0.0)}  # the first stages
     print(f"fixed cost: {fs['wall']:.2f} s", flush=True)
     for preset in presets:
         rows = result["cli"].setdefault(preset, {})

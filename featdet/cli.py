@@ -325,8 +325,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     _process.apply_cli_defaults(command)
     parser = build_parser(command)
     args = parser.parse_args(argv)
+    from ._pages import small_pages  # imports NumPy: after the thread settings above
+
     try:
-        return _run(args)
+        with small_pages():  # the read, detect and write of large clouds: featdet._pages
+            return _run(args)
     finally:
         # The process ends next: move every object to the permanent generation so the
         # interpreter's final collection does not walk the ~10^6 objects of Numba and
