@@ -12,6 +12,13 @@ the service's results JSON) built by :func:`diagnose`:
 - ``thin_wall_share``: the share of points whose neighbourhood holds two faces of a thin
   wall (``walls='split'``; :mod:`featdet.levers.sheets`);
 - ``labelled_share``: the share of points labelled feature or boundary;
+- ``denoising``: how the noisy cloud was denoised: ``'normal_filter'`` (the bilateral normal
+  filter ran and the detection read the filtered cloud), ``'clip'`` (the noise-clipped
+  projection: asked for with ``denoise_mode='clip'``, or the normal filter declined because
+  the PCA normals scatter more than sin 15°, as on thin walls and small detail, where
+  accuracy is lower), or None (nothing denoised: no noise found, or ``denoise`` 0);
+- ``filtered_noise_spacings``: σ̂ of the filtered cloud, in spacings (0 = the filter left it
+  reading clean, so the clean path decided; None when the filter did not run);
 - ``warnings``: plain sentences, one per figure outside what the defaults were tuned on.
 
 The thresholds are those of the labelled data the defaults were chosen on: edge shares of
@@ -43,7 +50,8 @@ def spacing_variation(local: np.ndarray | None) -> float | None:
 
 
 def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | None,
-             variation: float | None, wall_share: float | None) -> dict[str, Any]:
+             variation: float | None, wall_share: float | None, denoising: str | None = None,
+             filtered_noise: float | None = None, filter_declined: bool = False) -> dict[str, Any]:
     """The ``diagnostics`` block of one detection.
 
     Parameters
@@ -60,6 +68,12 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
         :func:`spacing_variation` of the cloud.
     wall_share : float or None
         Share of points on a thin wall (None when ``walls='off'``).
+    denoising : str or None
+        ``'normal_filter'``, ``'clip'`` or None (nothing denoised).
+    filtered_noise : float or None
+        σ̂ of the filtered cloud (a length), when the normal filter ran.
+    filter_declined : bool
+        ``denoise_mode='normal_filter'`` was asked for and the filter's gate declined: a warning.
     """
     share = labelled / max(n_points, 1)
     noise_sp = None if noise is None else (noise / spacing if spacing > 0 else 0.0)
@@ -74,6 +88,10 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
     if noise_sp is not None and noise_sp >= NOISE_WARNING:
         warnings.append(f"The estimated noise ({noise_sp:.2f} spacings) is close to the point spacing: "
                         "edges are located only to within the noise, and accuracy is low.")
+    if filter_declined:
+        warnings.append("The normal filter declined this cloud (its normals scatter more than a 30-degree "
+                        "crease's faces differ: thin walls, small detail or strong curvature), so the noise "
+                        "was only clipped: expect lower accuracy than on a cloud the filter takes.")
     if variation is not None and variation > SPACING_WARNING:
         warnings.append(f"The point density varies strongly across the cloud (local spacing varies "
                         f"{variation:.1f}x between dense and sparse parts): the radius, set in spacings, "
@@ -85,5 +103,7 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
         "spacing_variation": variation,
         "thin_wall_share": wall_share,
         "labelled_share": float(share),
+        "denoising": denoising,
+        "filtered_noise_spacings": None if filtered_noise is None else float(filtered_noise / spacing if spacing > 0 else 0.0),
         "warnings": warnings,
     }

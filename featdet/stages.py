@@ -325,10 +325,15 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
                    resolved: ResolvedParams, stats: CloudStats, walls: Walls | float | None) -> dict:
     """The result's ``diagnostics`` (:func:`featdet.diagnostics.diagnose`); ``walls``: or their share."""
     share = None if walls is None else float(walls) if isinstance(walls, float) else float(walls.wall.mean())
+    filtered = stats.filtered_from > 0  # the normal filter ran (it runs only where σ̂ > 0)
+    clipped = not filtered and params.denoise > 0 and stats.noise > 0
     return diagnose(n_points=n_points, labelled=int(np.count_nonzero(feature | boundary)),
                     spacing=resolved.spacing,
                     noise=(stats.filtered_from or stats.noise) if _needs_noise(params) else None,
-                    variation=stats.spacing_variation, wall_share=share)
+                    variation=stats.spacing_variation, wall_share=share,
+                    denoising="normal_filter" if filtered else "clip" if clipped else None,
+                    filtered_noise=stats.noise if filtered else None,
+                    filter_declined=clipped and params.denoise_mode == "normal_filter")
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:

@@ -17,7 +17,8 @@ def _warnings(**kw):
 def test_a_plausible_result_has_no_warning():
     d = diagnose(n_points=1000, labelled=80, spacing=2.0, noise=0.2, variation=1.2, wall_share=0.1)
     assert d == {"noise_spacings": 0.1, "noise_abs": 0.2, "spacing": 2.0, "spacing_variation": 1.2,
-                 "thin_wall_share": 0.1, "labelled_share": 0.08, "warnings": []}
+                 "thin_wall_share": 0.1, "labelled_share": 0.08, "denoising": None,
+                 "filtered_noise_spacings": None, "warnings": []}
 
 
 def test_each_implausible_figure_gets_its_warning():
@@ -30,6 +31,8 @@ def test_each_implausible_figure_gets_its_warning():
     (w,) = _warnings(variation=3.0)
     assert "varies 3.0x" in w
     assert len(_warnings(labelled=0, noise=0.7, variation=3.0)) == 3
+    (w,) = _warnings(denoising="clip", filter_declined=True)
+    assert w.startswith("The normal filter declined")
 
 
 def test_noise_not_estimated_is_null_not_zero():
@@ -59,6 +62,23 @@ def test_detect_reports_diagnostics():
     # The paper's method estimates no noise: the block says so instead of reporting 0.
     paper = featdet.detect(cube.points, {"preset": "paper"}).diagnostics
     assert paper["noise_spacings"] is None and paper["thin_wall_share"] is None
+    assert paper["denoising"] is None and d["denoising"] is not None  # the noisy plane was denoised
+    assert featdet.detect(cube.points).diagnostics["denoising"] is None  # clean: nothing to denoise
+
+
+def test_diagnostics_say_whether_the_normal_filter_ran():
+    c = synthetic.two_planes(4000, seed=3, noise=0.003)  # σ ≈ 0.35 spacings: the filter takes it
+    d = featdet.detect(c.points).diagnostics
+    assert d["denoising"] == "normal_filter" and d["filtered_noise_spacings"] is not None
+    assert d["filtered_noise_spacings"] < d["noise_spacings"]
+    assert not any("declined" in w for w in d["warnings"])
+    # Asked to clip: clipped, no filter, no warning about a declined filter.
+    d = featdet.detect(c.points, {"denoise_mode": "clip"}).diagnostics
+    assert d["denoising"] == "clip" and d["filtered_noise_spacings"] is None
+    assert not any("declined" in w for w in d["warnings"])
+    # Normals too noisy for the filter's gate (noise ~1 spacing): it declines, and says so.
+    d = featdet.detect(synthetic.cube(4000, seed=5, noise=0.02).points).diagnostics  # as test_denoise_filter
+    assert d["denoising"] == "clip" and any(w.startswith("The normal filter declined") for w in d["warnings"])
 
 
 def test_cli_prints_the_warnings_on_stderr(tmp_path, capsys):
