@@ -19,6 +19,8 @@ the service's results JSON) built by :func:`diagnose`:
   accuracy is lower), or None (nothing denoised: no noise found, or ``denoise`` 0);
 - ``filtered_noise_spacings``: σ̂ of the filtered cloud, in spacings (0 = the filter left it
   reading clean, so the clean path decided; None when the filter did not run);
+- ``normal_scatter``: the filter's gate value σ_r, the median difference of neighbouring
+  PCA normals (the filter runs iff it is at most sin 15° ≈ 0.26; None when not tried);
 - ``warnings``: plain sentences, one per figure outside what the defaults were tuned on.
 
 The thresholds are those of the labelled data the defaults were chosen on: edge shares of
@@ -51,7 +53,8 @@ def spacing_variation(local: np.ndarray | None) -> float | None:
 
 def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | None,
              variation: float | None, wall_share: float | None, denoising: str | None = None,
-             filtered_noise: float | None = None, filter_declined: bool = False) -> dict[str, Any]:
+             filtered_noise: float | None = None, filter_declined: bool = False,
+             normal_scatter: float | None = None) -> dict[str, Any]:
     """The ``diagnostics`` block of one detection.
 
     Parameters
@@ -74,6 +77,8 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
         σ̂ of the filtered cloud (a length), when the normal filter ran.
     filter_declined : bool
         ``denoise_mode='normal_filter'`` was asked for and the filter's gate declined: a warning.
+    normal_scatter : float or None
+        The filter's gate value σ_r, when the filter was tried.
     """
     share = labelled / max(n_points, 1)
     noise_sp = None if noise is None else (noise / spacing if spacing > 0 else 0.0)
@@ -105,5 +110,6 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
         "labelled_share": float(share),
         "denoising": denoising,
         "filtered_noise_spacings": None if filtered_noise is None else float(filtered_noise / spacing if spacing > 0 else 0.0),
+        "normal_scatter": None if normal_scatter is None else float(normal_scatter),
         "warnings": warnings,
     }

@@ -43,7 +43,7 @@ from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOIS
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .levers.creases import crease_bands
-from .levers.denoise import clipped_projection, normal_filtered
+from .levers.denoise import clipped_projection, gated_normal_filter
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -130,6 +130,10 @@ class CloudStats:
         With ``denoise_mode='normal_filter'``: σ̂ of the input cloud these statistics'
         filtered cloud came from (0: the cloud is the input). A filtered cloud is never
         read as noise-free by the edge-mode test of the cut (``cut_separation``).
+    normal_scatter : float or None
+        With ``denoise_mode='normal_filter'`` on a noisy cloud: the normal filter's gate
+        value σ_r (:func:`featdet.levers.denoise.normal_scatter`; the filter runs iff it is
+        at most sin 15°). Reported only, in the diagnostics; None when not measured.
     """
 
     spacing: float
@@ -137,6 +141,7 @@ class CloudStats:
     cut: float | None = None
     spacing_variation: float | None = None
     filtered_from: float = 0.0
+    normal_scatter: float | None = None
 
 
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
@@ -333,7 +338,8 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
                     variation=stats.spacing_variation, wall_share=share,
                     denoising="normal_filter" if filtered else "clip" if clipped else None,
                     filtered_noise=stats.noise if filtered else None,
-                    filter_declined=clipped and params.denoise_mode == "normal_filter")
+                    filter_declined=clipped and params.denoise_mode == "normal_filter",
+                    normal_scatter=stats.normal_scatter if filtered or clipped else None)
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:
@@ -359,19 +365,22 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     work_tree : cKDTree or None
     knn_idx : ndarray of int64, shape (N, k_normals + 1) or None
         The normals' neighbours, found among ``work``.
+    scatter : float or None
+        The normal filter's gate value σ_r, when the filter was tried (for the diagnostics).
     """
     knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
     if not (params.denoise > 0 and stats.noise > 0):
-        return points, tree, knn_idx
+        return points, tree, knn_idx, None
+    scatter = None
     if params.denoise_mode == "normal_filter":
-        work = normal_filtered(points, knn_idx)  # None: normals too noisy to filter; clip
+        work, scatter = gated_normal_filter(points, knn_idx)  # None: normals too noisy to filter; clip
         if work is not None:
-            return work, (None if tree is None else build_tree(work)), None  # kNN: filtered_stats
+            return work, (None if tree is None else build_tree(work)), None, scatter  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
-    return work, work_tree, knn_idx
+    return work, work_tree, knn_idx, scatter
 
 
 def filtered_stats(work: np.ndarray, params: DetectParams, stats: CloudStats, work_tree=None):

@@ -196,6 +196,10 @@ class Diagnostics(BaseModel):
     filtered_noise_spacings: float | None = Field(
         None, description="Estimated noise of the filtered cloud, in spacings (0 = it reads clean and the "
         "noise-free path decided); null when the normal filter did not run.", examples=[0.0])
+    normal_scatter: float | None = Field(
+        None, description="The normal filter's gate value: the median difference of neighbouring PCA normals "
+        "(the filter runs iff it is at most sin 15 deg = 0.26); null when the filter was not tried.",
+        examples=[0.17])
     warnings: list[str] = Field(
         description="Plain-words warnings when the cloud is outside what the defaults handle "
         "(implausible labelled share, noise near the spacing, very uneven density); empty when none.",

@@ -7,6 +7,7 @@ import numpy as np
 import featdet
 from featdet import synthetic
 from featdet.diagnostics import MAX_PLAUSIBLE_SHARE, diagnose, spacing_variation
+from featdet.levers.denoise import SEPARABLE_SCATTER
 
 
 def _warnings(**kw):
@@ -18,7 +19,7 @@ def test_a_plausible_result_has_no_warning():
     d = diagnose(n_points=1000, labelled=80, spacing=2.0, noise=0.2, variation=1.2, wall_share=0.1)
     assert d == {"noise_spacings": 0.1, "noise_abs": 0.2, "spacing": 2.0, "spacing_variation": 1.2,
                  "thin_wall_share": 0.1, "labelled_share": 0.08, "denoising": None,
-                 "filtered_noise_spacings": None, "warnings": []}
+                 "filtered_noise_spacings": None, "normal_scatter": None, "warnings": []}
 
 
 def test_each_implausible_figure_gets_its_warning():
@@ -71,14 +72,16 @@ def test_diagnostics_say_whether_the_normal_filter_ran():
     d = featdet.detect(c.points).diagnostics
     assert d["denoising"] == "normal_filter" and d["filtered_noise_spacings"] is not None
     assert d["filtered_noise_spacings"] < d["noise_spacings"]
+    assert 0 < d["normal_scatter"] <= SEPARABLE_SCATTER  # the gate's value, which let it run
     assert not any("declined" in w for w in d["warnings"])
     # Asked to clip: clipped, no filter, no warning about a declined filter.
     d = featdet.detect(c.points, {"denoise_mode": "clip"}).diagnostics
-    assert d["denoising"] == "clip" and d["filtered_noise_spacings"] is None
+    assert d["denoising"] == "clip" and d["filtered_noise_spacings"] is None and d["normal_scatter"] is None
     assert not any("declined" in w for w in d["warnings"])
     # Normals too noisy for the filter's gate (noise ~1 spacing): it declines, and says so.
     d = featdet.detect(synthetic.cube(4000, seed=5, noise=0.02).points).diagnostics  # as test_denoise_filter
     assert d["denoising"] == "clip" and any(w.startswith("The normal filter declined") for w in d["warnings"])
+    assert d["normal_scatter"] > SEPARABLE_SCATTER
 
 
 def test_cli_prints_the_warnings_on_stderr(tmp_path, capsys):

@@ -56,6 +56,7 @@ def test_tiled_noisy_cloud_with_every_noise_lever():
     assert tiled.params.noise_abs > 0 and tiled.params.wide_radius_abs > 0
     assert "filter" in tiled.timings and "filtered_stats" not in tiled.timings  # the gate declined
     assert "filtered_stats" not in untiled.timings
+    assert tiled.diagnostics == untiled.diagnostics and tiled.diagnostics["denoising"] == "clip"  # and say so
     # ...and the ridge band, which reads the whole cloud's points after the tiles, thinned it.
     assert featdet.detect(pts, {"ridge_band": 0.0, "denoise_mode": "clip"}).feature.sum() > untiled.feature.sum()
     _same(untiled, tiled)

@@ -171,16 +171,24 @@ def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int =
     (:data:`SEPARABLE_SCATTER`; None = no bound): the normals are then too noisy for
     the range weight to keep a 30° crease's faces apart.
     """
+    return gated_normal_filter(points, knn_idx, normal_iters, position_iters, max_scatter)[0]
+
+
+def gated_normal_filter(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int = NORMAL_ITERS,
+                        position_iters: int = POSITION_ITERS,
+                        max_scatter: float | None = SEPARABLE_SCATTER) -> tuple[np.ndarray | None, float | None]:
+    """:func:`normal_filtered` and the gate's value σ_r (:func:`normal_scatter` of the PCA
+    normals; None when there is nothing to filter), which the result's diagnostics report."""
     p = np.asarray(points, dtype=np.float64).copy()
     n, k = knn_idx.shape
     if k < 3 or n == 0:
-        return p
+        return p, None
     _, nrm = local_planes(p, knn_idx)
     sigma_s = float(np.median(kth_distances(p, knn_idx)))
     sigma_r = normal_scatter(nrm, knn_idx)
     if max_scatter is not None and sigma_r > max_scatter:
-        return None
-    return filter_iterations(p, knn_idx, nrm, sigma_s, sigma_r, normal_iters, position_iters)
+        return None, sigma_r
+    return filter_iterations(p, knn_idx, nrm, sigma_s, sigma_r, normal_iters, position_iters), sigma_r
 
 
 def filter_iterations(p: np.ndarray, knn_idx: np.ndarray, nrm: np.ndarray, sigma_s: float, sigma_r: float,

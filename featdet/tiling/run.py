@@ -184,7 +184,7 @@ def run_tile(task: TileTask) -> TileResult:
         points = take_rows(np.asarray(task.input_points, dtype=np.float64), perm)  # the boundary's
         tree = None if tree is None else build_tree(points)
     else:  # a tile never filters on its own (the filter's scales are the whole cloud's): it clips
-        work, work_tree, knn_idx = denoised(points, knn_all, _clipping(params), stats, tree)
+        work, work_tree, knn_idx, _ = denoised(points, knn_all, _clipping(params), stats, tree)
     knn_orig = knn_all
     resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree, walls)
     n_walls = 0 if walls is None else int(np.count_nonzero(walls.wall[task.core[perm]]))  # core points
@@ -440,7 +440,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
     if work is None:
-        return points, cells, stats, 0.0
+        return points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0
     t = time.perf_counter()
     step = 1 << 20
     moved = max((float(np.sqrt(((work[s : s + step] - points[s : s + step]) ** 2).sum(axis=1).max()))
@@ -449,7 +449,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     # The untiled filtered cloud is in the input's spatial order: the wide noise samples that order.
     new = tiled_cloud_stats(work, params, cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
     timings["filtered_stats"] = time.perf_counter() - t
-    return work, cells, dataclasses.replace(new, filtered_from=float(stats.noise)), moved
+    return work, cells, dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"]), moved
 
 
 def _reconcile_signs(normals: np.ndarray, cells, halo_ids: dict[int, np.ndarray],
