@@ -65,6 +65,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "crease_neighbours": 32,
         "crease_floor": 0.0,
         "smooth_residual": 0.0,
+        "feature_support": 0,
         "ridge_band": 0.0,
     },
 }
@@ -139,6 +140,9 @@ PRESETS["default"] = {
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
+    # ...and a feature point with fewer than 2 other features among its 16 nearest neighbours
+    # is on no curve of features: no feature (featdet/levers/creases.py; method.md, eighth pass).
+    "feature_support": 2,
     # Noisy clouds: a feature point must lie within 0.8 spacings (the labelled band's
     # half-width) of the ridge of saliency across its crease (featdet/levers/ridge.py).
     "ridge_band": 0.8,
@@ -379,6 +383,15 @@ class DetectParams(BaseModel):
         "field is on a smooth surface (a hole, a fillet) and no feature; 0 = off.",
         examples=[0.03],
     )
+    feature_support: int = Field(
+        PRESETS["default"]["feature_support"],
+        ge=0,
+        le=16,
+        description="With alpha_mode='auto' on a noise-free cloud: a feature point with fewer than this many "
+        "other feature points among its 16 nearest neighbours is no feature (a sharp edge is a curve of "
+        "feature points; a lone one is a blip of the saliency); 0 = off.",
+        examples=[2],
+    )
     ridge_band: float = Field(
         PRESETS["default"]["ridge_band"],
         ge=0,
@@ -521,6 +534,7 @@ class ResolvedParams:
     crease_neighbours: int
     crease_floor: float
     smooth_residual: float
+    feature_support: int
     ridge_band: float
     spacing: float
     radius_abs: float

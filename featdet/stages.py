@@ -42,7 +42,7 @@ from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOIS
                        plane_residual_pair, top_ranked)
 from .boundary import detect_boundary
 from .cloud import PointCloud
-from .levers.creases import crease_bands
+from .levers.creases import crease_bands, supported_features
 from .levers.denoise import clipped_projection, normal_filtered
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
@@ -521,16 +521,19 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
             resolved: ResolvedParams, stats: CloudStats, tree=None):
     """``crease_band`` (a point near the cut on a two-plane crease is a feature iff near its line;
     with ``crease_floor``, also a crease's point below the window) and ``smooth_residual`` (none on
-    a smooth patch): :func:`featdet.levers.creases.crease_bands`, on noise-free clouds. Returns
+    a smooth patch): :func:`featdet.levers.creases.crease_bands`, then ``feature_support`` (none
+    alone: :func:`featdet.levers.creases.supported_features`), on noise-free clouds. Returns
     the labels and ``resolved`` with α used = the share labelled."""
     cut = resolved.saliency_threshold_abs
-    if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0) and cut is not None and stats.noise == 0):
+    if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0 or resolved.feature_support > 0)
+            and cut is not None and stats.noise == 0):
         return feature, resolved
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
     feature = crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
                            spacing=resolved.spacing, floor=resolved.min_saliency_abs,
                            smooth=resolved.smooth_residual * unit, tree=tree,
                            neighbours=resolved.crease_neighbours, low=resolved.crease_floor)
+    feature = supported_features(work, feature, resolved.feature_support, tree)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 
 

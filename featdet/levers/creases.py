@@ -40,6 +40,11 @@ offset).
 best quadric height field leaves less than a 20° crease would, :func:`quadric_residuals`)
 is no feature: the sharp-edge labels exclude smooth curvature, which δ and the cut
 cannot tell from a crease (holes and fillets of a few spacings' radius).
+
+``feature_support``: a sharp edge is a curve, so each of its points has other feature points
+beside it along the line (two or more among its :data:`SUPPORT_K` nearest neighbours on a band
+one point wide). A feature point with fewer is a lone blip of δ on a smooth or thin-walled
+surface (:func:`supported_features`), and no feature.
 """
 
 from __future__ import annotations
@@ -92,6 +97,9 @@ CREASE_SHARPNESS = 2.0
 CREASE_ITERATIONS = 4
 #: Refits of the two planes, each neighbour assigned to the plane it is nearer to.
 CREASE_REFITS = 2
+#: Neighbours (the point itself excluded) among which ``feature_support`` counts the other
+#: features: ~2.3 spacings, so a band one point wide holds 2-4 of them, its end 1-2.
+SUPPORT_K = 16
 #: Rows fitted at once (memory: a few (rows, K, 3) arrays).
 CREASE_CHUNK = 20_000
 
@@ -416,4 +424,41 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
             flat = quadric_residuals(points, rows[cand], nbrs[cand, :CREASE_K]) <= smooth
             out = out.copy()
             out[rows[cand][flat]] = False
+    return out
+
+
+def supported_features(points: np.ndarray, feature: np.ndarray, support: int, tree=None) -> np.ndarray:
+    """``feature`` (N,) without the points that have fewer than ``support`` other features among
+    their :data:`SUPPORT_K` nearest neighbours (``feature_support``; 0: unchanged).
+
+    One pass, every point counted against the labels as given (a point removed here still
+    counts for its neighbours). ``tree``: of ``points`` (built when needed on the NumPy backend).
+    """
+    if support <= 0 or points.shape[0] <= SUPPORT_K:
+        return feature
+    rows = np.flatnonzero(feature)
+    if rows.size == 0:
+        return feature
+    # SUPPORT_K + 1 nearest: the point itself and SUPPORT_K others (a duplicate of the point
+    # may stand first; the point itself is what is left out, by id).
+    nbrs = knn(points, SUPPORT_K + 1, tree, rows=rows)
+    others = feature[nbrs] & (nbrs != rows[:, None])
+    count = others.sum(axis=1) - np.where((nbrs == rows[:, None]).any(axis=1), 0, others[:, -1])
+    out = feature.copy()
+    out[rows[count < support]] = False
+    return out
+
+
+def supported_features_reference(points, feature, support):
+    """:func:`supported_features`, one point at a time with a plain distance sort (the test
+    reference)."""
+    out = feature.copy()
+    if support <= 0 or points.shape[0] <= SUPPORT_K:
+        return out
+    for i in np.flatnonzero(feature):
+        d = np.linalg.norm(points - points[i], axis=1)
+        d[i] = -1.0  # the point itself first, whatever its duplicates
+        others = np.argsort(d, kind="stable")[1 : SUPPORT_K + 1]
+        if int(feature[others].sum()) < support:
+            out[i] = False
     return out
