@@ -140,9 +140,10 @@ PRESETS["default"] = {
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
-    # ...and a feature point with fewer than 2 other features among its 16 nearest neighbours
-    # is on no curve of features: no feature (featdet/levers/creases.py; method.md, eighth pass).
-    "feature_support": 2,
+    # ...and a feature point with fewer than 3 other features among its 32 nearest neighbours
+    # (a band one point wide holds ~6, its end ~3) is on no curve of features: no feature
+    # (featdet/levers/creases.py; docs/method.md, eighth pass).
+    "feature_support": 3,
     # Noisy clouds: a feature point must lie within 0.8 spacings (the labelled band's
     # half-width) of the ridge of saliency across its crease (featdet/levers/ridge.py).
     "ridge_band": 0.8,
@@ -386,11 +387,12 @@ class DetectParams(BaseModel):
     feature_support: int = Field(
         PRESETS["default"]["feature_support"],
         ge=0,
-        le=16,
+        le=32,
         description="With alpha_mode='auto' on a noise-free cloud: a feature point with fewer than this many "
-        "other feature points among its 16 nearest neighbours is no feature (a sharp edge is a curve of "
-        "feature points; a lone one is a blip of the saliency); 0 = off.",
-        examples=[2],
+        "other feature points among its 32 nearest neighbours is no feature (a sharp edge is a curve of "
+        "feature points, ~6 of them among the 32 on a band one point wide; a lone one or a clump of two "
+        "or three is a blip of the saliency); 0 = off.",
+        examples=[3],
     )
     ridge_band: float = Field(
         PRESETS["default"]["ridge_band"],

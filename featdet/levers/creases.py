@@ -42,9 +42,10 @@ is no feature: the sharp-edge labels exclude smooth curvature, which δ and the 
 cannot tell from a crease (holes and fillets of a few spacings' radius).
 
 ``feature_support``: a sharp edge is a curve, so each of its points has other feature points
-beside it along the line (two or more among its :data:`SUPPORT_K` nearest neighbours on a band
-one point wide). A feature point with fewer is a lone blip of δ on a smooth or thin-walled
-surface (:func:`supported_features`), and no feature.
+beside it along the line (~6 among its :data:`SUPPORT_K` nearest neighbours on a band one
+point wide, ~3 at its end). A feature point with fewer than ``feature_support`` (3) is a blip of δ
+on a smooth or thin-walled surface, alone or in a clump of two or three (:func:`supported_features`),
+and no feature.
 """
 
 from __future__ import annotations
@@ -98,8 +99,9 @@ CREASE_ITERATIONS = 4
 #: Refits of the two planes, each neighbour assigned to the plane it is nearer to.
 CREASE_REFITS = 2
 #: Neighbours (the point itself excluded) among which ``feature_support`` counts the other
-#: features: ~2.3 spacings, so a band one point wide holds 2-4 of them, its end 1-2.
-SUPPORT_K = 16
+#: features: the quadric's patch, ~3.2 spacings, so a band one point wide holds ~6 of them
+#: (3 each way), its end ~3.
+SUPPORT_K = CREASE_K
 #: Rows fitted at once (memory: a few (rows, K, 3) arrays).
 CREASE_CHUNK = 20_000
 
