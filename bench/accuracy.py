@@ -102,6 +102,7 @@ ABLATION = {
     "- 20-neighbour crease fit (crease_neighbours 32)": {"crease_neighbours": 32},
     "- crease floor (crease_floor 0: the window alone)": {"crease_floor": 0.0},
     "- smooth patches (smooth_residual 0)": {"smooth_residual": 0.0},
+    "- feature support (feature_support 0: lone features kept)": {"feature_support": 0},
     "- curved-wall noise (wall_noise spread)": {"wall_noise": "spread"},
     "- the three fifth-pass rules (the fourth pass's defaults)": {"crease_band": 0.0, "smooth_residual": 0.0,
                                                                   "wall_noise": "spread"},
