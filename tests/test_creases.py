@@ -273,9 +273,11 @@ def test_crease_neighbours_is_the_fit_size_of_the_stage():
     # crease_neighbours=32 is the fifth pass's rule; the default (20) changes only the points
     # the two-plane rule decides (δ near the cut, or below it down to crease_floor × cut), and the paper preset keeps the rule off.
     cube = synthetic.cube(20000, seed=13)
-    off = featdet.detect(cube.points, {"crease_band": 0.0, "smooth_residual": 0.0})
-    k20 = featdet.detect(cube.points, {"smooth_residual": 0.0})
-    k32 = featdet.detect(cube.points, {"smooth_residual": 0.0, "crease_neighbours": 32})
+    # (feature_support off: it reads every feature's neighbours, so it may act anywhere)
+    alone = {"smooth_residual": 0.0, "feature_support": 0}
+    off = featdet.detect(cube.points, {**alone, "crease_band": 0.0})
+    k20 = featdet.detect(cube.points, alone)
+    k32 = featdet.detect(cube.points, {**alone, "crease_neighbours": 32})
     assert featdet.parse_params({}).crease_neighbours == 20
     assert k20.params.crease_neighbours == 20 and k32.params.crease_neighbours == 32
     cut, floor = k20.params.saliency_threshold_abs, k20.params.min_saliency_abs
