@@ -71,6 +71,7 @@ MAX_NOISE_RADIUS_RATIO = 2.0
 
 # Share of the run (for progress) at which each stage ends, in detect's order (~200K points).
 STAGE_END = {
+    "order": 0.01,
     "spacing": 0.03,
     "filtered_stats": 0.06,
     "normals": 0.13,
@@ -405,7 +406,7 @@ def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectPar
     indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
     if walls is not None and walls.wall.any():
         keep = own_face_mask(work, indptr, indices, walls.wall, walls.normal, walls.cut)
-        indptr, indices = keep_entries(indptr, indices, keep)
+        indptr, indices = keep_entries(indptr, indices, keep, in_place=True)  # the balls' own arrays
     return resolved, indptr, indices
 
 
@@ -430,7 +431,7 @@ def normals_of(work: np.ndarray, knn_idx: np.ndarray | None, params: DetectParam
         return used
     raw = covariance_normals(work, knn_idx)
     stages.done("normals")
-    used = orient_mst(work, raw, knn_idx, overwrite=consume_knn)
+    used = orient_mst(work, raw, knn_idx, overwrite=consume_knn, out=raw)  # raw: read by nothing else
     stages.done("orientation")
     return used
 
