@@ -42,8 +42,8 @@ from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOIS
                        plane_residual_pair, top_ranked)
 from .boundary import detect_boundary
 from .cloud import PointCloud
-from .levers.creases import crease_bands
-from .levers.denoise import clipped_projection, normal_filtered
+from .levers.creases import crease_bands, supported_features
+from .levers.denoise import clipped_projection, gated_normal_filter
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -131,6 +131,10 @@ class CloudStats:
         With ``denoise_mode='normal_filter'``: σ̂ of the input cloud these statistics'
         filtered cloud came from (0: the cloud is the input). A filtered cloud is never
         read as noise-free by the edge-mode test of the cut (``cut_separation``).
+    normal_scatter : float or None
+        With ``denoise_mode='normal_filter'`` on a noisy cloud: the normal filter's gate
+        value σ_r (:func:`featdet.levers.denoise.normal_scatter`; the filter runs iff it is
+        at most sin 15°). Reported only, in the diagnostics; None when not measured.
     """
 
     spacing: float
@@ -138,6 +142,7 @@ class CloudStats:
     cut: float | None = None
     spacing_variation: float | None = None
     filtered_from: float = 0.0
+    normal_scatter: float | None = None
 
 
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
@@ -326,10 +331,16 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
                    resolved: ResolvedParams, stats: CloudStats, walls: Walls | float | None) -> dict:
     """The result's ``diagnostics`` (:func:`featdet.diagnostics.diagnose`); ``walls``: or their share."""
     share = None if walls is None else float(walls) if isinstance(walls, float) else float(walls.wall.mean())
+    filtered = stats.filtered_from > 0  # the normal filter ran (it runs only where σ̂ > 0)
+    clipped = not filtered and params.denoise > 0 and stats.noise > 0
     return diagnose(n_points=n_points, labelled=int(np.count_nonzero(feature | boundary)),
                     spacing=resolved.spacing,
                     noise=(stats.filtered_from or stats.noise) if _needs_noise(params) else None,
-                    variation=stats.spacing_variation, wall_share=share)
+                    variation=stats.spacing_variation, wall_share=share,
+                    denoising="normal_filter" if filtered else "clip" if clipped else None,
+                    filtered_noise=stats.noise if filtered else None,
+                    filter_declined=clipped and params.denoise_mode == "normal_filter",
+                    normal_scatter=stats.normal_scatter if filtered or clipped else None)
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:
@@ -355,19 +366,22 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     work_tree : cKDTree or None
     knn_idx : ndarray of int64, shape (N, k_normals + 1) or None
         The normals' neighbours, found among ``work``.
+    scatter : float or None
+        The normal filter's gate value σ_r, when the filter was tried (for the diagnostics).
     """
     knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
     if not (params.denoise > 0 and stats.noise > 0):
-        return points, tree, knn_idx
+        return points, tree, knn_idx, None
+    scatter = None
     if params.denoise_mode == "normal_filter":
-        work = normal_filtered(points, knn_idx)  # None: normals too noisy to filter; clip
+        work, scatter = gated_normal_filter(points, knn_idx)  # None: normals too noisy to filter; clip
         if work is not None:
-            return work, (None if tree is None else build_tree(work)), None  # kNN: filtered_stats
+            return work, (None if tree is None else build_tree(work)), None, scatter  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
-    return work, work_tree, knn_idx
+    return work, work_tree, knn_idx, scatter
 
 
 def filtered_stats(work: np.ndarray, params: DetectParams, stats: CloudStats, work_tree=None):
@@ -522,16 +536,19 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
             resolved: ResolvedParams, stats: CloudStats, tree=None):
     """``crease_band`` (a point near the cut on a two-plane crease is a feature iff near its line;
     with ``crease_floor``, also a crease's point below the window) and ``smooth_residual`` (none on
-    a smooth patch): :func:`featdet.levers.creases.crease_bands`, on noise-free clouds. Returns
+    a smooth patch): :func:`featdet.levers.creases.crease_bands`, then ``feature_support`` (none
+    alone: :func:`featdet.levers.creases.supported_features`), on noise-free clouds. Returns
     the labels and ``resolved`` with α used = the share labelled."""
     cut = resolved.saliency_threshold_abs
-    if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0) and cut is not None and stats.noise == 0):
+    if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0 or resolved.feature_support > 0)
+            and cut is not None and stats.noise == 0):
         return feature, resolved
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
     feature = crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
                            spacing=resolved.spacing, floor=resolved.min_saliency_abs,
                            smooth=resolved.smooth_residual * unit, tree=tree,
                            neighbours=resolved.crease_neighbours, low=resolved.crease_floor)
+    feature = supported_features(work, feature, resolved.feature_support, tree)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 
 
