@@ -28,6 +28,21 @@ def pytest_sessionstart(session) -> None:
             print(f"\nfeatdet: compiled the Numba kernels in {seconds:.0f} s (cached for later runs)")
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test whose shared mesh (``../shared/data/meshes``, :func:`featdet.mesh.shared_mesh_path`)
+    is absent is skipped with the loader's message, not failed: a clone without shared/ runs
+    everything else."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.failed and call.excinfo is not None:
+        from featdet.mesh import SharedDataNotFoundError
+
+        if call.excinfo.errisinstance(SharedDataNotFoundError):
+            report.outcome = "skipped"
+            report.longrepr = (str(item.path), item.location[1] or 0, f"Skipped: {call.excinfo.value}")
+
+
 @pytest.fixture
 def pcednet_dir() -> Path:
     """Root of the PCEDNet labelled clouds; skips the test when it is not here."""

@@ -13,7 +13,7 @@ import pytest
 
 import featdet
 from featdet.errors import ParameterError
-from featdet.mesh import fandisk
+from featdet.mesh import fandisk, shared_mesh_path
 from featdet.params import parse_params
 from featdet.stages import CloudStats, cloud_stats
 from featdet.tiling import TileTask, first_halo, kd_cells, run_tile, tile_of
@@ -212,6 +212,7 @@ def test_small_cloud_is_not_tiled():
 def test_process_pool_in_a_real_script(tmp_path):
     # The default map function: a spawned process pool (the script needs the main guard,
     # as any multiprocessing code with spawn).
+    shared_mesh_path("fandisk.obj")  # the script samples it: skipped here when absent
     script = tmp_path / "run.py"
     script.write_text(textwrap.dedent(
         """
