@@ -33,11 +33,15 @@ class PointCloud:
         return int(self.points.shape[0])
 
     @classmethod
-    def from_arrays(cls, points, normals=None, **properties) -> "PointCloud":
+    def from_arrays(cls, points, normals=None, *, source_format: str = "array", **properties) -> "PointCloud":
+        """A cloud of ``points`` (N, 3) and optional ``normals`` (N, 3), and further per-point
+        ``properties`` (N,). Its ``x y z`` (and ``nx ny nz``) properties are views of the
+        (N, 3) arrays, which are not copied when already C-contiguous float64: the
+        coordinates are held once. Unchecked: readers check (:mod:`featdet.io.common`)."""
         pts = np.ascontiguousarray(points, dtype=np.float64)
         nrm = None if normals is None else np.ascontiguousarray(normals, dtype=np.float64)
         props = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
         if nrm is not None:
             props.update(nx=nrm[:, 0], ny=nrm[:, 1], nz=nrm[:, 2])
         props.update({k: np.asarray(v) for k, v in properties.items()})
-        return cls(pts, nrm, props, "array")
+        return cls(pts, nrm, props, source_format)

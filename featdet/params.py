@@ -30,6 +30,10 @@ M = TypeVar("M", bound=BaseModel)
 
 #: Smallest ``tile_points`` (a smaller tile would be mostly halo).
 MIN_TILE_POINTS = 1000
+#: Neighbours among which ``feature_support`` counts a feature point's fellow features
+#: (featdet.levers.creases.SUPPORT_K; tests/test_params.py ties the two): its upper bound.
+#: Stated here, not imported, since this module loads without NumPy (featdet._process).
+SUPPORT_K = 32
 
 #: Values each preset gives to the parameters the caller leaves out.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -387,11 +391,11 @@ class DetectParams(BaseModel):
     feature_support: int = Field(
         PRESETS["default"]["feature_support"],
         ge=0,
-        le=32,
+        le=SUPPORT_K,
         description="With alpha_mode='auto' on a noise-free cloud: a feature point with fewer than this many "
-        "other feature points among its 32 nearest neighbours is no feature (a sharp edge is a curve of "
-        "feature points, ~6 of them among the 32 on a band one point wide; a lone one or a clump of two "
-        "or three is a blip of the saliency); 0 = off.",
+        f"other feature points among its {SUPPORT_K} nearest neighbours is no feature (a sharp edge is a curve "
+        f"of feature points, ~6 of them among the {SUPPORT_K} on a band one point wide; a lone one or a clump "
+        "of two or three is a blip of the saliency); 0 = off.",
         examples=[3],
     )
     ridge_band: float = Field(

@@ -70,11 +70,16 @@ def supported_extensions() -> tuple[str, ...]:
     return tuple(sorted({str(n).lower().lstrip(".") for n in names}))
 
 
+def worker_config(settings: Settings) -> WorkerConfig:
+    """What a job's worker needs of the settings (either executor)."""
+    return WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points,
+                        settings.max_job_memory_mb, settings.memory_budget_mb)
+
+
 def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) -> Executor:
     return LocalProcessExecutor(
         store,
-        WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points,
-                     settings.max_job_memory_mb, settings.memory_budget_mb),
+        worker_config(settings),
         settings.jobs_dir.resolve(),
         workers=settings.workers,
         max_queue=settings.max_queue,
@@ -108,8 +113,7 @@ def dask_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) 
                            "pip install 'featdet[cluster]'") from exc
     return DaskExecutor(
         store,
-        WorkerConfig(str(settings.db_path.resolve()), str(settings.data_dir.resolve()), settings.max_points,
-                     settings.max_job_memory_mb, settings.memory_budget_mb),
+        worker_config(settings),
         settings.jobs_dir.resolve(),
         scheduler=str(settings.dask_scheduler),
         max_queue=settings.max_queue,

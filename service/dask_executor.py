@@ -45,12 +45,10 @@ How a job runs
 from __future__ import annotations
 
 import logging
-import math
 import shutil
 import threading
 import time
 import uuid
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,9 +57,9 @@ from typing import Any
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from . import files
-from .executor import ExecutorStats, ExecutorStopped, QueueFull
-from .supervisor import FinishedHook, Supervised
+from .executor import ExecutorStats
 from .recovery import requeue_or_fail
+from .supervisor import FinishedHook, Supervised
 from .store import Job, JobStatus, JobStore
 from .worker import JobCancelled, JobSpec, TaskContext, WorkerConfig, failure_message, run_task
 
@@ -218,24 +216,14 @@ class DaskExecutor(Supervised):
         max_attempts: int = 1,
         connect_timeout_s: float | None = None,
     ):
-        self.store = store
-        self.config = config
-        self.jobs_dir = jobs_dir
+        self._init_supervisor(store, config, jobs_dir, max_queue=max_queue, job_timeout_s=job_timeout_s,
+                              on_finished=on_finished, need=need, max_attempts=max_attempts)
         self.scheduler = scheduler
-        self.max_queue = max_queue
-        self.job_timeout_s = job_timeout_s
-        self.max_attempts = max_attempts
         self.connect_timeout_s = connect_timeout_s
-        self._init_supervisor(on_finished)
-        self._need = need or (lambda job: None)
         self.client: Any = None  # the distributed.Client, once started
-        self._lock = threading.Lock()  # guards the fields read by stats() and submit()
-        self._pending: deque[str] = deque()
-        self._runs: dict[str, _Run] = {}
+        self._runs: dict[str, _Run] = {}  # under _lock, as _workers and _cluster_error
         self._workers: dict[str, dict[str, Any]] = {}  # address -> scheduler_info entry
-        self._accepting = False
         self._refreshed = 0.0
-        self._mean_s: float | None = None
         self._cluster_error: str | None = None
 
     # -- Executor interface (any thread) ----------------------------------------------
@@ -257,24 +245,12 @@ class DaskExecutor(Supervised):
         except Exception as exc:  # only a head start for the first job
             log.warning("could not register the warm-up plugin on the Dask workers: %s", exc)
         self._refresh(force=True)
-        with self._lock:
-            self._accepting = True
         self._start_supervisor()
         log.info("Dask executor: scheduler %s, %d workers", self.scheduler, len(self._workers))
 
-    def submit(self, job_id: str, *, recovered: bool = False) -> None:
-        with self._lock:
-            if not self._accepting:
-                raise ExecutorStopped("the executor is not running")
-            limit = self._slots_locked() + self.max_queue
-            if not recovered and len(self._pending) + len(self._runs) >= limit:
-                raise QueueFull(self._retry_after_locked(), limit)
-            self._pending.append(job_id)
-        self._events.put(("wake",))
-
     def stats(self) -> ExecutorStats:
         with self._lock:
-            slots = self._slots_locked()
+            slots = self._capacity_locked()
             started = [r for r in self._runs.values() if r.address is not None]
             by_worker = {worker_label(w.get("name"), a): 0 for a, w in self._workers.items()}
             for r in started:
@@ -339,8 +315,11 @@ class DaskExecutor(Supervised):
             if run.address is not None and not run.ended and run.address not in workers and error is None:
                 self._worker_lost(run)
 
-    def _slots_locked(self) -> int:
-        return sum(int(w.get("nthreads", 1)) for w in self._workers.values())
+    def _capacity_locked(self) -> int:
+        return sum(int(w.get("nthreads", 1)) for w in self._workers.values())  # the workers' threads
+
+    def _running_locked(self) -> int:
+        return len(self._runs)
 
     def _memory_offered(self) -> list[float]:
         with self._lock:
@@ -354,7 +333,7 @@ class DaskExecutor(Supervised):
     def _dispatch(self) -> None:
         while True:
             with self._lock:
-                free = self._slots_locked() - sum(1 for r in self._runs.values() if not r.ended)
+                free = self._capacity_locked() - sum(1 for r in self._runs.values() if not r.ended)
                 if free <= 0 or not self._pending:
                     return
                 job_id = self._pending.popleft()
@@ -371,13 +350,9 @@ class DaskExecutor(Supervised):
         resources = None
         if offered:
             if need > max(offered):
-                message = (f"The job would need about {need / 1e6:,.0f} MB of memory, more than any Dask "
-                           f"worker offers (largest MEMORY resource: {max(offered) / 1e6:,.0f} MB); send a "
-                           "smaller cloud or a smaller radius, or start a worker with more memory.")
-                if self.store.finish(job.job_id, JobStatus.failed, message, from_status=[JobStatus.accepted]):
-                    log.warning("job %s: %s", job.job_id, message)
-                files.remove_results(job.result_dir)
-                self._finished(job.job_id)
+                self._refuse(job, f"The job would need about {need / 1e6:,.0f} MB of memory, more than any "
+                             f"Dask worker offers (largest MEMORY resource: {max(offered) / 1e6:,.0f} MB); send "
+                             "a smaller cloud or a smaller radius, or start a worker with more memory.")
                 return
             resources = {MEMORY: max(need, 1)}
         key = f"featdet-{job.job_id}-{uuid.uuid4().hex[:8]}"
@@ -436,13 +411,7 @@ class DaskExecutor(Supervised):
             self._request_cancel(run)
 
     def _cancel(self, job_id: str) -> None:
-        with self._lock:
-            queued = job_id in self._pending
-            if queued:
-                self._pending.remove(job_id)
-        if queued:
-            files.remove_job_files(self.jobs_dir, job_id)
-            self._finished(job_id)
+        if self._cancel_queued(job_id):
             return
         run = self._runs.get(job_id)
         if run is not None:
@@ -469,9 +438,7 @@ class DaskExecutor(Supervised):
         now = time.monotonic()
         for run in list(self._runs.values()):
             if now > run.deadline:
-                self.store.finish(run.job_id, JobStatus.failed,
-                                  f"The job ran longer than the time limit of {self.job_timeout_s:g} s "
-                                  "(FEATDET_JOB_TIMEOUT) and was stopped.")
+                self._time_out(run.job_id)
                 self._request_cancel(run)
             elif run.cancel_at is not None and not run.ended and now - run.cancel_at > self.CANCEL_GRACE_S:
                 log.warning("job %s: its task did not stop within %.0f s of being cancelled; cancelling "
@@ -510,7 +477,7 @@ class DaskExecutor(Supervised):
                                 "Queued again: the Dask scheduler lost this job's task.",
                                 "The Dask scheduler lost this job's task; it was not started again. "
                                 "Submit it again.")
-            self._cleanup(job_id)
+            self._after_task(job_id)
             return
         exc = fut.exception() if fut.status == "error" else None
         if exc is not None:
@@ -524,10 +491,9 @@ class DaskExecutor(Supervised):
                            "(distributed.scheduler.allowed-failures); submit it again.")
                 log.warning("job %s: %s", job_id, message)
             else:
-                message = f"Internal error: the job could not be run ({type(exc).__name__}: {exc})."
-                log.error("job %s: %s", job_id, message)
+                message = self._internal_error(job_id, exc)
             self.store.finish(job_id, JobStatus.failed, message)
-            self._cleanup(job_id)
+            self._after_task(job_id)
             return
         try:  # a small dict, still on the worker: gathered now
             result = fut.result(timeout=30)
@@ -536,7 +502,7 @@ class DaskExecutor(Supervised):
                        f"({type(exc).__name__}: {exc}).")
             log.error("job %s: %s", job_id, message)
             self.store.finish(job_id, JobStatus.failed, message)
-            self._cleanup(job_id)
+            self._after_task(job_id)
             return
         status, message = result.get("status"), str(result.get("message", ""))
         label = worker_label(result.get("worker"), result.get("address"))
@@ -547,20 +513,7 @@ class DaskExecutor(Supervised):
         elif status == "failed":
             self.store.mark_running(job_id, None, label)
             self.store.finish(job_id, JobStatus.failed, message, from_status=[JobStatus.running])
-        self._cleanup(job_id)
-
-    def _cleanup(self, job_id: str) -> None:
-        """Files of a job after its task: all of them if dismissed, the results if failed."""
-        job = self.store.get(job_id)
-        if job is None:
-            return
-        if job.status == JobStatus.dismissed:
-            files.remove_job_files(self.jobs_dir, job_id)
-        elif job.status == JobStatus.failed:
-            files.remove_results(job.result_dir)
-        elif job.status == JobStatus.successful and job.duration_s is not None:
-            d = job.duration_s
-            self._mean_s = d if self._mean_s is None else 0.8 * self._mean_s + 0.2 * d
+        self._after_task(job_id)
 
     def _clear_event(self, run: _Run) -> None:
         if run.cancel_at is None:
@@ -577,13 +530,7 @@ class DaskExecutor(Supervised):
             self._request_cancel(run)  # free the workers: nobody will wait for these tasks
             job = self.store.get(run.job_id)
             if job is not None and job.status == JobStatus.running:
-                requeue_or_fail(self.store, job, self.max_attempts,
-                                "Queued again: the service stopped while this job was running.",
-                                "The service stopped while this job was running; submit it again.")
+                self._requeue_interrupted(job)
             run.future.cancel()
         with self._lock:
             self._runs.clear()
-
-    def _retry_after_locked(self) -> int:
-        mean = self._mean_s if self._mean_s is not None else 5.0
-        return int(min(3600, max(1, math.ceil(mean / max(1, self._slots_locked())))))

@@ -27,13 +27,10 @@ status to the job store, so this executor itself only decides *when* a job runs 
 from __future__ import annotations
 
 import logging
-import math
 import multiprocessing
 import os
 import signal
-import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -43,27 +40,13 @@ from typing import Protocol
 
 from . import files
 from .admission import Decision, MemoryGate, Reservation, Verdict
-from .recovery import requeue_or_fail
 from .store import Job, JobStatus, JobStore
-from .supervisor import FinishedHook, Supervised  # noqa: F401 (FinishedHook: re-exported)
+from .supervisor import ExecutorStopped, FinishedHook, QueueFull, Supervised  # noqa: F401 (re-exported)
 from .worker import WorkerConfig, init_worker, run_job, warm_up
 
 log = logging.getLogger("featdet.service.executor")
 
 _KILL = getattr(signal, "SIGKILL", signal.SIGTERM)
-
-
-class QueueFull(Exception):
-    """The job queue is full; retry after ``retry_after`` seconds."""
-
-    def __init__(self, retry_after: int, limit: int):
-        super().__init__(f"queue full ({limit} jobs)")
-        self.retry_after = retry_after
-        self.limit = limit
-
-
-class ExecutorStopped(Exception):
-    """The executor is not running (starting up or shutting down)."""
 
 
 @dataclass(frozen=True)
@@ -161,30 +144,20 @@ class LocalProcessExecutor(Supervised):
         need: Callable[[Job], int | None] | None = None,
         max_attempts: int = 1,
     ):
-        self.store = store
-        self.config = config
-        self.jobs_dir = jobs_dir
+        self._init_supervisor(store, config, jobs_dir, max_queue=max_queue, job_timeout_s=job_timeout_s,
+                              on_finished=on_finished, need=need, max_attempts=max_attempts)
         self.workers = workers
-        self.max_queue = max_queue
-        self.job_timeout_s = job_timeout_s
         self._task = task
         self._warm = warm
         self._ctx = mp_context or default_mp_context()
-        self._init_supervisor(on_finished)
         self._initializer = initializer
         self._initargs = initargs
         self._gate = gate
-        self.max_attempts = max_attempts  # a graceful stop queues a job again while it has attempts left
-        self._need = need or (lambda job: None)
         self._needs: dict[str, int | None] = {}  # job id -> estimate, computed once
         self._waiting: str | None = None  # id of the queue's head while it waits for memory
-        self._lock = threading.Lock()  # guards _pending, _busy, _live, _accepting
-        self._pending: deque[str] = deque()
-        self._busy = 0
+        self._busy = 0  # under _lock, as _live
         self._live = 0
-        self._accepting = False
         self._slots = [_Slot(i) for i in range(workers)]
-        self._mean_s: float | None = None  # running mean job duration, for Retry-After
 
     # -- Executor interface (any thread) ------------------------------------------
     def start(self) -> None:
@@ -194,19 +167,7 @@ class LocalProcessExecutor(Supervised):
         self._new_pool(self._slots[0])
         for slot in self._slots[1:]:
             slot.retry_at = float("inf")  # see _release_waiting
-        with self._lock:
-            self._accepting = True
         self._start_supervisor()
-
-    def submit(self, job_id: str, *, recovered: bool = False) -> None:
-        with self._lock:
-            if not self._accepting:
-                raise ExecutorStopped("the executor is not running")
-            limit = self.workers + self.max_queue
-            if not recovered and len(self._pending) + self._busy >= limit:
-                raise QueueFull(self._retry_after_locked(), limit)
-            self._pending.append(job_id)
-        self._events.put(("wake",))
 
     def stats(self) -> ExecutorStats:
         with self._lock:
@@ -218,6 +179,12 @@ class LocalProcessExecutor(Supervised):
 
     def shutdown(self) -> None:
         self._stop_supervisor()
+
+    def _capacity_locked(self) -> int:
+        return self.workers
+
+    def _running_locked(self) -> int:
+        return self._busy
 
     # -- supervisor thread (service.supervisor.Supervised runs the loop) -------------
     def _after_event(self) -> None:
@@ -286,12 +253,7 @@ class LocalProcessExecutor(Supervised):
         now = time.monotonic()
         for slot in self._slots:
             if slot.job_id is not None and now > slot.deadline:
-                self.store.finish(
-                    slot.job_id,
-                    JobStatus.failed,
-                    f"The job ran longer than the time limit of {self.job_timeout_s:g} s "
-                    "(FEATDET_JOB_TIMEOUT) and was stopped.",
-                )
+                self._time_out(slot.job_id)
                 slot.deadline = float("inf")
                 self._kill(slot)
             elif slot.pool is None and now >= slot.retry_at:
@@ -320,11 +282,7 @@ class LocalProcessExecutor(Supervised):
                 self._pending.popleft()
             need = self._needs.pop(job.job_id, None) or 0
             if decision.verdict == Verdict.never:
-                if self.store.finish(job.job_id, JobStatus.failed, decision.reason,
-                                     from_status=[JobStatus.accepted]):
-                    log.warning("job %s: %s", job.job_id, decision.reason)
-                files.remove_results(job.result_dir)
-                self._finished(job.job_id)
+                self._refuse(job, decision.reason)
                 continue
             self._start(slot, job.job_id, need)
 
@@ -374,14 +332,8 @@ class LocalProcessExecutor(Supervised):
                 files.remove_job_files(self.jobs_dir, job_id)
 
     def _cancel(self, job_id: str) -> None:
-        with self._lock:
-            queued = job_id in self._pending
-            if queued:
-                self._pending.remove(job_id)
-        if queued:
+        if self._cancel_queued(job_id):
             self._needs.pop(job_id, None)
-            files.remove_job_files(self.jobs_dir, job_id)
-            self._finished(job_id)
             return
         for slot in self._slots:
             if slot.job_id == job_id:
@@ -414,18 +366,9 @@ class LocalProcessExecutor(Supervised):
                 message = self._death_message(slot)
                 log.warning("job %s: %s", job_id, message)
             else:
-                message = f"Internal error: the job could not be run ({type(exc).__name__}: {exc})."
-                log.error("job %s: %s", job_id, message)
+                message = self._internal_error(job_id, exc)
             self.store.finish(job_id, JobStatus.failed, message)
-        job = self.store.get(job_id)
-        if job is not None:
-            if job.status == JobStatus.dismissed:
-                files.remove_job_files(self.jobs_dir, job_id)
-            elif job.status == JobStatus.failed:
-                files.remove_results(job.result_dir)
-            if job.duration_s is not None and job.status == JobStatus.successful:
-                d = job.duration_s
-                self._mean_s = d if self._mean_s is None else 0.8 * self._mean_s + 0.2 * d
+        self._after_task(job_id)
 
     @staticmethod
     def _death_message(slot: _Slot) -> str:
@@ -467,15 +410,7 @@ class LocalProcessExecutor(Supervised):
             job = self.store.get(job_id)
             if job is None or job.status != JobStatus.running:
                 continue  # it finished (or was dismissed) before its worker stopped
-            requeue_or_fail(self.store, job, self.max_attempts,
-                            "Queued again: the service stopped while this job was running.",
-                            "The service stopped while this job was running; submit it again.")
+            self._requeue_interrupted(job)
         with self._lock:
             self._live = 0
             self._busy = 0
-
-    def _retry_after_locked(self) -> int:
-        # Seconds until a place is likely to free up: with every worker busy, one
-        # finishes about every mean/workers seconds (5 s until a job has been timed).
-        mean = self._mean_s if self._mean_s is not None else 5.0
-        return int(min(3600, max(1, math.ceil(mean / self.workers))))

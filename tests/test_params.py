@@ -66,3 +66,14 @@ def test_model_is_frozen_and_schema_documents_every_field():
     for name, prop in schema["properties"].items():
         assert prop.get("description"), name
         assert prop.get("examples"), name
+
+
+def test_feature_support_bound_is_the_support_neighbourhood():
+    # params states SUPPORT_K itself (it must load without NumPy): the detector's must match.
+    from featdet.levers.creases import SUPPORT_K
+    from featdet.params import SUPPORT_K as bound
+
+    assert bound == SUPPORT_K
+    with pytest.raises(ParameterError, match="feature_support"):
+        parse_params({"feature_support": SUPPORT_K + 1})
+    assert parse_params({"feature_support": SUPPORT_K}).feature_support == SUPPORT_K

@@ -1,5 +1,5 @@
 """What every reader shares: the checked :class:`~featdet.cloud.PointCloud` it returns
-(:func:`_build_cloud`), property names, limits, the fast text tokenizer (text and
+(:func:`_build_cloud`, :func:`_checked`), property names, limits, the fast text tokenizer (text and
 ASCII PLY bodies) and the atomic writes.
 """
 
@@ -86,30 +86,26 @@ def _build_cloud(
     props = {k: v if owned and v.dtype.isnative and v.flags.writeable
              else np.array(v, dtype=v.dtype.newbyteorder("="), order="C") for k, v in props.items()}
     n = props["x"].shape[0]
-    if n == 0:
-        raise CloudFormatError("the cloud has no points")
     points = np.empty((n, 3), dtype=np.float64)
     for i, axis in enumerate("xyz"):
         points[:, i] = props[axis]
-    _check_finite(points, "coordinates", lines)
     normals = None
     if all(k in props for k in ("nx", "ny", "nz")):
         normals = np.empty((n, 3), dtype=np.float64)
         for i, name in enumerate(("nx", "ny", "nz")):
             normals[:, i] = props[name]
-        _check_finite(normals, "normals", lines)
-    return PointCloud(points, normals, props, source_format)
+    return _checked(PointCloud(points, normals, props, source_format), lines)
 
 
-def _cloud_of_points(points: np.ndarray, source_format: str) -> PointCloud:
-    """A checked :class:`PointCloud` of x y z coordinates alone, (N, 3) float64, owned:
-    its ``x``, ``y``, ``z`` properties are views of ``points`` (as
-    :meth:`PointCloud.from_arrays`'), so the coordinates are held once."""
-    if points.shape[0] == 0:
+def _checked(cloud: PointCloud, lines: np.ndarray | None = None) -> PointCloud:
+    """``cloud`` if it has points and its coordinates (and normals) are finite and in range;
+    ``lines`` (1-based file line of each point) are quoted in the messages."""
+    if len(cloud) == 0:
         raise CloudFormatError("the cloud has no points")
-    _check_finite(points, "coordinates", None)
-    props = {"x": points[:, 0], "y": points[:, 1], "z": points[:, 2]}
-    return PointCloud(points, None, props, source_format)
+    _check_finite(cloud.points, "coordinates", lines)
+    if cloud.normals is not None:
+        _check_finite(cloud.normals, "normals", lines)
+    return cloud
 
 
 def _check_finite(values: np.ndarray, what: str, lines: np.ndarray | None) -> None:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..cloud import PointCloud
 from ..errors import CloudFormatError
-from .common import (CloudInfo, _Lines, _atomic_write, _build_cloud, _check_max_points, _check_name, _cloud_of_points,
+from .common import (CloudInfo, _Lines, _atomic_write, _build_cloud, _check_max_points, _check_name, _checked,
                      _parse_numbers)
 
 
@@ -275,7 +275,8 @@ def _read_ply_binary(f: BinaryIO, header: _PlyHeader, vertex: _PlyElement, avail
             raise CloudFormatError(f"PLY body ends after {flat.size // 3} of {vertex.count} vertices")
         if not flat.dtype.isnative:
             flat = flat.byteswap(inplace=True).view(flat.dtype.newbyteorder("="))
-        return _cloud_of_points(flat.reshape(vertex.count, 3), "ply")
+        # from_arrays keeps the C-contiguous float64 array as the points and views it.
+        return _checked(PointCloud.from_arrays(flat.reshape(vertex.count, 3), source_format="ply"))
     data = np.fromfile(f, dtype=vertex.dtype(order), count=vertex.count)
     if data.shape[0] != vertex.count:  # guarded by the size check; kept for safety
         raise CloudFormatError(f"PLY body ends after {data.shape[0]} of {vertex.count} vertices")

@@ -5,30 +5,21 @@ from __future__ import annotations
 import base64
 import json
 import os
-import threading
-import uuid
-from urllib.parse import quote
 from collections.abc import Iterator
 from typing import Annotated, Any, Literal
+from urllib.parse import quote
 
 from fastapi import APIRouter, Path as PathParam, Query, Request
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, StreamingResponse
 
-from featdet.errors import CloudFormatError, ParameterError
-from featdet.io import inspect_cloud
-from featdet.params import parse_params
-
-from .. import files, memory
+from .. import files
 from ..deps import OwnerDep, StateDep
-from ..executor import ExecutorStopped, QueueFull
-from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
 from ..schemas import REL_RESULTS, JobList, Link, Outputs, Results, StatusInfo
 from ..store import FINISHED, UNFINISHED, Job, JobStatus
-from ..processes import (CLOUD_MEDIA_TYPES, DEFAULT_PROCESS, FORMATS, PROCESSES, Process, extra_per_point,
-                         split_inputs)
+from ..processes import CLOUD_MEDIA_TYPES, DEFAULT_PROCESS, FORMATS, PROCESSES, Process, split_inputs
 from ..uploads import receive_upload
+from .submission import check_accepting, check_cloud, created, creates_job, enqueue, new_job
 
 _EXTENSIONS = sorted(set(CLOUD_MEDIA_TYPES.values()))
 
@@ -135,122 +126,11 @@ def process_of(name: str | None) -> Process:
     return process
 
 
-def _reason(exc: BaseException) -> str:
-    if isinstance(exc, ProblemError):
-        return exc.type.rsplit("/", 1)[-1]
-    if isinstance(exc, ParameterError):
-        return "invalid-parameter"
-    if isinstance(exc, CloudFormatError):
-        return "invalid-cloud"
-    return "error"
-
-
-def _min_points() -> int:
-    try:
-        from featdet.detector import MIN_POINTS
-
-        return int(MIN_POINTS)
-    except (ImportError, AttributeError, TypeError, ValueError):
-        return 1
-
-
-def check_declared(path, ext: str, params: dict[str, Any], settings, max_job_bytes: int | None = None,
-                   extra: float = 0.0) -> int | None:
-    """Refuse, before queueing, a cloud whose header alone shows it cannot run.
-
-    Invalid headers and counts the file cannot hold -> 422 ``invalid-cloud`` (the
-    reader's message); too few points -> 422; more than FEATDET_MAX_POINTS, or more
-    memory than the job may have -> 413 ``cloud-too-large``.  Text formats declare
-    nothing: their worker tells.
-    """
-    declared = inspect_cloud(path, ext)
-    if declared is None:
-        return None
-    n = declared.points
-    if n > settings.max_points:
-        raise ProblemError(413, BASE + "cloud-too-large",
-                           f"The cloud has {n:,} points, more than this server's limit of "
-                           f"{settings.max_points:,} (FEATDET_MAX_POINTS).", field="file")
-    least = _min_points()
-    if n < least:
-        raise ProblemError(422, BASE + "invalid-cloud",
-                           f"The cloud has {n} points; the method needs at least {least}.", field="file")
-    if settings.executor == "dask":
-        # This machine's memory is not the workers': the limit is the largest MEMORY resource
-        # a worker offers (``max_job_bytes``) and FEATDET_MAX_JOB_MEMORY_MB.
-        # A tiled job's tiles reserve their own memory on the cluster (a tile no worker has
-        # room for fails the job, naming tile_points): the job's own process here.
-        need = memory.estimate(n, params, data_bytes=declared.data_bytes, extra_per_point=extra, input_format=ext,
-                               tiles_apart=True).need
-        limits = [(max_job_bytes, "the most any Dask worker offers (its MEMORY resource)"),
-                  (int(settings.max_job_memory_mb * memory.MB) or None, "allowed (FEATDET_MAX_JOB_MEMORY_MB)")]
-        for limit, what in limits:
-            if limit is not None and need > limit:
-                raise ProblemError(413, BASE + "cloud-too-large",
-                                   f"The job would need about {need / memory.MB:,.0f} MB of memory ({n:,} "
-                                   f"points) but only {limit / memory.MB:,.0f} MB are {what}; send a smaller "
-                                   "cloud or a smaller radius.", field="file")
-        return n
-    try:
-        memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes,
-                     memory_budget_mb=settings.memory_budget_mb, extra_per_point=extra, input_format=ext)
-    except memory.MemoryLimitError as exc:
-        raise ProblemError(413, BASE + "cloud-too-large", str(exc), field="file") from None
-    return n
-
-
-_quota_lock = threading.Lock()  # one API process: counting and creating are atomic under it
-
-
-def check_quota(state, owner: str) -> None:
-    """429 if ``owner`` already has FEATDET_MAX_JOBS_PER_KEY unfinished jobs."""
-    limit = state.settings.max_jobs_per_key
-    _, unfinished = state.store.list(UNFINISHED, limit=1, owner=owner)
-    if unfinished >= limit:
-        retry = state.executor.stats().retry_after_s
-        raise ProblemError(
-            429, BASE + "quota-exceeded",
-            f"This API key already has {unfinished} unfinished jobs, the most one key may have "
-            f"(FEATDET_MAX_JOBS_PER_KEY = {limit}); retry in {retry} s, when one has finished.",
-            headers={"Retry-After": str(retry)})
-
-
-def create_within_quota(state, job: Job) -> None:
-    """Store ``job``, checking its owner's quota again under a lock (two uploads of the
-    same key racing each other cannot both take the last place)."""
-    if job.owner is None or not state.settings.max_jobs_per_key:
-        state.store.create(job)
-        return
-    with _quota_lock:
-        check_quota(state, job.owner)
-        state.store.create(job)
-
-
 def visible(job: Job | None, owner: str | None) -> Job | None:
     """``job`` if the caller may see it (no keys: everyone; else its owner only)."""
     if job is None or (owner is not None and job.owner != owner):
         return None
     return job
-
-
-async def enqueue(request: Request, state, job: Job) -> None:
-    """Store ``job`` and queue it: 429 when the queue is full, 503 when stopping (the
-    caller removes the job's files on any error)."""
-    await run_in_threadpool(create_within_quota, state, job)
-    try:
-        state.executor.submit(job.job_id)
-    except QueueFull as exc:
-        await run_in_threadpool(state.store.delete, job.job_id)
-        raise ProblemError(
-            429, BASE + "queue-full",
-            f"The job queue is full ({exc.limit} unfinished jobs); retry in {exc.retry_after} s.",
-            headers={"Retry-After": str(exc.retry_after)},
-        ) from None
-    except ExecutorStopped:
-        await run_in_threadpool(state.store.delete, job.job_id)
-        raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.") from None
-    state.metrics.job_submitted()
-    request.state.job_id = job.job_id  # the access-log line names the job it created
 
 
 # -- operations ---------------------------------------------------------------------
@@ -295,41 +175,23 @@ SUBMIT_BODY = {
 }
 
 
-@router.post(
-    "",
-    summary="Submit a job (multipart upload)",
-    operation_id="submitJob",
-    status_code=201,
-    response_model=StatusInfo,
-    openapi_extra={"requestBody": SUBMIT_BODY},
-    responses={
-        201: {"description": "Job accepted; its status is at the Location header.",
-              "headers": {"Location": {"description": "URL of the new job.",
-                                       "schema": {"type": "string", "example": "/jobs/0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"}}}},
-        **problem_responses(400, 401, 408, 413, 415, 422, 429, 503, 507),
-    },
-)
+@creates_job(router, "", summary="Submit a job (multipart upload)", operation_id="submitJob", body=SUBMIT_BODY,
+             accepted="Job accepted; its status is at the Location header.",
+             problems=(400, 401, 408, 413, 415, 422, 429, 503, 507))
 async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSONResponse:
     """Upload a cloud (multipart field `file`) with optional parameters (field `params`,
     a JSON object). The upload streams to disk; the parameters are validated before the
     job is queued. Poll the returned job until `status` is `successful`, then fetch
     `/jobs/{jobID}/results`."""
     settings = state.settings
-    if not state.executor.stats().accepting:
-        raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.")
-    job_id = str(uuid.uuid4())  # 122 random bits from os.urandom: unguessable
-    job_id_var.set(job_id)  # for the log lines written while it is received
-    dest = files.job_dir(settings.jobs_dir, job_id)
-    try:
-        if owner is not None and settings.max_jobs_per_key:  # refuse before the upload is read
-            await run_in_threadpool(check_quota, state, owner)
-        upload = await receive_upload(request, dest, settings.max_upload_bytes, state.extensions,
-                                      idle_timeout_s=settings.upload_idle_timeout_s,
+    check_accepting(state)
+    async with new_job(state, owner) as job_id:
+        upload = await receive_upload(request, files.job_dir(settings.jobs_dir, job_id), settings.max_upload_bytes,
+                                      state.extensions, idle_timeout_s=settings.upload_idle_timeout_s,
                                       timeout_s=settings.upload_timeout_s)
         process = process_of(upload.fields.get("process"))
         params, truth, options = parse_job_params(upload.fields.get("params"), process)
-        await run_in_threadpool(check_declared, upload.path, upload.ext, params, settings,
-                                state.executor.stats().max_job_bytes, extra_per_point(process.id, options))
+        await check_cloud(state, upload.path, upload.ext, params, process, options)
         job = Job(
             job_id=job_id,
             status=JobStatus.accepted,
@@ -345,13 +207,7 @@ async def submit_job(request: Request, state: StateDep, owner: OwnerDep) -> JSON
             options=options,
         )
         await enqueue(request, state, job)
-    except BaseException as exc:
-        files.remove_job_files(settings.jobs_dir, job_id)
-        state.metrics.upload_rejected(_reason(exc))
-        raise
-    info = status_info(request, job)
-    return JSONResponse(info.model_dump(mode="json"), status_code=201,
-                        headers={"Location": info.links[0].href})
+    return created(status_info(request, job))
 
 
 @router.get("", summary="List jobs", operation_id="listJobs", response_model=JobList,

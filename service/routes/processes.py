@@ -10,7 +10,6 @@ from __future__ import annotations
 import binascii
 import base64
 import json
-import uuid
 from typing import Annotated, Any
 from urllib.parse import urlsplit
 
@@ -24,7 +23,6 @@ from featdet.errors import ParameterError
 
 from .. import files, memory
 from ..deps import OwnerDep, StateDep
-from ..logs import job_id_var
 from ..problems import BASE, OGC, ProblemError, problem_responses
 from ..schemas import (Conformance, ExecuteRequest, Link, Outputs, ProcessDescription, ProcessList,
                        ProcessSummary, StatusInfo)
@@ -32,7 +30,8 @@ from ..store import FINISHED, Job, JobStatus
 from ..processes import (CLOUD_MEDIA_TYPES, PROCESSES, Process, describe_inputs, describe_outputs,
                          extra_per_point, split_inputs)
 from ..uploads import extension_of, receive_body
-from .jobs import (_reason, check_declared, check_quota, enqueue, outputs_document, status_info, visible)
+from .jobs import outputs_document, status_info, visible
+from .submission import check_accepting, check_cloud, created, creates_job, enqueue, job_location, new_job
 
 router = APIRouter(tags=["processes"])
 
@@ -119,24 +118,13 @@ EXECUTE_BODY = {
 }
 
 
-@router.post(
-    "/processes/{processID}/execution",
-    summary="Execute a process",
-    operation_id="execute",
-    status_code=201,
-    response_model=StatusInfo,
-    openapi_extra={"requestBody": EXECUTE_BODY},
-    responses={
-        200: {"description": "Executed synchronously (no `Prefer: respond-async`, a small cloud): the outputs "
-              "document. The job stays listed, at the Location header.",
-              "model": Outputs,
-              "headers": {"Location": {"description": "URL of the job.", "schema": {"type": "string"}}}},
-        201: {"description": "Job accepted (asynchronous execution); its status is at the Location header.",
-              "headers": {"Location": {"description": "URL of the new job.",
-                                       "schema": {"type": "string",
-                                                  "example": "/jobs/0f4c2a8e-6a53-4cf6-9f8e-2b1d8f1e6c3a"}}}},
-        **problem_responses(400, 401, 404, 408, 413, 415, 422, 429, 503, 507),
-    },
+@creates_job(
+    router, "/processes/{processID}/execution", summary="Execute a process", operation_id="execute",
+    body=EXECUTE_BODY, accepted="Job accepted (asynchronous execution); its status is at the Location header.",
+    problems=(400, 401, 404, 408, 413, 415, 422, 429, 503, 507),
+    responses={200: {"description": "Executed synchronously (no `Prefer: respond-async`, a small cloud): the outputs "
+                     "document. The job stays listed, at the Location header.",
+                     "model": Outputs, "headers": job_location("URL of the job.")}},
 )
 async def execute(
     request: Request, state: StateDep, owner: OwnerDep, processID: ProcessID,
@@ -149,19 +137,13 @@ async def execute(
     follow it at `/jobs/{jobID}`, fetch `/jobs/{jobID}/results` (the outputs document)."""
     process = _process(processID)
     settings = state.settings
-    if not state.executor.stats().accepting:
-        raise ProblemError(503, BASE + "not-ready", "The service is stopping; retry shortly.")
+    check_accepting(state)
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media != JSON:
         raise ProblemError(415, BASE + "invalid-upload",
                            f"An execute request is a JSON document (Content-Type: {JSON}); got "
                            f"{request.headers.get('content-type', 'none')!r}.")
-    job_id = str(uuid.uuid4())
-    job_id_var.set(job_id)
-    dest = files.job_dir(settings.jobs_dir, job_id)
-    try:
-        if owner is not None and settings.max_jobs_per_key:
-            await run_in_threadpool(check_quota, state, owner)
+    async with new_job(state, owner) as job_id:
         body = await receive_body(request, settings.max_upload_bytes, idle_timeout_s=settings.upload_idle_timeout_s,
                                   timeout_s=settings.upload_timeout_s)
         req = parse_execute_request(body)
@@ -176,9 +158,8 @@ async def execute(
             field = "inputs" if exc.parameter is None else f"inputs.{exc.parameter}"
             raise ProblemError(422, BASE + "invalid-parameter", str(exc), field=field) from None
         wanted = check_outputs(process, req.outputs)
-        path, ext = await receive_cloud(cloud, dest, state)
-        points = await run_in_threadpool(check_declared, path, ext, params, settings,
-                                         state.executor.stats().max_job_bytes, extra_per_point(process.id, options))
+        path, ext = await receive_cloud(cloud, files.job_dir(settings.jobs_dir, job_id), state)
+        points = await check_cloud(state, path, ext, params, process, options)
         if points is None:  # a text cloud: its lines bound its points
             points = await run_in_threadpool(memory.count_lines, path)
         job = Job(job_id=job_id, status=JobStatus.accepted, input_path=path,
@@ -186,19 +167,11 @@ async def execute(
                   input_bytes=path.stat().st_size, params=params, truth=truth, message="Queued.", owner=owner,
                   process_id=process.id, options=options, outputs=wanted)
         await enqueue(request, state, job)
-    except BaseException as exc:
-        files.remove_job_files(settings.jobs_dir, job_id)
-        state.metrics.upload_rejected(_reason(exc))
-        raise
     info = status_info(request, job)
-    location = info.links[0].href
     asked_async = "respond-async" in (prefer or "").replace(" ", "").lower().split(",")
     if asked_async or not (0 < points <= settings.sync_max_points):
-        headers = {"Location": location}
-        if asked_async:
-            headers["Preference-Applied"] = "respond-async"
-        return JSONResponse(info.model_dump(mode="json"), status_code=201, headers=headers)
-    return await _run_synchronously(request, state, job, owner, location)
+        return created(info, **({"Preference-Applied": "respond-async"} if asked_async else {}))
+    return await _run_synchronously(request, state, job, owner, info.links[0].href)
 
 
 async def _run_synchronously(request: Request, state, job: Job, owner: str | None, location: str) -> JSONResponse:

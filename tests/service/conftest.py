@@ -7,7 +7,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from svc_helpers import Server
+from svc_helpers import Server, served
 
 from service.store import SQLiteJobStore
 
@@ -15,10 +15,7 @@ from service.store import SQLiteJobStore
 @pytest.fixture(scope="session")
 def server(tmp_path_factory) -> Iterator[Server]:
     """The shared server: 2 workers, upload limit 1 MB (the sample is 38 kB)."""
-    srv = Server(tmp_path_factory.mktemp("srv") / "data", env={"FEATDET_MAX_UPLOAD_MB": "1"})
-    srv.start()
-    yield srv
-    srv.stop()
+    yield from served(tmp_path_factory, "srv", {"FEATDET_MAX_UPLOAD_MB": "1"})
 
 
 @pytest.fixture

@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -93,6 +94,15 @@ class Server:
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path and self.log_path.exists() else ""
+
+
+def served(tmp_path_factory, name: str, env: dict[str, str]) -> Iterator[Server]:
+    """A server fixture's body (``yield from``): a server on a fresh data dir, stopped after."""
+    srv = Server(tmp_path_factory.mktemp(name) / "data", env=env).start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
 
 
 def submit(client: httpx.Client, path: Path = SAMPLE, params: dict | str | None = None,

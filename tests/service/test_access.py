@@ -10,7 +10,7 @@ import sqlite3
 
 import httpx
 import pytest
-from svc_helpers import SAMPLE, Server, assert_problem, submit, wait_for
+from svc_helpers import SAMPLE, Server, assert_problem, served, submit, wait_for
 
 from service.auth import KeyRing, owner_id
 from service.settings import Settings, SettingsError
@@ -20,11 +20,8 @@ ALICE, BOB = "alice-key-0123456789abcdef", "bob-key-fedcba9876543210"
 
 @pytest.fixture(scope="module")
 def keyed(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("keyed") / "data",
-                 env={"FEATDET_API_KEYS": f"{ALICE}, {BOB}", "FEATDET_LOG_LEVEL": "info"})
-    srv.start()
-    yield srv
-    srv.stop()
+    yield from served(tmp_path_factory, "keyed",
+                      {"FEATDET_API_KEYS": f"{ALICE}, {BOB}", "FEATDET_LOG_LEVEL": "info"})
 
 
 def _client(server: Server, key: str | None = None) -> httpx.Client:

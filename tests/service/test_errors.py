@@ -8,7 +8,7 @@ import uuid
 
 import httpx
 import pytest
-from svc_helpers import SAMPLE, SLOW, Server, assert_problem, submit, wait_for
+from svc_helpers import SAMPLE, SLOW, Server, assert_problem, served, submit, wait_for
 
 from service import files
 from service.store import Job, JobStatus, SQLiteJobStore
@@ -137,11 +137,7 @@ def test_service_unharmed_after_errors(client):
 @pytest.fixture(scope="module")
 def tight_server(tmp_path_factory):
     """One worker and no waiting room: a second unfinished job is refused."""
-    srv = Server(tmp_path_factory.mktemp("tight") / "data",
-                 env={"FEATDET_WORKERS": "1", "FEATDET_MAX_QUEUE": "0"})
-    srv.start()
-    yield srv
-    srv.stop()
+    yield from served(tmp_path_factory, "tight", {"FEATDET_WORKERS": "1", "FEATDET_MAX_QUEUE": "0"})
 
 
 def test_full_queue_answers_429_with_retry_after(tight_server):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import httpx
 import pytest
 from clouds import cube, ply_binary, xyz
-from svc_helpers import SAMPLE_POINTS, SLOW, Server, assert_problem, submit, wait_for
+from svc_helpers import SAMPLE_POINTS, SLOW, Server, assert_problem, served, submit, wait_for
 
 from service import memory
 
@@ -28,12 +28,9 @@ def _limit_mb() -> float:
 
 @pytest.fixture(scope="module")
 def limits_server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("limits") / "data", env={
+    yield from served(tmp_path_factory, "limits", {
         "FEATDET_WORKERS": "1", "FEATDET_MAX_POINTS": str(MAX_POINTS),
         "FEATDET_MAX_JOB_MEMORY_MB": f"{_limit_mb():.3f}", "FEATDET_MAX_UPLOAD_MB": "4"})
-    srv.start()
-    yield srv
-    srv.stop()
 
 
 @pytest.fixture
@@ -90,11 +87,7 @@ def test_upload_limit_refused_while_streaming(lc):
 # -- the per-job time limit -------------------------------------------------------------
 @pytest.fixture(scope="module")
 def timeout_server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("timeout") / "data",
-                 env={"FEATDET_WORKERS": "1", "FEATDET_JOB_TIMEOUT": "2"})
-    srv.start()
-    yield srv
-    srv.stop()
+    yield from served(tmp_path_factory, "timeout", {"FEATDET_WORKERS": "1", "FEATDET_JOB_TIMEOUT": "2"})
 
 
 def _worker_pid(server: Server, job_id: str) -> int | None:
@@ -129,12 +122,9 @@ ALICE, BOB = "alice-key-0123456789abcdef", "bob-key-fedcba9876543210"
 
 @pytest.fixture(scope="module")
 def guarded_server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("guarded") / "data", env={
+    yield from served(tmp_path_factory, "guarded", {
         "FEATDET_WORKERS": "1", "FEATDET_UPLOAD_IDLE_TIMEOUT": "1", "FEATDET_UPLOAD_TIMEOUT": "3",
         "FEATDET_API_KEYS": f"{ALICE},{BOB}", "FEATDET_MAX_JOBS_PER_KEY": "1"})
-    srv.start()
-    yield srv
-    srv.stop()
 
 
 def _raw_upload(server: Server, key: str, pieces, pause: float) -> tuple[bytes, float]:

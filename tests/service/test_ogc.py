@@ -10,7 +10,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from svc_helpers import SAMPLE, SAMPLE_POINTS, SLOW, Server, assert_problem, submit, wait_for
+from svc_helpers import SAMPLE, SAMPLE_POINTS, SLOW, assert_problem, served, submit, wait_for
 
 from featdet.params import DetectParams
 from service.processes import PROCESSES
@@ -25,10 +25,7 @@ CLOUD = {"value": base64.b64encode(SAMPLE.read_bytes()).decode("ascii"), "mediaT
 @pytest.fixture(scope="module")
 def ogc_server(tmp_path_factory):
     """A fresh `featdet serve` that may fetch inputs from its own loopback host."""
-    srv = Server(tmp_path_factory.mktemp("ogc") / "data", env={"FEATDET_FETCH_ALLOW": "127.0.0.1"})
-    srv.start()
-    yield srv
-    srv.stop()
+    yield from served(tmp_path_factory, "ogc", {"FEATDET_FETCH_ALLOW": "127.0.0.1"})
 
 
 @pytest.fixture

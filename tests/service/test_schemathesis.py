@@ -20,7 +20,7 @@ import os
 import httpx
 import pytest
 from hypothesis import HealthCheck, settings
-from svc_helpers import REPO, SAMPLE, Server
+from svc_helpers import REPO, SAMPLE, served
 
 from service.processes import PROCESSES
 
@@ -37,12 +37,8 @@ TAKES_A_CLOUD = {("POST", "/jobs"), ("POST", "/processes/{processID}/execution")
 
 @pytest.fixture(scope="module")
 def st_server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("schemathesis") / "data",
-                 env={"FEATDET_API_KEYS": KEY, "FEATDET_MAX_UPLOAD_MB": "1", "FEATDET_MAX_QUEUE": "64",
-                      "FEATDET_LOG_LEVEL": "info"})
-    srv.start()
-    yield srv
-    srv.stop()
+    yield from served(tmp_path_factory, "schemathesis", {"FEATDET_API_KEYS": KEY, "FEATDET_MAX_UPLOAD_MB": "1",
+                                                         "FEATDET_MAX_QUEUE": "64", "FEATDET_LOG_LEVEL": "info"})
 
 
 def _with_key(loaded):

@@ -14,7 +14,10 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlsplit
 
 import httpx
@@ -139,6 +142,17 @@ def chromium():
         browser.close()
 
 
+@contextmanager
+def browsing(chromium, origin: str, **context_options) -> Iterator[tuple[Any, "PageLog"]]:
+    """A page of a fresh browser context, with its :class:`PageLog`; the context closed after."""
+    context = chromium.new_context(**context_options)
+    try:
+        page = context.new_page()
+        yield page, PageLog(page, origin)
+    finally:
+        context.close()
+
+
 class PageLog:
     """Every request a page makes, those to other origins aborted, and its console errors."""
 
@@ -204,10 +218,7 @@ def test_browser_flow_upload_watch_view_reload(chromium, server):
     red edges in 3D, with no request leaving the server and no console error, and find
     the job in the list after a reload."""
     started = time.monotonic()
-    context = chromium.new_context(viewport={"width": 1400, "height": 900})
-    page = context.new_page()
-    log = PageLog(page, server.url)
-    try:
+    with browsing(chromium, server.url, viewport={"width": 1400, "height": 900}) as (page, log):
         page.goto(server.url + "/")
         page.wait_for_selector("#param-preset")  # the form is built from the server's schema
         # ... from the OGC process description when the landing page links the processes.
@@ -287,17 +298,12 @@ def test_browser_flow_upload_watch_view_reload(chromium, server):
         with httpx.Client(base_url=server.url) as client:
             assert client.get(f"/jobs/{job_id}").status_code == 404
         log.check()
-    finally:
-        context.close()
     print(f"\nbrowser flow: {time.monotonic() - started:.1f} s, {len(log.requests)} requests")
 
 
 def test_browser_failed_job_and_refused_upload_show_the_problem(chromium, server, tmp_path):
     """A refused upload shows the problem's detail; a job that fails shows its message."""
-    context = chromium.new_context()
-    page = context.new_page()
-    log = PageLog(page, server.url)
-    try:
+    with browsing(chromium, server.url) as (page, log):
         page.goto(server.url + "/")
         page.wait_for_selector("#param-preset")
         # The header declares more points than the body holds: refused at upload (422).
@@ -320,16 +326,11 @@ def test_browser_failed_job_and_refused_upload_show_the_problem(chromium, server
         # The 422 of the refused upload is the page's own answer, not an error of the page.
         log.errors = [e for e in log.errors if "422" not in e]
         log.check()
-    finally:
-        context.close()
 
 
 def test_browser_follows_a_running_job_after_reload_and_cancels_it(chromium, server):
     """A reload while the job runs follows it on (#job=<id>); Cancel in the list dismisses it."""
-    context = chromium.new_context()
-    page = context.new_page()
-    log = PageLog(page, server.url)
-    try:
+    with browsing(chromium, server.url) as (page, log):
         page.goto(server.url + "/")
         page.wait_for_selector("#param-preset")
         page.set_input_files("#cloud-file", str(SAMPLE))
@@ -350,8 +351,6 @@ def test_browser_follows_a_running_job_after_reload_and_cancels_it(chromium, ser
         page.wait_for_function("() => document.querySelector('#job-status').dataset.status === 'dismissed'")
         page.wait_for_selector(f"#jobs li[data-job-id='{job_id}'][data-status=dismissed]")
         log.check()
-    finally:
-        context.close()
 
 
 def test_browser_shows_boundary_blue_on_an_open_surface(chromium, server, tmp_path):
@@ -363,10 +362,7 @@ def test_browser_shows_boundary_blue_on_an_open_surface(chromium, server, tmp_pa
                             np.c_[a.ravel(), np.zeros(a.size), b.ravel()][36:]])      # y = 0, fold shared
     cloud = tmp_path / "sheet.xyz"
     np.savetxt(cloud, sheet, fmt="%.6f")
-    context = chromium.new_context()
-    page = context.new_page()
-    log = PageLog(page, server.url)
-    try:
+    with browsing(chromium, server.url) as (page, log):
         page.goto(server.url + "/")
         page.wait_for_selector("#param-preset")
         page.set_input_files("#cloud-file", str(cloud))
@@ -385,8 +381,6 @@ def test_browser_shows_boundary_blue_on_an_open_surface(chromium, server, tmp_pa
         counts = canvas_colours(page)
         assert counts["blue"] > 50 and counts["red"] > 20 and counts["grey"] > 500, counts
         log.check()
-    finally:
-        context.close()
 
 
 def test_browser_with_api_keys(chromium, tmp_path):
@@ -394,47 +388,39 @@ def test_browser_with_api_keys(chromium, tmp_path):
     shows the key's jobs and a download (fetched with the key) works."""
     key = "k" * 20 + "-webapp-test"
     srv = Server(tmp_path / "data", env={"FEATDET_API_KEYS": key, "FEATDET_WORKERS": "1"}).start()
-    context = chromium.new_context(accept_downloads=True)
-    page = context.new_page()
-    log = PageLog(page, srv.url)
     try:
-        page.goto(srv.url + "/")
-        page.wait_for_selector("#param-preset")  # the parameters' schema is open
-        page.wait_for_function("() => document.querySelector('#jobs-message').textContent.includes('API key')")
-        page.fill("#api-key", key)
-        page.dispatch_event("#api-key", "change")
-        page.wait_for_function("() => document.querySelector('#jobs-message').textContent === 'No jobs yet.'")
-        page.click("#use-sample")  # fetches /samples/cube.ply, sets truth=label
-        page.wait_for_function("() => !document.querySelector('#run').disabled")
-        assert page.locator("#param-truth").input_value() == "label"
-        page.click("#run")
-        page.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
-        assert page.locator("#metrics td[data-metric=f1]").count() == 1
-        link = page.locator("#jobs li a.download[data-format=npy]")
-        with page.expect_download() as download:
-            link.click()
-        assert Path(download.value.path()).read_bytes()[:6] == b"\x93NUMPY"
-        # The page's 401s before the key was given are its own answers, not errors of the page.
-        log.errors = [e for e in log.errors if "401" not in e]
-        log.check()
+        with browsing(chromium, srv.url, accept_downloads=True) as (page, log):
+            page.goto(srv.url + "/")
+            page.wait_for_selector("#param-preset")  # the parameters' schema is open
+            page.wait_for_function("() => document.querySelector('#jobs-message').textContent.includes('API key')")
+            page.fill("#api-key", key)
+            page.dispatch_event("#api-key", "change")
+            page.wait_for_function("() => document.querySelector('#jobs-message').textContent === 'No jobs yet.'")
+            page.click("#use-sample")  # fetches /samples/cube.ply, sets truth=label
+            page.wait_for_function("() => !document.querySelector('#run').disabled")
+            assert page.locator("#param-truth").input_value() == "label"
+            page.click("#run")
+            page.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+            assert page.locator("#metrics td[data-metric=f1]").count() == 1
+            link = page.locator("#jobs li a.download[data-format=npy]")
+            with page.expect_download() as download:
+                link.click()
+            assert Path(download.value.path()).read_bytes()[:6] == b"\x93NUMPY"
+            # The page's 401s before the key was given are its own answers, not errors of the page.
+            log.errors = [e for e in log.errors if "401" not in e]
+            log.check()
     finally:
-        context.close()
         srv.stop()
 
 
 def test_docs_render_offline(chromium, server):
-    context = chromium.new_context()
-    page = context.new_page()
-    log = PageLog(page, server.url)
-    try:
+    with browsing(chromium, server.url) as (page, log):
         page.goto(server.url + "/docs")
         page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
         assert "featdet" in page.locator(".swagger-ui .info .title").inner_text()
         page.wait_for_selector(".opblock-tag-section")  # the operations, from /openapi.json
         assert page.locator(".opblock").count() >= 5
         log.check()
-    finally:
-        context.close()
 
 
 def test_results_ply_is_what_the_viewer_reads(client):
