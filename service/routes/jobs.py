@@ -341,20 +341,10 @@ def get_results(
         takes = ", ".join(["json", "outputs", *(o.format for o in process.outputs if o.format != "json")])
         raise ProblemError(404, BASE + "not-found",
                            f"Process {job.process_id} has no {format!r} result; its formats are: {takes}.")
-    fh = open_result(state, job, output.file, owner)
-    size = os.fstat(fh.fileno()).st_size
-
-    def chunks() -> Iterator[bytes]:
-        with fh:
-            while data := fh.read(1 << 20):
-                yield data
-
     kind = "inline" if format == "json" else "attachment"
-    suffix = f"-{output.id}.npy" if format == "npy" else "." + format  # featdet-<id>-labels.npy as before
-    return StreamingResponse(chunks(), media_type=output.media_type, headers={
-        "Content-Length": str(size),
-        "Content-Disposition": f'{kind}; filename="featdet-{job.job_id}{suffix}"',
-    })
+    suffix = f"-{output.id}.npy" if format == "npy" else "." + format  # featdet-<id>-labels.npy
+    return result_file(state, job, output.file, owner, output.media_type,
+                       f'{kind}; filename="featdet-{job.job_id}{suffix}"')
 
 
 def _las_result(state, job: Job, fmt: str, owner: str | None) -> StreamingResponse:
@@ -365,18 +355,8 @@ def _las_result(state, job: Job, fmt: str, owner: str | None) -> StreamingRespon
                            f"Job {job.job_id} has no {fmt.upper()} result: format={fmt} is written for a "
                            f"{fmt.upper()} input, and this job's input was {got}. Use format=ply or npy.",
                            field="format")
-    fh = open_result(state, job, files.RESULT_LAS[fmt], owner)
-    size = os.fstat(fh.fileno()).st_size
-
-    def chunks() -> Iterator[bytes]:
-        with fh:
-            while data := fh.read(1 << 20):
-                yield data
-
-    return StreamingResponse(chunks(), media_type=LAS_FORMATS[fmt], headers={
-        "Content-Length": str(size),
-        "Content-Disposition": f'attachment; filename="featdet-{job.job_id}.{fmt}"',
-    })
+    return result_file(state, job, files.RESULT_LAS[fmt], owner, LAS_FORMATS[fmt],
+                       f'attachment; filename="featdet-{job.job_id}.{fmt}"')
 
 
 def check_results_ready(job: Job) -> None:
@@ -391,6 +371,21 @@ def check_results_ready(job: Job) -> None:
     if job.status == JobStatus.dismissed:
         raise ProblemError(404, BASE + "job-dismissed", f"Job {jobID} was dismissed, so it has no results.")
     assert job.status in FINISHED
+
+
+def result_file(state, job: Job, name: str, owner: str | None, media_type: str,
+                disposition: str) -> StreamingResponse:
+    """One of the job's result files as the answer, streamed in 1 MiB chunks."""
+    fh = open_result(state, job, name, owner)
+    size = os.fstat(fh.fileno()).st_size
+
+    def chunks() -> Iterator[bytes]:
+        with fh:
+            while data := fh.read(1 << 20):
+                yield data
+
+    return StreamingResponse(chunks(), media_type=media_type, headers={
+        "Content-Length": str(size), "Content-Disposition": disposition})
 
 
 def open_result(state, job: Job, name: str, owner: str | None):
