@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from ._jit import _FM, _JIT, _PJIT
+from ._jit import _FM, _JIT, _PJIT, njit
 from .eigen import _eigvals3, _jacobi3
 from .grid import Grid, _gather_cell, _scan_buffers
 

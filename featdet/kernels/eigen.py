@@ -8,9 +8,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from ._jit import _JIT
+from ._jit import _JIT, njit
 
 
 @njit(inline="always", **_JIT)

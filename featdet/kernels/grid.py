@@ -19,10 +19,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from . import sort as _sort
-from ._jit import _FM, _JIT, _PJIT
+from ._jit import _FM, _JIT, _PJIT, njit
 from .sort import stable_argsort
 
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from ._jit import _JIT, _PJIT
+from ._jit import _JIT, _PJIT, njit
 from .grid import (Grid, KNN_OCCUPANCY, _block_ranges, _buf_count, _buf_d2, _gather_cell, _gather_key, _grid_for_knn,
                    _key_cell, _query_cells_valid, _scan_buffers, _unique_sorted, cell_keys, id_dtype)
 from .sort import _sort_pairs, stable_argsort

@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import get_num_threads, prange
 
-from ._jit import _JIT, _PJIT
+from ._jit import _JIT, _PJIT, njit
 from .eigen import _min_eig3
 from .grid import id_dtype, ids
 

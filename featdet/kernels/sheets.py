@@ -9,9 +9,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from ._jit import _JIT, _PJIT
+from ._jit import _JIT, _PJIT, njit
 from .eigen import _min_eig3
 
 

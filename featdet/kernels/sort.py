@@ -5,9 +5,9 @@ keys (LSD radix) with the parallel row gather that applies such an order."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from ._jit import _JIT, _PJIT
+from ._jit import _JIT, _PJIT, njit
 
 #: Keys below which :func:`stable_argsort` leaves the sort to NumPy (its timsort is as
 #: fast there, and the radix kernel is then never loaded: start-up time).

@@ -7,9 +7,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from ._jit import _JIT, _PJIT
+from ._jit import _JIT, _PJIT, njit
 from .sort import _sort_keys
 
 _AXIS_TOL = 1e-9  # as featdet.splitting
