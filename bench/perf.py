@@ -97,8 +97,9 @@ NOTES = [
     "cached kernels are a fixed cost per `featdet detect` process (measured above); `gc.freeze()` "
     "before exit saves the final collection over Numba's objects (~0.15 s). The service pays it once "
     "per worker (`featdet.kernels.warmup.warm_up()` in the worker initializer). SciPy is imported on "
-    "first use by featdet (`featdet --help`: 0.58 -> 0.30 CPU-s), but Numba imports it itself when "
-    "the first cached kernel loads (its BLAS check), so a detection still pays for it. A `featdet detect` "
+    "first use by featdet (`featdet --help`: 0.58 -> 0.30 CPU-s); the cached kernels load without "
+    "refreshing Numba's whole target context (`featdet.kernels._jit.KernelCache`), so a detection imports "
+    "neither Numba's ~70 typing and lowering modules nor `scipy.linalg` (Numba's BLAS check). A `featdet detect` "
     "process runs with one OpenBLAS thread and Numba's `workqueue` layer (`featdet/_process.py`: "
     "no spinning BLAS or OpenMP threads taking the cores from Numba's), and this script byte-compiles "
     "featdet first, as an install does.",

@@ -63,7 +63,10 @@ both paths against each other and against brute force).
 - Splitting: brute force over the halves for short rows (vectorised), the azimuth
   sweep of featdet.splitting for long ones.
 
-Compilation is cached on disk (``cache=True``); :func:`~featdet.kernels.warmup.warm_up` loads (or compiles)
+Compilation is cached on disk (``cache=True``), and a process loads the cache through
+:class:`~featdet.kernels._jit.KernelCache` (every kernel module takes ``njit`` from ``_jit``):
+without Numba's refresh of its whole target context, which a cached kernel does not need.
+:func:`~featdet.kernels.warmup.warm_up` loads (or compiles)
 every kernel with the argument types the wrappers pass, so a service worker pays it
 once at start and never in a job. Every wrapper casts its arguments to those types
 (float64 coordinates, int64 offsets and kNN ids, int32 CSR ids), so no call triggers
