@@ -48,16 +48,23 @@ def use_numba() -> bool:
     if BACKEND != "numba":
         return False
     if not _IMPORTED:
+        # Numba's import creates ~10^5 objects that live as long as the process: no
+        # cyclic collection while it runs (they are never garbage; ~0.03 CPU-s of
+        # gen-0/1 passes), and the permanent generation afterwards, so that no later
+        # full collection walks them.
+        collecting = gc.isenabled()
+        gc.disable()
         try:
             from .kernels import grid  # noqa: F401  (imports numba once; every kernel module uses it)
+            gc.freeze()
         except Exception as exc:  # pragma: no cover - a broken Numba installation
             warnings.warn(f"Numba kernels unavailable ({exc}); falling back to numpy", stacklevel=2)
             BACKEND = "numpy"
             return False
+        finally:
+            if collecting:
+                gc.enable()
         _IMPORTED.append(True)
-        # Numba's import leaves ~10^5 long-lived objects; keep the cyclic GC from
-        # walking them in every later full collection (they are never garbage).
-        gc.freeze()
     return True
 
 
