@@ -64,3 +64,20 @@ def test_lean_kernel_loading_gives_the_same_detection():
                                  timeout=900, check=True).stdout.split() for mode in ("lean", "full"))
     assert lean[0] == full[0]
     assert (lean[1], full[1]) == ("False", "True")  # the lean load imported none of Numba's registries
+
+
+@needs_numba
+def test_loading_every_kernel_imports_none_of_numbas_registries():
+    # A kernel whose cached environment names a module of Numba's registries (a NumPy
+    # method such as ndarray.any() compiles to one) would import it, and scipy.linalg
+    # with it, back into every process that loads the kernel.
+    from featdet.kernels.warmup import warm_up
+
+    warm_up()  # every kernel on disk
+    probe = ("import sys\nfrom featdet.kernels.warmup import warm_up\nwarm_up()\n"
+             "print(sorted(m for m in ('numba.np.arraymath', 'scipy.linalg') if m in sys.modules))")
+    root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ, FEATDET_BACKEND="numba", PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=900,
+                         check=True).stdout.split("\n")
+    assert out[-2] == "[]"

@@ -498,7 +498,12 @@ def _same_coordinates(points, sp):
             if points[i, 0] != sp[0, i] or points[i, 1] != sp[1, i] or points[i, 2] != sp[2, i]:
                 bad[ch] = True
                 break
-    return not bad.any()
+    # A loop, not bad.any(): that one's cached environment would import numba.np.arraymath
+    # (and with it scipy.linalg) into the process (featdet.kernels._jit.KernelCache).
+    for ch in range(nch):
+        if bad[ch]:
+            return False
+    return True
 
 
 def _kept_grid(points, target):
