@@ -14,6 +14,14 @@ from featdet import _backend
 needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not installed")
 
 
+def _fresh(code: str, *args: str) -> list[str]:
+    """The words a fresh interpreter prints running ``code`` (the Numba backend, this checkout)."""
+    root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ, FEATDET_BACKEND="numba", PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=900,
+                          check=True).stdout.split()
+
+
 def _kernel_modules():
     import importlib
     import pkgutil
@@ -58,10 +66,7 @@ def test_lean_kernel_loading_gives_the_same_detection():
     from featdet.kernels.warmup import warm_up
 
     warm_up()  # every kernel on disk: the probes load them, none compiles
-    root = str(Path(__file__).resolve().parents[1])
-    env = dict(os.environ, FEATDET_BACKEND="numba", PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    lean, full = (subprocess.run([sys.executable, "-c", LOAD_PROBE, mode], env=env, capture_output=True, text=True,
-                                 timeout=900, check=True).stdout.split() for mode in ("lean", "full"))
+    lean, full = (_fresh(LOAD_PROBE, mode) for mode in ("lean", "full"))
     assert lean[0] == full[0]
     assert (lean[1], full[1]) == ("False", "True")  # the lean load imported none of Numba's registries
 
@@ -75,9 +80,5 @@ def test_loading_every_kernel_imports_none_of_numbas_registries():
 
     warm_up()  # every kernel on disk
     probe = ("import sys\nfrom featdet.kernels.warmup import warm_up\nwarm_up()\n"
-             "print(sorted(m for m in ('numba.np.arraymath', 'scipy.linalg') if m in sys.modules))")
-    root = str(Path(__file__).resolve().parents[1])
-    env = dict(os.environ, FEATDET_BACKEND="numba", PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=900,
-                         check=True).stdout.split("\n")
-    assert out[-2] == "[]"
+             "print(*sorted(m for m in ('numba.np.arraymath', 'scipy.linalg') if m in sys.modules), 'end')")
+    assert _fresh(probe) == ["end"]
