@@ -343,6 +343,30 @@ def test_orientation_equals_the_reference(monkeypatch, seed):
     assert np.array_equal(fast_nb, ref)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_orientation_with_tied_costs_and_many_components(monkeypatch, seed):
+    """Signs from the union-find's parities: exact cost ties (a lattice with one normal up
+    to sign: every edge costs the same), many small components (far clusters of 3-5
+    points and single points) and deep trees, against the BFS of the reference."""
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.arange(30.0), np.arange(20.0), indexing="ij"), axis=-1).reshape(-1, 2)
+    lattice = np.column_stack([g, 0.01 * g[:, 0]])
+    clusters = [rng.random((int(rng.integers(1, 6)), 3)) * 0.3 + np.array([100.0 + 10 * c, 0, 0])
+                for c in range(40)]
+    pts = np.vstack([lattice] + clusters)
+    nb = neighbors.knn(pts, 7)
+    raw = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    raw[len(lattice):] = rng.standard_normal((len(pts) - len(lattice), 3))
+    raw /= np.linalg.norm(raw, axis=1)[:, None]
+    raw *= rng.choice([-1.0, 1.0], size=(len(pts), 1))
+    ref = normals.orient_mst_reference(pts, raw, nb)
+    fast_np, fast_nb = both(monkeypatch, normals.orient_mst, pts, raw, nb)
+    assert np.array_equal(fast_np, ref)
+    assert np.array_equal(fast_nb, ref)
+
+
 # ----------------------------------------------------------------------------- saliency
 
 

@@ -1,8 +1,8 @@
 """PCA of kNN rows (normals, local planes, plane residuals) and the MST orientation of
 normals (behind featdet.normals, featdet.levers.denoise and featdet.levers.adaptive).
 
-Orientation: Borůvka's MST directly on the kNN rows, in parallel over row blocks,
-then a BFS.
+Orientation: Borůvka's MST directly on the kNN rows, in parallel over row blocks; the
+signs follow from the parities the union-find keeps while it merges (no tree, no BFS).
 """
 
 from __future__ import annotations
@@ -216,11 +216,20 @@ def rows_plane_residuals(points, nbr, k):
 
 
 @njit(inline="always", **_JIT)
-def _find(parent, x):
-    while parent[x] != x:
-        parent[x] = parent[parent[x]]
-        x = parent[x]
-    return x
+def _find_parity(uf, pu, x):
+    """The root of ``x`` in the union-find forest ``uf`` and the parity of ``x`` relative
+    to it, with path halving; pu[x] is x's parity relative to uf[x] (kept right as the
+    paths shorten). A parity is odd when the signs of the two normals differ along the
+    tree path between them."""
+    par = 0
+    while uf[x] != x:
+        p = uf[x]
+        if uf[p] != p:
+            pu[x] ^= pu[p]
+            uf[x] = uf[p]
+        par ^= pu[x]
+        x = uf[x]
+    return x, par
 
 
 @njit(inline="always", **_JIT)
@@ -254,7 +263,7 @@ def _mst_orient_signs(points, normals, nb, nblk):
 
     Borůvka over the symmetric kNN graph with cost 1 - |n_i.n_j| + eps, edges ordered
     by (cost, min id, max id), so the tree is unique; one seed per component (its
-    highest point, lowest id on ties; its normal made z >= 0), then a BFS.
+    highest point, lowest id on ties; its normal made z >= 0).
 
     Each round scans the edges still leaving their component, in parallel over row
     blocks; every block keeps its own best edge per component (an edge (i, j) is a
@@ -262,20 +271,24 @@ def _mst_orient_signs(points, normals, nb, nblk):
     component are swapped out of their row (of ``nb``, reordered in place) for good
     (components only merge). Only the components' roots are reset and merged: a round
     costs O(roots) besides its edges, and roots shrink several-fold per round.
+
+    Signs without the tree: the propagation flips a child whose normal has a negative
+    dot product with its parent's, so a point's sign is its seed's times (-1) to the
+    number of such "flip" edges on the tree path between them, a parity. The union-find
+    keeps it: par[v] = parity of v relative to its component label comp[v], pu[r] =
+    parity of a label r relative to uf[r]; a tree edge (u, w) linking root ru under rw
+    gets pu[ru] = parity(u -> ru) ^ flip(u, w) ^ parity(w -> rw). Every point's sign is
+    then one parallel pass; the BFS over the tree it replaces ran on one core.
     """
     n, k = nb.shape
     uf = np.empty(n, dtype=nb.dtype)  # ids: int32 below 2**31 points (memory)
     comp = np.empty(n, dtype=nb.dtype)
-    for v in range(n):
-        uf[v] = v
-        comp[v] = v
-    bc = np.empty((nblk, n))
-    bk = np.empty((nblk, n), dtype=np.int64)
-    tu = np.empty(max(n - 1, 1), dtype=nb.dtype)
-    tv = np.empty(max(n - 1, 1), dtype=nb.dtype)
-    ntree = 0
+    pu = np.zeros(n, dtype=np.uint8)
+    par = np.zeros(n, dtype=np.uint8)
     act = np.zeros(n, dtype=nb.dtype)
     for i in prange(n):  # the valid entries other than i first
+        uf[i] = i
+        comp[i] = i
         c = 0
         for t in range(k):
             j = nb[i, t]
@@ -284,9 +297,9 @@ def _mst_orient_signs(points, normals, nb, nblk):
                 nb[i, c] = j
                 c += 1
         act[i] = c
-    roots = np.empty(n, dtype=nb.dtype)
-    for v in range(n):
-        roots[v] = v
+    bc = np.empty((nblk, n))
+    bk = np.empty((nblk, n), dtype=np.int64)
+    roots = np.arange(n).astype(nb.dtype)
     nroots = n
     while True:  # comp[v]: the root of v's component (uf's root), for every v
         for blk in prange(nblk):
@@ -301,6 +314,8 @@ def _mst_orient_signs(points, normals, nb, nblk):
                     continue
                 ci = comp[i]
                 nix, niy, niz = normals[i, 0], normals[i, 1], normals[i, 2]
+                best_c = bcb[ci]  # row i's component's best, held while its row is scanned
+                best_k = bkb[ci]
                 t = 0
                 while t < c:
                     j = nb[i, t]
@@ -313,12 +328,14 @@ def _mst_orient_signs(points, normals, nb, nblk):
                     t += 1
                     cost = 1.0 - abs(nix * normals[j, 0] + niy * normals[j, 1] + niz * normals[j, 2]) + _EDGE_EPS
                     key = (min(np.int64(i), np.int64(j)) << 32) | max(np.int64(i), np.int64(j))
-                    if _edge_better(cost, key, bcb[ci], bkb[ci]):
-                        bcb[ci] = cost
-                        bkb[ci] = key
+                    if _edge_better(cost, key, best_c, best_k):
+                        best_c = cost
+                        best_k = key
                     if _edge_better(cost, key, bcb[cj], bkb[cj]):
                         bcb[cj] = cost
                         bkb[cj] = key
+                bcb[ci] = best_c
+                bkb[ci] = best_k
                 act[i] = c
         merged = 0
         for r in range(nroots):  # ascending, as every root c (comp[c] == c) of the cloud
@@ -333,66 +350,43 @@ def _mst_orient_signs(points, normals, nb, nblk):
                 continue
             u = key >> 32
             w = key & 0xFFFFFFFF
-            ru = _find(uf, comp[u])  # comp[u] was a root when the round began: a short walk
-            rw = _find(uf, comp[w])
+            # comp[u] was a root when the round began: a short walk
+            ru, pa = _find_parity(uf, pu, comp[u])
+            rw, pb = _find_parity(uf, pu, comp[w])
             if ru != rw:
+                # the product as the propagation takes it (child x parent: the same value)
+                dot = normals[w, 0] * normals[u, 0] + normals[w, 1] * normals[u, 1] + normals[w, 2] * normals[u, 2]
                 uf[ru] = rw
-                tu[ntree] = u
-                tv[ntree] = w
-                ntree += 1
+                pu[ru] = par[u] ^ pa ^ par[w] ^ pb ^ (1 if dot < 0 else 0)
                 merged += 1
         if merged == 0:
             break
-        # Relabel: every old root now points straight at its new root, and every
-        # point's label (an old root) follows it (one gather, no walks up the forest).
+        # Relabel: every old root now points straight at its new root (with its parity),
+        # and every point's label (an old root) follows it (one gather, no walks).
         for r in range(nroots):
-            uf[roots[r]] = _find(uf, roots[r])
+            c = roots[r]
+            root, p = _find_parity(uf, pu, c)
+            uf[c] = root
+            pu[c] = p
         for v in prange(n):
-            comp[v] = uf[comp[v]]
+            c = comp[v]
+            par[v] ^= pu[c]
+            comp[v] = uf[c]
         m = 0
         for r in range(nroots):  # the roots left, still ascending
             if uf[roots[r]] == roots[r]:
                 roots[m] = roots[r]
                 m += 1
         nroots = m
-    # tree adjacency (CSR)
-    deg = np.zeros(n + 1, dtype=np.int64)
-    for e in range(ntree):
-        deg[tu[e] + 1] += 1
-        deg[tv[e] + 1] += 1
-    for v in range(n):
-        deg[v + 1] += deg[v]
-    adj = np.empty(2 * ntree, dtype=nb.dtype)
-    fill = deg[:n].copy()
-    for e in range(ntree):
-        adj[fill[tu[e]]] = tv[e]
-        fill[tu[e]] += 1
-        adj[fill[tv[e]]] = tu[e]
-        fill[tv[e]] += 1
     # seeds: highest z per component, lowest id on ties
     seed = np.full(n, -1, dtype=nb.dtype)
     for v in range(n):
         c = comp[v]
         if seed[c] < 0 or points[v, 2] > points[seed[c], 2]:
             seed[c] = v
-    sign = np.zeros(n)
-    queue = np.empty(n, dtype=nb.dtype)
-    for c in range(n):
-        s = seed[c]
-        if s < 0:
-            continue
-        sign[s] = -1.0 if normals[s, 2] < 0 else 1.0
-        head = 0
-        tail = 1
-        queue[0] = s
-        while head < tail:
-            u = queue[head]
-            head += 1
-            for e in range(deg[u], deg[u + 1]):
-                w = adj[e]
-                if sign[w] == 0.0:
-                    dot = normals[w, 0] * normals[u, 0] + normals[w, 1] * normals[u, 1] + normals[w, 2] * normals[u, 2]
-                    sign[w] = -sign[u] if dot < 0 else sign[u]
-                    queue[tail] = w
-                    tail += 1
+    sign = np.empty(n)
+    for v in prange(n):
+        s = seed[comp[v]]
+        flip = par[v] ^ par[s] ^ (1 if normals[s, 2] < 0 else 0)
+        sign[v] = -1.0 if flip else 1.0
     return sign
