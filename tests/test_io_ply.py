@@ -209,6 +209,18 @@ def test_write_result_ply(tmp_path):
     np.testing.assert_array_equal(vertex["intensity"], cloud.properties["intensity"])
 
 
+def test_write_result_ply_in_blocks_is_the_whole_table(tmp_path, monkeypatch):
+    """The rows packed a block at a time (here 5 of N): the same file as in one block."""
+    from featdet.io import ply
+
+    cloud = io.read_cloud(write_ply(tmp_path / "in.ply", vertex_table()))
+    det = make_detection(N)
+    io.write_result_ply(tmp_path / "one.ply", cloud, det)
+    monkeypatch.setattr(ply, "WRITE_ROWS", 5)
+    io.write_result_ply(tmp_path / "blocks.ply", cloud, det)
+    assert (tmp_path / "blocks.ply").read_bytes() == (tmp_path / "one.ply").read_bytes()
+
+
 def test_write_result_ply_adds_normals_and_colours(tmp_path):
     cloud = PointCloud.from_arrays(np.random.default_rng(5).normal(size=(6, 3)), label=np.arange(6))
     io.write_result_ply(tmp_path / "out.ply", cloud, make_detection(6))

@@ -346,8 +346,11 @@ def _ascii_column(column: np.ndarray, prop: _PlyProperty, lines: np.ndarray) -> 
     return column.astype(dtype)
 
 
-#: Rows of the binary table packed at a time when writing.
-WRITE_ROWS = 1 << 20
+#: Rows of the binary table packed at a time when writing: each column is copied into the
+#: block in turn, so a block that stays in cache (64K rows of ~40 bytes: ~2.5 MB) is filled
+#: at cache speed and is never faulted in afresh (a 1M-row block, ~40 MB, cost 2-3x the
+#: CPU and wall time to write a 1M-point result).
+WRITE_ROWS = 1 << 16
 
 
 def write_cloud_ply(
