@@ -12,7 +12,8 @@ parent[parent]``) computes for all points in O(N log depth) array operations.
 With the Numba backend (:mod:`featdet._backend`) the PCA runs per point with a 3x3
 Jacobi eigensolver, and the orientation builds the same minimum spanning tree by
 Borůvka's algorithm directly on the kNN rows (edges ordered by cost, then by their
-end points, so ties are broken deterministically) and propagates signs by BFS.
+end points, so ties are broken deterministically) and reads each point's sign off the
+parities its union-find keeps while merging (the same signs as a BFS over the tree).
 The raw normals then differ from the reference ones at most by their (arbitrary)
 sign, the oriented ones not at all unless two edge costs tie exactly.
 """

@@ -55,7 +55,7 @@ both paths against each other and against brute force).
   eigenvector and a Rayleigh-quotient eigenvalue; Jacobi when eigenvalues nearly
   coincide.
 - Normal orientation: Borůvka's MST directly on the kNN rows, in parallel over row
-  blocks, then a BFS.
+  blocks; the signs from the parities its union-find keeps (no tree, no BFS).
 - Creases: the two-plane fit (two-means on the normals, planes by Jacobi) and the
   quadric residual of each row in compiled loops; a row whose plane is undetermined
   beyond round-off (a face of 1-2 points) is recomputed by the NumPy reference, whose
