@@ -286,9 +286,11 @@ def _mst_orient_signs(points, normals, nb, nblk):
     pu = np.zeros(n, dtype=np.uint8)
     par = np.zeros(n, dtype=np.uint8)
     act = np.zeros(n, dtype=nb.dtype)
+    roots = np.empty(n, dtype=nb.dtype)
     for i in prange(n):  # the valid entries other than i first
         uf[i] = i
         comp[i] = i
+        roots[i] = i
         c = 0
         for t in range(k):
             j = nb[i, t]
@@ -299,7 +301,6 @@ def _mst_orient_signs(points, normals, nb, nblk):
         act[i] = c
     bc = np.empty((nblk, n))
     bk = np.empty((nblk, n), dtype=np.int64)
-    roots = np.arange(n).astype(nb.dtype)
     nroots = n
     while True:  # comp[v]: the root of v's component (uf's root), for every v
         for blk in prange(nblk):
