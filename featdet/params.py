@@ -64,6 +64,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "crease_band": 0.0,
         "crease_neighbours": 32,
         "crease_floor": 0.0,
+        "crease_corners": False,
         "smooth_residual": 0.0,
         "feature_support": 0,
         "ridge_band": 0.0,
@@ -137,6 +138,10 @@ PRESETS["default"] = {
     # 1/2-2x the quadric residual of a V of its angle (not a bend, not a corner) is a feature
     # within the band (featdet/levers/creases.py; docs/method.md, seventh pass).
     "crease_floor": 0.5,
+    # ...and in the window, a point with no two-plane fit whose 32 neighbours are three flat faces
+    # (a corner) is a feature iff within the band of one of their edges present at the point
+    # (featdet/levers/creases.py; docs/method.md, ninth pass).
+    "crease_corners": True,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
@@ -375,6 +380,14 @@ class DetectParams(BaseModel):
         "leaves (a crease, neither a smooth bend read as two planes nor a corner); 0 = off.",
         examples=[0.5],
     )
+    crease_corners: bool = Field(
+        PRESETS["default"]["crease_corners"],
+        description="With crease_band > 0: a point whose saliency lies within a factor 1.5 of the cut and "
+        "whose crease_neighbours are not two flat faces is a feature iff its 32 nearest neighbours are three "
+        "flat faces (a corner) and it lies within crease_band of one of their edges (two faces meeting at "
+        ">= 30 degrees, both within one spacing of the line at the point); elsewhere the cut decides.",
+        examples=[True],
+    )
     smooth_residual: float = Field(
         PRESETS["default"]["smooth_residual"],
         ge=0,
@@ -535,6 +548,7 @@ class ResolvedParams:
     crease_band: float
     crease_neighbours: int
     crease_floor: float
+    crease_corners: bool
     smooth_residual: float
     feature_support: int
     ridge_band: float

@@ -547,7 +547,8 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
     feature = crease_bands(work, normals, delta0, feature, cut=cut, band=resolved.crease_band * unit,
                            spacing=resolved.spacing, floor=resolved.min_saliency_abs,
                            smooth=resolved.smooth_residual * unit, tree=tree,
-                           neighbours=resolved.crease_neighbours, low=resolved.crease_floor)
+                           neighbours=resolved.crease_neighbours, low=resolved.crease_floor,
+                           corners=resolved.crease_corners)
     feature = supported_features(work, feature, resolved.feature_support, tree)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 

@@ -36,6 +36,14 @@ more a corner or a third face. Such a point is a feature iff within ``crease_ban
 a crease whose δ the ball underrates (detail 2-3 spacings apart cancels part of the centroid's
 offset).
 
+``crease_corners``: near a corner the two-plane test fails (a third face is in the patch) and the cut
+decided; a window point with no two-plane fit is asked whether its :data:`CREASE_K` neighbours are
+three flat faces (:func:`three_plane_fit`; the same two-means, purity and position refits, on three
+groups). Where they are, each pair of faces meeting at 30 degrees or more whose line is present at the
+point (both faces hold a neighbour within :data:`CORNER_PRESENCE` spacings of the line's foot: the
+line of two faces extends past the corner, the edge does not) is an edge, and the point is a feature
+iff within ``crease_band`` of one of them.
+
 ``smooth_residual``: a feature point whose neighbours lie on one smooth surface (their
 best quadric height field leaves less than a 20° crease would, :func:`quadric_residuals`)
 is no feature: the sharp-edge labels exclude smooth curvature, which δ and the cut
@@ -102,6 +110,10 @@ CREASE_REFITS = 2
 #: features: the quadric's patch, ~3.2 spacings, so a band one point wide holds ~6 of them
 #: (3 each way), its end ~3.
 SUPPORT_K = CREASE_K
+#: With ``crease_corners``: an intersection line of two of three faces is an edge at the point when
+#: each face holds a neighbour within this many spacings of the line's foot (the point of the line
+#: nearest to the point): one spacing, the distance between neighbouring samples.
+CORNER_PRESENCE = 1.0
 #: Rows fitted at once (memory: a few (rows, K, 3) arrays).
 CREASE_CHUNK = 20_000
 
@@ -280,6 +292,146 @@ def two_plane_fit_reference(points, normals, rows, knn_rows, spacing):
     return crease.astype(bool), angle.astype(float), distance.astype(float)
 
 
+def _planes_by_normals(nb, nn, seeds, spacing):
+    """Faces of the neighbourhoods ``nb`` (C, K, 3; relative positions) with normals ``nn`` (C, K, 3):
+    k-means of the unit normals from ``seeds`` (list of (C, 3)), a plane fitted to each group's
+    pure points (normal within :data:`CREASE_PURITY` of the group's), then :data:`CREASE_REFITS`
+    reassignments of every neighbour to the plane it lies nearer to. Returns the planes (a list of
+    (normal, centroid, rms)), the group of each neighbour (C, K) and its distance to that plane."""
+    seeds = list(seeds)
+    for _ in range(CREASE_ITERATIONS):
+        g = np.stack([np.einsum("cki,ci->ck", nn, m) for m in seeds], -1).argmax(-1)
+        seeds = [_unit(np.einsum("ck,cki->ci", (g == j).astype(np.float64), nn)) for j in range(len(seeds))]
+    d = np.stack([np.einsum("cki,ci->ck", nn, m) for m in seeds], -1)
+    g, pure = d.argmax(-1), d.max(-1) >= np.cos(CREASE_PURITY)
+    planes = [_weighted_plane(nb, ((g == j) & pure).astype(np.float64), spacing) for j in range(len(seeds))]
+    for _ in range(CREASE_REFITS + 1):
+        dist = np.stack([np.abs(np.einsum("cki,ci->ck", nb - c[:, None, :], n)) for n, c, _ in planes], -1)
+        g = dist.argmin(-1)
+        if _ < CREASE_REFITS:
+            planes = [_weighted_plane(nb, (g == j).astype(np.float64), spacing) for j in range(len(seeds))]
+    return planes, g, dist.min(-1)
+
+
+def _line_foot(n1, c1, n2, c2):
+    """The point of the intersection line of planes (n1, c1), (n2, c2) nearest to the origin (C, 3)
+    and whether the planes meet (C,) (not parallel)."""
+    u = np.cross(n1, n2)
+    norm = np.linalg.norm(u, axis=1)
+    ok = norm > 1e-6
+    u = u / np.where(ok, norm, 1.0)[:, None]
+    a = np.stack([n1, n2, u], axis=1)
+    b = np.stack([np.einsum("ci,ci->c", n1, c1), np.einsum("ci,ci->c", n2, c2), np.zeros(len(n1))], axis=1)
+    x0 = np.zeros_like(n1)
+    if ok.any():
+        x0[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
+    return x0, ok
+
+
+def three_plane_fit(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray,
+                    spacing: float, band: float):
+    """For each row: are its neighbours three flat faces (a corner), and is it within ``band`` of
+    one of their edges (``crease_corners``).
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+        Points and their (oriented, unit) normals.
+    rows : ndarray of int, shape (M,)
+    knn_rows : ndarray of int, shape (M, K)
+        The nearest neighbours of each row (itself first).
+    spacing, band : float
+        The spacing unit h and the band's half-width (a length).
+
+    Returns
+    -------
+    corner : ndarray of bool, shape (M,)
+        Three faces of at least CREASE_MIN_POINTS points, each flat to CREASE_FLATNESS h, every
+        neighbour within CREASE_OFF_PLANE h of one, and at least one edge present: two of the faces
+        meeting at CREASE_MIN_ANGLE degrees or more, each with a neighbour within CORNER_PRESENCE h
+        of their line's foot.
+    near : ndarray of bool, shape (M,)
+        The row's point lies within ``band`` of such an edge.
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    m = rows.size
+    corner, near = np.zeros(m, dtype=bool), np.zeros(m, dtype=bool)
+    for s in range(0, m, CREASE_CHUNK):
+        r, idx = rows[s : s + CREASE_CHUNK], knn_rows[s : s + CREASE_CHUNK]
+        nb, nn = points[idx] - points[r][:, None, :], normals[idx]
+        sel = np.arange(r.size)
+        # Seeds: the normal furthest from the point's, the one furthest from it, the one furthest from both.
+        a = nn[sel, np.einsum("cki,ci->ck", nn, normals[r]).argmin(axis=1)]
+        b = nn[sel, np.einsum("cki,ci->ck", nn, a).argmin(axis=1)]
+        c = nn[sel, np.maximum(np.einsum("cki,ci->ck", nn, a), np.einsum("cki,ci->ck", nn, b)).argmin(axis=1)]
+        planes, g, off = _planes_by_normals(nb, nn, (a, b, c), spacing)
+        ok = (off.max(axis=1) <= CREASE_OFF_PLANE * spacing)
+        for j, (_, _, rms) in enumerate(planes):
+            ok &= ((g == j).sum(axis=1) >= CREASE_MIN_POINTS) & (rms <= CREASE_FLATNESS * spacing)
+        edge, close = np.zeros(r.size, dtype=bool), np.zeros(r.size, dtype=bool)
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            (n1, c1, _), (n2, c2, _) = planes[i], planes[j]
+            ang = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ci,ci->c", n1, n2)), 0.0, 1.0)))
+            x0, meet = _line_foot(n1, c1, n2, c2)
+            dd = np.linalg.norm(nb - x0[:, None, :], axis=-1)
+            on_i = np.where(g == i, dd, np.inf).min(axis=1) <= CORNER_PRESENCE * spacing
+            on_j = np.where(g == j, dd, np.inf).min(axis=1) <= CORNER_PRESENCE * spacing
+            present = meet & (ang >= CREASE_MIN_ANGLE) & on_i & on_j
+            edge |= present
+            close |= present & (np.linalg.norm(x0, axis=1) <= band)
+        corner[s : s + CREASE_CHUNK] = ok & edge
+        near[s : s + CREASE_CHUNK] = ok & close
+    return corner, near
+
+
+def three_plane_fit_reference(points, normals, rows, knn_rows, spacing, band):
+    """:func:`three_plane_fit`, one point at a time with plain loops (the test reference)."""
+    cos_pure = float(np.cos(CREASE_PURITY))
+    corner, near = np.zeros(len(rows), dtype=bool), np.zeros(len(rows), dtype=bool)
+
+    def plane(pts):
+        pts = pts if len(pts) else np.zeros((1, 3))
+        c = pts.mean(axis=0)
+        val, vec = np.linalg.eigh((pts - c).T @ (pts - c) / len(pts))
+        rms = float(np.sqrt(max(val[0], 0.0))) if val[1] >= (CREASE_MIN_WIDTH * spacing) ** 2 else np.inf
+        return vec[:, 0], c, rms
+
+    for t, (i, idx) in enumerate(zip(rows, knn_rows)):
+        nb, nn = points[idx] - points[i], normals[idx]
+        a = nn[int(np.argmin(nn @ normals[i]))]
+        b = nn[int(np.argmin(nn @ a))]
+        c = nn[int(np.argmin(np.maximum(nn @ a, nn @ b)))]
+        seeds = [a, b, c]
+        for _ in range(CREASE_ITERATIONS):
+            g = np.argmax(np.stack([nn @ q for q in seeds], -1), axis=-1)
+            seeds = [_unit(nn[g == j].sum(axis=0)) for j in range(3)]
+        d = np.stack([nn @ q for q in seeds], -1)
+        g, pure = np.argmax(d, axis=-1), d.max(axis=-1) >= cos_pure
+        planes = [plane(nb[(g == j) & pure]) for j in range(3)]
+        for _ in range(CREASE_REFITS):
+            g = np.argmin(np.stack([np.abs((nb - c) @ n) for n, c, _ in planes], -1), axis=-1)
+            planes = [plane(nb[g == j]) for j in range(3)]
+        dist = np.stack([np.abs((nb - c) @ n) for n, c, _ in planes], -1)
+        g = np.argmin(dist, axis=-1)
+        ok = dist.min(axis=-1).max() <= CREASE_OFF_PLANE * spacing and all(
+            (g == j).sum() >= CREASE_MIN_POINTS and planes[j][2] <= CREASE_FLATNESS * spacing for j in range(3))
+        edge = close = False
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            (n1, c1, _), (n2, c2, _) = planes[p], planes[q]
+            u = np.cross(n1, n2)
+            ang = float(np.degrees(np.arccos(min(abs(float(n1 @ n2)), 1.0))))
+            if np.linalg.norm(u) <= 1e-6 or ang < CREASE_MIN_ANGLE:
+                continue
+            x0 = np.linalg.solve(np.array([n1, n2, u / np.linalg.norm(u)]), np.array([n1 @ c1, n2 @ c2, 0.0]))
+            dd = np.linalg.norm(nb - x0, axis=1)
+            if dd[g == p].min(initial=np.inf) <= CORNER_PRESENCE * spacing and \
+                    dd[g == q].min(initial=np.inf) <= CORNER_PRESENCE * spacing:
+                edge = True
+                close = close or float(np.linalg.norm(x0)) <= band
+        corner[t], near[t] = ok and edge, ok and close
+    return corner, near
+
+
 def ambiguous_rows(delta: np.ndarray, cut: float, floor: float = 0.0) -> np.ndarray:
     """Points whose δ lies within a factor :data:`CREASE_WINDOW` of the cut (and above
     ``floor``), indices (M,)."""
@@ -368,7 +520,7 @@ def quadric_residuals_reference(points, rows, knn_rows):
 
 def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, feature: np.ndarray, *,
                  cut: float, band: float, spacing: float, floor: float = 0.0, smooth: float = 0.0,
-                 tree=None, neighbours: int = CREASE_K, low: float = 0.0) -> np.ndarray:
+                 tree=None, neighbours: int = CREASE_K, low: float = 0.0, corners: bool = False) -> np.ndarray:
     """The labels ``feature`` (N,) with the points near the cut re-decided by the two planes.
 
     Parameters
@@ -392,10 +544,14 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         ``crease_floor``: the points with δ in (``low`` × cut, cut / CREASE_WINDOW] are
         features when their two planes are a crease as a V of their angle is
         (:func:`like_a_crease`) and they lie within ``band`` of its line (0: off).
+    corners : bool
+        ``crease_corners``: a window point with no two-plane fit whose CREASE_K neighbours are three
+        flat faces (:func:`three_plane_fit`) is a feature iff within ``band`` of one of their edges.
     """
 
     below = low_rows(delta, cut, low, floor) if band > 0 else np.zeros(0, np.int64)
-    k = max(CREASE_K if (smooth > 0 or below.size) else 0, neighbours if band > 0 else 0)
+    corners = corners and band > 0
+    k = max(CREASE_K if (smooth > 0 or below.size or corners) else 0, neighbours if band > 0 else 0)
     if points.shape[0] < max(k, CREASE_K):
         return feature
     window = ambiguous_rows(delta, cut, floor) if band > 0 else np.zeros(0, np.int64)
@@ -410,6 +566,11 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         crease, _, distance = two_plane_fit(points, normals, window, np.ascontiguousarray(nbrs[at, :neighbours]),
                                             spacing)
         out = crease_labels(out, window, crease, distance, band)
+        if corners and not crease.all():
+            rest = np.flatnonzero(~crease)
+            corner, near = three_plane_fit(points, normals, window[rest], nbrs[at[rest], :CREASE_K], spacing, band)
+            out = out.copy()
+            out[window[rest][corner]] = near[corner]
     if below.size:
         at = np.searchsorted(rows, below)
         crease, angle, distance = two_plane_fit(points, normals, below, np.ascontiguousarray(nbrs[at, :neighbours]),
