@@ -101,6 +101,7 @@ ABLATION = {
     "- crease band (crease_band 0: the cut alone)": {"crease_band": 0.0},
     "- 20-neighbour crease fit (crease_neighbours 32)": {"crease_neighbours": 32},
     "- crease floor (crease_floor 0: the window alone)": {"crease_floor": 0.0},
+    "- corners (crease_corners off: the cut decides where two planes do not fit)": {"crease_corners": False},
     "- smooth patches (smooth_residual 0)": {"smooth_residual": 0.0},
     "- feature support (feature_support 0: lone features kept)": {"feature_support": 0},
     "- curved-wall noise (wall_noise spread)": {"wall_noise": "spread"},

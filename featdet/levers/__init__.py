@@ -5,7 +5,7 @@
 - :mod:`.denoise`: noise-clipped projection (``denoise``);
 - :mod:`.sheets`: the two faces of a thin wall told apart (``walls``, ``wall_noise``);
 - :mod:`.creases`: a crease's band measured from its two planes (``crease_band``,
-  ``crease_neighbours``, ``crease_floor``, ``smooth_residual``) and no lone feature
+  ``crease_neighbours``, ``crease_floor``, ``crease_corners``, ``smooth_residual``) and no lone feature
   (``feature_support``);
 - :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).
 
