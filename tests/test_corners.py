@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 import featdet
+from featdet import synthetic
 from featdet.levers.creases import CREASE_K, three_plane_fit, three_plane_fit_reference
 from featdet.neighbors import knn
 
@@ -73,3 +74,32 @@ def test_a_flat_patch_is_no_corner():
 def test_on_by_default_off_in_the_paper_preset():
     assert featdet.parse_params({}).crease_corners is True
     assert featdet.parse_params({"preset": "paper"}).crease_corners is False
+
+
+def test_on_a_cube_it_adds_edge_points_and_drops_those_off_the_edges():
+    # Near the cube's corners the two-plane test fails and the cut decided; with the rule a point the
+    # corner test adds lies within the band (0.6 h) of a true edge, one it drops beyond it.
+    added, dropped = [], []
+    for seed in (1, 2):
+        c = synthetic.cube(30000, seed=seed)
+        on, off = featdet.detect(c.points), featdet.detect(c.points, {"crease_corners": False})
+        edge = (0.5 - np.sort(np.abs(c.points), axis=1)[:, 1]) / on.params.spacing  # distance to the nearest edge
+        a, b = on.labels != 0, off.labels != 0
+        added += list(edge[a & ~b])
+        dropped += list(edge[b & ~a])
+    assert added and dropped
+    assert max(added) < 0.6 and min(dropped) > 0.6
+
+
+def test_equals_the_reference_with_estimated_normals():
+    # blended PCA normals near the edges, oriented by the detector: the groups are less clear-cut
+    c = synthetic.cube(8000, seed=4)
+    det = featdet.detect(c.points)
+    rows = np.flatnonzero(np.sort(0.5 - np.abs(c.points), axis=1)[:, 1] < 4 * det.params.spacing)[::4]
+    nbrs = knn(c.points, CREASE_K, rows=rows)
+    h = det.params.spacing
+    got = three_plane_fit(c.points, det.normals, rows, nbrs, h, 0.6 * h)
+    ref = three_plane_fit_reference(c.points, det.normals, rows, nbrs, h, 0.6 * h)
+    np.testing.assert_array_equal(got[0], ref[0])
+    np.testing.assert_array_equal(got[1], ref[1])
+    assert got[0].any()
