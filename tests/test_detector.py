@@ -49,8 +49,14 @@ def test_cube_edges_and_corners_are_found(cube, cube_result):
     # (PCEDNet's tables); a clean cube is the easiest CAD shape there is.
     s = score(cube_result.labels != 0, cube.feature)
     assert s["f1"] >= 0.7, s
+    # The corners' points within the defaults' band (crease_band) of an edge: crease_corners gives a
+    # corner the band width of its edges, so the rest of the 0.03-box around a vertex (up to 1.4
+    # spacings from both edges) is no longer a blob of features.
     corners = (np.abs(np.abs(cube.points) - 0.5) < 0.03).all(axis=1)
-    assert (cube_result.labels[corners] != 0).mean() > 0.8
+    edge = 0.5 - np.sort(np.abs(cube.points), axis=1)[:, 1]
+    on_band = corners & (edge <= cube_result.params.crease_band * cube_result.params.spacing)
+    assert on_band.sum() >= 10
+    assert (cube_result.labels[on_band] != 0).mean() > 0.8
 
 
 def test_small_noise_leaves_the_cube_result_close(cube, cube_result):

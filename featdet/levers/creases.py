@@ -1,3 +1,4 @@
+# Long file: the crease rules (two planes, three planes at a corner, the quadric, the support) share their plane fits, constants and one neighbour query; each keeps its reference beside it
 """Creases located by two planes: the band of a sharp edge measured from its line.
 
 The saliency δ ranks points by how far their ball's centroid lies off their tangent
