@@ -138,9 +138,9 @@ def _weighted_plane(nb: np.ndarray, w: np.ndarray, scale: float):
     return vec[:, :, 0], c, np.where(val[:, 1] >= CREASE_MIN_WIDTH ** 2 * scale ** 2, rms, np.inf)
 
 
-def _line_distance(n1, c1, n2, c2):
-    """Distance of the origin to the intersection line of the planes (n1, c1), (n2, c2),
-    each (C, 3); inf where the planes are (nearly) parallel."""
+def _line_foot(n1, c1, n2, c2):
+    """The point of the intersection line of planes (n1, c1), (n2, c2) nearest to the origin (C, 3)
+    and whether the planes meet (C,) (not parallel)."""
     u = np.cross(n1, n2)
     norm = np.linalg.norm(u, axis=1)
     ok = norm > 1e-6
@@ -150,7 +150,13 @@ def _line_distance(n1, c1, n2, c2):
     x0 = np.zeros_like(n1)
     if ok.any():
         x0[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
-    # x0 is the point of the line nearest to the origin (it is orthogonal to u).
+    return x0, ok
+
+
+def _line_distance(n1, c1, n2, c2):
+    """Distance of the origin to the intersection line of the planes (n1, c1), (n2, c2),
+    each (C, 3); inf where the planes are (nearly) parallel."""
+    x0, ok = _line_foot(n1, c1, n2, c2)
     return np.where(ok, np.linalg.norm(x0, axis=1), np.inf)
 
 
@@ -306,27 +312,12 @@ def _planes_by_normals(nb, nn, seeds, spacing):
     d = np.stack([np.einsum("cki,ci->ck", nn, m) for m in seeds], -1)
     g, pure = d.argmax(-1), d.max(-1) >= np.cos(CREASE_PURITY)
     planes = [_weighted_plane(nb, ((g == j) & pure).astype(np.float64), spacing) for j in range(len(seeds))]
-    for _ in range(CREASE_REFITS + 1):
+    for refit in range(CREASE_REFITS + 1):  # the last pass only reads the final planes' distances
         dist = np.stack([np.abs(np.einsum("cki,ci->ck", nb - c[:, None, :], n)) for n, c, _ in planes], -1)
         g = dist.argmin(-1)
-        if _ < CREASE_REFITS:
+        if refit < CREASE_REFITS:
             planes = [_weighted_plane(nb, (g == j).astype(np.float64), spacing) for j in range(len(seeds))]
     return planes, g, dist.min(-1)
-
-
-def _line_foot(n1, c1, n2, c2):
-    """The point of the intersection line of planes (n1, c1), (n2, c2) nearest to the origin (C, 3)
-    and whether the planes meet (C,) (not parallel)."""
-    u = np.cross(n1, n2)
-    norm = np.linalg.norm(u, axis=1)
-    ok = norm > 1e-6
-    u = u / np.where(ok, norm, 1.0)[:, None]
-    a = np.stack([n1, n2, u], axis=1)
-    b = np.stack([np.einsum("ci,ci->c", n1, c1), np.einsum("ci,ci->c", n2, c2), np.zeros(len(n1))], axis=1)
-    x0 = np.zeros_like(n1)
-    if ok.any():
-        x0[ok] = np.linalg.solve(a[ok], b[ok][:, :, None])[:, :, 0]
-    return x0, ok
 
 
 def three_plane_fit(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray,
