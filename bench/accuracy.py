@@ -125,6 +125,7 @@ MORE_ABLATION = {
     "- second scale (scale_noise 0)": {"scale_noise": 0.0},
     "- noise margin (0)": {"noise_margin": 0.0},
     "+ radius 2": {"radius": 2.0},
+    "+ filter height reach (filter_reach noise; docs/method.md, ninth pass)": {"filter_reach": "noise"},
 }
 METRICS = ["precision", "recall", "iou", "f1", "mcc"]
 

@@ -52,6 +52,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "auto_alpha_factor": 1.25,
         "denoise": 0.0,
         "denoise_mode": "clip",
+        "filter_reach": "off",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -105,6 +106,10 @@ PRESETS["default"] = {
     # planes (featdet/levers/denoise.py); the detection then runs on the filtered cloud
     # with its own noise estimate (the clean path where it reads no noise).
     "denoise_mode": "normal_filter",
+    # ...whose position update reads only the neighbours within the clip's limit (denoise x the
+    # noise) of the point's filtered tangent plane: a nearby sheet whose aligned normals agree
+    # (a thin wall's far face) no longer pulls it off its face (docs/method.md, ninth pass).
+    "filter_reach": "off",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -287,6 +292,14 @@ class DetectParams(BaseModel):
         "(the clip factor is then unused); it falls back to 'clip' when the normals scatter more "
         "than sin(15 deg) (too noisy to keep a 30-degree crease's faces apart).",
         examples=["normal_filter"],
+    )
+    filter_reach: Literal["noise", "off"] = Field(
+        PRESETS["default"]["filter_reach"],
+        description="With denoise_mode='normal_filter': 'noise' = the position update moves a point "
+        "only towards the neighbours within denoise x the estimated noise of its filtered tangent "
+        "plane (what noise can give a point of its own face; a thin wall's far face, whose aligned "
+        "normals agree, is left out); 'off' = every neighbour the normal weight admits.",
+        examples=["noise"],
     )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
@@ -523,6 +536,7 @@ class ResolvedParams:
     auto_alpha_factor: float
     denoise: float
     denoise_mode: str
+    filter_reach: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str

@@ -374,7 +374,8 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         return points, tree, knn_idx, None
     scatter = None
     if params.denoise_mode == "normal_filter":
-        work, scatter = gated_normal_filter(points, knn_idx)  # None: normals too noisy to filter; clip
+        reach = filter_reach(params, stats)
+        work, scatter = gated_normal_filter(points, knn_idx, reach=reach)  # None: normals too noisy to filter; clip
         if work is not None:
             return work, (None if tree is None else build_tree(work)), None, scatter  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
@@ -382,6 +383,13 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
     return work, work_tree, knn_idx, scatter
+
+
+def filter_reach(params: DetectParams, stats: CloudStats) -> float | None:
+    """``filter_reach='noise'``: the largest height above a point's filtered tangent plane at
+    which the filter's position update reads a neighbour, the clip's limit ``denoise`` × σ̂
+    (:func:`featdet.levers.denoise.filter_iterations`); None: no limit."""
+    return params.denoise * stats.noise if params.filter_reach == "noise" else None
 
 
 def filtered_stats(work: np.ndarray, params: DetectParams, stats: CloudStats, work_tree=None):

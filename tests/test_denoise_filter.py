@@ -9,7 +9,8 @@ import pytest
 import featdet
 from featdet import synthetic
 from featdet.errors import ParameterError
-from featdet.levers.denoise import (SEPARABLE_SCATTER, clipped_projection, local_planes, normal_filtered,
+from featdet.levers.denoise import (SEPARABLE_SCATTER, clipped_projection, gated_normal_filter, local_planes,
+                                    normal_filtered,
                                     normal_scatter)
 from featdet.neighbors import knn
 from featdet.params import PRESETS, parse_params
@@ -139,3 +140,70 @@ def test_normal_scatter_of_a_large_cloud_reads_an_even_sample(monkeypatch):
     full = normal_scatter(nr, rows)
     monkeypatch.setattr(dn, "NOISE_SAMPLE", 1500)  # every 4th row
     assert dn.normal_scatter(nr, rows) == pytest.approx(full, rel=0.05)
+
+
+def _noisy_wall(gap: float, sigma: float, n: int = 3000, seed: int = 5):
+    """Two parallel sheets z = 0 and z = gap (spacing units: each sheet holds n points on the
+    unit square, spacing h = 1/sqrt(n)), with Gaussian noise sigma (× h) along z."""
+    rng = np.random.default_rng(seed)
+    h = 1.0 / np.sqrt(n)
+    xy = rng.random((2 * n, 2))
+    side = np.repeat([0.0, 1.0], n)
+    clean = np.c_[xy, side * gap * h]
+    noisy = clean + np.c_[np.zeros((2 * n, 2)), rng.normal(0.0, sigma * h, 2 * n)]
+    inner = ((xy > 0.1) & (xy < 0.9)).all(axis=1)
+    return clean, noisy, inner, h
+
+
+def test_filter_reach_keeps_a_thin_walls_faces_apart():
+    # A wall 2.5 spacings thick at noise 0.3 spacings (the gate admits it: sigma_r ~0.23): the
+    # 17 nearest neighbours hold both faces, whose (sign-aligned) normals agree, so without a
+    # height limit the position update pulls each face towards the other (measured: the gap
+    # 2.5 -> 2.1 spacings, no noise removed); with the clip's limit (4 sigma) each point reads
+    # only its own face (measured: error 0.10 spacings instead of 0.23, the gap kept).
+    clean, noisy, inner, h = _noisy_wall(2.5, 0.3)
+    rows = knn(noisy, 17)
+    free, _ = gated_normal_filter(noisy, rows)
+    held, _ = gated_normal_filter(noisy, rows, reach=4 * 0.3 * h)
+    assert free is not None and held is not None  # the gate admits the wall
+    err_free = np.abs(free[inner, 2] - clean[inner, 2]).mean() / h
+    err_held = np.abs(held[inner, 2] - clean[inner, 2]).mean() / h
+    noise = np.abs(noisy[inner, 2] - clean[inner, 2]).mean() / h
+    assert err_held < 0.6 * noise  # the filter still denoises each face
+    assert err_held < 0.7 * err_free
+    # The faces stay apart: the mean gap is kept within a tenth of a spacing (not without).
+    def gap(q):
+        return (q[inner & (clean[:, 2] > 0), 2].mean() - q[inner & (clean[:, 2] == 0), 2].mean()) / h
+
+    assert abs(gap(held) - 2.5) < 0.1
+    assert gap(free) < 2.5 - 0.2
+
+
+def test_filter_reach_is_inert_on_one_flat_face():
+    # On a single noisy plane every neighbour lies within 4 sigma of a point's plane but for
+    # a few tails: the limit changes the result by a small fraction of the noise.
+    rng = np.random.default_rng(2)
+    n = 3000
+    h = 1.0 / np.sqrt(n)
+    p = np.c_[rng.random((n, 2)), rng.normal(0.0, 0.3 * h, n)]
+    rows = knn(p, 17)
+    free, _ = gated_normal_filter(p, rows, max_scatter=None)
+    held, _ = gated_normal_filter(p, rows, max_scatter=None, reach=4 * 0.3 * h)
+    assert np.abs(held[:, 2] - free[:, 2]).mean() < 0.05 * 0.3 * h
+    assert np.abs(held[:, 2]).mean() < 0.5 * np.abs(p[:, 2]).mean()
+
+
+def test_filter_reach_option_changes_only_filtered_clouds():
+    from featdet.stages import filter_reach
+    from featdet.stages import CloudStats
+
+    assert PRESETS["paper"]["filter_reach"] == "off"
+    on = parse_params({"filter_reach": "noise"})
+    assert filter_reach(on, CloudStats(spacing=1.0, noise=0.25)) == pytest.approx(on.denoise * 0.25)
+    assert filter_reach(parse_params({"filter_reach": "off"}), CloudStats(spacing=1.0, noise=0.25)) is None
+    with pytest.raises(ParameterError):
+        parse_params({"filter_reach": "yes"})
+    clean = synthetic.cube(3000, seed=1)  # noise-free: nothing is filtered, the labels agree
+    a = featdet.detect(clean.points, {"filter_reach": "noise"})
+    b = featdet.detect(clean.points, {"filter_reach": "off"})
+    np.testing.assert_array_equal(a.labels, b.labels)

@@ -86,6 +86,16 @@ def test_tiled_normal_filter_gives_the_untiled_labels(filtered_cloud):
     _same(untiled, tiled)
 
 
+def test_tiled_normal_filter_with_a_height_reach(filtered_cloud):
+    # filter_reach='noise': the tiles' position update reads the untiled run's limit (denoise x
+    # the input's noise), so the labels are still the untiled run's.
+    pts, _ = filtered_cloud
+    params = {"filter_reach": "noise"}
+    untiled = featdet.detect(pts, params)
+    tiled = featdet.detect(pts, {**params, "tile_points": 2_000}, map_tiles=map)
+    _same(untiled, tiled)
+
+
 def test_given_statistics_clip_tiled_or_not(filtered_cloud):
     # Given statistics are used as given (a part of a cloud, with the whole's): the part
     # clips, since the filter's scales and the filtered cloud's statistics would be its own.

@@ -176,9 +176,11 @@ def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int =
 
 def gated_normal_filter(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int = NORMAL_ITERS,
                         position_iters: int = POSITION_ITERS,
-                        max_scatter: float | None = SEPARABLE_SCATTER) -> tuple[np.ndarray | None, float | None]:
+                        max_scatter: float | None = SEPARABLE_SCATTER,
+                        reach: float | None = None) -> tuple[np.ndarray | None, float | None]:
     """:func:`normal_filtered` and the gate's value σ_r (:func:`normal_scatter` of the PCA
-    normals; None when there is nothing to filter), which the result's diagnostics report."""
+    normals; None when there is nothing to filter), which the result's diagnostics report.
+    ``reach``: see :func:`filter_iterations`."""
     p = np.asarray(points, dtype=np.float64).copy()
     n, k = knn_idx.shape
     if k < 3 or n == 0:
@@ -188,14 +190,22 @@ def gated_normal_filter(points: np.ndarray, knn_idx: np.ndarray, normal_iters: i
     sigma_r = normal_scatter(nrm, knn_idx)
     if max_scatter is not None and sigma_r > max_scatter:
         return None, sigma_r
-    return filter_iterations(p, knn_idx, nrm, sigma_s, sigma_r, normal_iters, position_iters), sigma_r
+    return filter_iterations(p, knn_idx, nrm, sigma_s, sigma_r, normal_iters, position_iters, reach), sigma_r
 
 
 def filter_iterations(p: np.ndarray, knn_idx: np.ndarray, nrm: np.ndarray, sigma_s: float, sigma_r: float,
-                      normal_iters: int = NORMAL_ITERS, position_iters: int = POSITION_ITERS) -> np.ndarray:
+                      normal_iters: int = NORMAL_ITERS, position_iters: int = POSITION_ITERS,
+                      reach: float | None = None) -> np.ndarray:
     """Steps 2 and 3 of :func:`normal_filtered` with its scales σ_s and σ_r given (a tiled
     run computes them over the whole cloud): the PCA normals ``nrm`` filtered, then the
     points ``p`` moved (``p`` itself is returned when a scale is 0: nothing to filter).
+
+    ``reach`` (a length, ``filter_reach``): the position update reads only the neighbours
+    within ``reach`` of the point's own filtered tangent plane. The sign-aligned normals of
+    a thin wall's two faces (or of two sheets of a part a few spacings apart) agree, so the
+    range weight alone lets the far sheet pull the point off its face; a neighbour on the
+    point's own face lies within what noise can give it (the caller passes the clip's limit,
+    ``denoise`` × σ̂). None: every neighbour (the sixth pass's filter).
 
     Point i's result reads the rows of the points up to ``normal_iters + position_iters``
     hops from it in the kNN graph (and the positions one hop further): a tile whose halo
@@ -222,7 +232,10 @@ def filter_iterations(p: np.ndarray, knn_idx: np.ndarray, nrm: np.ndarray, sigma
             own = nrm[s : s + step]
             nj = _aligned(nrm, rows, own)
             wr = np.exp(-0.5 * ((nj - own[:, None, :]) ** 2).sum(axis=2) / sigma_r**2)
-            h = np.einsum("ckj,ckj->ck", nj, p[rows] - p[s : s + step, None, :])
+            offset = p[rows] - p[s : s + step, None, :]
+            h = np.einsum("ckj,ckj->ck", nj, offset)
+            if reach is not None:  # the point itself (height 0) always stays
+                wr = wr * (np.abs(np.einsum("cj,ckj->ck", own, offset)) <= reach)
             new[s : s + step] = p[s : s + step] + np.einsum("ck,ckj->cj", wr * h, nj) / wr.sum(axis=1, keepdims=True)
         p = new
     return p

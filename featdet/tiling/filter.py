@@ -57,7 +57,8 @@ class FilterTask:
     """A filter tile: its points (core + halo, ascending cloud ids) and what to compute.
 
     ``scales`` None: pass 1 (σ_s and σ_r's values; ``sample``: indices into ``points`` of
-    the sampled core points); else (σ_s, σ_r): pass 2, the filtered core positions.
+    the sampled core points); else (σ_s, σ_r, reach): pass 2, the filtered core positions
+    (reach: :func:`featdet.stages.filter_reach`, None without a limit).
     """
 
     index: int
@@ -67,7 +68,7 @@ class FilterTask:
     hi: np.ndarray
     halo: float
     params: DetectParams
-    scales: tuple[float, float] | None = None
+    scales: tuple[float, float, float | None] | None = None
     sample: np.ndarray | None = None
 
 
@@ -115,7 +116,8 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
         sampled = inverse[task.sample] if task.sample is not None else np.zeros(0, dtype=np.int64)
         diffs = neighbour_differences(nrm, rows[sampled], nrm[sampled])
         return FilterResult(task.index, kth=kth_distances(points, rows)[core], differences=diffs, hops_reach=far)
-    moved = filter_iterations(points.copy(), rows, nrm, *task.scales)
+    sigma_s, sigma_r, height_reach = task.scales
+    moved = filter_iterations(points.copy(), rows, nrm, sigma_s, sigma_r, reach=height_reach)
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return FilterResult(task.index, points=back[task.core], hops_reach=far)
@@ -143,12 +145,14 @@ def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result)
 
 
 def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float,
-                        progress: Progress | None = None, at: float = 0.0) -> tuple[np.ndarray | None, dict]:
+                        progress: Progress | None = None, at: float = 0.0,
+                        height_reach: float | None = None) -> tuple[np.ndarray | None, dict]:
     """:func:`featdet.levers.denoise.normal_filtered` of the whole cloud ``points``, in the
     tiles ``cells`` through ``map_tiles``: the filtered points (cloud order), or None when
     the gate declines (σ_r > sin 15°: the detection clips). Also a dict of figures (σ_s,
     σ_r, reruns) for the log. ``spacing`` (the input's) sizes the first halos; ``progress``
-    is called as ``("filter", at)`` after each tile (a caller's cancel checks come there).
+    is called as ``("filter", at)`` after each tile (a caller's cancel checks come there);
+    ``height_reach``: the position update's height limit (:func:`featdet.stages.filter_reach`).
     """
     n = points.shape[0]
     perm = spatial_order(points)
@@ -186,7 +190,7 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
 
     reach = []
     info["reruns"] += _run_pass(points, cells, first_filter_halo(params, spacing, HOPS), params, map_tiles,
-                                (sigma_s, sigma_r), None, lambda ids, res: (filtered(ids, res),
+                                (sigma_s, sigma_r, height_reach), None, lambda ids, res: (filtered(ids, res),
                                                                            reach.append(res.hops_reach)))
     info["hops_reach"] = max(reach, default=0.0)
     return work, info

@@ -431,11 +431,13 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
     untiled run's: (points, cells, stats, moved), the input's when the gate declines (the
     tiles then clip). ``moved``: the largest displacement of a point by the filter."""
+    from ..stages import filter_reach
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
 
     t = time.perf_counter()
-    work, info = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE)
+    work, info = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE,
+                                     filter_reach(params, stats))
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
