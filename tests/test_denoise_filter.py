@@ -9,6 +9,7 @@ import pytest
 import featdet
 from featdet import synthetic
 from featdet.errors import ParameterError
+from featdet.metrics import score
 from featdet.levers.denoise import (SEPARABLE_SCATTER, clipped_projection, gated_normal_filter, local_planes,
                                     normal_filtered,
                                     normal_scatter)
@@ -100,8 +101,8 @@ def test_detection_on_the_filtered_crease(noisy_crease):
     c, _ = noisy_crease
     r = featdet.detect(c.points)
     assert "filtered_stats" in r.timings and r.diagnostics["noise_spacings"] > 0.1
-    f = featdet.metrics.score(r.labels != 0, c.feature)["f1"]
-    clip = featdet.metrics.score(featdet.detect(c.points, {"denoise_mode": "clip"}).labels != 0, c.feature)["f1"]
+    f = score(r.labels != 0, c.feature)["f1"]
+    clip = score(featdet.detect(c.points, {"denoise_mode": "clip"}).labels != 0, c.feature)["f1"]
     assert f >= 0.6 and f >= clip - 0.05
 
 
