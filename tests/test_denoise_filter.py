@@ -9,10 +9,10 @@ import pytest
 import featdet
 from featdet import synthetic
 from featdet.errors import ParameterError
-from featdet.metrics import score
 from featdet.levers.denoise import (SEPARABLE_SCATTER, clipped_projection, gated_normal_filter, local_planes,
                                     normal_filtered,
                                     normal_scatter)
+from featdet.metrics import score
 from featdet.neighbors import knn
 from featdet.params import PRESETS, parse_params
 
