@@ -269,11 +269,13 @@ def markdown(result: dict) -> str:
 NOTES = [
     "### Notes",
     "",
-    "- Target of issue 15: peak ≤ 2.5 GB per worker (aim ≤ 2.2 GB). The job's worker peaks at 1.99 GB "
-    "(10⁹ bytes; 1.85 GiB), the tile worker at 0.74 GB. An earlier run of the same code (`1fa80d9`, "
-    "load 2.88 → 5.43): 1.98 GB and 0.73 GB, 354 s wall, 115 + 152 CPU s (job + tiles); this one ran "
-    "at load 7.4 → 5.8, hence its wall. Before this round (2026-12-18, `abef85a`, load 3.71 → 5.21): "
-    "2.61 GB (2.43 GiB) and 0.92 GB, 255 s wall, 90 + 163 CPU s.",
+    "- Target of issue 15: peak ≤ 2.5 GB per worker (aim ≤ 2.2 GB). 2026-12-24, AMD EPYC VM, idle: "
+    "the job's worker peaked at 2.47 GB (10⁹ bytes) and the tile worker at 0.70 GB, 96 s wall, at "
+    "`f6e3af4`; the previous main (`978781b`) on the same VM right after: 2.92 GB and 1.26 GB, 209 s "
+    "wall (load 1.3 → 2.8). The same `978781b`-era code had peaked at 1.99 GB and 0.74 GB on the "
+    "Xeon VM of 2026-12-18 (`d3db52f`, load 7.4 → 5.8; `1fa80d9`: 1.98 GB): the host moves this "
+    "peak by ~0.5–0.9 GB, so the margin under 2.5 GB is thin. Before that round (2026-12-18, "
+    "`abef85a`): 2.61 GB and 0.92 GB.",
     "- The workers declare `MEMORY=2.5e9` (`--memory-resource`, issue 15's budget, ~3/4 of their "
     "`--memory-limit` 3.3GB as the README advises; before: 100 GB, since the tiled estimate was 11.7 GB). "
     "The job reserves its estimate (`service/memory.py`, `tiled_job_bytes`: 2.42 GB at 20M points), each "
