@@ -561,8 +561,7 @@ def crease_bands(points: np.ndarray, normals: np.ndarray, delta: np.ndarray, fea
         if corners and not crease.all():
             rest = np.flatnonzero(~crease)
             corner, near = three_plane_fit(points, normals, window[rest], nbrs[at[rest], :CREASE_K], spacing, band)
-            out = out.copy()
-            out[window[rest][corner]] = near[corner]
+            out[window[rest][corner]] = near[corner]  # out: crease_labels' own copy
     if below.size:
         at = np.searchsorted(rows, below)
         crease, angle, distance = two_plane_fit(points, normals, below, np.ascontiguousarray(nbrs[at, :neighbours]),
