@@ -377,6 +377,11 @@ class LocalProcessExecutor(Supervised):
         try:  # the Process kept when the worker became warm, else the pool's own
             procs = getattr(slot.pool, "_processes", None) or {}
             proc = slot.process or (procs.get(slot.pid) if slot.pid is not None else None)
+            # The broken pool's manager thread joins its processes too, and two threads
+            # polling one forkserver Process race for its status (the loser reads EOF and
+            # records 255): let that thread finish first, then read the status it cached.
+            if slot.pool is not None:
+                slot.pool.shutdown(wait=True, cancel_futures=True)
             if proc is not None:
                 proc.join(timeout=1.0)
                 code = proc.exitcode

@@ -121,3 +121,28 @@ def test_death_message_names_the_kill_after_the_pool_dropped_its_process():
     assert "killed by SIGKILL" in message and "submit it again" in message
     unknown = LocalProcessExecutor._death_message(_Slot(index=0, pid=proc.pid))
     assert "it may have run out of memory" in unknown
+
+
+def test_death_message_reads_the_kill_while_the_broken_pool_joins_its_worker():
+    # The broken pool's manager thread joins the dead worker too; two threads polling one
+    # forkserver Process race, and the loser would record exit status 255 (about one kill
+    # in 200 here: repeated, so that a regression shows).
+    import os
+    import signal
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    from service.executor import LocalProcessExecutor, _Slot, default_mp_context
+
+    ctx = default_mp_context()
+    for _ in range(40):
+        pool = ProcessPoolExecutor(1, mp_context=ctx)
+        pid = pool.submit(os.getpid).result(timeout=60)
+        proc = pool._processes[pid]
+        running = pool.submit(time.sleep, 60)
+        time.sleep(0.05)
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(BrokenProcessPool):
+            running.result(timeout=30)
+        message = LocalProcessExecutor._death_message(_Slot(index=0, pool=pool, pid=pid, process=proc))
+        assert "killed by SIGKILL" in message, message
