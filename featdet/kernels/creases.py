@@ -1,12 +1,18 @@
-"""Two-plane fits and quadric residuals of kNN patches (behind featdet.levers.creases).
+"""Two- and three-plane fits and quadric residuals of kNN patches (behind featdet.levers.creases).
 
-The same computation as :func:`featdet.levers.creases.two_plane_fit` and
+The same computation as :func:`featdet.levers.creases.two_plane_fit`,
+:func:`~featdet.levers.creases.three_plane_fit` and
 :func:`~featdet.levers.creases.quadric_residuals` (the NumPy reference), one row per
-iteration in parallel, without the (rows, K, 3) temporaries: two-means on the unit
+iteration in parallel, without the (rows, K, 3) temporaries: k-means on the unit
 normals, the faces' least-squares planes (3x3 Jacobi eigen-decomposition instead of
 LAPACK's), the refits by distance to the planes, and the 6-term quadric height field
 solved by Gaussian elimination with partial pivoting. Values equal the reference's up
-to round-off (tests/test_creases.py).
+to round-off (tests/test_creases.py, tests/test_corners.py).
+
+The three-plane kernel returns only decisions, so it flags (``unsure``) every row where
+round-off could tip one: a choice between near-equal candidates (a seed, a group, a
+plane), or a comparison within the margins below of its threshold; the caller takes
+the reference's decisions there, and both backends label alike.
 """
 
 from __future__ import annotations
@@ -23,6 +29,20 @@ from .eigen import _jacobi3
 #: largest, at or below which a row is left to the NumPy reference (``unsure``): its normal
 #: is not determined beyond round-off (a face of one or two points, or along a line).
 UNSURE_GAP = 1e-8
+#: Margins of the three-plane kernel's decisions, beyond the difference round-off makes between
+#: it and the reference: for dot products of unit normals; for lengths, relative to the patch's
+#: radius (planes whose eigenvalue gap passes UNSURE_GAP are known to ~1e-8 of it); for angles,
+#: in degrees.
+TIE_DOT = 1e-10
+TIE_LENGTH = 1e-6
+TIE_ANGLE = 1e-5
+#: Ties (near-equal candidates) one run of the three-plane kernel follows, and runs over their
+#: alternatives per row, beyond which the row is left to the reference.
+MAX_TIES = 6
+MAX_RUNS = 16
+#: Seeds whose normals differ by at most this (each coordinate) are one alternative: they shift
+#: every product downstream by ~1e-12, well within TIE_DOT.
+SEED_MERGE = 1e-12
 
 
 @njit(inline="always", **_JIT)
@@ -41,9 +61,9 @@ def _sorted_eig(a, v, order):
 
 
 @njit(inline="always", **_JIT)
-def _plane(nb, w, k, min_width2, a, v, order, out):
-    """Plane of the points nb[t] with w[t] (0/1), as creases._weighted_plane: out = (normal
-    (3), centroid (3), rms); rms inf where the second eigenvalue < min_width2."""
+def _moments(nb, w, k, a, out):
+    """Centroid (into out[3:6]) and covariance (into ``a``) of the points nb[t] with w[t] (0/1),
+    as creases._weighted_plane sums them; returns their count (at least 1)."""
     cnt = 0.0
     cx = cy = cz = 0.0
     for t in range(k):
@@ -69,10 +89,18 @@ def _plane(nb, w, k, min_width2, a, v, order, out):
     a[0, 0], a[0, 1], a[0, 2] = c00 / cnt, c01 / cnt, c02 / cnt
     a[1, 0], a[1, 1], a[1, 2] = c01 / cnt, c11 / cnt, c12 / cnt
     a[2, 0], a[2, 1], a[2, 2] = c02 / cnt, c12 / cnt, c22 / cnt
+    out[3], out[4], out[5] = cx, cy, cz
+    return cnt
+
+
+@njit(inline="always", **_JIT)
+def _plane(nb, w, k, min_width2, a, v, order, out):
+    """Plane of the points nb[t] with w[t] (0/1), as creases._weighted_plane: out = (normal
+    (3), centroid (3), rms); rms inf where the second eigenvalue < min_width2."""
+    cnt = _moments(nb, w, k, a, out)
     _sorted_eig(a, v, order)
     i0 = order[0]
     out[0], out[1], out[2] = v[0, i0], v[1, i0], v[2, i0]
-    out[3], out[4], out[5] = cx, cy, cz
     rms = math.sqrt(max(a[i0, i0], 0.0))
     out[6] = rms if a[order[1], order[1]] >= min_width2 else np.inf
     return cnt < 3.0 or _close(a[i0, i0], a[order[1], order[1]], a[order[2], order[2]])
@@ -195,6 +223,327 @@ def two_plane_rows(points, normals, rows, nbr, spacing, cos_pure, iterations, re
                 distance[s] = math.sqrt(x * x + y * y + z * z)
             else:
                 distance[s] = np.inf
+
+
+@njit(inline="always", **_JIT)
+def _dot_rows(x, t, y, j):
+    return x[t, 0] * y[j, 0] + x[t, 1] * y[j, 1] + x[t, 2] * y[j, 2]
+
+
+@njit(inline="always", **_JIT)
+def _same_row(x, t, y, j, n):
+    for c in range(n):
+        if x[t, c] != y[j, c]:
+            return False
+    return True
+
+
+@njit(inline="always", **_JIT)
+def _seed_candidates(nn, k, key, tol, cand):
+    """The rows of ``nn`` the reference may take as the seed of smallest ``key``: the smallest
+    (first on ties) and every other within ``tol`` of it, those whose normals are within
+    SEED_MERGE of one before them left out (an alternative the margins downstream cannot tell
+    apart). Their count, negative when normals other than equal ones were left out."""
+    best = 0
+    for t in range(1, k):
+        if key[t] < key[best]:
+            best = t
+    cand[0] = best
+    n = 1
+    fuzzy = False
+    for t in range(k):
+        if t != best and key[t] - key[best] <= tol:
+            new = True
+            for c in range(n):
+                j = cand[c]
+                close = (abs(nn[t, 0] - nn[j, 0]) <= SEED_MERGE and abs(nn[t, 1] - nn[j, 1]) <= SEED_MERGE
+                         and abs(nn[t, 2] - nn[j, 2]) <= SEED_MERGE)
+                if close:
+                    fuzzy = fuzzy or not _same_row(nn, t, nn, j, 3)
+                    new = False
+                    break
+            if new:
+                cand[n] = t
+                n += 1
+    return -n if fuzzy else n
+
+
+@njit(inline="always", **_JIT)
+def _group_candidates(val, exact, rows, n, largest, tol, cand):
+    """The groups the reference may give one neighbour, the largest (``largest``) or smallest
+    of ``val`` (3,): the kernel's (first on ties), then every other within ``tol`` of it but
+    those equal by construction to one before them (``exact`` candidates whose first ``n``
+    entries of ``rows`` are equal: equal values on both backends, so the first is taken).
+    Their count."""
+    best = 0
+    for j in range(1, 3):
+        if (val[j] > val[best]) if largest else (val[j] < val[best]):
+            best = j
+    cand[0] = best
+    m = 1
+    for j in range(3):
+        if j != best and abs(val[j] - val[best]) <= tol:
+            twin = False
+            for i in range(j):
+                twin = twin or (exact[i] and exact[j] and _same_row(rows, i, rows, j, n))
+            if not twin:
+                cand[m] = j
+                m += 1
+    return m
+
+
+#: Planes of two-point faces one row may take from LAPACK (``known``): each a covariance (6),
+#: its eigenvector of the smallest eigenvalue (3) and its two smallest eigenvalues (2).
+KNOWN_SLOTS = 8
+KNOWN_WIDTH = 11
+
+
+@njit(inline="always", **_JIT)
+def _fit_face(nb, w, k, min_width2, a3, v3, order, p, known, nknown, need):
+    """_plane of the points with w into ``p``, and whether it is the reference's: returns
+    (status, exact).
+
+    A face of none or one point has a zero covariance, whose eigenvectors both backends take
+    as the identity (the plane x = 0 through its centroid); a face of two points a covariance
+    of rank one summed as the reference sums it (two terms), whose plane LAPACK chooses: it is
+    taken from ``known`` (status 2 and its covariance in ``need`` when not there). Either is
+    then the reference's bit for bit (``exact``). Otherwise status 1 where the plane is not
+    determined beyond round-off (:func:`_close`, or the second eigenvalue at ``min_width2``), 0
+    where it is the reference's up to round-off."""
+    cnt = _moments(nb, w, k, a3, p)
+    if cnt == 2.0:
+        for e in range(nknown):
+            if (known[e, 0] == a3[0, 0] and known[e, 1] == a3[0, 1] and known[e, 2] == a3[0, 2]
+                    and known[e, 3] == a3[1, 1] and known[e, 4] == a3[1, 2] and known[e, 5] == a3[2, 2]):
+                p[0], p[1], p[2] = known[e, 6], known[e, 7], known[e, 8]
+                p[6] = math.sqrt(max(known[e, 9], 0.0)) if known[e, 10] >= min_width2 else np.inf
+                return 0, True
+        need[0], need[1], need[2] = a3[0, 0], a3[0, 1], a3[0, 2]
+        need[3], need[4], need[5] = a3[1, 1], a3[1, 2], a3[2, 2]
+        return 2, False
+    _sorted_eig(a3, v3, order)
+    i0, i1, i2 = order[0], order[1], order[2]
+    p[0], p[1], p[2] = v3[0, i0], v3[1, i0], v3[2, i0]
+    p[6] = math.sqrt(max(a3[i0, i0], 0.0)) if a3[i1, i1] >= min_width2 else np.inf
+    if cnt < 2.0:
+        return 0, True
+    l0, l1, l2 = a3[i0, i0], a3[i1, i1], a3[i2, i2]
+    unsure = _close(l0, l1, l2) or abs(l1 - min_width2) <= UNSURE_GAP * max(abs(l2), 1e-300)
+    return (1 if unsure else 0), False
+
+
+@njit(inline="always", **_JIT)
+def _branch(q, ncand, choice, alts, nfixed):
+    """The alternative a run takes at its q-th tie of ``ncand`` candidates: the one ``choice``
+    prescribes for the first ``nfixed`` ties, else the first (recorded for the next runs)."""
+    if q < nfixed:
+        return choice[q]
+    choice[q] = 0
+    alts[q] = ncand
+    return 0
+
+
+@njit(**_JIT)
+def _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits, min_points, flatness, off_plane,
+                min_angle, min_width2, presence, tol, choice, alts, nfixed, known, nknown, need, key, cand, g, w,
+                seed, exact, pl, pexact, val, dmin, cnt, a3, v3, order):
+    """One run of three_plane_fit on one row (offsets ``nb``, normals ``nn``, the point's normal
+    ``own``), taking at each tie (near-equal candidates) the alternative ``choice`` gives
+    (:func:`_branch`). Returns (status, corner, near, number of ties): status 0 when sure, 2
+    when a two-point face's plane is needed (:func:`_fit_face`), 1 where a plane is
+    undetermined, a run meets more than len(choice) ties, or a value lies within its margin of
+    a threshold that matters."""
+    q = 0
+    maxq = choice.size
+    # Seeds: the normal furthest from the point's, the one furthest from it, the one furthest from both.
+    for t in range(k):
+        key[t] = nn[t, 0] * own[0] + nn[t, 1] * own[1] + nn[t, 2] * own[2]
+    for j in range(3):
+        if j == 1:
+            for t in range(k):
+                key[t] = _dot_rows(nn, t, seed, 0)
+        elif j == 2:
+            for t in range(k):
+                key[t] = max(key[t], _dot_rows(nn, t, seed, 1))
+        n = _seed_candidates(nn, k, key, TIE_DOT, cand)
+        exact[j] = n > 0  # a copy of an input normal, unless near-equal ones were merged
+        n = abs(n)
+        pick = 0
+        if n > 1:
+            if q == maxq:
+                return 1, False, False, q
+            pick = _branch(q, n, choice, alts, nfixed)
+            q += 1
+        for c in range(3):
+            seed[j, c] = nn[cand[pick], c]
+    for it in range(iterations + 1):  # the last pass only assigns the groups
+        for t in range(k):
+            for j in range(3):
+                val[j] = _dot_rows(nn, t, seed, j)
+            n = _group_candidates(val, exact, seed, 3, True, TIE_DOT, cand)
+            pick = 0
+            if n > 1:
+                if q == maxq:
+                    return 1, False, False, q
+                pick = _branch(q, n, choice, alts, nfixed)
+                q += 1
+            g[t] = cand[pick]
+            if it == iterations:  # pure: within CREASE_PURITY of its group's normal
+                d = val[g[t]]
+                pure = d >= cos_pure
+                if abs(d - cos_pure) <= TIE_DOT:
+                    if q == maxq:
+                        return 1, False, False, q
+                    pure = pure != (_branch(q, 2, choice, alts, nfixed) == 1)
+                    q += 1
+                for j in range(3):
+                    w[j, t] = g[t] == j and pure
+        if it == iterations:
+            break
+        for j in range(3):
+            sx = sy = sz = 0.0
+            exact[j] = True
+            for t in range(k):
+                if g[t] == j:
+                    sx += nn[t, 0]
+                    sy += nn[t, 1]
+                    sz += nn[t, 2]
+                    exact[j] = False  # an empty group's seed is 0 on both backends
+            seed[j, 0], seed[j, 1], seed[j, 2] = _unit3(sx, sy, sz)
+    for _ in range(refits + 1):  # the last pass only reads the final planes' distances
+        for j in range(3):
+            status, pexact[j] = _fit_face(nb, w[j], k, min_width2, a3, v3, order, pl[j], known, nknown, need)
+            if status:
+                return status, False, False, q
+        for t in range(k):
+            for j in range(3):
+                val[j] = _plane_distance(nb, t, pl[j])
+            n = _group_candidates(val, pexact, pl, 6, False, tol, cand)
+            pick = 0
+            if n > 1:
+                if q == maxq:
+                    return 1, False, False, q
+                pick = _branch(q, n, choice, alts, nfixed)
+                q += 1
+            g[t] = cand[pick]
+            dmin[t] = val[g[t]]
+            for j in range(3):
+                w[j, t] = g[t] == j
+    # Each test below is taken at its threshold minus and plus the margin (lo, hi).
+    off = 0.0
+    cnt[:] = 0
+    for t in range(k):
+        off = max(off, dmin[t])
+        cnt[g[t]] += 1
+    ok_lo = off <= off_plane * spacing - tol
+    ok_hi = off <= off_plane * spacing + tol
+    for j in range(3):
+        ok_lo &= cnt[j] >= min_points and pl[j, 6] <= flatness * spacing - tol
+        ok_hi &= cnt[j] >= min_points and pl[j, 6] <= flatness * spacing + tol
+    edge_lo = edge_hi = close_lo = close_hi = False
+    for pair in range(3 if ok_hi else 0):
+        p, r = (0, 1) if pair == 0 else ((0, 2) if pair == 1 else (1, 2))
+        dot = pl[p, 0] * pl[r, 0] + pl[p, 1] * pl[r, 1] + pl[p, 2] * pl[r, 2]
+        ang = math.degrees(math.acos(min(abs(dot), 1.0)))
+        if ang < min_angle - TIE_ANGLE or math.sqrt(1.0 - min(dot * dot, 1.0)) <= 1e-6 + TIE_DOT:
+            continue  # (the reference's planes meet where |n_p x n_r| > 1e-6: at 30 degrees, 0.5)
+        # The line's foot (its point nearest to the row's point): x0 = α n_p + β n_r.
+        d1 = pl[p, 0] * pl[p, 3] + pl[p, 1] * pl[p, 4] + pl[p, 2] * pl[p, 5]
+        d2 = pl[r, 0] * pl[r, 3] + pl[r, 1] * pl[r, 4] + pl[r, 2] * pl[r, 5]
+        gram = 1.0 - dot * dot
+        al = (d1 - d2 * dot) / gram
+        be = (d2 - d1 * dot) / gram
+        x = al * pl[p, 0] + be * pl[r, 0]
+        y = al * pl[p, 1] + be * pl[r, 1]
+        z = al * pl[p, 2] + be * pl[r, 2]
+        on_p = on_r = np.inf
+        for t in range(k):
+            if g[t] == p or g[t] == r:
+                dd = math.sqrt((nb[t, 0] - x) ** 2 + (nb[t, 1] - y) ** 2 + (nb[t, 2] - z) ** 2)
+                if g[t] == p:
+                    on_p = min(on_p, dd)
+                else:
+                    on_r = min(on_r, dd)
+        lo = ang >= min_angle + TIE_ANGLE and max(on_p, on_r) <= presence * spacing - tol
+        hi = max(on_p, on_r) <= presence * spacing + tol
+        foot = math.sqrt(x * x + y * y + z * z)
+        edge_lo |= lo
+        edge_hi |= hi
+        close_lo |= lo and foot <= band - tol
+        close_hi |= hi and foot <= band + tol
+    corner_lo, near_lo = ok_lo and edge_lo, ok_lo and close_lo
+    sure = corner_lo == (ok_hi and edge_hi) and near_lo == (ok_hi and close_hi)
+    return 0 if sure else 1, corner_lo, near_lo, q
+
+
+@njit(**_PJIT)
+def three_plane_rows(points, normals, rows, nbr, spacing, band, cos_pure, iterations, refits, min_points,
+                     flatness, off_plane, min_angle, min_width, presence, known, nknown, corner, near, status, need):
+    """featdet.levers.creases.three_plane_fit of every row: fills corner and near where
+    status[s] is 0 (sure); status 1 where the row's answer is not certain to be the
+    reference's (see the module): the caller recomputes those rows with the reference; 2 where
+    a two-point face's plane is wanted from LAPACK (its covariance in need[s]; the caller adds
+    it to known[s] and runs the row again).
+
+    Where a choice is a tie (candidates within round-off of each other), every alternative
+    is run (depth first over the ties, at most MAX_RUNS runs of at most MAX_TIES ties each);
+    the reference takes one of them, so the row is sure when all runs are and agree."""
+    m, k = nbr.shape
+    nch = min(m, 1024) if m > 0 else 1
+    min_width2 = min_width * min_width * spacing * spacing
+    for ch in prange(nch):
+        nb = np.empty((k, 3))
+        nn = np.empty((k, 3))
+        own = np.empty(3)
+        key = np.empty(k)
+        cand = np.empty(k, dtype=np.int64)
+        g = np.empty(k, dtype=np.int64)
+        w = np.empty((3, k), dtype=np.bool_)
+        seed = np.empty((3, 3))
+        exact = np.empty(3, dtype=np.bool_)
+        pl = np.empty((3, 7))
+        pexact = np.empty(3, dtype=np.bool_)
+        val = np.empty(3)
+        dmin = np.empty(k)
+        cnt = np.empty(3, dtype=np.int64)
+        a3 = np.empty((3, 3))
+        v3 = np.empty((3, 3))
+        order = np.empty(3, dtype=np.int64)
+        choice = np.zeros(MAX_TIES, dtype=np.int64)
+        alts = np.zeros(MAX_TIES, dtype=np.int64)
+        for s in range(ch * m // nch, (ch + 1) * m // nch):
+            i = rows[s]
+            radius = 0.0
+            for t in range(k):
+                j = nbr[s, t]
+                for c in range(3):
+                    nb[t, c] = points[j, c] - points[i, c]
+                    nn[t, c] = normals[j, c]
+                radius = max(radius, math.sqrt(nb[t, 0] ** 2 + nb[t, 1] ** 2 + nb[t, 2] ** 2))
+            for c in range(3):
+                own[c] = normals[i, c]
+            nfixed = 0
+            status[s] = 1  # unless every run within MAX_RUNS is sure and agrees
+            for run in range(MAX_RUNS):
+                st, c1, n1, nties = _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits,
+                                                min_points, flatness, off_plane, min_angle, min_width2, presence,
+                                                TIE_LENGTH * radius, choice, alts, nfixed, known[s], nknown[s],
+                                                need[s], key, cand, g, w, seed, exact, pl, pexact, val, dmin, cnt,
+                                                a3, v3, order)
+                if st == 2:
+                    status[s] = 2
+                    break
+                if st == 1 or (run > 0 and (c1 != corner[s] or n1 != near[s])):
+                    break
+                corner[s], near[s] = c1, n1
+                q = nties - 1  # the next alternative: the last tie with one left
+                while q >= 0 and choice[q] + 1 >= alts[q]:
+                    q -= 1
+                if q < 0:
+                    status[s] = 0
+                    break
+                choice[q] += 1
+                nfixed = q + 1
 
 
 @njit(inline="always", **_JIT)

@@ -214,40 +214,19 @@ def _two_plane_fit_numpy(points, normals, rows, knn_rows, spacing):
     crease = np.zeros(m, dtype=bool)
     angle = np.zeros(m)
     distance = np.full(m, np.inf)
-    cos_pure = np.cos(CREASE_PURITY)
     for s in range(0, m, CREASE_CHUNK):
         r = rows[s : s + CREASE_CHUNK]
         idx = knn_rows[s : s + CREASE_CHUNK]
         nb = points[idx] - points[r][:, None, :]
         nn = normals[idx]
-        sel = np.arange(r.size)
-        # Seeds: the neighbour normal furthest from the point's, then the one furthest from it.
-        a = nn[sel, np.einsum("cki,ci->ck", nn, normals[r]).argmin(axis=1)]
-        b = nn[sel, np.einsum("cki,ci->ck", nn, a).argmin(axis=1)]
-        for _ in range(CREASE_ITERATIONS):
-            in_a = np.einsum("cki,ci->ck", nn, a) >= np.einsum("cki,ci->ck", nn, b)
-            a = _unit(np.einsum("ck,cki->ci", in_a, nn))
-            b = _unit(np.einsum("ck,cki->ci", ~in_a, nn))
-        da, db = np.einsum("cki,ci->ck", nn, a), np.einsum("cki,ci->ck", nn, b)
-        face_a = ((da >= cos_pure) & (da >= db)).astype(np.float64)
-        face_b = ((db >= cos_pure) & (db > da)).astype(np.float64)
-        n1, c1, rms1 = _weighted_plane(nb, face_a, spacing)
-        n2, c2, rms2 = _weighted_plane(nb, face_b, spacing)
-        for _ in range(CREASE_REFITS):
-            # Positions decide the faces (blended normals near the line put points of both
-            # faces in one group): each neighbour goes to the plane it lies nearer to.
-            d1 = np.abs(np.einsum("cki,ci->ck", nb - c1[:, None, :], n1))
-            d2 = np.abs(np.einsum("cki,ci->ck", nb - c2[:, None, :], n2))
-            face_a, face_b = (d1 <= d2).astype(np.float64), (d1 > d2).astype(np.float64)
-            n1, c1, rms1 = _weighted_plane(nb, face_a, spacing)
-            n2, c2, rms2 = _weighted_plane(nb, face_b, spacing)
+        planes, fitted, _, off = _planes_by_normals(nb, nn, _normal_seeds(nn, normals[r], 2), spacing)
+        (n1, c1, rms1), (n2, c2, rms2) = planes
         ang = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ci,ci->c", n1, n2)), 0.0, 1.0)))
         # Every neighbour lies on one of the two planes (a third face, as a rib's far side,
         # or a curved face does not): its distance to the nearer is at most CREASE_OFF_PLANE.
-        off = np.minimum(np.abs(np.einsum("cki,ci->ck", nb - c1[:, None, :], n1)),
-                         np.abs(np.einsum("cki,ci->ck", nb - c2[:, None, :], n2))).max(axis=1)
-        ok = ((off <= CREASE_OFF_PLANE * spacing) & (face_a.sum(axis=1) >= CREASE_MIN_POINTS)
-              & (face_b.sum(axis=1) >= CREASE_MIN_POINTS)
+        # The faces' sizes are those the final planes were fitted to.
+        ok = ((off.max(axis=1) <= CREASE_OFF_PLANE * spacing) & ((fitted == 0).sum(axis=1) >= CREASE_MIN_POINTS)
+              & ((fitted == 1).sum(axis=1) >= CREASE_MIN_POINTS)
               & (rms1 <= CREASE_FLATNESS * spacing) & (rms2 <= CREASE_FLATNESS * spacing)
               & (ang >= CREASE_MIN_ANGLE))
         crease[s : s + CREASE_CHUNK] = ok
@@ -299,25 +278,43 @@ def two_plane_fit_reference(points, normals, rows, knn_rows, spacing):
     return crease.astype(bool), angle.astype(float), distance.astype(float)
 
 
+def _normal_seeds(nn, normal, count):
+    """Seeds of the k-means of the normals ``nn`` (C, K, 3) of rows whose own normal is ``normal``
+    (C, 3): the neighbour normal furthest from the point's, the one furthest from it and, for
+    ``count`` 3, the one furthest from both. A list of ``count`` (C, 3)."""
+    sel = np.arange(nn.shape[0])
+    a = nn[sel, np.einsum("cki,ci->ck", nn, normal).argmin(axis=1)]
+    da = np.einsum("cki,ci->ck", nn, a)
+    b = nn[sel, da.argmin(axis=1)]
+    if count == 2:
+        return [a, b]
+    return [a, b, nn[sel, np.maximum(da, np.einsum("cki,ci->ck", nn, b)).argmin(axis=1)]]
+
+
 def _planes_by_normals(nb, nn, seeds, spacing):
     """Faces of the neighbourhoods ``nb`` (C, K, 3; relative positions) with normals ``nn`` (C, K, 3):
     k-means of the unit normals from ``seeds`` (list of (C, 3)), a plane fitted to each group's
     pure points (normal within :data:`CREASE_PURITY` of the group's), then :data:`CREASE_REFITS`
-    reassignments of every neighbour to the plane it lies nearer to. Returns the planes (a list of
-    (normal, centroid, rms)), the group of each neighbour (C, K) and its distance to that plane."""
+    reassignments of every neighbour to the plane it lies nearer to.
+
+    Returns the planes (a list of (normal, centroid, rms)), the face each neighbour was in when
+    the planes were last fitted (C, K; -1: left out as impure), the plane each neighbour lies
+    nearest to (C, K) and its distance to that plane (C, K)."""
     seeds = list(seeds)
     for _ in range(CREASE_ITERATIONS):
         g = np.stack([np.einsum("cki,ci->ck", nn, m) for m in seeds], -1).argmax(-1)
         seeds = [_unit(np.einsum("ck,cki->ci", (g == j).astype(np.float64), nn)) for j in range(len(seeds))]
     d = np.stack([np.einsum("cki,ci->ck", nn, m) for m in seeds], -1)
     g, pure = d.argmax(-1), d.max(-1) >= np.cos(CREASE_PURITY)
-    planes = [_weighted_plane(nb, ((g == j) & pure).astype(np.float64), spacing) for j in range(len(seeds))]
+    fitted = np.where(pure, g, -1)
+    planes = [_weighted_plane(nb, (fitted == j).astype(np.float64), spacing) for j in range(len(seeds))]
     for refit in range(CREASE_REFITS + 1):  # the last pass only reads the final planes' distances
         dist = np.stack([np.abs(np.einsum("cki,ci->ck", nb - c[:, None, :], n)) for n, c, _ in planes], -1)
         g = dist.argmin(-1)
         if refit < CREASE_REFITS:
+            fitted = g
             planes = [_weighted_plane(nb, (g == j).astype(np.float64), spacing) for j in range(len(seeds))]
-    return planes, g, dist.min(-1)
+    return planes, fitted, g, dist.min(-1)
 
 
 def three_plane_fit(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray,
@@ -347,16 +344,58 @@ def three_plane_fit(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, k
     """
     rows = np.asarray(rows, dtype=np.int64)
     m = rows.size
+    if _backend.use_numba() and m:  # compiled kernel; _three_plane_fit_numpy is the reference
+        return _three_plane_fit_numba(points, normals, rows, knn_rows, spacing, band)
+    return _three_plane_fit_numpy(points, normals, rows, knn_rows, spacing, band)
+
+
+def _three_plane_fit_numba(points, normals, rows, knn_rows, spacing, band):
+    """:func:`three_plane_fit` by the compiled kernel, with the reference's decisions where it
+    is unsure (so both backends label alike)."""
+    kern = _kernels()
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    ids = kernel_ids(knn_rows)
+    m = rows.size
+    corner, near, status = np.zeros(m, dtype=bool), np.zeros(m, dtype=bool), np.ones(m, dtype=np.int8)
+    todo = np.arange(m)
+    known = np.zeros((m, 0, kern.KNOWN_WIDTH))  # no plane from LAPACK yet
+    nknown = np.zeros(m, dtype=np.int64)
+    while todo.size:
+        c, n, st, need = (np.zeros(todo.size, dtype=bool), np.zeros(todo.size, dtype=bool),
+                          np.ones(todo.size, dtype=np.int8), np.zeros((todo.size, 6)))
+        kern.three_plane_rows(points, normals, rows[todo], ids[todo] if todo.size < m else ids, float(spacing),
+                              float(band), float(np.cos(CREASE_PURITY)), CREASE_ITERATIONS, CREASE_REFITS,
+                              CREASE_MIN_POINTS, CREASE_FLATNESS, CREASE_OFF_PLANE, CREASE_MIN_ANGLE,
+                              CREASE_MIN_WIDTH, CORNER_PRESENCE, known, nknown, c, n, st, need)
+        corner[todo], near[todo], status[todo] = c, n, st
+        # A face of two points: its plane is LAPACK's choice in the reference; ask LAPACK for it
+        # (the covariance is the reference's bit for bit) and run the row again.
+        ask = np.flatnonzero((st == 2) & (nknown < kern.KNOWN_SLOTS))
+        status[todo[(st == 2) & (nknown >= kern.KNOWN_SLOTS)]] = 1
+        if ask.size == 0:
+            break
+        if known.shape[1] == 0:
+            known = np.zeros((todo.size, kern.KNOWN_SLOTS, kern.KNOWN_WIDTH))
+        cov = need[ask][:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+        val, vec = np.linalg.eigh(cov)
+        known[ask, nknown[ask]] = np.concatenate([need[ask], vec[:, :, 0], val[:, :2]], axis=1)
+        nknown[ask] += 1
+        todo, known, nknown = todo[ask], known[ask], nknown[ask]
+    redo = np.flatnonzero(status == 1)
+    if redo.size:
+        corner[redo], near[redo] = _three_plane_fit_numpy(points, normals, rows[redo], knn_rows[redo], spacing, band)
+    return corner, near
+
+
+def _three_plane_fit_numpy(points, normals, rows, knn_rows, spacing, band):
+    """:func:`three_plane_fit` vectorised in NumPy (the reference of the kernel)."""
+    m = rows.size
     corner, near = np.zeros(m, dtype=bool), np.zeros(m, dtype=bool)
     for s in range(0, m, CREASE_CHUNK):
         r, idx = rows[s : s + CREASE_CHUNK], knn_rows[s : s + CREASE_CHUNK]
         nb, nn = points[idx] - points[r][:, None, :], normals[idx]
-        sel = np.arange(r.size)
-        # Seeds: the normal furthest from the point's, the one furthest from it, the one furthest from both.
-        a = nn[sel, np.einsum("cki,ci->ck", nn, normals[r]).argmin(axis=1)]
-        b = nn[sel, np.einsum("cki,ci->ck", nn, a).argmin(axis=1)]
-        c = nn[sel, np.maximum(np.einsum("cki,ci->ck", nn, a), np.einsum("cki,ci->ck", nn, b)).argmin(axis=1)]
-        planes, g, off = _planes_by_normals(nb, nn, (a, b, c), spacing)
+        planes, _, g, off = _planes_by_normals(nb, nn, _normal_seeds(nn, normals[r], 3), spacing)
         ok = (off.max(axis=1) <= CREASE_OFF_PLANE * spacing)
         for j, (_, _, rms) in enumerate(planes):
             ok &= ((g == j).sum(axis=1) >= CREASE_MIN_POINTS) & (rms <= CREASE_FLATNESS * spacing)
