@@ -5,6 +5,7 @@ point is a feature iff within the band of one of their edges present at the poin
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import featdet
 from featdet import synthetic
@@ -103,3 +104,129 @@ def test_equals_the_reference_with_estimated_normals():
     np.testing.assert_array_equal(got[0], ref[0])
     np.testing.assert_array_equal(got[1], ref[1])
     assert got[0].any()
+
+
+needs_numba = pytest.mark.skipif(not featdet._backend.HAVE_NUMBA, reason="numba is not installed")
+
+
+def _sheared_corner(seed: int, size: int = 8, jitter: float = 0.2):
+    """The octant's three faces under a random linear map (a trihedral corner of any angles,
+    rotated), with their exact normals."""
+    rng = np.random.default_rng(seed)
+    pts = _corner(size, seed) if jitter else _grid_corner(size)
+    a = np.linalg.qr(rng.normal(size=(3, 3)))[0] @ (np.eye(3) + rng.uniform(-0.4, 0.4, (3, 3)))
+    nrm = _normals(pts) @ np.linalg.inv(a)  # normals map by the inverse transpose
+    return pts @ a.T, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def _grid_corner(size: int) -> np.ndarray:
+    """The octant's faces on an exact (unjittered) grid: many equal distances and products."""
+    u, v = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5)
+    faces = []
+    for axis in range(3):
+        f = np.zeros((u.size, 3))
+        a, b = [i for i in range(3) if i != axis]
+        f[:, a], f[:, b] = u.ravel(), v.ravel()
+        faces.append(f)
+    return np.concatenate(faces)
+
+
+def _estimated(c, stride):
+    """A synthetic cloud's detected normals and spacing, and every ``stride``-th point as rows."""
+    det = featdet.detect(c.points)
+    return c.points, det.normals, np.arange(0, len(c.points), stride), det.params.spacing
+
+
+def _patches():
+    """(name, points, normals, rows, spacing) of corner patches of every kind the fit meets."""
+    out = []
+    for seed in range(6):  # trihedral corners, exact normals, jittered; and on exact grids (ties)
+        pts, nrm = _sheared_corner(seed)
+        out.append((f"corner{seed}", pts, nrm, np.arange(0, len(pts), 2), 1.0))
+        pts, nrm = _sheared_corner(seed, jitter=0.0)
+        out.append((f"grid{seed}", pts, nrm, np.arange(0, len(pts), 2), 1.0))
+    grid = _grid_corner(8)
+    out.append(("axis-grid", grid, _normals(grid), np.arange(len(grid)), 1.0))  # equal values everywhere
+    dup = np.concatenate([_corner(8, 5)] * 2)  # every point twice
+    out.append(("duplicates", dup, np.concatenate([_normals(dup[: len(dup) // 2])] * 2), np.arange(0, len(dup), 3),
+                1.0))
+    pts, nrm = _corner(8, 6), _normals(_corner(8, 6))
+    for keep in (2, 3, 5):  # a third face of a few points only (fewer than CREASE_MIN_POINTS)
+        few = np.flatnonzero(nrm[:, 2] == 1.0)[:keep]
+        sel = np.concatenate([np.flatnonzero(nrm[:, 2] != 1.0), few])
+        out.append((f"few{keep}", pts[sel], nrm[sel], np.arange(0, len(sel), 2), 1.0))
+    for name, c, stride in (("cube", synthetic.cube(6000, seed=7), 7), ("pyramid", synthetic.pyramid(6000, seed=8), 7),
+                            ("cylinder", synthetic.cylinder(6000, seed=9), 11)):
+        out.append((name,) + _estimated(c, stride))  # estimated normals; four faces at the apex; curved
+    return out
+
+
+@needs_numba
+def test_the_kernel_decides_as_the_reference_on_every_kind_of_patch(monkeypatch):
+    """featdet.kernels.creases.three_plane_rows: where it is sure, the reference's decisions;
+    with the LAPACK planes of two-point faces and the reference where unsure, three_plane_fit
+    on the numba backend gives the NumPy backend's on every row."""
+    from featdet.kernels import creases as kernel
+    from featdet.levers import creases as C
+
+    monkeypatch.setattr(featdet._backend, "BACKEND", "numba")
+    statuses = {}
+    for name, pts, nrm, rows, h in _patches():
+        nbrs = knn(pts, CREASE_K, rows=rows)
+        for band in (0.6 * h, 1.2 * h):
+            ref = C._three_plane_fit_numpy(pts, nrm, rows, nbrs, h, band)
+            got = three_plane_fit(pts, nrm, rows, nbrs, h, band)
+            np.testing.assert_array_equal(got[0], ref[0], err_msg=name)
+            np.testing.assert_array_equal(got[1], ref[1], err_msg=name)
+        m = rows.size
+        corner, near, status = np.zeros(m, bool), np.zeros(m, bool), np.ones(m, np.int8)
+        kernel.three_plane_rows(pts, nrm, rows.astype(np.int64), nbrs, h, 0.6 * h, float(np.cos(C.CREASE_PURITY)),
+                                C.CREASE_ITERATIONS, C.CREASE_REFITS, C.CREASE_MIN_POINTS, C.CREASE_FLATNESS,
+                                C.CREASE_OFF_PLANE, C.CREASE_MIN_ANGLE, C.CREASE_MIN_WIDTH, C.CORNER_PRESENCE,
+                                np.zeros((m, 0, kernel.KNOWN_WIDTH)), np.zeros(m, np.int64), corner, near, status,
+                                np.zeros((m, 6)))
+        sure = status == 0
+        ref6 = C._three_plane_fit_numpy(pts, nrm, rows, nbrs, h, 0.6 * h)
+        np.testing.assert_array_equal(corner[sure], ref6[0][sure], err_msg=name)
+        np.testing.assert_array_equal(near[sure], ref6[1][sure], err_msg=name)
+        statuses[name] = np.bincount(status, minlength=3), int(ref6[0].sum())
+    print({k: (v[0].tolist(), v[1]) for k, v in statuses.items()})
+    # The kernel itself decides most rows of generic corners, finds corners there, and the
+    # other paths (two-point faces from LAPACK, the reference) are exercised too.
+    generic = sum(statuses[f"corner{s}"][0] for s in range(6))
+    assert generic[0] > 0.8 * generic.sum()
+    assert all(statuses[f"corner{s}"][1] > 0 for s in range(6))
+    total = sum(s for s, _ in statuses.values())
+    assert total[1] > 0 and total[2] > 0
+
+
+@needs_numba
+@pytest.mark.parametrize("name", ["prusa_Einsy-base", pytest.param("abc_00000050_000", marks=pytest.mark.slow),
+                                  pytest.param("abc_00009999_000", marks=pytest.mark.slow)])
+def test_detect_labels_alike_with_the_kernel_and_the_numpy_fit(monkeypatch, name):
+    """On real parts (cadset clean), the detector's labels with the compiled corner fit are
+    those with the NumPy one."""
+    from conftest import SHARED_DATA
+
+    from featdet.io import read_cloud
+    from featdet.levers import creases as C
+
+    path = SHARED_DATA / "cadset" / "clean" / f"{name}.ply"
+    if not path.exists():
+        pytest.skip(f"{path} is absent")
+    cloud = read_cloud(path)
+    monkeypatch.setattr(featdet._backend, "BACKEND", "numba")
+    calls = []
+    kernel_fit = C._three_plane_fit_numba
+
+    def counted(*args):
+        calls.append(len(args[2]))
+        return kernel_fit(*args)
+
+    monkeypatch.setattr(C, "_three_plane_fit_numba", counted)
+    fast = featdet.detect(cloud)
+    monkeypatch.setattr(C, "_three_plane_fit_numba", C._three_plane_fit_numpy)
+    slow = featdet.detect(cloud)
+    assert calls and sum(calls) > 100  # the corner fit ran on many rows
+    np.testing.assert_array_equal(fast.labels, slow.labels)
+    np.testing.assert_array_equal(fast.feature, slow.feature)

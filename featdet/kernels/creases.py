@@ -1,3 +1,4 @@
+# Long file: the two-plane, three-plane and quadric kernels share the gather, the weighted plane fit and the 3x3 eigen solve; each mirrors one NumPy reference of featdet.levers.creases
 """Two- and three-plane fits and quadric residuals of kNN patches (behind featdet.levers.creases).
 
 The same computation as :func:`featdet.levers.creases.two_plane_fit`,
@@ -24,6 +25,7 @@ from numba import prange
 
 from ._jit import _JIT, _PJIT, njit
 from .eigen import _jacobi3
+from .normals import _offsets_covariance
 
 #: Gap between the two smallest eigenvalues of a plane's covariance, relative to the
 #: largest, at or below which a row is left to the NumPy reference (``unsure``): its normal
@@ -579,7 +581,7 @@ def quadric_rows(points, rows, nbr, out, unsure):
     m, k = nbr.shape
     nch = min(m, 1024) if m > 0 else 1
     for ch in prange(nch):
-        nb = np.empty((k, 3))
+        e = np.empty((3, k))
         basis = np.empty((k, 6))
         w = np.empty(k)
         a3 = np.empty((3, 3))
@@ -589,36 +591,18 @@ def quadric_rows(points, rows, nbr, out, unsure):
         rhs = np.empty(6)
         for s in range(ch * m // nch, (ch + 1) * m // nch):
             i = rows[s]
-            mx = my = mz = 0.0
             for t in range(k):
                 j = nbr[s, t]
                 for c in range(3):
-                    nb[t, c] = points[j, c] - points[i, c]
-                mx += nb[t, 0]
-                my += nb[t, 1]
-                mz += nb[t, 2]
-            mx /= k
-            my /= k
-            mz /= k
-            c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-            for t in range(k):
-                dx, dy, dz = nb[t, 0] - mx, nb[t, 1] - my, nb[t, 2] - mz
-                c00 += dx * dx
-                c01 += dx * dy
-                c02 += dx * dz
-                c11 += dy * dy
-                c12 += dy * dz
-                c22 += dz * dz
-            a3[0, 0], a3[0, 1], a3[0, 2] = c00, c01, c02
-            a3[1, 0], a3[1, 1], a3[1, 2] = c01, c11, c12
-            a3[2, 0], a3[2, 1], a3[2, 2] = c02, c12, c22
+                    e[c, t] = points[j, c] - points[i, c]
+            _offsets_covariance(e, k, a3)  # the patch's scatter, as the normals' PCA sums it
             _sorted_eig(a3, v3, order)
             iw, iv, iu = order[0], order[1], order[2]
             unsure[s] = _close(a3[iw, iw], a3[iv, iv], a3[iu, iu])
             for t in range(k):
-                u = nb[t, 0] * v3[0, iu] + nb[t, 1] * v3[1, iu] + nb[t, 2] * v3[2, iu]
-                v = nb[t, 0] * v3[0, iv] + nb[t, 1] * v3[1, iv] + nb[t, 2] * v3[2, iv]
-                w[t] = nb[t, 0] * v3[0, iw] + nb[t, 1] * v3[1, iw] + nb[t, 2] * v3[2, iw]
+                u = e[0, t] * v3[0, iu] + e[1, t] * v3[1, iu] + e[2, t] * v3[2, iu]
+                v = e[0, t] * v3[0, iv] + e[1, t] * v3[1, iv] + e[2, t] * v3[2, iv]
+                w[t] = e[0, t] * v3[0, iw] + e[1, t] * v3[1, iw] + e[2, t] * v3[2, iw]
                 basis[t, 0], basis[t, 1], basis[t, 2] = 1.0, u, v
                 basis[t, 3], basis[t, 4], basis[t, 5] = u * u, u * v, v * v
             trace = 0.0
@@ -639,9 +623,9 @@ def quadric_rows(points, rows, nbr, out, unsure):
             _solve(ata, rhs, 6)
             res = 0.0
             for t in range(k):
-                e = w[t]
+                r = w[t]
                 for p in range(6):
-                    e -= basis[t, p] * rhs[p]
-                res += e * e
+                    r -= basis[t, p] * rhs[p]
+                res += r * r
             out[s] = math.sqrt(res / k)
     return out
