@@ -24,7 +24,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import _JIT, _PJIT, njit
-from .eigen import _jacobi3
+from .eigen import _eigvals3, _jacobi3, _min_eigvec3
 from .normals import _offsets_covariance
 
 #: Gap between the two smallest eigenvalues of a plane's covariance, relative to the
@@ -297,6 +297,9 @@ def _group_candidates(val, exact, rows, n, largest, tol, cand):
 #: Planes of two-point faces one row may take from LAPACK (``known``): each a covariance (6),
 #: its eigenvector of the smallest eigenvalue (3) and its two smallest eigenvalues (2).
 KNOWN_SLOTS = 8
+#: Eigenvalue gap (relative to the largest) above which the corner kernel's faces take the closed
+#: form (featdet.kernels.eigen) rather than Jacobi: their normal then errs by ~1e-10 at most.
+FAST_GAP = 1e-3
 KNOWN_WIDTH = 11
 
 
@@ -323,6 +326,18 @@ def _fit_face(nb, w, k, min_width2, a3, v3, order, p, known, nknown, need):
         need[0], need[1], need[2] = a3[0, 0], a3[0, 1], a3[0, 2]
         need[3], need[4], need[5] = a3[1, 1], a3[1, 2], a3[2, 2]
         return 2, False
+    if cnt >= 3.0:  # closed form where the smallest eigenvalue is well apart (the vector to ~1e-10)
+        a00, a01, a02, a11, a12, a22 = a3[0, 0], a3[0, 1], a3[0, 2], a3[1, 1], a3[1, 2], a3[2, 2]
+        e0, e1, e2 = _eigvals3(a00, a01, a02, a11, a12, a22)
+        if e1 - e0 > FAST_GAP * max(abs(e2), abs(e0)):  # False for NaN (near-equal eigenvalues)
+            nx, ny, nz = _min_eigvec3(a00, a01, a02, a11, a12, a22, e0)
+            if nx != 0.0 or ny != 0.0 or nz != 0.0:
+                lam = (nx * (a00 * nx + a01 * ny + a02 * nz) + ny * (a01 * nx + a11 * ny + a12 * nz)
+                       + nz * (a02 * nx + a12 * ny + a22 * nz))
+                p[0], p[1], p[2] = nx, ny, nz
+                p[6] = math.sqrt(max(lam, 0.0)) if e1 >= min_width2 else np.inf
+                unsure = abs(e1 - min_width2) <= UNSURE_GAP * max(abs(e2), 1e-300)
+                return (1 if unsure else 0), False
     _sorted_eig(a3, v3, order)
     i0, i1, i2 = order[0], order[1], order[2]
     p[0], p[1], p[2] = v3[0, i0], v3[1, i0], v3[2, i0]
@@ -490,62 +505,83 @@ def three_plane_rows(points, normals, rows, nbr, spacing, band, cos_pure, iterat
     Where a choice is a tie (candidates within round-off of each other), every alternative
     is run (depth first over the ties, at most MAX_RUNS runs of at most MAX_TIES ties each);
     the reference takes one of them, so the row is sure when all runs are and agree."""
-    m, k = nbr.shape
+    m = nbr.shape[0]
     nch = min(m, 1024) if m > 0 else 1
-    min_width2 = min_width * min_width * spacing * spacing
     for ch in prange(nch):
-        nb = np.empty((k, 3))
-        nn = np.empty((k, 3))
-        own = np.empty(3)
-        key = np.empty(k)
-        cand = np.empty(k, dtype=np.int64)
-        g = np.empty(k, dtype=np.int64)
-        w = np.empty((3, k), dtype=np.bool_)
-        seed = np.empty((3, 3))
-        exact = np.empty(3, dtype=np.bool_)
-        pl = np.empty((3, 7))
-        pexact = np.empty(3, dtype=np.bool_)
-        val = np.empty(3)
-        dmin = np.empty(k)
-        cnt = np.empty(3, dtype=np.int64)
-        a3 = np.empty((3, 3))
-        v3 = np.empty((3, 3))
-        order = np.empty(3, dtype=np.int64)
-        choice = np.zeros(MAX_TIES, dtype=np.int64)
-        alts = np.zeros(MAX_TIES, dtype=np.int64)
-        for s in range(ch * m // nch, (ch + 1) * m // nch):
-            i = rows[s]
-            radius = 0.0
-            for t in range(k):
-                j = nbr[s, t]
-                for c in range(3):
-                    nb[t, c] = points[j, c] - points[i, c]
-                    nn[t, c] = normals[j, c]
-                radius = max(radius, math.sqrt(nb[t, 0] ** 2 + nb[t, 1] ** 2 + nb[t, 2] ** 2))
+        _corner_rows(points, normals, rows, nbr, spacing, band, cos_pure, iterations, refits, min_points, flatness,
+                     off_plane, min_angle, min_width, presence, known, nknown, corner, near, status, need,
+                     ch * m // nch, (ch + 1) * m // nch)
+
+
+@njit(**_JIT)
+def three_plane_rows_serial(points, normals, rows, nbr, spacing, band, cos_pure, iterations, refits, min_points,
+                            flatness, off_plane, min_angle, min_width, presence, known, nknown, corner, near, status,
+                            need):
+    """:func:`three_plane_rows` on one thread (a few rows: no parallel launch, whose idle
+    threads would spin for longer than the rows take)."""
+    _corner_rows(points, normals, rows, nbr, spacing, band, cos_pure, iterations, refits, min_points, flatness,
+                 off_plane, min_angle, min_width, presence, known, nknown, corner, near, status, need, 0,
+                 nbr.shape[0])
+
+
+@njit(**_JIT)
+def _corner_rows(points, normals, rows, nbr, spacing, band, cos_pure, iterations, refits, min_points, flatness,
+                 off_plane, min_angle, min_width, presence, known, nknown, corner, near, status, need, lo, hi):
+    """The rows lo..hi of :func:`three_plane_rows`."""
+    k = nbr.shape[1]
+    min_width2 = min_width * min_width * spacing * spacing
+    nb = np.empty((k, 3))
+    nn = np.empty((k, 3))
+    own = np.empty(3)
+    key = np.empty(k)
+    cand = np.empty(k, dtype=np.int64)
+    g = np.empty(k, dtype=np.int64)
+    w = np.empty((3, k), dtype=np.bool_)
+    seed = np.empty((3, 3))
+    exact = np.empty(3, dtype=np.bool_)
+    pl = np.empty((3, 7))
+    pexact = np.empty(3, dtype=np.bool_)
+    val = np.empty(3)
+    dmin = np.empty(k)
+    cnt = np.empty(3, dtype=np.int64)
+    a3 = np.empty((3, 3))
+    v3 = np.empty((3, 3))
+    order = np.empty(3, dtype=np.int64)
+    choice = np.zeros(MAX_TIES, dtype=np.int64)
+    alts = np.zeros(MAX_TIES, dtype=np.int64)
+    for s in range(lo, hi):
+        i = rows[s]
+        radius = 0.0
+        for t in range(k):
+            j = nbr[s, t]
             for c in range(3):
-                own[c] = normals[i, c]
-            nfixed = 0
-            status[s] = 1  # unless every run within MAX_RUNS is sure and agrees
-            for run in range(MAX_RUNS):
-                st, c1, n1, nties = _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits,
-                                                min_points, flatness, off_plane, min_angle, min_width2, presence,
-                                                TIE_LENGTH * radius, choice, alts, nfixed, known[s], nknown[s],
-                                                need[s], key, cand, g, w, seed, exact, pl, pexact, val, dmin, cnt,
-                                                a3, v3, order)
-                if st == 2:
-                    status[s] = 2
-                    break
-                if st == 1 or (run > 0 and (c1 != corner[s] or n1 != near[s])):
-                    break
-                corner[s], near[s] = c1, n1
-                q = nties - 1  # the next alternative: the last tie with one left
-                while q >= 0 and choice[q] + 1 >= alts[q]:
-                    q -= 1
-                if q < 0:
-                    status[s] = 0
-                    break
-                choice[q] += 1
-                nfixed = q + 1
+                nb[t, c] = points[j, c] - points[i, c]
+                nn[t, c] = normals[j, c]
+            radius = max(radius, math.sqrt(nb[t, 0] ** 2 + nb[t, 1] ** 2 + nb[t, 2] ** 2))
+        for c in range(3):
+            own[c] = normals[i, c]
+        nfixed = 0
+        status[s] = 1  # unless every run within MAX_RUNS is sure and agrees
+        for run in range(MAX_RUNS):
+            st, c1, n1, nties = _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits,
+                                            min_points, flatness, off_plane, min_angle, min_width2, presence,
+                                            TIE_LENGTH * radius, choice, alts, nfixed, known[s], nknown[s],
+                                            need[s], key, cand, g, w, seed, exact, pl, pexact, val, dmin, cnt,
+                                            a3, v3, order)
+            if st == 2:
+                status[s] = 2
+                break
+            if st == 1 or (run > 0 and (c1 != corner[s] or n1 != near[s])):
+                break
+            corner[s], near[s] = c1, n1
+            q = nties - 1  # the next alternative: the last tie with one left
+            while q >= 0 and choice[q] + 1 >= alts[q]:
+                q -= 1
+            if q < 0:
+                status[s] = 0
+                break
+            choice[q] += 1
+            nfixed = q + 1
 
 
 @njit(inline="always", **_JIT)

@@ -34,6 +34,14 @@ def _examples() -> dict[str, object]:
                 no_mask=np.ones(1, dtype=bool), rows=np.arange(0, 300, 2, dtype=np.int64))
 
 
+def _corner_args(a):
+    """Arguments of creases.three_plane_rows (and its serial twin) on the examples."""
+    m = a["rows"].size
+    return (a["pts"], a["nrm"], a["rows"], a["nb"][a["rows"]], 0.05, 0.03, 0.98, 4, 2, 4, 0.15, 0.45, 30.0, 0.0, 1.0,
+            np.zeros((m, 0, creases.KNOWN_WIDTH)), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=bool),
+            np.zeros(m, dtype=bool), np.ones(m, dtype=np.int8), np.zeros((m, 6)))
+
+
 #: Every kernel entry point with example arguments (a function of :func:`_examples`).
 WARM_UP = (
     (order.spatial_order, lambda a: (a["pts"],)),
@@ -73,11 +81,8 @@ WARM_UP = (
                                         0.15, 0.45, 30.0, 0.0, np.zeros(a["rows"].size, dtype=bool),
                                         np.zeros(a["rows"].size), np.zeros(a["rows"].size),
                                         np.zeros(a["rows"].size, dtype=bool))),
-    (creases.three_plane_rows, lambda a: (a["pts"], a["nrm"], a["rows"], a["nb"][a["rows"]], 0.05, 0.03, 0.98, 4, 2, 4,
-                                          0.15, 0.45, 30.0, 0.0, 1.0, np.zeros((a["rows"].size, 0, 11)),
-                                          np.zeros(a["rows"].size, dtype=np.int64),
-                                          np.zeros(a["rows"].size, dtype=bool), np.zeros(a["rows"].size, dtype=bool),
-                                          np.ones(a["rows"].size, dtype=np.int8), np.zeros((a["rows"].size, 6)))),
+    (creases.three_plane_rows, lambda a: _corner_args(a)),
+    (creases.three_plane_rows_serial, lambda a: _corner_args(a)),
     (creases.quadric_rows, lambda a: (a["pts"], a["rows"], a["nb"][a["rows"]], np.zeros(a["rows"].size),
                                       np.zeros(a["rows"].size, dtype=bool))),
     (boundary.boundary, lambda a: (a["pts"], 0.3)),

@@ -364,10 +364,12 @@ def _three_plane_fit_numba(points, normals, rows, knn_rows, spacing, band):
     while todo.size:
         c, n, st, need = (np.zeros(todo.size, dtype=bool), np.zeros(todo.size, dtype=bool),
                           np.ones(todo.size, dtype=np.int8), np.zeros((todo.size, 6)))
-        kern.three_plane_rows(points, normals, rows[todo], ids[todo] if todo.size < m else ids, float(spacing),
-                              float(band), float(np.cos(CREASE_PURITY)), CREASE_ITERATIONS, CREASE_REFITS,
-                              CREASE_MIN_POINTS, CREASE_FLATNESS, CREASE_OFF_PLANE, CREASE_MIN_ANGLE,
-                              CREASE_MIN_WIDTH, CORNER_PRESENCE, known, nknown, c, n, st, need)
+        # (later rounds hold a few rows: on one thread, without a parallel launch)
+        run = kern.three_plane_rows if todo.size == m else kern.three_plane_rows_serial
+        run(points, normals, rows[todo], ids[todo] if todo.size < m else ids, float(spacing),
+            float(band), float(np.cos(CREASE_PURITY)), CREASE_ITERATIONS, CREASE_REFITS, CREASE_MIN_POINTS,
+            CREASE_FLATNESS, CREASE_OFF_PLANE, CREASE_MIN_ANGLE, CREASE_MIN_WIDTH, CORNER_PRESENCE, known, nknown,
+            c, n, st, need)
         corner[todo], near[todo], status[todo] = c, n, st
         # A face of two points: its plane is LAPACK's choice in the reference; ask LAPACK for it
         # (the covariance is the reference's bit for bit) and run the row again.
