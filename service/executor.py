@@ -379,9 +379,11 @@ class LocalProcessExecutor(Supervised):
             proc = slot.process or (procs.get(slot.pid) if slot.pid is not None else None)
             # The broken pool's manager thread joins its processes too, and two threads
             # polling one forkserver Process race for its status (the loser reads EOF and
-            # records 255): let that thread finish first, then read the status it cached.
-            if slot.pool is not None:
-                slot.pool.shutdown(wait=True, cancel_futures=True)
+            # records 255): let that thread finish first (bounded: the supervisor must not
+            # hang on it), then read the status it cached.
+            manager = getattr(slot.pool, "_executor_manager_thread", None)
+            if manager is not None and manager.is_alive():
+                manager.join(timeout=5.0)
             if proc is not None:
                 proc.join(timeout=1.0)
                 code = proc.exitcode
