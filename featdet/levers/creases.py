@@ -43,7 +43,8 @@ three flat faces (:func:`three_plane_fit`; the same two-means, purity and positi
 groups). Where they are, each pair of faces meeting at 30 degrees or more whose line is present at the
 point (both faces hold a neighbour within :data:`CORNER_PRESENCE` spacings of the line's foot: the
 line of two faces extends past the corner, the edge does not) is an edge, and the point is a feature
-iff within ``crease_band`` of one of them.
+iff within ``crease_band`` of one of them. On the numba backend a compiled kernel decides, with the
+NumPy code's decisions wherever round-off could tip one (:func:`_three_plane_fit_numba`).
 
 ``smooth_residual``: a feature point whose neighbours lie on one smooth surface (their
 best quadric height field leaves less than a 20° crease would, :func:`quadric_residuals`)
