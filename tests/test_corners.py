@@ -190,7 +190,6 @@ def test_the_kernel_decides_as_the_reference_on_every_kind_of_patch(monkeypatch)
         np.testing.assert_array_equal(corner[sure], ref6[0][sure], err_msg=name)
         np.testing.assert_array_equal(near[sure], ref6[1][sure], err_msg=name)
         statuses[name] = np.bincount(status, minlength=3), int(ref6[0].sum())
-    print({k: (v[0].tolist(), v[1]) for k, v in statuses.items()})
     # The kernel itself decides most rows of generic corners, finds corners there, and the
     # other paths (two-point faces from LAPACK, the reference) are exercised too.
     generic = sum(statuses[f"corner{s}"][0] for s in range(6))
@@ -201,8 +200,7 @@ def test_the_kernel_decides_as_the_reference_on_every_kind_of_patch(monkeypatch)
 
 
 @needs_numba
-@pytest.mark.parametrize("name", ["prusa_Einsy-base", pytest.param("abc_00000050_000", marks=pytest.mark.slow),
-                                  pytest.param("abc_00009999_000", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", ["prusa_Einsy-base", "abc_00000050_000", "abc_00009999_000"])
 def test_detect_labels_alike_with_the_kernel_and_the_numpy_fit(monkeypatch, name):
     """On real parts (cadset clean), the detector's labels with the compiled corner fit are
     those with the NumPy one."""
