@@ -47,6 +47,9 @@ class Sampler:
                 frame[1] = max(frame[1], r)
             time.sleep(0.05)
 
+    def _drop(self, frame: list) -> None:  # by identity: two open frames may hold equal values
+        self.stack[:] = [f for f in self.stack if f is not frame]
+
     def wrap(self, module, name: str, label: str | None = None):
         fn = getattr(module, name)
         label = label or name
@@ -58,7 +61,7 @@ class Sampler:
             try:
                 return fn(*a, **k)
             finally:
-                self.stack.remove(frame)
+                self._drop(frame)
                 after = _rss()
                 self.rows.append((label, frame[0], max(frame[1], after), after))
 
@@ -82,7 +85,7 @@ def main(argv=None) -> int:
     s = Sampler()
     s.wrap(featdet.io, "read_cloud")
     s.wrap(stats, "tiled_cloud_stats")
-    for name in ("auto_cut", "one_round_selection", "creases", "thinned_band", "_reconcile_signs", "diagnostics_of"):
+    for name in ("auto_cut", "lean_one_round", "creases", "thinned_band", "_reconcile_signs", "diagnostics_of"):
         s.wrap(run, name)
     s.wrap(featdet.io, "write_result_ply")
     s.wrap(featdet.io, "write_result")
@@ -95,7 +98,7 @@ def main(argv=None) -> int:
         try:
             yield from pool(fn, tasks)
         finally:
-            s.stack.remove(frame)
+            s._drop(frame)
             after = _rss()
             s.rows.append((f"map {fn.__name__}", frame[0], max(frame[1], after), after))
 
