@@ -84,8 +84,8 @@ def knn(points: np.ndarray, k: int, tree: cKDTree | None = None, rows: np.ndarra
         CSR balls': half the memory of int64, 680 MB at 10M points and k = 17.)
     """
     dtype = np.int32 if points.shape[0] < 2**31 else np.int64
-    if rows is not None and _backend.use_numba():
-        return _kernels().knn_rows(points, k, rows)
+    if rows is not None and _backend.use_numba():  # a TiledTree's boxes: the grid one part at a time
+        return _kernels().knn_rows(points, k, rows, getattr(tree, "boxes", None))
     if rows is not None:
         tree = tree if tree is not None else build_tree(points)
         k = min(k, points.shape[0])

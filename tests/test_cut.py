@@ -7,7 +7,8 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.levers.adaptive import class_distance, otsu_threshold, separated_otsu, split_separation
+from featdet.levers.adaptive import (OTSU_UPPER_QUANTILE, _var_consumed, auto_alpha, class_distance, otsu_threshold,
+                                     separated_otsu, separated_otsu_reference, split_separation)
 
 
 def test_separation_and_distance_by_hand():
@@ -33,6 +34,64 @@ def test_a_bimodal_sample_keeps_otsu_and_a_tail_moves_it():
     assert (curved > plain).mean() > 0.15  # 2 % edges, ~20 % labelled
     assert moved > plain and abs((curved > moved).mean() - 0.02) < 0.005
     assert separated_otsu(curved, 0.0) == plain  # 0 = off
+
+
+def _samples():
+    """Samples for the lean Otsu against its reference: modes, tails, ties and duplicates."""
+    rng = np.random.default_rng(7)
+    faces, edges = np.abs(rng.normal(0.0, 0.02, 9000)), rng.normal(0.3, 0.03, 1000)
+    curved = np.r_[rng.lognormal(np.log(0.06), 0.5, 9800), rng.normal(0.2, 0.02, 200)]
+    yield "bimodal", np.r_[faces, edges]
+    yield "curved", curved  # resplits the tail
+    yield "lognormal", rng.lognormal(0.0, 1.0, 20_001)
+    yield "exponential", rng.exponential(1.0, 50_000)
+    yield "rounded", np.round(curved, 2)  # many duplicates, ties at the bin centres
+    yield "integers", rng.integers(0, 4, 10_000).astype(float)  # few values: ties at every cut
+    yield "mostly zero", np.r_[np.zeros(9_000), rng.exponential(1.0, 1_000)]
+    yield "two values", np.r_[np.zeros(50), np.ones(50)]
+    yield "constant", np.full(1000, 0.25)
+    yield "zeros", np.zeros(100)
+    yield "single", np.array([0.5])
+    yield "pair", np.array([0.1, 0.2])
+    yield "empty", np.zeros(0)
+    yield "large", np.r_[rng.lognormal(np.log(0.05), 0.6, 700_000), np.round(rng.normal(0.4, 0.05, 13_000), 3)]
+
+
+@pytest.mark.parametrize("min_separation", [0.0, 0.5, 0.7, 0.95])
+@pytest.mark.parametrize("max_resplits", [1, 2, 4])
+def test_lean_otsu_equals_its_reference(min_separation, max_resplits):
+    for name, values in _samples():
+        ref = separated_otsu_reference(values, min_separation, max_resplits)
+        before = values.copy()
+        assert separated_otsu(values, min_separation, max_resplits) == ref, name
+        assert np.array_equal(values, before), name  # left as given
+        lean = separated_otsu(values, min_separation, max_resplits, overwrite=True)
+        assert lean == ref, name
+        if values.size:  # clipped in place at the 99.5th percentile
+            assert np.array_equal(values, np.minimum(before, np.percentile(before, OTSU_UPPER_QUANTILE))), name
+        # a strided input is copied, not overwritten
+        strided = np.repeat(before, 2)[::2]
+        assert separated_otsu(strided, min_separation, max_resplits, overwrite=True) == ref, name
+
+
+def test_auto_alpha_overwrites_only_a_separate_reference():
+    rng = np.random.default_rng(3)
+    delta = np.r_[rng.lognormal(np.log(0.06), 0.5, 9800), rng.normal(0.2, 0.02, 200)]
+    base = delta * 0.9
+    want = auto_alpha(delta, 1.0, reference=base.copy(), separation=0.7)
+    assert auto_alpha(delta, 1.0, reference=base, separation=0.7, overwrite_reference=True) == want
+    assert base.max() < (delta * 0.9).max()  # clipped in place
+    kept = delta.copy()
+    assert auto_alpha(delta, 1.0, reference=delta, separation=0.7, overwrite_reference=True) == \
+        auto_alpha(kept, 1.0, separation=0.7)
+    assert np.array_equal(delta, kept)  # the reference is delta itself: not touched
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 8, 9, 127, 128, 129, 1000, 4097, 65_537, 1_000_003])
+def test_var_in_place_is_numpy_var(n):
+    rng = np.random.default_rng(n)
+    for x in (rng.lognormal(0.0, 1.0, n), np.round(rng.normal(5.0, 2.0, n), 1), np.full(n, 0.1)):
+        assert _var_consumed(x.copy()) == x.var()
 
 
 @pytest.mark.parametrize("radius,height", [(0.03, 3.0), (0.2, 6.0)])

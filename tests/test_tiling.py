@@ -264,6 +264,24 @@ def test_the_tiled_tree_answers_the_whole_clouds_knn_rows():
     assert i1.shape == (rows.size,) and np.array_equal(i1, rows)
 
 
+@pytest.mark.parametrize("k", [17, 33])
+def test_knn_rows_by_boxes_are_the_whole_grids_bit_for_bit(k):
+    # The numba backend's k-NN rows of a tiled run's crease test, from the cloud grid's cells
+    # one kd box at a time: the whole grid's rows, the order of equal distances included
+    # (coordinates on a coarse lattice, duplicates, a far outlier, rows listed twice).
+    pytest.importorskip("numba")
+    from featdet.kernels.neighbors import knn_rows
+
+    rng = np.random.default_rng(k)
+    pts = np.round(fandisk(40_000, seed=3).points * 400.0) / 400.0  # lattice: many equal distances
+    pts = np.r_[pts, pts[:500], [[50.0, 50.0, 50.0]]]  # duplicates and a far outlier
+    rows = np.r_[rng.choice(pts.shape[0] - 1, 4000, replace=False), pts.shape[0] - 1, 7, 7]
+    boxes = [(lo, hi) for _, lo, hi in kd_cells(pts, 5000)]
+    want = knn_rows(pts, k, rows)
+    got = knn_rows(pts, k, rows, boxes)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
 def test_dask_tiles_reserve_memory_where_it_fits():
     # featdet.tiling.maps._placement: which workers a tile task may run on, and its resources.
     from featdet.tiling.maps import _placement

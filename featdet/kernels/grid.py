@@ -49,27 +49,14 @@ class Grid:
 
     __slots__ = ("h", "lo", "dims", "order", "sp", "ukeys", "cstart", "params", "coarsened", "span")
 
-    def __init__(self, points: np.ndarray, h: float, pad: int = 2):
+    def __init__(self, points: np.ndarray, h: float, pad: int = 2, frame: tuple | None = None):
         points = np.ascontiguousarray(points, dtype=np.float64)
-        bounds = _bounds(points)
-        lo, ext = bounds[0], bounds[1] - bounds[0]
-        h = float(h)
-        if not h > 0 or not math.isfinite(h):
-            h = float(ext.max()) or 1.0
-        # Keys must fit int64: coarsen the cells for absurd extent/h ratios. The
-        # results stay exact, but cells may then hold most of the cloud (quadratic
-        # time): callers check ``fits`` and take the KD-tree path instead.
-        h0 = h
-        h = max(h, 1e-300)  # 1 / h finite (subnormal extents)
-        while np.prod(np.floor(ext / h) + 1.0 + 2 * pad) > 2.0**62:
-            h *= 2.0
-        self.coarsened = h > h0
-        self.span = float(ext.max()) / h  # cells along the longest axis
-        dims = (np.floor(ext / h).astype(np.int64) + 1 + 2 * pad).astype(np.int64)
-        self.h, self.lo, self.dims = h, lo, dims
-        # params: origin shifted by pad cells, so that cell = floor((x - lo) / h) + 2
-        self.params = np.array([lo[0] - (pad - 2) * h, lo[1] - (pad - 2) * h, lo[2] - (pad - 2) * h,
-                                1.0 / h], dtype=np.float64)
+        if frame is None:
+            frame = grid_frame(_bounds(points), h, pad)
+        # frame (:func:`grid_frame`): another point set's, e.g. a whole cloud's for a part of
+        # it; its cells, keys and queries are then the whole cloud grid's.
+        self.h, self.lo, self.dims, self.params, self.coarsened, self.span = frame
+        dims = self.dims
         keys = cell_keys(points, self.params, dims)
         self.order, skeys = stable_argsort(keys, with_keys=True)
         self.ukeys, self.cstart = _unique_sorted(skeys)
@@ -95,6 +82,28 @@ class Grid:
         callers take the KD-tree.
         """
         return not self.coarsened and self.span <= GRID_MAX_SPAN
+
+
+def grid_frame(bounds: np.ndarray, h: float, pad: int = 2) -> tuple:
+    """The cells of a :class:`Grid` of side ``h`` over points with ``bounds`` (2, 3):
+    (h, lo, dims, params, coarsened, span), as its attributes."""
+    lo, ext = bounds[0], bounds[1] - bounds[0]
+    h = float(h)
+    if not h > 0 or not math.isfinite(h):
+        h = float(ext.max()) or 1.0
+    # Keys must fit int64: coarsen the cells for absurd extent/h ratios. The
+    # results stay exact, but cells may then hold most of the cloud (quadratic
+    # time): callers check ``fits`` and take the KD-tree path instead.
+    h0 = h
+    h = max(h, 1e-300)  # 1 / h finite (subnormal extents)
+    while np.prod(np.floor(ext / h) + 1.0 + 2 * pad) > 2.0**62:
+        h *= 2.0
+    span = float(ext.max()) / h  # cells along the longest axis
+    dims = (np.floor(ext / h).astype(np.int64) + 1 + 2 * pad).astype(np.int64)
+    # params: origin shifted by pad cells, so that cell = floor((x - lo) / h) + 2
+    params = np.array([lo[0] - (pad - 2) * h, lo[1] - (pad - 2) * h, lo[2] - (pad - 2) * h, 1.0 / h],
+                      dtype=np.float64)
+    return h, lo, dims, params, h > h0, span
 
 
 def id_dtype(n: int):
@@ -408,7 +417,13 @@ _CELL_CACHE: dict = {}
 
 
 def _occupancy_grid(points, target: float) -> Grid:
-    """A grid whose occupied cells hold about ``target`` points on average.
+    """A grid whose occupied cells hold about ``target`` points on average (the side:
+    :func:`occupancy_cell_side`)."""
+    return Grid(points, occupancy_cell_side(points, target))
+
+
+def occupancy_cell_side(points, target: float) -> float:
+    """The cell side of a grid whose occupied cells hold about ``target`` points on average.
 
     The occupancy of every power-of-two cell size is counted in one pass over the
     sorted Morton keys; the cell side is interpolated between the two levels around
@@ -421,14 +436,14 @@ def _occupancy_grid(points, target: float) -> Grid:
     lo = bounds[0]
     ext = float((bounds[1] - lo).max())
     if n < 2 or not ext > 0:
-        return Grid(points, ext or 1.0)
+        return ext or 1.0
     key = (n, float(target))
     hit = _CELL_CACHE.get(key)
     if hit is not None and np.abs(hit[0] - bounds).max() <= 1e-3 * ext:
-        return Grid(points, hit[1])
+        return hit[1]
     quantum = ext / ((1 << 21) - 1)
     if not quantum > 1e-300:  # subnormal extent: one cell (1 / quantum would overflow)
-        return Grid(points, ext)
+        return ext
     keys = morton_keys(points, lo, 1.0 / quantum)
     if not bool(np.all(keys[1:] >= keys[:-1])):
         keys.sort()  # in place: the keys are this function's own (memory)
@@ -445,7 +460,7 @@ def _occupancy_grid(points, target: float) -> Grid:
     if len(_CELL_CACHE) > 16:
         _CELL_CACHE.clear()
     _CELL_CACHE[key] = (bounds, h)
-    return Grid(points, h)
+    return h
 
 
 #: Mean points per occupied cell for kNN queries (measured fastest on surfaces).

@@ -14,8 +14,9 @@ import numpy as np
 from numba import prange
 
 from ._jit import _JIT, _PJIT, njit
-from .grid import (Grid, KNN_OCCUPANCY, _block_ranges, _buf_count, _buf_d2, _gather_cell, _gather_key, _grid_for_knn,
-                   _key_cell, _query_cells_valid, _scan_buffers, _unique_sorted, cell_keys, id_dtype)
+from .grid import (GRID_MAX_POPULATION, GRID_MAX_SPAN, Grid, KNN_OCCUPANCY, _block_ranges, _bounds, _buf_count, _buf_d2, _gather_cell,
+                   _gather_key, _grid_for_knn, _kept_grid, _key_cell, _query_cells_valid, _scan_buffers, _unique_sorted,
+                   cell_keys, grid_frame, id_dtype, occupancy_cell_side)
 from .sort import _sort_pairs, stable_argsort
 
 
@@ -433,11 +434,15 @@ def _knn(points, k, want_dist):
 _ALL_ROWS = np.empty(0, dtype=np.int64)
 
 
-def knn_rows(points, k, rows):
+def knn_rows(points, k, rows, boxes=None):
     """k nearest neighbours (itself included) of the points ``rows`` only, (M, k) of
     :func:`id_dtype`, rows by distance (as :func:`knn`'s rows of those points, up to the
     order of equal distances): the kNN grid's search for them, without a KD-tree of the
-    cloud (its build takes ~0.2 s a million points on one core)."""
+    cloud (its build takes ~0.2 s a million points on one core).
+
+    ``boxes``: parts of the cloud, [(lo, hi)] boxes (3,) that cover it (a tiled run's
+    cells): the same rows from the cloud grid's cells one part at a time
+    (:func:`_knn_rows_by_parts`), never the whole cloud's grid (~50 bytes a point)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
     rows = np.asarray(rows, dtype=np.int64).reshape(-1)
@@ -445,6 +450,8 @@ def knn_rows(points, k, rows):
     out = np.empty((rows.size, k), dtype=id_dtype(n))
     if rows.size == 0 or k == 0:
         return out
+    if boxes is not None and _kept_grid(points, KNN_OCCUPANCY) is None:
+        return _knn_rows_by_parts(points, k, rows, boxes, out)
     grid = _grid_for_knn(points, KNN_OCCUPANCY)  # the cloud's kNN grid (its cell side is cached)
     if grid is None:
         return _tree_knn(points, k, rows)[1].astype(out.dtype, copy=False)
@@ -460,6 +467,86 @@ def knn_rows(points, k, rows):
              False, todo, slot, ring0)
     far = np.flatnonzero(todo)
     if far.size:  # far outliers: beyond MAX_RING rings of the grid
+        out[far] = _tree_knn(points, k, rows[far])[1]
+    return out
+
+
+@njit(**_PJIT)
+def _cells_in_range(points, params, dims, cmin, cmax, out):
+    """out[i] = whether point i's cell (as :func:`~featdet.kernels.grid.cell_keys` finds it)
+    lies in the cell box [cmin, cmax] (3,), per axis."""
+    tx, ty, tz = float(dims[0] - 1), float(dims[1] - 1), float(dims[2] - 1)
+    inv = params[3]
+    for i in prange(points.shape[0]):
+        fx = min(max(math.floor((points[i, 0] - params[0]) * inv) + 2.0, 0.0), tx)
+        fy = min(max(math.floor((points[i, 1] - params[1]) * inv) + 2.0, 0.0), ty)
+        fz = min(max(math.floor((points[i, 2] - params[2]) * inv) + 2.0, 0.0), tz)
+        out[i] = (cmin[0] <= fx <= cmax[0]) and (cmin[1] <= fy <= cmax[1]) and (cmin[2] <= fz <= cmax[2])
+    return out
+
+
+@njit(**_JIT)
+def _longest_run(skeys):
+    """The most repeats of a value in the sorted ``skeys`` (a grid's fullest cell)."""
+    best, run = 0, 0
+    for i in range(skeys.size):
+        run = run + 1 if i > 0 and skeys[i] == skeys[i - 1] else 1
+        best = max(best, run)
+    return best
+
+
+def _knn_rows_by_parts(points, k, rows, boxes, out):
+    """:func:`knn_rows` (``rows`` ascending or not, ``out`` its (M, k) result) from the
+    whole cloud grid's cells, one part at a time: the rows whose point lies in a box
+    are searched in a grid of the cells within MAX_RING rings of theirs, with the whole
+    grid's frame (its cell side, origin and keys). A search never reads beyond MAX_RING
+    rings, and those cells hold the same points in the same order as in the whole grid
+    (ids ascending within a cell), so the candidates, their order and the rows are the
+    whole grid's bit for bit. ``tests/test_tiling.py`` holds them equal."""
+    n = points.shape[0]
+    side = occupancy_cell_side(points, KNN_OCCUPANCY)  # _grid_for_knn's, as its Grid would have it
+    frame = grid_frame(_bounds(points), side)
+    h, _, dims, params, coarsened, span = frame
+    keys = cell_keys(points, params, dims)
+    keys.sort()  # in place: only the fullest cell is read
+    fullest = _longest_run(keys)
+    del keys
+    if coarsened or span > GRID_MAX_SPAN or fullest > max(GRID_MAX_POPULATION, 64.0 * KNN_OCCUPANCY):
+        return knn_rows(points, k, rows)  # no grid suits the cloud: the KD-tree, as knn_rows takes it
+    uniq = np.unique(rows)
+    if uniq.size != rows.size:  # rows listed twice: each once, then copied
+        out[:] = _knn_rows_by_parts(points, k, uniq, boxes, np.empty((uniq.size, k), dtype=out.dtype))[
+            np.searchsorted(uniq, rows)]
+        return out
+    ring0 = 1 if k <= 2 * KNN_OCCUPANCY else 2
+    todo = np.ones(rows.size, dtype=np.bool_)
+    far = []
+    x = points[rows]
+    mask = np.empty(n, dtype=np.bool_)
+    for lo, hi in boxes:
+        mine = np.flatnonzero(todo & np.all((x >= lo) & (x <= hi), axis=1))
+        if mine.size == 0:
+            continue
+        todo[mine] = False
+        qk = cell_keys(x[mine], params, dims)
+        cells = np.stack([qk // (dims[1] * dims[2]), (qk // dims[2]) % dims[1], qk % dims[2]], axis=1)
+        cmin = (cells.min(axis=0) - MAX_RING).astype(np.float64)
+        cmax = (cells.max(axis=0) + MAX_RING).astype(np.float64)
+        part = np.flatnonzero(_cells_in_range(points, params, dims, cmin, cmax, mask))  # ascending ids
+        grid = Grid(points[part], h, frame=frame)
+        slot = np.full(part.size, -1, dtype=np.int64)
+        slot[np.searchsorted(part, rows[mine])] = np.arange(mine.size)
+        got = np.empty((mine.size, k), dtype=out.dtype)
+        unsettled = np.empty(mine.size, dtype=np.bool_)
+        knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, got, np.empty((1, 1)),
+                 False, unsettled, slot, ring0)
+        out[mine] = part[got]
+        far.append(mine[unsettled])
+        del grid, slot, got, part
+    if todo.any():
+        raise ValueError("query points outside every box")
+    far = np.concatenate(far) if far else np.zeros(0, np.int64)
+    if far.size:  # far outliers: beyond MAX_RING rings of the grid, as knn_rows
         out[far] = _tree_knn(points, k, rows[far])[1]
     return out
 

@@ -268,8 +268,13 @@ def split_separation(values: np.ndarray, threshold: float) -> float:
     var = float(values.var()) if values.size else 0.0
     if n1 == 0 or n1 == values.size or not var > 0:
         return 0.0
-    w1 = n1 / values.size
-    gap = float(values[upper].mean() - values[~upper].mean())
+    return _explained_share(values.size, n1, var, float(values[upper].mean() - values[~upper].mean()))
+
+
+def _explained_share(n: int, n1: int, var: float, gap: float) -> float:
+    """:func:`split_separation` from the split's counts (n1 of n above), the variance of
+    all n values and the gap between the classes' means (both classes non-empty, var > 0)."""
+    w1 = n1 / n
     return w1 * (1.0 - w1) * gap * gap / var
 
 
@@ -288,13 +293,30 @@ def class_distance(values: np.ndarray, threshold: float) -> float:
     if n1 == 0 or n1 == values.size:
         return 0.0
     hi, lo = values[upper], values[~upper]
-    w1 = n1 / values.size
-    pooled = (1.0 - w1) * lo.var() + w1 * hi.var()
-    gap = float(hi.mean() - lo.mean())
+    return _fisher_distance(values.size, n1, lo.var(), hi.var(), float(hi.mean() - lo.mean()))
+
+
+def _fisher_distance(n: int, n1: int, lo_var: float, hi_var: float, gap: float) -> float:
+    """:func:`class_distance` from the split's counts (n1 of n above, both classes
+    non-empty), the classes' variances and the gap between their means."""
+    w1 = n1 / n
+    pooled = (1.0 - w1) * lo_var + w1 * hi_var
     return gap / float(np.sqrt(pooled)) if pooled > 0 else float("inf")
 
 
-def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS) -> float:
+def _var_consumed(x: np.ndarray) -> float:
+    """``x.var()`` (NumPy's: the pairwise sum of the squared deviations from the mean over
+    ``x.size``), computed in ``x`` itself: ``x`` is overwritten, no temporary of its size.
+    ``tests/test_cut.py`` holds it equal to ``np.var``."""
+    n = x.size
+    mean = np.add.reduce(x) / n
+    np.subtract(x, mean, out=x)
+    np.square(x, out=x)
+    return float(np.add.reduce(x) / n)
+
+
+def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS, *,
+                   overwrite: bool = False) -> float:
     """Otsu's threshold, taken again on the upper class while the split is not a valley.
 
     Otsu always splits a sample in two. When δ has an edge mode apart from the face and
@@ -310,7 +332,53 @@ def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int 
     cylinder: 11–13 apart; the best split of a unimodal sample: Gaussian 2.5,
     exponential 3.5, log-normal σ=1 4.5). Values are clipped at their 99.5th percentile
     first, as in :func:`otsu_threshold`.
+
+    The value of :func:`separated_otsu_reference` (the same NumPy operations on the same
+    arrays, so the same float), in less memory: one clipped copy of ``values`` (none with
+    ``overwrite``: ``values``, float64 and contiguous, is clipped in place and left so),
+    each class of a split once and the lower one's variance in place (the reference
+    holds the copy, both classes and the variance's temporary of them at once: ~3 × 8
+    bytes per point). ``tests/test_cut.py`` holds the two equal.
     """
+    values = np.asarray(values, dtype=np.float64)
+    n = values.size
+    if n == 0:
+        return 0.0
+    if overwrite and values.flags.c_contiguous and values.flags.writeable:
+        hi = float(np.percentile(values, OTSU_UPPER_QUANTILE))  # its own copy, freed on return
+        v = np.minimum(values, hi, out=values)
+    else:
+        v = np.array(values, order="C")
+        hi = float(np.percentile(v, OTSU_UPPER_QUANTILE, overwrite_input=True))  # partitions v: the same order statistics
+        np.minimum(values, hi, out=v)  # the clipped values, in v's buffer
+    # Otsu's histogram clips again at [0, hi]: the same counts from v as from values.
+    t = otsu_threshold(v, upper=hi)
+    if min_separation <= 0:
+        return t
+    var = float(v.var())  # the same for every split
+    for _ in range(max_resplits):
+        upper = v > t
+        n1 = int(np.count_nonzero(upper))
+        up = v[upper]  # the tail, whose own Otsu threshold a resplit takes
+        if 0 < n1 < n:
+            lo = v[~upper]
+            del upper
+            gap = float(up.mean() - lo.mean())
+            if var > 0 and _explained_share(n, n1, var, gap) >= min_separation:
+                break
+            if _fisher_distance(n, n1, _var_consumed(lo), up.var(), gap) >= MIN_CLASS_DISTANCE:
+                break
+            del lo
+        t_up = otsu_threshold(up)
+        if not t_up > t:
+            break
+        t = t_up
+    return t
+
+
+def separated_otsu_reference(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS) -> float:
+    """:func:`separated_otsu` as the rule reads, from :func:`split_separation` and
+    :func:`class_distance` on the clipped values (the reference of the lean one)."""
     values = np.asarray(values, dtype=np.float64)
     if values.size == 0:
         return 0.0
@@ -329,15 +397,17 @@ def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int 
     return t
 
 
-def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0, separation: float = 0.0) -> float:
+def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0, separation: float = 0.0, *,
+                   overwrite: bool = False) -> float:
     """The saliency cut of ``alpha_mode='auto'``: ``max(factor · T(δ), floor)``, with T
-    :func:`separated_otsu` (plain Otsu when ``separation`` is 0)."""
-    return max(float(factor) * separated_otsu(delta, separation), float(floor))
+    :func:`separated_otsu` (plain Otsu when ``separation`` is 0; ``overwrite``: ``delta``
+    may be clipped in place)."""
+    return max(float(factor) * separated_otsu(delta, separation, overwrite=overwrite), float(floor))
 
 
 def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
                reference: np.ndarray | None = None, margin: float = 0.0,
-               separation: float = 0.0) -> tuple[float, float]:
+               separation: float = 0.0, overwrite_reference: bool = False) -> tuple[float, float]:
     """α chosen from the saliency distribution.
 
     Parameters
@@ -355,6 +425,9 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
         Added to the cut (``noise_margin`` × σ̂, a length).
     separation : float
         ``cut_separation``: see :func:`separated_otsu` (0 = plain Otsu).
+    overwrite_reference : bool
+        ``reference`` is not needed afterwards: it may be clipped in place (memory: no
+        copy of it). Ignored when it shares memory with ``delta``.
 
     Returns
     -------
@@ -362,8 +435,9 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
         Share of the points with ``δ > threshold`` (may be 0).
     threshold : float
     """
-    threshold = auto_threshold(delta if reference is None else reference, factor, floor,
-                               separation) + float(margin)
+    values = delta if reference is None else reference
+    overwrite = overwrite_reference and reference is not None and not np.shares_memory(reference, delta)
+    threshold = auto_threshold(values, factor, floor, separation, overwrite=overwrite) + float(margin)
     n = max(int(np.asarray(delta).size), 1)
     return float(np.count_nonzero(delta > threshold)) / n, threshold
 

@@ -204,6 +204,12 @@ class TiledTree:
     def __init__(self, points: np.ndarray, cells, halo: float, attempts: int = 4):
         self.points, self.cells, self.halo, self.attempts = points, cells, float(halo), attempts
 
+    @property
+    def boxes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The cells' boxes (lo, hi): the numba backend's k-NN rows search the cloud's grid
+        one box at a time (:func:`featdet.kernels.neighbors.knn_rows`), not with this tree."""
+        return [(lo, hi) for _, lo, hi in self.cells]
+
     def query(self, x, k: int = 1, workers: int = 1, **kwargs):
         from scipy.spatial import cKDTree
 

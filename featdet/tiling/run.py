@@ -108,6 +108,7 @@ class TileResult:
 
     index: int
     delta0: np.ndarray | None = None
+    #: None when it is δ⁰ itself (no wide scale: ``scale_noise`` off or no noise)
     base_delta: np.ndarray | None = None
     normals: np.ndarray | None = None
     halo_normals: np.ndarray | None = None
@@ -209,9 +210,9 @@ def run_tile(task: TileTask) -> TileResult:
     return TileResult(
         index=task.index,
         delta0=delta0[back][core],
-        base_delta=base_delta[back][core],
+        base_delta=None if base_delta is delta0 else base_delta[back][core],  # None: δ⁰ itself
         normals=used_normals[back][core],
-        halo_normals=used_normals[back][~core],
+        halo_normals=used_normals[back][~core].astype(np.float32),  # only the signs of their sums are read
         boundary_score=score[back][core],
         boundary=boundary[back][core],
         resolved=resolved,
@@ -346,7 +347,8 @@ def detect_tiled(
     tile_stats = dataclasses.replace(stats, cut=None)  # the cut is made here, over all points
     # Filled as the tiles' results arrive (a result is dropped once copied: the parent
     # holds O(N) arrays once, not per tile as well).
-    delta0, base_delta = np.empty(n), np.empty(n)
+    delta0 = np.empty(n)
+    base_delta = delta0  # a separate array only once a tile returns its own (the wide scale ran)
     used = np.empty((n, 3))
     score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
     halo_normals: dict[int, np.ndarray] = {}  # float32: only the signs of their sums are read
@@ -365,9 +367,15 @@ def detect_tiled(
     reruns: list[int] = []
     for ids, res in certified_tiles(points, cells, halo, run_tile, make_task, run, what="tiles", reruns=reruns):
         # ids: the tile's core points (ascending), the results' order
-        delta0[ids], base_delta[ids], used[ids] = res.delta0, res.base_delta, res.normals
+        delta0[ids], used[ids] = res.delta0, res.normals
+        if res.base_delta is not None:
+            if base_delta is delta0:  # the earlier tiles' base δ⁰ was their δ⁰
+                base_delta = delta0.copy()
+            base_delta[ids] = res.base_delta
+        elif base_delta is not delta0:
+            base_delta[ids] = res.delta0
         score[ids], boundary[ids] = res.boundary_score, res.boundary
-        halo_normals[res.index] = res.halo_normals.astype(np.float32)
+        halo_normals[res.index] = res.halo_normals.astype(np.float32, copy=False)
         wall_points += res.walls
         resolved = res.resolved if resolved is None else resolved
         if res.resolved != resolved:
@@ -393,7 +401,9 @@ def detect_tiled(
     release_memory()
     cut_stats = stats
     if resolved.alpha_mode == "auto" and stats.cut is None:
-        cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats)[1])
+        # base_delta, if not δ⁰ itself, is dropped next: Otsu may clip it in place.
+        cut = auto_cut(delta0, base_delta, resolved, stats, overwrite_base=base_delta is not delta0)[1]
+        cut_stats = dataclasses.replace(stats, cut=cut)
     del base_delta
     feature, saliency, resolved = lean_one_round(delta0, resolved, cut_stats)
     release_memory()
