@@ -495,14 +495,12 @@ def first_saliency(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, in
     return delta0, base_delta, resolved
 
 
-def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats, *,
-             overwrite_base: bool = False):
+def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats):
     """``alpha_mode='auto'``: α and the saliency threshold, from the first-round δ.
 
     The threshold is ``stats.cut`` when given (e.g. a whole cloud's, for one of its
     tiles), else Otsu's on ``base_delta`` (× ``auto_alpha_factor``, + ``noise_margin``·σ̂);
-    α is the share of points with ``delta0`` above it. ``overwrite_base``: the caller
-    drops ``base_delta`` afterwards, so Otsu may clip it in place (memory; the same cut).
+    α is the share of points with ``delta0`` above it.
     """
     if stats.cut is not None:
         n = max(int(delta0.size), 1)
@@ -514,7 +512,7 @@ def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParam
     separation = resolved.cut_separation if stats.noise == 0 and stats.filtered_from == 0 else 0.0
     return auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
                       reference=base_delta, margin=resolved.noise_margin * stats.noise,
-                      separation=separation, overwrite_reference=overwrite_base)
+                      separation=separation)
 
 
 def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr, indices, delta0: np.ndarray,

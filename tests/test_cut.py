@@ -7,8 +7,8 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.levers.adaptive import (OTSU_UPPER_QUANTILE, _var_consumed, auto_alpha, class_distance, otsu_threshold,
-                                     separated_otsu, separated_otsu_reference, split_separation)
+from featdet.levers.adaptive import (_var_consumed, class_distance, otsu_threshold, separated_otsu,
+                                     separated_otsu_reference, split_separation)
 
 
 def test_separation_and_distance_by_hand():
@@ -65,26 +65,15 @@ def test_lean_otsu_equals_its_reference(min_separation, max_resplits):
         before = values.copy()
         assert separated_otsu(values, min_separation, max_resplits) == ref, name
         assert np.array_equal(values, before), name  # left as given
-        lean = separated_otsu(values, min_separation, max_resplits, overwrite=True)
-        assert lean == ref, name
-        if values.size:  # clipped in place at the 99.5th percentile
-            assert np.array_equal(values, np.minimum(before, np.percentile(before, OTSU_UPPER_QUANTILE))), name
-        # a strided input is copied, not overwritten
-        strided = np.repeat(before, 2)[::2]
-        assert separated_otsu(strided, min_separation, max_resplits, overwrite=True) == ref, name
+        assert separated_otsu(np.repeat(values, 2)[::2], min_separation, max_resplits) == ref, name  # strided
+        assert separated_otsu(values.astype(np.float32), min_separation, max_resplits) == \
+            separated_otsu_reference(values.astype(np.float32), min_separation, max_resplits), name
 
 
-def test_auto_alpha_overwrites_only_a_separate_reference():
-    rng = np.random.default_rng(3)
-    delta = np.r_[rng.lognormal(np.log(0.06), 0.5, 9800), rng.normal(0.2, 0.02, 200)]
-    base = delta * 0.9
-    want = auto_alpha(delta, 1.0, reference=base.copy(), separation=0.7)
-    assert auto_alpha(delta, 1.0, reference=base, separation=0.7, overwrite_reference=True) == want
-    assert base.max() < (delta * 0.9).max()  # clipped in place
-    kept = delta.copy()
-    assert auto_alpha(delta, 1.0, reference=delta, separation=0.7, overwrite_reference=True) == \
-        auto_alpha(kept, 1.0, separation=0.7)
-    assert np.array_equal(delta, kept)  # the reference is delta itself: not touched
+def test_the_resplits_are_taken_on_the_samples():
+    # The lean loop's every branch is compared above: an immediate valley, a resplit, the floor.
+    moved = [separated_otsu_reference(v, 0.7) != otsu_threshold(v) for _, v in _samples() if v.size]
+    assert any(moved) and not all(moved)
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 8, 9, 127, 128, 129, 1000, 4097, 65_537, 1_000_003])

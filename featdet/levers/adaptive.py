@@ -315,8 +315,7 @@ def _var_consumed(x: np.ndarray) -> float:
     return float(np.add.reduce(x) / n)
 
 
-def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS, *,
-                   overwrite: bool = False) -> float:
+def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS) -> float:
     """Otsu's threshold, taken again on the upper class while the split is not a valley.
 
     Otsu always splits a sample in two. When δ has an edge mode apart from the face and
@@ -331,37 +330,33 @@ def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int 
     whatever it explains (sharp edges on 1 % of the points, e.g. the rims of a long
     cylinder: 11–13 apart; the best split of a unimodal sample: Gaussian 2.5,
     exponential 3.5, log-normal σ=1 4.5). Values are clipped at their 99.5th percentile
-    first, as in :func:`otsu_threshold`.
+    ``hi`` first, as in :func:`otsu_threshold`.
 
-    The value of :func:`separated_otsu_reference` (the same NumPy operations on the same
-    arrays, so the same float), in less memory: one clipped copy of ``values`` (none with
-    ``overwrite``: ``values``, float64 and contiguous, is clipped in place and left so),
-    each class of a split once and the lower one's variance in place (the reference
-    holds the copy, both classes and the variance's temporary of them at once: ~3 × 8
-    bytes per point). ``tests/test_cut.py`` holds the two equal.
+    The value of :func:`separated_otsu_reference` (the same NumPy reductions over the same
+    arrays, so the same float) in less memory: one temporary of N values at a time, then
+    each class of a split once, not the clipped copy, both classes and a variance's
+    temporary at once (~3 × 8 bytes a point more). A split at ``t < hi`` leaves the lower
+    class unclipped, so the classes come from ``values`` itself. ``tests/test_cut.py``
+    holds the two equal.
     """
     values = np.asarray(values, dtype=np.float64)
     n = values.size
     if n == 0:
         return 0.0
-    if overwrite and values.flags.c_contiguous and values.flags.writeable:
-        hi = float(np.percentile(values, OTSU_UPPER_QUANTILE))  # its own copy, freed on return
-        v = np.minimum(values, hi, out=values)
-    else:
-        v = np.array(values, order="C")
-        hi = float(np.percentile(v, OTSU_UPPER_QUANTILE, overwrite_input=True))  # partitions v: the same order statistics
-        np.minimum(values, hi, out=v)  # the clipped values, in v's buffer
-    # Otsu's histogram clips again at [0, hi]: the same counts from v as from values.
-    t = otsu_threshold(v, upper=hi)
+    hi = float(np.percentile(values, OTSU_UPPER_QUANTILE))  # once, for both (a copy and a partition of N)
+    t = otsu_threshold(values, upper=hi)
     if min_separation <= 0:
         return t
-    var = float(v.var())  # the same for every split
+    clipped = np.minimum(values, hi)
+    var = _var_consumed(clipped)  # the clipped values' variance, the same for every split
+    del clipped
     for _ in range(max_resplits):
-        upper = v > t
+        # The clipped values above t: those of values above t, when t < hi (else none).
+        upper = values > t if hi > t else np.zeros(n, dtype=bool)
         n1 = int(np.count_nonzero(upper))
-        up = v[upper]  # the tail, whose own Otsu threshold a resplit takes
+        up = np.minimum(values[upper], hi)  # the tail, whose own Otsu threshold a resplit takes
         if 0 < n1 < n:
-            lo = v[~upper]
+            lo = values[~upper]  # at most t < hi: not clipped
             del upper
             gap = float(up.mean() - lo.mean())
             if var > 0 and _explained_share(n, n1, var, gap) >= min_separation:
@@ -397,17 +392,15 @@ def separated_otsu_reference(values: np.ndarray, min_separation: float, max_resp
     return t
 
 
-def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0, separation: float = 0.0, *,
-                   overwrite: bool = False) -> float:
+def auto_threshold(delta: np.ndarray, factor: float, floor: float = 0.0, separation: float = 0.0) -> float:
     """The saliency cut of ``alpha_mode='auto'``: ``max(factor · T(δ), floor)``, with T
-    :func:`separated_otsu` (plain Otsu when ``separation`` is 0; ``overwrite``: ``delta``
-    may be clipped in place)."""
-    return max(float(factor) * separated_otsu(delta, separation, overwrite=overwrite), float(floor))
+    :func:`separated_otsu` (plain Otsu when ``separation`` is 0)."""
+    return max(float(factor) * separated_otsu(delta, separation), float(floor))
 
 
 def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
                reference: np.ndarray | None = None, margin: float = 0.0,
-               separation: float = 0.0, overwrite_reference: bool = False) -> tuple[float, float]:
+               separation: float = 0.0) -> tuple[float, float]:
     """α chosen from the saliency distribution.
 
     Parameters
@@ -425,9 +418,6 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
         Added to the cut (``noise_margin`` × σ̂, a length).
     separation : float
         ``cut_separation``: see :func:`separated_otsu` (0 = plain Otsu).
-    overwrite_reference : bool
-        ``reference`` is not needed afterwards: it may be clipped in place (memory: no
-        copy of it). Ignored when it shares memory with ``delta``.
 
     Returns
     -------
@@ -435,9 +425,8 @@ def auto_alpha(delta: np.ndarray, factor: float, floor: float = 0.0, *,
         Share of the points with ``δ > threshold`` (may be 0).
     threshold : float
     """
-    values = delta if reference is None else reference
-    overwrite = overwrite_reference and reference is not None and not np.shares_memory(reference, delta)
-    threshold = auto_threshold(values, factor, floor, separation, overwrite=overwrite) + float(margin)
+    threshold = auto_threshold(delta if reference is None else reference, factor, floor,
+                               separation) + float(margin)
     n = max(int(np.asarray(delta).size), 1)
     return float(np.count_nonzero(delta > threshold)) / n, threshold
 

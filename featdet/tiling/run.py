@@ -401,9 +401,7 @@ def detect_tiled(
     release_memory()
     cut_stats = stats
     if resolved.alpha_mode == "auto" and stats.cut is None:
-        # base_delta, if not δ⁰ itself, is dropped next: Otsu may clip it in place.
-        cut = auto_cut(delta0, base_delta, resolved, stats, overwrite_base=base_delta is not delta0)[1]
-        cut_stats = dataclasses.replace(stats, cut=cut)
+        cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats)[1])
     del base_delta
     feature, saliency, resolved = lean_one_round(delta0, resolved, cut_stats)
     release_memory()
