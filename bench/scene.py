@@ -269,13 +269,15 @@ def markdown(result: dict) -> str:
 NOTES = [
     "### Notes",
     "",
-    "- Target of issue 15: peak ≤ 2.5 GB per worker (aim ≤ 2.2 GB). 2026-12-24, AMD EPYC VM, idle: "
-    "the job's worker peaked at 2.47 GB (10⁹ bytes) and the tile worker at 0.70 GB, 96 s wall, at "
-    "`f6e3af4`; the previous main (`978781b`) on the same VM right after: 2.92 GB and 1.26 GB, 209 s "
-    "wall (load 1.3 → 2.8). The same `978781b`-era code had peaked at 1.99 GB and 0.74 GB on the "
-    "Xeon VM of 2026-12-18 (`d3db52f`, load 7.4 → 5.8; `1fa80d9`: 1.98 GB): the host moves this "
-    "peak by ~0.5–0.9 GB, so the margin under 2.5 GB is thin. Before that round (2026-12-18, "
-    "`abef85a`): 2.61 GB and 0.92 GB.",
+    "- Target of issue 15: peak ≤ 2.5 GB per worker (aim ≤ 2.1 GB). 2026-12-24, AMD EPYC VM, load "
+    "3.0 → 6.1 (other helpers' work, hence the wall): the job's worker (here w2) peaked at 1.69 GB "
+    "(10⁹ bytes) and the tile worker at 0.71 GB, at `86699ef` (branch `scenemem`: the crease test's "
+    "k-NN rows from the cloud grid one kd box at a time, no base δ⁰ when it is δ⁰, a lean Otsu); the "
+    "labels are main's, byte for byte. Before, on the same VM: 2.47 GB and 0.70 GB at `f6e3af4` (idle, "
+    "96 s wall), 2.92 GB and 1.26 GB at `978781b`. The same `978781b`-era code had peaked at 1.99 GB "
+    "and 0.74 GB on the Xeon VM of 2026-12-18 (`d3db52f`, load 7.4 → 5.8; `1fa80d9`: 1.98 GB): the "
+    "host moves this peak by ~0.5–0.9 GB. Before that round (2026-12-18, `abef85a`): 2.61 GB and "
+    "0.92 GB.",
     "- The workers declare `MEMORY=2.5e9` (`--memory-resource`, issue 15's budget, ~3/4 of their "
     "`--memory-limit` 3.3GB as the README advises; before: 100 GB, since the tiled estimate was 11.7 GB). "
     "The job reserves its estimate (`service/memory.py`, `tiled_job_bytes`: 2.42 GB at 20M points), each "
@@ -283,15 +285,21 @@ NOTES = [
     "the job's worker has no room left for a tile, so the scheduler runs every tile on the other worker. "
     "On larger workers the job's worker takes tiles too (a seceded task keeps its reservation).",
     "- Where the job's worker memory is (`python bench/memprofile.py bench/out/scene_20000000.laz "
-    "--workers 2`: the same pipeline in one process, the tiles on a local pool, its RSS per step): "
-    "the coordinates (480 MB), the tiles' results (δ⁰, base δ⁰, normals, boundary scores: ~45 bytes "
-    "per point) and the halos' ids and float32 normals for the sign reconciliation; the peak (~99 bytes "
-    "per point over the idle footprint) comes as the tiles' last results arrive and in the auto cut. "
-    "What came down: the PLY writer copied every column whole (1.1 GB; now cast a block at a time), "
-    "the one-round selection's copies of δ⁰ and int64 candidate ids (0.5 GB; `lean_one_round`, held "
-    "equal to `one_round_selection`), the crease test's KD-tree of the whole cloud (0.3-0.5 GB; asked "
-    "tile by tile, `TiledTree`), the tiles' index (ids and core masks: the halo ids only), the freed "
-    "tiles' heap pages (`malloc_trim` after each result: ~0.3 GB kept otherwise).",
+    "--workers 2`: the same pipeline in one process, the tiles on a local pool, its RSS per step; "
+    "peak 1.87–1.91 GB there, 2.51 GB at main): the coordinates (480 MB), the tiles' results (δ⁰, "
+    "normals, boundary scores: ~37 bytes per point; a base δ⁰ too, +8, only when the wide scale ran) "
+    "and the halos' ids and float32 normals for the sign reconciliation; the peak comes as the tiles' "
+    "last results arrive (with the tiles in flight). What came down: the crease test's kNN grid of "
+    "the whole cloud on the numba backend (~1 GB: its rows now come from the whole grid's cells one "
+    "kd box at a time, the same rows bit for bit), the auto cut's Otsu temporaries (+361 → +196 MB: "
+    "the classes once, the variance in place, held equal to `separated_otsu_reference`), the base "
+    "δ⁰ (160 MB), the PLY writer's whole-column copies (1.1 GB; now cast a block at a time), the "
+    "one-round selection's copies of δ⁰ and int64 candidate ids (0.5 GB; `lean_one_round`, held "
+    "equal to `one_round_selection`), the crease test's KD-tree of the whole cloud (0.3-0.5 GB on "
+    "the NumPy backend; asked tile by tile, `TiledTree`), the tiles' index (ids and core masks: the "
+    "halo ids only), the freed tiles' heap pages (`malloc_trim` after each result: ~0.3 GB kept "
+    "otherwise). The LAZ reader holds ~80 MB beyond the coordinates (read chunk by chunk straight "
+    "into the (N, 3) array).",
     "- Time: the statistics take two passes over the tiles (the spacing, then σ̂, which needs the "
     "spacing for the thin walls; a third for a noisy cloud's wide-noise sample), each repeating the "
     "tile's 17-NN query, so a tiled run makes three k-NN queries per point where an untiled one makes "
@@ -300,8 +308,7 @@ NOTES = [
     "worker's own user + system time (the job's worker: reading, the selection with the crease test's "
     "per-tile trees, the writing; the other: every tile).",
     "- Left: a noisy scene's ridge test (`thinned_band`) still builds a KD-tree of the whole cloud "
-    "(~17 bytes per point); the auto cut's Otsu temporaries (~0.35 GB at 20M) and the LAZ reader's "
-    "transient (~0.6 GB while reading) are the next terms.",
+    "(~17 bytes per point); at the peak, the float64 normals (480 MB) and the tiles in flight.",
 ]
 
 
