@@ -268,8 +268,13 @@ def split_separation(values: np.ndarray, threshold: float) -> float:
     var = float(values.var()) if values.size else 0.0
     if n1 == 0 or n1 == values.size or not var > 0:
         return 0.0
-    w1 = n1 / values.size
-    gap = float(values[upper].mean() - values[~upper].mean())
+    return _explained_share(values.size, n1, var, float(values[upper].mean() - values[~upper].mean()))
+
+
+def _explained_share(n: int, n1: int, var: float, gap: float) -> float:
+    """:func:`split_separation` from the split's counts (n1 of n above), the variance of
+    all n values and the gap between the classes' means (both classes non-empty, var > 0)."""
+    w1 = n1 / n
     return w1 * (1.0 - w1) * gap * gap / var
 
 
@@ -288,10 +293,26 @@ def class_distance(values: np.ndarray, threshold: float) -> float:
     if n1 == 0 or n1 == values.size:
         return 0.0
     hi, lo = values[upper], values[~upper]
-    w1 = n1 / values.size
-    pooled = (1.0 - w1) * lo.var() + w1 * hi.var()
-    gap = float(hi.mean() - lo.mean())
+    return _fisher_distance(values.size, n1, lo.var(), hi.var(), float(hi.mean() - lo.mean()))
+
+
+def _fisher_distance(n: int, n1: int, lo_var: float, hi_var: float, gap: float) -> float:
+    """:func:`class_distance` from the split's counts (n1 of n above, both classes
+    non-empty), the classes' variances and the gap between their means."""
+    w1 = n1 / n
+    pooled = (1.0 - w1) * lo_var + w1 * hi_var
     return gap / float(np.sqrt(pooled)) if pooled > 0 else float("inf")
+
+
+def _var_consumed(x: np.ndarray) -> float:
+    """``x.var()`` (NumPy's: the pairwise sum of the squared deviations from the mean over
+    ``x.size``), computed in ``x`` itself: ``x`` is overwritten, no temporary of its size.
+    ``tests/test_cut.py`` holds it equal to ``np.var``."""
+    n = x.size
+    mean = np.add.reduce(x) / n
+    np.subtract(x, mean, out=x)
+    np.square(x, out=x)
+    return float(np.add.reduce(x) / n)
 
 
 def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS) -> float:
@@ -309,8 +330,50 @@ def separated_otsu(values: np.ndarray, min_separation: float, max_resplits: int 
     whatever it explains (sharp edges on 1 % of the points, e.g. the rims of a long
     cylinder: 11–13 apart; the best split of a unimodal sample: Gaussian 2.5,
     exponential 3.5, log-normal σ=1 4.5). Values are clipped at their 99.5th percentile
-    first, as in :func:`otsu_threshold`.
+    ``hi`` first, as in :func:`otsu_threshold`.
+
+    The value of :func:`separated_otsu_reference` (the same NumPy reductions over the same
+    arrays, so the same float) in less memory: one temporary of N values at a time, then
+    each class of a split once, not the clipped copy, both classes and a variance's
+    temporary at once (~3 × 8 bytes a point more). A split at ``t < hi`` leaves the lower
+    class unclipped, so the classes come from ``values`` itself. ``tests/test_cut.py``
+    holds the two equal.
     """
+    values = np.asarray(values, dtype=np.float64)
+    n = values.size
+    if n == 0:
+        return 0.0
+    hi = float(np.percentile(values, OTSU_UPPER_QUANTILE))  # once, for both (a copy and a partition of N)
+    t = otsu_threshold(values, upper=hi)
+    if min_separation <= 0:
+        return t
+    clipped = np.minimum(values, hi)
+    var = _var_consumed(clipped)  # the clipped values' variance, the same for every split
+    del clipped
+    for _ in range(max_resplits):
+        # The clipped values above t: those of values above t, when t < hi (else none).
+        upper = values > t if hi > t else np.zeros(n, dtype=bool)
+        n1 = int(np.count_nonzero(upper))
+        up = np.minimum(values[upper], hi)  # the tail, whose own Otsu threshold a resplit takes
+        if 0 < n1 < n:
+            lo = values[~upper]  # at most t < hi: not clipped
+            del upper
+            gap = float(up.mean() - lo.mean())
+            if var > 0 and _explained_share(n, n1, var, gap) >= min_separation:
+                break
+            if _fisher_distance(n, n1, _var_consumed(lo), up.var(), gap) >= MIN_CLASS_DISTANCE:
+                break
+            del lo
+        t_up = otsu_threshold(up)
+        if not t_up > t:
+            break
+        t = t_up
+    return t
+
+
+def separated_otsu_reference(values: np.ndarray, min_separation: float, max_resplits: int = MAX_RESPLITS) -> float:
+    """:func:`separated_otsu` as the rule reads, from :func:`split_separation` and
+    :func:`class_distance` on the clipped values (the reference of the lean one)."""
     values = np.asarray(values, dtype=np.float64)
     if values.size == 0:
         return 0.0
