@@ -110,6 +110,7 @@ ABLATION = {
     "- thin walls (walls off)": {"walls": "off"},
     "- cut separation (plain Otsu)": {"cut_separation": 0.0},
     "- normal filter (denoise_mode clip: the clipped projection)": {"denoise_mode": "clip"},
+    "- face projection (denoise_faces off: the filtered points as they are)": {"denoise_faces": "off"},
     "paper": {"preset": "paper"},
 }
 #: Sets the ablation rows run on by default: all of them. The noise-free rules act on

@@ -57,6 +57,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "denoise": 0.0,
         "denoise_mode": "clip",
         "filter_reach": "off",
+        "denoise_faces": "off",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -115,6 +116,9 @@ PRESETS["default"] = {
     # noise) of the point's filtered tangent plane: a nearby sheet whose aligned normals agree
     # (a thin wall's far face) no longer pulls it off its face (docs/method.md, ninth pass).
     "filter_reach": "off",
+    # ...and the filtered points of each face moved onto the surface fitted to the whole face
+    # (a plane or a quadric height field; featdet/levers/faces.py; docs/method.md, tenth pass).
+    "denoise_faces": "planes",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -309,6 +313,17 @@ class DetectParams(BaseModel):
         "plane (what noise can give a point of its own face; a thin wall's far face, whose aligned "
         "normals agree, is left out); 'off' = every neighbour the normal weight admits.",
         examples=["noise"],
+    )
+    denoise_faces: Literal["planes", "off"] = Field(
+        PRESETS["default"]["denoise_faces"],
+        description="With denoise_mode='normal_filter', after the filter: 'planes' = regions of "
+        "near-coplanar filtered points grown over the k-NN graph (normals within 15 deg of the "
+        "region's plane, heights within denoise x the estimated noise); each region of at least "
+        "k_normals + 1 points whose fitted surface (a quadric height field over its plane) leaves at "
+        "most the estimated noise is a face, and its points move onto it along the plane's normal; "
+        "the points of no face join their neighbours' face nearest to their input position (within "
+        "2 x the noise). 'off' = the filtered points as they are.",
+        examples=["planes"],
     )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
@@ -554,6 +569,7 @@ class ResolvedParams:
     denoise: float
     denoise_mode: str
     filter_reach: str
+    denoise_faces: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str

@@ -44,6 +44,7 @@ from .boundary import detect_boundary
 from .cloud import PointCloud
 from .levers.creases import crease_bands, supported_features
 from .levers.denoise import clipped_projection, gated_normal_filter
+from .levers.faces import face_projected
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -375,8 +376,12 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     scatter = None
     if params.denoise_mode == "normal_filter":
         reach = filter_reach(params, stats)
-        work, scatter = gated_normal_filter(points, knn_idx, reach=reach)  # None: normals too noisy to filter; clip
-        if work is not None:
+        faces = params.denoise_faces != "off"
+        work, scatter, *filtered_normals = gated_normal_filter(points, knn_idx, reach=reach, with_normals=faces)
+        if work is not None and faces:  # the filtered points onto their faces' planes
+            work = face_projected(points, work, filtered_normals[0], knn_idx, stats.noise,
+                                  params.denoise * stats.noise)[0]
+        if work is not None:  # None: normals too noisy to filter; clip
             return work, (None if tree is None else build_tree(work)), None, scatter  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree

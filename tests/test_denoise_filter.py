@@ -208,3 +208,86 @@ def test_filter_reach_option_changes_only_filtered_clouds():
     a = featdet.detect(clean.points, {"filter_reach": "noise"})
     b = featdet.detect(clean.points, {"filter_reach": "off"})
     np.testing.assert_array_equal(a.labels, b.labels)
+
+
+# ----------------------------------------------------------------------------- denoise_faces
+
+
+def _filtered_wall(gap: float, sigma: float, n: int = 3000):
+    """``_noisy_wall`` through the normal filter (no gate): the input, the filtered points
+    and normals, the rows, σ (a length) and the clean points, inner mask and spacing."""
+    clean, noisy, inner, h = _noisy_wall(gap, sigma, n)
+    rows = knn(noisy, 17)
+    work, _, normals = gated_normal_filter(noisy, rows, max_scatter=None, with_normals=True)
+    return noisy, work, normals, rows, sigma * h, clean, inner, h
+
+
+def test_face_projection_makes_a_noisy_walls_faces_flat():
+    # Two faces 8 spacings apart, noise 0.5 spacings (the cadset's): each face is one region,
+    # its fitted plane is within ~σ/√n of the true one, so its points come out flat, far
+    # flatter than the filter leaves them (measured: RMS 0.027 against 0.117 spacings).
+    from featdet.levers.faces import face_projected
+    noisy, work, normals, rows, sigma, clean, inner, h = _filtered_wall(8.0, 0.5)
+    moved, info = face_projected(noisy, work, normals, rows, sigma, 4 * sigma)
+    assert info["faces"] == 2 and info["share"] > 0.99
+    err_filter = np.sqrt(np.mean((work[inner, 2] - clean[inner, 2]) ** 2)) / h
+    err_faces = np.sqrt(np.mean((moved[inner, 2] - clean[inner, 2]) ** 2)) / h
+    assert err_faces < 0.4 * err_filter
+    assert err_faces < 0.05
+    # Only along the face normal: the tangential positions are the filter's.
+    np.testing.assert_allclose(moved[:, :2], work[:, :2], atol=1e-3 * h)
+    # The faces stay apart, each on its own plane.
+    top = clean[:, 2] > 0
+    assert abs(np.median(moved[top, 2]) - 8.0 * h) < 0.05 * h and abs(np.median(moved[~top, 2])) < 0.05 * h
+
+
+def test_face_projection_of_a_box_keeps_its_creases_sharp():
+    # A noisy cube: six planar faces; after the projection the points near an edge lie on one
+    # of the two faces (the crease stays a crease), and the face points are on their planes
+    # (measured: RMS distance to the nearest face 0.108 -> 0.041 spacings, median 0.047 -> 0.012).
+    from featdet.levers.faces import face_projected
+    c = synthetic.cube(12_000, seed=2)
+    h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
+    rng = np.random.default_rng(3)
+    noisy = c.points + rng.normal(0.0, 0.3 * h, c.points.shape)
+    rows = knn(noisy, 17)
+    work, _, normals = gated_normal_filter(noisy, rows, with_normals=True)
+    assert work is not None  # σ 0.3 h: the gate admits it
+    moved, info = face_projected(noisy, work, normals, rows, 0.3 * h, 1.2 * h)
+    half = np.abs(c.points).max()
+    dist = lambda q: np.min(np.abs(np.abs(q) - half), axis=1) / h  # to the nearest face plane
+    assert np.sqrt(np.mean(dist(moved) ** 2)) < 0.5 * np.sqrt(np.mean(dist(work) ** 2))
+    assert np.median(dist(moved)) < 0.02
+    assert info["faces"] >= 6
+
+
+def test_face_regions_kernel_agrees_with_the_reference():
+    from featdet import _backend
+    from featdet.levers import faces
+    if not _backend.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    noisy, work, normals, rows, sigma, *_ = _filtered_wall(3.0, 0.5, n=1500)
+    order = faces.flatness_order(normals, rows)
+    cos_min = float(np.cos(np.radians(faces.FACE_ANGLE)))
+    for height in (2 * sigma, 4 * sigma):
+        ref = faces.grow_regions_reference(work, normals, rows, order, height, cos_min)
+        fast = faces._kernels().grow_regions(work, normals, rows.astype(np.int64), order, height, cos_min)
+        np.testing.assert_array_equal(ref, fast)
+        assert ref.min() == 0 and ref.max() >= 1
+
+
+def test_denoise_faces_is_inert_on_a_clean_cloud_and_off_in_the_paper_preset():
+    c = synthetic.cube(6000, seed=1)
+    a = featdet.detect(c.points, {"denoise_faces": "planes"})
+    b = featdet.detect(c.points, {"denoise_faces": "off"})
+    np.testing.assert_array_equal(a.labels, b.labels)
+    assert PRESETS["paper"]["denoise_faces"] == "off"
+
+
+def test_denoise_faces_moves_the_filtered_cloud(noisy_crease):
+    c, _ = noisy_crease
+    a = featdet.detect(c.points, {"denoise_faces": "planes"})
+    b = featdet.detect(c.points, {"denoise_faces": "off"})
+    assert a.diagnostics["denoising"] == b.diagnostics["denoising"] == "normal_filter"
+    assert a.params.denoise_faces == "planes"
+    assert not np.array_equal(a.normals, b.normals)  # the detection read other positions

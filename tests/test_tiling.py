@@ -96,6 +96,20 @@ def test_tiled_normal_filter_with_a_height_reach(filtered_cloud):
     _same(untiled, tiled)
 
 
+def test_tiled_face_projection_gives_the_untiled_labels(filtered_cloud):
+    # denoise_faces: the tiles return the filtered normals with the points, and the caller
+    # grows the faces over the whole filtered cloud in the untiled run's spatial order and
+    # kNN rows (featdet.tiling.run._face_projected): the untiled run's labels.
+    pts, _ = filtered_cloud
+    params = {"denoise_faces": "planes"}
+    untiled = featdet.detect(pts, params)
+    off = featdet.detect(pts, {"denoise_faces": "off"})
+    assert not np.array_equal(untiled.normals, off.normals)  # the faces moved the points
+    tiled = featdet.detect(pts, {**params, "tile_points": 2_000}, map_tiles=map)
+    assert "faces" in tiled.timings
+    _same(untiled, tiled)
+
+
 def test_given_statistics_clip_tiled_or_not(filtered_cloud):
     # Given statistics are used as given (a part of a cloud, with the whole's): the part
     # clips, since the filter's scales and the filtered cloud's statistics would be its own.

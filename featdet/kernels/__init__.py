@@ -19,6 +19,7 @@ module             kernels                                        imported by
 ``splitting``      neighbourhood splitting                        featdet.splitting
 ``boundary``       boundary scores and voting tensors             featdet.boundary
 ``creases``        two-plane fits, quadric residuals              featdet.levers.creases
+``faces``          region growing of near-coplanar points         featdet.levers.faces
 ``warmup``         :func:`~featdet.kernels.warmup.warm_up`        service workers, tests
 =================  =============================================  ====================
 

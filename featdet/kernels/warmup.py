@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from . import boundary, creases, grid, neighbors, normals, order, saliency, sheets, sort, splitting
+from . import boundary, creases, faces, grid, neighbors, normals, order, saliency, sheets, sort, splitting
 
 
 def _examples() -> dict[str, object]:
@@ -75,6 +75,8 @@ WARM_UP = (
                                         np.zeros(a["rows"].size, dtype=bool))),
     (creases.quadric_rows, lambda a: (a["pts"], a["rows"], a["nb"][a["rows"]], np.zeros(a["rows"].size),
                                       np.zeros(a["rows"].size, dtype=bool))),
+    (faces.grow_regions, lambda a: (a["pts"], a["nrm"], a["nb"].astype(np.int64), np.arange(a["n"], dtype=np.int64),
+                                    0.05, 0.96)),
     (boundary.boundary, lambda a: (a["pts"], 0.3)),
     (boundary.boundary, lambda a: (a["pts"], 0.3, True)),
     (boundary.boundary_scores3, lambda a: (np.ascontiguousarray(np.eye(3)[None].repeat(2, 0)),)),

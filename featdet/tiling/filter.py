@@ -80,6 +80,7 @@ class FilterResult:
     kth: np.ndarray | None = None
     differences: np.ndarray | None = None
     points: np.ndarray | None = None
+    normals: np.ndarray | None = None  # the filtered normals, with ``denoise_faces``
     needed_halo: float | None = None
     hops_reach: float = 0.0  # the farthest point (from the core box) whose rows were read
 
@@ -117,10 +118,16 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
         diffs = neighbour_differences(nrm, rows[sampled], nrm[sampled])
         return FilterResult(task.index, kth=kth_distances(points, rows)[core], differences=diffs, hops_reach=far)
     sigma_s, sigma_r, height_reach = task.scales
-    moved = filter_iterations(points.copy(), rows, nrm, sigma_s, sigma_r, reach=height_reach)
+    faces = params.denoise_faces != "off"
+    moved = filter_iterations(points.copy(), rows, nrm, sigma_s, sigma_r, reach=height_reach, with_normals=faces)
+    moved, nrm = moved if faces else (moved, None)
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
-    return FilterResult(task.index, points=back[task.core], hops_reach=far)
+    if nrm is not None:
+        nback = np.empty_like(nrm)
+        nback[perm] = nrm
+        nrm = nback[task.core]
+    return FilterResult(task.index, points=back[task.core], normals=nrm, hops_reach=far)
 
 
 def first_filter_halo(params: DetectParams, spacing: float, hops: int) -> float:
@@ -153,6 +160,8 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     σ_r, reruns) for the log. ``spacing`` (the input's) sizes the first halos; ``progress``
     is called as ``("filter", at)`` after each tile (a caller's cancel checks come there);
     ``height_reach``: the position update's height limit (:func:`featdet.stages.filter_reach`).
+    With ``denoise_faces``, ``info['normals']``: the filtered normals (cloud order), which
+    :func:`featdet.tiling.run._filtered` reads for the face projection.
     """
     n = points.shape[0]
     perm = spatial_order(points)
@@ -182,9 +191,12 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     if not (sigma_s > 0 and sigma_r > 0):
         return np.array(points, dtype=np.float64), info  # nothing moves (normal_filtered's copy)
     work = np.empty((n, 3))
+    normals = np.empty((n, 3)) if params.denoise_faces != "off" else None
 
     def filtered(ids, res):
         work[ids] = res.points
+        if normals is not None:
+            normals[ids] = res.normals
         if progress is not None:
             progress("filter", at)
 
@@ -193,4 +205,6 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
                                 (sigma_s, sigma_r, height_reach), None, lambda ids, res: (filtered(ids, res),
                                                                            reach.append(res.hops_reach)))
     info["hops_reach"] = max(reach, default=0.0)
+    if normals is not None:
+        info["normals"] = normals
     return work, info

@@ -1,0 +1,317 @@
+"""Face projection: the normal filter's points moved onto surfaces fitted to whole faces.
+
+The ``denoise_faces`` lever (after ``denoise_mode='normal_filter'``). The filter leaves its
+points 0.1–0.4 spacings off their true faces along the normal: each position is averaged
+over a 17-neighbour row, which on a CAD part often holds another sheet or a small feature
+(docs/method.md, ninth and tenth passes). A CAD part is mostly planar faces of hundreds to
+thousands of points, and a plane fitted to a whole face has an error ~σ/√n. So:
+
+1. **Regions** grow over the kNN rows (:func:`grow_regions`): from the flattest unassigned
+   point, a neighbour joins when its filtered normal lies within half the crease angle
+   (15°, :data:`featdet.levers.creases.CREASE_MIN_ANGLE` / 2: a 30° crease's other face is
+   twice that away) of the region's plane normal and its height over the region's
+   (refitted) plane is within ``height`` (the caller: ``denoise`` × σ̂ of the *input*
+   cloud, what noise can give a point of the face).
+2. **Faces**: each region of at least ``min_size`` points is fitted by least squares (a plane,
+   refitted without its points beyond ``height``, then a quadric height field over it); it is
+   a face when the fit's residual RMS is at most the input's σ̂ (:func:`face_planes`); a region
+   holding two sheets or a step leaves more and keeps its filtered positions.
+3. **Projection**: every point of a face moves onto it along the plane's normal; the points of
+   no region (the strips along edges) join the face of their row nearest to their input
+   position (:func:`face_projected`).
+
+On a cloud the filter did not run on (σ̂ = 0) nothing moves: the lever is inert where
+there is no noise.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from .. import _backend
+from .creases import CREASE_MIN_ANGLE
+
+#: Largest angle between a point's filtered normal and its region's plane normal: half the
+#: sharp-edge angle, so a 30° crease's faces never share a region.
+FACE_ANGLE = CREASE_MIN_ANGLE / 2.0
+
+#: A point of no face joins its row's nearest face when its input position lies within this
+#: many σ̂ of it (two-sided 95 % of a Gaussian); chosen on cadset noisy's tune fold over 4 σ̂
+#: (the clip's limit ``denoise``: tune 0.421 against 0.417, docs/method.md, tenth pass).
+JOIN_NOISE = 2.0
+
+
+def _kernels():
+    from ..kernels import faces
+
+    return faces
+
+
+def flatness_order(normals: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The seeds' order: points by decreasing mean |n_i·n_j| over their row (the flattest
+    first, ties by index), so regions start inside faces, not on their edges.
+
+    Parameters
+    ----------
+    normals : ndarray, shape (N, 3)
+    rows : ndarray of int, shape (N, k)
+
+    Returns
+    -------
+    ndarray of int64, shape (N,)
+    """
+    agree = np.empty(rows.shape[0])
+    step = max(1, 1_000_000 // max(rows.shape[1], 1))
+    for s in range(0, rows.shape[0], step):
+        r = rows[s : s + step]
+        agree[s : s + step] = np.abs(np.einsum("ckj,cj->ck", normals[r], normals[s : s + step])).mean(axis=1)
+    return np.argsort(-agree, kind="stable").astype(np.int64)
+
+
+def _plane_of(s1: np.ndarray, s2: np.ndarray, m: int, previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and unit normal (sign of ``previous``) of ``m`` points given Σq and Σqqᵀ."""
+    c = s1 / m
+    cov = s2 / m - np.outer(c, c)
+    nrm = np.linalg.eigh(cov)[1][:, 0]
+    return c, (nrm if nrm @ previous >= 0 else -nrm)
+
+
+def grow_regions_reference(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, order: np.ndarray,
+                           height: float, cos_min: float) -> np.ndarray:
+    """:func:`grow_regions`, in plain Python (the slow reference of the compiled kernel)."""
+    n = points.shape[0]
+    label = np.full(n, -1, dtype=np.int64)
+    region = 0
+    for seed in order:
+        if label[seed] >= 0:
+            continue
+        origin = points[seed]
+        nrm = normals[seed].copy()
+        cen = np.zeros(3)  # relative to origin
+        s1 = np.zeros(3)
+        s2 = np.zeros((3, 3))
+        m = 1
+        fitted = 1
+        label[seed] = region
+        queue = deque([seed])
+        while queue:
+            i = queue.popleft()
+            for j in rows[i]:
+                if label[j] >= 0:
+                    continue
+                if abs(float(normals[j] @ nrm)) < cos_min:
+                    continue
+                q = points[j] - origin
+                if abs(float((q - cen) @ nrm)) > height:
+                    continue
+                label[j] = region
+                s1 += q
+                s2 += np.outer(q, q)
+                m += 1
+                queue.append(j)
+                if m >= 2 * fitted and m >= 8:  # refit as the region doubles
+                    cen, nrm = _plane_of(s1, s2, m, nrm)
+                    fitted = m
+        region += 1
+    return label
+
+
+def grow_regions(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, order: np.ndarray, height: float,
+                 cos_min: float) -> np.ndarray:
+    """Regions of near-coplanar points over the kNN graph.
+
+    From each unassigned point in ``order`` (a seed), a breadth-first growth over ``rows``
+    adds a neighbour when its normal satisfies |n_j·n_R| ≥ ``cos_min`` and its height over
+    the region's plane is at most ``height``; the region's plane (n_R, its centroid) starts
+    as the seed's normal through the seed and is refitted (least squares) each time the
+    region doubles. A point belongs to the first region that reaches it.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+        Normals unit length, unoriented.
+    rows : ndarray of int, shape (N, k)
+    order : ndarray of int, shape (N,)
+        The seeds, in order (:func:`flatness_order`).
+    height : float
+        Largest height over the region's plane (a length).
+    cos_min : float
+
+    Returns
+    -------
+    ndarray of int64, shape (N,)
+        Region ids 0..R-1 in the order their seeds were taken.
+    """
+    if _backend.use_numba():
+        return _kernels().grow_regions(np.ascontiguousarray(points, dtype=np.float64),
+                                       np.ascontiguousarray(normals, dtype=np.float64),
+                                       np.ascontiguousarray(rows, dtype=np.int64),
+                                       np.ascontiguousarray(order, dtype=np.int64), float(height), float(cos_min))
+    return grow_regions_reference(points, normals, rows, order, height, cos_min)
+
+
+def _frame(nrm: np.ndarray) -> np.ndarray:
+    """An orthonormal frame (rows u, v, n) whose last axis is ``nrm``."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(nrm[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(nrm, a)
+    u /= np.linalg.norm(u)
+    return np.array([u, np.cross(nrm, u), nrm])
+
+
+def _design(uv: np.ndarray) -> np.ndarray:
+    """The quadric's terms (u², uv, v², u, v, 1) at ``uv`` (shape (M, 2)): shape (M, 6)."""
+    u, v = uv[:, 0], uv[:, 1]
+    return np.c_[u * u, u * v, v * v, u, v, np.ones_like(u)]
+
+
+def surface_heights(x: np.ndarray, cen: np.ndarray, frame: np.ndarray, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Heights of ``x`` (shape (M, 3)) along their faces' normals, and the faces' own height
+    there: (h, q(u, v)), each shape (M,); ``cen``, ``frame``, ``coef`` per point (M, 3), (M, 3, 3), (M, 6)."""
+    loc = np.einsum("mij,mj->mi", frame, x - cen)
+    q = np.einsum("mi,mi->m", coef, _design(loc[:, :2]))
+    return loc[:, 2], q
+
+
+def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: float, min_size: int):
+    """The smooth faces among the regions ``label``, and which points lie on them.
+
+    Each region of at least ``min_size`` points: a least-squares plane, then a refit over its
+    points within ``height`` of it; accepted when the refit's residual RMS is at most
+    ``noise`` (the input's σ̂: what noise, not shape, can leave). The face is the quadric height
+    field over that plane, h = a u² + b uv + c v² + d u + e v + f, fitted by least squares: a
+    plane where the face is one, and no facets where it is curved (a region on a curved face
+    is a cap or strip whose sag reaches ``height``; a plane would cut it into facets whose
+    seams the clean path reads as creases).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    label : ndarray of int, shape (N,)
+    height, noise : float
+    min_size : int
+
+    Returns
+    -------
+    face : ndarray of int64, shape (N,)
+        Index into the faces for a point on an accepted face (within ``height`` of its
+        plane), else -1.
+    centroids : ndarray, shape (F, 3)
+    frames : ndarray, shape (F, 3, 3)
+        Rows u, v, n: n the plane's normal.
+    coefs : ndarray, shape (F, 6)
+    rms : ndarray, shape (F,)
+        The accepted faces' residual RMS.
+    """
+    n = points.shape[0]
+    face = np.full(n, -1, dtype=np.int64)
+    if n == 0 or label.max(initial=-1) < 0:
+        return face, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6)), np.zeros(0)
+    order = np.argsort(label, kind="stable")
+    counts = np.bincount(label[label >= 0])
+    starts = np.searchsorted(label[order], np.arange(counts.size))
+    cens, frames, coefs, rmss = [], [], [], []
+    for r in np.flatnonzero(counts >= max(min_size, 6)):
+        ids = order[starts[r] : starts[r] + counts[r]]
+        q = points[ids]
+        c = q.mean(axis=0)
+        nrm = np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+        keep = np.abs((q - c) @ nrm) <= height
+        if keep.sum() < max(min_size, 6):
+            continue
+        q, ids = q[keep], ids[keep]
+        c = q.mean(axis=0)
+        nrm = np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+        frame = _frame(nrm)
+        loc = (q - c) @ frame.T
+        a = _design(loc[:, :2])
+        coef = np.linalg.lstsq(a, loc[:, 2], rcond=None)[0]
+        res = loc[:, 2] - a @ coef
+        rms = float(np.sqrt(np.mean(res**2)))
+        if rms > noise:
+            continue
+        face[ids] = len(cens)
+        cens.append(c)
+        frames.append(frame)
+        coefs.append(coef)
+        rmss.append(rms)
+    return (face, np.array(cens).reshape(-1, 3), np.array(frames).reshape(-1, 3, 3), np.array(coefs).reshape(-1, 6),
+            np.array(rmss))
+
+
+def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, rows: np.ndarray, noise: float,
+                   height: float, join: float | None = None, min_size: int | None = None) -> tuple[np.ndarray, dict]:
+    """The filtered cloud with the points of each smooth face moved onto the face fitted to it.
+
+    Regions (:func:`grow_regions`, normals within :data:`FACE_ANGLE`, heights within
+    ``height``), their faces (:func:`face_planes`, quadric height fields over the plane,
+    accepted when they leave at most ``noise``), then:
+
+    - a point of an accepted face moves onto it, along the face's plane normal;
+    - any other point (of a region smaller than ``min_size``: mostly the strips along edges,
+      whose normals are neither face's; or beyond ``height`` of its face's first fit) moves
+      onto the face, among those of its row's points, nearest to its *input* position, if that
+      is within ``join``: the likeliest face to have given it, the noise being isotropic;
+    - a point of a fitted region that is no face (a curved or stepped one) keeps its position.
+
+    Parameters
+    ----------
+    noisy : ndarray, shape (N, 3)
+        The input positions (before the filter).
+    points : ndarray, shape (N, 3)
+        The normal filter's positions.
+    normals : ndarray, shape (N, 3)
+        Its filtered normals (unit, unoriented).
+    rows : ndarray of int, shape (N, k)
+        kNN rows (the point itself first).
+    noise : float
+        σ̂ of the input (unfiltered) cloud.
+    height : float
+        The growth's and the refit's height limit (the caller: ``denoise`` × σ̂).
+    join : float, optional
+        The largest distance from a point on no face to the face it joins; default
+        :data:`JOIN_NOISE` × ``noise``.
+    min_size : int, optional
+        Smallest region fitted; default ``k`` (a row).
+
+    Returns
+    -------
+    moved : ndarray, shape (N, 3)
+    info : dict
+        ``faces`` (faces accepted), ``share`` (points moved), ``regions``.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    n = p.shape[0]
+    if not (noise > 0 and height > 0) or n == 0:
+        return p.copy(), {"faces": 0, "share": 0.0, "regions": 0}
+    min_size = rows.shape[1] if min_size is None else min_size
+    join = JOIN_NOISE * noise if join is None else join
+    cos_min = float(np.cos(np.radians(FACE_ANGLE)))
+    label = grow_regions(p, normals, rows, flatness_order(normals, rows), height, cos_min)
+    face, cen, frm, coef, _ = face_planes(p, label, height, noise, min_size)
+    target = face.copy()
+    region_face = np.full(label.max() + 1, -1, dtype=np.int64)
+    region_face[label[face >= 0]] = face[face >= 0]
+    # The points on no face, but not of a fitted region that is no face (a curved or stepped one).
+    rejected = (np.bincount(label) >= min_size) & (region_face < 0)
+    loose = np.flatnonzero((face < 0) & ~rejected[label])
+    if loose.size and cen.shape[0]:
+        x = np.asarray(noisy, dtype=np.float64)
+        step = max(1, 1_000_000 // max(rows.shape[1], 1))
+        for s in range(0, loose.size, step):
+            ids = loose[s : s + step]
+            cand = region_face[label[rows[ids]]]  # (C, k): the faces of the row's points
+            c, k = cand.shape
+            cc = np.maximum(cand, 0).ravel()
+            h, q = surface_heights(np.repeat(x[ids], k, axis=0), cen[cc], frm[cc], coef[cc])
+            gap = np.where(cand >= 0, np.abs(h - q).reshape(c, k), np.inf)
+            best = np.argmin(gap, axis=1)
+            ok = gap[np.arange(c), best] <= join
+            target[ids[ok]] = cand[np.arange(c), best][ok]
+    on = np.flatnonzero(target >= 0)
+    f = target[on]
+    h, q = surface_heights(p[on], cen[f], frm[f], coef[f])
+    moved = p.copy()
+    moved[on] += (q - h)[:, None] * frm[f, 2]
+    return moved, {"faces": int(cen.shape[0]), "share": float(on.size / n), "regions": int(label.max() + 1)}
