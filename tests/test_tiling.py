@@ -69,9 +69,13 @@ def filtered_cloud():
     from featdet import synthetic
 
     pts = synthetic.two_planes(8_000, seed=3, noise=0.003).points
-    untiled = featdet.detect(pts)
+    untiled = featdet.detect(pts, FILTER_ONLY)
     assert "filtered_stats" in untiled.timings  # the untiled run filtered
     return pts, untiled
+
+
+# The filter's tiles are exact; the face projection after it is per tile (tested on its own).
+FILTER_ONLY = {"denoise_faces": "off"}
 
 
 def test_tiled_normal_filter_gives_the_untiled_labels(filtered_cloud):
@@ -79,7 +83,7 @@ def test_tiled_normal_filter_gives_the_untiled_labels(filtered_cloud):
     # each tile filtering its core with a halo over the filter's kNN closure, then the
     # filtered cloud's statistics and its tiles' detection: the untiled run's labels.
     pts, untiled = filtered_cloud
-    tiled = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled = featdet.detect(pts, {"tile_points": 2_000, **FILTER_ONLY}, map_tiles=map)
     assert {"filter", "filtered_stats", "tiles"} <= set(tiled.timings)
     assert tiled.params.denoise_mode == untiled.params.denoise_mode == "normal_filter"
     assert tiled.diagnostics == untiled.diagnostics  # the filtered cloud's statistics (noise: the input's)
@@ -90,24 +94,25 @@ def test_tiled_normal_filter_with_a_height_reach(filtered_cloud):
     # filter_reach='noise': the tiles' position update reads the untiled run's limit (denoise x
     # the input's noise), so the labels are still the untiled run's.
     pts, _ = filtered_cloud
-    params = {"filter_reach": "noise"}
+    params = {"filter_reach": "noise", **FILTER_ONLY}
     untiled = featdet.detect(pts, params)
     tiled = featdet.detect(pts, {**params, "tile_points": 2_000}, map_tiles=map)
     _same(untiled, tiled)
 
 
-def test_tiled_face_projection_gives_the_untiled_labels(filtered_cloud):
-    # denoise_faces: the tiles return the filtered normals with the points, and the caller
-    # grows the faces over the whole filtered cloud in the untiled run's spatial order and
-    # kNN rows (featdet.tiling.run._face_projected): the untiled run's labels.
-    pts, _ = filtered_cloud
-    params = {"denoise_faces": "planes"}
-    untiled = featdet.detect(pts, params)
-    off = featdet.detect(pts, {"denoise_faces": "off"})
+def test_tiled_face_projection_fits_each_tiles_faces(filtered_cloud):
+    # denoise_faces: each tile grows and fits the faces of its core and halo (the whole
+    # cloud's faces would need its kNN rows in one process), so a face spanning tiles is
+    # fitted to each tile's part: the labels agree but for a few points at the cut.
+    pts, off = filtered_cloud
+    untiled = featdet.detect(pts)
+    assert untiled.params.denoise_faces == "planes"
     assert not np.array_equal(untiled.normals, off.normals)  # the faces moved the points
-    tiled = featdet.detect(pts, {**params, "tile_points": 2_000}, map_tiles=map)
-    assert "faces" in tiled.timings
-    _same(untiled, tiled)
+    tiled = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled_off = featdet.detect(pts, {"tile_points": 2_000, "denoise_faces": "off"}, map_tiles=map)
+    _same(off, tiled_off)  # without the faces the tiles are exact
+    assert np.mean(tiled.labels == untiled.labels) >= 0.999
+    assert np.mean(tiled.labels == off.labels) < np.mean(tiled.labels == untiled.labels)  # the faces ran
 
 
 def test_given_statistics_clip_tiled_or_not(filtered_cloud):
@@ -127,7 +132,7 @@ def test_tiled_normal_filter_on_the_process_pool(filtered_cloud):
     from featdet.tiling import process_map
 
     pts, untiled = filtered_cloud
-    tiled = featdet.detect(pts, {"tile_points": 3_000}, map_tiles=process_map(2))
+    tiled = featdet.detect(pts, {"tile_points": 3_000, **FILTER_ONLY}, map_tiles=process_map(2))
     assert "filtered_stats" in tiled.timings
     _same(untiled, tiled)
 

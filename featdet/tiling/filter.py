@@ -42,6 +42,7 @@ import numpy as np
 from ..cloud import PointCloud
 from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, filter_iterations,
                               kth_distances, local_planes, neighbour_differences, scatter_every)
+from ..levers.faces import face_projected
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
 from ..stages import Progress, _knn_width, spatially_ordered
@@ -70,6 +71,7 @@ class FilterTask:
     params: DetectParams
     scales: tuple[float, float, float | None] | None = None
     sample: np.ndarray | None = None
+    faces: tuple[float, float] | None = None  # denoise_faces: (σ̂ of the input, height limit)
 
 
 @dataclass
@@ -80,7 +82,6 @@ class FilterResult:
     kth: np.ndarray | None = None
     differences: np.ndarray | None = None
     points: np.ndarray | None = None
-    normals: np.ndarray | None = None  # the filtered normals, with ``denoise_faces``
     needed_halo: float | None = None
     hops_reach: float = 0.0  # the farthest point (from the core box) whose rows were read
 
@@ -118,16 +119,13 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
         diffs = neighbour_differences(nrm, rows[sampled], nrm[sampled])
         return FilterResult(task.index, kth=kth_distances(points, rows)[core], differences=diffs, hops_reach=far)
     sigma_s, sigma_r, height_reach = task.scales
-    faces = params.denoise_faces != "off"
+    faces = task.faces is not None
     moved = filter_iterations(points.copy(), rows, nrm, sigma_s, sigma_r, reach=height_reach, with_normals=faces)
-    moved, nrm = moved if faces else (moved, None)
+    if faces:  # the tile's faces: grown over its core and halo, fitted to what the tile holds
+        moved = face_projected(points, moved[0], moved[1], rows, *task.faces)[0]
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
-    if nrm is not None:
-        nback = np.empty_like(nrm)
-        nback[perm] = nrm
-        nrm = nback[task.core]
-    return FilterResult(task.index, points=back[task.core], normals=nrm, hops_reach=far)
+    return FilterResult(task.index, points=back[task.core], hops_reach=far)
 
 
 def first_filter_halo(params: DetectParams, spacing: float, hops: int) -> float:
@@ -137,11 +135,11 @@ def first_filter_halo(params: DetectParams, spacing: float, hops: int) -> float:
     return float((hops + 1) * 1.2 * np.sqrt(k / np.pi) * spacing)
 
 
-def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result):
+def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result, faces=None):
     reruns: list[int] = []
 
     def make_task(i, tile, mine):
-        return FilterTask(i, points[tile.ids], tile.core, tile.lo, tile.hi, tile.halo, params, scales, mine)
+        return FilterTask(i, points[tile.ids], tile.core, tile.lo, tile.hi, tile.halo, params, scales, mine, faces)
 
     for ids, res in certified_tiles(points, cells, halo, run_filter_tile, make_task, map_tiles, sample,
                                     "filter tiles", reruns):
@@ -153,15 +151,20 @@ def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result)
 
 def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float,
                         progress: Progress | None = None, at: float = 0.0,
-                        height_reach: float | None = None) -> tuple[np.ndarray | None, dict]:
+                        height_reach: float | None = None,
+                        faces: tuple[float, float] | None = None) -> tuple[np.ndarray | None, dict]:
     """:func:`featdet.levers.denoise.normal_filtered` of the whole cloud ``points``, in the
     tiles ``cells`` through ``map_tiles``: the filtered points (cloud order), or None when
     the gate declines (σ_r > sin 15°: the detection clips). Also a dict of figures (σ_s,
     σ_r, reruns) for the log. ``spacing`` (the input's) sizes the first halos; ``progress``
     is called as ``("filter", at)`` after each tile (a caller's cancel checks come there);
     ``height_reach``: the position update's height limit (:func:`featdet.stages.filter_reach`).
-    With ``denoise_faces``, ``info['normals']``: the filtered normals (cloud order), which
-    :func:`featdet.tiling.run._filtered` reads for the face projection.
+    ``faces``: (σ̂ of the input, height limit) of ``denoise_faces``, None without it. Each
+    tile then moves its filtered points onto the faces grown over its core and halo
+    (:func:`featdet.levers.faces.face_projected`): a face that spans tiles is fitted to each
+    tile's part of it, so the positions differ from an untiled run's by that fit's error
+    (~σ̂/√(points of the part)), and a few labels at the cut may differ. The whole cloud's
+    faces would need its kNN rows in one process (~136 bytes a point), which tiling avoids.
     """
     n = points.shape[0]
     perm = spatial_order(points)
@@ -191,20 +194,16 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     if not (sigma_s > 0 and sigma_r > 0):
         return np.array(points, dtype=np.float64), info  # nothing moves (normal_filtered's copy)
     work = np.empty((n, 3))
-    normals = np.empty((n, 3)) if params.denoise_faces != "off" else None
 
     def filtered(ids, res):
         work[ids] = res.points
-        if normals is not None:
-            normals[ids] = res.normals
         if progress is not None:
             progress("filter", at)
 
     reach = []
     info["reruns"] += _run_pass(points, cells, first_filter_halo(params, spacing, HOPS), params, map_tiles,
                                 (sigma_s, sigma_r, height_reach), None, lambda ids, res: (filtered(ids, res),
-                                                                           reach.append(res.hops_reach)))
+                                                                           reach.append(res.hops_reach)),
+                                faces)
     info["hops_reach"] = max(reach, default=0.0)
-    if normals is not None:
-        info["normals"] = normals
     return work, info

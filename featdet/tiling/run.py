@@ -436,17 +436,14 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     from .stats import tiled_cloud_stats
 
     t = time.perf_counter()
+    faces = None if params.denoise_faces == "off" else (stats.noise, params.denoise * stats.noise)
     work, info = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE,
-                                     filter_reach(params, stats))
+                                     filter_reach(params, stats), faces)
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
     if work is None:
         return points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0
-    if params.denoise_faces != "off":
-        t = time.perf_counter()
-        work = _face_projected(points, work, info.pop("normals"), params, stats)
-        timings["faces"] = time.perf_counter() - t
     t = time.perf_counter()
     step = 1 << 20
     moved = max((float(np.sqrt(((work[s : s + step] - points[s : s + step]) ** 2).sum(axis=1).max()))
@@ -456,25 +453,6 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     new = tiled_cloud_stats(work, params, cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
     timings["filtered_stats"] = time.perf_counter() - t
     return work, cells, dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"]), moved
-
-
-def _face_projected(points: np.ndarray, work: np.ndarray, normals: np.ndarray, params: DetectParams,
-                    stats: CloudStats) -> np.ndarray:
-    """``denoise_faces``: :func:`featdet.levers.faces.face_projected` of the whole filtered cloud,
-    here in the caller, not in tiles. A region grows over the whole cloud (a face may span every
-    tile) and in the order of its seeds, so no tile can grow its own exactly; the caller runs
-    it as the untiled run does, in the same spatial order and on the same kNN rows (those of
-    the input points; 8 bytes a neighbour: ~2.7 GB at 20M points and 17 neighbours, beside the
-    filtered points and normals), so the labels are the untiled run's."""
-    from ..levers.faces import face_projected
-    from ..stages import knn_rows, spatially_ordered
-
-    ordered, perm, _, tree = spatially_ordered(PointCloud.from_arrays(points, None), None)
-    rows = knn_rows(ordered, params, tree)[:, : params.k_normals + 1]
-    moved = face_projected(ordered, work[perm], normals[perm], rows, stats.noise, params.denoise * stats.noise)[0]
-    out = np.empty_like(moved)
-    out[perm] = moved
-    return out
 
 
 def _reconcile_signs(normals: np.ndarray, cells, halo_ids: dict[int, np.ndarray],
