@@ -477,7 +477,8 @@ class DetectParams(BaseModel):
         le=10**10,
         description="Tiled detection of large clouds: a cloud of more points is split into "
         "spatial tiles of at most this many points (plus a halo), detected in parallel with "
-        "the whole cloud's spacing, noise and cut, with the same labels as untiled; 0 = never "
+        "the whole cloud's spacing, noise and cut, with the same labels as untiled (but for a "
+        "few at the cut where denoise_faces fits a face per tile); 0 = never "
         f"tile, else at least {MIN_TILE_POINTS}. Needs rounds=1 and weight='none' or normals='input'.",
         examples=[0],
     )
