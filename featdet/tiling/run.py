@@ -444,8 +444,9 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     from .stats import tiled_cloud_stats
 
     t = time.perf_counter()
+    faces = None if params.denoise_faces == "off" else (stats.noise, params.denoise * stats.noise)
     work, info = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE,
-                                     filter_reach(params, stats))
+                                     filter_reach(params, stats), faces)
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
