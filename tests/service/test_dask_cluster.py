@@ -279,7 +279,10 @@ def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
 
     import featdet
 
-    job = submit(c, medium, params={"tile_points": 50_000}).json()["jobID"]
+    # Without the face projection, whose faces each tile fits to its own part (a few labels
+    # at the cut differ: tests/test_tiling.py), so that the tiled labels are exactly untiled.
+    exact = {"denoise_faces": "off"}
+    job = submit(c, medium, params={"tile_points": 50_000, **exact}).json()["jobID"]
     info = wait_for(c, job, timeout=2 * WAIT_S)
     assert info["status"] == "successful", info
     assert "tiles" in c.get(f"/jobs/{job}/results").json()["timings"]
@@ -290,7 +293,7 @@ def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
                                               if "run_tile" in str(e[0])}))
     assert sum(ran.values()) >= 4, ran
     labels = np.load(io.BytesIO(c.get(f"/jobs/{job}/results", params={"format": "npy"}).content))
-    untiled = featdet.detect(featdet.read_cloud(medium))
+    untiled = featdet.detect(featdet.read_cloud(medium), exact)
     np.testing.assert_array_equal(labels, untiled.labels)
 
 
