@@ -204,12 +204,11 @@ def test_the_kernel_decides_as_the_reference_on_every_kind_of_patch(monkeypatch)
 def test_detect_labels_alike_with_the_kernel_and_the_numpy_fit(monkeypatch, name):
     """On real parts (cadset clean), the detector's labels with the compiled corner fit are
     those with the NumPy one."""
-    from conftest import SHARED_DATA
-
     from featdet.io import read_cloud
     from featdet.levers import creases as C
+    from featdet.mesh import shared_data_root  # not conftest's: tests/service has a conftest too
 
-    path = SHARED_DATA / "cadset" / "clean" / f"{name}.ply"
+    path = shared_data_root() / "cadset" / "clean" / f"{name}.ply"
     if not path.exists():
         pytest.skip(f"{path} is absent")
     cloud = read_cloud(path)
