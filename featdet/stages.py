@@ -376,11 +376,10 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     scatter = None
     if params.denoise_mode == "normal_filter":
         reach = filter_reach(params, stats)
-        faces = params.denoise_faces != "off"
-        work, scatter, *filtered_normals = gated_normal_filter(points, knn_idx, reach=reach, with_normals=faces)
-        if work is not None and faces:  # the filtered points onto their faces' planes
-            work = face_projected(points, work, filtered_normals[0], knn_idx, stats.noise,
-                                  params.denoise * stats.noise)[0]
+        faces = face_limits(params, stats)
+        work, scatter, filtered_normals = gated_normal_filter(points, knn_idx, reach=reach)
+        if work is not None and faces is not None:  # the filtered points onto their faces
+            work = face_projected(points, work, filtered_normals, knn_idx, *faces)[0]
         if work is not None:  # None: normals too noisy to filter; clip
             return work, (None if tree is None else build_tree(work)), None, scatter  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
@@ -395,6 +394,13 @@ def filter_reach(params: DetectParams, stats: CloudStats) -> float | None:
     which the filter's position update reads a neighbour, the clip's limit ``denoise`` × σ̂
     (:func:`featdet.levers.denoise.filter_iterations`); None: no limit."""
     return params.denoise * stats.noise if params.filter_reach == "noise" else None
+
+
+def face_limits(params: DetectParams, stats: CloudStats) -> tuple[float, float] | None:
+    """``denoise_faces``: the ``noise`` and ``height`` arguments of
+    :func:`featdet.levers.faces.face_projected` (σ̂ of the input and the clip's limit
+    ``denoise`` × σ̂); None: no face projection."""
+    return None if params.denoise_faces == "off" else (stats.noise, params.denoise * stats.noise)
 
 
 def filtered_stats(work: np.ndarray, params: DetectParams, stats: CloudStats, work_tree=None):

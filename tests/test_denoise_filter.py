@@ -164,8 +164,8 @@ def test_filter_reach_keeps_a_thin_walls_faces_apart():
     # only its own face (measured: error 0.10 spacings instead of 0.23, the gap kept).
     clean, noisy, inner, h = _noisy_wall(2.5, 0.3)
     rows = knn(noisy, 17)
-    free, _ = gated_normal_filter(noisy, rows)
-    held, _ = gated_normal_filter(noisy, rows, reach=4 * 0.3 * h)
+    free, _, _ = gated_normal_filter(noisy, rows)
+    held, _, _ = gated_normal_filter(noisy, rows, reach=4 * 0.3 * h)
     assert free is not None and held is not None  # the gate admits the wall
     err_free = np.abs(free[inner, 2] - clean[inner, 2]).mean() / h
     err_held = np.abs(held[inner, 2] - clean[inner, 2]).mean() / h
@@ -188,8 +188,8 @@ def test_filter_reach_is_inert_on_one_flat_face():
     h = 1.0 / np.sqrt(n)
     p = np.c_[rng.random((n, 2)), rng.normal(0.0, 0.3 * h, n)]
     rows = knn(p, 17)
-    free, _ = gated_normal_filter(p, rows, max_scatter=None)
-    held, _ = gated_normal_filter(p, rows, max_scatter=None, reach=4 * 0.3 * h)
+    free, _, _ = gated_normal_filter(p, rows, max_scatter=None)
+    held, _, _ = gated_normal_filter(p, rows, max_scatter=None, reach=4 * 0.3 * h)
     assert np.abs(held[:, 2] - free[:, 2]).mean() < 0.05 * 0.3 * h
     assert np.abs(held[:, 2]).mean() < 0.5 * np.abs(p[:, 2]).mean()
 
@@ -218,7 +218,7 @@ def _filtered_wall(gap: float, sigma: float, n: int = 3000):
     and normals, the rows, σ (a length) and the clean points, inner mask and spacing."""
     clean, noisy, inner, h = _noisy_wall(gap, sigma, n)
     rows = knn(noisy, 17)
-    work, _, normals = gated_normal_filter(noisy, rows, max_scatter=None, with_normals=True)
+    work, _, normals = gated_normal_filter(noisy, rows, max_scatter=None)
     return noisy, work, normals, rows, sigma * h, clean, inner, h
 
 
@@ -251,7 +251,7 @@ def test_face_projection_of_a_box_keeps_its_creases_sharp():
     rng = np.random.default_rng(3)
     noisy = c.points + rng.normal(0.0, 0.3 * h, c.points.shape)
     rows = knn(noisy, 17)
-    work, _, normals = gated_normal_filter(noisy, rows, with_normals=True)
+    work, _, normals = gated_normal_filter(noisy, rows)
     assert work is not None  # σ 0.3 h: the gate admits it
     moved, info = face_projected(noisy, work, normals, rows, 0.3 * h, 1.2 * h)
     half = np.abs(c.points).max()

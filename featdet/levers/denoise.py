@@ -177,27 +177,27 @@ def normal_filtered(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int =
 def gated_normal_filter(points: np.ndarray, knn_idx: np.ndarray, normal_iters: int = NORMAL_ITERS,
                         position_iters: int = POSITION_ITERS,
                         max_scatter: float | None = SEPARABLE_SCATTER,
-                        reach: float | None = None, with_normals: bool = False):
-    """:func:`normal_filtered` and the gate's value σ_r (:func:`normal_scatter` of the PCA
-    normals; None when there is nothing to filter), which the result's diagnostics report.
-    ``reach``: see :func:`filter_iterations`. With ``with_normals``, a third value: the
-    filtered normals, shape (N, 3) (None where the result is None)."""
+                        reach: float | None = None):
+    """:func:`normal_filtered`, the gate's value σ_r (:func:`normal_scatter` of the PCA
+    normals; None when there is nothing to filter), which the result's diagnostics report,
+    and the filtered normals, shape (N, 3) (None where there are none: the points are
+    None, or nothing was filtered). ``reach``: see :func:`filter_iterations`."""
     p = np.asarray(points, dtype=np.float64).copy()
     n, k = knn_idx.shape
     if k < 3 or n == 0:
-        return (p, None, None) if with_normals else (p, None)
+        return p, None, None
     _, nrm = local_planes(p, knn_idx)
     sigma_s = float(np.median(kth_distances(p, knn_idx)))
     sigma_r = normal_scatter(nrm, knn_idx)
     if max_scatter is not None and sigma_r > max_scatter:
-        return (None, sigma_r, None) if with_normals else (None, sigma_r)
-    out = filter_iterations(p, knn_idx, nrm, sigma_s, sigma_r, normal_iters, position_iters, reach, with_normals)
-    return (out[0], sigma_r, out[1]) if with_normals else (out, sigma_r)
+        return None, sigma_r, None
+    p, nrm = filter_iterations(p, knn_idx, nrm, sigma_s, sigma_r, normal_iters, position_iters, reach)
+    return p, sigma_r, nrm
 
 
 def filter_iterations(p: np.ndarray, knn_idx: np.ndarray, nrm: np.ndarray, sigma_s: float, sigma_r: float,
                       normal_iters: int = NORMAL_ITERS, position_iters: int = POSITION_ITERS,
-                      reach: float | None = None, with_normals: bool = False):
+                      reach: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Steps 2 and 3 of :func:`normal_filtered` with its scales σ_s and σ_r given (a tiled
     run computes them over the whole cloud): the PCA normals ``nrm`` filtered, then the
     points ``p`` moved (``p`` itself is returned when a scale is 0: nothing to filter).
@@ -213,11 +213,11 @@ def filter_iterations(p: np.ndarray, knn_idx: np.ndarray, nrm: np.ndarray, sigma
     hops from it in the kNN graph (and the positions one hop further): a tile whose halo
     holds them, with the whole cloud's rows, gives its core points' values exactly.
 
-    Returns the moved points, shape (N, 3); with ``with_normals`` also the filtered normals
-    (N, 3), which :mod:`featdet.levers.faces` reads.
+    Returns the moved points and the filtered normals (which :mod:`featdet.levers.faces`
+    reads), each shape (N, 3).
     """
     if not (sigma_s > 0 and sigma_r > 0):
-        return (p, nrm) if with_normals else p
+        return p, nrm
     starts, step = _chunks(p.shape[0], knn_idx.shape[1])
     for _ in range(normal_iters):
         new = np.empty_like(nrm)
@@ -243,4 +243,4 @@ def filter_iterations(p: np.ndarray, knn_idx: np.ndarray, nrm: np.ndarray, sigma
                 wr = wr * (np.abs(np.einsum("cj,ckj->ck", own, offset)) <= reach)
             new[s : s + step] = p[s : s + step] + np.einsum("ck,ckj->cj", wr * h, nj) / wr.sum(axis=1, keepdims=True)
         p = new
-    return (p, nrm) if with_normals else p
+    return p, nrm

@@ -152,6 +152,12 @@ def grow_regions(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, orde
     return grow_regions_reference(points, normals, rows, order, height, cos_min)
 
 
+def _least_squares_plane(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and unit normal (the scatter's smallest eigenvector) of ``q``, shape (M, 3)."""
+    c = q.mean(axis=0)
+    return c, np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+
+
 def _frame(nrm: np.ndarray) -> np.ndarray:
     """An orthonormal frame (rows u, v, n) whose last axis is ``nrm``."""
     a = np.array([1.0, 0.0, 0.0]) if abs(nrm[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -215,14 +221,12 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
     for r in np.flatnonzero(counts >= max(min_size, 6)):
         ids = order[starts[r] : starts[r] + counts[r]]
         q = points[ids]
-        c = q.mean(axis=0)
-        nrm = np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+        c, nrm = _least_squares_plane(q)
         keep = np.abs((q - c) @ nrm) <= height
         if keep.sum() < max(min_size, 6):
             continue
         q, ids = q[keep], ids[keep]
-        c = q.mean(axis=0)
-        nrm = np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+        c, nrm = _least_squares_plane(q)
         frame = _frame(nrm)
         loc = (q - c) @ frame.T
         a = _design(loc[:, :2])

@@ -119,10 +119,9 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
         diffs = neighbour_differences(nrm, rows[sampled], nrm[sampled])
         return FilterResult(task.index, kth=kth_distances(points, rows)[core], differences=diffs, hops_reach=far)
     sigma_s, sigma_r, height_reach = task.scales
-    faces = task.faces is not None
-    moved = filter_iterations(points.copy(), rows, nrm, sigma_s, sigma_r, reach=height_reach, with_normals=faces)
-    if faces:  # the tile's faces: grown over its core and halo, fitted to what the tile holds
-        moved = face_projected(points, moved[0], moved[1], rows, *task.faces)[0]
+    moved, nrm = filter_iterations(points.copy(), rows, nrm, sigma_s, sigma_r, reach=height_reach)
+    if task.faces is not None:  # the tile's faces: grown over its core and halo, fitted to what it holds
+        moved = face_projected(points, moved, nrm, rows, *task.faces)[0]
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return FilterResult(task.index, points=back[task.core], hops_reach=far)

@@ -439,14 +439,13 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
     untiled run's: (points, cells, stats, moved), the input's when the gate declines (the
     tiles then clip). ``moved``: the largest displacement of a point by the filter."""
-    from ..stages import filter_reach
+    from ..stages import face_limits, filter_reach
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
 
     t = time.perf_counter()
-    faces = None if params.denoise_faces == "off" else (stats.noise, params.denoise * stats.noise)
     work, info = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE,
-                                     filter_reach(params, stats), faces)
+                                     filter_reach(params, stats), face_limits(params, stats))
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
