@@ -508,6 +508,13 @@ def check_targets(cli: dict) -> list[dict]:
     return out
 
 
+def point_count(text):
+    """``"200K"``, ``"1M"``, ``"1e6"`` or ``"50000"`` as a number of points."""
+    text = text.strip().upper()
+    scale = {"K": 1_000, "M": 1_000_000}.get(text[-1:], 1)
+    return int(float(text[:-1] if scale > 1 else text) * scale)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="50K and 200K only, default preset, 2 repeats")
@@ -536,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
 
     sizes = QUICK_SIZES if args.quick else SIZES
     if args.sizes:
-        sizes = [int(float(s)) for s in args.sizes.split(",")]
+        sizes = [point_count(s) for s in args.sizes.split(",")]
     presets = args.presets.split(",") if args.presets else (["default"] if args.quick else ["default", "paper", "noisy"])
     repeat = args.repeat or (2 if args.quick else 3)
 
@@ -570,7 +577,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{preset:7s} {_fmt_n(n):>4s} run {i + 1}/{reps}: wall {r['wall']:.2f} s, "
                       f"peak {r['maxrss_mb']:.0f} MB (busy before {busy:.0%})", flush=True)
             rows[n] = summarise(runs)
-    ref_sizes = [int(float(x)) for x in args.reference_sizes.split(",") if x]
+    ref_sizes = [point_count(x) for x in args.reference_sizes.split(",") if x]
     for preset in presets if ref_sizes else []:
         rows = result.setdefault("reference", {}).setdefault(preset, {})
         for n in ref_sizes:
