@@ -50,7 +50,7 @@ import threading
 import time
 from pathlib import Path
 
-from report import commit_label, replace_section  # bench/report.py
+from report import commit_label, point_count, replace_section  # bench/report.py
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
@@ -508,11 +508,10 @@ def check_targets(cli: dict) -> list[dict]:
     return out
 
 
-def point_count(text):
-    """``"200K"``, ``"1M"``, ``"1e6"`` or ``"50000"`` as a number of points."""
-    text = text.strip().upper()
-    scale = {"K": 1_000, "M": 1_000_000}.get(text[-1:], 1)
-    return int(float(text[:-1] if scale > 1 else text) * scale)
+def idle_run(args, path: Path, preset: str, **kwargs) -> dict:
+    """One ``featdet detect`` process once the machine is idle, with the busy share seen before it."""
+    busy = wait_idle(args.max_busy, args.wait_idle)
+    return run_detect(path, preset, **kwargs) | {"busy_before": busy}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -556,10 +555,7 @@ def main(argv: list[str] | None = None) -> int:
     tiny = cloud_path(2_000)
     fixed = []
     for _ in range(repeat):
-        busy = wait_idle(args.max_busy, args.wait_idle)
-        r = run_detect(tiny, "default")
-        r["busy_before"] = busy
-        fixed.append(r)
+        fixed.append(idle_run(args, tiny, "default"))
     fs = summarise(fixed)
     result["fixed"] = {"points": 2000, "runs": fs["runs"], "wall": fs["wall"],
                        "startup": fs["stages"].get("startup", 0.0), "spacing": fs["stages"].get("order", 0.0) + fs["stages"].get("spacing", 0.0)}  # the first stages
@@ -570,20 +566,15 @@ def main(argv: list[str] | None = None) -> int:
             runs = []
             reps = args.big_repeat if n >= 10_000_000 else repeat
             for i in range(reps):
-                busy = wait_idle(args.max_busy, args.wait_idle)
-                r = run_detect(paths[preset, n], preset)
-                r["busy_before"] = busy
-                runs.append(r)
+                runs.append(r := idle_run(args, paths[preset, n], preset))
                 print(f"{preset:7s} {_fmt_n(n):>4s} run {i + 1}/{reps}: wall {r['wall']:.2f} s, "
-                      f"peak {r['maxrss_mb']:.0f} MB (busy before {busy:.0%})", flush=True)
+                      f"peak {r['maxrss_mb']:.0f} MB (busy before {r['busy_before']:.0%})", flush=True)
             rows[n] = summarise(runs)
     ref_sizes = [point_count(x) for x in args.reference_sizes.split(",") if x]
     for preset in presets if ref_sizes else []:
         rows = result.setdefault("reference", {}).setdefault(preset, {})
         for n in ref_sizes:
-            busy = wait_idle(args.max_busy, args.wait_idle)
-            r = run_detect(cloud_path(n, CLOUD_NOISE.get(preset, 0.0)), preset, backend="numpy")
-            r["busy_before"] = busy
+            r = idle_run(args, cloud_path(n, CLOUD_NOISE.get(preset, 0.0)), preset, backend="numpy")
             print(f"numpy {preset:7s} {_fmt_n(n):>4s}: wall {r['wall']:.2f} s, peak {r['maxrss_mb']:.0f} MB", flush=True)
             rows[n] = summarise([r])
     result["targets"] = check_targets(result["cli"])

@@ -37,3 +37,10 @@ def replace_section(path: Path, heading: str, section: str) -> None:
     tmp = path.with_suffix(".md.tmp")
     tmp.write_text(new, encoding="utf-8")
     os.replace(tmp, path)
+
+
+def point_count(text):
+    """``"200K"``, ``"1M"``, ``"1e6"`` or ``"50000"`` as a number of points."""
+    text = text.strip().upper()
+    scale = {"K": 1_000, "M": 1_000_000}.get(text[-1:], 1)
+    return int(float(text[:-1] if scale > 1 else text) * scale)
