@@ -114,8 +114,12 @@ def radius_neighbors(
         The points searched.
     radius : float
         Ball radius (strict inequality, as the paper's Ω⁰).
-    tree : cKDTree, optional
-        A tree over ``points``.
+    tree : cKDTree or TiledTree, optional
+        A tree over ``points``; a :class:`featdet.tiling.geometry.TiledTree` (its ``boxes``)
+        answers the balls one tile at a time, never holding a grid or tree of the whole
+        cloud: the numba backend's rows are the whole grid's bit for bit
+        (:func:`featdet.kernels.neighbors.radius_parts`), the KD-tree's up to the order
+        of neighbours at exactly equal distances.
     queries : ndarray, shape (Q, 3), optional
         Ball centres; ``points`` when omitted (so each ball holds its centre).
     sort : bool, default True
@@ -129,11 +133,26 @@ def radius_neighbors(
         Neighbours of query ``i`` are ``indices[indptr[i]:indptr[i+1]]``, sorted by
         distance (when ``sort``).
     """
+    nq = points.shape[0] if queries is None else len(queries)
+    boxes = getattr(tree, "boxes", None)  # a TiledTree's: the balls one tile at a time
     if _backend.use_numba():
-        res = _kernels().radius_csr(points, radius, queries, sort)
+        if boxes is None:
+            res = _kernels().radius_csr(points, radius, queries, sort)
+        else:
+            parts = _kernels().radius_parts(points, radius, points if queries is None else queries, sort, boxes)
+            res = None if parts is None else joined_rows(nq, parts)
         if res is not None:
             return res
         # None: the grid does not fit the cloud (far outliers): the KD-tree below
+    if boxes is not None:
+        return joined_rows(nq, tree.ball_parts(radius, points if queries is None else queries))
+    return tree_balls(points, radius, tree, queries)
+
+
+def tree_balls(points: np.ndarray, radius: float, tree: cKDTree | None = None,
+               queries: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`radius_neighbors` by KD-tree (``tree`` over ``points``, built when None): the
+    NumPy backend's, each row sorted by distance."""
     tree = tree if tree is not None else build_tree(points)
     queries = points if queries is None else queries
     nq = queries.shape[0]
@@ -173,6 +192,28 @@ def radius_neighbors(
     # brings all groups into CSR order and keeps each row distance-sorted.
     perm = np.argsort(row_of, kind="stable")
     return indptr, cols[perm]
+
+
+def joined_rows(nq: int, parts) -> tuple[np.ndarray, np.ndarray]:
+    """One CSR of ``nq`` rows from parts [(which, indptr, indices)]: the rows ``which``
+    (ids of the rows, each in one part) and their CSR, in the order of ``which``.
+
+    Returns
+    -------
+    indptr : ndarray of int64, shape (nq + 1,)
+    indices : ndarray of int32
+    """
+    counts = np.zeros(nq, dtype=np.int64)
+    for which, ip, _ in parts:
+        counts[which] = np.diff(ip)
+    indptr = np.zeros(nq + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.empty(int(indptr[-1]), dtype=np.int32)
+    for which, ip, ind in parts:
+        lens = np.diff(ip)
+        # entry e of part row j goes to indptr[which[j]] + (e - ip[j])
+        indices[np.repeat(indptr[which] - ip[:-1], lens) + np.arange(ind.size)] = ind
+    return indptr, indices
 
 
 def spatial_order(points: np.ndarray, keep_grid: bool = False) -> np.ndarray:

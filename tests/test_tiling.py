@@ -301,6 +301,85 @@ def test_knn_rows_by_boxes_are_the_whole_grids_bit_for_bit(k):
     assert got.dtype == want.dtype and np.array_equal(got, want)
 
 
+def _lattice_cloud(seed):
+    # Coordinates on a coarse lattice (many equal distances), duplicates, rows listed twice.
+    pts = np.round(fandisk(40_000, seed=seed).points * 400.0) / 400.0
+    pts = np.r_[pts, pts[:500]]
+    rows = np.r_[np.random.default_rng(seed).choice(pts.shape[0], 4000, replace=False), 7, 7]
+    return pts, rows
+
+
+@pytest.mark.parametrize("sort", [False, True])
+def test_radius_balls_by_boxes_are_the_whole_grids_bit_for_bit(sort):
+    # The numba backend's balls of a tiled run's ridge test, from the cloud grid's cells one
+    # kd box at a time: the whole grid's CSR, the order within a row included.
+    pytest.importorskip("numba")
+    from featdet.kernels.neighbors import radius_csr, radius_parts
+    from featdet.neighbors import joined_rows
+
+    pts, rows = _lattice_cloud(5)
+    boxes = [(lo, hi) for _, lo, hi in kd_cells(pts, 5000)]
+    radius = 0.1  # ~20 points a ball
+    want = radius_csr(pts, radius, pts[rows], sort)
+    got = joined_rows(rows.size, radius_parts(pts, radius, pts[rows], sort, boxes))
+    assert want[0][-1] > 10 * rows.size  # balls of some size
+    assert np.array_equal(got[0], want[0]) and got[1].dtype == want[1].dtype and np.array_equal(got[1], want[1])
+    # A far outlier: no grid fits the cloud (the KD-tree's path, as radius_csr declines).
+    far = np.r_[pts, [[1e7, 0.0, 0.0]]]
+    assert radius_parts(far, radius, far[rows], sort, [(lo, hi) for _, lo, hi in kd_cells(far, 5000)]) is None
+    assert radius_csr(far, radius, far[rows], sort) is None
+
+
+def test_the_tiled_tree_answers_the_whole_clouds_balls():
+    # The NumPy backend's balls asked tile by tile (TiledTree.ball_parts, a KD-tree per tile):
+    # the whole tree's rows, sorted by distance (up to the order of equal distances), and
+    # radius_neighbors takes them for a TiledTree, a far outlier (no grid) included.
+    from featdet.neighbors import joined_rows, radius_neighbors, tree_balls
+    from featdet.tiling.geometry import TiledTree
+
+    pts, rows = _lattice_cloud(6)
+    pts = np.r_[pts, [[1e7, 0.0, 0.0]]]
+    rows = np.r_[rows, pts.shape[0] - 1]
+    radius = 0.1  # ~20 points a ball
+    tree = TiledTree(pts, kd_cells(pts, 5000), halo=1e-4)  # its k-NN halo: not the balls'
+    want = tree_balls(pts, radius, None, pts[rows])
+    for got in (joined_rows(rows.size, tree.ball_parts(radius, pts[rows])),
+                radius_neighbors(pts, radius, tree, queries=pts[rows], sort=False)):
+        assert np.array_equal(got[0], want[0]) and got[1].dtype == want[1].dtype
+        assert [sorted(got[1][a:b]) for a, b in zip(want[0][:-1], want[0][1:])] == \
+            [sorted(want[1][a:b]) for a, b in zip(want[0][:-1], want[0][1:])]
+        d = np.linalg.norm(pts[got[1]] - np.repeat(pts[rows], np.diff(got[0]), axis=0), axis=1)
+        assert all(np.all(np.diff(d[a:b]) >= 0) for a, b in zip(got[0][:-1], got[0][1:]))
+    assert np.diff(want[0])[-1] == 1  # the outlier's ball: itself
+
+
+def test_tiled_ridge_test_reads_the_balls_tile_by_tile(filtered_cloud, monkeypatch):
+    # The ridge test of a noisy tiled run asks the balls around its features tile by tile
+    # (TiledTree: no grid or KD-tree of the whole cloud) and keeps the untiled run's labels,
+    # exactly. Clipped, not filtered: the filtered cloud's noise is 0, where the test is
+    # inert (as untiled); no face projection either way (it follows the filter).
+    from featdet import _backend
+    from featdet.tiling.geometry import TiledTree
+
+    pts, _ = filtered_cloud
+    params = {"denoise_mode": "clip", **FILTER_ONLY}
+    untiled = featdet.detect(pts, params)
+    assert untiled.params.noise_abs > 0
+    assert featdet.detect(pts, {**params, "ridge_band": 0.0}).feature.sum() > untiled.feature.sum()  # it thins
+    calls = []
+    if _backend.use_numba():
+        from featdet.kernels import neighbors as kernels
+
+        spied, name = kernels, "radius_parts"
+    else:
+        spied, name = TiledTree, "ball_parts"
+    real = getattr(spied, name)
+    monkeypatch.setattr(spied, name, lambda *a, **k: calls.append(1) or real(*a, **k))
+    tiled = featdet.detect(pts, {"tile_points": 2_000, **params}, map_tiles=map)
+    assert calls  # the balls came tile by tile
+    _same(untiled, tiled)
+
+
 def test_dask_tiles_reserve_memory_where_it_fits():
     # featdet.tiling.maps._placement: which workers a tile task may run on, and its resources.
     from featdet.tiling.maps import _placement

@@ -102,15 +102,15 @@ def _query_cells(grid, queries):
     return np.ascontiguousarray(qs[qrow].T), qkeys, qstart, qrow
 
 
-def radius_csr(points, radius, queries=None, sort=True):
-    """CSR radius balls (open), as featdet.neighbors.radius_neighbors; None when a
-    grid of cells of side ``radius`` does not fit the cloud (:attr:`Grid.fits`: far
-    outliers): the caller then takes the KD-tree path."""
+def radius_csr(points, radius, queries=None, sort=True, frame=None):
+    """CSR radius balls (open), as featdet.neighbors.radius_neighbors; None when a grid of cells
+    of side ``radius`` does not fit the cloud (:attr:`Grid.fits`: far outliers; the caller takes
+    the KD-tree). ``frame``: the cells of another cloud's grid (:func:`radius_parts`: a part's)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     nq = points.shape[0] if queries is None else len(queries)
     if points.shape[0] == 0 or nq == 0:
         return np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int32)
-    grid = Grid(points, radius)
+    grid = Grid(points, radius, frame=frame)
     if not grid.fits:
         return None
     Q, qkeys, qstart, qrow = _query_cells(grid, queries)
@@ -127,6 +127,47 @@ def radius_csr(points, radius, queries=None, sort=True):
     ball_fill(Q, qkeys, qstart, qrow, grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, r2,
               indptr, indices, bool(sort))
     return indptr, indices
+
+
+def radius_parts(points, radius, queries, sort, boxes):
+    """:func:`radius_csr` of ``queries`` (Q, 3) from the cloud grid's cells one box of ``boxes``
+    (a tiled run's kd cells) at a time, never the whole grid (~40 bytes a point): per box,
+    (which, indptr, indices): its queries and their balls (cloud ids); None where radius_csr
+    is. A box's queries search a grid of the cells within one ring of theirs in the whole
+    grid's frame: the same points in the same order, so the rows are radius_csr's bit for
+    bit (:func:`featdet.neighbors.joined_rows` joins them; ``tests/test_tiling.py``)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    x = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    if points.shape[0] == 0 or x.shape[0] == 0:
+        return []
+    frame = grid_frame(_bounds(points), radius)  # Grid(points, radius)'s
+    if frame[4] or frame[5] > GRID_MAX_SPAN:  # coarsened, or too many cells: not Grid.fits
+        return None
+    out = []
+    for mine, part in _box_parts(points, x, boxes, frame[3], frame[2], 1):
+        ip, ind = radius_csr(points[part], radius, x[mine], sort, frame)
+        out.append((mine, ip, part[ind].astype(np.int32, copy=False)))
+    return out
+
+
+def _box_parts(points, x, boxes, params, dims, ring):
+    """Yields (which, part) per box (lo, hi): the queries ``x`` (M, 3) it holds (in the first box
+    that does; ascending) and the cloud ids (ascending) of the points whose cell (grid frame
+    ``params``, ``dims``) lies within ``ring`` cells of theirs. ValueError: a query in no box."""
+    todo = np.ones(x.shape[0], dtype=np.bool_)
+    mask = np.empty(points.shape[0], dtype=np.bool_)
+    for lo, hi in boxes:
+        mine = np.flatnonzero(todo & np.all((x >= lo) & (x <= hi), axis=1))
+        if mine.size == 0:
+            continue
+        todo[mine] = False
+        qk = cell_keys(x[mine], params, dims)
+        cells = np.stack([qk // (dims[1] * dims[2]), (qk // dims[2]) % dims[1], qk % dims[2]], axis=1)
+        cmin = (cells.min(axis=0) - ring).astype(np.float64)
+        cmax = (cells.max(axis=0) + ring).astype(np.float64)
+        yield mine, np.flatnonzero(_cells_in_range(points, params, dims, cmin, cmax, mask))  # ascending ids
+    if todo.any():
+        raise ValueError("query points outside every box")
 
 
 @njit(inline="always", **_JIT)
@@ -496,14 +537,11 @@ def _longest_run(skeys):
 
 
 def _knn_rows_by_parts(points, k, rows, boxes, out):
-    """:func:`knn_rows` (``rows`` ascending or not, ``out`` its (M, k) result) from the
-    whole cloud grid's cells, one part at a time: the rows whose point lies in a box
-    are searched in a grid of the cells within MAX_RING rings of theirs, with the whole
-    grid's frame (its cell side, origin and keys). A search never reads beyond MAX_RING
-    rings, and those cells hold the same points in the same order as in the whole grid
-    (ids ascending within a cell), so the candidates, their order and the rows are the
-    whole grid's bit for bit. ``tests/test_tiling.py`` holds them equal."""
-    n = points.shape[0]
+    """:func:`knn_rows` (``rows`` in any order, ``out`` its (M, k) result) from the whole cloud
+    grid's cells one box at a time (:func:`_box_parts`): a box's rows search a grid of the cells
+    within MAX_RING rings of theirs in the whole grid's frame, which a search never reads
+    beyond, holding the same points in the same order (ids ascending within a cell): the
+    candidates, their order and the rows are the whole grid's bit for bit (tests/test_tiling.py)."""
     side = occupancy_cell_side(points, KNN_OCCUPANCY)  # _grid_for_knn's, as its Grid would have it
     frame = grid_frame(_bounds(points), side)
     h, _, dims, params, coarsened, span = frame
@@ -519,20 +557,8 @@ def _knn_rows_by_parts(points, k, rows, boxes, out):
             np.searchsorted(uniq, rows)]
         return out
     ring0 = 1 if k <= 2 * KNN_OCCUPANCY else 2
-    todo = np.ones(rows.size, dtype=np.bool_)
     far = []
-    x = points[rows]
-    mask = np.empty(n, dtype=np.bool_)
-    for lo, hi in boxes:
-        mine = np.flatnonzero(todo & np.all((x >= lo) & (x <= hi), axis=1))
-        if mine.size == 0:
-            continue
-        todo[mine] = False
-        qk = cell_keys(x[mine], params, dims)
-        cells = np.stack([qk // (dims[1] * dims[2]), (qk // dims[2]) % dims[1], qk % dims[2]], axis=1)
-        cmin = (cells.min(axis=0) - MAX_RING).astype(np.float64)
-        cmax = (cells.max(axis=0) + MAX_RING).astype(np.float64)
-        part = np.flatnonzero(_cells_in_range(points, params, dims, cmin, cmax, mask))  # ascending ids
+    for mine, part in _box_parts(points, points[rows], boxes, params, dims, MAX_RING):
         grid = Grid(points[part], h, frame=frame)
         slot = np.full(part.size, -1, dtype=np.int64)
         slot[np.searchsorted(part, rows[mine])] = np.arange(mine.size)
@@ -543,8 +569,6 @@ def _knn_rows_by_parts(points, k, rows, boxes, out):
         out[mine] = part[got]
         far.append(mine[unsettled])
         del grid, slot, got, part
-    if todo.any():
-        raise ValueError("query points outside every box")
     far = np.concatenate(far) if far else np.zeros(0, np.int64)
     if far.size:  # far outliers: beyond MAX_RING rings of the grid, as knn_rows
         out[far] = _tree_knn(points, k, rows[far])[1]

@@ -58,8 +58,9 @@ def ridge_distance(points: np.ndarray, normals: np.ndarray, saliency: np.ndarray
         Ball radius (a length; :data:`RIDGE_REACH` spacings).
     floor : float
         Saliency below which a neighbour has no weight (a length).
-    tree : cKDTree, optional
-        Over ``points`` (NumPy backend).
+    tree : cKDTree or TiledTree, optional
+        Over ``points`` (NumPy backend); a tiled run's
+        :class:`~featdet.tiling.geometry.TiledTree` on either backend (the balls one tile at a time).
 
     Returns
     -------

@@ -198,7 +198,9 @@ class TiledTree:
     the outside of the tile: no closer cloud point is left out); the uncertified ones are
     asked again with a wider halo (the whole cloud at last). One tile's tree at a time,
     never the whole cloud's (~17 bytes a point). The rows are the whole tree's, up to the
-    order of neighbours at exactly equal distances.
+    order of neighbours at exactly equal distances. Radius balls too (the ridge test's,
+    :func:`featdet.neighbors.radius_neighbors`): :attr:`boxes` on the numba backend,
+    :meth:`ball_parts` on the NumPy one.
     """
 
     def __init__(self, points: np.ndarray, cells, halo: float, attempts: int = 4):
@@ -209,6 +211,31 @@ class TiledTree:
         """The cells' boxes (lo, hi): the numba backend's k-NN rows search the cloud's grid
         one box at a time (:func:`featdet.kernels.neighbors.knn_rows`), not with this tree."""
         return [(lo, hi) for _, lo, hi in self.cells]
+
+    def ball_parts(self, radius: float, x) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The open balls of radius ``radius`` around the query points ``x`` (Q, 3), cell by
+        cell, as :func:`featdet.neighbors.radius_neighbors` takes them on the NumPy backend:
+        [(which, indptr, indices)], the queries in each cell's box and their balls (cloud ids,
+        rows sorted by distance), each from a KD-tree over its cell's tile with a halo of the
+        radius (a ball around a point of the box lies in the box widened by the radius)."""
+        from ..neighbors import build_tree, tree_balls
+
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        todo = np.ones(x.shape[0], dtype=bool)
+        parts = []
+        for ids, lo, hi in self.cells:
+            which = np.flatnonzero(todo & np.all((x >= lo) & (x <= hi), axis=1))
+            if which.size == 0:
+                continue
+            todo[which] = False
+            tile = tile_of(self.points, ids, lo, hi, float(radius) * (1.0 + 1e-6))  # round-off at the rim
+            sub = self.points[tile.ids]
+            ip, ind = tree_balls(sub, radius, build_tree(sub), x[which])
+            parts.append((which, ip, tile.ids[ind].astype(np.int32, copy=False)))
+            del tile, sub
+        if todo.any():
+            raise ValueError("query points outside every cell")
+        return parts
 
     def query(self, x, k: int = 1, workers: int = 1, **kwargs):
         from scipy.spatial import cKDTree

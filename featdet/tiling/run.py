@@ -405,14 +405,14 @@ def detect_tiled(
     del base_delta
     feature, saliency, resolved = lean_one_round(delta0, resolved, cut_stats)
     release_memory()
-    # The crease test reads the k-NN of the points near the cut: asked tile by tile (one
-    # tile's KD-tree at a time, not the whole cloud's).
+    # The crease test reads the k-NN of the points near the cut, the ridge test the balls
+    # around each feature (of the filtered points when the filter ran, as the untiled run):
+    # both asked tile by tile (one tile's grid or KD-tree at a time, not the whole cloud's).
     tree = TiledTree(points, boxes, 3.0 * np.sqrt(CREASE_K / np.pi) * stats.spacing)
     feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree)  # the whole cloud's points
-    del delta0, tree
-    # The ridge test reads the input points around each feature (the filtered ones when the
-    # filter ran, as the untiled run): one pass over the whole cloud.
-    feature = thinned_band(points, used, feature, saliency, resolved, stats)
+    del delta0
+    feature = thinned_band(points, used, feature, saliency, resolved, stats, tree)
+    del tree
     saliency = saliency.astype(np.float32)
     release_memory()
     timings["selection"] = time.perf_counter() - t
