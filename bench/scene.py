@@ -307,8 +307,8 @@ NOTES = [
     "on its worker between the passes, or travel back to the job: O(N) rows there); the machine is shared (*busy*, *load*), so the wall is not a speed figure. *CPU s* is each "
     "worker's own user + system time (the job's worker: reading, the selection with the crease test's "
     "per-tile trees, the writing; the other: every tile).",
-    "- Left: a noisy scene's ridge test (`thinned_band`) still builds a KD-tree of the whole cloud "
-    "(~17 bytes per point); at the peak, the float64 normals (480 MB) and the tiles in flight.",
+    "- Left at the peak: the float64 normals (480 MB) and the tiles in flight. (A noisy scene's ridge "
+    "test, `thinned_band`, asks its balls tile by tile too, `TiledTree`: no whole-cloud grid, ~1 GB at 20M.)",
 ]
 
 
