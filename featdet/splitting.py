@@ -58,8 +58,19 @@ def _row_axes(off: np.ndarray, normals: np.ndarray, scale: np.ndarray) -> np.nda
     return axis
 
 
-def _basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Right-handed orthonormal e1, e2 perpendicular to each unit axis (e1 × e2 = axis)."""
+def tangent_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Right-handed orthonormal e1, e2 perpendicular to each unit axis (e1 × e2 = axis).
+
+    Parameters
+    ----------
+    axis : ndarray, shape (M, 3)
+        Unit vectors.
+
+    Returns
+    -------
+    e1, e2 : ndarray, shape (M, 3)
+        e1 = axis × x̂ normalised (axis × ŷ where |axis_x| ≥ 0.9), e2 = axis × e1.
+    """
     helper = np.zeros_like(axis)
     use_x = np.abs(axis[:, 0]) < 0.9
     helper[use_x, 0] = 1.0
@@ -137,7 +148,7 @@ def _split_chunk(points, normals, indptr, indices, mask, rows, new_mask):
     scale = np.zeros(nrows)
     np.maximum.at(scale, local, ext)
     axis = _row_axes(off, n_row, scale)
-    e1, e2 = _basis(axis)
+    e1, e2 = tangent_basis(axis)
 
     a = axis[local]
     u = d - np.einsum("ij,ij->i", d, a)[:, None] * a

@@ -100,3 +100,23 @@ def test_rows_without_a_defined_plane_keep_their_neighbourhood(splitter):
     ind = np.array([0, 1, 2, 1, 2], dtype=np.int32)
     mask = np.ones(5, dtype=bool)
     assert splitter(pts, nrm, ip, ind, mask, np.array([0])).all()
+
+
+def test_the_tangent_basis_is_right_handed_and_orthonormal():
+    # One construction for the splitting's half-planes and the faces' frames
+    # (featdet.levers.faces._frame): e1, e2 unit, orthogonal to the axis and each other,
+    # e1 x e2 = axis, on both sides of the |axis_x| < 0.9 switch of helper vector.
+    from featdet.levers.faces import _frame
+    from featdet.splitting import tangent_basis
+
+    rng = np.random.default_rng(0)
+    axis = rng.normal(size=(500, 3))
+    axis = np.r_[axis, np.eye(3), -np.eye(3), [[0.9, np.sqrt(0.19), 0.0], [0.8999, np.sqrt(1 - 0.8999**2), 0.0]]]
+    axis /= np.linalg.norm(axis, axis=1)[:, None]
+    e1, e2 = tangent_basis(axis)
+    frames = np.stack([e1, e2, axis], axis=1)
+    np.testing.assert_allclose(frames @ frames.transpose(0, 2, 1), np.broadcast_to(np.eye(3), frames.shape), atol=1e-12)
+    np.testing.assert_allclose(np.cross(e1, e2), axis, atol=1e-12)
+    assert np.abs(axis[:, 0]).max() >= 0.9 and (np.abs(axis[:, 0]) < 0.9).any()  # both helpers
+    for i in (0, 500, 505, len(axis) - 1):
+        assert np.array_equal(_frame(axis[i]), frames[i])  # the faces' frame is this basis, bit for bit

@@ -152,7 +152,7 @@ def _split_rows(points, normals, indptr, indices, mask, rows, kmax, new_mask, br
                 ax, ay, az = ox / length, oy / length, oz / length
             else:
                 ax, ay, az = nx, ny, nz
-            # basis e1, e2 with e1 x e2 = axis (as splitting._basis)
+            # basis e1, e2 with e1 x e2 = axis (as splitting.tangent_basis)
             if abs(ax) < 0.9:
                 hx, hy, hz = 1.0, 0.0, 0.0
             else:

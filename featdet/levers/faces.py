@@ -31,6 +31,7 @@ from collections import deque
 import numpy as np
 
 from .. import _backend
+from ..splitting import tangent_basis
 from .creases import CREASE_MIN_ANGLE
 
 #: Largest angle between a point's filtered normal and its region's plane normal: half the
@@ -159,11 +160,10 @@ def _least_squares_plane(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _frame(nrm: np.ndarray) -> np.ndarray:
-    """An orthonormal frame (rows u, v, n) whose last axis is ``nrm``."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(nrm[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(nrm, a)
-    u /= np.linalg.norm(u)
-    return np.array([u, np.cross(nrm, u), nrm])
+    """An orthonormal frame (rows u, v, n) whose last axis is ``nrm`` (shape (3,)): the
+    splitting's tangent basis (:func:`featdet.splitting.tangent_basis`), shape (3, 3)."""
+    u, v = tangent_basis(nrm[None, :])
+    return np.array([u[0], v[0], nrm])
 
 
 def _design(uv: np.ndarray) -> np.ndarray:
