@@ -353,6 +353,41 @@ def test_the_tiled_tree_answers_the_whole_clouds_balls():
     assert np.diff(want[0])[-1] == 1  # the outlier's ball: itself
 
 
+def test_ridge_distances_in_chunks_grouped_by_tile_are_the_whole_clouds(monkeypatch):
+    # A tiled run's ridge test asks its feature rows' balls in chunks of rows grouped by tile
+    # (a chunk then touches few tiles, not all): the same distance for every row as one
+    # whole-cloud query, in the rows' own order.
+    from featdet import _backend
+    from featdet.levers import ridge
+    from featdet.tiling.geometry import TiledTree
+
+    pts, rows = _lattice_cloud(7)
+    rng = np.random.default_rng(7)
+    normals = rng.normal(size=pts.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    saliency = rng.random(pts.shape[0])
+    want = ridge.ridge_distance(pts, normals, saliency, rows, 0.1, 0.3)
+    tree = TiledTree(pts, kd_cells(pts, 5000), halo=1e-4)
+    asked = []
+    real = ridge.radius_neighbors
+    monkeypatch.setattr(ridge, "RIDGE_QUERY_ROWS", 500)
+
+    def spy(p, r, t, queries, **k):  # the tiles a chunk asks: each query's first box holding it
+        inside = np.stack([np.all((queries >= lo) & (queries <= hi), axis=1) for lo, hi in t.boxes])
+        asked.append(np.unique(np.argmax(inside, axis=0)).size)
+        return real(p, r, t, queries, **k)
+
+    monkeypatch.setattr(ridge, "radius_neighbors", spy)
+    got = ridge.ridge_distance(pts, normals, saliency, rows, 0.1, 0.3, tree)
+    assert np.count_nonzero(want) > rows.size // 2
+    if _backend.use_numba():  # the whole grid's balls, bit for bit
+        assert np.array_equal(got, want)
+    else:  # per-tile KD-trees: equal distances' neighbours in another order (sums to the last bit)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    # consecutive runs of tiles: no more tile visits than chunks + tiles (all of them: chunks × tiles)
+    assert len(asked) == -(-rows.size // 500) and sum(asked) <= len(asked) + len(tree.boxes) < len(asked) * 3
+
+
 def test_tiled_ridge_test_reads_the_balls_tile_by_tile(filtered_cloud, monkeypatch):
     # The ridge test of a noisy tiled run asks the balls around its features tile by tile
     # (TiledTree: no grid or KD-tree of the whole cloud) and keeps the untiled run's labels,

@@ -70,11 +70,26 @@ def ridge_distance(points: np.ndarray, normals: np.ndarray, saliency: np.ndarray
     points = np.ascontiguousarray(points, dtype=np.float64)
     rows = np.asarray(rows, dtype=np.int64)
     out = np.zeros(rows.size)
+    order = _grouped_by_box(points[rows], getattr(tree, "boxes", None))
     for s in range(0, rows.size, RIDGE_QUERY_ROWS):
-        q = rows[s : s + RIDGE_QUERY_ROWS]
+        at = order[s : s + RIDGE_QUERY_ROWS]
+        q = rows[at]
         ip, ind = radius_neighbors(points, radius, tree, queries=points[q], sort=False)
-        out[s : s + q.size] = _ridge_rows(points, normals, saliency, q, ip, ind, floor)
+        out[at] = _ridge_rows(points, normals, saliency, q, ip, ind, floor)
     return out
+
+
+def _grouped_by_box(x: np.ndarray, boxes) -> np.ndarray:
+    """An order of the query points ``x`` (M, 3) by the first of a tiled run's ``boxes`` holding
+    each (the identity without boxes): a chunk of queries then asks few tiles' balls, not
+    every tile's (each row's ball, and so its distance, does not depend on its chunk)."""
+    if not boxes:
+        return np.arange(x.shape[0])
+    first = np.full(x.shape[0], len(boxes))
+    for b in range(len(boxes) - 1, -1, -1):
+        lo, hi = boxes[b]
+        first[np.all((x >= lo) & (x <= hi), axis=1)] = b
+    return np.argsort(first, kind="stable")
 
 
 def _ridge_rows(points, normals, saliency, q, indptr, indices, floor):
