@@ -29,7 +29,8 @@ from .params import DetectParams, parse_params
 from .result import Detection
 from .levers.sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
-                     boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, feature_schedule,
+                     boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, face_edge_labels,
+                     feature_schedule,
                      filtered_stats,
                      first_saliency,
                      given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
@@ -100,7 +101,7 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     finally:
         forget_grids()
     resolved = params.resolve(stats.spacing)
-    work, work_tree, knn_idx, scatter = denoised(points, knn_all, params, stats, tree)
+    work, work_tree, knn_idx, scatter, lines = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
     thin_on = points  # the ridge band reads the input positions (the clip mode shifts creases)
     if params.denoise_mode == "normal_filter" and work is not points and knn_idx is None:  # the filter ran
@@ -124,6 +125,7 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     feature, saliency, resolved = selection(work, used_normals, weight, indptr, indices, delta0, base_delta,
                                             resolved, stats, run)
     feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree)
+    feature, resolved = run("face_edges", face_edge_labels, feature, lines, resolved)
     del indptr, indices  # memory: the balls are not needed for the boundary
     feature = run("ridge", thinned_band, thin_on, used_normals, feature, saliency, resolved, stats, tree)
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)

@@ -58,6 +58,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "denoise_mode": "clip",
         "filter_reach": "off",
         "denoise_faces": "off",
+        "face_edges": "off",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -119,6 +120,9 @@ PRESETS["default"] = {
     # ...and the filtered points of each face moved onto the surface fitted to the whole face
     # (a plane or a quadric height field; featdet/levers/faces.py; docs/method.md, tenth pass).
     "denoise_faces": "planes",
+    # face_edges='union' (a point near the line of two faces of its row is also a feature) gains on
+    # cadset noisy and Fandisk but loses on noisy ABC: off (docs/method.md, eleventh pass).
+    "face_edges": "off",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -325,6 +329,16 @@ class DetectParams(BaseModel):
         "2 x the noise). 'off' = the filtered points as they are.",
         examples=["planes"],
     )
+    face_edges: Literal["union", "off"] = Field(
+        PRESETS["default"]["face_edges"],
+        description="With denoise_faces='planes', on a cloud the filter ran on (not with tile_points): "
+        "'union' = a point whose k_normals + 1 nearest neighbours hold points of two faces whose "
+        "normals (at the point's foot on each) meet at >= 30 degrees is also a feature when its input "
+        "position lies within hypot(crease_band, sqrt(2) x the noise measured on the faces) of the line "
+        "of their tangent planes (a point at the band's edge, displaced by the noise across the line); "
+        "'off' = the saliency decides alone.",
+        examples=["union"],
+    )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
         description="Statistic of the normal angles and plane distances in the weight: "
@@ -515,6 +529,13 @@ class DetectParams(BaseModel):
                 f"The 'tile_points' parameter must be 0 (no tiling) or at least {MIN_TILE_POINTS}. "
                 f"Got {self.tile_points!r} instead."
             )
+        if self.face_edges != "off":
+            # Each filter tile fits the faces it holds; their lines are not carried to the tiles'
+            # detection (docs/method.md, eleventh pass).
+            raise ValueError(
+                "The 'tile_points' parameter needs face_edges='off' (the face lines are not "
+                f"computed in tiles). Got face_edges={self.face_edges!r} instead."
+            )
         if self.rounds != 1:
             # Later rounds rank the candidates of the whole cloud and split neighbourhoods
             # between rankings: one barrier per round, not implemented.
@@ -571,6 +592,7 @@ class ResolvedParams:
     denoise_mode: str
     filter_reach: str
     denoise_faces: str
+    face_edges: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str

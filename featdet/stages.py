@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -45,6 +45,7 @@ from .cloud import PointCloud
 from .levers.creases import crease_bands, supported_features
 from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
+from .levers.facelines import face_pair_distances
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -82,6 +83,7 @@ STAGE_END = {
     "wide_scale": 0.5,
     "rounds": 0.75,
     "creases": 0.77,
+    "face_edges": 0.78,
     "ridge": 0.79,
     "boundary": 1.0,
 }
@@ -369,24 +371,60 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         The normals' neighbours, found among ``work``.
     scatter : float or None
         The normal filter's gate value σ_r, when the filter was tried (for the diagnostics).
+    lines : FaceLines or None
+        ``face_edges``: each input point's distance to its row's nearest face-pair line
+        (:func:`face_lines`); None when the faces were not fitted.
     """
     knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
     if not (params.denoise > 0 and stats.noise > 0):
-        return points, tree, knn_idx, None
-    scatter = None
+        return points, tree, knn_idx, None, None
+    scatter = lines = None
     if params.denoise_mode == "normal_filter":
         reach = filter_reach(params, stats)
         faces = face_limits(params, stats)
         work, scatter, filtered_normals = gated_normal_filter(points, knn_idx, reach=reach)
         if work is not None and faces is not None:  # the filtered points onto their faces
-            work = face_projected(points, work, filtered_normals, knn_idx, *faces)[0]
+            work, info = face_projected(points, work, filtered_normals, knn_idx, *faces)
+            lines = face_lines(points, knn_idx, info, params)
         if work is not None:  # None: normals too noisy to filter; clip
-            return work, (None if tree is None else build_tree(work)), None, scatter  # kNN: filtered_stats
+            return work, (None if tree is None else build_tree(work)), None, scatter, lines  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
-    return work, work_tree, knn_idx, scatter
+    return work, work_tree, knn_idx, scatter, None
+
+
+class FaceLines(NamedTuple):
+    """``face_edges``: each input point's distance to its row's nearest face-pair line (∞ where
+    its row holds no such pair), and the input's noise measured on the faces."""
+
+    distance: np.ndarray
+    noise: float
+
+
+def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams) -> FaceLines | None:
+    """``face_edges``: the distance of each (input) point to the nearest line where two faces of
+    its row meet at ≥ 30° (:func:`featdet.levers.facelines.face_pair_distances`; ``faces``: the
+    info of :func:`featdet.levers.faces.face_projected`); None with ``face_edges='off'``."""
+    if params.face_edges == "off":
+        return None
+    return FaceLines(face_pair_distances(points, faces["face"], rows, faces["centroids"], faces["frames"],
+                                         faces["coefs"]), faces["noise"])
+
+
+def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
+                     resolved: ResolvedParams) -> tuple[np.ndarray, ResolvedParams]:
+    """``face_edges='union'``: a point within hypot(``crease_band``, √2 σ) of its face-pair line is
+    also a feature, σ the input's noise measured on the faces: a point at the band's edge, its
+    input displaced by isotropic noise of σ an axis, reads √(band² + 2σ²) from the line on average
+    (the two axes across it). Returns the labels and ``resolved`` with α used = the share labelled."""
+    if lines is None or resolved.face_edges == "off":
+        return feature, resolved
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    limit = float(np.hypot(resolved.crease_band * unit, np.sqrt(2.0) * lines.noise))
+    feature = feature | (lines.distance <= limit)
+    return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 
 
 def filter_reach(params: DetectParams, stats: CloudStats) -> float | None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from .. import _backend
 from .creases import CREASE_MIN_ANGLE
+from .facelines import surface_tangents
 
 #: Largest angle between a point's filtered normal and its region's plane normal: half the
 #: sharp-edge angle, so a 30° crease's faces never share a region.
@@ -283,12 +284,17 @@ def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, r
     -------
     moved : ndarray, shape (N, 3)
     info : dict
-        ``faces`` (faces accepted), ``share`` (points moved), ``regions``.
+        ``faces`` (faces accepted), ``share`` (points moved), ``regions``; and the faces
+        themselves: ``face`` (shape (N,), the face each point moved onto, -1 for none),
+        ``centroids``, ``frames``, ``coefs`` (their fits, :func:`face_planes`), and ``noise``: the
+        input positions' spread about the faces of their points (:func:`face_noise`; 0 without faces).
     """
     p = np.asarray(points, dtype=np.float64)
     n = p.shape[0]
     if not (noise > 0 and height > 0) or n == 0:
-        return p.copy(), {"faces": 0, "share": 0.0, "regions": 0}
+        return p.copy(), {"faces": 0, "share": 0.0, "regions": 0, "face": np.full(n, -1, dtype=np.int64),
+                          "centroids": np.zeros((0, 3)), "frames": np.zeros((0, 3, 3)), "coefs": np.zeros((0, 6)),
+                          "noise": 0.0}
     min_size = rows.shape[1] if min_size is None else min_size
     join = JOIN_NOISE * noise if join is None else join
     cos_min = float(np.cos(np.radians(FACE_ANGLE)))
@@ -318,4 +324,20 @@ def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, r
     h, q = surface_heights(p[on], cen[f], frm[f], coef[f])
     moved = p.copy()
     moved[on] += (q - h)[:, None] * frm[f, 2]
-    return moved, {"faces": int(cen.shape[0]), "share": float(on.size / n), "regions": int(label.max() + 1)}
+    return moved, {"faces": int(cen.shape[0]), "share": float(on.size / n), "regions": int(label.max() + 1),
+                   "face": target, "centroids": cen, "frames": frm, "coefs": coef,
+                   "noise": face_noise(noisy, face, cen, frm, coef)}
+
+
+def face_noise(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray) -> float:
+    """The noise of positions ``x`` (shape (N, 3)) measured on their faces: 1.4826 × the median
+    distance from the face's tangent plane at the foot (a Gaussian's σ from its median absolute
+    deviation, robust to the few points near an edge that sit on the other face) of the points
+    with ``face`` ≥ 0; 0 if none. Unlike the cloud's σ̂ (two scales of local quadrics) it reads no
+    curvature."""
+    on = np.flatnonzero(face >= 0)
+    if on.size == 0:
+        return 0.0
+    f = face[on]
+    height = surface_tangents(np.asarray(x, dtype=np.float64)[on], cen[f], frm[f], coef[f])[1]
+    return float(1.4826 * np.median(np.abs(height)))
