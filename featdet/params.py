@@ -71,6 +71,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "crease_neighbours": 32,
         "crease_floor": 0.0,
         "crease_corners": False,
+        "crease_faces": False,
         "smooth_residual": 0.0,
         "feature_support": 0,
         "ridge_band": 0.0,
@@ -155,6 +156,12 @@ PRESETS["default"] = {
     # (a corner) is a feature iff within the band of one of their edges present at the point
     # (featdet/levers/creases.py; docs/method.md, ninth pass).
     "crease_corners": True,
+    # ...and on a noise-free cloud (not a filtered one) the cloud's faces, grown as regions over the
+    # whole cloud: a point whose 32 neighbours all lie on faces and within 1.5 spacings of the line
+    # of two of them meeting at >= 30 degrees is a feature iff within the band of that line (in the
+    # window), and is one if within the band (anywhere) (featdet/levers/face_creases.py; docs/method.md,
+    # eleventh pass).
+    "crease_faces": True,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
@@ -420,6 +427,16 @@ class DetectParams(BaseModel):
         ">= 30 degrees, both within one spacing of the line at the point); elsewhere the cut decides.",
         examples=[True],
     )
+    crease_faces: bool = Field(
+        PRESETS["default"]["crease_faces"],
+        description="With crease_band > 0 on a noise-free cloud (not one the normal filter made clean): "
+        "the cloud's faces are grown as regions of coplanar points and fitted quadric height fields; a "
+        "point whose 32 nearest neighbours all lie on faces, two of which meet at >= 30 degrees along a "
+        "line with points of both within 1.5 spacings of its foot, is a feature iff within crease_band of "
+        "that line when its saliency lies within a factor 1.5 of the cut, and is one when within the band "
+        "whatever its saliency.",
+        examples=[True],
+    )
     smooth_residual: float = Field(
         PRESETS["default"]["smooth_residual"],
         ge=0,
@@ -584,6 +601,7 @@ class ResolvedParams:
     crease_neighbours: int
     crease_floor: float
     crease_corners: bool
+    crease_faces: bool
     smooth_residual: float
     feature_support: int
     ridge_band: float

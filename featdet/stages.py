@@ -42,7 +42,8 @@ from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOIS
                        plane_residual_pair, top_ranked)
 from .boundary import detect_boundary
 from .cloud import PointCloud
-from .levers.creases import crease_bands, supported_features
+from .levers.creases import ambiguous_rows, crease_bands, supported_features
+from .levers.face_creases import face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .diagnostics import diagnose, spacing_variation
@@ -555,7 +556,9 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
             resolved: ResolvedParams, stats: CloudStats, tree=None):
     """``crease_band`` (a point near the cut on a two-plane crease is a feature iff near its line;
     with ``crease_floor``, also a crease's point below the window) and ``smooth_residual`` (none on
-    a smooth patch): :func:`featdet.levers.creases.crease_bands`, then ``feature_support`` (none
+    a smooth patch): :func:`featdet.levers.creases.crease_bands`; ``crease_faces`` (the lines of the
+    whole cloud's faces, not on a filtered cloud: :func:`featdet.levers.face_creases.face_line_features`);
+    then ``feature_support`` (none
     alone: :func:`featdet.levers.creases.supported_features`), on noise-free clouds. Returns
     the labels and ``resolved`` with α used = the share labelled."""
     cut = resolved.saliency_threshold_abs
@@ -568,6 +571,10 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
                            smooth=resolved.smooth_residual * unit, tree=tree,
                            neighbours=resolved.crease_neighbours, low=resolved.crease_floor,
                            corners=resolved.crease_corners)
+    if resolved.crease_faces and resolved.crease_band > 0 and stats.filtered_from == 0:
+        # The faces of a noise-free cloud (a filtered one keeps a residual the faces' tolerances do not allow).
+        feature = face_line_features(work, normals, feature, ambiguous_rows(delta0, cut, resolved.min_saliency_abs),
+                                     resolved.crease_band * unit, resolved.spacing, tree)
     feature = supported_features(work, feature, resolved.feature_support, tree)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 

@@ -7,6 +7,9 @@
 - :mod:`.creases`: a crease's band measured from its two planes (``crease_band``,
   ``crease_neighbours``, ``crease_floor``, ``crease_corners``, ``smooth_residual``) and no lone feature
   (``feature_support``);
+- :mod:`.faces`: on filtered noisy clouds, the points moved onto whole faces (``denoise_faces``);
+- :mod:`.face_creases`: on noise-free clouds, a crease's band from the line of two whole faces
+  (``crease_faces``);
 - :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).
 
 Each module keeps its NumPy reference beside the fast path; the stages of

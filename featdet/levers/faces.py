@@ -49,14 +49,18 @@ def _kernels():
     return faces
 
 
-def flatness_order(normals: np.ndarray, rows: np.ndarray) -> np.ndarray:
+def flatness_order(normals: np.ndarray, rows: np.ndarray, points: np.ndarray | None = None) -> np.ndarray:
     """The seeds' order: points by decreasing mean |n_i·n_j| over their row (the flattest
-    first, ties by index), so regions start inside faces, not on their edges.
+    first, ties by index, or with ``points`` by position: x, then y, then z), so regions start
+    inside faces, not on their edges.
 
     Parameters
     ----------
     normals : ndarray, shape (N, 3)
     rows : ndarray of int, shape (N, k)
+    points : ndarray, shape (N, 3), optional
+        Ties by position: the order then does not depend on how the points are numbered (on a
+        noise-free cloud every interior point of a plane ties at 1).
 
     Returns
     -------
@@ -67,6 +71,8 @@ def flatness_order(normals: np.ndarray, rows: np.ndarray) -> np.ndarray:
     for s in range(0, rows.shape[0], step):
         r = rows[s : s + step]
         agree[s : s + step] = np.abs(np.einsum("ckj,cj->ck", normals[r], normals[s : s + step])).mean(axis=1)
+    if points is not None:
+        return np.lexsort((points[:, 2], points[:, 1], points[:, 0], -agree)).astype(np.int64)
     return np.argsort(-agree, kind="stable").astype(np.int64)
 
 

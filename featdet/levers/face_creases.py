@@ -1,0 +1,285 @@
+"""Creases read off the faces of a noise-free cloud: the band of an edge from the line where two
+whole faces meet (``crease_faces``).
+
+The local crease tests (:mod:`featdet.levers.creases`) fit two or three planes to a point's 20-32
+nearest neighbours; near a corner, a small boss or pocket that patch holds four faces or too few
+points of each, and the cut decides (docs/method.md, ninth pass: the misses are where edges meet).
+A noise-free CAD cloud is its faces, sampled exactly, so they can be grown over the whole cloud
+instead (:func:`noise_free_faces`, the regions and quadric faces of :mod:`featdet.levers.faces`):
+
+1. **Regions** over the 17-NN rows (:func:`featdet.levers.faces.grow_regions`): a neighbour joins
+   when its height over the region's plane is at most :data:`FACE_HEIGHT` spacings (the crease
+   test's flatness, ``CREASE_FLATNESS``); no normal test: with no noise a point a distance d past a
+   crease of angle θ lies d·sin θ off the plane, so the height alone stops a region at the line
+   (within ~0.3 spacings at 30°), and the blended PCA normals of the strips along edges would keep
+   them, and every face narrower than a normal's patch, out of every region.
+2. **Faces**: each region of at least :data:`FACE_MIN_POINTS` points gets the quadric height field of
+   :func:`featdet.levers.faces.face_planes`, accepted when its residual RMS is at most what a 30°
+   V crease leaves (``CREASE_V_RESIDUAL`` × sin 15° spacings, :data:`FACE_RESIDUAL`): a smooth face
+   (a plane, a cylinder's strip) passes, a region over a crease would not.
+3. **Joins**: a point of no face (a region too small or too curved) joins the face, among those of
+   its row's points, whose surface it lies nearest, within :data:`FACE_RESIDUAL` spacings (twice:
+   the strips along edges are two or three points deep).
+
+:func:`face_line_distance` is the geometric core: for each query point whose :data:`FACE_K` nearest
+neighbours all lie on faces, every pair of the row's faces is intersected near the point (their
+tangent planes at the point's feet on the two surfaces, refitted twice at the line's foot: exact for
+planes) and is an edge at the point when the two surfaces' normals there meet at ≥ 30° (the dihedral
+rule of sharp edges) and both faces hold a row point within :data:`FACE_PRESENCE` spacings of the
+line's foot (the line of two faces runs on past a corner, the edge does not). The point's distance
+is that to its nearest edge. :func:`face_line_labels` then labels: a window point (δ within a factor
+1.5 of the cut) with an edge is a feature iff within the band of it; any point within the band of an
+edge is one. Fillets (faces meeting at < 30°: the normals turn continuously) and flat faces get no
+label from it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..neighbors import knn
+from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
+from .faces import face_planes, flatness_order, grow_regions, surface_heights
+
+#: Neighbours of the rows the regions grow over (the point itself included): the face
+#: projection's rows (:mod:`featdet.levers.faces`).
+FACE_ROW_K = 17
+#: Neighbours (the point itself included) that must all lie on faces, and among which the two faces
+#: of an edge are looked for: the quadric test's patch, ``CREASE_K``.
+FACE_K = 32
+#: Largest height of a region's point over the region's plane, in spacings.
+FACE_HEIGHT = CREASE_FLATNESS
+#: Largest residual RMS of a face's quadric, in spacings: what the best quadric through a 30° V crease
+#: leaves (0.054); also the farthest a point of no face may lie from the face it joins.
+FACE_RESIDUAL = CREASE_V_RESIDUAL * np.sin(np.radians(CREASE_MIN_ANGLE / 2.0))
+#: Fewest points of a face: more than the quadric's six coefficients (6 points: cadset clean's
+#: tuning fold +0.001, within the optimum's flatness; docs/method.md, eleventh pass).
+FACE_MIN_POINTS = 8
+#: An intersection line of two faces is an edge at a point when each face holds a row point within
+#: this many spacings of the line's foot (chosen on cadset clean's tuning fold: 1 / 1.25 / 1.5 / 2 / 3
+#: spacings: mean F1 0.795 / 0.800 / 0.799 / 0.794 / 0.780, docs/method.md, eleventh pass).
+FACE_PRESENCE = 1.5
+#: Tangent-plane refits of a pair of faces' line at its foot (planes: exact at once).
+LINE_REFITS = 2
+#: Query points handled at once (memory: a few (chunk, FACE_K, 3) arrays).
+FACE_CHUNK = 50_000
+
+
+def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, spacing: float):
+    """The faces of a noise-free cloud: regions grown by height, quadric height fields, joins.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+        Normals unit length (they order the seeds only: the flattest first).
+    rows : ndarray of int, shape (N, k)
+        kNN rows (the point itself first), k = :data:`FACE_ROW_K` in the detector.
+    spacing : float
+        The spacing unit h.
+
+    Returns
+    -------
+    face : ndarray of int64, shape (N,)
+        The point's face (index into the arrays below), -1 for none.
+    centroids : ndarray, shape (F, 3)
+    frames : ndarray, shape (F, 3, 3)
+        Rows u, v, n of each face's frame.
+    coefs : ndarray, shape (F, 6)
+        The quadric height field h = a u² + b uv + c v² + d u + e v + f over the frame.
+    """
+    height, tol = FACE_HEIGHT * spacing, FACE_RESIDUAL * spacing
+    # Seeds tie by position: the tiled run numbers the points otherwise (tiled labels = untiled).
+    label = grow_regions(points, normals, rows, flatness_order(normals, rows, points), height, 0.0)
+    face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS)
+    for _ in range(2):  # the strips along edges, a point or two deep
+        loose = np.flatnonzero(face < 0)
+        if loose.size == 0 or cen.shape[0] == 0:
+            break
+        cand = face[rows[loose]]
+        c, k = cand.shape
+        cc = np.maximum(cand, 0).ravel()
+        h, q = surface_heights(np.repeat(points[loose], k, axis=0), cen[cc], frm[cc], coef[cc])
+        gap = np.where(cand >= 0, np.abs(h - q).reshape(c, k), np.inf)
+        best = np.argmin(gap, axis=1)
+        ok = gap[np.arange(c), best] <= tol
+        face[loose[ok]] = cand[np.arange(c), best][ok]
+    return face, cen, frm, coef
+
+
+def _tangent_planes(x, cen, frm, coef):
+    """Each point of ``x`` (P, 3) moved along its face's plane normal onto the face's surface, and
+    the surface's unit normal there: (P, 3), (P, 3)."""
+    loc = np.einsum("pij,pj->pi", frm, x - cen)
+    u, v = loc[:, 0], loc[:, 1]
+    a, b, c, d, e, f = coef.T
+    q = a * u * u + b * u * v + c * v * v + d * u + e * v + f
+    grad = np.stack([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), np.ones_like(u)], axis=1)
+    grad /= np.linalg.norm(grad, axis=1, keepdims=True)
+    return cen + np.einsum("pji,pj->pi", frm, np.stack([u, v, q], axis=1)), np.einsum("pji,pj->pi", frm, grad)
+
+
+def _pair_lines(x, fa, fb, cen, frm, coef):
+    """The line of faces ``fa``, ``fb`` (P,) near ``x`` (P, 3): its foot nearest ``x`` (P, 3), the
+    angle between the surfaces' normals there (P,, degrees) and whether they meet (P,)."""
+    p = x
+    for _ in range(LINE_REFITS + 1):
+        pa, na = _tangent_planes(p, cen[fa], frm[fa], coef[fa])
+        pb, nb = _tangent_planes(p, cen[fb], frm[fb], coef[fb])
+        u = np.cross(na, nb)
+        norm = np.linalg.norm(u, axis=1)
+        meet = norm > 1e-6
+        u = u / np.where(meet, norm, 1.0)[:, None]
+        a = np.stack([na, nb, u], axis=1)
+        a[~meet] = np.eye(3)
+        rhs = np.stack([np.einsum("pi,pi->p", na, pa), np.einsum("pi,pi->p", nb, pb),
+                        np.einsum("pi,pi->p", u, x)], axis=1)
+        p = np.where(meet[:, None], np.linalg.solve(a, rhs[:, :, None])[:, :, 0], x)
+    angle = np.degrees(np.arccos(np.clip(np.abs(np.einsum("pi,pi->p", na, nb)), 0.0, 1.0)))
+    return p, angle, meet
+
+
+def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
+                       coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float,
+                       presence: float = FACE_PRESENCE) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each query point to the nearest edge of two faces present in its row.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    face, centroids, frames, coefs
+        :func:`noise_free_faces`: (N,), (F, 3), (F, 3, 3), (F, 6).
+    ids : ndarray of int, shape (M,)
+        The query points.
+    rows : ndarray of int, shape (M, K)
+        Their K nearest neighbours (the point itself first).
+    spacing : float
+        The spacing unit h.
+    presence : float
+        In spacings: both faces must hold a row point within this distance of the line's foot.
+
+    Returns
+    -------
+    edge : ndarray of bool, shape (M,)
+        Every row point lies on a face, and two of the row's faces meet at ≥ 30° along a line
+        present at the point.
+    distance : ndarray, shape (M,)
+        Distance to the nearest such line (a length; inf where there is none).
+    """
+    ids = np.asarray(ids, dtype=np.int64)
+    m = ids.size
+    edge = np.zeros(m, dtype=bool)
+    distance = np.full(m, np.inf)
+    if m == 0 or centroids.shape[0] < 2:
+        return edge, distance
+    fr = face[rows]
+    s = np.sort(fr, axis=1)
+    first = np.diff(s, axis=1, prepend=-2) != 0
+    many = (s[:, 0] >= 0) & (first.sum(axis=1) >= 2)  # all on faces, two faces or more
+    uniq = np.where(first, s, -1)
+    uniq = -np.sort(-uniq, axis=1)  # each row's faces first (descending), then -1
+    width = int(first[many].sum(axis=1).max(initial=0))
+    reach = presence * spacing
+    for i in range(width):
+        for j in range(i + 1, width):
+            sel = np.flatnonzero(many & (uniq[:, j] >= 0))
+            if sel.size == 0:
+                continue
+            fa, fb = uniq[sel, i], uniq[sel, j]
+            x = points[ids[sel]]
+            foot, angle, meet = _pair_lines(x, fa, fb, centroids, frames, coefs)
+            gap = np.linalg.norm(points[rows[sel]] - foot[:, None, :], axis=2)
+            on_a = np.where(fr[sel] == fa[:, None], gap, np.inf).min(axis=1) <= reach
+            on_b = np.where(fr[sel] == fb[:, None], gap, np.inf).min(axis=1) <= reach
+            good = meet & (angle >= CREASE_MIN_ANGLE) & on_a & on_b
+            d = np.where(good, np.linalg.norm(x - foot, axis=1), np.inf)
+            edge[sel] |= good
+            distance[sel] = np.minimum(distance[sel], d)
+    return edge, distance
+
+
+def face_line_distance_reference(points, face, centroids, frames, coefs, ids, rows, spacing,
+                                 presence=FACE_PRESENCE):
+    """:func:`face_line_distance`, one point and one pair of faces at a time (the test reference)."""
+    edge = np.zeros(len(ids), dtype=bool)
+    distance = np.full(len(ids), np.inf)
+
+    def surface(f, p):  # the foot of p on face f and the surface's normal there
+        loc = frames[f] @ (p - centroids[f])
+        a, b, c, d, e, g = coefs[f]
+        u, v = loc[0], loc[1]
+        grad = np.array([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), 1.0])
+        return (centroids[f] + frames[f].T @ np.array([u, v, a * u * u + b * u * v + c * v * v + d * u + e * v + g]),
+                frames[f].T @ (grad / np.linalg.norm(grad)))
+
+    for t, (i, row) in enumerate(zip(ids, rows)):
+        fr = face[row]
+        if (fr < 0).any():
+            continue
+        faces = sorted(set(fr.tolist()), reverse=True)
+        x = points[i]
+        for p in range(len(faces)):
+            for q in range(p + 1, len(faces)):
+                fa, fb = faces[p], faces[q]
+                foot, ok = x, True
+                for _ in range(LINE_REFITS + 1):
+                    (pa, na), (pb, nb) = surface(fa, foot), surface(fb, foot)
+                    u = np.cross(na, nb)
+                    if np.linalg.norm(u) <= 1e-6:
+                        ok = False
+                        break
+                    u = u / np.linalg.norm(u)
+                    foot = np.linalg.solve(np.array([na, nb, u]), np.array([na @ pa, nb @ pb, u @ x]))
+                angle = float(np.degrees(np.arccos(min(abs(float(na @ nb)), 1.0))))
+                if not ok or angle < CREASE_MIN_ANGLE:
+                    continue
+                near = np.linalg.norm(points[row] - foot, axis=1) <= presence * spacing
+                if (near & (fr == fa)).any() and (near & (fr == fb)).any():
+                    edge[t] = True
+                    distance[t] = min(distance[t], float(np.linalg.norm(x - foot)))
+    return edge, distance
+
+
+def face_line_labels(feature: np.ndarray, window: np.ndarray, ids: np.ndarray, edge: np.ndarray,
+                     distance: np.ndarray, band: float) -> np.ndarray:
+    """``feature`` (N,) with the face lines' decisions: a point of ``window`` (indices) among ``ids``
+    (M,) with an ``edge`` (M,) is a feature iff its ``distance`` (M,) is at most ``band``; any point of
+    ``ids`` within ``band`` of an edge is a feature."""
+    out = feature.copy()
+    in_window = np.zeros(feature.shape[0], dtype=bool)
+    in_window[window] = True
+    decide = edge & in_window[ids]
+    out[ids[decide]] = distance[decide] <= band
+    out[ids[edge & (distance <= band)]] = True
+    return out
+
+
+def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndarray, window: np.ndarray,
+                       band: float, spacing: float, tree=None) -> np.ndarray:
+    """``crease_faces``: ``feature`` (N,) re-decided by the faces of the whole (noise-free) cloud.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+    feature : ndarray of bool, shape (N,)
+    window : ndarray of int, shape (W,)
+        The points whose δ lies within a factor 1.5 of the cut (:func:`featdet.levers.creases.ambiguous_rows`).
+    band, spacing : float
+        ``crease_band`` and the spacing unit (lengths).
+    tree : optional
+        The k-NN structure of ``points`` (:func:`featdet.neighbors.knn`).
+    """
+    n = points.shape[0]
+    if n <= FACE_K or band <= 0:
+        return feature
+    rows = knn(points, FACE_ROW_K, tree)
+    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing)
+    # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces.
+    cand = np.flatnonzero((face[rows] >= 0).all(axis=1))
+    del rows
+    out = feature
+    for s in range(0, cand.size, FACE_CHUNK):
+        ids = cand[s : s + FACE_CHUNK]
+        edge, distance = face_line_distance(points, face, cen, frm, coef, ids, knn(points, FACE_K, tree, rows=ids),
+                                            spacing)
+        out = face_line_labels(out, window, ids, edge, distance, band)
+    return out

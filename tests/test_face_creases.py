@@ -1,0 +1,100 @@
+"""Creases from the faces of a noise-free cloud (featdet.levers.face_creases, ``crease_faces``): regions
+grown over the whole cloud, quadric faces, and a point's distance to the line where two of its row's
+faces meet at >= 30 degrees."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import synthetic
+from featdet.levers.face_creases import (FACE_K, FACE_ROW_K, face_line_distance, face_line_distance_reference,
+                                       face_line_labels, noise_free_faces)
+from featdet.neighbors import knn
+from featdet.normals import covariance_normals
+
+
+def _faces_of(cloud):
+    pts = cloud.points
+    rows = knn(pts, FACE_ROW_K)
+    normals = covariance_normals(pts, knn(pts, 11))
+    return pts, noise_free_faces(pts, normals, rows, cloud.spacing)
+
+
+def test_cube_faces_and_lines():
+    c = synthetic.cube(12_000, seed=2)
+    pts, (face, cen, frm, coef) = _faces_of(c)
+    h = c.spacing
+    assert cen.shape[0] == 6  # one face each, none split, none merged
+    assert (face >= 0).mean() > 0.99  # the strips along the edges joined their faces
+    ids = np.arange(pts.shape[0])
+    edge, dist = face_line_distance(pts, face, cen, frm, coef, ids, knn(pts, FACE_K), h)
+    # The distance to the nearest edge: the second largest |coordinate| is 0.5 minus it, on the surface.
+    truth = 0.5 - np.sort(np.abs(pts), axis=1)[:, 1]
+    near = edge & (truth < 0.6 * h)
+    assert near.sum() > 0.9 * (truth < 0.6 * h).sum()  # edges found, corners included
+    err = np.abs(dist[near] - truth[near]) / h
+    # The faces are fitted to what their regions hold (a region takes the other face's points within
+    # 0.15 h of its plane), so the lines are off by a little; a few corner rows see the nearer edge's
+    # second face only beyond the presence distance and read another edge.
+    assert np.median(err) < 0.01 and (err < 0.05).mean() > 0.97
+    far = truth > 4.0 * h  # beyond a 32-row's reach (~3.2 h)
+    assert not edge[far].any()  # no line inside a face: one face in the row
+
+
+def test_reference_agrees_on_cube_and_cylinder():
+    for cloud in (synthetic.cube(6_000, seed=1), synthetic.cylinder(6_000, seed=3)):
+        pts, (face, cen, frm, coef) = _faces_of(cloud)
+        rng = np.random.default_rng(0)
+        ids = np.sort(rng.choice(pts.shape[0], 1_500, replace=False))
+        rows = knn(pts, FACE_K, rows=ids)
+        e1, d1 = face_line_distance(pts, face, cen, frm, coef, ids, rows, cloud.spacing)
+        e2, d2 = face_line_distance_reference(pts, face, cen, frm, coef, ids, rows, cloud.spacing)
+        assert e1.any()
+        np.testing.assert_array_equal(e1, e2)
+        np.testing.assert_allclose(d1[e1], d2[e2], rtol=1e-9, atol=1e-12)
+
+
+def test_smooth_tube_has_no_line_but_its_rims_do():
+    c = synthetic.cylinder(12_000, seed=4)
+    pts, (face, cen, frm, coef) = _faces_of(c)
+    h = c.spacing
+    ids = np.arange(pts.shape[0])
+    edge, dist = face_line_distance(pts, face, cen, frm, coef, ids, knn(pts, FACE_K), h)
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    rim = np.minimum(np.hypot(r - 0.5, pts[:, 2] - 0.5), np.hypot(r - 0.5, pts[:, 2] + 0.5))
+    tube = (np.abs(pts[:, 2]) < 0.5 - 4 * h) & (r > 0.5 - 1e-6)
+    # The tube is grown in strips (heights within 0.15 h of a plane) whose quadrics meet at < 30 degrees.
+    assert not (edge[tube] & (dist[tube] <= 0.6 * h)).any()
+    on_rim = rim < 0.5 * h
+    assert (edge[on_rim] & (dist[on_rim] <= 0.6 * h)).mean() > 0.8
+
+
+def test_labels_decide_in_the_window_and_add_anywhere():
+    feature = np.array([True, True, False, False, True])
+    window = np.array([0, 1])
+    ids = np.array([0, 1, 2, 3])
+    edge = np.array([True, False, True, True])
+    dist = np.array([2.0, 0.1, 0.5, 0.9])
+    out = face_line_labels(feature, window, ids, edge, dist, band=0.6)
+    # 0: window, edge, far -> off; 1: window, no edge -> kept; 2: near an edge -> on; 3: outside the
+    # window, far -> unchanged; 4: not asked.
+    np.testing.assert_array_equal(out, [False, True, True, False, True])
+
+
+def test_option_on_by_default_off_in_paper():
+    assert featdet.parse_params({}).crease_faces is True
+    assert featdet.parse_params({"preset": "paper"}).crease_faces is False
+
+
+def test_detect_fills_a_cube_corner():
+    c = synthetic.cube(20_000, seed=5)
+    on, off = featdet.detect(c.points), featdet.detect(c.points, {"crease_faces": False})
+    h = on.params.spacing
+    truth = 0.5 - np.sort(np.abs(c.points), axis=1)[:, 1]
+    band = truth < 0.6 * h
+    # Within the defaults' band of the edges the faces label at least what the local fits did.
+    assert (on.feature & band).sum() >= (off.feature & band).sum()
+    assert (on.feature & band).mean() / band.mean() > 0.9
+    assert not (on.feature & (truth > 2.0 * h)).any()
