@@ -83,7 +83,9 @@ def test_on_a_cube_it_adds_edge_points_and_drops_those_off_the_edges():
     added, dropped = [], []
     for seed in (1, 2):
         c = synthetic.cube(30000, seed=seed)
-        on, off = featdet.detect(c.points), featdet.detect(c.points, {"crease_corners": False})
+        # The corner rule alone (crease_faces decides a cube's corners too: tests/test_face_creases.py).
+        on = featdet.detect(c.points, {"crease_faces": False})
+        off = featdet.detect(c.points, {"crease_corners": False, "crease_faces": False})
         edge = (0.5 - np.sort(np.abs(c.points), axis=1)[:, 1]) / on.params.spacing  # distance to the nearest edge
         a, b = on.labels != 0, off.labels != 0
         added += list(edge[a & ~b])

@@ -79,7 +79,9 @@ def test_the_band_is_measured_from_the_line():
     cloud = synthetic.two_planes(20000, seed=7, dihedral_deg=90.0)
     p = cloud.points
     off = featdet.detect(p, {"crease_band": 0.0})
-    on = featdet.detect(p)
+    # The two-plane rule alone: crease_faces also adds band points below the window
+    # (tests/test_face_creases.py).
+    on = featdet.detect(p, {"crease_faces": False})
     h, cut = on.params.spacing, on.params.saliency_threshold_abs
     line = np.hypot(p[:, 0], p[:, 2])
     inner = (p[:, 1] > 0.1) & (p[:, 1] < 0.9) & (line < 0.9)

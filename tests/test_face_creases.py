@@ -98,3 +98,20 @@ def test_detect_fills_a_cube_corner():
     assert (on.feature & band).sum() >= (off.feature & band).sum()
     assert (on.feature & band).mean() / band.mean() > 0.9
     assert not (on.feature & (truth > 2.0 * h)).any()
+
+
+def test_two_planes_changes_agree_with_the_band():
+    # A 90-degree crease: what the faces change (against the local rules alone) is a point within the
+    # band (0.6 h) of the line made a feature, or a window point beyond it made none.
+    c = synthetic.two_planes(20_000, seed=7, dihedral_deg=90.0)
+    p = c.points
+    on, off = featdet.detect(p), featdet.detect(p, {"crease_faces": False})
+    h = on.params.spacing
+    line = np.hypot(p[:, 0], p[:, 2])
+    inner = (p[:, 1] > 0.1) & (p[:, 1] < 0.9) & (line < 0.9)
+    ch = np.flatnonzero((on.feature != off.feature) & inner)
+    assert ch.size > 0
+    # (within 0.1 h of round-off of the fitted faces' line)
+    assert (line[ch][on.feature[ch]] <= 0.7 * h).all() and (line[ch][~on.feature[ch]] >= 0.5 * h).all()
+    band = inner & (line <= 0.6 * h)
+    assert on.feature[band].mean() >= off.feature[band].mean()

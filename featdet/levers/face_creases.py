@@ -172,25 +172,32 @@ def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarr
     if m == 0 or centroids.shape[0] < 2:
         return edge, distance
     fr = face[rows]
-    s = np.sort(fr, axis=1)
+    lo = fr.min(axis=1)
+    mixed = np.flatnonzero((lo >= 0) & (lo != fr.max(axis=1)))  # all on faces, two faces or more
+    if mixed.size == 0:
+        return edge, distance
+    s = np.sort(fr[mixed], axis=1)
     first = np.diff(s, axis=1, prepend=-2) != 0
-    many = (s[:, 0] >= 0) & (first.sum(axis=1) >= 2)  # all on faces, two faces or more
-    uniq = np.where(first, s, -1)
-    uniq = -np.sort(-uniq, axis=1)  # each row's faces first (descending), then -1
-    width = int(first[many].sum(axis=1).max(initial=0))
+    uniq = -np.sort(-np.where(first, s, -1), axis=1)  # each row's faces first (descending), then -1
+    width = int(first.sum(axis=1).max())
     reach = presence * spacing
+    fmix = fr[mixed]
+    nbp = points[rows[mixed]]  # (P, K, 3): gathered once for every pair
     for i in range(width):
         for j in range(i + 1, width):
-            sel = np.flatnonzero(many & (uniq[:, j] >= 0))
-            if sel.size == 0:
+            sub = np.flatnonzero(uniq[:, j] >= 0)
+            if sub.size == 0:
                 continue
-            fa, fb = uniq[sel, i], uniq[sel, j]
+            sel = mixed[sub]
+            fa, fb = uniq[sub, i], uniq[sub, j]
             x = points[ids[sel]]
             foot, angle, meet = _pair_lines(x, fa, fb, centroids, frames, coefs)
-            gap = np.linalg.norm(points[rows[sel]] - foot[:, None, :], axis=2)
-            on_a = np.where(fr[sel] == fa[:, None], gap, np.inf).min(axis=1) <= reach
-            on_b = np.where(fr[sel] == fb[:, None], gap, np.inf).min(axis=1) <= reach
-            good = meet & (angle >= CREASE_MIN_ANGLE) & on_a & on_b
+            sharp = np.flatnonzero(meet & (angle >= CREASE_MIN_ANGLE))  # the presence test on these only
+            sub, sel, fa, fb, foot, x = sub[sharp], sel[sharp], fa[sharp], fb[sharp], foot[sharp], x[sharp]
+            gap = np.linalg.norm(nbp[sub] - foot[:, None, :], axis=2)
+            on_a = np.where(fmix[sub] == fa[:, None], gap, np.inf).min(axis=1) <= reach
+            on_b = np.where(fmix[sub] == fb[:, None], gap, np.inf).min(axis=1) <= reach
+            good = on_a & on_b
             d = np.where(good, np.linalg.norm(x - foot, axis=1), np.inf)
             edge[sel] |= good
             distance[sel] = np.minimum(distance[sel], d)
