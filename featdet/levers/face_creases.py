@@ -278,7 +278,9 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     n = points.shape[0]
     if n <= FACE_K or band <= 0:
         return feature
-    rows = knn(points, FACE_ROW_K, tree)
+    # A tiled run's tree (its boxes) answers the rows one tile at a time, with no grid of the whole cloud.
+    every = np.arange(n) if getattr(tree, "boxes", None) is not None else None
+    rows = knn(points, FACE_ROW_K, tree, rows=every)
     face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing)
     # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces.
     cand = np.flatnonzero((face[rows] >= 0).all(axis=1))
