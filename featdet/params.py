@@ -160,12 +160,11 @@ PRESETS["default"] = {
     # (a corner) is a feature iff within the band of one of their edges present at the point
     # (featdet/levers/creases.py; docs/method.md, ninth pass).
     "crease_corners": True,
-    # ...and on a noise-free cloud (not a filtered one) the cloud's faces, grown as regions over the
-    # whole cloud: a point whose 32 neighbours all lie on faces and within 1.5 spacings of the line
-    # of two of them meeting at >= 30 degrees is a feature iff within the band of that line (in the
-    # window), and is one if within the band (anywhere) (featdet/levers/face_creases.py; docs/method.md,
-    # eleventh pass).
-    "crease_faces": True,
+    # crease_faces (the lines of the whole cloud's faces on a noise-free cloud; featdet/levers/
+    # face_creases.py) gains on every clean set but doubles the detection's time at 200K points and
+    # holds the whole cloud's 17-NN rows in a tiled run: off until it is compiled and tiled
+    # (docs/method.md, eleventh pass).
+    "crease_faces": False,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,

@@ -9,8 +9,8 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.levers.face_creases import (FACE_K, FACE_ROW_K, face_line_distance, face_line_distance_reference,
-                                       face_line_labels, noise_free_faces)
+from featdet.levers.face_creases import FACE_K, FACE_ROW_K, face_line_labels, noise_free_faces
+from featdet.levers.facelines import face_line_distance, face_line_distance_reference
 from featdet.neighbors import knn
 from featdet.normals import covariance_normals
 
@@ -83,14 +83,15 @@ def test_labels_decide_in_the_window_and_add_anywhere():
     np.testing.assert_array_equal(out, [False, True, True, False, True])
 
 
-def test_option_on_by_default_off_in_paper():
-    assert featdet.parse_params({}).crease_faces is True
+def test_option_off_by_default_and_in_paper():
+    # Off until compiled and tiled (its cost: docs/method.md, eleventh pass).
+    assert featdet.parse_params({}).crease_faces is False
     assert featdet.parse_params({"preset": "paper"}).crease_faces is False
 
 
 def test_detect_fills_a_cube_corner():
     c = synthetic.cube(20_000, seed=5)
-    on, off = featdet.detect(c.points), featdet.detect(c.points, {"crease_faces": False})
+    on, off = featdet.detect(c.points, {"crease_faces": True}), featdet.detect(c.points)
     h = on.params.spacing
     truth = 0.5 - np.sort(np.abs(c.points), axis=1)[:, 1]
     band = truth < 0.6 * h
@@ -105,7 +106,7 @@ def test_two_planes_changes_agree_with_the_band():
     # band (0.6 h) of the line made a feature, or a window point beyond it made none.
     c = synthetic.two_planes(20_000, seed=7, dihedral_deg=90.0)
     p = c.points
-    on, off = featdet.detect(p), featdet.detect(p, {"crease_faces": False})
+    on, off = featdet.detect(p, {"crease_faces": True}), featdet.detect(p)
     h = on.params.spacing
     line = np.hypot(p[:, 0], p[:, 2])
     inner = (p[:, 1] > 0.1) & (p[:, 1] < 0.9) & (line < 0.9)

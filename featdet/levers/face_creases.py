@@ -21,11 +21,11 @@ instead (:func:`noise_free_faces`, the regions and quadric faces of :mod:`featde
    its row's points, whose surface it lies nearest, within :data:`FACE_RESIDUAL` spacings (twice:
    the strips along edges are two or three points deep).
 
-:func:`face_line_distance` is the geometric core: for each query point whose :data:`FACE_K` nearest
+:func:`featdet.levers.facelines.face_line_distance` is the geometric core: for each query point whose :data:`FACE_K` nearest
 neighbours all lie on faces, every pair of the row's faces is intersected near the point (their
 tangent planes at the point's feet on the two surfaces, refitted twice at the line's foot: exact for
 planes) and is an edge at the point when the two surfaces' normals there meet at ≥ 30° (the dihedral
-rule of sharp edges) and both faces hold a row point within :data:`FACE_PRESENCE` spacings of the
+rule of sharp edges) and both faces hold a row point within ``FACE_PRESENCE`` spacings of the
 line's foot (the line of two faces runs on past a corner, the edge does not). The point's distance
 is that to its nearest edge. :func:`face_line_labels` then labels: a window point (δ within a factor
 1.5 of the cut) with an edge is a feature iff within the band of it; any point within the band of an
@@ -39,6 +39,7 @@ import numpy as np
 
 from ..neighbors import knn
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
+from .facelines import face_line_distance
 from .faces import face_planes, flatness_order, grow_regions, surface_heights
 
 #: Neighbours of the rows the regions grow over (the point itself included): the face
@@ -55,12 +56,6 @@ FACE_RESIDUAL = CREASE_V_RESIDUAL * np.sin(np.radians(CREASE_MIN_ANGLE / 2.0))
 #: Fewest points of a face: more than the quadric's six coefficients (6 points: cadset clean's
 #: tuning fold +0.001, within the optimum's flatness; docs/method.md, eleventh pass).
 FACE_MIN_POINTS = 8
-#: An intersection line of two faces is an edge at a point when each face holds a row point within
-#: this many spacings of the line's foot (chosen on cadset clean's tuning fold: 1 / 1.25 / 1.5 / 2 / 3
-#: spacings: mean F1 0.795 / 0.800 / 0.799 / 0.794 / 0.780, docs/method.md, eleventh pass).
-FACE_PRESENCE = 1.5
-#: Tangent-plane refits of a pair of faces' line at its foot (planes: exact at once).
-LINE_REFITS = 2
 #: Query points handled at once (memory: a few (chunk, FACE_K, 3) arrays).
 FACE_CHUNK = 50_000
 
@@ -104,146 +99,6 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         ok = gap[np.arange(c), best] <= tol
         face[loose[ok]] = cand[np.arange(c), best][ok]
     return face, cen, frm, coef
-
-
-def _tangent_planes(x, cen, frm, coef):
-    """Each point of ``x`` (P, 3) moved along its face's plane normal onto the face's surface, and
-    the surface's unit normal there: (P, 3), (P, 3)."""
-    loc = np.einsum("pij,pj->pi", frm, x - cen)
-    u, v = loc[:, 0], loc[:, 1]
-    a, b, c, d, e, f = coef.T
-    q = a * u * u + b * u * v + c * v * v + d * u + e * v + f
-    grad = np.stack([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), np.ones_like(u)], axis=1)
-    grad /= np.linalg.norm(grad, axis=1, keepdims=True)
-    return cen + np.einsum("pji,pj->pi", frm, np.stack([u, v, q], axis=1)), np.einsum("pji,pj->pi", frm, grad)
-
-
-def _pair_lines(x, fa, fb, cen, frm, coef):
-    """The line of faces ``fa``, ``fb`` (P,) near ``x`` (P, 3): its foot nearest ``x`` (P, 3), the
-    angle between the surfaces' normals there (P,, degrees) and whether they meet (P,)."""
-    p = x
-    for _ in range(LINE_REFITS + 1):
-        pa, na = _tangent_planes(p, cen[fa], frm[fa], coef[fa])
-        pb, nb = _tangent_planes(p, cen[fb], frm[fb], coef[fb])
-        u = np.cross(na, nb)
-        norm = np.linalg.norm(u, axis=1)
-        meet = norm > 1e-6
-        u = u / np.where(meet, norm, 1.0)[:, None]
-        a = np.stack([na, nb, u], axis=1)
-        a[~meet] = np.eye(3)
-        rhs = np.stack([np.einsum("pi,pi->p", na, pa), np.einsum("pi,pi->p", nb, pb),
-                        np.einsum("pi,pi->p", u, x)], axis=1)
-        p = np.where(meet[:, None], np.linalg.solve(a, rhs[:, :, None])[:, :, 0], x)
-    angle = np.degrees(np.arccos(np.clip(np.abs(np.einsum("pi,pi->p", na, nb)), 0.0, 1.0)))
-    return p, angle, meet
-
-
-def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
-                       coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float,
-                       presence: float = FACE_PRESENCE) -> tuple[np.ndarray, np.ndarray]:
-    """Distance of each query point to the nearest edge of two faces present in its row.
-
-    Parameters
-    ----------
-    points : ndarray, shape (N, 3)
-    face, centroids, frames, coefs
-        :func:`noise_free_faces`: (N,), (F, 3), (F, 3, 3), (F, 6).
-    ids : ndarray of int, shape (M,)
-        The query points.
-    rows : ndarray of int, shape (M, K)
-        Their K nearest neighbours (the point itself first).
-    spacing : float
-        The spacing unit h.
-    presence : float
-        In spacings: both faces must hold a row point within this distance of the line's foot.
-
-    Returns
-    -------
-    edge : ndarray of bool, shape (M,)
-        Every row point lies on a face, and two of the row's faces meet at ≥ 30° along a line
-        present at the point.
-    distance : ndarray, shape (M,)
-        Distance to the nearest such line (a length; inf where there is none).
-    """
-    ids = np.asarray(ids, dtype=np.int64)
-    m = ids.size
-    edge = np.zeros(m, dtype=bool)
-    distance = np.full(m, np.inf)
-    if m == 0 or centroids.shape[0] < 2:
-        return edge, distance
-    fr = face[rows]
-    lo = fr.min(axis=1)
-    mixed = np.flatnonzero((lo >= 0) & (lo != fr.max(axis=1)))  # all on faces, two faces or more
-    if mixed.size == 0:
-        return edge, distance
-    s = np.sort(fr[mixed], axis=1)
-    first = np.diff(s, axis=1, prepend=-2) != 0
-    uniq = -np.sort(-np.where(first, s, -1), axis=1)  # each row's faces first (descending), then -1
-    width = int(first.sum(axis=1).max())
-    reach = presence * spacing
-    fmix = fr[mixed]
-    nbp = points[rows[mixed]]  # (P, K, 3): gathered once for every pair
-    for i in range(width):
-        for j in range(i + 1, width):
-            sub = np.flatnonzero(uniq[:, j] >= 0)
-            if sub.size == 0:
-                continue
-            sel = mixed[sub]
-            fa, fb = uniq[sub, i], uniq[sub, j]
-            x = points[ids[sel]]
-            foot, angle, meet = _pair_lines(x, fa, fb, centroids, frames, coefs)
-            sharp = np.flatnonzero(meet & (angle >= CREASE_MIN_ANGLE))  # the presence test on these only
-            sub, sel, fa, fb, foot, x = sub[sharp], sel[sharp], fa[sharp], fb[sharp], foot[sharp], x[sharp]
-            gap = np.linalg.norm(nbp[sub] - foot[:, None, :], axis=2)
-            on_a = np.where(fmix[sub] == fa[:, None], gap, np.inf).min(axis=1) <= reach
-            on_b = np.where(fmix[sub] == fb[:, None], gap, np.inf).min(axis=1) <= reach
-            good = on_a & on_b
-            d = np.where(good, np.linalg.norm(x - foot, axis=1), np.inf)
-            edge[sel] |= good
-            distance[sel] = np.minimum(distance[sel], d)
-    return edge, distance
-
-
-def face_line_distance_reference(points, face, centroids, frames, coefs, ids, rows, spacing,
-                                 presence=FACE_PRESENCE):
-    """:func:`face_line_distance`, one point and one pair of faces at a time (the test reference)."""
-    edge = np.zeros(len(ids), dtype=bool)
-    distance = np.full(len(ids), np.inf)
-
-    def surface(f, p):  # the foot of p on face f and the surface's normal there
-        loc = frames[f] @ (p - centroids[f])
-        a, b, c, d, e, g = coefs[f]
-        u, v = loc[0], loc[1]
-        grad = np.array([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), 1.0])
-        return (centroids[f] + frames[f].T @ np.array([u, v, a * u * u + b * u * v + c * v * v + d * u + e * v + g]),
-                frames[f].T @ (grad / np.linalg.norm(grad)))
-
-    for t, (i, row) in enumerate(zip(ids, rows)):
-        fr = face[row]
-        if (fr < 0).any():
-            continue
-        faces = sorted(set(fr.tolist()), reverse=True)
-        x = points[i]
-        for p in range(len(faces)):
-            for q in range(p + 1, len(faces)):
-                fa, fb = faces[p], faces[q]
-                foot, ok = x, True
-                for _ in range(LINE_REFITS + 1):
-                    (pa, na), (pb, nb) = surface(fa, foot), surface(fb, foot)
-                    u = np.cross(na, nb)
-                    if np.linalg.norm(u) <= 1e-6:
-                        ok = False
-                        break
-                    u = u / np.linalg.norm(u)
-                    foot = np.linalg.solve(np.array([na, nb, u]), np.array([na @ pa, nb @ pb, u @ x]))
-                angle = float(np.degrees(np.arccos(min(abs(float(na @ nb)), 1.0))))
-                if not ok or angle < CREASE_MIN_ANGLE:
-                    continue
-                near = np.linalg.norm(points[row] - foot, axis=1) <= presence * spacing
-                if (near & (fr == fa)).any() and (near & (fr == fb)).any():
-                    edge[t] = True
-                    distance[t] = min(distance[t], float(np.linalg.norm(x - foot)))
-    return edge, distance
 
 
 def face_line_labels(feature: np.ndarray, window: np.ndarray, ids: np.ndarray, edge: np.ndarray,
