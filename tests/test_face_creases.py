@@ -9,8 +9,10 @@ import pytest
 
 import featdet
 from featdet import synthetic
+from featdet.levers.creases import CREASE_MIN_ANGLE
 from featdet.levers.face_creases import FACE_K, FACE_ROW_K, face_line_labels, noise_free_faces
-from featdet.levers.facelines import face_line_distance, face_line_distance_reference
+from featdet.levers.facelines import (LINE_REFITS, face_line_distance, face_line_distance_numpy,
+                                      face_line_distance_reference)
 from featdet.neighbors import knn
 from featdet.normals import covariance_normals
 
@@ -54,6 +56,56 @@ def test_reference_agrees_on_cube_and_cylinder():
         assert e1.any()
         np.testing.assert_array_equal(e1, e2)
         np.testing.assert_allclose(d1[e1], d2[e2], rtol=1e-9, atol=1e-12)
+
+
+needs_numba = pytest.mark.skipif(not featdet._backend.HAVE_NUMBA, reason="numba is not installed")
+
+
+def _exact_faces_of(cloud, dihedral_deg):
+    """:func:`synthetic.two_planes`'s two faces exactly (planes: zero quadrics), each point on its own."""
+    pts = cloud.points
+    phi = np.radians(dihedral_deg)
+    n_b = np.array([-np.sin(phi), 0.0, np.cos(phi)])
+    face = (np.abs(pts @ n_b) < np.abs(pts[:, 2])).astype(np.int64)
+    frames = np.array([np.eye(3), [[np.cos(phi), 0.0, np.sin(phi)], [0.0, 1.0, 0.0], n_b]])
+    return pts, (face, np.zeros((2, 3)), frames, np.zeros((2, 6)))
+
+
+@needs_numba
+def test_kernel_equals_the_numpy_function_with_ties(monkeypatch):
+    """featdet.kernels.facelines.line_rows: where it is sure, the NumPy function's edges and distances
+    (to round-off); on the numba backend, with the NumPy answer on its unsure rows, the same edges and
+    the same comparisons with the band, at ties too: two exact planes at a 150-degree dihedral (their
+    normals 30 degrees apart: the angle test's cut, within round-off) and a band equal to one of the
+    distances."""
+    from featdet.kernels import facelines as kernel
+
+    monkeypatch.setattr(featdet._backend, "BACKEND", "numba")
+    cases = [(synthetic.cube(8_000, seed=1), None), (synthetic.two_planes(8_000, seed=2), None),
+             (synthetic.two_planes(8_000, seed=3, dihedral_deg=150.0), 150.0)]
+    for cloud, exact in cases:
+        pts, (face, cen, frm, coef) = _faces_of(cloud) if exact is None else _exact_faces_of(cloud, exact)
+        h = cloud.spacing
+        ids = np.arange(pts.shape[0])
+        rows = knn(pts, FACE_K)
+        e_ref, d_ref = face_line_distance_numpy(pts, face, cen, frm, coef, ids, rows, h)
+        mixed = (face[rows] != face[:, None]).any(axis=1)
+        tie = float(np.median(d_ref[e_ref])) if e_ref.any() else 0.6 * h
+        for band in (0.6 * h, tie):
+            m = ids.size
+            edge, dist, unsure = np.empty(m, bool), np.empty(m), np.empty(m, bool)
+            kernel.line_rows(pts, face, cen, frm, coef, ids, rows, 1.5 * h, CREASE_MIN_ANGLE, LINE_REFITS, band,
+                             float(np.abs(pts).max()), edge, dist, unsure)
+            sure = ~unsure
+            np.testing.assert_array_equal(edge[sure], e_ref[sure])
+            np.testing.assert_allclose(dist[sure & edge], d_ref[sure & edge], rtol=1e-9, atol=1e-12)
+            if exact is not None:
+                assert unsure[mixed].all()  # every pair's angle is at the cut: the NumPy function decides
+            elif band == tie:
+                assert unsure[e_ref & (d_ref == tie)].all()
+            e_nb, d_nb = face_line_distance(pts, face, cen, frm, coef, ids, rows, h, band=band)
+            np.testing.assert_array_equal(e_nb, e_ref)
+            np.testing.assert_array_equal(d_nb <= band, d_ref <= band)
 
 
 def test_smooth_tube_has_no_line_but_its_rims_do():

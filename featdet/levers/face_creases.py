@@ -144,6 +144,6 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     for s in range(0, cand.size, FACE_CHUNK):
         ids = cand[s : s + FACE_CHUNK]
         edge, distance = face_line_distance(points, face, cen, frm, coef, ids, knn(points, FACE_K, tree, rows=ids),
-                                            spacing)
+                                            spacing, band=band)
         out = face_line_labels(out, window, ids, edge, distance, band)
     return out

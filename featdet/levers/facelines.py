@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _backend
 from .creases import CREASE_MIN_ANGLE
 
 
@@ -202,7 +203,7 @@ def _pair_lines(x, fa, fb, cen, frm, coef):
 
 def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
                        coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float,
-                       presence: float = FACE_PRESENCE) -> tuple[np.ndarray, np.ndarray]:
+                       presence: float = FACE_PRESENCE, band: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """Distance of each query point to the nearest edge of two faces present in its row.
 
     Parameters
@@ -218,6 +219,9 @@ def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarr
         The spacing unit h.
     presence : float
         In spacings: both faces must hold a row point within this distance of the line's foot.
+    band : float
+        The length the caller compares ``distance`` with (numba backend: a row whose distance lies
+        within round-off of it takes the NumPy path's, so that comparison is the same on both).
 
     Returns
     -------
@@ -227,6 +231,38 @@ def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarr
     distance : ndarray, shape (M,)
         Distance to the nearest such line (a length; inf where there is none).
     """
+    if _backend.use_numba() and centroids.shape[0] >= 2 and len(ids) > 0:
+        return _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows, spacing, presence, band)
+    return face_line_distance_numpy(points, face, centroids, frames, coefs, ids, rows, spacing, presence)
+
+
+def _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows, spacing, presence, band):
+    """:func:`face_line_distance` by the compiled kernel; its unsure rows by the NumPy path."""
+    from ..kernels import facelines as kernels
+
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    ids = np.ascontiguousarray(ids, dtype=np.int64)
+    m = ids.size
+    edge = np.empty(m, dtype=bool)
+    distance = np.empty(m)
+    unsure = np.empty(m, dtype=bool)
+    scale = max(float(np.abs(points).max()), float(np.abs(centroids).max()), spacing)
+    kernels.line_rows(points, np.ascontiguousarray(face, dtype=np.int64), np.ascontiguousarray(centroids, dtype=np.float64),
+                      np.ascontiguousarray(frames, dtype=np.float64), np.ascontiguousarray(coefs, dtype=np.float64),
+                      ids, np.ascontiguousarray(rows, dtype=np.int64), float(presence * spacing),
+                      float(CREASE_MIN_ANGLE), int(LINE_REFITS), float(band), scale, edge, distance, unsure)
+    redo = np.flatnonzero(unsure)
+    if redo.size:
+        edge[redo], distance[redo] = face_line_distance_numpy(points, face, centroids, frames, coefs, ids[redo],
+                                                              rows[redo], spacing, presence)
+    return edge, distance
+
+
+def face_line_distance_numpy(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
+                             coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float,
+                             presence: float = FACE_PRESENCE) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`face_line_distance` vectorised over the rows, pair of faces by pair (the numpy
+    backend, and the numba backend's answer on its unsure rows); arguments and returns as there."""
     ids = np.asarray(ids, dtype=np.int64)
     m = ids.size
     edge = np.zeros(m, dtype=bool)
