@@ -40,7 +40,7 @@ import numpy as np
 from ..neighbors import knn
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
 from .facelines import face_line_distance
-from .faces import face_planes, flatness_order, grow_regions, surface_heights
+from .faces import face_planes, flatness_order, grow_regions, nearest_row_face
 
 #: Neighbours of the rows the regions grow over (the point itself included): the face
 #: projection's rows (:mod:`featdet.levers.faces`).
@@ -90,14 +90,8 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         loose = np.flatnonzero(face < 0)
         if loose.size == 0 or cen.shape[0] == 0:
             break
-        cand = face[rows[loose]]
-        c, k = cand.shape
-        cc = np.maximum(cand, 0).ravel()
-        h, q = surface_heights(np.repeat(points[loose], k, axis=0), cen[cc], frm[cc], coef[cc])
-        gap = np.where(cand >= 0, np.abs(h - q).reshape(c, k), np.inf)
-        best = np.argmin(gap, axis=1)
-        ok = gap[np.arange(c), best] <= tol
-        face[loose[ok]] = cand[np.arange(c), best][ok]
+        pick = nearest_row_face(points[loose], face[rows[loose]], cen, frm, coef, tol)
+        face[loose[pick >= 0]] = pick[pick >= 0]
     return face, cen, frm, coef
 
 

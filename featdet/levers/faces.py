@@ -251,6 +251,32 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
             np.array(rmss))
 
 
+def nearest_row_face(x: np.ndarray, cand: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray,
+                     limit: float) -> np.ndarray:
+    """The face, among those of a point's row, whose surface lies nearest the point (along the
+    face's plane normal), if within ``limit``; -1 otherwise.
+
+    Parameters
+    ----------
+    x : ndarray, shape (C, 3)
+    cand : ndarray of int, shape (C, k)
+        The faces of each point's row (-1: a row point on no face).
+    cen, frm, coef : ndarray, shapes (F, 3), (F, 3, 3), (F, 6)
+        The faces' fits (:func:`face_planes`).
+    limit : float
+
+    Returns
+    -------
+    ndarray of int64, shape (C,)
+    """
+    c, k = cand.shape
+    cc = np.maximum(cand, 0).ravel()
+    h, q = surface_heights(np.repeat(x, k, axis=0), cen[cc], frm[cc], coef[cc])
+    gap = np.where(cand >= 0, np.abs(h - q).reshape(c, k), np.inf)
+    best = np.argmin(gap, axis=1)
+    return np.where(gap[np.arange(c), best] <= limit, cand[np.arange(c), best], -1).astype(np.int64)
+
+
 def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, rows: np.ndarray, noise: float,
                    height: float, join: float | None = None, min_size: int | None = None) -> tuple[np.ndarray, dict]:
     """The filtered cloud with the points of each smooth face moved onto the face fitted to it.
@@ -317,14 +343,8 @@ def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, r
         step = max(1, 1_000_000 // max(rows.shape[1], 1))
         for s in range(0, loose.size, step):
             ids = loose[s : s + step]
-            cand = region_face[label[rows[ids]]]  # (C, k): the faces of the row's points
-            c, k = cand.shape
-            cc = np.maximum(cand, 0).ravel()
-            h, q = surface_heights(np.repeat(x[ids], k, axis=0), cen[cc], frm[cc], coef[cc])
-            gap = np.where(cand >= 0, np.abs(h - q).reshape(c, k), np.inf)
-            best = np.argmin(gap, axis=1)
-            ok = gap[np.arange(c), best] <= join
-            target[ids[ok]] = cand[np.arange(c), best][ok]
+            pick = nearest_row_face(x[ids], region_face[label[rows[ids]]], cen, frm, coef, join)
+            target[ids[pick >= 0]] = pick[pick >= 0]
     on = np.flatnonzero(target >= 0)
     f = target[on]
     h, q = surface_heights(p[on], cen[f], frm[f], coef[f])
