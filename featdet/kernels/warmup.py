@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from . import boundary, creases, faces, grid, neighbors, normals, order, saliency, sheets, sort, splitting
+from . import boundary, creases, facelines, faces, grid, neighbors, normals, order, saliency, sheets, sort, splitting
 
 
 def _examples() -> dict[str, object]:
@@ -40,6 +40,15 @@ def _corner_args(a):
     return (a["pts"], a["nrm"], a["rows"], a["nb"][a["rows"]], 0.05, 0.03, 0.98, 4, 2, 4, 0.15, 0.45, 30.0, 0.0, 1.0,
             np.zeros((m, 0, creases.KNOWN_WIDTH)), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=bool),
             np.zeros(m, dtype=bool), np.ones(m, dtype=np.int8), np.zeros((m, 6)))
+
+
+def _line_args(a):
+    """Arguments of facelines.line_rows on the examples (two flat faces: x below / above 0.5)."""
+    m = a["rows"].size
+    frames = np.ascontiguousarray(np.eye(3)[None].repeat(2, 0))
+    return (a["pts"], (a["pts"][:, 0] > 0.5).astype(np.int64), np.zeros((2, 3)), frames, np.zeros((2, 6)), a["rows"],
+            a["nb"][a["rows"]].astype(np.int64), 0.1, 30.0, 2, 0.05, 1.0, np.zeros(m, dtype=bool), np.zeros(m),
+            np.zeros(m, dtype=bool))
 
 
 #: Every kernel entry point with example arguments (a function of :func:`_examples`).
@@ -87,6 +96,7 @@ WARM_UP = (
                                       np.zeros(a["rows"].size, dtype=bool))),
     (faces.grow_regions, lambda a: (a["pts"], a["nrm"], a["nb"].astype(np.int64), np.arange(a["n"], dtype=np.int64),
                                     0.05, 0.96)),
+    (facelines.line_rows, lambda a: _line_args(a)),
     (boundary.boundary, lambda a: (a["pts"], 0.3)),
     (boundary.boundary, lambda a: (a["pts"], 0.3, True)),
     (boundary.boundary_scores3, lambda a: (np.ascontiguousarray(np.eye(3)[None].repeat(2, 0)),)),
