@@ -45,6 +45,24 @@ def test_tiled_labels_equal_untiled_on_200k(big):
     _same(untiled, tiled)
 
 
+@pytest.mark.slow
+def test_tiled_labels_equal_untiled_with_the_whole_faces_crease_test(big):
+    # crease_faces grows the faces over the whole cloud after the tiles (its 17-NN rows asked tile
+    # by tile); the seeds tie by position, so the faces, and the labels, are the untiled run's.
+    params = {"crease_faces": True}
+    untiled = featdet.detect(big, params)
+    assert untiled.labels.tolist() != featdet.detect(big).labels.tolist()  # the option acts here
+    _same(untiled, featdet.detect(big, {"tile_points": 50_000, **params}, map_tiles=map))
+
+
+def test_tiled_labels_equal_untiled_with_the_whole_faces_crease_test_small():
+    pts = fandisk(30_000, seed=2).points
+    params = {"crease_faces": True}
+    untiled = featdet.detect(pts, params)
+    assert untiled.labels.tolist() != featdet.detect(pts).labels.tolist()
+    _same(untiled, featdet.detect(pts, {"tile_points": 8_000, **params}, map_tiles=map))
+
+
 def test_tiled_noisy_cloud_with_every_noise_lever():
     # Denoising moves points, the radius grows with the noise, the second scale is wide:
     # the halo must cover all of them. The normals here scatter past the normal filter's
