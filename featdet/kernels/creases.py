@@ -360,6 +360,15 @@ def _branch(q, ncand, choice, alts, nfixed):
     return 0
 
 
+@njit(inline="always", **_JIT)
+def _tie_pick(q, ncand, maxq, choice, alts, nfixed):
+    """(the alternative taken at the row's q-th tie of ``ncand`` candidates (:func:`_branch`), the
+    next tie's index); (-1, q) once the row has had ``maxq`` ties: its run gives up."""
+    if q == maxq:
+        return -1, q
+    return _branch(q, ncand, choice, alts, nfixed), q + 1
+
+
 @njit(**_JIT)
 def _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits, min_points, flatness, off_plane,
                 min_angle, min_width2, presence, tol, choice, alts, nfixed, known, nknown, need, key, cand, g, w,
@@ -387,10 +396,9 @@ def _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits, min
         n = abs(n)
         pick = 0
         if n > 1:
-            if q == maxq:
+            pick, q = _tie_pick(q, n, maxq, choice, alts, nfixed)
+            if pick < 0:
                 return 1, False, False, q
-            pick = _branch(q, n, choice, alts, nfixed)
-            q += 1
         for c in range(3):
             seed[j, c] = nn[cand[pick], c]
     for it in range(iterations + 1):  # the last pass only assigns the groups
@@ -400,19 +408,18 @@ def _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits, min
             n = _group_candidates(val, exact, seed, 3, True, TIE_DOT, cand)
             pick = 0
             if n > 1:
-                if q == maxq:
+                pick, q = _tie_pick(q, n, maxq, choice, alts, nfixed)
+                if pick < 0:
                     return 1, False, False, q
-                pick = _branch(q, n, choice, alts, nfixed)
-                q += 1
             g[t] = cand[pick]
             if it == iterations:  # pure: within CREASE_PURITY of its group's normal
                 d = val[g[t]]
                 pure = d >= cos_pure
                 if abs(d - cos_pure) <= TIE_DOT:
-                    if q == maxq:
+                    flip, q = _tie_pick(q, 2, maxq, choice, alts, nfixed)
+                    if flip < 0:
                         return 1, False, False, q
-                    pure = pure != (_branch(q, 2, choice, alts, nfixed) == 1)
-                    q += 1
+                    pure = pure != (flip == 1)
                 for j in range(3):
                     w[j, t] = g[t] == j and pure
         if it == iterations:
@@ -438,10 +445,9 @@ def _corner_row(nb, nn, own, k, spacing, band, cos_pure, iterations, refits, min
             n = _group_candidates(val, pexact, pl, 6, False, tol, cand)
             pick = 0
             if n > 1:
-                if q == maxq:
+                pick, q = _tie_pick(q, n, maxq, choice, alts, nfixed)
+                if pick < 0:
                     return 1, False, False, q
-                pick = _branch(q, n, choice, alts, nfixed)
-                q += 1
             g[t] = cand[pick]
             dmin[t] = val[g[t]]
             for j in range(3):
