@@ -111,9 +111,10 @@ ABLATION = {
     "- cut separation (plain Otsu)": {"cut_separation": 0.0},
     "- normal filter (denoise_mode clip: the clipped projection)": {"denoise_mode": "clip"},
     "- face projection (denoise_faces off: the filtered points as they are)": {"denoise_faces": "off"},
-    # Options off by default, turned on (docs/method.md, eleventh pass: why they are off).
+    # Options off by default, turned on (docs/method.md, eleventh and twelfth passes: why they are off).
     "+ whole faces' lines on noise-free clouds (crease_faces on)": {"crease_faces": True},
     "+ face-pair lines on filtered clouds (face_edges union)": {"face_edges": "union"},
+    "+ face-pair lines where the noise is isotropic (face_edges tangential)": {"face_edges": "tangential"},
     "paper": {"preset": "paper"},
 }
 #: Sets the ablation rows run on by default: all of them. The noise-free rules act on

@@ -109,7 +109,8 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
         stats, knn_idx, walls = run("filtered_stats", filtered_stats, work, params, stats, work_tree)
         resolved = params.resolve(stats.spacing)
         thin_on = work
-    stats = dataclasses.replace(stats, normal_scatter=scatter)  # the diagnostics report the filter's gate
+    # The diagnostics report the filter's gate and (face_edges) the in-plane noise.
+    stats = dataclasses.replace(stats, normal_scatter=scatter, tangential_noise=None if lines is None else lines.tangential)
     walls = None if walls is None else wall_rows_only(walls)  # memory
     # The normals before the balls (they read neither the other): the kNN rows are gone
     # before the balls exist, so the two never share the peak (memory, 10M points).

@@ -21,6 +21,10 @@ the service's results JSON) built by :func:`diagnose`:
   reading clean, so the clean path decided; None when the filter did not run);
 - ``normal_scatter``: the filter's gate value σ_r, the median difference of neighbouring
   PCA normals (the filter runs iff it is at most sin 15° ≈ 0.26; None when not tried);
+- ``tangential_noise_spacings``: with ``face_edges`` on a cloud the filter ran on, the noise
+  measured in the fitted faces' planes, in spacings (:func:`featdet.levers.faces.tangential_noise`,
+  at most the noise along their normals; ~0 for noise along the normal only, about the normal
+  noise for isotropic noise or a randomly sampled cloud); None when not measured;
 - ``warnings``: plain sentences, one per figure outside what the defaults were tuned on.
 
 The thresholds are those of the labelled data the defaults were chosen on: edge shares of
@@ -54,7 +58,7 @@ def spacing_variation(local: np.ndarray | None) -> float | None:
 def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | None,
              variation: float | None, wall_share: float | None, denoising: str | None = None,
              filtered_noise: float | None = None, filter_declined: bool = False,
-             normal_scatter: float | None = None) -> dict[str, Any]:
+             normal_scatter: float | None = None, tangential_noise: float | None = None) -> dict[str, Any]:
     """The ``diagnostics`` block of one detection.
 
     Parameters
@@ -79,6 +83,8 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
         ``denoise_mode='normal_filter'`` was asked for and the filter's gate declined: a warning.
     normal_scatter : float or None
         The filter's gate value σ_r, when the filter was tried.
+    tangential_noise : float or None
+        The noise measured in the fitted faces' planes (a length), when measured.
     """
     share = labelled / max(n_points, 1)
     noise_sp = None if noise is None else (noise / spacing if spacing > 0 else 0.0)
@@ -111,5 +117,7 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
         "denoising": denoising,
         "filtered_noise_spacings": None if filtered_noise is None else float(filtered_noise / spacing if spacing > 0 else 0.0),
         "normal_scatter": None if normal_scatter is None else float(normal_scatter),
+        "tangential_noise_spacings": (None if tangential_noise is None
+                                      else float(tangential_noise / spacing if spacing > 0 else 0.0)),
         "warnings": warnings,
     }

@@ -335,13 +335,16 @@ class DetectParams(BaseModel):
         "2 x the noise). 'off' = the filtered points as they are.",
         examples=["planes"],
     )
-    face_edges: Literal["union", "off"] = Field(
+    face_edges: Literal["union", "tangential", "off"] = Field(
         PRESETS["default"]["face_edges"],
         description="With denoise_faces='planes', on a cloud the filter ran on (not with tile_points): "
         "'union' = a point whose k_normals + 1 nearest neighbours hold points of two faces whose "
         "normals (at the point's foot on each) meet at >= 30 degrees is also a feature when its input "
         "position lies within hypot(crease_band, sqrt(2) x the noise measured on the faces) of the line "
         "of their tangent planes (a point at the band's edge, displaced by the noise across the line); "
+        "'tangential' = the same union only when the noise measured in the faces' planes (from how "
+        "regular the sampling is) is at least half that along their normals (isotropic rather than "
+        "normal-only noise), within hypot(crease_band, sqrt(2) x the in-plane noise); "
         "'off' = the saliency decides alone.",
         examples=["union"],
     )

@@ -45,7 +45,7 @@ from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
 from .levers.face_creases import face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
-from .levers.faces import face_projected
+from .levers.faces import face_projected, tangential_noise
 from .levers.facelines import face_pair_distances
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
@@ -66,6 +66,11 @@ Progress = Callable[[str, float], None]
 #: the wide balls (a 4 r ball holds ~16x the points of Ω⁰) on clouds that are not
 #: surfaces (σ̂ ~ spacing).
 MAX_SCALE_RATIO = 4.0
+
+#: ``face_edges='tangential'`` adds the face lines' points when the in-plane noise is at least this
+#: share of the normal one: the midpoint between normal-only (0) and isotropic (1) noise. The
+#: measured shares fall far from it (noisy ABC ≤ 0.21, cadset noisy 1, docs/method.md, twelfth pass).
+ISOTROPIC_SHARE = 0.5
 
 #: Largest growth of the radius by ``radius_noise`` (r ≤ 2 × radius): without a bound a
 #: cloud that is mostly noise would get balls of any size, and the memory a job needs
@@ -139,6 +144,10 @@ class CloudStats:
         With ``denoise_mode='normal_filter'`` on a noisy cloud: the normal filter's gate
         value σ_r (:func:`featdet.levers.denoise.normal_scatter`; the filter runs iff it is
         at most sin 15°). Reported only, in the diagnostics; None when not measured.
+    tangential_noise : float or None
+        With ``face_edges`` on a cloud the filter ran on: the input's noise measured in the
+        fitted faces' planes (:class:`FaceLines`). Reported only, in the diagnostics; None
+        when not measured.
     """
 
     spacing: float
@@ -147,6 +156,7 @@ class CloudStats:
     spacing_variation: float | None = None
     filtered_from: float = 0.0
     normal_scatter: float | None = None
+    tangential_noise: float | None = None
 
 
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
@@ -344,7 +354,8 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
                     denoising="normal_filter" if filtered else "clip" if clipped else None,
                     filtered_noise=stats.noise if filtered else None,
                     filter_declined=clipped and params.denoise_mode == "normal_filter",
-                    normal_scatter=stats.normal_scatter if filtered or clipped else None)
+                    normal_scatter=stats.normal_scatter if filtered or clipped else None,
+                    tangential_noise=stats.tangential_noise if filtered else None)
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:
@@ -398,20 +409,26 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
 
 class FaceLines(NamedTuple):
     """``face_edges``: each input point's distance to its row's nearest face-pair line (∞ where
-    its row holds no such pair), and the input's noise measured on the faces."""
+    its row holds no such pair), the input's noise measured on the faces along their normals, and
+    in their planes (:func:`featdet.levers.faces.tangential_noise`, at most the normal one)."""
 
     distance: np.ndarray
     noise: float
+    tangential: float
 
 
 def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams) -> FaceLines | None:
     """``face_edges``: the distance of each (input) point to the nearest line where two faces of
     its row meet at ≥ 30° (:func:`featdet.levers.facelines.face_pair_distances`; ``faces``: the
-    info of :func:`featdet.levers.faces.face_projected`); None with ``face_edges='off'``."""
+    info of :func:`featdet.levers.faces.face_projected`) and the noise's two parts; None with
+    ``face_edges='off'``."""
     if params.face_edges == "off":
         return None
-    return FaceLines(face_pair_distances(points, faces["face"], rows, faces["centroids"], faces["frames"],
-                                         faces["coefs"]), faces["noise"])
+    face, cen, frm, coef = faces["face"], faces["centroids"], faces["frames"], faces["coefs"]
+    # The in-plane noise is read as at most the normal one: between normal-only and isotropic
+    # noise (a uniformly random sampling bounds nothing and reads as isotropic).
+    tangential = min(faces["noise"], tangential_noise(points, face, cen, frm, coef, rows)[0])
+    return FaceLines(face_pair_distances(points, face, rows, cen, frm, coef), faces["noise"], float(tangential))
 
 
 def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
@@ -419,11 +436,19 @@ def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
     """``face_edges='union'``: a point within hypot(``crease_band``, √2 σ) of its face-pair line is
     also a feature, σ the input's noise measured on the faces: a point at the band's edge, its
     input displaced by isotropic noise of σ an axis, reads √(band² + 2σ²) from the line on average
-    (the two axes across it). Returns the labels and ``resolved`` with α used = the share labelled."""
+    (the two axes across it). ``'tangential'``: σ is the noise measured in the faces' planes, σ_t
+    (:func:`featdet.levers.faces.tangential_noise`, at most σ_n, the one along their normals), and
+    the union applies only when σ_t ≥ σ_n / 2 (:data:`ISOTROPIC_SHARE`: the noise is nearer
+    isotropic than normal-only; docs/method.md, twelfth pass).
+    Returns the labels and ``resolved`` with α used = the share labelled."""
     if lines is None or resolved.face_edges == "off":
         return feature, resolved
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
-    limit = float(np.hypot(resolved.crease_band * unit, np.sqrt(2.0) * lines.noise))
+    band = resolved.crease_band * unit
+    if resolved.face_edges == "tangential" and lines.tangential < ISOTROPIC_SHARE * lines.noise:
+        return feature, resolved
+    sigma = lines.tangential if resolved.face_edges == "tangential" else lines.noise
+    limit = float(np.hypot(band, np.sqrt(2.0) * sigma))
     feature = feature | (lines.distance <= limit)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 

@@ -200,6 +200,11 @@ class Diagnostics(BaseModel):
         None, description="The normal filter's gate value: the median difference of neighbouring PCA normals "
         "(the filter runs iff it is at most sin 15 deg = 0.26); null when the filter was not tried.",
         examples=[0.17])
+    tangential_noise_spacings: float | None = Field(
+        None, description="With face_edges on a cloud the normal filter ran on: the noise measured in the "
+        "fitted faces' planes, in spacings (at most the noise along their normals; about 0 for noise along "
+        "the normal only, about the normal noise for isotropic noise or a randomly sampled cloud); null when "
+        "not measured.", examples=[0.4])
     warnings: list[str] = Field(
         description="Plain-words warnings when the cloud is outside what the defaults handle "
         "(implausible labelled share, noise near the spacing, very uneven density); empty when none.",

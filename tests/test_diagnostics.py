@@ -19,7 +19,8 @@ def test_a_plausible_result_has_no_warning():
     d = diagnose(n_points=1000, labelled=80, spacing=2.0, noise=0.2, variation=1.2, wall_share=0.1)
     assert d == {"noise_spacings": 0.1, "noise_abs": 0.2, "spacing": 2.0, "spacing_variation": 1.2,
                  "thin_wall_share": 0.1, "labelled_share": 0.08, "denoising": None,
-                 "filtered_noise_spacings": None, "normal_scatter": None, "warnings": []}
+                 "filtered_noise_spacings": None, "normal_scatter": None, "tangential_noise_spacings": None,
+                 "warnings": []}
 
 
 def test_each_implausible_figure_gets_its_warning():

@@ -109,3 +109,52 @@ def test_face_edges_is_inert_on_a_clean_cloud_off_in_the_paper_preset_and_refuse
     assert PRESETS["paper"]["face_edges"] == "off"
     with pytest.raises(ParameterError, match="face_edges"):
         featdet.parse_params({"face_edges": "union", "tile_points": 100_000})
+
+
+def _lattice_cube(n, rng):
+    """The unit cube's six faces, each a hexagonal lattice of n rows (jittered 0.05 spacing, like a
+    Poisson-disk sample), their outward normals, and the spacing: shapes (M, 3), (M, 3), float."""
+    a = 1.0 / n
+    i, j = np.meshgrid(np.arange(n), np.arange(int(n / (np.sqrt(3) / 2))))
+    uv = np.c_[(i + 0.5 * (j % 2) + 0.25).ravel() * a, (j + 0.5).ravel() * a * np.sqrt(3) / 2]
+    uv = uv[(uv < 1.0).all(axis=1)] - 0.5
+    pts, nrm = [], []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            p = np.insert(uv + rng.normal(scale=0.05 * a, size=uv.shape), axis, 0.5 * sign, axis=1)
+            pts.append(p)
+            nrm.append(np.tile(np.eye(3)[axis] * sign, (len(p), 1)))
+    return np.concatenate(pts), np.concatenate(nrm), a
+
+
+def test_face_edges_tangential_reads_the_noise_direction():
+    # A regularly sampled cube: with noise along the normals only the in-plane noise reads ~0 and
+    # 'tangential' adds nothing; with isotropic noise it reads the noise and adds the union's points.
+    rng = np.random.default_rng(6)
+    clean, nrm, a = _lattice_cube(30, rng)
+    sigma = 0.3 * a
+    normal_only = clean + rng.normal(scale=sigma, size=len(clean))[:, None] * nrm
+    isotropic = clean + rng.normal(scale=sigma, size=clean.shape)
+    runs = {}
+    for name, pts in (("normal", normal_only), ("iso", isotropic)):
+        for mode in ("off", "union", "tangential") if name == "normal" else ("union", "tangential"):
+            runs[name, mode] = featdet.detect(pts, {"face_edges": mode})
+        assert runs[name, "tangential"].diagnostics["denoising"] == "normal_filter"
+    t_normal = runs["normal", "tangential"].diagnostics["tangential_noise_spacings"]
+    t_iso = runs["iso", "tangential"].diagnostics["tangential_noise_spacings"]
+    h = runs["iso", "tangential"].params.spacing
+    assert t_normal < 0.1 * sigma / h and 0.8 * sigma / h < t_iso < 1.5 * sigma / h
+    np.testing.assert_array_equal(runs["normal", "tangential"].labels, runs["normal", "off"].labels)
+    assert not np.array_equal(runs["normal", "union"].labels, runs["normal", "off"].labels)
+    np.testing.assert_array_equal(runs["iso", "tangential"].labels, runs["iso", "union"].labels)
+    assert runs["normal", "off"].diagnostics["tangential_noise_spacings"] is None
+
+
+def test_face_edges_tangential_reads_a_random_sample_as_isotropic(noisy_cube):
+    # A uniformly random sample stays one under any noise: no in-plane noise can be ruled out, so
+    # the in-plane noise reads as the normal one and 'tangential' is the union.
+    _, noisy, _ = noisy_cube
+    on = featdet.detect(noisy, {"face_edges": "tangential"})
+    union = featdet.detect(noisy, {"face_edges": "union"})
+    np.testing.assert_array_equal(on.labels, union.labels)
+    assert on.diagnostics["tangential_noise_spacings"] > 0.5 * on.diagnostics["noise_spacings"]
