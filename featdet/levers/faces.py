@@ -20,6 +20,10 @@ thousands of points, and a plane fitted to a whole face has an error ~σ/√n. S
    no region (the strips along edges) join the face of their row nearest to their input
    position (:func:`face_projected`).
 
+The faces also measure the input's noise: along their normals (:func:`face_noise`) and, from
+how regular the points' nearest positions on them are, in their planes (:func:`tangential_noise`,
+for ``face_edges='tangential'``).
+
 On a cloud the filter did not run on (σ̂ = 0) nothing moves: the lever is inert where
 there is no noise.
 """
