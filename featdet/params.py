@@ -674,6 +674,8 @@ def allowed_values(name: str, model: type[BaseModel] | None = None) -> str:
     choices = getattr(ann, "__args__", None)
     if choices and all(isinstance(c, str) for c in choices):
         return "one of " + ", ".join(repr(c) for c in choices)
+    if ann is bool:  # pydantic's lax mode also takes 0/1 and "true"/"false"
+        return "a boolean (true or false)"
     kind = "an integer" if ann is int else "a number"
     rng = _describe_range(field.metadata)
     return f"{kind} in {rng}" if rng else kind

@@ -46,6 +46,9 @@ def test_resolve_makes_lengths_absolute():
         ({"alpha": float("nan")}, "finite number", "alpha"),
         ({"alpha": True}, "Got True instead", "alpha"),
         ({"alpha": "x"}, "Got 'x' instead", "alpha"),
+        ({"crease_faces": "x"}, "The 'crease_faces' parameter must be a boolean (true or false). Got 'x' instead.",
+         "crease_faces"),
+        ({"crease_corners": 2}, "must be a boolean (true or false)", "crease_corners"),
         ({"colour": 1}, "Unknown parameter 'colour'", "colour"),
     ],
 )
