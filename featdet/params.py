@@ -337,7 +337,7 @@ class DetectParams(BaseModel):
     )
     face_edges: Literal["union", "tangential", "off"] = Field(
         PRESETS["default"]["face_edges"],
-        description="With denoise_faces='planes', on a cloud the filter ran on (not with tile_points): "
+        description="With denoise_faces='planes', on a cloud the filter ran on (tiled: each tile's faces): "
         "'union' = a point whose k_normals + 1 nearest neighbours hold points of two faces whose "
         "normals (at the point's foot on each) meet at >= 30 degrees is also a feature when its input "
         "position lies within hypot(crease_band, sqrt(2) x the noise measured on the faces) of the line "
@@ -511,7 +511,7 @@ class DetectParams(BaseModel):
         description="Tiled detection of large clouds: a cloud of more points is split into "
         "spatial tiles of at most this many points (plus a halo), detected in parallel with "
         "the whole cloud's spacing, noise and cut, with the same labels as untiled (but for a "
-        "few at the cut where denoise_faces fits a face per tile); 0 = never "
+        "few at the cut where denoise_faces, and face_edges, fit a face per tile); 0 = never "
         f"tile, else at least {MIN_TILE_POINTS}. Needs rounds=1 and weight='none' or normals='input'.",
         examples=[0],
     )
@@ -547,13 +547,6 @@ class DetectParams(BaseModel):
             raise ValueError(
                 f"The 'tile_points' parameter must be 0 (no tiling) or at least {MIN_TILE_POINTS}. "
                 f"Got {self.tile_points!r} instead."
-            )
-        if self.face_edges != "off":
-            # Each filter tile fits the faces it holds; their lines are not carried to the tiles'
-            # detection (docs/method.md, eleventh pass).
-            raise ValueError(
-                "The 'tile_points' parameter needs face_edges='off' (the face lines are not "
-                f"computed in tiles). Got face_edges={self.face_edges!r} instead."
             )
         if self.rounds != 1:
             # Later rounds rank the candidates of the whole cloud and split neighbourhoods

@@ -45,7 +45,7 @@ from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
 from .levers.face_creases import face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
-from .levers.faces import face_projected, tangential_noise
+from .levers.faces import TangentialCounts, face_projected, tangential_bound, tangential_counts
 from .levers.facelines import face_pair_distances
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
@@ -425,10 +425,17 @@ def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: Detect
     if params.face_edges == "off":
         return None
     face, cen, frm, coef = faces["face"], faces["centroids"], faces["frames"], faces["coefs"]
+    return assembled_face_lines(face_pair_distances(points, face, rows, cen, frm, coef), faces["noise"],
+                                [tangential_counts(points, face, cen, frm, coef, rows)])
+
+
+def assembled_face_lines(distance: np.ndarray, noise: float, parts: list[TangentialCounts]) -> FaceLines:
+    """The :class:`FaceLines` of the distances (shape (N,)), σ_n and the parts' short-pair counts
+    (:func:`featdet.levers.faces.tangential_counts`: the whole cloud, or a tiled run's cores)."""
     # The in-plane noise is read as at most the normal one: between normal-only and isotropic
     # noise (a uniformly random sampling bounds nothing and reads as isotropic).
-    tangential = min(faces["noise"], tangential_noise(points, face, cen, frm, coef, rows)[0])
-    return FaceLines(face_pair_distances(points, face, rows, cen, frm, coef), faces["noise"], float(tangential))
+    tangential = min(noise, tangential_bound(parts)[0])
+    return FaceLines(distance, noise, float(tangential))
 
 
 def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,

@@ -5,7 +5,6 @@ import pytest
 
 import featdet
 from featdet import synthetic
-from featdet.errors import ParameterError
 from featdet.levers.denoise import gated_normal_filter
 from featdet.levers.facelines import face_pair_distances, face_pair_distances_reference, surface_tangents
 from featdet.levers.faces import face_projected
@@ -101,14 +100,15 @@ def test_face_edges_union_adds_band_points_on_a_noisy_cube(noisy_cube):
     assert np.count_nonzero((on.labels != 0) & truth) > np.count_nonzero((off.labels != 0) & truth)
 
 
-def test_face_edges_is_inert_on_a_clean_cloud_off_in_the_paper_preset_and_refused_with_tiles():
+def test_face_edges_is_inert_on_a_clean_cloud_off_in_the_paper_preset_and_allowed_with_tiles():
     c = synthetic.cube(6000, seed=1)
     a = featdet.detect(c.points, {"face_edges": "union"})
     b = featdet.detect(c.points, {"face_edges": "off"})
     np.testing.assert_array_equal(a.labels, b.labels)
     assert PRESETS["paper"]["face_edges"] == "off"
-    with pytest.raises(ParameterError, match="face_edges"):
-        featdet.parse_params({"face_edges": "union", "tile_points": 100_000})
+    # The filter's tiles compute the face lines (tests/test_tiling.py holds them to the untiled ones).
+    for mode in ("union", "tangential"):
+        assert featdet.parse_params({"face_edges": mode, "tile_points": 100_000}).face_edges == mode
 
 
 def _lattice_cube(n, rng):
@@ -158,3 +158,25 @@ def test_face_edges_tangential_reads_a_random_sample_as_isotropic(noisy_cube):
     union = featdet.detect(noisy, {"face_edges": "union"})
     np.testing.assert_array_equal(on.labels, union.labels)
     assert on.diagnostics["tangential_noise_spacings"] > 0.5 * on.diagnostics["noise_spacings"]
+
+
+@pytest.mark.slow
+def test_tiled_face_edges_tangential_gate_is_the_untiled_ones():
+    # In tiles (featdet.tiling.filter) the in-plane noise is reduced from the cores' short-pair
+    # counts: normal-only noise still reads ~0 (the union is not applied), isotropic noise its σ.
+    rng = np.random.default_rng(6)
+    clean, nrm, a = _lattice_cube(30, rng)
+    sigma = 0.3 * a
+    clouds = {"normal": clean + rng.normal(scale=sigma, size=len(clean))[:, None] * nrm,
+              "iso": clean + rng.normal(scale=sigma, size=clean.shape)}
+    for name, pts in clouds.items():
+        runs = {mode: featdet.detect(pts, {"face_edges": mode, "tile_points": 2_000}, map_tiles=map)
+                for mode in ("off", "union", "tangential")}
+        untiled = featdet.detect(pts, {"face_edges": "tangential"})
+        t_tiled = runs["tangential"].diagnostics["tangential_noise_spacings"]
+        t_untiled = untiled.diagnostics["tangential_noise_spacings"]
+        assert t_tiled == pytest.approx(t_untiled, rel=0.05, abs=0.01)
+        assert np.mean(runs["tangential"].labels == untiled.labels) >= 0.999
+        same = "off" if name == "normal" else "union"  # the gate: declined, or the union
+        np.testing.assert_array_equal(runs["tangential"].labels, runs[same].labels)
+        assert not np.array_equal(runs["union"].labels, runs["off"].labels)

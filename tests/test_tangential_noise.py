@@ -116,3 +116,25 @@ def test_too_short_rows_bound_nothing():
     bound, ratio, used = tangential_noise(pts, np.zeros(len(pts), dtype=np.int64), np.zeros((1, 3)),
                                           _frame(np.array([0, 0, 1.0]))[None], np.zeros((1, 6)), rows)
     assert np.isinf(bound) and np.isnan(ratio) and used == 0
+
+
+def test_the_parts_counts_reduce_to_the_whole_clouds_bound():
+    # A tiled run sums each core's short pairs and gathers its scales (tangential_counts with
+    # ``count``) and its face heights: the reduction is the whole cloud's figure, exactly.
+    from featdet.levers.faces import face_heights, face_noise, noise_of_heights, tangential_bound, tangential_counts
+
+    rng = np.random.default_rng(4)
+    pts = _lattice_plane(n=50, seed=4) + rng.normal(scale=0.2, size=(2500, 3))  # isotropic noise
+    rows = cKDTree(pts).query(pts, 17)[1]
+    face = np.where(pts[:, 0] < 25.0, 0, 1)  # two faces (one plane): rows across x = 25 are no interior
+    fits = (np.zeros((2, 3)), np.repeat(_frame(np.array([0, 0, 1.0]))[None], 2, axis=0), np.zeros((2, 6)))
+    whole = tangential_noise(pts, face, *fits, rows)
+    assert 0 < whole[0] < np.inf and whole[2] > 1000
+    part = np.digitize(pts[:, 1], [12.0, 30.0])  # three parts, cut across both faces
+    masks = [part == i for i in range(3)]
+    counts = [tangential_counts(pts, face, *fits, rows, count=m) for m in masks]
+    assert all(c.rows > 0 for c in counts) and sum(c.points for c in counts) == whole[2]
+    assert tangential_bound(counts) == whole
+    heights = np.concatenate([face_heights(pts, face, *fits, count=m) for m in masks])
+    assert noise_of_heights(heights) == face_noise(pts, face, *fits)
+    assert face_noise(pts, np.full(len(pts), -1), *fits) == 0.0

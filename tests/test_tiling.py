@@ -479,3 +479,19 @@ def test_the_lean_one_round_selection_is_one_round_selection(params, cut):
         np.testing.assert_array_equal(got[1], want[1])
         assert dataclasses.asdict(got[2]) == dataclasses.asdict(want[2]) or got[2] == want[2]
         assert 0 < got[0].sum() < values.size
+
+
+@pytest.mark.parametrize("mode", ["union", "tangential"])
+def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
+    # face_edges in tiles: each filter tile measures its core's distances to its own faces' lines
+    # and its share of the two noise figures (σ_n's heights gathered, σ_t's short pairs summed):
+    # the labels agree with the untiled run's as the face projection's do, the figures nearly.
+    pts, _ = filtered_cloud
+    untiled = featdet.detect(pts, {"face_edges": mode})
+    tiled = featdet.detect(pts, {"face_edges": mode, "tile_points": 2_000}, map_tiles=map)
+    tiled_off = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    assert tiled.feature.sum() > tiled_off.feature.sum()  # the lines added points (the gate passed)
+    assert np.mean(tiled.labels == untiled.labels) >= 0.999
+    t_tiled, t_untiled = (d.diagnostics["tangential_noise_spacings"] for d in (tiled, untiled))
+    assert t_tiled == pytest.approx(t_untiled, rel=0.02)
+    assert tiled_off.diagnostics["tangential_noise_spacings"] is None

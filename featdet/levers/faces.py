@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 
@@ -283,7 +284,8 @@ def nearest_row_face(x: np.ndarray, cand: np.ndarray, cen: np.ndarray, frm: np.n
 
 
 def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, rows: np.ndarray, noise: float,
-                   height: float, join: float | None = None, min_size: int | None = None) -> tuple[np.ndarray, dict]:
+                   height: float, join: float | None = None, min_size: int | None = None,
+                   count: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """The filtered cloud with the points of each smooth face moved onto the face fitted to it.
 
     Regions (:func:`grow_regions`, normals within :data:`FACE_ANGLE`, heights within
@@ -316,6 +318,9 @@ def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, r
         :data:`JOIN_NOISE` × ``noise``.
     min_size : int, optional
         Smallest region fitted; default ``k`` (a row).
+    count : ndarray of bool, shape (N,), optional
+        The points whose noise is measured (a tile's core); default all. With it, ``info`` also
+        holds their ``heights`` (:func:`face_heights`), for the whole cloud's median.
 
     Returns
     -------
@@ -324,14 +329,15 @@ def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, r
         ``faces`` (faces accepted), ``share`` (points moved), ``regions``; and the faces
         themselves: ``face`` (shape (N,), the face each point moved onto, -1 for none),
         ``centroids``, ``frames``, ``coefs`` (their fits, :func:`face_planes`), and ``noise``: the
-        input positions' spread about the faces of their points (:func:`face_noise`; 0 without faces).
+        input positions' spread about the faces of their points (:func:`face_noise`, of the
+        ``count`` points; 0 without faces).
     """
     p = np.asarray(points, dtype=np.float64)
     n = p.shape[0]
     if not (noise > 0 and height > 0) or n == 0:
         return p.copy(), {"faces": 0, "share": 0.0, "regions": 0, "face": np.full(n, -1, dtype=np.int64),
                           "centroids": np.zeros((0, 3)), "frames": np.zeros((0, 3, 3)), "coefs": np.zeros((0, 6)),
-                          "noise": 0.0}
+                          "noise": 0.0, **({} if count is None else {"heights": np.zeros(0)})}
     min_size = rows.shape[1] if min_size is None else min_size
     join = JOIN_NOISE * noise if join is None else join
     cos_min = float(np.cos(np.radians(FACE_ANGLE)))
@@ -355,9 +361,30 @@ def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, r
     h, q = surface_heights(p[on], cen[f], frm[f], coef[f])
     moved = p.copy()
     moved[on] += (q - h)[:, None] * frm[f, 2]
+    # The noise is read on the accepted faces' own points (not those that joined one).
+    heights = face_heights(noisy, face, cen, frm, coef, count)
     return moved, {"faces": int(cen.shape[0]), "share": float(on.size / n), "regions": int(label.max() + 1),
                    "face": target, "centroids": cen, "frames": frm, "coefs": coef,
-                   "noise": face_noise(noisy, face, cen, frm, coef)}
+                   "noise": noise_of_heights(heights), **({} if count is None else {"heights": heights})}
+
+
+def face_heights(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray,
+                 count: np.ndarray | None = None) -> np.ndarray:
+    """The distances of positions ``x`` (shape (N, 3)) from their faces' tangent planes at the
+    foot, for the points with ``face`` ≥ 0 (and, with ``count``, a mask of shape (N,), among
+    those): shape (M,), in point order. :func:`face_noise` is the median of them; the parts of a
+    cloud (tiles' cores) give theirs, and :func:`noise_of_heights` of them all is the whole's."""
+    on = np.flatnonzero(face >= 0) if count is None else np.flatnonzero((face >= 0) & count)
+    if on.size == 0:
+        return np.zeros(0)
+    f = face[on]
+    return np.abs(surface_tangents(np.asarray(x, dtype=np.float64)[on], cen[f], frm[f], coef[f])[1])
+
+
+def noise_of_heights(heights: np.ndarray) -> float:
+    """1.4826 × the median of ``heights`` (shape (M,), :func:`face_heights`; a Gaussian's σ from
+    its median absolute deviation); 0 if empty."""
+    return float(1.4826 * np.median(heights)) if heights.size else 0.0
 
 
 def face_noise(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray) -> float:
@@ -366,12 +393,7 @@ def face_noise(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray
     deviation, robust to the few points near an edge that sit on the other face) of the points
     with ``face`` ≥ 0; 0 if none. Unlike the cloud's σ̂ (two scales of local quadrics) it reads no
     curvature."""
-    on = np.flatnonzero(face >= 0)
-    if on.size == 0:
-        return 0.0
-    f = face[on]
-    height = surface_tangents(np.asarray(x, dtype=np.float64)[on], cen[f], frm[f], coef[f])[1]
-    return float(1.4826 * np.median(np.abs(height)))
+    return noise_of_heights(face_heights(x, face, cen, frm, coef))
 
 
 #: The side of the hexagonal lattice of unit density, √(2/√3): the most regular sample of a
@@ -510,30 +532,74 @@ def tangential_noise(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.n
     points : int
         The interior face points read.
     """
+    return tangential_bound([tangential_counts(x, face, cen, frm, coef, rows, radius)], radius)
+
+
+class TangentialCounts(NamedTuple):
+    """A part of a cloud's share of :func:`tangential_noise` (:func:`tangential_counts`): sums
+    and gathered values, reduced over the parts by :func:`tangential_bound`."""
+
+    short: int  # the short pairs counted
+    rows: int  # the rows they were counted in (the interior face points with a scale)
+    scales: np.ndarray  # those rows' ρ^-1/2, shape (rows,)
+    points: int  # the interior face points read
+
+
+def tangential_counts(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray,
+                      rows: np.ndarray, radius: float = SHORT_PAIR,
+                      count: np.ndarray | None = None) -> TangentialCounts:
+    """The short pairs of :func:`tangential_noise` over the interior face points among ``count``
+    (a mask, shape (N,): a tile's core; default all), arguments as there. A counted point reads its
+    row's points' feet and (for its scale's median) their own rows: a tile's core needs its rows'
+    rows to be the whole cloud's (the filter's tiles certify more hops)."""
     face = np.asarray(face)
     k = rows.shape[1]
-    inner = np.flatnonzero((face >= 0) & (face[rows] == face[:, None]).all(axis=1))
+    empty = TangentialCounts(0, 0, np.zeros(0), 0)
+    inner_mask = (face >= 0) & (face[rows] == face[:, None]).all(axis=1)
+    inner = np.flatnonzero(inner_mask if count is None else inner_mask & count)
     if inner.size == 0 or k < 3:
-        return float("inf"), float("nan"), 0
-    on = np.flatnonzero(face >= 0)
+        return empty
+    # The interior points whose scale a counted one's median reads: the counted and their rows'.
+    if count is None:
+        read = inner
+    else:
+        near = np.zeros(face.size, dtype=bool)
+        near[rows[inner].ravel()] = True
+        read = np.flatnonzero(near & inner_mask)
+    feet_of = np.zeros(face.size, dtype=bool)
+    feet_of[rows[read].ravel()] = True
+    on = np.flatnonzero(feet_of & (face >= 0))
     feet = np.zeros((face.size, 3))
     f = face[on]
     feet[on] = closest_feet(x[on], cen[f], frm[f], coef[f])
-    d = np.linalg.norm(feet[rows[inner, 1:]] - feet[inner, None, :], axis=2)
+    d = np.linalg.norm(feet[rows[read, 1:]] - feet[read, None, :], axis=2)
     # ρ_i^-1/2 with ρ_i = (k−1) / (π r²) (r the row's farthest foot), so that a Poisson
     # sample's expected count in the disk radius × it is π radius² (π ρ r² is Gamma(k−1)).
     own = np.full(face.size, np.nan)
-    own[inner] = np.sqrt(np.pi * d.max(axis=1) ** 2 / (k - 1))
+    own[read] = np.sqrt(np.pi * d.max(axis=1) ** 2 / (k - 1))
+    if count is not None:
+        d = d[np.searchsorted(read, inner)]
     # The median over the row: a point on a face's open rim (no other face beyond it) reads a
     # farthest foot twice as far, which would count its ordinary neighbours as short pairs.
     scale = np.nanmedian(own[rows[inner]], axis=1)
     ok = scale > 0
-    if not ok.any():
-        return float("inf"), float("nan"), 0
     short = np.count_nonzero(d[ok] < radius * scale[ok, None], axis=1)
-    ratio = float(short.mean() / (np.pi * radius**2))
+    return TangentialCounts(int(short.sum()), int(np.count_nonzero(ok)), scale[ok], int(inner.size))
+
+
+def tangential_bound(parts: list[TangentialCounts], radius: float = SHORT_PAIR) -> tuple[float, float, int]:
+    """:func:`tangential_noise` of a cloud from its parts' :func:`tangential_counts` (a tiled
+    run's cores): R is the short pairs' sum over the rows' sum (over π radius²), the scale the
+    median of every part's gathered ones, so the parts give the whole's figures exactly.
+    Returns (bound, ratio, points) as :func:`tangential_noise`."""
+    used = sum(p.rows for p in parts)
+    if used == 0:
+        return float("inf"), float("nan"), 0
+    ratio = float(sum(p.short for p in parts) / used / (np.pi * radius**2))
+    points = sum(p.points for p in parts)
     grid, model = _ratio_model(float(radius))
     if ratio >= model[-1]:
-        return float("inf"), ratio, int(inner.size)
+        return float("inf"), ratio, int(points)
     sigma = float(np.interp(ratio, model, grid)) if ratio > 0 else 0.0
-    return sigma * float(np.median(scale[ok])), ratio, int(inner.size)
+    scales = np.concatenate([p.scales for p in parts])
+    return sigma * float(np.median(scales)), ratio, int(points)

@@ -42,10 +42,11 @@ import numpy as np
 from ..cloud import PointCloud
 from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, filter_iterations,
                               kth_distances, local_planes, neighbour_differences, scatter_every)
-from ..levers.faces import face_projected
+from ..levers.faces import TangentialCounts, face_projected, noise_of_heights, tangential_counts
+from ..levers.facelines import face_pair_distances
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
-from ..stages import Progress, _knn_width, spatially_ordered
+from ..stages import FaceLines, Progress, _knn_width, assembled_face_lines, spatially_ordered
 from .geometry import _core_distance, certified_tiles, knn_halo_needed
 from .maps import release_memory
 
@@ -72,6 +73,7 @@ class FilterTask:
     scales: tuple[float, float, float | None] | None = None
     sample: np.ndarray | None = None
     faces: tuple[float, float] | None = None  # denoise_faces: (σ̂ of the input, height limit)
+    face_lines: bool = False  # face_edges: the core's face-pair distances and noise figures too
 
 
 @dataclass
@@ -84,6 +86,11 @@ class FilterResult:
     points: np.ndarray | None = None
     needed_halo: float | None = None
     hops_reach: float = 0.0  # the farthest point (from the core box) whose rows were read
+    #: ``face_edges``: the core points' face-pair distances, the heights of those on a face
+    #: (σ_n's median is over all of them) and their short-pair counts (σ_t).
+    face_distance: np.ndarray | None = None
+    face_heights: np.ndarray | None = None
+    tangential: TangentialCounts | None = None
 
 
 def closure(rows: np.ndarray, start: np.ndarray, hops: int) -> np.ndarray:
@@ -120,11 +127,20 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
         return FilterResult(task.index, kth=kth_distances(points, rows)[core], differences=diffs, hops_reach=far)
     sigma_s, sigma_r, height_reach = task.scales
     moved, nrm = filter_iterations(points.copy(), rows, nrm, sigma_s, sigma_r, reach=height_reach)
+    lines = {}
     if task.faces is not None:  # the tile's faces: grown over its core and halo, fitted to what it holds
-        moved = face_projected(points, moved, nrm, rows, *task.faces)[0]
+        moved, info = face_projected(points, moved, nrm, rows, *task.faces, count=core if task.face_lines else None)
+        if task.face_lines:  # as stages.face_lines, for the core points (their rows' rows are certified)
+            face, fits = info["face"], (info["centroids"], info["frames"], info["coefs"])
+            inverse = np.empty_like(perm)
+            inverse[perm] = np.arange(perm.size)
+            mine = inverse[np.flatnonzero(task.core)]  # the core points, in tile order
+            lines = {"face_distance": face_pair_distances(points[mine], face, rows[mine], *fits),
+                     "face_heights": info["heights"],
+                     "tangential": tangential_counts(points, face, *fits, rows, count=core)}
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
-    return FilterResult(task.index, points=back[task.core], hops_reach=far)
+    return FilterResult(task.index, points=back[task.core], hops_reach=far, **lines)
 
 
 def first_filter_halo(params: DetectParams, spacing: float, hops: int) -> float:
@@ -136,9 +152,11 @@ def first_filter_halo(params: DetectParams, spacing: float, hops: int) -> float:
 
 def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result, faces=None):
     reruns: list[int] = []
+    lines = faces is not None and params.face_edges != "off"
 
     def make_task(i, tile, mine):
-        return FilterTask(i, points[tile.ids], tile.core, tile.lo, tile.hi, tile.halo, params, scales, mine, faces)
+        return FilterTask(i, points[tile.ids], tile.core, tile.lo, tile.hi, tile.halo, params, scales, mine, faces,
+                          lines)
 
     for ids, res in certified_tiles(points, cells, halo, run_filter_tile, make_task, map_tiles, sample,
                                     "filter tiles", reruns):
@@ -151,7 +169,8 @@ def _run_pass(points, cells, halo, params, map_tiles, scales, sample, on_result,
 def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float,
                         progress: Progress | None = None, at: float = 0.0,
                         height_reach: float | None = None,
-                        faces: tuple[float, float] | None = None) -> tuple[np.ndarray | None, dict]:
+                        faces: tuple[float, float] | None = None
+                        ) -> tuple[np.ndarray | None, dict, FaceLines | None]:
     """:func:`featdet.levers.denoise.normal_filtered` of the whole cloud ``points``, in the
     tiles ``cells`` through ``map_tiles``: the filtered points (cloud order), or None when
     the gate declines (σ_r > sin 15°: the detection clips). Also a dict of figures (σ_s,
@@ -164,6 +183,13 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     tile's part of it, so the positions differ from an untiled run's by that fit's error
     (~σ̂/√(points of the part)), and a few labels at the cut may differ. The whole cloud's
     faces would need its kNN rows in one process (~136 bytes a point), which tiling avoids.
+
+    With the faces and ``face_edges``, also the :class:`~featdet.stages.FaceLines` of
+    :func:`featdet.stages.face_lines` (else None): each core point's distance to its row's
+    face-pair line, from its tile's faces (8 bytes a point in the caller), σ_n the median of
+    the heights of every core face point (gathered, as σ_r's differences) and σ_t from the
+    cores' short-pair counts summed (:func:`featdet.levers.faces.tangential_bound`): the
+    whole cloud's figures for the tiles' faces.
     """
     n = points.shape[0]
     perm = spatial_order(points)
@@ -189,13 +215,21 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     del gathered
     info = {"sigma_s": sigma_s, "sigma_r": sigma_r, "reruns": reruns}
     if sigma_r > SEPARABLE_SCATTER:
-        return None, info
+        return None, info, None
     if not (sigma_s > 0 and sigma_r > 0):
-        return np.array(points, dtype=np.float64), info  # nothing moves (normal_filtered's copy)
+        return np.array(points, dtype=np.float64), info, None  # nothing moves (normal_filtered's copy)
     work = np.empty((n, 3))
+    lines = faces is not None and params.face_edges != "off"
+    distance = np.full(n, np.inf) if lines else None
+    heights: list[np.ndarray] = []
+    counts: list[TangentialCounts] = []
 
     def filtered(ids, res):
         work[ids] = res.points
+        if lines:
+            distance[ids] = res.face_distance
+            heights.append(res.face_heights)
+            counts.append(res.tangential)
         if progress is not None:
             progress("filter", at)
 
@@ -205,4 +239,8 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
                                                                            reach.append(res.hops_reach)),
                                 faces)
     info["hops_reach"] = max(reach, default=0.0)
-    return work, info
+    if not lines:
+        return work, info, None
+    noise = noise_of_heights(np.concatenate(heights) if heights else np.zeros(0))
+    del heights
+    return work, info, assembled_face_lines(distance, noise, counts)

@@ -65,7 +65,8 @@ from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map f
 from ..neighbors import build_tree, take_rows
 from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
                      boundary_points,
-                     checked_cloud, creases, denoised, diagnostics_of, first_saliency, given_or_computed_stats,
+                     checked_cloud, creases, denoised, diagnostics_of, face_edge_labels, first_saliency,
+                     given_or_computed_stats,
                      neighbourhoods, normals_of, spatially_ordered, thinned_band, weights, _knn_width,
                      _needs_knn)
 
@@ -326,6 +327,7 @@ def detect_tiled(
     n = points.shape[0]
     timings: dict[str, float] = {}
     moved = 0.0
+    lines = None  # face_edges: the filter tiles' face lines
     t = time.perf_counter()
     cells = kd_cells(points, params.tile_points)
     run = map_tiles or process_map()
@@ -335,7 +337,7 @@ def detect_tiled(
         stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
         timings["spacing"] = time.perf_counter() - t
         if params.denoise_mode == "normal_filter" and params.denoise > 0 and stats.noise > 0:
-            points, cells, stats, moved = _filtered(points, params, cells, run, stats, timings, progress)
+            points, cells, stats, moved, lines = _filtered(points, params, cells, run, stats, timings, progress)
     timings.setdefault("spacing", time.perf_counter() - t)
     if progress is not None:
         progress("spacing", STATS_SHARE)
@@ -411,6 +413,8 @@ def detect_tiled(
     tree = TiledTree(points, boxes, 3.0 * np.sqrt(CREASE_K / np.pi) * stats.spacing)
     feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree)  # the whole cloud's points
     del delta0
+    feature, resolved = face_edge_labels(feature, lines, resolved)
+    del lines
     feature = thinned_band(points, used, feature, saliency, resolved, stats, tree)
     del tree
     saliency = saliency.astype(np.float32)
@@ -437,20 +441,21 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
               timings: dict[str, float], progress: Progress | None):
     """The whole cloud's normal filter in tiles (:mod:`featdet.tiling.filter`) and the filtered
     cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
-    untiled run's: (points, cells, stats, moved), the input's when the gate declines (the
-    tiles then clip). ``moved``: the largest displacement of a point by the filter."""
+    untiled run's: (points, cells, stats, moved, lines), the input's when the gate declines (the
+    tiles then clip). ``moved``: the largest displacement of a point by the filter; ``lines``:
+    ``face_edges``' :class:`~featdet.stages.FaceLines` from the filter's tiles (None without)."""
     from ..stages import face_limits, filter_reach
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
 
     t = time.perf_counter()
-    work, info = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE,
-                                     filter_reach(params, stats), face_limits(params, stats))
+    work, info, lines = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE,
+                                            filter_reach(params, stats), face_limits(params, stats))
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
     if work is None:
-        return points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0
+        return points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None
     t = time.perf_counter()
     step = 1 << 20
     moved = max((float(np.sqrt(((work[s : s + step] - points[s : s + step]) ** 2).sum(axis=1).max()))
@@ -459,7 +464,9 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     # The untiled filtered cloud is in the input's spatial order: the wide noise samples that order.
     new = tiled_cloud_stats(work, params, cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
     timings["filtered_stats"] = time.perf_counter() - t
-    return work, cells, dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"]), moved
+    new = dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"],
+                              tangential_noise=None if lines is None else lines.tangential)
+    return work, cells, new, moved, lines
 
 
 def _reconcile_signs(normals: np.ndarray, cells, halo_ids: dict[int, np.ndarray],

@@ -273,6 +273,26 @@ def test_tile_tasks_reserve_their_memory_estimate(events):
     assert got == [{"MEMORY": float(tile_task_bytes(task))}]
 
 
+def test_filter_tiles_bring_the_face_lines_back_from_the_cluster(events):
+    # face_edges in a tiled run: the filter tiles' results (featdet.tiling.filter.FilterResult)
+    # carry the core's face-pair distances and noise figures back from the cluster's workers.
+    import featdet
+    from featdet import synthetic
+
+    pts = synthetic.two_planes(8_000, seed=3, noise=0.003).points
+    params = {"face_edges": "tangential", "tile_points": 2_000}
+
+    def _labels():  # (nested: pickled by value)
+        d = featdet.detect(pts, params, map_tiles=_cluster_map)
+        return d.labels, d.diagnostics["tangential_noise_spacings"]
+
+    labels, t_noise = events.submit(_labels, pure=False).result(timeout=2 * WAIT_S)
+    here = featdet.detect(pts, params, map_tiles=map)
+    np.testing.assert_array_equal(labels, here.labels)
+    assert t_noise == here.diagnostics["tangential_noise_spacings"] > 0
+    assert (here.labels != featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map).labels).any()
+
+
 def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
     # Before the tests that kill workers and stop the service: it needs both workers.
     import io
