@@ -572,19 +572,29 @@ def tangential_counts(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.
     feet = np.zeros((face.size, 3))
     f = face[on]
     feet[on] = closest_feet(x[on], cen[f], frm[f], coef[f])
-    d = np.linalg.norm(feet[rows[read, 1:]] - feet[read, None, :], axis=2)
+    del f, on
+
+    def row_distances(ids):  # the feet's distances along the rows, shape (len(ids), k − 1)
+        return np.linalg.norm(feet[rows[ids, 1:]] - feet[ids, None, :], axis=2)
+
+    # In blocks (memory: the (M, k − 1, 3) differences are ~400 bytes a point in one piece).
+    step = max(1, (1 << 22) // (3 * k))
     # ρ_i^-1/2 with ρ_i = (k−1) / (π r²) (r the row's farthest foot), so that a Poisson
     # sample's expected count in the disk radius × it is π radius² (π ρ r² is Gamma(k−1)).
     own = np.full(face.size, np.nan)
-    own[read] = np.sqrt(np.pi * d.max(axis=1) ** 2 / (k - 1))
-    if count is not None:
-        d = d[np.searchsorted(read, inner)]
+    for s in range(0, read.size, step):
+        own[read[s : s + step]] = np.sqrt(np.pi * row_distances(read[s : s + step]).max(axis=1) ** 2 / (k - 1))
     # The median over the row: a point on a face's open rim (no other face beyond it) reads a
     # farthest foot twice as far, which would count its ordinary neighbours as short pairs.
-    scale = np.nanmedian(own[rows[inner]], axis=1)
+    scale = np.empty(inner.size)
+    short = 0
+    for s in range(0, inner.size, step):
+        ids = inner[s : s + step]
+        sc = scale[s : s + step] = np.nanmedian(own[rows[ids]], axis=1)
+        ok = sc > 0
+        short += int(np.count_nonzero(row_distances(ids[ok]) < radius * sc[ok, None]))
     ok = scale > 0
-    short = np.count_nonzero(d[ok] < radius * scale[ok, None], axis=1)
-    return TangentialCounts(int(short.sum()), int(np.count_nonzero(ok)), scale[ok], int(inner.size))
+    return TangentialCounts(short, int(np.count_nonzero(ok)), scale[ok], int(inner.size))
 
 
 def tangential_bound(parts: list[TangentialCounts], radius: float = SHORT_PAIR) -> tuple[float, float, int]:
