@@ -1,3 +1,4 @@
+# Long file: the faces' growth, fits and projection beside the two noise measurements read on those fits
 """Face projection: the normal filter's points moved onto surfaces fitted to whole faces.
 
 The ``denoise_faces`` lever (after ``denoise_mode='normal_filter'``). The filter leaves its

@@ -12,7 +12,8 @@ not local are done once, over the whole cloud, by the caller's process:
    on a noisy cloud, ``denoise_mode='normal_filter'``'s filter of the whole cloud
    (:mod:`featdet.tiling.filter`: its scales reduced from the tiles, each tile filtering
    its core) and the filtered cloud's statistics; the tiles then detect the filtered
-   points (the boundary score reads the input ones);
+   points (the boundary score reads the input ones); ``face_edges``' lines come from the
+   filter's tiles (their faces) and are applied after the crease test, as untiled;
 2. the cut: each tile returns δ⁰ (and the base-scale δ the auto cut reads) of its core
    points; the selection (:func:`featdet.stages.selection`, one round) then runs on the
    concatenated arrays, so the auto cut (Otsu's threshold of all points) and α are
