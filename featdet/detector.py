@@ -101,7 +101,7 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     finally:
         forget_grids()
     resolved = params.resolve(stats.spacing)
-    work, work_tree, knn_idx, scatter, lines = denoised(points, knn_all, params, stats, tree)
+    work, work_tree, knn_idx, scatter, lines, slabs = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
     thin_on = points  # the ridge band reads the input positions (the clip mode shifts creases)
     if params.denoise_mode == "normal_filter" and work is not points and knn_idx is None:  # the filter ran
@@ -109,7 +109,7 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
         stats, knn_idx, walls = run("filtered_stats", filtered_stats, work, params, stats, work_tree)
         resolved = params.resolve(stats.spacing)
         thin_on = work
-    stats = dataclasses.replace(stats, normal_scatter=scatter)  # the diagnostics report the filter's gate
+    stats = dataclasses.replace(stats, normal_scatter=scatter, slabs=slabs)  # the diagnostics report the filter's gate
     walls = None if walls is None else wall_rows_only(walls)  # memory
     # The normals before the balls (they read neither the other): the kNN rows are gone
     # before the balls exist, so the two never share the peak (memory, 10M points).

@@ -16,7 +16,10 @@ the service's results JSON) built by :func:`diagnose`:
   filter ran and the detection read the filtered cloud), ``'clip'`` (the noise-clipped
   projection: asked for with ``denoise_mode='clip'``, or the normal filter declined because
   the PCA normals scatter more than sin 15°, as on thin walls and small detail, where
-  accuracy is lower), or None (nothing denoised: no noise found, or ``denoise`` 0);
+  accuracy is lower), ``'slabs'`` (the filter declined and, with ``declined_walls='slabs'``,
+  the points were moved onto the surfaces of whole regions, a thin wall's two faces apart:
+  :func:`featdet.levers.faces.slab_projected`), or None (nothing denoised: no noise found, or
+  ``denoise`` 0);
 - ``filtered_noise_spacings``: σ̂ of the filtered cloud, in spacings (0 = the filter left it
   reading clean, so the clean path decided; None when the filter did not run);
 - ``normal_scatter``: the filter's gate value σ_r, the median difference of neighbouring
@@ -72,7 +75,7 @@ def diagnose(*, n_points: int, labelled: int, spacing: float, noise: float | Non
     wall_share : float or None
         Share of points on a thin wall (None when ``walls='off'``).
     denoising : str or None
-        ``'normal_filter'``, ``'clip'`` or None (nothing denoised).
+        ``'normal_filter'``, ``'clip'``, ``'slabs'`` or None (nothing denoised).
     filtered_noise : float or None
         σ̂ of the filtered cloud (a length), when the normal filter ran.
     filter_declined : bool

@@ -59,6 +59,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "filter_reach": "off",
         "denoise_faces": "off",
         "face_edges": "off",
+        "declined_walls": "off",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -124,6 +125,9 @@ PRESETS["default"] = {
     # face_edges='union' (a point near the line of two faces of its row is also a feature) gains on
     # cadset noisy and Fandisk but loses on noisy ABC: off (docs/method.md, eleventh pass).
     "face_edges": "off",
+    # declined_walls='slabs' (a declined cloud's thin walls denoised as two-surface regions) gains
+    # on cadset noisy's walled parts; not measured as a default (docs/method.md, twelfth pass).
+    "declined_walls": "off",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -345,6 +349,17 @@ class DetectParams(BaseModel):
         "'off' = the saliency decides alone.",
         examples=["union"],
     )
+    declined_walls: Literal["slabs", "off"] = Field(
+        PRESETS["default"]["declined_walls"],
+        description="With denoise_mode='normal_filter', on a noisy cloud whose normals the filter "
+        "declines (not with tile_points): 'slabs' = regions grown over the k-NN graph by the "
+        "65-neighbour PCA normals (within 15 deg) and heights (within denoise x the noise), each "
+        "fitted by one quadric surface or, where its heights are two groups (Otsu's split explains "
+        "> 0.70 of their variance), by two (a thin wall's faces); every point moves onto its own "
+        "surface, and the detection runs on the moved cloud when slab surfaces hold >= 25 % of the "
+        "points and the moved cloud reads no noise; otherwise, and with 'off', the clipped projection.",
+        examples=["slabs"],
+    )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
         description="Statistic of the normal angles and plane distances in the weight: "
@@ -552,6 +567,13 @@ class DetectParams(BaseModel):
                 "The 'tile_points' parameter needs face_edges='off' (the face lines are not "
                 f"computed in tiles). Got face_edges={self.face_edges!r} instead."
             )
+        if self.declined_walls != "off":
+            # The slabs are regions of the whole cloud, grown where the filter tiles decline
+            # (docs/method.md, twelfth pass): not built in tiles.
+            raise ValueError(
+                "The 'tile_points' parameter needs declined_walls='off' (the slabs are not "
+                f"computed in tiles). Got declined_walls={self.declined_walls!r} instead."
+            )
         if self.rounds != 1:
             # Later rounds rank the candidates of the whole cloud and split neighbourhoods
             # between rankings: one barrier per round, not implemented.
@@ -609,6 +631,7 @@ class ResolvedParams:
     filter_reach: str
     denoise_faces: str
     face_edges: str
+    declined_walls: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str

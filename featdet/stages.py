@@ -45,7 +45,7 @@ from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
 from .levers.face_creases import face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
-from .levers.faces import face_projected
+from .levers.faces import SLAB_WALL_SHARE, face_projected, slab_projected
 from .levers.facelines import face_pair_distances
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
@@ -139,6 +139,9 @@ class CloudStats:
         With ``denoise_mode='normal_filter'`` on a noisy cloud: the normal filter's gate
         value σ_r (:func:`featdet.levers.denoise.normal_scatter`; the filter runs iff it is
         at most sin 15°). Reported only, in the diagnostics; None when not measured.
+    slabs : bool
+        ``declined_walls='slabs'``: the filter declined and these statistics' cloud is the
+        slab-projected input (:func:`declined_slabs`). Reported only, in the diagnostics.
     """
 
     spacing: float
@@ -147,6 +150,7 @@ class CloudStats:
     spacing_variation: float | None = None
     filtered_from: float = 0.0
     normal_scatter: float | None = None
+    slabs: bool = False
 
 
 #: Smallest cloud the method accepts: PCA and the tensors need a few neighbours.
@@ -341,7 +345,7 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
                     spacing=resolved.spacing,
                     noise=(stats.filtered_from or stats.noise) if _needs_noise(params) else None,
                     variation=stats.spacing_variation, wall_share=share,
-                    denoising="normal_filter" if filtered else "clip" if clipped else None,
+                    denoising="slabs" if stats.slabs else "normal_filter" if filtered else "clip" if clipped else None,
                     filtered_noise=stats.noise if filtered else None,
                     filter_declined=clipped and params.denoise_mode == "normal_filter",
                     normal_scatter=stats.normal_scatter if filtered or clipped else None)
@@ -375,11 +379,14 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
     lines : FaceLines or None
         ``face_edges``: each input point's distance to its row's nearest face-pair line
         (:func:`face_lines`); None when the faces were not fitted.
+    slabs : bool
+        ``declined_walls='slabs'`` replaced the clip (:func:`declined_slabs`).
     """
     knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
     if not (params.denoise > 0 and stats.noise > 0):
-        return points, tree, knn_idx, None, None
+        return points, tree, knn_idx, None, None, False
     scatter = lines = None
+    slabs = False
     if params.denoise_mode == "normal_filter":
         reach = filter_reach(params, stats)
         faces = face_limits(params, stats)
@@ -387,13 +394,29 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         if work is not None and faces is not None:  # the filtered points onto their faces
             work, info = face_projected(points, work, filtered_normals, knn_idx, *faces)
             lines = face_lines(points, knn_idx, info, params)
+        if work is None and params.declined_walls == "slabs":  # declined: a thin wall's faces kept apart
+            work = declined_slabs(points, knn_idx, params, stats)
+            slabs = work is not None
         if work is not None:  # None: normals too noisy to filter; clip
-            return work, (None if tree is None else build_tree(work)), None, scatter, lines  # kNN: filtered_stats
+            return work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
-    return work, work_tree, knn_idx, scatter, None
+    return work, work_tree, knn_idx, scatter, None, False
+
+
+def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams,
+                   stats: CloudStats) -> np.ndarray | None:
+    """``declined_walls='slabs'``: the input points moved onto their own surfaces, a thin wall's
+    two faces apart (:func:`featdet.levers.faces.slab_projected`), when slab sides hold at least
+    :data:`~featdet.levers.faces.SLAB_WALL_SHARE` of the points (the walls are what the filter's
+    gate declined) and the moved cloud's σ̂ reads 0 (the seventh pass's verification: a moved
+    cloud that still reads noisy is mis-denoised); None otherwise (the caller clips)."""
+    moved, info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)
+    if info["wall_share"] < SLAB_WALL_SHARE or spacing_and_noise(moved, params)[0].noise > 0:
+        return None
+    return moved
 
 
 class FaceLines(NamedTuple):

@@ -188,11 +188,12 @@ class Diagnostics(BaseModel):
         description="Share of points whose neighbourhood holds both faces of a thin wall "
         "(null with walls='off').", examples=[0.0])
     labelled_share: float = Field(description="Share of points labelled feature or boundary.", examples=[0.08])
-    denoising: Literal["normal_filter", "clip"] | None = Field(
+    denoising: Literal["normal_filter", "clip", "slabs"] | None = Field(
         None, description="How the noisy cloud was denoised: 'normal_filter' (the bilateral normal filter ran "
         "and the filtered cloud was detected), 'clip' (the noise-clipped projection: asked for, or the normal "
         "filter declined because the normals scatter more than sin 15 deg, as on thin walls; accuracy is then "
-        "lower); null = nothing denoised (no noise found, or denoise 0).", examples=["normal_filter"])
+        "lower), 'slabs' (the filter declined and declined_walls='slabs' moved the points onto the surfaces of "
+        "whole regions, a thin wall's two faces apart); null = nothing denoised (no noise found, or denoise 0).", examples=["normal_filter"])
     filtered_noise_spacings: float | None = Field(
         None, description="Estimated noise of the filtered cloud, in spacings (0 = it reads clean and the "
         "noise-free path decided); null when the normal filter did not run.", examples=[0.0])

@@ -185,7 +185,7 @@ def run_tile(task: TileTask) -> TileResult:
         points = take_rows(np.asarray(task.input_points, dtype=np.float64), perm)  # the boundary's
         tree = None if tree is None else build_tree(points)
     else:  # a tile never filters on its own (the filter's scales are the whole cloud's): it clips
-        work, work_tree, knn_idx, _, _ = denoised(points, knn_all, _clipping(params), stats, tree)
+        work, work_tree, knn_idx, *_ = denoised(points, knn_all, _clipping(params), stats, tree)
     knn_orig = knn_all
     resolved, indptr, indices = neighbourhoods(work, resolved, params, stats, work_tree, walls)
     n_walls = 0 if walls is None else int(np.count_nonzero(walls.wall[task.core[perm]]))  # core points

@@ -1,0 +1,129 @@
+"""``declined_walls='slabs'``: a thin wall's two faces denoised as the two surfaces of one region
+(featdet/levers/faces.py, ``slab_projected``), on the clouds the normal filter declines."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet.errors import ParameterError
+from featdet.levers import faces
+from featdet.neighbors import knn
+from featdet.params import PRESETS, parse_params
+
+
+def _otsu_share_reference(values: np.ndarray) -> tuple[float, float]:
+    """Every cut between consecutive sorted values, the between-group variance by its definition."""
+    s = np.sort(values)
+    best, cut = -1.0, 0.0
+    for i in range(1, s.size):
+        a, b = s[:i], s[i:]
+        between = a.size * b.size / s.size**2 * (a.mean() - b.mean()) ** 2
+        if between > best:
+            best, cut = between, 0.5 * (s[i - 1] + s[i])
+    return best / s.var(), cut
+
+
+def test_otsu_share_agrees_with_the_reference():
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 10, 57):
+        v = rng.normal(size=n)
+        share, cut = faces.otsu_share(v)
+        ref_share, ref_cut = _otsu_share_reference(v)
+        assert share == pytest.approx(ref_share, rel=1e-9) and cut == pytest.approx(ref_cut)
+    assert faces.otsu_share(np.ones(5))[0] == 0.0
+    # One Gaussian face explains ~2/π of its variance; two faces 4σ apart far more.
+    one = faces.otsu_share(rng.normal(size=20_000))[0]
+    two = faces.otsu_share(np.r_[rng.normal(-2, 1, 10_000), rng.normal(2, 1, 10_000)])[0]
+    assert abs(one - 2 / np.pi) < 0.01 and two > 0.75 > faces.SLAB_SHARE > one
+
+
+def _wall(gap: float, sigma: float, n: int = 4000, seed: int = 7):
+    """Two parallel sheets z = 0 and z = gap·h of n points each on the unit square (spacing
+    h = 1/sqrt(n)), with isotropic Gaussian noise sigma·h (the cadset's kind): the noisy points,
+    the clean ones, the inner mask and h."""
+    rng = np.random.default_rng(seed)
+    h = 1.0 / np.sqrt(n)
+    xy = rng.random((2 * n, 2))
+    clean = np.c_[xy, np.repeat([0.0, gap * h], n)]
+    inner = ((xy > 0.1) & (xy < 0.9)).all(axis=1)
+    return clean + rng.normal(0.0, sigma * h, clean.shape), clean, inner, h
+
+
+def _to_faces(q: np.ndarray, gap: float) -> np.ndarray:
+    """Distance (a length) of each point to the nearer of the two sheets z = 0 and z = gap."""
+    return np.minimum(np.abs(q[:, 2]), np.abs(q[:, 2] - gap))
+
+
+def test_a_noisy_thin_wall_keeps_its_two_faces_apart():
+    # A wall 2 spacings thick at noise 0.5 spacings (4σ): the normal filter's gate declines it
+    # (its 17-NN normals straddle both faces: σ_r 0.69); the 65-NN normals are the wall's, and
+    # the growth's height limit (4σ) exceeds the thickness, so one region holds both faces and
+    # Otsu's split of its heights reads two surfaces. Every point then lies on one of them
+    # (measured: RMS distance to the nearer true face 0.48 -> 0.17 spacings).
+    noisy, clean, inner, h = _wall(2.0, 0.5)
+    rows = knn(noisy, 17)
+    moved, info = faces.slab_projected(noisy, rows, 0.5 * h, 4 * 0.5 * h)
+    assert info["wall_share"] > 0.95 and info["slabs"] >= 2
+    before = np.sqrt(np.mean(_to_faces(noisy[inner], 2 * h) ** 2)) / h
+    after = np.sqrt(np.mean(_to_faces(moved[inner], 2 * h) ** 2)) / h
+    assert after < 0.45 * before
+    # The faces stay 2 spacings apart (not merged onto the mid-plane as the filter would).
+    top = moved[inner, 2] > h
+    assert abs(np.median(moved[inner][top, 2]) - 2 * h) < 0.1 * h and abs(np.median(moved[inner][~top, 2])) < 0.1 * h
+    assert 0.4 < top.mean() < 0.6
+    # Only along the normal: the tangential positions are the input's.
+    np.testing.assert_allclose(moved[:, :2], noisy[:, :2], atol=1e-2 * h)
+    # The noise is read off the surfaces (σ_f: within 30 % of σ).
+    assert 0.7 * 0.5 * h < info["noise"] < 1.3 * 0.5 * h
+
+
+def test_a_wall_thicker_than_the_growths_reach_is_two_regions():
+    # 3 spacings apart, beyond the growth's 4σ = 2 spacings: each face is its own region and
+    # one surface (measured: RMS error 0.50 -> 0.35 spacings; what is left are the noise's tails,
+    # the points beyond 2σ_f of every surface of their row, which keep their input position).
+    noisy, clean, inner, h = _wall(3.0, 0.5)
+    moved, info = faces.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 4 * 0.5 * h)
+    assert info["slabs"] == 0 and info["faces"] >= 2
+    err = lambda q: np.sqrt(np.mean((q[inner, 2] - clean[inner, 2]) ** 2)) / h
+    assert err(moved) < 0.8 * err(noisy)
+
+
+def test_one_noisy_face_is_no_slab():
+    # A single noisy sheet: Otsu's split of one Gaussian explains ~0.64 < 0.70, so it stays one
+    # surface, and its points move onto it.
+    rng = np.random.default_rng(2)
+    n = 6000
+    h = 1.0 / np.sqrt(n)
+    clean = np.c_[rng.random((n, 2)), np.zeros(n)]
+    noisy = clean + rng.normal(0.0, 0.5 * h, clean.shape)
+    moved, info = faces.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 2 * h)
+    assert info["wall_share"] == 0.0 and info["share"] > 0.95
+    assert np.sqrt(np.mean(moved[:, 2] ** 2)) < 0.3 * np.sqrt(np.mean(noisy[:, 2] ** 2))
+
+
+def test_declined_walls_option():
+    assert PRESETS["paper"]["declined_walls"] == PRESETS["default"]["declined_walls"] == "off"
+    assert parse_params({"declined_walls": "slabs"}).declined_walls == "slabs"
+    with pytest.raises(ParameterError):
+        parse_params({"declined_walls": "yes"})
+    with pytest.raises(ParameterError):  # the slabs are not computed in tiles
+        parse_params({"declined_walls": "slabs", "tile_points": 100_000})
+
+
+def test_declined_walls_acts_only_where_the_filter_declines():
+    from featdet import synthetic
+    # A noise-free cloud is never denoised: identical labels.
+    c = synthetic.cube(4000, seed=1)
+    a = featdet.detect(c.points, {"declined_walls": "slabs"})
+    b = featdet.detect(c.points)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    # The noisy wall: the filter declines, and with the option the detection runs on the slabs.
+    noisy, *_ = _wall(2.0, 0.5)
+    off = featdet.detect(noisy)
+    on = featdet.detect(noisy, {"declined_walls": "slabs"})
+    assert off.diagnostics["denoising"] == "clip"
+    assert on.diagnostics["denoising"] == "slabs"
+    assert on.params.noise_abs == 0.0  # the moved cloud reads no noise: the clean path decides
+    assert not np.array_equal(on.normals, off.normals)  # the detection read other positions
