@@ -114,6 +114,7 @@ ABLATION = {
     # Options off by default, turned on (docs/method.md, eleventh pass: why they are off).
     "+ whole faces' lines on noise-free clouds (crease_faces on)": {"crease_faces": True},
     "+ face-pair lines on filtered clouds (face_edges union)": {"face_edges": "union"},
+    "+ whole-region slabs on the clouds the filter declines (declined_walls slabs)": {"declined_walls": "slabs"},
     "paper": {"preset": "paper"},
 }
 #: Sets the ablation rows run on by default: all of them. The noise-free rules act on

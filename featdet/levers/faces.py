@@ -397,9 +397,6 @@ SLAB_SHARE = 0.70
 SLAB_WALL_SHARE = 0.25
 
 
-SLAB_JOIN = 2.0
-
-
 def otsu_share(values: np.ndarray) -> tuple[float, float]:
     """Otsu's two-group split of 1-D ``values`` (shape (M,), M ≥ 2), exact over every cut:
     the share of the variance the split explains (0 for constant values) and the cut."""
@@ -589,7 +586,7 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
         step = max(1, 1_000_000 // max(rows.shape[1], 1))
         for s in range(0, loose.size, step):
             ids = loose[s : s + step]
-            pick = nearest_row_face(p[ids], face[rows[ids]], cen, frm, coef, SLAB_JOIN * noise_f)
+            pick = nearest_row_face(p[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)
             target[ids[pick >= 0]] = pick[pick >= 0]
     moved, on = moved_onto(p, target, cen, frm, coef)
     sided = on[partner[target[on]] >= 0]
