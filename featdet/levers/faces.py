@@ -392,8 +392,8 @@ SLAB_SHARE = 0.70
 
 #: The slabs replace the clipped projection only when two-surface regions hold at least this
 #: share of the points: then the walls are what the normals' scatter declined (docs/method.md,
-#: twelfth pass: the parts with walls hold 0.44–1.0 of their points on them, the others ≤ 0.09,
-#: noisy ABC ≤ 0.005, Fandisk ≤ 0.22).
+#: twelfth pass: the parts with walls hold 0.43–1.0 of their points on them, the others ≤ 0.09,
+#: noisy ABC none, Fandisk ≤ 0.21).
 SLAB_WALL_SHARE = 0.25
 
 
