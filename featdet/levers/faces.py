@@ -235,10 +235,7 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
         q, ids = q[keep], ids[keep]
         c, nrm = _least_squares_plane(q)
         frame = _frame(nrm)
-        loc = (q - c) @ frame.T
-        a = _design(loc[:, :2])
-        coef = np.linalg.lstsq(a, loc[:, 2], rcond=None)[0]
-        res = loc[:, 2] - a @ coef
+        coef, res = _quadric_fit(q, c, frame)
         rms = float(np.sqrt(np.mean(res**2)))
         if rms > noise:
             continue
@@ -420,8 +417,8 @@ def _quadric_fit(q: np.ndarray, cen: np.ndarray, frame: np.ndarray) -> tuple[np.
 
 def _two_sides(q: np.ndarray, cen: np.ndarray, frame: np.ndarray, cut: float, residual: np.ndarray,
                min_side: int, iterations: int = 3):
-    """A region's points split between two surfaces: Otsu's groups of ``residual`` first, then
-    ``iterations`` times each side's quadric refitted and every point given to the nearer one.
+    """A region's points split between two surfaces: from Otsu's groups of ``residual``, each
+    side's quadric fitted and every point given to the nearer one, ``iterations`` + 1 times.
     Returns (side (bool, True = upper), coef_upper, coef_lower) or None when a side has fewer
     than ``min_side`` points."""
     side = residual > cut
@@ -558,8 +555,8 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
     height : float
         The growth's and the one-surface refit's height limit (the caller: ``denoise`` × σ̂).
     wide_rows : ndarray of int, shape (N, k'), optional
-    min_size : int
-        Smallest region fitted.
+    min_size : int, optional
+        Smallest region fitted; default :data:`SLAB_NEIGHBOURS`.
 
     Returns
     -------
