@@ -339,13 +339,16 @@ class DetectParams(BaseModel):
         "2 x the noise). 'off' = the filtered points as they are.",
         examples=["planes"],
     )
-    face_edges: Literal["union", "off"] = Field(
+    face_edges: Literal["union", "tangential", "off"] = Field(
         PRESETS["default"]["face_edges"],
         description="With denoise_faces='planes', on a cloud the filter ran on (not with tile_points): "
         "'union' = a point whose k_normals + 1 nearest neighbours hold points of two faces whose "
         "normals (at the point's foot on each) meet at >= 30 degrees is also a feature when its input "
         "position lies within hypot(crease_band, sqrt(2) x the noise measured on the faces) of the line "
         "of their tangent planes (a point at the band's edge, displaced by the noise across the line); "
+        "'tangential' = the same union only when the noise measured in the faces' planes (from how "
+        "regular the sampling is) is at least half that along their normals (isotropic rather than "
+        "normal-only noise), within hypot(crease_band, sqrt(2) x the in-plane noise); "
         "'off' = the saliency decides alone.",
         examples=["union"],
     )
@@ -697,6 +700,8 @@ def allowed_values(name: str, model: type[BaseModel] | None = None) -> str:
     choices = getattr(ann, "__args__", None)
     if choices and all(isinstance(c, str) for c in choices):
         return "one of " + ", ".join(repr(c) for c in choices)
+    if ann is bool:  # pydantic's lax mode also takes 0/1 and "true"/"false"
+        return "a boolean (true or false)"
     kind = "an integer" if ann is int else "a number"
     rng = _describe_range(field.metadata)
     return f"{kind} in {rng}" if rng else kind
