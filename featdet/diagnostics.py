@@ -18,7 +18,7 @@ the service's results JSON) built by :func:`diagnose`:
   the PCA normals scatter more than sin 15°, as on thin walls and small detail, where
   accuracy is lower), ``'slabs'`` (the filter declined and, with ``declined_walls='slabs'``,
   the points were moved onto the surfaces of whole regions, a thin wall's two faces apart:
-  :func:`featdet.levers.faces.slab_projected`), or None (nothing denoised: no noise found, or
+  :func:`featdet.levers.slabs.slab_projected`), or None (nothing denoised: no noise found, or
   ``denoise`` 0);
 - ``filtered_noise_spacings``: σ̂ of the filtered cloud, in spacings (0 = the filter left it
   reading clean, so the clean path decided; None when the filter did not run);

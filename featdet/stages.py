@@ -45,7 +45,8 @@ from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
 from .levers.face_creases import face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
-from .levers.faces import SLAB_WALL_SHARE, face_projected, slab_projected, tangential_noise
+from .levers.faces import face_projected, tangential_noise
+from .levers.slabs import SLAB_WALL_SHARE, slab_projected
 from .levers.facelines import face_pair_distances
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
@@ -420,8 +421,8 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
 def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams,
                    stats: CloudStats) -> np.ndarray | None:
     """``declined_walls='slabs'``: the input points moved onto their own surfaces, a thin wall's
-    two faces apart (:func:`featdet.levers.faces.slab_projected`), when slab sides hold at least
-    :data:`~featdet.levers.faces.SLAB_WALL_SHARE` of the points (the walls are what the filter's
+    two faces apart (:func:`featdet.levers.slabs.slab_projected`), when slab sides hold at least
+    :data:`~featdet.levers.slabs.SLAB_WALL_SHARE` of the points (the walls are what the filter's
     gate declined) and the moved cloud's σ̂ reads 0 (the seventh pass's verification: a moved
     cloud that still reads noisy is mis-denoised); None otherwise (the caller clips)."""
     moved, info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)

@@ -1,5 +1,5 @@
 """``declined_walls='slabs'``: a thin wall's two faces denoised as the two surfaces of one region
-(featdet/levers/faces.py, ``slab_projected``), on the clouds the normal filter declines."""
+(featdet/levers/slabs.py, ``slab_projected``), on the clouds the normal filter declines."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 
 import featdet
 from featdet.errors import ParameterError
-from featdet.levers import faces
+from featdet.levers import slabs
 from featdet.neighbors import knn
 from featdet.params import PRESETS, parse_params
 
@@ -29,14 +29,14 @@ def test_otsu_share_agrees_with_the_reference():
     rng = np.random.default_rng(0)
     for n in (2, 3, 10, 57):
         v = rng.normal(size=n)
-        share, cut = faces.otsu_share(v)
+        share, cut = slabs.otsu_share(v)
         ref_share, ref_cut = _otsu_share_reference(v)
         assert share == pytest.approx(ref_share, rel=1e-9) and cut == pytest.approx(ref_cut)
-    assert faces.otsu_share(np.ones(5))[0] == 0.0
+    assert slabs.otsu_share(np.ones(5))[0] == 0.0
     # One Gaussian face explains ~2/π of its variance; two faces 4σ apart far more.
-    one = faces.otsu_share(rng.normal(size=20_000))[0]
-    two = faces.otsu_share(np.r_[rng.normal(-2, 1, 10_000), rng.normal(2, 1, 10_000)])[0]
-    assert abs(one - 2 / np.pi) < 0.01 and two > 0.75 > faces.SLAB_SHARE > one
+    one = slabs.otsu_share(rng.normal(size=20_000))[0]
+    two = slabs.otsu_share(np.r_[rng.normal(-2, 1, 10_000), rng.normal(2, 1, 10_000)])[0]
+    assert abs(one - 2 / np.pi) < 0.01 and two > 0.75 > slabs.SLAB_SHARE > one
 
 
 def _wall(gap: float, sigma: float, n: int = 4000, seed: int = 7):
@@ -60,11 +60,11 @@ def test_a_noisy_thin_wall_keeps_its_two_faces_apart():
     # A wall 2 spacings thick at noise 0.5 spacings (4σ): the normal filter's gate declines it
     # (its 17-NN normals straddle both faces: σ_r 0.69); the 65-NN normals are the wall's, and
     # the growth's height limit (4σ) exceeds the thickness, so one region holds both faces and
-    # Otsu's split of its heights reads two surfaces. Every point then lies on one of them
+    # Otsu's split of its heights reads two surslabs. Every point then lies on one of them
     # (measured: RMS distance to the nearer true face 0.48 -> 0.17 spacings).
     noisy, clean, inner, h = _wall(2.0, 0.5)
     rows = knn(noisy, 17)
-    moved, info = faces.slab_projected(noisy, rows, 0.5 * h, 4 * 0.5 * h)
+    moved, info = slabs.slab_projected(noisy, rows, 0.5 * h, 4 * 0.5 * h)
     assert info["wall_share"] > 0.95 and info["slabs"] >= 2
     before = np.sqrt(np.mean(_to_faces(noisy[inner], 2 * h) ** 2)) / h
     after = np.sqrt(np.mean(_to_faces(moved[inner], 2 * h) ** 2)) / h
@@ -84,7 +84,7 @@ def test_a_wall_thicker_than_the_growths_reach_is_two_regions():
     # one surface (measured: RMS error 0.50 -> 0.35 spacings; what is left are the noise's tails,
     # the points beyond 2σ_f of every surface of their row, which keep their input position).
     noisy, clean, inner, h = _wall(3.0, 0.5)
-    moved, info = faces.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 4 * 0.5 * h)
+    moved, info = slabs.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 4 * 0.5 * h)
     assert info["slabs"] == 0 and info["faces"] >= 2
     err = lambda q: np.sqrt(np.mean((q[inner, 2] - clean[inner, 2]) ** 2)) / h
     assert err(moved) < 0.8 * err(noisy)
@@ -98,7 +98,7 @@ def test_one_noisy_face_is_no_slab():
     h = 1.0 / np.sqrt(n)
     clean = np.c_[rng.random((n, 2)), np.zeros(n)]
     noisy = clean + rng.normal(0.0, 0.5 * h, clean.shape)
-    moved, info = faces.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 2 * h)
+    moved, info = slabs.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 2 * h)
     assert info["wall_share"] == 0.0 and info["share"] > 0.95
     assert np.sqrt(np.mean(moved[:, 2] ** 2)) < 0.3 * np.sqrt(np.mean(noisy[:, 2] ** 2))
 

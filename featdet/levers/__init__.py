@@ -8,6 +8,8 @@
   ``crease_neighbours``, ``crease_floor``, ``crease_corners``, ``smooth_residual``) and no lone feature
   (``feature_support``);
 - :mod:`.faces`: on filtered noisy clouds, the points moved onto whole faces (``denoise_faces``);
+- :mod:`.slabs`: on noisy clouds the filter declines, thin walls' two faces as whole-region slabs
+  (``declined_walls``);
 - :mod:`.face_creases`: on noise-free clouds, a crease's band from the line of two whole faces
   (``crease_faces``);
 - :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).

@@ -1,0 +1,216 @@
+"""Whole-region slabs: a noisy cloud the normal filter declines, its thin walls' two faces kept apart.
+
+The ``declined_walls='slabs'`` lever (docs/method.md, twelfth pass). On a wall 1–3 spacings thick
+the 17-NN PCA normals straddle both faces, so the normal filter's gate declines the cloud and the
+clip projects both faces towards the mid-plane. A patch wider than the wall is thick (65 neighbours)
+still reads the wall's normal (its faces are parallel): regions grown with those normals
+(:func:`featdet.levers.faces.grow_regions`) hold both faces of a wall, and the heights of a whole
+region tell two surfaces from one noisy face where 17 or 65 heights cannot (:func:`slab_faces`).
+Every point then moves onto its own surface (:func:`slab_projected`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .faces import (FACE_ANGLE, JOIN_NOISE, _design, _frame, _least_squares_plane, _quadric_fit,
+                    _quadric_fit_residual, flatness_order, grow_regions, moved_onto, nearest_row_face)
+#: ``declined_walls='slabs'``: the nearest neighbours whose PCA normal grows the slabs. On a wall
+#: 1–3 spacings thick a patch wider than the wall is thick holds both faces, whose planes are
+#: parallel: its PCA normal is the wall's (the seventh pass's 65-NN scale, docs/method.md).
+SLAB_NEIGHBOURS = 65
+
+#: Otsu's explained share of a region's heights (about its least-squares quadric) above which
+#: they are read as two surfaces: one Gaussian face split at its optimum explains 2/π ≈ 0.64 of
+#: its variance, 0.702 at its 90th percentile for 65 heights (eleventh pass); two faces 3σ apart
+#: ~0.75. A region is at least :data:`SLAB_NEIGHBOURS` points, so the bound is conservative.
+SLAB_SHARE = 0.70
+
+#: The slabs replace the clipped projection only when two-surface regions hold at least this
+#: share of the points: then the walls are what the normals' scatter declined (docs/method.md,
+#: twelfth pass: the parts with walls hold 0.43–1.0 of their points on them, the others ≤ 0.09,
+#: noisy ABC none, Fandisk ≤ 0.21).
+SLAB_WALL_SHARE = 0.25
+
+
+def otsu_share(values: np.ndarray) -> tuple[float, float]:
+    """Otsu's two-group split of 1-D ``values`` (shape (M,), M ≥ 2), exact over every cut:
+    the share of the variance the split explains (0 for constant values) and the cut."""
+    s = np.sort(np.asarray(values, dtype=np.float64))
+    n = s.size
+    c = np.cumsum(s)
+    k = np.arange(1, n)
+    between = k * (n - k) / n**2 * (c[:-1] / k - (c[-1] - c[:-1]) / (n - k)) ** 2
+    i = int(np.argmax(between))
+    var = float(s.var())
+    return (float(between[i]) / var if var > 0 else 0.0), float(0.5 * (s[i] + s[i + 1]))
+
+
+def _two_sides(q: np.ndarray, cen: np.ndarray, frame: np.ndarray, cut: float, residual: np.ndarray,
+               min_side: int, iterations: int = 3):
+    """A region's points split between two surfaces: from Otsu's groups of ``residual``, each
+    side's quadric fitted and every point given to the nearer one, ``iterations`` + 1 times.
+    Returns (side (bool, True = upper), coef_upper, coef_lower) or None when a side has fewer
+    than ``min_side`` points."""
+    side = residual > cut
+    loc = (q - cen) @ frame.T
+    a = _design(loc[:, :2])
+    for _ in range(iterations + 1):
+        if side.sum() < min_side or (~side).sum() < min_side:
+            return None
+        up = np.linalg.lstsq(a[side], loc[side, 2], rcond=None)[0]
+        low = np.linalg.lstsq(a[~side], loc[~side, 2], rcond=None)[0]
+        side = np.abs(loc[:, 2] - a @ up) < np.abs(loc[:, 2] - a @ low)
+    return side, up, low
+
+
+def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: int,
+               share: float = SLAB_SHARE, split_size: int = SLAB_NEIGHBOURS):
+    """The faces of regions grown on a noisy cloud: each region one surface, or a slab of two.
+
+    Each region of at least ``min_size`` points gets a least-squares plane and a quadric height
+    field over it. When Otsu's split of the quadric's residuals explains more than ``share`` of
+    their variance (:func:`otsu_share`; one Gaussian face explains ~2/π) the region is a slab:
+    two surfaces, each fitted to its side (:func:`_two_sides`); otherwise one, refitted without
+    its points beyond ``height``. The noise σ_f is read off these surfaces: 1.4826 × the median
+    |residual| (the cloud's σ̂ reads low under noise, 0.34 h for a true 0.39 h on
+    ``prusa_fan-shroud``; a slab's one-surface fit would add its thickness). A surface is kept
+    when its residual RMS is at most √2 σ_f: what it leaves unexplained is no larger than the noise.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    label : ndarray of int, shape (N,)
+        Region ids (:func:`~featdet.levers.faces.grow_regions`).
+    height : float
+    min_size : int
+    share : float
+    split_size : int
+        Smallest region tested for two surfaces (Otsu's share needs enough heights).
+
+    Returns
+    -------
+    face : ndarray of int64, shape (N,)
+        The surface each point lies on, -1 for none.
+    centroids, frames, coefs : ndarray, shapes (F, 3), (F, 3, 3), (F, 6)
+        As :func:`featdet.levers.faces.face_planes`'s (a slab's two surfaces share their region's plane).
+    partner : ndarray of int64, shape (F,)
+        For a slab's side, the other side's surface; -1 for a one-surface region's (or a side
+        whose other side was not kept).
+    noise : float
+        σ_f (0 without regions).
+    """
+    n = points.shape[0]
+    face = np.full(n, -1, dtype=np.int64)
+    empty = (face, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6)), np.zeros(0, dtype=np.int64), 0.0)
+    if n == 0 or label.max(initial=-1) < 0:
+        return empty
+    min_size = max(min_size, 6)
+    order = np.argsort(label, kind="stable")
+    counts = np.bincount(label[label >= 0])
+    starts = np.searchsorted(label[order], np.arange(counts.size))
+    fits = []
+    for r in np.flatnonzero(counts >= min_size):
+        ids = order[starts[r] : starts[r] + counts[r]]
+        q = points[ids]
+        c, nrm = _least_squares_plane(q)
+        frame = _frame(nrm)
+        coef, res = _quadric_fit(q, c, frame)
+        fits.append((ids, q, c, frame, coef, res))
+    if not fits:
+        return empty
+    surfaces = []  # (ids, centroid, frame, coef, residuals, slab side)
+    for r, (ids, q, c, frame, coef, res) in enumerate(fits):
+        split, cut = otsu_share(res) if ids.size >= split_size else (0.0, 0.0)
+        two = _two_sides(q, c, frame, cut, res, split_size // 2) if split > share else None
+        if two is not None:
+            side, up, low = two
+            for s, co in ((side, up), (~side, low)):
+                surfaces.append((ids[s], c, frame, co, _quadric_fit_residual(q[s], c, frame, co), len(fits) + r))
+            continue
+        near = np.abs(res) <= height
+        if near.sum() < min_size:
+            continue
+        coef, res = _quadric_fit(q[near], c, frame)
+        surfaces.append((ids[near], c, frame, coef, res, -1))
+    if not surfaces:
+        return empty
+    # The noise: what the surfaces leave (a slab's one-surface fit would count its thickness).
+    noise = 1.4826 * float(np.median(np.abs(np.concatenate([sf[4] for sf in surfaces]))))
+    limit = np.sqrt(2.0) * noise
+    cens, frames, coefs, pair = [], [], [], []
+    for ids, c, frame, coef, res, slab_id in surfaces:
+        if float(np.sqrt(np.mean(res**2))) <= limit:
+            face[ids] = len(cens)
+            cens.append(c)
+            frames.append(frame)
+            coefs.append(coef)
+            pair.append(slab_id)
+    # A slab side's partner: the other kept side of its region (-1: one surface, or the other dropped).
+    pair = np.array(pair, dtype=np.int64)
+    partner = np.full(pair.size, -1, dtype=np.int64)
+    for a in np.flatnonzero(pair >= 0):
+        other = np.flatnonzero((pair == pair[a]) & (np.arange(pair.size) != a))
+        partner[a] = other[0] if other.size else -1
+    return (face, np.array(cens).reshape(-1, 3), np.array(frames).reshape(-1, 3, 3), np.array(coefs).reshape(-1, 6),
+            partner, noise)
+
+
+def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: float,
+                   wide_rows: np.ndarray | None = None, min_size: int | None = None) -> tuple[np.ndarray, dict]:
+    """A noisy cloud (one the normal filter declines) with each point moved onto its own surface,
+    a thin wall's two faces kept apart.
+
+    1. Normals: PCA over the ``wide_rows`` (default the :data:`SLAB_NEIGHBOURS` nearest): on a wall
+       the patch holds both faces and its normal is the wall's (unsigned: both faces agree).
+    2. Regions (:func:`~featdet.levers.faces.grow_regions` over ``rows``, normals within :data:`FACE_ANGLE` of the
+       region's plane, heights within ``height``): a wall's region holds both of its faces.
+    3. Surfaces (:func:`slab_faces`): one per region, or two where its heights are two groups.
+    4. Each point of a surface moves onto it; a point of none joins the surface, among those of its
+       row's points, nearest to it, if within :data:`JOIN_NOISE` σ_f (as :func:`featdet.levers.faces.face_projected`).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        The input (noisy) positions.
+    rows : ndarray of int, shape (N, k)
+        kNN rows, the point itself first.
+    noise : float
+        σ̂ of the cloud (a length): 0 returns the points as they are.
+    height : float
+        The growth's and the one-surface refit's height limit (the caller: ``denoise`` × σ̂).
+    wide_rows : ndarray of int, shape (N, k'), optional
+    min_size : int, optional
+        Smallest region fitted; default :data:`SLAB_NEIGHBOURS`.
+
+    Returns
+    -------
+    moved : ndarray, shape (N, 3)
+    info : dict
+        ``faces`` (surfaces kept), ``slabs`` (of them, slab sides), ``share`` (points moved),
+        ``wall_share`` (points moved onto a slab side), ``noise`` (σ_f).
+    """
+    from ..neighbors import knn
+    from .denoise import local_planes
+
+    p = np.asarray(points, dtype=np.float64)
+    n = p.shape[0]
+    if not (noise > 0 and height > 0) or n == 0:
+        return p.copy(), {"faces": 0, "slabs": 0, "share": 0.0, "wall_share": 0.0, "noise": 0.0}
+    wide_rows = knn(p, min(SLAB_NEIGHBOURS, n)) if wide_rows is None else wide_rows
+    _, nrm = local_planes(p, wide_rows)
+    label = grow_regions(p, nrm, rows, flatness_order(nrm, rows), height, float(np.cos(np.radians(FACE_ANGLE))))
+    min_size = SLAB_NEIGHBOURS if min_size is None else min_size
+    face, cen, frm, coef, partner, noise_f = slab_faces(p, label, height, min_size)
+    target = face.copy()
+    loose = np.flatnonzero(face < 0)
+    if loose.size and cen.shape[0]:
+        step = max(1, 1_000_000 // max(rows.shape[1], 1))
+        for s in range(0, loose.size, step):
+            ids = loose[s : s + step]
+            pick = nearest_row_face(p[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)
+            target[ids[pick >= 0]] = pick[pick >= 0]
+    moved, on = moved_onto(p, target, cen, frm, coef)
+    sided = on[partner[target[on]] >= 0]
+    return moved, {"faces": int(cen.shape[0]), "slabs": int(np.count_nonzero(partner >= 0)),
+                   "share": float(on.size / n), "wall_share": float(sided.size / n), "noise": noise_f}
