@@ -73,6 +73,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "crease_floor": 0.0,
         "crease_corners": False,
         "crease_faces": False,
+        "crease_faces_smooth": False,
+        "crease_faces_narrow": False,
         "smooth_residual": 0.0,
         "feature_support": 0,
         "ridge_band": 0.0,
@@ -165,6 +167,13 @@ PRESETS["default"] = {
     # holds the whole cloud's 17-NN rows in a tiled run: off until it is compiled and tiled
     # (docs/method.md, eleventh pass).
     "crease_faces": False,
+    # ...and with crease_faces, a point whose 32 neighbours all lie on faces meeting at < 30 degrees
+    # only (a fillet, sub-30-degree facets: the dihedral rule's no edge) is no feature, whatever its
+    # saliency (docs/method.md, twelfth pass).
+    "crease_faces_smooth": True,
+    # ...and with crease_faces, the points no face took grow faces of their own (a chamfer or a step
+    # narrower than a normal's patch: docs/method.md, twelfth pass).
+    "crease_faces_narrow": True,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
@@ -450,6 +459,20 @@ class DetectParams(BaseModel):
         "whatever its saliency.",
         examples=[True],
     )
+    crease_faces_smooth: bool = Field(
+        PRESETS["default"]["crease_faces_smooth"],
+        description="With crease_faces: a point whose 32 nearest neighbours all lie on faces, two or more, "
+        "every pair of which meets at < 30 degrees near it (or not at all), is no feature whatever its "
+        "saliency (the faces see no sharp edge there: a fillet, a curved face's shallow facets).",
+        examples=[True],
+    )
+    crease_faces_narrow: bool = Field(
+        PRESETS["default"]["crease_faces_narrow"],
+        description="With crease_faces: the points no face took (a face narrower than a normal's patch, "
+        "whose blended normals let no region grow) grow regions and faces of their own, from their own "
+        "normals over their 8 nearest loose neighbours, before the lines are read.",
+        examples=[True],
+    )
     smooth_residual: float = Field(
         PRESETS["default"]["smooth_residual"],
         ge=0,
@@ -623,6 +646,8 @@ class ResolvedParams:
     crease_floor: float
     crease_corners: bool
     crease_faces: bool
+    crease_faces_smooth: bool
+    crease_faces_narrow: bool
     smooth_residual: float
     feature_support: int
     ridge_band: float

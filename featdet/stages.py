@@ -612,7 +612,8 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
     if resolved.crease_faces and resolved.crease_band > 0 and stats.filtered_from == 0:
         # The faces of a noise-free cloud (a filtered one keeps a residual the faces' tolerances do not allow).
         feature = face_line_features(work, normals, feature, ambiguous_rows(delta0, cut, resolved.min_saliency_abs),
-                                     resolved.crease_band * unit, resolved.spacing, tree)
+                                     resolved.crease_band * unit, resolved.spacing, tree,
+                                     smooth=resolved.crease_faces_smooth, narrow=resolved.crease_faces_narrow)
     feature = supported_features(work, feature, resolved.feature_support, tree)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 

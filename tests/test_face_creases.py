@@ -10,8 +10,9 @@ import pytest
 import featdet
 from featdet import synthetic
 from featdet.levers.creases import CREASE_MIN_ANGLE
-from featdet.levers.face_creases import FACE_K, FACE_ROW_K, face_line_labels, noise_free_faces
-from featdet.levers.facelines import (LINE_REFITS, face_line_distance, face_line_distance_numpy,
+from featdet.levers.face_creases import (FACE_K, FACE_ROW_K, face_line_labels, narrow_faces, noise_free_faces,
+                                        smooth_rows)
+from featdet.levers.facelines import (FACE_PRESENCE, LINE_REFITS, face_line_distance, face_line_distance_numpy,
                                       face_line_distance_reference)
 from featdet.neighbors import knn
 from featdet.normals import covariance_normals
@@ -139,6 +140,101 @@ def test_option_off_by_default_and_in_paper():
     # Off until compiled and tiled (its cost: docs/method.md, eleventh pass).
     assert featdet.parse_params({}).crease_faces is False
     assert featdet.parse_params({"preset": "paper"}).crease_faces is False
+    assert featdet.parse_params({}).crease_faces_smooth is True
+    assert featdet.parse_params({"preset": "paper"}).crease_faces_smooth is False
+
+
+def _smooth_rows_reference(points, face, cen, frm, coef, ids, rows, spacing):
+    """smooth_rows one point and one pair at a time: the normals' turn across each pair's line."""
+    def surface(f, p):  # the foot of p on face f and the surface's unit normal there
+        loc = frm[f] @ (p - cen[f])
+        a, b, c, d, e, g = coef[f]
+        u, v = loc[0], loc[1]
+        grad = np.array([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), 1.0])
+        return (cen[f] + frm[f].T @ np.array([u, v, a * u * u + b * u * v + c * v * v + d * u + e * v + g]),
+                frm[f].T @ (grad / np.linalg.norm(grad)))
+
+    out = np.zeros(len(ids), dtype=bool)
+    for t, (i, row) in enumerate(zip(ids, rows)):
+        fr = face[row]
+        faces = sorted(set(fr.tolist()), reverse=True)
+        if (fr < 0).any() or len(faces) < 2:
+            continue
+        smooth = True
+        for p in range(len(faces)):
+            for q in range(p + 1, len(faces)):
+                fa, fb = faces[p], faces[q]
+                foot = points[i]
+                for _ in range(LINE_REFITS + 1):
+                    (pa, na), (pb, nb) = surface(fa, foot), surface(fb, foot)
+                    u = np.cross(na, nb)
+                    if np.linalg.norm(u) <= 1e-6:
+                        break
+                    u = u / np.linalg.norm(u)
+                    foot = np.linalg.solve(np.array([na, nb, u]), np.array([na @ pa, nb @ pb, u @ points[i]]))
+                if np.linalg.norm(u) <= 1e-6:
+                    continue  # parallel faces: no line, no junction
+                if np.degrees(np.arccos(min(abs(float(na @ nb)), 1.0))) >= CREASE_MIN_ANGLE:
+                    smooth = False
+                    continue
+                line = np.cross(surface(fa, foot)[1], surface(fb, foot)[1])
+                line /= np.linalg.norm(line)
+                sides, near = [], []
+                for f in (fa, fb):
+                    r = points[row[fr == f]] - foot
+                    near.append(np.linalg.norm(r, axis=1).min() <= FACE_PRESENCE * spacing)
+                    r = r.sum(axis=0)
+                    sides.append(r - (r @ line) * line)
+                if sides[0] @ sides[1] >= 0 and all(near):
+                    smooth = False  # both faces on one side of a line at the point: a wedge sharper than 150 degrees
+        out[t] = smooth
+    return out
+
+
+@pytest.mark.parametrize("make, some", [(lambda: synthetic.cylinder(6_000, seed=4), True),  # the tube's strips
+                                        (lambda: synthetic.cube(6_000, seed=2), False),
+                                        # a 20-degree wedge: its two sheets' rows beyond the apex's reach
+                                        (lambda: synthetic.two_planes(6_000, seed=3, dihedral_deg=20.0), True),
+                                        (lambda: synthetic.two_planes(6_000, seed=3, dihedral_deg=160.0), True)])
+def test_smooth_rows_agree_with_reference(make, some):
+    c = make()
+    pts, (face, cen, frm, coef) = _faces_of(c)
+    ids = np.arange(0, pts.shape[0], 3)
+    rows = knn(pts, FACE_K, rows=ids)
+    got = smooth_rows(pts, face, cen, frm, coef, ids, rows, c.spacing)
+    np.testing.assert_array_equal(got, _smooth_rows_reference(pts, face, cen, frm, coef, ids, rows, c.spacing))
+    assert got.any() == some
+
+
+def test_smooth_faces_drop_a_shallow_crease_keep_a_sharp_wedge():
+    # Normals turning by 20 degrees (dihedral 160): no sharp edge by the dihedral rule; the local rules
+    # label the crease, the faces see two faces meeting at < 30 degrees and drop it. A 20-degree wedge
+    # (normals turning by 160) reads as < 30 degrees on unoriented normals too: its faces lie on one side
+    # of the line, and it keeps its labels along the apex (the two sheets' rows beyond the line's reach,
+    # 1.5 spacings, are a thin wall's: they lose theirs).
+    for dihedral, sharp in ((160.0, False), (20.0, True)):
+        c = synthetic.two_planes(20_000, seed=7, dihedral_deg=dihedral)
+        on = featdet.detect(c.points, {"crease_faces": True})
+        off = featdet.detect(c.points, {"crease_faces": True, "crease_faces_smooth": False})
+        assert c.feature.any() == sharp
+        assert off.feature.any()
+        if sharp:
+            t = c.feature
+            assert (on.feature & t).sum() >= 0.9 * (off.feature & t).sum()
+            assert 2 * (on.feature & t).sum() / (on.feature.sum() + t.sum()) > 2 * (off.feature & t).sum() / (off.feature.sum() + t.sum())
+        else:
+            assert not on.feature.any()
+
+
+def test_labels_smooth_rows_are_no_features():
+    feature = np.array([True, True, True, False])
+    ids = np.array([0, 1, 2, 3])
+    edge = np.array([False, True, False, False])
+    dist = np.array([np.inf, 0.3, np.inf, np.inf])
+    smooth = np.array([True, False, False, True])
+    out = face_line_labels(feature, np.array([1]), ids, edge, dist, band=0.6, smooth=smooth)
+    # 0: smooth -> off; 1: on its edge -> on; 2: neither -> kept; 3: smooth, no feature -> off.
+    np.testing.assert_array_equal(out, [False, True, True, False])
 
 
 def test_detect_fills_a_cube_corner():
@@ -168,3 +264,38 @@ def test_two_planes_changes_agree_with_the_band():
     assert (line[ch][on.feature[ch]] <= 0.7 * h).all() and (line[ch][~on.feature[ch]] >= 0.5 * h).all()
     band = inner & (line <= 0.6 * h)
     assert on.feature[band].mean() >= off.feature[band].mean()
+
+
+def _chamfer(n, width, seed):
+    """A unit-long step: the plane z = 0 (x < 0), a 45-degree chamfer ``width`` wide, the plane on top;
+    noise-free, uniform. Returns the points (n, 3), which lie on the chamfer (n,) and its two edges'
+    distance (n,)."""
+    rng = np.random.default_rng(seed)
+    s, y = rng.uniform(0.0, 1.0 + width, n), rng.uniform(0.0, 1.0, n)
+    r = np.sqrt(0.5)
+    x = np.where(s < 0.5, s - 0.5, np.where(s < 0.5 + width, (s - 0.5) * r, width * r + (s - 0.5 - width)))
+    z = np.where(s < 0.5, 0.0, np.minimum(s - 0.5, width) * r)
+    lines = np.minimum(np.hypot(x, z), np.hypot(x - width * r, z - width * r))
+    return np.stack([x, y, z], axis=1), (s >= 0.5) & (s < 0.5 + width), lines
+
+
+def test_narrow_faces_find_a_chamfer_and_its_edges():
+    # A chamfer 1.5 spacings wide: its PCA normals are blended across it, so about half its points are
+    # on no face; among the loose points alone it grows a face, and both its edges are read.
+    n = 30_000
+    pts, on, lines = _chamfer(n, 1.5 / np.sqrt(n), seed=1)
+    off = featdet.detect(pts, {"crease_faces": True, "crease_faces_narrow": False, "crease_faces_smooth": False})
+    with_narrow = featdet.detect(pts, {"crease_faces": True, "crease_faces_smooth": False})
+    h = off.params.spacing
+    rows = knn(pts, FACE_ROW_K)
+    first = noise_free_faces(pts, covariance_normals(pts, knn(pts, 11)), rows, h)
+    face, cen, frm, coef = narrow_faces(pts, rows, h, *first)
+    assert (first[0][on] >= 0).mean() < 0.7
+    assert (face[on] >= 0).mean() > 0.95
+    assert cen.shape[0] > first[1].shape[0]
+    np.testing.assert_array_equal(face[first[0] >= 0], first[0][first[0] >= 0])  # the first faces kept
+    inner = (pts[:, 1] > 0.1) & (pts[:, 1] < 0.9)
+    band = inner & (lines < 0.6 * h)
+    assert with_narrow.feature[band].mean() > off.feature[band].mean() + 0.03
+    assert with_narrow.feature[band].mean() > 0.95
+    assert not (with_narrow.feature & inner & (lines > 1.5 * h)).any()

@@ -31,6 +31,11 @@ is that to its nearest edge. :func:`face_line_labels` then labels: a window poin
 1.5 of the cut) with an edge is a feature iff within the band of it; any point within the band of an
 edge is one. Fillets (faces meeting at < 30°: the normals turn continuously) and flat faces get no
 label from it.
+
+With ``crease_faces_smooth`` (:func:`smooth_rows`), a point whose :data:`FACE_K` nearest neighbours
+all lie on faces, two or more, every pair of which meets at < 30° near the point (or not at all), is no
+feature whatever its δ: the faces see the whole patch and no sharp edge in it, the dihedral rule's
+answer (a fillet, a tessellated curved face's sub-30° facets).
 """
 
 from __future__ import annotations
@@ -38,8 +43,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..neighbors import knn
+from ..normals import covariance_normals
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
-from .facelines import face_line_distance
+from .facelines import FACE_PRESENCE, _pair_lines, face_line_distance, row_faces, surface_feet
 from .faces import face_planes, flatness_order, grow_regions, nearest_row_face
 
 #: Neighbours of the rows the regions grow over (the point itself included): the face
@@ -56,6 +62,9 @@ FACE_RESIDUAL = CREASE_V_RESIDUAL * np.sin(np.radians(CREASE_MIN_ANGLE / 2.0))
 #: Fewest points of a face: more than the quadric's six coefficients (6 points: cadset clean's
 #: tuning fold +0.001, within the optimum's flatness; docs/method.md, eleventh pass).
 FACE_MIN_POINTS = 8
+#: Neighbours (the point itself included) of a loose point's normal among the loose points
+#: (:func:`narrow_faces`): the fewest that fit a plane robustly on a strip one or two points wide.
+NARROW_NORMAL_K = 8
 #: Query points handled at once (memory: a few (chunk, FACE_K, 3) arrays).
 FACE_CHUNK = 50_000
 
@@ -86,31 +95,149 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
     # Seeds tie by position: the tiled run numbers the points otherwise (tiled labels = untiled).
     label = grow_regions(points, normals, rows, flatness_order(normals, rows, points), height, 0.0)
     face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS)
-    for _ in range(2):  # the strips along edges, a point or two deep
-        loose = np.flatnonzero(face < 0)
-        if loose.size == 0 or cen.shape[0] == 0:
-            break
-        pick = nearest_row_face(points[loose], face[rows[loose]], cen, frm, coef, tol)
-        face[loose[pick >= 0]] = pick[pick >= 0]
+    _join_loose(points, rows, face, cen, frm, coef, tol)
     return face, cen, frm, coef
 
 
+def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.ndarray, centroids: np.ndarray,
+                 frames: np.ndarray, coefs: np.ndarray):
+    """``crease_faces_narrow``: the faces among the points no face took (:func:`noise_free_faces`).
+
+    A face narrower than a normal's patch (a chamfer, a small step: one to three spacings wide) has
+    blended PCA normals everywhere, so no region seeded on it grows (a region starts as its seed's
+    normal through the seed): its points stay regions of one to a few points, off every face by
+    0.2-0.5 spacings, and its edges are missed (docs/method.md, twelfth pass). Among those loose points
+    alone the face is what is left, so their own normals (over :data:`NARROW_NORMAL_K` loose
+    neighbours) and regions (over :data:`FACE_ROW_K` loose neighbours) find it; faces are accepted
+    as in :func:`noise_free_faces` (≥ :data:`FACE_MIN_POINTS`, quadric residual ≤ :data:`FACE_RESIDUAL`),
+    then the points still loose join a face of their row as there.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    rows : ndarray of int, shape (N, k)
+        The kNN rows of :func:`noise_free_faces`.
+    spacing : float
+    face, centroids, frames, coefs
+        :func:`noise_free_faces`' answer.
+
+    Returns
+    -------
+    face, centroids, frames, coefs
+        As :func:`noise_free_faces`, with the new faces after the given ones.
+    """
+    height, tol = FACE_HEIGHT * spacing, FACE_RESIDUAL * spacing
+    loose = np.flatnonzero(face < 0)
+    if loose.size < FACE_MIN_POINTS:
+        return face, centroids, frames, coefs
+    sub = points[loose]
+    sub_rows = knn(sub, FACE_ROW_K)
+    sub_normals = covariance_normals(sub, knn(sub, NARROW_NORMAL_K))
+    label = grow_regions(sub, sub_normals, sub_rows, flatness_order(sub_normals, sub_rows, sub), height, 0.0)
+    new, cen, frm, coef, _ = face_planes(sub, label, height, tol, FACE_MIN_POINTS)
+    if cen.shape[0] == 0:
+        return face, centroids, frames, coefs
+    face = face.copy()
+    face[loose[new >= 0]] = new[new >= 0] + centroids.shape[0]
+    centroids, frames, coefs = (np.concatenate([centroids, cen]), np.concatenate([frames, frm]),
+                                np.concatenate([coefs, coef]))
+    _join_loose(points, rows, face, centroids, frames, coefs, tol)
+    return face, centroids, frames, coefs
+
+
+def _join_loose(points, rows, face, centroids, frames, coefs, tol):
+    """Each point of no face (``face`` (N,), in place) joins the face of its row whose surface lies
+    nearest, within ``tol``; twice (the strips along edges, a point or two deep)."""
+    for _ in range(2):
+        loose = np.flatnonzero(face < 0)
+        if loose.size == 0 or centroids.shape[0] == 0:
+            break
+        pick = nearest_row_face(points[loose], face[rows[loose]], centroids, frames, coefs, tol)
+        face[loose[pick >= 0]] = pick[pick >= 0]
+
+
+def smooth_rows(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
+                coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float) -> np.ndarray:
+    """Whether each query point's row lies on faces that meet nowhere sharply near it.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    face, centroids, frames, coefs
+        :func:`noise_free_faces`: (N,), (F, 3), (F, 3, 3), (F, 6).
+    ids : ndarray of int, shape (M,)
+        The query points.
+    rows : ndarray of int, shape (M, K)
+        Their K nearest neighbours (the point itself first).
+    spacing : float
+        The spacing unit h.
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+        Every row point lies on a face, the row holds two faces or more, and every pair of them meets
+        along a line (:func:`featdet.levers.facelines.face_line_distance`'s, at the point) where their
+        normals turn by < 30°: the surfaces' (unoriented) normals within 30° there and the two faces'
+        row points on opposite sides of the line (one side: a wedge sharper than 150°). Parallel faces
+        (no line: a wall's two sides, or one plane's pieces) are not smooth.
+    """
+    fr = face[rows]
+    lo = fr.min(axis=1)
+    out = (lo >= 0) & (lo != fr.max(axis=1))
+    reach = FACE_PRESENCE * spacing
+    mixed = np.flatnonzero(out)
+    if mixed.size == 0:
+        return out
+    uniq, width = row_faces(fr[mixed])
+    for i in range(width):
+        for j in range(i + 1, width):
+            sub = np.flatnonzero(uniq[:, j] >= 0)
+            if sub.size == 0:
+                continue
+            fa, fb = uniq[sub, i], uniq[sub, j]
+            foot, angle, meet = _pair_lines(points[ids[mixed[sub]]], fa, fb, centroids, frames, coefs)
+            # The normals are unoriented: at < 30° the faces either continue each other across the line
+            # (their points on opposite sides of it) or fold back into a wedge sharper than 30° (one side).
+            line = np.cross(surface_feet(foot, centroids[fa], frames[fa], coefs[fa])[1],
+                            surface_feet(foot, centroids[fb], frames[fb], coefs[fb])[1])
+            line /= np.where(meet, np.linalg.norm(line, axis=1), 1.0)[:, None]
+            rp, rf = points[rows[mixed[sub]]], fr[mixed[sub]]
+            (side_a, near_a), (side_b, near_b) = (_side(rp, rf == f[:, None], foot, line, reach) for f in (fa, fb))
+            fold = (np.einsum("pi,pi->p", side_a, side_b) >= 0) & near_a & near_b
+            out[mixed[sub[meet & ((angle >= CREASE_MIN_ANGLE) | fold)]]] = False
+    return out
+
+
+def _side(rowpts, on, foot, line, reach):
+    """Of the row points (P, K, 3) marked ``on`` (P, K): the sum of their offsets from the line (foot
+    (P, 3), unit direction (P, 3)) across it (P, 3), and whether one lies within ``reach`` of the
+    foot (P,)."""
+    r = np.where(on[:, :, None], rowpts - foot[:, None, :], 0.0)
+    near = (np.where(on, np.linalg.norm(r, axis=2), np.inf).min(axis=1) <= reach)
+    r = r.sum(axis=1)
+    return r - np.einsum("pi,pi->p", r, line)[:, None] * line, near
+
+
 def face_line_labels(feature: np.ndarray, window: np.ndarray, ids: np.ndarray, edge: np.ndarray,
-                     distance: np.ndarray, band: float) -> np.ndarray:
+                     distance: np.ndarray, band: float, smooth: np.ndarray | None = None) -> np.ndarray:
     """``feature`` (N,) with the face lines' decisions: a point of ``window`` (indices) among ``ids``
     (M,) with an ``edge`` (M,) is a feature iff its ``distance`` (M,) is at most ``band``; any point of
-    ``ids`` within ``band`` of an edge is a feature."""
+    ``ids`` within ``band`` of an edge is a feature; a point of ``ids`` whose ``smooth`` (M,; optional,
+    :func:`smooth_rows`) is set is none."""
     out = feature.copy()
     in_window = np.zeros(feature.shape[0], dtype=bool)
     in_window[window] = True
     decide = edge & in_window[ids]
     out[ids[decide]] = distance[decide] <= band
     out[ids[edge & (distance <= band)]] = True
+    if smooth is not None:
+        out[ids[smooth & ~edge]] = False
     return out
 
 
 def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndarray, window: np.ndarray,
-                       band: float, spacing: float, tree=None) -> np.ndarray:
+                       band: float, spacing: float, tree=None, smooth: bool = False,
+                       narrow: bool = False) -> np.ndarray:
     """``crease_faces``: ``feature`` (N,) re-decided by the faces of the whole (noise-free) cloud.
 
     Parameters
@@ -123,6 +250,11 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
         ``crease_band`` and the spacing unit (lengths).
     tree : optional
         The k-NN structure of ``points`` (:func:`featdet.neighbors.knn`).
+    smooth : bool
+        ``crease_faces_smooth``: a point whose row's faces meet at < 30° only is no feature
+        (:func:`smooth_rows`).
+    narrow : bool
+        ``crease_faces_narrow``: the faces among the points no face took (:func:`narrow_faces`).
     """
     n = points.shape[0]
     if n <= FACE_K or band <= 0:
@@ -131,13 +263,24 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     every = np.arange(n) if getattr(tree, "boxes", None) is not None else None
     rows = knn(points, FACE_ROW_K, tree, rows=every)
     face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing)
+    # The smooth test reads the faces grown from the cloud's normals only: a narrow face's extent and
+    # fit are less sure, enough to add its lines, not to clear a patch (with them clean ABC's 7043
+    # 0.924 -> 0.914, docs/method.md, twelfth pass).
+    first = (face, cen, frm, coef)
+    if narrow:
+        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef)
     # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces.
     cand = np.flatnonzero((face[rows] >= 0).all(axis=1))
     del rows
     out = feature
     for s in range(0, cand.size, FACE_CHUNK):
         ids = cand[s : s + FACE_CHUNK]
-        edge, distance = face_line_distance(points, face, cen, frm, coef, ids, knn(points, FACE_K, tree, rows=ids),
-                                            spacing, band=band)
-        out = face_line_labels(out, window, ids, edge, distance, band)
+        rows32 = knn(points, FACE_K, tree, rows=ids)
+        edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band)
+        flat = None
+        if smooth:  # asked only of the rows with no edge (a row with one has a sharp pair)
+            flat = np.zeros(ids.size, dtype=bool)
+            rest = np.flatnonzero(~edge)
+            flat[rest] = smooth_rows(points, *first, ids[rest], rows32[rest], spacing)
+        out = face_line_labels(out, window, ids, edge, distance, band, flat)
     return out

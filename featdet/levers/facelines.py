@@ -258,6 +258,14 @@ def _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows,
     return edge, distance
 
 
+def row_faces(fr: np.ndarray) -> tuple[np.ndarray, int]:
+    """Each row's distinct faces: ``fr`` (P, K) face indices (all ≥ 0) → (P, K) with each row's
+    faces first (descending), then -1, and the largest number of faces in a row."""
+    s = np.sort(fr, axis=1)
+    first = np.diff(s, axis=1, prepend=-2) != 0
+    return -np.sort(-np.where(first, s, -1), axis=1), int(first.sum(axis=1).max(initial=0))
+
+
 def face_line_distance_numpy(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
                              coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float,
                              presence: float = FACE_PRESENCE) -> tuple[np.ndarray, np.ndarray]:
@@ -274,10 +282,7 @@ def face_line_distance_numpy(points: np.ndarray, face: np.ndarray, centroids: np
     mixed = np.flatnonzero((lo >= 0) & (lo != fr.max(axis=1)))  # all on faces, two faces or more
     if mixed.size == 0:
         return edge, distance
-    s = np.sort(fr[mixed], axis=1)
-    first = np.diff(s, axis=1, prepend=-2) != 0
-    uniq = -np.sort(-np.where(first, s, -1), axis=1)  # each row's faces first (descending), then -1
-    width = int(first.sum(axis=1).max())
+    uniq, width = row_faces(fr[mixed])
     reach = presence * spacing
     fmix = fr[mixed]
     nbp = points[rows[mixed]]  # (P, K, 3): gathered once for every pair
