@@ -278,9 +278,9 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
         rows32 = knn(points, FACE_K, tree, rows=ids)
         edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band)
         flat = None
-        if smooth:  # asked only of the rows with no edge (a row with one has a sharp pair)
+        if smooth:  # asked only of the features with no edge (a row with one has a sharp pair)
             flat = np.zeros(ids.size, dtype=bool)
-            rest = np.flatnonzero(~edge)
+            rest = np.flatnonzero(~edge & out[ids])
             flat[rest] = smooth_rows(points, *first, ids[rest], rows32[rest], spacing)
         out = face_line_labels(out, window, ids, edge, distance, band, flat)
     return out
