@@ -9,7 +9,7 @@
   (``feature_support``);
 - :mod:`.faces`: on filtered noisy clouds, the points moved onto whole faces (``denoise_faces``);
 - :mod:`.face_creases`: on noise-free clouds, a crease's band from the line of two whole faces
-  (``crease_faces``);
+  (``crease_faces``, ``crease_faces_narrow``, ``crease_faces_smooth``);
 - :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).
 
 Each module keeps its NumPy reference beside the fast path; the stages of
