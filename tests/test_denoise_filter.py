@@ -271,8 +271,9 @@ def test_face_regions_kernel_agrees_with_the_reference():
     cos_min = float(np.cos(np.radians(faces.FACE_ANGLE)))
     for height in (2 * sigma, 4 * sigma):
         ref = faces.grow_regions_reference(work, normals, rows, order, height, cos_min)
-        fast = faces._kernels().grow_regions(work, normals, rows.astype(np.int64), order, height, cos_min)
-        np.testing.assert_array_equal(ref, fast)
+        for ids in (rows, rows.astype(np.int64)):  # the detector's int32 rows, taken without a copy; int64
+            fast = faces._kernels().grow_regions(work, normals, ids, ids.shape[1], order, height, cos_min)
+            np.testing.assert_array_equal(ref, fast)
         assert ref.min() == 0 and ref.max() >= 1
 
 

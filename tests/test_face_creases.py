@@ -168,3 +168,75 @@ def test_two_planes_changes_agree_with_the_band():
     assert (line[ch][on.feature[ch]] <= 0.7 * h).all() and (line[ch][~on.feature[ch]] >= 0.5 * h).all()
     band = inner & (line <= 0.6 * h)
     assert on.feature[band].mean() >= off.feature[band].mean()
+
+
+@needs_numba
+def test_seed_order_kernel_equals_lexsort_with_ties():
+    """featdet.kernels.faces.key_position_order is np.lexsort((z, y, x, -key)): keys with many ties,
+    positions with ties on x and y and duplicate points (then by index: the sort is stable)."""
+    from featdet.levers import faces
+
+    rng = np.random.default_rng(4)
+    pts = rng.integers(0, 4, size=(3_000, 3)).astype(np.float64)
+    key = rng.integers(0, 6, size=3_000).astype(np.int64)
+    np.testing.assert_array_equal(faces._kernels().key_position_order(key, pts),
+                                  np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0], -key)))
+
+
+@needs_numba
+def test_compiled_faces_equal_the_reference(monkeypatch):
+    """noise_free_faces on both backends (the seed order, the growth over int32 rows, the fits, the joins):
+    the same order, the same faces and labels, the fits to round-off; 32-NN rows read to their 17th column
+    give what 17-NN rows give."""
+    from featdet.levers import faces
+
+    for cloud in (synthetic.cube(6_000, seed=1), synthetic.cylinder(6_000, seed=3)):
+        pts = cloud.points
+        normals = covariance_normals(pts, knn(pts, 11))
+        rows = knn(pts, FACE_K)
+        assert rows.dtype == np.int32
+        got = {}
+        for backend in ("numba", "numpy"):
+            monkeypatch.setattr(featdet._backend, "BACKEND", backend)
+            order = faces.flatness_order(normals, rows, pts, FACE_ROW_K)
+            got[backend] = order, noise_free_faces(pts, normals, rows, cloud.spacing, FACE_ROW_K)
+            narrow = noise_free_faces(pts, normals, np.ascontiguousarray(rows[:, :FACE_ROW_K]), cloud.spacing)
+            for a, b in zip(got[backend][1], narrow):
+                np.testing.assert_array_equal(a, b)
+        (o1, f1), (o2, f2) = got["numba"], got["numpy"]
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(f1[0], f2[0])
+        assert f1[1].shape[0] >= 3
+        for a, b in zip(f1[1:], f2[1:]):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+@needs_numba
+def test_compiled_fits_take_the_reference_where_unsure(monkeypatch):
+    """featdet.levers.faces.face_planes on the numba backend: a region whose design is rank-deficient (a
+    curve: v a function of u) and one whose RMS equals the tolerance are fitted by the reference; the rest by
+    the kernel; the result is the reference's (the same faces, fits to round-off)."""
+    from featdet.levers import faces
+
+    rng = np.random.default_rng(5)
+    plane = np.c_[rng.random((200, 2)), np.zeros(200)]
+    t = np.linspace(2.0, 3.0, 12)
+    curve = np.c_[t, t, 0.01 * (t - 2.5) ** 2]
+    bowl = np.c_[rng.random((100, 2)) + 5.0, np.zeros(100)]
+    bowl[:, 2] = 0.3 * (bowl[:, 0] - 5.5) ** 3  # a cubic: the quadric leaves a residual
+    pts = np.vstack([plane, curve, bowl])
+    label = np.repeat([0, 1, 2], [200, 12, 100])
+    tol = faces._fit_region(bowl, 0.5, 1.0, 8)[4]  # the bowl's RMS: its decision is a tie
+    calls = []
+    fit = faces._fit_region
+    monkeypatch.setattr(faces, "_fit_region", lambda *a: calls.append(1) or fit(*a))
+    monkeypatch.setattr(featdet._backend, "BACKEND", "numpy")
+    ref = faces.face_planes(pts, label, 0.5, tol, 8)
+    assert ref[1].shape[0] == 3
+    calls.clear()
+    monkeypatch.setattr(featdet._backend, "BACKEND", "numba")
+    fast = faces.face_planes(pts, label, 0.5, tol, 8)
+    assert len(calls) == 2  # the curve and the bowl
+    np.testing.assert_array_equal(ref[0], fast[0])
+    for a, b in zip(ref[1:], fast[1:]):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)

@@ -1,18 +1,23 @@
-"""Region growing of near-coplanar points over kNN rows (behind featdet.levers.faces)."""
+"""Region growing of near-coplanar points over kNN rows, the seeds' order and the faces' fits
+(behind featdet.levers.faces)."""
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from ._jit import _JIT, njit
+import numpy as np
+from numba import prange
+
+from ._jit import _JIT, _PJIT, njit
 from .eigen import _min_eig3
 
 
 @njit(**_JIT)
-def grow_regions(points, normals, rows, order, height, cos_min):
-    """:func:`featdet.levers.faces.grow_regions_reference`, compiled (same steps, same order)."""
+def grow_regions(points, normals, rows, width, order, height, cos_min):
+    """:func:`featdet.levers.faces.grow_regions_reference` over the first ``width`` columns of ``rows``
+    (int32 or int64: no copy), compiled (same steps, same order)."""
     n = points.shape[0]
-    k = rows.shape[1]
+    k = width
     label = np.full(n, -1, dtype=np.int64)
     queue = np.empty(n, dtype=np.int64)
     a = np.empty((3, 3))
@@ -76,3 +81,263 @@ def grow_regions(points, normals, rows, order, height, cos_min):
                     fitted = m
         region += 1
     return label
+
+
+@njit(**_PJIT)
+def row_agreement(normals, rows, width, out):
+    """out[i] = mean over c < ``width`` of |n_i · n_rows[i, c]|: featdet.levers.faces.flatness_order's
+    key (rows int32 or int64; only the first ``width`` columns read)."""
+    for i in prange(rows.shape[0]):
+        s = 0.0
+        for c in range(width):
+            j = rows[i, c]
+            s += abs(normals[j, 0] * normals[i, 0] + normals[j, 1] * normals[i, 1] + normals[j, 2] * normals[i, 2])
+        out[i] = s / width
+
+
+@njit(inline="always", **_JIT)
+def _before(a, b, points):
+    """Whether point a lies before point b by position: x, then y, then z (ties: False)."""
+    for d in range(3):
+        if points[a, d] != points[b, d]:
+            return points[a, d] < points[b, d]
+    return False
+
+
+@njit(inline="always", **_JIT)
+def _merge_sort(src, dst, lo, n, points):
+    """Stable bottom-up merge sort of the ids src[lo:lo + n] by :func:`_before` (``dst``: scratch
+    of the same size as ``src``); returns whether the sorted run ended in ``dst``."""
+    swapped = False
+    run = 1
+    while run < n:
+        for a in range(lo, lo + n, 2 * run):
+            mid = min(a + run, lo + n)
+            hi = min(a + 2 * run, lo + n)
+            i, j, t = a, mid, a
+            if mid >= hi or not _before(src[mid], src[mid - 1], points):
+                for s in range(a, hi):  # already in order: copy
+                    dst[s] = src[s]
+                continue
+            while i < mid and j < hi:
+                if _before(src[j], src[i], points):
+                    dst[t] = src[j]
+                    j += 1
+                else:
+                    dst[t] = src[i]
+                    i += 1
+                t += 1
+            while i < mid:
+                dst[t] = src[i]
+                i += 1
+                t += 1
+            while j < hi:
+                dst[t] = src[j]
+                j += 1
+                t += 1
+        src, dst = dst, src
+        swapped = not swapped
+        run *= 2
+    return swapped
+
+
+@njit(**_JIT)
+def key_position_order(key, points):
+    """``np.lexsort((z, y, x, -key))`` of int64 ``key`` (N,) and ``points`` (N, 3): a stable sort by
+    descending key, then each run of equal keys by position (stable: a stable sort has one result)."""
+    n = key.size
+    order = np.argsort(-key, kind="mergesort")
+    other = np.empty(n, dtype=np.int64)
+    lo = 0
+    while lo < n:
+        hi = lo + 1
+        while hi < n and key[order[hi]] == key[order[lo]]:
+            hi += 1
+        if hi - lo > 1:
+            if _merge_sort(order, other, lo, hi - lo, points):
+                for t in range(lo, hi):
+                    order[t] = other[t]
+        lo = hi
+    return order
+
+
+@njit(inline="always", **_JIT)
+def _plane(points, ids, lo, hi, keep, a, v):
+    """Centroid and unit normal (smallest eigenvector of the scatter about the centroid) of the
+    points ids[lo:hi] with keep[.] True; returns (m, cx, cy, cz, nx, ny, nz)."""
+    m = 0
+    cx = cy = cz = 0.0
+    for t in range(lo, hi):
+        if keep[t]:
+            i = ids[t]
+            cx += points[i, 0]
+            cy += points[i, 1]
+            cz += points[i, 2]
+            m += 1
+    cx /= m
+    cy /= m
+    cz /= m
+    s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+    for t in range(lo, hi):
+        if keep[t]:
+            i = ids[t]
+            dx = points[i, 0] - cx
+            dy = points[i, 1] - cy
+            dz = points[i, 2] - cz
+            s00 += dx * dx
+            s01 += dx * dy
+            s02 += dx * dz
+            s11 += dy * dy
+            s12 += dy * dz
+            s22 += dz * dz
+    a[0, 0] = s00 / m
+    a[0, 1] = a[1, 0] = s01 / m
+    a[0, 2] = a[2, 0] = s02 / m
+    a[1, 1] = s11 / m
+    a[1, 2] = a[2, 1] = s12 / m
+    a[2, 2] = s22 / m
+    _, nx, ny, nz = _min_eig3(a, v)
+    return m, cx, cy, cz, nx, ny, nz
+
+
+@njit(**_PJIT)
+def fit_faces(points, ids, starts, counts, height, noise, min_size, sign, tie,
+              centroids, frames, coefs, rms, status, keep):
+    """featdet.levers.faces.face_planes' fits of every region r (its points ids[starts[r]:starts[r] +
+    counts[r]]: the plane, the refit over its points within ``height``, the frame, the quadric by
+    Householder QR on the scaled design) into the r-th rows of centroids (R, 3), frames (R, 3, 3),
+    coefs (R, 6), rms (R,), and keep (N,, by position in ``ids``: on the refit). status[r]: 0 no face,
+    1 a face, 2 unsure (a keep or rms decision within ``tie`` of its limit, or a design too ill-conditioned
+    for the QR to match the reference's least squares: the caller fits it by the reference)."""
+    for r in prange(starts.size):
+        lo = starts[r]
+        hi = lo + counts[r]
+        status[r] = 0
+        if counts[r] < min_size:
+            continue
+        a = np.empty((3, 3))
+        v = np.empty((3, 3))
+        for t in range(lo, hi):
+            keep[t] = True
+        _, cx, cy, cz, nx, ny, nz = _plane(points, ids, lo, hi, keep, a, v)
+        unsure = False
+        kept = 0
+        for t in range(lo, hi):
+            i = ids[t]
+            h = abs((points[i, 0] - cx) * nx + (points[i, 1] - cy) * ny + (points[i, 2] - cz) * nz)
+            keep[t] = h <= height
+            kept += keep[t]
+            if abs(h - height) <= tie:
+                unsure = True
+        if kept < min_size:
+            status[r] = 2 if unsure else 0
+            continue
+        m, cx, cy, cz, nx, ny, nz = _plane(points, ids, lo, hi, keep, a, v)
+        if nx * sign[0] + ny * sign[1] + nz * sign[2] < 0:
+            nx, ny, nz = -nx, -ny, -nz
+        # The splitting's tangent basis: e1 = n × x̂ (n × ŷ where |n_x| ≥ 0.9), e2 = n × e1.
+        if abs(nx) < 0.9:
+            e1x, e1y, e1z = 0.0, nz, -ny
+        else:
+            e1x, e1y, e1z = -nz, 0.0, nx
+        r1 = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+        e1x, e1y, e1z = e1x / r1, e1y / r1, e1z / r1
+        e2x = ny * e1z - nz * e1y
+        e2y = nz * e1x - nx * e1z
+        e2z = nx * e1y - ny * e1x
+        uvw = np.empty((m, 3))
+        su = sv = 0.0
+        t2 = 0
+        for t in range(lo, hi):
+            if keep[t]:
+                i = ids[t]
+                dx = points[i, 0] - cx
+                dy = points[i, 1] - cy
+                dz = points[i, 2] - cz
+                uvw[t2, 0] = e1x * dx + e1y * dy + e1z * dz
+                uvw[t2, 1] = e2x * dx + e2y * dy + e2z * dz
+                uvw[t2, 2] = nx * dx + ny * dy + nz * dz
+                su = max(su, abs(uvw[t2, 0]))
+                sv = max(sv, abs(uvw[t2, 1]))
+                t2 += 1
+        su = su if su > 0 else 1.0
+        sv = sv if sv > 0 else 1.0
+        # Least squares of w on (û², ûv̂, v̂², û, v̂, 1), û = u / su, v̂ = v / sv: Householder QR.
+        d = np.empty((m, 6))
+        b = np.empty(m)
+        for t in range(m):
+            uu = uvw[t, 0] / su
+            vv = uvw[t, 1] / sv
+            d[t, 0] = uu * uu
+            d[t, 1] = uu * vv
+            d[t, 2] = vv * vv
+            d[t, 3] = uu
+            d[t, 4] = vv
+            d[t, 5] = 1.0
+            b[t] = uvw[t, 2]
+        diag = np.empty(6)
+        for j in range(6):
+            nrm = 0.0
+            for t in range(j, m):
+                nrm += d[t, j] * d[t, j]
+            nrm = math.sqrt(nrm)
+            alpha = -nrm if d[j, j] >= 0 else nrm
+            diag[j] = alpha
+            if nrm == 0.0:
+                continue
+            d[j, j] -= alpha
+            vv2 = 0.0
+            for t in range(j, m):
+                vv2 += d[t, j] * d[t, j]
+            if vv2 == 0.0:
+                continue
+            for c in range(j + 1, 6):
+                s = 0.0
+                for t in range(j, m):
+                    s += d[t, j] * d[t, c]
+                s *= 2.0 / vv2
+                for t in range(j, m):
+                    d[t, c] -= s * d[t, j]
+            s = 0.0
+            for t in range(j, m):
+                s += d[t, j] * b[t]
+            s *= 2.0 / vv2
+            for t in range(j, m):
+                b[t] -= s * d[t, j]
+        big = 0.0
+        small = np.inf
+        for j in range(6):
+            big = max(big, abs(diag[j]))
+            small = min(small, abs(diag[j]))
+        if not small > 1e-6 * big:  # ill-conditioned (a strip nearly a line): the reference's lstsq
+            status[r] = 2
+            continue
+        x = np.empty(6)
+        for j in range(5, -1, -1):
+            s = b[j]
+            for c in range(j + 1, 6):
+                s -= d[j, c] * x[c]
+            x[j] = s / diag[j]
+        ca = x[0] / (su * su)
+        cb = x[1] / (su * sv)
+        cc = x[2] / (sv * sv)
+        cd = x[3] / su
+        ce = x[4] / sv
+        cf = x[5]
+        ss = 0.0
+        for t in range(m):
+            u, w = uvw[t, 0], uvw[t, 1]
+            res = uvw[t, 2] - (ca * u * u + cb * u * w + cc * w * w + cd * u + ce * w + cf)
+            ss += res * res
+        rr = math.sqrt(ss / m)
+        if unsure or abs(rr - noise) <= tie:
+            status[r] = 2
+            continue
+        status[r] = 1 if rr <= noise else 0
+        centroids[r, 0], centroids[r, 1], centroids[r, 2] = cx, cy, cz
+        frames[r, 0, 0], frames[r, 0, 1], frames[r, 0, 2] = e1x, e1y, e1z
+        frames[r, 1, 0], frames[r, 1, 1], frames[r, 1, 2] = e2x, e2y, e2z
+        frames[r, 2, 0], frames[r, 2, 1], frames[r, 2, 2] = nx, ny, nz
+        coefs[r, 0], coefs[r, 1], coefs[r, 2] = ca, cb, cc
+        coefs[r, 3], coefs[r, 4], coefs[r, 5] = cd, ce, cf
+        rms[r] = rr

@@ -51,6 +51,16 @@ def _line_args(a):
             np.zeros(m, dtype=bool))
 
 
+def _fit_args(a):
+    """Arguments of faces.fit_faces on the examples (two regions: x below / above 0.5)."""
+    ids = np.argsort(a["pts"][:, 0] > 0.5, kind="stable")
+    counts = np.bincount((a["pts"][:, 0] > 0.5).astype(np.int64))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    r = counts.size
+    return (a["pts"], ids, starts, counts, 0.1, 0.05, 8, np.array([1.0, 0.5, 0.25]), 1e-12, np.zeros((r, 3)),
+            np.zeros((r, 3, 3)), np.zeros((r, 6)), np.zeros(r), np.zeros(r, dtype=np.int8), np.zeros(a["n"], dtype=bool))
+
+
 #: Every kernel entry point with example arguments (a function of :func:`_examples`).
 WARM_UP = (
     (order.spatial_order, lambda a: (a["pts"],)),
@@ -94,8 +104,11 @@ WARM_UP = (
     (creases.three_plane_rows_serial, lambda a: _corner_args(a)),
     (creases.quadric_rows, lambda a: (a["pts"], a["rows"], a["nb"][a["rows"]], np.zeros(a["rows"].size),
                                       np.zeros(a["rows"].size, dtype=bool))),
-    (faces.grow_regions, lambda a: (a["pts"], a["nrm"], a["nb"].astype(np.int64), np.arange(a["n"], dtype=np.int64),
+    (faces.grow_regions, lambda a: (a["pts"], a["nrm"], a["nb"], a["nb"].shape[1], np.arange(a["n"], dtype=np.int64),
                                     0.05, 0.96)),
+    (faces.row_agreement, lambda a: (a["nrm"], a["nb"], a["nb"].shape[1], np.empty(a["n"]))),
+    (faces.key_position_order, lambda a: ((a["pts"][:, 2] * 4).astype(np.int64), a["pts"])),
+    (faces.fit_faces, lambda a: _fit_args(a)),
     (facelines.line_rows, lambda a: _line_args(a)),
     (boundary.boundary, lambda a: (a["pts"], 0.3)),
     (boundary.boundary, lambda a: (a["pts"], 0.3, True)),

@@ -60,7 +60,8 @@ FACE_MIN_POINTS = 8
 FACE_CHUNK = 50_000
 
 
-def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, spacing: float):
+def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, spacing: float,
+                     width: int | None = None):
     """The faces of a noise-free cloud: regions grown by height, quadric height fields, joins.
 
     Parameters
@@ -71,6 +72,8 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         kNN rows (the point itself first), k = :data:`FACE_ROW_K` in the detector.
     spacing : float
         The spacing unit h.
+    width : int, optional
+        The columns of ``rows`` read (default all; the detector: the 17 nearest of 32-NN rows).
 
     Returns
     -------
@@ -83,14 +86,17 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         The quadric height field h = a u² + b uv + c v² + d u + e v + f over the frame.
     """
     height, tol = FACE_HEIGHT * spacing, FACE_RESIDUAL * spacing
+    width = rows.shape[1] if width is None else width
     # Seeds tie by position: the tiled run numbers the points otherwise (tiled labels = untiled).
-    label = grow_regions(points, normals, rows, flatness_order(normals, rows, points), height, 0.0)
+    order = flatness_order(normals, rows, points, width)
+    label = grow_regions(points, normals, rows, order, height, 0.0, width)
+    del order
     face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS)
     for _ in range(2):  # the strips along edges, a point or two deep
         loose = np.flatnonzero(face < 0)
         if loose.size == 0 or cen.shape[0] == 0:
             break
-        pick = nearest_row_face(points[loose], face[rows[loose]], cen, frm, coef, tol)
+        pick = nearest_row_face(points[loose], face[rows[loose, :width]], cen, frm, coef, tol)
         face[loose[pick >= 0]] = pick[pick >= 0]
     return face, cen, frm, coef
 
@@ -127,17 +133,20 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     n = points.shape[0]
     if n <= FACE_K or band <= 0:
         return feature
-    # A tiled run's tree (its boxes) answers the rows one tile at a time, with no grid of the whole cloud.
-    every = np.arange(n) if getattr(tree, "boxes", None) is not None else None
-    rows = knn(points, FACE_ROW_K, tree, rows=every)
-    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing)
+    tiled = getattr(tree, "boxes", None) is not None
+    if tiled:  # a tiled run's tree (its boxes) answers the rows one tile at a time, with no grid of the whole cloud
+        rows = knn(points, FACE_ROW_K, tree, rows=np.arange(n))
+    else:  # one query: the 17 nearest (the growth's rows) are the first 17 of the 32 (the line test's)
+        rows = knn(points, FACE_K, tree)
+    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
     # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces.
-    cand = np.flatnonzero((face[rows] >= 0).all(axis=1))
-    del rows
+    cand = np.flatnonzero((face[rows[:, :FACE_ROW_K]] >= 0).all(axis=1))
+    if tiled:
+        del rows  # memory: the 32-NN rows come a chunk at a time
     out = feature
     for s in range(0, cand.size, FACE_CHUNK):
         ids = cand[s : s + FACE_CHUNK]
-        edge, distance = face_line_distance(points, face, cen, frm, coef, ids, knn(points, FACE_K, tree, rows=ids),
-                                            spacing, band=band)
+        edge, distance = face_line_distance(points, face, cen, frm, coef, ids,
+                                            knn(points, FACE_K, tree, rows=ids) if tiled else rows[ids], spacing, band=band)
         out = face_line_labels(out, window, ids, edge, distance, band)
     return out

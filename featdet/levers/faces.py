@@ -51,31 +51,62 @@ def _kernels():
     return faces
 
 
-def flatness_order(normals: np.ndarray, rows: np.ndarray, points: np.ndarray | None = None) -> np.ndarray:
+#: Quantum of the seeds' flatness key with ``points`` (:func:`flatness_order`): 2⁻²⁰ of a mean |n_i·n_j|,
+#: i.e. rows whose normals' mean angle to the point's differ by < ~0.1° (1 − cos θ ≈ θ²/2) tie and go by
+#: position. Far above the normals' round-off (~1e-14, which differs between the backends: the plane
+#: interiors of a noise-free cloud tie at 1 up to it), so both backends order alike except where a key lies
+#: within round-off of a quantum's midpoint (odds ~1e-8 a point).
+FLATNESS_QUANTUM = 2.0**-20
+
+
+def row_agreement(normals: np.ndarray, rows: np.ndarray, width: int | None = None) -> np.ndarray:
+    """Mean |n_i·n_j| over each point's row (the first ``width`` columns; all by default), shape (N,)."""
+    width = rows.shape[1] if width is None else width
+    agree = np.empty(rows.shape[0])
+    step = max(1, 1_000_000 // max(width, 1))
+    for s in range(0, rows.shape[0], step):
+        r = rows[s : s + step, :width]
+        agree[s : s + step] = np.abs(np.einsum("ckj,cj->ck", normals[r], normals[s : s + step])).mean(axis=1)
+    return agree
+
+
+def flatness_order(normals: np.ndarray, rows: np.ndarray, points: np.ndarray | None = None,
+                   width: int | None = None) -> np.ndarray:
     """The seeds' order: points by decreasing mean |n_i·n_j| over their row (the flattest
-    first, ties by index, or with ``points`` by position: x, then y, then z), so regions start
-    inside faces, not on their edges.
+    first), so regions start inside faces, not on their edges. Ties by index; or, with
+    ``points``, the key rounded to :data:`FLATNESS_QUANTUM` and ties by position (x, then y,
+    then z), so the order depends neither on how the points are numbered (a tiled run numbers
+    them otherwise) nor on the normals' round-off (the backends').
 
     Parameters
     ----------
     normals : ndarray, shape (N, 3)
     rows : ndarray of int, shape (N, k)
     points : ndarray, shape (N, 3), optional
-        Ties by position: the order then does not depend on how the points are numbered (on a
-        noise-free cloud every interior point of a plane ties at 1).
+    width : int, optional
+        Columns of ``rows`` read (default all: k).
 
     Returns
     -------
     ndarray of int64, shape (N,)
     """
-    agree = np.empty(rows.shape[0])
-    step = max(1, 1_000_000 // max(rows.shape[1], 1))
-    for s in range(0, rows.shape[0], step):
-        r = rows[s : s + step]
-        agree[s : s + step] = np.abs(np.einsum("ckj,cj->ck", normals[r], normals[s : s + step])).mean(axis=1)
-    if points is not None:
-        return np.lexsort((points[:, 2], points[:, 1], points[:, 0], -agree)).astype(np.int64)
-    return np.argsort(-agree, kind="stable").astype(np.int64)
+    width = rows.shape[1] if width is None else width
+    if points is None:  # (denoise_faces: NumPy on both backends, as its seeds always were)
+        return np.argsort(-row_agreement(normals, rows, width), kind="stable").astype(np.int64)
+    if _backend.use_numba():
+        agree = np.empty(rows.shape[0])
+        _kernels().row_agreement(np.ascontiguousarray(normals, dtype=np.float64), _int_rows(rows), int(width), agree)
+    else:
+        agree = row_agreement(normals, rows, width)
+    key = np.floor(agree / FLATNESS_QUANTUM + 0.5).astype(np.int64)
+    if _backend.use_numba():
+        return _kernels().key_position_order(key, np.ascontiguousarray(points, dtype=np.float64))
+    return np.lexsort((points[:, 2], points[:, 1], points[:, 0], -key)).astype(np.int64)
+
+
+def _int_rows(rows: np.ndarray) -> np.ndarray:
+    """``rows`` as a kernel takes them: int32 or int64 as given (no copy of a C-contiguous array)."""
+    return np.ascontiguousarray(rows, dtype=rows.dtype if rows.dtype in (np.int32, np.int64) else np.int64)
 
 
 def _plane_of(s1: np.ndarray, s2: np.ndarray, m: int, previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -127,7 +158,7 @@ def grow_regions_reference(points: np.ndarray, normals: np.ndarray, rows: np.nda
 
 
 def grow_regions(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, order: np.ndarray, height: float,
-                 cos_min: float) -> np.ndarray:
+                 cos_min: float, width: int | None = None) -> np.ndarray:
     """Regions of near-coplanar points over the kNN graph.
 
     From each unassigned point in ``order`` (a seed), a breadth-first growth over ``rows``
@@ -146,24 +177,34 @@ def grow_regions(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, orde
     height : float
         Largest height over the region's plane (a length).
     cos_min : float
+    width : int, optional
+        Columns of ``rows`` the growth reads (default all: k; e.g. the 17 nearest of 32-NN rows).
 
     Returns
     -------
     ndarray of int64, shape (N,)
         Region ids 0..R-1 in the order their seeds were taken.
     """
+    width = rows.shape[1] if width is None else width
     if _backend.use_numba():
         return _kernels().grow_regions(np.ascontiguousarray(points, dtype=np.float64),
-                                       np.ascontiguousarray(normals, dtype=np.float64),
-                                       np.ascontiguousarray(rows, dtype=np.int64),
+                                       np.ascontiguousarray(normals, dtype=np.float64), _int_rows(rows), int(width),
                                        np.ascontiguousarray(order, dtype=np.int64), float(height), float(cos_min))
-    return grow_regions_reference(points, normals, rows, order, height, cos_min)
+    return grow_regions_reference(points, normals, rows[:, :width], order, height, cos_min)
+
+
+#: The side a face's plane normal is taken on (n·FACE_SIGN ≥ 0): a fixed direction no CAD axis, diagonal
+#: or common angle is perpendicular to, so that the frame does not depend on the eigen-solver's sign (LAPACK's,
+#: or the compiled fits' closed form) and both backends' fits agree to round-off.
+FACE_SIGN = np.array([1.0, np.e - 2.0, np.pi - 3.0])
 
 
 def _least_squares_plane(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid and unit normal (the scatter's smallest eigenvector) of ``q``, shape (M, 3)."""
+    """Centroid and unit normal (the scatter's smallest eigenvector, on :data:`FACE_SIGN`'s side) of
+    ``q``, shape (M, 3)."""
     c = q.mean(axis=0)
-    return c, np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+    nrm = np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+    return c, (-nrm if nrm @ FACE_SIGN < 0 else nrm)
 
 
 def _frame(nrm: np.ndarray) -> np.ndarray:
@@ -221,27 +262,14 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
     face = np.full(n, -1, dtype=np.int64)
     if n == 0 or label.max(initial=-1) < 0:
         return face, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6)), np.zeros(0)
+    least = max(min_size, 6)
     order = np.argsort(label, kind="stable")
     counts = np.bincount(label[label >= 0])
     starts = np.searchsorted(label[order], np.arange(counts.size))
+    fits = (_compiled_fits if _backend.use_numba() else _reference_fits)(points, order, starts, counts, height, noise,
+                                                                           least)
     cens, frames, coefs, rmss = [], [], [], []
-    for r in np.flatnonzero(counts >= max(min_size, 6)):
-        ids = order[starts[r] : starts[r] + counts[r]]
-        q = points[ids]
-        c, nrm = _least_squares_plane(q)
-        keep = np.abs((q - c) @ nrm) <= height
-        if keep.sum() < max(min_size, 6):
-            continue
-        q, ids = q[keep], ids[keep]
-        c, nrm = _least_squares_plane(q)
-        frame = _frame(nrm)
-        loc = (q - c) @ frame.T
-        a = _design(loc[:, :2])
-        coef = np.linalg.lstsq(a, loc[:, 2], rcond=None)[0]
-        res = loc[:, 2] - a @ coef
-        rms = float(np.sqrt(np.mean(res**2)))
-        if rms > noise:
-            continue
+    for ids, c, frame, coef, rms in fits:  # the faces in region order
         face[ids] = len(cens)
         cens.append(c)
         frames.append(frame)
@@ -249,6 +277,61 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
         rmss.append(rms)
     return (face, np.array(cens).reshape(-1, 3), np.array(frames).reshape(-1, 3, 3), np.array(coefs).reshape(-1, 6),
             np.array(rmss))
+
+
+def _fit_region(q: np.ndarray, height: float, noise: float, least: int):
+    """:func:`face_planes`' fit of one region's points ``q`` (M, 3): None if no face, else (which of
+    them lie on it (bool, M), centroid (3,), frame (3, 3), quadric (6,), residual RMS)."""
+    c, nrm = _least_squares_plane(q)
+    keep = np.abs((q - c) @ nrm) <= height
+    if keep.sum() < least:
+        return None
+    c, nrm = _least_squares_plane(q[keep])
+    frame = _frame(nrm)
+    loc = (q[keep] - c) @ frame.T
+    a = _design(loc[:, :2])
+    coef = np.linalg.lstsq(a, loc[:, 2], rcond=None)[0]
+    rms = float(np.sqrt(np.mean((loc[:, 2] - a @ coef) ** 2)))
+    return None if rms > noise else (keep, c, frame, coef, rms)
+
+
+def _reference_fits(points, order, starts, counts, height, noise, least):
+    """The faces among the regions (point ids ``order[starts[r]:starts[r] + counts[r]]``), one
+    region at a time (the NumPy reference): (ids on the face, centroid, frame, quadric, RMS) each."""
+    for r in np.flatnonzero(counts >= least):
+        ids = order[starts[r] : starts[r] + counts[r]]
+        fit = _fit_region(points[ids], height, noise, least)
+        if fit is not None:
+            yield (ids[fit[0]],) + fit[1:]
+
+
+#: Margin of the compiled fits' decisions (a height against ``height``, the RMS against ``noise``),
+#: relative to the cloud's coordinate scale, beyond which round-off cannot tip them; a region with a
+#: decision within it is fitted by the reference (so both backends decide alike).
+FIT_TIE_REL = 1e-9
+
+
+def _compiled_fits(points, order, starts, counts, height, noise, least):
+    """:func:`_reference_fits` by the kernel (all regions in one pass over the points sorted by region),
+    the reference on the regions it is unsure of."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    order = np.ascontiguousarray(order, dtype=np.int64)
+    r = counts.size
+    cen, frm, coef, rms = np.zeros((r, 3)), np.zeros((r, 3, 3)), np.zeros((r, 6)), np.zeros(r)
+    status = np.zeros(r, dtype=np.int8)
+    keep = np.zeros(order.size, dtype=bool)
+    tie = FIT_TIE_REL * max(float(np.abs(points).max()), height)
+    _kernels().fit_faces(points, order, np.ascontiguousarray(starts, dtype=np.int64),
+                         np.ascontiguousarray(counts, dtype=np.int64), float(height), float(noise), int(least),
+                         FACE_SIGN, tie, cen, frm, coef, rms, status, keep)
+    for g in np.flatnonzero(status > 0):
+        lo, hi = starts[g], starts[g] + counts[g]
+        if status[g] == 1:
+            yield order[lo:hi][keep[lo:hi]], cen[g], frm[g], coef[g], float(rms[g])
+            continue
+        fit = _fit_region(points[order[lo:hi]], height, noise, least)
+        if fit is not None:
+            yield (order[lo:hi][fit[0]],) + fit[1:]
 
 
 def nearest_row_face(x: np.ndarray, cand: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray,
