@@ -226,16 +226,17 @@ def test_compiled_fits_take_the_reference_where_unsure(monkeypatch):
     bowl[:, 2] = 0.3 * (bowl[:, 0] - 5.5) ** 3  # a cubic: the quadric leaves a residual
     pts = np.vstack([plane, curve, bowl])
     label = np.repeat([0, 1, 2], [200, 12, 100])
-    tol = faces._fit_region(bowl, 0.5, 1.0, 8)[4]  # the bowl's RMS: its decision is a tie
+    sign = faces.FACE_SIGN
+    tol = faces._fit_region(bowl, 0.5, 1.0, 8, sign)[4]  # the bowl's RMS: its decision is a tie
     calls = []
     fit = faces._fit_region
     monkeypatch.setattr(faces, "_fit_region", lambda *a: calls.append(1) or fit(*a))
     monkeypatch.setattr(featdet._backend, "BACKEND", "numpy")
-    ref = faces.face_planes(pts, label, 0.5, tol, 8)
+    ref = faces.face_planes(pts, label, 0.5, tol, 8, sign)
     assert ref[1].shape[0] == 3
     calls.clear()
     monkeypatch.setattr(featdet._backend, "BACKEND", "numba")
-    fast = faces.face_planes(pts, label, 0.5, tol, 8)
+    fast = faces.face_planes(pts, label, 0.5, tol, 8, sign)
     assert len(calls) == 2  # the curve and the bowl
     np.testing.assert_array_equal(ref[0], fast[0])
     for a, b in zip(ref[1:], fast[1:]):

@@ -40,7 +40,7 @@ import numpy as np
 from ..neighbors import knn
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
 from .facelines import face_line_distance
-from .faces import face_planes, flatness_order, grow_regions, nearest_row_face
+from .faces import FACE_SIGN, face_planes, flatness_order, grow_regions, nearest_row_face
 
 #: Neighbours of the rows the regions grow over (the point itself included): the face
 #: projection's rows (:mod:`featdet.levers.faces`).
@@ -91,7 +91,7 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
     order = flatness_order(normals, rows, points, width)
     label = grow_regions(points, normals, rows, order, height, 0.0, width)
     del order
-    face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS)
+    face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS, FACE_SIGN)
     for _ in range(2):  # the strips along edges, a point or two deep
         loose = np.flatnonzero(face < 0)
         if loose.size == 0 or cen.shape[0] == 0:

@@ -193,18 +193,18 @@ def grow_regions(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, orde
     return grow_regions_reference(points, normals, rows[:, :width], order, height, cos_min)
 
 
-#: The side a face's plane normal is taken on (n·FACE_SIGN ≥ 0): a fixed direction no CAD axis, diagonal
-#: or common angle is perpendicular to, so that the frame does not depend on the eigen-solver's sign (LAPACK's,
-#: or the compiled fits' closed form) and both backends' fits agree to round-off.
+#: The side ``crease_faces``' face normals are taken on (n·FACE_SIGN ≥ 0): a fixed direction no CAD axis,
+#: diagonal or common angle is perpendicular to, so that the frame does not depend on the eigen-solver's sign
+#: (LAPACK's, or the compiled fits' closed form) and both backends' fits agree to round-off.
 FACE_SIGN = np.array([1.0, np.e - 2.0, np.pi - 3.0])
 
 
-def _least_squares_plane(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid and unit normal (the scatter's smallest eigenvector, on :data:`FACE_SIGN`'s side) of
+def _least_squares_plane(q: np.ndarray, sign: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and unit normal (the scatter's smallest eigenvector; on ``sign``'s side if given) of
     ``q``, shape (M, 3)."""
     c = q.mean(axis=0)
     nrm = np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
-    return c, (-nrm if nrm @ FACE_SIGN < 0 else nrm)
+    return c, (-nrm if sign is not None and nrm @ sign < 0 else nrm)
 
 
 def _frame(nrm: np.ndarray) -> np.ndarray:
@@ -228,7 +228,8 @@ def surface_heights(x: np.ndarray, cen: np.ndarray, frame: np.ndarray, coef: np.
     return loc[:, 2], q
 
 
-def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: float, min_size: int):
+def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: float, min_size: int,
+                sign: np.ndarray | None = None):
     """The smooth faces among the regions ``label``, and which points lie on them.
 
     Each region of at least ``min_size`` points: a least-squares plane, then a refit over its
@@ -245,6 +246,10 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
     label : ndarray of int, shape (N,)
     height, noise : float
     min_size : int
+    sign : ndarray, shape (3,), optional
+        The side the faces' plane normals are taken on (:data:`FACE_SIGN`): then the numba backend
+        fits by the compiled kernel, whose frames equal the reference's to round-off. None: the
+        eigen-solver's sign, and the reference on both backends (``denoise_faces``' faces, as they were).
 
     Returns
     -------
@@ -266,8 +271,8 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
     order = np.argsort(label, kind="stable")
     counts = np.bincount(label[label >= 0])
     starts = np.searchsorted(label[order], np.arange(counts.size))
-    fits = (_compiled_fits if _backend.use_numba() else _reference_fits)(points, order, starts, counts, height, noise,
-                                                                           least)
+    fit = _compiled_fits if sign is not None and _backend.use_numba() else _reference_fits
+    fits = fit(points, order, starts, counts, height, noise, least, sign)
     cens, frames, coefs, rmss = [], [], [], []
     for ids, c, frame, coef, rms in fits:  # the faces in region order
         face[ids] = len(cens)
@@ -279,14 +284,14 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
             np.array(rmss))
 
 
-def _fit_region(q: np.ndarray, height: float, noise: float, least: int):
+def _fit_region(q: np.ndarray, height: float, noise: float, least: int, sign: np.ndarray | None = None):
     """:func:`face_planes`' fit of one region's points ``q`` (M, 3): None if no face, else (which of
     them lie on it (bool, M), centroid (3,), frame (3, 3), quadric (6,), residual RMS)."""
     c, nrm = _least_squares_plane(q)
     keep = np.abs((q - c) @ nrm) <= height
     if keep.sum() < least:
         return None
-    c, nrm = _least_squares_plane(q[keep])
+    c, nrm = _least_squares_plane(q[keep], sign)
     frame = _frame(nrm)
     loc = (q[keep] - c) @ frame.T
     a = _design(loc[:, :2])
@@ -295,12 +300,12 @@ def _fit_region(q: np.ndarray, height: float, noise: float, least: int):
     return None if rms > noise else (keep, c, frame, coef, rms)
 
 
-def _reference_fits(points, order, starts, counts, height, noise, least):
+def _reference_fits(points, order, starts, counts, height, noise, least, sign):
     """The faces among the regions (point ids ``order[starts[r]:starts[r] + counts[r]]``), one
     region at a time (the NumPy reference): (ids on the face, centroid, frame, quadric, RMS) each."""
     for r in np.flatnonzero(counts >= least):
         ids = order[starts[r] : starts[r] + counts[r]]
-        fit = _fit_region(points[ids], height, noise, least)
+        fit = _fit_region(points[ids], height, noise, least, sign)
         if fit is not None:
             yield (ids[fit[0]],) + fit[1:]
 
@@ -311,7 +316,7 @@ def _reference_fits(points, order, starts, counts, height, noise, least):
 FIT_TIE_REL = 1e-9
 
 
-def _compiled_fits(points, order, starts, counts, height, noise, least):
+def _compiled_fits(points, order, starts, counts, height, noise, least, sign):
     """:func:`_reference_fits` by the kernel (all regions in one pass over the points sorted by region),
     the reference on the regions it is unsure of."""
     points = np.ascontiguousarray(points, dtype=np.float64)
@@ -323,13 +328,13 @@ def _compiled_fits(points, order, starts, counts, height, noise, least):
     tie = FIT_TIE_REL * max(float(np.abs(points).max()), height)
     _kernels().fit_faces(points, order, np.ascontiguousarray(starts, dtype=np.int64),
                          np.ascontiguousarray(counts, dtype=np.int64), float(height), float(noise), int(least),
-                         FACE_SIGN, tie, cen, frm, coef, rms, status, keep)
+                         np.asarray(sign, dtype=np.float64), tie, cen, frm, coef, rms, status, keep)
     for g in np.flatnonzero(status > 0):
         lo, hi = starts[g], starts[g] + counts[g]
         if status[g] == 1:
             yield order[lo:hi][keep[lo:hi]], cen[g], frm[g], coef[g], float(rms[g])
             continue
-        fit = _fit_region(points[order[lo:hi]], height, noise, least)
+        fit = _fit_region(points[order[lo:hi]], height, noise, least, sign)
         if fit is not None:
             yield (order[lo:hi][fit[0]],) + fit[1:]
 
