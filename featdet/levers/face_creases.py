@@ -142,11 +142,26 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces.
     cand = np.flatnonzero((face[rows[:, :FACE_ROW_K]] >= 0).all(axis=1))
     if tiled:
-        del rows  # memory: the 32-NN rows come a chunk at a time
+        del rows  # memory: the 32-NN rows come one cell's points at a time
     out = feature
-    for s in range(0, cand.size, FACE_CHUNK):
-        ids = cand[s : s + FACE_CHUNK]
-        edge, distance = face_line_distance(points, face, cen, frm, coef, ids,
-                                            knn(points, FACE_K, tree, rows=ids) if tiled else rows[ids], spacing, band=band)
-        out = face_line_labels(out, window, ids, edge, distance, band)
+    # Tiled: one query per cell (each query scans the whole cloud's cell keys once), a cell's rows at a time.
+    for group in (_box_groups(points, cand, tree.boxes) if tiled else [cand]):
+        near = knn(points, FACE_K, tree, rows=group) if tiled else rows
+        for s in range(0, group.size, FACE_CHUNK):
+            ids = group[s : s + FACE_CHUNK]
+            edge, distance = face_line_distance(points, face, cen, frm, coef, ids,
+                                                near[s : s + FACE_CHUNK] if tiled else rows[ids], spacing, band=band)
+            out = face_line_labels(out, window, ids, edge, distance, band)
+        del near
     return out
+
+
+def _box_groups(points: np.ndarray, ids: np.ndarray, boxes) -> list[np.ndarray]:
+    """``ids`` (M,) split by the first of ``boxes`` [(lo, hi)] (closed boxes, (3,) each) that holds
+    their point; those of none last. Each group keeps the ids' order."""
+    owner = np.full(ids.size, len(boxes), dtype=np.int64)
+    x = points[ids]
+    for b, (lo, hi) in enumerate(boxes):
+        owner[(owner == len(boxes)) & (x >= lo).all(axis=1) & (x <= hi).all(axis=1)] = b
+    order = np.argsort(owner, kind="stable")
+    return [g for g in np.split(ids[order], np.cumsum(np.bincount(owner, minlength=len(boxes) + 1))[:-1]) if g.size]
