@@ -96,7 +96,10 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         loose = np.flatnonzero(face < 0)
         if loose.size == 0 or cen.shape[0] == 0:
             break
-        pick = nearest_row_face(points[loose], face[rows[loose, :width]], cen, frm, coef, tol)
+        # In chunks (memory: the row's faces' fits are gathered, ~0.2 KB a neighbour); each pass reads
+        # the faces as they were before it.
+        pick = np.concatenate([nearest_row_face(points[ids], face[rows[ids, :width]], cen, frm, coef, tol)
+                               for ids in np.array_split(loose, -(-loose.size // FACE_CHUNK))])
         face[loose[pick >= 0]] = pick[pick >= 0]
     return face, cen, frm, coef
 
@@ -139,8 +142,11 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     else:  # one query: the 17 nearest (the growth's rows) are the first 17 of the 32 (the line test's)
         rows = knn(points, FACE_K, tree)
     face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
-    # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces.
-    cand = np.flatnonzero((face[rows[:, :FACE_ROW_K]] >= 0).all(axis=1))
+    # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces (in chunks:
+    # face[rows] is 8 bytes a neighbour).
+    on = face >= 0
+    cand = np.flatnonzero(np.concatenate([on[rows[s : s + FACE_CHUNK, :FACE_ROW_K]].all(axis=1)
+                                          for s in range(0, n, FACE_CHUNK)]))
     if tiled:
         del rows  # memory: the 32-NN rows come one cell's points at a time
     out = feature
