@@ -46,7 +46,7 @@ from ..neighbors import knn
 from ..normals import covariance_normals
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
 from .facelines import FACE_PRESENCE, _pair_lines, face_line_distance, row_faces, surface_feet
-from .faces import face_planes, flatness_order, grow_regions, nearest_row_face
+from .faces import FACE_SIGN, face_planes, flatness_order, grow_regions, nearest_row_face
 
 #: Neighbours of the rows the regions grow over (the point itself included): the face
 #: projection's rows (:mod:`featdet.levers.faces`).
@@ -69,7 +69,8 @@ NARROW_NORMAL_K = 8
 FACE_CHUNK = 50_000
 
 
-def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, spacing: float):
+def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, spacing: float,
+                     width: int | None = None):
     """The faces of a noise-free cloud: regions grown by height, quadric height fields, joins.
 
     Parameters
@@ -80,6 +81,8 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         kNN rows (the point itself first), k = :data:`FACE_ROW_K` in the detector.
     spacing : float
         The spacing unit h.
+    width : int, optional
+        The columns of ``rows`` read (default all; the detector: the 17 nearest of 32-NN rows).
 
     Returns
     -------
@@ -92,15 +95,18 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         The quadric height field h = a u² + b uv + c v² + d u + e v + f over the frame.
     """
     height, tol = FACE_HEIGHT * spacing, FACE_RESIDUAL * spacing
+    width = rows.shape[1] if width is None else width
     # Seeds tie by position: the tiled run numbers the points otherwise (tiled labels = untiled).
-    label = grow_regions(points, normals, rows, flatness_order(normals, rows, points), height, 0.0)
-    face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS)
-    _join_loose(points, rows, face, cen, frm, coef, tol)
+    order = flatness_order(normals, rows, points, width)
+    label = grow_regions(points, normals, rows, order, height, 0.0, width)
+    del order
+    face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS, FACE_SIGN)
+    _join_loose(points, rows, face, cen, frm, coef, tol, width)
     return face, cen, frm, coef
 
 
 def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.ndarray, centroids: np.ndarray,
-                 frames: np.ndarray, coefs: np.ndarray):
+                 frames: np.ndarray, coefs: np.ndarray, width: int | None = None):
     """``crease_faces_narrow``: the faces among the points no face took (:func:`noise_free_faces`).
 
     A face narrower than a normal's patch (a chamfer, a small step: one to three spacings wide) has
@@ -120,6 +126,8 @@ def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.
     spacing : float
     face, centroids, frames, coefs
         :func:`noise_free_faces`' answer.
+    width : int, optional
+        The columns of ``rows`` read (as :func:`noise_free_faces`).
 
     Returns
     -------
@@ -134,25 +142,29 @@ def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.
     sub_rows = knn(sub, FACE_ROW_K)
     sub_normals = covariance_normals(sub, knn(sub, NARROW_NORMAL_K))
     label = grow_regions(sub, sub_normals, sub_rows, flatness_order(sub_normals, sub_rows, sub), height, 0.0)
-    new, cen, frm, coef, _ = face_planes(sub, label, height, tol, FACE_MIN_POINTS)
+    new, cen, frm, coef, _ = face_planes(sub, label, height, tol, FACE_MIN_POINTS, FACE_SIGN)
     if cen.shape[0] == 0:
         return face, centroids, frames, coefs
     face = face.copy()
     face[loose[new >= 0]] = new[new >= 0] + centroids.shape[0]
     centroids, frames, coefs = (np.concatenate([centroids, cen]), np.concatenate([frames, frm]),
                                 np.concatenate([coefs, coef]))
-    _join_loose(points, rows, face, centroids, frames, coefs, tol)
+    _join_loose(points, rows, face, centroids, frames, coefs, tol, width)
     return face, centroids, frames, coefs
 
 
-def _join_loose(points, rows, face, centroids, frames, coefs, tol):
-    """Each point of no face (``face`` (N,), in place) joins the face of its row whose surface lies
-    nearest, within ``tol``; twice (the strips along edges, a point or two deep)."""
+def _join_loose(points, rows, face, centroids, frames, coefs, tol, width=None):
+    """Each point of no face (``face`` (N,), in place) joins the face of its row (its first ``width``
+    columns) whose surface lies nearest, within ``tol``; twice (the strips along edges, a point or two
+    deep), each pass reading the faces as they were before it."""
+    width = rows.shape[1] if width is None else width
     for _ in range(2):
         loose = np.flatnonzero(face < 0)
         if loose.size == 0 or centroids.shape[0] == 0:
             break
-        pick = nearest_row_face(points[loose], face[rows[loose]], centroids, frames, coefs, tol)
+        # In chunks (memory: the row's faces' fits are gathered, ~0.2 KB a neighbour).
+        pick = np.concatenate([nearest_row_face(points[ids], face[rows[ids, :width]], centroids, frames, coefs, tol)
+                               for ids in np.array_split(loose, -(-loose.size // FACE_CHUNK))])
         face[loose[pick >= 0]] = pick[pick >= 0]
 
 
@@ -259,28 +271,49 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     n = points.shape[0]
     if n <= FACE_K or band <= 0:
         return feature
-    # A tiled run's tree (its boxes) answers the rows one tile at a time, with no grid of the whole cloud.
-    every = np.arange(n) if getattr(tree, "boxes", None) is not None else None
-    rows = knn(points, FACE_ROW_K, tree, rows=every)
-    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing)
+    tiled = getattr(tree, "boxes", None) is not None
+    if tiled:  # a tiled run's tree (its boxes) answers the rows one tile at a time, with no grid of the whole cloud
+        rows = knn(points, FACE_ROW_K, tree, rows=np.arange(n))
+    else:  # one query: the 17 nearest (the growth's rows) are the first 17 of the 32 (the line test's)
+        rows = knn(points, FACE_K, tree)
+    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
     # The smooth test reads the faces grown from the cloud's normals only: a narrow face's extent and
     # fit are less sure, enough to add its lines, not to clear a patch (with them clean ABC's 7043
     # 0.924 -> 0.914, docs/method.md, twelfth pass).
     first = (face, cen, frm, coef)
     if narrow:
-        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef)
-    # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces.
-    cand = np.flatnonzero((face[rows] >= 0).all(axis=1))
-    del rows
+        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef, FACE_ROW_K)
+    # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces (in chunks:
+    # face[rows] is 8 bytes a neighbour).
+    on = face >= 0
+    cand = np.flatnonzero(np.concatenate([on[rows[s : s + FACE_CHUNK, :FACE_ROW_K]].all(axis=1)
+                                          for s in range(0, n, FACE_CHUNK)]))
+    if tiled:
+        del rows  # memory: the 32-NN rows come one cell's points at a time
     out = feature
-    for s in range(0, cand.size, FACE_CHUNK):
-        ids = cand[s : s + FACE_CHUNK]
-        rows32 = knn(points, FACE_K, tree, rows=ids)
-        edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band)
-        flat = None
-        if smooth:  # asked only of the features with no edge (a row with one has a sharp pair)
-            flat = np.zeros(ids.size, dtype=bool)
-            rest = np.flatnonzero(~edge & out[ids])
-            flat[rest] = smooth_rows(points, *first, ids[rest], rows32[rest], spacing)
-        out = face_line_labels(out, window, ids, edge, distance, band, flat)
+    # Tiled: one query per cell (each query scans the whole cloud's cell keys once), a cell's rows at a time.
+    for group in (_box_groups(points, cand, tree.boxes) if tiled else [cand]):
+        near = knn(points, FACE_K, tree, rows=group) if tiled else rows
+        for s in range(0, group.size, FACE_CHUNK):
+            ids = group[s : s + FACE_CHUNK]
+            rows32 = near[s : s + FACE_CHUNK] if tiled else rows[ids]
+            edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band)
+            flat = None
+            if smooth:  # asked only of the features with no edge (a row with one has a sharp pair)
+                flat = np.zeros(ids.size, dtype=bool)
+                rest = np.flatnonzero(~edge & out[ids])
+                flat[rest] = smooth_rows(points, *first, ids[rest], rows32[rest], spacing)
+            out = face_line_labels(out, window, ids, edge, distance, band, flat)
+        del near
     return out
+
+
+def _box_groups(points: np.ndarray, ids: np.ndarray, boxes) -> list[np.ndarray]:
+    """``ids`` (M,) split by the first of ``boxes`` [(lo, hi)] (closed boxes, (3,) each) that holds
+    their point; those of none last. Each group keeps the ids' order."""
+    owner = np.full(ids.size, len(boxes), dtype=np.int64)
+    x = points[ids]
+    for b, (lo, hi) in enumerate(boxes):
+        owner[(owner == len(boxes)) & (x >= lo).all(axis=1) & (x <= hi).all(axis=1)] = b
+    order = np.argsort(owner, kind="stable")
+    return [g for g in np.split(ids[order], np.cumsum(np.bincount(owner, minlength=len(boxes) + 1))[:-1]) if g.size]
