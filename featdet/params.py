@@ -166,11 +166,11 @@ PRESETS["default"] = {
     # (a corner) is a feature iff within the band of one of their edges present at the point
     # (featdet/levers/creases.py; docs/method.md, ninth pass).
     "crease_corners": True,
-    # crease_faces (the lines of the whole cloud's faces on a noise-free cloud; featdet/levers/
-    # face_creases.py) gains on every clean set but doubles the detection's time at 200K points and
-    # holds the whole cloud's 17-NN rows in a tiled run: off until it is compiled and tiled
-    # (docs/method.md, eleventh pass).
-    "crease_faces": False,
+    # ...and on a noise-free cloud, the whole cloud's faces (regions grown by height, quadric fits)
+    # decide a window point by its distance to the line where two of its row's faces meet at >= 30
+    # degrees, and add any point within the band of one (featdet/levers/face_creases.py; docs/method.md,
+    # eleventh and twelfth passes; compiled: ~+0.4 CPU-s at 200K points).
+    "crease_faces": True,
     # ...and with crease_faces, a point whose 32 neighbours all lie on faces meeting at < 30 degrees
     # only (a fillet, sub-30-degree facets: the dihedral rule's no edge) is no feature, whatever its
     # saliency (docs/method.md, twelfth pass).

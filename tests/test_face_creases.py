@@ -136,9 +136,8 @@ def test_labels_decide_in_the_window_and_add_anywhere():
     np.testing.assert_array_equal(out, [False, True, True, False, True])
 
 
-def test_option_off_by_default_and_in_paper():
-    # Off until compiled and tiled (its cost: docs/method.md, eleventh pass).
-    assert featdet.parse_params({}).crease_faces is False
+def test_option_on_by_default_off_in_paper():
+    assert featdet.parse_params({}).crease_faces is True
     assert featdet.parse_params({"preset": "paper"}).crease_faces is False
     assert featdet.parse_params({}).crease_faces_smooth is True
     assert featdet.parse_params({"preset": "paper"}).crease_faces_smooth is False
@@ -254,7 +253,7 @@ def test_two_planes_changes_agree_with_the_band():
     # band (0.6 h) of the line made a feature, or a window point beyond it made none.
     c = synthetic.two_planes(20_000, seed=7, dihedral_deg=90.0)
     p = c.points
-    on, off = featdet.detect(p, {"crease_faces": True}), featdet.detect(p)
+    on, off = featdet.detect(p), featdet.detect(p, {"crease_faces": False})
     h = on.params.spacing
     line = np.hypot(p[:, 0], p[:, 2])
     inner = (p[:, 1] > 0.1) & (p[:, 1] < 0.9) & (line < 0.9)

@@ -51,7 +51,7 @@ def test_tiled_labels_equal_untiled_with_the_whole_faces_crease_test(big):
     # by tile); the seeds tie by position, so the faces, and the labels, are the untiled run's.
     params = {"crease_faces": True}
     untiled = featdet.detect(big, params)
-    assert untiled.labels.tolist() != featdet.detect(big).labels.tolist()  # the option acts here
+    assert untiled.labels.tolist() != featdet.detect(big, {"crease_faces": False}).labels.tolist()  # it acts here
     _same(untiled, featdet.detect(big, {"tile_points": 50_000, **params}, map_tiles=map))
 
 
@@ -59,7 +59,7 @@ def test_tiled_labels_equal_untiled_with_the_whole_faces_crease_test_small():
     pts = fandisk(30_000, seed=2).points
     params = {"crease_faces": True}
     untiled = featdet.detect(pts, params)
-    assert untiled.labels.tolist() != featdet.detect(pts).labels.tolist()
+    assert untiled.labels.tolist() != featdet.detect(pts, {"crease_faces": False}).labels.tolist()
     _same(untiled, featdet.detect(pts, {"tile_points": 8_000, **params}, map_tiles=map))
 
 
