@@ -115,6 +115,7 @@ ABLATION = {
     "+ whole faces' lines on noise-free clouds (crease_faces on)": {"crease_faces": True},
     "+ face-pair lines on filtered clouds (face_edges union)": {"face_edges": "union"},
     "+ face-pair lines where the noise is isotropic (face_edges tangential)": {"face_edges": "tangential"},
+    "+ whole-region slabs on the clouds the filter declines (declined_walls slabs)": {"declined_walls": "slabs"},
     "paper": {"preset": "paper"},
 }
 #: Sets the ablation rows run on by default: all of them. The noise-free rules act on

@@ -59,6 +59,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "filter_reach": "off",
         "denoise_faces": "off",
         "face_edges": "off",
+        "declined_walls": "off",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -73,6 +74,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "crease_floor": 0.0,
         "crease_corners": False,
         "crease_faces": False,
+        "crease_faces_smooth": False,
+        "crease_faces_narrow": False,
         "smooth_residual": 0.0,
         "feature_support": 0,
         "ridge_band": 0.0,
@@ -124,6 +127,9 @@ PRESETS["default"] = {
     # face_edges='union' (a point near the line of two faces of its row is also a feature) gains on
     # cadset noisy and Fandisk but loses on noisy ABC: off (docs/method.md, eleventh pass).
     "face_edges": "off",
+    # declined_walls='slabs' (a declined cloud's thin walls denoised as two-surface regions) gains
+    # on cadset noisy's walled parts; not measured as a default (docs/method.md, twelfth pass).
+    "declined_walls": "off",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -160,11 +166,18 @@ PRESETS["default"] = {
     # (a corner) is a feature iff within the band of one of their edges present at the point
     # (featdet/levers/creases.py; docs/method.md, ninth pass).
     "crease_corners": True,
-    # crease_faces (the lines of the whole cloud's faces on a noise-free cloud; featdet/levers/
-    # face_creases.py) gains on every clean set but doubles the detection's time at 200K points and
-    # holds the whole cloud's 17-NN rows in a tiled run: off until it is compiled and tiled
-    # (docs/method.md, eleventh pass).
-    "crease_faces": False,
+    # ...and on a noise-free cloud, the whole cloud's faces (regions grown by height, quadric fits)
+    # decide a window point by its distance to the line where two of its row's faces meet at >= 30
+    # degrees, and add any point within the band of one (featdet/levers/face_creases.py; docs/method.md,
+    # eleventh and twelfth passes; compiled: ~+0.4 CPU-s at 200K points).
+    "crease_faces": True,
+    # ...and with crease_faces, a point whose 32 neighbours all lie on faces meeting at < 30 degrees
+    # only (a fillet, sub-30-degree facets: the dihedral rule's no edge) is no feature, whatever its
+    # saliency (docs/method.md, twelfth pass).
+    "crease_faces_smooth": True,
+    # ...and with crease_faces, the points no face took grow faces of their own (a chamfer or a step
+    # narrower than a normal's patch: docs/method.md, twelfth pass).
+    "crease_faces_narrow": True,
     # ...and a feature whose 32 neighbours fit one quadric height field to < 0.03 spacings
     # RMS (a 20-degree crease leaves 0.031-0.045) is on a smooth surface: no feature.
     "smooth_residual": 0.03,
@@ -348,6 +361,17 @@ class DetectParams(BaseModel):
         "'off' = the saliency decides alone.",
         examples=["union"],
     )
+    declined_walls: Literal["slabs", "off"] = Field(
+        PRESETS["default"]["declined_walls"],
+        description="With denoise_mode='normal_filter', on a noisy cloud whose normals the filter "
+        "declines (not with tile_points): 'slabs' = regions grown over the k-NN graph by the "
+        "65-neighbour PCA normals (within 15 deg) and heights (within denoise x the noise), each "
+        "fitted by one quadric surface or, where its heights are two groups (Otsu's split explains "
+        "> 0.70 of their variance), by two (a thin wall's faces); every point moves onto its own "
+        "surface, and the detection runs on the moved cloud when slab surfaces hold >= 25 % of the "
+        "points and the moved cloud reads no noise; otherwise, and with 'off', the clipped projection.",
+        examples=["slabs"],
+    )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
         description="Statistic of the normal angles and plane distances in the weight: "
@@ -453,6 +477,20 @@ class DetectParams(BaseModel):
         "whatever its saliency.",
         examples=[True],
     )
+    crease_faces_smooth: bool = Field(
+        PRESETS["default"]["crease_faces_smooth"],
+        description="With crease_faces: a point whose 32 nearest neighbours all lie on faces, two or more, "
+        "every pair of which meets at < 30 degrees near it (or not at all), is no feature whatever its "
+        "saliency (the faces see no sharp edge there: a fillet, a curved face's shallow facets).",
+        examples=[True],
+    )
+    crease_faces_narrow: bool = Field(
+        PRESETS["default"]["crease_faces_narrow"],
+        description="With crease_faces: the points no face took (a face narrower than a normal's patch, "
+        "whose blended normals let no region grow) grow regions and faces of their own, from their own "
+        "normals over their 8 nearest loose neighbours, before the lines are read.",
+        examples=[True],
+    )
     smooth_residual: float = Field(
         PRESETS["default"]["smooth_residual"],
         ge=0,
@@ -548,6 +586,13 @@ class DetectParams(BaseModel):
                 f"The 'tile_points' parameter must be 0 (no tiling) or at least {MIN_TILE_POINTS}. "
                 f"Got {self.tile_points!r} instead."
             )
+        if self.declined_walls != "off":
+            # The slabs are regions of the whole cloud, grown where the filter tiles decline
+            # (docs/method.md, twelfth pass): not built in tiles.
+            raise ValueError(
+                "The 'tile_points' parameter needs declined_walls='off' (the slabs are not "
+                f"computed in tiles). Got declined_walls={self.declined_walls!r} instead."
+            )
         if self.rounds != 1:
             # Later rounds rank the candidates of the whole cloud and split neighbourhoods
             # between rankings: one barrier per round, not implemented.
@@ -605,6 +650,7 @@ class ResolvedParams:
     filter_reach: str
     denoise_faces: str
     face_edges: str
+    declined_walls: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str
@@ -619,6 +665,8 @@ class ResolvedParams:
     crease_floor: float
     crease_corners: bool
     crease_faces: bool
+    crease_faces_smooth: bool
+    crease_faces_narrow: bool
     smooth_residual: float
     feature_support: int
     ridge_band: float

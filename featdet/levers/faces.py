@@ -58,31 +58,62 @@ def _kernels():
     return faces
 
 
-def flatness_order(normals: np.ndarray, rows: np.ndarray, points: np.ndarray | None = None) -> np.ndarray:
+#: Quantum of the seeds' flatness key with ``points`` (:func:`flatness_order`): 2⁻²⁰ of a mean |n_i·n_j|,
+#: i.e. rows whose normals' mean angle to the point's differ by < ~0.1° (1 − cos θ ≈ θ²/2) tie and go by
+#: position. Far above the normals' round-off (~1e-14, which differs between the backends: the plane
+#: interiors of a noise-free cloud tie at 1 up to it), so both backends order alike except where a key lies
+#: within round-off of a quantum's midpoint (odds ~1e-8 a point).
+FLATNESS_QUANTUM = 2.0**-20
+
+
+def row_agreement(normals: np.ndarray, rows: np.ndarray, width: int | None = None) -> np.ndarray:
+    """Mean |n_i·n_j| over each point's row (the first ``width`` columns; all by default), shape (N,)."""
+    width = rows.shape[1] if width is None else width
+    agree = np.empty(rows.shape[0])
+    step = max(1, 1_000_000 // max(width, 1))
+    for s in range(0, rows.shape[0], step):
+        r = rows[s : s + step, :width]
+        agree[s : s + step] = np.abs(np.einsum("ckj,cj->ck", normals[r], normals[s : s + step])).mean(axis=1)
+    return agree
+
+
+def flatness_order(normals: np.ndarray, rows: np.ndarray, points: np.ndarray | None = None,
+                   width: int | None = None) -> np.ndarray:
     """The seeds' order: points by decreasing mean |n_i·n_j| over their row (the flattest
-    first, ties by index, or with ``points`` by position: x, then y, then z), so regions start
-    inside faces, not on their edges.
+    first), so regions start inside faces, not on their edges. Ties by index; or, with
+    ``points``, the key rounded to :data:`FLATNESS_QUANTUM` and ties by position (x, then y,
+    then z), so the order depends neither on how the points are numbered (a tiled run numbers
+    them otherwise) nor on the normals' round-off (the backends').
 
     Parameters
     ----------
     normals : ndarray, shape (N, 3)
     rows : ndarray of int, shape (N, k)
     points : ndarray, shape (N, 3), optional
-        Ties by position: the order then does not depend on how the points are numbered (on a
-        noise-free cloud every interior point of a plane ties at 1).
+    width : int, optional
+        Columns of ``rows`` read (default all: k).
 
     Returns
     -------
     ndarray of int64, shape (N,)
     """
-    agree = np.empty(rows.shape[0])
-    step = max(1, 1_000_000 // max(rows.shape[1], 1))
-    for s in range(0, rows.shape[0], step):
-        r = rows[s : s + step]
-        agree[s : s + step] = np.abs(np.einsum("ckj,cj->ck", normals[r], normals[s : s + step])).mean(axis=1)
-    if points is not None:
-        return np.lexsort((points[:, 2], points[:, 1], points[:, 0], -agree)).astype(np.int64)
-    return np.argsort(-agree, kind="stable").astype(np.int64)
+    width = rows.shape[1] if width is None else width
+    if points is None:  # (denoise_faces: NumPy on both backends, as its seeds always were)
+        return np.argsort(-row_agreement(normals, rows, width), kind="stable").astype(np.int64)
+    if _backend.use_numba():
+        agree = np.empty(rows.shape[0])
+        _kernels().row_agreement(np.ascontiguousarray(normals, dtype=np.float64), _int_rows(rows), int(width), agree)
+    else:
+        agree = row_agreement(normals, rows, width)
+    key = np.floor(agree / FLATNESS_QUANTUM + 0.5).astype(np.int64)
+    if _backend.use_numba():
+        return _kernels().key_position_order(key, np.ascontiguousarray(points, dtype=np.float64))
+    return np.lexsort((points[:, 2], points[:, 1], points[:, 0], -key)).astype(np.int64)
+
+
+def _int_rows(rows: np.ndarray) -> np.ndarray:
+    """``rows`` as a kernel takes them: int32 or int64 as given (no copy of a C-contiguous array)."""
+    return np.ascontiguousarray(rows, dtype=rows.dtype if rows.dtype in (np.int32, np.int64) else np.int64)
 
 
 def _plane_of(s1: np.ndarray, s2: np.ndarray, m: int, previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +165,7 @@ def grow_regions_reference(points: np.ndarray, normals: np.ndarray, rows: np.nda
 
 
 def grow_regions(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, order: np.ndarray, height: float,
-                 cos_min: float) -> np.ndarray:
+                 cos_min: float, width: int | None = None) -> np.ndarray:
     """Regions of near-coplanar points over the kNN graph.
 
     From each unassigned point in ``order`` (a seed), a breadth-first growth over ``rows``
@@ -153,24 +184,34 @@ def grow_regions(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, orde
     height : float
         Largest height over the region's plane (a length).
     cos_min : float
+    width : int, optional
+        Columns of ``rows`` the growth reads (default all: k; e.g. the 17 nearest of 32-NN rows).
 
     Returns
     -------
     ndarray of int64, shape (N,)
         Region ids 0..R-1 in the order their seeds were taken.
     """
+    width = rows.shape[1] if width is None else width
     if _backend.use_numba():
         return _kernels().grow_regions(np.ascontiguousarray(points, dtype=np.float64),
-                                       np.ascontiguousarray(normals, dtype=np.float64),
-                                       np.ascontiguousarray(rows, dtype=np.int64),
+                                       np.ascontiguousarray(normals, dtype=np.float64), _int_rows(rows), int(width),
                                        np.ascontiguousarray(order, dtype=np.int64), float(height), float(cos_min))
-    return grow_regions_reference(points, normals, rows, order, height, cos_min)
+    return grow_regions_reference(points, normals, rows[:, :width], order, height, cos_min)
 
 
-def _least_squares_plane(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid and unit normal (the scatter's smallest eigenvector) of ``q``, shape (M, 3)."""
+#: The side ``crease_faces``' face normals are taken on (n·FACE_SIGN ≥ 0): a fixed direction no CAD axis,
+#: diagonal or common angle is perpendicular to, so that the frame does not depend on the eigen-solver's sign
+#: (LAPACK's, or the compiled fits' closed form) and both backends' fits agree to round-off.
+FACE_SIGN = np.array([1.0, np.e - 2.0, np.pi - 3.0])
+
+
+def _least_squares_plane(q: np.ndarray, sign: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and unit normal (the scatter's smallest eigenvector; on ``sign``'s side if given) of
+    ``q``, shape (M, 3)."""
     c = q.mean(axis=0)
-    return c, np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+    nrm = np.linalg.eigh(np.cov((q - c).T, bias=True))[1][:, 0]
+    return c, (-nrm if sign is not None and nrm @ sign < 0 else nrm)
 
 
 def _frame(nrm: np.ndarray) -> np.ndarray:
@@ -194,7 +235,8 @@ def surface_heights(x: np.ndarray, cen: np.ndarray, frame: np.ndarray, coef: np.
     return loc[:, 2], q
 
 
-def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: float, min_size: int):
+def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: float, min_size: int,
+                sign: np.ndarray | None = None):
     """The smooth faces among the regions ``label``, and which points lie on them.
 
     Each region of at least ``min_size`` points: a least-squares plane, then a refit over its
@@ -211,6 +253,10 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
     label : ndarray of int, shape (N,)
     height, noise : float
     min_size : int
+    sign : ndarray, shape (3,), optional
+        The side the faces' plane normals are taken on (:data:`FACE_SIGN`): then the numba backend
+        fits by the compiled kernel, whose frames equal the reference's to round-off. None: the
+        eigen-solver's sign, and the reference on both backends (``denoise_faces``' faces, as they were).
 
     Returns
     -------
@@ -228,27 +274,14 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
     face = np.full(n, -1, dtype=np.int64)
     if n == 0 or label.max(initial=-1) < 0:
         return face, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6)), np.zeros(0)
+    least = max(min_size, 6)
     order = np.argsort(label, kind="stable")
     counts = np.bincount(label[label >= 0])
     starts = np.searchsorted(label[order], np.arange(counts.size))
+    fit = _compiled_fits if sign is not None and _backend.use_numba() else _reference_fits
+    fits = fit(points, order, starts, counts, height, noise, least, sign)
     cens, frames, coefs, rmss = [], [], [], []
-    for r in np.flatnonzero(counts >= max(min_size, 6)):
-        ids = order[starts[r] : starts[r] + counts[r]]
-        q = points[ids]
-        c, nrm = _least_squares_plane(q)
-        keep = np.abs((q - c) @ nrm) <= height
-        if keep.sum() < max(min_size, 6):
-            continue
-        q, ids = q[keep], ids[keep]
-        c, nrm = _least_squares_plane(q)
-        frame = _frame(nrm)
-        loc = (q - c) @ frame.T
-        a = _design(loc[:, :2])
-        coef = np.linalg.lstsq(a, loc[:, 2], rcond=None)[0]
-        res = loc[:, 2] - a @ coef
-        rms = float(np.sqrt(np.mean(res**2)))
-        if rms > noise:
-            continue
+    for ids, c, frame, coef, rms in fits:  # the faces in region order
         face[ids] = len(cens)
         cens.append(c)
         frames.append(frame)
@@ -256,6 +289,59 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
         rmss.append(rms)
     return (face, np.array(cens).reshape(-1, 3), np.array(frames).reshape(-1, 3, 3), np.array(coefs).reshape(-1, 6),
             np.array(rmss))
+
+
+def _fit_region(q: np.ndarray, height: float, noise: float, least: int, sign: np.ndarray | None = None):
+    """:func:`face_planes`' fit of one region's points ``q`` (M, 3): None if no face, else (which of
+    them lie on it (bool, M), centroid (3,), frame (3, 3), quadric (6,), residual RMS)."""
+    c, nrm = _least_squares_plane(q)
+    keep = np.abs((q - c) @ nrm) <= height
+    if keep.sum() < least:
+        return None
+    c, nrm = _least_squares_plane(q[keep], sign)
+    frame = _frame(nrm)
+    coef, res = _quadric_fit(q[keep], c, frame)
+    rms = float(np.sqrt(np.mean(res**2)))
+    return None if rms > noise else (keep, c, frame, coef, rms)
+
+
+def _reference_fits(points, order, starts, counts, height, noise, least, sign):
+    """The faces among the regions (point ids ``order[starts[r]:starts[r] + counts[r]]``), one
+    region at a time (the NumPy reference): (ids on the face, centroid, frame, quadric, RMS) each."""
+    for r in np.flatnonzero(counts >= least):
+        ids = order[starts[r] : starts[r] + counts[r]]
+        fit = _fit_region(points[ids], height, noise, least, sign)
+        if fit is not None:
+            yield (ids[fit[0]],) + fit[1:]
+
+
+#: Margin of the compiled fits' decisions (a height against ``height``, the RMS against ``noise``),
+#: relative to the cloud's coordinate scale, beyond which round-off cannot tip them; a region with a
+#: decision within it is fitted by the reference (so both backends decide alike).
+FIT_TIE_REL = 1e-9
+
+
+def _compiled_fits(points, order, starts, counts, height, noise, least, sign):
+    """:func:`_reference_fits` by the kernel (all regions in one pass over the points sorted by region),
+    the reference on the regions it is unsure of."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    order = np.ascontiguousarray(order, dtype=np.int64)
+    r = counts.size
+    cen, frm, coef, rms = np.zeros((r, 3)), np.zeros((r, 3, 3)), np.zeros((r, 6)), np.zeros(r)
+    status = np.zeros(r, dtype=np.int8)
+    keep = np.zeros(order.size, dtype=bool)
+    tie = FIT_TIE_REL * max(float(np.abs(points).max()), height)
+    _kernels().fit_faces(points, order, np.ascontiguousarray(starts, dtype=np.int64),
+                         np.ascontiguousarray(counts, dtype=np.int64), float(height), float(noise), int(least),
+                         np.asarray(sign, dtype=np.float64), tie, cen, frm, coef, rms, status, keep)
+    for g in np.flatnonzero(status > 0):
+        lo, hi = starts[g], starts[g] + counts[g]
+        if status[g] == 1:
+            yield order[lo:hi][keep[lo:hi]], cen[g], frm[g], coef[g], float(rms[g])
+            continue
+        fit = _fit_region(points[order[lo:hi]], height, noise, least, sign)
+        if fit is not None:
+            yield (order[lo:hi][fit[0]],) + fit[1:]
 
 
 def nearest_row_face(x: np.ndarray, cand: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray,
@@ -357,16 +443,24 @@ def face_projected(noisy: np.ndarray, points: np.ndarray, normals: np.ndarray, r
             ids = loose[s : s + step]
             pick = nearest_row_face(x[ids], region_face[label[rows[ids]]], cen, frm, coef, join)
             target[ids[pick >= 0]] = pick[pick >= 0]
-    on = np.flatnonzero(target >= 0)
-    f = target[on]
-    h, q = surface_heights(p[on], cen[f], frm[f], coef[f])
-    moved = p.copy()
-    moved[on] += (q - h)[:, None] * frm[f, 2]
+    moved, on = moved_onto(p, target, cen, frm, coef)
     # The noise is read on the accepted faces' own points (not those that joined one).
     heights = face_heights(noisy, face, cen, frm, coef, count)
     return moved, {"faces": int(cen.shape[0]), "share": float(on.size / n), "regions": int(label.max() + 1),
                    "face": target, "centroids": cen, "frames": frm, "coefs": coef,
                    "noise": noise_of_heights(heights), **({} if count is None else {"heights": heights})}
+
+
+def moved_onto(p: np.ndarray, target: np.ndarray, cen: np.ndarray, frm: np.ndarray,
+               coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``p`` (shape (N, 3)) with each point of ``target`` ≥ 0 moved onto that face along its
+    plane's normal (the tangential position kept), and the ids of the moved points."""
+    on = np.flatnonzero(target >= 0)
+    f = target[on]
+    h, q = surface_heights(p[on], cen[f], frm[f], coef[f])
+    moved = p.copy()
+    moved[on] += (q - h)[:, None] * frm[f, 2]
+    return moved, on
 
 
 def face_heights(x: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray, coef: np.ndarray,
@@ -614,3 +708,17 @@ def tangential_bound(parts: list[TangentialCounts], radius: float = SHORT_PAIR) 
     sigma = float(np.interp(ratio, model, grid)) if ratio > 0 else 0.0
     scales = np.concatenate([p.scales for p in parts])
     return sigma * float(np.median(scales)), ratio, int(points)
+
+
+def _quadric_fit(q: np.ndarray, cen: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares quadric height field over ``frame``'s plane through ``cen`` of ``q``
+    (shape (M, 3)): its coefficients (6,) and the heights' residuals (M,)."""
+    loc = (q - cen) @ frame.T
+    coef = np.linalg.lstsq(_design(loc[:, :2]), loc[:, 2], rcond=None)[0]
+    return coef, _quadric_fit_residual(q, cen, frame, coef)
+
+
+def _quadric_fit_residual(q: np.ndarray, cen: np.ndarray, frame: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """The residuals (M,) of ``q`` (shape (M, 3)) about the quadric ``coef`` over ``frame``'s plane."""
+    loc = (q - cen) @ frame.T
+    return loc[:, 2] - _design(loc[:, :2]) @ coef
