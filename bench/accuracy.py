@@ -111,10 +111,12 @@ ABLATION = {
     "- cut separation (plain Otsu)": {"cut_separation": 0.0},
     "- normal filter (denoise_mode clip: the clipped projection)": {"denoise_mode": "clip"},
     "- face projection (denoise_faces off: the filtered points as they are)": {"denoise_faces": "off"},
+    "- whole faces' lines (crease_faces off)": {"crease_faces": False},
+    "- narrow faces (crease_faces_narrow off)": {"crease_faces_narrow": False},
+    "- smooth rows (crease_faces_smooth off)": {"crease_faces_smooth": False},
+    "- face-pair lines (face_edges off)": {"face_edges": "off"},
     # Options off by default, turned on (docs/method.md, eleventh and twelfth passes: why they are off).
-    "+ whole faces' lines on noise-free clouds (crease_faces on)": {"crease_faces": True},
-    "+ face-pair lines on filtered clouds (face_edges union)": {"face_edges": "union"},
-    "+ face-pair lines where the noise is isotropic (face_edges tangential)": {"face_edges": "tangential"},
+    "+ face-pair lines wherever the filter ran (face_edges union)": {"face_edges": "union"},
     "+ whole-region slabs on the clouds the filter declines (declined_walls slabs)": {"declined_walls": "slabs"},
     "paper": {"preset": "paper"},
 }

@@ -126,7 +126,7 @@ PRESETS["default"] = {
     "denoise_faces": "planes",
     # face_edges='union' (a point near the line of two faces of its row is also a feature) gains on
     # cadset noisy and Fandisk but loses on noisy ABC: off (docs/method.md, eleventh pass).
-    "face_edges": "off",
+    "face_edges": "tangential",
     # declined_walls='slabs' (a declined cloud's thin walls denoised as two-surface regions) gains
     # on cadset noisy's walled parts; not measured as a default (docs/method.md, twelfth pass).
     "declined_walls": "off",
