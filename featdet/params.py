@@ -124,11 +124,13 @@ PRESETS["default"] = {
     # ...and the filtered points of each face moved onto the surface fitted to the whole face
     # (a plane or a quadric height field; featdet/levers/faces.py; docs/method.md, tenth pass).
     "denoise_faces": "planes",
-    # face_edges='union' (a point near the line of two faces of its row is also a feature) gains on
-    # cadset noisy and Fandisk but loses on noisy ABC: off (docs/method.md, eleventh pass).
+    # ...and where the noise moves points in the faces' planes too (isotropic, as the sampling's
+    # short pairs tell: featdet/levers/tangential.py), a point whose input lies near the line of two
+    # faces of its row is also a feature (docs/method.md, eleventh and twelfth passes; 'union',
+    # whatever the noise's direction, loses on noisy ABC, whose noise is along the normal).
     "face_edges": "tangential",
     # declined_walls='slabs' (a declined cloud's thin walls denoised as two-surface regions) gains
-    # on cadset noisy's walled parts; not measured as a default (docs/method.md, twelfth pass).
+    # on cadset noisy's walled parts, but tiled runs cannot run it yet: off (docs/method.md, twelfth pass).
     "declined_walls": "off",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise

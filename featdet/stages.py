@@ -45,7 +45,8 @@ from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
 from .levers.face_creases import face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
-from .levers.faces import TangentialCounts, face_projected, tangential_bound, tangential_counts
+from .levers.faces import face_projected
+from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
 from .levers.slabs import SLAB_WALL_SHARE, slab_projected
 from .levers.facelines import face_pair_distances
 from .diagnostics import diagnose, spacing_variation
@@ -434,7 +435,7 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
 class FaceLines(NamedTuple):
     """``face_edges``: each input point's distance to its row's nearest face-pair line (∞ where
     its row holds no such pair), the input's noise measured on the faces along their normals, and
-    in their planes (:func:`featdet.levers.faces.tangential_noise`, at most the normal one)."""
+    in their planes (:func:`featdet.levers.tangential.tangential_noise`, at most the normal one)."""
 
     distance: np.ndarray
     noise: float
@@ -455,7 +456,7 @@ def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: Detect
 
 def assembled_face_lines(distance: np.ndarray, noise: float, parts: list[TangentialCounts]) -> FaceLines:
     """The :class:`FaceLines` of the distances (shape (N,)), σ_n and the parts' short-pair counts
-    (:func:`featdet.levers.faces.tangential_counts`: the whole cloud, or a tiled run's cores)."""
+    (:func:`featdet.levers.tangential.tangential_counts`: the whole cloud, or a tiled run's cores)."""
     # The in-plane noise is read as at most the normal one: between normal-only and isotropic
     # noise (a uniformly random sampling bounds nothing and reads as isotropic).
     tangential = min(noise, tangential_bound(parts)[0])
@@ -468,7 +469,7 @@ def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
     also a feature, σ the input's noise measured on the faces: a point at the band's edge, its
     input displaced by isotropic noise of σ an axis, reads √(band² + 2σ²) from the line on average
     (the two axes across it). ``'tangential'``: σ is the noise measured in the faces' planes, σ_t
-    (:func:`featdet.levers.faces.tangential_noise`, at most σ_n, the one along their normals), and
+    (:func:`featdet.levers.tangential.tangential_noise`, at most σ_n, the one along their normals), and
     the union applies only when σ_t ≥ σ_n / 2 (:data:`ISOTROPIC_SHARE`: the noise is nearer
     isotropic than normal-only; docs/method.md, twelfth pass).
     Returns the labels and ``resolved`` with α used = the share labelled."""

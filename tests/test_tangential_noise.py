@@ -3,7 +3,8 @@
 import numpy as np
 from scipy.spatial import cKDTree
 
-from featdet.levers.faces import SHORT_PAIR, _frame, closest_feet, disk_probability, short_pair_ratio, tangential_noise
+from featdet.levers.faces import _frame
+from featdet.levers.tangential import SHORT_PAIR, closest_feet, disk_probability, short_pair_ratio, tangential_noise
 
 
 def _lattice_plane(n=60, jitter=0.05, seed=0):
@@ -121,7 +122,8 @@ def test_too_short_rows_bound_nothing():
 def test_the_parts_counts_reduce_to_the_whole_clouds_bound():
     # A tiled run sums each core's short pairs and gathers its scales (tangential_counts with
     # ``count``) and its face heights: the reduction is the whole cloud's figure, exactly.
-    from featdet.levers.faces import face_heights, face_noise, noise_of_heights, tangential_bound, tangential_counts
+    from featdet.levers.faces import face_heights, face_noise, noise_of_heights
+    from featdet.levers.tangential import tangential_bound, tangential_counts
 
     rng = np.random.default_rng(4)
     pts = _lattice_plane(n=50, seed=4) + rng.normal(scale=0.2, size=(2500, 3))  # isotropic noise

@@ -8,6 +8,10 @@
   ``crease_neighbours``, ``crease_floor``, ``crease_corners``, ``smooth_residual``) and no lone feature
   (``feature_support``);
 - :mod:`.faces`: on filtered noisy clouds, the points moved onto whole faces (``denoise_faces``);
+- :mod:`.facelines`: the lines where two fitted faces meet, and a point's distance to them
+  (``face_edges``, ``crease_faces``);
+- :mod:`.tangential`: the noise in the faces' planes, read from the sampling's short pairs
+  (``face_edges='tangential'``);
 - :mod:`.slabs`: on noisy clouds the filter declines, thin walls' two faces as whole-region slabs
   (``declined_walls``);
 - :mod:`.face_creases`: on noise-free clouds, a crease's band from the line of two whole faces

@@ -45,7 +45,8 @@ import numpy as np
 from ..cloud import PointCloud
 from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, filter_iterations,
                               kth_distances, local_planes, neighbour_differences, scatter_every)
-from ..levers.faces import TangentialCounts, face_projected, noise_of_heights, tangential_counts
+from ..levers.faces import face_projected, noise_of_heights
+from ..levers.tangential import TangentialCounts, tangential_counts
 from ..levers.facelines import face_pair_distances
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
@@ -191,7 +192,7 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     :func:`featdet.stages.face_lines` (else None): each core point's distance to its row's
     face-pair line, from its tile's faces (8 bytes a point in the caller), σ_n the median of
     the heights of every core face point (gathered, as σ_r's differences) and σ_t from the
-    cores' short-pair counts summed (:func:`featdet.levers.faces.tangential_bound`): the
+    cores' short-pair counts summed (:func:`featdet.levers.tangential.tangential_bound`): the
     whole cloud's figures for the tiles' faces.
     """
     n = points.shape[0]
