@@ -95,8 +95,9 @@ def test_a_cylinder_with_few_edges_is_not_over_labelled(radius, height):
     assert featdet.score(det.labels != 0, c.feature)["f1"] > 0.6
     plain = featdet.detect(c.points, {"cut_separation": 0.0})
     if radius < 0.1:
-        # What the rule fixes (smooth_residual off: it drops the smooth side by itself too).
-        alone = featdet.detect(c.points, {"cut_separation": 0.0, "smooth_residual": 0.0})
+        # What the rule fixes (smooth_residual and crease_faces off: each drops the smooth side
+        # by itself too).
+        alone = featdet.detect(c.points, {"cut_separation": 0.0, "smooth_residual": 0.0, "crease_faces": False})
         assert np.count_nonzero(alone.labels) / c.points.shape[0] > 0.3
         assert np.count_nonzero(plain.labels) / c.points.shape[0] < 2 * c.feature.mean()
     else:

@@ -290,7 +290,7 @@ def test_filter_tiles_bring_the_face_lines_back_from_the_cluster(events):
     here = featdet.detect(pts, params, map_tiles=map)
     np.testing.assert_array_equal(labels, here.labels)
     assert t_noise == here.diagnostics["tangential_noise_spacings"] > 0
-    assert (here.labels != featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map).labels).any()
+    assert (here.labels != featdet.detect(pts, {"face_edges": "off", "tile_points": 2_000}, map_tiles=map).labels).any()
 
 
 def test_a_tiled_job_runs_its_tiles_as_cluster_tasks(c, events, medium):
