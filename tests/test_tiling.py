@@ -489,7 +489,7 @@ def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
     pts, _ = filtered_cloud
     untiled = featdet.detect(pts, {"face_edges": mode})
     tiled = featdet.detect(pts, {"face_edges": mode, "tile_points": 2_000}, map_tiles=map)
-    tiled_off = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled_off = featdet.detect(pts, {"face_edges": "off", "tile_points": 2_000}, map_tiles=map)
     assert tiled.feature.sum() > tiled_off.feature.sum()  # the lines added points (the gate passed)
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     t_tiled, t_untiled = (d.diagnostics["tangential_noise_spacings"] for d in (tiled, untiled))
