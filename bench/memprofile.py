@@ -6,6 +6,7 @@ on a local pool of ``--workers`` processes (so this process is the job's worker,
 tiles' memory is elsewhere, as on a Dask cluster), and prints this process's RSS over
 its steps: for each wrapped step, the RSS on entry, the peak during it (sampled every
 50 ms) and on exit, in MB (10⁶ bytes); then the whole run's peak (``VmHWM``).
+``--tile-points 0``: the untiled job (the whole pipeline in this process).
 """
 
 from __future__ import annotations
@@ -73,6 +74,12 @@ def main(argv=None) -> int:
     ap.add_argument("scene")
     ap.add_argument("--tile-points", type=int, default=2_000_000)
     ap.add_argument("--workers", type=int, default=1, help="tile processes (the pool)")
+    ap.add_argument("--warm", action="store_true",
+                    help="load the compiled kernels first (service.worker.warm_up, as a service worker starts): "
+                         "'idle' is then the worker's idle footprint, what service.memory estimates over")
+    ap.add_argument("--crease-steps", action="store_true",
+                    help="also the crease test's parts (crease_bands, the faces of crease_faces, supported_features)")
+    ap.add_argument("--params", default="{}", help="more detection params, JSON (e.g. '{\"crease_faces\": false}')")
     args = ap.parse_args(argv)
 
     import featdet.io
@@ -81,12 +88,22 @@ def main(argv=None) -> int:
     from featdet.tiling import process_map
     from service import worker
 
+    if args.warm:
+        worker.warm_up()
     idle = _rss()
     s = Sampler()
     s.wrap(featdet.io, "read_cloud")
     s.wrap(stats, "tiled_cloud_stats")
     for name in ("auto_cut", "lean_one_round", "creases", "thinned_band", "_reconcile_signs", "diagnostics_of"):
         s.wrap(run, name)
+    if args.crease_steps:
+        import featdet.levers.face_creases as fc
+        import featdet.stages as stages
+
+        for name in ("crease_bands", "face_line_features", "supported_features"):
+            s.wrap(stages, name)
+        for name in ("knn", "flatness_order", "grow_regions", "face_planes", "_join_loose", "narrow_faces"):
+            s.wrap(fc, name, f"  faces: {name}")
     s.wrap(featdet.io, "write_result_ply")
     s.wrap(featdet.io, "write_result")
     s.wrap(json, "dumps")
@@ -105,7 +122,7 @@ def main(argv=None) -> int:
     out = Path(tempfile.mkdtemp(prefix="featdet-memprofile-"))
     t = time.perf_counter()
     fmt = Path(args.scene).suffix.lstrip(".")
-    message = worker.run_pipeline(Path(args.scene), out / "result", {"tile_points": args.tile_points}, None,
+    message = worker.run_pipeline(Path(args.scene), out / "result", {**json.loads(args.params), "tile_points": args.tile_points}, None,
                                   lambda p, m: None, input_format=fmt, map_tiles=tiles)
     wall = time.perf_counter() - t
     print(message)

@@ -42,9 +42,10 @@ CHUNK = 1_000_000
 TARGET_MB = 2500.0
 
 
-def scene_path(n: int) -> Path:
-    """bench/out/scene_<n>.laz, written in chunks when absent."""
-    path = OUT / f"scene_{n}.laz"
+def scene_path(n: int, noise: float = 0.0) -> Path:
+    """bench/out/scene_<n>[_noise<noise>].laz, written in chunks when absent (``noise``: as
+    :func:`featdet.mesh.sample_mesh`'s, a fraction of the mesh's diagonal)."""
+    path = OUT / (f"scene_{n}.laz" if not noise else f"scene_{n}_noise{noise:g}.laz")
     if path.exists():
         return path
     import laspy
@@ -62,7 +63,7 @@ def scene_path(n: int) -> Path:
     with laspy.open(str(tmp), mode="w", header=header, do_compress=True) as writer:
         for i, start in enumerate(range(0, n, CHUNK)):
             m = min(CHUNK, n - start)
-            pts = fandisk(m, seed=1000 + i).points * 100 + shift
+            pts = fandisk(m, seed=1000 + i, noise=noise).points * 100 + shift
             rec = laspy.ScaleAwarePointRecord.zeros(m, header=header)
             rec.x, rec.y, rec.z = pts[:, 0], pts[:, 1], pts[:, 2]
             rng = np.random.default_rng(i)
@@ -280,7 +281,9 @@ NOTES = [
     "0.92 GB.",
     "- The workers declare `MEMORY=2.5e9` (`--memory-resource`, issue 15's budget, ~3/4 of their "
     "`--memory-limit` 3.3GB as the README advises; before: 100 GB, since the tiled estimate was 11.7 GB). "
-    "The job reserves its estimate (`service/memory.py`, `tiled_job_bytes`: 2.42 GB at 20M points), each "
+    "The job reserves its estimate (`service/memory.py`, `tiled_job_bytes`: 2.42 GB at 20M points then, "
+    "crease_faces off; with crease_faces on, the default since, 5.53 GB, which no 2.5 GB worker admits: "
+    "*The tiled job's memory model with crease_faces and face_edges*), each "
     "tile task its own (`tile_task_bytes`: ~1.8-1.9 GB for a 2M-point tile with its halo on this clean cloud, where one measured 0.74 GB); "
     "the job's worker has no room left for a tile, so the scheduler runs every tile on the other worker. "
     "On larger workers the job's worker takes tiles too (a seceded task keeps its reservation).",

@@ -52,6 +52,7 @@ from typing import Any
 # The detector's bounds on noise-grown balls, as ratios of radii, and the largest wide
 # balls it builds in one pass: the estimate must follow them, so it reads them.
 from featdet.detector import MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO
+from featdet.levers.face_creases import FACE_K, FACE_ROW_K
 from featdet.saliency import WIDE_SINGLE_ENTRIES
 
 MB = 1_000_000
@@ -206,17 +207,54 @@ class Estimate:
         return self.available is None or self.need <= self.available
 
 
-#: Tiled jobs (``tile_points``): bytes per point of the whole cloud that the job's own
-#: process holds besides its tiles (the coordinates, the statistics' per-point values, the
-#: tiles' results and the selection's and the writers' temporaries), measured with
-#: ``python bench/memprofile.py`` on the 20M-point LAZ scene (docs/benchmarks.md, *A LAZ
-#: scene on a Dask cluster*), rounded up; the most points a tile holds per core point
-#: (its halo: ~1.3 measured at 2M-point tiles); TILED_FIXED for the tiled job's constant
-#: part (a reader's chunk, a writer's block). TILED_PER_POINT includes the results of the
-#: few tiles in flight (2M-point tiles at 20M points: ~20 of the 100 bytes).
-TILED_PER_POINT = 100
+#: The most points a tile holds per core point (its halo: ~1.3 measured at 2M-point tiles).
 TILE_HALO_FACTOR = 1.5
-TILED_FIXED = 100 * MB
+#: Tiled jobs (``tile_points``): what the job's own process holds besides its tiles' runs, in
+#: bytes per point of the whole cloud (N) and per point of a tile (T = ``tile_points``, the most
+#: core points of a kd cell), counted from the arrays the code holds (featdet/tiling/run.py,
+#: featdet/levers/face_creases.py, featdet/kernels/neighbors.py) and checked against
+#: ``bench/memprofile.py`` (docs/benchmarks.md, *The tiled job's memory model with crease_faces
+#: and face_edges*). The run's results, held from the tiles to the writers:
+TILED_RESULTS_PER_POINT = (24  # the coordinates (float64, N x 3)
+                           + 24  # the normals used (float64, N x 3)
+                           + 8  # delta0 (float64; also the saliency the selection returns)
+                           + 4 + 1  # the boundary scores (float32) and flags (bool)
+                           + 1 + 1)  # the selection's feature flags and the crease test's (bool)
+#: ``crease_faces`` on a noise-free cloud (tiled: ``face_line_features`` with the run's TiledTree)
+#: runs in two phases, each counted as the results and what it holds at once. First the 17-NN
+#: rows of every point (int32 x 17), their query's int64 row ids, unique copy, coordinates and the
+#: cloud's cell keys (8 + 8 + 24 + 8), and the query of one box's rows (``_knn_per_tile``, k = 17):
+TILED_ROWS_PER_POINT = FACE_ROW_K * 4 + 8 + 8 + 24 + 8
+#: Then the 32-NN queries box by box (the rows freed): the faces' and ``narrow_faces``' face ids,
+#: the candidates and their groups by box, the window, the cloud's cell keys each query sorts
+#: (int64 each) and the on-a-face flags (bool), and one box's query (``_knn_per_tile``, k = 32).
+TILED_FACES_PER_POINT = 8 + 8 + 8 + 8 + 8 + 8 + 1
+
+
+def _knn_per_tile(k: int) -> float:
+    """Bytes a k-NN query of one box's rows holds per row (at most T of them;
+    ``kernels.neighbors._knn_rows_by_parts``): the result (int32 x k), the box's own (int32 x k)
+    and its cast through the part's int64 ids (int64 x k), the rows' unique ids, coordinates, box
+    ids, cell keys and cells (8 + 24 + 8 + 8 + 24); per point of the part (the box and MAX_RING
+    cells around it: at most TILE_HALO_FACTOR x T) its ids, coordinates, the grid's sorted copy,
+    order, keys and the slots (8 + 24 + 24 + 8 + 8 + 8)."""
+    return k * (4 + 4 + 8) + (8 + 24 + 8 + 8 + 24) + TILE_HALO_FACTOR * (8 + 24 + 24 + 8 + 8 + 8)
+
+
+#: The two phases' bytes per tile point (T): the 17-NN query's and the 32-NN query's.
+TILED_ROWS_PER_TILE_POINT = _knn_per_tile(FACE_ROW_K)
+TILED_PER_TILE_POINT = _knn_per_tile(FACE_K)
+#: While the tiles' results arrive (without ``crease_faces`` the peak: the crease test then asks
+#: the rows near the cut only, measured below this phase on Fandisk): the results, the kd cells'
+#: ids (int32), the halos' ids (int32) and normals (float32 x 3) for at most TILE_HALO_FACTOR - 1
+#: halo points a core point, and on a noisy cloud either the filtered copy of the points (float64
+#: x 3) with ``face_edges``' face-pair distances (float64; the filter ran) or the base-scale
+#: delta0 (float64; the gate declined), the larger counted.
+TILED_TILES_PER_POINT = TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12) + max(24 + 8, 8)
+#: The tiled job's constant part: the ridge test's chunked work on a noisy cloud (its 200K-row
+#: query chunks' 3x3 sums, ~0.25-0.32 GB measured whatever N), the numba runtime's and the
+#: pool's own, a reader's chunk, a writer's block.
+TILED_FIXED = 300 * MB
 #: The margin on the tiled job's own arrays: smaller than SAFETY, which covers the
 #: model's extrapolation from 200K-point clouds and the neighbour counts; these are
 #: fixed-size arrays per point, measured at the scale they apply to.
@@ -237,10 +275,19 @@ def tile_bytes(points: int, neighbours: float, wide: bool = False) -> int:
     return estimate_bytes(points, neighbours, 0, wide=wide)
 
 
-def tiled_job_bytes(points: int, data_bytes: int = 0, extra_per_point: float = 0.0) -> int:
-    """The estimated peak of a tiled job's own process without its tiles, in bytes:
-    the whole cloud's O(N) arrays (``TILED_PER_POINT``) and the process's step."""
-    return int(TILED_SAFETY * (TILED_FIXED + points * TILED_PER_POINT)
+def tiled_job_bytes(points: int, tile_points: int, data_bytes: int = 0, extra_per_point: float = 0.0,
+                    crease_faces: bool = True) -> int:
+    """The estimated peak of a tiled job's own process without its tiles, in bytes: the largest
+    of its phases (the tiles' results arriving, ``TILED_TILES_PER_POINT``; with ``crease_faces``
+    the whole cloud's 17-NN rows and the 32-NN queries box by box, ``tile_points`` rows each),
+    its constant part and the process's step."""
+    tile = min(max(int(tile_points), 0), points)
+    held = points * TILED_TILES_PER_POINT
+    if crease_faces:
+        rows = points * (TILED_RESULTS_PER_POINT + TILED_ROWS_PER_POINT) + tile * TILED_ROWS_PER_TILE_POINT
+        faces = points * (TILED_RESULTS_PER_POINT + TILED_FACES_PER_POINT) + tile * TILED_PER_TILE_POINT
+        held = max(held, rows, faces)
+    return int(TILED_SAFETY * (TILED_FIXED + held)
                + SAFETY * points * max(float(extra_per_point), 0.0) + 2 * data_bytes)
 
 
@@ -283,7 +330,8 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
         wide = has_wide_scale(parsed)
         one_tile = tile_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, wide)
         streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
-        need = tiled_job_bytes(points, 0 if streamed else data_bytes, extra_per_point)
+        faces = parsed.crease_faces and parsed.crease_band > 0  # face_line_features runs only then
+        need = tiled_job_bytes(points, tile, 0 if streamed else data_bytes, extra_per_point, faces)
         if not tiles_apart:
             need += one_tile
     else:

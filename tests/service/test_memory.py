@@ -111,7 +111,10 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     k = memory.expected_neighbours({})
     one_tile = memory.tile_bytes(int(memory.TILE_HALO_FACTOR * tile), k, memory.has_wide_scale({}))
     assert one_tile == memory.estimate_bytes(int(memory.TILE_HALO_FACTOR * tile), k, wide=True)
-    arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + n * memory.TILED_PER_POINT))
+    # Its own arrays: the largest phase (here crease_faces' rows of the whole cloud).
+    rows = n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_ROWS_PER_POINT) + tile * memory.TILED_ROWS_PER_TILE_POINT
+    arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + rows))
+    assert arrays == memory.tiled_job_bytes(n, tile)
     # In the job's process (the local executor): its arrays and one tile at a time.
     est = memory.estimate(n, params)
     assert est.need == arrays + one_tile and est.tile == one_tile
@@ -129,14 +132,81 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     assert memory.estimate(tile, params).tile == 0
 
 
-def test_the_tiled_estimate_is_near_the_measured_peak_of_issue_15s_scene():
-    # The 20M-point LAZ scene of bench/scene.py (tiles of 2M) on a cluster: the job's own
-    # process measured 1.97 GB over its idle footprint (bench/memprofile.py); its estimate
-    # is that within the margin, not the 4.5x of the untiled model (11.7 GB), and fits
-    # issue 15's 2.5 GB workers.
-    need = memory.estimate(20_000_000, {"tile_points": 2_000_000}, data_bytes=20_000_000 * 60,
-                           input_format="laz", tiles_apart=True).need
-    assert 1.97e9 <= need <= 2.5e9
+#: Peaks of the tiled job's own process over its idle footprint (``VmHWM`` less the RSS after
+#: ``service.worker.warm_up``), MB, measured with ``bench/memprofile.py SCENE --tile-points T
+#: --workers 2 --warm`` (the tiles on a local pool) on bench/scene.py's clean Fandisk LAZ scenes,
+#: 2026-12-25 (docs/benchmarks.md, *The tiled job's memory model with crease_faces and
+#: face_edges*): (N, T, params, MB).
+TILED_MEASURED = [
+    (200_000, 100_000, {}, 158),
+    (1_000_000, 500_000, {}, 573),
+    (2_000_000, 1_000_000, {}, 1062),
+    (4_000_000, 1_000_000, {}, 1276),
+    (4_000_000, 2_000_000, {}, 2045),
+    (4_000_000, 2_000_000, {"crease_faces": False}, 588),
+]
+#: How far above a measured peak the estimate may be: the constant part is sized for a noisy
+#: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy, neither held on a clean
+#: cloud; they weigh most on small clouds (not bounded below 1M points) and without crease_faces.
+TILED_MARGIN = 1.6
+
+
+@pytest.mark.parametrize("n,tile,params,measured_mb", TILED_MEASURED)
+def test_the_tiled_estimate_bounds_the_measured_peaks(n, tile, params, measured_mb):
+    # The job's own process (tiles_apart: a cluster's, the tiles elsewhere), its LAZ streamed.
+    need = memory.estimate(n, {"tile_points": tile, **params}, data_bytes=n * 60, input_format="laz",
+                           tiles_apart=True).need
+    assert need >= measured_mb * memory.MB
+    if n >= 1_000_000:
+        assert need <= TILED_MARGIN * measured_mb * memory.MB
+
+
+def test_the_tiled_estimate_follows_crease_faces():
+    n, tile = 20_000_000, 2_000_000
+    on = memory.estimate(n, {"tile_points": tile}, tiles_apart=True).need
+    off = memory.estimate(n, {"tile_points": tile, "crease_faces": False}, tiles_apart=True).need
+    # Without the faces only the tiles' phase is left: no rows of the whole cloud, no box queries.
+    assert off == memory.tiled_job_bytes(n, tile, crease_faces=False) == int(
+        memory.TILED_SAFETY * (memory.TILED_FIXED + n * memory.TILED_TILES_PER_POINT))
+    assert off < on == memory.tiled_job_bytes(n, tile)
+    # crease_faces runs only with a crease band: crease_band 0 holds no face arrays either.
+    assert memory.estimate(n, {"tile_points": tile, "crease_band": 0}, tiles_apart=True).need == off
+
+
+def test_the_tiled_terms_are_the_arrays_the_run_holds():
+    import numpy as np
+
+    import featdet
+    from featdet import synthetic
+    from featdet.levers import face_creases
+    from featdet.neighbors import knn
+
+    pts = synthetic.cube(3000, seed=1).points
+    det = featdet.detect(pts, {"tile_points": 1000}, map_tiles=map)
+    n = pts.shape[0]
+    # The results the run holds from the tiles to the writers: the coordinates, the normals,
+    # delta0 (float64 until the end, the saliency after), the boundary's scores and flags and
+    # two feature masks (the selection's and the crease test's).
+    per_point = (pts.astype(np.float64).nbytes + det.normals.nbytes + n * np.dtype(np.float64).itemsize
+                 + det.boundary_score.nbytes + det.boundary.nbytes + 2 * det.feature.nbytes) / n
+    assert memory.TILED_RESULTS_PER_POINT == per_point
+    # crease_faces' rows of the whole cloud: FACE_ROW_K neighbours of the k-NN's id type, and
+    # the 32-NN query's rows of a box: FACE_K of them.
+    rows = knn(pts, face_creases.FACE_ROW_K)
+    assert rows.shape == (n, memory.FACE_ROW_K) and memory.FACE_K == face_creases.FACE_K
+    assert memory.TILED_ROWS_PER_POINT >= rows.nbytes / n
+    near = knn(pts, face_creases.FACE_K, rows=np.arange(n))
+    assert memory.TILED_PER_TILE_POINT >= 2 * near.nbytes / n  # the result and the box's own
+    assert memory.TILED_ROWS_PER_TILE_POINT < memory.TILED_PER_TILE_POINT
+    # The phases: the largest is held (here the rows at 20M points in 2M-point tiles).
+    n, tile = 20_000_000, 2_000_000
+    phases = [n * memory.TILED_TILES_PER_POINT,
+              n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_ROWS_PER_POINT) + tile * memory.TILED_ROWS_PER_TILE_POINT,
+              n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_FACES_PER_POINT) + tile * memory.TILED_PER_TILE_POINT]
+    assert memory.tiled_job_bytes(n, tile) == int(memory.TILED_SAFETY * (memory.TILED_FIXED + max(phases)))
+    # A larger tile costs more (one kd cell's query); a tile above the cloud counts as it.
+    assert memory.tiled_job_bytes(10**6, 500_000) < memory.tiled_job_bytes(10**6, 10**6) == \
+        memory.tiled_job_bytes(10**6, 2 * 10**6)
 
 
 def test_a_tile_task_reserves_its_own_points_estimate():
