@@ -122,7 +122,8 @@ def main(argv=None) -> int:
     out = Path(tempfile.mkdtemp(prefix="featdet-memprofile-"))
     t = time.perf_counter()
     fmt = Path(args.scene).suffix.lstrip(".")
-    message = worker.run_pipeline(Path(args.scene), out / "result", {**json.loads(args.params), "tile_points": args.tile_points}, None,
+    params = {**json.loads(args.params), "tile_points": args.tile_points}
+    message = worker.run_pipeline(Path(args.scene), out / "result", params, None,
                                   lambda p, m: None, input_format=fmt, map_tiles=tiles)
     wall = time.perf_counter() - t
     print(message)

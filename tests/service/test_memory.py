@@ -144,6 +144,8 @@ TILED_MEASURED = [
     (4_000_000, 1_000_000, {}, 1276),
     (4_000_000, 2_000_000, {}, 2045),
     (4_000_000, 2_000_000, {"crease_faces": False}, 588),
+    (20_000_000, 2_000_000, {}, 4345),  # issue 15's scene: above its 2.5 GB workers
+    (20_000_000, 2_000_000, {"crease_faces": False}, 1771),
 ]
 #: How far above a measured peak the estimate may be: the constant part is sized for a noisy
 #: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy, neither held on a clean
@@ -201,7 +203,8 @@ def test_the_tiled_terms_are_the_arrays_the_run_holds():
     # The phases: the largest is held (here the rows at 20M points in 2M-point tiles).
     n, tile = 20_000_000, 2_000_000
     phases = [n * memory.TILED_TILES_PER_POINT,
-              n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_ROWS_PER_POINT) + tile * memory.TILED_ROWS_PER_TILE_POINT,
+              n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_ROWS_PER_POINT)
+              + tile * memory.TILED_ROWS_PER_TILE_POINT,
               n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_FACES_PER_POINT) + tile * memory.TILED_PER_TILE_POINT]
     assert memory.tiled_job_bytes(n, tile) == int(memory.TILED_SAFETY * (memory.TILED_FIXED + max(phases)))
     # A larger tile costs more (one kd cell's query); a tile above the cloud counts as it.
