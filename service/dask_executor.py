@@ -56,7 +56,7 @@ from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from . import files
+from . import files, memory
 from .executor import ExecutorStats
 from .recovery import requeue_or_fail
 from .supervisor import FinishedHook, Supervised
@@ -351,8 +351,8 @@ class DaskExecutor(Supervised):
         if offered:
             if need > max(offered):
                 self._refuse(job, f"The job would need about {need / 1e6:,.0f} MB of memory, more than any "
-                             f"Dask worker offers (largest MEMORY resource: {max(offered) / 1e6:,.0f} MB); send "
-                             "a smaller cloud or a smaller radius, or start a worker with more memory.")
+                             f"Dask worker offers (largest MEMORY resource: {max(offered) / 1e6:,.0f} MB); "
+                             f"{memory.remedy(job.params)}, or start a worker with more memory.")
                 return
             resources = {MEMORY: max(need, 1)}
         key = f"featdet-{job.job_id}-{uuid.uuid4().hex[:8]}"

@@ -340,6 +340,21 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
     return Estimate(points, k, need, available, source, one_tile)
 
 
+def remedy(params: dict[str, Any] | None, points: int | None = None) -> str:
+    """A refusal's advice: what lowers this job's estimate (``points`` None: unknown, a job with
+    ``tile_points`` counted as tiled)."""
+    parsed = _parsed(params)
+    tiled = bool(parsed.tile_points) and (points is None or points > parsed.tile_points)
+    if not tiled:
+        return ("send a smaller cloud or a smaller radius, or set tile_points (the memory is then "
+                "bounded by the tile and the whole cloud's per-point arrays)")
+    if parsed.crease_faces and parsed.crease_band > 0:
+        return (f"send a smaller cloud, or set crease_faces to false: a tiled job's own process holds "
+                f"crease_faces' rows of the whole cloud (about {TILED_RESULTS_PER_POINT + TILED_ROWS_PER_POINT} "
+                "bytes a point)")
+    return "send a smaller cloud or a smaller tile_points"
+
+
 def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
           data_bytes: int = 0, radius_spacings: float | None = None,
           memory_budget_mb: float = 0.0, extra_per_point: float = 0.0,
@@ -353,7 +368,7 @@ def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float =
         raise MemoryLimitError(
             f"The job would need about {est.need / MB:,.0f} MB of memory ({points:,} points, "
             f"about {est.neighbours:,.0f} neighbours per point) but only {est.available / MB:,.0f} MB "
-            f"are {est.source}; send a smaller cloud or a smaller radius.",
+            f"are {est.source}; {remedy(params, points)}.",
             est.need, est.available,
         )
     return est

@@ -80,8 +80,8 @@ def check_declared(path, ext: str, params: dict[str, Any], settings, max_job_byt
             if limit is not None and need > limit:
                 raise ProblemError(413, BASE + "cloud-too-large",
                                    f"The job would need about {need / memory.MB:,.0f} MB of memory ({n:,} "
-                                   f"points) but only {limit / memory.MB:,.0f} MB are {what}; send a smaller "
-                                   "cloud or a smaller radius.", field="file")
+                                   f"points) but only {limit / memory.MB:,.0f} MB are {what}; "
+                                   f"{memory.remedy(params, n)}.", field="file")
         return n
     try:
         memory.check(n, params, settings.max_job_memory_mb, data_bytes=declared.data_bytes,

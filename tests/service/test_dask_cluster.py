@@ -235,7 +235,7 @@ def test_memory_admission_uses_the_workers_memory_resource(c, server, medium, tm
     too_big = {"radius": 10}  # about 2.4 GB for this cloud: more than a worker's MEMORY
     r = submit(c, medium, params=too_big)
     assert_problem(r, 413, "cloud-too-large", field="file")
-    assert "MEMORY" in r.json()["detail"]
+    assert "MEMORY" in r.json()["detail"] and "set tile_points" in r.json()["detail"]  # what would fit
     # A text cloud declares nothing: the service finds out before handing it to Dask.
     xyz = tmp_path / "cloud.xyz"
     from featdet.io import read_cloud
@@ -244,6 +244,7 @@ def test_memory_admission_uses_the_workers_memory_resource(c, server, medium, tm
     job = submit(c, xyz, params=too_big).json()["jobID"]
     info = wait_for(c, job, timeout=WAIT_S)
     assert info["status"] == "failed" and "more than any Dask worker offers" in info["message"], info
+    assert "set tile_points" in info["message"]
     assert info["worker"] is None  # it never reached one
 
 

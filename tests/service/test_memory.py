@@ -272,3 +272,22 @@ def test_a_process_step_adds_its_bytes_per_point_to_the_estimate():
     base = memory.estimate_bytes(n, k)
     assert memory.estimate_bytes(n, k, extra_per_point=seg) - base == pytest.approx(memory.SAFETY * n * seg, rel=1e-6)
     assert set(PROCESSES) >= {"featdet-detect", "featdet-segment", "featdet-lines"}
+
+
+def test_a_refusal_names_what_lowers_the_estimate(monkeypatch):
+    monkeypatch.setattr(memory, "available_bytes", lambda *caps: (100 * memory.MB, "allowed per job (X)"))
+    with pytest.raises(memory.MemoryLimitError) as untiled:
+        memory.check(10_000_000, {}, 100)
+    assert "set tile_points" in str(untiled.value)
+    # Tiled with the defaults: crease_faces' whole-cloud rows are what holds the memory.
+    with pytest.raises(memory.MemoryLimitError) as tiled:
+        memory.check(10_000_000, {"tile_points": 1_000_000}, 100)
+    assert "set crease_faces to false" in str(tiled.value)
+    need = {on: memory.estimate(10_000_000, {"tile_points": 1_000_000, "crease_faces": on}, tiles_apart=True).need
+            for on in (True, False)}
+    assert need[False] < need[True]  # the advice lowers the estimate
+    with pytest.raises(memory.MemoryLimitError) as plain:
+        memory.check(10_000_000, {"tile_points": 1_000_000, "crease_faces": False}, 100)
+    assert "a smaller tile_points" in str(plain.value)
+    # A cloud below its tile_points is not tiled: the untiled advice.
+    assert "set tile_points" in memory.remedy({"tile_points": 1_000_000}, 500_000)
