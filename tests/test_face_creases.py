@@ -307,9 +307,12 @@ def test_seed_order_kernel_equals_lexsort_with_ties():
 
     rng = np.random.default_rng(4)
     pts = rng.integers(0, 4, size=(3_000, 3)).astype(np.float64)
-    key = rng.integers(0, 6, size=3_000).astype(np.int64)
-    np.testing.assert_array_equal(faces._kernels().key_position_order(key, pts),
-                                  np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0], -key)))
+    pts[rng.random(3_000) < 0.1] *= -1.0  # -0.0 ties 0.0, as in lexsort
+    narrow = rng.integers(-3, 3, size=3_000).astype(np.int64)  # few values: the counting sort
+    wide = rng.choice(np.array([-2**50, 7, 2**45]), size=3_000)  # a wide span: the merge sort
+    for key in (narrow, wide):
+        np.testing.assert_array_equal(faces._kernels().key_position_order(key, pts),
+                                      np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0], -key)))
 
 
 @needs_numba

@@ -95,69 +95,77 @@ def row_agreement(normals, rows, width, out):
         out[i] = s / width
 
 
-@njit(inline="always", **_JIT)
-def _before(a, b, points):
-    """Whether point a lies before point b by position: x, then y, then z (ties: False)."""
-    for d in range(3):
-        if points[a, d] != points[b, d]:
-            return points[a, d] < points[b, d]
-    return False
-
-
-@njit(inline="always", **_JIT)
-def _merge_sort(src, dst, lo, n, points):
-    """Stable bottom-up merge sort of the ids src[lo:lo + n] by :func:`_before` (``dst``: scratch
-    of the same size as ``src``); returns whether the sorted run ended in ``dst``."""
-    swapped = False
-    run = 1
-    while run < n:
-        for a in range(lo, lo + n, 2 * run):
-            mid = min(a + run, lo + n)
-            hi = min(a + 2 * run, lo + n)
-            i, j, t = a, mid, a
-            if mid >= hi or not _before(src[mid], src[mid - 1], points):
-                for s in range(a, hi):  # already in order: copy
-                    dst[s] = src[s]
-                continue
-            while i < mid and j < hi:
-                if _before(src[j], src[i], points):
-                    dst[t] = src[j]
-                    j += 1
-                else:
-                    dst[t] = src[i]
-                    i += 1
-                t += 1
-            while i < mid:
-                dst[t] = src[i]
-                i += 1
-                t += 1
-            while j < hi:
-                dst[t] = src[j]
-                j += 1
-                t += 1
-        src, dst = dst, src
-        swapped = not swapped
-        run *= 2
-    return swapped
-
-
 @njit(**_JIT)
 def key_position_order(key, points):
     """``np.lexsort((z, y, x, -key))`` of int64 ``key`` (N,) and ``points`` (N, 3): a stable sort by
-    descending key, then each run of equal keys by position (stable: a stable sort has one result)."""
+    descending key, then each run of equal keys by x, each run of equal (key, x) by y, then by z.
+
+    Each run's coordinates are gathered into a contiguous buffer before its sort: a plane's run
+    holds most of the cloud, and comparing ``points[order[i]]`` rows scattered over it misses the
+    cache at every step (stable sorts throughout: a stable sort has one result)."""
     n = key.size
-    order = np.argsort(-key, kind="mergesort")
-    other = np.empty(n, dtype=np.int64)
-    lo = 0
-    while lo < n:
-        hi = lo + 1
-        while hi < n and key[order[hi]] == key[order[lo]]:
-            hi += 1
-        if hi - lo > 1:
-            if _merge_sort(order, other, lo, hi - lo, points):
+    order = _descending_key_order(key)
+    start = np.zeros(n + 1, dtype=np.bool_)  # start[t]: order[t] begins a run of equal (key, ...)
+    start[0] = True
+    start[n] = True
+    multi = False
+    for t in range(1, n):
+        if key[order[t]] != key[order[t - 1]]:
+            start[t] = True
+        else:
+            multi = True
+    buf = np.empty(n)
+    ids = np.empty(n, dtype=np.int64)
+    for d in range(3):
+        if not multi:
+            break
+        multi = False
+        lo = 0
+        while lo < n:
+            hi = lo + 1
+            while not start[hi]:
+                hi += 1
+            if hi - lo > 1:
                 for t in range(lo, hi):
-                    order[t] = other[t]
-        lo = hi
+                    buf[t] = points[order[t], d]
+                    ids[t] = order[t]
+                perm = np.argsort(buf[lo:hi], kind="mergesort")
+                for t in range(hi - lo):
+                    order[lo + t] = ids[lo + perm[t]]
+                prev = buf[lo + perm[0]]
+                for t in range(1, hi - lo):
+                    v = buf[lo + perm[t]]
+                    if v != prev:
+                        start[lo + t] = True
+                    else:
+                        multi = True
+                    prev = v
+            lo = hi
+    return order
+
+
+@njit(**_JIT)
+def _descending_key_order(key):
+    """``np.argsort(-key, kind="stable")`` of int64 ``key``: a counting sort when the keys span
+    few values (the flatness keys: 2**20 + 1 at most), else a merge sort."""
+    n = key.size
+    if n == 0:
+        return np.empty(0, dtype=np.int64)
+    kmin = key.min()
+    kmax = key.max()
+    span = kmax - kmin + 1
+    if span <= 0 or span > 4 * n + 2**21:  # (span <= 0: overflow)
+        return np.argsort(-key, kind="mergesort")
+    count = np.zeros(span + 1, dtype=np.int64)
+    for i in range(n):
+        count[kmax - key[i] + 1] += 1
+    for b in range(1, span + 1):
+        count[b] += count[b - 1]
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        b = kmax - key[i]
+        order[count[b]] = i
+        count[b] += 1
     return order
 
 
