@@ -201,13 +201,13 @@ def test_knn_grid_bands_equal_the_reference_insertion(cloud):
         g_ = grid._grid_for_knn(pts, target or max(grid.KNN_OCCUPANCY, k / 2.0))
         n = len(pts)
         rows = {}
-        for nbands in (0, 1, kn.KNN_BANDS):
+        for nbands in (0, 1, kn.KNN_BANDS, kn.knn_bands(k)):
             out, todo = np.empty((n, k), np.int32), np.empty(n, np.bool_)
             kn.knn_grid(g_.sp, g_.order, g_.ukeys, g_.cstart, g_.dims, g_.h, k, out, np.empty((1, 1)), False,
                         todo, kn._ALL_ROWS, ring0, nbands)
             assert not todo.any()
             rows[nbands] = out
-        assert np.array_equal(rows[0], rows[1]) and np.array_equal(rows[0], rows[kn.KNN_BANDS])
+        assert all(np.array_equal(rows[0], r) for r in rows.values())
         d = np.linalg.norm(pts[:300, None, :] - pts[None, :, :], axis=2)
         np.testing.assert_allclose(np.take_along_axis(d, rows[0][:300].astype(np.int64), 1),
                                    np.sort(d, axis=1)[:, :k], rtol=1e-12, atol=1e-12)

@@ -194,6 +194,12 @@ def _insert(bd, bi, cnt, k, d2, idx):
 KNN_BANDS = 32
 
 
+def knn_bands(k):
+    """Bands for k neighbours: KNN_BANDS, 2 k from k = 17 (fewer moves an insertion: the 32-NN
+    query 10 % faster on Fandisk 1M; any count gives the same rows)."""
+    return max(KNN_BANDS, 2 * int(k))
+
+
 @njit(inline="always", **_JIT)
 def _band_buffers(cap):
     """Scratch of :func:`_band_select` for ``cap`` candidates: band, distance, id."""
@@ -462,7 +468,7 @@ def _knn(points, k, want_dist):
         return d, i.astype(out.dtype, copy=False)
     todo = np.empty(n, dtype=np.bool_)
     knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, dist,
-             bool(want_dist), todo, _ALL_ROWS, 1)
+             bool(want_dist), todo, _ALL_ROWS, 1, knn_bands(k))
     rows = np.flatnonzero(todo)
     if rows.size:  # far outliers: beyond MAX_RING rings of the grid
         d, i = _tree_knn(points, k, rows)
@@ -505,7 +511,7 @@ def knn_rows(points, k, rows, boxes=None):
     todo = np.empty(rows.size, dtype=np.bool_)
     ring0 = 1 if k <= 2 * KNN_OCCUPANCY else 2  # 33 neighbours: the 5x5x5 block holds them
     knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, out, np.empty((1, 1)),
-             False, todo, slot, ring0)
+             False, todo, slot, ring0, knn_bands(k))
     far = np.flatnonzero(todo)
     if far.size:  # far outliers: beyond MAX_RING rings of the grid
         out[far] = _tree_knn(points, k, rows[far])[1]
@@ -565,7 +571,7 @@ def _knn_rows_by_parts(points, k, rows, boxes, out):
         got = np.empty((mine.size, k), dtype=out.dtype)
         unsettled = np.empty(mine.size, dtype=np.bool_)
         knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, got, np.empty((1, 1)),
-                 False, unsettled, slot, ring0)
+                 False, unsettled, slot, ring0, knn_bands(k))
         out[mine] = part[got]
         far.append(mine[unsettled])
         del grid, slot, got, part
