@@ -45,7 +45,7 @@ import numpy as np
 from ..neighbors import knn
 from ..normals import covariance_normals
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
-from .facelines import FACE_PRESENCE, _pair_lines, face_line_distance, row_faces, surface_feet
+from .facelines import FACE_PRESENCE, _pair_lines, coordinate_scale, face_line_distance, row_faces, surface_feet
 from .faces import FACE_SIGN, face_planes, flatness_order, grow_regions, nearest_row_face
 
 #: Neighbours of the rows the regions grow over (the point itself included): the face
@@ -291,13 +291,15 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
     if tiled:
         del rows  # memory: the 32-NN rows come one cell's points at a time
     out = feature
+    scale = coordinate_scale(points, cen, spacing)  # once, not a pass over the cloud a chunk
     # Tiled: one query per cell (each query scans the whole cloud's cell keys once), a cell's rows at a time.
     for group in (_box_groups(points, cand, tree.boxes) if tiled else [cand]):
         near = knn(points, FACE_K, tree, rows=group) if tiled else rows
         for s in range(0, group.size, FACE_CHUNK):
             ids = group[s : s + FACE_CHUNK]
             rows32 = near[s : s + FACE_CHUNK] if tiled else rows[ids]
-            edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band)
+            edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band,
+                                                scale=scale)
             flat = None
             if smooth:  # asked only of the features with no edge (a row with one has a sharp pair)
                 flat = np.zeros(ids.size, dtype=bool)

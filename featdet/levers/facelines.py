@@ -203,7 +203,8 @@ def _pair_lines(x, fa, fb, cen, frm, coef):
 
 def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
                        coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float,
-                       presence: float = FACE_PRESENCE, band: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+                       presence: float = FACE_PRESENCE, band: float = np.inf,
+                       scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Distance of each query point to the nearest edge of two faces present in its row.
 
     Parameters
@@ -222,6 +223,9 @@ def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarr
     band : float
         The length the caller compares ``distance`` with (numba backend: a row whose distance lies
         within round-off of it takes the NumPy path's, so that comparison is the same on both).
+    scale : float, optional
+        :func:`coordinate_scale` of these arguments (numba backend; computed when omitted: a caller
+        that asks chunk by chunk passes it, a pass over the whole cloud each).
 
     Returns
     -------
@@ -232,11 +236,20 @@ def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarr
         Distance to the nearest such line (a length; inf where there is none).
     """
     if _backend.use_numba() and centroids.shape[0] >= 2 and len(ids) > 0:
-        return _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows, spacing, presence, band)
+        if scale is None:
+            scale = coordinate_scale(points, centroids, spacing)
+        return _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows, spacing, presence, band,
+                                         scale)
     return face_line_distance_numpy(points, face, centroids, frames, coefs, ids, rows, spacing, presence)
 
 
-def _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows, spacing, presence, band):
+def coordinate_scale(points: np.ndarray, centroids: np.ndarray, spacing: float) -> float:
+    """The length the kernel's round-off margins scale with: the largest |coordinate| of ``points``
+    (N, 3) and ``centroids`` (F, 3), at least ``spacing``."""
+    return max(float(np.abs(points).max()), float(np.abs(centroids).max()), spacing)
+
+
+def _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows, spacing, presence, band, scale):
     """:func:`face_line_distance` by the compiled kernel; its unsure rows by the NumPy path."""
     from ..kernels import facelines as kernels
 
@@ -246,7 +259,6 @@ def _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows,
     edge = np.empty(m, dtype=bool)
     distance = np.empty(m)
     unsure = np.empty(m, dtype=bool)
-    scale = max(float(np.abs(points).max()), float(np.abs(centroids).max()), spacing)
     kernels.line_rows(points, np.ascontiguousarray(face, dtype=np.int64), np.ascontiguousarray(centroids, dtype=np.float64),
                       np.ascontiguousarray(frames, dtype=np.float64), np.ascontiguousarray(coefs, dtype=np.float64),
                       ids, np.ascontiguousarray(rows, dtype=np.int64), float(presence * spacing),
