@@ -292,6 +292,7 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
         del rows  # memory: the 32-NN rows come one cell's points at a time
     out = feature
     scale = coordinate_scale(points, cen, spacing)  # once, not a pass over the cloud a chunk
+    asked = []  # smooth: the rows to test, in batches (_clear_smooth)
     # Tiled: one query per cell (each query scans the whole cloud's cell keys once), a cell's rows at a time.
     for group in (_box_groups(points, cand, tree.boxes) if tiled else [cand]):
         near = knn(points, FACE_K, tree, rows=group) if tiled else rows
@@ -300,13 +301,26 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
             rows32 = near[s : s + FACE_CHUNK] if tiled else rows[ids]
             edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band,
                                                 scale=scale)
-            flat = None
             if smooth:  # asked only of the features with no edge (a row with one has a sharp pair)
-                flat = np.zeros(ids.size, dtype=bool)
                 rest = np.flatnonzero(~edge & out[ids])
-                flat[rest] = smooth_rows(points, *first, ids[rest], rows32[rest], spacing)
-            out = face_line_labels(out, window, ids, edge, distance, band, flat)
+                asked.append((ids[rest], rows32[rest]))
+            out = face_line_labels(out, window, ids, edge, distance, band)
+            if sum(a[0].size for a in asked) >= FACE_CHUNK:
+                out = _clear_smooth(out, points, first, asked, spacing)
         del near
+    return _clear_smooth(out, points, first, asked, spacing)
+
+
+def _clear_smooth(out, points, first, asked, spacing):
+    """``out`` (N,) with the points of ``asked`` [(ids (M,), rows (M, K))] whose rows are smooth
+    (:func:`smooth_rows` on the faces ``first``) no feature, in one call for several chunks' rows (its
+    NumPy steps cost by the call more than by the row: ~750 rows at 1M points); ``asked`` emptied.
+    Each chunk's labels touch its own points only, so deciding them later gives the same labels."""
+    if sum(a[0].size for a in asked):
+        ids = np.concatenate([a[0] for a in asked])
+        out = out.copy()
+        out[ids[smooth_rows(points, *first, ids, np.concatenate([a[1] for a in asked]), spacing)]] = False
+    asked.clear()
     return out
 
 
