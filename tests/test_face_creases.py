@@ -205,6 +205,45 @@ def test_smooth_rows_agree_with_reference(make, some):
     assert got.any() == some
 
 
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_face_line_features_same_labels_in_any_chunks(monkeypatch, backend):
+    """The smooth test asked for several chunks' rows at once (_clear_smooth) gives the labels of one
+    chunk: a cylinder's strips (smooth rows) and a cube's edges (lines), in chunks of 50K, 997 and 400."""
+    from featdet.levers import face_creases as fc
+
+    if backend == "numba":
+        pytest.importorskip("numba")
+    monkeypatch.setattr(featdet._backend, "BACKEND", backend)
+    for c in (synthetic.cylinder(6_000, seed=4), synthetic.cube(6_000, seed=2)):
+        pts = c.points
+        normals = covariance_normals(pts, knn(pts, 11))
+        feature = np.zeros(pts.shape[0], dtype=bool)
+        feature[::2] = True
+        window = np.arange(0, pts.shape[0], 3)
+        got = {}
+        for chunk in (50_000, 997, 400):
+            monkeypatch.setattr(fc, "FACE_CHUNK", chunk)
+            got[chunk] = fc.face_line_features(pts, normals, feature, window, 0.6 * c.spacing, c.spacing,
+                                               smooth=True, narrow=True)
+        assert (got[50_000] != feature).any()  # the test decides something
+        assert all(np.array_equal(got[50_000], g) for g in got.values())
+
+
+def test_face_line_features_with_no_face_keeps_the_labels():
+    """Normals at random: no region grows to a face; the labels come back as they were (both backends)."""
+    from featdet.levers import face_creases as fc
+
+    rng = np.random.default_rng(1)
+    pts = rng.random((400, 3))
+    normals = rng.normal(size=(400, 3))
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    assert fc.noise_free_faces(pts, normals, knn(pts, FACE_K), 0.01, FACE_ROW_K)[1].shape[0] == 0
+    feature = np.zeros(400, dtype=bool)
+    feature[:50] = True
+    out = fc.face_line_features(pts, normals, feature, np.arange(400), 0.02, 0.01, smooth=True)
+    np.testing.assert_array_equal(out, feature)
+
 def test_smooth_faces_drop_a_shallow_crease_keep_a_sharp_wedge():
     # Normals turning by 20 degrees (dihedral 160): no sharp edge by the dihedral rule; the local rules
     # label the crease, the faces see two faces meeting at < 30 degrees and drop it. A 20-degree wedge

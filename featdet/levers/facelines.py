@@ -245,8 +245,8 @@ def face_line_distance(points: np.ndarray, face: np.ndarray, centroids: np.ndarr
 
 def coordinate_scale(points: np.ndarray, centroids: np.ndarray, spacing: float) -> float:
     """The length the kernel's round-off margins scale with: the largest |coordinate| of ``points``
-    (N, 3) and ``centroids`` (F, 3), at least ``spacing``."""
-    return max(float(np.abs(points).max()), float(np.abs(centroids).max()), spacing)
+    (N, 3) and ``centroids`` (F, 3; none: a cloud with no face), at least ``spacing``."""
+    return max(float(np.abs(points).max(initial=0.0)), float(np.abs(centroids).max(initial=0.0)), spacing)
 
 
 def _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows, spacing, presence, band, scale):
