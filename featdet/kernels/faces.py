@@ -151,8 +151,10 @@ def _descending_key_order(key):
     n = key.size
     if n == 0:
         return np.empty(0, dtype=np.int64)
-    kmin = key.min()
-    kmax = key.max()
+    kmin = kmax = key[0]
+    for i in range(1, n):  # (not key.min(): an ndarray method loads Numba's registries with the kernel)
+        kmin = min(kmin, key[i])
+        kmax = max(kmax, key[i])
     span = kmax - kmin + 1
     if span <= 0 or span > 4 * n + 2**21:  # (span <= 0: overflow)
         return np.argsort(-key, kind="mergesort")

@@ -1,3 +1,4 @@
+# Long file: the grid k-NN kernels (whole cloud, chosen rows, rows by parts) share the grid, the band shortlist and the ring search; each keeps SciPy's KD-tree as its reference
 """Radius balls, k nearest neighbours and the mean spacing (behind featdet.neighbors).
 
 k-nearest queries grow the block ring by ring until the k-th distance is covered, up
