@@ -319,6 +319,27 @@ def test_knn_rows_by_boxes_are_the_whole_grids_bit_for_bit(k):
     assert got.dtype == want.dtype and np.array_equal(got, want)
 
 
+@pytest.mark.parametrize("k", [17, 32])
+def test_knn_rows_by_boxes_in_chunks_are_the_whole_grids(k, monkeypatch):
+    # A tiled run's 17-NN rows of every point (int32 ids, ascending: no int64 or unique copy)
+    # and rows in any order: the box test a chunk of queries at a time and the cloud ids
+    # gathered a block at a time (small chunks here: many of each) give the whole grid's rows.
+    pytest.importorskip("numba")
+    from featdet.kernels import neighbors as kn
+
+    pts = np.round(fandisk(40_000, seed=5).points * 400.0) / 400.0
+    pts = np.r_[pts, pts[:500], [[50.0, 50.0, 50.0]]]
+    boxes = [(lo, hi) for _, lo, hi in kd_cells(pts, 5000)]
+    every = kn.knn_rows(pts, k, np.arange(pts.shape[0]))  # the whole grid's
+    shuffled = np.random.default_rng(k).permutation(pts.shape[0])[:6000]
+    want = kn.knn_rows(pts, k, shuffled)
+    monkeypatch.setattr(kn, "BOX_TEST_CHUNK", 777)
+    monkeypatch.setattr(kn, "GATHER_ROWS", 100)
+    got = kn.knn_rows(pts, k, np.arange(pts.shape[0], dtype=np.int32), boxes)
+    assert got.dtype == every.dtype and np.array_equal(got, every)
+    assert np.array_equal(kn.knn_rows(pts, k, shuffled, boxes), want)
+
+
 def _lattice_cloud(seed):
     # Coordinates on a coarse lattice (many equal distances), duplicates, rows listed twice.
     pts = np.round(fandisk(40_000, seed=seed).points * 400.0) / 400.0

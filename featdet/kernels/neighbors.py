@@ -151,21 +151,34 @@ def radius_parts(points, radius, queries, sort, boxes):
     return out
 
 
-def _box_parts(points, x, boxes, params, dims, ring):
+#: Queries tested against a box at a time by :func:`_box_parts` (its temporaries ~33 bytes each).
+BOX_TEST_CHUNK = 1 << 20
+
+
+def _box_parts(points, x, boxes, params, dims, ring, rows=None):
     """Yields (which, part) per box (lo, hi): the queries ``x`` (M, 3) it holds (in the first box
     that does; ascending) and the cloud ids (ascending) of the points whose cell (grid frame
-    ``params``, ``dims``) lies within ``ring`` cells of theirs. ValueError: a query in no box."""
-    todo = np.ones(x.shape[0], dtype=np.bool_)
+    ``params``, ``dims``) lies within ``ring`` cells of theirs. ValueError: a query in no box.
+    ``rows`` (M,): the queries are ``x[rows]``, gathered :data:`BOX_TEST_CHUNK` at a time (never
+    the (M, 3) copy: 24 bytes a query, the whole cloud's in a tiled run's 17-NN rows)."""
+    m = x.shape[0] if rows is None else rows.size
+    todo = np.ones(m, dtype=np.bool_)
     mask = np.empty(points.shape[0], dtype=np.bool_)
     for lo, hi in boxes:
-        mine = np.flatnonzero(todo & np.all((x >= lo) & (x <= hi), axis=1))
+        mine = []
+        for s in range(0, m, BOX_TEST_CHUNK):
+            xs = x[s : s + BOX_TEST_CHUNK] if rows is None else x[rows[s : s + BOX_TEST_CHUNK]]
+            mine.append(s + np.flatnonzero(todo[s : s + BOX_TEST_CHUNK] & np.all((xs >= lo) & (xs <= hi), axis=1)))
+            del xs
+        mine = np.concatenate(mine) if mine else np.zeros(0, np.int64)
         if mine.size == 0:
             continue
         todo[mine] = False
-        qk = cell_keys(x[mine], params, dims)
+        qk = cell_keys(x[mine] if rows is None else x[rows[mine]], params, dims)
         cells = np.stack([qk // (dims[1] * dims[2]), (qk // dims[2]) % dims[1], qk % dims[2]], axis=1)
         cmin = (cells.min(axis=0) - ring).astype(np.float64)
         cmax = (cells.max(axis=0) + ring).astype(np.float64)
+        del qk, cells  # not held while the box is searched (32 bytes a query)
         yield mine, np.flatnonzero(_cells_in_range(points, params, dims, cmin, cmax, mask))  # ascending ids
     if todo.any():
         raise ValueError("query points outside every box")
@@ -493,7 +506,9 @@ def knn_rows(points, k, rows, boxes=None):
     (:func:`_knn_rows_by_parts`), never the whole cloud's grid (~50 bytes a point)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
-    rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+    rows = np.asarray(rows).reshape(-1)
+    if rows.dtype != np.int32 and rows.dtype != np.int64:  # int32 rows kept: no int64 copy (8 bytes a row)
+        rows = rows.astype(np.int64)
     k = min(int(k), n)
     out = np.empty((rows.size, k), dtype=id_dtype(n))
     if rows.size == 0 or k == 0:
@@ -543,6 +558,10 @@ def _longest_run(skeys):
     return best
 
 
+#: Rows of a box's k-NN ids mapped to cloud ids at a time (their int64 temporary: 8 k bytes a row).
+GATHER_ROWS = 1 << 16
+
+
 def _knn_rows_by_parts(points, k, rows, boxes, out):
     """:func:`knn_rows` (``rows`` in any order, ``out`` its (M, k) result) from the whole cloud
     grid's cells one box at a time (:func:`_box_parts`): a box's rows search a grid of the cells
@@ -558,14 +577,16 @@ def _knn_rows_by_parts(points, k, rows, boxes, out):
     del keys
     if coarsened or span > GRID_MAX_SPAN or fullest > max(GRID_MAX_POPULATION, 64.0 * KNN_OCCUPANCY):
         return knn_rows(points, k, rows)  # no grid suits the cloud: the KD-tree, as knn_rows takes it
-    uniq = np.unique(rows)
+    ascending = rows.size < 2 or bool(np.all(rows[1:] > rows[:-1]))  # each once (no np.unique copy)
+    uniq = rows if ascending else np.unique(rows)
     if uniq.size != rows.size:  # rows listed twice: each once, then copied
         out[:] = _knn_rows_by_parts(points, k, uniq, boxes, np.empty((uniq.size, k), dtype=out.dtype))[
             np.searchsorted(uniq, rows)]
         return out
+    del uniq
     ring0 = 1 if k <= 2 * KNN_OCCUPANCY else 2
     far = []
-    for mine, part in _box_parts(points, points[rows], boxes, params, dims, MAX_RING):
+    for mine, part in _box_parts(points, points, boxes, params, dims, MAX_RING, rows):
         grid = Grid(points[part], h, frame=frame)
         slot = np.full(part.size, -1, dtype=np.int64)
         slot[np.searchsorted(part, rows[mine])] = np.arange(mine.size)
@@ -573,7 +594,8 @@ def _knn_rows_by_parts(points, k, rows, boxes, out):
         unsettled = np.empty(mine.size, dtype=np.bool_)
         knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, k, got, np.empty((1, 1)),
                  False, unsettled, slot, ring0, knn_bands(k))
-        out[mine] = part[got]
+        for s in range(0, mine.size, GATHER_ROWS):  # part[got] is int64: a block at a time, not (M, k) of it
+            out[mine[s : s + GATHER_ROWS]] = part[got[s : s + GATHER_ROWS]]
         far.append(mine[unsettled])
         del grid, slot, got, part
     far = np.concatenate(far) if far else np.zeros(0, np.int64)

@@ -273,7 +273,7 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
         return feature
     tiled = getattr(tree, "boxes", None) is not None
     if tiled:  # a tiled run's tree (its boxes) answers the rows one tile at a time, with no grid of the whole cloud
-        rows = knn(points, FACE_ROW_K, tree, rows=np.arange(n))
+        rows = knn(points, FACE_ROW_K, tree, rows=np.arange(n, dtype=np.int32 if n < 2**31 else np.int64))
     else:  # one query: the 17 nearest (the growth's rows) are the first 17 of the 32 (the line test's)
         rows = knn(points, FACE_K, tree)
     face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
