@@ -222,9 +222,13 @@ TILED_RESULTS_PER_POINT = (24  # the coordinates (float64, N x 3)
                            + 1 + 1)  # the selection's feature flags and the crease test's (bool)
 #: ``crease_faces`` on a noise-free cloud (tiled: ``face_line_features`` with the run's TiledTree)
 #: runs in two phases, each counted as the results and what it holds at once. First the 17-NN
-#: rows of every point (int32 x 17), their query's int64 row ids, unique copy, coordinates and the
-#: cloud's cell keys (8 + 8 + 24 + 8), and the query of one box's rows (``_knn_per_tile``, k = 17):
-TILED_ROWS_PER_POINT = FACE_ROW_K * 4 + 8 + 8 + 24 + 8
+#: rows of every point (int32 x 17) and the larger of their query's (int32 row ids, ascending: no
+#: unique copy, the coordinates gathered a chunk at a time, ``kernels.neighbors.BOX_TEST_CHUNK``,
+#: and the cloud's cell keys: 4 + 8) and the faces' growth over them (``face_planes``: the flatness
+#: order, the regions' labels, the face ids, the labels' argsort and its gather, int64 each: 5 x 8,
+#: the peak at 20M points once the query's temporaries went), and the query of one box's rows
+#: (``_knn_per_tile``, k = 17):
+TILED_ROWS_PER_POINT = FACE_ROW_K * 4 + max(4 + 8, 5 * 8)
 #: Then the 32-NN queries box by box (the rows freed): the faces' and ``narrow_faces``' face ids,
 #: the candidates and their groups by box, the window, the cloud's cell keys each query sorts
 #: (int64 each) and the on-a-face flags (bool), and one box's query (``_knn_per_tile``, k = 32).
@@ -233,12 +237,12 @@ TILED_FACES_PER_POINT = 8 + 8 + 8 + 8 + 8 + 8 + 1
 
 def _knn_per_tile(k: int) -> float:
     """Bytes a k-NN query of one box's rows holds per row (at most T of them;
-    ``kernels.neighbors._knn_rows_by_parts``): the result (int32 x k), the box's own (int32 x k)
-    and its cast through the part's int64 ids (int64 x k), the rows' unique ids, coordinates, box
-    ids, cell keys and cells (8 + 24 + 8 + 8 + 24); per point of the part (the box and MAX_RING
-    cells around it: at most TILE_HALO_FACTOR x T) its ids, coordinates, the grid's sorted copy,
-    order, keys and the slots (8 + 24 + 24 + 8 + 8 + 8)."""
-    return k * (4 + 4 + 8) + (8 + 24 + 8 + 8 + 24) + TILE_HALO_FACTOR * (8 + 24 + 24 + 8 + 8 + 8)
+    ``kernels.neighbors._knn_rows_by_parts``): the result (int32 x k) and the box's own (int32 x k;
+    cast to cloud ids ``GATHER_ROWS`` rows at a time), the box's query ids, their row ids and
+    slots (8 + 8 + 8); per point of the part (the box and MAX_RING cells around it: at most
+    TILE_HALO_FACTOR x T) its ids, coordinates, the grid's sorted copy, order, keys and the slots
+    (8 + 24 + 24 + 8 + 8 + 8)."""
+    return k * (4 + 4) + (8 + 8 + 8) + TILE_HALO_FACTOR * (8 + 24 + 24 + 8 + 8 + 8)
 
 
 #: The two phases' bytes per tile point (T): the 17-NN query's and the 32-NN query's.

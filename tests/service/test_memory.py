@@ -136,15 +136,16 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
 #: ``service.worker.warm_up``), MB, measured with ``bench/memprofile.py SCENE --tile-points T
 #: --workers 2 --warm`` (the tiles on a local pool) on bench/scene.py's clean Fandisk LAZ scenes,
 #: 2026-12-25 (docs/benchmarks.md, *The tiled job's memory model with crease_faces and
-#: face_edges*): (N, T, params, MB).
+#: face_edges*; the 4M and 20M defaults re-measured on branch rowsmem, the kNN rows by boxes
+#: without their whole-cloud temporaries; the others the older code's, higher): (N, T, params, MB).
 TILED_MEASURED = [
     (200_000, 100_000, {}, 158),
     (1_000_000, 500_000, {}, 573),
     (2_000_000, 1_000_000, {}, 1062),
-    (4_000_000, 1_000_000, {}, 1276),
-    (4_000_000, 2_000_000, {}, 2045),
+    (4_000_000, 1_000_000, {}, 954),  # 1,276 before rowsmem
+    (4_000_000, 2_000_000, {}, 1406),  # 2,045 before rowsmem (2,114 on main 6ed2761)
     (4_000_000, 2_000_000, {"crease_faces": False}, 588),
-    (20_000_000, 2_000_000, {}, 4345),  # issue 15's scene: above its 2.5 GB workers
+    (20_000_000, 2_000_000, {}, 4208),  # issue 15's scene: above its 2.5 GB workers (4,345 before rowsmem)
     (20_000_000, 2_000_000, {"crease_faces": False}, 1771),
 ]
 #: How far above a measured peak the estimate may be: the constant part is sized for a noisy
