@@ -13,7 +13,7 @@ from featdet.levers.creases import CREASE_MIN_ANGLE
 from featdet.levers.face_creases import (FACE_K, FACE_ROW_K, face_line_labels, narrow_faces, noise_free_faces,
                                         smooth_rows)
 from featdet.levers.facelines import (FACE_PRESENCE, LINE_REFITS, face_line_distance, face_line_distance_numpy,
-                                      face_line_distance_reference)
+                                      face_line_distance_reference, pair_line_reference, surface_reference)
 from featdet.neighbors import knn
 from featdet.normals import covariance_normals
 
@@ -145,14 +145,6 @@ def test_option_on_by_default_off_in_paper():
 
 def _smooth_rows_reference(points, face, cen, frm, coef, ids, rows, spacing):
     """smooth_rows one point and one pair at a time: the normals' turn across each pair's line."""
-    def surface(f, p):  # the foot of p on face f and the surface's unit normal there
-        loc = frm[f] @ (p - cen[f])
-        a, b, c, d, e, g = coef[f]
-        u, v = loc[0], loc[1]
-        grad = np.array([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), 1.0])
-        return (cen[f] + frm[f].T @ np.array([u, v, a * u * u + b * u * v + c * v * v + d * u + e * v + g]),
-                frm[f].T @ (grad / np.linalg.norm(grad)))
-
     out = np.zeros(len(ids), dtype=bool)
     for t, (i, row) in enumerate(zip(ids, rows)):
         fr = face[row]
@@ -163,20 +155,14 @@ def _smooth_rows_reference(points, face, cen, frm, coef, ids, rows, spacing):
         for p in range(len(faces)):
             for q in range(p + 1, len(faces)):
                 fa, fb = faces[p], faces[q]
-                foot = points[i]
-                for _ in range(LINE_REFITS + 1):
-                    (pa, na), (pb, nb) = surface(fa, foot), surface(fb, foot)
-                    u = np.cross(na, nb)
-                    if np.linalg.norm(u) <= 1e-6:
-                        break
-                    u = u / np.linalg.norm(u)
-                    foot = np.linalg.solve(np.array([na, nb, u]), np.array([na @ pa, nb @ pb, u @ points[i]]))
-                if np.linalg.norm(u) <= 1e-6:
+                foot, na, nb, meet = pair_line_reference(points[i], fa, fb, cen, frm, coef)
+                if not meet:
                     continue  # parallel faces: no line, no junction
                 if np.degrees(np.arccos(min(abs(float(na @ nb)), 1.0))) >= CREASE_MIN_ANGLE:
                     smooth = False
                     continue
-                line = np.cross(surface(fa, foot)[1], surface(fb, foot)[1])
+                line = np.cross(surface_reference(fa, foot, cen, frm, coef)[1],
+                                surface_reference(fb, foot, cen, frm, coef)[1])
                 line /= np.linalg.norm(line)
                 sides, near = [], []
                 for f in (fa, fb):

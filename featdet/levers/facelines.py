@@ -319,19 +319,40 @@ def face_line_distance_numpy(points: np.ndarray, face: np.ndarray, centroids: np
     return edge, distance
 
 
+def surface_reference(f: int, p: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
+                      coefs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The foot of the point ``p`` (3,) on face ``f``'s quadric and the surface's unit normal there
+    (the test references' one-point form of :func:`surface_feet`)."""
+    loc = frames[f] @ (p - centroids[f])
+    a, b, c, d, e, g = coefs[f]
+    u, v = loc[0], loc[1]
+    grad = np.array([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), 1.0])
+    return (centroids[f] + frames[f].T @ np.array([u, v, a * u * u + b * u * v + c * v * v + d * u + e * v + g]),
+            frames[f].T @ (grad / np.linalg.norm(grad)))
+
+
+def pair_line_reference(x: np.ndarray, fa: int, fb: int, centroids: np.ndarray, frames: np.ndarray,
+                        coefs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """One point's line of faces ``fa`` and ``fb`` (the test references' form of :func:`_pair_lines`):
+    the foot nearest ``x`` (3,) after LINE_REFITS refits, the two surfaces' unit normals at the last
+    foot but one, and whether the faces meet (False: parallel normals, no line)."""
+    foot = x
+    for _ in range(LINE_REFITS + 1):
+        (pa, na), (pb, nb) = surface_reference(fa, foot, centroids, frames, coefs), \
+            surface_reference(fb, foot, centroids, frames, coefs)
+        u = np.cross(na, nb)
+        if np.linalg.norm(u) <= 1e-6:
+            return foot, na, nb, False
+        u = u / np.linalg.norm(u)
+        foot = np.linalg.solve(np.array([na, nb, u]), np.array([na @ pa, nb @ pb, u @ x]))
+    return foot, na, nb, True
+
+
 def face_line_distance_reference(points, face, centroids, frames, coefs, ids, rows, spacing,
                                  presence=FACE_PRESENCE):
     """:func:`face_line_distance`, one point and one pair of faces at a time (the test reference)."""
     edge = np.zeros(len(ids), dtype=bool)
     distance = np.full(len(ids), np.inf)
-
-    def surface(f, p):  # the foot of p on face f and the surface's normal there
-        loc = frames[f] @ (p - centroids[f])
-        a, b, c, d, e, g = coefs[f]
-        u, v = loc[0], loc[1]
-        grad = np.array([-(2 * a * u + b * v + d), -(b * u + 2 * c * v + e), 1.0])
-        return (centroids[f] + frames[f].T @ np.array([u, v, a * u * u + b * u * v + c * v * v + d * u + e * v + g]),
-                frames[f].T @ (grad / np.linalg.norm(grad)))
 
     for t, (i, row) in enumerate(zip(ids, rows)):
         fr = face[row]
@@ -342,15 +363,7 @@ def face_line_distance_reference(points, face, centroids, frames, coefs, ids, ro
         for p in range(len(faces)):
             for q in range(p + 1, len(faces)):
                 fa, fb = faces[p], faces[q]
-                foot, ok = x, True
-                for _ in range(LINE_REFITS + 1):
-                    (pa, na), (pb, nb) = surface(fa, foot), surface(fb, foot)
-                    u = np.cross(na, nb)
-                    if np.linalg.norm(u) <= 1e-6:
-                        ok = False
-                        break
-                    u = u / np.linalg.norm(u)
-                    foot = np.linalg.solve(np.array([na, nb, u]), np.array([na @ pa, nb @ pb, u @ x]))
+                foot, na, nb, ok = pair_line_reference(x, fa, fb, centroids, frames, coefs)
                 angle = float(np.degrees(np.arccos(min(abs(float(na @ nb)), 1.0))))
                 if not ok or angle < CREASE_MIN_ANGLE:
                     continue
