@@ -9,6 +9,7 @@ import pytest
 
 import featdet
 from featdet import synthetic
+from featdet.levers import face_creases
 from featdet.levers.creases import CREASE_MIN_ANGLE
 from featdet.levers.face_creases import (FACE_K, FACE_ROW_K, face_line_labels, narrow_faces, noise_free_faces,
                                         smooth_rows)
@@ -250,13 +251,18 @@ def test_smooth_faces_drop_a_shallow_crease_keep_a_sharp_wedge():
             assert not on.feature.any()
 
 
-def test_labels_smooth_rows_are_no_features():
+def test_labels_smooth_rows_are_no_features(monkeypatch):
     feature = np.array([True, True, True, False])
     ids = np.array([0, 1, 2, 3])
     edge = np.array([False, True, False, False])
     dist = np.array([np.inf, 0.3, np.inf, np.inf])
     smooth = np.array([True, False, False, True])
-    out = face_line_labels(feature, np.array([1]), ids, edge, dist, band=0.6, smooth=smooth)
+    out = face_line_labels(feature, np.array([1]), ids, edge, dist, band=0.6)
+    # face_line_features asks the smooth test of the features with no edge (0 and 2), then clears
+    # the smooth ones (_clear_smooth): smooth_rows stands in for the faces here.
+    asked_ids = ids[~edge & out[ids]]
+    monkeypatch.setattr(face_creases, "smooth_rows", lambda points, *args: smooth[args[4]])
+    out = face_creases._clear_smooth(out, None, (None, None, None, None), [(asked_ids, np.zeros((2, 1), int))], 1.0)
     # 0: smooth -> off; 1: on its edge -> on; 2: neither -> kept; 3: smooth, no feature -> off.
     np.testing.assert_array_equal(out, [False, True, True, False])
 

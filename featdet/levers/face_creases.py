@@ -231,19 +231,16 @@ def _side(rowpts, on, foot, line, reach):
 
 
 def face_line_labels(feature: np.ndarray, window: np.ndarray, ids: np.ndarray, edge: np.ndarray,
-                     distance: np.ndarray, band: float, smooth: np.ndarray | None = None) -> np.ndarray:
+                     distance: np.ndarray, band: float) -> np.ndarray:
     """``feature`` (N,) with the face lines' decisions: a point of ``window`` (indices) among ``ids``
     (M,) with an ``edge`` (M,) is a feature iff its ``distance`` (M,) is at most ``band``; any point of
-    ``ids`` within ``band`` of an edge is a feature; a point of ``ids`` whose ``smooth`` (M,; optional,
-    :func:`smooth_rows`) is set is none."""
+    ``ids`` within ``band`` of an edge is a feature (``crease_faces_smooth``: :func:`_clear_smooth`)."""
     out = feature.copy()
     in_window = np.zeros(feature.shape[0], dtype=bool)
     in_window[window] = True
     decide = edge & in_window[ids]
     out[ids[decide]] = distance[decide] <= band
     out[ids[edge & (distance <= band)]] = True
-    if smooth is not None:
-        out[ids[smooth & ~edge]] = False
     return out
 
 
