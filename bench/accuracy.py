@@ -115,9 +115,9 @@ ABLATION = {
     "- narrow faces (crease_faces_narrow off)": {"crease_faces_narrow": False},
     "- smooth rows (crease_faces_smooth off)": {"crease_faces_smooth": False},
     "- face-pair lines (face_edges off)": {"face_edges": "off"},
+    "- whole-region slabs off (declined_walls off)": {"declined_walls": "off"},
     # Options off by default, turned on (docs/method.md, eleventh and twelfth passes: why they are off).
     "+ face-pair lines wherever the filter ran (face_edges union)": {"face_edges": "union"},
-    "+ whole-region slabs on the clouds the filter declines (declined_walls slabs)": {"declined_walls": "slabs"},
     "paper": {"preset": "paper"},
 }
 #: Sets the ablation rows run on by default: all of them. The noise-free rules act on

@@ -129,9 +129,10 @@ PRESETS["default"] = {
     # faces of its row is also a feature (docs/method.md, eleventh and twelfth passes; 'union',
     # whatever the noise's direction, loses on noisy ABC, whose noise is along the normal).
     "face_edges": "tangential",
-    # declined_walls='slabs' (a declined cloud's thin walls denoised as two-surface regions) gains
-    # on cadset noisy's walled parts, but tiled runs cannot run it yet: off (docs/method.md, twelfth pass).
-    "declined_walls": "off",
+    # On a noisy cloud the filter declines, thin walls denoised as two-surface regions (whole-region
+    # slabs) when they are what declined it: cadset noisy's walled parts gain, nothing else moves
+    # (docs/method.md, twelfth pass; tiled runs fit each tile's part of a region: featdet/tiling/slabs.py).
+    "declined_walls": "slabs",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -366,13 +367,13 @@ class DetectParams(BaseModel):
     declined_walls: Literal["slabs", "off"] = Field(
         PRESETS["default"]["declined_walls"],
         description="With denoise_mode='normal_filter', on a noisy cloud whose normals the filter "
-        "declines (not with tile_points): 'slabs' = regions grown over the k-NN graph by the "
-        "65-neighbour PCA normals (within 15 deg) and heights (within denoise x the noise), each "
-        "fitted by one quadric surface or, where its heights are two groups (Otsu's split explains "
+        "declines: 'slabs' = regions grown over the k-NN graph by the 65-neighbour PCA normals "
+        "(within 15 deg) and heights (within denoise x the noise), each fitted by one quadric surface or, where its heights are two groups (Otsu's split explains "
         "> 0.70 of their variance), by two (a thin wall's faces); every point moves onto its own "
         "surface, and the detection runs on the moved cloud when slab surfaces hold >= 25 % of the "
-        "points and the moved cloud reads no noise; otherwise, and with 'off', the clipped projection.",
-        examples=["slabs"],
+        "points and the moved cloud reads no noise; otherwise, and with 'off', the clipped projection. "
+        "Tiled runs (tile_points) fit each tile's part of a region that spans tiles.",
+        examples=["off"],
     )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
@@ -551,7 +552,8 @@ class DetectParams(BaseModel):
         description="Tiled detection of large clouds: a cloud of more points is split into "
         "spatial tiles of at most this many points (plus a halo), detected in parallel with "
         "the whole cloud's spacing, noise and cut, with the same labels as untiled (but for a "
-        "few at the cut where denoise_faces, and face_edges, fit a face per tile); 0 = never "
+        "few at the cut where denoise_faces, and face_edges, fit a face per tile, and more where "
+        "declined_walls fits a thin-walled cloud's regions per tile); 0 = never "
         f"tile, else at least {MIN_TILE_POINTS}. Needs rounds=1 and weight='none' or normals='input'.",
         examples=[0],
     )
@@ -587,13 +589,6 @@ class DetectParams(BaseModel):
             raise ValueError(
                 f"The 'tile_points' parameter must be 0 (no tiling) or at least {MIN_TILE_POINTS}. "
                 f"Got {self.tile_points!r} instead."
-            )
-        if self.declined_walls != "off":
-            # The slabs are regions of the whole cloud, grown where the filter tiles decline
-            # (docs/method.md, twelfth pass): not built in tiles.
-            raise ValueError(
-                "The 'tile_points' parameter needs declined_walls='off' (the slabs are not "
-                f"computed in tiles). Got declined_walls={self.declined_walls!r} instead."
             )
         if self.rounds != 1:
             # Later rounds rank the candidates of the whole cloud and split neighbourhoods

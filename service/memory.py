@@ -268,6 +268,22 @@ TILED_SAFETY = 1.15
 STREAMED_FORMATS = ("las", "laz")
 
 
+#: A slab tile (``declined_walls='slabs'`` where the filter tiles decline,
+#: :mod:`featdet.tiling.slabs`) holds its points' 65-NN rows and their query's, the PCA normals,
+#: the regions' growth and fits and (its second pass) the moved copy: its peak over the task's own
+#: arrays measured 625 B a point at one 1M-point tile (``tracemalloc`` misses the numba kernels'
+#: arrays: the process's VmHWM, docs/benchmarks.md), above the numba backend's ``per_point``, so
+#: it is counted on its own, rounded up.
+SLAB_TILE_PER_POINT = 700
+
+
+def slab_tile_bytes(points: int) -> int:
+    """Estimated peak of one slab tile's run of ``points`` points (its core and halo), in bytes:
+    the backend's fixed cost and the larger of its ``per_point`` and :data:`SLAB_TILE_PER_POINT`."""
+    c = backend_cost()
+    return int(SAFETY * (c.fixed + points * max(c.per_point, SLAB_TILE_PER_POINT)))
+
+
 def tile_bytes(points: int, neighbours: float, wide: bool = False) -> int:
     """Estimated peak of one tile's run of ``points`` points (its core and halo), in bytes:
     :func:`estimate_bytes` of that many points (no reader's data: a tile arrives as arrays).
@@ -300,10 +316,15 @@ def tile_task_bytes(task: Any) -> int | None:
     points (core and halo). A detection tile (:class:`featdet.tiling.TileTask`) knows the
     whole cloud's statistics, hence its balls' radius (grown with the noise: K for the
     widest, :func:`featdet.tiling.reach_lengths`); a statistics tile builds no ball (its
-    k-NN rows are within the per-point cost: K = 0). None for anything else."""
+    k-NN rows are within the per-point cost: K = 0); a slab tile (:class:`featdet.tiling.slabs.SlabTask`)
+    :func:`slab_tile_bytes`. None for anything else."""
     points, params = getattr(task, "points", None), getattr(task, "params", None)
     if points is None or params is None or not hasattr(params, "tile_points"):
         return None
+    from featdet.tiling.slabs import SlabTask
+
+    if isinstance(task, SlabTask):
+        return slab_tile_bytes(int(points.shape[0]))
     stats = getattr(task, "stats", None)
     if stats is None:
         return tile_bytes(int(points.shape[0]), 0.0)
@@ -333,6 +354,9 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
     if tile and points > tile:
         wide = has_wide_scale(parsed)
         one_tile = tile_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, wide)
+        if parsed.declined_walls == "slabs" and parsed.denoise_mode == "normal_filter" and parsed.denoise > 0:
+            # A declined noisy cloud's slab tiles run before the detection tiles: the larger counts.
+            one_tile = max(one_tile, slab_tile_bytes(min(points, int(TILE_HALO_FACTOR * tile))))
         streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
         faces = parsed.crease_faces and parsed.crease_band > 0  # face_line_features runs only then
         need = tiled_job_bytes(points, tile, 0 if streamed else data_bytes, extra_per_point, faces)

@@ -104,26 +104,104 @@ def test_one_noisy_face_is_no_slab():
 
 
 def test_declined_walls_option():
-    assert PRESETS["paper"]["declined_walls"] == PRESETS["default"]["declined_walls"] == "off"
-    assert parse_params({"declined_walls": "slabs"}).declined_walls == "slabs"
+    assert PRESETS["default"]["declined_walls"] == "slabs" and PRESETS["paper"]["declined_walls"] == "off"
+    assert parse_params({}).declined_walls == "slabs"
+    assert parse_params({"preset": "paper"}).declined_walls == "off"
+    assert parse_params({"declined_walls": "off"}).declined_walls == "off"
     with pytest.raises(ParameterError):
         parse_params({"declined_walls": "yes"})
-    with pytest.raises(ParameterError):  # the slabs are not computed in tiles
-        parse_params({"declined_walls": "slabs", "tile_points": 100_000})
+    # Tiled runs compute the slabs in tiles (featdet/tiling/slabs.py).
+    assert parse_params({"declined_walls": "slabs", "tile_points": 100_000}).declined_walls == "slabs"
 
 
 def test_declined_walls_acts_only_where_the_filter_declines():
     from featdet import synthetic
     # A noise-free cloud is never denoised: identical labels.
     c = synthetic.cube(4000, seed=1)
-    a = featdet.detect(c.points, {"declined_walls": "slabs"})
-    b = featdet.detect(c.points)
+    a = featdet.detect(c.points)
+    b = featdet.detect(c.points, {"declined_walls": "off"})
     np.testing.assert_array_equal(a.labels, b.labels)
-    # The noisy wall: the filter declines, and with the option the detection runs on the slabs.
+    # The noisy wall: the filter declines, and with the option (the default) the detection runs on the slabs.
     noisy, *_ = _wall(2.0, 0.5)
-    off = featdet.detect(noisy)
-    on = featdet.detect(noisy, {"declined_walls": "slabs"})
+    off = featdet.detect(noisy, {"declined_walls": "off"})
+    on = featdet.detect(noisy)
     assert off.diagnostics["denoising"] == "clip"
     assert on.diagnostics["denoising"] == "slabs"
     assert on.params.noise_abs == 0.0  # the moved cloud reads no noise: the clean path decides
     assert not np.array_equal(on.normals, off.normals)  # the detection read other positions
+
+
+def _ordered(points):
+    """The points in the spatial order the detection (and each tile) works in, and that order."""
+    from featdet.cloud import PointCloud
+    from featdet.stages import spatially_ordered
+
+    q, perm, *_ = spatially_ordered(PointCloud.from_arrays(points, None), None)
+    return q, perm
+
+
+def test_one_slab_tile_is_the_untiled_projection():
+    # featdet.tiling.slabs with one cell: its pass 1 gathers every surface point's residual (σ_f:
+    # their median), its pass 2 keeps, joins and moves with that σ_f: slab_projected's points.
+    from featdet.stages import cloud_stats
+    from featdet.tiling import kd_cells
+    from featdet.tiling.slabs import tiled_slabs
+
+    noisy, *_ , h = _wall(2.0, 0.5)
+    params = parse_params({"declined_walls": "slabs"})
+    stats = cloud_stats(noisy, params)
+    q, perm = _ordered(noisy)
+    ref, info = slabs.slab_projected(q, knn(q, params.k_normals + 1), stats.noise, params.denoise * stats.noise)
+    want = np.empty_like(ref)
+    want[perm] = ref
+    got, tinfo = tiled_slabs(noisy, params, kd_cells(noisy, 10 * noisy.shape[0]), map, stats.spacing, stats.noise)
+    assert tinfo["noise"] == pytest.approx(info["noise"], rel=1e-12)
+    assert tinfo["wall_share"] == info["wall_share"] > slabs.SLAB_WALL_SHARE
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * h)
+
+
+def test_slab_tiles_on_a_noisy_wall():
+    # Tiles of 2,000 core points (4 of them on the 8,000-point wall, some rerun with a wider
+    # halo): a region spanning tiles is fitted per tile part, so the positions differ from the
+    # untiled ones, but the wall is denoised as well (measured: RMS distance to the nearer true
+    # face 0.48 -> 0.24 spacings untiled, 0.19 tiled; σ_f 0.0069 and 0.0076; wall share 0.87, 0.95).
+    from featdet.stages import cloud_stats
+    from featdet.tiling import kd_cells
+    from featdet.tiling.slabs import run_slab_tile, tiled_slabs, SlabTask
+
+    noisy, clean, inner, h = _wall(2.0, 0.5)
+    params = parse_params({"declined_walls": "slabs", "tile_points": 2_000})
+    stats = cloud_stats(noisy, params)
+    ref, info = slabs.slab_projected(noisy, knn(noisy, params.k_normals + 1), stats.noise,
+                                     params.denoise * stats.noise)
+    cells = kd_cells(noisy, 2_000)
+    assert len(cells) == 4
+    got, tinfo = tiled_slabs(noisy, params, cells, map, stats.spacing, stats.noise)
+    assert tinfo["reruns"] >= 1  # the first halos were certified too narrow for some tiles
+    assert abs(tinfo["noise"] / info["noise"] - 1) < 0.15
+    assert tinfo["wall_share"] > 0.8 and info["wall_share"] > 0.8
+    rms = lambda q: np.sqrt(np.mean(_to_faces(q[inner], 2 * h) ** 2)) / h
+    assert rms(got) < 0.5 * rms(noisy) and rms(got) < 1.1 * rms(ref)
+    # A tile whose halo cannot hold its core rows' 65 nearest asks for a wider one.
+    ids, lo, hi = cells[0]
+    core = np.zeros(noisy.shape[0], dtype=bool)
+    core[ids] = True
+    task = SlabTask(0, noisy[core], np.ones(ids.size, dtype=bool), lo, hi, 0.0, params,
+                    params.denoise * stats.noise)
+    assert run_slab_tile(task).needed_halo > 0
+
+
+def test_tiled_detection_runs_the_slabs():
+    # A tiled run of the declined wall: the slabs ran in its tiles and the tiles detect on the
+    # moved cloud, which reads no noise (the clean path), as the untiled run.
+    noisy, *_ = _wall(2.0, 0.5)
+    untiled = featdet.detect(noisy, {"declined_walls": "slabs"})
+    tiled = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=map)
+    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000}, map_tiles=map)
+    assert "slabs" in tiled.timings and "slabs" not in off.timings
+    assert untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
+    assert off.diagnostics["denoising"] == "clip"
+    assert tiled.params.noise_abs == untiled.params.noise_abs == 0.0
+    # Not the same positions (each tile's part of the wall's region fitted on its own):
+    # measured 0.87 of the labels agree with the untiled run's.
+    assert np.mean(tiled.labels == untiled.labels) > 0.8

@@ -516,3 +516,35 @@ def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
     t_tiled, t_untiled = (d.diagnostics["tangential_noise_spacings"] for d in (tiled, untiled))
     assert t_tiled == pytest.approx(t_untiled, rel=0.02)
     assert tiled_off.diagnostics["tangential_noise_spacings"] is None
+
+
+# The declined cadset noisy parts whose walls the slabs take (docs/method.md, twelfth pass), with
+# the F1 measured 2026-12-25 (untiled; tiled at 10,000 core points, 3 tiles; the clip's).
+SLAB_PARTS = {"prusa_Einsy-base": (0.405, 0.426, 0.203), "tm_1002_tray_bottom": (0.172, 0.173, 0.052)}
+
+
+@pytest.mark.parametrize("name", sorted(SLAB_PARTS))
+def test_tiled_slabs_on_declined_cadset_parts(name):
+    # declined_walls='slabs' in tiles (featdet/tiling/slabs.py): σ_f from the tiles' gathered
+    # residuals, the wall share summed, the moved cloud's σ̂ from its tiled statistics; a region
+    # spanning tiles is fitted per tile part, so the labels differ at the cuts (measured: 0.871 and
+    # 0.972 of them agree) while the F1 stays the untiled run's (within 0.021) and far above the clip's.
+    from featdet.io import read_cloud
+    from featdet.mesh import shared_data_root
+    from featdet.metrics import score, truth_from_cloud
+
+    path = shared_data_root() / "cadset" / "noisy" / f"{name}.ply"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent (the cadset noisy parts: FEATDET_SHARED_DATA)")
+    cloud = read_cloud(path)
+    truth = truth_from_cloud(cloud, "label")
+    untiled = featdet.detect(cloud.points)
+    tiled = featdet.detect(cloud.points, {"tile_points": 10_000}, map_tiles=map)
+    clipped = featdet.detect(cloud.points, {"tile_points": 10_000, "declined_walls": "off"}, map_tiles=map)
+    assert untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
+    assert clipped.diagnostics["denoising"] == "clip"
+    f1 = [score(d.labels != 0, truth)["f1"] for d in (untiled, tiled, clipped)]
+    for got, want in zip(f1, SLAB_PARTS[name]):
+        assert got == pytest.approx(want, abs=0.002)
+    assert abs(f1[1] - f1[0]) < 0.03 and f1[1] > f1[2] + 0.1
+    assert np.mean(tiled.labels == untiled.labels) > 0.85

@@ -72,10 +72,11 @@ def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: i
     field over it. When Otsu's split of the quadric's residuals explains more than ``share`` of
     their variance (:func:`otsu_share`; one Gaussian face explains ~2/π) the region is a slab:
     two surfaces, each fitted to its side (:func:`_two_sides`); otherwise one, refitted without
-    its points beyond ``height``. The noise σ_f is read off these surfaces: 1.4826 × the median
-    |residual| (the cloud's σ̂ reads low under noise, 0.34 h for a true 0.39 h on
-    ``prusa_fan-shroud``; a slab's one-surface fit would add its thickness). A surface is kept
-    when its residual RMS is at most √2 σ_f: what it leaves unexplained is no larger than the noise.
+    its points beyond ``height`` (:func:`slab_surfaces`). The noise σ_f is read off these
+    surfaces: 1.4826 × the median |residual| (:func:`surface_noise`; the cloud's σ̂ reads low
+    under noise, 0.34 h for a true 0.39 h on ``prusa_fan-shroud``; a slab's one-surface fit would
+    add its thickness). A surface is kept when its residual RMS is at most √2 σ_f: what it
+    leaves unexplained is no larger than the noise (:func:`kept_surfaces`).
 
     Parameters
     ----------
@@ -100,11 +101,19 @@ def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: i
     noise : float
         σ_f (0 without regions).
     """
+    surfaces = slab_surfaces(points, label, height, min_size, share, split_size)
+    noise = surface_noise([sf[4] for sf in surfaces])
+    return (*kept_surfaces(points.shape[0], surfaces, noise), noise)
+
+
+def slab_surfaces(points: np.ndarray, label: np.ndarray, height: float, min_size: int,
+                  share: float = SLAB_SHARE, split_size: int = SLAB_NEIGHBOURS) -> list[tuple]:
+    """:func:`slab_faces`' surfaces before the noise's test: a list of (ids, centroid, frame,
+    coef, residuals, slab id) (slab id -1 for a one-surface region's; a slab's two sides share
+    theirs). Every point is on at most one surface."""
     n = points.shape[0]
-    face = np.full(n, -1, dtype=np.int64)
-    empty = (face, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6)), np.zeros(0, dtype=np.int64), 0.0)
     if n == 0 or label.max(initial=-1) < 0:
-        return empty
+        return []
     min_size = max(min_size, 6)
     order = np.argsort(label, kind="stable")
     counts = np.bincount(label[label >= 0])
@@ -117,8 +126,6 @@ def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: i
         frame = _frame(nrm)
         coef, res = _quadric_fit(q, c, frame)
         fits.append((ids, q, c, frame, coef, res))
-    if not fits:
-        return empty
     surfaces = []  # (ids, centroid, frame, coef, residuals, slab side)
     for r, (ids, q, c, frame, coef, res) in enumerate(fits):
         split, cut = otsu_share(res) if ids.size >= split_size else (0.0, 0.0)
@@ -133,10 +140,20 @@ def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: i
             continue
         coef, res = _quadric_fit(q[near], c, frame)
         surfaces.append((ids[near], c, frame, coef, res, -1))
-    if not surfaces:
-        return empty
-    # The noise: what the surfaces leave (a slab's one-surface fit would count its thickness).
-    noise = 1.4826 * float(np.median(np.abs(np.concatenate([sf[4] for sf in surfaces]))))
+    return surfaces
+
+
+def surface_noise(residuals: list[np.ndarray]) -> float:
+    """σ_f: 1.4826 × the median |residual| of every surface point (0 without any). A tiled run
+    gathers its cores' residuals and takes the same median (:mod:`featdet.tiling.slabs`)."""
+    gathered = np.concatenate(residuals) if residuals else np.zeros(0)
+    return 1.4826 * float(np.median(np.abs(gathered))) if gathered.size else 0.0
+
+
+def kept_surfaces(n: int, surfaces: list[tuple], noise: float):
+    """The surfaces of :func:`slab_surfaces` whose residual RMS is at most √2 ``noise``:
+    (face, centroids, frames, coefs, partner) as :func:`slab_faces` returns them."""
+    face = np.full(n, -1, dtype=np.int64)
     limit = np.sqrt(2.0) * noise
     cens, frames, coefs, pair = [], [], [], []
     for ids, c, frame, coef, res, slab_id in surfaces:
@@ -153,7 +170,7 @@ def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: i
         other = np.flatnonzero((pair == pair[a]) & (np.arange(pair.size) != a))
         partner[a] = other[0] if other.size else -1
     return (face, np.array(cens).reshape(-1, 3), np.array(frames).reshape(-1, 3, 3), np.array(coefs).reshape(-1, 6),
-            partner, noise)
+            partner)
 
 
 def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: float,
@@ -190,27 +207,43 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
         ``faces`` (surfaces kept), ``slabs`` (of them, slab sides), ``share`` (points moved),
         ``wall_share`` (points moved onto a slab side), ``noise`` (σ_f).
     """
-    from ..neighbors import knn
-    from .denoise import local_planes
-
     p = np.asarray(points, dtype=np.float64)
     n = p.shape[0]
     if not (noise > 0 and height > 0) or n == 0:
         return p.copy(), {"faces": 0, "slabs": 0, "share": 0.0, "wall_share": 0.0, "noise": 0.0}
-    wide_rows = knn(p, min(SLAB_NEIGHBOURS, n)) if wide_rows is None else wide_rows
-    _, nrm = local_planes(p, wide_rows)
-    label = grow_regions(p, nrm, rows, flatness_order(nrm, rows), height, float(np.cos(np.radians(FACE_ANGLE))))
-    min_size = SLAB_NEIGHBOURS if min_size is None else min_size
-    face, cen, frm, coef, partner, noise_f = slab_faces(p, label, height, min_size)
+    label = slab_regions(p, rows, height, wide_rows)
+    face, cen, frm, coef, partner, noise_f = slab_faces(p, label, height,
+                                                        SLAB_NEIGHBOURS if min_size is None else min_size)
+    moved, on, sided = slab_moved(p, rows, face, cen, frm, coef, partner, noise_f)
+    return moved, {"faces": int(cen.shape[0]), "slabs": int(np.count_nonzero(partner >= 0)),
+                   "share": float(on.size / n), "wall_share": float(sided.size / n), "noise": noise_f}
+
+
+def slab_regions(points: np.ndarray, rows: np.ndarray, height: float,
+                 wide_rows: np.ndarray | None = None) -> np.ndarray:
+    """:func:`slab_projected`'s steps 1–2: the region id of each point (-1 for none), grown over
+    ``rows`` with the PCA normals of ``wide_rows`` (default the :data:`SLAB_NEIGHBOURS` nearest)."""
+    from ..neighbors import knn
+    from .denoise import local_planes
+
+    n = points.shape[0]
+    wide_rows = knn(points, min(SLAB_NEIGHBOURS, n)) if wide_rows is None else wide_rows
+    _, nrm = local_planes(points, wide_rows)
+    return grow_regions(points, nrm, rows, flatness_order(nrm, rows), height, float(np.cos(np.radians(FACE_ANGLE))))
+
+
+def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray,
+               coef: np.ndarray, partner: np.ndarray, noise_f: float):
+    """:func:`slab_projected`'s step 4: (moved, on, sided): the points moved onto their surfaces
+    (a point of none onto its row's nearest within :data:`JOIN_NOISE` σ_f), the ids of the points
+    moved and, of them, those moved onto a slab side whose other side was kept."""
     target = face.copy()
     loose = np.flatnonzero(face < 0)
     if loose.size and cen.shape[0]:
         step = max(1, 1_000_000 // max(rows.shape[1], 1))
         for s in range(0, loose.size, step):
             ids = loose[s : s + step]
-            pick = nearest_row_face(p[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)
+            pick = nearest_row_face(points[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)
             target[ids[pick >= 0]] = pick[pick >= 0]
-    moved, on = moved_onto(p, target, cen, frm, coef)
-    sided = on[partner[target[on]] >= 0]
-    return moved, {"faces": int(cen.shape[0]), "slabs": int(np.count_nonzero(partner >= 0)),
-                   "share": float(on.size / n), "wall_share": float(sided.size / n), "noise": noise_f}
+    moved, on = moved_onto(points, target, cen, frm, coef)
+    return moved, on, on[partner[target[on]] >= 0]

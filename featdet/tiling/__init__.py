@@ -2,7 +2,8 @@
 
 :mod:`.run` cuts the cloud and detects each tile, :mod:`.geometry` holds the tiles' cells,
 halos and the distances that certify them, :mod:`.stats` reduces the global statistics from
-the tiles, and :mod:`.maps` runs the tiles (a process pool, a Dask cluster).
+the tiles, :mod:`.filter` runs the normal filter in tiles and :mod:`.slabs` the whole-region
+slabs where its gate declines, and :mod:`.maps` runs the tiles (a process pool, a Dask cluster).
 """
 
 from .geometry import Tile, kd_cells, tile_of

@@ -443,8 +443,9 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     """The whole cloud's normal filter in tiles (:mod:`featdet.tiling.filter`) and the filtered
     cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
     untiled run's: (points, cells, stats, moved, lines), the input's when the gate declines (the
-    tiles then clip). ``moved``: the largest displacement of a point by the filter; ``lines``:
-    ``face_edges``' :class:`~featdet.stages.FaceLines` from the filter's tiles (None without)."""
+    tiles then clip) unless ``declined_walls='slabs'`` moves the points onto their surfaces
+    (:mod:`featdet.tiling.slabs`; its moved cloud is then the filtered one). ``moved``: the
+    largest displacement of a point by the filter; ``lines``: ``face_edges``' :class:`~featdet.stages.FaceLines` from the filter's tiles (None without)."""
     from ..stages import face_limits, filter_reach
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
@@ -455,19 +456,32 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
+    declined = (points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None)
+    slabs = False
+    if work is None and params.declined_walls == "slabs":  # as stages.declined_slabs (featdet.tiling.slabs)
+        from .slabs import tiled_slabs
+
+        t = time.perf_counter()
+        work, slab_info = tiled_slabs(points, params, cells, run, stats.spacing, stats.noise, progress, STATS_SHARE)
+        timings["slabs"] = time.perf_counter() - t
+        log.info("tiled slabs: sigma_f %.4g, wall share %.3f, %d reruns", slab_info["noise"],
+                 slab_info["wall_share"], slab_info["reruns"])
+        slabs = work is not None
     if work is None:
-        return points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None
+        return declined
     t = time.perf_counter()
     step = 1 << 20
     moved = max((float(np.sqrt(((work[s : s + step] - points[s : s + step]) ** 2).sum(axis=1).max()))
                  for s in range(0, points.shape[0], step)), default=0.0)
-    cells = kd_cells(work, params.tile_points)  # the boxes of the filtered points (the tiles' detection)
+    work_cells = kd_cells(work, params.tile_points)  # the boxes of the filtered points (the tiles' detection)
     # The untiled filtered cloud is in the input's spatial order: the wide noise samples that order.
-    new = tiled_cloud_stats(work, params, cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
+    new = tiled_cloud_stats(work, params, work_cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
     timings["filtered_stats"] = time.perf_counter() - t
-    new = dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"],
+    if slabs and new.noise > 0:  # a moved cloud that still reads noisy is mis-denoised: clip (as untiled)
+        return declined
+    new = dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"], slabs=slabs,
                               tangential_noise=None if lines is None else lines.tangential)
-    return work, cells, new, moved, lines
+    return work, work_cells, new, moved, lines
 
 
 def _reconcile_signs(normals: np.ndarray, cells, halo_ids: dict[int, np.ndarray],

@@ -111,6 +111,11 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     k = memory.expected_neighbours({})
     one_tile = memory.tile_bytes(int(memory.TILE_HALO_FACTOR * tile), k, memory.has_wide_scale({}))
     assert one_tile == memory.estimate_bytes(int(memory.TILE_HALO_FACTOR * tile), k, wide=True)
+    # declined_walls='slabs' (the default): a declined cloud's slab tiles run too; the larger tile counts.
+    slab_tile = memory.slab_tile_bytes(int(memory.TILE_HALO_FACTOR * tile))
+    off = memory.estimate(n, {**params, "declined_walls": "off"})
+    assert off.tile == one_tile
+    one_tile = max(one_tile, slab_tile)
     # Its own arrays: the largest phase (here crease_faces' rows of the whole cloud).
     rows = n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_ROWS_PER_POINT) + tile * memory.TILED_ROWS_PER_TILE_POINT
     arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + rows))
@@ -236,6 +241,12 @@ def test_a_tile_task_reserves_its_own_points_estimate():
     assert memory.tile_task_bytes(clean) == plain
     noisy = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, params, CloudStats(spacing=0.01, noise=0.01))
     assert plain < memory.tile_task_bytes(noisy) <= memory.tile_bytes(1234, 16 * k, True)
+    # A slab tile: its 65-NN rows and fits, at least SLAB_TILE_PER_POINT a point.
+    from featdet.tiling.slabs import SlabTask
+
+    slab = SlabTask(0, pts, core, np.zeros(3), np.ones(3), 0.1, params, 0.01)
+    assert memory.tile_task_bytes(slab) == memory.slab_tile_bytes(1234)
+    assert memory.slab_tile_bytes(1234) >= memory.SAFETY * 1234 * memory.SLAB_TILE_PER_POINT
     assert memory.tile_task_bytes(object()) is None
     assert memory.tile_task_bytes((1, 2)) is None
     # DetectParams and the client's dict give the same neighbours.

@@ -1,0 +1,163 @@
+"""``declined_walls='slabs'`` in a tiled cloud: the whole-region slabs where the filter tiles decline.
+
+:func:`featdet.stages.declined_slabs` moves a declined cloud's points onto their own surfaces
+(:func:`featdet.levers.slabs.slab_projected`). Its steps are local except three gates, which
+the tiles' results reduce to the untiled figures:
+
+=================================  ===============================  ==========================
+step                               per tile (core + halo)           reduction (the caller)
+=================================  ===============================  ==========================
+normals, regions, surfaces         65-NN PCA normals, regions over  –
+                                   the 17-NN rows, each region's
+                                   one-surface or slab fit
+σ_f (1.4826 × median |residual|)   the residuals of its core points  median of the gathered
+                                   on a surface                      residuals (exact)
+kept surfaces, joins, moves        with the caller's σ_f             –
+wall share ≥ ``SLAB_WALL_SHARE``   core points moved onto a slab     sum / N
+                                   side
+the moved cloud's σ̂ reads 0        –                                 :func:`featdet.tiling.stats.tiled_cloud_stats`
+                                                                     of the moved cloud (the
+                                                                     filtered statistics)
+=================================  ===============================  ==========================
+
+Two passes over the tiles (*residuals*, then *moves* with σ_f), each growing and fitting the
+tile's regions (the second repeats the first's fits: a tile holds no state between passes).
+A region that spans tiles is fitted to each tile's part of it, as the filter tiles' faces
+(:mod:`featdet.tiling.filter`): this is the documented difference from an untiled run (the
+regions' growth and fits at a tile's cut differ; a part smaller than ``SLAB_NEIGHBOURS`` points
+is not fitted, and a part's slab test reads fewer heights). A core point's move reads its own
+17-NN row (the join) and the faces of its row's points, whose regions were grown with their
+65-NN normals: each tile certifies that every point within one hop of its core has the whole
+cloud's 65 nearest neighbours (:func:`featdet.tiling.geometry.knn_halo_needed`), else it asks
+for a wider halo.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cloud import PointCloud
+from ..levers.slabs import (SLAB_NEIGHBOURS, SLAB_WALL_SHARE, kept_surfaces, slab_moved, slab_regions,
+                            slab_surfaces, surface_noise)
+from ..neighbors import knn
+from ..params import DetectParams
+from ..stages import Progress, spatially_ordered
+from .filter import closure
+from .geometry import certified_tiles, knn_halo_needed
+from .maps import release_memory
+
+
+@dataclass(frozen=True)
+class SlabTask:
+    """A slab tile: its points (core + halo, ascending cloud ids); ``noise`` (σ̂ of the input)
+    and ``height`` (the growth's limit, ``denoise`` × σ̂); ``sigma_f`` None: pass 1 (the core's
+    residuals), else pass 2 (the core's moved positions)."""
+
+    index: int
+    points: np.ndarray
+    core: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    halo: float
+    params: DetectParams
+    height: float
+    sigma_f: float | None = None
+
+
+@dataclass
+class SlabResult:
+    """Per core point values (in the order of the tile's core ids), or the halo needed."""
+
+    index: int
+    residuals: np.ndarray | None = None  # pass 1: the core surface points' residuals
+    points: np.ndarray | None = None  # pass 2: the core's moved positions
+    walls: int = 0  # pass 2: core points moved onto a slab side
+    needed_halo: float | None = None
+
+
+def run_slab_tile(task: SlabTask) -> SlabResult:
+    """One slab tile (module level: picklable for process pools and Dask)."""
+    params = task.params
+    points, perm, _, tree = spatially_ordered(PointCloud.from_arrays(task.points, None), None)
+    n = points.shape[0]
+    wide = knn(points, min(max(SLAB_NEIGHBOURS, params.k_normals + 1), n), tree)
+    rows = wide[:, : params.k_normals + 1]  # the rows the untiled run grows over (its k_normals + 1)
+    core = task.core[perm]
+    reach = closure(rows, core, 1)  # the core's rows' points: their normals read their 65 nearest
+    needed = knn_halo_needed(points, reach, wide[reach][:, :SLAB_NEIGHBOURS], task.lo, task.hi, task.halo)
+    if needed is not None:
+        return SlabResult(task.index, needed_halo=needed)
+    label = slab_regions(points, rows, task.height, wide[:, :SLAB_NEIGHBOURS])
+    del wide
+    surfaces = slab_surfaces(points, label, task.height, SLAB_NEIGHBOURS)
+    del label
+    if task.sigma_f is None:
+        return SlabResult(task.index, residuals=np.concatenate(
+            [sf[4][core[sf[0]]] for sf in surfaces] + [np.zeros(0)]))
+    face, cen, frm, coef, partner = kept_surfaces(n, surfaces, task.sigma_f)
+    del surfaces
+    moved, _, sided = slab_moved(points, rows, face, cen, frm, coef, partner, task.sigma_f)
+    walls = int(np.count_nonzero(core[sided]))
+    back = np.empty_like(moved)
+    back[perm] = moved  # tile order: ascending cloud ids
+    return SlabResult(task.index, points=back[task.core], walls=walls)
+
+
+def first_slab_halo(params: DetectParams, spacing: float) -> float:
+    """A halo for the 65-NN rows of the points one 17-NN hop out (~√(k/π) spacings a row on an
+    even surface sample, 1.2x for a random one). Reruns cover the rest."""
+    return float(1.2 * (np.sqrt((params.k_normals + 1) / np.pi) + np.sqrt(SLAB_NEIGHBOURS / np.pi)) * spacing)
+
+
+def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float, noise: float,
+                progress: Progress | None = None, at: float = 0.0) -> tuple[np.ndarray | None, dict]:
+    """:func:`featdet.levers.slabs.slab_projected` of the whole cloud ``points`` (the input, its
+    σ̂ ``noise``, ``spacing`` sizing the first halos) in the tiles ``cells`` through ``map_tiles``,
+    with :func:`featdet.stages.declined_slabs`' wall-share gate: the moved points (cloud order),
+    or None when slab sides hold less than ``SLAB_WALL_SHARE`` of the points (the caller clips).
+    The moved cloud's σ̂ test is the caller's (its filtered statistics). Also a dict of figures
+    (σ_f, wall share, reruns) for the log."""
+    n = points.shape[0]
+    height = params.denoise * noise
+    info = {"noise": 0.0, "wall_share": 0.0, "reruns": 0}
+    if not (noise > 0 and height > 0) or n == 0:
+        return None, info
+    halo = first_slab_halo(params, spacing)
+    residuals: list[np.ndarray] = []
+
+    def run(sigma_f, on_result):
+        reruns: list[int] = []
+
+        def make_task(i, tile, _mine):
+            return SlabTask(i, points[tile.ids], tile.core, tile.lo, tile.hi, tile.halo, params, height, sigma_f)
+
+        for ids, res in certified_tiles(points, cells, halo, run_slab_tile, make_task, map_tiles, None,
+                                        "slab tiles", reruns):
+            on_result(ids, res)
+            del res
+            release_memory()
+            if progress is not None:
+                progress("filter", at)
+        info["reruns"] += len(reruns)
+
+    run(None, lambda ids, res: residuals.append(res.residuals))
+    surfaced = sum(r.size for r in residuals)
+    sigma_f = surface_noise(residuals)
+    del residuals
+    info["noise"] = sigma_f
+    if surfaced == 0:  # no surface: no slab side, as the untiled run
+        return None, info
+    work = np.empty((n, 3))
+    walls = [0]
+
+    def moved(ids, res):
+        work[ids] = res.points
+        walls[0] += res.walls
+
+    run(sigma_f, moved)
+    info["wall_share"] = walls[0] / n
+    if info["wall_share"] < SLAB_WALL_SHARE:
+        return None, info
+    return work, info
