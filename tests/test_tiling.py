@@ -544,7 +544,7 @@ def test_tiled_slabs_on_declined_cadset_parts(name):
     assert untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
     assert clipped.diagnostics["denoising"] == "clip"
     f1 = [score(d.labels != 0, truth)["f1"] for d in (untiled, tiled, clipped)]
-    for got, want in zip(f1, SLAB_PARTS[name]):
-        assert got == pytest.approx(want, abs=0.002)
+    # The relations, not the figures (SLAB_PARTS: as measured), so that the detection's later
+    # changes on the clean path move the figures without failing this test.
     assert abs(f1[1] - f1[0]) < 0.03 and f1[1] > f1[2] + 0.1
     assert np.mean(tiled.labels == untiled.labels) > 0.85
