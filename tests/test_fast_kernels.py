@@ -80,12 +80,48 @@ def test_knn_of_some_rows_of_a_far_outlier(monkeypatch):
     monkeypatch.setattr(_backend, "BACKEND", "numba")
     pts = np.random.default_rng(4).random((3000, 3))
     pts[:, 2] *= 0.01
-    pts[-1] = (0.5, 0.5, 400.0)  # beyond MAX_RING rings: the KD-tree answers it
+    pts[-1] = (0.5, 0.5, 400.0)  # beyond MAX_RING rings: the far rows' scan answers it
     rows = np.array([0, 2999])
     got = neighbors.knn(pts, 12, rows=rows)
     d = np.linalg.norm(pts[rows][:, None, :] - pts[None, :, :], axis=2)
     np.testing.assert_allclose(np.take_along_axis(d, got.astype(np.int64), 1), np.sort(d, axis=1)[:, :12],
                                rtol=1e-12)
+
+
+@needs_numba
+@pytest.mark.parametrize("cloud", ["random", "lattice", "duplicates"])
+def test_far_rows_scan_is_the_sorted_brute_force_and_the_kd_tree(cloud):
+    """The far rows' scan: rows by (d², id) of the brute force, its distances bit for bit; on
+    distinct distances the KD-tree's rows themselves (which it replaces below FAR_SCAN_PAIRS)."""
+    from featdet.kernels import neighbors as kn
+
+    rng = np.random.default_rng(7)
+    pts = {"random": rng.random((2000, 3)), "lattice": rng.integers(0, 5, (1500, 3)).astype(float),
+           "duplicates": np.repeat(rng.random((400, 3)), 3, axis=0)}[cloud]
+    rows = rng.choice(pts.shape[0], 60, replace=False)
+    for k in (1, 8, 17, 33):
+        dist, idx = kn._far_knn(pts, k, rows)
+        diff = pts[rows][:, None, :] - pts[None, :, :]
+        d2 = (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]) + diff[..., 2] * diff[..., 2]
+        ref = np.argsort(d2, axis=1, kind="stable")[:, :k]  # equal d²: the smaller id first
+        assert np.array_equal(idx, ref)
+        tree_d, tree_i = kn._tree_knn(pts, k, rows)
+        assert np.array_equal(dist, tree_d)  # the same distances, bit for bit
+        if cloud == "random":
+            assert np.array_equal(idx, tree_i)
+
+
+@needs_numba
+def test_far_rows_beyond_the_scan_budget_take_the_kd_tree(monkeypatch):
+    from featdet.kernels import neighbors as kn
+
+    pts = np.random.default_rng(4).random((3000, 3))
+    pts[:, 2] *= 0.01
+    pts[-5:] = [(0.5, 0.5, 400.0 + dz) for dz in (0.0, 0.3, 0.7, 1.6, 2.9)]  # beyond MAX_RING rings (no tie)
+    scanned = kn.knn(pts, 12)
+    monkeypatch.setattr(kn, "FAR_SCAN_PAIRS", 0)
+    assert np.array_equal(kn.knn(pts, 12), scanned)
+    assert np.array_equal(kn.knn_rows(pts, 12, np.arange(2990, 3000)), scanned[2990:])
 
 
 def test_detection_in_input_order_on_large_clouds_is_the_same(monkeypatch):

@@ -2,8 +2,9 @@
 """Radius balls, k nearest neighbours and the mean spacing (behind featdet.neighbors).
 
 k-nearest queries grow the block ring by ring until the k-th distance is covered, up
-to MAX_RING rings; the few queries not settled by then (far outliers) and clouds a
-grid does not suit take SciPy's KD-tree instead, with the same results. Results come
+to MAX_RING rings; the few queries not settled by then (far outliers) take a scan of the
+whole cloud when they are few against it (:func:`far_rows_scan`), else SciPy's KD-tree, and
+clouds a grid does not suit take the KD-tree: the same results. Results come
 out in the caller's point order.
 """
 
@@ -456,6 +457,58 @@ def nearest_other(sp, order, ukeys, cstart, dims, h, out, todo):
     return out
 
 
+#: Largest (far rows) x (cloud points) the far rows' exact scan takes on instead of a KD-tree:
+#: ~0.02 s a 10⁷ pairs, against SciPy's spatial import (~0.3 CPU-s a process) and a tree of the
+#: cloud (e.g. a few dozen rows of the ~10⁴ loose points of crease_faces_narrow at 1M points).
+FAR_SCAN_PAIRS = 20_000_000
+
+
+@njit(**_PJIT)
+def far_rows_scan(points, rows, k, out, dist):
+    """The k nearest points (itself included) of each ``points[rows[r]]`` by a scan of the whole
+    cloud: out[r] (ids) and dist[r] (distances) by increasing d² = (dx² + dy²) + dz² (the KD-tree's
+    sum, so the same distances bit for bit), equal d² by increasing id (the KD-tree's ties go by its
+    traversal: the same rows up to the order of equal distances, as the grid's; tests/test_neighbors.py)."""
+    n = points.shape[0]
+    for r in prange(rows.size):
+        q = rows[r]
+        x, y, z = points[q, 0], points[q, 1], points[q, 2]
+        bd = np.full(k, np.inf)
+        bj = np.full(k, -1, dtype=np.int64)
+        m = 0
+        for j in range(n):
+            dx = points[j, 0] - x
+            dy = points[j, 1] - y
+            dz = points[j, 2] - z
+            d2 = (dx * dx + dy * dy) + dz * dz
+            if m == k and not d2 < bd[k - 1]:
+                continue
+            t = m if m < k else k - 1  # insert after the equal ones (ids ascend: the earlier id first)
+            while t > 0 and bd[t - 1] > d2:
+                bd[t] = bd[t - 1]
+                bj[t] = bj[t - 1]
+                t -= 1
+            bd[t] = d2
+            bj[t] = j
+            if m < k:
+                m += 1
+        for c in range(k):
+            out[r, c] = bj[c]
+            dist[r, c] = math.sqrt(bd[c])
+
+
+def _far_knn(points, k, rows):
+    """(dist, idx) of the k nearest neighbours of ``points[rows]``: the grid's unsettled rows (far
+    outliers), by :func:`far_rows_scan` when they are few against the cloud, else by KD-tree."""
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    if rows.size * points.shape[0] > FAR_SCAN_PAIRS:
+        return _tree_knn(points, k, rows)
+    idx = np.empty((rows.size, k), dtype=np.int64)
+    dist = np.empty((rows.size, k))
+    far_rows_scan(points, rows, k, idx, dist)
+    return dist, idx
+
+
 def _tree(points):
     from scipy.spatial import cKDTree
 
@@ -485,7 +538,7 @@ def _knn(points, k, want_dist):
              bool(want_dist), todo, _ALL_ROWS, 1, knn_bands(k))
     rows = np.flatnonzero(todo)
     if rows.size:  # far outliers: beyond MAX_RING rings of the grid
-        d, i = _tree_knn(points, k, rows)
+        d, i = _far_knn(points, k, rows)
         out[rows] = i
         if want_dist:
             dist[rows] = d
@@ -530,7 +583,7 @@ def knn_rows(points, k, rows, boxes=None):
              False, todo, slot, ring0, knn_bands(k))
     far = np.flatnonzero(todo)
     if far.size:  # far outliers: beyond MAX_RING rings of the grid
-        out[far] = _tree_knn(points, k, rows[far])[1]
+        out[far] = _far_knn(points, k, rows[far])[1]
     return out
 
 
@@ -600,7 +653,7 @@ def _knn_rows_by_parts(points, k, rows, boxes, out):
         del grid, slot, got, part
     far = np.concatenate(far) if far else np.zeros(0, np.int64)
     if far.size:  # far outliers: beyond MAX_RING rings of the grid, as knn_rows
-        out[far] = _tree_knn(points, k, rows[far])[1]
+        out[far] = _far_knn(points, k, rows[far])[1]
     return out
 
 
