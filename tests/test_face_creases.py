@@ -347,6 +347,27 @@ def test_seed_order_kernel_equals_lexsort_with_ties():
 
 
 @needs_numba
+@pytest.mark.parametrize("coords", ["uniform", "rounded", "signed_zeros", "huge"])
+def test_seed_order_kernel_equals_lexsort_on_long_runs(coords):
+    """Runs of equal keys long enough for the radix sort of the coordinates (RUN_RADIX_MIN), short
+    ones (the insertion sort) and those between (the merge sort); floats of both signs, -0.0 and
+    0.0, ties, and a span no int64 key holds (1e300 and -1e300: the merge sort again)."""
+    from featdet.kernels import faces as kernels
+
+    rng = np.random.default_rng({"uniform": 1, "rounded": 2, "signed_zeros": 3, "huge": 4}[coords])
+    n = 3 * kernels.RUN_RADIX_MIN
+    pts = {"uniform": rng.random((n, 3)) - 0.5,
+           "rounded": np.round(rng.normal(size=(n, 3)), 2),
+           "signed_zeros": rng.choice(np.array([-0.0, 0.0, -1.5, 2.0, 5e-324, -5e-324]), size=(n, 3)),
+           "huge": rng.choice(np.array([1e300, -1e300, 0.25, -0.0]), size=(n, 3))}[coords]
+    key = np.zeros(n, dtype=np.int64)  # one run of 2/3 of the points, runs of ~40 and of 1 to 3 points
+    key[n * 2 // 3 :] = rng.integers(1, 100, n - n * 2 // 3)
+    key[-500:] = rng.integers(1000, 2000, 500)
+    np.testing.assert_array_equal(kernels.key_position_order(key, pts),
+                                  np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0], -key)))
+
+
+@needs_numba
 def test_compiled_faces_equal_the_reference(monkeypatch):
     """noise_free_faces on both backends (the seed order, the growth over int32 rows, the fits, the joins):
     the same order, the same faces and labels, the fits to round-off; 32-NN rows read to their 17th column

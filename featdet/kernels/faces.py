@@ -10,6 +10,7 @@ from numba import prange
 
 from ._jit import _JIT, _PJIT, njit
 from .eigen import _min_eig3
+from .sort import _radix_argsort
 
 
 @njit(**_JIT)
@@ -23,6 +24,7 @@ def grow_regions(points, normals, rows, width, order, height, cos_min):
     a = np.empty((3, 3))
     v = np.empty((3, 3))
     region = 0
+    test_normals = cos_min > 0.0  # |n_j·n_R| < cos_min can hold only then (crease_faces: 0, no normal read)
     for t in range(n):
         seed = order[t]
         if label[seed] >= 0:
@@ -46,7 +48,7 @@ def grow_regions(points, normals, rows, width, order, height, cos_min):
                 j = rows[i, c]
                 if label[j] >= 0:
                     continue
-                if abs(normals[j, 0] * nx + normals[j, 1] * ny + normals[j, 2] * nz) < cos_min:
+                if test_normals and abs(normals[j, 0] * nx + normals[j, 1] * ny + normals[j, 2] * nz) < cos_min:
                     continue
                 qx = points[j, 0] - ox
                 qy = points[j, 1] - oy
@@ -125,11 +127,27 @@ def key_position_order(key, points):
             hi = lo + 1
             while not start[hi]:
                 hi += 1
-            if hi - lo > 1:
+            if 1 < hi - lo <= RUN_INSERTION_MAX:  # a short run: a stable insertion sort in place
+                for t in range(lo, hi):
+                    v = points[order[t], d]
+                    o = order[t]
+                    r = t
+                    while r > lo and buf[r - 1] > v:
+                        buf[r] = buf[r - 1]
+                        order[r] = order[r - 1]
+                        r -= 1
+                    buf[r] = v
+                    order[r] = o
+                for t in range(lo + 1, hi):
+                    if buf[t] != buf[t - 1]:
+                        start[t] = True
+                    else:
+                        multi = True
+            elif hi - lo > 1:
                 for t in range(lo, hi):
                     buf[t] = points[order[t], d]
                     ids[t] = order[t]
-                perm = np.argsort(buf[lo:hi], kind="mergesort")
+                perm = _run_order(buf, lo, hi)
                 for t in range(hi - lo):
                     order[lo + t] = ids[lo + perm[t]]
                 prev = buf[lo + perm[0]]
@@ -142,6 +160,44 @@ def key_position_order(key, points):
                     prev = v
             lo = hi
     return order
+
+
+#: Longest run of equal keys :func:`key_position_order` sorts by insertion (most runs off the planes
+#: hold one to a few points: no merge sort's allocation each).
+RUN_INSERTION_MAX = 16
+#: Runs of equal keys from which :func:`_run_order` sorts by radix, not by merge sort (a plane's
+#: run holds most of the cloud: ~3x faster there; a radix pass costs its 2¹¹ counts in a short run).
+RUN_RADIX_MIN = 4096
+
+
+@njit(**_JIT)
+def _run_order(buf, lo, hi):
+    """``np.argsort(buf[lo:hi], kind="mergesort")`` of finite floats (the one stable order: -0.0 and
+    0.0 equal, as compared): from :data:`RUN_RADIX_MIN` values, the stable LSD radix sort
+    (:func:`featdet.kernels.sort._radix_argsort`) of their order-preserving integer keys."""
+    m = hi - lo
+    if m < RUN_RADIX_MIN:
+        return np.argsort(buf[lo:hi], kind="mergesort")
+    vals = np.empty(m)
+    for t in range(m):
+        vals[t] = buf[lo + t] + 0.0  # -0.0 -> 0.0: equal floats, equal keys
+    bits = vals.view(np.uint64)
+    sign = np.uint64(1) << np.uint64(63)
+    ukey = np.empty(m, dtype=np.uint64)
+    umin = ~np.uint64(0)
+    umax = np.uint64(0)
+    for t in range(m):
+        b = bits[t]
+        u = ~b if b & sign else b | sign  # unsigned order of u = the floats' order
+        ukey[t] = u
+        umin = min(umin, u)
+        umax = max(umax, u)
+    if umax - umin >= sign:  # the keys' span does not fit a non-negative int64
+        return np.argsort(buf[lo:hi], kind="mergesort")
+    key = np.empty(m, dtype=np.int64)
+    for t in range(m):
+        key[t] = np.int64(ukey[t] - umin)
+    return _radix_argsort(key)[0]
 
 
 @njit(**_JIT)
@@ -351,3 +407,38 @@ def fit_faces(points, ids, starts, counts, height, noise, min_size, sign, tie,
         coefs[r, 0], coefs[r, 1], coefs[r, 2] = ca, cb, cc
         coefs[r, 3], coefs[r, 4], coefs[r, 5] = cd, ce, cf
         rms[r] = rr
+
+
+@njit(**_PJIT)
+def nearest_row_faces(points, ids, rows, width, face, centroids, frames, coefs, limit, tie, out, unsure):
+    """featdet.levers.faces.nearest_row_face of each point ids[r] among the faces of its row's first
+    ``width`` columns (rows int32 or int64, read in place: no gathered (M, k) faces), into out[r];
+    unsure[r] where round-off could tip the answer (the nearest gap within ``tie`` of ``limit``, or
+    of another face's gap): the caller takes the reference's answer there."""
+    for r in prange(ids.size):
+        i = ids[r]
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        best = np.inf
+        second = np.inf
+        bf = -1
+        for c in range(width):
+            f = face[rows[i, c]]
+            if f < 0 or f == bf:  # (the same face: the same gap)
+                continue
+            dx = x - centroids[f, 0]
+            dy = y - centroids[f, 1]
+            dz = z - centroids[f, 2]
+            u = frames[f, 0, 0] * dx + frames[f, 0, 1] * dy + frames[f, 0, 2] * dz
+            v = frames[f, 1, 0] * dx + frames[f, 1, 1] * dy + frames[f, 1, 2] * dz
+            w = frames[f, 2, 0] * dx + frames[f, 2, 1] * dy + frames[f, 2, 2] * dz
+            q = (coefs[f, 0] * (u * u) + coefs[f, 1] * (u * v) + coefs[f, 2] * (v * v) + coefs[f, 3] * u
+                 + coefs[f, 4] * v + coefs[f, 5])
+            gap = abs(w - q)
+            if gap < best:  # the first of equal gaps, as argmin's
+                second = best
+                best = gap
+                bf = f
+            elif gap < second:
+                second = gap
+        out[r] = bf if best <= limit else -1
+        unsure[r] = abs(best - limit) <= tie or second - best <= tie

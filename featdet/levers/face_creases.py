@@ -42,11 +42,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _backend
 from ..neighbors import knn
 from ..normals import covariance_normals
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
 from .facelines import FACE_PRESENCE, _pair_lines, coordinate_scale, face_line_distance, row_faces, surface_feet
-from .faces import FACE_SIGN, face_planes, flatness_order, grow_regions, nearest_row_face
+from .faces import (FACE_SIGN, FIT_TIE_REL, _int_rows, _kernels as _face_kernels, face_planes, flatness_order,
+                    grow_regions, nearest_row_face)
 
 #: Neighbours of the rows the regions grow over (the point itself included): the face
 #: projection's rows (:mod:`featdet.levers.faces`).
@@ -158,13 +160,29 @@ def _join_loose(points, rows, face, centroids, frames, coefs, tol, width=None):
     columns) whose surface lies nearest, within ``tol``; twice (the strips along edges, a point or two
     deep), each pass reading the faces as they were before it."""
     width = rows.shape[1] if width is None else width
+    compiled = _backend.use_numba()
+    if compiled:  # the kernel's round-off margin: relative to the cloud's coordinate scale
+        tie = FIT_TIE_REL * max(float(np.abs(points).max(initial=0.0)), tol)
     for _ in range(2):
         loose = np.flatnonzero(face < 0)
         if loose.size == 0 or centroids.shape[0] == 0:
             break
-        # In chunks (memory: the row's faces' fits are gathered, ~0.2 KB a neighbour).
-        pick = np.concatenate([nearest_row_face(points[ids], face[rows[ids, :width]], centroids, frames, coefs, tol)
-                               for ids in np.array_split(loose, -(-loose.size // FACE_CHUNK))])
+        if compiled:  # the rows read in place; the reference on the rows whose answer round-off could tip
+            pick = np.empty(loose.size, dtype=np.int64)
+            unsure = np.empty(loose.size, dtype=bool)
+            _face_kernels().nearest_row_faces(np.ascontiguousarray(points, dtype=np.float64), loose, _int_rows(rows),
+                                              int(width), face, np.ascontiguousarray(centroids, dtype=np.float64),
+                                              np.ascontiguousarray(frames, dtype=np.float64),
+                                              np.ascontiguousarray(coefs, dtype=np.float64), float(tol), tie, pick,
+                                              unsure)
+            redo = np.flatnonzero(unsure)
+            if redo.size:
+                ids = loose[redo]
+                pick[redo] = nearest_row_face(points[ids], face[rows[ids, :width]], centroids, frames, coefs, tol)
+        else:  # in chunks (memory: the row's faces' fits are gathered, ~0.2 KB a neighbour)
+            pick = np.concatenate([nearest_row_face(points[ids], face[rows[ids, :width]], centroids, frames, coefs,
+                                                    tol)
+                                   for ids in np.array_split(loose, -(-loose.size // FACE_CHUNK))])
         face[loose[pick >= 0]] = pick[pick >= 0]
 
 

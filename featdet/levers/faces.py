@@ -272,7 +272,7 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
     if n == 0 or label.max(initial=-1) < 0:
         return face, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6)), np.zeros(0)
     least = max(min_size, 6)
-    order = np.argsort(label, kind="stable")
+    order = _region_order(label)
     counts = np.bincount(label[label >= 0])
     starts = np.searchsorted(label[order], np.arange(counts.size))
     fit = _compiled_fits if sign is not None and _backend.use_numba() else _reference_fits
@@ -286,6 +286,16 @@ def face_planes(points: np.ndarray, label: np.ndarray, height: float, noise: flo
         rmss.append(rms)
     return (face, np.array(cens).reshape(-1, 3), np.array(frames).reshape(-1, 3, 3), np.array(coefs).reshape(-1, 6),
             np.array(rmss))
+
+
+def _region_order(label: np.ndarray) -> np.ndarray:
+    """``np.argsort(label, kind="stable")`` of region labels ≥ -1 (numba backend: the radix kernel's,
+    the same permutation, from its RADIX_MIN points)."""
+    if _backend.use_numba():
+        from ..kernels import sort
+
+        return sort.stable_argsort(label + 1)
+    return np.argsort(label, kind="stable")
 
 
 def _fit_region(q: np.ndarray, height: float, noise: float, least: int, sign: np.ndarray | None = None):
