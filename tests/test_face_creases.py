@@ -368,6 +368,45 @@ def test_seed_order_kernel_equals_lexsort_on_long_runs(coords):
 
 
 @needs_numba
+def test_compiled_joins_equal_the_reference(monkeypatch):
+    """_join_loose's kernel (nearest_row_faces, rows read in place) against the NumPy reference
+    (nearest_row_face on the gathered row faces): the same faces joined; a limit equal to a point's
+    nearest gap, or two faces at the same gap, is left to the reference (unsure)."""
+    from featdet import _backend
+    from featdet.kernels import faces as kernels
+    from featdet.levers import faces
+
+    for cloud in (synthetic.cube(8_000, seed=3), synthetic.cylinder(8_000, seed=5)):
+        pts, (face, cen, frm, coef) = _faces_of(cloud)
+        rows = knn(pts, FACE_K)
+        loose = face.copy()
+        loose[np.random.default_rng(1).random(face.size) < 0.2] = -1
+        tol = face_creases.FACE_RESIDUAL * cloud.spacing
+        got = {}
+        for backend in ("numba", "numpy"):
+            monkeypatch.setattr(_backend, "BACKEND", backend)
+            got[backend] = loose.copy()
+            face_creases._join_loose(pts, rows, got[backend], cen, frm, coef, tol, FACE_ROW_K)
+        np.testing.assert_array_equal(got["numba"], got["numpy"])
+        assert (got["numba"] >= 0).sum() > (loose >= 0).sum()
+        ids = np.flatnonzero(loose < 0)
+        ref = faces.nearest_row_face(pts[ids], loose[rows[ids, :FACE_ROW_K]], cen, frm, coef, tol)
+        out, unsure = np.empty(ids.size, np.int64), np.empty(ids.size, bool)
+        kernels.nearest_row_faces(pts, ids, rows, FACE_ROW_K, loose, cen, frm, coef, tol, 1e-12, out, unsure)
+        np.testing.assert_array_equal(out[~unsure], ref[~unsure])
+        # The limit at a point's nearest gap: unsure there.
+        c, k = ids.size, FACE_ROW_K
+        cand = loose[rows[ids, :k]]
+        cc = np.maximum(cand, 0).ravel()
+        h_, q_ = faces.surface_heights(np.repeat(pts[ids], k, axis=0), cen[cc], frm[cc], coef[cc])
+        gap = np.where(cand >= 0, np.abs(h_ - q_).reshape(c, k), np.inf).min(axis=1)
+        at = int(np.flatnonzero(np.isfinite(gap))[0])
+        kernels.nearest_row_faces(pts, ids, rows, FACE_ROW_K, loose, cen, frm, coef, float(gap[at]), 1e-12, out,
+                                  unsure)
+        assert unsure[at]
+
+
+@needs_numba
 def test_compiled_faces_equal_the_reference(monkeypatch):
     """noise_free_faces on both backends (the seed order, the growth over int32 rows, the fits, the joins):
     the same order, the same faces and labels, the fits to round-off; 32-NN rows read to their 17th column

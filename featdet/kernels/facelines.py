@@ -49,7 +49,7 @@ def _foot(p, f, centroids, frames, coefs, foot, nrm):
 def line_rows(points, face, centroids, frames, coefs, ids, rows, reach, min_angle, refits, band, scale,
               edge, distance, unsure):
     """featdet.levers.facelines.face_line_distance_numpy of every query row s (point ids[s], neighbours
-    rows[s]) into edge[s], distance[s]; unsure[s] where round-off could tip a decision of the row
+    rows[s]: int32 or int64, read as given) into edge[s], distance[s]; unsure[s] where round-off could tip a decision of the row
     (see the module), or its distance's against ``band`` (a length; inf: none)."""
     m = ids.shape[0]
     nch = min(m, 1024) if m > 0 else 1

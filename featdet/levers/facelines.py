@@ -261,7 +261,8 @@ def _face_line_distance_numba(points, face, centroids, frames, coefs, ids, rows,
     unsure = np.empty(m, dtype=bool)
     kernels.line_rows(points, np.ascontiguousarray(face, dtype=np.int64), np.ascontiguousarray(centroids, dtype=np.float64),
                       np.ascontiguousarray(frames, dtype=np.float64), np.ascontiguousarray(coefs, dtype=np.float64),
-                      ids, np.ascontiguousarray(rows, dtype=np.int64), float(presence * spacing),
+                      ids, np.ascontiguousarray(rows, dtype=rows.dtype if rows.dtype in (np.int32, np.int64) else np.int64),
+                      float(presence * spacing),
                       float(CREASE_MIN_ANGLE), int(LINE_REFITS), float(band), scale, edge, distance, unsure)
     redo = np.flatnonzero(unsure)
     if redo.size:
