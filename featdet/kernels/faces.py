@@ -409,13 +409,13 @@ def fit_faces(points, ids, starts, counts, height, noise, min_size, sign, tie,
         rms[r] = rr
 
 
-@njit(**_PJIT)
+@njit(**_JIT)  # one core: the loose points are a few % of the cloud (a parallel launch costs more under load)
 def nearest_row_faces(points, ids, rows, width, face, centroids, frames, coefs, limit, tie, out, unsure):
     """featdet.levers.faces.nearest_row_face of each point ids[r] among the faces of its row's first
     ``width`` columns (rows int32 or int64, read in place: no gathered (M, k) faces), into out[r];
     unsure[r] where round-off could tip the answer (the nearest gap within ``tie`` of ``limit``, or
     of another face's gap): the caller takes the reference's answer there."""
-    for r in prange(ids.size):
+    for r in range(ids.size):
         i = ids[r]
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
         best = np.inf

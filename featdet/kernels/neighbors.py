@@ -463,14 +463,14 @@ def nearest_other(sp, order, ukeys, cstart, dims, h, out, todo):
 FAR_SCAN_PAIRS = 20_000_000
 
 
-@njit(**_PJIT)
+@njit(**_JIT)  # one core: a few rows (a parallel launch costs more under load)
 def far_rows_scan(points, rows, k, out, dist):
     """The k nearest points (itself included) of each ``points[rows[r]]`` by a scan of the whole
     cloud: out[r] (ids) and dist[r] (distances) by increasing d² = (dx² + dy²) + dz² (the KD-tree's
     sum, so the same distances bit for bit), equal d² by increasing id (the KD-tree's ties go by its
     traversal: the same rows up to the order of equal distances, as the grid's; tests/test_neighbors.py)."""
     n = points.shape[0]
-    for r in prange(rows.size):
+    for r in range(rows.size):
         q = rows[r]
         x, y, z = points[q, 0], points[q, 1], points[q, 2]
         bd = np.full(k, np.inf)
