@@ -282,7 +282,7 @@ KNN_REACH_WIDE = 1.3
 
 #: Largest ring the grid kNN / nearest-other searches grow to. A query not settled by
 #: then (a far outlier: the shells it would scan grow as ring², their number as its
-#: distance / h) is flagged, and the wrapper answers it with a KD-tree.
+#: distance / h) is flagged, and the wrapper answers it (:func:`_far_knn`: a scan or a KD-tree).
 MAX_RING = 4
 
 
