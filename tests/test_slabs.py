@@ -202,6 +202,9 @@ def test_tiled_detection_runs_the_slabs():
     assert untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
     assert off.diagnostics["denoising"] == "clip"
     assert tiled.params.noise_abs == untiled.params.noise_abs == 0.0
-    # Not the same positions (each tile's part of the wall's region fitted on its own):
-    # measured 0.87 of the labels agree with the untiled run's.
-    assert np.mean(tiled.labels == untiled.labels) > 0.8
+    # Not the same positions (each tile's part of the wall's region fitted on its own), so not the
+    # same labels: this wall has no crease, and what either run labels is the noise left on its
+    # faces (measured: 18.6 % of the points untiled, 12.5 % tiled). The tiled moved cloud must be
+    # no noisier than the untiled one; the real parts' F1 against their truth is test_tiling's.
+    assert np.count_nonzero(tiled.labels) <= np.count_nonzero(untiled.labels) * 1.1
+    assert np.count_nonzero(tiled.labels) < 0.25 * tiled.labels.size

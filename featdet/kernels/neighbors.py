@@ -467,8 +467,10 @@ FAR_SCAN_PAIRS = 20_000_000
 def far_rows_scan(points, rows, k, out, dist):
     """The k nearest points (itself included) of each ``points[rows[r]]`` by a scan of the whole
     cloud: out[r] (ids) and dist[r] (distances) by increasing d² = (dx² + dy²) + dz² (the KD-tree's
-    sum, so the same distances bit for bit), equal d² by increasing id (the KD-tree's ties go by its
-    traversal: the same rows up to the order of equal distances, as the grid's; tests/test_neighbors.py)."""
+    sum, so the same distances bit for bit), equal d² by increasing id. Where several points tie at the
+    k-th distance the scan keeps the smallest ids and the KD-tree the first its traversal meets: on
+    tied clouds (lattices, duplicated points) the rows' members among those equals can differ, their
+    distances not (tests/test_fast_kernels.py)."""
     n = points.shape[0]
     for r in range(rows.size):
         q = rows[r]

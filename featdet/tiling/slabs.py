@@ -8,10 +8,12 @@ the tiles' results reduce to the untiled figures:
 step                               per tile (core + halo)           reduction (the caller)
 =================================  ===============================  ==========================
 normals, regions, surfaces         65-NN PCA normals, regions over  –
-                                   the 17-NN rows, each region's
-                                   one-surface or slab fit
+                                   the (k_normals+1)-NN rows,
+                                   each region's one-surface or
+                                   slab fit
 σ_f (1.4826 × median |residual|)   the residuals of its core points  median of the gathered
-                                   on a surface                      residuals (exact)
+                                   on its own surfaces               residuals (one tile: the
+                                                                     untiled σ_f)
 kept surfaces, joins, moves        with the caller's σ_f             –
 wall share ≥ ``SLAB_WALL_SHARE``   core points moved onto a slab     sum / N
                                    side
@@ -83,10 +85,12 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
     points, perm, _, tree = spatially_ordered(PointCloud.from_arrays(task.points, None), None)
     n = points.shape[0]
     wide = knn(points, min(max(SLAB_NEIGHBOURS, params.k_normals + 1), n), tree)
-    rows = wide[:, : params.k_normals + 1]  # the rows the untiled run grows over (its k_normals + 1)
+    # The rows the untiled run grows over (its k_normals + 1), a copy: `del wide` then frees the wide rows.
+    rows = np.ascontiguousarray(wide[:, : params.k_normals + 1])
     core = task.core[perm]
     reach = closure(rows, core, 1)  # the core's rows' points: their normals read their 65 nearest
-    needed = knn_halo_needed(points, reach, wide[reach][:, :SLAB_NEIGHBOURS], task.lo, task.hi, task.halo)
+    # Every column: with k_normals + 1 > 65 the rows themselves are the wider ones.
+    needed = knn_halo_needed(points, reach, wide[reach], task.lo, task.hi, task.halo)
     if needed is not None:
         return SlabResult(task.index, needed_halo=needed)
     label = slab_regions(points, rows, task.height, wide[:, :SLAB_NEIGHBOURS])
@@ -106,9 +110,10 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
 
 
 def first_slab_halo(params: DetectParams, spacing: float) -> float:
-    """A halo for the 65-NN rows of the points one 17-NN hop out (~√(k/π) spacings a row on an
-    even surface sample, 1.2x for a random one). Reruns cover the rest."""
-    return float(1.2 * (np.sqrt((params.k_normals + 1) / np.pi) + np.sqrt(SLAB_NEIGHBOURS / np.pi)) * spacing)
+    """A halo for the 65-NN (or wider ``k_normals`` + 1) rows of the points one ``k_normals`` + 1 hop
+    out (~√(k/π) spacings a row on an even surface sample, 1.2x for a random one). Reruns cover the rest."""
+    k = params.k_normals + 1
+    return float(1.2 * (np.sqrt(k / np.pi) + np.sqrt(max(SLAB_NEIGHBOURS, k) / np.pi)) * spacing)
 
 
 def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spacing: float, noise: float,
