@@ -5,7 +5,9 @@ write the results) in this process on a LAS/LAZ scene with ``tile_points``, the 
 on a local pool of ``--workers`` processes (so this process is the job's worker, the
 tiles' memory is elsewhere, as on a Dask cluster), and prints this process's RSS over
 its steps: for each wrapped step, the RSS on entry, the peak during it (sampled every
-50 ms) and on exit, in MB (10⁶ bytes); then the whole run's peak (``VmHWM``).
+50 ms) and on exit, in MB (10⁶ bytes); then the whole run's peak (``VmHWM``) and the
+largest peak RSS of the pool's tile processes (``ru_maxrss`` of the reaped children: a
+tile's run, with ``--workers`` ≥ 2).
 ``--tile-points 0``: the untiled job (the whole pipeline in this process).
 """
 
@@ -133,6 +135,11 @@ def main(argv=None) -> int:
         print(f"{label:28s} {a / 1e6:8.0f} {p / 1e6:8.0f} {b / 1e6:8.0f}")
     hwm = _rss("VmHWM")
     print(f"peak (VmHWM) {hwm / 1e6:.0f} MB = {hwm / 2**30:.2f} GiB; over idle {(hwm - idle) / 1e6:.0f} MB")
+    if args.workers > 1:
+        import resource
+
+        child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024  # KiB on Linux
+        print(f"tile processes' peak (ru_maxrss) {child / 1e6:.0f} MB")
     return 0
 
 

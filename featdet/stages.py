@@ -648,14 +648,16 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
 
 
 def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: np.ndarray,
-            resolved: ResolvedParams, stats: CloudStats, tree=None):
+            resolved: ResolvedParams, stats: CloudStats, tree=None, face_code=None):
     """``crease_band`` (a point near the cut on a two-plane crease is a feature iff near its line;
     with ``crease_floor``, also a crease's point below the window) and ``smooth_residual`` (none on
     a smooth patch): :func:`featdet.levers.creases.crease_bands`; ``crease_faces`` (the lines of the
     whole cloud's faces, not on a filtered cloud: :func:`featdet.levers.face_creases.face_line_features`);
     then ``feature_support`` (none
-    alone: :func:`featdet.levers.creases.supported_features`), on noise-free clouds. Returns
-    the labels and ``resolved`` with α used = the share labelled."""
+    alone: :func:`featdet.levers.creases.supported_features`), on noise-free clouds. ``face_code``:
+    ``crease_faces``' per-point codes when already computed (a tiled run's tiles,
+    :func:`featdet.levers.face_creases.face_line_codes`). Returns the labels and ``resolved`` with
+    α used = the share labelled."""
     cut = resolved.saliency_threshold_abs
     if not ((resolved.crease_band > 0 or resolved.smooth_residual > 0 or resolved.feature_support > 0)
             and cut is not None and stats.noise == 0):
@@ -670,7 +672,8 @@ def creases(work: np.ndarray, normals: np.ndarray, delta0: np.ndarray, feature: 
         # The faces of a noise-free cloud (a filtered one keeps a residual the faces' tolerances do not allow).
         feature = face_line_features(work, normals, feature, ambiguous_rows(delta0, cut, resolved.min_saliency_abs),
                                      resolved.crease_band * unit, resolved.spacing, tree,
-                                     smooth=resolved.crease_faces_smooth, narrow=resolved.crease_faces_narrow)
+                                     smooth=resolved.crease_faces_smooth, narrow=resolved.crease_faces_narrow,
+                                     code=face_code)
     feature = supported_features(work, feature, resolved.feature_support, tree)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 

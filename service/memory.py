@@ -52,7 +52,7 @@ from typing import Any
 # The detector's bounds on noise-grown balls, as ratios of radii, and the largest wide
 # balls it builds in one pass: the estimate must follow them, so it reads them.
 from featdet.detector import MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO
-from featdet.levers.face_creases import FACE_K, FACE_ROW_K
+from featdet.levers.face_creases import FACE_K
 from featdet.saliency import WIDE_SINGLE_ENTRIES
 
 MB = 1_000_000
@@ -220,40 +220,26 @@ TILED_RESULTS_PER_POINT = (24  # the coordinates (float64, N x 3)
                            + 8  # delta0 (float64; also the saliency the selection returns)
                            + 4 + 1  # the boundary scores (float32) and flags (bool)
                            + 1 + 1)  # the selection's feature flags and the crease test's (bool)
-#: ``crease_faces`` on a noise-free cloud (tiled: ``face_line_features`` with the run's TiledTree)
-#: runs in two phases, each counted as the results and what it holds at once. First the 17-NN
-#: rows of every point (int32 x 17) and the larger of their query's (int32 row ids, ascending: no
-#: unique copy, the coordinates gathered a chunk at a time, ``kernels.neighbors.BOX_TEST_CHUNK``,
-#: and the cloud's cell keys: 4 + 8) and the faces' growth over them (``face_planes``: the flatness
-#: order, the regions' labels, the face ids, the labels' argsort and its gather, int64 each: 5 x 8,
-#: the peak at 20M points once the query's temporaries went), and the query of one box's rows
-#: (``_knn_per_tile``, k = 17):
-TILED_ROWS_PER_POINT = FACE_ROW_K * 4 + max(4 + 8, 5 * 8)
-#: Then the 32-NN queries box by box (the rows freed): the faces' and ``narrow_faces``' face ids,
-#: the candidates and their groups by box, the window, the cloud's cell keys each query sorts
-#: (int64 each) and the on-a-face flags (bool), and one box's query (``_knn_per_tile``, k = 32).
-TILED_FACES_PER_POINT = 8 + 8 + 8 + 8 + 8 + 8 + 1
-
-
-def _knn_per_tile(k: int) -> float:
-    """Bytes a k-NN query of one box's rows holds per row (at most T of them;
-    ``kernels.neighbors._knn_rows_by_parts``): the result (int32 x k) and the box's own (int32 x k;
-    cast to cloud ids ``GATHER_ROWS`` rows at a time), the box's query ids, their row ids and
-    slots (8 + 8 + 8); per point of the part (the box and MAX_RING cells around it: at most
-    TILE_HALO_FACTOR x T) its ids, coordinates, the grid's sorted copy, order, keys and the slots
-    (8 + 24 + 24 + 8 + 8 + 8)."""
-    return k * (4 + 4) + (8 + 8 + 8) + TILE_HALO_FACTOR * (8 + 24 + 24 + 8 + 8 + 8)
-
-
-#: The two phases' bytes per tile point (T): the 17-NN query's and the 32-NN query's.
-TILED_ROWS_PER_TILE_POINT = _knn_per_tile(FACE_ROW_K)
-TILED_PER_TILE_POINT = _knn_per_tile(FACE_K)
-#: While the tiles' results arrive (without ``crease_faces`` the peak: the crease test then asks
-#: the rows near the cut only, measured below this phase on Fandisk): the results, the kd cells'
-#: ids (int32), the halos' ids (int32) and normals (float32 x 3) for at most TILE_HALO_FACTOR - 1
-#: halo points a core point, and on a noisy cloud either the filtered copy of the points (float64
-#: x 3) with ``face_edges``' face-pair distances (float64; the filter ran) or the base-scale
-#: delta0 (float64; the gate declined), the larger counted.
+#: ``crease_faces`` on a noise-free cloud: the detection tiles grow and fit the faces of their core
+#: and halo (``featdet.tiling.run.tile_face_codes``) and return a code a core point (uint8), which
+#: the job holds as the tiles' results arrive; the job's own process then applies the cut's rule
+#: (``featdet.levers.face_creases.face_line_rule``): the codes, the window (int64 ids, at most N),
+#: the rule's three masks and its copy of the labels (bool each). No face, no k-NN row of the
+#: whole cloud in the job's process.
+TILED_FACE_CODES_PER_POINT = 1
+TILED_CREASE_PER_POINT = TILED_FACE_CODES_PER_POINT + 8 + 3 + 1
+#: A tile's faces (``tile_face_codes``, after its balls are freed), per point of the tile (core and
+#: halo): the 32-NN rows (int32 x 32) and the growth's five int64 arrays (``face_planes``: the flatness
+#: order, the regions' labels, the face ids, the labels' argsort and its gather), the rows read and the
+#: codes (bool, uint8); beside what the tile holds for its results (``estimate_bytes``' per point).
+TILE_FACES_PER_POINT = FACE_K * 4 + 5 * 8 + 1 + 1
+#: While the tiles' results arrive (the peak: the crease test then asks the rows near the cut only,
+#: measured below this phase on Fandisk, and ``crease_faces`` reads the tiles' codes): the results, the
+#: kd cells' ids (int32), the halos' ids (int32) and normals (float32 x 3) for at most
+#: TILE_HALO_FACTOR - 1 halo points a core point, and on a noisy cloud either the filtered copy of the
+#: points (float64 x 3) with ``face_edges``' face-pair distances (float64; the filter ran) or the
+#: base-scale delta0 (float64; the gate declined), the larger counted; with ``crease_faces``
+#: the codes (TILED_FACE_CODES_PER_POINT, counted in :func:`tiled_job_bytes`).
 TILED_TILES_PER_POINT = TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12) + max(24 + 8, 8)
 #: The tiled job's constant part: the ridge test's chunked work on a noisy cloud (its 200K-row
 #: query chunks' 3x3 sums, ~0.25-0.32 GB measured whatever N), the numba runtime's and the
@@ -268,29 +254,31 @@ TILED_SAFETY = 1.15
 STREAMED_FORMATS = ("las", "laz")
 
 
-def tile_bytes(points: int, neighbours: float, wide: bool = False) -> int:
+def tile_bytes(points: int, neighbours: float, wide: bool = False, faces: bool = False) -> int:
     """Estimated peak of one tile's run of ``points`` points (its core and halo), in bytes:
-    :func:`estimate_bytes` of that many points (no reader's data: a tile arrives as arrays).
+    :func:`estimate_bytes` of that many points (no reader's data: a tile arrives as arrays); with
+    ``faces`` (``crease_faces`` on a noise-free cloud: the tile grows its faces once its balls are
+    freed) the larger of that and the faces' phase, the per-point cost and TILE_FACES_PER_POINT
+    without the balls (measured: a 2.06M-point tile's faces peak ~160 MB above its balls' 750 MB).
 
     The Dask executor reserves it as each tile task's ``MEMORY`` resource
     (:func:`tile_task_bytes`); the local executor counts it in the job's estimate (its
     tiles run in the job's process, one at a time).
     """
-    return estimate_bytes(points, neighbours, 0, wide=wide)
+    balls = estimate_bytes(points, neighbours, 0, wide=wide)
+    return max(balls, estimate_bytes(points, 0.0, 0, extra_per_point=TILE_FACES_PER_POINT)) if faces else balls
 
 
 def tiled_job_bytes(points: int, tile_points: int, data_bytes: int = 0, extra_per_point: float = 0.0,
                     crease_faces: bool = True) -> int:
     """The estimated peak of a tiled job's own process without its tiles, in bytes: the largest
-    of its phases (the tiles' results arriving, ``TILED_TILES_PER_POINT``; with ``crease_faces``
-    the whole cloud's 17-NN rows and the 32-NN queries box by box, ``tile_points`` rows each),
-    its constant part and the process's step."""
-    tile = min(max(int(tile_points), 0), points)
-    held = points * TILED_TILES_PER_POINT
+    of its phases (the tiles' results arriving, ``TILED_TILES_PER_POINT``, with ``crease_faces``
+    their codes; with ``crease_faces`` the cut's rule over the codes, ``TILED_CREASE_PER_POINT``
+    beside the results), its constant part and the process's step. ``tile_points`` no longer
+    counts (no query of a kd cell's rows for the faces in this process); kept for the callers."""
+    held = points * (TILED_TILES_PER_POINT + (TILED_FACE_CODES_PER_POINT if crease_faces else 0))
     if crease_faces:
-        rows = points * (TILED_RESULTS_PER_POINT + TILED_ROWS_PER_POINT) + tile * TILED_ROWS_PER_TILE_POINT
-        faces = points * (TILED_RESULTS_PER_POINT + TILED_FACES_PER_POINT) + tile * TILED_PER_TILE_POINT
-        held = max(held, rows, faces)
+        held = max(held, points * (TILED_RESULTS_PER_POINT + TILED_CREASE_PER_POINT))
     return int(TILED_SAFETY * (TILED_FIXED + held)
                + SAFETY * points * max(float(extra_per_point), 0.0) + 2 * data_bytes)
 
@@ -308,10 +296,12 @@ def tile_task_bytes(task: Any) -> int | None:
     if stats is None:
         return tile_bytes(int(points.shape[0]), 0.0)
     from featdet.tiling import reach_lengths
+    from featdet.tiling.run import faces_in_tiles
 
     radius = reach_lengths(params, stats)[0]
     k = math.pi * (radius / stats.spacing) ** 2 if stats.spacing > 0 else expected_neighbours(params)
-    return tile_bytes(int(points.shape[0]), k, params.scale_noise > 0 and stats.noise > 0)
+    return tile_bytes(int(points.shape[0]), k, params.scale_noise > 0 and stats.noise > 0,
+                      faces_in_tiles(params, stats))
 
 
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,
@@ -332,9 +322,9 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
     one_tile = 0
     if tile and points > tile:
         wide = has_wide_scale(parsed)
-        one_tile = tile_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, wide)
-        streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
         faces = parsed.crease_faces and parsed.crease_band > 0  # face_line_features runs only then
+        one_tile = tile_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, wide, faces)
+        streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
         need = tiled_job_bytes(points, tile, 0 if streamed else data_bytes, extra_per_point, faces)
         if not tiles_apart:
             need += one_tile
@@ -352,11 +342,11 @@ def remedy(params: dict[str, Any] | None, points: int | None = None) -> str:
     if not tiled:
         return ("send a smaller cloud or a smaller radius, or set tile_points (the memory is then "
                 "bounded by the tile and the whole cloud's per-point arrays)")
-    if parsed.crease_faces and parsed.crease_band > 0:
-        return (f"send a smaller cloud, or set crease_faces to false: a tiled job's own process holds "
-                f"crease_faces' rows of the whole cloud (about {TILED_RESULTS_PER_POINT + TILED_ROWS_PER_POINT} "
-                "bytes a point)")
-    return "send a smaller cloud or a smaller tile_points"
+    # The job's own process holds O(N) arrays (~110 bytes a point, crease_faces or not: its faces
+    # grow in the tiles); what is left to lower is the tiles' part.
+    return (f"send a smaller cloud or a smaller tile_points (the job's own process holds about "
+            f"{TILED_TILES_PER_POINT + TILED_FACE_CODES_PER_POINT:.0f} bytes a point of the whole cloud, "
+            "one tile the rest)")
 
 
 def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,

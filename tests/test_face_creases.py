@@ -11,8 +11,8 @@ import featdet
 from featdet import synthetic
 from featdet.levers import face_creases
 from featdet.levers.creases import CREASE_MIN_ANGLE
-from featdet.levers.face_creases import (FACE_K, FACE_ROW_K, face_line_labels, narrow_faces, noise_free_faces,
-                                        smooth_rows)
+from featdet.levers.face_creases import (CODE_EDGE, CODE_NEAR, CODE_SMOOTH, FACE_K, FACE_ROW_K, face_line_codes,
+                                        face_line_rule, narrow_faces, noise_free_faces, smooth_rows)
 from featdet.levers.facelines import (FACE_PRESENCE, LINE_REFITS, face_line_distance, face_line_distance_numpy,
                                       face_line_distance_reference, pair_line_reference, surface_reference)
 from featdet.neighbors import knn
@@ -128,13 +128,64 @@ def test_smooth_tube_has_no_line_but_its_rims_do():
 def test_labels_decide_in_the_window_and_add_anywhere():
     feature = np.array([True, True, False, False, True])
     window = np.array([0, 1])
-    ids = np.array([0, 1, 2, 3])
-    edge = np.array([True, False, True, True])
-    dist = np.array([2.0, 0.1, 0.5, 0.9])
-    out = face_line_labels(feature, window, ids, edge, dist, band=0.6)
     # 0: window, edge, far -> off; 1: window, no edge -> kept; 2: near an edge -> on; 3: outside the
-    # window, far -> unchanged; 4: not asked.
-    np.testing.assert_array_equal(out, [False, True, True, False, True])
+    # window, edge, far -> unchanged; 4: not asked (no code).
+    code = np.array([CODE_EDGE, 0, CODE_EDGE | CODE_NEAR, CODE_EDGE, 0], dtype=np.uint8)
+    np.testing.assert_array_equal(face_line_rule(feature, window, code), [False, True, True, False, True])
+
+
+def _old_face_line_features(points, normals, feature, window, band, spacing, smooth, narrow):
+    """The rule as main applied it before the codes (a reference): the edges and distances of the
+    candidate rows, the window's decisions and the band's additions, then the smooth test asked of
+    the features with no edge only."""
+    rows = knn(points, FACE_K)
+    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
+    first = (face, cen, frm, coef)
+    if narrow:
+        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef, FACE_ROW_K)
+    ids = np.flatnonzero((face[rows[:, :FACE_ROW_K]] >= 0).all(axis=1))
+    edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows[ids], spacing, band=band)
+    out = feature.copy()
+    in_window = np.zeros(feature.shape[0], dtype=bool)
+    in_window[window] = True
+    decide = edge & in_window[ids]
+    out[ids[decide]] = distance[decide] <= band
+    out[ids[edge & (distance <= band)]] = True
+    if smooth:
+        ask = np.flatnonzero(~edge & feature[ids])
+        out[ids[ask][smooth_rows(points, *first, ids[ask], rows[ids[ask]], spacing)]] = False
+    return out
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_the_codes_and_the_rule_are_the_edges_window_and_smooth_test(monkeypatch, backend):
+    """face_line_features (the codes of every point, then the rule) labels as the edges and distances
+    decided in the window and the smooth test of the features with no edge (the rule before the
+    codes); a subset's codes (a tile's core) are the whole cloud's for those points."""
+    if backend == "numba":
+        pytest.importorskip("numba")
+    monkeypatch.setattr(featdet._backend, "BACKEND", backend)
+    for c in (synthetic.cylinder(6_000, seed=4), synthetic.cube(6_000, seed=2)):
+        pts = c.points
+        normals = covariance_normals(pts, knn(pts, 11))
+        rng = np.random.default_rng(3)
+        feature = rng.random(pts.shape[0]) < 0.3
+        window = np.flatnonzero(rng.random(pts.shape[0]) < 0.5)
+        band = 0.6 * c.spacing
+        for smooth, narrow in ((True, True), (False, True), (True, False)):
+            got = face_creases.face_line_features(pts, normals, feature, window, band, c.spacing,
+                                                  smooth=smooth, narrow=narrow)
+            want = _old_face_line_features(pts, normals, feature, window, band, c.spacing, smooth, narrow)
+            assert (got != feature).any()  # the faces decide something
+            np.testing.assert_array_equal(got, want)
+        rows = knn(pts, FACE_K)
+        code = face_line_codes(pts, normals, rows, band, c.spacing, smooth=True, narrow=True)
+        assert (code & CODE_EDGE).any() and (c.name != "cylinder" or (code & CODE_SMOOTH).any())
+        assert not ((code & CODE_SMOOTH).astype(bool) & (code & CODE_EDGE).astype(bool)).any()
+        assert not ((code & CODE_NEAR).astype(bool) & ~(code & CODE_EDGE).astype(bool)).any()
+        part = np.sort(rng.choice(pts.shape[0], 2_000, replace=False))
+        np.testing.assert_array_equal(face_line_codes(pts, normals, rows, band, c.spacing, query=part, smooth=True,
+                                                      narrow=True), code[part])
 
 
 def test_option_on_by_default_off_in_paper():
@@ -195,7 +246,7 @@ def test_smooth_rows_agree_with_reference(make, some):
 
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_face_line_features_same_labels_in_any_chunks(monkeypatch, backend):
-    """The smooth test asked for several chunks' rows at once (_clear_smooth) gives the labels of one
+    """The smooth test asked for several chunks' rows at once (_mark_smooth) gives the labels of one
     chunk: a cylinder's strips (smooth rows) and a cube's edges (lines), in chunks of 50K, 997 and 400."""
     from featdet.levers import face_creases as fc
 
@@ -251,20 +302,11 @@ def test_smooth_faces_drop_a_shallow_crease_keep_a_sharp_wedge():
             assert not on.feature.any()
 
 
-def test_labels_smooth_rows_are_no_features(monkeypatch):
+def test_labels_smooth_rows_are_no_features():
     feature = np.array([True, True, True, False])
-    ids = np.array([0, 1, 2, 3])
-    edge = np.array([False, True, False, False])
-    dist = np.array([np.inf, 0.3, np.inf, np.inf])
-    smooth = np.array([True, False, False, True])
-    out = face_line_labels(feature, np.array([1]), ids, edge, dist, band=0.6)
-    # face_line_features asks the smooth test of the features with no edge (0 and 2), then clears
-    # the smooth ones (_clear_smooth): smooth_rows stands in for the faces here.
-    asked_ids = ids[~edge & out[ids]]
-    monkeypatch.setattr(face_creases, "smooth_rows", lambda points, *args: smooth[args[4]])
-    out = face_creases._clear_smooth(out, None, (None, None, None, None), [(asked_ids, np.zeros((2, 1), int))], 1.0)
     # 0: smooth -> off; 1: on its edge -> on; 2: neither -> kept; 3: smooth, no feature -> off.
-    np.testing.assert_array_equal(out, [False, True, True, False])
+    code = np.array([CODE_SMOOTH, CODE_EDGE | CODE_NEAR, 0, CODE_SMOOTH], dtype=np.uint8)
+    np.testing.assert_array_equal(face_line_rule(feature, np.array([1]), code), [False, True, True, False])
 
 
 def test_detect_fills_a_cube_corner():

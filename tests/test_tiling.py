@@ -18,18 +18,33 @@ from featdet.params import parse_params
 from featdet.stages import CloudStats, cloud_stats
 from featdet.tiling import TileTask, first_halo, kd_cells, run_tile, tile_of
 
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
-def _same(a, b):
-    assert np.array_equal(a.labels, b.labels), f"{int((a.labels != b.labels).sum())} labels differ"
+
+def _same(a, b, labels=True, signs=True):
+    """The same detection; ``labels`` False: all but the labels (and the share labelled), which
+    :func:`_agree` bounds; ``signs`` False: the normals' lines, not their orientation."""
+    if labels:
+        assert np.array_equal(a.labels, b.labels), f"{int((a.labels != b.labels).sum())} labels differ"
+        assert a.params.alpha_used == b.params.alpha_used
     assert a.params.saliency_threshold_abs == b.params.saliency_threshold_abs
-    assert a.params.alpha_used == b.params.alpha_used
     np.testing.assert_allclose(a.saliency, b.saliency, rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(a.boundary_score, b.boundary_score, rtol=1e-5, atol=1e-7)
     # Normals: the same lines; the signs of all tiles reconciled into one orientation.
     dots = np.einsum("ij,ij->i", a.normals, b.normals)
     np.testing.assert_allclose(np.abs(dots), 1.0, atol=1e-9)
     agree = float((dots > 0).mean())
-    assert agree > 0.99 or agree < 0.01, agree
+    assert not signs or agree > 0.99 or agree < 0.01, agree
+
+
+def _agree(untiled, tiled, share, signs=True):
+    """crease_faces in tiles: each tile grows and fits the faces of its core and halo (a face that
+    spans tiles is fitted to each tile's part), so a few labels differ from the untiled run's; all
+    else is the same. Returns the share of labels that agree (at least ``share``)."""
+    _same(untiled, tiled, labels=False, signs=signs)
+    agree = float((untiled.labels == tiled.labels).mean())
+    assert agree >= share, agree
+    return agree
 
 
 @pytest.fixture(scope="module")
@@ -38,29 +53,109 @@ def big():
 
 
 def test_tiled_labels_equal_untiled_on_200k(big):
-    untiled = featdet.detect(big)
-    tiled = featdet.detect(big, {"tile_points": 50_000}, map_tiles=map)
+    # Without crease_faces (whose faces each tile fits to its part) every label is the untiled run's.
+    params = {"crease_faces": False}
+    untiled = featdet.detect(big, params)
+    tiled = featdet.detect(big, {"tile_points": 50_000, **params}, map_tiles=map)
     assert tiled.timings["tiles"] > 0  # the tiled path ran
     assert untiled.feature.sum() > 1000
     _same(untiled, tiled)
 
 
 @pytest.mark.slow
-def test_tiled_labels_equal_untiled_with_the_whole_faces_crease_test(big):
-    # crease_faces grows the faces over the whole cloud after the tiles (its 17-NN rows asked tile
-    # by tile); the seeds tie by position, so the faces, and the labels, are the untiled run's.
+def test_tiled_crease_faces_agree_with_untiled_on_200k(big):
+    # crease_faces' codes come from the tiles' faces (of their core and halo): AGREE_200K measured.
     params = {"crease_faces": True}
     untiled = featdet.detect(big, params)
     assert untiled.labels.tolist() != featdet.detect(big, {"crease_faces": False}).labels.tolist()  # it acts here
-    _same(untiled, featdet.detect(big, {"tile_points": 50_000, **params}, map_tiles=map))
+    _agree(untiled, featdet.detect(big, {"tile_points": 50_000, **params}, map_tiles=map), AGREE_200K)
 
 
-def test_tiled_labels_equal_untiled_with_the_whole_faces_crease_test_small():
+#: Shares of labels of the tiled run (crease_faces in the tiles) equal to the untiled run's, measured
+#: 2026-12-25 (numba; docs/method.md, *crease_faces in tiles*), with a margin: Fandisk 200K in 50K tiles
+#: 0.99996; Fandisk 30K in 8K tiles 0.99983, 24K in 8K 0.99933, 20K in 5K 0.99985; cadset clean clouds of
+#: 30K in 10K tiles 0.9845-1 over 22 clouds (the three tested: 0.99513, 0.99340, 0.99667).
+AGREE_200K = 0.999
+AGREE_30K = 0.998
+AGREE_CADSET = 0.99
+
+
+def test_tiled_crease_faces_agree_with_untiled_small():
     pts = fandisk(30_000, seed=2).points
     params = {"crease_faces": True}
     untiled = featdet.detect(pts, params)
     assert untiled.labels.tolist() != featdet.detect(pts, {"crease_faces": False}).labels.tolist()
-    _same(untiled, featdet.detect(pts, {"tile_points": 8_000, **params}, map_tiles=map))
+    _agree(untiled, featdet.detect(pts, {"tile_points": 8_000, **params}, map_tiles=map), AGREE_30K)
+
+
+def test_crease_faces_of_one_part_are_the_untiled_labels():
+    # The tiled run with one kd cell (its core the whole cloud, no halo): the tile's codes, reduced by
+    # the job's rule, are the untiled run's labels bit for bit (one code path for the rule).
+    from featdet.tiling import detect_tiled
+
+    pts = fandisk(30_000, seed=2).points
+    assert len(kd_cells(pts, 30_000)) == 1
+    untiled = featdet.detect(pts, {})
+    assert untiled.labels.tolist() != featdet.detect(pts, {"crease_faces": False}).labels.tolist()
+    _same(untiled, detect_tiled(pts, parse_params({"tile_points": 30_000}), map_tiles=map))
+
+
+CADSET_CLEAN = SHARED_DATA / "cadset" / "clean"
+
+
+@pytest.mark.parametrize("name", ["abc_00007974_005", "prusa_Einsy-doors", "abc_00000001_000"])
+def test_tiled_crease_faces_agree_with_untiled_on_cadset(name):
+    path = CADSET_CLEAN / f"{name}.ply"
+    if not path.exists():
+        pytest.skip(f"{path} absent (the shared cadset data)")
+    from featdet.io import read_cloud
+
+    pts = read_cloud(path).points
+    untiled = featdet.detect(pts, {})
+    # (signs: the tiles' MSTs reconcile into one orientation on Fandisk, not on every CAD part in
+    # 10K tiles; no label reads a sign, with or without crease_faces.)
+    _agree(untiled, featdet.detect(pts, {"tile_points": 10_000}, map_tiles=map), AGREE_CADSET, signs=False)
+
+
+def test_the_tiled_job_grows_no_face(monkeypatch):
+    # The job's own process applies the rule to the tiles' codes: no whole-cloud face, no 17-NN row.
+    from featdet import stages
+    from featdet.levers import face_creases
+    from featdet.tiling import run
+
+    pts = fandisk(30_000, seed=2).points
+    seen = []
+    real = stages.face_line_features
+    monkeypatch.setattr(stages, "face_line_features", lambda *a, **k: seen.append(k["code"]) or real(*a, **k))
+    tiled = featdet.detect(pts, {"tile_points": 8_000}, map_tiles=map)
+    assert len(seen) == 1 and seen[0].dtype == np.uint8 and seen[0].shape == (pts.shape[0],)
+    assert (seen[0] & face_creases.CODE_EDGE).any() and (seen[0] & face_creases.CODE_SMOOTH).any()
+    grown = []
+    monkeypatch.setattr(face_creases, "noise_free_faces", lambda *a, **k: grown.append(a[0].shape[0]))
+    monkeypatch.setattr(run, "face_line_codes", lambda *a, **k: np.zeros(k["query"].size, np.uint8))
+    featdet.detect(pts, {"tile_points": 8_000}, map_tiles=map)
+    assert grown == []  # the tiles' codes stood in (all 0 here): nothing else grew faces
+    assert tiled.feature.sum() > 0
+
+
+def test_a_tile_certifies_the_rows_its_faces_read():
+    # A halo wide enough for the balls and the normals but not for the core's 32-NN rows and their
+    # points' 17-NN rows: the faces ask for a wider one (no truncated row is read).
+    pts = fandisk(20_000, seed=5).points
+    ids, lo, hi = kd_cells(pts, 5_000)[0]
+    for faces in (False, True):
+        params = parse_params({"tile_points": 5_000, "crease_faces": faces})
+        stats = cloud_stats(pts, params)
+        tile = tile_of(pts, ids, lo, hi, 4.0 * stats.spacing)
+        res = run_tile(TileTask(0, pts[tile.ids], None, tile.core, lo, hi, tile.halo, params, stats))
+        if not faces:
+            assert res.delta0 is not None and res.face_code is None  # the rest is certified at 4 spacings
+        else:
+            assert res.delta0 is None and res.needed_halo > tile.halo
+            assert first_halo(params, stats) >= 9.0 * stats.spacing
+            tile = tile_of(pts, ids, lo, hi, res.needed_halo)
+            res = run_tile(TileTask(0, pts[tile.ids], None, tile.core, lo, hi, tile.halo, params, stats))
+            assert res.face_code is not None and res.face_code.shape == (int(tile.core.sum()),)
 
 
 def test_tiled_noisy_cloud_with_every_noise_lever():
@@ -189,7 +284,8 @@ def test_tiled_input_normals_allow_the_bilateral_weight():
     c = fandisk(30_000, seed=3)
     untiled_est = featdet.detect(c.points)
     normals = untiled_est.normals  # oriented once, over the whole cloud
-    params = {"normals": "input", "weight": "bilateral"}
+    # (crease_faces off: every label exact; its tiles' faces are tested above.)
+    params = {"normals": "input", "weight": "bilateral", "crease_faces": False}
     untiled = featdet.detect(c.points, params, normals=normals)
     tiled = featdet.detect(c.points, {**params, "tile_points": 6_000}, normals=normals, map_tiles=map)
     np.testing.assert_allclose(tiled.normals, untiled.normals, atol=1e-12)
@@ -200,15 +296,17 @@ def test_far_outliers_and_a_given_cut():
     rng = np.random.default_rng(4)
     pts = fandisk(20_000, seed=4).points
     pts = np.vstack([pts, pts.mean(axis=0) + rng.normal(scale=2.0, size=(20, 3))])
-    untiled = featdet.detect(pts)
-    tiled = featdet.detect(pts, {"tile_points": 5_000}, map_tiles=map)
+    off = {"crease_faces": False}  # every label exact (crease_faces' tiles: above)
+    untiled = featdet.detect(pts, off)
+    tiled = featdet.detect(pts, {"tile_points": 5_000, **off}, map_tiles=map)
     _same(untiled, tiled)
+    _agree(featdet.detect(pts), featdet.detect(pts, {"tile_points": 5_000}, map_tiles=map), AGREE_30K)
     # A cut passed in is used as given, tiled or not.
     stats = cloud_stats(pts, parse_params({}))
     cut = 2.0 * untiled.params.saliency_threshold_abs
     given = CloudStats(stats.spacing, stats.noise, cut)
-    a = featdet.detect(pts, {}, given)
-    b = featdet.detect(pts, {"tile_points": 5_000}, given, map_tiles=map)
+    a = featdet.detect(pts, off, given)
+    b = featdet.detect(pts, {"tile_points": 5_000, **off}, given, map_tiles=map)
     assert b.params.saliency_threshold_abs == cut
     assert 0 < b.feature.sum() < untiled.feature.sum()
     _same(a, b)
@@ -277,7 +375,8 @@ def test_process_pool_in_a_real_script(tmp_path):
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     differ, features = map(int, out.stdout.split())
-    assert differ == 0 and features > 100
+    # crease_faces' codes from the tiles' faces (through the pool): the measured agreement.
+    assert differ <= (1 - AGREE_30K) * 24_000 and features > 100
 
 
 def test_the_tiled_tree_answers_the_whole_clouds_knn_rows():

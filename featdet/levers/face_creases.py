@@ -27,7 +27,8 @@ tangent planes at the point's feet on the two surfaces, refitted twice at the li
 planes) and is an edge at the point when the two surfaces' normals there meet at ≥ 30° (the dihedral
 rule of sharp edges) and both faces hold a row point within ``FACE_PRESENCE`` spacings of the
 line's foot (the line of two faces runs on past a corner, the edge does not). The point's distance
-is that to its nearest edge. :func:`face_line_labels` then labels: a window point (δ within a factor
+is that to its nearest edge (:func:`face_line_codes`: a code a point, what does not depend on the cut).
+:func:`face_line_rule` then labels: a window point (δ within a factor
 1.5 of the cut) with an edge is a feature iff within the band of it; any point within the band of an
 edge is one. Fillets (faces meeting at < 30°: the normals turn continuously) and flat faces get no
 label from it.
@@ -106,7 +107,7 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
 
 
 def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.ndarray, centroids: np.ndarray,
-                 frames: np.ndarray, coefs: np.ndarray, width: int | None = None):
+                 frames: np.ndarray, coefs: np.ndarray, width: int | None = None, certify=None):
     """``crease_faces_narrow``: the faces among the points no face took (:func:`noise_free_faces`).
 
     A face narrower than a normal's patch (a chamfer, a small step: one to three spacings wide) has
@@ -128,6 +129,10 @@ def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.
         :func:`noise_free_faces`' answer.
     width : int, optional
         The columns of ``rows`` read (as :func:`noise_free_faces`).
+    certify : callable(ids, rows), optional
+        Called with the loose points (indices into ``points``) and their rows among the loose points
+        (indices into ``points`` too) before the growth (a tile checks that they are the whole
+        cloud's: :func:`featdet.tiling.run.run_tile`; it raises to stop).
 
     Returns
     -------
@@ -140,6 +145,8 @@ def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.
         return face, centroids, frames, coefs
     sub = points[loose]
     sub_rows = knn(sub, FACE_ROW_K)
+    if certify is not None:
+        certify(loose, loose[sub_rows])
     sub_normals = covariance_normals(sub, knn(sub, NARROW_NORMAL_K))
     label = grow_regions(sub, sub_normals, sub_rows, flatness_order(sub_normals, sub_rows, sub), height, 0.0)
     new, cen, frm, coef, _ = face_planes(sub, label, height, tol, FACE_MIN_POINTS, FACE_SIGN)
@@ -230,23 +237,114 @@ def _side(rowpts, on, foot, line, reach):
     return r - np.einsum("pi,pi->p", r, line)[:, None] * line, near
 
 
-def face_line_labels(feature: np.ndarray, window: np.ndarray, ids: np.ndarray, edge: np.ndarray,
-                     distance: np.ndarray, band: float) -> np.ndarray:
-    """``feature`` (N,) with the face lines' decisions: a point of ``window`` (indices) among ``ids``
-    (M,) with an ``edge`` (M,) is a feature iff its ``distance`` (M,) is at most ``band``; any point of
-    ``ids`` within ``band`` of an edge is a feature (``crease_faces_smooth``: :func:`_clear_smooth`)."""
+#: The per-point codes of :func:`face_line_codes` (bits of a uint8), what the cut-dependent rule
+#: (:func:`face_line_rule`) reads: the row has an edge (:func:`featdet.levers.facelines.face_line_distance`),
+#: the point lies within the band of it, the row has no edge and is smooth (:func:`smooth_rows`).
+CODE_EDGE, CODE_NEAR, CODE_SMOOTH = 1, 2, 4
+
+
+def face_line_codes(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, band: float, spacing: float,
+                    query: np.ndarray | None = None, smooth: bool = False, narrow: bool = False,
+                    certify=None) -> np.ndarray:
+    """What the faces of ``points`` say of each query point, whatever the δ cut: a uint8 code a point.
+
+    The faces are grown over all of ``points`` (:func:`noise_free_faces`, with ``narrow``
+    :func:`narrow_faces`); each query point whose 17 nearest all lie on faces gets ``CODE_EDGE`` when its
+    32-NN row has an edge, ``CODE_NEAR`` when it lies within ``band`` of it, and (``smooth``) ``CODE_SMOOTH``
+    when its row has no edge and is smooth (:func:`smooth_rows` on the faces grown from the normals). A
+    per-row answer: the untiled run asks it of every point of the cloud, a detection tile of its core
+    points over its core and halo (:func:`featdet.tiling.run.run_tile`); :func:`face_line_rule` then
+    applies the cut.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (N, 3)
+    rows : ndarray of int, shape (N, k)
+        The :data:`FACE_K` nearest neighbours of every point (the point itself first; the first
+        :data:`FACE_ROW_K` are the growth's rows).
+    band, spacing : float
+        ``crease_band`` and the spacing unit (lengths).
+    query : ndarray of int, shape (M,), optional
+        The points asked (default all).
+    smooth, narrow : bool
+        ``crease_faces_smooth``, ``crease_faces_narrow``.
+    certify : callable, optional
+        :func:`narrow_faces`' (a tile's check of the loose points' rows).
+
+    Returns
+    -------
+    ndarray of uint8, shape (M,)
+    """
+    n = points.shape[0]
+    query = np.arange(n) if query is None else np.asarray(query)
+    code = np.zeros(query.size, dtype=np.uint8)
+    if n <= FACE_K or band <= 0 or query.size == 0:
+        return code
+    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
+    # The smooth test reads the faces grown from the cloud's normals only: a narrow face's extent and
+    # fit are less sure, enough to add its lines, not to clear a patch (with them clean ABC's 7043
+    # 0.924 -> 0.914, docs/method.md, twelfth pass).
+    first = (face, cen, frm, coef)
+    if narrow:
+        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef, FACE_ROW_K, certify)
+    # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces (in chunks:
+    # face[rows] is 8 bytes a neighbour).
+    on = face >= 0
+    cand = np.flatnonzero(np.concatenate([on[rows[query[s : s + FACE_CHUNK], :FACE_ROW_K]].all(axis=1)
+                                          for s in range(0, query.size, FACE_CHUNK)]))
+    del on
+    scale = coordinate_scale(points, cen, spacing)  # once, not a pass over the cloud a chunk
+    asked: list[tuple[np.ndarray, np.ndarray]] = []  # smooth: (positions in query, rows), in batches
+    for s in range(0, cand.size, FACE_CHUNK):
+        pos = cand[s : s + FACE_CHUNK]
+        ids = query[pos]
+        rows32 = rows[ids]
+        edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band,
+                                            scale=scale)
+        code[pos] = np.where(edge, CODE_EDGE, 0) | np.where(edge & (distance <= band), CODE_NEAR, 0)
+        if smooth:  # asked of the rows with no edge (a row with one has a sharp pair)
+            rest = np.flatnonzero(~edge)
+            asked.append((pos[rest], rows32[rest]))
+            if sum(a[0].size for a in asked) >= FACE_CHUNK:
+                _mark_smooth(code, points, first, query, asked, spacing)
+    _mark_smooth(code, points, first, query, asked, spacing)
+    return code
+
+
+def _mark_smooth(code, points, first, query, asked, spacing):
+    """``CODE_SMOOTH`` set in ``code`` (in place) for the rows of ``asked`` [(positions in ``query``
+    (M,), rows (M, K))] that are smooth (:func:`smooth_rows` on the faces ``first``), in one call for
+    several chunks' rows (its NumPy steps cost by the call more than by the row: ~750 rows at 1M
+    points; each row's answer is its own); ``asked`` emptied."""
+    if sum(a[0].size for a in asked):
+        pos = np.concatenate([a[0] for a in asked])
+        yes = smooth_rows(points, *first, query[pos], np.concatenate([a[1] for a in asked]), spacing)
+        code[pos[yes]] |= CODE_SMOOTH
+    asked.clear()
+
+
+def face_line_rule(feature: np.ndarray, window: np.ndarray, code: np.ndarray) -> np.ndarray:
+    """``feature`` (N,) re-decided by the per-point codes (N,) of :func:`face_line_codes`: a point of
+    ``window`` (indices: δ within a factor 1.5 of the cut) with an edge is a feature iff within the band
+    of it; any point within the band of an edge is one; a point with no edge whose row is smooth is none
+    (``crease_faces_smooth``). The only step that reads the cut: the untiled run and the tiled one's
+    reduction (the tiles' codes of their core points) both apply it."""
     out = feature.copy()
-    in_window = np.zeros(feature.shape[0], dtype=bool)
-    in_window[window] = True
-    decide = edge & in_window[ids]
-    out[ids[decide]] = distance[decide] <= band
-    out[ids[edge & (distance <= band)]] = True
+    edge = (code & CODE_EDGE) != 0
+    near = (code & CODE_NEAR) != 0
+    decide = np.zeros(feature.shape[0], dtype=bool)
+    decide[window] = True
+    decide &= edge
+    out[decide] = near[decide]
+    del decide
+    out[near] = True  # NEAR is set with EDGE only
+    out[(code & CODE_SMOOTH) != 0] = False  # SMOOTH is set without EDGE only
     return out
 
 
 def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndarray, window: np.ndarray,
                        band: float, spacing: float, tree=None, smooth: bool = False,
-                       narrow: bool = False) -> np.ndarray:
+                       narrow: bool = False, code: np.ndarray | None = None) -> np.ndarray:
     """``crease_faces``: ``feature`` (N,) re-decided by the faces of the whole (noise-free) cloud.
 
     Parameters
@@ -264,69 +362,15 @@ def face_line_features(points: np.ndarray, normals: np.ndarray, feature: np.ndar
         (:func:`smooth_rows`).
     narrow : bool
         ``crease_faces_narrow``: the faces among the points no face took (:func:`narrow_faces`).
+    code : ndarray of uint8, shape (N,), optional
+        The codes of :func:`face_line_codes`, already computed (a tiled run: each tile's for its core
+        points); else computed here over the whole cloud.
     """
     n = points.shape[0]
     if n <= FACE_K or band <= 0:
         return feature
-    tiled = getattr(tree, "boxes", None) is not None
-    if tiled:  # a tiled run's tree (its boxes) answers the rows one tile at a time, with no grid of the whole cloud
-        rows = knn(points, FACE_ROW_K, tree, rows=np.arange(n, dtype=np.int32 if n < 2**31 else np.int64))
-    else:  # one query: the 17 nearest (the growth's rows) are the first 17 of the 32 (the line test's)
+    if code is None:  # one query: the 17 nearest (the growth's rows) are the first 17 of the 32 (the line test's)
         rows = knn(points, FACE_K, tree)
-    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
-    # The smooth test reads the faces grown from the cloud's normals only: a narrow face's extent and
-    # fit are less sure, enough to add its lines, not to clear a patch (with them clean ABC's 7043
-    # 0.924 -> 0.914, docs/method.md, twelfth pass).
-    first = (face, cen, frm, coef)
-    if narrow:
-        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef, FACE_ROW_K)
-    # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces (in chunks:
-    # face[rows] is 8 bytes a neighbour).
-    on = face >= 0
-    cand = np.flatnonzero(np.concatenate([on[rows[s : s + FACE_CHUNK, :FACE_ROW_K]].all(axis=1)
-                                          for s in range(0, n, FACE_CHUNK)]))
-    if tiled:
-        del rows  # memory: the 32-NN rows come one cell's points at a time
-    out = feature
-    scale = coordinate_scale(points, cen, spacing)  # once, not a pass over the cloud a chunk
-    asked = []  # smooth: the rows to test, in batches (_clear_smooth)
-    # Tiled: one query per cell (each query scans the whole cloud's cell keys once), a cell's rows at a time.
-    for group in (_box_groups(points, cand, tree.boxes) if tiled else [cand]):
-        near = knn(points, FACE_K, tree, rows=group) if tiled else rows
-        for s in range(0, group.size, FACE_CHUNK):
-            ids = group[s : s + FACE_CHUNK]
-            rows32 = near[s : s + FACE_CHUNK] if tiled else rows[ids]
-            edge, distance = face_line_distance(points, face, cen, frm, coef, ids, rows32, spacing, band=band,
-                                                scale=scale)
-            if smooth:  # asked only of the features with no edge (a row with one has a sharp pair)
-                rest = np.flatnonzero(~edge & out[ids])
-                asked.append((ids[rest], rows32[rest]))
-            out = face_line_labels(out, window, ids, edge, distance, band)
-            if sum(a[0].size for a in asked) >= FACE_CHUNK:
-                out = _clear_smooth(out, points, first, asked, spacing)
-        del near
-    return _clear_smooth(out, points, first, asked, spacing)
-
-
-def _clear_smooth(out, points, first, asked, spacing):
-    """``out`` (N,) with the points of ``asked`` [(ids (M,), rows (M, K))] whose rows are smooth
-    (:func:`smooth_rows` on the faces ``first``) no feature, in one call for several chunks' rows (its
-    NumPy steps cost by the call more than by the row: ~750 rows at 1M points); ``asked`` emptied.
-    Each chunk's labels touch its own points only, so deciding them later gives the same labels."""
-    if sum(a[0].size for a in asked):
-        ids = np.concatenate([a[0] for a in asked])
-        out = out.copy()
-        out[ids[smooth_rows(points, *first, ids, np.concatenate([a[1] for a in asked]), spacing)]] = False
-    asked.clear()
-    return out
-
-
-def _box_groups(points: np.ndarray, ids: np.ndarray, boxes) -> list[np.ndarray]:
-    """``ids`` (M,) split by the first of ``boxes`` [(lo, hi)] (closed boxes, (3,) each) that holds
-    their point; those of none last. Each group keeps the ids' order."""
-    owner = np.full(ids.size, len(boxes), dtype=np.int64)
-    x = points[ids]
-    for b, (lo, hi) in enumerate(boxes):
-        owner[(owner == len(boxes)) & (x >= lo).all(axis=1) & (x <= hi).all(axis=1)] = b
-    order = np.argsort(owner, kind="stable")
-    return [g for g in np.split(ids[order], np.cumsum(np.bincount(owner, minlength=len(boxes) + 1))[:-1]) if g.size]
+        code = face_line_codes(points, normals, rows, band, spacing, smooth=smooth, narrow=narrow)
+        del rows
+    return face_line_rule(feature, window, code)

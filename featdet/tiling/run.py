@@ -17,7 +17,13 @@ not local are done once, over the whole cloud, by the caller's process:
 2. the cut: each tile returns δ⁰ (and the base-scale δ the auto cut reads) of its core
    points; the selection (:func:`featdet.stages.selection`, one round) then runs on the
    concatenated arrays, so the auto cut (Otsu's threshold of all points) and α are
-   those of the untiled run, exactly.
+   those of the untiled run, exactly;
+3. ``crease_faces`` on a noise-free cloud: each tile also grows and fits the faces of its
+   core and halo and returns a code a core point (:func:`tile_face_codes`: the row's edge,
+   within the band of it, smooth), and the cut's rule is applied to them here
+   (:func:`featdet.levers.face_creases.face_line_rule`); a face spanning tiles is fitted to
+   each tile's part, so a few labels near the faces' lines differ from the untiled run's
+   (docs/method.md, *crease_faces in tiles*); every other label is the untiled one.
 
 A tile is *certified* when its halo is wide enough for every core point (see
 :func:`_certify`): the points a core point's results depend on are in the tile, with
@@ -58,12 +64,13 @@ import numpy as np
 from ..cloud import PointCloud
 from ..levers.adaptive import completed_schedule, feature_schedule, top_ranked
 from ..levers.creases import CREASE_K
+from ..levers.face_creases import FACE_K, FACE_ROW_K, face_line_codes
 from ..params import DetectParams, ResolvedParams
 from ..result import Detection
 from .geometry import (Tile, TiledTree, _core_distance, _kth_distance, _outside_distance, _widened,  # noqa: F401
                             certified_tiles, kd_cells, knn_halo_needed, tile_of)
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
-from ..neighbors import build_tree, take_rows
+from ..neighbors import build_tree, knn, take_rows
 from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Progress, Stages, auto_cut,
                      boundary_points,
                      checked_cloud, creases, denoised, diagnostics_of, face_edge_labels, first_saliency,
@@ -119,6 +126,12 @@ class TileResult:
     resolved: ResolvedParams | None = None
     needed_halo: float | None = None
     walls: int = 0  # core points on a thin wall (walls='split'), for the diagnostics
+    #: ``crease_faces``: the core points' codes (:func:`featdet.levers.face_creases.face_line_codes`,
+    #: uint8) from the faces of the tile's core and halo; None when the faces do not run.
+    face_code: np.ndarray | None = None
+    #: ``crease_faces_narrow``: loose points the core reads whose rows among the loose points are
+    #: longer than :func:`face_reach` and reach past the tile (not certified; logged).
+    face_loose_rows: int = 0
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
@@ -149,14 +162,25 @@ def first_halo(params: DetectParams, stats: CloudStats) -> float:
     """A halo that certifies the tiles of an evenly sampled surface (reruns cover the rest).
 
     R + 2L for the balls, plus twice a generous k-th neighbour distance (the ball's points
-    need their own k nearest neighbours, and so do the neighbours of the normals' PCA).
+    need their own k nearest neighbours, and so do the neighbours of the normals' PCA);
+    with the faces in the tiles (:func:`faces_in_tiles`), a core point's 32-NN row and its
+    points' rows (:func:`tile_face_codes`).
     """
     r, move, rb = reach_lengths(params, stats)
     k = _knn_width(params) if _needs_knn(params) else 0
     # The k-th neighbour of an even surface sample lies at ~sqrt(k/pi) spacings; 1.6x
     # covers the sparser spots of a random sample.
     knn_reach = 1.6 * np.sqrt(max(k, 1) / np.pi) * stats.spacing if k else 0.0
-    return float(max(max(r, knn_reach) + 2.0 * move + knn_reach, rb) * 1.05)
+    # The faces: a core point's 32-NN row, then its points' rows (17-NN, or among the loose points).
+    faces = (1.6 * np.sqrt(FACE_K / np.pi) * stats.spacing + face_reach(stats.spacing)
+             if faces_in_tiles(params, stats) else 0.0)
+    return float(max(max(r, knn_reach) + 2.0 * move + knn_reach, rb, faces) * 1.05)
+
+
+def faces_in_tiles(params: DetectParams, stats: CloudStats) -> bool:
+    """Whether the tiles compute ``crease_faces``' codes: what :func:`featdet.stages.creases` runs
+    the faces on, but the cut (known after the tiles; without one the codes are not read)."""
+    return bool(params.crease_faces and params.crease_band > 0 and stats.noise == 0 and stats.filtered_from == 0)
 
 
 # ----------------------------------------------------------------------------- one tile
@@ -205,10 +229,19 @@ def run_tile(task: TileTask) -> TileResult:
                             resolved)
     if needed is not None:
         return TileResult(task.index, needed_halo=needed, timings=stages.timings)
+    del knn_all, knn_orig, knn_idx  # memory: the faces' rows next
     inverse = np.empty_like(perm)
     inverse[perm] = np.arange(perm.size)
     core = task.core
     back = inverse  # tile-sorted -> tile order (ascending cloud ids)
+    face_code = None
+    if faces_in_tiles(params, stats):
+        face_code, needed, loose_far = tile_face_codes(work, used_normals, work_tree, task.core[perm], task,
+                                                       resolved)
+        if needed is not None:
+            return TileResult(task.index, needed_halo=needed, timings=stages.timings)
+        stages.done("faces")
+        face_code = face_code[inverse[np.flatnonzero(core)]]  # tile order -> the core's (ascending ids)
     return TileResult(
         index=task.index,
         delta0=delta0[back][core],
@@ -219,8 +252,83 @@ def run_tile(task: TileTask) -> TileResult:
         boundary=boundary[back][core],
         resolved=resolved,
         walls=n_walls,
+        face_code=face_code,
+        face_loose_rows=loose_far if face_code is not None else 0,
         timings=stages.timings,
     )
+
+
+class _Uncertified(Exception):
+    """A row the faces read is not the whole cloud's: the halo needed."""
+
+    def __init__(self, needed: float):
+        super().__init__(needed)
+        self.needed = needed
+
+
+def tile_face_codes(points: np.ndarray, normals: np.ndarray, tree, core: np.ndarray, task: TileTask,
+                    resolved: ResolvedParams) -> tuple[np.ndarray | None, float | None, int]:
+    """``crease_faces``' codes of a tile's points (:func:`featdet.levers.face_creases.face_line_codes`),
+    from the faces grown and fitted over its core and halo, asked of its ``core`` points (a mask):
+    (codes of every tile point, 0 off the core; None; the loose rows counted below) or (None, the
+    halo needed, 0).
+
+    Certified as the other tile quantities (:func:`featdet.tiling.geometry.knn_halo_needed`): the
+    core points' 32-NN rows, and the 17-NN rows of every point of those rows (the growth and the joins
+    that decide their faces read them), are the whole cloud's; with ``crease_faces_narrow``, so are the
+    rows among the loose points of those points when within :func:`face_reach` (the others counted).
+    A face that spans tiles is fitted to the tile's part
+    of it (docs/method.md, *crease_faces in tiles*).
+    """
+    rows = knn(points, FACE_K, tree)
+    # knn_halo_needed reads a row's last column only (memory: no copy of the core's rows).
+    needed = knn_halo_needed(points, core, rows[core, -1:], task.lo, task.hi, task.halo)
+    if needed is not None:
+        return None, needed, 0
+    read = core.copy()  # the core and its rows' points (in chunks: a row is 128 bytes)
+    ids = np.flatnonzero(core)
+    for s in range(0, ids.size, 1 << 16):
+        read[rows[ids[s : s + (1 << 16)]].ravel()] = True
+    del ids
+    needed = knn_halo_needed(points, read, rows[read, FACE_ROW_K - 1 : FACE_ROW_K], task.lo, task.hi, task.halo)
+    if needed is not None:
+        return None, needed, 0
+    # crease_faces_narrow grows faces over the loose points' rows among the loose points: those of
+    # the points read are certified when they are short (within the reach the first halo allows the
+    # rows above); a sparse loose point's row may span the cloud, which no tile short of it certifies:
+    # those that reach past the tile are counted (TileResult.face_loose_rows, logged by the job).
+    reach = face_reach(resolved.spacing)
+    loose_far = [0]
+
+    def certify(loose, loose_rows):
+        mine = loose[read[loose]]
+        last = loose_rows[read[loose], -1]
+        dk = np.linalg.norm(points[last] - points[mine], axis=1)
+        short = dk <= reach
+        got = knn_halo_needed(points, mine[short], last[short, None], task.lo, task.hi, task.halo)
+        if got is not None:
+            raise _Uncertified(got)
+        far = ~short
+        loose_far[0] = int(np.count_nonzero(dk[far] >= _outside_distance(points[mine[far]], task.lo, task.hi,
+                                                                            task.halo)))
+
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    code = np.zeros(points.shape[0], dtype=np.uint8)
+    try:
+        code[core] = face_line_codes(points, normals, rows, resolved.crease_band * unit, resolved.spacing,
+                                     query=np.flatnonzero(core), smooth=resolved.crease_faces_smooth,
+                                     narrow=resolved.crease_faces_narrow, certify=certify)
+    except _Uncertified as e:
+        return None, e.needed, 0
+    return code, None, loose_far[0]
+
+
+def face_reach(spacing: float) -> float:
+    """A 32-NN row and a 17-NN row end to end, generous for a random surface sample (1.6 x the k-th
+    neighbour distance of an even one, ~sqrt(k/pi) spacings; 8.8 spacings): the longest row among the
+    loose points :func:`tile_face_codes` certifies; :func:`first_halo` adds a 32-NN row to it (a core
+    point's row, then its points' rows)."""
+    return float(1.6 * (np.sqrt(FACE_K / np.pi) + np.sqrt(FACE_ROW_K / np.pi)) * spacing)
 
 
 def _certify_knn(points, knn_all, task: TileTask, perm, params, stats) -> float | None:
@@ -355,8 +463,11 @@ def detect_tiled(
     used = np.empty((n, 3))
     score, boundary = np.empty(n, dtype=np.float32), np.empty(n, dtype=bool)
     halo_normals: dict[int, np.ndarray] = {}  # float32: only the signs of their sums are read
+    # crease_faces: the tiles' codes of their core points (1 byte a point: the cut's rule reads them).
+    face_code = np.zeros(n, dtype=np.uint8) if faces_in_tiles(params, stats) else None
     resolved = None
     wall_points = 0
+    loose_rows = 0  # crease_faces_narrow's long loose rows past their tile (logged)
     tile_time: dict[str, float] = {}  # the tiles' stages, summed over tiles (logged)
     done = 0
 
@@ -379,6 +490,9 @@ def detect_tiled(
             base_delta[ids] = res.delta0
         score[ids], boundary[ids] = res.boundary_score, res.boundary
         halo_normals[res.index] = res.halo_normals.astype(np.float32, copy=False)
+        if face_code is not None:
+            face_code[ids] = res.face_code
+            loose_rows += res.face_loose_rows
         wall_points += res.walls
         resolved = res.resolved if resolved is None else resolved
         if res.resolved != resolved:
@@ -393,6 +507,9 @@ def detect_tiled(
     timings["tiles"] = time.perf_counter() - t
     log.info("%d points in %d tiles: %d with halos (first halo %.3g = %.1f spacings), %d reruns",
              n, len(cells), n + sum(h.size for h in halo_ids.values()), halo, halo / stats.spacing, len(reruns))
+    if loose_rows:
+        log.info("crease_faces_narrow: %d loose points' rows among the loose points reach past their tile "
+                 "(longer than the faces' reach: the tile's loose points decide)", loose_rows)
     t = time.perf_counter()
     if params.normals == "estimate":
         _reconcile_signs(used, cells, halo_ids, halo_normals)
@@ -412,8 +529,9 @@ def detect_tiled(
     # around each feature (of the filtered points when the filter ran, as the untiled run):
     # both asked tile by tile (one tile's grid or KD-tree at a time, not the whole cloud's).
     tree = TiledTree(points, boxes, 3.0 * np.sqrt(CREASE_K / np.pi) * stats.spacing)
-    feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree)  # the whole cloud's points
-    del delta0
+    # crease_faces: the tiles' codes, the cut's rule applied here (no face grown in this process).
+    feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree, face_code)
+    del delta0, face_code
     feature, resolved = face_edge_labels(feature, lines, resolved)
     del lines
     feature = thinned_band(points, used, feature, saliency, resolved, stats, tree)

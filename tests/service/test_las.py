@@ -57,12 +57,17 @@ def test_laz_upload_gives_a_labelled_laz(client, scene, tmp_path):
 
 
 def test_tiled_job_labels_equal_untiled(client, scene):
-    jobs = [submit(client, scene, params=p).json()["jobID"] for p in ({}, {"tile_points": 5_000})]
+    # Without crease_faces every tiled label is the untiled one; with it (the default) the tiles'
+    # faces are fitted to each tile's part: the measured agreement (tests/test_tiling.py).
+    off = {"crease_faces": False}
+    params = ({}, {"tile_points": 5_000}, off, {"tile_points": 5_000, **off})
+    jobs = [submit(client, scene, params=p).json()["jobID"] for p in params]
     for job in jobs:
         assert wait_for(client, job, timeout=180)["status"] == "successful"
     timings = client.get(f"/jobs/{jobs[1]}/results").json()["timings"]
     assert "tiles" in timings
-    np.testing.assert_array_equal(_labels(client, jobs[0]), _labels(client, jobs[1]))
+    np.testing.assert_array_equal(_labels(client, jobs[2]), _labels(client, jobs[3]))
+    assert (_labels(client, jobs[0]) == _labels(client, jobs[1])).mean() >= 0.99
 
 
 def test_truncated_las_is_refused_before_queueing(client, tmp_path):

@@ -10,7 +10,7 @@ import sys
 import pytest
 from svc_helpers import REPO
 
-from featdet.params import PRESETS
+from featdet.params import PRESETS, parse_params
 from featdet.saliency import WIDE_SINGLE_ENTRIES
 from service import memory
 
@@ -109,11 +109,15 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     params = {"tile_points": tile}
     untiled = memory.estimate(n, {}).need
     k = memory.expected_neighbours({})
-    one_tile = memory.tile_bytes(int(memory.TILE_HALO_FACTOR * tile), k, memory.has_wide_scale({}))
-    assert one_tile == memory.estimate_bytes(int(memory.TILE_HALO_FACTOR * tile), k, wide=True)
-    # Its own arrays: the largest phase (here crease_faces' rows of the whole cloud).
-    rows = n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_ROWS_PER_POINT) + tile * memory.TILED_ROWS_PER_TILE_POINT
-    arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + rows))
+    one_tile = memory.tile_bytes(int(memory.TILE_HALO_FACTOR * tile), k, memory.has_wide_scale({}), True)
+    # A tile grows crease_faces' faces (a noise-free cloud) after its balls: its 32-NN rows and the
+    # growth's arrays, the larger phase counted.
+    points = int(memory.TILE_HALO_FACTOR * tile)
+    assert one_tile == max(memory.estimate_bytes(points, k, wide=True),
+                           memory.estimate_bytes(points, 0, extra_per_point=memory.TILE_FACES_PER_POINT))
+    # Its own arrays: the largest phase (the tiles' results arriving, with crease_faces' codes).
+    held = n * (memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT)
+    arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + held))
     assert arrays == memory.tiled_job_bytes(n, tile)
     # In the job's process (the local executor): its arrays and one tile at a time.
     est = memory.estimate(n, params)
@@ -136,23 +140,24 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
 #: ``service.worker.warm_up``), MB, measured with ``bench/memprofile.py SCENE --tile-points T
 #: --workers 2 --warm`` (the tiles on a local pool) on bench/scene.py's clean Fandisk LAZ scenes,
 #: 2026-12-25 (docs/benchmarks.md, *The tiled job's memory model with crease_faces and
-#: face_edges*; the 4M and 20M defaults re-measured on branch rowsmem, the kNN rows by boxes
-#: without their whole-cloud temporaries, from 1M; the others the older code's): (N, T, params, MB).
+#: face_edges*, and *crease_faces in the tiles*: the defaults from 2M on re-measured on branch
+#: tilefaces, the faces grown in the tiles; the 200K, 1M and ``crease_faces: false`` entries the
+#: older code's, whose job held more): (N, T, params, MB).
 TILED_MEASURED = [
     (200_000, 100_000, {}, 158),
-    (1_000_000, 500_000, {}, 405),  # 573 before rowsmem
-    (2_000_000, 1_000_000, {}, 740),  # 1,062 before rowsmem
-    (4_000_000, 1_000_000, {}, 954),  # 1,276 before rowsmem
-    (4_000_000, 2_000_000, {}, 1406),  # 2,045 before rowsmem (2,114 on main 6ed2761)
+    (1_000_000, 500_000, {}, 405),  # 573 before rowsmem (the faces in the job)
+    (2_000_000, 1_000_000, {}, 388),  # 740 on rowsmem, 1,062 before (the faces in the job)
+    (4_000_000, 1_000_000, {}, 585),  # 954 on rowsmem, 1,276 before
+    (4_000_000, 2_000_000, {}, 658),  # 1,406 on rowsmem (1,445 re-measured on main f57f50d)
     (4_000_000, 2_000_000, {"crease_faces": False}, 588),
-    (20_000_000, 2_000_000, {}, 4208),  # issue 15's scene: above its 2.5 GB workers (4,345 before rowsmem)
+    (20_000_000, 2_000_000, {}, 1762),  # issue 15's scene: 4,208 on rowsmem, above its 2.5 GB workers
     (20_000_000, 2_000_000, {"crease_faces": False}, 1771),
 ]
 #: How far above a measured peak the estimate may be: the constant part is sized for a noisy
 #: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy, neither held on a clean
-#: cloud; they weigh most on small clouds (not bounded below 2M points: 1.74x at 1M since the kNN rows
-#: by boxes hold no whole-cloud temporaries) and without crease_faces.
-TILED_MARGIN = 1.6
+#: cloud; they weigh most on small clouds (not bounded below 2M points) and, since the faces grow
+#: in the tiles, on every clean scene (1.44-1.61x from 2M).
+TILED_MARGIN = 1.65
 
 
 @pytest.mark.parametrize("n,tile,params,measured_mb", TILED_MEASURED)
@@ -169,10 +174,23 @@ def test_the_tiled_estimate_follows_crease_faces():
     n, tile = 20_000_000, 2_000_000
     on = memory.estimate(n, {"tile_points": tile}, tiles_apart=True).need
     off = memory.estimate(n, {"tile_points": tile, "crease_faces": False}, tiles_apart=True).need
-    # Without the faces only the tiles' phase is left: no rows of the whole cloud, no box queries.
+    # Without the faces only the tiles' phase is left; with them the tiles grow the faces and the job
+    # holds their codes (a byte a point), no rows of the whole cloud, no box queries.
     assert off == memory.tiled_job_bytes(n, tile, crease_faces=False) == int(
         memory.TILED_SAFETY * (memory.TILED_FIXED + n * memory.TILED_TILES_PER_POINT))
-    assert off < on == memory.tiled_job_bytes(n, tile)
+    assert off < on == memory.tiled_job_bytes(n, tile) == int(
+        memory.TILED_SAFETY * (memory.TILED_FIXED + n * (memory.TILED_TILES_PER_POINT + 1)))
+    # The job's own process no longer depends on the tile's size; a tile does, and grows the faces.
+    assert memory.tiled_job_bytes(n, 500_000) == on
+    # A clean cloud's balls (tile_task_bytes' K): the faces' phase is the larger; the balls of a
+    # noise-grown radius (the estimate's K before the noise is known) may be larger still.
+    clean = math.pi * parse_params({}).radius ** 2
+    assert memory.tile_bytes(2_000_000, clean, faces=True) > memory.tile_bytes(2_000_000, clean)
+    k = memory.expected_neighbours({})
+    assert memory.tile_bytes(2_000_000, k, faces=True) == max(
+        memory.tile_bytes(2_000_000, k), memory.estimate_bytes(2_000_000, 0, extra_per_point=memory.TILE_FACES_PER_POINT))
+    local = {on: memory.estimate(n, {"tile_points": tile, "crease_faces": on}).tile for on in (True, False)}
+    assert local[True] >= local[False]
     # crease_faces runs only with a crease band: crease_band 0 holds no face arrays either.
     assert memory.estimate(n, {"tile_points": tile, "crease_band": 0}, tiles_apart=True).need == off
 
@@ -194,24 +212,27 @@ def test_the_tiled_terms_are_the_arrays_the_run_holds():
     per_point = (pts.astype(np.float64).nbytes + det.normals.nbytes + n * np.dtype(np.float64).itemsize
                  + det.boundary_score.nbytes + det.boundary.nbytes + 2 * det.feature.nbytes) / n
     assert memory.TILED_RESULTS_PER_POINT == per_point
-    # crease_faces' rows of the whole cloud: FACE_ROW_K neighbours of the k-NN's id type, and
-    # the 32-NN query's rows of a box: FACE_K of them.
-    rows = knn(pts, face_creases.FACE_ROW_K)
-    assert rows.shape == (n, memory.FACE_ROW_K) and memory.FACE_K == face_creases.FACE_K
-    assert memory.TILED_ROWS_PER_POINT >= rows.nbytes / n
-    near = knn(pts, face_creases.FACE_K, rows=np.arange(n))
-    assert memory.TILED_PER_TILE_POINT >= 2 * near.nbytes / n  # the result and the box's own
-    assert memory.TILED_ROWS_PER_TILE_POINT < memory.TILED_PER_TILE_POINT
-    # The phases: the largest is held (here the rows at 20M points in 2M-point tiles).
+    # crease_faces: the tiles' codes (the job's one array of the faces, a byte a point) and a tile's
+    # 32-NN rows of the k-NN's id type (TILE_FACES_PER_POINT counts them).
+    from featdet import stages
+
+    seen = []
+    real = stages.face_line_features
+    stages.face_line_features = lambda *a, **k: seen.append(k["code"]) or real(*a, **k)
+    try:
+        featdet.detect(pts, {"tile_points": 1000}, map_tiles=map)
+    finally:
+        stages.face_line_features = real
+    assert seen[0].nbytes / n == memory.TILED_FACE_CODES_PER_POINT
+    near = knn(pts, face_creases.FACE_K)
+    assert near.shape == (n, memory.FACE_K) and memory.FACE_K == face_creases.FACE_K
+    assert memory.TILE_FACES_PER_POINT >= near.nbytes / n + 5 * 8
+    # The phases: the largest is held (here the tiles' results arriving, at 20M points in 2M-point tiles).
     n, tile = 20_000_000, 2_000_000
-    phases = [n * memory.TILED_TILES_PER_POINT,
-              n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_ROWS_PER_POINT)
-              + tile * memory.TILED_ROWS_PER_TILE_POINT,
-              n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_FACES_PER_POINT) + tile * memory.TILED_PER_TILE_POINT]
+    phases = [n * (memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT),
+              n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_CREASE_PER_POINT)]
     assert memory.tiled_job_bytes(n, tile) == int(memory.TILED_SAFETY * (memory.TILED_FIXED + max(phases)))
-    # A larger tile costs more (one kd cell's query); a tile above the cloud counts as it.
-    assert memory.tiled_job_bytes(10**6, 500_000) < memory.tiled_job_bytes(10**6, 10**6) == \
-        memory.tiled_job_bytes(10**6, 2 * 10**6)
+    assert phases[0] > phases[1]
 
 
 def test_a_tile_task_reserves_its_own_points_estimate():
@@ -232,8 +253,12 @@ def test_a_tile_task_reserves_its_own_points_estimate():
     # A detection tile: K of its balls as the cloud's noise grows them (clean: the radius).
     k = memory.expected_neighbours({"tile_points": 1000})
     clean = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, params, CloudStats(spacing=0.01, noise=0.0))
-    plain = memory.tile_bytes(1234, math.pi * params.radius ** 2, False)
+    # ...and on a noise-free cloud the tile grows crease_faces' faces (the default).
+    plain = memory.tile_bytes(1234, math.pi * params.radius ** 2, False, True)
     assert memory.tile_task_bytes(clean) == plain
+    no_faces = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, parse_params({"tile_points": 1000,
+                        "crease_faces": False}), CloudStats(spacing=0.01, noise=0.0))
+    assert memory.tile_task_bytes(no_faces) == memory.tile_bytes(1234, math.pi * params.radius ** 2) < plain
     noisy = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, params, CloudStats(spacing=0.01, noise=0.01))
     assert plain < memory.tile_task_bytes(noisy) <= memory.tile_bytes(1234, 16 * k, True)
     assert memory.tile_task_bytes(object()) is None
@@ -281,15 +306,13 @@ def test_a_refusal_names_what_lowers_the_estimate(monkeypatch):
     with pytest.raises(memory.MemoryLimitError) as untiled:
         memory.check(10_000_000, {}, 100)
     assert "set tile_points" in str(untiled.value)
-    # Tiled with the defaults: crease_faces' whole-cloud rows are what holds the memory.
-    with pytest.raises(memory.MemoryLimitError) as tiled:
-        memory.check(10_000_000, {"tile_points": 1_000_000}, 100)
-    assert "set crease_faces to false" in str(tiled.value)
-    need = {on: memory.estimate(10_000_000, {"tile_points": 1_000_000, "crease_faces": on}, tiles_apart=True).need
-            for on in (True, False)}
-    assert need[False] < need[True]  # the advice lowers the estimate
-    with pytest.raises(memory.MemoryLimitError) as plain:
-        memory.check(10_000_000, {"tile_points": 1_000_000, "crease_faces": False}, 100)
-    assert "a smaller tile_points" in str(plain.value)
+    # Tiled: the job's own process holds O(N) arrays whatever crease_faces (its faces grow in the
+    # tiles), so the advice is a smaller cloud or tile (which lowers the local executor's tile).
+    for on in (True, False):
+        with pytest.raises(memory.MemoryLimitError) as tiled:
+            memory.check(10_000_000, {"tile_points": 1_000_000, "crease_faces": on}, 100)
+        assert "a smaller tile_points" in str(tiled.value) and "crease_faces" not in str(tiled.value)
+    assert memory.estimate(10_000_000, {"tile_points": 500_000}).need < \
+        memory.estimate(10_000_000, {"tile_points": 1_000_000}).need  # the advice lowers the estimate
     # A cloud below its tile_points is not tiled: the untiled advice.
     assert "set tile_points" in memory.remedy({"tile_points": 1_000_000}, 500_000)
