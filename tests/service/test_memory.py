@@ -219,7 +219,8 @@ def test_the_tiled_terms_are_the_arrays_the_run_holds():
         memory.tiled_job_bytes(10**6, 2 * 10**6)
 
 
-def test_a_tile_task_reserves_its_own_points_estimate():
+def test_a_tile_task_reserves_its_own_points_estimate(monkeypatch):
+    from featdet import _backend as featdet_backend
     from featdet.params import parse_params
     from featdet.tiling.stats import StatsTask
 
@@ -246,7 +247,29 @@ def test_a_tile_task_reserves_its_own_points_estimate():
 
     slab = SlabTask(0, pts, core, np.zeros(3), np.ones(3), 0.1, params, 0.01)
     assert memory.tile_task_bytes(slab) == memory.slab_tile_bytes(1234)
-    assert memory.slab_tile_bytes(1234) >= memory.SAFETY * 1234 * memory.SLAB_TILE_PER_POINT
+    # The slab tile's own model against the detection tile's, not a restated formula. A measured
+    # bound is not asserted here: tracemalloc misses the numba kernels' arrays and the process's
+    # VmHWM needs a 1M-point tile to rise above the runtime's own (625 B a point measured there,
+    # docs/benchmarks.md: minutes on this machine, and noisy on a shared one). What the model must
+    # keep instead: on the numba backend a slab tile's 65-NN rows cost more a point than a clean
+    # detection tile's balls (the default's K), so the slab tiles set the local job's one tile, and
+    # the job's estimate takes the larger of the two (off: the detection tile's; the need differs
+    # by just the difference); the documented measurement lies within [1, 3] of the per-point figure.
+    monkeypatch.setattr(featdet_backend, "BACKEND", "numba")
+    tile_pts = 100_000
+    held = int(memory.TILE_HALO_FACTOR * tile_pts)
+    k_clean = memory.expected_neighbours({"tile_points": tile_pts})
+    detect = memory.tile_bytes(held, k_clean, memory.has_wide_scale(parse_params({"tile_points": tile_pts})))
+    slab_bytes = memory.slab_tile_bytes(held)
+    assert slab_bytes > detect
+    assert slab_bytes / held > memory.SAFETY * memory.COSTS["numba"].per_point
+    on = memory.estimate(10**6, {"tile_points": tile_pts, "declined_walls": "slabs"})
+    off = memory.estimate(10**6, {"tile_points": tile_pts, "declined_walls": "off"})
+    assert on.tile == max(detect, slab_bytes) == slab_bytes and off.tile == detect
+    assert on.need - off.need == slab_bytes - detect
+    # A noisier detection tile (its balls grown 16-fold) outweighs the slab tile: the larger still counts.
+    assert memory.tile_bytes(held, 16 * k_clean, True) > slab_bytes
+    assert 625 <= memory.SLAB_TILE_PER_POINT <= 3 * 625
     assert memory.tile_task_bytes(object()) is None
     assert memory.tile_task_bytes((1, 2)) is None
     # DetectParams and the client's dict give the same neighbours.
