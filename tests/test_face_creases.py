@@ -464,3 +464,69 @@ def test_compiled_fits_take_the_reference_where_unsure(monkeypatch):
     np.testing.assert_array_equal(ref[0], fast[0])
     for a, b in zip(ref[1:], fast[1:]):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+@needs_numba
+def test_compiled_joins_tie_of_a_duplicated_face(monkeypatch):
+    """nearest_row_faces' tie branch (``second - best <= tie``): a face duplicated under a new id (the same
+    fit) in a loose point's row puts two faces at the same gap: that row is unsure, and _join_loose (the
+    reference on the unsure rows) joins as the NumPy backend does."""
+    from featdet import _backend
+    from featdet.kernels import faces as kernels
+    from featdet.levers import faces
+
+    cloud = synthetic.cube(8_000, seed=3)
+    pts, (face, cen, frm, coef) = _faces_of(cloud)
+    rows = knn(pts, FACE_K)
+    loose = face.copy()
+    loose[np.random.default_rng(1).random(face.size) < 0.2] = -1
+    tol = face_creases.FACE_RESIDUAL * cloud.spacing
+    ids = np.flatnonzero(loose < 0)
+    ref = faces.nearest_row_face(pts[ids], loose[rows[ids, :FACE_ROW_K]], cen, frm, coef, tol)
+    # A loose point joined to a face f0 held by two or more of its row's points: one of them moves to a copy of f0.
+    at = next(r for r in range(ids.size) if ref[r] >= 0 and (loose[rows[ids[r], :FACE_ROW_K]] == ref[r]).sum() >= 2)
+    f0 = int(ref[at])
+    cols = np.flatnonzero(loose[rows[ids[at], :FACE_ROW_K]] == f0)
+    dup = cen.shape[0]
+    loose[rows[ids[at], cols[-1]]] = dup
+    cen, frm, coef = np.vstack([cen, cen[f0:f0 + 1]]), np.concatenate([frm, frm[f0:f0 + 1]]), np.vstack([coef, coef[f0:f0 + 1]])
+    out, unsure = np.empty(ids.size, np.int64), np.empty(ids.size, bool)
+    kernels.nearest_row_faces(pts, ids, rows, FACE_ROW_K, loose, cen, frm, coef, tol, 1e-12, out, unsure)
+    assert unsure[at] and out[at] in (f0, dup)
+    assert not unsure.all()  # the tie is the duplicate's, not every row's
+    ref = faces.nearest_row_face(pts[ids], loose[rows[ids, :FACE_ROW_K]], cen, frm, coef, tol)
+    np.testing.assert_array_equal(out[~unsure], ref[~unsure])
+    got = {}
+    for backend in ("numba", "numpy"):
+        monkeypatch.setattr(_backend, "BACKEND", backend)
+        got[backend] = loose.copy()
+        face_creases._join_loose(pts, rows, got[backend], cen, frm, coef, tol, FACE_ROW_K)
+    np.testing.assert_array_equal(got["numba"], got["numpy"])
+    assert got["numba"][ids[at]] == ref[at] in (f0, dup)  # the reference's pick at the tie (argmin's first)
+
+
+@needs_numba
+@pytest.mark.parametrize("high", [50, 2_000_000])
+def test_region_order_radix_path_is_the_stable_argsort(monkeypatch, high):
+    """featdet.levers.faces._region_order on the numba backend from RADIX_MIN labels (the radix kernel's
+    path, asserted taken): np.argsort(label, kind="stable") exactly, on labels >= -1 with many -1s and
+    long runs of equal labels (a stable sort keeps each run in input order), few or many digits."""
+    from featdet import _backend
+    from featdet.kernels import sort
+    from featdet.levers import faces
+
+    rng = np.random.default_rng(high)
+    runs = rng.integers(-1, high, 40_000)
+    runs[rng.random(runs.size) < 0.3] = -1
+    label = np.repeat(runs, rng.integers(1, 30, runs.size))
+    label = np.concatenate([label, rng.integers(-1, high, 20_000), np.full(5_000, -1)])
+    assert label.size >= sort.RADIX_MIN and label.min() == -1
+    calls = []
+    radix = sort._radix_argsort
+    monkeypatch.setattr(sort, "_radix_argsort", lambda keys: calls.append(keys.size) or radix(keys))
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    got = faces._region_order(label)
+    assert calls == [label.size]
+    np.testing.assert_array_equal(got, np.argsort(label, kind="stable"))
+    monkeypatch.setattr(_backend, "BACKEND", "numpy")
+    np.testing.assert_array_equal(faces._region_order(label), got)
