@@ -208,3 +208,66 @@ def test_tiled_detection_runs_the_slabs():
     # no noisier than the untiled one; the real parts' F1 against their truth is test_tiling's.
     assert np.count_nonzero(tiled.labels) <= np.count_nonzero(untiled.labels) * 1.1
     assert np.count_nonzero(tiled.labels) < 0.25 * tiled.labels.size
+
+
+def test_tiled_moved_cloud_that_reads_noisy_falls_back_to_the_clip(monkeypatch):
+    # featdet.tiling.run._filtered: the slabs moved the wall, but the moved cloud's tiled statistics
+    # still read noise > 0 (forced here: the wall's own read 0), so the run clips, as the untiled
+    # one (stages.declined_slabs): the labels of declined_walls='off'.
+    import dataclasses
+
+    from featdet.tiling import stats as tiling_stats
+
+    real = tiling_stats.tiled_cloud_stats
+    moved_reads = []
+
+    def noisy_moved(*args, **kwargs):
+        s = real(*args, **kwargs)
+        if kwargs.get("order_of") is None:  # the input's statistics: as they are
+            return s
+        moved_reads.append(s.noise)
+        return dataclasses.replace(s, noise=max(s.noise, 0.25 * s.spacing))
+
+    noisy, *_ = _wall(2.0, 0.5)
+    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000}, map_tiles=map)
+    monkeypatch.setattr(tiling_stats, "tiled_cloud_stats", noisy_moved)
+    on = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=map)
+    assert moved_reads == [0.0]  # the moved cloud's statistics were read, once (and really read 0)
+    assert "slabs" in on.timings  # the slabs ran and moved the cloud
+    assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "clip"
+    assert on.params.noise_abs == off.params.noise_abs > 0  # the input's noise, not the moved cloud's
+    np.testing.assert_array_equal(on.labels, off.labels)
+
+
+def test_tiled_one_noisy_face_is_no_slab(monkeypatch):
+    # One noisy plane, tiled, with the filter tiles' gate declining (forced: the filter accepts a
+    # plane): tiled_slabs' wall-share gate (below SLAB_WALL_SHARE: no slab sides on one face)
+    # returns None, so the tiles clip, with the labels of declined_walls='off'.
+    from featdet.tiling import filter as tiling_filter
+    from featdet.tiling import slabs as tiling_slabs
+
+    real_filter, real_slabs = tiling_filter.tiled_normal_filter, tiling_slabs.tiled_slabs
+
+    def declined(*args, **kwargs):
+        _, info, _ = real_filter(*args, **kwargs)
+        return None, info, None
+
+    shares = []
+
+    def spied(*args, **kwargs):
+        work, info = real_slabs(*args, **kwargs)
+        shares.append((work is None, info["wall_share"]))
+        return work, info
+
+    monkeypatch.setattr(tiling_filter, "tiled_normal_filter", declined)
+    monkeypatch.setattr(tiling_slabs, "tiled_slabs", spied)
+    rng = np.random.default_rng(2)
+    n = 8000
+    h = 1.0 / np.sqrt(n)
+    noisy = np.c_[rng.random((n, 2)), np.zeros(n)] + rng.normal(0.0, 0.5 * h, (n, 3))
+    on = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=map)
+    assert len(shares) == 1 and shares[0][0] and shares[0][1] < slabs.SLAB_WALL_SHARE
+    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000}, map_tiles=map)
+    assert len(shares) == 1  # off: no slab tiles
+    assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "clip"
+    np.testing.assert_array_equal(on.labels, off.labels)
