@@ -221,7 +221,7 @@ TILED_RESULTS_PER_POINT = (24  # the coordinates (float64, N x 3)
                            + 4 + 1  # the boundary scores (float32) and flags (bool)
                            + 1 + 1)  # the selection's feature flags and the crease test's (bool)
 #: ``crease_faces`` on a noise-free cloud: the detection tiles grow and fit the faces of their core
-#: and halo (``featdet.tiling.run.tile_face_codes``) and return a code a core point (uint8), which
+#: and halo (``featdet.tiling.tile.tile_face_codes``) and return a code a core point (uint8), which
 #: the job holds as the tiles' results arrive; the job's own process then applies the cut's rule
 #: (``featdet.levers.face_creases.face_line_rule``): the codes, the window (int64 ids, at most N),
 #: the rule's three masks and its copy of the labels (bool each). No face, no k-NN row of the
@@ -317,7 +317,7 @@ def tile_task_bytes(task: Any) -> int | None:
     if stats is None:
         return tile_bytes(int(points.shape[0]), 0.0)
     from featdet.tiling import reach_lengths
-    from featdet.tiling.run import faces_in_tiles
+    from featdet.tiling.tile import faces_in_tiles
 
     radius = reach_lengths(params, stats)[0]
     k = math.pi * (radius / stats.spacing) ** 2 if stats.spacing > 0 else expected_neighbours(params)

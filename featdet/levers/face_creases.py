@@ -134,7 +134,7 @@ def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.
     certify : callable(ids, rows), optional
         Called with the loose points (indices into ``points``) and their rows among the loose points
         (indices into ``points`` too) before the growth (a tile checks that they are the whole
-        cloud's: :func:`featdet.tiling.run.run_tile`; it raises to stop).
+        cloud's: :func:`featdet.tiling.tile.run_tile`; it raises to stop).
 
     Returns
     -------
@@ -271,7 +271,7 @@ def face_line_codes(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, b
     32-NN row has an edge, ``CODE_NEAR`` when it lies within ``band`` of it, and (``smooth``) ``CODE_SMOOTH``
     when its row has no edge and is smooth (:func:`smooth_rows` on the faces grown from the normals). A
     per-row answer: the untiled run asks it of every point of the cloud, a detection tile of its core
-    points over its core and halo (:func:`featdet.tiling.run.run_tile`); :func:`face_line_rule` then
+    points over its core and halo (:func:`featdet.tiling.tile.run_tile`); :func:`face_line_rule` then
     applies the cut.
 
     Parameters

@@ -26,7 +26,7 @@ one tile's points (core and halo) to a task:
    row further, the positions one more): the tile certifies that every point within H hops
    of its core (the closure of its own rows) has the whole cloud's k nearest neighbours
    (its k-th distance below its distance to the outside of the tile, as
-   :func:`featdet.tiling.run._certify_knn`), else it asks for a wider halo. With
+   :func:`featdet.tiling.tile._certify_knn`), else it asks for a wider halo. With
    ``denoise_faces`` the tile then fits its faces; with ``face_edges`` too it returns its
    core's face-pair distances and its parts of the two noise figures, which the caller
    reduces (:func:`tiled_normal_filter`).
