@@ -178,7 +178,15 @@ def test_cli_tiled_laz_equals_untiled(tmp_path, scene_laz):
     assert r.returncode == 0, r.stderr
     assert "tiles" in json.loads(r.stdout)["timings"]
     det = featdet.detect(io.read_cloud(scene_laz))
-    np.testing.assert_array_equal(laspy.read(str(out)).label, det.labels)
+    # crease_faces fits a face spanning tiles to each tile's part: a few labels near its lines
+    # differ (docs/method.md, crease_faces in tiles); without it every label is the untiled one.
+    assert np.mean(laspy.read(str(out)).label == det.labels) >= 0.998
+    exact = tmp_path / "tiled_exact.laz"
+    r = _cli("detect", str(scene_laz), "-o", str(exact), "--tile-points", "5000", "--crease-faces", "false",
+             "--no-progress")
+    assert r.returncode == 0, r.stderr
+    det = featdet.detect(io.read_cloud(scene_laz), {"crease_faces": False})
+    np.testing.assert_array_equal(laspy.read(str(exact)).label, det.labels)
 
 
 def test_a_points_only_read_streams_the_coordinates_and_the_kept_dimensions(tmp_path):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from featdet.mesh import fandisk
+from featdet.tiling import kd_cells
 
 def test_the_tiled_tree_answers_the_whole_clouds_knn_rows():
     # The crease test's k-NN, asked tile by tile (featdet.tiling.geometry.TiledTree): the
