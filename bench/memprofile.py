@@ -96,7 +96,8 @@ def main(argv=None) -> int:
     s = Sampler()
     s.wrap(featdet.io, "read_cloud")
     s.wrap(stats, "tiled_cloud_stats")
-    for name in ("auto_cut", "lean_one_round", "creases", "thinned_band", "_reconcile_signs", "diagnostics_of"):
+    for name in ("_filtered", "auto_cut", "lean_one_round", "creases", "thinned_band", "_reconcile_signs",
+                 "diagnostics_of"):
         s.wrap(run, name)
     if args.crease_steps:
         import featdet.levers.face_creases as fc

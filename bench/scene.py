@@ -119,10 +119,11 @@ def _worker_pid(nanny: int) -> int | None:
     return None
 
 
-def run(n: int, tile_points: int, memory_limit: str, memory_resource: float = 2.5e9) -> dict:
+def run(n: int, tile_points: int, memory_limit: str, memory_resource: float = 2.5e9,
+        noise: float = 0.0) -> dict:
     import httpx
 
-    path = scene_path(n)
+    path = scene_path(n, noise)
     tmp = Path(tempfile.mkdtemp(prefix="featdet-scene-"))
     env = {**_env(), "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1", "PYTHONPATH": str(ROOT)}
     procs: dict[str, subprocess.Popen] = {}
@@ -133,7 +134,7 @@ def run(n: int, tile_points: int, memory_limit: str, memory_resource: float = 2.
         procs[name] = subprocess.Popen(["nice", "-n", "10", *cmd], cwd=ROOT, env={**env, **(extra or {})},
                                        stdout=log, stderr=subprocess.STDOUT)
 
-    result: dict = {"points": n, "tile_points": tile_points, "laz_mb": path.stat().st_size / 1e6,
+    result: dict = {"points": n, "tile_points": tile_points, "noise": noise, "laz_mb": path.stat().st_size / 1e6,
                     "memory_limit": memory_limit, "memory_resource": memory_resource}
     try:
         spawn("scheduler", [str(DASK), "scheduler", "--host", "127.0.0.1", "--port", sched.rsplit(":", 1)[1],
@@ -324,19 +325,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--memory-resource", type=float, default=TARGET_MB * 1e6,
                     help="each dask worker's MEMORY resource, bytes (default: issue 15's 2.5 GB per worker): "
                          "the job and each tile task reserve their estimates of it")
+    ap.add_argument("--noise", type=float, default=0.0,
+                    help="isotropic Gaussian noise, per-coordinate standard deviation as a fraction of Fandisk's "
+                         "diagonal (0.003: 0.3 %%, as the noisy Fandisk bench clouds); the scene is "
+                         "bench/out/scene_<n>_noise<noise>.laz")
+    ap.add_argument("--build-only", action="store_true",
+                    help="only write the scene (bench/out/scene_<n>[_noise<noise>].laz) and print its path")
     ap.add_argument("--no-docs", action="store_true")
     ap.add_argument("--render", action="store_true", help="only re-render the docs from bench/out/scene.json")
     args = ap.parse_args(argv)
+    if args.build_only:
+        print(scene_path(args.points, args.noise))
+        return 0
     saved = OUT / "scene.json"
     if args.render:
         replace_section(DOCS, SECTION, markdown(json.loads(saved.read_text())))
         return 0
     old = json.loads(saved.read_text()) if saved.exists() else {}
-    rows = {(r["points"], r["tile_points"]): r for r in old.get("rows", [])}
-    row = run(args.points, args.tile_points, args.memory_limit, args.memory_resource)
+    rows = {(r["points"], r["tile_points"], r.get("noise", 0.0)): r for r in old.get("rows", [])}
+    row = run(args.points, args.tile_points, args.memory_limit, args.memory_resource, args.noise)
     row["commit"] = machine()["commit"]
     print(json.dumps(row, indent=1), flush=True)
-    rows[(row["points"], row["tile_points"])] = row
+    rows[(row["points"], row["tile_points"], row["noise"])] = row
     result = {"machine": machine(), "args": " ".join(argv if argv is not None else sys.argv[1:]),
               "rows": [rows[k] for k in sorted(rows)], "notes": NOTES}
     saved.write_text(json.dumps(result, indent=1))

@@ -299,11 +299,25 @@ def tiled_job_bytes(points: int, tile_points: int, data_bytes: int = 0, extra_pe
                + SAFETY * points * max(float(extra_per_point), 0.0) + 2 * data_bytes)
 
 
+def tile_neighbours(params: Any, stats: Any) -> float:
+    """K of a detection tile's stored balls: pi (r / spacing)^2 for the radius r the cloud's noise
+    grows them to (``radius_noise``, at most MAX_NOISE_RADIUS_RATIO times the radius), as
+    :func:`expected_neighbours` with the noise known. Not the widest reach
+    (:func:`featdet.tiling.reach_lengths`, which also widens by ``scale_noise``): the wide balls are
+    :func:`estimate_bytes`' ``wide`` term (16 K entries on NumPy; none stored on Numba), and a K of
+    the wide radius counted them again (a 2.6M-point tile of a noisy 20M scene reserved 12 GB)."""
+    if stats.spacing <= 0:
+        return expected_neighbours(params)
+    resolved = params.resolve(stats.spacing)
+    r = min(resolved.radius_abs + params.radius_noise * stats.noise, MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
+    return max(math.pi * (r / stats.spacing) ** 2, 1.0)
+
+
 def tile_task_bytes(task: Any) -> int | None:
     """The ``MEMORY`` a tile task reserves on a Dask worker: :func:`tile_bytes` of its
     points (core and halo). A detection tile (:class:`featdet.tiling.TileTask`) knows the
-    whole cloud's statistics, hence its balls' radius (grown with the noise: K for the
-    widest, :func:`featdet.tiling.reach_lengths`); a statistics tile builds no ball (its
+    whole cloud's statistics, hence its balls' radius (grown with the noise: K of the stored balls,
+    :func:`tile_neighbours`, the wide scale's as ``wide``); a statistics tile builds no ball (its
     k-NN rows are within the per-point cost: K = 0); a slab tile (:class:`featdet.tiling.slabs.SlabTask`)
     :func:`slab_tile_bytes`. None for anything else."""
     points, params = getattr(task, "points", None), getattr(task, "params", None)
@@ -316,11 +330,9 @@ def tile_task_bytes(task: Any) -> int | None:
     stats = getattr(task, "stats", None)
     if stats is None:
         return tile_bytes(int(points.shape[0]), 0.0)
-    from featdet.tiling import reach_lengths
     from featdet.tiling.run import faces_in_tiles
 
-    radius = reach_lengths(params, stats)[0]
-    k = math.pi * (radius / stats.spacing) ** 2 if stats.spacing > 0 else expected_neighbours(params)
+    k = tile_neighbours(params, stats)
     return tile_bytes(int(points.shape[0]), k, params.scale_noise > 0 and stats.noise > 0,
                       faces_in_tiles(params, stats))
 

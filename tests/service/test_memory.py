@@ -264,7 +264,14 @@ def test_a_tile_task_reserves_its_own_points_estimate():
                         "crease_faces": False}), CloudStats(spacing=0.01, noise=0.0))
     assert memory.tile_task_bytes(no_faces) == memory.tile_bytes(1234, math.pi * params.radius ** 2) < plain
     noisy = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, params, CloudStats(spacing=0.01, noise=0.01))
-    assert plain < memory.tile_task_bytes(noisy) <= memory.tile_bytes(1234, 16 * k, True)
+    assert plain < memory.tile_task_bytes(noisy) <= memory.tile_bytes(1234, k, True)
+    # K of the stored balls, the radius grown by radius_noise (here to its 2x bound: the estimate's
+    # K), not of the scale_noise reach: the wide balls are tile_bytes' `wide` term, counted once.
+    assert memory.tile_neighbours(params, noisy.stats) == pytest.approx(k)
+    assert memory.tile_task_bytes(noisy) == memory.tile_bytes(1234, memory.tile_neighbours(params, noisy.stats), True)
+    mild = CloudStats(spacing=0.01, noise=0.001)  # r = (1.6 + 1.8 * 0.1) spacings, below the bound
+    assert memory.tile_neighbours(params, mild) == pytest.approx(
+        math.pi * min(params.radius + params.radius_noise * 0.1, 2 * params.radius) ** 2)
     # A slab tile: its 65-NN rows and fits, at least SLAB_TILE_PER_POINT a point.
     from featdet.tiling.slabs import SlabTask
 
