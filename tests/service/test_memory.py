@@ -156,6 +156,10 @@ TILED_MEASURED = [
     (4_000_000, 2_000_000, {"crease_faces": False}, 588),
     (20_000_000, 2_000_000, {}, 1762),  # issue 15's scene: 4,208 on rowsmem, above its 2.5 GB workers
     (20_000_000, 2_000_000, {"crease_faces": False}, 1771),
+    # Noisy (bench/scene.py --noise 0.003: 0.3 % of Fandisk's diagonal, 0.61 spacings at 4M), branch
+    # noisymem 2026-12-25: the filter tiles and then the slabs' wall gate declined, the tiles clip
+    # (diagnostics 'denoising': 'clip'); the job holds the base-scale delta0, not a filtered copy.
+    (4_000_000, 2_000_000, {}, 635),
 ]
 #: How far above a measured peak the estimate may be: the constant part is sized for a noisy
 #: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy, neither held on a clean
@@ -169,7 +173,7 @@ def test_the_tiled_estimate_bounds_the_measured_peaks(n, tile, params, measured_
     # The job's own process (tiles_apart: a cluster's, the tiles elsewhere), its LAZ streamed.
     need = memory.estimate(n, {"tile_points": tile, **params}, data_bytes=n * 60, input_format="laz",
                            tiles_apart=True).need
-    assert need >= measured_mb * memory.MB
+    assert need >= 1.1 * measured_mb * memory.MB
     if n >= 2_000_000:
         assert need <= TILED_MARGIN * measured_mb * memory.MB
 
