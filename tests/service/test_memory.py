@@ -156,6 +156,10 @@ TILED_MEASURED = [
     (4_000_000, 2_000_000, {"crease_faces": False}, 588),
     (20_000_000, 2_000_000, {}, 1762),  # issue 15's scene: 4,208 on rowsmem, above its 2.5 GB workers
     (20_000_000, 2_000_000, {"crease_faces": False}, 1771),
+    # Noisy (bench/scene.py --noise 0.003: 0.3 % of Fandisk's diagonal, 0.61 spacings at 4M), branch
+    # noisymem 2026-12-25: the filter tiles and then the slabs' wall gate declined, the tiles clip
+    # (diagnostics 'denoising': 'clip'); the job holds the base-scale delta0, not a filtered copy.
+    (4_000_000, 2_000_000, {}, 635),
 ]
 #: How far above a measured peak the estimate may be: the constant part is sized for a noisy
 #: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy, neither held on a clean
@@ -169,7 +173,7 @@ def test_the_tiled_estimate_bounds_the_measured_peaks(n, tile, params, measured_
     # The job's own process (tiles_apart: a cluster's, the tiles elsewhere), its LAZ streamed.
     need = memory.estimate(n, {"tile_points": tile, **params}, data_bytes=n * 60, input_format="laz",
                            tiles_apart=True).need
-    assert need >= measured_mb * memory.MB
+    assert need >= 1.1 * measured_mb * memory.MB
     if n >= 2_000_000:
         assert need <= TILED_MARGIN * measured_mb * memory.MB
 
@@ -265,7 +269,14 @@ def test_a_tile_task_reserves_its_own_points_estimate(monkeypatch):
                         "crease_faces": False}), CloudStats(spacing=0.01, noise=0.0))
     assert memory.tile_task_bytes(no_faces) == memory.tile_bytes(1234, math.pi * params.radius ** 2) < plain
     noisy = TileTask(0, pts, None, core, np.zeros(3), np.ones(3), 0.1, params, CloudStats(spacing=0.01, noise=0.01))
-    assert plain < memory.tile_task_bytes(noisy) <= memory.tile_bytes(1234, 16 * k, True)
+    assert plain < memory.tile_task_bytes(noisy) <= memory.tile_bytes(1234, k, True)
+    # K of the stored balls, the radius grown by radius_noise (here to its 2x bound: the estimate's
+    # K), not of the scale_noise reach: the wide balls are tile_bytes' `wide` term, counted once.
+    assert memory.tile_neighbours(params, noisy.stats) == pytest.approx(k)
+    assert memory.tile_task_bytes(noisy) == memory.tile_bytes(1234, memory.tile_neighbours(params, noisy.stats), True)
+    mild = CloudStats(spacing=0.01, noise=0.001)  # r = (1.6 + 1.8 * 0.1) spacings, below the bound
+    assert memory.tile_neighbours(params, mild) == pytest.approx(
+        math.pi * min(params.radius + params.radius_noise * 0.1, 2 * params.radius) ** 2)
     # A slab tile: its 65-NN rows and fits, at least SLAB_TILE_PER_POINT a point.
     from featdet.tiling.slabs import SlabTask
 
