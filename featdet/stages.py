@@ -518,6 +518,13 @@ def filtered_stats(work: np.ndarray, params: DetectParams, stats: CloudStats, wo
     return dataclasses.replace(new, filtered_from=float(stats.noise)), knn_idx, walls
 
 
+def ball_radius(resolved: ResolvedParams, params: DetectParams, noise: float) -> float:
+    """The balls' radius r (a length): the resolved radius grown with σ̂ ``noise`` by ``radius_noise``,
+    at most :data:`MAX_NOISE_RADIUS_RATIO` times the radius (:func:`neighbourhoods`; a tile's halo
+    and the service's memory estimate size themselves by it)."""
+    return min(resolved.radius_abs + params.radius_noise * noise, MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
+
+
 def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectParams, stats: CloudStats,
                    work_tree=None, walls: Walls | None = None):
     """Ω⁰: the balls of radius r (grown with σ̂ by ``radius_noise``, at most 2x); the
@@ -529,8 +536,7 @@ def neighbourhoods(work: np.ndarray, resolved: ResolvedParams, params: DetectPar
         With the radius used and σ̂.
     indptr, indices : CSR Ω⁰ neighbourhoods
     """
-    radius_abs = min(resolved.radius_abs + params.radius_noise * stats.noise,
-                     MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
+    radius_abs = ball_radius(resolved, params, stats.noise)
     resolved = dataclasses.replace(resolved, radius_abs=float(radius_abs), noise_abs=float(stats.noise))
     indptr, indices = radius_neighbors(work, resolved.radius_abs, work_tree, sort=False)
     if walls is not None and walls.wall.any():

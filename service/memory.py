@@ -53,6 +53,7 @@ from typing import Any
 # balls it builds in one pass: the estimate must follow them, so it reads them.
 from featdet.detector import MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO
 from featdet.levers.face_creases import FACE_K
+from featdet.stages import ball_radius
 from featdet.saliency import WIDE_SINGLE_ENTRIES
 
 MB = 1_000_000
@@ -309,7 +310,7 @@ def tile_neighbours(params: Any, stats: Any) -> float:
     if stats.spacing <= 0:
         return expected_neighbours(params)
     resolved = params.resolve(stats.spacing)
-    r = min(resolved.radius_abs + params.radius_noise * stats.noise, MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
+    r = ball_radius(resolved, params, stats.noise)
     return max(math.pi * (r / stats.spacing) ** 2, 1.0)
 
 

@@ -20,7 +20,7 @@ from ..cloud import PointCloud
 from ..levers.face_creases import FACE_K, FACE_ROW_K, face_line_codes
 from ..neighbors import build_tree, knn, take_rows
 from ..params import DetectParams, ResolvedParams
-from ..stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, CloudStats, Stages, boundary_points, denoised,
+from ..stages import (MAX_SCALE_RATIO, CloudStats, Stages, ball_radius, boundary_points, denoised,
                       first_saliency, given_or_computed_stats, neighbourhoods, normals_of, spatially_ordered,
                       weights, _knn_width, _needs_knn)
 from .geometry import _core_distance, _kth_distance, _outside_distance, _widened, knn_halo_needed
@@ -84,7 +84,7 @@ def reach_lengths(params: DetectParams, stats: CloudStats) -> tuple[float, float
     sizes the first halo (a tile certifies itself with the lengths its run used).
     """
     resolved = params.resolve(stats.spacing)
-    r = min(resolved.radius_abs + params.radius_noise * stats.noise, MAX_NOISE_RADIUS_RATIO * resolved.radius_abs)
+    r = ball_radius(resolved, params, stats.noise)
     if params.scale_noise > 0 and stats.noise > 0:
         r *= min(1.0 + params.scale_noise * stats.noise / resolved.spacing, MAX_SCALE_RATIO)
     move = params.denoise * stats.noise if params.denoise > 0 else 0.0
