@@ -286,13 +286,13 @@ def tile_bytes(points: int, neighbours: float, wide: bool = False, faces: bool =
     return max(balls, estimate_bytes(points, 0.0, 0, extra_per_point=TILE_FACES_PER_POINT)) if faces else balls
 
 
-def tiled_job_bytes(points: int, tile_points: int, data_bytes: int = 0, extra_per_point: float = 0.0,
+def tiled_job_bytes(points: int, data_bytes: int = 0, extra_per_point: float = 0.0,
                     crease_faces: bool = True) -> int:
     """The estimated peak of a tiled job's own process without its tiles, in bytes: the largest
     of its phases (the tiles' results arriving, ``TILED_TILES_PER_POINT``, with ``crease_faces``
     their codes; with ``crease_faces`` the cut's rule over the codes, ``TILED_CREASE_PER_POINT``
-    beside the results), its constant part and the process's step. ``tile_points`` no longer
-    counts (no query of a kd cell's rows for the faces in this process); kept for the callers."""
+    beside the results), its constant part and the process's step. Not the tiles' size: this
+    process queries no kd cell's rows (the tiles grow the faces)."""
     held = points * (TILED_TILES_PER_POINT + (TILED_FACE_CODES_PER_POINT if crease_faces else 0))
     if crease_faces:
         held = max(held, points * (TILED_RESULTS_PER_POINT + TILED_CREASE_PER_POINT))
@@ -362,7 +362,7 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
             # A declined noisy cloud's slab tiles run before the detection tiles: the larger counts.
             one_tile = max(one_tile, slab_tile_bytes(min(points, int(TILE_HALO_FACTOR * tile))))
         streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
-        need = tiled_job_bytes(points, tile, 0 if streamed else data_bytes, extra_per_point, faces)
+        need = tiled_job_bytes(points, 0 if streamed else data_bytes, extra_per_point, faces)
         if not tiles_apart:
             need += one_tile
     else:

@@ -122,7 +122,7 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     # Its own arrays: the largest phase (the tiles' results arriving, with crease_faces' codes).
     held = n * (memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT)
     arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + held))
-    assert arrays == memory.tiled_job_bytes(n, tile)
+    assert arrays == memory.tiled_job_bytes(n)
     # In the job's process (the local executor): its arrays and one tile at a time.
     est = memory.estimate(n, params)
     assert est.need == arrays + one_tile and est.tile == one_tile
@@ -184,12 +184,12 @@ def test_the_tiled_estimate_follows_crease_faces():
     off = memory.estimate(n, {"tile_points": tile, "crease_faces": False}, tiles_apart=True).need
     # Without the faces only the tiles' phase is left; with them the tiles grow the faces and the job
     # holds their codes (a byte a point), no rows of the whole cloud, no box queries.
-    assert off == memory.tiled_job_bytes(n, tile, crease_faces=False) == int(
+    assert off == memory.tiled_job_bytes(n, crease_faces=False) == int(
         memory.TILED_SAFETY * (memory.TILED_FIXED + n * memory.TILED_TILES_PER_POINT))
-    assert off < on == memory.tiled_job_bytes(n, tile) == int(
+    assert off < on == memory.tiled_job_bytes(n) == int(
         memory.TILED_SAFETY * (memory.TILED_FIXED + n * (memory.TILED_TILES_PER_POINT + 1)))
     # The job's own process no longer depends on the tile's size; a tile does, and grows the faces.
-    assert memory.tiled_job_bytes(n, 500_000) == on
+    assert memory.estimate(n, {"tile_points": 500_000}, tiles_apart=True).need == on
     # A clean cloud's balls (tile_task_bytes' K): the faces' phase is the larger; the balls of a
     # noise-grown radius (the estimate's K before the noise is known) may be larger still.
     clean = math.pi * parse_params({}).radius ** 2
@@ -239,7 +239,7 @@ def test_the_tiled_terms_are_the_arrays_the_run_holds():
     n, tile = 20_000_000, 2_000_000
     phases = [n * (memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT),
               n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_CREASE_PER_POINT)]
-    assert memory.tiled_job_bytes(n, tile) == int(memory.TILED_SAFETY * (memory.TILED_FIXED + max(phases)))
+    assert memory.tiled_job_bytes(n) == int(memory.TILED_SAFETY * (memory.TILED_FIXED + max(phases)))
     assert phases[0] > phases[1]
 
 
