@@ -483,17 +483,7 @@ def far_rows_scan(points, rows, k, out, dist):
             dy = points[j, 1] - y
             dz = points[j, 2] - z
             d2 = (dx * dx + dy * dy) + dz * dz
-            if m == k and not d2 < bd[k - 1]:
-                continue
-            t = m if m < k else k - 1  # insert after the equal ones (ids ascend: the earlier id first)
-            while t > 0 and bd[t - 1] > d2:
-                bd[t] = bd[t - 1]
-                bj[t] = bj[t - 1]
-                t -= 1
-            bd[t] = d2
-            bj[t] = j
-            if m < k:
-                m += 1
+            m = _insert(bd, bj, m, k, d2, j)  # after the equal ones (ids ascend: the earlier id first)
         for c in range(k):
             out[r, c] = bj[c]
             dist[r, c] = math.sqrt(bd[c])
