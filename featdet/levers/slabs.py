@@ -32,6 +32,11 @@ SLAB_SHARE = 0.70
 #: noisy ABC none, Fandisk ≤ 0.21).
 SLAB_WALL_SHARE = 0.25
 
+#: Row entries (points x row width) whose faces :func:`slab_moved` reads at a time: each costs ~230 B
+#: of gathered fits and heights, so a chunk holds ~60 MB whatever the cloud's size (a slab tile's
+#: memory is otherwise linear in its points, ``service.memory.SLAB_TILE_PER_POINT``).
+JOIN_CHUNK_ENTRIES = 250_000
+
 
 def otsu_share(values: np.ndarray) -> tuple[float, float]:
     """Otsu's two-group split of 1-D ``values`` (shape (M,), M ≥ 2), exact over every cut:
@@ -240,7 +245,7 @@ def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.n
     target = face.copy()
     loose = np.flatnonzero(face < 0)
     if loose.size and cen.shape[0]:
-        step = max(1, 1_000_000 // max(rows.shape[1], 1))
+        step = max(1, JOIN_CHUNK_ENTRIES // max(rows.shape[1], 1))
         for s in range(0, loose.size, step):
             ids = loose[s : s + step]
             pick = nearest_row_face(points[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)

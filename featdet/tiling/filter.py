@@ -97,16 +97,23 @@ class FilterResult:
     tangential: TangentialCounts | None = None
 
 
+#: Rows :func:`closure` gathers at a time (its memory: a chunk's ids, not a copy of every front row's).
+CLOSURE_CHUNK = 1 << 16
+
+
 def closure(rows: np.ndarray, start: np.ndarray, hops: int) -> np.ndarray:
     """The points within ``hops`` steps of ``start`` (a mask) along the kNN ``rows``."""
     reach = start.copy()
     front = np.flatnonzero(start)
     for _ in range(hops):
-        nxt = np.unique(rows[front].ravel())
-        front = nxt[~reach[nxt]]
+        hit = np.zeros_like(reach)
+        for s in range(0, front.size, CLOSURE_CHUNK):
+            hit[rows[front[s : s + CLOSURE_CHUNK]]] = True
+        hit &= ~reach
+        front = np.flatnonzero(hit)
         if front.size == 0:
             break
-        reach[front] = True
+        reach |= hit
     return reach
 
 

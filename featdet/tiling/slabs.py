@@ -89,8 +89,9 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
     rows = np.ascontiguousarray(wide[:, : params.k_normals + 1])
     core = task.core[perm]
     reach = closure(rows, core, 1)  # the core's rows' points: their normals read their 65 nearest
-    # Every column: with k_normals + 1 > 65 the rows themselves are the wider ones.
-    needed = knn_halo_needed(points, reach, wide[reach], task.lo, task.hi, task.halo)
+    # The wide rows' last column (with k_normals + 1 > 65 the rows themselves are the wider ones): the
+    # certificate reads the k-th distance only, and a copy of the whole rows was the tile's peak.
+    needed = knn_halo_needed(points, reach, wide[reach, -1:], task.lo, task.hi, task.halo)
     if needed is not None:
         return SlabResult(task.index, needed_halo=needed)
     label = slab_regions(points, rows, task.height, wide[:, :SLAB_NEIGHBOURS])
