@@ -256,12 +256,13 @@ STREAMED_FORMATS = ("las", "laz")
 
 
 #: A slab tile (``declined_walls='slabs'`` where the filter tiles decline,
-#: :mod:`featdet.tiling.slabs`) holds its points' 65-NN rows and their query's, the PCA normals,
-#: the regions' growth and fits and (its second pass) the moved copy: its peak over the task's own
-#: arrays measured 625 B a point at one 1M-point tile (``tracemalloc`` misses the numba kernels'
-#: arrays: the process's VmHWM, docs/benchmarks.md), above the numba backend's ``per_point``, so
-#: it is counted on its own, rounded up.
-SLAB_TILE_PER_POINT = 700
+#: :mod:`featdet.tiling.slabs`) holds its points' 65-NN rows (int32) beside the 18-NN rows, the
+#: ordered points and their tree, then the regions' growth and fits and (its second pass) the moved
+#: copy: its peak measured 457 B a point over the process's RSS before the tile, either pass, one
+#: tile holding a 1M-point noisy wall (``bench/slabmem.py``: the process's VmHWM; ``tracemalloc``
+#: misses the numba kernels' arrays; docs/benchmarks.md), rounded up as ``COSTS``' figures. Above
+#: the numba backend's ``per_point``: a slab tile's cells are smaller (:func:`slab_cell_points`).
+SLAB_TILE_PER_POINT = 500
 
 
 def slab_tile_bytes(points: int) -> int:
@@ -269,6 +270,27 @@ def slab_tile_bytes(points: int) -> int:
     the backend's fixed cost and the larger of its ``per_point`` and :data:`SLAB_TILE_PER_POINT`."""
     c = backend_cost()
     return int(SAFETY * (c.fixed + points * max(c.per_point, SLAB_TILE_PER_POINT)))
+
+
+def slab_cell_points(tile_points: int, points: int) -> int:
+    """The most core points of a slab tile's kd cell in a tiled run of ``points`` points with
+    ``tile_points``: so that a slab tile's reservation (:func:`slab_tile_bytes` of
+    ``TILE_HALO_FACTOR`` times that many points) is at most a detection tile's without its balls
+    (:func:`estimate_bytes` with K = 0 of ``TILE_HALO_FACTOR`` × ``tile_points`` points, at most
+    ``points``: the least any detection tile of the job reserves, whatever its params). That is
+    ``tile_points`` × the backend's ``per_point`` / the slab tile's (numba: 400 / 500, 0.8), rounded
+    down to two significant digits; ``tile_points`` when the backend's ``per_point`` covers the slabs
+    (NumPy). The slab tiles' reservation then never sets a tiled job's estimate."""
+    c = backend_cost()
+    if c.per_point >= SLAB_TILE_PER_POINT:
+        return tile_points
+    slab = SLAB_TILE_PER_POINT
+    detection = min(points, int(TILE_HALO_FACTOR * tile_points))  # a detection tile's points
+    cell = min(int(detection * c.per_point / (slab * TILE_HALO_FACTOR)), tile_points)
+    if cell >= tile_points or cell < 1:
+        return max(cell, 1)
+    step = 10 ** max(len(str(cell)) - 2, 0)
+    return cell // step * step
 
 
 def tile_bytes(points: int, neighbours: float, wide: bool = False, faces: bool = False) -> int:
@@ -359,8 +381,10 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
         faces = parsed.crease_faces and parsed.crease_band > 0  # face_line_features runs only then
         one_tile = tile_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, wide, faces)
         if parsed.declined_walls == "slabs" and parsed.denoise_mode == "normal_filter" and parsed.denoise > 0:
-            # A declined noisy cloud's slab tiles run before the detection tiles: the larger counts.
-            one_tile = max(one_tile, slab_tile_bytes(min(points, int(TILE_HALO_FACTOR * tile))))
+            # A declined noisy cloud's slab tiles run before the detection tiles, in cells sized so that
+            # they never need more (slab_cell_points); the larger counted all the same.
+            cell = slab_cell_points(tile, points)
+            one_tile = max(one_tile, slab_tile_bytes(min(points, int(TILE_HALO_FACTOR * cell))))
         streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
         need = tiled_job_bytes(points, 0 if streamed else data_bytes, extra_per_point, faces)
         if not tiles_apart:

@@ -210,6 +210,40 @@ def test_tiled_detection_runs_the_slabs():
     assert np.count_nonzero(tiled.labels) < 0.25 * tiled.labels.size
 
 
+def test_tiled_slabs_run_in_the_memory_models_cells():
+    # A slab tile costs more a point than a detection tile (service.memory.SLAB_TILE_PER_POINT), so the
+    # slabs run in the kd cells of service.memory.slab_cell_points (here 4 of 2,000 core points where
+    # the detection has 2 of 4,000).
+    from service import memory
+    from featdet.tiling import kd_cells
+    from featdet.tiling.slabs import SlabTask
+    from featdet.tiling.tile import TileTask
+
+    noisy, *_ = _wall(2.0, 0.5)
+    n, tile = noisy.shape[0], 4_000
+    cell = memory.slab_cell_points(tile, n)
+    tasks = []
+
+    def recording(fn, items):
+        for task in items:
+            tasks.append(task)
+            yield fn(task)
+
+    det = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": tile}, map_tiles=recording)
+    assert det.diagnostics["denoising"] == "slabs"
+    slab_tasks = [t for t in tasks if isinstance(t, SlabTask)]
+    tile_tasks = [t for t in tasks if isinstance(t, TileTask)]
+    want = kd_cells(noisy, cell)
+    assert cell < tile and len(want) == 4 == 2 * len(kd_cells(noisy, tile)) == 2 * len(tile_tasks)
+    # Two passes over the cells (and their reruns): each task's core is one of the cells'.
+    cores = {t.index: int(np.count_nonzero(t.core)) for t in slab_tasks}
+    assert len(slab_tasks) >= 2 * len(want) and sorted(cores) == list(range(len(want)))
+    assert all(cores[i] == ids.size <= cell for i, (ids, _, _) in enumerate(want))
+    # Each slab task (its core and halo, reruns' wider halos too) reserves within the job's one tile.
+    params = {"declined_walls": "slabs", "tile_points": tile}
+    assert max(map(memory.tile_task_bytes, slab_tasks)) <= memory.estimate(n, params, tiles_apart=True).tile
+
+
 def test_tiled_moved_cloud_that_reads_noisy_falls_back_to_the_clip(monkeypatch):
     # featdet.tiling.run._filtered: the slabs moved the wall, but the moved cloud's tiled statistics
     # still read noise > 0 (forced here: the wall's own read 0), so the run clips, as the untiled

@@ -266,13 +266,20 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     declined = (points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None)
     slabs = False
     if work is None and params.declined_walls == "slabs":  # as stages.declined_slabs (featdet.tiling.slabs)
+        from service.memory import slab_cell_points
+
         from .slabs import tiled_slabs
 
         t = time.perf_counter()
-        work, slab_info = tiled_slabs(points, params, cells, run, stats.spacing, stats.noise, progress, STATS_SHARE)
+        # Smaller cells than the detection's: a slab tile costs more a point (the memory model's rule).
+        cell = slab_cell_points(params.tile_points, points.shape[0])
+        slab_cells = cells if cell >= params.tile_points else kd_cells(points, cell)
+        work, slab_info = tiled_slabs(points, params, slab_cells, run, stats.spacing, stats.noise, progress,
+                                      STATS_SHARE)
         timings["slabs"] = time.perf_counter() - t
-        log.info("tiled slabs: sigma_f %.4g, wall share %.3f, %d reruns", slab_info["noise"],
-                 slab_info["wall_share"], slab_info["reruns"])
+        log.info("tiled slabs: %d tiles of at most %d core points, sigma_f %.4g, wall share %.3f, %d reruns",
+                 len(slab_cells), cell, slab_info["noise"], slab_info["wall_share"], slab_info["reruns"])
+        del slab_cells
         slabs = work is not None
     if work is None:
         return declined

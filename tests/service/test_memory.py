@@ -115,10 +115,11 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     points = int(memory.TILE_HALO_FACTOR * tile)
     assert one_tile == max(memory.estimate_bytes(points, k, wide=True),
                            memory.estimate_bytes(points, 0, extra_per_point=memory.TILE_FACES_PER_POINT))
-    # declined_walls='slabs' (the default): a declined cloud's slab tiles run too; the larger tile counts.
+    # declined_walls='slabs' (the default): a declined cloud's slab tiles run too, in cells sized so
+    # that they never need more than a detection tile: the estimate is the same with them or without.
     off = memory.estimate(n, {**params, "declined_walls": "off"})
     assert off.tile == one_tile
-    one_tile = max(one_tile, memory.slab_tile_bytes(points))
+    assert memory.slab_tile_bytes(int(memory.TILE_HALO_FACTOR * memory.slab_cell_points(tile, n))) <= one_tile
     # Its own arrays: the largest phase (the tiles' results arriving, with crease_faces' codes).
     held = n * (memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT)
     arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + held))
@@ -126,6 +127,7 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     # In the job's process (the local executor): its arrays and one tile at a time.
     est = memory.estimate(n, params)
     assert est.need == arrays + one_tile and est.tile == one_tile
+    assert est.need == off.need
     assert est.need < untiled
     # On a cluster, the tiles reserve their own memory: the job is its arrays only.
     apart = memory.estimate(n, params, tiles_apart=True)
@@ -243,8 +245,7 @@ def test_the_tiled_terms_are_the_arrays_the_run_holds():
     assert phases[0] > phases[1]
 
 
-def test_a_tile_task_reserves_its_own_points_estimate(monkeypatch):
-    from featdet import _backend as featdet_backend
+def test_a_tile_task_reserves_its_own_points_estimate():
     from featdet.params import parse_params
     from featdet.tiling.stats import StatsTask
 
@@ -282,33 +283,50 @@ def test_a_tile_task_reserves_its_own_points_estimate(monkeypatch):
 
     slab = SlabTask(0, pts, core, np.zeros(3), np.ones(3), 0.1, params, 0.01)
     assert memory.tile_task_bytes(slab) == memory.slab_tile_bytes(1234)
-    # The slab tile's own model against the detection tile's, not a restated formula. A measured
-    # bound is not asserted here: tracemalloc misses the numba kernels' arrays and the process's
-    # VmHWM needs a 1M-point tile to rise above the runtime's own (625 B a point measured there,
-    # docs/benchmarks.md: minutes on this machine, and noisy on a shared one). What the model must
-    # keep instead: on the numba backend a slab tile's 65-NN rows cost more a point than a clean
-    # detection tile's balls (the default's K), so the slab tiles set the local job's one tile, and
-    # the job's estimate takes the larger of the two (off: the detection tile's; the need differs
-    # by just the difference); the documented measurement lies within [1, 3] of the per-point figure.
-    monkeypatch.setattr(featdet_backend, "BACKEND", "numba")
-    tile_pts = 100_000
-    held = int(memory.TILE_HALO_FACTOR * tile_pts)
-    k_clean = memory.expected_neighbours({"tile_points": tile_pts})
-    detect = memory.tile_bytes(held, k_clean, memory.has_wide_scale(parse_params({"tile_points": tile_pts})))
-    slab_bytes = memory.slab_tile_bytes(held)
-    assert slab_bytes > detect
-    assert slab_bytes / held > memory.SAFETY * memory.COSTS["numba"].per_point
-    on = memory.estimate(10**6, {"tile_points": tile_pts, "declined_walls": "slabs"})
-    off = memory.estimate(10**6, {"tile_points": tile_pts, "declined_walls": "off"})
-    assert on.tile == max(detect, slab_bytes) == slab_bytes and off.tile == detect
-    assert on.need - off.need == slab_bytes - detect
-    # A noisier detection tile (its balls grown 16-fold) outweighs the slab tile: the larger still counts.
-    assert memory.tile_bytes(held, 16 * k_clean, True) > slab_bytes
-    assert 625 <= memory.SLAB_TILE_PER_POINT <= 3 * 625
+    # The documented measurement (457 B a point, bench/slabmem.py at 1M points, docs/benchmarks.md),
+    # rounded up as COSTS' figures.
+    assert 457 <= memory.SLAB_TILE_PER_POINT <= 2 * 457
     assert memory.tile_task_bytes(object()) is None
     assert memory.tile_task_bytes((1, 2)) is None
     # DetectParams and the client's dict give the same neighbours.
     assert memory.expected_neighbours(params) == k
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_slab_cells_never_reserve_more_than_a_detection_tile(monkeypatch, backend):
+    # The rule of slab_cell_points: a slab tile of TILE_HALO_FACTOR x its cell's points reserves at
+    # most what a detection tile of the job reserves without its balls (K = 0: the least, whatever
+    # the params), and the cell is that bound rounded down to two significant digits, not smaller.
+    from featdet import _backend as featdet_backend
+
+    monkeypatch.setattr(featdet_backend, "BACKEND", backend)
+    c = memory.backend_cost()
+    slab_pp = max(c.per_point, memory.SLAB_TILE_PER_POINT)
+    halo = memory.TILE_HALO_FACTOR
+    for tile in (1000, 1125, 2000, 4000, 9999, 10_000, 16_000, 100_000, 999_999, 2_000_000, 2_000_001):
+        for n in (tile + 1, int(1.2 * tile), int(halo * tile), 30 * tile):
+            cell = memory.slab_cell_points(tile, n)
+            detection = min(n, int(halo * tile))
+            assert 1 <= cell <= tile
+            assert memory.slab_tile_bytes(min(n, int(halo * cell))) <= memory.estimate_bytes(detection, 0)
+            bound = min(detection * c.per_point / (slab_pp * halo), tile)
+            assert cell > 0.9 * bound - 1
+            if slab_pp == c.per_point:  # NumPy: its per-point cost covers a slab tile's
+                assert cell == tile
+    if backend == "numba":  # a slab tile costs more a point than the backend's per_point: smaller cells
+        assert memory.SLAB_TILE_PER_POINT > c.per_point
+        assert memory.slab_cell_points(10_000, 10**6) < 10_000
+    # So a tiled job's estimate (its one tile, and its need with the local executor's tile) is the
+    # same with the slabs (the default) as without, for any params and size.
+    for tile in (10_000, 1_000_000, 2_000_000):
+        for extra in ({}, {"radius": 1.0, "radius_noise": 0}, {"crease_faces": False}, {"scale_noise": 0},
+                      {"radius": 4.0}):
+            for n in (int(1.2 * tile), 20 * tile):
+                for apart in (False, True):
+                    on = memory.estimate(n, {**extra, "tile_points": tile}, tiles_apart=apart)
+                    off = memory.estimate(n, {**extra, "tile_points": tile, "declined_walls": "off"},
+                                          tiles_apart=apart)
+                    assert (on.need, on.tile) == (off.need, off.tile) and on.tile > 0
 
 
 def test_the_job_need_of_a_stored_tiled_laz(tmp_path):
