@@ -90,7 +90,7 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
     core = task.core[perm]
     reach = closure(rows, core, 1)  # the core's rows' points: their normals read their 65 nearest
     # The wide rows' last column (with k_normals + 1 > 65 the rows themselves are the wider ones): the
-    # certificate reads the k-th distance only, and a copy of the whole rows was the tile's peak.
+    # certificate reads the k-th distance only (a copy of every column would be the tile's largest array).
     needed = knn_halo_needed(points, reach, wide[reach, -1:], task.lo, task.hi, task.halo)
     if needed is not None:
         return SlabResult(task.index, needed_halo=needed)
