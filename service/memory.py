@@ -256,7 +256,7 @@ STREAMED_FORMATS = ("las", "laz")
 
 
 #: A slab tile (``declined_walls='slabs'`` where the filter tiles decline,
-#: :mod:`featdet.tiling.slabs`) holds its points' 65-NN rows (int32) beside the 18-NN rows, the
+#: :mod:`featdet.tiling.slabs`) holds its points' 65-NN rows and 17-NN rows (int32), the
 #: ordered points and their tree, then the regions' growth and fits and (its second pass) the moved
 #: copy: its peak measured 457 B a point over the process's RSS before the tile, either pass, one
 #: tile holding a 1M-point noisy wall (``bench/slabmem.py``: the process's VmHWM; ``tracemalloc``
