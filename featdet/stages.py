@@ -391,7 +391,8 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         The normal filter's gate value σ_r, when the filter was tried (for the diagnostics).
     lines : FaceLines or None
         ``face_edges``: each input point's distance to its row's nearest face-pair line
-        (:func:`face_lines`); None when the faces were not fitted.
+        (:func:`face_lines`, of the filtered cloud's faces or the slabs' surfaces); None when no
+        faces were fitted.
     slabs : bool
         ``declined_walls='slabs'`` replaced the clip (:func:`declined_slabs`).
     """
@@ -408,8 +409,10 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
             work, info = face_projected(points, work, filtered_normals, knn_idx, *faces)
             lines = face_lines(points, knn_idx, info, params)
         if work is None and params.declined_walls == "slabs":  # declined: a thin wall's faces kept apart
-            work = declined_slabs(points, knn_idx, params, stats)
-            slabs = work is not None
+            declined = declined_slabs(points, knn_idx, params, stats)
+            slabs = declined is not None
+            if slabs:
+                work, lines = declined
         if work is not None:  # None: normals too noisy to filter; clip
             return work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs  # kNN: filtered_stats
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
@@ -420,16 +423,19 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
 
 
 def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams,
-                   stats: CloudStats) -> np.ndarray | None:
+                   stats: CloudStats) -> tuple[np.ndarray, FaceLines | None] | None:
     """``declined_walls='slabs'``: the input points moved onto their own surfaces, a thin wall's
-    two faces apart (:func:`featdet.levers.slabs.slab_projected`), when slab sides hold at least
+    two faces apart (:func:`featdet.levers.slabs.slab_projected`, with its second pass over the
+    points of no surface), when slab sides hold at least
     :data:`~featdet.levers.slabs.SLAB_WALL_SHARE` of the points (the walls are what the filter's
     gate declined) and the moved cloud's σ̂ reads 0 (the seventh pass's verification: a moved
-    cloud that still reads noisy is mis-denoised); None otherwise (the caller clips)."""
+    cloud that still reads noisy is mis-denoised); None otherwise (the caller clips).
+    Returns (moved, lines): ``face_edges``' face-pair lines of the slab surfaces (:func:`face_lines`,
+    σ_n = σ_f; None with ``face_edges='off'``), as a filtered cloud's faces give them (thirteenth pass)."""
     moved, info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)
     if info["wall_share"] < SLAB_WALL_SHARE or spacing_and_noise(moved, params)[0].noise > 0:
         return None
-    return moved
+    return moved, face_lines(points, knn_idx, info, params)
 
 
 class FaceLines(NamedTuple):

@@ -73,8 +73,13 @@ def test_a_noisy_thin_wall_keeps_its_two_faces_apart():
     top = moved[inner, 2] > h
     assert abs(np.median(moved[inner][top, 2]) - 2 * h) < 0.1 * h and abs(np.median(moved[inner][~top, 2])) < 0.1 * h
     assert 0.4 < top.mean() < 0.6
-    # Only along the normal: the tangential positions are the input's.
-    np.testing.assert_allclose(moved[:, :2], noisy[:, :2], atol=1e-2 * h)
+    # Only along the normal: the tangential positions of the points on the two sides are the input's.
+    # (The second pass's planes are fitted to the few points of no side, here noise tails, whose
+    # planes tilt: measured, one plane of 25 points, moved at most 0.12 h sideways.)
+    sides = info["face"] >= 0
+    sides[sides] = info["face"][sides] < info["faces"] - info["strips"]
+    assert sides.mean() > 0.95
+    np.testing.assert_allclose(moved[sides, :2], noisy[sides, :2], atol=1e-2 * h)
     # The noise is read off the surfaces (σ_f: within 30 % of σ).
     assert 0.7 * 0.5 * h < info["noise"] < 1.3 * 0.5 * h
 
@@ -271,3 +276,50 @@ def test_tiled_one_noisy_face_is_no_slab(monkeypatch):
     assert len(shares) == 1  # off: no slab tiles
     assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "clip"
     np.testing.assert_array_equal(on.labels, off.labels)
+
+
+def test_strip_surfaces_fit_planes_to_the_points_of_no_surface():
+    # The second pass (thirteenth pass): the points no first-pass surface took, regrown among
+    # themselves; a flat strip of ≥ 17 of them is a plane when it leaves at most √2 σ_f, a blob
+    # spread wider than the noise is none. Nothing is changed for the points already on a surface.
+    rng = np.random.default_rng(3)
+    sigma = 0.05
+    strip = np.c_[rng.random(60) * 3.0, rng.random(60) * 0.6, rng.normal(0.0, sigma, 60)]  # a narrow flat strip
+    blob = rng.normal(0.0, 0.6, (60, 3)) + [10.0, 0.0, 0.0]  # far away, no surface
+    on = np.c_[rng.random(30) * 3.0, rng.random(30) + 20.0, np.zeros(30)]  # a first-pass surface's points
+    points = np.r_[strip, blob, on]
+    face = np.r_[np.full(120, -1), np.zeros(30, dtype=np.int64)]
+    cen, frm, coef = np.array([[1.5, 20.5, 0.0]]), np.eye(3)[None], np.zeros((1, 6))
+    partner = np.array([-1])
+    rows = knn(points, 17)
+    f, c2, fr2, co2, p2 = slabs.strip_surfaces(points, rows, face, cen, frm, coef, partner, sigma, 4 * sigma)
+    assert c2.shape[0] >= 2 and np.array_equal(c2[0], cen[0]) and np.all(p2[1:] == -1)
+    assert np.all(co2[1:] == 0.0)  # planes
+    assert np.array_equal(f[120:], face[120:])  # the surface's points keep theirs
+    new = f[:60]
+    assert np.mean(new >= 1) > 0.8  # the strip is a plane, its normal the strip's
+    main = np.bincount(new[new >= 1]).argmax()
+    assert abs(fr2[main, 2, 2]) > 0.99
+    assert np.all(f[60:120] == -1)  # the blob: no plane leaves √2 σ_f
+    # No noise read: nothing fitted.
+    assert slabs.strip_surfaces(points, rows, face, cen, frm, coef, partner, 0.0, 4 * sigma)[1].shape[0] == 1
+
+
+def test_slabs_give_face_lines():
+    # declined_slabs returns the slab surfaces' face-pair lines as a filtered cloud's faces give
+    # them (face_edges; thirteenth pass): the in-plane noise is then read, in tiles too; with
+    # face_edges='off' none. Also the projection's info holds the surfaces the lines read.
+    noisy, *_ = _wall(2.0, 0.5)
+    on = featdet.detect(noisy)
+    off = featdet.detect(noisy, {"face_edges": "off"})
+    tiled = featdet.detect(noisy, {"tile_points": 4_000}, map_tiles=map)
+    assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
+    assert on.diagnostics["tangential_noise_spacings"] > 0.2  # isotropic noise 0.5 h: σ_t read of the same order
+    assert tiled.diagnostics["tangential_noise_spacings"] == pytest.approx(on.diagnostics["tangential_noise_spacings"],
+                                                                           rel=0.15)
+    assert off.diagnostics["tangential_noise_spacings"] is None
+    rows = knn(noisy, 17)
+    moved, info = slabs.slab_projected(noisy, rows, 0.5 / np.sqrt(4000), 2.0 / np.sqrt(4000))
+    assert info["face"].shape == (noisy.shape[0],) and info["centroids"].shape[0] == info["faces"]
+    _, info_off = slabs.slab_projected(noisy, rows, 0.5 / np.sqrt(4000), 2.0 / np.sqrt(4000), strips=False)
+    assert info_off["strips"] == 0 and info_off["faces"] == info["faces"] - info["strips"]

@@ -26,6 +26,13 @@ SLAB_NEIGHBOURS = 65
 #: ~0.75. A region is at least :data:`SLAB_NEIGHBOURS` points, so the bound is conservative.
 SLAB_SHARE = 0.70
 
+#: The second, smaller-scale pass over the points no region surface took (edge strips, ribs and
+#: bosses smaller than :data:`SLAB_NEIGHBOURS` points, and their noise tails; docs/method.md,
+#: thirteenth pass): the neighbours of its normals and growth among those points alone, and its
+#: smallest face (one row of the detection's ``k_normals`` + 1 = 17 points: a plane has 3
+#: parameters, so 17 heights leave 14 to test its RMS against √2 σ_f).
+STRIP_NEIGHBOURS = 17
+
 #: The slabs replace the clipped projection only when two-surface regions hold at least this
 #: share of the points: then the walls are what the normals' scatter declined (docs/method.md,
 #: twelfth pass: the parts with walls hold 0.43–1.0 of their points on them, the others ≤ 0.09,
@@ -106,6 +113,86 @@ def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: i
     return (*kept_surfaces(points.shape[0], surfaces, noise), noise)
 
 
+def strip_surfaces(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray,
+                   coef: np.ndarray, partner: np.ndarray, noise: float, height: float, k: int = STRIP_NEIGHBOURS,
+                   min_size: int = STRIP_NEIGHBOURS):
+    """The second, smaller-scale surface pass: planes fitted to the points of no surface.
+
+    The first pass (:func:`slab_faces`) fits regions of at least :data:`SLAB_NEIGHBOURS` points
+    grown with 65-NN normals; the edge strips, ribs and bosses narrower than that stay on no
+    surface and keep their noise (docs/method.md, twelfth pass: 20–30 % of a walled part's
+    points). With σ_f now known, the points of no surface (``face`` < 0) are regrown among
+    themselves (:func:`~featdet.levers.faces.grow_regions` over their own ``k``-NN rows, by their
+    own ``k``-NN PCA normals: the faces already fitted no longer pull their normals; linked only
+    where they are neighbours in the whole cloud's ``rows``), and each
+    region of at least ``min_size`` points gets a least-squares plane, refitted without its points
+    beyond ``height``; a plane is kept by the first pass's rule, its residual RMS at most √2 σ_f
+    (``noise``). Planes, not quadrics: a region of 17–64 points is a strip or a small flat face,
+    and a quadric's 6 parameters would follow its noise.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    rows : ndarray of int, shape (N, k')
+        The whole cloud's kNN rows (the point itself first).
+    face, cen, frm, coef, partner
+        :func:`slab_faces`' (or :func:`kept_surfaces`') surfaces.
+    noise : float
+        σ_f.
+    height : float
+        The growth's and the refit's height limit (as the first pass's).
+    k, min_size : int
+
+    Returns
+    -------
+    face, cen, frm, coef, partner
+        The same with the new planes appended (a plane's quadric is 0; partner -1).
+    """
+    from ..neighbors import knn
+    from .denoise import local_planes
+
+    left = np.flatnonzero(face < 0)
+    min_size = max(min_size, 3)
+    if left.size < min_size or not noise > 0:
+        return face, cen, frm, coef, partner
+    sub = points[left]
+    own = knn(sub, min(k, left.size))
+    _, nrm = local_planes(sub, own)
+    # The growth links two points of no surface only where they are neighbours in the whole cloud
+    # (``rows``; an entry on a surface becomes the point itself): the noise tails beyond every
+    # surface are sparse, and among themselves alone they would link across the faces they left.
+    index = np.full(points.shape[0], -1, dtype=np.int64)
+    index[left] = np.arange(left.size)
+    linked = index[rows[left]]
+    linked = np.where(linked >= 0, linked, np.arange(left.size)[:, None])
+    label = grow_regions(sub, nrm, linked, flatness_order(nrm, own), height, float(np.cos(np.radians(FACE_ANGLE))))
+    del own, nrm, linked, index
+    counts = np.bincount(label[label >= 0])
+    order = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[order], np.arange(counts.size))
+    limit = np.sqrt(2.0) * noise
+    face = face.copy()
+    cens, frames = [], []
+    for r in np.flatnonzero(counts >= min_size):
+        ids = order[starts[r] : starts[r] + counts[r]]
+        q = sub[ids]
+        c, nrm_r = _least_squares_plane(q)
+        keep = np.abs((q - c) @ nrm_r) <= height
+        if keep.sum() < min_size:
+            continue
+        c, nrm_r = _least_squares_plane(q[keep])
+        if float(np.sqrt(np.mean(((q[keep] - c) @ nrm_r) ** 2))) > limit:
+            continue
+        face[left[ids[keep]]] = cen.shape[0] + len(cens)
+        cens.append(c)
+        frames.append(_frame(nrm_r))
+    if not cens:
+        return face, cen, frm, coef, partner
+    m = len(cens)
+    return (face, np.concatenate([cen, np.array(cens)]), np.concatenate([frm, np.array(frames)]),
+            np.concatenate([coef, np.zeros((m, 6))]), np.concatenate([partner, np.full(m, -1, dtype=np.int64)]))
+
+
 def slab_surfaces(points: np.ndarray, label: np.ndarray, height: float, min_size: int,
                   share: float = SLAB_SHARE, split_size: int = SLAB_NEIGHBOURS) -> list[tuple]:
     """:func:`slab_faces`' surfaces before the noise's test: a list of (ids, centroid, frame,
@@ -174,7 +261,8 @@ def kept_surfaces(n: int, surfaces: list[tuple], noise: float):
 
 
 def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: float,
-                   wide_rows: np.ndarray | None = None, min_size: int | None = None) -> tuple[np.ndarray, dict]:
+                   wide_rows: np.ndarray | None = None, min_size: int | None = None,
+                   strips: bool = True) -> tuple[np.ndarray, dict]:
     """A noisy cloud (one the normal filter declines) with each point moved onto its own surface,
     a thin wall's two faces kept apart.
 
@@ -182,7 +270,8 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
        the patch holds both faces and its normal is the wall's (unsigned: both faces agree).
     2. Regions (:func:`~featdet.levers.faces.grow_regions` over ``rows``, normals within :data:`FACE_ANGLE` of the
        region's plane, heights within ``height``): a wall's region holds both of its faces.
-    3. Surfaces (:func:`slab_faces`): one per region, or two where its heights are two groups.
+    3. Surfaces (:func:`slab_faces`): one per region, or two where its heights are two groups;
+       then (``strips``) planes over the points of none (:func:`strip_surfaces`).
     4. Each point of a surface moves onto it; a point of none joins the surface, among those of its
        row's points, nearest to it, if within :data:`JOIN_NOISE` σ_f (as :func:`featdet.levers.faces.face_projected`).
 
@@ -199,24 +288,38 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
     wide_rows : ndarray of int, shape (N, k'), optional
     min_size : int, optional
         Smallest region fitted; default :data:`SLAB_NEIGHBOURS`.
+    strips : bool
+        The second pass over the points of no surface (:func:`strip_surfaces`; the thirteenth
+        pass's, in the defaults); False: the twelfth pass's surfaces alone.
 
     Returns
     -------
     moved : ndarray, shape (N, 3)
     info : dict
-        ``faces`` (surfaces kept), ``slabs`` (of them, slab sides), ``share`` (points moved),
-        ``wall_share`` (points moved onto a slab side), ``noise`` (σ_f).
+        ``faces`` (surfaces kept), ``slabs`` (of them, slab sides), ``strips`` (of them, the second
+        pass's planes), ``share`` (points moved), ``wall_share`` (points moved onto a slab side),
+        ``noise`` (σ_f); and the surfaces themselves, as :func:`featdet.levers.faces.face_projected`'s
+        (``face_edges``' face-pair lines read them): ``face`` (shape (N,), the surface each point
+        moved onto, -1 for none), ``centroids``, ``frames``, ``coefs``.
     """
     p = np.asarray(points, dtype=np.float64)
     n = p.shape[0]
     if not (noise > 0 and height > 0) or n == 0:
-        return p.copy(), {"faces": 0, "slabs": 0, "share": 0.0, "wall_share": 0.0, "noise": 0.0}
+        return p.copy(), {"faces": 0, "slabs": 0, "strips": 0, "share": 0.0, "wall_share": 0.0, "noise": 0.0,
+                          "face": np.full(n, -1, dtype=np.int64), "centroids": np.zeros((0, 3)),
+                          "frames": np.zeros((0, 3, 3)), "coefs": np.zeros((0, 6))}
     label = slab_regions(p, rows, height, wide_rows)
     face, cen, frm, coef, partner, noise_f = slab_faces(p, label, height,
                                                         SLAB_NEIGHBOURS if min_size is None else min_size)
-    moved, on, sided = slab_moved(p, rows, face, cen, frm, coef, partner, noise_f)
+    del label
+    first = cen.shape[0]
+    if strips:
+        face, cen, frm, coef, partner = strip_surfaces(p, rows, face, cen, frm, coef, partner, noise_f, height)
+    moved, on, sided, target = slab_moved(p, rows, face, cen, frm, coef, partner, noise_f)
     return moved, {"faces": int(cen.shape[0]), "slabs": int(np.count_nonzero(partner >= 0)),
-                   "share": float(on.size / n), "wall_share": float(sided.size / n), "noise": noise_f}
+                   "strips": int(cen.shape[0] - first), "share": float(on.size / n),
+                   "wall_share": float(sided.size / n), "noise": noise_f,
+                   "face": target, "centroids": cen, "frames": frm, "coefs": coef}
 
 
 def slab_regions(points: np.ndarray, rows: np.ndarray, height: float,
@@ -234,9 +337,10 @@ def slab_regions(points: np.ndarray, rows: np.ndarray, height: float,
 
 def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray,
                coef: np.ndarray, partner: np.ndarray, noise_f: float):
-    """:func:`slab_projected`'s step 4: (moved, on, sided): the points moved onto their surfaces
-    (a point of none onto its row's nearest within :data:`JOIN_NOISE` σ_f), the ids of the points
-    moved and, of them, those moved onto a slab side whose other side was kept."""
+    """:func:`slab_projected`'s step 4: (moved, on, sided, target): the points moved onto their
+    surfaces (a point of none onto its row's nearest within :data:`JOIN_NOISE` σ_f), the ids of the
+    points moved and, of them, those moved onto a slab side whose other side was kept, and the
+    surface each point moved onto (shape (N,), -1 for none)."""
     target = face.copy()
     loose = np.flatnonzero(face < 0)
     if loose.size and cen.shape[0]:
@@ -246,4 +350,4 @@ def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.n
             pick = nearest_row_face(points[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)
             target[ids[pick >= 0]] = pick[pick >= 0]
     moved, on = moved_onto(points, target, cen, frm, coef)
-    return moved, on, on[partner[target[on]] >= 0]
+    return moved, on, on[partner[target[on]] >= 0], target

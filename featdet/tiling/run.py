@@ -274,6 +274,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
         log.info("tiled slabs: sigma_f %.4g, wall share %.3f, %d reruns", slab_info["noise"],
                  slab_info["wall_share"], slab_info["reruns"])
         slabs = work is not None
+        lines = slab_info.get("lines")  # face_edges: the slab surfaces' lines (the filter's are None: declined)
     if work is None:
         return declined
     t = time.perf_counter()

@@ -1,7 +1,7 @@
 """``declined_walls='slabs'`` in a tiled cloud: the whole-region slabs where the filter tiles decline.
 
 :func:`featdet.stages.declined_slabs` moves a declined cloud's points onto their own surfaces
-(:func:`featdet.levers.slabs.slab_projected`). Its steps are local except three gates, which
+(:func:`featdet.levers.slabs.slab_projected`). Its steps are local except three gates (and ``face_edges``' σ_t), which
 the tiles' results reduce to the untiled figures:
 
 =================================  ===============================  ==========================
@@ -14,7 +14,13 @@ normals, regions, surfaces         65-NN PCA normals, regions over  –
 σ_f (1.4826 × median |residual|)   the residuals of its core points  median of the gathered
                                    on its own surfaces               residuals (one tile: the
                                                                      untiled σ_f)
-kept surfaces, joins, moves        with the caller's σ_f             –
+kept surfaces, joins, moves        with the caller's σ_f; the        –
+                                   second pass's planes over its
+                                   points of no surface
+                                   (``strip_surfaces``)
+``face_edges``' face-pair lines    its core points' distances and    distances in cloud order;
+                                   short-pair counts on its          σ_t from the summed counts
+                                   surfaces                          (``assembled_face_lines``)
 wall share ≥ ``SLAB_WALL_SHARE``   core points moved onto a slab     sum / N
                                    side
 the moved cloud's σ̂ reads 0        –                                 :func:`featdet.tiling.stats.tiled_cloud_stats`
@@ -27,7 +33,8 @@ tile's regions (the second repeats the first's fits: a tile holds no state betwe
 A region that spans tiles is fitted to each tile's part of it, as the filter tiles' faces
 (:mod:`featdet.tiling.filter`): this is the documented difference from an untiled run (the
 regions' growth and fits at a tile's cut differ; a part smaller than ``SLAB_NEIGHBOURS`` points
-is not fitted, and a part's slab test reads fewer heights). A core point's move reads its own
+is not fitted, and a part's slab test reads fewer heights). The second pass's planes are grown among the tile's points of no surface and fitted to what
+the tile holds of them, as the first pass's regions. A core point's move and face-pair distance read its own
 17-NN row (the join) and the faces of its row's points, whose regions were grown with their
 65-NN normals: each tile certifies that every point within one hop of its core has the whole
 cloud's 65 nearest neighbours (:func:`featdet.tiling.geometry.knn_halo_needed`), else it asks
@@ -41,11 +48,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cloud import PointCloud
+from ..levers.facelines import face_pair_distances
 from ..levers.slabs import (SLAB_NEIGHBOURS, SLAB_WALL_SHARE, kept_surfaces, slab_moved, slab_regions,
-                            slab_surfaces, surface_noise)
+                            slab_surfaces, strip_surfaces, surface_noise)
+from ..levers.tangential import TangentialCounts, tangential_counts
 from ..neighbors import knn
 from ..params import DetectParams
-from ..stages import Progress, spatially_ordered
+from ..stages import Progress, assembled_face_lines, spatially_ordered
 from .filter import closure
 from .geometry import certified_tiles, knn_halo_needed
 from .maps import release_memory
@@ -77,6 +86,9 @@ class SlabResult:
     points: np.ndarray | None = None  # pass 2: the core's moved positions
     walls: int = 0  # pass 2: core points moved onto a slab side
     needed_halo: float | None = None
+    #: pass 2, ``face_edges``: the core points' face-pair distances and short-pair counts (σ_t).
+    face_distance: np.ndarray | None = None
+    tangential: TangentialCounts | None = None
 
 
 def run_slab_tile(task: SlabTask) -> SlabResult:
@@ -102,11 +114,21 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
             [sf[4][core[sf[0]]] for sf in surfaces] + [np.zeros(0)]))
     face, cen, frm, coef, partner = kept_surfaces(n, surfaces, task.sigma_f)
     del surfaces
-    moved, _, sided = slab_moved(points, rows, face, cen, frm, coef, partner, task.sigma_f)
+    # The second pass over the tile's points of no surface (its regions grown among them alone).
+    face, cen, frm, coef, partner = strip_surfaces(points, rows, face, cen, frm, coef, partner, task.sigma_f,
+                                                   task.height)
+    moved, _, sided, target = slab_moved(points, rows, face, cen, frm, coef, partner, task.sigma_f)
     walls = int(np.count_nonzero(core[sided]))
+    lines = {}
+    if params.face_edges != "off":  # as stages.face_lines, for the core points (their rows are certified)
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(perm.size)
+        mine = inverse[np.flatnonzero(task.core)]  # the core points, in tile order
+        lines = {"face_distance": face_pair_distances(points[mine], target, rows[mine], cen, frm, coef),
+                 "tangential": tangential_counts(points, target, cen, frm, coef, rows, count=core)}
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
-    return SlabResult(task.index, points=back[task.core], walls=walls)
+    return SlabResult(task.index, points=back[task.core], walls=walls, **lines)
 
 
 def first_slab_halo(params: DetectParams, spacing: float) -> float:
@@ -123,7 +145,9 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
     with :func:`featdet.stages.declined_slabs`' wall-share gate: the moved points (cloud order),
     or None when slab sides hold less than ``SLAB_WALL_SHARE`` of the points (the caller clips).
     The moved cloud's σ̂ test is the caller's (its filtered statistics). Also a dict of figures
-    (σ_f, wall share, reruns) for the log."""
+    (σ_f, wall share, reruns) for the log, and (``face_edges``) ``lines``: the slab surfaces'
+    :class:`~featdet.stages.FaceLines` from the tiles' cores (σ_n = σ_f), as
+    :func:`featdet.stages.declined_slabs` returns them."""
     n = points.shape[0]
     height = params.denoise * noise
     info = {"noise": 0.0, "wall_share": 0.0, "reruns": 0}
@@ -156,13 +180,21 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
         return None, info
     work = np.empty((n, 3))
     walls = [0]
+    lines = params.face_edges != "off"
+    distance = np.full(n, np.inf) if lines else None
+    counts: list[TangentialCounts] = []
 
     def moved(ids, res):
         work[ids] = res.points
         walls[0] += res.walls
+        if lines:
+            distance[ids] = res.face_distance
+            counts.append(res.tangential)
 
     run(sigma_f, moved)
     info["wall_share"] = walls[0] / n
     if info["wall_share"] < SLAB_WALL_SHARE:
         return None, info
+    if lines:
+        info["lines"] = assembled_face_lines(distance, sigma_f, counts)
     return work, info
