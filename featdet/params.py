@@ -353,7 +353,8 @@ class DetectParams(BaseModel):
     )
     face_edges: Literal["union", "tangential", "off"] = Field(
         PRESETS["default"]["face_edges"],
-        description="With denoise_faces='planes', on a cloud the filter ran on (tiled: each tile's faces): "
+        description="With denoise_faces='planes', on a cloud the filter ran on (tiled: each tile's faces), "
+        "and on a cloud declined_walls='slabs' moved (its surfaces are the faces, the noise read off them): "
         "'union' = a point whose k_normals + 1 nearest neighbours hold points of two faces whose "
         "normals (at the point's foot on each) meet at >= 30 degrees is also a feature when its input "
         "position lies within hypot(crease_band, sqrt(2) x the noise measured on the faces) of the line "
@@ -369,8 +370,10 @@ class DetectParams(BaseModel):
         description="With denoise_mode='normal_filter', on a noisy cloud whose normals the filter "
         "declines: 'slabs' = regions grown over the k-NN graph by the 65-neighbour PCA normals "
         "(within 15 deg) and heights (within denoise x the noise), each fitted by one quadric surface or, where its heights are two groups (Otsu's split explains "
-        "> 0.70 of their variance), by two (a thin wall's faces); every point moves onto its own "
-        "surface, and the detection runs on the moved cloud when slab surfaces hold >= 25 % of the "
+        "> 0.70 of their variance), by two (a thin wall's faces); then the points of no surface are "
+        "regrown among themselves (their own 17-neighbour normals) and each region of >= 17 points is a "
+        "plane when it leaves at most sqrt(2) x the noise read off the surfaces, as the surfaces do; every "
+        "point moves onto its own surface, and the detection runs on the moved cloud when slab surfaces hold >= 25 % of the "
         "points and the moved cloud reads no noise; otherwise, and with 'off', the clipped projection. "
         "Tiled runs (tile_points) fit each tile's part of a region that spans tiles.",
         examples=["off"],

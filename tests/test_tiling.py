@@ -470,9 +470,9 @@ def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
     assert tiled_off.diagnostics["tangential_noise_spacings"] is None
 
 
-# The declined cadset noisy parts whose walls the slabs take (docs/method.md, twelfth pass), with
-# the F1 measured 2026-12-25 (untiled; tiled at 10,000 core points, 3 tiles; the clip's).
-SLAB_PARTS = {"prusa_Einsy-base": (0.405, 0.426, 0.203), "tm_1002_tray_bottom": (0.172, 0.173, 0.052)}
+# The declined cadset noisy parts whose walls the slabs take (docs/method.md, twelfth and thirteenth
+# passes), with the F1 measured 2026-12-25 (untiled; tiled at 10,000 core points, 3 tiles; the clip's).
+SLAB_PARTS = {"prusa_Einsy-base": (0.422, 0.421, 0.203), "tm_1002_tray_bottom": (0.172, 0.173, 0.052)}
 
 
 @pytest.mark.parametrize("name", sorted(SLAB_PARTS))
