@@ -62,9 +62,12 @@ def test_a_noisy_thin_wall_keeps_its_two_faces_apart():
     # the growth's height limit (4σ) exceeds the thickness, so one region holds both faces and
     # Otsu's split of its heights reads two surslabs. Every point then lies on one of them
     # (measured: RMS distance to the nearer true face 0.48 -> 0.17 spacings).
+    # (The outline points keep their input, outline_points: here the square's border, and 12 % of
+    # the inside, whose uniformly random sampling leaves rows as one-sided; measured with them
+    # 0.48 -> 0.22 spacings. The surfaces' own denoising is what this test reads: outline off.)
     noisy, clean, inner, h = _wall(2.0, 0.5)
     rows = knn(noisy, 17)
-    moved, info = slabs.slab_projected(noisy, rows, 0.5 * h, 4 * 0.5 * h)
+    moved, info = slabs.slab_projected(noisy, rows, 0.5 * h, 4 * 0.5 * h, outline=False)
     assert info["wall_share"] > 0.95 and info["slabs"] >= 2
     before = np.sqrt(np.mean(_to_faces(noisy[inner], 2 * h) ** 2)) / h
     after = np.sqrt(np.mean(_to_faces(moved[inner], 2 * h) ** 2)) / h
@@ -103,9 +106,12 @@ def test_one_noisy_face_is_no_slab():
     h = 1.0 / np.sqrt(n)
     clean = np.c_[rng.random((n, 2)), np.zeros(n)]
     noisy = clean + rng.normal(0.0, 0.5 * h, clean.shape)
-    moved, info = slabs.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 2 * h)
+    moved, info = slabs.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 2 * h, outline=False)
     assert info["wall_share"] == 0.0 and info["share"] > 0.95
     assert np.sqrt(np.mean(moved[:, 2] ** 2)) < 0.3 * np.sqrt(np.mean(noisy[:, 2] ** 2))
+    # With the outline points kept at their input (the default), still well denoised (measured 0.34).
+    moved, info = slabs.slab_projected(noisy, knn(noisy, 17), 0.5 * h, 2 * h)
+    assert np.sqrt(np.mean(moved[:, 2] ** 2)) < 0.4 * np.sqrt(np.mean(noisy[:, 2] ** 2))
 
 
 def test_declined_walls_option():
@@ -323,3 +329,34 @@ def test_slabs_give_face_lines():
     assert info["face"].shape == (noisy.shape[0],) and info["centroids"].shape[0] == info["faces"]
     _, info_off = slabs.slab_projected(noisy, rows, 0.5 / np.sqrt(4000), 2.0 / np.sqrt(4000), strips=False)
     assert info_off["strips"] == 0 and info_off["faces"] == info["faces"] - info["strips"]
+
+
+def test_outline_points_are_a_sheets_outline():
+    # outline_points (thirteenth pass): the wide row's centroid, against the row's, lies
+    # 4/(3π)·(r_wide − r_row) beyond the outline of a sheet and ~0 inside. On a 60 × 60 grid
+    # sheet (exact, and jittered by 0.3 spacings): most points of its outline row are outline
+    # points, none 3 spacings in or more (measured: 0.62 / 0.60 of the outline row, 0 inside).
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(np.arange(60.0), np.arange(60.0)), -1).reshape(-1, 2)
+    depth = np.minimum(g.min(axis=1), 59 - g.max(axis=1))
+    for jitter in (0.0, 0.3):
+        p = np.c_[g + rng.normal(0.0, jitter, g.shape), rng.normal(0.0, jitter, len(g))]
+        rows, wide = knn(p, 17), knn(p, 65)
+        cen, nrm = slabs.wide_planes(p, wide)
+        out = slabs.outline_points(p, rows, wide, cen, nrm)
+        assert out[depth == 0].mean() > 0.5 and not out[depth >= 3].any()
+        # Rows no narrower than the wide ones: nothing to compare, no outline.
+        assert not slabs.outline_points(p, wide, rows, cen, nrm).any()
+    # In the projection: the outline points keep their input; without the option they move.
+    noisy, *_ = _wall(2.0, 0.5)
+    r17 = knn(noisy, 17)
+    h = 1.0 / np.sqrt(4000)
+    moved, info = slabs.slab_projected(noisy, r17, 0.5 * h, 2.0 * h)
+    moved_all, info_all = slabs.slab_projected(noisy, r17, 0.5 * h, 2.0 * h, outline=False)
+    kept = np.all(moved == noisy, axis=1)
+    assert 0.0 < info["outline"] < 0.2 and info_all["outline"] == 0.0
+    assert kept.mean() >= info["outline"] and info["wall_share"] == info_all["wall_share"]
+    # The wall's outline (3 spacings) against its inside, whose uniformly random sampling leaves some
+    # rows as one-sided (measured: 0.40 against 0.12 kept; the cadset's even samples: 2–10 % kept in all).
+    on_edge = ~((noisy[:, :2] > 0.05) & (noisy[:, :2] < 0.95)).all(axis=1)
+    assert kept[on_edge].mean() > 3 * kept[~on_edge].mean()

@@ -33,6 +33,11 @@ SLAB_SHARE = 0.70
 #: parameters, so 17 heights leave 14 to test its RMS against √2 σ_f).
 STRIP_NEIGHBOURS = 17
 
+#: A point whose rows are at least this one-sided keeps its input position (:func:`outline_points`):
+#: the centroid of points filling a half-disk of radius r lies 4r/(3π) from its centre, so on a
+#: straight outline the centroid of the wide row lies 4/(3π)·(r_wide − r_row) beyond the row's.
+OUTLINE_SHARE = 4.0 / (3.0 * np.pi)
+
 #: The slabs replace the clipped projection only when two-surface regions hold at least this
 #: share of the points: then the walls are what the normals' scatter declined (docs/method.md,
 #: twelfth pass: the parts with walls hold 0.43–1.0 of their points on them, the others ≤ 0.09,
@@ -262,7 +267,7 @@ def kept_surfaces(n: int, surfaces: list[tuple], noise: float):
 
 def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: float,
                    wide_rows: np.ndarray | None = None, min_size: int | None = None,
-                   strips: bool = True) -> tuple[np.ndarray, dict]:
+                   strips: bool = True, outline: bool = True) -> tuple[np.ndarray, dict]:
     """A noisy cloud (one the normal filter declines) with each point moved onto its own surface,
     a thin wall's two faces kept apart.
 
@@ -273,7 +278,8 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
     3. Surfaces (:func:`slab_faces`): one per region, or two where its heights are two groups;
        then (``strips``) planes over the points of none (:func:`strip_surfaces`).
     4. Each point of a surface moves onto it; a point of none joins the surface, among those of its
-       row's points, nearest to it, if within :data:`JOIN_NOISE` σ_f (as :func:`featdet.levers.faces.face_projected`).
+       row's points, nearest to it, if within :data:`JOIN_NOISE` σ_f (as :func:`featdet.levers.faces.face_projected`);
+       (``outline``) a point on a sheet's outline keeps its input (:func:`outline_points`).
 
     Parameters
     ----------
@@ -291,13 +297,17 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
     strips : bool
         The second pass over the points of no surface (:func:`strip_surfaces`; the thirteenth
         pass's, in the defaults); False: the twelfth pass's surfaces alone.
+    outline : bool
+        The points on a sheet's outline keep their input positions (:func:`outline_points`; the
+        thirteenth pass's, in the defaults).
 
     Returns
     -------
     moved : ndarray, shape (N, 3)
     info : dict
         ``faces`` (surfaces kept), ``slabs`` (of them, slab sides), ``strips`` (of them, the second
-        pass's planes), ``share`` (points moved), ``wall_share`` (points moved onto a slab side),
+        pass's planes), ``outline`` (the share of points kept at their input as on an outline),
+        ``share`` (points moved or kept on a surface), ``wall_share`` (of them, on a slab side),
         ``noise`` (σ_f); and the surfaces themselves, as :func:`featdet.levers.faces.face_projected`'s
         (``face_edges``' face-pair lines read them): ``face`` (shape (N,), the surface each point
         moved onto, -1 for none), ``centroids``, ``frames``, ``coefs``.
@@ -305,42 +315,105 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
     p = np.asarray(points, dtype=np.float64)
     n = p.shape[0]
     if not (noise > 0 and height > 0) or n == 0:
-        return p.copy(), {"faces": 0, "slabs": 0, "strips": 0, "share": 0.0, "wall_share": 0.0, "noise": 0.0,
+        return p.copy(), {"faces": 0, "slabs": 0, "strips": 0, "outline": 0.0, "share": 0.0, "wall_share": 0.0,
+                          "noise": 0.0,
                           "face": np.full(n, -1, dtype=np.int64), "centroids": np.zeros((0, 3)),
                           "frames": np.zeros((0, 3, 3)), "coefs": np.zeros((0, 6))}
-    label = slab_regions(p, rows, height, wide_rows)
+    from ..neighbors import knn
+
+    wide_rows = knn(p, min(SLAB_NEIGHBOURS, n)) if wide_rows is None else wide_rows
+    wide_cen, nrm = wide_planes(p, wide_rows)
+    label = slab_regions(p, rows, height, wide_rows, normals=nrm)
+    keep = outline_points(p, rows, wide_rows, wide_cen, nrm) if outline else None
+    del wide_cen, nrm
     face, cen, frm, coef, partner, noise_f = slab_faces(p, label, height,
                                                         SLAB_NEIGHBOURS if min_size is None else min_size)
     del label
     first = cen.shape[0]
     if strips:
         face, cen, frm, coef, partner = strip_surfaces(p, rows, face, cen, frm, coef, partner, noise_f, height)
-    moved, on, sided, target = slab_moved(p, rows, face, cen, frm, coef, partner, noise_f)
+    moved, on, sided, target = slab_moved(p, rows, face, cen, frm, coef, partner, noise_f, keep)
     return moved, {"faces": int(cen.shape[0]), "slabs": int(np.count_nonzero(partner >= 0)),
                    "strips": int(cen.shape[0] - first), "share": float(on.size / n),
+                   "outline": 0.0 if keep is None else float(np.count_nonzero(keep) / n),
                    "wall_share": float(sided.size / n), "noise": noise_f,
                    "face": target, "centroids": cen, "frames": frm, "coefs": coef}
 
 
 def slab_regions(points: np.ndarray, rows: np.ndarray, height: float,
-                 wide_rows: np.ndarray | None = None) -> np.ndarray:
+                 wide_rows: np.ndarray | None = None, normals: np.ndarray | None = None) -> np.ndarray:
     """:func:`slab_projected`'s steps 1–2: the region id of each point (-1 for none), grown over
-    ``rows`` with the PCA normals of ``wide_rows`` (default the :data:`SLAB_NEIGHBOURS` nearest)."""
+    ``rows`` with the PCA normals of ``wide_rows`` (default the :data:`SLAB_NEIGHBOURS` nearest;
+    ``normals``: those normals, when the caller has them)."""
+    if normals is None:
+        normals = wide_planes(points, wide_rows)[1]
+    return grow_regions(points, normals, rows, flatness_order(normals, rows), height,
+                        float(np.cos(np.radians(FACE_ANGLE))))
+
+
+def wide_planes(points: np.ndarray, wide_rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The centroids and PCA normals (each shape (N, 3)) of the ``wide_rows`` (default the
+    :data:`SLAB_NEIGHBOURS` nearest of each point)."""
     from ..neighbors import knn
     from .denoise import local_planes
 
+    wide_rows = knn(points, min(SLAB_NEIGHBOURS, points.shape[0])) if wide_rows is None else wide_rows
+    return local_planes(points, wide_rows)
+
+
+def outline_points(points: np.ndarray, rows: np.ndarray, wide_rows: np.ndarray, wide_centroids: np.ndarray,
+                   normals: np.ndarray, share: float = OUTLINE_SHARE) -> np.ndarray:
+    """The points on a sheet's outline (a wall's rim, a plate's edge or hole), shape (N,) bool.
+
+    A region grown with 65-NN normals takes a thin wall's rim (a strip 1–3 spacings wide across the
+    wall, whose wide normal is the wall's and whose heights lie within the slab) into the wall's
+    region, and the slab split would move each rim point onto the nearer face: the rim, the second
+    face of both its creases, would vanish (docs/method.md, thirteenth pass). A point's rows tell it:
+    the offset, in the tangent plane of the wide normal, of the wide row's centroid from the row's
+    (``rows``, the point itself first), against the rows' radii r (their farthest points' distances).
+    Inside a sheet it is ~0 (noise); for a point on a straight outline, both rows filling half-disks,
+    4/(3π)·(r_wide − r_row). A point at least that one-sided (``share``) is on or beyond an outline.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    rows, wide_rows : ndarray of int, shapes (N, k), (N, k') with k' > k
+    wide_centroids, normals : ndarray, shape (N, 3)
+        The wide rows' centroids and PCA normals (:func:`wide_planes`).
+    share : float
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+        All False when the wide rows are not wider (``k_normals`` + 1 ≥ 65: nothing to compare).
+    """
     n = points.shape[0]
-    wide_rows = knn(points, min(SLAB_NEIGHBOURS, n)) if wide_rows is None else wide_rows
-    _, nrm = local_planes(points, wide_rows)
-    return grow_regions(points, nrm, rows, flatness_order(nrm, rows), height, float(np.cos(np.radians(FACE_ANGLE))))
+    out = np.zeros(n, dtype=bool)
+    if wide_rows.shape[1] <= rows.shape[1]:
+        return out
+    step = max(1, (1 << 20) // max(wide_rows.shape[1], 1))
+    for s in range(0, n, step):
+        e = min(n, s + step)
+        p = points[s:e]
+        near = points[rows[s:e]]
+        offset = wide_centroids[s:e] - near.mean(axis=1)
+        nrm = normals[s:e]
+        offset -= np.einsum("ij,ij->i", offset, nrm)[:, None] * nrm
+        r_row = np.sqrt(((near - p[:, None, :]) ** 2).sum(axis=2).max(axis=1))
+        del near
+        r_wide = np.sqrt(((points[wide_rows[s:e]] - p[:, None, :]) ** 2).sum(axis=2).max(axis=1))
+        out[s:e] = np.linalg.norm(offset, axis=1) >= share * (r_wide - r_row)
+    return out
 
 
 def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray,
-               coef: np.ndarray, partner: np.ndarray, noise_f: float):
+               coef: np.ndarray, partner: np.ndarray, noise_f: float, keep: np.ndarray | None = None):
     """:func:`slab_projected`'s step 4: (moved, on, sided, target): the points moved onto their
     surfaces (a point of none onto its row's nearest within :data:`JOIN_NOISE` σ_f), the ids of the
     points moved and, of them, those moved onto a slab side whose other side was kept, and the
-    surface each point moved onto (shape (N,), -1 for none)."""
+    surface each point moved onto (shape (N,), -1 for none). ``keep`` (shape (N,) bool, optional):
+    points that keep their input position (:func:`outline_points`) though they count as on their
+    surface (in ``on``, ``sided`` and ``target``: the gates and the face lines read them as before)."""
     target = face.copy()
     loose = np.flatnonzero(face < 0)
     if loose.size and cen.shape[0]:
@@ -350,4 +423,6 @@ def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.n
             pick = nearest_row_face(points[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)
             target[ids[pick >= 0]] = pick[pick >= 0]
     moved, on = moved_onto(points, target, cen, frm, coef)
+    if keep is not None:
+        moved[keep] = points[keep]
     return moved, on, on[partner[target[on]] >= 0], target

@@ -17,7 +17,9 @@ normals, regions, surfaces         65-NN PCA normals, regions over  –
 kept surfaces, joins, moves        with the caller's σ_f; the        –
                                    second pass's planes over its
                                    points of no surface
-                                   (``strip_surfaces``)
+                                   (``strip_surfaces``); the
+                                   outline points kept at their
+                                   input (``outline_points``)
 ``face_edges``' face-pair lines    its core points' distances and    distances in cloud order;
                                    short-pair counts on its          σ_t from the summed counts
                                    surfaces                          (``assembled_face_lines``)
@@ -49,8 +51,8 @@ import numpy as np
 
 from ..cloud import PointCloud
 from ..levers.facelines import face_pair_distances
-from ..levers.slabs import (SLAB_NEIGHBOURS, SLAB_WALL_SHARE, kept_surfaces, slab_moved, slab_regions,
-                            slab_surfaces, strip_surfaces, surface_noise)
+from ..levers.slabs import (SLAB_NEIGHBOURS, SLAB_WALL_SHARE, kept_surfaces, outline_points, slab_moved,
+                            slab_regions, slab_surfaces, strip_surfaces, surface_noise, wide_planes)
 from ..levers.tangential import TangentialCounts, tangential_counts
 from ..neighbors import knn
 from ..params import DetectParams
@@ -105,8 +107,11 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
     needed = knn_halo_needed(points, reach, wide[reach], task.lo, task.hi, task.halo)
     if needed is not None:
         return SlabResult(task.index, needed_halo=needed)
-    label = slab_regions(points, rows, task.height, wide[:, :SLAB_NEIGHBOURS])
-    del wide
+    wide_cen, nrm = wide_planes(points, wide[:, :SLAB_NEIGHBOURS])
+    label = slab_regions(points, rows, task.height, wide[:, :SLAB_NEIGHBOURS], normals=nrm)
+    # Pass 2: the outline points (their rows' centroids; a core point's rows are certified).
+    keep = None if task.sigma_f is None else outline_points(points, rows, wide[:, :SLAB_NEIGHBOURS], wide_cen, nrm)
+    del wide, wide_cen, nrm
     surfaces = slab_surfaces(points, label, task.height, SLAB_NEIGHBOURS)
     del label
     if task.sigma_f is None:
@@ -117,7 +122,7 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
     # The second pass over the tile's points of no surface (its regions grown among them alone).
     face, cen, frm, coef, partner = strip_surfaces(points, rows, face, cen, frm, coef, partner, task.sigma_f,
                                                    task.height)
-    moved, _, sided, target = slab_moved(points, rows, face, cen, frm, coef, partner, task.sigma_f)
+    moved, _, sided, target = slab_moved(points, rows, face, cen, frm, coef, partner, task.sigma_f, keep)
     walls = int(np.count_nonzero(core[sided]))
     lines = {}
     if params.face_edges != "off":  # as stages.face_lines, for the core points (their rows are certified)
