@@ -12,8 +12,8 @@
   (``face_edges``, ``crease_faces``);
 - :mod:`.tangential`: the noise in the faces' planes, read from the sampling's short pairs
   (``face_edges='tangential'``);
-- :mod:`.slabs`: on noisy clouds the filter declines, thin walls' two faces as whole-region slabs
-  (``declined_walls``);
+- :mod:`.slabs`: on noisy clouds the filter declines, thin walls' two faces as whole-region slabs,
+  planes over the points of no surface, the sheets' outline points kept (``declined_walls``);
 - :mod:`.face_creases`: on noise-free clouds, a crease's band from the line of two whole faces
   (``crease_faces``, ``crease_faces_narrow``, ``crease_faces_smooth``);
 - :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).

@@ -7,6 +7,11 @@ still reads the wall's normal (its faces are parallel): regions grown with those
 (:func:`featdet.levers.faces.grow_regions`) hold both faces of a wall, and the heights of a whole
 region tell two surfaces from one noisy face where 17 or 65 heights cannot (:func:`slab_faces`).
 Every point then moves onto its own surface (:func:`slab_projected`).
+
+Thirteenth pass: the points no region surface took (edge strips, ribs, bosses) get a second,
+smaller-scale pass of planes (:func:`strip_surfaces`); a point on a sheet's outline (a thin wall's
+rim, which the 65-NN regions take in) keeps its input position (:func:`outline_points`); and the
+surfaces give ``face_edges``' face-pair lines (:func:`featdet.stages.declined_slabs`).
 """
 
 from __future__ import annotations
