@@ -7,6 +7,11 @@ still reads the wall's normal (its faces are parallel): regions grown with those
 (:func:`featdet.levers.faces.grow_regions`) hold both faces of a wall, and the heights of a whole
 region tell two surfaces from one noisy face where 17 or 65 heights cannot (:func:`slab_faces`).
 Every point then moves onto its own surface (:func:`slab_projected`).
+
+Thirteenth pass: the points no region surface took (edge strips, ribs, bosses) get a second,
+smaller-scale pass of planes (:func:`strip_surfaces`); a point on a sheet's outline (a thin wall's
+rim, which the 65-NN regions take in) keeps its input position (:func:`outline_points`); and the
+surfaces give ``face_edges``' face-pair lines (:func:`featdet.stages.declined_slabs`).
 """
 
 from __future__ import annotations
@@ -25,6 +30,18 @@ SLAB_NEIGHBOURS = 65
 #: its variance, 0.702 at its 90th percentile for 65 heights (eleventh pass); two faces 3σ apart
 #: ~0.75. A region is at least :data:`SLAB_NEIGHBOURS` points, so the bound is conservative.
 SLAB_SHARE = 0.70
+
+#: The second, smaller-scale pass over the points no region surface took (edge strips, ribs and
+#: bosses smaller than :data:`SLAB_NEIGHBOURS` points, and their noise tails; docs/method.md,
+#: thirteenth pass): the neighbours of its normals and growth among those points alone, and its
+#: smallest face (one row of the detection's ``k_normals`` + 1 = 17 points: a plane has 3
+#: parameters, so 17 heights leave 14 to test its RMS against √2 σ_f).
+STRIP_NEIGHBOURS = 17
+
+#: A point whose rows are at least this one-sided keeps its input position (:func:`outline_points`):
+#: the centroid of points filling a half-disk of radius r lies 4r/(3π) from its centre, so on a
+#: straight outline the centroid of the wide row lies 4/(3π)·(r_wide − r_row) beyond the row's.
+OUTLINE_SHARE = 4.0 / (3.0 * np.pi)
 
 #: The slabs replace the clipped projection only when two-surface regions hold at least this
 #: share of the points: then the walls are what the normals' scatter declined (docs/method.md,
@@ -111,6 +128,86 @@ def slab_faces(points: np.ndarray, label: np.ndarray, height: float, min_size: i
     return (*kept_surfaces(points.shape[0], surfaces, noise), noise)
 
 
+def strip_surfaces(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray,
+                   coef: np.ndarray, partner: np.ndarray, noise: float, height: float, k: int = STRIP_NEIGHBOURS,
+                   min_size: int = STRIP_NEIGHBOURS):
+    """The second, smaller-scale surface pass: planes fitted to the points of no surface.
+
+    The first pass (:func:`slab_faces`) fits regions of at least :data:`SLAB_NEIGHBOURS` points
+    grown with 65-NN normals; the edge strips, ribs and bosses narrower than that stay on no
+    surface and keep their noise (docs/method.md, twelfth pass: 20–30 % of a walled part's
+    points). With σ_f now known, the points of no surface (``face`` < 0) are regrown among
+    themselves (:func:`~featdet.levers.faces.grow_regions` over their own ``k``-NN rows, by their
+    own ``k``-NN PCA normals: the faces already fitted no longer pull their normals; linked only
+    where they are neighbours in the whole cloud's ``rows``), and each
+    region of at least ``min_size`` points gets a least-squares plane, refitted without its points
+    beyond ``height``; a plane is kept by the first pass's rule, its residual RMS at most √2 σ_f
+    (``noise``). Planes, not quadrics: a region of 17–64 points is a strip or a small flat face,
+    and a quadric's 6 parameters would follow its noise.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    rows : ndarray of int, shape (N, k')
+        The whole cloud's kNN rows (the point itself first).
+    face, cen, frm, coef, partner
+        :func:`slab_faces`' (or :func:`kept_surfaces`') surfaces.
+    noise : float
+        σ_f.
+    height : float
+        The growth's and the refit's height limit (as the first pass's).
+    k, min_size : int
+
+    Returns
+    -------
+    face, cen, frm, coef, partner
+        The same with the new planes appended (a plane's quadric is 0; partner -1).
+    """
+    from ..neighbors import knn
+    from .denoise import local_planes
+
+    left = np.flatnonzero(face < 0)
+    min_size = max(min_size, 3)
+    if left.size < min_size or not noise > 0:
+        return face, cen, frm, coef, partner
+    sub = points[left]
+    own = knn(sub, min(k, left.size))
+    _, nrm = local_planes(sub, own)
+    # The growth links two points of no surface only where they are neighbours in the whole cloud
+    # (``rows``; an entry on a surface becomes the point itself): the noise tails beyond every
+    # surface are sparse, and among themselves alone they would link across the faces they left.
+    index = np.full(points.shape[0], -1, dtype=np.int64)
+    index[left] = np.arange(left.size)
+    linked = index[rows[left]]
+    linked = np.where(linked >= 0, linked, np.arange(left.size)[:, None])
+    label = grow_regions(sub, nrm, linked, flatness_order(nrm, own), height, float(np.cos(np.radians(FACE_ANGLE))))
+    del own, nrm, linked, index
+    counts = np.bincount(label[label >= 0])
+    order = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[order], np.arange(counts.size))
+    limit = np.sqrt(2.0) * noise
+    face = face.copy()
+    cens, frames = [], []
+    for r in np.flatnonzero(counts >= min_size):
+        ids = order[starts[r] : starts[r] + counts[r]]
+        q = sub[ids]
+        c, nrm_r = _least_squares_plane(q)
+        keep = np.abs((q - c) @ nrm_r) <= height
+        if keep.sum() < min_size:
+            continue
+        c, nrm_r = _least_squares_plane(q[keep])
+        if float(np.sqrt(np.mean(((q[keep] - c) @ nrm_r) ** 2))) > limit:
+            continue
+        face[left[ids[keep]]] = cen.shape[0] + len(cens)
+        cens.append(c)
+        frames.append(_frame(nrm_r))
+    if not cens:
+        return face, cen, frm, coef, partner
+    m = len(cens)
+    return (face, np.concatenate([cen, np.array(cens)]), np.concatenate([frm, np.array(frames)]),
+            np.concatenate([coef, np.zeros((m, 6))]), np.concatenate([partner, np.full(m, -1, dtype=np.int64)]))
+
+
 def slab_surfaces(points: np.ndarray, label: np.ndarray, height: float, min_size: int,
                   share: float = SLAB_SHARE, split_size: int = SLAB_NEIGHBOURS) -> list[tuple]:
     """:func:`slab_faces`' surfaces before the noise's test: a list of (ids, centroid, frame,
@@ -179,7 +276,8 @@ def kept_surfaces(n: int, surfaces: list[tuple], noise: float):
 
 
 def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: float,
-                   wide_rows: np.ndarray | None = None, min_size: int | None = None) -> tuple[np.ndarray, dict]:
+                   wide_rows: np.ndarray | None = None, min_size: int | None = None,
+                   strips: bool = True, outline: bool = True) -> tuple[np.ndarray, dict]:
     """A noisy cloud (one the normal filter declines) with each point moved onto its own surface,
     a thin wall's two faces kept apart.
 
@@ -187,9 +285,11 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
        the patch holds both faces and its normal is the wall's (unsigned: both faces agree).
     2. Regions (:func:`~featdet.levers.faces.grow_regions` over ``rows``, normals within :data:`FACE_ANGLE` of the
        region's plane, heights within ``height``): a wall's region holds both of its faces.
-    3. Surfaces (:func:`slab_faces`): one per region, or two where its heights are two groups.
+    3. Surfaces (:func:`slab_faces`): one per region, or two where its heights are two groups;
+       then (``strips``) planes over the points of none (:func:`strip_surfaces`).
     4. Each point of a surface moves onto it; a point of none joins the surface, among those of its
-       row's points, nearest to it, if within :data:`JOIN_NOISE` σ_f (as :func:`featdet.levers.faces.face_projected`).
+       row's points, nearest to it, if within :data:`JOIN_NOISE` σ_f (as :func:`featdet.levers.faces.face_projected`);
+       (``outline``) a point on a sheet's outline keeps its input (:func:`outline_points`).
 
     Parameters
     ----------
@@ -204,44 +304,126 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
     wide_rows : ndarray of int, shape (N, k'), optional
     min_size : int, optional
         Smallest region fitted; default :data:`SLAB_NEIGHBOURS`.
+    strips : bool
+        The second pass over the points of no surface (:func:`strip_surfaces`; the thirteenth
+        pass's, in the defaults); False: the twelfth pass's surfaces alone.
+    outline : bool
+        The points on a sheet's outline keep their input positions (:func:`outline_points`; the
+        thirteenth pass's, in the defaults).
 
     Returns
     -------
     moved : ndarray, shape (N, 3)
     info : dict
-        ``faces`` (surfaces kept), ``slabs`` (of them, slab sides), ``share`` (points moved),
-        ``wall_share`` (points moved onto a slab side), ``noise`` (σ_f).
+        ``faces`` (surfaces kept), ``slabs`` (of them, slab sides), ``strips`` (of them, the second
+        pass's planes), ``outline`` (the share of points kept at their input as on an outline),
+        ``share`` (points moved or kept on a surface), ``wall_share`` (of them, on a slab side),
+        ``noise`` (σ_f); and the surfaces themselves, as :func:`featdet.levers.faces.face_projected`'s
+        (``face_edges``' face-pair lines read them): ``face`` (shape (N,), the surface each point
+        moved onto, -1 for none), ``centroids``, ``frames``, ``coefs``.
     """
     p = np.asarray(points, dtype=np.float64)
     n = p.shape[0]
     if not (noise > 0 and height > 0) or n == 0:
-        return p.copy(), {"faces": 0, "slabs": 0, "share": 0.0, "wall_share": 0.0, "noise": 0.0}
-    label = slab_regions(p, rows, height, wide_rows)
+        return p.copy(), {"faces": 0, "slabs": 0, "strips": 0, "outline": 0.0, "share": 0.0, "wall_share": 0.0,
+                          "noise": 0.0,
+                          "face": np.full(n, -1, dtype=np.int64), "centroids": np.zeros((0, 3)),
+                          "frames": np.zeros((0, 3, 3)), "coefs": np.zeros((0, 6))}
+    from ..neighbors import knn
+
+    wide_rows = knn(p, min(SLAB_NEIGHBOURS, n)) if wide_rows is None else wide_rows
+    wide_cen, nrm = wide_planes(p, wide_rows)
+    label = slab_regions(p, rows, height, wide_rows, normals=nrm)
+    keep = outline_points(p, rows, wide_rows, wide_cen, nrm) if outline else None
+    del wide_cen, nrm
     face, cen, frm, coef, partner, noise_f = slab_faces(p, label, height,
                                                         SLAB_NEIGHBOURS if min_size is None else min_size)
-    moved, on, sided = slab_moved(p, rows, face, cen, frm, coef, partner, noise_f)
+    del label
+    first = cen.shape[0]
+    if strips:
+        face, cen, frm, coef, partner = strip_surfaces(p, rows, face, cen, frm, coef, partner, noise_f, height)
+    moved, on, sided, target = slab_moved(p, rows, face, cen, frm, coef, partner, noise_f, keep)
     return moved, {"faces": int(cen.shape[0]), "slabs": int(np.count_nonzero(partner >= 0)),
-                   "share": float(on.size / n), "wall_share": float(sided.size / n), "noise": noise_f}
+                   "strips": int(cen.shape[0] - first), "share": float(on.size / n),
+                   "outline": 0.0 if keep is None else float(np.count_nonzero(keep) / n),
+                   "wall_share": float(sided.size / n), "noise": noise_f,
+                   "face": target, "centroids": cen, "frames": frm, "coefs": coef}
 
 
 def slab_regions(points: np.ndarray, rows: np.ndarray, height: float,
-                 wide_rows: np.ndarray | None = None) -> np.ndarray:
+                 wide_rows: np.ndarray | None = None, normals: np.ndarray | None = None) -> np.ndarray:
     """:func:`slab_projected`'s steps 1–2: the region id of each point (-1 for none), grown over
-    ``rows`` with the PCA normals of ``wide_rows`` (default the :data:`SLAB_NEIGHBOURS` nearest)."""
+    ``rows`` with the PCA normals of ``wide_rows`` (default the :data:`SLAB_NEIGHBOURS` nearest;
+    ``normals``: those normals, when the caller has them)."""
+    if normals is None:
+        normals = wide_planes(points, wide_rows)[1]
+    return grow_regions(points, normals, rows, flatness_order(normals, rows), height,
+                        float(np.cos(np.radians(FACE_ANGLE))))
+
+
+def wide_planes(points: np.ndarray, wide_rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The centroids and PCA normals (each shape (N, 3)) of the ``wide_rows`` (default the
+    :data:`SLAB_NEIGHBOURS` nearest of each point)."""
     from ..neighbors import knn
     from .denoise import local_planes
 
+    wide_rows = knn(points, min(SLAB_NEIGHBOURS, points.shape[0])) if wide_rows is None else wide_rows
+    return local_planes(points, wide_rows)
+
+
+def outline_points(points: np.ndarray, rows: np.ndarray, wide_rows: np.ndarray, wide_centroids: np.ndarray,
+                   normals: np.ndarray, share: float = OUTLINE_SHARE) -> np.ndarray:
+    """The points on a sheet's outline (a wall's rim, a plate's edge or hole), shape (N,) bool.
+
+    A region grown with 65-NN normals takes a thin wall's rim (a strip 1–3 spacings wide across the
+    wall, whose wide normal is the wall's and whose heights lie within the slab) into the wall's
+    region, and the slab split would move each rim point onto the nearer face: the rim, the second
+    face of both its creases, would vanish (docs/method.md, thirteenth pass). A point's rows tell it:
+    the offset, in the tangent plane of the wide normal, of the wide row's centroid from the row's
+    (``rows``, the point itself first), against the rows' radii r (their farthest points' distances).
+    Inside a sheet it is ~0 (noise); for a point on a straight outline, both rows filling half-disks,
+    4/(3π)·(r_wide − r_row). A point at least that one-sided (``share``) is on or beyond an outline.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    rows, wide_rows : ndarray of int, shapes (N, k), (N, k') with k' > k
+    wide_centroids, normals : ndarray, shape (N, 3)
+        The wide rows' centroids and PCA normals (:func:`wide_planes`).
+    share : float
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+        All False when the wide rows are not wider (``k_normals`` + 1 ≥ 65: nothing to compare).
+    """
     n = points.shape[0]
-    wide_rows = knn(points, min(SLAB_NEIGHBOURS, n)) if wide_rows is None else wide_rows
-    _, nrm = local_planes(points, wide_rows)
-    return grow_regions(points, nrm, rows, flatness_order(nrm, rows), height, float(np.cos(np.radians(FACE_ANGLE))))
+    out = np.zeros(n, dtype=bool)
+    if wide_rows.shape[1] <= rows.shape[1]:
+        return out
+    step = max(1, (1 << 20) // max(wide_rows.shape[1], 1))
+    for s in range(0, n, step):
+        e = min(n, s + step)
+        p = points[s:e]
+        near = points[rows[s:e]]
+        offset = wide_centroids[s:e] - near.mean(axis=1)
+        nrm = normals[s:e]
+        offset -= np.einsum("ij,ij->i", offset, nrm)[:, None] * nrm
+        r_row = np.sqrt(((near - p[:, None, :]) ** 2).sum(axis=2).max(axis=1))
+        del near
+        r_wide = np.sqrt(((points[wide_rows[s:e]] - p[:, None, :]) ** 2).sum(axis=2).max(axis=1))
+        out[s:e] = np.linalg.norm(offset, axis=1) >= share * (r_wide - r_row)
+    return out
 
 
 def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.ndarray, frm: np.ndarray,
-               coef: np.ndarray, partner: np.ndarray, noise_f: float):
-    """:func:`slab_projected`'s step 4: (moved, on, sided): the points moved onto their surfaces
-    (a point of none onto its row's nearest within :data:`JOIN_NOISE` σ_f), the ids of the points
-    moved and, of them, those moved onto a slab side whose other side was kept."""
+               coef: np.ndarray, partner: np.ndarray, noise_f: float, keep: np.ndarray | None = None):
+    """:func:`slab_projected`'s step 4: (moved, on, sided, target): the points moved onto their
+    surfaces (a point of none onto its row's nearest within :data:`JOIN_NOISE` σ_f), the ids of the
+    points moved and, of them, those moved onto a slab side whose other side was kept, and the
+    surface each point moved onto (shape (N,), -1 for none). ``keep`` (shape (N,) bool, optional):
+    points that keep their input position (:func:`outline_points`) though they count as on their
+    surface (in ``on``, ``sided`` and ``target``: the gates and the face lines read them as before)."""
     target = face.copy()
     loose = np.flatnonzero(face < 0)
     if loose.size and cen.shape[0]:
@@ -251,4 +433,6 @@ def slab_moved(points: np.ndarray, rows: np.ndarray, face: np.ndarray, cen: np.n
             pick = nearest_row_face(points[ids], face[rows[ids]], cen, frm, coef, JOIN_NOISE * noise_f)
             target[ids[pick >= 0]] = pick[pick >= 0]
     moved, on = moved_onto(points, target, cen, frm, coef)
-    return moved, on, on[partner[target[on]] >= 0]
+    if keep is not None:
+        moved[keep] = points[keep]
+    return moved, on, on[partner[target[on]] >= 0], target

@@ -281,6 +281,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
                  len(slab_cells), cell, slab_info["noise"], slab_info["wall_share"], slab_info["reruns"])
         del slab_cells
         slabs = work is not None
+        lines = slab_info.get("lines")  # face_edges: the slab surfaces' lines (the filter's are None: declined)
     if work is None:
         return declined
     t = time.perf_counter()
