@@ -59,12 +59,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "filter_reach": "off",
         "denoise_faces": "off",
         "face_edges": "off",
+        "face_edges_smooth": False,
         "declined_walls": "off",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
         "noise_model": "plane",
         "scale_noise": 0.0,
+        "scale_filtered": False,
         "noise_margin": 0.0,
         "walls": "off",
         "wall_noise": "spread",
@@ -129,6 +131,9 @@ PRESETS["default"] = {
     # faces of its row is also a feature (docs/method.md, eleventh and twelfth passes; 'union',
     # whatever the noise's direction, loses on noisy ABC, whose noise is along the normal).
     "face_edges": "tangential",
+    # ...but not, measured, the faces' veto of the features whose row they hold with no sharp pair
+    # (+0.002 on cadset noisy's filtered clouds: docs/method.md, thirteenth pass).
+    "face_edges_smooth": False,
     # On a noisy cloud the filter declines, thin walls denoised as two-surface regions (whole-region
     # slabs) when they are what declined it: cadset noisy's walled parts gain, nothing else moves
     # (docs/method.md, twelfth pass; tiled runs fit each tile's part of a region: featdet/tiling/slabs.py).
@@ -140,6 +145,10 @@ PRESETS["default"] = {
     # out; on clean clouds σ̂ = 0 and both are inert.
     "radius_noise": 1.8,
     "scale_noise": 2.0,
+    # ...and on a cloud the normal filter made clean, with the input's noise: the filtered points keep a
+    # residual of it that the base scale reads as shape (cadset noisy and noisy ABC up on both folds;
+    # not on the declined walls' slabs, where it loses: docs/method.md, thirteenth pass).
+    "scale_filtered": True,
     # ...and the auto cut sits 0.25 σ̂ above factor x Otsu.
     "noise_margin": 0.25,
     # A point whose saliency is below 1% of the spacing lies on a flat patch: with a
@@ -364,6 +373,15 @@ class DetectParams(BaseModel):
         "'off' = the saliency decides alone.",
         examples=["union"],
     )
+    face_edges_smooth: bool = Field(
+        PRESETS["default"]["face_edges_smooth"],
+        description="With face_edges (not 'off'), on a cloud the filter ran on: a feature whose k_normals + 1 "
+        "nearest neighbours (input positions) all lie on the face projection's faces, no two of which meet "
+        "at >= 30 degrees near it (one face, or faces that continue each other: a curved part's strips), is "
+        "no feature whatever its saliency (the filtered cloud's crease_faces_smooth; applied whether or not "
+        "the union applies).",
+        examples=[True],
+    )
     declined_walls: Literal["slabs", "off"] = Field(
         PRESETS["default"]["declined_walls"],
         description="With denoise_mode='normal_filter', on a noisy cloud whose normals the filter "
@@ -414,6 +432,14 @@ class DetectParams(BaseModel):
         "a point's saliency is r x min(delta_r/r, delta_r2/r2), i.e. it must be salient at both "
         "scales (the auto cut is still read off delta_r); 0 or a noise-free cloud = one scale (the paper).",
         examples=[4.8],
+    )
+    scale_filtered: bool = Field(
+        PRESETS["default"]["scale_filtered"],
+        description="With scale_noise and denoise_mode='normal_filter': on a cloud the filter ran on (read "
+        "as noise-free after it; not declined_walls' slabs), the second scale with the input's noise in r2 "
+        "(the filtered points keep a residual of it, smooth at the base scale): a feature must also be "
+        "salient at the wider scale.",
+        examples=[True],
     )
     noise_margin: float = Field(
         PRESETS["default"]["noise_margin"],
@@ -647,12 +673,14 @@ class ResolvedParams:
     filter_reach: str
     denoise_faces: str
     face_edges: str
+    face_edges_smooth: bool
     declined_walls: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str
     noise_model: str
     scale_noise: float
+    scale_filtered: bool
     noise_margin: float
     walls: str
     wall_noise: str

@@ -48,7 +48,7 @@ from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
 from .levers.slabs import SLAB_WALL_SHARE, slab_projected
-from .levers.facelines import face_pair_distances
+from .levers.facelines import face_pair_distances, smooth_face_rows
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -152,7 +152,8 @@ class CloudStats:
         when not measured.
     slabs : bool
         ``declined_walls='slabs'``: the filter declined and these statistics' cloud is the
-        slab-projected input (:func:`declined_slabs`). Reported only, in the diagnostics.
+        slab-projected input (:func:`declined_slabs`). Reported in the diagnostics;
+        ``scale_filtered`` reads it (:func:`wide_scale_noise`).
     """
 
     spacing: float
@@ -435,11 +436,14 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
 class FaceLines(NamedTuple):
     """``face_edges``: each input point's distance to its row's nearest face-pair line (∞ where
     its row holds no such pair), the input's noise measured on the faces along their normals, and
-    in their planes (:func:`featdet.levers.tangential.tangential_noise`, at most the normal one)."""
+    in their planes (:func:`featdet.levers.tangential.tangential_noise`, at most the normal one);
+    with ``face_edges_smooth``, whether each point's row lies on faces with no such pair
+    (:func:`featdet.levers.facelines.smooth_face_rows`; None without)."""
 
     distance: np.ndarray
     noise: float
     tangential: float
+    smooth: np.ndarray | None = None
 
 
 def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams) -> FaceLines | None:
@@ -450,17 +454,21 @@ def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: Detect
     if params.face_edges == "off":
         return None
     face, cen, frm, coef = faces["face"], faces["centroids"], faces["frames"], faces["coefs"]
-    return assembled_face_lines(face_pair_distances(points, face, rows, cen, frm, coef), faces["noise"],
-                                [tangential_counts(points, face, cen, frm, coef, rows)])
+    distance = face_pair_distances(points, face, rows, cen, frm, coef)
+    smooth = smooth_face_rows(distance, face, rows) if params.face_edges_smooth else None
+    return assembled_face_lines(distance, faces["noise"], [tangential_counts(points, face, cen, frm, coef, rows)],
+                                smooth)
 
 
-def assembled_face_lines(distance: np.ndarray, noise: float, parts: list[TangentialCounts]) -> FaceLines:
-    """The :class:`FaceLines` of the distances (shape (N,)), σ_n and the parts' short-pair counts
-    (:func:`featdet.levers.tangential.tangential_counts`: the whole cloud, or a tiled run's cores)."""
+def assembled_face_lines(distance: np.ndarray, noise: float, parts: list[TangentialCounts],
+                         smooth: np.ndarray | None = None) -> FaceLines:
+    """The :class:`FaceLines` of the distances (shape (N,)), σ_n, the parts' short-pair counts
+    (:func:`featdet.levers.tangential.tangential_counts`: the whole cloud, or a tiled run's cores)
+    and (``face_edges_smooth``) the smooth rows (shape (N,))."""
     # The in-plane noise is read as at most the normal one: between normal-only and isotropic
     # noise (a uniformly random sampling bounds nothing and reads as isotropic).
     tangential = min(noise, tangential_bound(parts)[0])
-    return FaceLines(distance, noise, float(tangential))
+    return FaceLines(distance, noise, float(tangential), smooth)
 
 
 def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
@@ -472,9 +480,14 @@ def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
     (:func:`featdet.levers.tangential.tangential_noise`, at most σ_n, the one along their normals), and
     the union applies only when σ_t ≥ σ_n / 2 (:data:`ISOTROPIC_SHARE`: the noise is nearer
     isotropic than normal-only; docs/method.md, twelfth pass).
+    With ``face_edges_smooth`` (``lines.smooth``), first a feature whose row lies on faces with no
+    such pair is none (:func:`featdet.levers.facelines.smooth_face_rows`), whether the union applies or not.
     Returns the labels and ``resolved`` with α used = the share labelled."""
     if lines is None or resolved.face_edges == "off":
         return feature, resolved
+    if resolved.face_edges_smooth and lines.smooth is not None:
+        feature = feature & ~lines.smooth
+        resolved = dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
     band = resolved.crease_band * unit
     if resolved.face_edges == "tangential" and lines.tangential < ISOTROPIC_SHARE * lines.noise:
@@ -595,9 +608,10 @@ def first_saliency(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, in
     """
     delta0 = weight * centroid_projection(work, normals, indptr, indices)
     base_delta = delta0
-    if params.scale_noise > 0 and stats.noise > 0:
+    noise = wide_scale_noise(params, stats)
+    if params.scale_noise > 0 and noise > 0:
         n_pts = work.shape[0]
-        ratio = min(1.0 + params.scale_noise * stats.noise / resolved.spacing, MAX_SCALE_RATIO)
+        ratio = min(1.0 + params.scale_noise * noise / resolved.spacing, MAX_SCALE_RATIO)
         r_wide = resolved.radius_abs * ratio
         per_row = indices.size / max(n_pts, 1) * (r_wide / resolved.radius_abs) ** 2
         wide = weight * centroid_projection_wide(work, normals, r_wide, work_tree, per_row)
@@ -606,6 +620,16 @@ def first_saliency(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, in
         resolved = dataclasses.replace(resolved, wide_radius_abs=float(r_wide))
         stages.done("wide_scale")
     return delta0, base_delta, resolved
+
+
+def wide_scale_noise(params: DetectParams, stats: CloudStats) -> float:
+    """The noise that grows ``scale_noise``'s wider scale: σ̂ of the cloud; with ``scale_filtered``, on a
+    cloud the normal filter made clean (σ̂ 0; not the declined walls' slabs, whose moved cloud also
+    reads 0: there it loses, docs/method.md, thirteenth pass), the input's σ̂ (``filtered_from``);
+    0: one scale."""
+    if stats.noise > 0:
+        return float(stats.noise)
+    return float(stats.filtered_from) if params.scale_filtered and not stats.slabs else 0.0
 
 
 def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats):

@@ -238,10 +238,11 @@ TILE_FACES_PER_POINT = FACE_K * 4 + 5 * 8 + 1 + 1
 #: measured below this phase on Fandisk, and ``crease_faces`` reads the tiles' codes): the results, the
 #: kd cells' ids (int32), the halos' ids (int32) and normals (float32 x 3) for at most
 #: TILE_HALO_FACTOR - 1 halo points a core point, and on a noisy cloud either the filtered copy of the
-#: points (float64 x 3) with ``face_edges``' face-pair distances (float64; the filter ran) or the
-#: base-scale delta0 (float64; the gate declined), the larger counted; with ``crease_faces``
+#: points (float64 x 3) with ``face_edges``' face-pair distances (float64) and, with ``scale_filtered``,
+#: the base-scale delta0 (float64: the wide scale runs on the filtered cloud too; the filter ran) or
+#: the base-scale delta0 alone (float64; the gate declined), the larger counted; with ``crease_faces``
 #: the codes (TILED_FACE_CODES_PER_POINT, counted in :func:`tiled_job_bytes`).
-TILED_TILES_PER_POINT = TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12) + max(24 + 8, 8)
+TILED_TILES_PER_POINT = TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12) + max(24 + 8 + 8, 8)
 #: The tiled job's constant part: the ridge test's chunked work on a noisy cloud (its 200K-row
 #: query chunks' 3x3 sums, ~0.25-0.32 GB measured whatever N), the numba runtime's and the
 #: pool's own, a reader's chunk, a writer's block.

@@ -127,6 +127,37 @@ def face_pair_distances(points: np.ndarray, face: np.ndarray, rows: np.ndarray, 
     return out
 
 
+def smooth_face_rows(distance: np.ndarray, face: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``face_edges_smooth``: whether each point's row lies wholly on faces with no sharp pair in it.
+
+    Parameters
+    ----------
+    distance : ndarray, shape (M,)
+        :func:`face_pair_distances` of the points (∞: the row holds no two faces meeting at ≥ 30°).
+    face : ndarray of int, shape (N,)
+        Each point's face, -1 for none.
+    rows : ndarray of int, shape (M, k)
+        The points' kNN rows (those the distances read).
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+        Every row point lies on a face (one, or several that meet nowhere at ≥ 30° near the point: the
+        strips of a curved face) and the row has no face-pair line: the faces see no sharp edge there,
+        the dihedral rule's "no edge" (the filtered cloud's ``crease_faces_smooth``,
+        :func:`featdet.levers.face_creases.smooth_rows`, without its fold test: the pair angle is
+        unoriented, so a wedge sharper than 150° reads as smooth).
+    """
+    out = ~np.isfinite(np.asarray(distance))
+    for s in range(0, out.size, SMOOTH_CHUNK):  # face[rows] is 8 bytes a neighbour
+        out[s : s + SMOOTH_CHUNK] &= (face[rows[s : s + SMOOTH_CHUNK]] >= 0).all(axis=1)
+    return out
+
+
+#: Rows per block of :func:`smooth_face_rows` (memory).
+SMOOTH_CHUNK = 262_144
+
+
 def face_pair_distances_reference(points: np.ndarray, face: np.ndarray, rows: np.ndarray, centroids: np.ndarray,
                                   frames: np.ndarray, coefs: np.ndarray,
                                   min_angle: float = CREASE_MIN_ANGLE) -> np.ndarray:

@@ -47,7 +47,7 @@ from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, f
                               kth_distances, local_planes, neighbour_differences, scatter_every)
 from ..levers.faces import face_projected, noise_of_heights
 from ..levers.tangential import TangentialCounts, tangential_counts
-from ..levers.facelines import face_pair_distances
+from ..levers.facelines import face_pair_distances, smooth_face_rows
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
 from ..stages import FaceLines, Progress, _knn_width, assembled_face_lines, spatially_ordered
@@ -95,6 +95,8 @@ class FilterResult:
     face_distance: np.ndarray | None = None
     face_heights: np.ndarray | None = None
     tangential: TangentialCounts | None = None
+    #: ``face_edges_smooth``: whether each core point's row lies on faces with no sharp pair.
+    face_smooth: np.ndarray | None = None
 
 
 def closure(rows: np.ndarray, start: np.ndarray, hops: int) -> np.ndarray:
@@ -139,9 +141,11 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
             inverse = np.empty_like(perm)
             inverse[perm] = np.arange(perm.size)
             mine = inverse[np.flatnonzero(task.core)]  # the core points, in tile order
-            lines = {"face_distance": face_pair_distances(points[mine], face, rows[mine], *fits),
-                     "face_heights": info["heights"],
-                     "tangential": tangential_counts(points, face, *fits, rows, count=core)}
+            distance = face_pair_distances(points[mine], face, rows[mine], *fits)
+            lines = {"face_distance": distance, "face_heights": info["heights"],
+                     "tangential": tangential_counts(points, face, *fits, rows, count=core),
+                     "face_smooth": smooth_face_rows(distance, face, rows[mine]) if params.face_edges_smooth
+                     else None}
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return FilterResult(task.index, points=back[task.core], hops_reach=far, **lines)
@@ -225,6 +229,7 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
     work = np.empty((n, 3))
     lines = faces is not None and params.face_edges != "off"
     distance = np.full(n, np.inf) if lines else None
+    smooth = np.zeros(n, dtype=bool) if lines and params.face_edges_smooth else None
     heights: list[np.ndarray] = []
     counts: list[TangentialCounts] = []
 
@@ -232,6 +237,8 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
         work[ids] = res.points
         if lines:
             distance[ids] = res.face_distance
+            if smooth is not None:
+                smooth[ids] = res.face_smooth
             heights.append(res.face_heights)
             counts.append(res.tangential)
         if progress is not None:
@@ -247,4 +254,4 @@ def tiled_normal_filter(points: np.ndarray, params: DetectParams, cells, map_til
         return work, info, None
     noise = noise_of_heights(np.concatenate(heights) if heights else np.zeros(0))
     del heights
-    return work, info, assembled_face_lines(distance, noise, counts)
+    return work, info, assembled_face_lines(distance, noise, counts, smooth)

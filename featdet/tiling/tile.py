@@ -22,7 +22,7 @@ from ..neighbors import build_tree, knn, take_rows
 from ..params import DetectParams, ResolvedParams
 from ..stages import (MAX_SCALE_RATIO, CloudStats, Stages, ball_radius, boundary_points, denoised,
                       first_saliency, given_or_computed_stats, neighbourhoods, normals_of, spatially_ordered,
-                      weights, _knn_width, _needs_knn)
+                      weights, wide_scale_noise, _knn_width, _needs_knn)
 from .geometry import _core_distance, _kth_distance, _outside_distance, _widened, knn_halo_needed
 
 @dataclass(frozen=True)
@@ -85,8 +85,9 @@ def reach_lengths(params: DetectParams, stats: CloudStats) -> tuple[float, float
     """
     resolved = params.resolve(stats.spacing)
     r = ball_radius(resolved, params, stats.noise)
-    if params.scale_noise > 0 and stats.noise > 0:
-        r *= min(1.0 + params.scale_noise * stats.noise / resolved.spacing, MAX_SCALE_RATIO)
+    noise = wide_scale_noise(params, stats)
+    if params.scale_noise > 0 and noise > 0:
+        r *= min(1.0 + params.scale_noise * noise / resolved.spacing, MAX_SCALE_RATIO)
     move = params.denoise * stats.noise if params.denoise > 0 else 0.0
     unit = resolved.spacing if params.length_unit == "spacing" else 1.0
     rb = 0.0

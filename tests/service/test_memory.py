@@ -162,10 +162,11 @@ TILED_MEASURED = [
     (4_000_000, 2_000_000, {}, 635),
 ]
 #: How far above a measured peak the estimate may be: the constant part is sized for a noisy
-#: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy, neither held on a clean
-#: cloud; they weigh most on small clouds (not bounded below 2M points) and, since the faces grow
-#: in the tiles, on every clean scene (1.44-1.61x from 2M).
-TILED_MARGIN = 1.65
+#: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy (with scale_filtered also its
+#: base-scale delta0, 8 bytes a point more), neither held on a clean cloud; they weigh most on
+#: small clouds (not bounded below 2M points) and, since the faces grow in the tiles, on every
+#: clean scene (1.34-1.71x from 2M with scale_filtered counted, up to 1.61x before it).
+TILED_MARGIN = 1.75
 
 
 @pytest.mark.parametrize("n,tile,params,measured_mb", TILED_MEASURED)
