@@ -430,7 +430,8 @@ class DetectParams(BaseModel):
         le=50,
         description="Second, wider scale of the saliency: r2 = r x min(1 + scale_noise x noise/spacing, 4); "
         "a point's saliency is r x min(delta_r/r, delta_r2/r2), i.e. it must be salient at both "
-        "scales (the auto cut is still read off delta_r); 0 or a noise-free cloud = one scale (the paper).",
+        "scales (the auto cut is still read off delta_r); 0 or a noise-free cloud = one scale (the paper; "
+        "a cloud the normal filter made noise-free: see scale_filtered).",
         examples=[4.8],
     )
     scale_filtered: bool = Field(
