@@ -54,6 +54,10 @@ from typing import Any
 from featdet.detector import MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO
 from featdet.levers.face_creases import FACE_K
 from featdet.stages import ball_radius
+# A tile's points per core point and the slab tiles' cells: the library's figures, which the
+# estimate follows.
+from featdet.tiling.geometry import TILE_HALO_FACTOR
+from featdet.tiling.slabs import slab_cell_points
 from featdet.saliency import WIDE_SINGLE_ENTRIES
 
 MB = 1_000_000
@@ -208,8 +212,6 @@ class Estimate:
         return self.available is None or self.need <= self.available
 
 
-#: The most points a tile holds per core point (its halo: ~1.3 measured at 2M-point tiles).
-TILE_HALO_FACTOR = 1.5
 #: Tiled jobs (``tile_points``): what the job's own process holds besides its tiles' runs, in
 #: bytes per point of the whole cloud (N) and per point of a tile (T = ``tile_points``, the most
 #: core points of a kd cell), counted from the arrays the code holds (featdet/tiling/run.py,
@@ -261,7 +263,9 @@ STREAMED_FORMATS = ("las", "laz")
 #: copy: its peak measured 457 B a point over the process's RSS before the tile, either pass, one
 #: tile holding a 1M-point noisy wall (``bench/slabmem.py``: the process's VmHWM; ``tracemalloc``
 #: misses the numba kernels' arrays; docs/benchmarks.md), rounded up as ``COSTS``' figures. Above
-#: the numba backend's ``per_point``: a slab tile's cells are smaller (:func:`slab_cell_points`).
+#: the numba backend's ``per_point``: a slab tile's cells are smaller (the library's
+#: :func:`featdet.tiling.slabs.slab_cell_points`, whose ``SLAB_TILE_COST_RATIO`` must be at least
+#: this over the least ``per_point`` of ``COSTS``: tests/service/test_memory.py).
 SLAB_TILE_PER_POINT = 500
 
 
@@ -270,27 +274,6 @@ def slab_tile_bytes(points: int) -> int:
     the backend's fixed cost and the larger of its ``per_point`` and :data:`SLAB_TILE_PER_POINT`."""
     c = backend_cost()
     return int(SAFETY * (c.fixed + points * max(c.per_point, SLAB_TILE_PER_POINT)))
-
-
-def slab_cell_points(tile_points: int, points: int) -> int:
-    """The most core points of a slab tile's kd cell in a tiled run of ``points`` points with
-    ``tile_points``: so that a slab tile's reservation (:func:`slab_tile_bytes` of
-    ``TILE_HALO_FACTOR`` times that many points) is at most a detection tile's without its balls
-    (:func:`estimate_bytes` with K = 0 of ``TILE_HALO_FACTOR`` × ``tile_points`` points, at most
-    ``points``: the least any detection tile of the job reserves, whatever its params). That is
-    ``tile_points`` × the backend's ``per_point`` / the slab tile's (numba: 400 / 500, 0.8), rounded
-    down to two significant digits; ``tile_points`` when the backend's ``per_point`` covers the slabs
-    (NumPy). The slab tiles' reservation then never sets a tiled job's estimate."""
-    c = backend_cost()
-    if c.per_point >= SLAB_TILE_PER_POINT:
-        return tile_points
-    slab = SLAB_TILE_PER_POINT
-    detection = min(points, int(TILE_HALO_FACTOR * tile_points))  # a detection tile's points
-    cell = min(int(detection * c.per_point / (slab * TILE_HALO_FACTOR)), tile_points)
-    if cell >= tile_points or cell < 1:
-        return max(cell, 1)
-    step = 10 ** max(len(str(cell)) - 2, 0)
-    return cell // step * step
 
 
 def tile_bytes(points: int, neighbours: float, wide: bool = False, faces: bool = False) -> int:

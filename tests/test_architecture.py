@@ -1,6 +1,7 @@
 """The shape of the house: the packages' import graphs have no cycles (function-level
 and TYPE_CHECKING imports count too: a module imports what it builds on, never what
-builds on it), compiled kernels import nothing they serve, and no source file is over
+builds on it), compiled kernels import nothing they serve, the library imports nothing of the
+service that serves it (but the CLI's service subcommands), and no source file is over
 MAX_LINES lines unless it says why at its top."""
 
 from __future__ import annotations
@@ -93,6 +94,43 @@ def test_kernel_modules_import_nothing_they_serve():
         if name.startswith("featdet.kernels"):
             outside = {d for d in deps if not d.startswith("featdet.kernels")}
             assert not outside, f"{name} imports {sorted(outside)}"
+
+
+#: The library's modules that may import the service: the CLI, for its service subcommands.
+SERVICE_IMPORTERS = {"featdet.cli"}
+
+
+def absolute_imports(path: Path) -> set[str]:
+    """The absolute module names a source file imports anywhere (relative imports are its own package's)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module)
+    return names
+
+
+def test_absolute_imports_reads_function_level_imports(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text("import os\nfrom . import x\n\ndef f():\n    from service.memory import estimate\n")
+    assert absolute_imports(src) == {"os", "service.memory"}
+
+
+def test_the_library_imports_no_service():
+    # featdet is the core: service builds on it (service.memory reads featdet.tiling's halo factor and
+    # slab cells), never the other way, or the library's results could depend on the service layer.
+    importers = []
+    for path in sorted((REPO / "featdet").rglob("*.py")):
+        parts = path.relative_to(REPO).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        if name in SERVICE_IMPORTERS:
+            continue
+        service = sorted(m for m in absolute_imports(path) if m == "service" or m.startswith("service."))
+        if service:
+            importers.append(f"{name} imports {service}")
+    assert not importers, "; ".join(importers)
+    assert any(m.startswith("service.") for m in absolute_imports(REPO / "featdet" / "cli.py"))
 
 
 def _states_a_reason(path: Path) -> bool:

@@ -210,18 +210,18 @@ def test_tiled_detection_runs_the_slabs():
     assert np.count_nonzero(tiled.labels) < 0.25 * tiled.labels.size
 
 
-def test_tiled_slabs_run_in_the_memory_models_cells():
-    # A slab tile costs more a point than a detection tile (service.memory.SLAB_TILE_PER_POINT), so the
-    # slabs run in the kd cells of service.memory.slab_cell_points (here 4 of 2,000 core points where
-    # the detection has 2 of 4,000).
+def test_tiled_slabs_run_in_the_librarys_cells():
+    # A slab tile costs more a point than a detection tile (featdet.tiling.slabs.SLAB_TILE_COST_RATIO,
+    # service.memory's figures), so the slabs run in the kd cells of featdet.tiling.slabs.slab_cell_points
+    # (here 4 of 2,000 core points where the detection has 2 of 4,000), which the memory model reads.
     from service import memory
     from featdet.tiling import kd_cells
-    from featdet.tiling.slabs import SlabTask
+    from featdet.tiling.slabs import SlabTask, slab_cell_points
     from featdet.tiling.tile import TileTask
 
     noisy, *_ = _wall(2.0, 0.5)
     n, tile = noisy.shape[0], 4_000
-    cell = memory.slab_cell_points(tile, n)
+    cell = slab_cell_points(tile, n)
     tasks = []
 
     def recording(fn, items):
@@ -242,6 +242,48 @@ def test_tiled_slabs_run_in_the_memory_models_cells():
     # Each slab task (its core and halo, reruns' wider halos too) reserves within the job's one tile.
     params = {"declined_walls": "slabs", "tile_points": tile}
     assert max(map(memory.tile_task_bytes, slab_tasks)) <= memory.estimate(n, params, tiles_apart=True).tile
+
+
+def test_the_slab_cells_are_the_same_on_both_backends(monkeypatch):
+    # The slab cells are the library's rule, not the backend's memory figures: the same on numba and
+    # NumPy (the NumPy backend's per_point would allow the detection's cells), so the tiled labels
+    # do not depend on the backend through them. The rule, then a tiled run's slab tasks on each
+    # backend (up to its first detection tile).
+    from featdet import _backend
+    from featdet.tiling.slabs import SlabTask, slab_cell_points
+    from featdet.tiling.tile import TileTask
+
+    sizes = [(t, n) for t in (1000, 4000, 10_000, 2_000_000) for n in (t + 1, int(1.2 * t), 3 * t // 2, 30 * t)]
+    noisy, *_ = _wall(2.0, 0.5)
+
+    class Stop(Exception):
+        pass
+
+    def slab_cores(backend):
+        monkeypatch.setattr(_backend, "BACKEND", backend)
+        cores = {}
+
+        def recording(fn, items):
+            for task in items:
+                if isinstance(task, TileTask):
+                    raise Stop
+                if isinstance(task, SlabTask) and task.sigma_f is None:
+                    cores[task.index] = task.points[task.core]
+                yield fn(task)
+
+        with pytest.raises(Stop):
+            featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=recording)
+        return [slab_cell_points(t, n) for t, n in sizes], cores
+
+    numba_cells, numba_cores = slab_cores("numba")
+    numpy_cells, numpy_cores = slab_cores("numpy")
+    assert numba_cells == numpy_cells
+    # A cloud of at least a detection tile (1.5 x tile_points): 0.8 x tile_points; smaller clouds, smaller
+    # cells (their one detection tile holds all the points), to two significant digits.
+    assert numba_cells[:4] == [530, 640, 800, 800]
+    assert numba_cells[-4:] == [1_000_000, 1_200_000, 1_600_000, 1_600_000]
+    assert len(numba_cores) == 4 and sorted(numba_cores) == sorted(numpy_cores)
+    assert all(np.array_equal(numba_cores[i], numpy_cores[i]) for i in numba_cores)
 
 
 def test_tiled_moved_cloud_that_reads_noisy_falls_back_to_the_clip(monkeypatch):

@@ -10,6 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: The most points a tile holds per core point (its halo: ~1.3 measured at 2M-point tiles): the
+#: memory model's size of a tile (service/memory.py) and the slab cells' (:mod:`.slabs`).
+TILE_HALO_FACTOR = 1.5
+
 
 @dataclass(frozen=True)
 class Tile:

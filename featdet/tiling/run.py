@@ -266,12 +266,10 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     declined = (points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None)
     slabs = False
     if work is None and params.declined_walls == "slabs":  # as stages.declined_slabs (featdet.tiling.slabs)
-        from service.memory import slab_cell_points
-
-        from .slabs import tiled_slabs
+        from .slabs import slab_cell_points, tiled_slabs
 
         t = time.perf_counter()
-        # Smaller cells than the detection's: a slab tile costs more a point (the memory model's rule).
+        # Smaller cells than the detection's: a slab tile costs more a point (on every backend the same).
         cell = slab_cell_points(params.tile_points, points.shape[0])
         slab_cells = cells if cell >= params.tile_points else kd_cells(points, cell)
         work, slab_info = tiled_slabs(points, params, slab_cells, run, stats.spacing, stats.noise, progress,

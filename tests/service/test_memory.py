@@ -294,14 +294,18 @@ def test_a_tile_task_reserves_its_own_points_estimate():
 
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
 def test_slab_cells_never_reserve_more_than_a_detection_tile(monkeypatch, backend):
-    # The rule of slab_cell_points: a slab tile of TILE_HALO_FACTOR x its cell's points reserves at
-    # most what a detection tile of the job reserves without its balls (K = 0: the least, whatever
-    # the params), and the cell is that bound rounded down to two significant digits, not smaller.
+    # The library's rule (featdet.tiling.slabs.slab_cell_points, the memory model's): a slab tile of
+    # TILE_HALO_FACTOR x its cell's points reserves at most what a detection tile of the job reserves
+    # without its balls (K = 0: the least, whatever the params), on either backend; the cell is the
+    # numba bound (the least per_point of COSTS) rounded down to two significant digits, not smaller.
     from featdet import _backend as featdet_backend
+    from featdet.tiling import geometry, slabs
 
     monkeypatch.setattr(featdet_backend, "BACKEND", backend)
-    c = memory.backend_cost()
-    slab_pp = max(c.per_point, memory.SLAB_TILE_PER_POINT)
+    assert memory.slab_cell_points is slabs.slab_cell_points and memory.TILE_HALO_FACTOR is geometry.TILE_HALO_FACTOR
+    least = min(cost.per_point for cost in memory.COSTS.values())
+    assert least == memory.COSTS["numba"].per_point < memory.SLAB_TILE_PER_POINT
+    assert slabs.SLAB_TILE_COST_RATIO == memory.SLAB_TILE_PER_POINT / least  # at least, and no more
     halo = memory.TILE_HALO_FACTOR
     for tile in (1000, 1125, 2000, 4000, 9999, 10_000, 16_000, 100_000, 999_999, 2_000_000, 2_000_001):
         for n in (tile + 1, int(1.2 * tile), int(halo * tile), 30 * tile):
@@ -309,13 +313,10 @@ def test_slab_cells_never_reserve_more_than_a_detection_tile(monkeypatch, backen
             detection = min(n, int(halo * tile))
             assert 1 <= cell <= tile
             assert memory.slab_tile_bytes(min(n, int(halo * cell))) <= memory.estimate_bytes(detection, 0)
-            bound = min(detection * c.per_point / (slab_pp * halo), tile)
-            assert cell > 0.9 * bound - 1
-            if slab_pp == c.per_point:  # NumPy: its per-point cost covers a slab tile's
-                assert cell == tile
-    if backend == "numba":  # a slab tile costs more a point than the backend's per_point: smaller cells
-        assert memory.SLAB_TILE_PER_POINT > c.per_point
-        assert memory.slab_cell_points(10_000, 10**6) < 10_000
+            bound = min(detection * least / (memory.SLAB_TILE_PER_POINT * halo), tile)
+            assert cell > 0.9 * bound - 1 and cell <= bound
+    # A slab tile costs more a point than a numba detection tile's: smaller cells, on both backends.
+    assert memory.slab_cell_points(10_000, 10**6) == 8_000
     # So a tiled job's estimate (its one tile, and its need with the local executor's tile) is the
     # same with the slabs (the default) as without, for any params and size.
     for tile in (10_000, 1_000_000, 2_000_000):
