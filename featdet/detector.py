@@ -29,11 +29,11 @@ from .params import DetectParams, parse_params
 from .result import Detection
 from .levers.sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
-                     boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, face_edge_labels,
-                     feature_schedule,
+                     boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, face_codes,
+                     face_edge_labels, feature_schedule,
                      filtered_stats,
                      first_saliency,
-                     given_or_computed_stats, neighbourhoods, normals_of, selection, spatially_ordered,
+                     neighbourhoods, normals_of, selection, spatially_ordered, statistics_and_face_rows,
                      structure_to_detail, thinned_band, weights)
 
 __all__ = ["detect", "CloudStats", "cloud_stats", "feature_schedule", "structure_to_detail",
@@ -97,7 +97,8 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     run = Stages(progress)  # run(stage, function, *args): times the stage, reports progress
     points, perm, given_normals, tree = run("order", spatially_ordered, cloud, normals, True)
     try:  # the kNN queries of the statistics reuse the grid of the spatial order
-        stats, knn_all, walls = run("spacing", given_or_computed_stats, points, params, tree, stats)
+        # With crease_faces on a noise-free cloud, the statistics' query also finds the faces' 32-NN rows.
+        stats, knn_all, walls, face_rows = run("spacing", statistics_and_face_rows, points, params, tree, stats)
     finally:
         forget_grids()
     resolved = params.resolve(stats.spacing)
@@ -117,6 +118,10 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     # before the balls exist, so the two never share the peak (memory, 10M points).
     used_normals = normals_of(work, knn_idx, params, given_normals, run, consume_knn=True)
     del knn_idx  # memory: reordered by the orientation, read by nothing after it
+    face_code = None  # crease_faces' codes (work is points: σ̂ = 0), the 32-NN rows gone before the balls
+    if face_rows is not None:
+        face_code = run("faces", face_codes, work, used_normals, face_rows, resolved)
+        del face_rows
     resolved, indptr, indices = run("neighbours", neighbourhoods, work, resolved, params, stats, work_tree,
                                     walls)
     if walls is not None:  # memory: the diagnostics read only which points are on a wall
@@ -126,7 +131,8 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
                                                   params, stats, run, work_tree)
     feature, saliency, resolved = selection(work, used_normals, weight, indptr, indices, delta0, base_delta,
                                             resolved, stats, run)
-    feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree)
+    feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree,
+                            face_code)
     feature, resolved = run("face_edges", face_edge_labels, feature, lines, resolved)
     del indptr, indices  # memory: the balls are not needed for the boundary
     feature = run("ridge", thinned_band, thin_on, used_normals, feature, saliency, resolved, stats, tree)

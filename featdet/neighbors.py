@@ -99,6 +99,34 @@ def knn(points: np.ndarray, k: int, tree: cKDTree | None = None, rows: np.ndarra
     return idx.reshape(points.shape[0], k).astype(dtype)
 
 
+#: Relative gap of squared distances at or below which :func:`leading_ties` reads two neighbours as
+#: tied: ~10⁴ times the round-off of a d² (a few ulps, whatever the order of its sum or a fused
+#: multiply-add), far below the relative gaps of a random sample's neighbour distances (~1/m).
+TIE_GAP = 1e-11
+
+
+def leading_ties(points: np.ndarray, rows: np.ndarray, m: int) -> np.ndarray:
+    """Whether two of the first ``m`` neighbours of each row of kNN ``rows`` (N, k) (row i: point
+    i's, sorted by distance) lie at (nearly) equal distances from it, shape (N,) of bool.
+
+    Where no row has such a tie, the first ``m - 1`` columns of every row are fixed by the
+    distances alone: any exact kNN query of ``m - 1`` or more neighbours (grid or KD-tree, the
+    order it meets candidates in aside) returns them, in that order. Copies of a point tie
+    (at distance 0).
+    """
+    m = min(int(m), rows.shape[1])
+    if _backend.use_numba():
+        return _kernels().leading_ties(np.ascontiguousarray(points, dtype=np.float64), kernel_ids(rows), m,
+                                       TIE_GAP, np.empty(rows.shape[0], dtype=np.bool_))
+    out = np.zeros(rows.shape[0], dtype=bool)
+    step = max(1, CHUNK_ENTRIES // max(m, 1))
+    for s in range(0, rows.shape[0], step):
+        d = points[rows[s : s + step, :m]] - points[s : s + step, None, :]
+        d2 = (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2]
+        out[s : s + step] = (d2[:, 1:] - d2[:, :-1] <= TIE_GAP * d2[:, 1:]).any(axis=1)
+    return out
+
+
 def radius_neighbors(
     points: np.ndarray,
     radius: float,

@@ -43,7 +43,7 @@ from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOIS
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
-from .levers.face_creases import face_line_features
+from .levers.face_creases import FACE_K, face_line_codes, face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
@@ -51,7 +51,7 @@ from .levers.slabs import SLAB_WALL_SHARE, slab_projected
 from .levers.facelines import face_pair_distances
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
-from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
+from .neighbors import build_tree, knn, leading_ties, mean_spacing, radius_neighbors, spatial_order, take_rows
 from .normals import check_normals, covariance_normals, orient_mst
 from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
@@ -86,6 +86,7 @@ STAGE_END = {
     "filtered_stats": 0.06,
     "normals": 0.13,
     "orientation": 0.23,
+    "faces": 0.26,
     "neighbours": 0.32,
     "weights": 0.45,
     "wide_scale": 0.5,
@@ -275,14 +276,22 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
     CloudFormatError
         The cloud is degenerate (spacing 0 or zero extent).
     """
+    return _spacing_and_noise(points, params, tree, 0)[:3]
+
+
+def _spacing_and_noise(points: np.ndarray, params: DetectParams, tree, width: int):
+    """:func:`spacing_and_noise`, and with ``width`` > :func:`_knn_width` the ``width``-NN rows its
+    query found (:func:`shared_knn`; the statistics read their first columns), kept when σ̂ = 0 (else
+    None): (stats, knn_rows, walls, wide rows)."""
     needs_noise = _needs_noise(params)
+    wide = None
     density = params.spacing_mode == "density"
     knn_all = None
     if density:
         # The density spacing replaces r̄, so r̄ is not computed: r̄ = 0 (the error
         # below) iff no point has a distinct nearest other point, which the kNN rows
         # (itself among the first two) tell.
-        knn_all = knn(points, _knn_width(params), tree)
+        knn_all, wide = shared_knn(points, _knn_width(params), width, tree)
         spaced = _nearest_other_positive(points, knn_all)
     else:
         spacing = mean_spacing(points, tree)
@@ -292,7 +301,7 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
     variation = walls = None
     if _needs_knn(params):
         if knn_all is None:
-            knn_all = knn(points, _knn_width(params), tree)
+            knn_all, wide = shared_knn(points, _knn_width(params), width, tree)
         local = local_spacings(points, knn_all)
         variation = spacing_variation(local)
         if density:
@@ -310,7 +319,59 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
             if params.noise_model == "wide":
                 noise = _wide_noise(points, noise, spacing, tree)
         del pair
-    return CloudStats(spacing=float(spacing), noise=float(noise), spacing_variation=variation), knn_all, walls
+    stats = CloudStats(spacing=float(spacing), noise=float(noise), spacing_variation=variation)
+    return stats, knn_all, walls, (wide if noise == 0 else None)
+
+
+def shared_knn(points: np.ndarray, k: int, width: int, tree=None):
+    """The ``k``-NN rows, and (``width`` > ``k``) the ``width``-NN rows from the same query: (rows
+    (N, k), wide rows (N, width) or None).
+
+    One query of ``width`` neighbours whose first ``k`` columns (a copy: the rows the statistics and
+    the orientation read) are the ``k``-NN query's rows when no row has two of its first ``k + 1``
+    neighbours at (nearly) equal distances (:func:`featdet.neighbors.leading_ties`: its rows are then
+    fixed by the distances alone, whichever grid or tree finds them); else (ties: a lattice, copies of
+    points) the ``k``-NN query as well, so the rows are always what ``knn(points, k)`` returns.
+    """
+    if width <= k or points.shape[0] <= width:
+        return knn(points, k, tree), None
+    wide = knn(points, width, tree)
+    if leading_ties(points, wide, k + 1).any():
+        return knn(points, k, tree), wide
+    return np.ascontiguousarray(wide[:, :k]), wide
+
+
+def face_rows_width(params: DetectParams) -> int:
+    """The width of :func:`statistics_and_face_rows`' kNN query: ``crease_faces``' 32-NN rows
+    (:data:`~featdet.levers.face_creases.FACE_K`) when the faces may run (``crease_faces`` and
+    ``crease_band`` on, an auto cut, and a kNN query for the statistics to share; σ̂ = 0 is known
+    after it), else 0 (the statistics' own width)."""
+    wanted = params.crease_faces and params.crease_band > 0 and params.alpha_mode == "auto" and _needs_knn(params)
+    return FACE_K if wanted and FACE_K > _knn_width(params) else 0
+
+
+def statistics_and_face_rows(points: np.ndarray, params: DetectParams, tree=None, stats: CloudStats | None = None):
+    """:func:`given_or_computed_stats`, and the 32-NN rows ``crease_faces`` reads, from the same
+    query (:func:`shared_knn`) when the faces will run (σ̂ = 0; :func:`face_rows_width`), else
+    None: (stats, knn rows, walls, face rows). The rows are :func:`featdet.neighbors.knn`'s either
+    way, so the labels are those of separate queries."""
+    width = face_rows_width(params)
+    if stats is None:
+        return _spacing_and_noise(points, params, tree, width)
+    if not (width and stats.noise == 0 and stats.filtered_from == 0):
+        return (*given_or_computed_stats(points, params, tree, stats), None)
+    rows, wide = shared_knn(points, _knn_width(params), width, tree)
+    return stats, rows, thin_walls(points, rows, params, stats.spacing), wide
+
+
+def face_codes(work: np.ndarray, normals: np.ndarray, rows: np.ndarray, resolved: ResolvedParams) -> np.ndarray:
+    """``crease_faces``' per-point codes (:func:`featdet.levers.face_creases.face_line_codes`) of the
+    whole cloud from its 32-NN ``rows``, what :func:`creases` would compute on its own (the rows and
+    the normals are the same): read there as its ``face_code``. The detector computes them before
+    the balls, so that the rows are freed before the balls exist (memory)."""
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    return face_line_codes(work, normals, rows, resolved.crease_band * unit, resolved.spacing,
+                           smooth=resolved.crease_faces_smooth, narrow=resolved.crease_faces_narrow)
 
 
 def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, spacing: float,

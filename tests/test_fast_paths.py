@@ -160,3 +160,83 @@ def test_wall_rows_only_keep_the_own_face_mask(backend):
     assert small.spread is None
     assert np.array_equal(own_face_mask(pts, indptr, indices, small.wall, small.normal, small.cut),
                           own_face_mask(pts, indptr, indices, walls.wall, walls.normal, walls.cut))
+
+
+def _lattice(n_side=12):
+    g = np.arange(n_side, dtype=np.float64)
+    x, y = np.meshgrid(g, g)
+    return np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])  # every row ties
+
+
+def test_leading_ties_equal_the_reference_and_find_ties(backend, monkeypatch):
+    rng = np.random.default_rng(3)
+    random = rng.random((3000, 3)) * [10.0, 10.0, 0.1] + 1e3
+    copies = random.copy()
+    copies[1::97] = copies[::97][: copies[1::97].shape[0]]  # some points duplicated
+    for pts in (random, _lattice(), copies):
+        rows = neighbors.knn(pts, 32)
+        got = neighbors.leading_ties(pts, rows, 18)
+        monkeypatch.setattr(_backend, "BACKEND", "numpy")
+        ref = neighbors.leading_ties(pts, rows, 18)
+        monkeypatch.setattr(_backend, "BACKEND", backend)
+        d = np.linalg.norm(pts[rows[:, :18]] - pts[:, None], axis=2)
+        exact = (np.diff(d, axis=1) == 0).any(axis=1)  # the exact ties are among those found
+        assert np.array_equal(got, ref) and not (exact & ~got).any()
+    assert not neighbors.leading_ties(random, neighbors.knn(random, 32), 18).any()  # a random sample: none
+    assert neighbors.leading_ties(_lattice(), neighbors.knn(_lattice(), 32), 18).all()
+    assert neighbors.leading_ties(copies, neighbors.knn(copies, 32), 18)[::97].any()  # a copy ties at 0
+
+
+def test_shared_knn_rows_are_the_separate_queries(backend):
+    from featdet.stages import shared_knn
+
+    rng = np.random.default_rng(4)
+    for pts in (rng.random((4000, 3)) * [10.0, 10.0, 0.2], _lattice(15)):
+        rows, wide = shared_knn(pts, 17, 32)
+        assert np.array_equal(rows, neighbors.knn(pts, 17)) and rows.flags.c_contiguous
+        assert np.array_equal(wide, neighbors.knn(pts, 32))
+    rows, wide = shared_knn(pts, 17, 0)
+    assert wide is None and np.array_equal(rows, neighbors.knn(pts, 17))
+
+
+def _fandisk_part(n=12_000):
+    from featdet.mesh import fandisk
+
+    return fandisk(n, seed=1).points
+
+
+def test_detect_with_shared_face_rows_equals_separate_queries(backend, monkeypatch):
+    # crease_faces' 32-NN rows from the statistics' query, its codes before the balls: the labels,
+    # saliency and normals of separate queries (the faces' codes computed in the creases stage).
+    from featdet import stages
+    from featdet.stages import cloud_stats
+
+    pts = _fandisk_part()
+    stats = cloud_stats(pts)
+    assert stats.noise == 0
+    shared = featdet.detect(pts)
+    given = featdet.detect(pts, stats=stats)
+    assert "faces" in shared.timings and "faces" in given.timings  # the shared rows were used
+    monkeypatch.setattr(stages, "face_rows_width", lambda params: 0)
+    for fast, kw in ((shared, {}), (given, {"stats": stats})):
+        plain = featdet.detect(pts, **kw)
+        assert "faces" not in plain.timings
+        assert np.array_equal(fast.feature, plain.feature) and np.array_equal(fast.boundary, plain.boundary)
+        assert np.array_equal(fast.saliency, plain.saliency) and np.array_equal(fast.normals, plain.normals)
+    assert shared.feature.sum() > 100
+
+
+def test_noisy_clouds_hold_no_face_rows(backend):
+    from featdet.stages import statistics_and_face_rows, spatially_ordered
+    from featdet.params import parse_params
+
+    cloud = synthetic.cube(4000, seed=6, noise=0.01)
+    points, _, _, tree = spatially_ordered(featdet.cloud.PointCloud.from_arrays(cloud.points), None)
+    stats, rows, _, wide = statistics_and_face_rows(points, parse_params({}), tree)
+    assert stats.noise > 0 and wide is None and rows.shape[1] == 17
+    assert "faces" not in featdet.detect(cloud.points).timings
+    # and on the clean cube the rows are kept, 32 wide
+    clean = synthetic.cube(4000, seed=6)
+    points, _, _, tree = spatially_ordered(featdet.cloud.PointCloud.from_arrays(clean.points), None)
+    stats, rows, _, wide = statistics_and_face_rows(points, parse_params({}), tree)
+    assert stats.noise == 0 and wide.shape[1] == 32 and np.array_equal(wide[:, :17], rows)

@@ -489,6 +489,27 @@ def far_rows_scan(points, rows, k, out, dist):
             dist[r, c] = math.sqrt(bd[c])
 
 
+@njit(**_PJIT)
+def leading_ties(points, rows, m, rel, out):
+    """out[i] = whether two of the first ``m`` columns of row i (the ids of point i's nearest
+    neighbours, by distance) lie at nearly equal distances from point i: some column 0 < j < m
+    has d²[j] - d²[j - 1] <= rel * d²[j] (d² = (dx² + dy²) + dz²; copies of a point tie at 0)."""
+    for i in prange(rows.shape[0]):
+        prev = 0.0
+        tie = False
+        for j in range(m):
+            q = rows[i, j]
+            dx = points[q, 0] - points[i, 0]
+            dy = points[q, 1] - points[i, 1]
+            dz = points[q, 2] - points[i, 2]
+            d2 = (dx * dx + dy * dy) + dz * dz
+            if j > 0 and d2 - prev <= rel * d2:
+                tie = True
+            prev = d2
+        out[i] = tie
+    return out
+
+
 def _far_knn(points, k, rows):
     """(dist, idx) of the k nearest neighbours of ``points[rows]``: the grid's unsettled rows (far
     outliers), by :func:`far_rows_scan` when they are few against the cloud, else by KD-tree."""

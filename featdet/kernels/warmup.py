@@ -69,6 +69,7 @@ WARM_UP = (
     (neighbors.knn_with_distances, lambda a: (a["pts"], 3)),
     (neighbors.knn_rows, lambda a: (a["pts"], 5, a["rows"])),
     (neighbors.knn_rows, lambda a: (a["pts"], 33, a["rows"])),
+    (neighbors.leading_ties, lambda a: (a["pts"], a["nb"], 8, 1e-11, np.empty(a["n"], dtype=np.bool_))),
     (sort._radix_argsort, lambda a: (np.arange(5, dtype=np.int64)[::-1].copy(),)),
     (sort._take_rows, lambda a: (a["pts"], a["rows"])),
     (grid._same_coordinates, lambda a: (a["pts"], np.ascontiguousarray(a["pts"].T))),
