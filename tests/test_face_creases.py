@@ -244,6 +244,25 @@ def test_smooth_rows_agree_with_reference(make, some):
 
 
 
+def test_smooth_rows_on_fandisk_agree_with_reference_in_any_batch():
+    # Fandisk's rows of three faces and more, its fillets (folds and continuations) and sharp pairs: the
+    # reference's answers, and each row's answer the same asked alone or with others (the pairs' loop
+    # drops the rows already cleared and sums the sides of the rows near both faces only).
+    from featdet.mesh import fandisk
+    from featdet.neighbors import mean_spacing
+
+    pts = fandisk(12_000, seed=1).points
+    c = type("C", (), {"points": pts, "spacing": mean_spacing(pts)})()
+    pts, (face, cen, frm, coef) = _faces_of(c)
+    ids = np.arange(0, pts.shape[0], 5)
+    rows = knn(pts, FACE_K, rows=ids)
+    got = smooth_rows(pts, face, cen, frm, coef, ids, rows, c.spacing)
+    np.testing.assert_array_equal(got, _smooth_rows_reference(pts, face, cen, frm, coef, ids, rows, c.spacing))
+    fr = face[rows]
+    assert got.any() and not got.all() and (np.sort(fr, axis=1)[:, 1:] != np.sort(fr, axis=1)[:, :-1]).sum(1).max() >= 2
+    half = np.arange(1, ids.size, 2)
+    np.testing.assert_array_equal(smooth_rows(pts, face, cen, frm, coef, ids[half], rows[half], c.spacing), got[half])
+
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_face_line_features_same_labels_in_any_chunks(monkeypatch, backend):
     """The smooth test asked for several chunks' rows at once (_mark_smooth) gives the labels of one

@@ -228,31 +228,48 @@ def smooth_rows(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, fra
     uniq, width = row_faces(fr[mixed])
     for i in range(width):
         for j in range(i + 1, width):
-            sub = np.flatnonzero(uniq[:, j] >= 0)
+            # A row one pair has cleared is not smooth whatever its other pairs: only the others are
+            # asked (each row's answer is its own, so the same answer for fewer rows).
+            sub = np.flatnonzero((uniq[:, j] >= 0) & out[mixed])
             if sub.size == 0:
                 continue
             fa, fb = uniq[sub, i], uniq[sub, j]
             foot, angle, meet = _pair_lines(points[ids[mixed[sub]]], fa, fb, centroids, frames, coefs)
+            out[mixed[sub[meet & (angle >= CREASE_MIN_ANGLE)]]] = False  # sharp: no fold test needed
             # The normals are unoriented: at < 30° the faces either continue each other across the line
             # (their points on opposite sides of it) or fold back into a wedge sharper than 30° (one side).
+            soft = np.flatnonzero(meet & (angle < CREASE_MIN_ANGLE))
+            if soft.size == 0:
+                continue
+            sub, fa, fb, foot = sub[soft], fa[soft], fb[soft], foot[soft]
             line = np.cross(surface_feet(foot, centroids[fa], frames[fa], coefs[fa])[1],
                             surface_feet(foot, centroids[fb], frames[fb], coefs[fb])[1])
-            line /= np.where(meet, np.linalg.norm(line, axis=1), 1.0)[:, None]
-            rp, rf = points[rows[mixed[sub]]], fr[mixed[sub]]
-            (side_a, near_a), (side_b, near_b) = (_side(rp, rf == f[:, None], foot, line, reach) for f in (fa, fb))
-            fold = (np.einsum("pi,pi->p", side_a, side_b) >= 0) & near_a & near_b
-            out[mixed[sub[meet & ((angle >= CREASE_MIN_ANGLE) | fold)]]] = False
+            line /= np.linalg.norm(line, axis=1)[:, None]
+            rf = fr[mixed[sub]]
+            d = points[rows[mixed[sub]]] - foot[:, None, :]  # (P, K, 3): the row points from the foot
+            gap = np.linalg.norm(d, axis=2)
+            on_a, on_b = rf == fa[:, None], rf == fb[:, None]
+            # A fold needs both faces near the foot: the sides are summed for those rows only.
+            near = np.flatnonzero(_near(gap, on_a, reach) & _near(gap, on_b, reach))
+            if near.size == 0:
+                continue
+            d, line = d[near], line[near]
+            side_a, side_b = _side(d, on_a[near], line), _side(d, on_b[near], line)
+            out[mixed[sub[near[np.einsum("pi,pi->p", side_a, side_b) >= 0]]]] = False
     return out
 
 
-def _side(rowpts, on, foot, line, reach):
-    """Of the row points (P, K, 3) marked ``on`` (P, K): the sum of their offsets from the line (foot
-    (P, 3), unit direction (P, 3)) across it (P, 3), and whether one lies within ``reach`` of the
-    foot (P,)."""
-    r = np.where(on[:, :, None], rowpts - foot[:, None, :], 0.0)
-    near = (np.where(on, np.linalg.norm(r, axis=2), np.inf).min(axis=1) <= reach)
-    r = r.sum(axis=1)
-    return r - np.einsum("pi,pi->p", r, line)[:, None] * line, near
+def _near(gap, on, reach):
+    """Whether a row point marked ``on`` (P, K) lies within ``reach`` of the line's foot (``gap``: the
+    row points' distances from it, (P, K)), shape (P,)."""
+    return np.where(on, gap, np.inf).min(axis=1) <= reach
+
+
+def _side(d, on, line):
+    """The sum of the offsets ``d`` (P, K, 3) from the line's foot of the row points marked ``on``
+    (P, K), across the line (unit direction ``line`` (P, 3)): shape (P, 3)."""
+    r = np.where(on[:, :, None], d, 0.0).sum(axis=1)
+    return r - np.einsum("pi,pi->p", r, line)[:, None] * line
 
 
 #: The per-point codes of :func:`face_line_codes` (bits of a uint8), what the cut-dependent rule
