@@ -39,7 +39,7 @@ from . import _backend
 from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale, feature_schedule,
                        _nearest_other_positive, _rows_plane_residuals, estimate_noise_wide, local_spacings,
-                       plane_residual_pair, top_ranked)
+                       plane_residual_pair, top_ranked, NOISE_GROWTH, _residuals_reference)
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
@@ -285,6 +285,8 @@ def _spacing_and_noise(points: np.ndarray, params: DetectParams, tree, width: in
     None): (stats, knn_rows, walls, wide rows)."""
     needs_noise = _needs_noise(params)
     wide = None
+    if width > _knn_width(params) and looks_noisy(points, params, tree):
+        width = 0  # the faces will not run: no wider query than the statistics need (speed only)
     density = params.spacing_mode == "density"
     knn_all = None
     if density:
@@ -339,6 +341,37 @@ def shared_knn(points: np.ndarray, k: int, width: int, tree=None):
     if leading_ties(points, wide, k + 1).any():
         return knn(points, k, tree), wide
     return np.ascontiguousarray(wide[:, :k]), wide
+
+
+#: Points of :func:`looks_noisy`'s sample (an even sample of the cloud in spatial order).
+NOISE_GUESS_SAMPLE = 4096
+#: :func:`looks_noisy` reads a cloud as noisy when its sample's σ̂ exceeds this many spacings: twice
+#: ``noise_model='wide'``'s gate (:data:`~featdet.levers.adaptive.NOISE_GATE`; noise-free shapes read
+#: 0-0.016, the noisy clouds 0.25-0.3), so a noise-free cloud's sample does not cross it by chance.
+NOISE_GUESS = 2.0 * NOISE_GATE
+
+
+def looks_noisy(points: np.ndarray, params: DetectParams, tree=None) -> bool:
+    """Whether the cloud is clearly noisy, from the two-scale σ̂ (``noise_model='plane'``: the plane
+    residual's) of the 17-NN rows of :data:`NOISE_GUESS_SAMPLE` points against :data:`NOISE_GUESS` ×
+    their density spacing: :func:`statistics_and_face_rows` then skips the faces' wider query (a
+    guess that decides the speed only, never the labels: the rows and σ̂ are computed in full either
+    way; a noisy cloud read as clean pays the wider query, a clean one read as noisy a second query
+    in the creases stage)."""
+    n = points.shape[0]
+    if not _needs_noise(params) or n <= 4 * NOISE_GUESS_SAMPLE:
+        return False
+    sample = np.linspace(0, n - 1, NOISE_GUESS_SAMPLE).round().astype(np.int64)
+    rows = knn(points, max(NOISE_K_WIDE, DENSITY_K) + 1, tree, rows=sample)
+    local = np.linalg.norm(points[rows[:, DENSITY_K]] - points[sample], axis=1) * np.sqrt(np.pi / DENSITY_K)
+    # By NumPy (a few thousand rows: a compiled kernel's parallel launch would cost more).
+    ra, rb = (_residuals_reference(points, rows, k) for k in (NOISE_K, NOISE_K_WIDE))
+    if params.noise_model == "plane":
+        sigma = float(np.median(ra))
+    else:  # two_scale_variances' σ_i² (the curvature part removed)
+        b2 = (rb * rb - NOISE_GROWTH * ra * ra) / (NOISE_K_WIDE ** 2 - NOISE_GROWTH * NOISE_K ** 2)
+        sigma = float(np.sqrt(np.median(np.clip(ra * ra - NOISE_K ** 2 * b2, 0.0, ra * ra))))
+    return sigma > NOISE_GUESS * float(np.median(local))
 
 
 def face_rows_width(params: DetectParams) -> int:

@@ -240,3 +240,23 @@ def test_noisy_clouds_hold_no_face_rows(backend):
     points, _, _, tree = spatially_ordered(featdet.cloud.PointCloud.from_arrays(clean.points), None)
     stats, rows, _, wide = statistics_and_face_rows(points, parse_params({}), tree)
     assert stats.noise == 0 and wide.shape[1] == 32 and np.array_equal(wide[:, :17], rows)
+
+
+def test_the_noise_guess_decides_the_speed_only(backend, monkeypatch):
+    # looks_noisy only chooses the width of the statistics' query: a noisy cloud read as clean (the
+    # wider query, dropped) and a clean one read as noisy (crease_faces' own query) keep their labels.
+    from featdet import stages
+
+    noisy = synthetic.cube(40_000, seed=6, noise=0.01).points
+    clean = _fandisk_part(40_000)
+    params = featdet.params.parse_params({})
+    assert stages.looks_noisy(noisy, params) and not stages.looks_noisy(clean, params)
+    for pts in (noisy, clean):
+        want = featdet.detect(pts)
+        for guess in (True, False):
+            monkeypatch.setattr(stages, "looks_noisy", lambda *a, g=guess: g)
+            got = featdet.detect(pts)
+            assert np.array_equal(got.feature, want.feature) and np.array_equal(got.saliency, want.saliency)
+            assert ("faces" in got.timings) == (pts is clean and not guess)
+        monkeypatch.undo()
+        monkeypatch.setattr(_backend, "BACKEND", backend)
