@@ -285,15 +285,13 @@ def _spacing_and_noise(points: np.ndarray, params: DetectParams, tree, width: in
     None): (stats, knn_rows, walls, wide rows)."""
     needs_noise = _needs_noise(params)
     wide = None
-    if width > _knn_width(params) and looks_noisy(points, params, tree):
-        width = 0  # the faces will not run: no wider query than the statistics need (speed only)
     density = params.spacing_mode == "density"
     knn_all = None
     if density:
         # The density spacing replaces r̄, so r̄ is not computed: r̄ = 0 (the error
         # below) iff no point has a distinct nearest other point, which the kNN rows
         # (itself among the first two) tell.
-        knn_all, wide = shared_knn(points, _knn_width(params), width, tree)
+        knn_all, wide = shared_knn(points, _knn_width(params), _unless_noisy(points, params, tree, width), tree)
         spaced = _nearest_other_positive(points, knn_all)
     else:
         spacing = mean_spacing(points, tree)
@@ -303,7 +301,7 @@ def _spacing_and_noise(points: np.ndarray, params: DetectParams, tree, width: in
     variation = walls = None
     if _needs_knn(params):
         if knn_all is None:
-            knn_all, wide = shared_knn(points, _knn_width(params), width, tree)
+            knn_all, wide = shared_knn(points, _knn_width(params), _unless_noisy(points, params, tree, width), tree)
         local = local_spacings(points, knn_all)
         variation = spacing_variation(local)
         if density:
@@ -372,6 +370,12 @@ def looks_noisy(points: np.ndarray, params: DetectParams, tree=None) -> bool:
         b2 = (rb * rb - NOISE_GROWTH * ra * ra) / (NOISE_K_WIDE ** 2 - NOISE_GROWTH * NOISE_K ** 2)
         sigma = float(np.sqrt(np.median(np.clip(ra * ra - NOISE_K ** 2 * b2, 0.0, ra * ra))))
     return sigma > NOISE_GUESS * float(np.median(local))
+
+
+def _unless_noisy(points: np.ndarray, params: DetectParams, tree, width: int) -> int:
+    """``width``, or 0 when it is wider than the statistics need and the cloud :func:`looks_noisy` (the
+    faces will not run: no wider query; speed only)."""
+    return 0 if width > _knn_width(params) and looks_noisy(points, params, tree) else width
 
 
 def face_rows_width(params: DetectParams) -> int:
