@@ -82,7 +82,10 @@ NOTES = [
     "out of the rows, in place on the detector's own kNN rows); short neighbourhoods split by vectorised "
     "brute force over the halves, long ones by the azimuth sweep.",
     "- Statistics pass (the `spacing` stage): one 17-NN query serves the density spacing, the noise, the "
-    "thin-wall gate and the normals; one PCA pass gives both the 8- and the 16-NN plane residuals (the wall "
+    "thin-wall gate and the normals (with `crease_faces`, unless a 4096-row sample reads the cloud as clearly "
+    "noisy, one 32-NN query whose first 17 columns are those rows, when no row ties in its first 18, and whose "
+    "rows the faces read on a noise-free cloud: their codes come after the orientation and the rows go before "
+    "the balls); one PCA pass gives both the 8- and the 16-NN plane residuals (the wall "
     "gate and the two-scale noise read the same 16-NN values), and the k-th neighbour distances are "
     "compiled (the same sums as NumPy's norm, bit for bit). The last round ranks only the `take` most "
     "salient points (a partition, not a sort of all of them).",

@@ -16,7 +16,9 @@ the ``paper`` preset each stage is the paper's step:
 4. :func:`neighbourhoods` - Ω⁰, the radius balls (radius grown with σ̂: ``radius_noise``;
    a thin wall's point keeps its own face: ``walls``).
 5. :func:`normals_of` - input normals, or PCA normals oriented by an MST (run before 4:
-   neither reads the other, and the kNN rows go before the balls come: memory).
+   neither reads the other, and the kNN rows go before the balls come: memory); then, with
+   ``crease_faces`` on a noise-free cloud, :func:`face_codes` from the 32-NN rows the statistics'
+   query found (:func:`statistics_and_face_rows`), also before the balls.
 6. :func:`weights` - k_i from ρ_i and π_i (``weight``, ``weight_statistic``).
 7. :func:`first_saliency` - δ⁰ = k·D on Ω⁰, vetoed by a wider scale (``scale_noise``).
 8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`, with
