@@ -16,7 +16,9 @@ the ``paper`` preset each stage is the paper's step:
 4. :func:`neighbourhoods` - Ω⁰, the radius balls (radius grown with σ̂: ``radius_noise``;
    a thin wall's point keeps its own face: ``walls``).
 5. :func:`normals_of` - input normals, or PCA normals oriented by an MST (run before 4:
-   neither reads the other, and the kNN rows go before the balls come: memory).
+   neither reads the other, and the kNN rows go before the balls come: memory); then, with
+   ``crease_faces`` on a noise-free cloud, :func:`face_codes` from the 32-NN rows the statistics'
+   query found (:func:`statistics_and_face_rows`), also before the balls.
 6. :func:`weights` - k_i from ρ_i and π_i (``weight``, ``weight_statistic``).
 7. :func:`first_saliency` - δ⁰ = k·D on Ω⁰, vetoed by a wider scale (``scale_noise``).
 8. :func:`selection` - the cut (α, or α chosen from δ⁰: :func:`auto_cut`, with
@@ -39,11 +41,11 @@ from . import _backend
 from .levers.adaptive import (DENSITY_K, NOISE_GATE, NOISE_K, NOISE_K_WIDE, NOISE_K_WIDEST, NOISE_SAMPLE, auto_alpha,
                        completed_schedule, density_spacing, estimate_noise, estimate_noise_two_scale, feature_schedule,
                        _nearest_other_positive, _rows_plane_residuals, estimate_noise_wide, local_spacings,
-                       plane_residual_pair, top_ranked)
+                       plane_residual_pair, top_ranked, NOISE_GROWTH, _residuals_reference)
 from .boundary import detect_boundary
 from .cloud import PointCloud
 from .levers.creases import ambiguous_rows, crease_bands, supported_features
-from .levers.face_creases import face_line_features
+from .levers.face_creases import FACE_K, face_line_codes, face_line_features
 from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
@@ -51,7 +53,7 @@ from .levers.slabs import SLAB_WALL_SHARE, slab_projected
 from .levers.facelines import face_pair_distances, smooth_face_rows
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
-from .neighbors import build_tree, knn, mean_spacing, radius_neighbors, spatial_order, take_rows
+from .neighbors import build_tree, knn, leading_ties, mean_spacing, radius_neighbors, spatial_order, take_rows
 from .normals import check_normals, covariance_normals, orient_mst
 from .io import MAX_COORDINATE
 from .params import DetectParams, ResolvedParams, parse_params
@@ -86,6 +88,7 @@ STAGE_END = {
     "filtered_stats": 0.06,
     "normals": 0.13,
     "orientation": 0.23,
+    "faces": 0.26,
     "neighbours": 0.32,
     "weights": 0.45,
     "wide_scale": 0.5,
@@ -276,14 +279,22 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
     CloudFormatError
         The cloud is degenerate (spacing 0 or zero extent).
     """
+    return _spacing_and_noise(points, params, tree, 0)[:3]
+
+
+def _spacing_and_noise(points: np.ndarray, params: DetectParams, tree, width: int):
+    """:func:`spacing_and_noise`, and with ``width`` > :func:`_knn_width` the ``width``-NN rows its
+    query found (:func:`shared_knn`; the statistics read their first columns), kept when σ̂ = 0 (else
+    None): (stats, knn_rows, walls, wide rows)."""
     needs_noise = _needs_noise(params)
+    wide = None
     density = params.spacing_mode == "density"
     knn_all = None
     if density:
         # The density spacing replaces r̄, so r̄ is not computed: r̄ = 0 (the error
         # below) iff no point has a distinct nearest other point, which the kNN rows
         # (itself among the first two) tell.
-        knn_all = knn(points, _knn_width(params), tree)
+        knn_all, wide = shared_knn(points, _knn_width(params), _unless_noisy(points, params, tree, width), tree)
         spaced = _nearest_other_positive(points, knn_all)
     else:
         spacing = mean_spacing(points, tree)
@@ -293,7 +304,7 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
     variation = walls = None
     if _needs_knn(params):
         if knn_all is None:
-            knn_all = knn(points, _knn_width(params), tree)
+            knn_all, wide = shared_knn(points, _knn_width(params), _unless_noisy(points, params, tree, width), tree)
         local = local_spacings(points, knn_all)
         variation = spacing_variation(local)
         if density:
@@ -311,7 +322,96 @@ def spacing_and_noise(points: np.ndarray, params: DetectParams, tree=None):
             if params.noise_model == "wide":
                 noise = _wide_noise(points, noise, spacing, tree)
         del pair
-    return CloudStats(spacing=float(spacing), noise=float(noise), spacing_variation=variation), knn_all, walls
+    stats = CloudStats(spacing=float(spacing), noise=float(noise), spacing_variation=variation)
+    return stats, knn_all, walls, (wide if noise == 0 else None)
+
+
+def shared_knn(points: np.ndarray, k: int, width: int, tree=None):
+    """The ``k``-NN rows, and (``width`` > ``k``) the ``width``-NN rows from the same query: (rows
+    (N, k), wide rows (N, width) or None).
+
+    One query of ``width`` neighbours whose first ``k`` columns (a copy: the rows the statistics and
+    the orientation read) are the ``k``-NN query's rows when no row has two of its first ``k + 1``
+    neighbours at (nearly) equal distances (:func:`featdet.neighbors.leading_ties`: its rows are then
+    fixed by the distances alone, whichever grid or tree finds them); else (ties: a lattice, copies of
+    points) the ``k``-NN query as well, so the rows are always what ``knn(points, k)`` returns.
+    """
+    if width <= k or points.shape[0] <= width:
+        return knn(points, k, tree), None
+    wide = knn(points, width, tree)
+    if leading_ties(points, wide, k + 1).any():
+        return knn(points, k, tree), wide
+    return np.ascontiguousarray(wide[:, :k]), wide
+
+
+#: Points of :func:`looks_noisy`'s sample (an even sample of the cloud in spatial order).
+NOISE_GUESS_SAMPLE = 4096
+#: :func:`looks_noisy` reads a cloud as noisy when its sample's σ̂ exceeds this many spacings: twice
+#: ``noise_model='wide'``'s gate (:data:`~featdet.levers.adaptive.NOISE_GATE`; noise-free shapes read
+#: 0-0.016, the noisy clouds 0.25-0.3), so a noise-free cloud's sample does not cross it by chance.
+NOISE_GUESS = 2.0 * NOISE_GATE
+
+
+def looks_noisy(points: np.ndarray, params: DetectParams, tree=None) -> bool:
+    """Whether the cloud is clearly noisy, from the two-scale σ̂ (``noise_model='plane'``: the plane
+    residual's) of the 17-NN rows of :data:`NOISE_GUESS_SAMPLE` points against :data:`NOISE_GUESS` ×
+    their density spacing: :func:`statistics_and_face_rows` then skips the faces' wider query (a
+    guess that decides the speed only, never the labels: the rows and σ̂ are computed in full either
+    way; a noisy cloud read as clean pays the wider query, a clean one read as noisy a second query
+    in the creases stage)."""
+    n = points.shape[0]
+    if not _needs_noise(params) or n <= 4 * NOISE_GUESS_SAMPLE:
+        return False
+    sample = np.linspace(0, n - 1, NOISE_GUESS_SAMPLE).round().astype(np.int64)
+    rows = knn(points, max(NOISE_K_WIDE, DENSITY_K) + 1, tree, rows=sample)
+    local = np.linalg.norm(points[rows[:, DENSITY_K]] - points[sample], axis=1) * np.sqrt(np.pi / DENSITY_K)
+    # By NumPy (a few thousand rows: a compiled kernel's parallel launch would cost more).
+    ra, rb = (_residuals_reference(points, rows, k) for k in (NOISE_K, NOISE_K_WIDE))
+    if params.noise_model == "plane":
+        sigma = float(np.median(ra))
+    else:  # two_scale_variances' σ_i² (the curvature part removed)
+        b2 = (rb * rb - NOISE_GROWTH * ra * ra) / (NOISE_K_WIDE ** 2 - NOISE_GROWTH * NOISE_K ** 2)
+        sigma = float(np.sqrt(np.median(np.clip(ra * ra - NOISE_K ** 2 * b2, 0.0, ra * ra))))
+    return sigma > NOISE_GUESS * float(np.median(local))
+
+
+def _unless_noisy(points: np.ndarray, params: DetectParams, tree, width: int) -> int:
+    """``width``, or 0 when it is wider than the statistics need and the cloud :func:`looks_noisy` (the
+    faces will not run: no wider query; speed only)."""
+    return 0 if width > _knn_width(params) and looks_noisy(points, params, tree) else width
+
+
+def face_rows_width(params: DetectParams) -> int:
+    """The width of :func:`statistics_and_face_rows`' kNN query: ``crease_faces``' 32-NN rows
+    (:data:`~featdet.levers.face_creases.FACE_K`) when the faces may run (``crease_faces`` and
+    ``crease_band`` on, an auto cut, and a kNN query for the statistics to share; σ̂ = 0 is known
+    after it), else 0 (the statistics' own width)."""
+    wanted = params.crease_faces and params.crease_band > 0 and params.alpha_mode == "auto" and _needs_knn(params)
+    return FACE_K if wanted and FACE_K > _knn_width(params) else 0
+
+
+def statistics_and_face_rows(points: np.ndarray, params: DetectParams, tree=None, stats: CloudStats | None = None):
+    """:func:`given_or_computed_stats`, and the 32-NN rows ``crease_faces`` reads, from the same
+    query (:func:`shared_knn`) when the faces will run (σ̂ = 0; :func:`face_rows_width`), else
+    None: (stats, knn rows, walls, face rows). The rows are :func:`featdet.neighbors.knn`'s either
+    way, so the labels are those of separate queries."""
+    width = face_rows_width(params)
+    if stats is None:
+        return _spacing_and_noise(points, params, tree, width)
+    if not (width and stats.noise == 0 and stats.filtered_from == 0):
+        return (*given_or_computed_stats(points, params, tree, stats), None)
+    rows, wide = shared_knn(points, _knn_width(params), width, tree)
+    return stats, rows, thin_walls(points, rows, params, stats.spacing), wide
+
+
+def face_codes(work: np.ndarray, normals: np.ndarray, rows: np.ndarray, resolved: ResolvedParams) -> np.ndarray:
+    """``crease_faces``' per-point codes (:func:`featdet.levers.face_creases.face_line_codes`) of the
+    whole cloud from its 32-NN ``rows``, what :func:`creases` would compute on its own (the rows and
+    the normals are the same): read there as its ``face_code``. The detector computes them before
+    the balls, so that the rows are freed before the balls exist (memory)."""
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    return face_line_codes(work, normals, rows, resolved.crease_band * unit, resolved.spacing,
+                           smooth=resolved.crease_faces_smooth, narrow=resolved.crease_faces_narrow)
 
 
 def thin_walls(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParams, spacing: float,
