@@ -261,13 +261,15 @@ STREAMED_FORMATS = ("las", "laz")
 #: A slab tile (``declined_walls='slabs'`` where the filter tiles decline,
 #: :mod:`featdet.tiling.slabs`) holds its points' 65-NN rows and 17-NN rows (int32), the
 #: ordered points and their tree, then the regions' growth and fits and (its second pass) the moved
-#: copy: its peak measured 457 B a point over the process's RSS before the tile, either pass, one
-#: tile holding a 1M-point noisy wall (``bench/slabmem.py``: the process's VmHWM; ``tracemalloc``
-#: misses the numba kernels' arrays; docs/benchmarks.md), rounded up as ``COSTS``' figures. Above
+#: copy: its peak measured over the process's RSS before the tile, one tile holding a 1M-point noisy
+#: wall (``bench/slabmem.py``: the process's VmHWM; ``tracemalloc`` misses the numba kernels' arrays;
+#: docs/benchmarks.md), 457.6 B a point in pass 1 and 507.8 B in pass 2 (since its second surface
+#: pass and face lines; main 18572c5), the larger rounded up as
+#: ``COSTS``' figures (to the next 50 B: 1850, 400). Above
 #: the numba backend's ``per_point``: a slab tile's cells are smaller (the library's
 #: :func:`featdet.tiling.slabs.slab_cell_points`, whose ``SLAB_TILE_COST_RATIO`` must be at least
 #: this over the least ``per_point`` of ``COSTS``: tests/service/test_memory.py).
-SLAB_TILE_PER_POINT = 500
+SLAB_TILE_PER_POINT = 550
 
 
 def slab_tile_bytes(points: int) -> int:

@@ -289,10 +289,13 @@ def test_the_slab_cells_are_the_same_on_both_backends(monkeypatch):
     numba_cells, numba_cores = slab_cores("numba")
     numpy_cells, numpy_cores = slab_cores("numpy")
     assert numba_cells == numpy_cells
-    # A cloud of at least a detection tile (1.5 x tile_points): 0.8 x tile_points; smaller clouds, smaller
-    # cells (their one detection tile holds all the points), to two significant digits.
-    assert numba_cells[:4] == [530, 640, 800, 800]
-    assert numba_cells[-4:] == [1_000_000, 1_200_000, 1_600_000, 1_600_000]
+    # A cloud of at least a detection tile (1.5 x tile_points): tile_points / 1.375 (~0.72 x) rounded
+    # down; smaller clouds, smaller cells (their one detection tile holds all the points), to two
+    # significant digits: 1001 / 2.0625 = 485 -> 480, 1200 / 2.0625 = 581 -> 580, 1500 / 2.0625 = 727
+    # -> 720; 2,000,001 / 2.0625 = 969,697 -> 960,000, 2,400,000 / 2.0625 = 1,163,636 -> 1,100,000,
+    # 3,000,000 / 2.0625 = 1,454,545 -> 1,400,000.
+    assert numba_cells[:4] == [480, 580, 720, 720]
+    assert numba_cells[-4:] == [960_000, 1_100_000, 1_400_000, 1_400_000]
     assert len(numba_cores) == 4 and sorted(numba_cores) == sorted(numpy_cores)
     assert all(np.array_equal(numba_cores[i], numpy_cores[i]) for i in numba_cores)
 

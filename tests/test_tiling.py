@@ -471,7 +471,8 @@ def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
 
 
 # The declined cadset noisy parts whose walls the slabs take (docs/method.md, twelfth and thirteenth
-# passes), with the F1 measured 2026-12-25 (untiled; tiled at 10,000 core points, 3 tiles; the clip's).
+# passes), with the F1 measured 2026-12-25 (untiled; tiled at tile_points 10,000 then: 4 slab cells of
+# 7,500, the cells tile_points 12,000 gives since SLAB_TILE_PER_POINT 550; the clip's).
 SLAB_PARTS = {"prusa_Einsy-base": (0.422, 0.421, 0.203), "tm_1002_tray_bottom": (0.172, 0.173, 0.052)}
 
 
@@ -491,8 +492,11 @@ def test_tiled_slabs_on_declined_cadset_parts(name):
     cloud = read_cloud(path)
     truth = truth_from_cloud(cloud, "label")
     untiled = featdet.detect(cloud.points)
-    tiled = featdet.detect(cloud.points, {"tile_points": 10_000}, map_tiles=map)
-    clipped = featdet.detect(cloud.points, {"tile_points": 10_000, "declined_walls": "off"}, map_tiles=map)
+    # tile_points 12,000: detection cells of 7,500 (30K halved twice) and slab cells of 7,500 (the
+    # library's cap 8,700 = 18,000 / (1.375 x 1.5), two significant digits): at 10,000 the slab
+    # cells (cap 7,200) would halve once more, to 3,750, where the tile parts' fits lose F1.
+    tiled = featdet.detect(cloud.points, {"tile_points": 12_000}, map_tiles=map)
+    clipped = featdet.detect(cloud.points, {"tile_points": 12_000, "declined_walls": "off"}, map_tiles=map)
     assert untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
     assert clipped.diagnostics["denoising"] == "clip"
     f1 = [score(d.labels != 0, truth)["f1"] for d in (untiled, tiled, clipped)]

@@ -62,9 +62,9 @@ from .geometry import TILE_HALO_FACTOR, certified_tiles, knn_halo_needed
 from .maps import release_memory
 
 #: A slab tile's cost a point over a detection tile's on the numba backend, whose detection costs
-#: the least a point of any backend (service/memory.py: ``SLAB_TILE_PER_POINT`` 500 B over the numba
+#: the least a point of any backend (service/memory.py: ``SLAB_TILE_PER_POINT`` 550 B over the numba
 #: ``per_point`` 400 B): so the slab cells of :func:`slab_cell_points` hold on every backend.
-SLAB_TILE_COST_RATIO = 1.25
+SLAB_TILE_COST_RATIO = 1.375
 
 
 def slab_cell_points(tile_points: int, points: int) -> int:
@@ -73,7 +73,7 @@ def slab_cell_points(tile_points: int, points: int) -> int:
     than a detection tile (``TILE_HALO_FACTOR`` × ``tile_points`` points, at most ``points``) on
     any backend, :data:`SLAB_TILE_COST_RATIO` times as much a point. That is the detection tile's
     points / (``SLAB_TILE_COST_RATIO`` × ``TILE_HALO_FACTOR``), at most ``tile_points``, rounded
-    down to two significant digits (0.8 × ``tile_points`` when the cloud holds a whole detection
+    down to two significant digits (~0.72 × ``tile_points`` when the cloud holds a whole detection
     tile). The backend does not enter: the cells, and so the tiled labels, are the same on both."""
     detection = min(points, int(TILE_HALO_FACTOR * tile_points))  # a detection tile's points
     cell = min(int(detection / (SLAB_TILE_COST_RATIO * TILE_HALO_FACTOR)), tile_points)

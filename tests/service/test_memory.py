@@ -284,9 +284,9 @@ def test_a_tile_task_reserves_its_own_points_estimate():
 
     slab = SlabTask(0, pts, core, np.zeros(3), np.ones(3), 0.1, params, 0.01)
     assert memory.tile_task_bytes(slab) == memory.slab_tile_bytes(1234)
-    # The documented measurement (457 B a point, bench/slabmem.py at 1M points, docs/benchmarks.md),
-    # rounded up as COSTS' figures.
-    assert 457 <= memory.SLAB_TILE_PER_POINT <= 2 * 457
+    # The documented measurement (bench/slabmem.py at 1M points, docs/benchmarks.md: 457.6 B a point
+    # in pass 1, 507.8 B in pass 2, main 18572c5), the larger rounded up as COSTS' figures.
+    assert 508 <= memory.SLAB_TILE_PER_POINT <= 2 * 508
     assert memory.tile_task_bytes(object()) is None
     assert memory.tile_task_bytes((1, 2)) is None
     # DetectParams and the client's dict give the same neighbours.
@@ -317,7 +317,7 @@ def test_slab_cells_never_reserve_more_than_a_detection_tile(monkeypatch, backen
             bound = min(detection * least / (memory.SLAB_TILE_PER_POINT * halo), tile)
             assert cell > 0.9 * bound - 1 and cell <= bound
     # A slab tile costs more a point than a numba detection tile's: smaller cells, on both backends.
-    assert memory.slab_cell_points(10_000, 10**6) == 8_000
+    assert memory.slab_cell_points(10_000, 10**6) == 7_200  # 15,000 / 2.0625 = 7,272 -> 7,200
     # So a tiled job's estimate (its one tile, and its need with the local executor's tile) is the
     # same with the slabs (the default) as without, for any params and size.
     for tile in (10_000, 1_000_000, 2_000_000):
