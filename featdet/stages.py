@@ -714,10 +714,9 @@ def first_saliency(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, in
     """
     delta0 = weight * centroid_projection(work, normals, indptr, indices)
     base_delta = delta0
-    noise = wide_scale_noise(params, stats)
-    if params.scale_noise > 0 and noise > 0:
+    ratio = wide_scale_ratio(params, stats, resolved.spacing)
+    if ratio > 1.0:
         n_pts = work.shape[0]
-        ratio = min(1.0 + params.scale_noise * noise / resolved.spacing, MAX_SCALE_RATIO)
         r_wide = resolved.radius_abs * ratio
         per_row = indices.size / max(n_pts, 1) * (r_wide / resolved.radius_abs) ** 2
         wide = weight * centroid_projection_wide(work, normals, r_wide, work_tree, per_row)
@@ -736,6 +735,17 @@ def wide_scale_noise(params: DetectParams, stats: CloudStats) -> float:
     if stats.noise > 0:
         return float(stats.noise)
     return float(stats.filtered_from) if params.scale_filtered and not stats.slabs else 0.0
+
+
+def wide_scale_ratio(params: DetectParams, stats: CloudStats, spacing: float) -> float:
+    """The wider scale's radius over the base ball's: 1 + ``scale_noise`` × the noise of
+    :func:`wide_scale_noise` in spacings, at most ``MAX_SCALE_RATIO``; 1 when there is no wider scale
+    (``scale_noise`` 0, or no noise to grow it). One rule for the detection, its tiles' halos and
+    the tiles' memory reservation."""
+    noise = wide_scale_noise(params, stats)
+    if params.scale_noise <= 0 or noise <= 0:
+        return 1.0
+    return min(1.0 + params.scale_noise * noise / spacing, MAX_SCALE_RATIO)
 
 
 def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats):

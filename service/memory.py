@@ -342,8 +342,11 @@ def tile_task_bytes(task: Any) -> int | None:
     from featdet.tiling.tile import faces_in_tiles
 
     k = tile_neighbours(params, stats)
-    return tile_bytes(int(points.shape[0]), k, params.scale_noise > 0 and stats.noise > 0,
-                      faces_in_tiles(params, stats))
+    from featdet.stages import wide_scale_ratio
+
+    # The wide balls of scale_noise's second scale, on noisy clouds and (scale_filtered) filtered ones.
+    wide = wide_scale_ratio(params, stats, stats.spacing) > 1.0
+    return tile_bytes(int(points.shape[0]), k, wide, faces_in_tiles(params, stats))
 
 
 def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,

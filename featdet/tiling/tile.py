@@ -20,9 +20,9 @@ from ..cloud import PointCloud
 from ..levers.face_creases import FACE_K, FACE_ROW_K, face_line_codes
 from ..neighbors import build_tree, knn, take_rows
 from ..params import DetectParams, ResolvedParams
-from ..stages import (MAX_SCALE_RATIO, CloudStats, Stages, ball_radius, boundary_points, denoised,
+from ..stages import (CloudStats, Stages, ball_radius, boundary_points, denoised,
                       first_saliency, given_or_computed_stats, neighbourhoods, normals_of, spatially_ordered,
-                      weights, wide_scale_noise, _knn_width, _needs_knn)
+                      weights, wide_scale_ratio, _knn_width, _needs_knn)
 from .geometry import _core_distance, _kth_distance, _outside_distance, _widened, knn_halo_needed
 
 @dataclass(frozen=True)
@@ -85,9 +85,7 @@ def reach_lengths(params: DetectParams, stats: CloudStats) -> tuple[float, float
     """
     resolved = params.resolve(stats.spacing)
     r = ball_radius(resolved, params, stats.noise)
-    noise = wide_scale_noise(params, stats)
-    if params.scale_noise > 0 and noise > 0:
-        r *= min(1.0 + params.scale_noise * noise / resolved.spacing, MAX_SCALE_RATIO)
+    r *= wide_scale_ratio(params, stats, resolved.spacing)
     move = params.denoise * stats.noise if params.denoise > 0 else 0.0
     unit = resolved.spacing if params.length_unit == "spacing" else 1.0
     rb = 0.0

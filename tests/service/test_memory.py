@@ -246,7 +246,7 @@ def test_the_tiled_terms_are_the_arrays_the_run_holds():
     assert phases[0] > phases[1]
 
 
-def test_a_tile_task_reserves_its_own_points_estimate():
+def test_a_tile_task_reserves_its_own_points_estimate(monkeypatch):
     from featdet.params import parse_params
     from featdet.tiling.stats import StatsTask
 
@@ -276,6 +276,24 @@ def test_a_tile_task_reserves_its_own_points_estimate():
     # K), not of the scale_noise reach: the wide balls are tile_bytes' `wide` term, counted once.
     assert memory.tile_neighbours(params, noisy.stats) == pytest.approx(k)
     assert memory.tile_task_bytes(noisy) == memory.tile_bytes(1234, memory.tile_neighbours(params, noisy.stats), True)
+    # A cloud the normal filter made clean (σ̂ 0, filtered_from the input's σ̂): with scale_filtered
+    # (the default) its tiles build the wide balls too, so they are reserved; without, not.
+    # The wide term is the NumPy backend's (the numba one stores no wide ball): a tile of 3M points
+    # (2M-point tiles) about 1.9 GB more.
+    from featdet import _backend as featdet_backend
+
+    monkeypatch.setattr(featdet_backend, "BACKEND", "numpy")
+    filtered = CloudStats(spacing=0.01, noise=0.0, filtered_from=0.004)
+    k_filtered = memory.tile_neighbours(params, filtered)
+    big = np.zeros((3_000_000, 3), np.float32)
+    big_core = np.ones(3_000_000, bool)
+    with_wide = TileTask(0, big, None, big_core, np.zeros(3), np.ones(3), 0.1, params, filtered)
+    one_scale = TileTask(0, big, None, big_core, np.zeros(3), np.ones(3), 0.1,
+                         parse_params({"tile_points": 1000, "scale_filtered": False}), filtered)
+    assert memory.tile_task_bytes(with_wide) == memory.tile_bytes(3_000_000, k_filtered, True, False)
+    assert memory.tile_task_bytes(one_scale) == memory.tile_bytes(3_000_000, k_filtered, False, False)
+    assert memory.tile_task_bytes(with_wide) > memory.tile_task_bytes(one_scale) + 10**9
+    monkeypatch.undo()
     mild = CloudStats(spacing=0.01, noise=0.001)  # r = (1.6 + 1.8 * 0.1) spacings, below the bound
     assert memory.tile_neighbours(params, mild) == pytest.approx(
         math.pi * min(params.radius + params.radius_noise * 0.1, 2 * params.radius) ** 2)
