@@ -378,9 +378,10 @@ class DetectParams(BaseModel):
         PRESETS["default"]["face_edges_smooth"],
         description="With face_edges (not 'off'), on a cloud the filter ran on: a feature whose k_normals + 1 "
         "nearest neighbours (input positions) all lie on the face projection's faces, no two of which meet "
-        "at >= 30 degrees near it (one face, or faces that continue each other: a curved part's strips), is "
-        "no feature whatever its saliency (the filtered cloud's crease_faces_smooth; applied whether or not "
-        "the union applies).",
+        "at >= 30 degrees near it (one face, or faces that continue each other: a curved part's strips; the "
+        "angle is unoriented, so antiparallel faces hold no pair), is no feature whatever its saliency "
+        "(not crease_faces_smooth's rule, which needs two faces and tests folds; applied whether or not "
+        "the union applies; not on the declined walls' slabs, whose two faces are antiparallel).",
         examples=[True],
     )
     declined_walls: Literal["slabs", "off"] = Field(

@@ -508,7 +508,7 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         work, scatter, filtered_normals = gated_normal_filter(points, knn_idx, reach=reach)
         if work is not None and faces is not None:  # the filtered points onto their faces
             work, info = face_projected(points, work, filtered_normals, knn_idx, *faces)
-            lines = face_lines(points, knn_idx, info, params)
+            lines = face_lines(points, knn_idx, info, params, smooth=params.face_edges_smooth)
         if work is None and params.declined_walls == "slabs":  # declined: a thin wall's faces kept apart
             declined = declined_slabs(points, knn_idx, params, stats)
             slabs = declined is not None
@@ -532,11 +532,13 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
     gate declined) and the moved cloud's σ̂ reads 0 (the seventh pass's verification: a moved
     cloud that still reads noisy is mis-denoised); None otherwise (the caller clips).
     Returns (moved, lines): ``face_edges``' face-pair lines of the slab surfaces (:func:`face_lines`,
-    σ_n = σ_f; None with ``face_edges='off'``), as a filtered cloud's faces give them (thirteenth pass)."""
+    σ_n = σ_f; None with ``face_edges='off'``), as a filtered cloud's faces give them, without
+    ``face_edges_smooth``'s rows (an option of the filtered cloud's faces: a slab's two antiparallel
+    faces hold no pair, so it would read a wall as smooth; the tiles' slabs compute none either)."""
     moved, info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)
     if info["wall_share"] < SLAB_WALL_SHARE or spacing_and_noise(moved, params)[0].noise > 0:
         return None
-    return moved, face_lines(points, knn_idx, info, params)
+    return moved, face_lines(points, knn_idx, info, params, smooth=False)
 
 
 class FaceLines(NamedTuple):
@@ -552,18 +554,20 @@ class FaceLines(NamedTuple):
     smooth: np.ndarray | None = None
 
 
-def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams) -> FaceLines | None:
+def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams, *,
+               smooth: bool) -> FaceLines | None:
     """``face_edges``: the distance of each (input) point to the nearest line where two faces of
     its row meet at ≥ 30° (:func:`featdet.levers.facelines.face_pair_distances`; ``faces``: the
-    info of :func:`featdet.levers.faces.face_projected`) and the noise's two parts; None with
-    ``face_edges='off'``."""
+    info of :func:`featdet.levers.faces.face_projected` or of the slabs) and the noise's two parts;
+    with ``smooth`` also ``face_edges_smooth``'s rows (:func:`featdet.levers.facelines.smooth_face_rows`:
+    the filtered cloud's faces only); None with ``face_edges='off'``."""
     if params.face_edges == "off":
         return None
     face, cen, frm, coef = faces["face"], faces["centroids"], faces["frames"], faces["coefs"]
     distance = face_pair_distances(points, face, rows, cen, frm, coef)
-    smooth = smooth_face_rows(distance, face, rows) if params.face_edges_smooth else None
+    smooth_rows = smooth_face_rows(distance, face, rows) if smooth else None
     return assembled_face_lines(distance, faces["noise"], [tangential_counts(points, face, cen, frm, coef, rows)],
-                                smooth)
+                                smooth_rows)
 
 
 def assembled_face_lines(distance: np.ndarray, noise: float, parts: list[TangentialCounts],

@@ -439,3 +439,25 @@ def test_outline_points_are_a_sheets_outline():
     # rows as one-sided (measured: 0.40 against 0.12 kept; the cadset's even samples: 2–10 % kept in all).
     on_edge = ~((noisy[:, :2] > 0.05) & (noisy[:, :2] < 0.95)).all(axis=1)
     assert kept[on_edge].mean() > 3 * kept[~on_edge].mean()
+
+
+def test_face_edges_smooth_never_runs_on_the_slabs():
+    # face_edges_smooth is an option of the filtered cloud's faces: a slab wall's two antiparallel
+    # faces hold no face pair, so its rows would read as smooth and its features be dropped. The
+    # slab path (untiled and tiled) computes no smooth rows: the option leaves the labels alone.
+    from featdet import stages
+
+    noisy, *_ = _wall(2.0, 0.5)
+    params = parse_params({"face_edges_smooth": True})
+    declined = stages.declined_slabs(noisy, knn(noisy, params.k_normals + 1), params,
+                                     stages.spacing_and_noise(noisy, params)[0])
+    assert declined is not None and declined[1] is not None and declined[1].smooth is None
+    off = featdet.detect(noisy)
+    on = featdet.detect(noisy, {"face_edges_smooth": True})
+    assert off.diagnostics["denoising"] == on.diagnostics["denoising"] == "slabs"
+    assert np.count_nonzero(off.feature) > 0
+    np.testing.assert_array_equal(on.labels, off.labels)
+    tiled_off = featdet.detect(noisy, {"tile_points": 4_000}, map_tiles=map)
+    tiled_on = featdet.detect(noisy, {"face_edges_smooth": True, "tile_points": 4_000}, map_tiles=map)
+    assert tiled_on.diagnostics["denoising"] == "slabs"
+    np.testing.assert_array_equal(tiled_on.labels, tiled_off.labels)
