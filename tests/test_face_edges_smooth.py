@@ -39,7 +39,8 @@ def test_off_by_default_and_in_the_paper_preset():
 def noisy_cube():
     c = synthetic.cube(12_000, seed=2)
     h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
-    noisy = c.points + np.random.default_rng(3).normal(0.0, 0.3 * h, c.points.shape)
+    # 0.5 h: noisy enough that some features are left on the faces (at 0.3 h the veto removed none).
+    noisy = c.points + np.random.default_rng(3).normal(0.0, 0.5 * h, c.points.shape)
     return c, noisy
 
 
@@ -50,6 +51,7 @@ def test_the_veto_only_removes_and_keeps_a_noisy_cubes_edges(noisy_cube):
     assert on.diagnostics["denoising"] == "normal_filter"
     a, b = off.feature, on.feature
     assert not np.any(b & ~a)  # a veto: nothing added
+    assert np.any(a & ~b)  # and it removes some (measured: 5 of 893)
     truth = c.feature
     # The cube's edges have a face-pair line in their rows: the veto keeps them.
     assert np.count_nonzero(b & truth) >= 0.99 * np.count_nonzero(a & truth)
@@ -73,3 +75,4 @@ def test_tiled_veto_reads_each_tiles_faces():
     tiled_off = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     assert not np.any(tiled.feature & ~tiled_off.feature)
+    assert np.any(tiled_off.feature & ~tiled.feature)  # the tiles' rows veto (measured: 2 points)
