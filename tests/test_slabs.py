@@ -426,6 +426,12 @@ def test_outline_points_are_a_sheets_outline():
         assert out[depth == 0].mean() > 0.5 and not out[depth >= 3].any()
         # Rows no narrower than the wide ones: nothing to compare, no outline.
         assert not slabs.outline_points(p, wide, rows, cen, nrm).any()
+    # Coincident points (each grid point 70 times: both rows at one position, offset 0, r_wide = r_row)
+    # are no outline points.
+    dup = np.repeat(np.c_[g[:100], np.zeros(100)], 70, axis=0)
+    rows, wide = knn(dup, 17), knn(dup, 65)
+    cen, nrm = slabs.wide_planes(dup, wide)
+    assert not slabs.outline_points(dup, rows, wide, cen, nrm).any()
     # In the projection: the outline points keep their input; without the option they move.
     noisy, *_ = _wall(2.0, 0.5)
     r17 = knn(noisy, 17)

@@ -412,7 +412,8 @@ def outline_points(points: np.ndarray, rows: np.ndarray, wide_rows: np.ndarray, 
         r_row = np.sqrt(((near - p[:, None, :]) ** 2).sum(axis=2).max(axis=1))
         del near
         r_wide = np.sqrt(((points[wide_rows[s:e]] - p[:, None, :]) ** 2).sum(axis=2).max(axis=1))
-        out[s:e] = np.linalg.norm(offset, axis=1) >= share * (r_wide - r_row)
+        # r_wide > r_row: coincident points (both rows at one position) have offset 0 ≥ 0, and are no outline.
+        out[s:e] = (r_wide > r_row) & (np.linalg.norm(offset, axis=1) >= share * (r_wide - r_row))
     return out
 
 
