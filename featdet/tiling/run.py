@@ -271,7 +271,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
         t = time.perf_counter()
         # Smaller cells than the detection's: a slab tile costs more a point (on every backend the same).
         cell = slab_cell_points(params.tile_points, points.shape[0])
-        slab_cells = cells if cell >= params.tile_points else kd_cells(points, cell)
+        slab_cells = kd_cells(points, cell)  # cell ≤ 0.73 × tile_points: never the detection's cells
         work, slab_info = tiled_slabs(points, params, slab_cells, run, stats.spacing, stats.noise, progress,
                                       STATS_SHARE)
         timings["slabs"] = time.perf_counter() - t

@@ -77,8 +77,8 @@ def slab_cell_points(tile_points: int, points: int) -> int:
     tile). The backend does not enter: the cells, and so the tiled labels, are the same on both."""
     detection = min(points, int(TILE_HALO_FACTOR * tile_points))  # a detection tile's points
     cell = min(int(detection / (SLAB_TILE_COST_RATIO * TILE_HALO_FACTOR)), tile_points)
-    if cell >= tile_points or cell < 1:
-        return max(cell, 1)
+    if cell < 1:  # a cloud of fewer points than one slab tile's halo factor
+        return 1
     step = 10 ** max(len(str(cell)) - 2, 0)
     return cell // step * step
 
