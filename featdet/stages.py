@@ -529,8 +529,8 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
     two faces apart (:func:`featdet.levers.slabs.slab_projected`, with its second pass over the
     points of no surface), when slab sides hold at least
     :data:`~featdet.levers.slabs.SLAB_WALL_SHARE` of the points (the walls are what the filter's
-    gate declined) and the moved cloud's σ̂ reads 0 (the seventh pass's verification: a moved
-    cloud that still reads noisy is mis-denoised); None otherwise (the caller clips).
+    gate declined) and the moved cloud's σ̂ reads 0 (a moved cloud that still reads noisy
+    is mis-denoised); None otherwise (the caller clips).
     Returns (moved, lines): ``face_edges``' face-pair lines of the slab surfaces (:func:`face_lines`,
     σ_n = σ_f; None with ``face_edges='off'``), as a filtered cloud's faces give them, without
     ``face_edges_smooth``'s rows (an option of the filtered cloud's faces: a slab's two antiparallel

@@ -392,7 +392,7 @@ def test_strip_surfaces_fit_planes_to_the_points_of_no_surface():
 
 def test_slabs_give_face_lines():
     # declined_slabs returns the slab surfaces' face-pair lines as a filtered cloud's faces give
-    # them (face_edges; thirteenth pass): the in-plane noise is then read, in tiles too; with
+    # them (face_edges): the in-plane noise is then read, in tiles too; with
     # face_edges='off' none. Also the projection's info holds the surfaces the lines read.
     noisy, *_ = _wall(2.0, 0.5)
     on = featdet.detect(noisy)
@@ -411,7 +411,7 @@ def test_slabs_give_face_lines():
 
 
 def test_outline_points_are_a_sheets_outline():
-    # outline_points (thirteenth pass): the wide row's centroid, against the row's, lies
+    # outline_points: the wide row's centroid, against the row's, lies
     # 4/(3π)·(r_wide − r_row) beyond the outline of a sheet and ~0 inside. On a 60 × 60 grid
     # sheet (exact, and jittered by 0.3 spacings): most points of its outline row are outline
     # points, none 3 spacings in or more (measured: 0.62 / 0.60 of the outline row, 0 inside).

@@ -8,9 +8,9 @@ still reads the wall's normal (its faces are parallel): regions grown with those
 region tell two surfaces from one noisy face where 17 or 65 heights cannot (:func:`slab_faces`).
 Every point then moves onto its own surface (:func:`slab_projected`).
 
-Thirteenth pass: the points no region surface took (edge strips, ribs, bosses) get a second,
-smaller-scale pass of planes (:func:`strip_surfaces`); a point on a sheet's outline (a thin wall's
-rim, which the 65-NN regions take in) keeps its input position (:func:`outline_points`); and the
+The points no region surface took (edge strips, ribs, bosses) get a second, smaller-scale pass
+of planes (:func:`strip_surfaces`); a point on a sheet's outline (a thin wall's rim, which the
+65-NN regions take in) keeps its input position (:func:`outline_points`); and the
 surfaces give ``face_edges``' face-pair lines (:func:`featdet.stages.declined_slabs`).
 """
 
@@ -32,7 +32,7 @@ SLAB_NEIGHBOURS = 65
 SLAB_SHARE = 0.70
 
 #: The second, smaller-scale pass over the points no region surface took (edge strips, ribs and
-#: bosses smaller than :data:`SLAB_NEIGHBOURS` points, and their noise tails; docs/method.md,
+#: bosses smaller than :data:`SLAB_NEIGHBOURS` points, and their noise tails; see docs/method.md,
 #: thirteenth pass): the neighbours of its normals and growth among those points alone, and its
 #: smallest face (one row of the detection's ``k_normals`` + 1 = 17 points: a plane has 3
 #: parameters, so 17 heights leave 14 to test its RMS against √2 σ_f).
@@ -305,11 +305,11 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
     min_size : int, optional
         Smallest region fitted; default :data:`SLAB_NEIGHBOURS`.
     strips : bool
-        The second pass over the points of no surface (:func:`strip_surfaces`; the thirteenth
-        pass's, in the defaults); False: the twelfth pass's surfaces alone.
+        The second pass over the points of no surface (:func:`strip_surfaces`; in the defaults);
+        False: the regions' surfaces alone.
     outline : bool
-        The points on a sheet's outline keep their input positions (:func:`outline_points`; the
-        thirteenth pass's, in the defaults).
+        The points on a sheet's outline keep their input positions (:func:`outline_points`; in
+        the defaults).
 
     Returns
     -------

@@ -167,7 +167,7 @@ TILED_MEASURED = [
 #: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy (with scale_filtered also its
 #: base-scale delta0, 8 bytes a point more), neither held on a clean cloud; they weigh most on
 #: small clouds (not bounded below 2M points) and, since the faces grow in the tiles, on every
-#: clean scene (1.34-1.71x from 2M with scale_filtered counted, up to 1.61x before it).
+#: clean scene (1.34-1.71x from 2M points, scale_filtered's delta0 counted).
 TILED_MARGIN = 1.75
 
 
