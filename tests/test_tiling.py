@@ -471,16 +471,17 @@ def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
 
 
 # The declined cadset noisy parts whose walls the slabs take (docs/method.md, twelfth and thirteenth
-# passes), with the F1 measured 2026-12-25 (untiled; tiled at tile_points 10,000 then: 4 slab cells of
-# 7,500, the cells tile_points 12,000 gives since SLAB_TILE_PER_POINT 550; the clip's).
-SLAB_PARTS = {"prusa_Einsy-base": (0.422, 0.421, 0.203), "tm_1002_tray_bottom": (0.172, 0.173, 0.052)}
+# passes), with the F1 measured 2026-12-25 with the slabs' strips, lines and outline points (untiled;
+# tiled at tile_points 10,000 then: 4 slab cells of 7,500, the cells tile_points 12,000 gives since
+# SLAB_TILE_PER_POINT 550: docs/method.md's thirteenth-pass table; the clip's, which they leave alone).
+SLAB_PARTS = {"prusa_Einsy-base": (0.460, 0.451, 0.203), "tm_1002_tray_bottom": (0.234, 0.235, 0.052)}
 
 
 @pytest.mark.parametrize("name", sorted(SLAB_PARTS))
 def test_tiled_slabs_on_declined_cadset_parts(name):
     # declined_walls='slabs' in tiles (featdet/tiling/slabs.py): σ_f from the tiles' gathered
     # residuals, the wall share summed, the moved cloud's σ̂ from its tiled statistics; a region
-    # spanning tiles is fitted per tile part, so the labels differ at the cuts (measured: 0.871 and
+    # spanning tiles is fitted per tile part, so the labels differ at the cuts (measured: 0.869 and
     # 0.972 of them agree) while the F1 stays the untiled run's (within 0.021) and far above the clip's.
     from featdet.io import read_cloud
     from featdet.mesh import shared_data_root
