@@ -392,7 +392,9 @@ class DetectParams(BaseModel):
         "> 0.70 of their variance), by two (a thin wall's faces); then the points of no surface are "
         "regrown among themselves (their own 17-neighbour normals) and each region of >= 17 points is a "
         "plane when it leaves at most sqrt(2) x the noise read off the surfaces, as the surfaces do; every "
-        "point moves onto its own surface, and the detection runs on the moved cloud when slab surfaces hold >= 25 % of the "
+        "point moves onto its own surface, except the points on a sheet's outline (a thin wall's rim, a "
+        "plate's edge or hole: their 17- and 65-neighbour rows one-sided), which keep their input positions; "
+        "the detection runs on the moved cloud when slab surfaces hold >= 25 % of the "
         "points and the moved cloud reads no noise; otherwise, and with 'off', the clipped projection. "
         "Tiled runs (tile_points) fit each tile's part of a region that spans tiles.",
         examples=["off"],
