@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.levers.facelines import smooth_face_rows
-from featdet.neighbors import knn
 from featdet.params import PRESETS
 
 
@@ -37,11 +37,8 @@ def test_off_by_default_and_in_the_paper_preset():
 
 @pytest.fixture(scope="module")
 def noisy_cube():
-    c = synthetic.cube(12_000, seed=2)
-    h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
     # 0.5 h: noisy enough that some features are left on the faces (at 0.3 h the veto removed none).
-    noisy = c.points + np.random.default_rng(3).normal(0.0, 0.5 * h, c.points.shape)
-    return c, noisy
+    return noise_support.noisy_cube(0.5)
 
 
 def test_the_veto_only_removes_and_keeps_a_noisy_cubes_edges(noisy_cube):

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
-from featdet.neighbors import knn
 from featdet.params import PRESETS, parse_params
 from featdet.stages import CloudStats, wide_scale_noise
 
@@ -26,10 +26,7 @@ def test_wide_scale_noise_reads_the_input_noise_on_a_filtered_cloud_only_with_th
 
 @pytest.fixture(scope="module")
 def noisy_cube():
-    c = synthetic.cube(12_000, seed=2)
-    h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
-    noisy = c.points + np.random.default_rng(3).normal(0.0, 0.3 * h, c.points.shape)
-    return c, noisy
+    return noise_support.noisy_cube(0.3)
 
 
 def test_the_filtered_cloud_gets_the_second_scale(noisy_cube):
