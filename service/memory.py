@@ -78,7 +78,9 @@ class Cost:
 #: ``python -m service.memory_measure``, rounded up; see docs/reliability.md.
 COSTS = {
     "numpy": Cost(fixed=420 * MB, per_point=1850, per_neighbour=26, wide_chunk=900 * MB),
-    "numba": Cost(fixed=40 * MB, per_point=400, per_neighbour=6),
+    # fixed re-measured 2026-12-25 (main 800918c, 30K and 200K points): the noisy path's fit reads
+    # 62 MB (the declined clouds' slab fit and its chunked joins), the noise-free configs' 8-10 MB.
+    "numba": Cost(fixed=70 * MB, per_point=400, per_neighbour=6),
 }
 
 

@@ -65,15 +65,21 @@ def _measure_one(n: int, config: str, backend: str, out: str) -> None:
         return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
 
     with tempfile.TemporaryDirectory() as tmp:
+        def cube(m: int):
+            pts = synthetic.cube(m, seed=1).points
+            if config == "noisy":  # a unit cube: spacing ~ sqrt(6 / m)
+                sigma = NOISY_SIGMA_SPACINGS * math.sqrt(6.0 / m)
+                pts = pts + np.random.default_rng(0).normal(0.0, sigma, pts.shape)
+            return pts
+
+        # Warm caches on a small cloud of the same kind, so that the kernels of its path (the noisy
+        # path's are not all in the warm-up list) are loaded, or compiled on a cold cache, here and
+        # not in the measured child: a warm worker's cost, as the estimate means.
         small = Path(tmp, "small.npy")
-        np.save(small, synthetic.cube(2000, seed=1).points)
-        worker.run_pipeline(small, Path(tmp, "small", "results"), params, None, report)  # warm caches
+        np.save(small, cube(2000))
+        worker.run_pipeline(small, Path(tmp, "small", "results"), params, None, report)
         big = Path(tmp, "big.npy")
-        pts = synthetic.cube(n, seed=1).points
-        if config == "noisy":  # a unit cube: spacing ~ sqrt(6 / n)
-            sigma = NOISY_SIGMA_SPACINGS * math.sqrt(6.0 / n)
-            pts = pts + np.random.default_rng(0).normal(0.0, sigma, pts.shape)
-        np.save(big, pts)
+        np.save(big, cube(n))
         base = child_peak(lambda: None)
         peak = child_peak(lambda: worker.run_pipeline(big, Path(tmp, "big", "results"), params, None, report))
     with open(out, "w") as f:
