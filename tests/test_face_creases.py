@@ -428,6 +428,17 @@ def test_seed_order_kernel_equals_lexsort_on_long_runs(coords):
                                   np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0], -key)))
 
 
+def _joined_on_both_backends(monkeypatch, pts, rows, loose, cen, frm, coef, tol):
+    """``_join_loose`` of a copy of ``loose`` on each backend, asserted equal: {backend: faces}."""
+    got = {}
+    for backend in ("numba", "numpy"):
+        monkeypatch.setattr(featdet._backend, "BACKEND", backend)
+        got[backend] = loose.copy()
+        face_creases._join_loose(pts, rows, got[backend], cen, frm, coef, tol, FACE_ROW_K)
+    np.testing.assert_array_equal(got["numba"], got["numpy"])
+    return got
+
+
 @needs_numba
 def test_compiled_joins_equal_the_reference(monkeypatch):
     """_join_loose's kernel (nearest_row_faces, rows read in place) against the NumPy reference
@@ -443,12 +454,7 @@ def test_compiled_joins_equal_the_reference(monkeypatch):
         loose = face.copy()
         loose[np.random.default_rng(1).random(face.size) < 0.2] = -1
         tol = face_creases.FACE_RESIDUAL * cloud.spacing
-        got = {}
-        for backend in ("numba", "numpy"):
-            monkeypatch.setattr(_backend, "BACKEND", backend)
-            got[backend] = loose.copy()
-            face_creases._join_loose(pts, rows, got[backend], cen, frm, coef, tol, FACE_ROW_K)
-        np.testing.assert_array_equal(got["numba"], got["numpy"])
+        got = _joined_on_both_backends(monkeypatch, pts, rows, loose, cen, frm, coef, tol)
         assert (got["numba"] >= 0).sum() > (loose >= 0).sum()
         ids = np.flatnonzero(loose < 0)
         ref = faces.nearest_row_face(pts[ids], loose[rows[ids, :FACE_ROW_K]], cen, frm, coef, tol)
@@ -557,12 +563,7 @@ def test_compiled_joins_tie_of_a_duplicated_face(monkeypatch):
     assert not unsure.all()  # the tie is the duplicate's, not every row's
     ref = faces.nearest_row_face(pts[ids], loose[rows[ids, :FACE_ROW_K]], cen, frm, coef, tol)
     np.testing.assert_array_equal(out[~unsure], ref[~unsure])
-    got = {}
-    for backend in ("numba", "numpy"):
-        monkeypatch.setattr(_backend, "BACKEND", backend)
-        got[backend] = loose.copy()
-        face_creases._join_loose(pts, rows, got[backend], cen, frm, coef, tol, FACE_ROW_K)
-    np.testing.assert_array_equal(got["numba"], got["numpy"])
+    got = _joined_on_both_backends(monkeypatch, pts, rows, loose, cen, frm, coef, tol)
     assert got["numba"][ids[at]] == ref[at] in (f0, dup)  # the reference's pick at the tie (argmin's first)
 
 
