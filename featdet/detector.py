@@ -30,11 +30,11 @@ from .result import Detection
 from .levers.sheets import wall_rows_only
 from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudStats, Progress, Stages,
                      boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, face_codes,
-                     face_edge_labels, feature_schedule,
+                     feature_schedule,
                      filtered_stats,
                      first_saliency,
-                     neighbourhoods, normals_of, selection, spatially_ordered, statistics_and_face_rows,
-                     structure_to_detail, thinned_band, weights)
+                     neighbourhoods, normals_of, ridge_and_face_lines, selection, spatially_ordered,
+                     statistics_and_face_rows, structure_to_detail, weights)
 
 __all__ = ["detect", "CloudStats", "cloud_stats", "feature_schedule", "structure_to_detail",
            "MIN_POINTS", "MAX_SCALE_RATIO", "MAX_NOISE_RADIUS_RATIO"]
@@ -133,9 +133,9 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
                                             resolved, stats, run)
     feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree,
                             face_code)
-    feature, resolved = run("face_edges", face_edge_labels, feature, lines, resolved)
     del indptr, indices  # memory: the balls are not needed for the boundary
-    feature = run("ridge", thinned_band, thin_on, used_normals, feature, saliency, resolved, stats, tree)
+    feature, resolved = ridge_and_face_lines(thin_on, used_normals, feature, saliency, lines, resolved, stats,
+                                             tree, run)
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
                        boundary_score=score.astype(np.float32), normals=used_normals,

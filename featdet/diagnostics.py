@@ -24,9 +24,10 @@ the service's results JSON) built by :func:`diagnose`:
   reading clean, so the clean path decided; None when the filter did not run);
 - ``normal_scatter``: the filter's gate value σ_r, the median difference of neighbouring
   PCA normals (the filter runs iff it is at most sin 15° ≈ 0.26; None when not tried);
-- ``tangential_noise_spacings``: with ``face_edges`` on a cloud the filter ran on, the noise
-  measured in the fitted faces' planes, in spacings (:func:`featdet.levers.tangential.tangential_noise`,
-  at most the noise along their normals; ~0 for noise along the normal only, about the normal
+- ``tangential_noise_spacings``: with ``face_edges`` on a cloud the filter ran on (or, with
+  ``declined_lines``, one it declined: the slabs' surfaces), the noise measured in the fitted faces'
+  planes, in spacings (:func:`featdet.levers.tangential.tangential_noise`, at most the noise along
+  their normals; ~0 for noise along the normal only, about the normal
   noise for isotropic noise or a randomly sampled cloud); None when not measured;
 - ``warnings``: plain sentences, one per figure outside what the defaults were tuned on.
 

@@ -60,7 +60,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "denoise_faces": "off",
         "face_edges": "off",
         "face_edges_smooth": False,
+        "face_edges_fit": "filtered",
         "declined_walls": "off",
+        "declined_lines": False,
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -134,10 +136,18 @@ PRESETS["default"] = {
     # ...but not, measured, the faces' veto of the features whose row they hold with no sharp pair
     # (+0.002 on cadset noisy's filtered clouds: docs/method.md, thirteenth pass).
     "face_edges_smooth": False,
+    # ...with the lines read from the faces' planes (offset and tilt) refitted to their points' input
+    # positions, which carry only the noise, rather than to the filter's, which it rounds near the
+    # edges; their curvature kept from the filtered fit (docs/method.md, fourteenth pass).
+    "face_edges_fit": "input",
     # On a noisy cloud the filter declines, thin walls denoised as two-surface regions (whole-region
     # slabs) when they are what declined it: cadset noisy's walled parts gain, nothing else moves
     # (docs/method.md, twelfth pass; tiled runs fit each tile's part of a region: featdet/tiling/slabs.py).
     "declined_walls": "slabs",
+    # ...and where the slabs decline too and the clip runs, the face-pair lines of the slabs' surfaces
+    # (fitted for the wall-share gate anyway) label as face_edges does on the filtered clouds: the
+    # clipped parts' missed edges (docs/method.md, fourteenth pass).
+    "declined_lines": True,
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -363,7 +373,8 @@ class DetectParams(BaseModel):
     face_edges: Literal["union", "tangential", "off"] = Field(
         PRESETS["default"]["face_edges"],
         description="With denoise_faces='planes', on a cloud the filter ran on (tiled: each tile's faces), "
-        "and on a cloud declined_walls='slabs' moved (its surfaces are the faces, the noise read off them): "
+        "on a cloud declined_walls='slabs' moved (its surfaces are the faces, the noise read off them) "
+        "and, with declined_lines, clipped clouds whose slabs declined (the slabs' surfaces): "
         "'union' = a point whose k_normals + 1 nearest neighbours hold points of two faces whose "
         "normals (at the point's foot on each) meet at >= 30 degrees is also a feature when its input "
         "position lies within hypot(crease_band, sqrt(2) x the noise measured on the faces) of the line "
@@ -384,6 +395,16 @@ class DetectParams(BaseModel):
         "the union applies; not on the declined walls' slabs, whose two faces are antiparallel).",
         examples=[True],
     )
+    face_edges_fit: Literal["input", "filtered"] = Field(
+        PRESETS["default"]["face_edges_fit"],
+        description="With face_edges (not 'off'), on a cloud the filter ran on: the surfaces whose lines "
+        "face_edges reads. 'input' = each face of the face projection with the linear part of its height field "
+        "(offset and tilt over the same plane) refitted by least squares to the input positions of its points, "
+        "which carry only the noise, its curvature kept from the projection's fit; 'filtered' = the face as the "
+        "projection fitted it, to the filter's positions (which the filter rounds near an edge, where the lines "
+        "are read). Not on the declined walls' slabs (their surfaces are fitted to the input positions already).",
+        examples=["filtered"],
+    )
     declined_walls: Literal["slabs", "off"] = Field(
         PRESETS["default"]["declined_walls"],
         description="With denoise_mode='normal_filter', on a noisy cloud whose normals the filter "
@@ -398,6 +419,17 @@ class DetectParams(BaseModel):
         "points and the moved cloud reads no noise; otherwise, and with 'off', the clipped projection. "
         "Tiled runs (tile_points) fit each tile's part of a region that spans tiles.",
         examples=["off"],
+    )
+    declined_lines: bool = Field(
+        PRESETS["default"]["declined_lines"],
+        description="With declined_walls='slabs' and face_edges (not 'off'), on a noisy cloud the filter declines "
+        "whose slabs decline too (the clipped projection denoises it): face_edges' rule with the face-pair "
+        "lines of the slabs' surfaces (fitted for the wall-share gate; the noise read off them), as on a "
+        "cloud the slabs moved: a point whose input lies near the line of two of its row's surfaces meeting "
+        "at >= 30 degrees is also a feature ('tangential': only where the noise is isotropic rather than "
+        "normal-only), added after the ridge band (which thins the cut's features alone: the lines carry their "
+        "own band). False = the saliency decides alone.",
+        examples=[False],
     )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
@@ -681,7 +713,9 @@ class ResolvedParams:
     denoise_faces: str
     face_edges: str
     face_edges_smooth: bool
+    face_edges_fit: str
     declined_walls: str
+    declined_lines: bool
     weight_statistic: str
     radius_noise: float
     spacing_mode: str
@@ -714,7 +748,9 @@ class ResolvedParams:
     #: :func:`featdet.detect`.
     wide_radius_abs: float = 0.0
     #: The share of feature points actually aimed at: ``alpha``, or the one chosen
-    #: from the data with ``alpha_mode='auto'`` (set by :func:`featdet.detect`).
+    #: from the data with ``alpha_mode='auto'``, as the label rules before the ridge band
+    #: leave it (the crease rules' and ``face_edges``' share labelled; the ridge band's
+    #: thinning not counted, whichever order it runs in) (set by :func:`featdet.detect`).
     alpha_used: float | None = None
     #: Saliency cut chosen with ``alpha_mode='auto'`` (a length), else None.
     saliency_threshold_abs: float | None = None

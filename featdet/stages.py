@@ -50,7 +50,7 @@ from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
 from .levers.slabs import SLAB_WALL_SHARE, slab_projected
-from .levers.facelines import face_pair_distances, smooth_face_rows
+from .levers.facelines import face_pair_distances, input_refit, smooth_face_rows
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, leading_ties, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -462,7 +462,7 @@ def diagnostics_of(n_points: int, feature: np.ndarray, boundary: np.ndarray, par
                     filtered_noise=stats.noise if filtered else None,
                     filter_declined=clipped and params.denoise_mode == "normal_filter",
                     normal_scatter=stats.normal_scatter if filtered or clipped else None,
-                    tangential_noise=stats.tangential_noise if filtered else None)
+                    tangential_noise=stats.tangential_noise if filtered or clipped else None)
 
 
 def _check_extent(points: np.ndarray, spaced: bool) -> None:
@@ -492,8 +492,8 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         The normal filter's gate value σ_r, when the filter was tried (for the diagnostics).
     lines : FaceLines or None
         ``face_edges``: each input point's distance to its row's nearest face-pair line
-        (:func:`face_lines`, of the filtered cloud's faces or the slabs' surfaces); None when no
-        faces were fitted.
+        (:func:`face_lines`, of the filtered cloud's faces or the slabs' surfaces, with
+        ``declined_lines`` also where the slabs declined and the clip runs); None when no faces were fitted.
     slabs : bool
         ``declined_walls='slabs'`` replaced the clip (:func:`declined_slabs`).
     """
@@ -508,23 +508,23 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         work, scatter, filtered_normals = gated_normal_filter(points, knn_idx, reach=reach)
         if work is not None and faces is not None:  # the filtered points onto their faces
             work, info = face_projected(points, work, filtered_normals, knn_idx, *faces)
-            lines = face_lines(points, knn_idx, info, params, smooth=params.face_edges_smooth)
+            lines = face_lines(points, knn_idx, info, params, smooth=params.face_edges_smooth,
+                               refit=params.face_edges_fit == "input")
         if work is None and params.declined_walls == "slabs":  # declined: a thin wall's faces kept apart
-            declined = declined_slabs(points, knn_idx, params, stats)
-            slabs = declined is not None
-            if slabs:
-                work, lines = declined
+            work, lines = declined_slabs(points, knn_idx, params, stats)
+            slabs = work is not None
         if work is not None:  # None: normals too noisy to filter; clip
             return work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs  # kNN: filtered_stats
+    # Clipped: with declined_lines, the slabs' surfaces' face-pair lines (declined_slabs) still label.
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
-    return work, work_tree, knn_idx, scatter, None, False
+    return work, work_tree, knn_idx, scatter, lines, False
 
 
 def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams,
-                   stats: CloudStats) -> tuple[np.ndarray, FaceLines | None] | None:
+                   stats: CloudStats) -> tuple[np.ndarray | None, FaceLines | None]:
     """``declined_walls='slabs'``: the input points moved onto their own surfaces, a thin wall's
     two faces apart (:func:`featdet.levers.slabs.slab_projected`, with its second pass over the
     points of no surface), when slab sides hold at least
@@ -534,10 +534,15 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
     Returns (moved, lines): ``face_edges``' face-pair lines of the slab surfaces (:func:`face_lines`,
     σ_n = σ_f; None with ``face_edges='off'``), as a filtered cloud's faces give them, without
     ``face_edges_smooth``'s rows (an option of the filtered cloud's faces: a slab's two antiparallel
-    faces hold no pair, so it would read a wall as smooth; the tiles' slabs compute none either)."""
+    faces hold no pair, so it would read a wall as smooth; the tiles' slabs compute none either).
+    Where the caller clips (moved None) the lines are returned too with ``declined_lines``
+    (docs/method.md, fourteenth pass), else None; and None when the fit finds no surface (no face
+    holds a pair: as the tiled slabs, :func:`featdet.tiling.slabs.tiled_slabs`)."""
     moved, info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)
+    if info["faces"] == 0:  # no surface (no slab side either): no lines, no in-plane noise measured
+        return None, None
     if info["wall_share"] < SLAB_WALL_SHARE or spacing_and_noise(moved, params)[0].noise > 0:
-        return None
+        return None, (face_lines(points, knn_idx, info, params, smooth=False) if params.declined_lines else None)
     return moved, face_lines(points, knn_idx, info, params, smooth=False)
 
 
@@ -555,19 +560,73 @@ class FaceLines(NamedTuple):
 
 
 def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams, *,
-               smooth: bool) -> FaceLines | None:
+               smooth: bool, refit: bool = False) -> FaceLines | None:
     """``face_edges``: the distance of each (input) point to the nearest line where two faces of
     its row meet at ≥ 30° (:func:`featdet.levers.facelines.face_pair_distances`; ``faces``: the
     info of :func:`featdet.levers.faces.face_projected` or of the slabs) and the noise's two parts;
     with ``smooth`` also ``face_edges_smooth``'s rows (:func:`featdet.levers.facelines.smooth_face_rows`:
-    the filtered cloud's faces only); None with ``face_edges='off'``."""
+    the filtered cloud's faces only); with ``refit`` (``face_edges_fit='input'``: the filtered cloud's
+    faces only) the distances read the faces' linear parts refitted to the input positions
+    (:func:`featdet.levers.facelines.input_refit`; the noise figures read the faces as fitted);
+    None with ``face_edges='off'``."""
     if params.face_edges == "off":
         return None
-    face, cen, frm, coef = faces["face"], faces["centroids"], faces["frames"], faces["coefs"]
-    distance = face_pair_distances(points, face, rows, cen, frm, coef)
-    smooth_rows = smooth_face_rows(distance, face, rows) if smooth else None
-    return assembled_face_lines(distance, faces["noise"], [tangential_counts(points, face, cen, frm, coef, rows)],
-                                smooth_rows)
+    distance, counts, smooth_rows = core_face_lines(points, faces["face"], rows, faces["centroids"],
+                                                    faces["frames"], faces["coefs"], smooth=smooth, refit=refit)
+    return assembled_face_lines(distance, faces["noise"], [counts], smooth_rows)
+
+
+def core_face_lines(points: np.ndarray, face: np.ndarray, rows: np.ndarray, centroids: np.ndarray,
+                    frames: np.ndarray, coefs: np.ndarray, *, core: np.ndarray | None = None,
+                    smooth: bool = False, refit: bool = False) -> tuple[np.ndarray, TangentialCounts, np.ndarray | None]:
+    """``face_edges``' per-point parts of :class:`FaceLines`, of the whole cloud (:func:`face_lines`)
+    or of a tile's core points (:func:`featdet.tiling.filter.run_filter_tile`,
+    :func:`featdet.tiling.slabs.run_slab_tile`); the noise σ_n is each caller's (the faces'
+    heights, gathered over the tiles, or the slabs' σ_f), as is the join
+    (:func:`assembled_face_lines`).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        The input positions (a tile's core and halo).
+    face : ndarray of int, shape (N,)
+        Each point's face (index into the fits), -1 for none.
+    rows : ndarray of int, shape (N, k)
+        kNN rows; a measured point's rows and their rows must be the whole cloud's (a tile certifies them).
+    centroids, frames, coefs : ndarray, shapes (F, 3), (F, 3, 3), (F, 6)
+        The faces' fits (:func:`featdet.levers.faces.face_planes`).
+    core : ndarray of int, shape (M,), optional
+        The points measured, indices into ``points`` in the answer's order (a tile's core points by
+        cloud id); default all, in order (M = N).
+    smooth : bool
+        Also ``face_edges_smooth``'s rows (the filtered cloud's faces only).
+    refit : bool
+        ``face_edges_fit='input'`` (the filtered cloud's faces only): the distances read the faces'
+        linear parts refitted to ``points`` (:func:`featdet.levers.facelines.input_refit`); the
+        short-pair counts read the faces as fitted.
+
+    Returns
+    -------
+    distance : ndarray, shape (M,)
+        Each measured point's distance to its row's nearest face-pair line
+        (:func:`featdet.levers.facelines.face_pair_distances`; ∞: none).
+    counts : TangentialCounts
+        The measured points' short-pair counts (:func:`featdet.levers.tangential.tangential_counts`).
+    smooth_rows : ndarray of bool, shape (M,), or None
+        :func:`featdet.levers.facelines.smooth_face_rows` of the measured points; None without ``smooth``.
+    """
+    line_coefs = input_refit(points, face, centroids, frames, coefs) if refit else coefs
+    if core is None:
+        measured, count = rows, None
+        distance = face_pair_distances(points, face, rows, centroids, frames, line_coefs)
+    else:
+        measured = rows[core]
+        count = np.zeros(points.shape[0], dtype=bool)
+        count[core] = True
+        distance = face_pair_distances(points[core], face, measured, centroids, frames, line_coefs)
+    smooth_rows = smooth_face_rows(distance, face, measured) if smooth else None
+    del measured
+    return distance, tangential_counts(points, face, centroids, frames, coefs, rows, count=count), smooth_rows
 
 
 def assembled_face_lines(distance: np.ndarray, noise: float, parts: list[TangentialCounts],
@@ -606,6 +665,30 @@ def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
     limit = float(np.hypot(band, np.sqrt(2.0) * sigma))
     feature = feature | (lines.distance <= limit)
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
+
+
+def ridge_and_face_lines(points: np.ndarray, normals: np.ndarray, feature: np.ndarray, saliency: np.ndarray,
+                         lines: FaceLines | None, resolved: ResolvedParams, stats: CloudStats,
+                         tree=None, stages: Stages | None = None) -> tuple[np.ndarray, ResolvedParams]:
+    """The ridge band (:func:`thinned_band`, ``points`` the ones it reads) and ``face_edges``' lines
+    (:func:`face_edge_labels`) in their order: on a filtered or slab-moved cloud the lines first, then
+    the band (σ̂ > 0 after it); where the clip ran (``declined_lines``: ``lines`` and
+    ``stats.filtered_from`` 0) the band first, which thins the cut's band alone, then the lines, which
+    carry their own (docs/method.md, fourteenth pass). Either way ``alpha_used`` is the share the
+    labels before the ridge band reach, the lines' included: the selection's α, as the label rules
+    leave it, not thinned. ``stages``: the timed runner (:class:`Stages`; None: plain calls)."""
+    def run(name, fn, *args):
+        return fn(*args) if stages is None else stages(name, fn, *args)
+
+    if lines is not None and stats.filtered_from == 0:
+        _, resolved = face_edge_labels(feature, lines, resolved)  # alpha_used: the share before the band
+        feature = run("ridge", thinned_band, points, normals, feature, saliency, resolved, stats, tree)
+        feature, _ = face_edge_labels(feature, lines, resolved)
+        if stages is not None:
+            stages.done("face_edges", STAGE_END["ridge"])
+        return feature, resolved
+    feature, resolved = run("face_edges", face_edge_labels, feature, lines, resolved)
+    return run("ridge", thinned_band, points, normals, feature, saliency, resolved, stats, tree), resolved
 
 
 def filter_reach(params: DetectParams, stats: CloudStats) -> float | None:

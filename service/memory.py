@@ -53,11 +53,13 @@ from typing import Any
 # balls it builds in one pass: the estimate must follow them, so it reads them.
 from featdet.detector import MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO
 from featdet.levers.face_creases import FACE_K
-from featdet.stages import ball_radius
-# A tile's points per core point and the slab tiles' cells: the library's figures, which the
-# estimate follows.
+from featdet.params import DetectParams, parse_params
+from featdet.stages import ball_radius, wide_scale_ratio
+# A tile's points per core point, the slab tiles' cells and tasks, and whether a detection tile
+# grows faces: the library's figures, which the estimate follows.
 from featdet.tiling.geometry import TILE_HALO_FACTOR
-from featdet.tiling.slabs import slab_cell_points
+from featdet.tiling.slabs import SlabTask, slab_cell_points
+from featdet.tiling.tile import faces_in_tiles
 from featdet.saliency import WIDE_SINGLE_ENTRIES
 
 MB = 1_000_000
@@ -105,8 +107,6 @@ class MemoryLimitError(Exception):
 
 def _parsed(params):
     """``params`` as :class:`featdet.params.DetectParams` (a dict as the client gave it, or one)."""
-    from featdet.params import DetectParams, parse_params
-
     return params if isinstance(params, DetectParams) else parse_params(params or {})
 
 
@@ -117,8 +117,6 @@ def expected_neighbours(params: Any, *, radius_spacings: float | None = None) ->
     absolute radius); otherwise an absolute radius counts as the default radius. With
     ``radius_noise`` the radius may grow to twice its value on a noisy cloud.
     """
-    from featdet.params import parse_params
-
     p = _parsed(params)
     if radius_spacings is None:
         radius_spacings = p.radius if p.length_unit == "spacing" else parse_params({}).radius
@@ -244,9 +242,10 @@ TILE_FACES_PER_POINT = FACE_K * 4 + 5 * 8 + 1 + 1
 #: TILE_HALO_FACTOR - 1 halo points a core point, and on a noisy cloud either the filtered copy of the
 #: points (float64 x 3) with ``face_edges``' face-pair distances (float64) and, with ``scale_filtered``,
 #: the base-scale delta0 (float64: the wide scale runs on the filtered cloud too; the filter ran) or
-#: the base-scale delta0 alone (float64; the gate declined), the larger counted; with ``crease_faces``
-#: the codes (TILED_FACE_CODES_PER_POINT, counted in :func:`tiled_job_bytes`).
-TILED_TILES_PER_POINT = TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12) + max(24 + 8 + 8, 8)
+#: the base-scale delta0 alone (float64; the gate declined; with ``declined_lines`` also the slab
+#: surfaces' face-pair distances, float64: 16 B, below the filtered case's 40), the larger counted;
+#: with ``crease_faces`` the codes (TILED_FACE_CODES_PER_POINT, counted in :func:`tiled_job_bytes`).
+TILED_TILES_PER_POINT = TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12) + max(24 + 8 + 8, 8 + 8)
 #: The tiled job's constant part: the ridge test's chunked work on a noisy cloud (its 200K-row
 #: query chunks' 3x3 sums, ~0.25-0.32 GB measured whatever N), the numba runtime's and the
 #: pool's own, a reader's chunk, a writer's block.
@@ -334,18 +333,12 @@ def tile_task_bytes(task: Any) -> int | None:
     points, params = getattr(task, "points", None), getattr(task, "params", None)
     if points is None or params is None or not hasattr(params, "tile_points"):
         return None
-    from featdet.tiling.slabs import SlabTask
-
     if isinstance(task, SlabTask):
         return slab_tile_bytes(int(points.shape[0]))
     stats = getattr(task, "stats", None)
     if stats is None:
         return tile_bytes(int(points.shape[0]), 0.0)
-    from featdet.tiling.tile import faces_in_tiles
-
     k = tile_neighbours(params, stats)
-    from featdet.stages import wide_scale_ratio
-
     # The wide balls of scale_noise's second scale, on noisy clouds and (scale_filtered) filtered ones.
     wide = wide_scale_ratio(params, stats, stats.spacing) > 1.0
     return tile_bytes(int(points.shape[0]), k, wide, faces_in_tiles(params, stats))

@@ -72,9 +72,10 @@ def _measure_one(n: int, config: str, backend: str, out: str) -> None:
                 pts = pts + np.random.default_rng(0).normal(0.0, sigma, pts.shape)
             return pts
 
-        # Warm caches on a small cloud of the same kind, so that the kernels of its path (the noisy
-        # path's are not all in the warm-up list) are loaded, or compiled on a cold cache, here and
-        # not in the measured child: a warm worker's cost, as the estimate means.
+        # A small cloud of the same kind first, so that its path's first-use costs are paid here and
+        # not in the measured child: a warm worker's cost, as the estimate means. warm_up() loads the
+        # kernels, but the pipeline's first run also imports its lazy modules (the runners, schemas,
+        # applications) and first-touches memory, which a warm worker has already paid for.
         small = Path(tmp, "small.npy")
         np.save(small, cube(2000))
         worker.run_pipeline(small, Path(tmp, "small", "results"), params, None, report)

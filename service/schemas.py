@@ -117,7 +117,9 @@ _RESOLVED_TEXT: dict[str, tuple[str, object]] = {
     "mu_p_abs": ("mu_p as a length.", 0.0227),
     "min_saliency_abs": ("min_saliency as a length.", 0.000455),
     "noise_abs": ("Estimated noise of the cloud, as a length.", 0.0),
-    "alpha_used": ("Share of feature points aimed at: alpha, or the one chosen with alpha_mode='auto'.", 0.08),
+    "alpha_used": ("Share of feature points aimed at: alpha, or the one chosen with alpha_mode='auto', as "
+                   "the label rules before the ridge band leave it (crease rules, face_edges; not thinned).",
+                   0.08),
     "saliency_threshold_abs": ("Saliency cut chosen with alpha_mode='auto' (a length), else null.", None),
 }
 
@@ -202,10 +204,10 @@ class Diagnostics(BaseModel):
         "(the filter runs iff it is at most sin 15 deg = 0.26); null when the filter was not tried.",
         examples=[0.17])
     tangential_noise_spacings: float | None = Field(
-        None, description="With face_edges on a cloud the normal filter ran on: the noise measured in the "
-        "fitted faces' planes, in spacings (at most the noise along their normals; about 0 for noise along "
-        "the normal only, about the normal noise for isotropic noise or a randomly sampled cloud); null when "
-        "not measured.", examples=[0.4])
+        None, description="With face_edges on a cloud the normal filter ran on (or, with declined_lines, "
+        "one it declined: the slabs' surfaces): the noise measured in the fitted faces' planes, in spacings "
+        "(at most the noise along their normals; about 0 for noise along the normal only, about the normal "
+        "noise for isotropic noise or a randomly sampled cloud); null when not measured.", examples=[0.4])
     warnings: list[str] = Field(
         description="Plain-words warnings when the cloud is outside what the defaults handle "
         "(implausible labelled share, noise near the spacing, very uneven density); empty when none.",

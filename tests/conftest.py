@@ -16,14 +16,15 @@ def pytest_sessionstart(session) -> None:
     """Compile (first run on a machine) or load the Numba kernels once, up front.
 
     Otherwise the first test to need them, and every service worker the tests start,
-    would compile them at the same time on a fresh install (a minute of CPU each).
+    would compile them at the same time on a fresh install (a minute of CPU each). A cold
+    cache compiles on every core (``processes``: Numba compiles one function at a time).
     """
     from featdet import _backend
 
     if _backend.HAVE_NUMBA and _backend.BACKEND == "numba":
         from featdet.kernels.warmup import warm_up
 
-        seconds = warm_up(omp_wait_policy=None)
+        seconds = warm_up(omp_wait_policy=None, processes=os.cpu_count() or 1)
         if seconds > 5:
             print(f"\nfeatdet: compiled the Numba kernels in {seconds:.0f} s (cached for later runs)")
 

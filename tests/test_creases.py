@@ -102,9 +102,11 @@ def test_the_band_is_measured_from_the_line():
 
 def test_the_rule_is_inert_on_noisy_clouds_and_in_the_paper_preset():
     noisy = synthetic.cube(8000, seed=8, noise=0.01)
-    on = featdet.detect(noisy.points)
-    assert on.params.noise_abs > 0
-    np.testing.assert_array_equal(on.feature, featdet.detect(noisy.points, {"crease_band": 0.0}).feature)
+    # The clipped cloud's face-pair lines (declined_lines) read crease_band as their band's width: off here.
+    on = featdet.detect(noisy.points, {"declined_lines": False})
+    assert on.params.noise_abs > 0 and on.diagnostics["denoising"] == "clip"
+    np.testing.assert_array_equal(on.feature, featdet.detect(noisy.points, {"crease_band": 0.0,
+                                                                            "declined_lines": False}).feature)
     assert featdet.parse_params({"preset": "paper"}).crease_band == 0.0
     assert featdet.parse_params({}).crease_band == 0.6
 

@@ -115,10 +115,14 @@ def test_too_noisy_normals_fall_back_to_the_clipped_projection():
     assert normal_scatter(n0, rows) > SEPARABLE_SCATTER
     assert normal_filtered(c.points, rows) is None
     assert normal_filtered(c.points, rows, max_scatter=None) is not None
-    a = featdet.detect(c.points)
+    a = featdet.detect(c.points, {"declined_lines": False})
     b = featdet.detect(c.points, {"denoise_mode": "clip"})
     assert a.params.noise_abs > 0 and "filtered_stats" not in a.timings
     np.testing.assert_array_equal(a.labels, b.labels)
+    # With declined_lines (the default) the slabs' face-pair lines, read after the clip, only add labels.
+    lined = featdet.detect(c.points)
+    assert lined.diagnostics["denoising"] == "clip"
+    assert not (a.feature & ~lined.feature).any()
 
 
 def test_given_statistics_are_kept_and_the_part_clips(noisy_crease):

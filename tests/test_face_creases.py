@@ -17,6 +17,7 @@ from featdet.levers.facelines import (FACE_PRESENCE, LINE_REFITS, face_line_dist
                                       face_line_distance_reference, pair_line_reference, surface_reference)
 from featdet.neighbors import knn
 from featdet.normals import covariance_normals
+from face_support import exact_faces_of as _exact_faces_of
 
 
 def _faces_of(cloud):
@@ -61,16 +62,6 @@ def test_reference_agrees_on_cube_and_cylinder():
 
 
 needs_numba = pytest.mark.skipif(not featdet._backend.HAVE_NUMBA, reason="numba is not installed")
-
-
-def _exact_faces_of(cloud, dihedral_deg):
-    """:func:`synthetic.two_planes`'s two faces exactly (planes: zero quadrics), each point on its own."""
-    pts = cloud.points
-    phi = np.radians(dihedral_deg)
-    n_b = np.array([-np.sin(phi), 0.0, np.cos(phi)])
-    face = (np.abs(pts @ n_b) < np.abs(pts[:, 2])).astype(np.int64)
-    frames = np.array([np.eye(3), [[np.cos(phi), 0.0, np.sin(phi)], [0.0, 1.0, 0.0], n_b]])
-    return pts, (face, np.zeros((2, 3)), frames, np.zeros((2, 6)))
 
 
 @needs_numba
@@ -233,7 +224,9 @@ def _smooth_rows_reference(points, face, cen, frm, coef, ids, rows, spacing):
                                         # a 20-degree wedge: its two sheets' rows beyond the apex's reach
                                         (lambda: synthetic.two_planes(6_000, seed=3, dihedral_deg=20.0), True),
                                         (lambda: synthetic.two_planes(6_000, seed=3, dihedral_deg=160.0), True)])
-def test_smooth_rows_agree_with_reference(make, some):
+@pytest.mark.parametrize("backend", ["numpy", pytest.param("numba", marks=needs_numba)])
+def test_smooth_rows_agree_with_reference(monkeypatch, make, some, backend):
+    monkeypatch.setattr(featdet._backend, "BACKEND", backend)
     c = make()
     pts, (face, cen, frm, coef) = _faces_of(c)
     ids = np.arange(0, pts.shape[0], 3)
@@ -244,13 +237,15 @@ def test_smooth_rows_agree_with_reference(make, some):
 
 
 
-def test_smooth_rows_on_fandisk_agree_with_reference_in_any_batch():
+@pytest.mark.parametrize("backend", ["numpy", pytest.param("numba", marks=needs_numba)])
+def test_smooth_rows_on_fandisk_agree_with_reference_in_any_batch(monkeypatch, backend):
     # Fandisk's rows of three faces and more, its fillets (folds and continuations) and sharp pairs: the
     # reference's answers, and each row's answer the same asked alone or with others (the pairs' loop
     # drops the rows already cleared and sums the sides of the rows near both faces only).
     from featdet.mesh import fandisk
     from featdet.neighbors import mean_spacing
 
+    monkeypatch.setattr(featdet._backend, "BACKEND", backend)
     pts = fandisk(12_000, seed=1).points
     c = type("C", (), {"points": pts, "spacing": mean_spacing(pts)})()
     pts, (face, cen, frm, coef) = _faces_of(c)
@@ -262,6 +257,7 @@ def test_smooth_rows_on_fandisk_agree_with_reference_in_any_batch():
     assert got.any() and not got.all() and (np.sort(fr, axis=1)[:, 1:] != np.sort(fr, axis=1)[:, :-1]).sum(1).max() >= 2
     half = np.arange(1, ids.size, 2)
     np.testing.assert_array_equal(smooth_rows(pts, face, cen, frm, coef, ids[half], rows[half], c.spacing), got[half])
+
 
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_face_line_features_same_labels_in_any_chunks(monkeypatch, backend):

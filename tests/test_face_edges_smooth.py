@@ -73,3 +73,32 @@ def test_tiled_veto_reads_each_tiles_faces():
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     assert not np.any(tiled.feature & ~tiled_off.feature)
     assert np.any(tiled_off.feature & ~tiled.feature)  # the tiles' rows veto (measured: 2 points)
+
+
+def test_core_face_lines_of_some_points_are_the_whole_clouds_at_them(noisy_cube):
+    # stages.core_face_lines, which face_lines and the filter and slab tiles read: the answers of the
+    # points asked (``core``, in its order: a tile's core by cloud id) are the whole cloud's at them,
+    # and every point asked counts the short pairs of the whole cloud.
+    from featdet.levers.denoise import gated_normal_filter
+    from featdet.levers.faces import face_projected
+    from featdet.neighbors import knn
+    from featdet.params import parse_params
+    from featdet.stages import core_face_lines, spacing_and_noise
+
+    _, noisy = noisy_cube
+    params = parse_params({})
+    noise = spacing_and_noise(noisy, params)[0].noise
+    rows = knn(noisy, params.k_normals + 1)
+    work, _, normals = gated_normal_filter(noisy, rows)
+    _, info = face_projected(noisy, work, normals, rows, noise, params.denoise * noise)
+    fits = (info["face"], rows, info["centroids"], info["frames"], info["coefs"])
+    distance, counts, smooth = core_face_lines(noisy, *fits, smooth=True)
+    assert np.isfinite(distance).any() and smooth.any() and counts.short > 0
+    core = np.random.default_rng(0).permutation(noisy.shape[0])[: noisy.shape[0] // 3]
+    part, _, part_smooth = core_face_lines(noisy, *fits, core=core, smooth=True)
+    np.testing.assert_array_equal(part, distance[core])
+    np.testing.assert_array_equal(part_smooth, smooth[core])
+    assert core_face_lines(noisy, *fits, core=core)[2] is None
+    every = core_face_lines(noisy, *fits, core=np.arange(noisy.shape[0]))[1]
+    assert (every.short, every.rows, every.points) == (counts.short, counts.rows, counts.points)
+    np.testing.assert_array_equal(every.scales, counts.scales)

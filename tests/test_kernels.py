@@ -563,28 +563,3 @@ def test_detect_is_the_same_on_both_backends(monkeypatch, params):
     assert (a.feature != b.feature).mean() <= 0.002  # ties (equal δ) may be ranked apart
     assert (a.boundary != b.boundary).mean() <= 0.001
     assert np.allclose(a.boundary_score, b.boundary_score, atol=1e-5)
-
-
-@needs_numba
-def test_warm_up_loads_every_kernel_a_detection_uses(monkeypatch):
-    import importlib
-    import pkgutil
-
-    import featdet.kernels
-    from featdet.kernels.warmup import warm_up
-
-    warm_up()
-    assert warm_up() == 0.0  # idempotent
-    monkeypatch.setattr(_backend, "BACKEND", "numba")
-    modules = [importlib.import_module(f"featdet.kernels.{m.name}") for m in pkgutil.iter_modules(featdet.kernels.__path__)]
-
-    def signatures():
-        return {(m.__name__, name): len(f.signatures) for m in modules for name, f in vars(m).items()
-                if hasattr(f, "signatures")}
-
-    before = signatures()
-    for params in (None, {"preset": "paper"}, {"preset": "paper", "normals": "input"}):
-        c = synthetic.cube(3000, seed=4)
-        featdet.detect(featdet.PointCloud.from_arrays(c.points, c.normals), params)
-    after = signatures()
-    assert after == before, "a detection compiled a kernel that warm_up() did not"

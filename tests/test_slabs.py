@@ -457,7 +457,7 @@ def test_face_edges_smooth_never_runs_on_the_slabs():
     params = parse_params({"face_edges_smooth": True})
     declined = stages.declined_slabs(noisy, knn(noisy, params.k_normals + 1), params,
                                      stages.spacing_and_noise(noisy, params)[0])
-    assert declined is not None and declined[1] is not None and declined[1].smooth is None
+    assert declined[0] is not None and declined[1] is not None and declined[1].smooth is None
     off = featdet.detect(noisy)
     on = featdet.detect(noisy, {"face_edges_smooth": True})
     assert off.diagnostics["denoising"] == on.diagnostics["denoising"] == "slabs"

@@ -162,10 +162,11 @@ def test_tiled_noisy_cloud_with_every_noise_lever():
     # Denoising moves points, the radius grows with the noise, the second scale is wide:
     # the halo must cover all of them. The normals here scatter past the normal filter's
     # gate (sin 15 degrees), over the whole cloud as over the tiles: both clip.
+    # (declined_lines off: the clip alone, exactly the untiled run's; with it, below.)
     pts = fandisk(60_000, seed=1, noise=0.003).points
-    params = {"tile_points": 15_000}
+    params = {"tile_points": 15_000, "declined_lines": False}
     tiled = featdet.detect(pts, params, map_tiles=map)
-    untiled = featdet.detect(pts)
+    untiled = featdet.detect(pts, {"declined_lines": False})
     assert tiled.params.noise_abs > 0 and tiled.params.wide_radius_abs > 0
     assert "filter" in tiled.timings and "filtered_stats" not in tiled.timings  # the gate declined
     assert "filtered_stats" not in untiled.timings
@@ -174,6 +175,13 @@ def test_tiled_noisy_cloud_with_every_noise_lever():
     assert featdet.detect(pts, {"ridge_band": 0.0, "denoise_mode": "clip"}).feature.sum() > untiled.feature.sum()
     _same(untiled, tiled)
     assert featdet.detect(pts, {"denoise_mode": "clip", **params}, map_tiles=map).labels.tolist() == tiled.labels.tolist()
+    # declined_lines (the default): the slab tiles' face-pair lines label after the ridge band, tiled as untiled
+    # but where a surface spans slab tiles (each tile fits its part).
+    lines_tiled = featdet.detect(pts, {"tile_points": 15_000}, map_tiles=map)
+    lines_untiled = featdet.detect(pts)
+    assert lines_tiled.feature.sum() > tiled.feature.sum() and lines_untiled.feature.sum() > untiled.feature.sum()
+    assert np.mean(lines_tiled.labels == lines_untiled.labels) > 0.98
+    _same(lines_untiled, lines_tiled, labels=False)
 
 
 @pytest.fixture(scope="module")

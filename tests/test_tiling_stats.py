@@ -60,11 +60,23 @@ def test_the_wide_sample_is_the_untiled_runs(noisy):
 
 
 def test_tiled_diagnostics_are_the_untiled_ones(noisy):
-    untiled = featdet.detect(noisy)
-    tiled = featdet.detect(noisy, {"tile_points": 15_000}, map_tiles=map)
+    # The clip alone is tile-exact; declined_lines' slab surfaces are fitted per tile part (the
+    # documented difference), so with them the labels and the lines' noise agree closely, not exactly.
+    untiled = featdet.detect(noisy, {"declined_lines": False})
+    tiled = featdet.detect(noisy, {"tile_points": 15_000, "declined_lines": False}, map_tiles=map)
+    assert untiled.diagnostics["denoising"] == "clip"
     assert np.array_equal(untiled.labels, tiled.labels)
     assert tiled.diagnostics == untiled.diagnostics
     assert tiled.diagnostics["noise_abs"] > 0 and tiled.diagnostics["labelled_share"] > 0
+    lined = featdet.detect(noisy)
+    lined_tiled = featdet.detect(noisy, {"tile_points": 15_000}, map_tiles=map)
+    assert (lined.labels == lined_tiled.labels).mean() > 0.98
+    per_tile = {"labelled_share", "tangential_noise_spacings"}
+    assert {k: v for k, v in lined_tiled.diagnostics.items() if k not in per_tile} == \
+        {k: v for k, v in lined.diagnostics.items() if k not in per_tile}
+    assert lined_tiled.diagnostics["labelled_share"] == pytest.approx(lined.diagnostics["labelled_share"], abs=0.005)
+    assert lined_tiled.diagnostics["tangential_noise_spacings"] == pytest.approx(
+        lined.diagnostics["tangential_noise_spacings"], rel=0.05)
 
 
 def _stopper(after: str, count: int):

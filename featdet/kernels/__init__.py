@@ -20,6 +20,8 @@ module             kernels                                        imported by
 ``boundary``       boundary scores and voting tensors             featdet.boundary
 ``creases``        two-plane fits, quadric residuals              featdet.levers.creases
 ``faces``          region growing of near-coplanar points         featdet.levers.faces
+``facelines``      two faces' lines: the edge test, the smooth    featdet.levers.facelines,
+                   test (``crease_faces``)                        .face_creases
 ``warmup``         :func:`~featdet.kernels.warmup.warm_up`        service workers, tests
 =================  =============================================  ====================
 
@@ -70,6 +72,7 @@ without Numba's refresh of its whole target context, which a cached kernel does 
 :func:`~featdet.kernels.warmup.warm_up` loads (or compiles)
 every kernel with the argument types the wrappers pass, so a service worker pays it
 once at start and never in a job. Every wrapper casts its arguments to those types
-(float64 coordinates, int64 offsets and kNN ids, int32 CSR ids), so no call triggers
-a new compilation.
+(float64 coordinates, int64 offsets, int32 CSR ids; kNN rows int32, or int64 as given where
+the kernel reads either), so no call triggers a new compilation (tests/test_warmup.py
+checks a detection of each path in a fresh process).
 """

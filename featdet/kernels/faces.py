@@ -409,6 +409,12 @@ def fit_faces(points, ids, starts, counts, height, noise, min_size, sign, tie,
         rms[r] = rr
 
 
+@njit(inline="always", **_JIT)
+def _along(frames, f, j, dx, dy, dz):
+    """The offset (dx, dy, dz)'s coordinate along row ``j`` (u, v, n) of face ``f``'s frame."""
+    return frames[f, j, 0] * dx + frames[f, j, 1] * dy + frames[f, j, 2] * dz
+
+
 @njit(**_JIT)  # one core: the loose points are a few % of the cloud (a parallel launch costs more under load)
 def nearest_row_faces(points, ids, rows, width, face, centroids, frames, coefs, limit, tie, out, unsure):
     """featdet.levers.faces.nearest_row_face of each point ids[r] among the faces of its row's first
@@ -428,9 +434,9 @@ def nearest_row_faces(points, ids, rows, width, face, centroids, frames, coefs, 
             dx = x - centroids[f, 0]
             dy = y - centroids[f, 1]
             dz = z - centroids[f, 2]
-            u = frames[f, 0, 0] * dx + frames[f, 0, 1] * dy + frames[f, 0, 2] * dz
-            v = frames[f, 1, 0] * dx + frames[f, 1, 1] * dy + frames[f, 1, 2] * dz
-            w = frames[f, 2, 0] * dx + frames[f, 2, 1] * dy + frames[f, 2, 2] * dz
+            u = _along(frames, f, 0, dx, dy, dz)
+            v = _along(frames, f, 1, dx, dy, dz)
+            w = _along(frames, f, 2, dx, dy, dz)
             q = (coefs[f, 0] * (u * u) + coefs[f, 1] * (u * v) + coefs[f, 2] * (v * v) + coefs[f, 3] * u
                  + coefs[f, 4] * v + coefs[f, 5])
             gap = abs(w - q)

@@ -3,8 +3,11 @@
 The calls and their argument types come from the table :data:`WARM_UP` (float64
 coordinates, int64 offsets, int32 kNN and CSR ids, bool masks: what the NumPy
 modules' wrappers cast to), not from the public functions, so this module imports only
-the kernel modules. tests/test_kernels.py checks that a detection after
-:func:`warm_up` compiles nothing new.
+the kernel modules. A kernel whose wrapper passes kNN rows as given (int32 or int64:
+``grow_regions``, ``line_rows``) has an entry for each type a detection passes it.
+tests/test_warmup.py checks, in a fresh process, that after :func:`warm_up` a detection
+of each path (the clean one; the normal filter; the declined clouds' clip and slabs; far
+outliers; each tiled) compiles or loads no new signature.
 """
 
 from __future__ import annotations
@@ -42,13 +45,40 @@ def _corner_args(a):
             np.zeros(m, dtype=bool), np.ones(m, dtype=np.int8), np.zeros((m, 6)))
 
 
-def _line_args(a):
-    """Arguments of facelines.line_rows on the examples (two flat faces: x below / above 0.5)."""
-    m = a["rows"].size
+def _two_faces(a):
+    """Two flat faces of the examples (x below / above 0.5): face, centroids, frames, coefs."""
     frames = np.ascontiguousarray(np.eye(3)[None].repeat(2, 0))
-    return (a["pts"], (a["pts"][:, 0] > 0.5).astype(np.int64), np.zeros((2, 3)), frames, np.zeros((2, 6)), a["rows"],
-            a["nb"][a["rows"]].astype(np.int64), 0.1, 30.0, 2, 0.05, 1.0, np.zeros(m, dtype=bool), np.zeros(m),
-            np.zeros(m, dtype=bool))
+    return (a["pts"][:, 0] > 0.5).astype(np.int64), np.zeros((2, 3)), frames, np.zeros((2, 6))
+
+
+def _line_args(a, row_dtype=np.int64):
+    """Arguments of facelines.line_rows on the examples (:func:`_two_faces`), the kNN rows as
+    ``row_dtype`` (the wrapper passes them as given: int32 kNN rows, int64 joined ones)."""
+    m = a["rows"].size
+    return (a["pts"], *_two_faces(a), a["rows"], a["nb"][a["rows"]].astype(row_dtype), 0.1, 30.0, 2, 0.05, 1.0,
+            np.zeros(m, dtype=bool), np.zeros(m), np.zeros(m, dtype=bool))
+
+
+def _smooth_args(a):
+    """Arguments of facelines.smooth_rows on the examples (:func:`_two_faces`; int32 kNN rows, as
+    crease_faces_smooth passes them)."""
+    m = a["rows"].size
+    return (a["pts"], *_two_faces(a), a["rows"], a["nb"][a["rows"]].astype(np.int32), 0.1, 30.0, 2, 1.0,
+            np.zeros(m, dtype=bool), np.zeros(m, dtype=bool))
+
+
+def _nearest_face_args(a):
+    """Arguments of faces.nearest_row_faces on the examples (crease_faces' loose points joining the
+    faces of their int32 kNN rows; :func:`_two_faces`)."""
+    m = a["rows"].size
+    return (a["pts"], a["rows"], a["nb"], a["nb"].shape[1], *_two_faces(a), 0.1, 1e-12,
+            np.empty(m, dtype=np.int64), np.empty(m, dtype=bool))
+
+
+def _cells_args(a):
+    """Arguments of neighbors._cells_in_range on the examples (a tiled run's box of cells)."""
+    _, _, dims, params, _, _ = grid.grid_frame(grid._bounds(a["pts"]), 0.15)
+    return (a["pts"], params, dims, np.full(3, 2.0), np.full(3, 4.0), np.empty(a["n"], dtype=bool))
 
 
 def _fit_args(a):
@@ -107,10 +137,22 @@ WARM_UP = (
                                       np.zeros(a["rows"].size, dtype=bool))),
     (faces.grow_regions, lambda a: (a["pts"], a["nrm"], a["nb"], a["nb"].shape[1], np.arange(a["n"], dtype=np.int64),
                                     0.05, 0.96)),
+    # int64 rows: the declined clouds' slab fit (featdet/levers/slabs.py) grows regions over its joined rows.
+    (faces.grow_regions, lambda a: (a["pts"], a["nrm"], a["nb"].astype(np.int64), a["nb"].shape[1],
+                                    np.arange(a["n"], dtype=np.int64), 0.05, 0.96)),
+    (faces.nearest_row_faces, lambda a: _nearest_face_args(a)),
     (faces.row_agreement, lambda a: (a["nrm"], a["nb"], a["nb"].shape[1], np.empty(a["n"]))),
     (faces.key_position_order, lambda a: ((a["pts"][:, 2] * 4).astype(np.int64), a["pts"])),
     (faces.fit_faces, lambda a: _fit_args(a)),
     (facelines.line_rows, lambda a: _line_args(a)),
+    (facelines.smooth_rows, lambda a: _smooth_args(a)),
+    (facelines.line_rows, lambda a: _line_args(a, np.int32)),  # crease_faces' face lines over the kNN rows
+    # The kNN of far outliers (beyond the grid's rings: noisy scans), by a scan of the cloud.
+    (neighbors.far_rows_scan, lambda a: (a["pts"], a["rows"][:3], 4, np.empty((3, 4), dtype=np.int64),
+                                         np.empty((3, 4)))),
+    # Tiled runs: the kNN rows and radius balls of the cloud grid's cells one kd cell at a time.
+    (neighbors._cells_in_range, lambda a: _cells_args(a)),
+    (neighbors._longest_run, lambda a: (np.sort((a["pts"][:, 0] * 8).astype(np.int64)),)),
     (boundary.boundary, lambda a: (a["pts"], 0.3)),
     (boundary.boundary, lambda a: (a["pts"], 0.3, True)),
     (boundary.boundary_scores3, lambda a: (np.ascontiguousarray(np.eye(3)[None].repeat(2, 0)),)),
@@ -119,7 +161,23 @@ WARM_UP = (
 _WARM: dict[str, float] = {}
 
 
-def warm_up(omp_wait_policy: str | None = "PASSIVE") -> float:
+#: A process whose own share of the table took longer than this (seconds) compiled it: the
+#: cache was cold, so the other processes' shares are worth waiting for.
+COLD_SHARE_SECONDS = 5.0
+
+# A helper process of warm_up(processes=N): compiles share INDEX of N into the on-disk cache.
+_SHARE = ("import sys; from featdet.kernels.warmup import warm_share; "
+          "warm_share(int(sys.argv[1]), int(sys.argv[2]))")
+
+
+def warm_share(index: int, count: int) -> None:
+    """Load or compile the entries ``index::count`` of :data:`WARM_UP` (a helper of :func:`warm_up`)."""
+    examples = _examples()
+    for kernel, args in WARM_UP[index::count]:
+        kernel(*args(examples))
+
+
+def warm_up(omp_wait_policy: str | None = "PASSIVE", processes: int = 1) -> float:
     """Load (or compile, the first time on a machine) every kernel; seconds taken.
 
     Call it once per process before timing-sensitive work, e.g. in each service
@@ -133,14 +191,34 @@ def warm_up(omp_wait_policy: str | None = "PASSIVE") -> float:
     went from 6.3 to 9.7 jobs/s on 2 cores. A lone process (the CLI, which does not
     call this) is ~0.1 s faster at 200K points with spinning threads; pass None to
     leave the policy alone.
+
+    ``processes`` > 1 compiles a cold cache on that many cores: Numba compiles one
+    function at a time, so ``processes - 1`` helper interpreters each take a share of the
+    table (:func:`warm_share`) while this one takes its own; the cache being cold (its
+    share took over :data:`COLD_SHARE_SECONDS`), it waits for them and loads their shares
+    from the cache, else it stops them and loads the rest itself (a warm cache: ~1 s).
     """
     if "seconds" in _WARM:
         return 0.0
     if omp_wait_policy:
         os.environ.setdefault("OMP_WAIT_POLICY", omp_wait_policy)
     t0 = time.perf_counter()
+    helpers = []
+    if processes > 1:
+        import subprocess
+        import sys
+
+        helpers = [subprocess.Popen([sys.executable, "-c", _SHARE, str(i), str(processes)],
+                                    stdout=subprocess.DEVNULL) for i in range(1, processes)]
     examples = _examples()
-    for kernel, args in WARM_UP:
+    for kernel, args in WARM_UP[::max(processes, 1)]:
+        kernel(*args(examples))
+    cold = time.perf_counter() - t0 > COLD_SHARE_SECONDS
+    for helper in helpers:
+        if not cold:
+            helper.kill()  # a kill leaves no partial cache file: Numba writes each by a rename
+        helper.wait()  # a helper that failed leaves its share to the loop below, which compiles it
+    for kernel, args in WARM_UP:  # the helpers' shares: loaded from the cache (compiled if not there)
         kernel(*args(examples))
     # Everything loaded so far lives as long as the process: keep the cyclic GC from
     # walking it in every later full collection (a service worker's jobs run faster).

@@ -13,7 +13,9 @@
 - :mod:`.tangential`: the noise in the faces' planes, read from the sampling's short pairs
   (``face_edges='tangential'``);
 - :mod:`.slabs`: on noisy clouds the filter declines, thin walls' two faces as whole-region slabs,
-  planes over the points of no surface, the sheets' outline points kept (``declined_walls``);
+  planes over the points of no surface, the sheets' outline points kept (``declined_walls``); where
+  they decline, :mod:`featdet.stages` (``declined_slabs``, ``ridge_and_face_lines``) and
+  :mod:`featdet.tiling.run` label their surfaces' face-pair lines on the clipped cloud (``declined_lines``);
 - :mod:`.face_creases`: on noise-free clouds, a crease's band from the line of two whole faces
   (``crease_faces``, ``crease_faces_narrow``, ``crease_faces_smooth``);
 - :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).

@@ -47,7 +47,8 @@ from .. import _backend
 from ..neighbors import knn
 from ..normals import covariance_normals
 from .creases import CREASE_FLATNESS, CREASE_MIN_ANGLE, CREASE_V_RESIDUAL
-from .facelines import FACE_PRESENCE, _pair_lines, coordinate_scale, face_line_distance, row_faces, surface_feet
+from .facelines import (FACE_PRESENCE, LINE_REFITS, _pair_lines, coordinate_scale, face_line_distance, row_faces,
+                        surface_feet)
 from .faces import (FACE_SIGN, FIT_TIE_REL, _int_rows, _kernels as _face_kernels, face_planes, flatness_order,
                     grow_regions, nearest_row_face)
 
@@ -73,7 +74,7 @@ FACE_CHUNK = 50_000
 
 
 def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, spacing: float,
-                     width: int | None = None):
+                     width: int | None = None, *, extent: float | None = None):
     """The faces of a noise-free cloud: regions grown by height, quadric height fields, joins.
 
     Parameters
@@ -86,6 +87,8 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
         The spacing unit h.
     width : int, optional
         The columns of ``rows`` read (default all; the detector: the 17 nearest of 32-NN rows).
+    extent : float, optional
+        The largest |coordinate| of ``points`` (the joins' round-off margin; default: computed).
 
     Returns
     -------
@@ -104,12 +107,13 @@ def noise_free_faces(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, 
     label = grow_regions(points, normals, rows, order, height, 0.0, width)
     del order
     face, cen, frm, coef, _ = face_planes(points, label, height, tol, FACE_MIN_POINTS, FACE_SIGN)
-    _join_loose(points, rows, face, cen, frm, coef, tol, width)
+    _join_loose(points, rows, face, cen, frm, coef, tol, width, extent)
     return face, cen, frm, coef
 
 
 def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.ndarray, centroids: np.ndarray,
-                 frames: np.ndarray, coefs: np.ndarray, width: int | None = None, certify=None):
+                 frames: np.ndarray, coefs: np.ndarray, width: int | None = None, certify=None, *,
+                 extent: float | None = None):
     """``crease_faces_narrow``: the faces among the points no face took (:func:`noise_free_faces`).
 
     A face narrower than a normal's patch (a chamfer, a small step: one to three spacings wide) has
@@ -135,6 +139,8 @@ def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.
         Called with the loose points (indices into ``points``) and their rows among the loose points
         (indices into ``points`` too) before the growth (a tile checks that they are the whole
         cloud's: :func:`featdet.tiling.tile.run_tile`; it raises to stop).
+    extent : float, optional
+        As :func:`noise_free_faces`.
 
     Returns
     -------
@@ -158,18 +164,19 @@ def narrow_faces(points: np.ndarray, rows: np.ndarray, spacing: float, face: np.
     face[loose[new >= 0]] = new[new >= 0] + centroids.shape[0]
     centroids, frames, coefs = (np.concatenate([centroids, cen]), np.concatenate([frames, frm]),
                                 np.concatenate([coefs, coef]))
-    _join_loose(points, rows, face, centroids, frames, coefs, tol, width)
+    _join_loose(points, rows, face, centroids, frames, coefs, tol, width, extent)
     return face, centroids, frames, coefs
 
 
-def _join_loose(points, rows, face, centroids, frames, coefs, tol, width=None):
+def _join_loose(points, rows, face, centroids, frames, coefs, tol, width=None, extent=None):
     """Each point of no face (``face`` (N,), in place) joins the face of its row (its first ``width``
     columns) whose surface lies nearest, within ``tol``; twice (the strips along edges, a point or two
-    deep), each pass reading the faces as they were before it."""
+    deep), each pass reading the faces as they were before it. ``extent``: the largest |coordinate|
+    of ``points`` (default: computed)."""
     width = rows.shape[1] if width is None else width
     compiled = _backend.use_numba()
     if compiled:  # the kernel's round-off margin: relative to the cloud's coordinate scale
-        tie = FIT_TIE_REL * max(float(np.abs(points).max(initial=0.0)), tol)
+        tie = FIT_TIE_REL * max(point_extent(points) if extent is None else extent, tol)
     for _ in range(2):
         loose = np.flatnonzero(face < 0)
         if loose.size == 0 or centroids.shape[0] == 0:
@@ -193,8 +200,14 @@ def _join_loose(points, rows, face, centroids, frames, coefs, tol, width=None):
         face[loose[pick >= 0]] = pick[pick >= 0]
 
 
+def point_extent(points: np.ndarray) -> float:
+    """The largest |coordinate| of ``points`` (N, 3), 0 for none."""
+    return float(np.abs(points).max(initial=0.0))
+
+
 def smooth_rows(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
-                coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float) -> np.ndarray:
+                coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float,
+                scale: float | None = None) -> np.ndarray:
     """Whether each query point's row lies on faces that meet nowhere sharply near it.
 
     Parameters
@@ -217,7 +230,43 @@ def smooth_rows(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, fra
         normals turn by < 30°: the surfaces' (unoriented) normals within 30° there and the two faces'
         row points on opposite sides of the line (one side: a wedge sharper than 150°). Parallel faces
         (no line: a wall's two sides, or one plane's pieces) are not smooth.
+
+    Other parameters
+    ----------------
+    scale : float, optional
+        :func:`featdet.levers.facelines.coordinate_scale` of these arguments, or a larger length (numba
+        backend: its round-off margins; computed when omitted).
+
+    The numba backend runs :func:`featdet.kernels.facelines.smooth_rows` (a row at a time), and
+    :func:`smooth_rows_numpy` (the numpy backend) on the rows whose answer round-off could tip: the
+    same answers on both.
     """
+    if _backend.use_numba() and centroids.shape[0] >= 2 and len(ids) > 0:
+        from ..kernels import facelines as kernels
+
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        ids = np.ascontiguousarray(ids, dtype=np.int64)
+        if scale is None:
+            scale = coordinate_scale(points, centroids, spacing)
+        out = np.empty(ids.size, dtype=bool)
+        unsure = np.empty(ids.size, dtype=bool)
+        kernels.smooth_rows(points, np.ascontiguousarray(face, dtype=np.int64),
+                            np.ascontiguousarray(centroids, dtype=np.float64),
+                            np.ascontiguousarray(frames, dtype=np.float64),
+                            np.ascontiguousarray(coefs, dtype=np.float64),
+                            ids, _int_rows(rows), float(FACE_PRESENCE * spacing), float(CREASE_MIN_ANGLE),
+                            int(LINE_REFITS), float(scale), out, unsure)
+        redo = np.flatnonzero(unsure)
+        if redo.size:
+            out[redo] = smooth_rows_numpy(points, face, centroids, frames, coefs, ids[redo], rows[redo], spacing)
+        return out
+    return smooth_rows_numpy(points, face, centroids, frames, coefs, ids, rows, spacing)
+
+
+def smooth_rows_numpy(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
+                      coefs: np.ndarray, ids: np.ndarray, rows: np.ndarray, spacing: float) -> np.ndarray:
+    """:func:`smooth_rows` vectorised over the rows, pair of faces by pair (the numpy backend, and the
+    numba backend's answer on its unsure rows); arguments and returns as there."""
     fr = face[rows]
     lo = fr.min(axis=1)
     out = (lo >= 0) & (lo != fr.max(axis=1))
@@ -315,13 +364,15 @@ def face_line_codes(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, b
     code = np.zeros(query.size, dtype=np.uint8)
     if n <= FACE_K or band <= 0 or query.size == 0:
         return code
-    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K)
+    extent = point_extent(points) if _backend.use_numba() else None  # once: both growths' compiled joins read it
+    face, cen, frm, coef = noise_free_faces(points, normals, rows, spacing, FACE_ROW_K, extent=extent)
     # The smooth test reads the faces grown from the cloud's normals only: a narrow face's extent and
     # fit are less sure, enough to add its lines, not to clear a patch (with them clean ABC's 7043
     # 0.924 -> 0.914, docs/method.md, twelfth pass).
     first = (face, cen, frm, coef)
     if narrow:
-        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef, FACE_ROW_K, certify)
+        face, cen, frm, coef = narrow_faces(points, rows, spacing, face, cen, frm, coef, FACE_ROW_K, certify,
+                                            extent=extent)
     # A point whose 17 nearest are not all on faces cannot have its 32 nearest on faces (in chunks:
     # face[rows] is 8 bytes a neighbour).
     on = face >= 0
@@ -341,19 +392,20 @@ def face_line_codes(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, b
             rest = np.flatnonzero(~edge)
             asked.append((pos[rest], rows32[rest]))
             if sum(a[0].size for a in asked) >= FACE_CHUNK:
-                _mark_smooth(code, points, first, query, asked, spacing)
-    _mark_smooth(code, points, first, query, asked, spacing)
+                _mark_smooth(code, points, first, query, asked, spacing, scale)
+    _mark_smooth(code, points, first, query, asked, spacing, scale)
     return code
 
 
-def _mark_smooth(code, points, first, query, asked, spacing):
+def _mark_smooth(code, points, first, query, asked, spacing, scale):
     """``CODE_SMOOTH`` set in ``code`` (in place) for the rows of ``asked`` [(positions in ``query``
     (M,), rows (M, K))] that are smooth (:func:`smooth_rows` on the faces ``first``), in one call for
     several chunks' rows (its NumPy steps cost by the call more than by the row: ~750 rows at 1M
-    points; each row's answer is its own); ``asked`` emptied."""
+    points; each row's answer is its own); ``asked`` emptied. ``scale``: the kernel's round-off length
+    (:func:`smooth_rows`)."""
     if sum(a[0].size for a in asked):
         pos = np.concatenate([a[0] for a in asked])
-        yes = smooth_rows(points, *first, query[pos], np.concatenate([a[1] for a in asked]), spacing)
+        yes = smooth_rows(points, *first, query[pos], np.concatenate([a[1] for a in asked]), spacing, scale)
         code[pos[yes]] |= CODE_SMOOTH
     asked.clear()
 

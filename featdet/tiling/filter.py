@@ -46,11 +46,10 @@ from ..cloud import PointCloud
 from ..levers.denoise import (NORMAL_ITERS, POSITION_ITERS, SEPARABLE_SCATTER, filter_iterations,
                               kth_distances, local_planes, neighbour_differences, scatter_every)
 from ..levers.faces import face_projected, noise_of_heights
-from ..levers.tangential import TangentialCounts, tangential_counts
-from ..levers.facelines import face_pair_distances, smooth_face_rows
+from ..levers.tangential import TangentialCounts
 from ..neighbors import knn, spatial_order
 from ..params import DetectParams
-from ..stages import FaceLines, Progress, _knn_width, assembled_face_lines, spatially_ordered
+from ..stages import FaceLines, Progress, _knn_width, assembled_face_lines, core_face_lines, spatially_ordered
 from .geometry import _core_distance, certified_tiles, knn_halo_needed
 from .maps import release_memory
 
@@ -143,16 +142,16 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
     lines = {}
     if task.faces is not None:  # the tile's faces: grown over its core and halo, fitted to what it holds
         moved, info = face_projected(points, moved, nrm, rows, *task.faces, count=core if task.face_lines else None)
-        if task.face_lines:  # as stages.face_lines, for the core points (their rows' rows are certified)
-            face, fits = info["face"], (info["centroids"], info["frames"], info["coefs"])
+        if task.face_lines:  # stages.core_face_lines of the core points (their rows' rows are certified)
             inverse = np.empty_like(perm)
             inverse[perm] = np.arange(perm.size)
             mine = inverse[np.flatnonzero(task.core)]  # the core points, in tile order
-            distance = face_pair_distances(points[mine], face, rows[mine], *fits)
-            lines = {"face_distance": distance, "face_heights": info["heights"],
-                     "tangential": tangential_counts(points, face, *fits, rows, count=core),
-                     "face_smooth": smooth_face_rows(distance, face, rows[mine]) if params.face_edges_smooth
-                     else None}
+            # face_edges_fit='input': the lines of the tile's faces refitted to the input positions it holds.
+            distance, counts, smooth = core_face_lines(points, info["face"], rows, info["centroids"], info["frames"],
+                                                       info["coefs"], core=mine, smooth=params.face_edges_smooth,
+                                                       refit=params.face_edges_fit == "input")
+            lines = {"face_distance": distance, "face_heights": info["heights"], "tangential": counts,
+                     "face_smooth": smooth}
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return FilterResult(task.index, points=back[task.core], hops_reach=far, **lines)

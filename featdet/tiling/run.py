@@ -68,7 +68,7 @@ from ..result import Detection
 from .geometry import TiledTree, certified_tiles, kd_cells
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
 from ..stages import (CloudStats, Progress, auto_cut, checked_cloud, creases, denoised, diagnostics_of,
-                      face_edge_labels, thinned_band, weights)
+                      ridge_and_face_lines, weights)
 from .tile import TileTask, faces_in_tiles, first_halo, reach_lengths, run_tile
 log = logging.getLogger(__name__)
 
@@ -221,9 +221,8 @@ def detect_tiled(
     # crease_faces: the tiles' codes, the cut's rule applied here (no face grown in this process).
     feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree, face_code)
     del delta0, face_code
-    feature, resolved = face_edge_labels(feature, lines, resolved)
+    feature, resolved = ridge_and_face_lines(points, used, feature, saliency, lines, resolved, stats, tree)
     del lines
-    feature = thinned_band(points, used, feature, saliency, resolved, stats, tree)
     del tree
     saliency = saliency.astype(np.float32)
     release_memory()
@@ -252,7 +251,8 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     untiled run's: (points, cells, stats, moved, lines), the input's when the gate declines (the
     tiles then clip) unless ``declined_walls='slabs'`` moves the points onto their surfaces
     (:mod:`featdet.tiling.slabs`; its moved cloud is then the filtered one). ``moved``: the
-    largest displacement of a point by the filter; ``lines``: ``face_edges``' :class:`~featdet.stages.FaceLines` from the filter's tiles (None without)."""
+    largest displacement of a point by the filter; ``lines``: ``face_edges``'
+    :class:`~featdet.stages.FaceLines` from the filter's tiles (None without)."""
     from ..stages import face_limits, filter_reach
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
@@ -280,6 +280,9 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
         del slab_cells
         slabs = work is not None
         lines = slab_info.get("lines")  # face_edges: the slab surfaces' lines (the filter's are None: declined)
+        if params.declined_lines and lines is not None:  # the clip, with the slab surfaces' lines (as untiled)
+            declined = (points, cells, dataclasses.replace(declined[2], tangential_noise=lines.tangential), 0.0,
+                        lines)
     if work is None:
         return declined
     t = time.perf_counter()

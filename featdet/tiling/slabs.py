@@ -50,13 +50,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cloud import PointCloud
-from ..levers.facelines import face_pair_distances
 from ..levers.slabs import (SLAB_NEIGHBOURS, SLAB_WALL_SHARE, kept_surfaces, outline_points, slab_moved,
                             slab_regions, slab_surfaces, strip_surfaces, surface_noise, wide_planes)
-from ..levers.tangential import TangentialCounts, tangential_counts
+from ..levers.tangential import TangentialCounts
 from ..neighbors import knn
 from ..params import DetectParams
-from ..stages import Progress, assembled_face_lines, spatially_ordered
+from ..stages import Progress, assembled_face_lines, core_face_lines, spatially_ordered
 from .filter import closure
 from .geometry import TILE_HALO_FACTOR, certified_tiles, knn_halo_needed
 from .maps import release_memory
@@ -147,12 +146,12 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
     moved, _, sided, target = slab_moved(points, rows, face, cen, frm, coef, partner, task.sigma_f, keep)
     walls = int(np.count_nonzero(core[sided]))
     lines = {}
-    if params.face_edges != "off":  # as stages.face_lines, for the core points (their rows are certified)
+    if params.face_edges != "off":  # stages.core_face_lines of the core points (their rows are certified)
         inverse = np.empty_like(perm)
         inverse[perm] = np.arange(perm.size)
         mine = inverse[np.flatnonzero(task.core)]  # the core points, in tile order
-        lines = {"face_distance": face_pair_distances(points[mine], target, rows[mine], cen, frm, coef),
-                 "tangential": tangential_counts(points, target, cen, frm, coef, rows, count=core)}
+        distance, counts, _ = core_face_lines(points, target, rows, cen, frm, coef, core=mine)
+        lines = {"face_distance": distance, "tangential": counts}
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return SlabResult(task.index, points=back[task.core], walls=walls, **lines)
@@ -174,7 +173,8 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
     The moved cloud's σ̂ test is the caller's (its filtered statistics). Also a dict of figures
     (σ_f, wall share, reruns) for the log, and (``face_edges``) ``lines``: the slab surfaces'
     :class:`~featdet.stages.FaceLines` from the tiles' cores (σ_n = σ_f), as
-    :func:`featdet.stages.declined_slabs` returns them."""
+    :func:`featdet.stages.declined_slabs` returns them (also when the gate declines: the caller's
+    ``declined_lines`` reads them on the clipped cloud)."""
     n = points.shape[0]
     height = params.denoise * noise
     info = {"noise": 0.0, "wall_share": 0.0, "reruns": 0}
@@ -220,8 +220,8 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
 
     run(sigma_f, moved)
     info["wall_share"] = walls[0] / n
+    if lines:  # declined too (the caller clips): with declined_lines the lines still label
+        info["lines"] = assembled_face_lines(distance, sigma_f, counts)
     if info["wall_share"] < SLAB_WALL_SHARE:
         return None, info
-    if lines:
-        info["lines"] = assembled_face_lines(distance, sigma_f, counts)
     return work, info

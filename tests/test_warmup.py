@@ -1,0 +1,105 @@
+"""A fresh worker's warm-up (:func:`featdet.kernels.warmup.warm_up`) loads every kernel a detection uses.
+
+A kernel missing from the table is compiled, or loaded from the cache, inside a job instead:
+seconds and tens of MB once a process, which also disturbs the service's memory admission.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+import featdet
+from featdet import _backend, synthetic
+
+needs_numba = pytest.mark.skipif(not _backend.HAVE_NUMBA, reason="numba is not installed")
+
+
+@needs_numba
+def test_warm_up_loads_every_kernel_a_detection_uses(monkeypatch):
+    import importlib
+    import pkgutil
+
+    import featdet.kernels
+    from featdet.kernels.warmup import warm_up
+
+    warm_up()
+    assert warm_up() == 0.0  # idempotent
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    modules = [importlib.import_module(f"featdet.kernels.{m.name}") for m in pkgutil.iter_modules(featdet.kernels.__path__)]
+
+    def signatures():
+        return {(m.__name__, name): len(f.signatures) for m in modules for name, f in vars(m).items()
+                if hasattr(f, "signatures")}
+
+    before = signatures()
+    for params in (None, {"preset": "paper"}, {"preset": "paper", "normals": "input"}):
+        c = synthetic.cube(3000, seed=4)
+        featdet.detect(featdet.PointCloud.from_arrays(c.points, c.normals), params)
+    after = signatures()
+    assert after == before, "a detection compiled a kernel that warm_up() did not"
+
+
+# A fresh worker (a new interpreter: no kernel any earlier test loaded): warm_up(), then one detection
+# of each path, each checked for the kernel signatures it added (compiled, or loaded from the cache)
+# beyond warm_up()'s. The clouds are small ones that reach each path (the denoising each takes is
+# printed with its misses, and the test checks it).
+WARM_PATHS_PROBE = """
+import importlib, json, math, pkgutil
+import numpy as np
+import featdet, featdet.kernels
+from featdet import synthetic
+from featdet.kernels.warmup import warm_up
+
+warm_up(processes=2)  # the parallel form conftest uses: a warm cache stops its helper, loads all here
+modules = [importlib.import_module(f"featdet.kernels.{m.name}") for m in pkgutil.iter_modules(featdet.kernels.__path__)]
+
+def signatures():
+    return {(m.__name__, name, str(s)) for m in modules for name, f in vars(m).items()
+            if hasattr(f, "signatures") and getattr(f, "__module__", None) == m.__name__ for s in f.signatures}
+
+def wall(n):  # two sheets 2 spacings apart, noise 0.5 spacings (tests/test_slabs.py's): declined, slabs
+    rng = np.random.default_rng(7)
+    h = 1.0 / math.sqrt(n)
+    clean = np.c_[rng.random((2 * n, 2)), np.repeat([0.0, 2.0 * h], n)]
+    return clean + rng.normal(0.0, 0.5 * h, clean.shape)
+
+def noisy_cube(n):  # noise of one spacing (service.memory_measure's): declined, no wall, clipped
+    p = synthetic.cube(n, seed=1).points
+    return p + np.random.default_rng(0).normal(0.0, math.sqrt(6.0 / n), p.shape)
+
+paths = {
+    "clip": (noisy_cube(1500), {}),
+    "clip, a far outlier": (np.vstack([noisy_cube(1500), [[0.5, 0.5, 4.0]]]), {}),
+    "slabs": (wall(1500), {}),
+    "normal_filter": (synthetic.two_planes(4000, seed=3, noise=0.003).points, {}),
+    "clean": (synthetic.cube(1500, seed=4).points, {}),
+    "clean, narrow faces": (synthetic.cylinder(3000, seed=1).points, {}),
+    "tiled clip": (noisy_cube(2000), {"tile_points": 1000}),
+    "tiled slabs": (wall(1000), {"tile_points": 1000}),
+    "tiled normal_filter": (synthetic.two_planes(4000, seed=3, noise=0.003).points, {"tile_points": 2000}),
+    "tiled clean": (synthetic.cube(2000, seed=4).points, {"tile_points": 1000}),
+}
+out = {}
+for name, (points, params) in paths.items():
+    before = signatures()
+    d = featdet.detect(points, params, map_tiles=map)
+    out[name] = {"denoising": d.diagnostics["denoising"], "wide": d.params.wide_radius_abs,
+                 "misses": sorted(f"{m}.{k}{s}" for m, k, s in signatures() - before)}
+print(json.dumps(out))
+"""
+
+
+@needs_numba
+def test_warm_up_loads_every_kernel_of_every_path_in_a_fresh_process():
+    import json
+
+    from test_kernel_cache import _fresh
+
+    got = json.loads(" ".join(_fresh(WARM_PATHS_PROBE)))
+    paths = {"clip": "clip", "clip, a far outlier": "clip", "slabs": "slabs", "normal_filter": "normal_filter",
+             "clean": None, "clean, narrow faces": None, "tiled clip": "clip", "tiled slabs": "slabs",
+             "tiled normal_filter": "normal_filter", "tiled clean": None}
+    assert {name: r["denoising"] for name, r in got.items()} == paths  # each cloud takes its path
+    assert got["clip"]["wide"] > 0 and got["normal_filter"]["wide"] > 0  # scale_noise, scale_filtered
+    missed = {name: r["misses"] for name, r in got.items() if r["misses"]}
+    assert not missed, f"detections compiled (or loaded) kernels that warm_up() did not: {missed}"
