@@ -32,7 +32,7 @@ from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudS
                      boundary_points, checked_cloud, cloud_stats, creases, denoised, diagnostics_of, face_codes,
                      feature_schedule,
                      filtered_stats,
-                     first_saliency,
+                     first_saliency, local_frame,
                      neighbourhoods, normals_of, ridge_and_face_lines, selection, spatially_ordered,
                      statistics_and_face_rows, structure_to_detail, weights)
 
@@ -93,9 +93,14 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     if params.tile_points and len(cloud) > params.tile_points:
         from .tiling import detect_tiled
 
+        # The tiled run translates the cloud to its local frame itself (it is public on its own).
         return detect_tiled(cloud, params, stats, normals=normals, progress=progress, map_tiles=map_tiles)
     run = Stages(progress)  # run(stage, function, *args): times the stage, reports progress
-    points, perm, given_normals, tree = run("order", spatially_ordered, cloud, normals, True)
+    # Every stage reads small coordinates (georeferenced clouds); nothing returned carries a position.
+    local, _ = run("origin", local_frame, cloud)
+    del cloud  # memory: the local copy goes once ordered (the caller holds the input)
+    points, perm, given_normals, tree = run("order", spatially_ordered, local, normals, True)
+    del local
     try:  # the kNN queries of the statistics reuse the grid of the spatial order
         # With crease_faces on a noise-free cloud, the statistics' query also finds the faces' 32-NN rows.
         stats, knn_all, walls, face_rows = run("spacing", statistics_and_face_rows, points, params, tree, stats)

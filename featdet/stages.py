@@ -5,7 +5,9 @@ Every stage takes what it needs and returns what the next needs; every accuracy 
 (docs/method.md, "Accuracy levers") lives inside the stage it changes, so that with
 the ``paper`` preset each stage is the paper's step:
 
-0. :func:`checked_cloud` - the input as a :class:`~featdet.cloud.PointCloud`, validated.
+0. :func:`checked_cloud` - the input as a :class:`~featdet.cloud.PointCloud`, validated; then
+   :func:`local_frame` - the cloud translated to its bounding box's centre (every later stage,
+   tiled or not, reads small coordinates: georeferenced clouds).
 1. :func:`spatially_ordered` - the points in spatial order (neighbours close in memory).
 2. :func:`spacing_and_noise` - the cloud's global statistics (:class:`CloudStats`:
    spacing r̄ or the density spacing, noise σ̂), the k-NN rows found on the way, and
@@ -83,6 +85,7 @@ MAX_NOISE_RADIUS_RATIO = 2.0
 
 # Share of the run (for progress) at which each stage ends, in detect's order (~200K points).
 STAGE_END = {
+    "origin": 0.005,
     "order": 0.01,
     "spacing": 0.03,
     "filtered_stats": 0.06,
@@ -187,6 +190,44 @@ def checked_cloud(data: PointCloud | np.ndarray, normals: np.ndarray | None) -> 
         cloud = PointCloud.from_arrays(points, normals)
     _check_points(cloud.points)
     return cloud
+
+
+def local_frame(cloud: PointCloud) -> tuple[PointCloud, np.ndarray]:
+    """``cloud`` translated so that its bounding box's centre is the origin, and that centre.
+
+    Every quantity the method reads is a difference of positions, so in exact arithmetic the
+    labels do not depend on where a cloud lies; the round-off does. A georeferenced cloud (LiDAR:
+    coordinates ~5e6 m, mm detail) keeps its detail in float64, but the covariances, plane fits and
+    the compiled kernels' round-off margins (which scale with the largest coordinate,
+    :func:`featdet.levers.facelines.coordinate_scale`) then work ~1e6 times coarser than on the same
+    cloud at the origin. In the local frame every coordinate is at most half the cloud's extent.
+    The bounding box's centre moves with the cloud (centre(P + t) = centre(P) + t, exactly where
+    the sums are exact), so a translated cloud gets the same local cloud: translation invariance is
+    the intent, up to the input's own rounding of its translated coordinates. Far from the origin
+    the subtraction is exact (Sterbenz: each coordinate within a factor 2 of the centre's), so no
+    input digit is lost.
+
+    Nothing :func:`featdet.detect` returns carries a position (labels, scores, normals, lengths:
+    translation-invariant), so nothing is translated back; the applications read the input cloud.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+        Checked (:func:`checked_cloud`).
+
+    Returns
+    -------
+    local : PointCloud
+        A new cloud of the translated points (N, 3), its normals the input's (no properties: no
+        stage reads them); ``cloud`` itself when the centre is the origin.
+    origin : ndarray, shape (3,)
+        The bounding box's centre in the input frame: input = local + origin.
+    """
+    points = cloud.points
+    origin = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    if not origin.any():
+        return cloud, origin
+    return PointCloud(points - origin, cloud.normals, {}, cloud.source_format), origin
 
 
 def _check_points(points: np.ndarray) -> None:
@@ -444,7 +485,7 @@ def cloud_stats(cloud: PointCloud | np.ndarray, params: DetectParams | dict | No
     the cloud with the whole cloud's spacing and noise.
     """
     params = params if isinstance(params, DetectParams) else parse_params(params)
-    points, _, _, tree = spatially_ordered(checked_cloud(cloud, None), None)
+    points, _, _, tree = spatially_ordered(local_frame(checked_cloud(cloud, None))[0], None)  # as detect's
     return spacing_and_noise(points, params, tree)[0]
 
 

@@ -219,6 +219,7 @@ class Estimate:
 #: ``bench/memprofile.py`` (docs/benchmarks.md, *The tiled job's memory model with crease_faces
 #: and face_edges*). The run's results, held from the tiles to the writers:
 TILED_RESULTS_PER_POINT = (24  # the coordinates (float64, N x 3)
+                           + 24  # their copy in the run's local frame (featdet.stages.local_frame)
                            + 24  # the normals used (float64, N x 3)
                            + 8  # delta0 (float64; also the saliency the selection returns)
                            + 4 + 1  # the boundary scores (float32) and flags (bool)
@@ -305,8 +306,9 @@ def tiled_job_bytes(points: int, data_bytes: int = 0, extra_per_point: float = 0
     held = points * (TILED_TILES_PER_POINT + (TILED_FACE_CODES_PER_POINT if crease_faces else 0))
     if crease_faces:
         held = max(held, points * (TILED_RESULTS_PER_POINT + TILED_CREASE_PER_POINT))
-    return int(TILED_SAFETY * (TILED_FIXED + held)
-               + SAFETY * points * max(float(extra_per_point), 0.0) + 2 * data_bytes)
+    # The data's bytes added as integers: their sum's float rounding would move the estimate by a byte.
+    own = TILED_SAFETY * (TILED_FIXED + held) + SAFETY * points * max(float(extra_per_point), 0.0)
+    return int(own) + 2 * data_bytes
 
 
 def tile_neighbours(params: Any, stats: Any) -> float:

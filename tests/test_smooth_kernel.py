@@ -132,9 +132,10 @@ def test_smooth_kernel_leaves_its_ties_to_the_numpy_function(monkeypatch):
 @needs_numba
 @pytest.mark.parametrize("offset", [1e6, 5e6])
 def test_kernels_equal_the_numpy_functions_far_from_the_origin(monkeypatch, offset):
-    """A georeferenced cloud: Fandisk's faces and rows moved by ``offset`` along every axis (the feet's
-    round-off grows with the coordinates, and the normals at the feet turn with it at the faces' curvature).
-    The numba backend's smooth rows and face lines equal the NumPy functions'; the kernels' sure rows too."""
+    """The kernels called far from the origin (featdet.detect no longer does: see the next test): Fandisk's
+    faces and rows moved by ``offset`` along every axis (the feet's round-off grows with the coordinates, and
+    the normals at the feet turn with it at the faces' curvature). The numba backend's smooth rows and face
+    lines equal the NumPy functions'; the kernels' sure rows too."""
     from featdet.levers.facelines import face_line_distance, face_line_distance_numpy
     from featdet.mesh import fandisk
     from featdet.neighbors import mean_spacing
@@ -172,3 +173,33 @@ def test_kernels_equal_the_numpy_functions_far_from_the_origin(monkeypatch, offs
         kernel.line_rows(pts, face, cen, frm, coef, ids[at:at + 1], rows[at:at + 1], FACE_PRESENCE * h, cut,
                          LINE_REFITS, np.inf, coordinate_scale(pts, cen, h), edge, dist, unsure)
         assert unsure[0]
+
+
+@pytest.mark.parametrize("offset", [1e6, 5e6])
+def test_detect_runs_the_kernels_in_the_local_frame(monkeypatch, offset):
+    """featdet.detect translates a cloud to its bounding box's centre first (featdet.stages.local_frame):
+    on Fandisk moved by ``offset`` the smooth test's kernel reads the coordinates and round-off scale it
+    reads at the origin, so it leaves the NumPy reference the same few rows (at 1e6 it left 39 % before),
+    and each backend gives the moved cloud the labels it gives it at the origin."""
+    from featdet.kernels import facelines as kernel
+    from featdet.mesh import fandisk
+
+    pts = np.round(fandisk(8000, seed=2).points * 2.0**24) / 2.0**24  # moved exactly (ulp 2^-30 at 5e6)
+    backends = ["numpy"] + (["numba"] if featdet._backend.HAVE_NUMBA else [])
+    for backend in backends:
+        monkeypatch.setattr(featdet._backend, "BACKEND", backend)
+        calls = []
+        if backend == "numba":
+            real = kernel.smooth_rows
+            monkeypatch.setattr(kernel, "smooth_rows", lambda *a: calls.append(
+                (float(np.abs(a[0]).max()), a[-3], a[-1])) or real(*a))
+        base = featdet.detect(pts)
+        at_origin, calls[:] = list(calls), []
+        moved = featdet.detect(pts + offset)
+        np.testing.assert_array_equal(moved.labels, base.labels)
+        if backend == "numba":
+            assert at_origin and len(calls) == len(at_origin)
+            for (largest, scale, unsure), (largest0, scale0, unsure0) in zip(calls, at_origin):
+                assert largest == largest0 <= np.ptp(pts, axis=0).max() and scale == scale0
+                np.testing.assert_array_equal(unsure, unsure0)
+                assert unsure.mean() < 0.05

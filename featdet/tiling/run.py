@@ -67,7 +67,7 @@ from ..params import DetectParams, ResolvedParams
 from ..result import Detection
 from .geometry import TiledTree, certified_tiles, kd_cells
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
-from ..stages import (CloudStats, Progress, auto_cut, checked_cloud, creases, denoised, diagnostics_of,
+from ..stages import (CloudStats, Progress, auto_cut, checked_cloud, creases, denoised, diagnostics_of, local_frame,
                       ridge_and_face_lines, weights)
 from .tile import TileTask, faces_in_tiles, first_halo, reach_lengths, run_tile
 log = logging.getLogger(__name__)
@@ -118,12 +118,17 @@ def detect_tiled(
     if stats is not None and params.denoise_mode == "normal_filter":
         params = params.model_copy(update={"denoise_mode": "clip"})  # given statistics: as featdet.detect
     cloud = checked_cloud(cloud, normals)
+    t = time.perf_counter()
+    # The stages, here and in the tiles, read small coordinates (featdet.stages.local_frame): one
+    # translated copy of the points for the run (the caller holds the input; service.memory counts it).
+    cloud = local_frame(cloud)[0]
     points = inputs = cloud.points
+    origin_time = time.perf_counter() - t
     given = cloud.normals if normals is None else np.asarray(normals, dtype=np.float64)
     if params.normals != "input":
         given = None
     n = points.shape[0]
-    timings: dict[str, float] = {}
+    timings: dict[str, float] = {"origin": origin_time}
     moved = 0.0
     lines = None  # face_edges: the filter tiles' face lines
     t = time.perf_counter()

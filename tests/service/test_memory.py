@@ -163,6 +163,10 @@ TILED_MEASURED = [
     # (diagnostics 'denoising': 'clip'); the job holds the base-scale delta0, not a filtered copy.
     (4_000_000, 2_000_000, {}, 635),
 ]
+#: Every peak above was measured before the run translated the cloud to its local frame
+#: (featdet.stages.local_frame): a tiled run now also holds that copy of the coordinates, 24 B a
+#: point (float64 x 3, in TILED_RESULTS_PER_POINT), added to each peak (counted, not re-measured).
+LOCAL_FRAME_COPY = 24
 #: How far above a measured peak the estimate may be: the constant part is sized for a noisy
 #: cloud's ridge test and TILED_TILES_PER_POINT for its filtered copy (with scale_filtered also its
 #: base-scale delta0, 8 bytes a point more), neither held on a clean cloud; they weigh most on
@@ -176,9 +180,10 @@ def test_the_tiled_estimate_bounds_the_measured_peaks(n, tile, params, measured_
     # The job's own process (tiles_apart: a cluster's, the tiles elsewhere), its LAZ streamed.
     need = memory.estimate(n, {"tile_points": tile, **params}, data_bytes=n * 60, input_format="laz",
                            tiles_apart=True).need
-    assert need >= 1.1 * measured_mb * memory.MB
+    peak = measured_mb * memory.MB + LOCAL_FRAME_COPY * n
+    assert need >= 1.1 * peak
     if n >= 2_000_000:
-        assert need <= TILED_MARGIN * measured_mb * memory.MB
+        assert need <= TILED_MARGIN * peak
 
 
 def test_the_tiled_estimate_follows_crease_faces():
@@ -217,10 +222,15 @@ def test_the_tiled_terms_are_the_arrays_the_run_holds():
     pts = synthetic.cube(3000, seed=1).points
     det = featdet.detect(pts, {"tile_points": 1000}, map_tiles=map)
     n = pts.shape[0]
-    # The results the run holds from the tiles to the writers: the coordinates, the normals,
-    # delta0 (float64 until the end, the saliency after), the boundary's scores and flags and
-    # two feature masks (the selection's and the crease test's).
-    per_point = (pts.astype(np.float64).nbytes + det.normals.nbytes + n * np.dtype(np.float64).itemsize
+    # The results the run holds from the tiles to the writers: the coordinates and (through the run)
+    # their local frame's copy, the normals, delta0 (float64 until the end, the saliency after), the
+    # boundary's scores and flags and two feature masks (the selection's and the crease test's).
+    from featdet.cloud import PointCloud
+    from featdet.stages import local_frame
+
+    local = local_frame(PointCloud.from_arrays(pts + 1.0))[0].points  # a new (N, 3) float64 array
+    per_point = (pts.astype(np.float64).nbytes + local.nbytes + det.normals.nbytes
+                 + n * np.dtype(np.float64).itemsize
                  + det.boundary_score.nbytes + det.boundary.nbytes + 2 * det.feature.nbytes) / n
     assert memory.TILED_RESULTS_PER_POINT == per_point
     # crease_faces: the tiles' codes (the job's one array of the faces, a byte a point) and a tile's

@@ -1,0 +1,118 @@
+"""featdet.stages.local_frame: detect runs on the cloud translated to its bounding box's centre, so a
+georeferenced cloud (coordinates ~1e6-5e6) is detected as the same cloud at the origin, and what detect
+returns is in the input frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import featdet
+from featdet import _backend, synthetic
+from featdet.cloud import PointCloud
+from featdet.stages import local_frame
+
+BACKENDS = ["numpy"] + (["numba"] if _backend.HAVE_NUMBA else [])
+OFFSETS = (1e6, 5e6)
+
+
+def _on_grid(points: np.ndarray, step: float = 2.0**-24) -> np.ndarray:
+    """``points`` rounded to multiples of ``step`` (6e-8: below any spacing here). Moved by 1e6 or 5e6
+    (ulp 2^-30 at most) they stay exact, and so do their bounding box's centre and the frame's differences:
+    the shifted cloud's local frame is then bit for bit the unshifted one's, and so is everything after."""
+    return np.round(points / step) * step
+
+
+def _noisy_cube(n: int) -> np.ndarray:
+    """Noise of one spacing (service.memory_measure's cube): the normal filter declines, the clip runs."""
+    p = synthetic.cube(n, seed=1).points
+    return p + np.random.default_rng(0).normal(0.0, math.sqrt(6.0 / n), p.shape)
+
+
+CLOUDS = {
+    "clean": lambda: synthetic.cube(3000, seed=4).points,  # crease_faces and its smooth test
+    "filtered": lambda: synthetic.two_planes(4000, seed=3, noise=0.003).points,  # the normal filter runs
+    "clipped": lambda: _noisy_cube(3000),
+}
+
+
+def test_the_local_frame_is_the_bounding_box_centre_and_loses_nothing():
+    from featdet.mesh import fandisk
+
+    pts = _on_grid(fandisk(3000, seed=2).points) + 5e6
+    cloud = PointCloud.from_arrays(pts)
+    local, origin = local_frame(cloud)
+    np.testing.assert_array_equal(origin, 0.5 * (pts.min(axis=0) + pts.max(axis=0)))
+    np.testing.assert_array_equal(local.points + origin, pts)  # exact: every input digit kept
+    assert np.abs(local.points).max() <= 0.5 * np.ptp(pts, axis=0).max()
+    assert local.normals is cloud.normals and local.points is not pts
+    # Raw (not on a grid) far coordinates: the subtraction is still exact (each within 2x of the centre).
+    raw = fandisk(3000, seed=2).points + 1e6
+    got, at = local_frame(PointCloud.from_arrays(raw))
+    np.testing.assert_array_equal(got.points + at, raw)
+    # Idempotent: a cloud already centred is itself (no copy).
+    assert local_frame(local)[0] is local
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind", sorted(CLOUDS))
+def test_labels_do_not_depend_on_where_the_cloud_lies(monkeypatch, backend, kind):
+    """The same cloud at the origin and moved by 1e6 and 5e6 along every axis: the same labels, saliency,
+    boundary scores and normals, on both backends (before the local frame the compiled face kernels left
+    39 % of their rows to the NumPy reference at 1e6, and the plane fits read coordinates 1e6 times larger)."""
+    monkeypatch.setattr(_backend, "BACKEND", backend)
+    pts = _on_grid(CLOUDS[kind]())
+    base = featdet.detect(pts)
+    assert base.feature.any()
+    for offset in OFFSETS:
+        moved = featdet.detect(pts + offset)
+        np.testing.assert_array_equal(moved.labels, base.labels, err_msg=f"{kind}, offset {offset:g}")
+        np.testing.assert_array_equal(moved.saliency, base.saliency)
+        np.testing.assert_array_equal(moved.boundary_score, base.boundary_score)
+        np.testing.assert_array_equal(moved.normals, base.normals)
+        assert moved.diagnostics == base.diagnostics
+        assert "origin" in moved.timings
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_tiled_run_is_detected_in_its_local_frame(monkeypatch, backend):
+    """featdet.tiling.detect_tiled translates the whole cloud once: its tiles and its own selection stages
+    read local coordinates, and a moved cloud's tiled run equals the unmoved one's."""
+    from featdet.tiling import detect_tiled
+
+    monkeypatch.setattr(_backend, "BACKEND", backend)
+    pts = _on_grid(synthetic.cube(3000, seed=4).points)
+    params = {"tile_points": 1000}
+    base = featdet.detect(pts, params, map_tiles=map)
+    assert base.timings["tiles"] > 0 and "origin" in base.timings
+    seen = []
+    import featdet.tiling.run as tiled_run
+
+    real = tiled_run.run_tile
+    monkeypatch.setattr(tiled_run, "run_tile", lambda task: seen.append(task.points) or real(task))
+    for offset in OFFSETS:
+        moved = featdet.detect(pts + offset, params, map_tiles=map)
+        np.testing.assert_array_equal(moved.labels, base.labels)
+        np.testing.assert_array_equal(moved.saliency, base.saliency)
+    direct = detect_tiled(pts + 5e6, featdet.parse_params(params), map_tiles=map)
+    np.testing.assert_array_equal(direct.labels, base.labels)
+    assert seen and max(np.abs(p).max() for p in seen) <= np.ptp(pts, axis=0).max()  # the tiles' points: local
+
+
+def test_what_detect_returns_is_in_the_input_frame():
+    """Nothing a Detection holds is a position (labels, scores, normals, lengths: the same for a moved
+    cloud); what the applications build from it reads the input cloud, so lies in the input frame: the
+    feature lines of the cloud moved by 5e6 are the unmoved cloud's, moved by 5e6."""
+    from featdet.applications import extract_feature_lines
+
+    pts = _on_grid(synthetic.cube(3000, seed=4).points)
+    base = featdet.detect(pts)
+    moved = featdet.detect(pts + 5e6)
+    assert moved.params == base.params  # the resolved lengths (spacing, radii) are the same
+    lines = extract_feature_lines(pts, base.feature, base.params.spacing)
+    far = extract_feature_lines(pts + 5e6, moved.feature, moved.params.spacing)
+    assert len(lines.polylines) > 0 and len(far.polylines) == len(lines.polylines)
+    np.testing.assert_allclose(far.nodes, lines.nodes + 5e6, rtol=0, atol=1e-6)
+    assert np.abs(far.nodes - 5e6).max() <= 1.0 + 1e-6  # the cube's frame, not the local one
