@@ -683,7 +683,16 @@ def assembled_face_lines(distance: np.ndarray, noise: float, parts: list[Tangent
 
 def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
                      resolved: ResolvedParams) -> tuple[np.ndarray, ResolvedParams]:
-    """``face_edges='union'``: a point within hypot(``crease_band``, √2 σ) of its face-pair line is
+    """``face_edges``' labels: :func:`face_edge_rule` of ``lines`` applied to ``feature``
+    (:func:`applied_face_edges`). Returns the labels and ``resolved`` with α used = the share labelled."""
+    return applied_face_edges(feature, face_edge_rule(lines, resolved), resolved)
+
+
+def face_edge_rule(lines: FaceLines | None,
+                   resolved: ResolvedParams) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """What ``face_edges`` changes in any labels, as two masks of shape (N,) (None: no change).
+
+    ``'union'``: a point within hypot(``crease_band``, √2 σ) of its face-pair line is
     also a feature, σ the input's noise measured on the faces: a point at the band's edge, its
     input displaced by isotropic noise of σ an axis, reads √(band² + 2σ²) from the line on average
     (the two axes across it). ``'tangential'``: σ is the noise measured in the faces' planes, σ_t
@@ -692,19 +701,37 @@ def face_edge_labels(feature: np.ndarray, lines: FaceLines | None,
     isotropic than normal-only; docs/method.md, twelfth pass).
     With ``face_edges_smooth`` (``lines.smooth``), first a feature whose row lies on faces with no
     such pair is none (:func:`featdet.levers.facelines.smooth_face_rows`), whether the union applies or not.
-    Returns the labels and ``resolved`` with α used = the share labelled."""
+
+    Returns
+    -------
+    dropped : ndarray of bool, shape (N,), or None
+        The points no feature (``face_edges_smooth``'s rows).
+    added : ndarray of bool, shape (N,), or None
+        The points a feature after the drop (the union's band around the lines).
+    """
     if lines is None or resolved.face_edges == "off":
-        return feature, resolved
-    if resolved.face_edges_smooth and lines.smooth is not None:
-        feature = feature & ~lines.smooth
-        resolved = dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
+        return None, None
+    dropped = lines.smooth if resolved.face_edges_smooth and lines.smooth is not None else None
+    if resolved.face_edges == "tangential" and lines.tangential < ISOTROPIC_SHARE * lines.noise:
+        return dropped, None
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
     band = resolved.crease_band * unit
-    if resolved.face_edges == "tangential" and lines.tangential < ISOTROPIC_SHARE * lines.noise:
-        return feature, resolved
     sigma = lines.tangential if resolved.face_edges == "tangential" else lines.noise
     limit = float(np.hypot(band, np.sqrt(2.0) * sigma))
-    feature = feature | (lines.distance <= limit)
+    return dropped, lines.distance <= limit
+
+
+def applied_face_edges(feature: np.ndarray, rule: tuple[np.ndarray | None, np.ndarray | None],
+                       resolved: ResolvedParams) -> tuple[np.ndarray, ResolvedParams]:
+    """``feature`` (N,) with :func:`face_edge_rule`'s ``rule`` applied (its drop, then its union), and
+    ``resolved`` with α used = the share labelled (unchanged when the rule changes nothing)."""
+    dropped, added = rule
+    if dropped is None and added is None:
+        return feature, resolved
+    if dropped is not None:
+        feature = feature & ~dropped
+    if added is not None:
+        feature = feature | added
     return feature, dataclasses.replace(resolved, alpha_used=float(np.count_nonzero(feature)) / max(feature.size, 1))
 
 
@@ -715,16 +742,18 @@ def ridge_and_face_lines(points: np.ndarray, normals: np.ndarray, feature: np.nd
     (:func:`face_edge_labels`) in their order: on a filtered or slab-moved cloud the lines first, then
     the band (σ̂ > 0 after it); where the clip ran (``declined_lines``: ``lines`` and
     ``stats.filtered_from`` 0) the band first, which thins the cut's band alone, then the lines, which
-    carry their own (docs/method.md, fourteenth pass). Either way ``alpha_used`` is the share the
-    labels before the ridge band reach, the lines' included: the selection's α, as the label rules
-    leave it, not thinned. ``stages``: the timed runner (:class:`Stages`; None: plain calls)."""
+    carry their own (docs/method.md, fourteenth pass); their rule (:func:`face_edge_rule`) is found
+    once and applied to the labels before the band (for α used) and after it. Either way ``alpha_used``
+    is the share the labels before the ridge band reach, the lines' included: the selection's α, as the
+    label rules leave it, not thinned. ``stages``: the timed runner (:class:`Stages`; None: plain calls)."""
     def run(name, fn, *args):
         return fn(*args) if stages is None else stages(name, fn, *args)
 
     if lines is not None and stats.filtered_from == 0:
-        _, resolved = face_edge_labels(feature, lines, resolved)  # alpha_used: the share before the band
+        rule = face_edge_rule(lines, resolved)
+        _, resolved = applied_face_edges(feature, rule, resolved)  # alpha_used: the share before the band
         feature = run("ridge", thinned_band, points, normals, feature, saliency, resolved, stats, tree)
-        feature, _ = face_edge_labels(feature, lines, resolved)
+        feature, _ = applied_face_edges(feature, rule, resolved)
         if stages is not None:
             stages.done("face_edges", STAGE_END["ridge"])
         return feature, resolved

@@ -89,6 +89,28 @@ def test_alpha_used_is_the_share_before_the_ridge_band_on_every_path(monkeypatch
         assert banded.params.alpha_used >= np.count_nonzero(banded.feature) / banded.feature.size  # thinned
 
 
+def test_the_clip_path_finds_the_lines_rule_once(monkeypatch):
+    """On the clip path (the band, then the lines) face_edges' rule is found once and applied twice: to
+    the labels before the band (for alpha_used) and to the banded labels, which it leaves as
+    featdet.stages.face_edge_labels of them would."""
+    from featdet import stages
+
+    rules, applied, banded = [], [], []
+    real_rule, real_band, real_applied = stages.face_edge_rule, stages.thinned_band, stages.applied_face_edges
+    monkeypatch.setattr(stages, "face_edge_rule", lambda *a: rules.append(a) or real_rule(*a))
+    monkeypatch.setattr(stages, "thinned_band", lambda *a: banded.append(real_band(*a)) or banded[-1])
+    monkeypatch.setattr(stages, "applied_face_edges",
+                        lambda f, rule, r: applied.append((rule, real_applied(f, rule, r))) or applied[-1][1])
+    det = featdet.detect(_declined_cube().points)
+    assert det.diagnostics["denoising"] == "clip" and len(rules) == 1 and len(applied) == 2
+    assert applied[0][0] is applied[1][0] and applied[0][0][1].any()  # one rule, its union applied
+    lines, resolved = rules[0]
+    monkeypatch.undo()
+    fresh, _ = stages.face_edge_labels(banded[0], lines, resolved)
+    np.testing.assert_array_equal(applied[1][1][0], fresh)
+    assert applied[0][1][1].alpha_used == det.params.alpha_used  # the share before the band
+
+
 def test_no_surface_no_lines_untiled_and_tiled():
     # A noisy blob: the filter declines, and the slabs' fit finds no surface at all. Neither run
     # builds lines from zero faces (no in-plane noise reported), untiled as in tiles.
