@@ -172,6 +172,9 @@ class WarmUp(WorkerPlugin):
     def setup(self, worker: Any) -> None:
         from .worker import warm_up
 
+        # Serial (processes 1): a machine may run several Dask workers (--nworkers), each joining and
+        # warming at once, some already running tasks; N workers each starting N compilers would
+        # oversubscribe the cores. The image's cache is compiled at build time on every core (Dockerfile).
         threading.Thread(target=warm_up, name="featdet-warm-up", daemon=True).start()
 
 

@@ -135,7 +135,8 @@ class LocalProcessExecutor(Supervised):
         max_queue: int,
         job_timeout_s: float,
         task: Callable[[WorkerConfig, str], str] = run_job,
-        warm: Callable[[], int] = warm_up,
+        warm: Callable[[int], int] = warm_up,
+        warm_processes: int = 1,
         mp_context: multiprocessing.context.BaseContext | None = None,
         on_finished: FinishedHook | None = None,
         initializer: Callable[..., None] | None = init_worker,
@@ -149,6 +150,7 @@ class LocalProcessExecutor(Supervised):
         self.workers = workers
         self._task = task
         self._warm = warm
+        self._warm_processes = max(int(warm_processes), 1)
         self._ctx = mp_context or default_mp_context()
         self._initializer = initializer
         self._initargs = initargs
@@ -164,7 +166,11 @@ class LocalProcessExecutor(Supervised):
         # One worker first: on a fresh install it compiles the Numba kernels and caches
         # them; the others start when it is warm and only load them (instead of each
         # compiling the same code at once).
-        self._new_pool(self._slots[0])
+        # That first worker is the machine's one warm-up: it may compile on every core
+        # (warm_processes), the others not started yet. Every later start (the other slots, a
+        # restarted worker beside running jobs) loads the cache alone (processes 1): N workers
+        # each starting N compilers would compete with the jobs, for a cache that is warm.
+        self._new_pool(self._slots[0], warm_processes=self._warm_processes)
         for slot in self._slots[1:]:
             slot.retry_at = float("inf")  # see _release_waiting
         self._start_supervisor()
@@ -206,7 +212,7 @@ class LocalProcessExecutor(Supervised):
         elif kind == "cancel":
             self._cancel(event[1])
 
-    def _new_pool(self, slot: _Slot) -> None:
+    def _new_pool(self, slot: _Slot, warm_processes: int = 1) -> None:
         if slot.pool is not None:
             slot.pool.shutdown(wait=False, cancel_futures=True)
         if slot.pid is not None:
@@ -217,7 +223,7 @@ class LocalProcessExecutor(Supervised):
         slot.pool = ProcessPoolExecutor(max_workers=1, mp_context=self._ctx,
                                         initializer=self._initializer, initargs=self._initargs)
         generation, index = slot.generation, slot.index
-        slot.warm_future = slot.pool.submit(self._warm)
+        slot.warm_future = slot.pool.submit(self._warm, warm_processes)
         slot.warm_future.add_done_callback(lambda _f: self._events.put(("warm", index, generation)))
 
     def _warm_done(self, slot: _Slot) -> None:

@@ -212,9 +212,14 @@ def watch_server(server_pid: int) -> None:
     threading.Thread(target=target, args=args, name="featdet-watch-server", daemon=True).start()
 
 
-def warm_up() -> int:
+def warm_up(processes: int = 1) -> int:
     """Import the core and load its compiled kernels (so the first job does not pay
-    for them); return this process's id."""
+    for them); return this process's id.
+
+    ``processes`` > 1: a cold cache compiles on that many cores
+    (:func:`featdet.kernels.warmup.warm_up`'s helper interpreters); for a warm-up that runs alone on its
+    machine only (:class:`service.executor.LocalProcessExecutor`'s first worker), never for one worker
+    among many warming at once (each would start that many compilers)."""
     import featdet  # noqa: F401
     import featdet.detector  # noqa: F401  (featdet's names load on first use)
     import featdet.io  # noqa: F401
@@ -226,7 +231,7 @@ def warm_up() -> int:
         if _backend.use_numba():
             from featdet.kernels.warmup import warm_up
 
-            seconds = warm_up()
+            seconds = warm_up(processes=processes)
             if seconds > 5:  # a cold cache: this worker compiled them for the others
                 log.warning("compiled the Numba kernels in %.0f s (first start on this installation; "
                             "cached for later starts)", seconds)

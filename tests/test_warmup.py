@@ -103,3 +103,26 @@ def test_warm_up_loads_every_kernel_of_every_path_in_a_fresh_process():
     assert got["clip"]["wide"] > 0 and got["normal_filter"]["wide"] > 0  # scale_noise, scale_filtered
     missed = {name: r["misses"] for name, r in got.items() if r["misses"]}
     assert not missed, f"detections compiled (or loaded) kernels that warm_up() did not: {missed}"
+
+
+@needs_numba
+def test_the_service_warms_up_on_every_core_only_where_it_is_alone(monkeypatch, tmp_path):
+    """service.worker.warm_up hands its ``processes`` to featdet's (one by default: a Dask worker's
+    plugin); the local executor's first worker, alone on the machine, is given the usable cores."""
+    import os
+
+    from featdet.kernels import warmup
+    from service import app, worker
+    from service.metrics import ServiceMetrics
+    from service.settings import Settings
+    from service.store import SQLiteJobStore
+
+    seen = []
+    monkeypatch.setattr(warmup, "warm_up", lambda processes=1, **_: seen.append(processes) or 0.0)
+    monkeypatch.setattr(_backend, "BACKEND", "numba")
+    assert worker.warm_up(processes=3) == os.getpid() and seen == [3]
+    worker.warm_up()
+    assert seen == [3, 1]
+    settings = Settings.load({}, data_dir=tmp_path)
+    ex = app.local_executor(settings, SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path), ServiceMetrics())
+    assert ex._warm_processes == app.usable_cores() == len(os.sched_getaffinity(0))

@@ -69,3 +69,11 @@ def run_real_with_enospc(cfg: WorkerConfig, job_id: str) -> str:
         return worker.run_job(cfg, job_id)
     finally:
         os.replace, os.rename = real_replace, real_rename
+
+
+def warm_recorded(out: str, processes: int) -> int:
+    """A stand-in warm-up (the executor's ``warm``, bound to ``out`` by functools.partial): writes the
+    ``processes`` it was given to a file of its own in the directory ``out``, named by the time it ran
+    (ns), and returns this process's id."""
+    (Path(out) / f"{time.time_ns()}-{os.getpid()}").write_text(str(processes))
+    return os.getpid()

@@ -31,6 +31,33 @@ def test_crash_fails_only_that_job_and_the_slot_recovers(store, tmp_path):
         ex.shutdown()
 
 
+def test_only_the_first_worker_warms_up_on_every_core(store, tmp_path):
+    """The first worker warms up alone (the others start once it is warm): it alone is given
+    ``warm_processes`` (featdet.kernels.warmup.warm_up's compilers); the others, and a worker restarted
+    beside running jobs, warm up with one process (N workers would each start N compilers)."""
+    import functools
+
+    import svc_fake_tasks
+
+    warmed = tmp_path / "warm"
+    warmed.mkdir()
+    warm = functools.partial(svc_fake_tasks.warm_recorded, str(warmed))  # picklable, for the workers
+
+    def given():
+        return [p.read_text() for p in sorted(warmed.iterdir())]  # in the order they ran
+
+    ex = make_executor(store, tmp_path, workers=3, warm=warm, warm_processes=4)
+    try:
+        assert given() == ["4", "1", "1"]
+        crash = new_job(store, tmp_path, fake="crash")
+        ex.submit(crash)
+        wait(lambda: status(store, crash) == JobStatus.failed, 10, "crash to be noticed")
+        wait(lambda: len(given()) == 4 and ex.stats().live_workers == 3, 20, "the crashed slot to be renewed")
+        assert given() == ["4", "1", "1", "1"]
+    finally:
+        ex.shutdown()
+
+
 def test_cancel_running_kills_worker_and_removes_files(store, tmp_path):
     ex = make_executor(store, tmp_path, workers=1)
     try:
