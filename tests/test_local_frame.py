@@ -61,7 +61,7 @@ def test_the_local_frame_is_the_bounding_box_centre_and_loses_nothing():
 def test_labels_do_not_depend_on_where_the_cloud_lies(monkeypatch, backend, kind):
     """The same cloud at the origin and moved by 1e6 and 5e6 along every axis: the same labels, saliency,
     boundary scores and normals, on both backends (before the local frame the compiled face kernels left
-    39 % of their rows to the NumPy reference at 1e6, and the plane fits read coordinates 1e6 times larger)."""
+    ~26 % of their rows to the NumPy reference at 1e6, and the plane fits read coordinates 1e6 times larger)."""
     monkeypatch.setattr(_backend, "BACKEND", backend)
     pts = _on_grid(CLOUDS[kind]())
     base = featdet.detect(pts)
