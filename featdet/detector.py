@@ -102,7 +102,7 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     finally:
         forget_grids()
     resolved = params.resolve(stats.spacing)
-    work, work_tree, knn_idx, scatter, lines, slabs = denoised(points, knn_all, params, stats, tree)
+    work, work_tree, knn_idx, scatter, lines, slabs, null = denoised(points, knn_all, params, stats, tree)
     del knn_all  # memory: the rows denoising replaced
     thin_on = points  # the ridge band reads the input positions (the clip mode shifts creases)
     if params.denoise_mode == "normal_filter" and work is not points and knn_idx is None:  # the filter ran
@@ -130,7 +130,8 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     delta0, base_delta, resolved = first_saliency(work, used_normals, weight, indptr, indices, resolved,
                                                   params, stats, run, work_tree)
     feature, saliency, resolved = selection(work, used_normals, weight, indptr, indices, delta0, base_delta,
-                                            resolved, stats, run)
+                                            resolved, stats, run, null)
+    del null
     feature, resolved = run("creases", creases, work, used_normals, delta0, feature, resolved, stats, work_tree,
                             face_code)
     del indptr, indices  # memory: the balls are not needed for the boundary

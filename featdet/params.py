@@ -63,6 +63,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "face_edges_fit": "filtered",
         "declined_walls": "off",
         "declined_lines": False,
+        "declined_cut": "otsu",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -148,6 +149,10 @@ PRESETS["default"] = {
     # (fitted for the wall-share gate anyway) label as face_edges does on the filtered clouds: the
     # clipped parts' missed edges (docs/method.md, fourteenth pass).
     "declined_lines": True,
+    # ...and there the cut raised against the saliency of the slabs' own face points (whose whole row
+    # lies on one surface): the curved parts' unimodal δ⁰ put Otsu's cut in the faces' mode
+    # (docs/method.md, thirteenth and fifteenth passes).
+    "declined_cut": "faces",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -430,6 +435,17 @@ class DetectParams(BaseModel):
         "normal-only), added after the ridge band (which thins the cut's features alone: the lines carry their "
         "own band). False = the saliency decides alone.",
         examples=[False],
+    )
+    declined_cut: Literal["otsu", "faces"] = Field(
+        PRESETS["default"]["declined_cut"],
+        description="With alpha_mode='auto', on a noisy cloud the normal filter declines and the clipped projection "
+        "denoises (declined_walls='slabs' declined too, or 'off'): 'faces' = the saliency cut raised to the one that "
+        "maximises the F1 estimated against the cloud's own face points, those whose whole k_normals + 1 row lies on "
+        "one surface of the slabs' fit (the cloud read as E edge points and N - E points distributed as that null; "
+        "E the largest excess of the points above a cut over the null's expected share); never lowered below the "
+        "Otsu cut. 'otsu' = Otsu's cut (+ noise_margin) alone. Tiled runs (tile_points) read the face points "
+        "of each slab tile's part of a surface.",
+        examples=["faces"],
     )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
@@ -716,6 +732,7 @@ class ResolvedParams:
     face_edges_fit: str
     declined_walls: str
     declined_lines: bool
+    declined_cut: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str

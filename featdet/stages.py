@@ -50,6 +50,7 @@ from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
 from .levers.slabs import SLAB_WALL_SHARE, slab_projected
+from .levers.nullcut import face_interior, null_mixture_cut
 from .levers.facelines import face_pair_distances, input_refit, smooth_face_rows
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
@@ -496,11 +497,15 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         ``declined_lines`` also where the slabs declined and the clip runs); None when no faces were fitted.
     slabs : bool
         ``declined_walls='slabs'`` replaced the clip (:func:`declined_slabs`).
+    null : ndarray of bool, shape (N,), or None
+        ``declined_cut='faces'`` where the filter declined and the clip runs: the points whose whole
+        ``knn_idx`` row lies on one slab surface (:func:`featdet.levers.nullcut.face_interior`), the
+        null :func:`auto_cut` raises the cut against; None otherwise.
     """
     knn_idx = None if knn_all is None else knn_all[:, : params.k_normals + 1]
     if not (params.denoise > 0 and stats.noise > 0):
-        return points, tree, knn_idx, None, None, False
-    scatter = lines = None
+        return points, tree, knn_idx, None, None, False, None
+    scatter = lines = null = None
     slabs = False
     if params.denoise_mode == "normal_filter":
         reach = filter_reach(params, stats)
@@ -511,20 +516,24 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
             lines = face_lines(points, knn_idx, info, params, smooth=params.face_edges_smooth,
                                refit=params.face_edges_fit == "input")
         if work is None and params.declined_walls == "slabs":  # declined: a thin wall's faces kept apart
-            work, lines = declined_slabs(points, knn_idx, params, stats)
+            work, lines, null = declined_slabs(points, knn_idx, params, stats)
             slabs = work is not None
+        elif work is None:
+            null = declined_null(points, knn_idx, params, stats)
         if work is not None:  # None: normals too noisy to filter; clip
-            return work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs  # kNN: filtered_stats
-    # Clipped: with declined_lines, the slabs' surfaces' face-pair lines (declined_slabs) still label.
+            return (work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs,  # kNN: filtered_stats
+                    None)
+    # Clipped: with declined_lines, the slabs' surfaces' face-pair lines (declined_slabs) still label;
+    # with declined_cut='faces', their face points (null) raise the cut (auto_cut).
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
     work_tree = None if tree is None else build_tree(work)  # numba: no tree
     if params.normals == "estimate":
         knn_idx = knn(work, params.k_normals + 1, work_tree)
-    return work, work_tree, knn_idx, scatter, lines, False
+    return work, work_tree, knn_idx, scatter, lines, False, null
 
 
 def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams,
-                   stats: CloudStats) -> tuple[np.ndarray | None, FaceLines | None]:
+                   stats: CloudStats) -> tuple[np.ndarray | None, FaceLines | None, np.ndarray | None]:
     """``declined_walls='slabs'``: the input points moved onto their own surfaces, a thin wall's
     two faces apart (:func:`featdet.levers.slabs.slab_projected`, with its second pass over the
     points of no surface), when slab sides hold at least
@@ -537,13 +546,31 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
     faces hold no pair, so it would read a wall as smooth; the tiles' slabs compute none either).
     Where the caller clips (moved None) the lines are returned too with ``declined_lines``
     (docs/method.md, fourteenth pass), else None; and None when the fit finds no surface (no face
-    holds a pair: as the tiled slabs, :func:`featdet.tiling.slabs.tiled_slabs`)."""
+    holds a pair: as the tiled slabs, :func:`featdet.tiling.slabs.tiled_slabs`).
+    Third, where the caller clips: ``declined_cut='faces'``'s null (:func:`declined_null`), else None."""
     moved, info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)
     if info["faces"] == 0:  # no surface (no slab side either): no lines, no in-plane noise measured
-        return None, None
+        return None, None, None
     if info["wall_share"] < SLAB_WALL_SHARE or spacing_and_noise(moved, params)[0].noise > 0:
-        return None, (face_lines(points, knn_idx, info, params, smooth=False) if params.declined_lines else None)
-    return moved, face_lines(points, knn_idx, info, params, smooth=False)
+        return None, (face_lines(points, knn_idx, info, params, smooth=False) if params.declined_lines else None), \
+            declined_null(points, knn_idx, params, stats, info)
+    return moved, face_lines(points, knn_idx, info, params, smooth=False), None
+
+
+def declined_null(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams, stats: CloudStats,
+                  info: dict | None = None) -> np.ndarray | None:
+    """``declined_cut='faces'`` (with ``alpha_mode='auto'``) on a cloud the filter declined and the
+    clip denoises: the points whose whole ``knn_idx`` row (the normals' patch) lies on one surface
+    of the slabs' fit as fitted, before the points of no surface join one (their noise tails and
+    edge strips: :func:`featdet.levers.nullcut.face_interior` of ``info['fitted']``; ``info``: the fit of
+    :func:`declined_slabs`, or, with ``declined_walls='off'``, fitted here for the null alone), shape
+    (N,); None when the option is off or no point qualifies."""
+    if params.declined_cut != "faces" or params.alpha_mode != "auto":
+        return None
+    if info is None:
+        info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)[1]
+    null = face_interior(info["fitted"], knn_idx)
+    return null if null.any() else None
 
 
 class FaceLines(NamedTuple):
@@ -835,12 +862,15 @@ def wide_scale_ratio(params: DetectParams, stats: CloudStats, spacing: float) ->
     return min(1.0 + params.scale_noise * noise / spacing, MAX_SCALE_RATIO)
 
 
-def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats):
+def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats,
+             null: np.ndarray | None = None):
     """``alpha_mode='auto'``: α and the saliency threshold, from the first-round δ.
 
     The threshold is ``stats.cut`` when given (e.g. a whole cloud's, for one of its
-    tiles), else Otsu's on ``base_delta`` (× ``auto_alpha_factor``, + ``noise_margin``·σ̂);
-    α is the share of points with ``delta0`` above it.
+    tiles), else Otsu's on ``base_delta`` (× ``auto_alpha_factor``, + ``noise_margin``·σ̂),
+    raised with ``null`` (``declined_cut='faces'``: a mask of shape (N,) of face points,
+    :func:`declined_null`) to :func:`featdet.levers.nullcut.null_mixture_cut` of ``delta0``
+    against their ``delta0`` when that is higher; α is the share of points with ``delta0`` above it.
     """
     if stats.cut is not None:
         n = max(int(delta0.size), 1)
@@ -850,14 +880,23 @@ def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParam
     # says nothing about the shape there; it applies to clouds read as noise-free.
     # A filtered cloud keeps some of its noise's spread in δ too (filtered_from).
     separation = resolved.cut_separation if stats.noise == 0 and stats.filtered_from == 0 else 0.0
-    return auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
-                      reference=base_delta, margin=resolved.noise_margin * stats.noise,
-                      separation=separation)
+    alpha, cut = auto_alpha(delta0, resolved.auto_alpha_factor, resolved.min_saliency_abs,
+                            reference=base_delta, margin=resolved.noise_margin * stats.noise,
+                            separation=separation)
+    if null is None:
+        return alpha, cut
+    # Only raised: the mixture's E leaves out the non-edge points near edges (higher δ⁰ than the
+    # faces' interiors), so a cut it lowered would label them (docs/method.md, thirteenth pass).
+    raised = null_mixture_cut(delta0, delta0[null])[0]
+    if raised is None or raised <= cut:
+        return alpha, cut
+    return float(np.count_nonzero(delta0 > raised)) / max(int(delta0.size), 1), raised
 
 
 def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr, indices, delta0: np.ndarray,
-              base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats, stages: Stages):
-    """The cut, then Algorithm 1's rounds.
+              base_delta: np.ndarray, resolved: ResolvedParams, stats: CloudStats, stages: Stages,
+              null: np.ndarray | None = None):
+    """The cut, then Algorithm 1's rounds. ``null``: ``declined_cut='faces'``'s face points (:func:`auto_cut`).
 
     Returns
     -------
@@ -868,7 +907,7 @@ def selection(work: np.ndarray, normals: np.ndarray, weight: np.ndarray, indptr,
     """
     n_pts = work.shape[0]
     if resolved.alpha_mode == "auto":
-        alpha, threshold = auto_cut(delta0, base_delta, resolved, stats)
+        alpha, threshold = auto_cut(delta0, base_delta, resolved, stats, null)
         targets = completed_schedule(n_pts, alpha, resolved.rounds)
         resolved = dataclasses.replace(resolved, alpha_used=alpha, saliency_threshold_abs=threshold)
     else:

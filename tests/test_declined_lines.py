@@ -38,7 +38,8 @@ def test_the_clipped_cloud_gets_the_slab_surfaces_lines():
     params = parse_params({})
     stats = cloud_stats(c.points, params)
     rows = knn(c.points, params.k_normals + 1)
-    moved, lines = declined_slabs(c.points, rows, params, stats)
+    moved, lines, null = declined_slabs(c.points, rows, params, stats)
+    assert null is not None and null.dtype == bool  # declined_cut='faces' (tests/test_declined_cut.py)
     assert moved is None  # the slabs decline: the clip runs
     # The lines are the slab surfaces' face-pair distances, as face_lines computes them on a moved cloud.
     _, info = slab_projected(c.points, rows, stats.noise, params.denoise * stats.noise)
@@ -97,7 +98,7 @@ def test_no_surface_no_lines_untiled_and_tiled():
     stats = cloud_stats(pts, params)
     rows = knn(pts, params.k_normals + 1)
     assert stats.noise > 0 and slab_projected(pts, rows, stats.noise, params.denoise * stats.noise)[1]["faces"] == 0
-    assert declined_slabs(pts, rows, params, stats) == (None, None)
+    assert declined_slabs(pts, rows, params, stats) == (None, None, None)
     untiled = featdet.detect(pts)
     tiled = featdet.detect(pts, {"tile_points": 1000}, map_tiles=map)
     for d in (untiled, tiled):

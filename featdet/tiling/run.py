@@ -126,6 +126,7 @@ def detect_tiled(
     timings: dict[str, float] = {}
     moved = 0.0
     lines = None  # face_edges: the filter tiles' face lines
+    null = None  # declined_cut='faces': the slab tiles' face points, where the filter declined and the tiles clip
     t = time.perf_counter()
     cells = kd_cells(points, params.tile_points)
     run = map_tiles or process_map()
@@ -135,7 +136,8 @@ def detect_tiled(
         stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
         timings["spacing"] = time.perf_counter() - t
         if params.denoise_mode == "normal_filter" and params.denoise > 0 and stats.noise > 0:
-            points, cells, stats, moved, lines = _filtered(points, params, cells, run, stats, timings, progress)
+            points, cells, stats, moved, lines, null = _filtered(points, params, cells, run, stats, timings,
+                                                                 progress)
     timings.setdefault("spacing", time.perf_counter() - t)
     if progress is not None:
         progress("spacing", STATS_SHARE)
@@ -210,8 +212,8 @@ def detect_tiled(
     release_memory()
     cut_stats = stats
     if resolved.alpha_mode == "auto" and stats.cut is None:
-        cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats)[1])
-    del base_delta
+        cut_stats = dataclasses.replace(stats, cut=auto_cut(delta0, base_delta, resolved, stats, null)[1])
+    del base_delta, null
     feature, saliency, resolved = lean_one_round(delta0, resolved, cut_stats)
     release_memory()
     # The crease test reads the k-NN of the points near the cut, the ridge test the balls
@@ -248,11 +250,13 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
               timings: dict[str, float], progress: Progress | None):
     """The whole cloud's normal filter in tiles (:mod:`featdet.tiling.filter`) and the filtered
     cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
-    untiled run's: (points, cells, stats, moved, lines), the input's when the gate declines (the
+    untiled run's: (points, cells, stats, moved, lines, null), the input's when the gate declines (the
     tiles then clip) unless ``declined_walls='slabs'`` moves the points onto their surfaces
     (:mod:`featdet.tiling.slabs`; its moved cloud is then the filtered one). ``moved``: the
     largest displacement of a point by the filter; ``lines``: ``face_edges``'
-    :class:`~featdet.stages.FaceLines` from the filter's tiles (None without)."""
+    :class:`~featdet.stages.FaceLines` from the filter's tiles (None without); ``null``: where the
+    tiles clip, ``declined_cut='faces'``'s face points from the slab tiles (None otherwise; with
+    ``declined_walls='off'`` the slab tiles run for it alone), as :func:`featdet.stages.declined_null`."""
     from ..stages import face_limits, filter_reach
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
@@ -263,9 +267,10 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     timings["filter"] = time.perf_counter() - t
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
-    declined = (points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None)
+    declined = (points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None, None)
     slabs = False
-    if work is None and params.declined_walls == "slabs":  # as stages.declined_slabs (featdet.tiling.slabs)
+    wants_null = params.declined_cut == "faces" and params.alpha_mode == "auto"
+    if work is None and (params.declined_walls == "slabs" or wants_null):  # as stages.declined_slabs
         from .slabs import slab_cell_points, tiled_slabs
 
         t = time.perf_counter()
@@ -278,11 +283,15 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
         log.info("tiled slabs: %d tiles of at most %d core points, sigma_f %.4g, wall share %.3f, %d reruns",
                  len(slab_cells), cell, slab_info["noise"], slab_info["wall_share"], slab_info["reruns"])
         del slab_cells
+        if params.declined_walls != "slabs":  # the slab tiles ran for declined_cut's null alone: the clip
+            work = None
+            slab_info.pop("lines", None)
         slabs = work is not None
         lines = slab_info.get("lines")  # face_edges: the slab surfaces' lines (the filter's are None: declined)
+        declined = (*declined[:5], slab_info.get("null"))  # the cut's face points, where the tiles clip
         if params.declined_lines and lines is not None:  # the clip, with the slab surfaces' lines (as untiled)
             declined = (points, cells, dataclasses.replace(declined[2], tangential_noise=lines.tangential), 0.0,
-                        lines)
+                        lines, declined[5])
     if work is None:
         return declined
     t = time.perf_counter()
@@ -297,7 +306,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
         return declined
     new = dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"], slabs=slabs,
                               tangential_noise=None if lines is None else lines.tangential)
-    return work, work_cells, new, moved, lines
+    return work, work_cells, new, moved, lines, None
 
 
 def _reconcile_signs(normals: np.ndarray, cells, halo_ids: dict[int, np.ndarray],

@@ -52,6 +52,7 @@ import numpy as np
 from ..cloud import PointCloud
 from ..levers.slabs import (SLAB_NEIGHBOURS, SLAB_WALL_SHARE, kept_surfaces, outline_points, slab_moved,
                             slab_regions, slab_surfaces, strip_surfaces, surface_noise, wide_planes)
+from ..levers.nullcut import face_interior
 from ..levers.tangential import TangentialCounts
 from ..neighbors import knn
 from ..params import DetectParams
@@ -111,6 +112,9 @@ class SlabResult:
     #: pass 2, ``face_edges``: the core points' face-pair distances and short-pair counts (σ_t).
     face_distance: np.ndarray | None = None
     tangential: TangentialCounts | None = None
+    #: pass 2, ``declined_cut='faces'``: whether each core point's whole row lies on one of the tile's
+    #: surfaces as fitted (:func:`featdet.levers.nullcut.face_interior`).
+    interior: np.ndarray | None = None
 
 
 def run_slab_tile(task: SlabTask) -> SlabResult:
@@ -146,12 +150,14 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
     moved, _, sided, target = slab_moved(points, rows, face, cen, frm, coef, partner, task.sigma_f, keep)
     walls = int(np.count_nonzero(core[sided]))
     lines = {}
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(perm.size)
+    mine = inverse[np.flatnonzero(task.core)]  # the core points, in tile order
     if params.face_edges != "off":  # stages.core_face_lines of the core points (their rows are certified)
-        inverse = np.empty_like(perm)
-        inverse[perm] = np.arange(perm.size)
-        mine = inverse[np.flatnonzero(task.core)]  # the core points, in tile order
         distance, counts, _ = core_face_lines(points, target, rows, cen, frm, coef, core=mine)
         lines = {"face_distance": distance, "tangential": counts}
+    if params.declined_cut == "faces" and params.alpha_mode == "auto":  # stages.declined_null's rows, the core's
+        lines["interior"] = face_interior(face, rows[mine])
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return SlabResult(task.index, points=back[task.core], walls=walls, **lines)
@@ -174,7 +180,9 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
     (σ_f, wall share, reruns) for the log, and (``face_edges``) ``lines``: the slab surfaces'
     :class:`~featdet.stages.FaceLines` from the tiles' cores (σ_n = σ_f), as
     :func:`featdet.stages.declined_slabs` returns them (also when the gate declines: the caller's
-    ``declined_lines`` reads them on the clipped cloud)."""
+    ``declined_lines`` reads them on the clipped cloud); with ``declined_cut='faces'``, ``null``: the
+    points whose whole row lies on one surface as its tile fitted it (cloud order; absent when none
+    does), :func:`featdet.stages.declined_null`'s, which the caller's cut reads where it clips."""
     n = points.shape[0]
     height = params.denoise * noise
     info = {"noise": 0.0, "wall_share": 0.0, "reruns": 0}
@@ -210,6 +218,7 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
     lines = params.face_edges != "off"
     distance = np.full(n, np.inf) if lines else None
     counts: list[TangentialCounts] = []
+    interior = np.zeros(n, dtype=bool) if params.declined_cut == "faces" and params.alpha_mode == "auto" else None
 
     def moved(ids, res):
         work[ids] = res.points
@@ -217,11 +226,15 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
         if lines:
             distance[ids] = res.face_distance
             counts.append(res.tangential)
+        if interior is not None:
+            interior[ids] = res.interior
 
     run(sigma_f, moved)
     info["wall_share"] = walls[0] / n
     if lines:  # declined too (the caller clips): with declined_lines the lines still label
         info["lines"] = assembled_face_lines(distance, sigma_f, counts)
+    if interior is not None and interior.any():  # declined_cut='faces': the null, where the caller clips
+        info["null"] = interior
     if info["wall_share"] < SLAB_WALL_SHARE:
         return None, info
     return work, info
