@@ -16,6 +16,8 @@
   planes over the points of no surface, the sheets' outline points kept (``declined_walls``); where
   they decline, :mod:`featdet.stages` (``declined_slabs``, ``ridge_and_face_lines``) and
   :mod:`featdet.tiling.run` label their surfaces' face-pair lines on the clipped cloud (``declined_lines``);
+- :mod:`.nullcut`: there too, the cut raised against the saliency of the surfaces' own face points
+  (``declined_cut``);
 - :mod:`.face_creases`: on noise-free clouds, a crease's band from the line of two whole faces
   (``crease_faces``, ``crease_faces_narrow``, ``crease_faces_smooth``);
 - :mod:`.ridge`: on noisy clouds, the band thinned to its saliency ridge (``ridge_band``).

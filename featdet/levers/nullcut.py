@@ -15,7 +15,8 @@ the largest such excess (a fixed point), and the cut maximises the estimated F1 
 No coefficient. The caller only ever raises its cut with it (:func:`featdet.stages.auto_cut`).
 
 :func:`null_mixture_cut` is vectorised over the sorted values; :func:`null_mixture_cut_reference`
-is the per-candidate loop the tests hold it to.
+is the per-candidate loop the tests hold it to. Memory: a sorted copy of the values (8 B a point) and
+two float64 arrays over the candidates (at most half the points: 8 B a point), beside the caller's.
 """
 
 from __future__ import annotations
@@ -86,8 +87,9 @@ def null_mixture_cut(values: np.ndarray, null: np.ndarray) -> tuple[float | None
     n, m = v.size, z.size
     if n == 0 or m == 0:
         return None, 0.0
-    cuts = np.unique(v)
-    cuts = cuts[cuts > float(np.median(v))]
+    # The candidates are the sorted values above the median, ties included (a tie repeats its
+    # cut's figures, and argmax keeps the first): a view of the sorted copy, no unique copy.
+    cuts = v[np.searchsorted(v, float(np.median(v)), side="right"):]
     if cuts.size == 0:
         return None, 0.0
     above = _survival(v, cuts).astype(np.float64)
