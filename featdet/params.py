@@ -439,7 +439,7 @@ class DetectParams(BaseModel):
     declined_cut: Literal["otsu", "faces"] = Field(
         PRESETS["default"]["declined_cut"],
         description="With alpha_mode='auto', on a noisy cloud the normal filter declines and the clipped projection "
-        "denoises (declined_walls='slabs' declined too, or 'off'): 'faces' = the saliency cut raised to the one that "
+        "denoises after declined_walls='slabs' declined too: 'faces' = the saliency cut raised to the one that "
         "maximises the F1 estimated against the cloud's own face points, those whose whole k_normals + 1 row lies on "
         "one surface of the slabs' fit (the cloud read as E edge points and N - E points distributed as that null; "
         "E the largest excess of the points above a cut over the null's expected share); never lowered below the "

@@ -518,8 +518,6 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         if work is None and params.declined_walls == "slabs":  # declined: a thin wall's faces kept apart
             work, lines, null = declined_slabs(points, knn_idx, params, stats)
             slabs = work is not None
-        elif work is None:
-            null = declined_null(points, knn_idx, params, stats)
         if work is not None:  # None: normals too noisy to filter; clip
             return (work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs,  # kNN: filtered_stats
                     None)
@@ -553,22 +551,19 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
         return None, None, None
     if info["wall_share"] < SLAB_WALL_SHARE or spacing_and_noise(moved, params)[0].noise > 0:
         return None, (face_lines(points, knn_idx, info, params, smooth=False) if params.declined_lines else None), \
-            declined_null(points, knn_idx, params, stats, info)
+            declined_null(knn_idx, params, info)
     return moved, face_lines(points, knn_idx, info, params, smooth=False), None
 
 
-def declined_null(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams, stats: CloudStats,
-                  info: dict | None = None) -> np.ndarray | None:
+def declined_null(knn_idx: np.ndarray, params: DetectParams, info: dict) -> np.ndarray | None:
     """``declined_cut='faces'`` (with ``alpha_mode='auto'``) on a cloud the filter declined and the
-    clip denoises: the points whose whole ``knn_idx`` row (the normals' patch) lies on one surface
-    of the slabs' fit as fitted, before the points of no surface join one (their noise tails and
-    edge strips: :func:`featdet.levers.nullcut.face_interior` of ``info['fitted']``; ``info``: the fit of
-    :func:`declined_slabs`, or, with ``declined_walls='off'``, fitted here for the null alone), shape
-    (N,); None when the option is off or no point qualifies."""
+    clip denoises after ``declined_walls='slabs'``' fit (``info``, :func:`declined_slabs`): the points
+    whose whole ``knn_idx`` row (the normals' patch) lies on one surface of the fit as fitted, before
+    the points of no surface join one (their noise tails and edge strips:
+    :func:`featdet.levers.nullcut.face_interior` of ``info['fitted']``), shape (N,); None when the
+    option is off or no point qualifies."""
     if params.declined_cut != "faces" or params.alpha_mode != "auto":
         return None
-    if info is None:
-        info = slab_projected(points, knn_idx, stats.noise, params.denoise * stats.noise)[1]
     null = face_interior(info["fitted"], knn_idx)
     return null if null.any() else None
 

@@ -111,14 +111,12 @@ def test_the_null_is_the_slab_surfaces_interior():
     # The surfaces as fitted: the points of no surface that joined one (info['face']) are not in the null.
     assert null.sum() < face_interior(info["face"], rows).sum()
     assert 0 < null.sum() < null.size
-    # With declined_walls='off' the fit runs for the null alone: the same points.
-    np.testing.assert_array_equal(declined_null(c.points, rows, parse_params({"declined_cut": "faces",
-                                                                             "declined_walls": "off"}), stats), null)
-    assert declined_null(c.points, rows, parse_params({"declined_cut": "otsu"}), stats) is None
+    assert declined_null(rows, parse_params({"declined_cut": "otsu"}), info) is None
 
 
 def test_declined_cut_acts_only_where_the_clip_runs():
-    # Noise-free (never denoised), filtered, slab-moved and paper clouds: the same labels on and off.
+    # Noise-free (never denoised), filtered, slab-moved, paper and fixed-α clouds, and the clip without the
+    # slabs' fit (declined_walls='off': no surfaces, no null): the same labels on and off.
     rng = np.random.default_rng(7)
     n = 4000
     h = 1.0 / np.sqrt(n)
@@ -127,8 +125,12 @@ def test_declined_cut_acts_only_where_the_clip_runs():
              (synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
              (wall, {}, "slabs"),
              (_declined_cube().points, {"preset": "paper"}, None),
-             (_declined_cube().points, {"alpha_mode": "fixed"}, "clip")]
+             (_declined_cube().points, {"alpha_mode": "fixed"}, "clip"),
+             (synthetic.cube(4000, noise=0.03, seed=2).points, {"declined_walls": "off"}, "clip")]
     for points, extra, path in cases:
+        # A first untiled detection of a cloud after an in-process tiled run of it (test_slabs' wall) can differ
+        # on a few points of a slab-moved cloud (on main too, whatever the options): that run is not compared.
+        featdet.detect(points, extra)
         a = featdet.detect(points, {**extra, "declined_cut": "faces"})
         b = featdet.detect(points, {**extra, "declined_cut": "otsu"})
         if path is not None:

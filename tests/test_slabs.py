@@ -319,9 +319,13 @@ def test_tiled_moved_cloud_that_reads_noisy_falls_back_to_the_clip(monkeypatch):
         return dataclasses.replace(s, noise=max(s.noise, 0.25 * s.spacing))
 
     noisy, *_ = _wall(2.0, 0.5)
-    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000}, map_tiles=map)
+    # declined_cut='otsu': the clip's own cut (with 'faces' the fallback's cut reads the slabs' null, which
+    # 'off' has none of: tests/test_declined_cut.py).
+    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000, "declined_cut": "otsu"},
+                         map_tiles=map)
     monkeypatch.setattr(tiling_stats, "tiled_cloud_stats", noisy_moved)
-    on = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=map)
+    on = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000, "declined_cut": "otsu"},
+                        map_tiles=map)
     assert moved_reads == [0.0]  # the moved cloud's statistics were read, once (and really read 0)
     assert "slabs" in on.timings  # the slabs ran and moved the cloud
     assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "clip"
@@ -355,9 +359,10 @@ def test_tiled_one_noisy_face_is_no_slab(monkeypatch):
     n = 8000
     h = 1.0 / np.sqrt(n)
     noisy = np.c_[rng.random((n, 2)), np.zeros(n)] + rng.normal(0.0, 0.5 * h, (n, 3))
-    on = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=map)
+    cut = {"declined_cut": "otsu"}  # the clip's own cut (see the test above)
+    on = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000, **cut}, map_tiles=map)
     assert len(shares) == 1 and shares[0][0] and shares[0][1] < slabs.SLAB_WALL_SHARE
-    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000}, map_tiles=map)
+    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000, **cut}, map_tiles=map)
     assert len(shares) == 1  # off: no slab tiles
     assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "clip"
     np.testing.assert_array_equal(on.labels, off.labels)

@@ -255,8 +255,8 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     (:mod:`featdet.tiling.slabs`; its moved cloud is then the filtered one). ``moved``: the
     largest displacement of a point by the filter; ``lines``: ``face_edges``'
     :class:`~featdet.stages.FaceLines` from the filter's tiles (None without); ``null``: where the
-    tiles clip, ``declined_cut='faces'``'s face points from the slab tiles (None otherwise; with
-    ``declined_walls='off'`` the slab tiles run for it alone), as :func:`featdet.stages.declined_null`."""
+    tiles clip, ``declined_cut='faces'``'s face points from the slab tiles (None otherwise), as
+    :func:`featdet.stages.declined_null`."""
     from ..stages import face_limits, filter_reach
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
@@ -269,8 +269,7 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
     declined = (points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None, None)
     slabs = False
-    wants_null = params.declined_cut == "faces" and params.alpha_mode == "auto"
-    if work is None and (params.declined_walls == "slabs" or wants_null):  # as stages.declined_slabs
+    if work is None and params.declined_walls == "slabs":  # as stages.declined_slabs (featdet.tiling.slabs)
         from .slabs import slab_cell_points, tiled_slabs
 
         t = time.perf_counter()
@@ -283,9 +282,6 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
         log.info("tiled slabs: %d tiles of at most %d core points, sigma_f %.4g, wall share %.3f, %d reruns",
                  len(slab_cells), cell, slab_info["noise"], slab_info["wall_share"], slab_info["reruns"])
         del slab_cells
-        if params.declined_walls != "slabs":  # the slab tiles ran for declined_cut's null alone: the clip
-            work = None
-            slab_info.pop("lines", None)
         slabs = work is not None
         lines = slab_info.get("lines")  # face_edges: the slab surfaces' lines (the filter's are None: declined)
         declined = (*declined[:5], slab_info.get("null"))  # the cut's face points, where the tiles clip
