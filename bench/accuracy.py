@@ -117,6 +117,7 @@ ABLATION = {
     "- face-pair lines (face_edges off)": {"face_edges": "off"},
     "- lines of the input-refitted faces (face_edges_fit filtered)": {"face_edges_fit": "filtered"},
     "- whole-region slabs off (declined_walls off)": {"declined_walls": "off"},
+    "- the faces' cut on clipped declined clouds (declined_cut otsu)": {"declined_cut": "otsu"},
     # Options off by default, turned on (docs/method.md, eleventh and twelfth passes: why they are off).
     "+ face-pair lines wherever the filter ran (face_edges union)": {"face_edges": "union"},
     "paper": {"preset": "paper"},
