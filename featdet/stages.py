@@ -519,8 +519,8 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
             work, lines, null = declined_slabs(points, knn_idx, params, stats)
             slabs = work is not None
         if work is not None:  # None: normals too noisy to filter; clip
-            return (work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs,  # kNN: filtered_stats
-                    None)
+            # No kNN rows: filtered_stats finds the moved cloud's.
+            return work, (None if tree is None else build_tree(work)), None, scatter, lines, slabs, None
     # Clipped: with declined_lines, the slabs' surfaces' face-pair lines (declined_slabs) still label;
     # with declined_cut='faces', their face points (null) raise the cut (auto_cut).
     work = clipped_projection(points, knn_idx, params.denoise * stats.noise)
