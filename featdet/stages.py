@@ -194,19 +194,20 @@ def checked_cloud(data: PointCloud | np.ndarray, normals: np.ndarray | None) -> 
 
 
 def local_frame(cloud: PointCloud) -> tuple[PointCloud, np.ndarray]:
-    """``cloud`` translated so that its bounding box's centre is the origin, and that centre.
+    """``cloud`` translated so that a central point of it is the origin, and that point.
 
     Every quantity the method reads is a difference of positions, so in exact arithmetic the
     labels do not depend on where a cloud lies; the round-off does. A georeferenced cloud (LiDAR:
     coordinates ~5e6 m, mm detail) keeps its detail in float64, but the covariances, plane fits and
     the compiled kernels' round-off margins (which scale with the largest coordinate,
     :func:`featdet.levers.facelines.coordinate_scale`) then work ~1e6 times coarser than on the same
-    cloud at the origin. In the local frame every coordinate is at most half the cloud's extent.
-    The bounding box's centre moves with the cloud (centre(P + t) = centre(P) + t, exactly where
-    the sums are exact), so a translated cloud gets the same local cloud: translation invariance is
-    the intent, up to the input's own rounding of its translated coordinates. Far from the origin
-    the subtraction is exact (Sterbenz: each coordinate within a factor 2 of the centre's), so no
-    input digit is lost.
+    cloud at the origin. The origin is the per-axis lower median of an evenly strided sample of at
+    most :data:`FRAME_SAMPLE` points: a coordinate of the cloud itself, so it moves with the cloud
+    (origin(P + t) = origin(P) + t wherever P + t is exact) and a translated cloud gets the same
+    local cloud; and a median, so a far outlier cannot drag it off the bulk of the points (the
+    bounding box's centre can: one point at 1e30 would put the centre at 5e29, where the rest of
+    the cloud rounds to one point). Far from the origin the subtraction is exact (Sterbenz: each
+    coordinate within a factor 2 of the origin's), so no input digit is lost.
 
     Nothing :func:`featdet.detect` returns carries a position (labels, scores, normals, lengths:
     translation-invariant), so nothing is translated back; the applications read the input cloud.
@@ -220,15 +221,21 @@ def local_frame(cloud: PointCloud) -> tuple[PointCloud, np.ndarray]:
     -------
     local : PointCloud
         A new cloud of the translated points (N, 3), its normals the input's (no properties: no
-        stage reads them); ``cloud`` itself when the centre is the origin.
+        stage reads them); ``cloud`` itself when the origin is already 0.
     origin : ndarray, shape (3,)
-        The bounding box's centre in the input frame: input = local + origin.
+        The chosen point in the input frame: input = local + origin.
     """
     points = cloud.points
-    origin = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    sample = points[:: max(1, -(-len(points) // FRAME_SAMPLE))]
+    mid = (len(sample) - 1) // 2
+    origin = np.partition(sample, mid, axis=0)[mid]
     if not origin.any():
         return cloud, origin
     return PointCloud(points - origin, cloud.normals, {}, cloud.source_format), origin
+
+
+#: Points read to choose :func:`local_frame`'s origin (a median: its sample need not be large).
+FRAME_SAMPLE = 65_536
 
 
 def _check_points(points: np.ndarray) -> None:

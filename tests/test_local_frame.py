@@ -1,4 +1,4 @@
-"""featdet.stages.local_frame: detect runs on the cloud translated to its bounding box's centre, so a
+"""featdet.stages.local_frame: detect runs on the cloud translated to a central point of its own, so a
 georeferenced cloud (coordinates ~1e6-5e6) is detected as the same cloud at the origin, and what detect
 returns is in the input frame."""
 
@@ -20,7 +20,7 @@ OFFSETS = (1e6, 5e6)
 
 def _on_grid(points: np.ndarray, step: float = 2.0**-24) -> np.ndarray:
     """``points`` rounded to multiples of ``step`` (6e-8: below any spacing here). Moved by 1e6 or 5e6
-    (ulp 2^-30 at most) they stay exact, and so do their bounding box's centre and the frame's differences:
+    (ulp 2^-30 at most) they stay exact, and so do the frame's origin (a coordinate of the cloud) and differences:
     the shifted cloud's local frame is then bit for bit the unshifted one's, and so is everything after."""
     return np.round(points / step) * step
 
@@ -38,15 +38,15 @@ CLOUDS = {
 }
 
 
-def test_the_local_frame_is_the_bounding_box_centre_and_loses_nothing():
+def test_the_local_frame_is_the_median_point_and_loses_nothing():
     from featdet.mesh import fandisk
 
     pts = _on_grid(fandisk(3000, seed=2).points) + 5e6
     cloud = PointCloud.from_arrays(pts)
     local, origin = local_frame(cloud)
-    np.testing.assert_array_equal(origin, 0.5 * (pts.min(axis=0) + pts.max(axis=0)))
+    np.testing.assert_array_equal(origin, np.sort(pts, axis=0)[(len(pts) - 1) // 2])  # per-axis lower median
     np.testing.assert_array_equal(local.points + origin, pts)  # exact: every input digit kept
-    assert np.abs(local.points).max() <= 0.5 * np.ptp(pts, axis=0).max()
+    assert np.abs(local.points).max() <= np.ptp(pts, axis=0).max()
     assert local.normals is cloud.normals and local.points is not pts
     # Raw (not on a grid) far coordinates: the subtraction is still exact (each within 2x of the centre).
     raw = fandisk(3000, seed=2).points + 1e6
@@ -54,6 +54,21 @@ def test_the_local_frame_is_the_bounding_box_centre_and_loses_nothing():
     np.testing.assert_array_equal(got.points + at, raw)
     # Idempotent: a cloud already centred is itself (no copy).
     assert local_frame(local)[0] is local
+
+
+@pytest.mark.parametrize("far", [1e30, -1e100])
+def test_a_far_outlier_does_not_move_the_frame_off_the_cloud(far):
+    # A bounding box's centre would be far / 2, where the rest of the cloud rounds to one point.
+    pts = synthetic.cube(2000, seed=1).points + 1e6
+    pts[7] = far
+    local, origin = local_frame(PointCloud.from_arrays(pts))
+    assert np.all(np.abs(origin - 1e6) <= 1.0)
+    np.testing.assert_array_equal(np.delete(local.points, 7, axis=0) + origin, np.delete(pts, 7, axis=0))
+    # A huge cloud's origin comes from a strided sample: still one of its coordinates, still central.
+    big = np.repeat(pts, 40, axis=0)[: 70_000]
+    big_local, big_origin = local_frame(PointCloud.from_arrays(big))
+    assert all(np.isin(big_origin[a], big[:, a]) for a in range(3))
+    assert np.all(np.abs(big_origin - 1e6) <= 1.0)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
