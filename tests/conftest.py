@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,3 +52,32 @@ def pcednet_dir() -> Path:
     if not PCEDNET.is_dir():
         pytest.skip(f"labelled data not found at {PCEDNET} (set FEATDET_SHARED_DATA)")
     return PCEDNET
+
+
+class Runs:
+    """Detections that several tests of a module compare, each run once (the :func:`runs` fixture).
+
+    :meth:`detect` is ``featdet.detect(points, params)``, tiled through the builtin ``map`` when
+    ``params`` has ``tile_points``, kept by the cloud's name and the parameters as resolved (``{}`` and
+    ``{"crease_faces": True}`` are one run). The tests only read what it returns.
+    """
+
+    def __init__(self) -> None:
+        self._done: dict[tuple[str, str], object] = {}
+
+    def detect(self, cloud: str, points: np.ndarray, params: dict | None = None):
+        """The detection of ``points`` (the cloud named ``cloud``) with ``params``; run on the first call."""
+        import featdet
+        from featdet.params import parse_params
+
+        resolved = parse_params(params)
+        key = (cloud, json.dumps(resolved.model_dump(), sort_keys=True, default=str))
+        if key not in self._done:
+            self._done[key] = featdet.detect(points, params, map_tiles=map if resolved.tile_points else None)
+        return self._done[key]
+
+
+@pytest.fixture(scope="module")
+def runs() -> Runs:
+    """A module's :class:`Runs`: its detections are dropped with the module."""
+    return Runs()

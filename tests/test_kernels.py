@@ -260,9 +260,10 @@ def test_grids_decline_what_they_cannot_search_exactly():
     # the ring search stops at MAX_RING and flags the outlier for the KD-tree
     grid = kgrid._occupancy_grid(far_outlier(1e6), 9.0)
     todo = np.empty(len(pts), dtype=np.bool_)
-    out = np.empty((len(pts), 5), dtype=np.int32)  # the rows' dtype below 2**31 points: compiled once
+    out = np.empty((len(pts), 5), dtype=np.int32)  # the rows' dtype below 2**31 points
+    # Every argument as the wrappers pass it (nbands too): the signature warm_up() compiled, none of its own.
     kneighbors.knn_grid(grid.sp, grid.order, grid.ukeys, grid.cstart, grid.dims, grid.h, 5, out,
-                        np.empty((1, 1)), False, todo, np.empty(0, dtype=np.int64), 1)
+                        np.empty((1, 1)), False, todo, np.empty(0, dtype=np.int64), 1, kneighbors.knn_bands(5))
     assert np.flatnonzero(todo).tolist() == [152]
     # one dense cluster: no grid for the kNN (it would hold 2600 points in a cell)
     rng = np.random.default_rng(9)
@@ -427,6 +428,11 @@ def split_path(request, monkeypatch):
     return request.param
 
 
+#: The reference halves (Ω¹, Ω²) of each seed's balls (as listed: each backend lists them in its order):
+#: the brute and sweep paths read the same ones (split_reference, ~1 CPU-s a round, knows no path).
+_REFERENCE_HALVES: dict[tuple[int, bytes, bytes], list[np.ndarray]] = {}
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_sweep_selects_the_reference_half_on_both_backends(backend, split_path, seed):
     if backend == "numpy" and split_path == "sweep":
@@ -435,9 +441,12 @@ def test_sweep_selects_the_reference_half_on_both_backends(backend, split_path, 
     ip, ind = neighbors.radius_neighbors(pts, 0.08, sort=backend == "numpy")
     rows = np.arange(0, len(pts), 2)
     mask = np.ones(ind.size, dtype=bool)
-    for _ in range(2):  # Ω¹ then Ω²
+    halves = _REFERENCE_HALVES.setdefault((seed, ip.tobytes(), ind.tobytes()), [])
+    for r in range(2):  # Ω¹ then Ω²
         fast = splitting.split_sweep(pts, nrm, ip, ind, mask, rows)
-        ref = splitting.split_reference(pts, nrm, ip, ind, mask, rows)
+        if len(halves) == r:
+            halves.append(splitting.split_reference(pts, nrm, ip, ind, mask, rows))
+        ref = halves[r]
         d_fast = saliency.centroid_projection(pts, nrm, ip, ind, fast)
         d_ref = saliency.centroid_projection(pts, nrm, ip, ind, ref)
         # Halves may differ only where two of them tie: δ must agree all the same.

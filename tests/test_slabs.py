@@ -202,13 +202,13 @@ def test_slab_tiles_on_a_noisy_wall():
     assert run_slab_tile(task).needed_halo > 0
 
 
-def test_tiled_detection_runs_the_slabs():
+def test_tiled_detection_runs_the_slabs(runs):
     # A tiled run of the declined wall: the slabs ran in its tiles and the tiles detect on the
     # moved cloud, which reads no noise (the clean path), as the untiled run.
     noisy, *_ = _wall(2.0, 0.5)
-    untiled = featdet.detect(noisy, {"declined_walls": "slabs"})
-    tiled = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=map)
-    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000}, map_tiles=map)
+    untiled = runs.detect("wall 2.0 0.5", noisy, {"declined_walls": "slabs"})
+    tiled = runs.detect("wall 2.0 0.5", noisy, {"declined_walls": "slabs", "tile_points": 4_000})
+    off = runs.detect("wall 2.0 0.5", noisy, {"declined_walls": "off", "tile_points": 4_000})
     assert "slabs" in tiled.timings and "slabs" not in off.timings
     assert untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
     assert off.diagnostics["denoising"] == "clip"
@@ -300,7 +300,7 @@ def test_the_slab_cells_are_the_same_on_both_backends(monkeypatch):
     assert all(np.array_equal(numba_cores[i], numpy_cores[i]) for i in numba_cores)
 
 
-def test_tiled_moved_cloud_that_reads_noisy_falls_back_to_the_clip(monkeypatch):
+def test_tiled_moved_cloud_that_reads_noisy_falls_back_to_the_clip(monkeypatch, runs):
     # featdet.tiling.run._filtered: the slabs moved the wall, but the moved cloud's tiled statistics
     # still read noise > 0 (forced here: the wall's own read 0), so the run clips, as the untiled
     # one (stages.declined_slabs): the labels of declined_walls='off'.
@@ -319,7 +319,7 @@ def test_tiled_moved_cloud_that_reads_noisy_falls_back_to_the_clip(monkeypatch):
         return dataclasses.replace(s, noise=max(s.noise, 0.25 * s.spacing))
 
     noisy, *_ = _wall(2.0, 0.5)
-    off = featdet.detect(noisy, {"declined_walls": "off", "tile_points": 4_000}, map_tiles=map)
+    off = runs.detect("wall 2.0 0.5", noisy, {"declined_walls": "off", "tile_points": 4_000})  # before the patch
     monkeypatch.setattr(tiling_stats, "tiled_cloud_stats", noisy_moved)
     on = featdet.detect(noisy, {"declined_walls": "slabs", "tile_points": 4_000}, map_tiles=map)
     assert moved_reads == [0.0]  # the moved cloud's statistics were read, once (and really read 0)
@@ -390,14 +390,14 @@ def test_strip_surfaces_fit_planes_to_the_points_of_no_surface():
     assert slabs.strip_surfaces(points, rows, face, cen, frm, coef, partner, 0.0, 4 * sigma)[1].shape[0] == 1
 
 
-def test_slabs_give_face_lines():
+def test_slabs_give_face_lines(runs):
     # declined_slabs returns the slab surfaces' face-pair lines as a filtered cloud's faces give
     # them (face_edges): the in-plane noise is then read, in tiles too; with
     # face_edges='off' none. Also the projection's info holds the surfaces the lines read.
     noisy, *_ = _wall(2.0, 0.5)
-    on = featdet.detect(noisy)
+    on = runs.detect("wall 2.0 0.5", noisy)
     off = featdet.detect(noisy, {"face_edges": "off"})
-    tiled = featdet.detect(noisy, {"tile_points": 4_000}, map_tiles=map)
+    tiled = runs.detect("wall 2.0 0.5", noisy, {"tile_points": 4_000})
     assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
     assert on.diagnostics["tangential_noise_spacings"] > 0.2  # isotropic noise 0.5 h: σ_t read of the same order
     assert tiled.diagnostics["tangential_noise_spacings"] == pytest.approx(on.diagnostics["tangential_noise_spacings"],
@@ -447,7 +447,7 @@ def test_outline_points_are_a_sheets_outline():
     assert kept[on_edge].mean() > 3 * kept[~on_edge].mean()
 
 
-def test_face_edges_smooth_never_runs_on_the_slabs():
+def test_face_edges_smooth_never_runs_on_the_slabs(runs):
     # face_edges_smooth is an option of the filtered cloud's faces: a slab wall's two antiparallel
     # faces hold no face pair, so its rows would read as smooth and its features be dropped. The
     # slab path (untiled and tiled) computes no smooth rows: the option leaves the labels alone.
@@ -458,12 +458,12 @@ def test_face_edges_smooth_never_runs_on_the_slabs():
     declined = stages.declined_slabs(noisy, knn(noisy, params.k_normals + 1), params,
                                      stages.spacing_and_noise(noisy, params)[0])
     assert declined[0] is not None and declined[1] is not None and declined[1].smooth is None
-    off = featdet.detect(noisy)
+    off = runs.detect("wall 2.0 0.5", noisy)
     on = featdet.detect(noisy, {"face_edges_smooth": True})
     assert off.diagnostics["denoising"] == on.diagnostics["denoising"] == "slabs"
     assert np.count_nonzero(off.feature) > 0
     np.testing.assert_array_equal(on.labels, off.labels)
-    tiled_off = featdet.detect(noisy, {"tile_points": 4_000}, map_tiles=map)
+    tiled_off = runs.detect("wall 2.0 0.5", noisy, {"tile_points": 4_000})
     tiled_on = featdet.detect(noisy, {"face_edges_smooth": True, "tile_points": 4_000}, map_tiles=map)
     assert tiled_on.diagnostics["denoising"] == "slabs"
     np.testing.assert_array_equal(tiled_on.labels, tiled_off.labels)
