@@ -80,23 +80,23 @@ AGREE_30K = 0.998
 AGREE_CADSET = 0.99
 
 
-def test_tiled_crease_faces_agree_with_untiled_small():
+def test_tiled_crease_faces_agree_with_untiled_small(runs):
     pts = fandisk(30_000, seed=2).points
     params = {"crease_faces": True}
-    untiled = featdet.detect(pts, params)
-    assert untiled.labels.tolist() != featdet.detect(pts, {"crease_faces": False}).labels.tolist()
+    untiled = runs.detect("fandisk 30K seed 2", pts, params)
+    assert untiled.labels.tolist() != runs.detect("fandisk 30K seed 2", pts, {"crease_faces": False}).labels.tolist()
     _agree(untiled, featdet.detect(pts, {"tile_points": 8_000, **params}, map_tiles=map), AGREE_30K)
 
 
-def test_crease_faces_of_one_part_are_the_untiled_labels():
+def test_crease_faces_of_one_part_are_the_untiled_labels(runs):
     # The tiled run with one kd cell (its core the whole cloud, no halo): the tile's codes, reduced by
     # the job's rule, are the untiled run's labels bit for bit (one code path for the rule).
     from featdet.tiling import detect_tiled
 
     pts = fandisk(30_000, seed=2).points
     assert len(kd_cells(pts, 30_000)) == 1
-    untiled = featdet.detect(pts, {})
-    assert untiled.labels.tolist() != featdet.detect(pts, {"crease_faces": False}).labels.tolist()
+    untiled = runs.detect("fandisk 30K seed 2", pts, {})
+    assert untiled.labels.tolist() != runs.detect("fandisk 30K seed 2", pts, {"crease_faces": False}).labels.tolist()
     _same(untiled, detect_tiled(pts, parse_params({"tile_points": 30_000}), map_tiles=map))
 
 
@@ -221,15 +221,15 @@ def test_tiled_normal_filter_with_a_height_reach(filtered_cloud):
     _same(untiled, tiled)
 
 
-def test_tiled_face_projection_fits_each_tiles_faces(filtered_cloud):
+def test_tiled_face_projection_fits_each_tiles_faces(filtered_cloud, runs):
     # denoise_faces: each tile grows and fits the faces of its core and halo (the whole
     # cloud's faces would need its kNN rows in one process), so a face spanning tiles is
     # fitted to each tile's part: the labels agree but for a few points at the cut.
     pts, off = filtered_cloud
-    untiled = featdet.detect(pts)
+    untiled = runs.detect("filtered_cloud", pts)
     assert untiled.params.denoise_faces == "planes"
     assert not np.array_equal(untiled.normals, off.normals)  # the faces moved the points
-    tiled = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled = runs.detect("filtered_cloud", pts, {"tile_points": 2_000})
     tiled_off = featdet.detect(pts, {"tile_points": 2_000, "denoise_faces": "off"}, map_tiles=map)
     _same(off, tiled_off)  # without the faces the tiles are exact
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
@@ -463,14 +463,15 @@ def test_the_lean_one_round_selection_is_one_round_selection(params, cut):
 
 
 @pytest.mark.parametrize("mode", ["union", "tangential"])
-def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
+def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode, runs):
     # face_edges in tiles: each filter tile measures its core's distances to its own faces' lines
     # and its share of the two noise figures (σ_n's heights gathered, σ_t's short pairs summed):
     # the labels agree with the untiled run's as the face projection's do, the figures nearly.
     pts, _ = filtered_cloud
-    untiled = featdet.detect(pts, {"face_edges": mode})
-    tiled = featdet.detect(pts, {"face_edges": mode, "tile_points": 2_000}, map_tiles=map)
-    tiled_off = featdet.detect(pts, {"face_edges": "off", "tile_points": 2_000}, map_tiles=map)
+    # (The default face_edges, tangential: test_tiled_face_projection_fits_each_tiles_faces's runs.)
+    untiled = runs.detect("filtered_cloud", pts, {"face_edges": mode})
+    tiled = runs.detect("filtered_cloud", pts, {"face_edges": mode, "tile_points": 2_000})
+    tiled_off = runs.detect("filtered_cloud", pts, {"face_edges": "off", "tile_points": 2_000})
     assert tiled.feature.sum() > tiled_off.feature.sum()  # the lines added points (the gate passed)
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     t_tiled, t_untiled = (d.diagnostics["tangential_noise_spacings"] for d in (tiled, untiled))
