@@ -247,16 +247,18 @@ def test_the_noise_guess_decides_the_speed_only(backend, monkeypatch):
     # wider query, dropped) and a clean one read as noisy (crease_faces' own query) keep their labels.
     from featdet import stages
 
-    noisy = synthetic.cube(40_000, seed=6, noise=0.01).points
-    clean = _fandisk_part(40_000)
+    # 20K points: above the guess's floor (4 x NOISE_GUESS_SAMPLE), below it every cloud reads clean.
+    noisy = synthetic.cube(20_000, seed=6, noise=0.01).points
+    clean = _fandisk_part(20_000)
     params = featdet.params.parse_params({})
     assert stages.looks_noisy(noisy, params) and not stages.looks_noisy(clean, params)
     for pts in (noisy, clean):
-        want = featdet.detect(pts)
-        for guess in (True, False):
-            monkeypatch.setattr(stages, "looks_noisy", lambda *a, g=guess: g)
-            got = featdet.detect(pts)
-            assert np.array_equal(got.feature, want.feature) and np.array_equal(got.saliency, want.saliency)
-            assert ("faces" in got.timings) == (pts is clean and not guess)
+        want = featdet.detect(pts)  # the cloud's own guess
+        assert ("faces" in want.timings) == (pts is clean)
+        guess = pts is clean  # the other guess (the own one would repeat want's run)
+        monkeypatch.setattr(stages, "looks_noisy", lambda *a, g=guess: g)
+        got = featdet.detect(pts)
+        assert np.array_equal(got.feature, want.feature) and np.array_equal(got.saliency, want.saliency)
+        assert ("faces" in got.timings) == (pts is clean and not guess)
         monkeypatch.undo()
         monkeypatch.setattr(_backend, "BACKEND", backend)

@@ -510,7 +510,7 @@ def quadric_residuals(points: np.ndarray, rows: np.ndarray, knn_rows: np.ndarray
     spacings on 32 evenly spaced neighbours, of 30° 0.047–0.068 (measured on jittered
     grids; the more the further the line is from the point).
     """
-    rows = np.asarray(rows, dtype=np.int64)
+    rows = np.ascontiguousarray(rows, dtype=np.int64)  # strided rows would compile a kernel of their own
     if _backend.use_numba() and rows.size:  # compiled kernel; _quadric_residuals_numpy is the reference
         out = np.empty(rows.size)
         unsure = np.zeros(rows.size, dtype=bool)
