@@ -81,3 +81,9 @@ class Runs:
 def runs() -> Runs:
     """A module's :class:`Runs`: its detections are dropped with the module."""
     return Runs()
+
+
+@pytest.fixture(scope="session")
+def shared_runs() -> Runs:
+    """The :class:`Runs` of clouds that tests of several modules compare (named alike in each)."""
+    return Runs()

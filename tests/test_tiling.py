@@ -158,15 +158,16 @@ def test_a_tile_certifies_the_rows_its_faces_read():
             assert res.face_code is not None and res.face_code.shape == (int(tile.core.sum()),)
 
 
-def test_tiled_noisy_cloud_with_every_noise_lever():
+def test_tiled_noisy_cloud_with_every_noise_lever(shared_runs):
     # Denoising moves points, the radius grows with the noise, the second scale is wide:
     # the halo must cover all of them. The normals here scatter past the normal filter's
     # gate (sin 15 degrees), over the whole cloud as over the tiles: both clip.
     # (declined_lines off: the clip alone, exactly the untiled run's; with it, below.)
+    # (The cloud and the four runs of tests/test_tiling_stats.py's diagnostics test: shared_runs.)
     pts = fandisk(60_000, seed=1, noise=0.003).points
     params = {"tile_points": 15_000, "declined_lines": False}
-    tiled = featdet.detect(pts, params, map_tiles=map)
-    untiled = featdet.detect(pts, {"declined_lines": False})
+    tiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts, params)
+    untiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts, {"declined_lines": False})
     assert tiled.params.noise_abs > 0 and tiled.params.wide_radius_abs > 0
     assert "filter" in tiled.timings and "filtered_stats" not in tiled.timings  # the gate declined
     assert "filtered_stats" not in untiled.timings
@@ -177,8 +178,8 @@ def test_tiled_noisy_cloud_with_every_noise_lever():
     assert featdet.detect(pts, {"denoise_mode": "clip", **params}, map_tiles=map).labels.tolist() == tiled.labels.tolist()
     # declined_lines (the default): the slab tiles' face-pair lines label after the ridge band, tiled as untiled
     # but where a surface spans slab tiles (each tile fits its part).
-    lines_tiled = featdet.detect(pts, {"tile_points": 15_000}, map_tiles=map)
-    lines_untiled = featdet.detect(pts)
+    lines_tiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts, {"tile_points": 15_000})
+    lines_untiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts)
     assert lines_tiled.feature.sum() > tiled.feature.sum() and lines_untiled.feature.sum() > untiled.feature.sum()
     assert np.mean(lines_tiled.labels == lines_untiled.labels) > 0.98
     _same(lines_untiled, lines_tiled, labels=False)

@@ -59,17 +59,19 @@ def test_the_wide_sample_is_the_untiled_runs(noisy):
     assert np.array_equal(ids, spatial_order(noisy)[np.linspace(0, noisy.shape[0] - 1, 50_000).round().astype(int)])
 
 
-def test_tiled_diagnostics_are_the_untiled_ones(noisy):
+def test_tiled_diagnostics_are_the_untiled_ones(noisy, shared_runs):
     # The clip alone is tile-exact; declined_lines' slab surfaces are fitted per tile part (the
     # documented difference), so with them the labels and the lines' noise agree closely, not exactly.
-    untiled = featdet.detect(noisy, {"declined_lines": False})
-    tiled = featdet.detect(noisy, {"tile_points": 15_000, "declined_lines": False}, map_tiles=map)
+    # (The runs of tests/test_tiling.py's noisy-cloud test, on its cloud: shared_runs.)
+    cloud = "fandisk 60K seed 1 noise 0.003"
+    untiled = shared_runs.detect(cloud, noisy, {"declined_lines": False})
+    tiled = shared_runs.detect(cloud, noisy, {"tile_points": 15_000, "declined_lines": False})
     assert untiled.diagnostics["denoising"] == "clip"
     assert np.array_equal(untiled.labels, tiled.labels)
     assert tiled.diagnostics == untiled.diagnostics
     assert tiled.diagnostics["noise_abs"] > 0 and tiled.diagnostics["labelled_share"] > 0
-    lined = featdet.detect(noisy)
-    lined_tiled = featdet.detect(noisy, {"tile_points": 15_000}, map_tiles=map)
+    lined = shared_runs.detect(cloud, noisy)
+    lined_tiled = shared_runs.detect(cloud, noisy, {"tile_points": 15_000})
     assert (lined.labels == lined_tiled.labels).mean() > 0.98
     per_tile = {"labelled_share", "tangential_noise_spacings"}
     assert {k: v for k, v in lined_tiled.diagnostics.items() if k not in per_tile} == \
