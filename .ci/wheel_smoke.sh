@@ -29,7 +29,9 @@ find "$WORK/src" -name __pycache__ -prune -exec rm -rf {} +
 "$PY" -m pip wheel --no-deps -q --wheel-dir "$WORK/wheels" "$WORK/src"
 echo "wheel smoke: installing it in a fresh virtual environment"
 "$PY" -m venv "$WORK/venv"
-"$WORK/venv/bin/pip" install -q --disable-pip-version-check "$WORK"/wheels/featdet-*.whl
+# --no-compile: pip would byte-compile every module of every dependency (scipy's, numba's, ...) that
+# this venv, gone after one job, never imports; the modules the server imports compile as they load.
+"$WORK/venv/bin/pip" install -q --disable-pip-version-check --no-compile "$WORK"/wheels/featdet-*.whl
 BIN="$WORK/venv/bin"
 export NUMBA_CACHE_DIR="$WORK/numba-cache"
 
