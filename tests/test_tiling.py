@@ -80,23 +80,23 @@ AGREE_30K = 0.998
 AGREE_CADSET = 0.99
 
 
-def test_tiled_crease_faces_agree_with_untiled_small():
+def test_tiled_crease_faces_agree_with_untiled_small(runs):
     pts = fandisk(30_000, seed=2).points
     params = {"crease_faces": True}
-    untiled = featdet.detect(pts, params)
-    assert untiled.labels.tolist() != featdet.detect(pts, {"crease_faces": False}).labels.tolist()
+    untiled = runs.detect("fandisk 30K seed 2", pts, params)
+    assert untiled.labels.tolist() != runs.detect("fandisk 30K seed 2", pts, {"crease_faces": False}).labels.tolist()
     _agree(untiled, featdet.detect(pts, {"tile_points": 8_000, **params}, map_tiles=map), AGREE_30K)
 
 
-def test_crease_faces_of_one_part_are_the_untiled_labels():
+def test_crease_faces_of_one_part_are_the_untiled_labels(runs):
     # The tiled run with one kd cell (its core the whole cloud, no halo): the tile's codes, reduced by
     # the job's rule, are the untiled run's labels bit for bit (one code path for the rule).
     from featdet.tiling import detect_tiled
 
     pts = fandisk(30_000, seed=2).points
     assert len(kd_cells(pts, 30_000)) == 1
-    untiled = featdet.detect(pts, {})
-    assert untiled.labels.tolist() != featdet.detect(pts, {"crease_faces": False}).labels.tolist()
+    untiled = runs.detect("fandisk 30K seed 2", pts, {})
+    assert untiled.labels.tolist() != runs.detect("fandisk 30K seed 2", pts, {"crease_faces": False}).labels.tolist()
     _same(untiled, detect_tiled(pts, parse_params({"tile_points": 30_000}), map_tiles=map))
 
 
@@ -158,15 +158,16 @@ def test_a_tile_certifies_the_rows_its_faces_read():
             assert res.face_code is not None and res.face_code.shape == (int(tile.core.sum()),)
 
 
-def test_tiled_noisy_cloud_with_every_noise_lever():
+def test_tiled_noisy_cloud_with_every_noise_lever(shared_runs):
     # Denoising moves points, the radius grows with the noise, the second scale is wide:
     # the halo must cover all of them. The normals here scatter past the normal filter's
     # gate (sin 15 degrees), over the whole cloud as over the tiles: both clip.
     # (declined_lines off: the clip alone, exactly the untiled run's; with it, below.)
+    # (The cloud and the four runs of tests/test_tiling_stats.py's diagnostics test: shared_runs.)
     pts = fandisk(60_000, seed=1, noise=0.003).points
     params = {"tile_points": 15_000, "declined_lines": False}
-    tiled = featdet.detect(pts, params, map_tiles=map)
-    untiled = featdet.detect(pts, {"declined_lines": False})
+    tiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts, params)
+    untiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts, {"declined_lines": False})
     assert tiled.params.noise_abs > 0 and tiled.params.wide_radius_abs > 0
     assert "filter" in tiled.timings and "filtered_stats" not in tiled.timings  # the gate declined
     assert "filtered_stats" not in untiled.timings
@@ -177,8 +178,8 @@ def test_tiled_noisy_cloud_with_every_noise_lever():
     assert featdet.detect(pts, {"denoise_mode": "clip", **params}, map_tiles=map).labels.tolist() == tiled.labels.tolist()
     # declined_lines (the default): the slab tiles' face-pair lines label after the ridge band, tiled as untiled
     # but where a surface spans slab tiles (each tile fits its part).
-    lines_tiled = featdet.detect(pts, {"tile_points": 15_000}, map_tiles=map)
-    lines_untiled = featdet.detect(pts)
+    lines_tiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts, {"tile_points": 15_000})
+    lines_untiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts)
     assert lines_tiled.feature.sum() > tiled.feature.sum() and lines_untiled.feature.sum() > untiled.feature.sum()
     assert np.mean(lines_tiled.labels == lines_untiled.labels) > 0.98
     _same(lines_untiled, lines_tiled, labels=False)
@@ -221,15 +222,15 @@ def test_tiled_normal_filter_with_a_height_reach(filtered_cloud):
     _same(untiled, tiled)
 
 
-def test_tiled_face_projection_fits_each_tiles_faces(filtered_cloud):
+def test_tiled_face_projection_fits_each_tiles_faces(filtered_cloud, runs):
     # denoise_faces: each tile grows and fits the faces of its core and halo (the whole
     # cloud's faces would need its kNN rows in one process), so a face spanning tiles is
     # fitted to each tile's part: the labels agree but for a few points at the cut.
     pts, off = filtered_cloud
-    untiled = featdet.detect(pts)
+    untiled = runs.detect("filtered_cloud", pts)
     assert untiled.params.denoise_faces == "planes"
     assert not np.array_equal(untiled.normals, off.normals)  # the faces moved the points
-    tiled = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled = runs.detect("filtered_cloud", pts, {"tile_points": 2_000})
     tiled_off = featdet.detect(pts, {"tile_points": 2_000, "denoise_faces": "off"}, map_tiles=map)
     _same(off, tiled_off)  # without the faces the tiles are exact
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
@@ -463,14 +464,15 @@ def test_the_lean_one_round_selection_is_one_round_selection(params, cut):
 
 
 @pytest.mark.parametrize("mode", ["union", "tangential"])
-def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode):
+def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode, runs):
     # face_edges in tiles: each filter tile measures its core's distances to its own faces' lines
     # and its share of the two noise figures (σ_n's heights gathered, σ_t's short pairs summed):
     # the labels agree with the untiled run's as the face projection's do, the figures nearly.
     pts, _ = filtered_cloud
-    untiled = featdet.detect(pts, {"face_edges": mode})
-    tiled = featdet.detect(pts, {"face_edges": mode, "tile_points": 2_000}, map_tiles=map)
-    tiled_off = featdet.detect(pts, {"face_edges": "off", "tile_points": 2_000}, map_tiles=map)
+    # (The default face_edges, tangential: test_tiled_face_projection_fits_each_tiles_faces's runs.)
+    untiled = runs.detect("filtered_cloud", pts, {"face_edges": mode})
+    tiled = runs.detect("filtered_cloud", pts, {"face_edges": mode, "tile_points": 2_000})
+    tiled_off = runs.detect("filtered_cloud", pts, {"face_edges": "off", "tile_points": 2_000})
     assert tiled.feature.sum() > tiled_off.feature.sum()  # the lines added points (the gate passed)
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     t_tiled, t_untiled = (d.diagnostics["tangential_noise_spacings"] for d in (tiled, untiled))
