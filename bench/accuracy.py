@@ -116,6 +116,7 @@ ABLATION = {
     "- smooth rows (crease_faces_smooth off)": {"crease_faces_smooth": False},
     "- face-pair lines (face_edges off)": {"face_edges": "off"},
     "- lines of the input-refitted faces (face_edges_fit filtered)": {"face_edges_fit": "filtered"},
+    "- supported face pairs' lines only (face_edges_support off)": {"face_edges_support": "off"},
     "- whole-region slabs off (declined_walls off)": {"declined_walls": "off"},
     # Options off by default, turned on (docs/method.md, eleventh and twelfth passes: why they are off).
     "+ face-pair lines wherever the filter ran (face_edges union)": {"face_edges": "union"},

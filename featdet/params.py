@@ -61,6 +61,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "face_edges": "off",
         "face_edges_smooth": False,
         "face_edges_fit": "filtered",
+        "face_edges_support": "off",
         "declined_walls": "off",
         "declined_lines": False,
         "weight_statistic": "std",
@@ -140,6 +141,10 @@ PRESETS["default"] = {
     # positions, which carry only the noise, rather than to the filter's, which it rounds near the
     # edges; their curvature kept from the filtered fit (docs/method.md, fourteenth pass).
     "face_edges_fit": "input",
+    # ...from the face pairs whose angle exceeds 30° by twice its standard error (each face's tilt as its
+    # points' input positions determine it): a narrow strip of a curved surface, whose tilt its few points
+    # hardly fix, makes no line (docs/method.md, fifteenth pass).
+    "face_edges_support": "dihedral",
     # On a noisy cloud the filter declines, thin walls denoised as two-surface regions (whole-region
     # slabs) when they are what declined it: cadset noisy's walled parts gain, nothing else moves
     # (docs/method.md, twelfth pass; tiled runs fit each tile's part of a region: featdet/tiling/slabs.py).
@@ -404,6 +409,16 @@ class DetectParams(BaseModel):
         "projection fitted it, to the filter's positions (which the filter rounds near an edge, where the lines "
         "are read). Not on the declined walls' slabs (their surfaces are fitted to the input positions already).",
         examples=["filtered"],
+    )
+    face_edges_support: Literal["dihedral", "off"] = Field(
+        PRESETS["default"]["face_edges_support"],
+        description="With face_edges (not 'off'), on a cloud the filter ran on: which face pairs' lines count. "
+        "'dihedral' = only a pair whose angle at the point's feet exceeds 30 degrees by 2 standard errors of "
+        "that angle, the error propagated from each face's height field as if fitted by least squares to its "
+        "points' input positions with the noise measured on the faces (a narrow strip of a curved surface, "
+        "whose extrapolated normal its few points hardly determine, makes no line; tiled: each tile's faces "
+        "and noise); 'off' = every pair meeting at >= 30 degrees. Not on the declined walls' slabs.",
+        examples=["dihedral"],
     )
     declined_walls: Literal["slabs", "off"] = Field(
         PRESETS["default"]["declined_walls"],
@@ -714,6 +729,7 @@ class ResolvedParams:
     face_edges: str
     face_edges_smooth: bool
     face_edges_fit: str
+    face_edges_support: str
     declined_walls: str
     declined_lines: bool
     weight_statistic: str

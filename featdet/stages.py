@@ -50,7 +50,7 @@ from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
 from .levers.slabs import SLAB_WALL_SHARE, slab_projected
-from .levers.facelines import face_pair_distances, input_refit, smooth_face_rows
+from .levers.facelines import face_pair_distances, input_refit, slope_errors, smooth_face_rows
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, leading_ties, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -509,7 +509,8 @@ def denoised(points: np.ndarray, knn_all: np.ndarray | None, params: DetectParam
         if work is not None and faces is not None:  # the filtered points onto their faces
             work, info = face_projected(points, work, filtered_normals, knn_idx, *faces)
             lines = face_lines(points, knn_idx, info, params, smooth=params.face_edges_smooth,
-                               refit=params.face_edges_fit == "input")
+                               refit=params.face_edges_fit == "input",
+                               support=params.face_edges_support == "dihedral")
         if work is None and params.declined_walls == "slabs":  # declined: a thin wall's faces kept apart
             work, lines = declined_slabs(points, knn_idx, params, stats)
             slabs = work is not None
@@ -560,7 +561,7 @@ class FaceLines(NamedTuple):
 
 
 def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams, *,
-               smooth: bool, refit: bool = False) -> FaceLines | None:
+               smooth: bool, refit: bool = False, support: bool = False) -> FaceLines | None:
     """``face_edges``: the distance of each (input) point to the nearest line where two faces of
     its row meet at ≥ 30° (:func:`featdet.levers.facelines.face_pair_distances`; ``faces``: the
     info of :func:`featdet.levers.faces.face_projected` or of the slabs) and the noise's two parts;
@@ -568,17 +569,20 @@ def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: Detect
     the filtered cloud's faces only); with ``refit`` (``face_edges_fit='input'``: the filtered cloud's
     faces only) the distances read the faces' linear parts refitted to the input positions
     (:func:`featdet.levers.facelines.input_refit`; the noise figures read the faces as fitted);
-    None with ``face_edges='off'``."""
+    with ``support`` (``face_edges_support='dihedral'``: the filtered cloud's faces only) only the pairs
+    whose angle the faces' fits support (σ: the faces' noise); None with ``face_edges='off'``."""
     if params.face_edges == "off":
         return None
     distance, counts, smooth_rows = core_face_lines(points, faces["face"], rows, faces["centroids"],
-                                                    faces["frames"], faces["coefs"], smooth=smooth, refit=refit)
+                                                    faces["frames"], faces["coefs"], smooth=smooth, refit=refit,
+                                                    support=faces["noise"] if support else None)
     return assembled_face_lines(distance, faces["noise"], [counts], smooth_rows)
 
 
 def core_face_lines(points: np.ndarray, face: np.ndarray, rows: np.ndarray, centroids: np.ndarray,
                     frames: np.ndarray, coefs: np.ndarray, *, core: np.ndarray | None = None,
-                    smooth: bool = False, refit: bool = False) -> tuple[np.ndarray, TangentialCounts, np.ndarray | None]:
+                    smooth: bool = False, refit: bool = False,
+                    support: float | None = None) -> tuple[np.ndarray, TangentialCounts, np.ndarray | None]:
     """``face_edges``' per-point parts of :class:`FaceLines`, of the whole cloud (:func:`face_lines`)
     or of a tile's core points (:func:`featdet.tiling.filter.run_filter_tile`,
     :func:`featdet.tiling.slabs.run_slab_tile`); the noise σ_n is each caller's (the faces'
@@ -604,6 +608,11 @@ def core_face_lines(points: np.ndarray, face: np.ndarray, rows: np.ndarray, cent
         ``face_edges_fit='input'`` (the filtered cloud's faces only): the distances read the faces'
         linear parts refitted to ``points`` (:func:`featdet.levers.facelines.input_refit`); the
         short-pair counts read the faces as fitted.
+    support : float, optional
+        ``face_edges_support='dihedral'`` (the filtered cloud's faces only): the noise σ of one input
+        height (the faces' σ_f: the whole cloud's, or a tile's own); only the pairs whose angle exceeds
+        30° by :data:`~featdet.levers.facelines.SUPPORT_Z` standard errors of it count
+        (:func:`featdet.levers.facelines.slope_errors` of ``points``).
 
     Returns
     -------
@@ -616,14 +625,15 @@ def core_face_lines(points: np.ndarray, face: np.ndarray, rows: np.ndarray, cent
         :func:`featdet.levers.facelines.smooth_face_rows` of the measured points; None without ``smooth``.
     """
     line_coefs = input_refit(points, face, centroids, frames, coefs) if refit else coefs
+    errors = None if support is None else slope_errors(points, face, centroids, frames, support)
     if core is None:
         measured, count = rows, None
-        distance = face_pair_distances(points, face, rows, centroids, frames, line_coefs)
+        distance = face_pair_distances(points, face, rows, centroids, frames, line_coefs, errors=errors)
     else:
         measured = rows[core]
         count = np.zeros(points.shape[0], dtype=bool)
         count[core] = True
-        distance = face_pair_distances(points[core], face, measured, centroids, frames, line_coefs)
+        distance = face_pair_distances(points[core], face, measured, centroids, frames, line_coefs, errors=errors)
     smooth_rows = smooth_face_rows(distance, face, measured) if smooth else None
     del measured
     return distance, tangential_counts(points, face, centroids, frames, coefs, rows, count=count), smooth_rows

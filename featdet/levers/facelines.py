@@ -15,6 +15,8 @@ both faces reach it.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .. import _backend
@@ -68,7 +70,7 @@ def surface_feet(x: np.ndarray, cen: np.ndarray, frame: np.ndarray, coef: np.nda
 
 def face_pair_distances(points: np.ndarray, face: np.ndarray, rows: np.ndarray, centroids: np.ndarray,
                         frames: np.ndarray, coefs: np.ndarray, min_angle: float = CREASE_MIN_ANGLE,
-                        chunk: int = 4096) -> np.ndarray:
+                        chunk: int = 4096, errors: "SlopeErrors | None" = None) -> np.ndarray:
     """Each point's distance to the nearest line where two faces of its row meet at ≥ ``min_angle``.
 
     For point i, the faces are those of its row's points (``face[rows[i]]``, ids ≥ 0). For each
@@ -93,6 +95,9 @@ def face_pair_distances(points: np.ndarray, face: np.ndarray, rows: np.ndarray, 
         Smallest angle between the two faces' normals, in degrees.
     chunk : int
         Points per vectorised block (memory: ~k² floats a point).
+    errors : SlopeErrors, optional
+        ``face_edges_support='dihedral'``: a pair counts only where its angle exceeds ``min_angle`` by
+        :data:`SUPPORT_Z` standard errors of the angle (:func:`slope_errors`, :func:`dihedral_errors`).
 
     Returns
     -------
@@ -115,16 +120,120 @@ def face_pair_distances(points: np.ndarray, face: np.ndarray, rows: np.ndarray, 
             continue
         cand = cand[sel]
         f = np.maximum(cand, 0).ravel()
-        nrm, hgt = surface_tangents(np.repeat(x[s + sel], k, axis=0), centroids[f], frames[f], coefs[f])
+        xs = np.repeat(x[s + sel], k, axis=0)
+        nrm, hgt = surface_tangents(xs, centroids[f], frames[f], coefs[f])
         nrm = nrm.reshape(sel.size, k, 3)
         hgt = hgt.reshape(sel.size, k)
         cc = np.einsum("cid,cid->ci", nrm[:, iu], nrm[:, ju])  # (C', pairs)
         ok = (cand[:, iu] >= 0) & (cand[:, ju] >= 0) & (cand[:, iu] != cand[:, ju]) & (np.abs(cc) <= cos_max)
+        if errors is not None:  # only the pairs that pass the angle test
+            r, p = np.nonzero(ok)
+            se = dihedral_errors(xs, f, centroids, frames, coefs, errors, r * k + iu[p], r * k + ju[p])
+            theta = np.arccos(np.clip(np.abs(cc[r, p]), 0.0, 1.0))
+            ok[r, p] = theta - SUPPORT_Z * se >= np.radians(min_angle)
         s1, s2 = hgt[:, iu], hgt[:, ju]
         d2 = (s1 * s1 + s2 * s2 - 2 * cc * s1 * s2) / np.maximum(1 - cc * cc, 1e-12)
         d2 = np.where(ok, np.maximum(d2, 0.0), np.inf)
         out[s + sel] = np.sqrt(d2.min(axis=1))
     return out
+
+
+#: ``face_edges_support='dihedral'``: the standard errors by which a face pair's angle must exceed the
+#: crease angle (30°) for its line to count: the two-sided 95 % normal quantile, 1.96, rounded; the
+#: usual level of "significant", not tuned (docs/method.md, fifteenth pass).
+SUPPORT_Z = 2.0
+
+
+class SlopeErrors(NamedTuple):
+    """What a face's fitted plane's error is, per face: ``inverse`` (F, 3, 3), (AᵀA)⁻¹ of the
+    least-squares design of the linear part of its height field, d u + e v + f, over its points' (u, v)
+    in coordinates scaled by ``scale`` (F,) (u' = u / scale; ∞ where the design is singular or the face
+    has fewer points than terms), and ``noise``, σ of one height (the input's, measured on the faces)."""
+
+    inverse: np.ndarray
+    scale: np.ndarray
+    noise: float
+
+
+def slope_errors(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
+                 noise: float) -> SlopeErrors:
+    """The faces' :class:`SlopeErrors`: each face's offset and tilt (the linear part d u + e v + f of
+    its height field, what ``face_edges_fit='input'`` refits) as fitted by least squares to the positions
+    ``points`` (N, 3) of its points (``face`` (N,) ≥ 0) with independent height errors of σ = ``noise``,
+    over its plane (``centroids`` (F, 3), ``frames`` (F, 3, 3)); the curvature, read from the filtered
+    positions with about half the input's noise (docs/method.md, fourteenth pass), is taken as known.
+    A strip 1–2 spacings wide (a curved surface cut by the region growth) determines its tilt across
+    its width far worse than a face hundreds of points wide: that is what the design says."""
+    x = np.asarray(points, dtype=np.float64)
+    nf = centroids.shape[0]
+    inverse = np.full((nf, 3, 3), np.inf)
+    on = np.flatnonzero(face >= 0)
+    f = face[on]
+    loc = np.einsum("mij,mj->mi", frames[f], x[on] - centroids[f])
+    count = np.bincount(f, minlength=nf)
+    scale = np.sqrt(np.bincount(f, weights=(loc[:, :2] ** 2).sum(axis=1), minlength=nf) / np.maximum(count, 1))
+    scale = np.where(scale > 0, scale, 1.0)
+    design = _terms(loc[:, 0] / scale[f], loc[:, 1] / scale[f])[:, 3:]
+    normal = np.zeros((nf, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            normal[:, i, j] = normal[:, j, i] = np.bincount(f, weights=design[:, i] * design[:, j], minlength=nf)
+    good = count >= 3
+    good[good] = np.linalg.cond(normal[good]) < REFIT_CONDITION
+    if good.any():
+        inverse[good] = np.linalg.inv(normal[good])
+    return SlopeErrors(inverse, scale, float(noise))
+
+
+def dihedral_errors(xs: np.ndarray, f: np.ndarray, centroids: np.ndarray, frames: np.ndarray, coefs: np.ndarray,
+                    errors: SlopeErrors, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """The standard error (radians) of the angle between two faces' tangent planes at a point's feet,
+    by the delta method: θ = arccos |n₁·n₂|, each normal n = R (−g_u, −g_v, 1) / |…| of its face's
+    height-field gradient g at the foot, g = (2a u + b v + d, b u + 2c v + e): its error is that of the
+    tilt (d, e), whose covariance is σ² (AᵀA)⁻¹ (:class:`SlopeErrors`); the two faces' errors independent.
+
+    Parameters
+    ----------
+    xs : ndarray, shape (S, 3)
+        The points, one per slot (a row's point once per row slot).
+    f : ndarray of int, shape (S,)
+        The slot's face (≥ 0).
+    centroids, frames, coefs : ndarray, shapes (F, 3), (F, 3, 3), (F, 6)
+    errors : SlopeErrors
+    first, second : ndarray of int, shape (P,)
+        The pairs, as the two slots' indices into ``xs`` (the same point).
+
+    Returns
+    -------
+    ndarray, shape (P,)
+        ∞ where a face is undetermined (:func:`slope_errors`).
+    """
+    slots = np.unique(np.r_[first, second])
+    _, _, nl = _surface_at(xs[slots], centroids[f[slots]], frames[f[slots]], coefs[f[slots]])
+    where = np.empty(xs.shape[0], dtype=np.int64)
+    where[slots] = np.arange(slots.size)
+    fs = f[slots]
+    frm = frames[fs]
+    nrm = np.einsum("mi,mij->mj", nl, frm)  # world normals
+    # ∂g / ∂(the scaled d', e'): h = … + d' u' + e' v' + f', u = s u': ∂g_u/∂d' = ∂g_v/∂e' = 1/s.
+    s2 = errors.scale[fs] ** -2
+    inv = errors.inverse[fs]
+    suu, suv, svv = inv[:, 0, 0] * s2, inv[:, 0, 1] * s2, inv[:, 1, 1] * s2
+    i, j = where[first], where[second]
+    cpair = np.einsum("pd,pd->p", nrm[i], nrm[j])
+
+    def part(me, other):
+        # ∂(n_me · n_other)/∂g_me = (c n_loc[:2] − (R n_other)[:2]) |n_loc[2]|: |(−g_u, −g_v, 1)| = 1 / n_loc[2].
+        qu = np.einsum("pd,pd->p", frm[me, 0], nrm[other])
+        qv = np.einsum("pd,pd->p", frm[me, 1], nrm[other])
+        du = (cpair * nl[me, 0] - qu) * nl[me, 2]
+        dv = (cpair * nl[me, 1] - qv) * nl[me, 2]
+        return du * du * suu[me] + 2 * du * dv * suv[me] + dv * dv * svv[me]
+
+    with np.errstate(invalid="ignore"):  # an undetermined face: inf × 0
+        var = (part(i, j) + part(j, i)) / np.maximum(1.0 - cpair * cpair, 1e-12)
+    var = np.where(np.isnan(var), np.inf, np.maximum(var, 0.0))
+    return errors.noise * np.sqrt(var)
 
 
 def input_refit(points: np.ndarray, face: np.ndarray, centroids: np.ndarray, frames: np.ndarray,
@@ -258,12 +367,42 @@ def smooth_face_rows(distance: np.ndarray, face: np.ndarray, rows: np.ndarray) -
 SMOOTH_CHUNK = 262_144
 
 
+def dihedral_error_reference(x: np.ndarray, fa: int, fb: int, points: np.ndarray, face: np.ndarray,
+                             centroids: np.ndarray, frames: np.ndarray, coefs: np.ndarray, noise: float) -> float:
+    """:func:`dihedral_errors` of one point ``x`` (3,) and faces ``fa``, ``fb`` (the slow reference): the
+    angle of the two faces' tangent planes at its feet as a function of the six linear coefficients (d, e, f
+    of each), its gradient by central differences, each face's covariance σ² (AᵀA)⁻¹ of the unscaled
+    design (u, v, 1) of its points (∞ for a face with fewer than three points or a singular design)."""
+    def angle(cf):
+        (_, na), (_, nb) = surface_reference(fa, x, centroids, frames, cf), surface_reference(fb, x, centroids, frames, cf)
+        return float(np.arccos(min(abs(float(na @ nb)), 1.0)))
+
+    var = 0.0
+    for fid in (fa, fb):
+        q = points[face == fid]
+        loc = (q - centroids[fid]) @ frames[fid].T
+        design = _terms(loc[:, 0], loc[:, 1])[:, 3:]
+        normal = design.T @ design
+        if q.shape[0] < 3 or np.linalg.cond(normal) > 1e14:
+            return np.inf
+        grad = np.empty(3)
+        for t in range(3, 6):
+            eps = 1e-6 * max(1.0, abs(coefs[fid, t]))
+            up, down = coefs.copy(), coefs.copy()
+            up[fid, t] += eps
+            down[fid, t] -= eps
+            grad[t - 3] = (angle(up) - angle(down)) / (2 * eps)
+        var += float(grad @ np.linalg.solve(normal, grad))
+    return noise * np.sqrt(var)
+
+
 def face_pair_distances_reference(points: np.ndarray, face: np.ndarray, rows: np.ndarray, centroids: np.ndarray,
                                   frames: np.ndarray, coefs: np.ndarray,
-                                  min_angle: float = CREASE_MIN_ANGLE) -> np.ndarray:
+                                  min_angle: float = CREASE_MIN_ANGLE, noise: float | None = None) -> np.ndarray:
     """:func:`face_pair_distances`, one point and one face pair at a time (the slow reference):
     the foot found by the face's height field, its normal by finite differences, the line as a
-    point and a direction (n₁ × n₂) and the distance as the rejection from it."""
+    point and a direction (n₁ × n₂) and the distance as the rejection from it. With ``noise``, the
+    ``errors`` of :func:`slope_errors` of ``points`` at that noise (:func:`dihedral_error_reference`)."""
     n = points.shape[0]
     out = np.full(n, np.inf)
     cos_max = np.cos(np.radians(min_angle))
@@ -291,6 +430,11 @@ def face_pair_distances_reference(points: np.ndarray, face: np.ndarray, rows: np
                 (p1, n1), (p2, n2) = planes[a], planes[b]
                 if abs(n1 @ n2) > cos_max:
                     continue
+                if noise is not None:
+                    se = dihedral_error_reference(points[i], faces[a], faces[b], points, face, centroids, frames,
+                                                  coefs, noise)
+                    if np.arccos(min(abs(float(n1 @ n2)), 1.0)) - SUPPORT_Z * se < np.radians(min_angle):
+                        continue
                 d = np.cross(n1, n2)
                 d /= np.linalg.norm(d)
                 # A point of both planes: the one nearest the origin of p1 in the plane ⟂ d.

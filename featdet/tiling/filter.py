@@ -149,7 +149,9 @@ def run_filter_tile(task: FilterTask) -> FilterResult:
             # face_edges_fit='input': the lines of the tile's faces refitted to the input positions it holds.
             distance, counts, smooth = core_face_lines(points, info["face"], rows, info["centroids"], info["frames"],
                                                        info["coefs"], core=mine, smooth=params.face_edges_smooth,
-                                                       refit=params.face_edges_fit == "input")
+                                                       refit=params.face_edges_fit == "input",
+                                                       support=info["noise"] if params.face_edges_support == "dihedral"
+                                                       else None)
             lines = {"face_distance": distance, "face_heights": info["heights"], "tangential": counts,
                      "face_smooth": smooth}
     back = np.empty_like(moved)
