@@ -76,7 +76,8 @@ def test_a_wide_pair_keeps_its_line_and_a_small_far_pair_loses_it():
     q = np.array([[0.05, 0.0, 0.05]])
     wide_a = np.c_[rng.uniform(0, 1, 400), rng.uniform(-1, 1, 400), np.zeros(400)]
     wide_b = np.c_[np.zeros(400), rng.uniform(-1, 1, 400), rng.uniform(0, 1, 400)]
-    for a, b, supported in ((wide_a, wide_b, True), (wide_a[:8] * 0.02 + [1, 0, 0], wide_b[:8] * 0.02 + [0, 0, 1], False)):
+    small_a, small_b = wide_a[:8] * 0.02 + [1, 0, 0], wide_b[:8] * 0.02 + [0, 0, 1]
+    for a, b, supported in ((wide_a, wide_b, True), (small_a, small_b, False)):
         pts, face, cen, frames, coefs = _two_planes(a, b)
         pts = np.vstack([q, pts])
         face = np.r_[-1, face]

@@ -223,7 +223,7 @@ def dihedral_errors(xs: np.ndarray, f: np.ndarray, centroids: np.ndarray, frames
     cpair = np.einsum("pd,pd->p", nrm[i], nrm[j])
 
     def part(me, other):
-        # ∂(n_me · n_other)/∂g_me = (c n_loc[:2] − (R n_other)[:2]) |n_loc[2]|: |(−g_u, −g_v, 1)| = 1 / n_loc[2].
+        # ∂(n_me · n_other)/∂g_me = (c n_loc[:2] − (R n_other)[:2]) n_loc[2], as |(−g_u, −g_v, 1)| = 1 / n_loc[2].
         qu = np.einsum("pd,pd->p", frm[me, 0], nrm[other])
         qv = np.einsum("pd,pd->p", frm[me, 1], nrm[other])
         du = (cpair * nl[me, 0] - qu) * nl[me, 2]
@@ -374,7 +374,8 @@ def dihedral_error_reference(x: np.ndarray, fa: int, fb: int, points: np.ndarray
     of each), its gradient by central differences, each face's covariance σ² (AᵀA)⁻¹ of the unscaled
     design (u, v, 1) of its points (∞ for a face with fewer than three points or a singular design)."""
     def angle(cf):
-        (_, na), (_, nb) = surface_reference(fa, x, centroids, frames, cf), surface_reference(fb, x, centroids, frames, cf)
+        _, na = surface_reference(fa, x, centroids, frames, cf)
+        _, nb = surface_reference(fb, x, centroids, frames, cf)
         return float(np.arccos(min(abs(float(na @ nb)), 1.0)))
 
     var = 0.0
