@@ -8,7 +8,8 @@ the distance of a point to that line, read from the faces, decides it, rather th
 displaced position.
 
 :func:`face_pair_distances` is the noisy clouds' test: the nearest line of the tangent planes at
-the point's feet. :func:`face_line_distance` is the noise-free clouds' (``crease_faces``,
+the point's feet (with ``face_edges_support='dihedral'``, of the pairs whose angle the faces' fits
+support: :func:`slope_errors`, :func:`dihedral_errors`). :func:`face_line_distance` is the noise-free clouds' (``crease_faces``,
 :mod:`featdet.levers.face_creases`): the line refitted at its own foot, and an edge only where
 both faces reach it.
 """
