@@ -6,7 +6,7 @@ Every stage takes what it needs and returns what the next needs; every accuracy 
 the ``paper`` preset each stage is the paper's step:
 
 0. :func:`checked_cloud` - the input as a :class:`~featdet.cloud.PointCloud`, validated; then
-   :func:`local_frame` - the cloud translated to its bounding box's centre (every later stage,
+   :func:`local_frame` - the cloud translated to an origin near its middle (every later stage,
    tiled or not, reads small coordinates: georeferenced clouds).
 1. :func:`spatially_ordered` - the points in spatial order (neighbours close in memory).
 2. :func:`spacing_and_noise` - the cloud's global statistics (:class:`CloudStats`:
@@ -33,6 +33,7 @@ the ``paper`` preset each stage is the paper's step:
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
@@ -194,20 +195,28 @@ def checked_cloud(data: PointCloud | np.ndarray, normals: np.ndarray | None) -> 
 
 
 def local_frame(cloud: PointCloud) -> tuple[PointCloud, np.ndarray]:
-    """``cloud`` translated so that a central point of it is the origin, and that point.
+    """``cloud`` translated to an origin near its middle, and that origin.
 
     Every quantity the method reads is a difference of positions, so in exact arithmetic the
     labels do not depend on where a cloud lies; the round-off does. A georeferenced cloud (LiDAR:
     coordinates ~5e6 m, mm detail) keeps its detail in float64, but the covariances, plane fits and
     the compiled kernels' round-off margins (which scale with the largest coordinate,
     :func:`featdet.levers.facelines.coordinate_scale`) then work ~1e6 times coarser than on the same
-    cloud at the origin. The origin is the per-axis lower median of an evenly strided sample of at
-    most :data:`FRAME_SAMPLE` points: a coordinate of the cloud itself, so it moves with the cloud
-    (origin(P + t) = origin(P) + t wherever P + t is exact) and a translated cloud gets the same
-    local cloud; and a median, so a far outlier cannot drag it off the bulk of the points (the
-    bounding box's centre can: one point at 1e30 would put the centre at 5e29, where the rest of
-    the cloud rounds to one point). Far from the origin the subtraction is exact (Sterbenz: each
-    coordinate within a factor 2 of the origin's), so no input digit is lost.
+    cloud at the origin.
+
+    The origin is the per-axis lower median of an evenly strided sample of at most
+    :data:`FRAME_SAMPLE` points, rounded to a multiple of q, the power of two at or above the
+    sample's spread (per axis, its 1st to 99th percentile; the largest). So:
+
+    - the translation is exact for every point within a few q of the origin (all but far
+      outliers): the coordinate and the origin are multiples of the coordinate's ulp and their
+      difference is at most a few q, so no input digit is lost and no new round-off enters;
+    - a cloud within about q/2 of the origin is not moved at all (its origin rounds to 0): its
+      labels are bit for bit those of the detector without this stage, and its tiles' too;
+    - a cloud moved by a multiple of q gets the same local cloud, bit for bit;
+    - a far outlier cannot move the origin (a median) nor shrink q below the bulk's spread (the
+      percentiles); the bounding box's centre would put one point at 1e30 at the origin's 5e29,
+      where the rest of the cloud rounds to one point.
 
     Nothing :func:`featdet.detect` returns carries a position (labels, scores, normals, lengths:
     translation-invariant), so nothing is translated back; the applications read the input cloud.
@@ -221,14 +230,20 @@ def local_frame(cloud: PointCloud) -> tuple[PointCloud, np.ndarray]:
     -------
     local : PointCloud
         A new cloud of the translated points (N, 3), its normals the input's (no properties: no
-        stage reads them); ``cloud`` itself when the origin is already 0.
+        stage reads them); ``cloud`` itself when the origin is 0.
     origin : ndarray, shape (3,)
-        The chosen point in the input frame: input = local + origin.
+        In the input frame: input = local + origin.
     """
     points = cloud.points
     sample = points[:: max(1, -(-len(points) // FRAME_SAMPLE))]
     mid = (len(sample) - 1) // 2
-    origin = np.partition(sample, mid, axis=0)[mid]
+    median = np.partition(sample, mid, axis=0)[mid]
+    lo, hi = np.percentile(sample, [1.0, 99.0], axis=0)
+    spread = float(np.max(hi - lo))
+    if not (np.isfinite(spread) and spread > 0.0):
+        return cloud, np.zeros(3)
+    q = math.ldexp(1.0, math.frexp(spread)[1])  # a power of two, spread < q <= 2 spread
+    origin = np.round(median / q) * q  # exact: q is a power of two
     if not origin.any():
         return cloud, origin
     return PointCloud(points - origin, cloud.normals, {}, cloud.source_format), origin

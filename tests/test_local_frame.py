@@ -1,4 +1,4 @@
-"""featdet.stages.local_frame: detect runs on the cloud translated to a central point of its own, so a
+"""featdet.stages.local_frame: detect runs on the cloud translated to an origin near its middle, so a
 georeferenced cloud (coordinates ~1e6-5e6) is detected as the same cloud at the origin, and what detect
 returns is in the input frame."""
 
@@ -38,21 +38,29 @@ CLOUDS = {
 }
 
 
-def test_the_local_frame_is_the_median_point_and_loses_nothing():
+def test_the_local_frame_is_the_rounded_median_and_loses_nothing():
     from featdet.mesh import fandisk
 
-    pts = _on_grid(fandisk(3000, seed=2).points) + 5e6
+    near = _on_grid(fandisk(3000, seed=2).points)
+    pts = near + 5e6
     cloud = PointCloud.from_arrays(pts)
     local, origin = local_frame(cloud)
-    np.testing.assert_array_equal(origin, np.sort(pts, axis=0)[(len(pts) - 1) // 2])  # per-axis lower median
+    median = np.sort(pts, axis=0)[(len(pts) - 1) // 2]  # per-axis lower median
+    lo, hi = np.percentile(pts, [1.0, 99.0], axis=0)
+    q = 2.0 ** np.ceil(np.log2(np.max(hi - lo)))
+    np.testing.assert_array_equal(origin, np.round(median / q) * q)
     np.testing.assert_array_equal(local.points + origin, pts)  # exact: every input digit kept
-    assert np.abs(local.points).max() <= np.ptp(pts, axis=0).max()
+    assert np.abs(local.points).max() <= 2 * np.ptp(pts, axis=0).max()
     assert local.normals is cloud.normals and local.points is not pts
-    # Raw (not on a grid) far coordinates: the subtraction is still exact (each within 2x of the centre).
+    # Moved by a multiple of q (5e6 = 625000 x 8, Fandisk's q) a cloud gets the same local cloud, bit for bit.
+    assert q == 8.0
+    np.testing.assert_array_equal(local_frame(PointCloud.from_arrays(near))[0].points, local.points)
+    # Raw (not on a grid) far coordinates: the subtraction is still exact (both multiples of the ulp).
     raw = fandisk(3000, seed=2).points + 1e6
     got, at = local_frame(PointCloud.from_arrays(raw))
     np.testing.assert_array_equal(got.points + at, raw)
-    # Idempotent: a cloud already centred is itself (no copy).
+    # A cloud within q/2 of the origin is not moved (the detector without this stage, bit for bit), so the
+    # frame is idempotent: a cloud already centred is itself (no copy).
     assert local_frame(local)[0] is local
 
 
@@ -64,11 +72,11 @@ def test_a_far_outlier_does_not_move_the_frame_off_the_cloud(far):
     local, origin = local_frame(PointCloud.from_arrays(pts))
     assert np.all(np.abs(origin - 1e6) <= 1.0)
     np.testing.assert_array_equal(np.delete(local.points, 7, axis=0) + origin, np.delete(pts, 7, axis=0))
-    # A huge cloud's origin comes from a strided sample: still one of its coordinates, still central.
+    assert np.all(origin % 1.0 == 0.0)  # a multiple of q (here 1: the cube's unit spread)
+    # A huge cloud's origin comes from a strided sample: still central, still a multiple of q.
     big = np.repeat(pts, 40, axis=0)[: 70_000]
     big_local, big_origin = local_frame(PointCloud.from_arrays(big))
-    assert all(np.isin(big_origin[a], big[:, a]) for a in range(3))
-    assert np.all(np.abs(big_origin - 1e6) <= 1.0)
+    assert np.all(np.abs(big_origin - 1e6) <= 1.0) and np.all(big_origin % 1.0 == 0.0)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
