@@ -411,25 +411,31 @@ def _level_cells(skeys):
     return out
 
 
-#: Cell sides chosen by :func:`_occupancy_grid`, by (N, target): (bounds, h). A stale
-#: entry can only cost speed (any cell side gives exact results), never correctness.
+#: Cell sides chosen by :func:`_occupancy_grid`, by (N, target): (bounds, h). The queries
+#: (kNN, radius) give exact results with any cell side, so a stale entry costs them only speed;
+#: the grid's *order* depends on the side, so :func:`featdet.kernels.order.spatial_order` never
+#: reads an entry (``fresh``): a hit left by another cloud of the same N and nearly the same
+#: bounds (a tiled run's moved cloud) would change the detection's point order, and with it the
+#: labels, depending on what ran before in the process (docs/reliability.md).
 _CELL_CACHE: dict = {}
 
 
-def _occupancy_grid(points, target: float) -> Grid:
+def _occupancy_grid(points, target: float, fresh: bool = False) -> Grid:
     """A grid whose occupied cells hold about ``target`` points on average (the side:
-    :func:`occupancy_cell_side`)."""
-    return Grid(points, occupancy_cell_side(points, target))
+    :func:`occupancy_cell_side`; ``fresh``: as there)."""
+    return Grid(points, occupancy_cell_side(points, target, fresh=fresh))
 
 
-def occupancy_cell_side(points, target: float) -> float:
+def occupancy_cell_side(points, target: float, fresh: bool = False) -> float:
     """The cell side of a grid whose occupied cells hold about ``target`` points on average.
 
     The occupancy of every power-of-two cell size is counted in one pass over the
     sorted Morton keys; the cell side is interpolated between the two levels around
     ``target`` with the local dimension they imply (2 on a surface, 3 in a volume).
     The side is remembered for clouds of the same size and (nearly) the same bounds,
-    e.g. the same points in another order, or slightly moved.
+    e.g. the same points in another order, or slightly moved. ``fresh``: computed from
+    ``points`` alone, never a remembered side (and then remembered): a function of the
+    points, for a caller whose result (not only its speed) depends on the side.
     """
     n = points.shape[0]
     bounds = _bounds(points)
@@ -439,7 +445,7 @@ def occupancy_cell_side(points, target: float) -> float:
         return ext or 1.0
     key = (n, float(target))
     hit = _CELL_CACHE.get(key)
-    if hit is not None and np.abs(hit[0] - bounds).max() <= 1e-3 * ext:
+    if not fresh and hit is not None and np.abs(hit[0] - bounds).max() <= 1e-3 * ext:
         return hit[1]
     quantum = ext / ((1 << 21) - 1)
     if not quantum > 1e-300:  # subnormal extent: one cell (1 / quantum would overflow)
@@ -531,12 +537,13 @@ def _kept_grid(points, target):
     return grid
 
 
-def _grid_for_knn(points, target):
-    """The occupancy grid for kNN-type queries, or None when it is unsuitable."""
+def _grid_for_knn(points, target, fresh: bool = False):
+    """The occupancy grid for kNN-type queries, or None when it is unsuitable (``fresh``: its
+    side computed from ``points`` alone, :func:`occupancy_cell_side`)."""
     kept = _kept_grid(points, target)
     if kept is not None:  # suitable: it was checked when it was built
         return kept
-    grid = _occupancy_grid(points, target)
+    grid = _occupancy_grid(points, target, fresh)
     if not grid.fits or grid.max_population() > max(GRID_MAX_POPULATION, 64.0 * target):
         return None
     return grid

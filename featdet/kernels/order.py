@@ -22,7 +22,9 @@ def spatial_order(points, keep_grid=False):
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
     forget_kept_grids()
-    grid = _grid_for_knn(points, KNN_OCCUPANCY)
+    # fresh: the order is the grid's, so its cell side must be the points' own, never one
+    # remembered from another cloud of the same size (the labels would depend on what ran before).
+    grid = _grid_for_knn(points, KNN_OCCUPANCY, fresh=True)
     if grid is None:
         return morton_order(points)
     if keep_grid:
