@@ -58,8 +58,8 @@ class Runs:
     """Detections that several tests of a module compare, each run once (the :func:`runs` fixture).
 
     :meth:`detect` is ``featdet.detect(points, params)``, tiled through the builtin ``map`` when
-    ``params`` has ``tile_points``, kept by the cloud's name and the parameters as resolved (``{}`` and
-    ``{"crease_faces": True}`` are one run). The tests only read what it returns.
+    ``params`` has ``tile_points``, kept by the cloud's name, the backend and the parameters as resolved (``{}`` and
+    ``{"crease_faces": True}`` are one run). The tests only read what it returns (its arrays are read-only).
     """
 
     def __init__(self) -> None:
@@ -68,12 +68,17 @@ class Runs:
     def detect(self, cloud: str, points: np.ndarray, params: dict | None = None):
         """The detection of ``points`` (the cloud named ``cloud``) with ``params``; run on the first call."""
         import featdet
+        from featdet import _backend
         from featdet.params import parse_params
 
         resolved = parse_params(params)
-        key = (cloud, json.dumps(resolved.model_dump(), sort_keys=True, default=str))
+        key = (cloud, _backend.BACKEND, json.dumps(resolved.model_dump(), sort_keys=True, default=str))
         if key not in self._done:
-            self._done[key] = featdet.detect(points, params, map_tiles=map if resolved.tile_points else None)
+            done = featdet.detect(points, params, map_tiles=map if resolved.tile_points else None)
+            for value in vars(done).values():  # shared between tests: a test that writes into it fails loudly
+                if isinstance(value, np.ndarray):
+                    value.setflags(write=False)
+            self._done[key] = done
         return self._done[key]
 
 

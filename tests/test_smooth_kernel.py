@@ -177,7 +177,7 @@ def test_kernels_equal_the_numpy_functions_far_from_the_origin(monkeypatch, offs
 
 @pytest.mark.parametrize("offset", [1e6, 5e6])
 def test_detect_runs_the_kernels_in_the_local_frame(monkeypatch, offset):
-    """featdet.detect translates a cloud to its bounding box's centre first (featdet.stages.local_frame):
+    """featdet.detect translates a cloud to an origin near its middle first (featdet.stages.local_frame):
     on Fandisk moved by ``offset`` the smooth test's kernel reads the coordinates and round-off scale it
     reads at the origin, so it leaves the NumPy reference the same few rows (at 1e6 it left 26.6 % before),
     and each backend gives the moved cloud the labels it gives it at the origin."""
