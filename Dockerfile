@@ -30,12 +30,12 @@ RUN pip install "$(echo /wheels/featdet-*.whl)[cluster]" && rm -rf /wheels
 USER featdet
 WORKDIR /home/featdet
 # Compile the Numba kernels into the image, so no container start pays for it, on every core
-# of the build (warm_up's helper interpreters: the build step runs alone). The cache is
+# of the build its CPU quota and memory allow (warm_processes: the build step runs alone). The cache is
 # specific to the build machine's CPU: on another CPU the first worker recompiles it (on
 # every core, the other workers waiting for it: service.executor) into this directory.
 ENV NUMBA_CACHE_DIR=/home/featdet/.numba-cache
-RUN python -c "import os; from featdet.kernels.warmup import warm_up; \
-print(f'kernels compiled in {warm_up(processes=len(os.sched_getaffinity(0))):.0f} s')"
+RUN python -c "from featdet.kernels.warmup import warm_processes, warm_up; \
+print(f'kernels compiled in {warm_up(processes=warm_processes()):.0f} s')"
 VOLUME ["/data"]
 EXPOSE 8000
 # slim images have no curl: ask /health with the standard library.

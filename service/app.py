@@ -76,12 +76,16 @@ def worker_config(settings: Settings) -> WorkerConfig:
                         settings.max_job_memory_mb, settings.memory_budget_mb)
 
 
-def usable_cores() -> int:
-    """The cores this process may run on (its CPU affinity, e.g. a container's cpuset), at least 1."""
-    try:
-        return max(len(os.sched_getaffinity(0)), 1)
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+def warm_cores() -> int:
+    """Processes the first worker's warm-up may compile on (``featdet.kernels.warmup.warm_processes``:
+    CPU affinity, cgroup CPU quota and memory), 1 without Numba."""
+    from featdet import _backend
+
+    if not _backend.HAVE_NUMBA:
+        return 1
+    from featdet.kernels.warmup import warm_processes
+
+    return warm_processes()
 
 
 def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics) -> Executor:
@@ -97,7 +101,7 @@ def local_executor(settings: Settings, store: JobStore, metrics: ServiceMetrics)
         gate=MemoryGate(settings.memory_budget_mb),
         need=job_need,
         max_attempts=settings.job_attempts,
-        warm_processes=usable_cores(),  # its first worker's warm-up runs alone on the machine
+        warm_processes=warm_cores(),  # its first worker's warm-up runs alone on the machine
     )
 
 

@@ -24,9 +24,9 @@ def pytest_sessionstart(session) -> None:
     from featdet import _backend
 
     if _backend.HAVE_NUMBA and _backend.BACKEND == "numba":
-        from featdet.kernels.warmup import warm_up
+        from featdet.kernels.warmup import warm_processes, warm_up
 
-        seconds = warm_up(omp_wait_policy=None, processes=os.cpu_count() or 1)
+        seconds = warm_up(omp_wait_policy=None, processes=warm_processes())
         if seconds > 5:
             print(f"\nfeatdet: compiled the Numba kernels in {seconds:.0f} s (cached for later runs)")
 

@@ -50,7 +50,7 @@ import featdet, featdet.kernels
 from featdet import synthetic
 from featdet.kernels.warmup import warm_up
 
-warm_up(processes=2)  # the parallel form conftest uses: a warm cache stops its helper, loads all here
+warm_up(processes=2)  # the parallel form conftest uses: a warm cache starts no helper, loads all here
 modules = [importlib.import_module(f"featdet.kernels.{m.name}") for m in pkgutil.iter_modules(featdet.kernels.__path__)]
 
 def signatures():
@@ -125,4 +125,60 @@ def test_the_service_warms_up_on_every_core_only_where_it_is_alone(monkeypatch, 
     assert seen == [3, 1]
     settings = Settings.load({}, data_dir=tmp_path)
     ex = app.local_executor(settings, SQLiteJobStore(tmp_path / "jobs.sqlite3", tmp_path), ServiceMetrics())
-    assert ex._warm_processes == app.usable_cores() == len(os.sched_getaffinity(0))
+    assert ex._warm_processes == app.warm_cores() == warmup.warm_processes() <= len(os.sched_getaffinity(0))
+
+
+def _fake_system(root, meminfo_kb=None, files=()):
+    """A fake /proc (its meminfo) and /sys/fs/cgroup under ``root``: ``files`` maps cgroup paths to text."""
+    proc, cgroup = root / "proc", root / "cgroup"
+    proc.mkdir()
+    cgroup.mkdir()
+    if meminfo_kb is not None:
+        (proc / "meminfo").write_text(f"MemTotal:       99999999 kB\nMemAvailable:   {meminfo_kb} kB\n")
+    for name, text in dict(files).items():
+        (cgroup / name).parent.mkdir(parents=True, exist_ok=True)
+        (cgroup / name).write_text(text)
+    return str(proc), str(cgroup)
+
+
+@needs_numba
+@pytest.mark.parametrize("meminfo_kb, files, cores, expected", [
+    (None, {}, 64, 45),  # nothing known but the affinity: the table's entries (45) cap it
+    (None, {}, 3, 3),
+    (None, {"cpu.max": "150000 100000\n"}, 64, 2),  # v2 quota 1.5 CPUs: rounded up
+    (None, {"cpu.max": "max 100000\n"}, 8, 8),  # v2, no quota
+    (None, {"cpu/cpu.cfs_quota_us": "200000\n", "cpu/cpu.cfs_period_us": "100000\n"}, 64, 2),  # v1
+    (None, {"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, 6, 6),  # v1, no quota
+    (3 * 1024, {}, 64, 3),  # MemAvailable: 3 helpers' worth
+    (100, {}, 64, 1),  # at least 1
+    (10**9, {"memory.max": str(5 * 1024**2 + 7) + "\n", "memory.current": str(1024**2) + "\n"}, 64, 4),  # v2
+    (10**9, {"memory.max": "max\n", "memory.current": "5\n"}, 8, 8),
+    (10**9, {"memory/memory.limit_in_bytes": str(9223372036854771712), "memory/memory.usage_in_bytes": "1"}, 5, 5),
+    (10**9, {"memory/memory.limit_in_bytes": str(3 * 1024**2), "memory/memory.usage_in_bytes": "0"}, 64, 3),  # v1
+])
+def test_warm_processes_is_capped_by_quota_memory_and_table(tmp_path, meminfo_kb, files, cores, expected):
+    from featdet.kernels.warmup import WARM_UP, warm_processes
+
+    assert len(WARM_UP) == 45  # the cases above count on it
+    proc, cgroup = _fake_system(tmp_path, meminfo_kb, files)
+    assert warm_processes(proc, cgroup, helper_bytes=1024**2, cores=cores) == expected
+
+
+# A fresh process: warm_up(processes=4) on the (warm) cache; "cold" makes every first step count as a cold
+# cache's, which must start the 3 helpers and still load everything.
+HELPERS_PROBE = """
+import sys
+from featdet.kernels import warmup
+if sys.argv[1] == "cold":
+    warmup.COLD_FIRST_SECONDS = -1.0
+warmup.warm_up(processes=4)
+print(warmup._WARM["helpers"])
+"""
+
+
+@needs_numba
+def test_a_warm_cache_starts_no_helper_a_cold_one_does():
+    from test_kernel_cache import _fresh
+
+    assert _fresh(HELPERS_PROBE, "warm") == ["0"]
+    assert _fresh(HELPERS_PROBE, "cold") == ["3"]

@@ -161,13 +161,86 @@ WARM_UP = (
 _WARM: dict[str, float] = {}
 
 
-#: A process whose own share of the table took longer than this (seconds) compiled it: the
-#: cache was cold, so the other processes' shares are worth waiting for.
-COLD_SHARE_SECONDS = 5.0
+#: Seconds above which the parent's first step of :func:`warm_up` (:func:`_examples`, whose kernels it
+#: runs, and the table's first entry) compiled rather than loaded: the cache is cold, so helpers are
+#: worth starting. Measured on 2 shared cores: 0.55 s loaded from the cache, 59 s compiled.
+COLD_FIRST_SECONDS = 5.0
+
+#: Memory one helper interpreter of :func:`warm_up` may take (bytes). Helpers run only on a cold cache:
+#: measured (VmHWM, 2 shared cores) 165 MB after the imports, 383 MB after compiling :func:`_examples`,
+#: 851 MB after compiling the whole table in one process; a helper compiles at most half of it.
+HELPER_BYTES = 620 * 2**20
 
 # A helper process of warm_up(processes=N): compiles share INDEX of N into the on-disk cache.
 _SHARE = ("import sys; from featdet.kernels.warmup import warm_share; "
           "warm_share(int(sys.argv[1]), int(sys.argv[2]))")
+
+
+def _read_int_pair(path: str) -> tuple[int | None, int | None]:
+    """The first two words of a cgroup file as integers ("max" and absent files: None)."""
+    try:
+        words = open(path).read().split()
+    except OSError:
+        return None, None
+    vals = [int(w) if w.lstrip("-").isdigit() else None for w in words[:2]] + [None, None]
+    return vals[0], vals[1]
+
+
+def _cgroup_cpus(cgroup: str) -> int | None:
+    """CPUs of the cgroup's quota (docker --cpus, Kubernetes limits), rounded up; None: no quota."""
+    quota, period = _read_int_pair(os.path.join(cgroup, "cpu.max"))  # v2: "QUOTA PERIOD" or "max PERIOD"
+    if period is None:
+        for d in ("cpu", "cpu,cpuacct", ""):  # v1: two files, quota -1 for none
+            quota, _ = _read_int_pair(os.path.join(cgroup, d, "cpu.cfs_quota_us"))
+            period, _ = _read_int_pair(os.path.join(cgroup, d, "cpu.cfs_period_us"))
+            if period:
+                break
+    if not quota or quota <= 0 or not period:
+        return None
+    return -(-quota // period)
+
+
+def _available_bytes(proc: str, cgroup: str) -> int | None:
+    """Memory this process may still use: MemAvailable, or its cgroup's limit minus usage if lower."""
+    found = []
+    try:
+        for line in open(os.path.join(proc, "meminfo")):
+            if line.startswith("MemAvailable:"):
+                found.append(int(line.split()[1]) * 1024)
+    except (OSError, ValueError, IndexError):
+        pass
+    for limit, usage in (("memory.max", "memory.current"),  # v2
+                         ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes")):  # v1
+        lim, _ = _read_int_pair(os.path.join(cgroup, limit))
+        use, _ = _read_int_pair(os.path.join(cgroup, usage))
+        if lim is not None and use is not None and lim < 2**60:  # v1 "no limit" is ~2**63
+            found.append(max(lim - use, 0))
+    return min(found) if found else None
+
+
+def warm_processes(proc: str = "/proc", cgroup: str = "/sys/fs/cgroup", helper_bytes: int = HELPER_BYTES,
+                   cores: int | None = None) -> int:
+    """Processes :func:`warm_up` should compile a cold cache on (its ``processes``), at least 1.
+
+    The fewest of: the cores of this process's CPU affinity (``cores`` if given), the cgroup's CPU
+    quota rounded up (the affinity ignores it: a container limited to 2 CPUs on a 64-core node sees
+    64), the entries of :data:`WARM_UP`, and the available memory (``proc``/meminfo's MemAvailable,
+    or the cgroup's limit minus usage) over ``helper_bytes`` (:data:`HELPER_BYTES`). ``proc`` and
+    ``cgroup`` are the directories read (tests pass fake ones).
+    """
+    if cores is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+    caps = [cores, len(WARM_UP)]
+    cpus = _cgroup_cpus(cgroup)
+    if cpus is not None:
+        caps.append(cpus)
+    avail = _available_bytes(proc, cgroup)
+    if avail is not None:
+        caps.append(avail // helper_bytes)
+    return max(min(caps), 1)
 
 
 def warm_share(index: int, count: int) -> None:
@@ -192,17 +265,25 @@ def warm_up(omp_wait_policy: str | None = "PASSIVE", processes: int = 1) -> floa
     call this) is ~0.1 s faster at 200K points with spinning threads; pass None to
     leave the policy alone.
 
-    ``processes`` > 1 compiles a cold cache on that many cores: Numba compiles one
-    function at a time, so ``processes - 1`` helper interpreters each take a share of the
-    table (:func:`warm_share`) while this one takes its own; the cache being cold (its
-    share took over :data:`COLD_SHARE_SECONDS`), it waits for them and loads their shares
-    from the cache, else it stops them and loads the rest itself (a warm cache: ~1 s).
+    ``processes`` > 1 (e.g. :func:`warm_processes`) compiles a cold cache on that many cores:
+    Numba compiles one function at a time. This process first loads or compiles
+    :func:`_examples` and the table's first entry; only if that took over
+    :data:`COLD_FIRST_SECONDS` (a cold cache) does it start ``processes - 1`` helper
+    interpreters, each taking a share of the table (:func:`warm_share`) while it takes its own,
+    then loads their shares from the cache. A warm cache starts no helper (~1 s).
+    ``_WARM["helpers"]`` records how many were started.
     """
     if "seconds" in _WARM:
         return 0.0
     if omp_wait_policy:
         os.environ.setdefault("OMP_WAIT_POLICY", omp_wait_policy)
     t0 = time.perf_counter()
+    examples = _examples()
+    kernel, args = WARM_UP[0]
+    kernel(*args(examples))
+    # Decided before any helper starts: a warm cache pays no interpreter starts (~165 MB each).
+    cold = time.perf_counter() - t0 > COLD_FIRST_SECONDS
+    processes = min(max(processes, 1), len(WARM_UP)) if cold else 1
     helpers = []
     if processes > 1:
         import subprocess
@@ -210,16 +291,13 @@ def warm_up(omp_wait_policy: str | None = "PASSIVE", processes: int = 1) -> floa
 
         helpers = [subprocess.Popen([sys.executable, "-c", _SHARE, str(i), str(processes)],
                                     stdout=subprocess.DEVNULL) for i in range(1, processes)]
-    examples = _examples()
-    for kernel, args in WARM_UP[::max(processes, 1)]:
+    for kernel, args in WARM_UP[::processes]:
         kernel(*args(examples))
-    cold = time.perf_counter() - t0 > COLD_SHARE_SECONDS
     for helper in helpers:
-        if not cold:
-            helper.kill()  # a kill leaves no partial cache file: Numba writes each by a rename
         helper.wait()  # a helper that failed leaves its share to the loop below, which compiles it
     for kernel, args in WARM_UP:  # the helpers' shares: loaded from the cache (compiled if not there)
         kernel(*args(examples))
+    _WARM["helpers"] = len(helpers)
     # Everything loaded so far lives as long as the process: keep the cyclic GC from
     # walking it in every later full collection (a service worker's jobs run faster).
     gc.freeze()
