@@ -984,7 +984,7 @@ def auto_cut(delta0: np.ndarray, base_delta: np.ndarray, resolved: ResolvedParam
         return alpha, cut
     # Only raised: the mixture's E leaves out the non-edge points near edges (higher δ⁰ than the
     # faces' interiors), so a cut it lowered would label them (docs/method.md, thirteenth pass).
-    raised = null_mixture_cut(delta0, delta0[null])[0]
+    raised = null_mixture_cut(delta0, delta0[null], overwrite_null=True)[0]  # its gather sorted in place
     if raised is None or raised <= cut:
         return alpha, cut
     return float(np.count_nonzero(delta0 > raised)) / max(int(delta0.size), 1), raised

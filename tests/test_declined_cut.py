@@ -10,6 +10,7 @@ import pytest
 import featdet
 from featdet import synthetic
 from featdet.errors import ParameterError
+from featdet.levers import nullcut
 from featdet.levers.nullcut import face_interior, null_mixture_cut, null_mixture_cut_reference
 from featdet.levers.slabs import slab_projected
 from featdet.metrics import score
@@ -59,6 +60,18 @@ def test_face_interior():
     rows = np.array([[0, 1, 2], [1, 0, 3], [2, 1, 0], [3, 4, 4], [4, 3, 5], [5, 4, 3]])
     np.testing.assert_array_equal(face_interior(face, rows), [True, False, True, True, False, False])
     assert face_interior(face, rows[:0]).shape == (0,)
+    # Rows of a subset of the points (a slab tile's core): each row's own face read at its point.
+    np.testing.assert_array_equal(face_interior(face, rows[[3, 0]], np.array([3, 0])), [True, True])
+
+
+def test_face_interior_with_a_duplicate_point():
+    # Points 0 and 1 coincide; the query put 1 first in 0's row. Point 0 is of no surface (-1), so it is
+    # no face point, though its row's first column (the duplicate) and the rest lie on face 0.
+    face = np.array([-1, 0, 0, 0])
+    rows = np.array([[1, 0, 2], [0, 1, 2], [2, 1, 3], [3, 2, 1]])
+    np.testing.assert_array_equal(face_interior(face, rows), [False, False, True, True])
+    face = np.array([1, 0, 0, 0])  # on face 1, its duplicate on 0: not one surface either
+    np.testing.assert_array_equal(face_interior(face, rows)[0], False)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -69,6 +82,38 @@ def test_mixture_cut_equals_its_reference(seed):
     fast, ref = null_mixture_cut(values, null), null_mixture_cut_reference(values, null)
     assert fast[0] == ref[0]
     assert fast[1] == pytest.approx(ref[1], abs=1e-6)
+
+
+def test_mixture_cut_without_a_finite_f1_is_none():
+    # Every cut above the median has no value above it and E = 0: F1 is -inf at each, no cut (not the first).
+    values, null = np.r_[np.zeros(6), np.ones(4)], np.zeros(2)
+    assert null_mixture_cut(values, null) == null_mixture_cut_reference(values, null) == (None, 0.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mixture_cut_equals_its_reference_on_small_random_clouds(seed):
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(150):
+        n = int(rng.integers(1, 30))
+        values = np.round(rng.gamma(2.0, 1.0, n), int(rng.integers(0, 3)))  # ties, often
+        null = values[rng.random(n) < rng.random()]
+        fast, ref = null_mixture_cut(values, null), null_mixture_cut_reference(values, null)
+        assert fast[0] == ref[0] and fast[1] == pytest.approx(ref[1], abs=1e-6), (values, null)
+
+
+def test_mixture_cut_in_chunks_and_in_place(monkeypatch):
+    # The chunked figures keep the first maximum across chunks; overwrite_null sorts the caller's gather.
+    rng = np.random.default_rng(9)
+    values = np.round(np.r_[rng.gamma(2.0, 1.0, 400), rng.normal(6.0, 1.0, 40)], 1)
+    null = values[:400][rng.random(400) < 0.5]
+    whole = null_mixture_cut(values, null)
+    monkeypatch.setattr(nullcut, "CHUNK", 7)
+    gather = null.copy()
+    assert null_mixture_cut(values, gather, overwrite_null=True) == whole == null_mixture_cut_reference(values, null)
+    np.testing.assert_array_equal(gather, np.sort(null))
+    kept = null.copy()
+    null_mixture_cut(values, kept)
+    np.testing.assert_array_equal(kept, null)  # not overwritten unless asked
 
 
 def test_mixture_cut_finds_the_edge_mode():

@@ -157,7 +157,7 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
         distance, counts, _ = core_face_lines(points, target, rows, cen, frm, coef, core=mine)
         lines = {"face_distance": distance, "tangential": counts}
     if params.declined_cut == "faces" and params.alpha_mode == "auto":  # stages.declined_null's rows, the core's
-        lines["interior"] = face_interior(face, rows[mine])
+        lines["interior"] = face_interior(face, rows[mine], mine)
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return SlabResult(task.index, points=back[task.core], walls=walls, **lines)
