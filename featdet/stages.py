@@ -54,7 +54,8 @@ from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
 from .levers.slabs import SLAB_WALL_SHARE, slab_projected
 from .levers.nullcut import face_interior, null_mixture_cut
-from .levers.facelines import face_pair_distances, input_refit, slope_errors, smooth_face_rows
+from .levers.facelines import face_pair_distances, slope_errors, smooth_face_rows
+from .levers.facerefit import input_refit
 from .diagnostics import diagnose, spacing_variation
 from .errors import CloudFormatError, CloudTooSmallError, ParameterError
 from .neighbors import build_tree, knn, leading_ties, mean_spacing, radius_neighbors, spatial_order, take_rows
@@ -653,7 +654,7 @@ def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: Detect
     with ``smooth`` also ``face_edges_smooth``'s rows (:func:`featdet.levers.facelines.smooth_face_rows`:
     the filtered cloud's faces only); with ``refit`` (``face_edges_fit='input'``: the filtered cloud's
     faces only) the distances read the faces' linear parts refitted to the input positions
-    (:func:`featdet.levers.facelines.input_refit`; the noise figures read the faces as fitted);
+    (:func:`featdet.levers.facerefit.input_refit`; the noise figures read the faces as fitted);
     with ``support`` (``face_edges_support='dihedral'``: the filtered cloud's faces only) only the pairs
     whose angle the faces' fits support (σ: the faces' noise); None with ``face_edges='off'``."""
     if params.face_edges == "off":
@@ -691,7 +692,7 @@ def core_face_lines(points: np.ndarray, face: np.ndarray, rows: np.ndarray, cent
         Also ``face_edges_smooth``'s rows (the filtered cloud's faces only).
     refit : bool
         ``face_edges_fit='input'`` (the filtered cloud's faces only): the distances read the faces'
-        linear parts refitted to ``points`` (:func:`featdet.levers.facelines.input_refit`); the
+        linear parts refitted to ``points`` (:func:`featdet.levers.facerefit.input_refit`); the
         short-pair counts read the faces as fitted.
     support : float, optional
         ``face_edges_support='dihedral'`` (the filtered cloud's faces only): the noise σ of one input

@@ -8,7 +8,7 @@ import featdet
 import noise_support
 from featdet import synthetic
 from featdet.levers.faces import _design, _frame, surface_heights
-from featdet.levers.facelines import REFIT_CONDITION, input_refit, input_refit_reference
+from featdet.levers.facerefit import REFIT_CONDITION, input_refit, input_refit_reference
 from featdet.params import PRESETS
 
 

@@ -9,7 +9,8 @@
   (``feature_support``);
 - :mod:`.faces`: on filtered noisy clouds, the points moved onto whole faces (``denoise_faces``);
 - :mod:`.facelines`: the lines where two fitted faces meet, and a point's distance to them
-  (``face_edges``, ``crease_faces``);
+  (``face_edges``, ``crease_faces``, ``face_edges_support``);
+- :mod:`.facerefit`: the faces' height fields refitted to the input positions (``face_edges_fit``);
 - :mod:`.tangential`: the noise in the faces' planes, read from the sampling's short pairs
   (``face_edges='tangential'``);
 - :mod:`.slabs`: on noisy clouds the filter declines, thin walls' two faces as whole-region slabs,
