@@ -1,4 +1,4 @@
-"""Shared helper of the tests of the filtered-cloud levers: a cube with noise in spacings."""
+"""Shared helpers of the tests of the noisy-cloud levers: a cube with noise in spacings, a thin noisy wall."""
 
 from __future__ import annotations
 
@@ -14,3 +14,11 @@ def noisy_cube(noise_spacings: float, n_points: int = 12_000):
     c = synthetic.cube(n_points, seed=2)
     h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
     return c, c.points + np.random.default_rng(3).normal(0.0, noise_spacings * h, c.points.shape)
+
+
+def thin_noisy_wall(n: int = 4000, seed: int = 7) -> np.ndarray:
+    """Two unit squares of ``n`` points each, 2 spacings apart, with noise of half a spacing (fixed seed):
+    a thin wall the normal filter declines and the slabs move (``declined_walls='slabs'``)."""
+    rng = np.random.default_rng(seed)
+    h = 1.0 / np.sqrt(n)
+    return np.c_[rng.random((2 * n, 2)), np.repeat([0.0, 2.0 * h], n)] + rng.normal(0.0, 0.5 * h, (2 * n, 3))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.errors import ParameterError
 from featdet.levers import nullcut
@@ -162,10 +163,7 @@ def test_the_null_is_the_slab_surfaces_interior():
 def test_declined_cut_acts_only_where_the_clip_runs():
     # Noise-free (never denoised), filtered, slab-moved, paper and fixed-α clouds, and the clip without the
     # slabs' fit (declined_walls='off': no surfaces, no null): the same labels on and off.
-    rng = np.random.default_rng(7)
-    n = 4000
-    h = 1.0 / np.sqrt(n)
-    wall = np.c_[rng.random((2 * n, 2)), np.repeat([0.0, 2.0 * h], n)] + rng.normal(0.0, 0.5 * h, (2 * n, 3))
+    wall = noise_support.thin_noisy_wall()
     cases = [(synthetic.cube(4000, seed=1).points, {}, None),
              (synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
              (wall, {}, "slabs"),

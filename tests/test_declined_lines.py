@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.errors import ParameterError
 from featdet.levers.facelines import face_pair_distances
@@ -131,10 +132,7 @@ def test_declined_lines_act_only_where_the_clip_runs_after_the_slabs():
     # A noise-free cloud (never denoised), a noisy one the filter takes, and the clip without the slabs'
     # fit (declined_walls='off') or without face_edges: identical labels with the option on and off.
     # A thin noisy wall the slabs move (its lines are the moved cloud's, declined_walls') too.
-    rng = np.random.default_rng(7)
-    n = 4000
-    h = 1.0 / np.sqrt(n)
-    wall = np.c_[rng.random((2 * n, 2)), np.repeat([0.0, 2.0 * h], n)] + rng.normal(0.0, 0.5 * h, (2 * n, 3))
+    wall = noise_support.thin_noisy_wall()
     cases = [(synthetic.cube(4000, seed=1).points, {}, None),
              (synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
              (wall, {}, "slabs"),
