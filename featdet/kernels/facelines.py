@@ -74,6 +74,18 @@ def _row_faces(face, rows, s, uniq):
 
 
 @njit(inline="always", **_JIT)
+def _row_start(points, face, ids, rows, s, uniq, x):
+    """Row s's distinct faces into uniq[:nf] (:func:`_row_faces`) and, with two or more, its query point
+    points[ids[s]] into x; nf."""
+    nf = _row_faces(face, rows, s, uniq)
+    if nf >= 2:
+        i = ids[s]
+        for c in range(3):
+            x[c] = points[i, c]
+    return nf
+
+
+@njit(inline="always", **_JIT)
 def _pair_curv(coefs, fa, fb):
     """2 max(|a|+|b|+|c|) of faces ``fa``, ``fb``'s quadrics: a foot moved by e turns their normals by
     up to about this times e (so a normal's round-off is ~ (1 + curv * scale) times its own)."""
@@ -119,15 +131,35 @@ def _presence(points, face, rows, s, fa, fb, p, ra, rb):
     return ga, gb
 
 
+@njit(**_JIT)
+def _row_scratch(k):
+    """The scratch arrays of a chunk of rows (:func:`_line_rows`, :func:`_smooth_rows`), allocated once a
+    chunk: uniq (k,) int64, a row's distinct faces; x, the query point; p, the line's foot; pa, na, pb, nb,
+    the faces' feet and normals; u, the line's direction; a3 (3, 3) and rhs, the foot's solve; ra, rb, the
+    faces' summed offsets (all (3,) float64 but uniq and a3)."""
+    return (np.empty(k, dtype=np.int64), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+            np.empty(3), np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3))
+
+
 @njit(inline="always", **_JIT)
-def _pair_line(x, fa, fb, centroids, frames, coefs, refits, grow, p, pa, na, pb, nb, u, a3, rhs):
+def _cross(na, nb, u):
+    """na × nb into u; its norm."""
+    u[0] = na[1] * nb[2] - na[2] * nb[1]
+    u[1] = na[2] * nb[0] - na[0] * nb[2]
+    u[2] = na[0] * nb[1] - na[1] * nb[0]
+    return math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+
+
+@njit(inline="always", **_JIT)
+def _pair_line(x, fa, fb, centroids, frames, coefs, refits, scale, p, pa, na, pb, nb, u, a3, rhs):
     """The line of faces ``fa``, ``fb`` near ``x`` (featdet.levers.facelines._pair_lines): its foot into
     p, the surfaces' unit normals at the last foot but one into na, nb (their feet into pa, pb; u, a3,
     rhs scratch). Returns whether the faces meet (the last refit's), the smallest |n_a × n_b| of the
     refits whose solves the foot carries (those since the last that did not meet: it restarts the foot at
-    x), and whether round-off could tip a refit's cut between meeting and parallel (``meet_unsure``: its
-    margin widened by ``grow`` = 1 + curv * scale, the normals' turn over the foot's round-off, which grows
-    with the coordinates' size)."""
+    x), whether round-off could tip a refit's cut between meeting and parallel (``meet_unsure``: its
+    margin widened by ``grow``), and ``grow`` = 1 + curv * scale (:func:`_pair_curv`; the normals' turn
+    over the foot's round-off, which grows with the coordinates' size: the callers' margins read it too)."""
+    grow = 1.0 + _pair_curv(coefs, fa, fb) * scale
     for c in range(3):
         p[c] = x[c]
     meet = False
@@ -136,10 +168,7 @@ def _pair_line(x, fa, fb, centroids, frames, coefs, refits, grow, p, pa, na, pb,
     for _ in range(refits + 1):
         _foot(p, fa, centroids, frames, coefs, pa, na)
         _foot(p, fb, centroids, frames, coefs, pb, nb)
-        u[0] = na[1] * nb[2] - na[2] * nb[1]
-        u[1] = na[2] * nb[0] - na[0] * nb[2]
-        u[2] = na[0] * nb[1] - na[1] * nb[0]
-        norm = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+        norm = _cross(na, nb, u)
         if abs(norm - 1e-6) <= TIE_REL * grow / max(smin, 1e-6):
             meet_unsure = True  # the reference's cut between meeting and parallel
         meet = norm > 1e-6
@@ -162,15 +191,15 @@ def _pair_line(x, fa, fb, centroids, frames, coefs, refits, grow, p, pa, na, pb,
         _solve(a3, rhs, 3)
         for c in range(3):
             p[c] = rhs[c]
-    return meet, smin, meet_unsure
+    return meet, smin, meet_unsure, grow
 
 
 @njit(**_PJIT)
 def line_rows(points, face, centroids, frames, coefs, ids, rows, reach, min_angle, refits, band, scale,
               edge, distance, unsure):
     """featdet.levers.facelines.face_line_distance_numpy of every query row s (point ids[s], neighbours
-    rows[s]: int32 or int64, read as given) into edge[s], distance[s]; unsure[s] where round-off could tip a decision of the row
-    (see the module), or its distance's against ``band`` (a length; inf: none)."""
+    rows[s]: int32 or int64, read as given) into edge[s], distance[s]; unsure[s] where round-off could tip a
+    decision of the row (see the module), or its distance's against ``band`` (a length; inf: none)."""
     m = ids.shape[0]
     nch = min(m, 1024) if m > 0 else 1
     for ch in prange(nch):
@@ -183,36 +212,21 @@ def _line_rows(points, face, centroids, frames, coefs, ids, rows, reach, min_ang
                edge, distance, unsure, lo, hi):
     """The rows lo..hi of :func:`line_rows`."""
     k = rows.shape[1]
-    uniq = np.empty(k, dtype=np.int64)
-    x = np.empty(3)
-    p = np.empty(3)
-    pa = np.empty(3)
-    na = np.empty(3)
-    pb = np.empty(3)
-    nb = np.empty(3)
-    u = np.empty(3)
-    a3 = np.empty((3, 3))
-    rhs = np.empty(3)
-    ra = np.empty(3)
-    rb = np.empty(3)
+    uniq, x, p, pa, na, pb, nb, u, a3, rhs, ra, rb = _row_scratch(k)
     for s in range(lo, hi):
         edge[s] = False
         distance[s] = np.inf
         unsure[s] = False
-        nf = _row_faces(face, rows, s, uniq)
+        nf = _row_start(points, face, ids, rows, s, uniq, x)
         if nf < 2:
             continue
-        i = ids[s]
-        for c in range(3):
-            x[c] = points[i, c]
         doubt = False
         best = np.inf
         for ia in range(nf):
             for ib in range(ia + 1, nf):
                 fa, fb = uniq[ia], uniq[ib]
-                grow = 1.0 + _pair_curv(coefs, fa, fb) * scale
-                meet, smin, meet_unsure = _pair_line(x, fa, fb, centroids, frames, coefs, refits, grow, p, pa, na, pb,
-                                                     nb, u, a3, rhs)
+                meet, smin, meet_unsure, grow = _pair_line(x, fa, fb, centroids, frames, coefs, refits, scale, p, pa,
+                                                           na, pb, nb, u, a3, rhs)
                 doubt |= meet_unsure
                 if not meet:
                     continue
@@ -255,27 +269,13 @@ def _smooth_rows(points, face, centroids, frames, coefs, ids, rows, reach, min_a
                  lo, hi):
     """The rows lo..hi of :func:`smooth_rows`."""
     k = rows.shape[1]
-    uniq = np.empty(k, dtype=np.int64)
-    x = np.empty(3)
-    p = np.empty(3)
-    pa = np.empty(3)
-    na = np.empty(3)
-    pb = np.empty(3)
-    nb = np.empty(3)
-    u = np.empty(3)
-    a3 = np.empty((3, 3))
-    rhs = np.empty(3)
-    ra = np.empty(3)
-    rb = np.empty(3)
+    uniq, x, p, pa, na, pb, nb, u, a3, rhs, ra, rb = _row_scratch(k)
     for s in range(lo, hi):
         out[s] = False
         unsure[s] = False
-        nf = _row_faces(face, rows, s, uniq)
+        nf = _row_start(points, face, ids, rows, s, uniq, x)
         if nf < 2:
             continue
-        i = ids[s]
-        for c in range(3):
-            x[c] = points[i, c]
         # Smooth unless a pair surely clears the row (then round-off elsewhere does not matter);
         # unsure when no pair does and one of them might.
         smooth = True
@@ -285,9 +285,8 @@ def _smooth_rows(points, face, centroids, frames, coefs, ids, rows, reach, min_a
                 break
             for ib in range(ia + 1, nf):
                 fa, fb = uniq[ia], uniq[ib]
-                grow = 1.0 + _pair_curv(coefs, fa, fb) * scale
-                meet, smin, meet_unsure = _pair_line(x, fa, fb, centroids, frames, coefs, refits, grow, p, pa, na, pb,
-                                                     nb, u, a3, rhs)
+                meet, smin, meet_unsure, grow = _pair_line(x, fa, fb, centroids, frames, coefs, refits, scale, p, pa,
+                                                           na, pb, nb, u, a3, rhs)
                 if meet_unsure:  # a refit's meeting within round-off of the cut: the reference's foot may be another
                     doubt = True
                     continue
@@ -309,10 +308,7 @@ def _smooth_rows(points, face, centroids, frames, coefs, ids, rows, reach, min_a
                     continue  # a face surely away from the foot: no fold
                 _foot(p, fa, centroids, frames, coefs, pa, na)
                 _foot(p, fb, centroids, frames, coefs, pb, nb)
-                u[0] = na[1] * nb[2] - na[2] * nb[1]
-                u[1] = na[2] * nb[0] - na[0] * nb[2]
-                u[2] = na[0] * nb[1] - na[1] * nb[0]
-                lnorm = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+                lnorm = _cross(na, nb, u)
                 # Round-off of the line's unit direction: the normals' own, and their turn over the foot's
                 # (tie * scale) at the faces' curvature, over |n_a × n_b|.
                 el = tie * grow / max(lnorm, 1e-300)
