@@ -92,3 +92,21 @@ def runs() -> Runs:
 def shared_runs() -> Runs:
     """The :class:`Runs` of clouds that tests of several modules compare (named alike in each)."""
     return Runs()
+
+
+@pytest.fixture(scope="module")
+def noisy_cube():
+    """A 12 000-point cube with noise of half a mean spacing an axis (:func:`noise_support.noisy_cube`):
+    (cube, noisy points). Noisy enough that the filtered faces keep some features (at 0.3 spacings
+    face_edges_smooth's veto removes none)."""
+    import noise_support
+
+    return noise_support.noisy_cube(0.5)
+
+
+@pytest.fixture(scope="module")
+def mildly_noisy_cube():
+    """The cube of :func:`noisy_cube` with noise of 0.3 mean spacings: (cube, noisy points)."""
+    import noise_support
+
+    return noise_support.noisy_cube(0.3)

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import featdet
-import noise_support
 from featdet import synthetic
 from featdet.levers.faces import _design, _frame, surface_heights
 from featdet.levers.facerefit import REFIT_CONDITION, input_refit, input_refit_reference
@@ -107,11 +106,6 @@ def test_in_the_defaults_and_not_in_the_paper_preset():
     assert featdet.parse_params({"face_edges_fit": "filtered", "tile_points": 100_000}).face_edges_fit == "filtered"
     with pytest.raises(Exception):
         featdet.parse_params({"face_edges_fit": "clean"})
-
-
-@pytest.fixture(scope="module")
-def noisy_cube():
-    return noise_support.noisy_cube(0.5)
 
 
 def test_the_refit_moves_only_the_unions_lines_on_a_noisy_cube(noisy_cube):

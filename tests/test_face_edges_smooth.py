@@ -2,10 +2,8 @@
 they hold with no sharp pair (docs/method.md, thirteenth pass)."""
 
 import numpy as np
-import pytest
 
 import featdet
-import noise_support
 from featdet import synthetic
 from featdet.levers.facelines import smooth_face_rows
 from featdet.params import PRESETS
@@ -33,12 +31,6 @@ def test_off_by_default_and_in_the_paper_preset():
     assert PRESETS["default"]["face_edges_smooth"] is False
     assert PRESETS["paper"]["face_edges_smooth"] is False
     assert featdet.parse_params({"face_edges_smooth": True, "tile_points": 100_000}).face_edges_smooth
-
-
-@pytest.fixture(scope="module")
-def noisy_cube():
-    # 0.5 h: noisy enough that some features are left on the faces (at 0.3 h the veto removed none).
-    return noise_support.noisy_cube(0.5)
 
 
 def test_the_veto_only_removes_and_keeps_a_noisy_cubes_edges(noisy_cube):

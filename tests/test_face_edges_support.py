@@ -9,7 +9,6 @@ from featdet.levers.facelines import (SUPPORT_Z, dihedral_error_reference, dihed
                                       face_pair_distances_reference, slope_errors)
 from featdet.params import PRESETS
 
-import noise_support
 
 
 def _random_faces(rng, n_faces=5, n=300, k=9):
@@ -111,11 +110,6 @@ def test_an_option_off_in_the_defaults_and_the_paper_preset():
     with pytest.raises(Exception):
         featdet.parse_params({"face_edges_support": "yes"})
     assert SUPPORT_Z == 2.0
-
-
-@pytest.fixture(scope="module")
-def noisy_cube():
-    return noise_support.noisy_cube(0.5)
 
 
 def test_on_a_noisy_cube_it_only_removes_union_points(noisy_cube):

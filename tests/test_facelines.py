@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.levers.denoise import gated_normal_filter
 from featdet.levers.facelines import face_pair_distances, face_pair_distances_reference, surface_tangents
@@ -59,18 +60,11 @@ def test_face_pair_distance_of_two_exact_planes_is_the_distance_to_their_line():
     np.testing.assert_allclose(nrm, np.tile([0, 0, 1.0], (50, 1)))
 
 
-@pytest.fixture(scope="module")
-def noisy_cube():
-    c = synthetic.cube(12_000, seed=2)
-    h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
-    noisy = c.points + np.random.default_rng(3).normal(0.0, 0.3 * h, c.points.shape)
-    return c, noisy, h
-
-
-def test_the_faces_of_a_noisy_cube_give_its_edges(noisy_cube):
+def test_the_faces_of_a_noisy_cube_give_its_edges(mildly_noisy_cube):
     # Noise 0.3 h: the cube's faces are fitted to ~σ/√n, so a point's distance to its row's face
     # line is its noisy position's distance to the true edge, and the faces read the noise σ.
-    c, noisy, h = noisy_cube
+    c, noisy = mildly_noisy_cube
+    h = noise_support.mean_spacing(c.points)
     rows = knn(noisy, 17)
     work, _, normals = gated_normal_filter(noisy, rows)
     assert work is not None
@@ -90,8 +84,8 @@ def test_the_faces_of_a_noisy_cube_give_its_edges(noisy_cube):
     assert np.isinf(dist[far]).mean() > 0.95 and np.all(dist[far] > h)
 
 
-def test_face_edges_union_adds_band_points_on_a_noisy_cube(noisy_cube):
-    c, noisy, _ = noisy_cube
+def test_face_edges_union_adds_band_points_on_a_noisy_cube(mildly_noisy_cube):
+    c, noisy = mildly_noisy_cube
     off = featdet.detect(noisy, {"face_edges": "off"})
     on = featdet.detect(noisy, {"face_edges": "union"})
     assert on.diagnostics["denoising"] == "normal_filter"
@@ -150,10 +144,10 @@ def test_face_edges_tangential_reads_the_noise_direction():
     assert runs["normal", "off"].diagnostics["tangential_noise_spacings"] is None
 
 
-def test_face_edges_tangential_reads_a_random_sample_as_isotropic(noisy_cube):
+def test_face_edges_tangential_reads_a_random_sample_as_isotropic(mildly_noisy_cube):
     # A uniformly random sample stays one under any noise: no in-plane noise can be ruled out, so
     # the in-plane noise reads as the normal one and 'tangential' is the union.
-    _, noisy, _ = noisy_cube
+    _, noisy = mildly_noisy_cube
     on = featdet.detect(noisy, {"face_edges": "tangential"})
     union = featdet.detect(noisy, {"face_edges": "union"})
     np.testing.assert_array_equal(on.labels, union.labels)

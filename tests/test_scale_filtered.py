@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import featdet
-import noise_support
 from featdet import synthetic
 from featdet.params import PRESETS, parse_params
 from featdet.stages import CloudStats, wide_scale_noise
@@ -24,13 +23,8 @@ def test_wide_scale_noise_reads_the_input_noise_on_a_filtered_cloud_only_with_th
     assert PRESETS["default"]["scale_filtered"] is True and PRESETS["paper"]["scale_filtered"] is False
 
 
-@pytest.fixture(scope="module")
-def noisy_cube():
-    return noise_support.noisy_cube(0.3)
-
-
-def test_the_filtered_cloud_gets_the_second_scale(noisy_cube):
-    c, noisy = noisy_cube
+def test_the_filtered_cloud_gets_the_second_scale(mildly_noisy_cube):
+    c, noisy = mildly_noisy_cube
     off = featdet.detect(noisy, {"scale_filtered": False})
     on = featdet.detect(noisy)
     assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "normal_filter"
