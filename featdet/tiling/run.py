@@ -55,7 +55,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import time
 from typing import Any, Callable, Iterable
 
 import numpy as np
@@ -67,8 +66,8 @@ from ..params import DetectParams, ResolvedParams
 from ..result import Detection
 from .geometry import TiledTree, certified_tiles, kd_cells
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
-from ..stages import (CloudStats, Progress, auto_cut, checked_cloud, creases, denoised, diagnostics_of, local_frame,
-                      ridge_and_face_lines, weights)
+from ..stages import (CloudStats, Progress, Stages, auto_cut, checked_cloud, creases, denoised, diagnostics_of,
+                      local_frame, ridge_and_face_lines, weights)
 from .tile import TileTask, faces_in_tiles, first_halo, reach_lengths, run_tile
 log = logging.getLogger(__name__)
 
@@ -111,39 +110,39 @@ def detect_tiled(
     Returns
     -------
     Detection
-        As :func:`featdet.detect` returns, in input order; ``timings`` has ``spacing``
-        (the statistics), ``tiles`` (all tiles' runs, wall) and ``selection`` (the
-        tiles' own stage times are logged at INFO).
+        As :func:`featdet.detect` returns, in input order; ``timings`` (each stage's wall time
+        since the previous one ended, as :func:`featdet.detect`'s) has ``origin``, ``spacing``
+        (the statistics), with the filter ``filter`` (``slabs``, ``filtered_stats``), ``tiles``
+        (all tiles' runs) and ``selection`` (the tiles' own stage times are logged at INFO).
     """
     if stats is not None and params.denoise_mode == "normal_filter":
         params = params.model_copy(update={"denoise_mode": "clip"})  # given statistics: as featdet.detect
     cloud = checked_cloud(cloud, normals)
-    t = time.perf_counter()
+    # Times the stages as the untiled run does; no progress: the tiled run reports its own shares (its
+    # statistics and tiles' passes), not featdet.stages.STAGE_END's.
+    clock = Stages(None)
     # The stages, here and in the tiles, read small coordinates (featdet.stages.local_frame): one
     # translated copy of the points for the run (the caller holds the input; service.memory counts it).
-    cloud = local_frame(cloud)[0]
+    cloud = clock("origin", local_frame, cloud)[0]
     points = inputs = cloud.points
-    origin_time = time.perf_counter() - t
     given = cloud.normals if normals is None else np.asarray(normals, dtype=np.float64)
     if params.normals != "input":
         given = None
     n = points.shape[0]
-    timings: dict[str, float] = {"origin": origin_time}
     moved = 0.0
     lines = None  # face_edges: the filter tiles' face lines
     null = None  # declined_cut='faces': the slab tiles' face points, where the filter declined and the tiles clip
-    t = time.perf_counter()
     cells = kd_cells(points, params.tile_points)
     run = map_tiles or process_map()
     if stats is None:  # reduced from the tiles' own statistics (featdet.tiling.stats)
         from .stats import tiled_cloud_stats
 
         stats = tiled_cloud_stats(points, params, cells, run, progress, share=(0.0, STATS_SHARE))
-        timings["spacing"] = time.perf_counter() - t
+        clock.done("spacing")
         if params.denoise_mode == "normal_filter" and params.denoise > 0 and stats.noise > 0:
-            points, cells, stats, moved, lines, null = _filtered(points, params, cells, run, stats, timings,
-                                                                 progress)
-    timings.setdefault("spacing", time.perf_counter() - t)
+            points, cells, stats, moved, lines, null = _filtered(points, params, cells, run, stats, clock, progress)
+    else:
+        clock.done("spacing")  # the cells
     if progress is not None:
         progress("spacing", STATS_SHARE)
     filtered = points is not inputs
@@ -173,7 +172,6 @@ def detect_tiled(
                         tile.lo, tile.hi, tile.halo, params, tile_stats, inputs[tile.ids] if filtered else None,
                         moved if filtered else 0.0)
 
-    t = time.perf_counter()
     reruns: list[int] = []
     for ids, res in certified_tiles(points, cells, halo, run_tile, make_task, run, what="tiles", reruns=reruns):
         # ids: the tile's core points (ascending), the results' order
@@ -200,13 +198,12 @@ def detect_tiled(
         done += 1
         if progress is not None:
             progress("tiles", STATS_SHARE + (0.95 - STATS_SHARE) * done / len(cells))
-    timings["tiles"] = time.perf_counter() - t
+    clock.done("tiles")
     log.info("%d points in %d tiles: %d with halos (first halo %.3g = %.1f spacings), %d reruns",
              n, len(cells), n + sum(h.size for h in halo_ids.values()), halo, halo / stats.spacing, len(reruns))
     if loose_rows:
         log.info("crease_faces_narrow: %d loose points' rows among the loose points reach past their tile "
                  "(longer than the faces' reach: the tile's loose points decide)", loose_rows)
-    t = time.perf_counter()
     if params.normals == "estimate":
         _reconcile_signs(used, cells, halo_ids, halo_normals)
     # Memory: the selection's sort needs O(N) temporaries; the tile index, the halos and
@@ -233,7 +230,7 @@ def detect_tiled(
     del tree
     saliency = saliency.astype(np.float32)
     release_memory()
-    timings["selection"] = time.perf_counter() - t
+    clock.done("selection")
     log.info("tile stages (s, summed over tiles): %s", {k: round(v, 3) for k, v in tile_time.items()})
     if progress is not None:
         progress("selection", 1.0)
@@ -245,14 +242,14 @@ def detect_tiled(
         normals=used,
         normals_estimated=params.normals == "estimate",
         params=resolved,
-        timings=timings,
+        timings=clock.timings,
         diagnostics=diagnostics_of(n, feature, boundary, params, resolved, stats,
                                    wall_points / n if params.walls == "split" else None),
     )
 
 
-def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, stats: CloudStats,
-              timings: dict[str, float], progress: Progress | None):
+def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, stats: CloudStats, clock: Stages,
+              progress: Progress | None):
     """The whole cloud's normal filter in tiles (:mod:`featdet.tiling.filter`) and the filtered
     cloud's statistics (:func:`featdet.stages.filtered_stats`, reduced from tiles), as the
     untiled run's: (points, cells, stats, moved, lines, null), the input's when the gate declines (the
@@ -266,10 +263,9 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     from .filter import tiled_normal_filter
     from .stats import tiled_cloud_stats
 
-    t = time.perf_counter()
     work, info, lines = tiled_normal_filter(points, params, cells, run, stats.spacing, progress, STATS_SHARE,
                                             filter_reach(params, stats), face_limits(params, stats))
-    timings["filter"] = time.perf_counter() - t
+    clock.done("filter")
     log.info("tiled normal filter: sigma_s %.4g, sigma_r %.4g, %d reruns%s", info["sigma_s"], info["sigma_r"],
              info["reruns"], "" if work is not None else " (gate: the tiles clip)")
     declined = (points, cells, dataclasses.replace(stats, normal_scatter=info["sigma_r"]), 0.0, None, None)
@@ -277,13 +273,12 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     if work is None and params.declined_walls == "slabs":  # as stages.declined_slabs (featdet.tiling.slabs)
         from .slabs import slab_cell_points, tiled_slabs
 
-        t = time.perf_counter()
         # Smaller cells than the detection's: a slab tile costs more a point (on every backend the same).
         cell = slab_cell_points(params.tile_points, points.shape[0])
         slab_cells = kd_cells(points, cell)  # cell ≤ 0.73 × tile_points: never the detection's cells
         work, slab_info = tiled_slabs(points, params, slab_cells, run, stats.spacing, stats.noise, progress,
                                       STATS_SHARE)
-        timings["slabs"] = time.perf_counter() - t
+        clock.done("slabs")
         log.info("tiled slabs: %d tiles of at most %d core points, sigma_f %.4g, wall share %.3f, %d reruns",
                  len(slab_cells), cell, slab_info["noise"], slab_info["wall_share"], slab_info["reruns"])
         del slab_cells
@@ -295,14 +290,13 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
                         lines, declined[5])
     if work is None:
         return declined
-    t = time.perf_counter()
     step = 1 << 20
     moved = max((float(np.sqrt(((work[s : s + step] - points[s : s + step]) ** 2).sum(axis=1).max()))
                  for s in range(0, points.shape[0], step)), default=0.0)
     work_cells = kd_cells(work, params.tile_points)  # the boxes of the filtered points (the tiles' detection)
     # The untiled filtered cloud is in the input's spatial order: the wide noise samples that order.
     new = tiled_cloud_stats(work, params, work_cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
-    timings["filtered_stats"] = time.perf_counter() - t
+    clock.done("filtered_stats")
     if slabs and new.noise > 0:  # a moved cloud that still reads noisy is mis-denoised: clip (as untiled)
         return declined
     new = dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"], slabs=slabs,
