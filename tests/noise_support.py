@@ -1,8 +1,10 @@
-"""Shared helpers of the tests of the noisy-cloud levers: a cube with noise in spacings, a thin noisy wall."""
+"""Shared helpers of the tests of the noisy-cloud levers: a cube with noise in spacings, a thin noisy wall,
+a cadset noisy part."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from featdet import synthetic
 from featdet.neighbors import knn
@@ -28,3 +30,17 @@ def thin_noisy_wall(n: int = 4000, seed: int = 7) -> np.ndarray:
     rng = np.random.default_rng(seed)
     h = 1.0 / np.sqrt(n)
     return np.c_[rng.random((2 * n, 2)), np.repeat([0.0, 2.0 * h], n)] + rng.normal(0.0, 0.5 * h, (2 * n, 3))
+
+
+def cadset_noisy(name: str):
+    """The cadset noisy part ``name`` (shared/data/cadset/noisy): its points, shape (N, 3), and labels, (N,)
+    bool. Skips the test when the part is absent."""
+    from featdet.io import read_cloud
+    from featdet.mesh import shared_data_root
+    from featdet.metrics import truth_from_cloud
+
+    path = shared_data_root() / "cadset" / "noisy" / f"{name}.ply"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent (the cadset noisy parts: FEATDET_SHARED_DATA)")
+    cloud = read_cloud(path)
+    return cloud.points, truth_from_cloud(cloud, "label")

@@ -181,18 +181,6 @@ def test_declined_cut_acts_only_where_the_clip_runs():
         np.testing.assert_array_equal(a.labels, b.labels)
 
 
-def _cadset_noisy(name):
-    from featdet.io import read_cloud
-    from featdet.mesh import shared_data_root
-    from featdet.metrics import truth_from_cloud
-
-    path = shared_data_root() / "cadset" / "noisy" / f"{name}.ply"
-    if not path.is_file():
-        pytest.skip(f"{path} is absent (the cadset noisy parts: FEATDET_SHARED_DATA)")
-    cloud = read_cloud(path)
-    return cloud.points, truth_from_cloud(cloud, "label")
-
-
 # F1 and cut (spacings) measured 2026-12-25 (docs/method.md, fifteenth pass), untiled: Otsu's -> the faces'.
 CURVED_PARTS = {"tm_tube": ((0.141, 0.260), (0.402, 0.465)), "abc_00000009_001": ((0.174, 0.472), (0.457, 0.685))}
 
@@ -202,7 +190,7 @@ def test_declined_cut_on_clipped_curved_parts(name):
     # Two curved cadset noisy parts the filter and the slabs decline: their unimodal δ⁰ puts Otsu's cut in
     # the faces' mode; the faces' null raises it, untiled and in tiles (slab cells of 7,500 core points:
     # each tile reads its part of a surface, so the tiled cut is within 3 % of the untiled one).
-    points, truth = _cadset_noisy(name)
+    points, truth = noise_support.cadset_noisy(name)
     (f_otsu, c_otsu), (f_faces, c_faces) = CURVED_PARTS[name]
     otsu = featdet.detect(points, {"declined_cut": "otsu"})
     faces = featdet.detect(points)

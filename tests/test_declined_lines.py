@@ -173,18 +173,10 @@ def test_declined_lines_on_clipped_cadset_parts(name):
     # Two cadset noisy parts the filter and the slabs decline: the lines add their missed edges, untiled
     # and in tiles (slab cells of 7,500 core points: each tile fits its part of a surface), with the
     # F1 the untiled run's within 0.03 and far above the clip's alone.
-    from featdet.io import read_cloud
-    from featdet.mesh import shared_data_root
-    from featdet.metrics import truth_from_cloud
-
-    path = shared_data_root() / "cadset" / "noisy" / f"{name}.ply"
-    if not path.is_file():
-        pytest.skip(f"{path} is absent (the cadset noisy parts: FEATDET_SHARED_DATA)")
-    cloud = read_cloud(path)
-    truth = truth_from_cloud(cloud, "label")
-    off = featdet.detect(cloud.points, {"declined_lines": False})
-    untiled = featdet.detect(cloud.points)
-    tiled = featdet.detect(cloud.points, {"tile_points": 12_000}, map_tiles=map)
+    points, truth = noise_support.cadset_noisy(name)
+    off = featdet.detect(points, {"declined_lines": False})
+    untiled = featdet.detect(points)
+    tiled = featdet.detect(points, {"tile_points": 12_000}, map_tiles=map)
     assert off.diagnostics["denoising"] == untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "clip"
     f_off, f_on, f_tiled = (score(d.labels != 0, truth) for d in (off, untiled, tiled))
     # The relations, not the figures (CLIPPED_PARTS: as measured).

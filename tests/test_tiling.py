@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet.errors import ParameterError
 from featdet.mesh import fandisk, shared_mesh_path
 from featdet.params import parse_params
@@ -493,21 +494,15 @@ def test_tiled_slabs_on_declined_cadset_parts(name):
     # residuals, the wall share summed, the moved cloud's σ̂ from its tiled statistics; a region
     # spanning tiles is fitted per tile part, so the labels differ at the cuts (measured: 0.869 and
     # 0.972 of them agree) while the F1 stays the untiled run's (within 0.021) and far above the clip's.
-    from featdet.io import read_cloud
-    from featdet.mesh import shared_data_root
-    from featdet.metrics import score, truth_from_cloud
+    from featdet.metrics import score
 
-    path = shared_data_root() / "cadset" / "noisy" / f"{name}.ply"
-    if not path.is_file():
-        pytest.skip(f"{path} is absent (the cadset noisy parts: FEATDET_SHARED_DATA)")
-    cloud = read_cloud(path)
-    truth = truth_from_cloud(cloud, "label")
-    untiled = featdet.detect(cloud.points)
+    points, truth = noise_support.cadset_noisy(name)
+    untiled = featdet.detect(points)
     # tile_points 12,000: detection cells of 7,500 (30K halved twice) and slab cells of 7,500 (the
     # library's cap 8,700 = 18,000 / (1.375 x 1.5), two significant digits): at 10,000 the slab
     # cells (cap 7,200) would halve once more, to 3,750, where the tile parts' fits lose F1.
-    tiled = featdet.detect(cloud.points, {"tile_points": 12_000}, map_tiles=map)
-    clipped = featdet.detect(cloud.points, {"tile_points": 12_000, "declined_walls": "off"}, map_tiles=map)
+    tiled = featdet.detect(points, {"tile_points": 12_000}, map_tiles=map)
+    clipped = featdet.detect(points, {"tile_points": 12_000, "declined_walls": "off"}, map_tiles=map)
     assert untiled.diagnostics["denoising"] == tiled.diagnostics["denoising"] == "slabs"
     assert clipped.diagnostics["denoising"] == "clip"
     f1 = [score(d.labels != 0, truth)["f1"] for d in (untiled, tiled, clipped)]
