@@ -176,7 +176,8 @@ def test_tiled_noisy_cloud_with_every_noise_lever(shared_runs):
     # ...and the ridge band, which reads the whole cloud's points after the tiles, thinned it.
     assert featdet.detect(pts, {"ridge_band": 0.0, "denoise_mode": "clip"}).feature.sum() > untiled.feature.sum()
     _same(untiled, tiled)
-    assert featdet.detect(pts, {"denoise_mode": "clip", **params}, map_tiles=map).labels.tolist() == tiled.labels.tolist()
+    clipped = featdet.detect(pts, {"denoise_mode": "clip", **params}, map_tiles=map)
+    assert clipped.labels.tolist() == tiled.labels.tolist()
     # declined_lines (the default): the slab tiles' face-pair lines label after the ridge band, tiled as untiled
     # but where a surface spans slab tiles (each tile fits its part).
     lines_tiled = shared_runs.detect("fandisk 60K seed 1 noise 0.003", pts, {"tile_points": 15_000})
