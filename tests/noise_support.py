@@ -1,18 +1,26 @@
-"""Shared helpers of the tests of the noisy-cloud levers: a cube with noise in spacings, a thin noisy wall."""
+"""Shared helpers of the tests of the noisy-cloud levers: a cube with noise in spacings, a thin noisy wall,
+a cadset noisy part."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from featdet import synthetic
 from featdet.neighbors import knn
 
 
+def mean_spacing(points: np.ndarray) -> float:
+    """The mean nearest-neighbour distance of ``points`` (shape (N, 3)): the unit of the noise here."""
+    return float(np.mean(np.linalg.norm(points[knn(points, 2)[:, 1]] - points, axis=1)))
+
+
 def noisy_cube(noise_spacings: float, n_points: int = 12_000):
     """A synthetic cube of ``n_points`` and its points with isotropic Gaussian noise of
-    ``noise_spacings`` mean nearest-neighbour spacings an axis (fixed seeds)."""
+    ``noise_spacings`` mean nearest-neighbour spacings an axis (fixed seeds): (cube, points of shape (N, 3)).
+    The tests read it through conftest's ``noisy_cube`` (0.5 spacings) and ``mildly_noisy_cube`` (0.3)."""
     c = synthetic.cube(n_points, seed=2)
-    h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
+    h = mean_spacing(c.points)
     return c, c.points + np.random.default_rng(3).normal(0.0, noise_spacings * h, c.points.shape)
 
 
@@ -22,3 +30,17 @@ def thin_noisy_wall(n: int = 4000, seed: int = 7) -> np.ndarray:
     rng = np.random.default_rng(seed)
     h = 1.0 / np.sqrt(n)
     return np.c_[rng.random((2 * n, 2)), np.repeat([0.0, 2.0 * h], n)] + rng.normal(0.0, 0.5 * h, (2 * n, 3))
+
+
+def cadset_noisy(name: str):
+    """The cadset noisy part ``name`` (shared/data/cadset/noisy): its points, shape (N, 3), and labels, (N,)
+    bool. Skips the test when the part is absent."""
+    from featdet.io import read_cloud
+    from featdet.mesh import shared_data_root
+    from featdet.metrics import truth_from_cloud
+
+    path = shared_data_root() / "cadset" / "noisy" / f"{name}.ply"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent (the cadset noisy parts: FEATDET_SHARED_DATA)")
+    cloud = read_cloud(path)
+    return cloud.points, truth_from_cloud(cloud, "label")
