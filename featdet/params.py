@@ -65,6 +65,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "declined_walls": "off",
         "declined_lines": False,
         "declined_cut": "otsu",
+        "declined_support": False,
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -158,6 +159,10 @@ PRESETS["default"] = {
     # lies on one surface): the curved parts' unimodal δ⁰ put Otsu's cut in the faces' mode
     # (docs/method.md, thirteenth and fifteenth passes).
     "declined_cut": "faces",
+    # Off: feature_support's rule on the clipped clouds' final labels gains on cadset noisy's tune clipped
+    # parts (0.410 -> 0.429) but loses on validate (0.4783 -> 0.4778; abc_noise 7043 0.470 -> 0.447):
+    # docs/method.md, sixteenth pass.
+    "declined_support": False,
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -462,6 +467,17 @@ class DetectParams(BaseModel):
         "of each slab tile's part of a surface.",
         examples=["faces"],
     )
+    declined_support: bool = Field(
+        PRESETS["default"]["declined_support"],
+        description="With feature_support > 0 and denoise_mode='normal_filter', on a noisy cloud the filter "
+        "declines and the clipped projection denoises (declined_walls' slabs declined too): feature_support's rule "
+        "on the final features (after the ridge band and declined_lines' lines), at the input positions: a feature "
+        f"with fewer than feature_support other features among its {SUPPORT_K} nearest neighbours is none (a "
+        "filtered or slab-moved cloud that reads noise-free takes the rule on the clean path already; a clipped "
+        "one reads noisy and otherwise never does). Tiled runs apply it to the whole cloud's labels, as untiled. "
+        "False = the clipped clouds keep unsupported features.",
+        examples=[False],
+    )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
         description="Statistic of the normal angles and plane distances in the weight: "
@@ -749,6 +765,7 @@ class ResolvedParams:
     declined_walls: str
     declined_lines: bool
     declined_cut: str
+    declined_support: bool
     weight_statistic: str
     radius_noise: float
     spacing_mode: str
