@@ -121,6 +121,7 @@ ABLATION = {
     # Options off by default, turned on (docs/method.md, eleventh, twelfth, fifteenth passes: why they are off).
     "+ face-pair lines wherever the filter ran (face_edges union)": {"face_edges": "union"},
     "+ supported face pairs' lines only (face_edges_support dihedral)": {"face_edges_support": "dihedral"},
+    "+ lone features off the clipped clouds' labels (declined_support)": {"declined_support": True},
     "paper": {"preset": "paper"},
 }
 #: Sets the ablation rows run on by default: all of them. The noise-free rules act on

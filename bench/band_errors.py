@@ -1,6 +1,8 @@
-"""Which of a labelled cloud's errors are its band and which its lines: ``python bench/band_errors.py CLOUD.ply``.
+"""Which of a labelled cloud's errors are its band and which its lines: ``python bench/band_errors.py GT.ply``.
 
-``--truth label`` for cadset's labels (default ``color``, PCEDNet's).
+``GT.ply``: a truth file (e.g. ``shared/data/pcednet/shrec/GT/04.ply``; a competitor's output file would be
+read as the truth). ``--truth label`` for cadset's labels (default ``color``, PCEDNet's). δ⁰ is read as
+``Detection.saliency``, which it is with ``rounds`` 1 (the defaults).
 
 For one labelled cloud (PCEDNet's ``color`` labels or cadset's ``label``), the defaults' labels and
 the plain cut's (``crease_band`` 0, ``smooth_residual`` 0, ``feature_support`` 0) against the truth:

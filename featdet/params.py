@@ -434,7 +434,8 @@ class DetectParams(BaseModel):
         PRESETS["default"]["declined_walls"],
         description="With denoise_mode='normal_filter', on a noisy cloud whose normals the filter "
         "declines: 'slabs' = regions grown over the k-NN graph by the 65-neighbour PCA normals "
-        "(within 15 deg) and heights (within denoise x the noise), each fitted by one quadric surface or, where its heights are two groups (Otsu's split explains "
+        "(within 15 deg) and heights (within denoise x the noise), each fitted by one quadric surface or, "
+        "where its heights are two groups (Otsu's split explains "
         "> 0.70 of their variance), by two (a thin wall's faces); then the points of no surface are "
         "regrown among themselves (their own 17-neighbour normals) and each region of >= 17 points is a "
         "plane when it leaves at most sqrt(2) x the noise read off the surfaces, as the surfaces do; every "
@@ -622,7 +623,7 @@ class DetectParams(BaseModel):
         description="With alpha_mode='auto' on a noise-free cloud: a feature point with fewer than this many "
         f"other feature points among its {SUPPORT_K} nearest neighbours is no feature (a sharp edge is a curve "
         f"of feature points, ~6 of them among the {SUPPORT_K} on a band one point wide; a lone one or a clump "
-        "of two or three is a blip of the saliency); 0 = off.",
+        "of two or three is a blip of the saliency); 0 = off. See also declined_support (the clipped clouds).",
         examples=[3],
     )
     ridge_band: float = Field(

@@ -102,6 +102,7 @@ STAGE_END = {
     "creases": 0.77,
     "face_edges": 0.78,
     "ridge": 0.79,
+    "declined_support": 0.79,
     "boundary": 1.0,
 }
 
@@ -801,7 +802,7 @@ def ridge_and_face_lines(points: np.ndarray, normals: np.ndarray, feature: np.nd
     once and applied to the labels before the band (for α used) and after it. Either way ``alpha_used``
     is the share the labels before the ridge band reach, the lines' included: the selection's α, as the
     label rules leave it, not thinned. Last, on a clipped cloud the filter declined, ``declined_support``
-    (:func:`declined_supported`). ``stages``: the timed runner (:class:`Stages`; None: plain calls)."""
+    (:func:`declined_support_applies`). ``stages``: the timed runner (:class:`Stages`; None: plain calls)."""
     def run(name, fn, *args):
         return fn(*args) if stages is None else stages(name, fn, *args)
 
@@ -812,25 +813,26 @@ def ridge_and_face_lines(points: np.ndarray, normals: np.ndarray, feature: np.nd
         feature, _ = applied_face_edges(feature, rule, resolved)
         if stages is not None:
             stages.done("face_edges", STAGE_END["ridge"])
-        return declined_supported(points, feature, resolved, stats, tree), resolved
-    feature, resolved = run("face_edges", face_edge_labels, feature, lines, resolved)
-    feature = run("ridge", thinned_band, points, normals, feature, saliency, resolved, stats, tree)
-    return declined_supported(points, feature, resolved, stats, tree), resolved
+    else:
+        feature, resolved = run("face_edges", face_edge_labels, feature, lines, resolved)
+        feature = run("ridge", thinned_band, points, normals, feature, saliency, resolved, stats, tree)
+    if declined_support_applies(resolved, stats):
+        feature = run("declined_support", supported_features, points, feature, resolved.feature_support, tree)
+    return feature, resolved
 
 
-def declined_supported(points: np.ndarray, feature: np.ndarray, resolved: ResolvedParams, stats: CloudStats,
-                       tree=None) -> np.ndarray:
-    """``declined_support``: ``feature`` (N,) without the features that have fewer than ``feature_support``
-    other features among their :data:`~featdet.levers.creases.SUPPORT_K` nearest ``points`` (the input
-    positions; :func:`featdet.levers.creases.supported_features`), on a cloud the normal filter declined
-    (its gate was read: ``stats.normal_scatter``) and the clip denoised (no filtered or slab-moved
-    statistics: ``stats.filtered_from`` 0, σ̂ > 0); unchanged elsewhere. A filtered or slab-moved
-    cloud that reads noise-free takes the rule in :func:`creases`; a clipped one reads noisy and would
-    not. Alpha used is left as the labels before the ridge band give it (docs/method.md, sixteenth pass)."""
-    if not (resolved.declined_support and resolved.feature_support > 0 and stats.normal_scatter is not None
-            and stats.filtered_from == 0 and not stats.slabs and stats.noise > 0):
-        return feature
-    return supported_features(points, feature, resolved.feature_support, tree)
+def declined_support_applies(resolved: ResolvedParams, stats: CloudStats) -> bool:
+    """``declined_support``: whether the final labels lose the features that have fewer than
+    ``feature_support`` other features among their :data:`~featdet.levers.creases.SUPPORT_K` nearest
+    input points (:func:`featdet.levers.creases.supported_features`): on a cloud the normal filter
+    declined (its gate was read: ``stats.normal_scatter``) and the clip denoised (no filtered or
+    slab-moved statistics: ``stats.filtered_from`` 0, σ̂ > 0), with the auto cut (as ``feature_support``
+    in :func:`creases`). A filtered or slab-moved cloud that reads noise-free takes the rule in
+    :func:`creases`; a clipped one reads noisy and would not. Alpha used is left as the labels before
+    the ridge band give it (docs/method.md, sixteenth pass)."""
+    return bool(resolved.declined_support and resolved.feature_support > 0
+                and resolved.saliency_threshold_abs is not None and stats.normal_scatter is not None
+                and stats.filtered_from == 0 and not stats.slabs and stats.noise > 0)
 
 
 def filter_reach(params: DetectParams, stats: CloudStats) -> float | None:

@@ -7,12 +7,7 @@ import numpy as np
 import pytest
 
 from featdet import synthetic
-from featdet.neighbors import knn
-
-
-def mean_spacing(points: np.ndarray) -> float:
-    """The mean nearest-neighbour distance of ``points`` (shape (N, 3)): the unit of the noise here."""
-    return float(np.mean(np.linalg.norm(points[knn(points, 2)[:, 1]] - points, axis=1)))
+from featdet.neighbors import mean_spacing
 
 
 def noisy_cube(noise_spacings: float, n_points: int = 12_000):
@@ -20,7 +15,7 @@ def noisy_cube(noise_spacings: float, n_points: int = 12_000):
     ``noise_spacings`` mean nearest-neighbour spacings an axis (fixed seeds): (cube, points of shape (N, 3)).
     The tests read it through conftest's ``noisy_cube`` (0.5 spacings) and ``mildly_noisy_cube`` (0.3)."""
     c = synthetic.cube(n_points, seed=2)
-    h = mean_spacing(c.points)
+    h = mean_spacing(c.points)  # the mean nearest-neighbour distance
     return c, c.points + np.random.default_rng(3).normal(0.0, noise_spacings * h, c.points.shape)
 
 

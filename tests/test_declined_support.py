@@ -66,10 +66,14 @@ def test_declined_support_acts_only_where_the_filter_declined_and_the_clip_runs(
              (synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
              (noise_support.thin_noisy_wall(), {}, "slabs"),
              (_declined_cube().points, {"denoise_mode": "clip"}, "clip"),
-             (_declined_cube().points, {"preset": "paper"}, None)]
+             (_declined_cube().points, {"preset": "paper"}, None),
+             (_declined_cube().points, {"alpha_mode": "fixed"}, "clip"),  # no auto cut: feature_support's own gate
+             # Tiled: the tiles' statistics say which path ran (featdet/tiling/run.py), not the untiled ones.
+             (synthetic.two_planes(8000, seed=3, noise=0.003).points, {"tile_points": 2000}, "normal_filter"),
+             (noise_support.thin_noisy_wall(), {"tile_points": 4000}, "slabs")]
     for points, extra, path in cases:
-        a = featdet.detect(points, {**extra, "declined_support": True})
-        b = featdet.detect(points, {**extra, "declined_support": False})
+        a = featdet.detect(points, {**extra, "declined_support": True}, map_tiles=map)
+        b = featdet.detect(points, {**extra, "declined_support": False}, map_tiles=map)
         if path is not None:
             assert a.diagnostics["denoising"] == b.diagnostics["denoising"] == path
         np.testing.assert_array_equal(a.labels, b.labels)

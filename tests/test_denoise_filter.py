@@ -13,7 +13,7 @@ from featdet.levers.denoise import (SEPARABLE_SCATTER, clipped_projection, gated
                                     normal_filtered,
                                     normal_scatter)
 from featdet.metrics import score
-from featdet.neighbors import knn
+from featdet.neighbors import knn, mean_spacing
 from featdet.params import PRESETS, parse_params
 
 
@@ -245,15 +245,13 @@ def test_face_projection_makes_a_noisy_walls_faces_flat():
     assert abs(np.median(moved[top, 2]) - 8.0 * h) < 0.05 * h and abs(np.median(moved[~top, 2])) < 0.05 * h
 
 
-def test_face_projection_of_a_box_keeps_its_creases_sharp():
+def test_face_projection_of_a_box_keeps_its_creases_sharp(mildly_noisy_cube):
     # A noisy cube: six planar faces; after the projection the points near an edge lie on one
     # of the two faces (the crease stays a crease), and the face points are on their planes
     # (measured: RMS distance to the nearest face 0.108 -> 0.041 spacings, median 0.047 -> 0.012).
     from featdet.levers.faces import face_projected
-    c = synthetic.cube(12_000, seed=2)
-    h = float(np.mean(np.linalg.norm(c.points[knn(c.points, 2)[:, 1]] - c.points, axis=1)))
-    rng = np.random.default_rng(3)
-    noisy = c.points + rng.normal(0.0, 0.3 * h, c.points.shape)
+    c, noisy = mildly_noisy_cube
+    h = mean_spacing(c.points)
     rows = knn(noisy, 17)
     work, _, normals = gated_normal_filter(noisy, rows)
     assert work is not None  # σ 0.3 h: the gate admits it

@@ -10,7 +10,6 @@ from featdet.levers.facelines import (SUPPORT_Z, dihedral_error_reference, dihed
 from featdet.params import PRESETS
 
 
-
 def _random_faces(rng, n_faces=5, n=300, k=9):
     frames = np.array([np.linalg.qr(rng.normal(size=(3, 3)))[0].T for _ in range(n_faces)])
     cen, coefs = rng.normal(size=(n_faces, 3)), rng.normal(scale=0.1, size=(n_faces, 6))

@@ -4,12 +4,11 @@ import numpy as np
 import pytest
 
 import featdet
-import noise_support
 from featdet import synthetic
 from featdet.levers.denoise import gated_normal_filter
 from featdet.levers.facelines import face_pair_distances, face_pair_distances_reference, surface_tangents
 from featdet.levers.faces import face_projected
-from featdet.neighbors import knn
+from featdet.neighbors import knn, mean_spacing
 from featdet.params import PRESETS
 
 
@@ -64,7 +63,7 @@ def test_the_faces_of_a_noisy_cube_give_its_edges(mildly_noisy_cube):
     # Noise 0.3 h: the cube's faces are fitted to ~σ/√n, so a point's distance to its row's face
     # line is its noisy position's distance to the true edge, and the faces read the noise σ.
     c, noisy = mildly_noisy_cube
-    h = noise_support.mean_spacing(c.points)
+    h = mean_spacing(c.points)
     rows = knn(noisy, 17)
     work, _, normals = gated_normal_filter(noisy, rows)
     assert work is not None

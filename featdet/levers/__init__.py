@@ -6,7 +6,8 @@
 - :mod:`.sheets`: the two faces of a thin wall told apart (``walls``, ``wall_noise``);
 - :mod:`.creases`: a crease's band measured from its two planes (``crease_band``,
   ``crease_neighbours``, ``crease_floor``, ``crease_corners``, ``smooth_residual``) and no lone feature
-  (``feature_support``);
+  (``feature_support``; with ``declined_support`` also on the clipped clouds' final labels:
+  :func:`featdet.stages.declined_support_applies`);
 - :mod:`.faces`: on filtered noisy clouds, the points moved onto whole faces (``denoise_faces``);
 - :mod:`.facelines`: the lines where two fitted faces meet, and a point's distance to them
   (``face_edges``, ``crease_faces``, ``face_edges_support``);

@@ -66,8 +66,8 @@ from ..params import DetectParams, ResolvedParams
 from ..result import Detection
 from .geometry import TiledTree, certified_tiles, kd_cells
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
-from ..stages import (CloudStats, Progress, Stages, auto_cut, checked_cloud, creases, denoised, diagnostics_of,
-                      local_frame, ridge_and_face_lines, weights)
+from ..stages import (CloudStats, Progress, Stages, auto_cut, checked_cloud, creases, diagnostics_of, local_frame,
+                      ridge_and_face_lines)
 from .tile import TileTask, faces_in_tiles, first_halo, reach_lengths, run_tile
 log = logging.getLogger(__name__)
 
