@@ -33,7 +33,7 @@ from .stages import (MAX_NOISE_RADIUS_RATIO, MAX_SCALE_RATIO, MIN_POINTS, CloudS
                      feature_schedule,
                      filtered_stats,
                      first_saliency, local_frame,
-                     neighbourhoods, normals_of, ridge_and_face_lines, selection, spatially_ordered,
+                     neighbourhoods, normals_of, ridge_and_face_lines, selection, slab_labels, spatially_ordered,
                      statistics_and_face_rows, structure_to_detail, weights)
 
 __all__ = ["detect", "CloudStats", "cloud_stats", "feature_schedule", "structure_to_detail",
@@ -142,6 +142,8 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     del indptr, indices  # memory: the balls are not needed for the boundary
     feature, resolved = ridge_and_face_lines(thin_on, used_normals, feature, saliency, lines, resolved, stats,
                                              tree, run)
+    if slabs and lines is not None and lines.walls is not None:  # slab_labels: read against the walls
+        feature = run("slab_labels", slab_labels, points, work, feature, lines, resolved, params, stats)
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
                        boundary_score=score.astype(np.float32), normals=used_normals,

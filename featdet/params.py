@@ -65,6 +65,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "declined_walls": "off",
         "declined_lines": False,
         "declined_cut": "otsu",
+        "slab_labels": "off",
         "weight_statistic": "std",
         "radius_noise": 0.0,
         "spacing_mode": "nearest",
@@ -158,6 +159,10 @@ PRESETS["default"] = {
     # lies on one surface): the curved parts' unimodal δ⁰ put Otsu's cut in the faces' mode
     # (docs/method.md, thirteenth and fifteenth passes).
     "declined_cut": "faces",
+    # ...and on a cloud the slabs moved, its labels read against its walls: no feature whose ball lies on one
+    # wall's two sides away from its rim, and the band about the labels' line as wide as the input's noise
+    # makes the truth's (docs/method.md, sixteenth pass).
+    "slab_labels": "wall_band",
     "noise_model": "wide",
     # Noisy clouds: a ball of 1.6 spacings + 1.8 σ̂ (2.3 spacings on ABC with noise
     # 0.04, 2.7 on Fandisk at 1 %), and a feature must stay salient at a second, wider
@@ -462,6 +467,16 @@ class DetectParams(BaseModel):
         "of each slab tile's part of a surface.",
         examples=["faces"],
     )
+    slab_labels: Literal["off", "band", "wall_band"] = Field(
+        PRESETS["default"]["slab_labels"],
+        description="On a cloud declined_walls='slabs' moved (untiled; tiled runs keep the labels as they are): "
+        "'band' = every input point within hypot(crease_band, sqrt(2) x the noise read off the slabs' surfaces) "
+        "of the features' own line (each feature projected onto the principal line of the features within two "
+        "ball radii of it) is a feature; 'wall_band' = first no feature whose whole ball lies on its own wall's "
+        "two sides (a slab's surfaces) with no rim point in it, then the band; 'off' = the labels as detected. "
+        "Needs face_edges (the slabs' lines carry the walls).",
+        examples=["wall_band"],
+    )
     weight_statistic: Literal["std", "mean"] = Field(
         PRESETS["default"]["weight_statistic"],
         description="Statistic of the normal angles and plane distances in the weight: "
@@ -749,6 +764,7 @@ class ResolvedParams:
     declined_walls: str
     declined_lines: bool
     declined_cut: str
+    slab_labels: str
     weight_statistic: str
     radius_noise: float
     spacing_mode: str

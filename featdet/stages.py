@@ -53,6 +53,7 @@ from .levers.denoise import clipped_projection, gated_normal_filter
 from .levers.faces import face_projected
 from .levers.tangential import TangentialCounts, tangential_bound, tangential_counts
 from .levers.slabs import SLAB_WALL_SHARE, slab_projected
+from .levers.slabedges import LINE_REACH_BALLS, line_band, wall_ids, wall_interior
 from .levers.nullcut import face_interior, null_mixture_cut
 from .levers.facelines import face_pair_distances, slope_errors, smooth_face_rows
 from .levers.facerefit import input_refit
@@ -102,6 +103,7 @@ STAGE_END = {
     "creases": 0.77,
     "face_edges": 0.78,
     "ridge": 0.79,
+    "slab_labels": 0.795,
     "boundary": 1.0,
 }
 
@@ -617,7 +619,10 @@ def declined_slabs(points: np.ndarray, knn_idx: np.ndarray, params: DetectParams
     if info["wall_share"] < SLAB_WALL_SHARE or spacing_and_noise(moved, params)[0].noise > 0:
         return None, (face_lines(points, knn_idx, info, params, smooth=False) if params.declined_lines else None), \
             declined_null(knn_idx, params, info)
-    return moved, face_lines(points, knn_idx, info, params, smooth=False), None
+    lines = face_lines(points, knn_idx, info, params, smooth=False)
+    if lines is not None and params.slab_labels != "off":  # the walls the labels are read against
+        lines = lines._replace(walls=SlabWalls(wall_ids(info["fitted"], info["partner"]), info["rim"]))
+    return moved, lines, None
 
 
 def declined_null(knn_idx: np.ndarray, params: DetectParams, info: dict) -> np.ndarray | None:
@@ -638,12 +643,23 @@ class FaceLines(NamedTuple):
     its row holds no such pair), the input's noise measured on the faces along their normals, and
     in their planes (:func:`featdet.levers.tangential.tangential_noise`, at most the normal one);
     with ``face_edges_smooth``, whether each point's row lies on faces with no such pair
-    (:func:`featdet.levers.facelines.smooth_face_rows`; None without)."""
+    (:func:`featdet.levers.facelines.smooth_face_rows`; None without); with ``slab_labels`` on a
+    slab-moved cloud, its walls (:class:`SlabWalls`; None otherwise)."""
 
     distance: np.ndarray
     noise: float
     tangential: float
     smooth: np.ndarray | None = None
+    walls: "SlabWalls | None" = None
+
+
+class SlabWalls(NamedTuple):
+    """``slab_labels``: a slab-moved cloud's walls (:func:`declined_slabs`; tiled runs compute none, so
+    the option is inert there): each point's wall (:func:`featdet.levers.slabedges.wall_ids`, shape (N,))
+    and the rim points kept at their input (:func:`featdet.levers.slabs.outline_points`, shape (N,) bool)."""
+
+    wall: np.ndarray
+    rim: np.ndarray
 
 
 def face_lines(points: np.ndarray, rows: np.ndarray, faces: dict, params: DetectParams, *,
@@ -814,6 +830,27 @@ def ridge_and_face_lines(points: np.ndarray, normals: np.ndarray, feature: np.nd
         return feature, resolved
     feature, resolved = run("face_edges", face_edge_labels, feature, lines, resolved)
     return run("ridge", thinned_band, points, normals, feature, saliency, resolved, stats, tree), resolved
+
+
+def slab_labels(points: np.ndarray, work: np.ndarray, feature: np.ndarray, lines: FaceLines | None,
+                resolved: ResolvedParams, params: DetectParams, stats: CloudStats) -> np.ndarray:
+    """``slab_labels`` on a cloud ``declined_walls='slabs'`` moved (``lines.walls``; otherwise ``feature``
+    as it is): ``'wall_band'`` first drops the features whose whole ball (on the moved cloud ``work``) lies
+    on their own wall's two sides with no rim point (:func:`featdet.levers.slabedges.wall_interior`); then
+    ``'band'`` and ``'wall_band'`` label every input point (``points``) within hypot(``crease_band``, √2 σ_f)
+    of the features' own line (:func:`featdet.levers.slabedges.line_band`, the line read within
+    :data:`~featdet.levers.slabedges.LINE_REACH_BALLS` ball radii; σ_f the noise read off the slabs'
+    surfaces, ``lines.noise``: a band's edge point displaced by isotropic noise σ_f an axis reads that far
+    from the line, ``face_edges``' rule). Returns the labels, shape (N,) (α used stays the selection's,
+    as the ridge band leaves it)."""
+    if lines is None or lines.walls is None or params.slab_labels == "off":
+        return feature
+    radius = ball_radius(resolved, params, stats.noise)
+    if params.slab_labels == "wall_band":
+        feature = feature & ~wall_interior(work, feature, lines.walls.wall, lines.walls.rim, radius)
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    width = float(np.hypot(resolved.crease_band * unit, np.sqrt(2.0) * lines.noise))
+    return line_band(points, feature, LINE_REACH_BALLS * radius, width)
 
 
 def filter_reach(params: DetectParams, stats: CloudStats) -> float | None:

@@ -321,7 +321,10 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
         ``noise`` (σ_f); and the surfaces themselves, as :func:`featdet.levers.faces.face_projected`'s
         (``face_edges``' face-pair lines read them): ``face`` (shape (N,), the surface each point
         moved onto, -1 for none), ``centroids``, ``frames``, ``coefs``; ``fitted`` (shape (N,)): the
-        surface each point was fitted to, before the points of none joined one (``declined_cut``'s null).
+        surface each point was fitted to, before the points of none joined one (``declined_cut``'s null);
+        ``partner`` (shape (F,)): each surface's other side, -1 for none (:func:`slab_faces`; the second pass's
+        planes -1); ``rim`` (shape (N,) bool): the points kept at their input as on an outline
+        (:func:`outline_points`; ``slab_labels`` reads both).
     """
     p = np.asarray(points, dtype=np.float64)
     n = p.shape[0]
@@ -329,6 +332,7 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
         return p.copy(), {"faces": 0, "slabs": 0, "strips": 0, "outline": 0.0, "share": 0.0, "wall_share": 0.0,
                           "noise": 0.0,
                           "face": np.full(n, -1, dtype=np.int64), "fitted": np.full(n, -1, dtype=np.int64),
+                          "partner": np.zeros(0, dtype=np.int64), "rim": np.zeros(n, dtype=bool),
                           "centroids": np.zeros((0, 3)),
                           "frames": np.zeros((0, 3, 3)), "coefs": np.zeros((0, 6))}
     from ..neighbors import knn
@@ -349,7 +353,9 @@ def slab_projected(points: np.ndarray, rows: np.ndarray, noise: float, height: f
                    "strips": int(cen.shape[0] - first), "share": float(on.size / n),
                    "outline": 0.0 if keep is None else float(np.count_nonzero(keep) / n),
                    "wall_share": float(sided.size / n), "noise": noise_f,
-                   "face": target, "fitted": face, "centroids": cen, "frames": frm, "coefs": coef}
+                   "face": target, "fitted": face, "partner": partner,
+                   "rim": np.zeros(n, dtype=bool) if keep is None else keep,
+                   "centroids": cen, "frames": frm, "coefs": coef}
 
 
 def slab_regions(points: np.ndarray, rows: np.ndarray, height: float,
