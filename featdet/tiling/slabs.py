@@ -232,6 +232,7 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
     run(sigma_f, moved)
     info["wall_share"] = walls[0] / n
     if lines:  # declined too (the caller clips): with declined_lines the lines still label
+        # No walls (FaceLines.walls None): slab_labels is untiled, so a tiled run keeps its labels as detected.
         info["lines"] = assembled_face_lines(distance, sigma_f, counts)
     if interior is not None and interior.any():  # declined_cut='faces': the null, where the caller clips
         info["null"] = interior
