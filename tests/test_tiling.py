@@ -502,7 +502,11 @@ def test_tiled_slabs_on_declined_cadset_parts(name):
         pytest.skip(f"{path} is absent (the cadset noisy parts: FEATDET_SHARED_DATA)")
     cloud = read_cloud(path)
     truth = truth_from_cloud(cloud, "label")
-    untiled = featdet.detect(cloud.points)
+    # slab_labels is untiled (docs/method.md, sixteenth pass): a tiled run's labels are its 'off' ones, so the
+    # tiled slabs are compared with the untiled run without it; the untiled defaults gain on both parts.
+    untiled = featdet.detect(cloud.points, {"slab_labels": "off"})
+    untiled_default = featdet.detect(cloud.points)
+    assert score(untiled_default.labels != 0, truth)["f1"] > score(untiled.labels != 0, truth)["f1"]
     # tile_points 12,000: detection cells of 7,500 (30K halved twice) and slab cells of 7,500 (the
     # library's cap 8,700 = 18,000 / (1.375 x 1.5), two significant digits): at 10,000 the slab
     # cells (cap 7,200) would halve once more, to 3,750, where the tile parts' fits lose F1.
