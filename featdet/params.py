@@ -469,7 +469,7 @@ class DetectParams(BaseModel):
     )
     slab_labels: Literal["off", "band", "wall_band"] = Field(
         PRESETS["default"]["slab_labels"],
-        description="On a cloud declined_walls='slabs' moved (untiled; tiled runs keep the labels as they are): "
+        description="On a cloud declined_walls='slabs' moved (tiled runs: each slab tile's walls): "
         "'band' = every input point within hypot(crease_band, sqrt(2) x the noise read off the slabs' surfaces) "
         "of the features' own line (each feature projected onto the principal line of the features within two "
         "ball radii of it) is a feature; 'wall_band' = first no feature whose whole ball lies on its own wall's "

@@ -100,7 +100,7 @@ def test_the_noisy_plates_outline_scores_higher():
     assert np.count_nonzero(on.labels) < np.count_nonzero(off.labels)
 
 
-def test_inert_off_the_slab_path_and_in_tiles():
+def test_inert_off_the_slab_path_and_tiled():
     from tests.noise_support import noisy_cube
 
     c, noisy = noisy_cube(0.3, 6000)
@@ -109,9 +109,10 @@ def test_inert_off_the_slab_path_and_in_tiles():
         b = featdet.detect(cloud, {"slab_labels": "off"})
         assert a.diagnostics["denoising"] != "slabs"
         np.testing.assert_array_equal(a.labels, b.labels)
-    # Tiled runs compute no walls: the labels are the option's off ones.
-    plate, _ = _noisy_plate_and_truth()
-    a = featdet.detect(plate, {"tile_points": 4000})
-    b = featdet.detect(plate, {"tile_points": 4000, "slab_labels": "off"})
+    # Tiled runs read each slab tile's walls (a wall spanning tiles is one wall a tile part): the plate's
+    # outline gains there too.
+    plate, truth = _noisy_plate_and_truth()
+    a = featdet.detect(plate, {"tile_points": 4000}, map_tiles=map)
+    b = featdet.detect(plate, {"tile_points": 4000, "slab_labels": "off"}, map_tiles=map)
     assert a.diagnostics["denoising"] == "slabs"
-    np.testing.assert_array_equal(a.labels, b.labels)
+    assert score(a.labels != 0, truth)["f1"] > score(b.labels != 0, truth)["f1"] + 0.05

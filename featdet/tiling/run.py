@@ -68,7 +68,7 @@ from ..result import Detection
 from .geometry import TiledTree, certified_tiles, kd_cells
 from .maps import dask_map, process_map, release_memory  # noqa: F401 (the map functions, re-exported)
 from ..stages import (CloudStats, Progress, auto_cut, checked_cloud, creases, denoised, diagnostics_of, local_frame,
-                      ridge_and_face_lines, weights)
+                      ridge_and_face_lines, slab_labels, weights)
 from .tile import TileTask, faces_in_tiles, first_halo, reach_lengths, run_tile
 log = logging.getLogger(__name__)
 
@@ -229,6 +229,8 @@ def detect_tiled(
     feature, resolved = creases(points, used, delta0, feature, resolved, stats, tree, face_code)
     del delta0, face_code
     feature, resolved = ridge_and_face_lines(points, used, feature, saliency, lines, resolved, stats, tree)
+    if stats.slabs and lines is not None and lines.walls is not None:  # slab_labels (as untiled), whole cloud
+        feature = slab_labels(inputs, points, feature, lines, resolved, params, stats)
     del lines
     del tree
     saliency = saliency.astype(np.float32)

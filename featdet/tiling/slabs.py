@@ -56,7 +56,8 @@ from ..levers.nullcut import face_interior
 from ..levers.tangential import TangentialCounts
 from ..neighbors import knn
 from ..params import DetectParams
-from ..stages import Progress, assembled_face_lines, core_face_lines, spatially_ordered
+from ..levers.slabedges import wall_ids
+from ..stages import Progress, SlabWalls, assembled_face_lines, core_face_lines, spatially_ordered
 from .filter import closure
 from .geometry import TILE_HALO_FACTOR, certified_tiles, knn_halo_needed
 from .maps import release_memory
@@ -115,6 +116,10 @@ class SlabResult:
     #: pass 2, ``declined_cut='faces'``: whether each core point's whole row lies on one of the tile's
     #: surfaces as fitted (:func:`featdet.levers.nullcut.face_interior`).
     interior: np.ndarray | None = None
+    #: pass 2, ``slab_labels``: each core point's wall among the tile's surfaces as fitted
+    #: (:func:`featdet.levers.slabedges.wall_ids`, tile-local ids) and whether it is a rim point kept at its input.
+    wall: np.ndarray | None = None
+    rim: np.ndarray | None = None
 
 
 def run_slab_tile(task: SlabTask) -> SlabResult:
@@ -158,6 +163,9 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
         lines = {"face_distance": distance, "tangential": counts}
     if params.declined_cut == "faces" and params.alpha_mode == "auto":  # stages.declined_null's rows, the core's
         lines["interior"] = face_interior(face, rows[mine], mine)
+    if params.slab_labels != "off":  # stages.declined_slabs' walls, of the core points
+        lines["wall"] = wall_ids(face, partner)[mine]
+        lines["rim"] = np.zeros(mine.size, dtype=bool) if keep is None else keep[mine]
     back = np.empty_like(moved)
     back[perm] = moved  # tile order: ascending cloud ids
     return SlabResult(task.index, points=back[task.core], walls=walls, **lines)
@@ -219,6 +227,10 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
     distance = np.full(n, np.inf) if lines else None
     counts: list[TangentialCounts] = []
     interior = np.zeros(n, dtype=bool) if params.declined_cut == "faces" and params.alpha_mode == "auto" else None
+    # slab_labels: each point's wall, unique over the tiles (a wall that spans tiles is one wall a tile part:
+    # a ball across a cut sees two walls and keeps its feature), and the rim points.
+    wall = np.full(n, -1, dtype=np.int64) if params.slab_labels != "off" and lines else None
+    rim = np.zeros(n, dtype=bool) if wall is not None else None
 
     def moved(ids, res):
         work[ids] = res.points
@@ -228,14 +240,18 @@ def tiled_slabs(points: np.ndarray, params: DetectParams, cells, map_tiles, spac
             counts.append(res.tangential)
         if interior is not None:
             interior[ids] = res.interior
+        if wall is not None:
+            wall[ids] = np.where(res.wall >= 0, (np.int64(res.index) << 32) + res.wall, -1)
+            rim[ids] = res.rim
 
     run(sigma_f, moved)
     info["wall_share"] = walls[0] / n
     if lines:  # declined too (the caller clips): with declined_lines the lines still label
-        # No walls (FaceLines.walls None): slab_labels is untiled, so a tiled run keeps its labels as detected.
         info["lines"] = assembled_face_lines(distance, sigma_f, counts)
     if interior is not None and interior.any():  # declined_cut='faces': the null, where the caller clips
         info["null"] = interior
     if info["wall_share"] < SLAB_WALL_SHARE:
         return None, info
+    if wall is not None:  # the walls only where the slabs replace the clip, as stages.declined_slabs
+        info["lines"] = info["lines"]._replace(walls=SlabWalls(wall, rim))
     return work, info
