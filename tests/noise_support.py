@@ -10,6 +10,13 @@ from featdet import synthetic
 from featdet.neighbors import knn
 
 
+# The names in conftest's ``shared_runs`` of the clouds that several modules detect with the same parameters.
+NOISY_CUBE = "cube 12K seed 2, noise 0.5 h"  # conftest's noisy_cube: noisy_cube(0.5)
+MILD_CUBE = "cube 12K seed 2, noise 0.3 h"  # conftest's mildly_noisy_cube: noisy_cube(0.3)
+CLEAN_CUBE = "cube 6K seed 1"  # synthetic.cube(6000, seed=1)
+TWO_PLANES = "two_planes 8K seed 3, noise 0.003"  # synthetic.two_planes(8_000, seed=3, noise=0.003)
+
+
 def mean_spacing(points: np.ndarray) -> float:
     """The mean nearest-neighbour distance of ``points`` (shape (N, 3)): the unit of the noise here."""
     return float(np.mean(np.linalg.norm(points[knn(points, 2)[:, 1]] - points, axis=1)))

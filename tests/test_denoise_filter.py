@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.errors import ParameterError
 from featdet.levers.denoise import (SEPARABLE_SCATTER, clipped_projection, gated_normal_filter, local_planes,
@@ -97,9 +98,9 @@ def test_the_filter_does_not_fire_on_a_clean_cloud():
     assert "filtered_stats" not in a.timings
 
 
-def test_detection_on_the_filtered_crease(noisy_crease):
+def test_detection_on_the_filtered_crease(noisy_crease, shared_runs):
     c, _ = noisy_crease
-    r = featdet.detect(c.points)
+    r = shared_runs.detect(noise_support.TWO_PLANES, c.points)
     assert "filtered_stats" in r.timings and r.diagnostics["noise_spacings"] > 0.1
     f = score(r.labels != 0, c.feature)["f1"]
     clip = score(featdet.detect(c.points, {"denoise_mode": "clip"}).labels != 0, c.feature)["f1"]
@@ -281,18 +282,18 @@ def test_face_regions_kernel_agrees_with_the_reference():
         assert ref.min() == 0 and ref.max() >= 1
 
 
-def test_denoise_faces_is_inert_on_a_clean_cloud_and_off_in_the_paper_preset():
+def test_denoise_faces_is_inert_on_a_clean_cloud_and_off_in_the_paper_preset(shared_runs):
     c = synthetic.cube(6000, seed=1)
-    a = featdet.detect(c.points, {"denoise_faces": "planes"})
+    a = shared_runs.detect(noise_support.CLEAN_CUBE, c.points, {"denoise_faces": "planes"})  # the default
     b = featdet.detect(c.points, {"denoise_faces": "off"})
     np.testing.assert_array_equal(a.labels, b.labels)
     assert PRESETS["paper"]["denoise_faces"] == "off"
 
 
-def test_denoise_faces_moves_the_filtered_cloud(noisy_crease):
+def test_denoise_faces_moves_the_filtered_cloud(noisy_crease, shared_runs):
     c, _ = noisy_crease
-    a = featdet.detect(c.points, {"denoise_faces": "planes"})
-    b = featdet.detect(c.points, {"denoise_faces": "off"})
+    a = shared_runs.detect(noise_support.TWO_PLANES, c.points, {"denoise_faces": "planes"})  # the default
+    b = shared_runs.detect(noise_support.TWO_PLANES, c.points, {"denoise_faces": "off"})
     assert a.diagnostics["denoising"] == b.diagnostics["denoising"] == "normal_filter"
     assert a.params.denoise_faces == "planes"
     assert not np.array_equal(a.normals, b.normals)  # the detection read other positions

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.levers.faces import _design, _frame, surface_heights
 from featdet.levers.facerefit import REFIT_CONDITION, input_refit, input_refit_reference
@@ -108,11 +109,11 @@ def test_in_the_defaults_and_not_in_the_paper_preset():
         featdet.parse_params({"face_edges_fit": "clean"})
 
 
-def test_the_refit_moves_only_the_unions_lines_on_a_noisy_cube(noisy_cube):
+def test_the_refit_moves_only_the_unions_lines_on_a_noisy_cube(noisy_cube, shared_runs):
     c, noisy = noisy_cube
-    new = featdet.detect(noisy)
+    new = shared_runs.detect(noise_support.NOISY_CUBE, noisy)
     old = featdet.detect(noisy, {"face_edges_fit": "filtered"})
-    bare = featdet.detect(noisy, {"face_edges": "off"})
+    bare = shared_runs.detect(noise_support.NOISY_CUBE, noisy, {"face_edges": "off"})
     assert new.diagnostics["denoising"] == "normal_filter"
     # The saliency's labels are the same; what differs is the union's lines.
     assert not np.any(bare.feature & ~new.feature) and not np.any(bare.feature & ~old.feature)
@@ -127,20 +128,20 @@ def test_the_refit_moves_only_the_unions_lines_on_a_noisy_cube(noisy_cube):
     assert f1(new.feature) >= f1(old.feature) - 0.005
 
 
-def test_inert_on_a_clean_cloud_and_in_the_paper_preset(noisy_cube):
+def test_inert_on_a_clean_cloud_and_in_the_paper_preset(noisy_cube, shared_runs):
     c = synthetic.cube(6000, seed=1)
     np.testing.assert_array_equal(featdet.detect(c.points, {"face_edges_fit": "filtered"}).labels,
-                                  featdet.detect(c.points).labels)
+                                  shared_runs.detect(noise_support.CLEAN_CUBE, c.points).labels)
     _, noisy = noisy_cube
     np.testing.assert_array_equal(featdet.detect(noisy, {"preset": "paper", "face_edges_fit": "input"}).labels,
-                                  featdet.detect(noisy, {"preset": "paper"}).labels)
+                                  shared_runs.detect(noise_support.NOISY_CUBE, noisy, {"preset": "paper"}).labels)
 
 
-def test_tiled_lines_read_each_tiles_refitted_faces():
+def test_tiled_lines_read_each_tiles_refitted_faces(shared_runs):
     pts = synthetic.two_planes(8_000, seed=3, noise=0.003).points
-    untiled = featdet.detect(pts)
+    untiled = shared_runs.detect(noise_support.TWO_PLANES, pts)
     assert untiled.diagnostics["denoising"] == "normal_filter"
-    tiled = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled = shared_runs.detect(noise_support.TWO_PLANES, pts, {"tile_points": 2_000})
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     tiled_old = featdet.detect(pts, {"tile_points": 2_000, "face_edges_fit": "filtered"}, map_tiles=map)
     untiled_old = featdet.detect(pts, {"face_edges_fit": "filtered"})

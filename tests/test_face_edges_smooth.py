@@ -4,6 +4,7 @@ they hold with no sharp pair (docs/method.md, thirteenth pass)."""
 import numpy as np
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.levers.facelines import smooth_face_rows
 from featdet.params import PRESETS
@@ -33,9 +34,9 @@ def test_off_by_default_and_in_the_paper_preset():
     assert featdet.parse_params({"face_edges_smooth": True, "tile_points": 100_000}).face_edges_smooth
 
 
-def test_the_veto_only_removes_and_keeps_a_noisy_cubes_edges(noisy_cube):
+def test_the_veto_only_removes_and_keeps_a_noisy_cubes_edges(noisy_cube, shared_runs):
     c, noisy = noisy_cube
-    off = featdet.detect(noisy)
+    off = shared_runs.detect(noise_support.NOISY_CUBE, noisy)
     on = featdet.detect(noisy, {"face_edges_smooth": True})
     assert on.diagnostics["denoising"] == "normal_filter"
     a, b = off.feature, on.feature
@@ -48,20 +49,20 @@ def test_the_veto_only_removes_and_keeps_a_noisy_cubes_edges(noisy_cube):
     assert np.count_nonzero(a & ~b & truth) <= np.count_nonzero(a & ~b & ~truth)
 
 
-def test_the_veto_is_inert_on_a_clean_cloud():
+def test_the_veto_is_inert_on_a_clean_cloud(shared_runs):
     c = synthetic.cube(6000, seed=1)
     np.testing.assert_array_equal(featdet.detect(c.points, {"face_edges_smooth": True}).labels,
-                                  featdet.detect(c.points).labels)
+                                  shared_runs.detect(noise_support.CLEAN_CUBE, c.points).labels)
 
 
-def test_tiled_veto_reads_each_tiles_faces():
+def test_tiled_veto_reads_each_tiles_faces(shared_runs):
     # The filter tiles return their core points' smooth rows (from their own faces), as their
     # face-pair distances: the labels agree with the untiled run's as the face projection's do.
     pts = synthetic.two_planes(8_000, seed=3, noise=0.003).points
     untiled = featdet.detect(pts, {"face_edges_smooth": True})
     assert untiled.diagnostics["denoising"] == "normal_filter"
     tiled = featdet.detect(pts, {"face_edges_smooth": True, "tile_points": 2_000}, map_tiles=map)
-    tiled_off = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled_off = shared_runs.detect(noise_support.TWO_PLANES, pts, {"tile_points": 2_000})
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     assert not np.any(tiled.feature & ~tiled_off.feature)
     assert np.any(tiled_off.feature & ~tiled.feature)  # the tiles' rows veto (measured: 2 points)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.levers.facelines import (SUPPORT_Z, dihedral_error_reference, dihedral_errors, face_pair_distances,
                                       face_pair_distances_reference, slope_errors)
@@ -112,11 +113,11 @@ def test_an_option_off_in_the_defaults_and_the_paper_preset():
     assert SUPPORT_Z == 2.0
 
 
-def test_on_a_noisy_cube_it_only_removes_union_points(noisy_cube):
+def test_on_a_noisy_cube_it_only_removes_union_points(noisy_cube, shared_runs):
     c, noisy = noisy_cube
-    base = featdet.detect(noisy)
+    base = shared_runs.detect(noise_support.NOISY_CUBE, noisy)
     new = featdet.detect(noisy, {"face_edges_support": "dihedral"})
-    bare = featdet.detect(noisy, {"face_edges": "off"})
+    bare = shared_runs.detect(noise_support.NOISY_CUBE, noisy, {"face_edges": "off"})
     assert new.diagnostics["denoising"] == "normal_filter"
     # The saliency's labels stay; the option keeps a subset of the lines' points.
     assert not np.any(bare.feature & ~new.feature)
@@ -125,13 +126,14 @@ def test_on_a_noisy_cube_it_only_removes_union_points(noisy_cube):
     assert np.mean(new.labels == base.labels) >= 0.995
 
 
-def test_inert_on_a_clean_cloud_and_in_the_paper_preset(noisy_cube):
+def test_inert_on_a_clean_cloud_and_in_the_paper_preset(noisy_cube, shared_runs):
     c = synthetic.cube(6000, seed=1)
     np.testing.assert_array_equal(featdet.detect(c.points, {"face_edges_support": "dihedral"}).labels,
-                                  featdet.detect(c.points).labels)
+                                  shared_runs.detect(noise_support.CLEAN_CUBE, c.points).labels)
     _, noisy = noisy_cube
+    paper = shared_runs.detect(noise_support.NOISY_CUBE, noisy, {"preset": "paper"})
     np.testing.assert_array_equal(featdet.detect(noisy, {"preset": "paper", "face_edges_support": "dihedral"}).labels,
-                                  featdet.detect(noisy, {"preset": "paper"}).labels)
+                                  paper.labels)
 
 
 def test_tiled_lines_read_each_tiles_faces_and_noise():

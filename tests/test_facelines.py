@@ -84,10 +84,10 @@ def test_the_faces_of_a_noisy_cube_give_its_edges(mildly_noisy_cube):
     assert np.isinf(dist[far]).mean() > 0.95 and np.all(dist[far] > h)
 
 
-def test_face_edges_union_adds_band_points_on_a_noisy_cube(mildly_noisy_cube):
+def test_face_edges_union_adds_band_points_on_a_noisy_cube(mildly_noisy_cube, shared_runs):
     c, noisy = mildly_noisy_cube
     off = featdet.detect(noisy, {"face_edges": "off"})
-    on = featdet.detect(noisy, {"face_edges": "union"})
+    on = shared_runs.detect(noise_support.MILD_CUBE, noisy, {"face_edges": "union"})
     assert on.diagnostics["denoising"] == "normal_filter"
     assert np.all(on.labels[off.labels != 0] != 0)  # a union
     truth = c.feature
@@ -144,12 +144,12 @@ def test_face_edges_tangential_reads_the_noise_direction():
     assert runs["normal", "off"].diagnostics["tangential_noise_spacings"] is None
 
 
-def test_face_edges_tangential_reads_a_random_sample_as_isotropic(mildly_noisy_cube):
+def test_face_edges_tangential_reads_a_random_sample_as_isotropic(mildly_noisy_cube, shared_runs):
     # A uniformly random sample stays one under any noise: no in-plane noise can be ruled out, so
     # the in-plane noise reads as the normal one and 'tangential' is the union.
     _, noisy = mildly_noisy_cube
-    on = featdet.detect(noisy, {"face_edges": "tangential"})
-    union = featdet.detect(noisy, {"face_edges": "union"})
+    on = shared_runs.detect(noise_support.MILD_CUBE, noisy, {"face_edges": "tangential"})  # the default
+    union = shared_runs.detect(noise_support.MILD_CUBE, noisy, {"face_edges": "union"})
     np.testing.assert_array_equal(on.labels, union.labels)
     assert on.diagnostics["tangential_noise_spacings"] > 0.5 * on.diagnostics["noise_spacings"]
 

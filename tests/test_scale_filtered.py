@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.params import PRESETS, parse_params
 from featdet.stages import CloudStats, wide_scale_noise
@@ -23,10 +24,10 @@ def test_wide_scale_noise_reads_the_input_noise_on_a_filtered_cloud_only_with_th
     assert PRESETS["default"]["scale_filtered"] is True and PRESETS["paper"]["scale_filtered"] is False
 
 
-def test_the_filtered_cloud_gets_the_second_scale(mildly_noisy_cube):
+def test_the_filtered_cloud_gets_the_second_scale(mildly_noisy_cube, shared_runs):
     c, noisy = mildly_noisy_cube
     off = featdet.detect(noisy, {"scale_filtered": False})
-    on = featdet.detect(noisy)
+    on = shared_runs.detect(noise_support.MILD_CUBE, noisy)
     assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "normal_filter"
     assert off.params.wide_radius_abs == 0.0  # read as noise-free after the filter: one scale
     noise = on.diagnostics["noise_spacings"] if "noise_spacings" in on.diagnostics else None
@@ -40,10 +41,10 @@ def test_the_filtered_cloud_gets_the_second_scale(mildly_noisy_cube):
     assert tp_on >= 0.97 * tp_off
 
 
-def test_inert_on_clean_and_noisy_unfiltered_clouds():
+def test_inert_on_clean_and_noisy_unfiltered_clouds(shared_runs):
     c = synthetic.cube(6000, seed=1)
     np.testing.assert_array_equal(featdet.detect(c.points, {"scale_filtered": False}).labels,
-                                  featdet.detect(c.points).labels)
+                                  shared_runs.detect(noise_support.CLEAN_CUBE, c.points).labels)
     # The clip's noisy path already has the second scale: unchanged.
     noisy = synthetic.cube(6000, seed=1, noise=0.01).points
     a = featdet.detect(noisy, {"scale_filtered": False, "denoise_mode": "clip"})
@@ -51,10 +52,10 @@ def test_inert_on_clean_and_noisy_unfiltered_clouds():
     np.testing.assert_array_equal(a.labels, b.labels)
 
 
-def test_tiled_second_scale_on_a_filtered_cloud():
+def test_tiled_second_scale_on_a_filtered_cloud(shared_runs):
     pts = synthetic.two_planes(8_000, seed=3, noise=0.003).points
-    untiled = featdet.detect(pts)
+    untiled = shared_runs.detect(noise_support.TWO_PLANES, pts)
     assert untiled.diagnostics["denoising"] == "normal_filter" and untiled.params.wide_radius_abs > 0
-    tiled = featdet.detect(pts, {"tile_points": 2_000}, map_tiles=map)
+    tiled = shared_runs.detect(noise_support.TWO_PLANES, pts, {"tile_points": 2_000})
     assert tiled.params.wide_radius_abs == pytest.approx(untiled.params.wide_radius_abs, rel=1e-6)
     assert np.mean(tiled.labels == untiled.labels) >= 0.999

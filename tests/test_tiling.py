@@ -188,12 +188,12 @@ def test_tiled_noisy_cloud_with_every_noise_lever(shared_runs):
 
 
 @pytest.fixture(scope="module")
-def filtered_cloud():
+def filtered_cloud(shared_runs):
     # Noisy enough for the noise levers, not so noisy that the normal filter's gate declines.
     from featdet import synthetic
 
     pts = synthetic.two_planes(8_000, seed=3, noise=0.003).points
-    untiled = featdet.detect(pts, FILTER_ONLY)
+    untiled = shared_runs.detect(noise_support.TWO_PLANES, pts, FILTER_ONLY)
     assert "filtered_stats" in untiled.timings  # the untiled run filtered
     return pts, untiled
 
@@ -224,15 +224,15 @@ def test_tiled_normal_filter_with_a_height_reach(filtered_cloud):
     _same(untiled, tiled)
 
 
-def test_tiled_face_projection_fits_each_tiles_faces(filtered_cloud, runs):
+def test_tiled_face_projection_fits_each_tiles_faces(filtered_cloud, shared_runs):
     # denoise_faces: each tile grows and fits the faces of its core and halo (the whole
     # cloud's faces would need its kNN rows in one process), so a face spanning tiles is
     # fitted to each tile's part: the labels agree but for a few points at the cut.
     pts, off = filtered_cloud
-    untiled = runs.detect("filtered_cloud", pts)
+    untiled = shared_runs.detect(noise_support.TWO_PLANES, pts)
     assert untiled.params.denoise_faces == "planes"
     assert not np.array_equal(untiled.normals, off.normals)  # the faces moved the points
-    tiled = runs.detect("filtered_cloud", pts, {"tile_points": 2_000})
+    tiled = shared_runs.detect(noise_support.TWO_PLANES, pts, {"tile_points": 2_000})
     tiled_off = featdet.detect(pts, {"tile_points": 2_000, "denoise_faces": "off"}, map_tiles=map)
     _same(off, tiled_off)  # without the faces the tiles are exact
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
@@ -466,15 +466,15 @@ def test_the_lean_one_round_selection_is_one_round_selection(params, cut):
 
 
 @pytest.mark.parametrize("mode", ["union", "tangential"])
-def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode, runs):
+def test_tiled_face_edges_read_each_tiles_faces(filtered_cloud, mode, shared_runs):
     # face_edges in tiles: each filter tile measures its core's distances to its own faces' lines
     # and its share of the two noise figures (σ_n's heights gathered, σ_t's short pairs summed):
     # the labels agree with the untiled run's as the face projection's do, the figures nearly.
     pts, _ = filtered_cloud
     # (The default face_edges, tangential: test_tiled_face_projection_fits_each_tiles_faces's runs.)
-    untiled = runs.detect("filtered_cloud", pts, {"face_edges": mode})
-    tiled = runs.detect("filtered_cloud", pts, {"face_edges": mode, "tile_points": 2_000})
-    tiled_off = runs.detect("filtered_cloud", pts, {"face_edges": "off", "tile_points": 2_000})
+    untiled = shared_runs.detect(noise_support.TWO_PLANES, pts, {"face_edges": mode})
+    tiled = shared_runs.detect(noise_support.TWO_PLANES, pts, {"face_edges": mode, "tile_points": 2_000})
+    tiled_off = shared_runs.detect(noise_support.TWO_PLANES, pts, {"face_edges": "off", "tile_points": 2_000})
     assert tiled.feature.sum() > tiled_off.feature.sum()  # the lines added points (the gate passed)
     assert np.mean(tiled.labels == untiled.labels) >= 0.999
     t_tiled, t_untiled = (d.diagnostics["tangential_noise_spacings"] for d in (tiled, untiled))
