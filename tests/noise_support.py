@@ -15,6 +15,9 @@ NOISY_CUBE = "cube 12K seed 2, noise 0.5 h"  # conftest's noisy_cube: noisy_cube
 MILD_CUBE = "cube 12K seed 2, noise 0.3 h"  # conftest's mildly_noisy_cube: noisy_cube(0.3)
 CLEAN_CUBE = "cube 6K seed 1"  # synthetic.cube(6000, seed=1)
 TWO_PLANES = "two_planes 8K seed 3, noise 0.003"  # synthetic.two_planes(8_000, seed=3, noise=0.003)
+CUBE_4K = "cube 4K seed 1"  # synthetic.cube(4000, seed=1)
+FILTERED_CUBE_4K = "cube 4K seed 1, noise 0.01"  # synthetic.cube(4000, noise=0.01, seed=1): the filter takes it
+DECLINED_CUBE_4K = "cube 4K seed 1, noise 0.02"  # synthetic.cube(4000, noise=0.02, seed=1): the clip takes it
 
 
 def mean_spacing(points: np.ndarray) -> float:

@@ -160,21 +160,24 @@ def test_the_null_is_the_slab_surfaces_interior():
     assert declined_null(rows, parse_params({"declined_cut": "otsu"}), info) is None
 
 
-def test_declined_cut_acts_only_where_the_clip_runs():
+def test_declined_cut_acts_only_where_the_clip_runs(shared_runs):
     # Noise-free (never denoised), filtered, slab-moved, paper and fixed-α clouds, and the clip without the
     # slabs' fit (declined_walls='off': no surfaces, no null): the same labels on and off.
     wall = noise_support.thin_noisy_wall()
-    cases = [(synthetic.cube(4000, seed=1).points, {}, None),
-             (synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
-             (wall, {}, "slabs"),
-             (_declined_cube().points, {"preset": "paper"}, None),
-             (_declined_cube().points, {"alpha_mode": "fixed"}, "clip"),
-             (synthetic.cube(4000, noise=0.03, seed=2).points, {"declined_walls": "off"}, "clip")]
-    for points, extra, path in cases:
+    # The defaults' runs of the two cubes are shared_runs' (not the slab-moved wall's: see below).
+    cases = [(noise_support.CUBE_4K, synthetic.cube(4000, seed=1).points, {}, None),
+             (noise_support.FILTERED_CUBE_4K, synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
+             (None, wall, {}, "slabs"),
+             (None, _declined_cube().points, {"preset": "paper"}, None),
+             (None, _declined_cube().points, {"alpha_mode": "fixed"}, "clip"),
+             (None, synthetic.cube(4000, noise=0.03, seed=2).points, {"declined_walls": "off"}, "clip")]
+    for name, points, extra, path in cases:
         # A first untiled detection of a cloud after an in-process tiled run of it (test_slabs' wall) can differ
         # on a few points of a slab-moved cloud (on main too, whatever the options): that run is not compared.
-        featdet.detect(points, extra)
-        a = featdet.detect(points, {**extra, "declined_cut": "faces"})
+        if name is None:  # (the two shared cubes are never slab-moved)
+            featdet.detect(points, extra)
+        faces = {**extra, "declined_cut": "faces"}  # the default cut
+        a = shared_runs.detect(name, points, faces) if name else featdet.detect(points, faces)
         b = featdet.detect(points, {**extra, "declined_cut": "otsu"})
         if path is not None:
             assert a.diagnostics["denoising"] == b.diagnostics["denoising"] == path

@@ -51,9 +51,9 @@ def test_the_clipped_cloud_gets_the_slab_surfaces_lines():
     assert declined_slabs(c.points, rows, parse_params({"declined_lines": False}), stats)[1] is None
 
 
-def test_declined_lines_label_the_cubes_missed_edges():
+def test_declined_lines_label_the_cubes_missed_edges(shared_runs):
     c = _declined_cube()
-    on = featdet.detect(c.points)
+    on = shared_runs.detect(noise_support.DECLINED_CUBE_4K, c.points)
     off = featdet.detect(c.points, {"declined_lines": False})
     assert on.diagnostics["denoising"] == off.diagnostics["denoising"] == "clip"
     # Isotropic noise: the tangential rule applies, and the in-plane noise is reported.
@@ -72,16 +72,17 @@ def test_declined_lines_label_the_cubes_missed_edges():
     assert not (off.feature & ~on.feature).any()
 
 
-def test_alpha_used_is_the_share_before_the_ridge_band_on_every_path(monkeypatch):
+def test_alpha_used_is_the_share_before_the_ridge_band_on_every_path(monkeypatch, shared_runs):
     # alpha_used: the α aimed at, as the label rules before the ridge band leave it (the lines'
     # labels included, the band's thinning not), whichever order the two run in: the clip with the
     # lines (band, then lines) and the filtered cloud (lines, then band). Read against runs whose
     # band keeps every feature (the same path: the band decides no denoising).
     from featdet import stages
     real_band = stages.thinned_band
-    cases = [(_declined_cube().points, "clip"), (synthetic.cube(4000, noise=0.01, seed=1).points, "normal_filter")]
-    for points, path in cases:
-        banded = featdet.detect(points)
+    cases = [(noise_support.DECLINED_CUBE_4K, _declined_cube().points, "clip"),
+             (noise_support.FILTERED_CUBE_4K, synthetic.cube(4000, noise=0.01, seed=1).points, "normal_filter")]
+    for name, points, path in cases:
+        banded = shared_runs.detect(name, points)  # before the band is patched out
         monkeypatch.setattr(stages, "thinned_band", lambda points, normals, feature, *args: feature)
         plain = featdet.detect(points)  # no band: the labels are the share itself
         monkeypatch.setattr(stages, "thinned_band", real_band)
@@ -128,19 +129,22 @@ def test_no_surface_no_lines_untiled_and_tiled():
         assert d.diagnostics["denoising"] == "clip" and d.diagnostics["tangential_noise_spacings"] is None
 
 
-def test_declined_lines_act_only_where_the_clip_runs_after_the_slabs():
+def test_declined_lines_act_only_where_the_clip_runs_after_the_slabs(shared_runs):
     # A noise-free cloud (never denoised), a noisy one the filter takes, and the clip without the slabs'
     # fit (declined_walls='off') or without face_edges: identical labels with the option on and off.
     # A thin noisy wall the slabs move (its lines are the moved cloud's, declined_walls') too.
     wall = noise_support.thin_noisy_wall()
-    cases = [(synthetic.cube(4000, seed=1).points, {}, None),
-             (synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
-             (wall, {}, "slabs"),
-             (_declined_cube().points, {"declined_walls": "off"}, "clip"),
-             (_declined_cube().points, {"face_edges": "off"}, "clip"),
-             (_declined_cube().points, {"preset": "paper"}, None)]
-    for points, extra, path in cases:
-        a = featdet.detect(points, {**extra, "declined_lines": True})
+    # The defaults' runs of the cubes are shared_runs' (the slab-moved wall's is not shared:
+    # tests/test_declined_cut.py's note on it).
+    cases = [(noise_support.CUBE_4K, synthetic.cube(4000, seed=1).points, {}, None),
+             (noise_support.FILTERED_CUBE_4K, synthetic.cube(4000, noise=0.01, seed=1).points, {}, "normal_filter"),
+             (None, wall, {}, "slabs"),
+             (None, _declined_cube().points, {"declined_walls": "off"}, "clip"),
+             (None, _declined_cube().points, {"face_edges": "off"}, "clip"),
+             (None, _declined_cube().points, {"preset": "paper"}, None)]
+    for name, points, extra, path in cases:
+        on = {**extra, "declined_lines": True}
+        a = shared_runs.detect(name, points, on) if name else featdet.detect(points, on)
         b = featdet.detect(points, {**extra, "declined_lines": False})
         if path is not None:
             assert a.diagnostics["denoising"] == b.diagnostics["denoising"] == path

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet.errors import ParameterError
 from featdet.levers import slabs
 from featdet.neighbors import knn
@@ -125,11 +126,11 @@ def test_declined_walls_option():
     assert parse_params({"declined_walls": "slabs", "tile_points": 100_000}).declined_walls == "slabs"
 
 
-def test_declined_walls_acts_only_where_the_filter_declines():
+def test_declined_walls_acts_only_where_the_filter_declines(shared_runs):
     from featdet import synthetic
     # A noise-free cloud is never denoised: identical labels.
     c = synthetic.cube(4000, seed=1)
-    a = featdet.detect(c.points)
+    a = shared_runs.detect(noise_support.CUBE_4K, c.points)
     b = featdet.detect(c.points, {"declined_walls": "off"})
     np.testing.assert_array_equal(a.labels, b.labels)
     # The noisy wall: the filter declines, and with the option (the default) the detection runs on the slabs.
