@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import featdet
+import noise_support
 from featdet import synthetic
 from featdet.levers.denoise import gated_normal_filter
 from featdet.levers.facelines import face_pair_distances, face_pair_distances_reference, surface_tangents
