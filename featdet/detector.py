@@ -143,7 +143,7 @@ def _detect(cloud, params, stats, normals, progress, map_tiles) -> Detection:
     feature, resolved = ridge_and_face_lines(thin_on, used_normals, feature, saliency, lines, resolved, stats,
                                              tree, run)
     if slabs and lines is not None and lines.walls is not None:  # slab_labels: read against the walls
-        feature = run("slab_labels", slab_labels, points, work, feature, lines, resolved, params, stats)
+        feature = run("slab_labels", slab_labels, points, work, feature, lines, resolved, params, stats, work_tree)
     score, boundary, resolved = run("boundary", boundary_points, points, resolved, tree)
     result = Detection(feature=feature, boundary=boundary, saliency=saliency.astype(np.float32),
                        boundary_score=score.astype(np.float32), normals=used_normals,

@@ -852,7 +852,7 @@ def declined_support_applies(resolved: ResolvedParams, stats: CloudStats) -> boo
 
 
 def slab_labels(points: np.ndarray, work: np.ndarray, feature: np.ndarray, lines: FaceLines | None,
-                resolved: ResolvedParams, params: DetectParams, stats: CloudStats) -> np.ndarray:
+                resolved: ResolvedParams, params: DetectParams, stats: CloudStats, work_tree=None) -> np.ndarray:
     """``slab_labels`` on a cloud ``declined_walls='slabs'`` moved (``lines.walls``; otherwise ``feature``
     as it is): ``'wall_band'`` first drops the features whose whole ball (on the moved cloud ``work``) lies
     on their own wall's two sides with no rim point (:func:`featdet.levers.slabedges.wall_interior`); then
@@ -860,13 +860,14 @@ def slab_labels(points: np.ndarray, work: np.ndarray, feature: np.ndarray, lines
     of the features' own line (:func:`featdet.levers.slabedges.line_band`, the line read within
     :data:`~featdet.levers.slabedges.LINE_REACH_BALLS` ball radii; σ_f the noise read off the slabs'
     surfaces, ``lines.noise``: a band's edge point displaced by isotropic noise σ_f an axis reads that far
-    from the line, ``face_edges``' rule). Returns the labels, shape (N,) (α used stays the selection's,
-    as the ridge band leaves it)."""
+    from the line, ``face_edges``' rule). ``work_tree``: the detection's tree over ``work`` (a cKDTree or
+    a tiled run's TiledTree; None: the balls' own search). Returns the labels, shape (N,) (α used stays the
+    selection's, as the ridge band leaves it)."""
     if lines is None or lines.walls is None or params.slab_labels == "off":
         return feature
-    radius = ball_radius(resolved, params, stats.noise)
+    radius = resolved.radius_abs  # the balls' (neighbourhoods: ball_radius, grown with σ̂)
     if params.slab_labels == "wall_band":
-        feature = feature & ~wall_interior(work, feature, lines.walls.wall, lines.walls.rim, radius)
+        feature = feature & ~wall_interior(work, feature, lines.walls.wall, lines.walls.rim, radius, work_tree)
     unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
     width = float(np.hypot(resolved.crease_band * unit, np.sqrt(2.0) * lines.noise))
     return line_band(points, feature, LINE_REACH_BALLS * radius, width)

@@ -7,7 +7,8 @@ import pytest
 
 import featdet
 from featdet.errors import ParameterError
-from featdet.levers.slabedges import line_band, wall_ids, wall_interior
+from featdet.levers.slabedges import (LINE_MIN_POINTS, line_band, line_band_reference, wall_ids, wall_interior,
+                                      wall_interior_reference)
 from featdet.metrics import score
 from featdet.params import parse_params
 
@@ -116,3 +117,54 @@ def test_inert_off_the_slab_path_and_tiled():
     b = featdet.detect(plate, {"tile_points": 4000, "slab_labels": "off"}, map_tiles=map)
     assert a.diagnostics["denoising"] == "slabs"
     assert score(a.labels != 0, truth)["f1"] > score(b.labels != 0, truth)["f1"] + 0.05
+
+
+def _random_cases():
+    """Random clouds for the fast kernels against their references: features none, all, a few (balls of
+    fewer than LINE_MIN_POINTS labels), exactly collinear, duplicate points."""
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 10, (1500, 3))
+    line = np.c_[np.linspace(0, 10, 300), np.full(300, 5.0), np.full(300, 5.0)]  # exactly collinear
+    dup = np.repeat(rng.uniform(0, 10, (40, 3)), 8, axis=0)  # duplicate points
+    q = np.r_[p, line, dup]
+    n = q.shape[0]
+    yield q, np.zeros(n, dtype=bool)
+    yield q, np.ones(n, dtype=bool)
+    yield q, rng.random(n) < 0.3
+    few = np.zeros(n, dtype=bool)
+    few[rng.choice(n, LINE_MIN_POINTS, replace=False)] = True  # fewer than LINE_MIN_POINTS in most balls
+    yield q, few
+    only = np.zeros(n, dtype=bool)
+    only[1500:1800] = True  # the collinear labels alone
+    yield q, only
+    dups = np.zeros(n, dtype=bool)
+    dups[1800:] = True  # the duplicates alone: every ball's points coincide
+    yield q, dups
+
+
+def _fast_equals_reference():
+    rng = np.random.default_rng(4)
+    for q, feature in _random_cases():
+        n = q.shape[0]
+        wall = rng.integers(-1, 3, n)
+        wall[rng.random(n) < 0.7] = 1  # mostly one wall: many balls on it
+        rim = rng.random(n) < 0.01
+        for radius in (0.5, 1.5):
+            np.testing.assert_array_equal(wall_interior(q, feature, wall, rim, radius),
+                                          wall_interior_reference(q, feature, wall, rim, radius))
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(q)
+        np.testing.assert_array_equal(wall_interior(q, feature, wall, rim, 1.5, tree),
+                                      wall_interior_reference(q, feature, wall, rim, 1.5))
+        for reach, width in ((1.0, 0.3), (3.0, 0.8)):
+            np.testing.assert_array_equal(line_band(q, feature, reach, width),
+                                          line_band_reference(q, feature, reach, width))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_fast_kernels_on_each_backend(backend, monkeypatch):
+    if backend == "numba" and not featdet._backend.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    monkeypatch.setattr(featdet._backend, "BACKEND", backend)
+    _fast_equals_reference()

@@ -227,7 +227,9 @@ def detect_tiled(
     del delta0, face_code
     feature, resolved = ridge_and_face_lines(points, used, feature, saliency, lines, resolved, stats, tree)
     if stats.slabs and lines is not None and lines.walls is not None:  # slab_labels (as untiled), whole cloud
-        feature = slab_labels(inputs, points, feature, lines, resolved, params, stats)
+        clock.done("selection")  # its stage's own time (the selection's clock adds up the rest)
+        feature = slab_labels(inputs, points, feature, lines, resolved, params, stats, tree)
+        clock.done("slab_labels")
     del lines
     del tree
     saliency = saliency.astype(np.float32)
