@@ -244,9 +244,22 @@ TILE_FACES_PER_POINT = FACE_K * 4 + 5 * 8 + 1 + 1
 #: points (float64 x 3) with ``face_edges``' face-pair distances (float64) and, with ``scale_filtered``,
 #: the base-scale delta0 (float64: the wide scale runs on the filtered cloud too; the filter ran) or
 #: the base-scale delta0 alone (float64; the gate declined; with ``declined_lines`` also the slab
-#: surfaces' face-pair distances, float64: 16 B, below the filtered case's 40), the larger counted;
-#: with ``crease_faces`` the codes (TILED_FACE_CODES_PER_POINT, counted in :func:`tiled_job_bytes`).
-TILED_TILES_PER_POINT = TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12) + max(24 + 8 + 8, 8 + 8)
+#: surfaces' face-pair distances, float64: 16 B, below the filtered case's 40) or, on a cloud
+#: ``declined_walls='slabs'`` moved, the moved copy, its face-pair distances and base-scale delta0 (as the
+#: filtered case) and, with ``slab_labels``, its walls (``SlabWalls``: wall ids int64 and rim flags bool,
+#: 9 B), the largest counted; with ``crease_faces`` the codes (TILED_FACE_CODES_PER_POINT, counted in
+#: :func:`tiled_job_bytes`).
+TILED_TILES_PER_POINT = (TILED_RESULTS_PER_POINT + 4 + (TILE_HALO_FACTOR - 1) * (4 + 12)
+                         + max(24 + 8 + 8, 24 + 8 + 8 + 9, 8 + 8))
+#: ``slab_labels`` after the tiles (``featdet.stages.slab_labels`` on the whole cloud in the job's
+#: process), beside the results: the moved copy (float64 x 3), the face-pair distances (float64), the
+#: walls (9 B), then the larger of ``wall_interior``'s candidates (int64) and masks (bool x 2) and
+#: ``line_band``'s copy of the features' coordinates and their skeleton (float64 x 3 each) with the
+#: NumPy backend's KD-tree of the features (index intp and nodes, ~16 B; the copy and that tree are
+#: freed before the skeleton's tree, no larger) and its two masks (bool), the features counted at
+#: most N. Its balls and the skeleton's query are chunked (bounded whatever N: TILED_FIXED). Counted
+#: from the arrays, not measured.
+TILED_SLAB_LABELS_PER_POINT = 24 + 8 + 9 + max(8 + 2, 24 + 24 + 16 + 2)
 #: The tiled job's constant part: the ridge test's chunked work on a noisy cloud (its 200K-row
 #: query chunks' 3x3 sums, ~0.25-0.32 GB measured whatever N), the numba runtime's and the
 #: pool's own, a reader's chunk, a writer's block.
@@ -297,18 +310,30 @@ def tile_bytes(points: int, neighbours: float, wide: bool = False, faces: bool =
 
 
 def tiled_job_bytes(points: int, data_bytes: int = 0, extra_per_point: float = 0.0,
-                    crease_faces: bool = True) -> int:
+                    crease_faces: bool = True, slab_labels: bool = False) -> int:
     """The estimated peak of a tiled job's own process without its tiles, in bytes: the largest
     of its phases (the tiles' results arriving, ``TILED_TILES_PER_POINT``, with ``crease_faces``
     their codes; with ``crease_faces`` the cut's rule over the codes, ``TILED_CREASE_PER_POINT``
-    beside the results), its constant part and the process's step. Not the tiles' size: this
-    process queries no kd cell's rows (the tiles grow the faces)."""
+    beside the results; with ``slab_labels`` (the job may read a slab-moved cloud's labels against
+    its walls: :func:`slab_labels_apply`) that stage, ``TILED_SLAB_LABELS_PER_POINT`` beside the
+    results), its constant part and the process's step. Not the tiles' size: this process queries
+    no kd cell's rows (the tiles grow the faces)."""
     held = points * (TILED_TILES_PER_POINT + (TILED_FACE_CODES_PER_POINT if crease_faces else 0))
     if crease_faces:
         held = max(held, points * (TILED_RESULTS_PER_POINT + TILED_CREASE_PER_POINT))
+    if slab_labels:
+        held = max(held, points * (TILED_RESULTS_PER_POINT + TILED_SLAB_LABELS_PER_POINT))
     # The data's bytes added as integers: their sum's float rounding would move the estimate by a byte.
     own = TILED_SAFETY * (TILED_FIXED + held) + SAFETY * points * max(float(extra_per_point), 0.0)
     return int(own) + 2 * data_bytes
+
+
+def slab_labels_apply(parsed: Any) -> bool:
+    """Whether a tiled job may run ``slab_labels`` in its own process: ``declined_walls='slabs'`` with
+    the normal filter and ``denoise`` > 0 (the slabs may move the cloud), ``face_edges`` on (the walls
+    ride on the slabs' face-pair lines) and ``slab_labels`` on."""
+    return bool(parsed.declined_walls == "slabs" and parsed.denoise_mode == "normal_filter" and parsed.denoise > 0
+                and parsed.face_edges != "off" and parsed.slab_labels != "off")
 
 
 def tile_neighbours(params: Any, stats: Any) -> float:
@@ -372,7 +397,8 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
             cell = slab_cell_points(tile, points)
             one_tile = max(one_tile, slab_tile_bytes(min(points, int(TILE_HALO_FACTOR * cell))))
         streamed = (input_format or "").lower().lstrip(".") in STREAMED_FORMATS
-        need = tiled_job_bytes(points, 0 if streamed else data_bytes, extra_per_point, faces)
+        need = tiled_job_bytes(points, 0 if streamed else data_bytes, extra_per_point, faces,
+                               slab_labels_apply(parsed))
         if not tiles_apart:
             need += one_tile
     else:

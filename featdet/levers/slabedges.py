@@ -266,6 +266,7 @@ def line_band(points: np.ndarray, feature: np.ndarray, reach: float, width: floa
             e = v[line, :, 2]
             at = s + a + rows[line]
             skeleton[at] = c[line] + np.einsum("ij,ij->i", f[at] - c[line], e)[:, None] * e
+    del f, tree  # memory: the skeleton and its tree alone from here (service/memory.py's slab_labels phase)
     out = feature.copy()
     skel = cKDTree(skeleton)
     for s in range(0, points.shape[0], QUERY_CHUNK):

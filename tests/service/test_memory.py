@@ -120,14 +120,17 @@ def test_a_tiled_job_needs_one_tile_plus_the_whole_clouds_arrays():
     off = memory.estimate(n, {**params, "declined_walls": "off"})
     assert off.tile == one_tile
     assert memory.slab_tile_bytes(int(memory.TILE_HALO_FACTOR * memory.slab_cell_points(tile, n))) <= one_tile
-    # Its own arrays: the largest phase (the tiles' results arriving, with crease_faces' codes).
-    held = n * (memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT)
+    # Its own arrays: the largest phase (the defaults: slab_labels on the whole cloud after the tiles,
+    # larger than the tiles' results arriving with crease_faces' codes).
+    held = n * max(memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT,
+                   memory.TILED_RESULTS_PER_POINT + memory.TILED_SLAB_LABELS_PER_POINT)
     arrays = int(memory.TILED_SAFETY * (memory.TILED_FIXED + held))
-    assert arrays == memory.tiled_job_bytes(n)
+    assert arrays == memory.tiled_job_bytes(n, slab_labels=True) > memory.tiled_job_bytes(n)
     # In the job's process (the local executor): its arrays and one tile at a time.
     est = memory.estimate(n, params)
     assert est.need == arrays + one_tile and est.tile == one_tile
-    assert est.need == off.need
+    # Without the slabs, no slab_labels phase: the tiles' results arriving.
+    assert off.need == memory.tiled_job_bytes(n) + one_tile
     assert est.need < untiled
     # On a cluster, the tiles reserve their own memory: the job is its arrays only.
     apart = memory.estimate(n, params, tiles_apart=True)
@@ -177,19 +180,43 @@ TILED_MARGIN = 1.75
 
 @pytest.mark.parametrize("n,tile,params,measured_mb", TILED_MEASURED)
 def test_the_tiled_estimate_bounds_the_measured_peaks(n, tile, params, measured_mb):
-    # The job's own process (tiles_apart: a cluster's, the tiles elsewhere), its LAZ streamed.
-    need = memory.estimate(n, {"tile_points": tile, **params}, data_bytes=n * 60, input_format="laz",
-                           tiles_apart=True).need
+    # The job's own process (tiles_apart: a cluster's, the tiles elsewhere), its LAZ streamed. The peaks
+    # were measured before slab_labels: its phase (counted from its arrays, not measured:
+    # test_the_slab_labels_phase) is left out.
+    need = memory.estimate(n, {"tile_points": tile, "slab_labels": "off", **params}, data_bytes=n * 60,
+                           input_format="laz", tiles_apart=True).need
     peak = measured_mb * memory.MB + LOCAL_FRAME_COPY * n
     assert need >= 1.1 * peak
     if n >= 2_000_000:
         assert need <= TILED_MARGIN * peak
 
 
+def test_the_slab_labels_phase():
+    # Counted where the slabs may move the cloud and the walls ride on the face lines (face_edges on).
+    n, tile = 20_000_000, 2_000_000
+    base = {"tile_points": tile, "slab_labels": "off"}
+    off = memory.estimate(n, base, tiles_apart=True).need
+    on = memory.estimate(n, {"tile_points": tile}, tiles_apart=True).need
+    assert on == memory.tiled_job_bytes(n, slab_labels=True) == int(memory.TILED_SAFETY * (
+        memory.TILED_FIXED + n * (memory.TILED_RESULTS_PER_POINT + memory.TILED_SLAB_LABELS_PER_POINT))) > off
+    for other in ({"face_edges": "off"}, {"declined_walls": "off"}, {"denoise_mode": "clip"}, {"denoise": 0.0}):
+        assert memory.estimate(n, {"tile_points": tile, **other}, tiles_apart=True).need == off
+    # The walls (int64 ids, bool rims) held beside the moved copy, its face-pair distances and base delta0
+    # while the tiles' results arrive: the tiles' phase's largest term.
+    assert memory.TILED_TILES_PER_POINT == (memory.TILED_RESULTS_PER_POINT + 4
+                                            + (memory.TILE_HALO_FACTOR - 1) * (4 + 12) + 24 + 8 + 8 + 9)
+    import numpy as np
+
+    from featdet.levers.slabedges import wall_ids
+
+    assert wall_ids(np.zeros(4, int), np.zeros(1, int)).itemsize + np.zeros(1, bool).itemsize == 9
+
+
 def test_the_tiled_estimate_follows_crease_faces():
     n, tile = 20_000_000, 2_000_000
-    on = memory.estimate(n, {"tile_points": tile}, tiles_apart=True).need
-    off = memory.estimate(n, {"tile_points": tile, "crease_faces": False}, tiles_apart=True).need
+    on = memory.estimate(n, {"tile_points": tile, "slab_labels": "off"}, tiles_apart=True).need
+    off = memory.estimate(n, {"tile_points": tile, "crease_faces": False, "slab_labels": "off"},
+                          tiles_apart=True).need
     # Without the faces only the tiles' phase is left; with them the tiles grow the faces and the job
     # holds their codes (a byte a point), no rows of the whole cloud, no box queries.
     assert off == memory.tiled_job_bytes(n, crease_faces=False) == int(
@@ -197,7 +224,7 @@ def test_the_tiled_estimate_follows_crease_faces():
     assert off < on == memory.tiled_job_bytes(n) == int(
         memory.TILED_SAFETY * (memory.TILED_FIXED + n * (memory.TILED_TILES_PER_POINT + 1)))
     # The job's own process no longer depends on the tile's size; a tile does, and grows the faces.
-    assert memory.estimate(n, {"tile_points": 500_000}, tiles_apart=True).need == on
+    assert memory.estimate(n, {"tile_points": 500_000, "slab_labels": "off"}, tiles_apart=True).need == on
     # A clean cloud's balls (tile_task_bytes' K): the faces' phase is the larger; the balls of a
     # noise-grown radius (the estimate's K before the noise is known) may be larger still.
     clean = math.pi * parse_params({}).radius ** 2
@@ -208,7 +235,8 @@ def test_the_tiled_estimate_follows_crease_faces():
     local = {on: memory.estimate(n, {"tile_points": tile, "crease_faces": on}).tile for on in (True, False)}
     assert local[True] >= local[False]
     # crease_faces runs only with a crease band: crease_band 0 holds no face arrays either.
-    assert memory.estimate(n, {"tile_points": tile, "crease_band": 0}, tiles_apart=True).need == off
+    assert memory.estimate(n, {"tile_points": tile, "crease_band": 0, "slab_labels": "off"},
+                           tiles_apart=True).need == off
 
 
 def test_the_tiled_terms_are_the_arrays_the_run_holds():
@@ -347,13 +375,15 @@ def test_slab_cells_never_reserve_more_than_a_detection_tile(monkeypatch, backen
     # A slab tile costs more a point than a numba detection tile's: smaller cells, on both backends.
     assert memory.slab_cell_points(10_000, 10**6) == 7_200  # 15,000 / 2.0625 = 7,272 -> 7,200
     # So a tiled job's estimate (its one tile, and its need with the local executor's tile) is the
-    # same with the slabs (the default) as without, for any params and size.
+    # same with the slabs (the default) as without, for any params and size (slab_labels' phase after
+    # the tiles left out: test_the_slab_labels_phase).
     for tile in (10_000, 1_000_000, 2_000_000):
         for extra in ({}, {"radius": 1.0, "radius_noise": 0}, {"crease_faces": False}, {"scale_noise": 0},
                       {"radius": 4.0}):
             for n in (int(1.2 * tile), 20 * tile):
                 for apart in (False, True):
-                    on = memory.estimate(n, {**extra, "tile_points": tile}, tiles_apart=apart)
+                    on = memory.estimate(n, {**extra, "tile_points": tile, "slab_labels": "off"},
+                                         tiles_apart=apart)
                     off = memory.estimate(n, {**extra, "tile_points": tile, "declined_walls": "off"},
                                           tiles_apart=apart)
                     assert (on.need, on.tile) == (off.need, off.tile) and on.tile > 0
