@@ -118,6 +118,7 @@ ABLATION = {
     "- lines of the input-refitted faces (face_edges_fit filtered)": {"face_edges_fit": "filtered"},
     "- whole-region slabs off (declined_walls off)": {"declined_walls": "off"},
     "- the faces' cut on clipped declined clouds (declined_cut otsu)": {"declined_cut": "otsu"},
+    "- labels read against the walls (slab_labels off)": {"slab_labels": "off"},
     # Options off by default, turned on (docs/method.md, eleventh, twelfth, fifteenth passes: why they are off).
     "+ face-pair lines wherever the filter ran (face_edges union)": {"face_edges": "union"},
     "+ supported face pairs' lines only (face_edges_support dihedral)": {"face_edges_support": "dihedral"},

@@ -164,8 +164,8 @@ PRESETS["default"] = {
     # parts (0.410 -> 0.429) but loses on validate (0.4783 -> 0.4778; abc_noise 7043 0.470 -> 0.447):
     # docs/method.md, sixteenth pass.
     "declined_support": False,
-    # ...and on a cloud the slabs moved, its labels read against its walls: no feature whose ball lies on one
-    # wall's two sides away from its rim, and the band about the labels' line as wide as the input's noise
+    # On a cloud declined_walls='slabs' moved, the labels are read against its walls: no feature whose ball
+    # lies on one wall away from its rim, and the band about the labels' line as wide as the input's noise
     # makes the truth's (docs/method.md, sixteenth pass).
     "slab_labels": "wall_band",
     "noise_model": "wide",
@@ -489,9 +489,9 @@ class DetectParams(BaseModel):
         description="On a cloud declined_walls='slabs' moved (tiled runs: each slab tile's walls): "
         "'band' = every input point within hypot(crease_band, sqrt(2) x the noise read off the slabs' surfaces) "
         "of the features' own line (each feature projected onto the principal line of the features within two "
-        "ball radii of it) is a feature; 'wall_band' = first no feature whose whole ball lies on its own wall's "
-        "two sides (a slab's surfaces) with no rim point in it, then the band; 'off' = the labels as detected. "
-        "Needs face_edges (the slabs' lines carry the walls).",
+        "ball radii of it) is a feature; 'wall_band' = first no feature whose whole ball lies on its own wall "
+        "(either of a slab's two surfaces) with no rim point in it, then the band; 'off' = the labels as detected. "
+        "Needs face_edges != 'off' (the walls ride on the slabs' face-pair lines: with face_edges='off' it is inert).",
         examples=["wall_band"],
     )
     weight_statistic: Literal["std", "mean"] = Field(

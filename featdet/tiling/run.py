@@ -302,6 +302,8 @@ def _filtered(points: np.ndarray, params: DetectParams, cells, run: MapTiles, st
     new = tiled_cloud_stats(work, params, work_cells, run, progress, (STATS_SHARE, STATS_SHARE), order_of=points)
     clock.done("filtered_stats")
     if slabs and new.noise > 0:  # a moved cloud that still reads noisy is mis-denoised: clip (as untiled)
+        if declined[4] is not None:  # declined_lines' lines label the clipped cloud; its walls are none
+            declined = (*declined[:4], declined[4]._replace(walls=None), declined[5])
         return declined
     new = dataclasses.replace(new, filtered_from=float(stats.noise), normal_scatter=info["sigma_r"], slabs=slabs,
                               tangential_noise=None if lines is None else lines.tangential)

@@ -163,7 +163,7 @@ def run_slab_tile(task: SlabTask) -> SlabResult:
         lines = {"face_distance": distance, "tangential": counts}
     if params.declined_cut == "faces" and params.alpha_mode == "auto":  # stages.declined_null's rows, the core's
         lines["interior"] = face_interior(face, rows[mine], mine)
-    if params.slab_labels != "off":  # stages.declined_slabs' walls, of the core points
+    if params.slab_labels != "off" and params.face_edges != "off":  # declined_slabs' walls (on the lines)
         lines["wall"] = wall_ids(face, partner)[mine]
         lines["rim"] = np.zeros(mine.size, dtype=bool) if keep is None else keep[mine]
     back = np.empty_like(moved)
