@@ -168,3 +168,34 @@ def test_fast_kernels_on_each_backend(backend, monkeypatch):
         pytest.skip("numba is not installed")
     monkeypatch.setattr(featdet._backend, "BACKEND", backend)
     _fast_equals_reference()
+
+
+def test_inert_with_face_edges_off_and_repeatable():
+    # The walls ride on the slabs' face-pair lines: with face_edges='off' there are none, the stage is inert.
+    plate, _ = _noisy_plate_and_truth()
+    a = featdet.detect(plate, {"face_edges": "off"})
+    b = featdet.detect(plate, {"face_edges": "off", "slab_labels": "off"})
+    assert a.diagnostics["denoising"] == "slabs"
+    np.testing.assert_array_equal(a.labels, b.labels)
+    # Two runs of the defaults give the same labels.
+    np.testing.assert_array_equal(featdet.detect(plate).labels, featdet.detect(plate).labels)
+
+
+def test_tiled_wall_ids_are_unique_across_tiles():
+    from featdet.stages import spacing_and_noise
+    from featdet.tiling.geometry import kd_cells
+    from featdet.tiling.slabs import tiled_slabs
+
+    plate, _ = _noisy_plate_and_truth()
+    params = parse_params({})
+    stats = spacing_and_noise(plate, params)[0]
+    cells = kd_cells(plate, 1500)
+    work, info = tiled_slabs(plate, params, cells, map, stats.spacing, stats.noise)
+    assert work is not None and len(cells) > 2
+    wall = info["lines"].walls.wall
+    tiles = [set(np.unique(wall[ids][wall[ids] >= 0]).tolist()) for ids, _, _ in cells]
+    # The plate's one wall is a wall a tile part: an id in each tile, none in two.
+    assert all(tiles) and sum(len(t) for t in tiles) == len(set().union(*tiles)) >= len(cells)
+    # Nor with face_edges='off': no lines, no walls.
+    assert "lines" not in tiled_slabs(plate, parse_params({"face_edges": "off"}), cells, map, stats.spacing,
+                                      stats.noise)[1]
