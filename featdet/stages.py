@@ -657,7 +657,8 @@ class FaceLines(NamedTuple):
 class SlabWalls(NamedTuple):
     """``slab_labels``: a slab-moved cloud's walls (:func:`declined_slabs`; tiled runs: each slab tile's walls,
     :func:`featdet.tiling.slabs.tiled_slabs`): each point's wall (:func:`featdet.levers.slabedges.wall_ids`,
-    shape (N,)) and the rim points kept at their input (:func:`featdet.levers.slabs.outline_points`, shape (N,) bool)."""
+    shape (N,)) and the rim points kept at their input (:func:`featdet.levers.slabs.outline_points`,
+    shape (N,) bool)."""
 
     wall: np.ndarray
     rim: np.ndarray
