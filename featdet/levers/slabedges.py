@@ -110,24 +110,8 @@ def wall_interior_reference(points: np.ndarray, feature: np.ndarray, wall: np.nd
 
 
 def line_band_reference(points: np.ndarray, feature: np.ndarray, reach: float, width: float) -> np.ndarray:
-    """:func:`line_band` one feature at a time (slow, obviously correct; closed balls).
-
-    Each feature is projected onto the principal line of the features within ``reach`` of it (at least
-    :data:`LINE_MIN_POINTS` of them, their covariance a line by :data:`LINE_SHARE`; otherwise it stays where
-    it is: a corner, a blob); every point within ``width`` of a projected feature is one.
-
-    Parameters
-    ----------
-    points : ndarray, shape (N, 3)
-    feature : ndarray of bool, shape (N,)
-    reach, width : float
-        Lengths.
-
-    Returns
-    -------
-    ndarray of bool, shape (N,)
-        ``feature`` with the band added.
-    """
+    """:func:`line_band` one feature at a time (slow, obviously correct; closed balls): the same
+    arguments, the same result."""
     from scipy.spatial import cKDTree
 
     feature = np.asarray(feature, dtype=bool)
