@@ -71,26 +71,8 @@ def wall_ids(face: np.ndarray, partner: np.ndarray) -> np.ndarray:
 
 def wall_interior_reference(points: np.ndarray, feature: np.ndarray, wall: np.ndarray, outline: np.ndarray,
                             radius: float, tree=None) -> np.ndarray:
-    """:func:`wall_interior` one feature at a time (slow, obviously correct; closed balls).
-
-    Parameters
-    ----------
-    points : ndarray, shape (N, 3)
-        The moved cloud (the one the balls were drawn on).
-    feature : ndarray of bool, shape (N,)
-    wall : ndarray of int, shape (N,)
-        :func:`wall_ids`.
-    outline : ndarray of bool, shape (N,)
-        The points on a sheet's outline (:func:`featdet.levers.slabs.outline_points`).
-    radius : float
-        The balls' radius (a length).
-    tree : cKDTree of ``points``, optional
-
-    Returns
-    -------
-    ndarray of bool, shape (N,)
-        True for a feature the rule drops.
-    """
+    """:func:`wall_interior` one feature at a time (slow, obviously correct; closed balls): the same
+    arguments (``tree`` a cKDTree of ``points``, optional), the same result."""
     from scipy.spatial import cKDTree
 
     n = points.shape[0]
