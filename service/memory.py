@@ -415,11 +415,13 @@ def remedy(params: dict[str, Any] | None, points: int | None = None) -> str:
     if not tiled:
         return ("send a smaller cloud or a smaller radius, or set tile_points (the memory is then "
                 "bounded by the tile and the whole cloud's per-point arrays)")
-    # The job's own process holds O(N) arrays (~110 bytes a point, crease_faces or not: its faces
-    # grow in the tiles); what is left to lower is the tiles' part.
+    # The job's own process holds O(N) arrays (its largest phase: tiled_job_bytes); what is left to
+    # lower is the tiles' part.
+    slabs = TILED_RESULTS_PER_POINT + TILED_SLAB_LABELS_PER_POINT if slab_labels_apply(parsed) else 0
+    per_point = max(TILED_TILES_PER_POINT + TILED_FACE_CODES_PER_POINT,
+                    TILED_RESULTS_PER_POINT + TILED_CREASE_PER_POINT, slabs)
     return (f"send a smaller cloud or a smaller tile_points (the job's own process holds about "
-            f"{TILED_TILES_PER_POINT + TILED_FACE_CODES_PER_POINT:.0f} bytes a point of the whole cloud, "
-            "one tile the rest)")
+            f"{per_point:.0f} bytes a point of the whole cloud, one tile the rest)")
 
 
 def check(points: int, params: dict[str, Any] | None, max_job_memory_mb: float = 0.0, *,

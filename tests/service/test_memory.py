@@ -436,5 +436,11 @@ def test_a_refusal_names_what_lowers_the_estimate(monkeypatch):
         assert "a smaller tile_points" in str(tiled.value) and "crease_faces" not in str(tiled.value)
     assert memory.estimate(10_000_000, {"tile_points": 500_000}).need < \
         memory.estimate(10_000_000, {"tile_points": 1_000_000}).need  # the advice lowers the estimate
+    # The advice states the whole cloud's bytes a point of the job's largest phase (with slab_labels its stage).
+    per_point = lambda p: int(memory.remedy(p, 10_000_000).split("holds about ")[1].split(" ")[0])
+    assert per_point({"tile_points": 1_000_000}) == \
+        memory.TILED_RESULTS_PER_POINT + memory.TILED_SLAB_LABELS_PER_POINT
+    assert per_point({"tile_points": 1_000_000, "slab_labels": "off"}) == \
+        memory.TILED_TILES_PER_POINT + memory.TILED_FACE_CODES_PER_POINT
     # A cloud below its tile_points is not tiled: the untiled advice.
     assert "set tile_points" in memory.remedy({"tile_points": 1_000_000}, 500_000)
