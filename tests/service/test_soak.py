@@ -177,9 +177,10 @@ class Soak:
                     break
                 time.sleep(0.05 + rnd.random() * 0.1)
             out.status, out.message = info["status"], info["message"]
-            if out.status == "failed" and spec.good and any(m in out.message for m in FAULT_MESSAGES) \
-                    and out.resubmitted < 3:
-                out.resubmitted += 1  # what a CI client does with an interrupted job
+            # What a CI client does with an interrupted job, good input or bad: it cannot tell which it sent
+            # (the injected worker kill may hit a bad input's job while it is read).
+            if out.status == "failed" and any(m in out.message for m in FAULT_MESSAGES) and out.resubmitted < 3:
+                out.resubmitted += 1
                 continue
             if out.status == "successful":
                 r = self._request(c, out, "GET", f"/jobs/{job_id}/results", params={"format": "npy"})
