@@ -787,11 +787,16 @@ def face_edge_rule(lines: FaceLines | None,
     dropped = lines.smooth if resolved.face_edges_smooth and lines.smooth is not None else None
     if resolved.face_edges == "tangential" and lines.tangential < ISOTROPIC_SHARE * lines.noise:
         return dropped, None
-    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
-    band = resolved.crease_band * unit
     sigma = lines.tangential if resolved.face_edges == "tangential" else lines.noise
-    limit = float(np.hypot(band, np.sqrt(2.0) * sigma))
-    return dropped, lines.distance <= limit
+    return dropped, lines.distance <= line_band_limit(resolved, sigma)
+
+
+def line_band_limit(resolved: ResolvedParams, sigma: float) -> float:
+    """hypot(``crease_band``, √2 σ): how far from an edge line a point at the band's edge reads, its
+    input displaced by isotropic noise of σ an axis (the two axes across the line). ``face_edges``'
+    union (:func:`face_edge_rule`) and ``slab_labels``' band (:func:`slab_labels`) label within it."""
+    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
+    return float(np.hypot(resolved.crease_band * unit, np.sqrt(2.0) * sigma))
 
 
 def applied_face_edges(feature: np.ndarray, rule: tuple[np.ndarray | None, np.ndarray | None],
@@ -869,9 +874,7 @@ def slab_labels(points: np.ndarray, work: np.ndarray, feature: np.ndarray, lines
     radius = resolved.radius_abs  # the balls' (neighbourhoods: ball_radius, grown with σ̂)
     if params.slab_labels == "wall_band":
         feature = feature & ~wall_interior(work, feature, lines.walls.wall, lines.walls.rim, radius, work_tree)
-    unit = resolved.spacing if resolved.length_unit == "spacing" else 1.0
-    width = float(np.hypot(resolved.crease_band * unit, np.sqrt(2.0) * lines.noise))
-    return line_band(points, feature, LINE_REACH_BALLS * radius, width)
+    return line_band(points, feature, LINE_REACH_BALLS * radius, line_band_limit(resolved, lines.noise))
 
 
 def filter_reach(params: DetectParams, stats: CloudStats) -> float | None:
