@@ -328,12 +328,17 @@ def tiled_job_bytes(points: int, data_bytes: int = 0, extra_per_point: float = 0
     return int(own) + 2 * data_bytes
 
 
+def slabs_may_move(parsed: Any) -> bool:
+    """Whether a job's slabs may run (and move the cloud): ``declined_walls='slabs'`` with the normal
+    filter and ``denoise`` > 0."""
+    return bool(parsed.declined_walls == "slabs" and parsed.denoise_mode == "normal_filter" and parsed.denoise > 0)
+
+
 def slab_labels_apply(parsed: Any) -> bool:
-    """Whether a tiled job may run ``slab_labels`` in its own process: ``declined_walls='slabs'`` with
-    the normal filter and ``denoise`` > 0 (the slabs may move the cloud), ``face_edges`` on (the walls
-    ride on the slabs' face-pair lines) and ``slab_labels`` on."""
-    return bool(parsed.declined_walls == "slabs" and parsed.denoise_mode == "normal_filter" and parsed.denoise > 0
-                and parsed.face_edges != "off" and parsed.slab_labels != "off")
+    """Whether a tiled job may run ``slab_labels`` in its own process: the slabs may move the cloud
+    (:func:`slabs_may_move`), ``face_edges`` on (the walls ride on the slabs' face-pair lines) and
+    ``slab_labels`` on."""
+    return bool(slabs_may_move(parsed) and parsed.face_edges != "off" and parsed.slab_labels != "off")
 
 
 def tile_neighbours(params: Any, stats: Any) -> float:
@@ -391,7 +396,7 @@ def estimate(points: int, params: dict[str, Any] | None, max_job_memory_mb: floa
         wide = has_wide_scale(parsed)
         faces = parsed.crease_faces and parsed.crease_band > 0  # face_line_features runs only then
         one_tile = tile_bytes(min(points, int(TILE_HALO_FACTOR * tile)), k, wide, faces)
-        if parsed.declined_walls == "slabs" and parsed.denoise_mode == "normal_filter" and parsed.denoise > 0:
+        if slabs_may_move(parsed):
             # A declined noisy cloud's slab tiles run before the detection tiles, in cells sized so that
             # they never need more (slab_cell_points); the larger counted all the same.
             cell = slab_cell_points(tile, points)
